@@ -1,0 +1,249 @@
+"""The calibration engine: poses in, calibrated model with its uncertainty out.
+
+    1. judge identifiability at the nominal model (consistent point) and hold what the
+       data cannot see;
+    2. weight each pose by 1 / (|dr/dq| sigma_q): the first-order maximum-likelihood
+       estimator for encoder noise;
+    3. fit from the nominal (LM), then with a robust loss, reject gross errors by their
+       standardised residual, refit the inliers with the plain loss;
+    4. standard deviations from the covariance scaled by the residual variance,
+       correlations, condition number, residuals before / after, and leave-one-out
+       (PRESS) residuals as a held-out check.
+
+The CLI and the calibrator node both call :func:`calibrate`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .identifiability import Identifiability, analyse
+from .model import Model
+from .residual import pose_sigma, residual
+from .solver import gauss_newton, levenberg_marquardt
+
+DEFAULT_OUTLIER_Z = 4.5
+
+
+class CalibrationError(ValueError):
+    """The poses cannot be calibrated (too few, nothing identifiable, bad values)."""
+
+
+@dataclass
+class Options:
+    method: str = 'lm'                  # lm | gn (the paper's plain Gauss-Newton)
+    robust: bool = True                 # robust loss + outlier rejection
+    loss: str = 'cauchy'
+    outlier_z: float = DEFAULT_OUTLIER_Z
+    max_rejected_fraction: float = 0.25
+    rtol: float = 1e-7                  # identifiability threshold (relative sv)
+
+
+@dataclass
+class Rejection:
+    index: int
+    residual_mm: float
+    z: float
+
+
+@dataclass
+class CalibrationResult:
+    nominal: Model
+    calibrated: Model
+    ident: Identifiability
+    std: dict[str, float]
+    correlation: np.ndarray             # over ident.estimated
+    used: np.ndarray                    # indices of poses used
+    rejected: list[Rejection]
+    n_poses: int
+    residual_before: np.ndarray         # mm, all poses, nominal model
+    residual_after: np.ndarray          # mm, all poses, calibrated model
+    loo_rms_mm: float                   # leave-one-out prediction RMS of used poses
+    sigma_scale: float                  # sqrt of weighted residual variance
+    iterations: int
+    message: str = ''
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def rms_before(self) -> float:
+        return _rms(self.residual_before)
+
+    @property
+    def rms_after(self) -> float:
+        return _rms(self.residual_after[self.used])
+
+    @property
+    def max_after(self) -> float:
+        return float(np.max(np.abs(self.residual_after[self.used])))
+
+    def summary_line(self) -> str:
+        rej = ','.join(str(r.index) for r in self.rejected) or 'none'
+        return (f'rank {self.ident.rank}/{len(self.ident.free)}, poses {len(self.used)}/'
+                f'{self.n_poses} used, rejected [{rej}], residual RMS '
+                f'{self.rms_before:.3f} -> {self.rms_after:.4f} mm'
+                + (f', held {",".join(self.ident.held)}' if self.ident.held else ''))
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else 0.0
+
+
+def _check_poses(model: Model, q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or q.shape[1] != model.n_joints:
+        raise CalibrationError(f'poses must be an (N, {model.n_joints}) array of joint '
+                               f'angles, got shape {q.shape}')
+    if not np.all(np.isfinite(q)):
+        raise CalibrationError('poses contain NaN or infinite joint angles')
+    return q
+
+
+def _fit(model: Model, q: np.ndarray, names: list[str], x0: np.ndarray, opts: Options,
+         loss: str = 'linear', f_scale: float = 1.0):
+    idx = np.array([model.index(n) for n in names], dtype=int)
+    base = model.vector.copy()
+    res0 = residual(model, q, base)
+    sigma = pose_sigma(model, res0.dr_dq)
+
+    def fun(x):
+        v = base.copy()
+        v[idx] = x
+        res = residual(model, q, v)
+        return res.r / sigma, res.dr_dp[:, idx] / sigma[:, None]
+
+    if opts.method == 'gn' and loss == 'linear':
+        sol = gauss_newton(fun, x0)
+    elif opts.method in ('lm', 'gn'):
+        sol = levenberg_marquardt(fun, x0, loss=loss, f_scale=f_scale)
+    else:
+        raise CalibrationError(f'unknown method {opts.method!r} (lm or gn)')
+    return sol, fun
+
+
+def calibrate(model: Model, q: np.ndarray, options: Options | None = None) -> CalibrationResult:
+    """Calibrate `model`'s free parameters from closed-loop poses q (N, J) in radians."""
+    opts = options or Options()
+    q = _check_poses(model, q)
+    n = len(q)
+    if not model.free:
+        raise CalibrationError('the model frees no parameter (free: [] in the model file)')
+    ident = analyse(model, q, rtol=opts.rtol)
+    if not ident.estimated:
+        raise CalibrationError('no free parameter is identifiable from these poses')
+    if n < len(ident.estimated) + 1:
+        raise CalibrationError(f'{n} poses are too few for {len(ident.estimated)} '
+                               f'identifiable parameters (need at least '
+                               f'{len(ident.estimated) + 1})')
+    names = ident.estimated
+    idx = np.array([model.index(k) for k in names], dtype=int)
+    x0 = model.vector[idx].copy()
+    used = np.arange(n)
+    rejected: list[Rejection] = []
+    sol, _ = _fit(model, q, names, x0, opts)
+    iterations = sol.iterations
+    x = sol.x
+    if opts.robust and n > len(names) + 2:
+        x, used, its = _reject_outliers(model, q, names, idx, x, opts)
+        iterations += its
+        cur = model.vector.copy()
+        cur[idx] = x
+        rw = _weighted(model, q, cur)
+        s_in = _scale(rw[used], len(names))
+        res_all = residual(model, q, cur, jacobians=False).r
+        rejected = [Rejection(int(i), float(res_all[i]), float(rw[i] / s_in))
+                    for i in np.setdiff1d(np.arange(n), used)]
+    final = model.vector.copy()
+    final[idx] = x
+    calibrated = model.with_vector(final, name=model.name)
+    if not np.all(np.isfinite(final)):
+        raise CalibrationError('the fit diverged (non-finite parameters)')
+    # identifiability and uncertainty at the solution, on the poses used
+    ident_final = analyse(calibrated, q[used], rtol=opts.rtol)
+    std, corr, s, loo = _uncertainty(calibrated, q[used], names)
+    res_before = residual(model, q, jacobians=False).r
+    res_after = residual(calibrated, q, jacobians=False).r
+    msg = 'converged' if sol.converged else sol.message
+    return CalibrationResult(model, calibrated, _merge(ident, ident_final), std, corr, used,
+                             rejected, n, res_before, res_after, loo, s, iterations, msg)
+
+
+def _merge(first: Identifiability, final: Identifiability) -> Identifiability:
+    """The held set chosen at the nominal, with the condition number at the solution."""
+    if final.estimated == first.estimated:
+        first.condition_number = final.condition_number
+    return first
+
+
+def _reject_outliers(model: Model, q: np.ndarray, names: list[str], idx: np.ndarray,
+                     x: np.ndarray, opts: Options):
+    """Robust fit, then reject |r_w| > z * scale and refit the rest until stable.
+
+    The first cut uses the MAD scale of the robust fit; later ones the residual scale of
+    the inliers' plain fit, so that a pose is kept or rejected by the final model.
+    """
+    n = len(q)
+    cur = model.vector.copy()
+    cur[idx] = x
+    s_mad = 1.4826 * float(np.median(np.abs(_weighted(model, q, cur)))) or 1.0
+    sol, _ = _fit(model, q, names, x, opts, loss=opts.loss, f_scale=2.5 * s_mad)
+    x, its = sol.x, sol.iterations
+    used = np.arange(n)
+    for round_ in range(6):
+        cur[idx] = x
+        rw = _weighted(model, q, cur)
+        s = 1.4826 * float(np.median(np.abs(rw))) if round_ == 0 else \
+            _scale(rw[used], len(names))
+        out = np.flatnonzero(np.abs(rw) > opts.outlier_z * (s or 1.0))
+        cap = int(opts.max_rejected_fraction * n)
+        if len(out) > cap:
+            out = np.argsort(-np.abs(rw))[:cap]
+        new_used = np.setdiff1d(np.arange(n), out)
+        if len(new_used) < len(names) + 1:
+            raise CalibrationError('too few poses left after rejecting gross errors')
+        if round_ > 0 and np.array_equal(new_used, used):
+            break
+        used = new_used
+        sol, _ = _fit(model, q[used], names, x, opts)
+        x, its = sol.x, its + sol.iterations
+    return x, used, its
+
+
+def _weighted(model: Model, q: np.ndarray, vector: np.ndarray) -> np.ndarray:
+    res = residual(model, q, vector)
+    return res.r / pose_sigma(model, res.dr_dq)
+
+
+def _scale(rw: np.ndarray, n_params: int) -> float:
+    dof = max(len(rw) - n_params, 1)
+    return float(np.sqrt(np.sum(rw ** 2) / dof)) or 1.0
+
+
+def _uncertainty(model: Model, q: np.ndarray, names: list[str]):
+    """std (file units), correlation matrix, residual scale, leave-one-out RMS (mm)."""
+    res = residual(model, q)
+    sigma = pose_sigma(model, res.dr_dq)
+    idx = [model.index(k) for k in names]
+    J = res.dr_dp[:, idx] / sigma[:, None]
+    rw = res.r / sigma
+    s = _scale(rw, len(names))
+    u, sv, vt = np.linalg.svd(J, full_matrices=False)
+    inv = (vt.T / sv ** 2) @ vt
+    cov = s ** 2 * inv
+    std_v = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    corr = cov / np.outer(std_v, std_v)
+    lev = np.sum(u ** 2, axis=1)
+    loo = res.r / np.maximum(1.0 - lev, 1e-6)
+    return ({k: float(v) for k, v in zip(names, std_v)}, corr, s, _rms(loo))
+
+
+def cramer_rao_std(model: Model, q: np.ndarray, names: list[str] | None = None
+                   ) -> dict[str, float]:
+    """Cramér-Rao bound on the std of each parameter for poses q with the model's noise."""
+    names = names or analyse(model, q).estimated
+    res = residual(model, q)
+    sigma = pose_sigma(model, res.dr_dq)
+    J = res.dr_dp[:, [model.index(k) for k in names]] / sigma[:, None]
+    _, sv, vt = np.linalg.svd(J, full_matrices=False)
+    inv = (vt.T / sv ** 2) @ vt
+    return {k: float(np.sqrt(v)) for k, v in zip(names, np.diag(inv))}

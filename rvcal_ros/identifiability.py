@@ -1,0 +1,124 @@
+"""Which free parameters the poses can determine, and what to hold so the rest can be.
+
+Judged on the weighted, column-scaled Jacobian at a *consistent* point: the poses are
+first moved onto the model's sphere (see :func:`project_to_loop`). At an inconsistent
+iterate a true null direction (for instance the uniform scale of every length, bar
+included) shows a small non-zero singular value equal to the residuals themselves, and
+the solver can follow it to a shrunken robot.
+
+Each null direction is reported as a parameter combination in file units (deg, mm),
+scaled so that its largest coefficient is 1. Held parameters are chosen so that they
+remove the null space: first those with the smallest prior ``uncertainty``, then those
+that column-pivoted QR puts last (most dependent).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+
+from .model import Model
+from .residual import pose_sigma, project_to_loop, residual
+
+DEFAULT_RTOL = 1e-7        # singular values below rtol * largest count as zero
+
+
+@dataclass
+class Identifiability:
+    free: list[str]
+    rank: int
+    held: list[str]
+    estimated: list[str]
+    null_directions: list[dict[str, float]]
+    labels: list[str]
+    condition_number: float             # of the column-scaled Jacobian of `estimated`
+    singular_values: np.ndarray = field(repr=False)
+
+    @property
+    def identifiable(self) -> bool:
+        return self.rank == len(self.free)
+
+    def describe(self) -> list[str]:
+        out = []
+        for lab, d in zip(self.labels, self.null_directions):
+            combo = ' '.join(f'{v:+.4g}*{k}' for k, v in d.items())
+            out.append(f'{lab}: {combo}')
+        return out
+
+
+def scaled_jacobian(model: Model, q: np.ndarray, names: list[str],
+                    vector: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted Jacobian of `names` at (q, vector) and its column norms."""
+    res = residual(model, q, vector)
+    idx = [model.index(n) for n in names]
+    J = res.dr_dp[:, idx] / pose_sigma(model, res.dr_dq)[:, None]
+    scale = np.linalg.norm(J, axis=0)
+    return J, scale
+
+
+def _label(model: Model, d: dict[str, float]) -> str:
+    keys = set(d)
+    j1 = model.joint_names[0]
+    if 'bar_length' in keys:
+        return 'uniform scale of every length (bar length included)'
+    if f'{j1}.theta_offset' in keys and keys & {'pivot.x', 'pivot.y'}:
+        return f'rotation about {j1} axis (offset against pivot azimuth)'
+    if 'pivot.z' in keys and (f'{j1}.d' in keys or len(keys) == 1):
+        return f'shift along {j1} axis (base height against pivot height)'
+    if all(k.endswith('.theta_offset') for k in keys) and len(keys) == 1:
+        return 'joint offset invisible at the ball centre (axis through E)'
+    if len(keys) == 1:
+        return f'{next(iter(keys))} has no effect on the residual'
+    return 'parameters not separable by distance data'
+
+
+def analyse(model: Model, q: np.ndarray, free: list[str] | None = None,
+            vector: np.ndarray | None = None, rtol: float = DEFAULT_RTOL,
+            consistent: bool = True) -> Identifiability:
+    free = list(model.free if free is None else free)
+    if not free:
+        return Identifiability([], 0, [], [], [], [], float('nan'), np.zeros(0))
+    qc = project_to_loop(model, q, vector) if consistent else q
+    J, scale = scaled_jacobian(model, qc, free, vector)
+    zero_col = scale <= 1e-12 * max(float(scale.max()), 1e-300)
+    scale = np.where(zero_col, 1.0, scale)
+    Js = J / scale
+    _, sv, vt = np.linalg.svd(Js, full_matrices=True)
+    sv_full = np.zeros(len(free))
+    sv_full[:len(sv)] = sv
+    top = sv_full[0] if sv_full[0] > 0 else 1.0
+    rank = int(np.sum(sv_full > rtol * top))
+    null = vt[rank:].T                                      # (n, k), scaled space
+    held: list[str] = []
+    if null.shape[1]:
+        order = sorted((n for n in free if n in model.uncertainty),
+                       key=lambda n: model.uncertainty[n])
+        piv = scipy.linalg.qr(Js, pivoting=True, mode='r')[1]
+        order += [free[i] for i in piv[::-1] if free[i] not in order]
+        rows: list[int] = []
+        for name in order:
+            trial = rows + [free.index(name)]
+            if np.linalg.matrix_rank(null[trial], tol=1e-6) == len(trial):
+                rows = trial
+                held.append(name)
+            if len(rows) == null.shape[1]:
+                break
+        basis = null @ np.linalg.inv(null[rows])           # 1 on each held parameter
+    else:
+        basis = np.zeros((len(free), 0))
+    directions, labels = [], []
+    for k in range(basis.shape[1]):
+        phys = basis[:, k] / scale                          # back to file units
+        phys = phys / np.max(np.abs(phys))
+        d = {free[i]: float(f'{phys[i]:.4g}') for i in np.argsort(-np.abs(phys))
+             if abs(phys[i]) > 1e-3}
+        directions.append(d)
+        labels.append(_label(model, d))
+    estimated = [n for n in free if n not in held]
+    if estimated:
+        sub = np.linalg.svd(Js[:, [free.index(n) for n in estimated]], compute_uv=False)
+        cond = float(sub[0] / sub[-1]) if sub[-1] > 0 else float('inf')
+    else:
+        cond = float('inf')
+    return Identifiability(free, rank, held, estimated, directions, labels, cond, sv_full)
