@@ -1,0 +1,200 @@
+"""`rvcal`: the command line. Every subcommand calls the same core as the nodes.
+
+Bad input (a missing or malformed file, a session without joint states, too few poses)
+gives one line on stderr and exit 2, never a traceback (``--debug`` shows it).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .calibrate import CalibrationError, Options, calibrate
+from .model import ModelError, load_model
+
+EXIT_BAD_INPUT = 2
+EXIT_NOT_IDENTIFIABLE = 3
+# modules adding their own subcommands with register(subparsers)
+COMMAND_MODULES = ('rvcal_ros.cli_plan', 'rvcal_ros.cli_ros', 'rvcal_ros.nodes.replay')
+
+
+class UsageError(ValueError):
+    pass
+
+
+def _still_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group('pose extraction from /joint_states (when the session has '
+                             'no /rvcal/poses)')
+    g.add_argument('--topic', help='JointState topic (default /joint_states, or the only one)')
+    g.add_argument('--still-window', type=float, default=0.5, metavar='S',
+                   help='stillness window in seconds (default 0.5)')
+    g.add_argument('--still-tolerance', type=float, default=0.1, metavar='DEG',
+                   help='peak-to-peak motion allowed in the window (default 0.1 deg)')
+    g.add_argument('--min-hold', type=float, default=1.0, metavar='S',
+                   help='shortest hold that counts as a pose (default 1.0 s)')
+    g.add_argument('--trim', type=float, default=0.2, metavar='S',
+                   help='time cut from each end of a hold before averaging (default 0.2 s)')
+
+
+def _still(args):
+    from .poses import StillParams
+    return StillParams(args.still_window, args.still_tolerance, args.min_hold, args.trim)
+
+
+def cmd_calibrate(args) -> int:
+    from .result import format_table, plot_residuals, result_yaml
+    from .session import load_poses
+    model = load_model(args.model)
+    poses = load_poses(args.session, model, topic=args.topic, still=_still(args))
+    print(poses.describe(), file=sys.stderr)
+    opts = Options(method=args.method, robust=not args.no_robust,
+                   outlier_z=args.outlier_z)
+    res = calibrate(model, poses.q, opts)
+    truth = load_model(args.truth) if args.truth else None
+    print(format_table(res, truth))
+    if args.out:
+        Path(args.out).write_text(result_yaml(res, poses.q))
+        print(f'result written to {args.out}', file=sys.stderr)
+    if args.plot:
+        plot_residuals(res, args.plot)
+        print(f'plot written to {args.plot}', file=sys.stderr)
+    if args.strict and not res.ident.identifiable:
+        print(f'rvcal: free set not identifiable (rank {res.ident.rank} of '
+              f'{len(res.ident.free)}; held {", ".join(res.ident.held)})', file=sys.stderr)
+        return EXIT_NOT_IDENTIFIABLE
+    return 0
+
+
+def cmd_simulate(args) -> int:
+    from .simulate import perturb, simulate_session, write_session
+    model = load_model(args.model)
+    if args.poses < 1:
+        raise UsageError('--poses must be at least 1')
+    out = Path(args.out)
+    if out.exists():
+        raise UsageError(f'{out} exists; rvcal never overwrites a session')
+    rng = np.random.default_rng(args.seed)
+    truth = load_model(args.true_model) if args.true_model else perturb(model, rng)
+    print(f'simulating {args.poses} holds of {truth.name} ...', file=sys.stderr)
+    sim = simulate_session(model, args.poses, seed=args.seed, truth=truth,
+                           rate_hz=args.rate, hold_s=args.hold, n_gross=args.gross)
+    write_session(sim, model, out)
+    if args.truth:
+        truth.save(args.truth)
+    print(f'{out}: {len(sim.t)} JointState messages, {args.poses} holds'
+          + (f', gross errors at holds {list(map(int, sim.gross))}' if len(sim.gross) else '')
+          + (f'; truth in {args.truth}' if args.truth else ''))
+    return 0
+
+
+def cmd_info(args) -> int:
+    from .bag import session_info
+    info = session_info(args.session)
+    for key, value in info.items():
+        if isinstance(value, dict):
+            print(f'{key}:')
+            for k, v in value.items():
+                print(f'  {k}: {v}')
+        else:
+            print(f'{key}: {value}')
+    if args.model:
+        from .session import load_poses
+        model = load_model(args.model)
+        print(load_poses(args.session, model, topic=args.topic, still=_still(args)).describe())
+    return 0
+
+
+def cmd_repair(args) -> int:
+    from .bag import repair
+    out = repair(args.session, args.out)
+    print(f'repaired session written to {out}')
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog='rvcal', description='Closed-loop ball-bar kinematic '
+                                'calibration of robot arms.')
+    p.add_argument('--debug', action='store_true', help='show tracebacks')
+    sub = p.add_subparsers(dest='command', metavar='COMMAND')
+
+    c = sub.add_parser('calibrate', help='calibrate a recorded session',
+                       description='Calibrate the free parameters of MODEL from SESSION (a '
+                       'rosbag2 bag folder or a .mcap file).')
+    c.add_argument('session')
+    c.add_argument('--model', required=True, help='model YAML (mm, deg)')
+    c.add_argument('--out', help='write the result YAML here')
+    c.add_argument('--strict', action='store_true',
+                   help='exit 3 when the free set is not identifiable')
+    c.add_argument('--plot', help='PNG of residuals before/after per pose')
+    c.add_argument('--truth', help='a true model to print beside (simulated sessions)')
+    c.add_argument('--method', choices=('lm', 'gn'), default='lm',
+                   help='lm: Levenberg-Marquardt (default); gn: the paper\'s Gauss-Newton')
+    c.add_argument('--no-robust', action='store_true',
+                   help='no robust loss and no outlier rejection')
+    c.add_argument('--outlier-z', type=float, default=4.5,
+                   help='reject poses beyond this many residual sigmas (default 4.5)')
+    _still_args(c)
+    c.set_defaults(func=cmd_calibrate)
+
+    s = sub.add_parser('simulate', help='simulate a hand-guided session',
+                       description='Write a simulated hand-guided ball-bar session of a '
+                       'robot whose true parameters differ from MODEL.')
+    s.add_argument('--model', required=True)
+    s.add_argument('--out', required=True, help='bag folder (or a path ending in .mcap)')
+    s.add_argument('--poses', type=int, default=50)
+    s.add_argument('--seed', type=int, default=0)
+    s.add_argument('--truth', help='write the true model here')
+    s.add_argument('--true-model', help='use this model as the truth instead of a random one')
+    s.add_argument('--rate', type=float, default=100.0, help='JointState rate (Hz)')
+    s.add_argument('--hold', type=float, default=2.0, help='hold duration (s)')
+    s.add_argument('--gross', type=int, default=0,
+                   help='holds with a 2-4 mm gross error (bar slipped)')
+    s.set_defaults(func=cmd_simulate)
+
+    i = sub.add_parser('info', help='what a session holds')
+    i.add_argument('session')
+    i.add_argument('--model', help='also count the poses this model would use')
+    _still_args(i)
+    i.set_defaults(func=cmd_info)
+
+    r = sub.add_parser('repair', help='complete a session whose writer was killed')
+    r.add_argument('session')
+    r.add_argument('--out', help='write here (default: in place, keeping a .bak)')
+    r.set_defaults(func=cmd_repair)
+
+    for name in COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(name)
+        except ImportError as exc:        # a ROS-less install still calibrates
+            if 'rclpy' not in str(exc) and name.split('.')[-1] not in str(exc):
+                raise
+            continue
+        mod.register(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, 'func', None):
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except (ModelError, CalibrationError, UsageError, ValueError, OSError) as exc:
+        if args.debug:
+            raise
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if isinstance(exc, OSError) and exc.filename:
+            msg = f'{exc.strerror}: {exc.filename}'
+        print(f'rvcal {args.command}: error: {msg}', file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == '__main__':
+    sys.exit(main())

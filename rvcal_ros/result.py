@@ -1,0 +1,150 @@
+"""The result file and the paper's Table 3 layout, from a CalibrationResult."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import yaml
+
+from .calibrate import CalibrationResult
+from .model import Model
+
+CORRELATION_REPORT = 0.9
+
+
+def _f(x: float, digits: int = 6) -> float:
+    """A finite float rounded for the file; NaN never reaches a result."""
+    x = float(x)
+    if not math.isfinite(x):
+        raise ValueError('non-finite value in a calibration result')
+    return float(round(x, digits))
+
+
+def coverage_deg(model: Model, q: np.ndarray) -> dict[str, list[float]]:
+    """Per joint: [min, max] of the poses in degrees."""
+    if len(q) == 0:
+        return {}
+    lo, hi = np.degrees(q.min(axis=0)), np.degrees(q.max(axis=0))
+    return {j: [_f(a, 3), _f(b, 3)] for j, a, b in zip(model.joint_names, lo, hi)}
+
+
+def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None) -> dict:
+    ident = res.ident
+    params = {}
+    for name in ident.free:
+        entry = {'nominal': _f(res.nominal.get(name)),
+                 'calibrated': _f(res.calibrated.get(name))}
+        if name in res.std:
+            entry['std'] = _f(res.std[name], 6)
+            entry['status'] = 'estimated'
+        else:
+            entry['status'] = 'held'
+        params[name] = entry
+    est = ident.estimated
+    pairs = {}
+    for i in range(len(est)):
+        for j in range(i + 1, len(est)):
+            rho = res.correlation[i, j]
+            if abs(rho) > CORRELATION_REPORT:
+                pairs[f'{est[i]}~{est[j]}'] = _f(rho, 4)
+    cond = ident.condition_number
+    out = {
+        'rvcal_result': 1,
+        'model': res.calibrated.to_dict(),
+        'parameters': params,
+        'identifiability': {
+            'rank': int(ident.rank),
+            'free': len(ident.free),
+            'condition_number': _f(cond, 3) if math.isfinite(cond) else None,
+            'held': list(ident.held),
+            'unidentifiable': [dict(d) for d in ident.null_directions],
+            'unidentifiable_labels': list(ident.labels),
+            'correlations': pairs,
+        },
+        'poses': {'total': int(res.n_poses), 'used': int(len(res.used)),
+                  'rejected': [int(r.index) for r in res.rejected]},
+        'rejections': [{'index': r.index, 'residual_mm': _f(r.residual_mm, 4),
+                        'z': _f(r.z, 2)} for r in res.rejected],
+        'residuals_mm': {
+            'before_rms': _f(res.rms_before, 4),
+            'after_rms': _f(res.rms_after, 5),
+            'after_max': _f(res.max_after, 5),
+            'leave_one_out_rms': _f(res.loo_rms_mm, 5),
+            'before_per_pose': [_f(x, 5) for x in res.residual_before],
+            'after_per_pose': [_f(x, 5) for x in res.residual_after],
+        },
+        'noise': {'sigma_scale': _f(res.sigma_scale, 4),
+                  'noise_deg': _f(res.nominal.noise_deg, 6)},
+        'correlation': {'names': list(est),
+                        'matrix': [[_f(x, 4) for x in row] for row in res.correlation]},
+        'solver': {'iterations': int(res.iterations), 'message': res.message},
+    }
+    if q is not None:
+        out['coverage'] = coverage_deg(res.nominal, q)
+    return out
+
+
+def result_yaml(res: CalibrationResult, q: np.ndarray | None = None) -> str:
+    return yaml.safe_dump(result_to_dict(res, q), sort_keys=False, default_flow_style=None,
+                          width=100)
+
+
+def _unit(name: str, model: Model) -> str:
+    return 'deg' if model.is_angle(name) else 'mm'
+
+
+def format_table(res: CalibrationResult, truth: Model | None = None) -> str:
+    """The paper's Table 3: nominal, calibrated, change, std (and the truth when known)."""
+    m = res.nominal
+    head = f'{"parameter":<28}{"nominal":>11}{"calibrated":>12}{"change":>10}{"std":>9}'
+    if truth is not None:
+        head += f'{"true":>11}{"error":>9}'
+    lines = [head, '-' * len(head)]
+    for name in res.ident.free:
+        nom, cal = m.get(name), res.calibrated.get(name)
+        std = res.std.get(name)
+        label = f'{name} [{_unit(name, m)}]'
+        row = f'{label:<28}{nom:>11.3f}{cal:>12.3f}{cal - nom:>+10.3f}'
+        row += f'{std:>9.4f}' if std is not None else f'{"held":>9}'
+        if truth is not None:
+            t = truth.get(name)
+            row += f'{t:>11.3f}{cal - t:>+9.4f}'
+        lines.append(row)
+    lines.append('')
+    lines.append(f'identifiability: rank {res.ident.rank} of {len(res.ident.free)}, '
+                 f'condition number {res.ident.condition_number:.1f}')
+    for text in res.ident.describe():
+        lines.append(f'  not separable: {text}')
+    if res.ident.held:
+        lines.append(f'  held at nominal: {", ".join(res.ident.held)}')
+    lines.append(f'poses: {len(res.used)} of {res.n_poses} used'
+                 + (', rejected ' + ', '.join(f'{r.index} ({r.residual_mm:+.2f} mm)'
+                                              for r in res.rejected) if res.rejected else ''))
+    lines.append(f'residual RMS: {res.rms_before:.3f} mm before, {res.rms_after:.4f} mm '
+                 f'after (max {res.max_after:.4f}, leave-one-out {res.loo_rms_mm:.4f})')
+    return '\n'.join(lines)
+
+
+def plot_residuals(res: CalibrationResult, path: str) -> None:
+    """PNG of residuals before/after per pose, rejected poses marked."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    idx = np.arange(res.n_poses)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    a1.bar(idx, res.residual_before, color='0.6')
+    a1.set_ylabel('before [mm]')
+    a1.set_title(f'{res.nominal.name}: loop residual per pose')
+    a2.bar(idx, res.residual_after * 1000.0, color='tab:blue', label='used')
+    rej = [r.index for r in res.rejected]
+    if rej:
+        a2.bar(rej, res.residual_after[rej] * 1000.0, color='tab:red', label='rejected')
+        lim = 5 * max(float(np.max(np.abs(res.residual_after[res.used]))) * 1000, 1e-3)
+        a2.set_ylim(-lim, lim)
+    a2.set_ylabel('after [µm]')
+    a2.set_xlabel('pose index')
+    a2.legend(loc='upper right')
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
