@@ -148,10 +148,9 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None) -> Ca
         iterations += its
         cur = model.vector.copy()
         cur[idx] = x
-        rw = _weighted(model, q, cur)
-        s_in = _scale(rw[used], len(names))
+        z = _studentised(model, q, cur, idx, used)
         res_all = residual(model, q, cur, jacobians=False).r
-        rejected = [Rejection(int(i), float(res_all[i]), float(rw[i] / s_in))
+        rejected = [Rejection(int(i), float(res_all[i]), float(z[i]))
                     for i in np.setdiff1d(np.arange(n), used)]
     final = model.vector.copy()
     final[idx] = x
@@ -177,27 +176,33 @@ def _merge(first: Identifiability, final: Identifiability) -> Identifiability:
 
 def _reject_outliers(model: Model, q: np.ndarray, names: list[str], idx: np.ndarray,
                      x: np.ndarray, opts: Options):
-    """Robust fit, then reject |r_w| > z * scale and refit the rest until stable.
+    """Robust fit, then reject large studentised residuals and refit until stable.
 
-    The first cut uses the MAD scale of the robust fit; later ones the residual scale of
-    the inliers' plain fit, so that a pose is kept or rejected by the final model.
+    The robust loss's scale shrinks round by round (2.5 x the MAD scale of the current
+    fit) so that an outlier absorbed by the plain fit is uncovered. Rejection uses
+    studentised residuals r_w / (s sqrt(1 - h)), h the pose's leverage, so that a gross
+    error on a pose that pulls the fit towards itself still stands out.
     """
     n = len(q)
     cur = model.vector.copy()
-    cur[idx] = x
-    s_mad = 1.4826 * float(np.median(np.abs(_weighted(model, q, cur)))) or 1.0
-    sol, _ = _fit(model, q, names, x, opts, loss=opts.loss, f_scale=2.5 * s_mad)
-    x, its = sol.x, sol.iterations
+    its = 0
+    prev = np.inf
+    for _ in range(6):
+        cur[idx] = x
+        s_mad = 1.4826 * float(np.median(np.abs(_weighted(model, q, cur)))) or 1.0
+        if s_mad > 0.95 * prev:
+            break
+        prev = s_mad
+        sol, _ = _fit(model, q, names, x, opts, loss=opts.loss, f_scale=2.5 * s_mad)
+        x, its = sol.x, its + sol.iterations
     used = np.arange(n)
     for round_ in range(6):
         cur[idx] = x
-        rw = _weighted(model, q, cur)
-        s = 1.4826 * float(np.median(np.abs(rw))) if round_ == 0 else \
-            _scale(rw[used], len(names))
-        out = np.flatnonzero(np.abs(rw) > opts.outlier_z * (s or 1.0))
+        z = _studentised(model, q, cur, idx, used, robust_scale=(round_ == 0))
+        out = np.flatnonzero(np.abs(z) > opts.outlier_z)
         cap = int(opts.max_rejected_fraction * n)
         if len(out) > cap:
-            out = np.argsort(-np.abs(rw))[:cap]
+            out = np.argsort(-np.abs(z))[:cap]
         new_used = np.setdiff1d(np.arange(n), out)
         if len(new_used) < len(names) + 1:
             raise CalibrationError('too few poses left after rejecting gross errors')
@@ -207,6 +212,29 @@ def _reject_outliers(model: Model, q: np.ndarray, names: list[str], idx: np.ndar
         sol, _ = _fit(model, q[used], names, x, opts)
         x, its = sol.x, its + sol.iterations
     return x, used, its
+
+
+def _studentised(model: Model, q: np.ndarray, vector: np.ndarray, idx: np.ndarray,
+                 used: np.ndarray, robust_scale: bool = False) -> np.ndarray:
+    """r_w / (s sqrt(1 - h)) for every pose; leverage and s from the poses in `used`."""
+    res = residual(model, q, vector)
+    sigma = pose_sigma(model, res.dr_dq)
+    rw = res.r / sigma
+    J = res.dr_dp[:, idx] / sigma[:, None]
+    u, sv, vt = np.linalg.svd(J[used], full_matrices=False)
+    keep = sv > 1e-12 * sv[0]
+    # leverage w.r.t. the fit on `used`: h = j (J^T J)^-1 j^T. A fitted pose's residual
+    # has variance (1 - h) s^2; a left-out pose's prediction error (1 + h) s^2.
+    proj = J @ (vt[keep].T / sv[keep])
+    h = np.sum(proj ** 2, axis=1)
+    inside = np.zeros(len(q), dtype=bool)
+    inside[used] = True
+    var = np.where(inside, np.clip(1.0 - h, 0.01, 1.0), 1.0 + h)
+    if robust_scale:
+        s = 1.4826 * float(np.median(np.abs(rw[used])))
+    else:
+        s = _scale(rw[used], len(idx))
+    return rw / ((s or 1.0) * np.sqrt(var))
 
 
 def _weighted(model: Model, q: np.ndarray, vector: np.ndarray) -> np.ndarray:

@@ -22,6 +22,7 @@ from .model import Model
 from .residual import pose_sigma, project_to_loop, residual
 
 DEFAULT_RTOL = 1e-7        # singular values below rtol * largest count as zero
+ABS_TOL = 1e-9             # and below this, whatever the largest (weighted, unitless)
 
 
 @dataclass
@@ -81,14 +82,14 @@ def analyse(model: Model, q: np.ndarray, free: list[str] | None = None,
         return Identifiability([], 0, [], [], [], [], float('nan'), np.zeros(0))
     qc = project_to_loop(model, q, vector) if consistent else q
     J, scale = scaled_jacobian(model, qc, free, vector)
-    zero_col = scale <= 1e-12 * max(float(scale.max()), 1e-300)
+    zero_col = scale <= ABS_TOL * max(float(scale.max()), 1.0)
     scale = np.where(zero_col, 1.0, scale)
     Js = J / scale
     _, sv, vt = np.linalg.svd(Js, full_matrices=True)
     sv_full = np.zeros(len(free))
     sv_full[:len(sv)] = sv
     top = sv_full[0] if sv_full[0] > 0 else 1.0
-    rank = int(np.sum(sv_full > rtol * top))
+    rank = int(np.sum(sv_full > max(rtol * top, ABS_TOL)))
     null = vt[rank:].T                                      # (n, k), scaled space
     held: list[str] = []
     if null.shape[1]:

@@ -82,30 +82,31 @@ def simulate_session(model: Model, n_poses: int = 50, seed: int = 0, *,
     sig_h = np.sqrt(max((model.noise_deg * DEG) ** 2 - sig_s ** 2 / n_avg, 0.0))
     gross = np.sort(rng.choice(n_poses, size=n_gross, replace=False)) if n_gross else \
         np.zeros(0, dtype=int)
+    # a slipped bar: that hold sits off the sphere by 2-4 mm; moves blend into it
+    offsets = np.zeros_like(poses)
+    for h in gross:
+        g = residual(truth, poses[h][None]).dr_dq[0]
+        mm = rng.uniform(*gross_mm) * rng.choice([-1.0, 1.0])
+        offsets[h] = g * mm / float(g @ g)
     dt = 1.0 / rate_hz
     chunks, holds = [], []
     count = 0
-    prev = poses[0]
     for h, target in enumerate(poses):
         if h > 0:
+            prev = poses[h - 1]
             dist = np.max(np.abs(target - prev)) / DEG
             n_move = max(int(np.ceil(max(dist / speed_deg_s, 1.0) * rate_hz)), 2)
-            s = _min_jerk(np.linspace(0, 1, n_move + 1)[1:-1])
-            path = prev + s[:, None] * (target - prev)
-            path = project_to_loop(truth, path, iters=8)
+            s = _min_jerk(np.linspace(0, 1, n_move + 1)[1:-1])[:, None]
+            path = project_to_loop(truth, prev + s * (target - prev), iters=8)
+            path += (1 - s) * offsets[h - 1] + s * offsets[h]
             chunks.append(path + rng.normal(0, sig_s, path.shape))
             count += len(path)
         n_hold = max(int(hold_s * rate_hz), 2)
         err = rng.normal(0, sig_h, model.n_joints)
-        if h in gross:
-            g = residual(truth, target[None]).dr_dq[0]
-            mm = rng.uniform(*gross_mm) * rng.choice([-1.0, 1.0])
-            err = err + g * mm / float(g @ g)
-        hold = target + err + rng.normal(0, sig_s, (n_hold, model.n_joints))
+        hold = target + offsets[h] + err + rng.normal(0, sig_s, (n_hold, model.n_joints))
         chunks.append(hold)
         holds.append((count, count + n_hold))
         count += n_hold
-        prev = target
     q = np.concatenate(chunks)
     t = np.arange(len(q)) * dt
     return SimSession(truth, t, q, np.array(holds), poses, gross)

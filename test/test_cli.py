@@ -1,0 +1,87 @@
+"""The rvcal command line: end to end on simulated sessions, and bad input."""
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from conftest import PAPER, ROOT
+
+
+def rvcal(*args, check=None):
+    p = subprocess.run([sys.executable, '-m', 'rvcal_ros.cli', *map(str, args)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=120)
+    if check is not None:
+        assert p.returncode == check, p.stderr
+    return p
+
+
+@pytest.fixture(scope='module')
+def session(tmp_path_factory):
+    d = tmp_path_factory.mktemp('sim')
+    rvcal('simulate', '--model', PAPER, '--out', d / 'bag', '--poses', 30, '--seed', 4,
+          '--truth', d / 'truth.yaml', '--gross', 2, '--rate', 50, check=0)
+    return d
+
+
+def test_calibrate_simulated_session(session):
+    out = session / 'result.yaml'
+    p = rvcal('calibrate', session / 'bag', '--model', PAPER, '--out', out, '--truth',
+              session / 'truth.yaml', '--plot', session / 'r.png', check=0)
+    assert 'J1.theta_offset [deg]' in p.stdout and 'held' in p.stdout
+    r = yaml.safe_load(out.read_text())
+    assert r['rvcal_result'] == 1 and r['identifiability']['rank'] == 10
+    assert len(r['poses']['rejected']) == 2 and r['poses']['total'] == 30
+    assert (session / 'r.png').read_bytes()[:4] == b'\x89PNG'
+    truth = yaml.safe_load((session / 'truth.yaml').read_text())
+    j4a = next(j['a'] for j in truth['joints'] if j['name'] == 'J4')
+    assert abs(r['parameters']['J4.a']['calibrated'] - j4a) < 6 * r['parameters']['J4.a']['std']
+
+
+def test_strict_exits_3_when_not_identifiable(session):
+    assert rvcal('calibrate', session / 'bag', '--model', PAPER, '--strict').returncode == 3
+
+
+def test_single_mcap_and_info(session, tmp_path):
+    f = tmp_path / 's.mcap'
+    rvcal('simulate', '--model', PAPER, '--out', f, '--poses', 15, '--rate', 50, check=0)
+    p = rvcal('info', f, '--model', PAPER, check=0)
+    assert '/joint_states' in p.stdout and '15 poses extracted' in p.stdout
+
+
+def _one_line_error(p):
+    assert p.returncode == 2, (p.stdout, p.stderr)
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and 'poses' not in ln]
+    assert len(lines) == 1 and 'Traceback' not in p.stderr, p.stderr
+    return lines[0]
+
+
+def test_bad_inputs_exit_2_with_one_line(session, tmp_path):
+    junk = tmp_path / 'junk.mcap'
+    junk.write_bytes(b'\x00\x01garbage' * 100)
+    folder = tmp_path / 'empty'
+    folder.mkdir()
+    notyaml = tmp_path / 'm.yaml'
+    notyaml.write_text('joints: [oops\n')
+    unknown = tmp_path / 'u.yaml'
+    d = yaml.safe_load(PAPER.read_text())
+    d['free'].append('J7.a')
+    unknown.write_text(yaml.safe_dump(d))
+    renamed = tmp_path / 'r.yaml'
+    d = yaml.safe_load(PAPER.read_text())
+    d['joints'][4]['name'] = 'wrist_roll'
+    d['free'] = [f for f in d['free']]
+    renamed.write_text(yaml.safe_dump(d))
+    cases = [
+        (('calibrate', tmp_path / 'missing', '--model', PAPER), 'not found'),
+        (('calibrate', folder, '--model', PAPER), ''),
+        (('calibrate', junk, '--model', PAPER), ''),
+        (('calibrate', session / 'bag', '--model', notyaml), 'YAML'),
+        (('calibrate', session / 'bag', '--model', unknown), 'J7.a'),
+        (('calibrate', session / 'bag', '--model', renamed), 'wrist_roll'),
+        (('calibrate', session / 'bag', '--model', tmp_path / 'nomodel.yaml'), 'not found'),
+        (('simulate', '--model', PAPER, '--out', session / 'bag'), 'exists'),
+    ]
+    for args, words in cases:
+        line = _one_line_error(rvcal(*args))
+        assert words in line, line
