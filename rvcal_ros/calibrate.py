@@ -85,6 +85,14 @@ class CalibrationResult:
                 + (f', held {",".join(self.ident.held)}' if self.ident.held else ''))
 
 
+def _svd_tall(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Singular values and right vectors of a tall matrix, through its R factor."""
+    if J.shape[0] > 2 * J.shape[1]:
+        J = np.linalg.qr(J, mode='r')
+    _, sv, vt = np.linalg.svd(J, full_matrices=False)
+    return sv, vt
+
+
 def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else 0.0
 
@@ -221,7 +229,7 @@ def _studentised(model: Model, q: np.ndarray, vector: np.ndarray, idx: np.ndarra
     sigma = pose_sigma(model, res.dr_dq)
     rw = res.r / sigma
     J = res.dr_dp[:, idx] / sigma[:, None]
-    u, sv, vt = np.linalg.svd(J[used], full_matrices=False)
+    sv, vt = _svd_tall(J[used])
     keep = sv > 1e-12 * sv[0]
     # leverage w.r.t. the fit on `used`: h = j (J^T J)^-1 j^T. A fitted pose's residual
     # has variance (1 - h) s^2; a left-out pose's prediction error (1 + h) s^2.
@@ -255,12 +263,12 @@ def _uncertainty(model: Model, q: np.ndarray, names: list[str]):
     J = res.dr_dp[:, idx] / sigma[:, None]
     rw = res.r / sigma
     s = _scale(rw, len(names))
-    u, sv, vt = np.linalg.svd(J, full_matrices=False)
+    sv, vt = _svd_tall(J)
     inv = (vt.T / sv ** 2) @ vt
     cov = s ** 2 * inv
     std_v = np.sqrt(np.maximum(np.diag(cov), 0.0))
     corr = cov / np.outer(std_v, std_v)
-    lev = np.sum(u ** 2, axis=1)
+    lev = np.sum((J @ (vt.T / sv)) ** 2, axis=1)
     loo = res.r / np.maximum(1.0 - lev, 1e-6)
     return ({k: float(v) for k, v in zip(names, std_v)}, corr, s, _rms(loo))
 
@@ -272,6 +280,6 @@ def cramer_rao_std(model: Model, q: np.ndarray, names: list[str] | None = None
     res = residual(model, q)
     sigma = pose_sigma(model, res.dr_dq)
     J = res.dr_dp[:, [model.index(k) for k in names]] / sigma[:, None]
-    _, sv, vt = np.linalg.svd(J, full_matrices=False)
+    sv, vt = _svd_tall(J)
     inv = (vt.T / sv ** 2) @ vt
     return {k: float(np.sqrt(v)) for k, v in zip(names, np.diag(inv))}

@@ -85,7 +85,9 @@ def analyse(model: Model, q: np.ndarray, free: list[str] | None = None,
     zero_col = scale <= ABS_TOL * max(float(scale.max()), 1.0)
     scale = np.where(zero_col, 1.0, scale)
     Js = J / scale
-    _, sv, vt = np.linalg.svd(Js, full_matrices=True)
+    # the whole right singular basis, without the (m, m) left one
+    R = np.linalg.qr(Js, mode='r') if Js.shape[0] > 2 * Js.shape[1] else Js
+    _, sv, vt = np.linalg.svd(R, full_matrices=R.shape[0] < R.shape[1])
     sv_full = np.zeros(len(free))
     sv_full[:len(sv)] = sv
     top = sv_full[0] if sv_full[0] > 0 else 1.0
@@ -95,7 +97,7 @@ def analyse(model: Model, q: np.ndarray, free: list[str] | None = None,
     if null.shape[1]:
         order = sorted((n for n in free if n in model.uncertainty),
                        key=lambda n: model.uncertainty[n])
-        piv = scipy.linalg.qr(Js, pivoting=True, mode='r')[1]
+        piv = scipy.linalg.qr(R, pivoting=True, mode='r')[1]
         order += [free[i] for i in piv[::-1] if free[i] not in order]
         rows: list[int] = []
         for name in order:
@@ -118,7 +120,7 @@ def analyse(model: Model, q: np.ndarray, free: list[str] | None = None,
         labels.append(_label(model, d))
     estimated = [n for n in free if n not in held]
     if estimated:
-        sub = np.linalg.svd(Js[:, [free.index(n) for n in estimated]], compute_uv=False)
+        sub = np.linalg.svd(R[:, [free.index(n) for n in estimated]], compute_uv=False)
         cond = float(sub[0] / sub[-1]) if sub[-1] > 0 else float('inf')
     else:
         cond = float('inf')

@@ -34,36 +34,68 @@ _CHAINS = {
 }
 
 
-def _rot(axis: int, ang: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotation matrices about local axis 0/1/2 by angles ang (N,)."""
-    c, s = np.cos(ang), np.sin(ang)
-    n = ang.shape[0]
-    r = np.zeros((n, 3, 3))
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    r[:, axis, axis] = 1.0
-    r[:, i, i] = c
-    r[:, j, j] = c
-    r[:, i, j] = -s
-    r[:, j, i] = s
-    return r
-
-
+# Inside, vectors over poses are (3, N) arrays: contiguous rows make each operation one
+# pass over memory.
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (N, 3) arrays (np.cross is slow for small N)."""
-    out = np.empty_like(v)
-    out[:, 0] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
-    out[:, 1] = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
-    out[:, 2] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
-    return out
+    """Cross product of (3, N) arrays, pose by pose."""
+    return np.stack((u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2],
+                     u[0] * v[1] - u[1] * v[0]))
+
+
+def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
 
 
 @dataclass
 class Kin:
-    """Result of one chain walk over N poses."""
+    """Result of one chain walk over N poses.
+
+    ``records`` keeps, per elementary motion, (parameter column, 'R' or 'T', axis in the
+    base frame (N, 3), origin (N, 3) or None, joint index for theta or -1): all that the
+    Jacobians need. :meth:`project` gives u . dE/dp and u . dE/dq for a direction u per
+    pose without forming the (N, 3, P) array; ``dE_dp`` / ``dE_dq`` form it.
+    """
     E: np.ndarray                   # (N, 3) ball centre in the base frame, mm
-    R_end: np.ndarray               # (N, 3, 3) orientation of the last joint frame
-    dE_dp: np.ndarray | None        # (N, 3, 5J+3) per file unit: joint table then tool
-    dE_dq: np.ndarray | None        # (N, 3, J) per radian of joint angle
+    cols: tuple                     # three (3, N) columns of the last joint frame
+    records: list
+    n_joints: int
+
+    @property
+    def R_end(self) -> np.ndarray:
+        return np.stack(self.cols, axis=1).transpose(2, 0, 1)
+
+    def project(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """u . dE/dp (N, 5J+3) per file unit and u . dE/dq (N, J) per radian."""
+        nj = self.n_joints
+        u = np.ascontiguousarray(np.asarray(u, dtype=float).T)
+        E = self.E.T
+        dp = np.zeros((5 * nj + 3, len(self.E)))
+        dq = np.zeros((nj, len(self.E)))
+        for col, kind, axis, org, qj in self.records:
+            if kind == 'R':
+                g = _dot(axis, _cross(E - org, u))       # u . (axis x (E - o))
+                dp[col] = g * DEG
+                if qj >= 0:
+                    dq[qj] = g
+            else:
+                dp[col] = _dot(axis, u)
+        for k in range(3):
+            dp[5 * nj + k] = _dot(self.cols[k], u)
+        return dp.T, dq.T
+
+    @property
+    def dE_dp(self) -> np.ndarray:
+        """(N, 3, 5J+3) per file unit: joint table then tool."""
+        eye = np.eye(3)
+        return np.stack([self.project(np.broadcast_to(eye[k], self.E.shape))[0]
+                         for k in range(3)], axis=1)
+
+    @property
+    def dE_dq(self) -> np.ndarray:
+        """(N, 3, J) per radian of joint angle."""
+        eye = np.eye(3)
+        return np.stack([self.project(np.broadcast_to(eye[k], self.E.shape))[1]
+                         for k in range(3)], axis=1)
 
 
 def forward(model: Model, q: np.ndarray, jacobians: bool = True,
@@ -71,7 +103,9 @@ def forward(model: Model, q: np.ndarray, jacobians: bool = True,
     """Ball centre E(q; p) for joint angles q (N, J) in radians.
 
     ``vector`` overrides the model's parameter vector (same layout), which is how the
-    solver evaluates trial points without building models.
+    solver evaluates trial points without building models. The frame is kept as three
+    column arrays: a rotation about a local axis mixes two of them, a translation adds
+    one to the origin, so no batched 3x3 products are needed.
     """
     q = np.atleast_2d(np.asarray(q, dtype=float))
     n, nj = q.shape
@@ -82,44 +116,36 @@ def forward(model: Model, q: np.ndarray, jacobians: bool = True,
     tool = vec[5 * nj:5 * nj + 3]
     chain = _CHAINS[model.convention]
 
-    R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
-    o = np.zeros((n, 3))
-    # recorded per elementary motion: (column index or -1, kind, axis_world, origin copy)
+    cols = [np.zeros((3, n)) for _ in range(3)]
+    for k in range(3):
+        cols[k][k] = 1.0
+    o = np.zeros((3, n))
+    qt = np.ascontiguousarray(q.T)
     records = []
     for j in range(nj):
         for field, kind, ax in chain:
             val = table[j, field]
             col = 5 * j + field
             if kind == 'R':
-                ang = np.full(n, val * DEG)
-                if field == _TH:
-                    ang = ang + q[:, j]
                 if jacobians:
-                    records.append((col, 'R', R[:, :, ax].copy(), o.copy(),
-                                    j if field == _TH else -1))
-                if field == _TH or val != 0.0:
-                    R = R @ _rot(ax, ang)
+                    records.append((col, 'R', cols[ax], o, j if field == _TH else -1))
+                if field == _TH:
+                    ang = qt[j] + val * DEG
+                    c, s = np.cos(ang), np.sin(ang)
+                elif val != 0.0:
+                    c, s = math.cos(val * DEG), math.sin(val * DEG)
+                else:
+                    continue
+                a, b = [(1, 2), (2, 0), (0, 1)][ax]
+                ca, cb = cols[a], cols[b]
+                cols[a], cols[b] = c * ca + s * cb, c * cb - s * ca
             else:
                 if jacobians:
-                    records.append((col, 'T', R[:, :, ax].copy(), None, -1))
+                    records.append((col, 'T', cols[ax], None, -1))
                 if val != 0.0:
-                    o = o + val * R[:, :, ax]
-    E = o + np.einsum('nij,j->ni', R, tool)
-    if not jacobians:
-        return Kin(E, R, None, None)
-
-    dE_dp = np.zeros((n, 3, 5 * nj + 3))
-    dE_dq = np.zeros((n, 3, nj))
-    for col, kind, u, org, qj in records:
-        if kind == 'R':
-            g = _cross(u, E - org)
-            dE_dp[:, :, col] = g * DEG
-            if qj >= 0:
-                dE_dq[:, :, qj] = g
-        else:
-            dE_dp[:, :, col] = u
-    dE_dp[:, :, 5 * nj:] = R                     # dE/dtool = R_end
-    return Kin(E, R, dE_dp, dE_dq)
+                    o = o + val * cols[ax]
+    E = o + tool[0] * cols[0] + tool[1] * cols[1] + tool[2] * cols[2]
+    return Kin(E.T, tuple(cols), records, nj)
 
 
 def ball_centre(model: Model, q: np.ndarray, vector: np.ndarray | None = None) -> np.ndarray:

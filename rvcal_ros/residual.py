@@ -35,12 +35,11 @@ def residual(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
     if not jacobians:
         return Residual(r, None, None, kin.E)
     u = diff / np.maximum(dist, 1e-12)[:, None]
-    n = q.shape[0] if np.ndim(q) == 2 else 1
-    dr_dp = np.empty((n, 5 * nj + 7))
-    dr_dp[:, :5 * nj + 3] = np.einsum('ni,nik->nk', u, kin.dE_dp)
+    dp, dr_dq = kin.project(u)
+    dr_dp = np.empty((len(r), 5 * nj + 7))
+    dr_dp[:, :5 * nj + 3] = dp
     dr_dp[:, 5 * nj + 3:5 * nj + 6] = -u
     dr_dp[:, 5 * nj + 6] = -1.0
-    dr_dq = np.einsum('ni,nik->nk', u, kin.dE_dq)
     return Residual(r, dr_dp, dr_dq, kin.E)
 
 
