@@ -1,0 +1,256 @@
+"""`rvcal plan` and `rvcal report`: registered on the lead's argparse subparsers."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .model import ModelError, load_model
+
+
+class PlanInputError(ModelError):
+    """Bad command-line input for plan / report (exit 2)."""
+
+
+# ----- argument parsing helpers -------------------------------------------------------------
+def _float(text: str, what: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise PlanInputError(f'{what}: {text!r} is not a number') from None
+
+
+def parse_range(text: str, what: str):
+    """'lo:hi:count' -> (lo, hi, count); 'a,b,c' -> [a, b, c]; 'a' -> [a]."""
+    text = text.strip()
+    if ':' in text:
+        parts = text.split(':')
+        if len(parts) != 3:
+            raise PlanInputError(f'{what}: expected lo:hi:count, got {text!r}')
+        lo, hi = _float(parts[0], what), _float(parts[1], what)
+        try:
+            n = int(parts[2])
+        except ValueError:
+            raise PlanInputError(f'{what}: count must be an integer, got {parts[2]!r}') \
+                from None
+        if n < 1 or hi < lo:
+            raise PlanInputError(f'{what}: need lo <= hi and count >= 1 in {text!r}')
+        return (lo, hi, n)
+    vals = [_float(t, what) for t in text.split(',') if t.strip()]
+    if not vals:
+        raise PlanInputError(f'{what}: empty')
+    return vals
+
+
+def parse_region(text: str):
+    parts = text.split(',')
+    if len(parts) != 3:
+        raise PlanInputError('--pivot-region: expected X,Y,Z with each lo:hi:count or a '
+                             f'value (e.g. 300:500:10,0,0:200:5), got {text!r}')
+    return tuple(parse_range(p, f'--pivot-region {c}') for p, c in zip(parts, 'xyz'))
+
+
+def load_holes(path: str) -> np.ndarray:
+    p = Path(path)
+    if not p.is_file():
+        raise PlanInputError(f'pivots file not found: {p}')
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError:
+        raise PlanInputError(f'pivots file {p} is not valid YAML') from None
+    if isinstance(data, dict):
+        data = data.get('holes', data.get('pivots'))
+    if not isinstance(data, list) or not data:
+        raise PlanInputError(f'{p}: expected a list of holes, [x, y, z] or {{x:, y:, z:}}')
+    out = []
+    for i, h in enumerate(data):
+        if isinstance(h, dict):
+            h = [h.get('x', 0.0), h.get('y', 0.0), h.get('z', 0.0)]
+        if not isinstance(h, (list, tuple)) or len(h) != 3 or \
+                not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in h):
+            raise PlanInputError(f'{p}: hole {i} must be [x, y, z] numbers in mm')
+        out.append([float(v) for v in h])
+    return np.array(out)
+
+
+def _progress(done: int, total: int) -> None:
+    if done == total or done % max(total // 20, 1) == 0:
+        print(f'\rplan: {done}/{total} placements', end='\n' if done == total else '',
+              file=sys.stderr, flush=True)
+
+
+# ----- rvcal plan ---------------------------------------------------------------------------
+def _table(placements, joint_names, top: int) -> str:
+    head = (f'{"rank":>4} {"bar mm":>8} {"pivot x":>8} {"y":>7} {"z":>7} {"T":>7} '
+            f'{"max std":>9} {"cond":>8}  ' + ' '.join(f'{j[:8]:>8}' for j in joint_names))
+    lines = [head, '-' * len(head)]
+    for k, p in enumerate(placements[:top]):
+        fr = p.coverage.fraction if p.coverage is not None else np.zeros(len(joint_names))
+        lines.append(f'{k + 1:>4} {p.bar_length:8.2f} {p.pivot[0]:8.1f} {p.pivot[1]:7.1f} '
+                     f'{p.pivot[2]:7.1f} {p.T:7.3f} {p.max_std:9.4g} '
+                     f'{p.condition_number:8.3g}  '
+                     + ' '.join(f'{100 * f:7.0f}%' for f in fr))
+    return '\n'.join(lines)
+
+
+def _std_table(p) -> str:
+    lines = ['predicted std (Cramér-Rao, at the model noise) of the best placement:']
+    lines += [f'  {k:24s} {v:.4g}' for k, v in p.std.items()]
+    if p.held:
+        lines.append(f'  held: {", ".join(p.held)}')
+    return '\n'.join(lines)
+
+
+def _plan_next(args, model, rng) -> int:
+    from . import plan
+    try:
+        from .session import load_poses
+    except ImportError:
+        raise PlanInputError('reading sessions needs rvcal_ros.session (not installed)') \
+            from None
+    captured = np.asarray(load_poses(args.next, model).q, dtype=float)
+    cand = plan.prepare_candidates(model, n=args.candidates, rng=rng)
+    targets = plan.next_targets(model, captured, args.k, candidates=cand)
+    print(f'{len(captured)} poses captured; next {len(targets)} targets (deg):')
+    print('  ' + ' '.join(f'{j:>10}' for j in model.joint_names))
+    for t in targets:
+        print('  ' + ' '.join(f'{v:10.2f}' for v in np.degrees(t)))
+    print('uncovered reachable ranges (deg):')
+    for jn, iv in zip(model.joint_names, plan.uncovered_ranges(model, captured, cand.q)):
+        print(f'  {jn}: ' + (', '.join(f'[{a:.0f}, {b:.0f}]' for a, b in iv) or 'none'))
+    if args.out:
+        plan.write_pose_set(args.out, model, targets)
+    return 0
+
+
+def plan_handler(args) -> int:
+    from . import plan
+    from .report import write_coverage_plot
+    model = load_model(args.model)
+    rng = np.random.default_rng(args.seed)
+    if args.next:
+        return _plan_next(args, model, rng)
+    if args.poses is not None:
+        if args.poses < 1:
+            raise PlanInputError('--poses must be at least 1')
+        if not args.out:
+            raise PlanInputError('--poses N needs --out POSES.yaml')
+        q = plan.optimal_pose_set(model, args.poses, rng, n_candidates=args.candidates)
+        plan.write_pose_set(args.out, model, q)
+        cov = plan.coverage(model, q)
+        print(f'wrote {len(q)} D-optimal poses to {args.out}')
+        std, cond, held = plan.evaluate_poses(model, q)
+        if std:
+            print(f'predicted max std {max(std.values()):.4g}, condition number {cond:.3g}')
+        if args.plot:
+            write_coverage_plot(args.plot, cov, f'{model.name}: coverage of {len(q)} poses')
+        return 0
+    bars = parse_range(args.bars, '--bars') if args.bars else None
+    if args.pivots_file:
+        pivots = load_holes(args.pivots_file)
+    elif args.pivot_region:
+        pivots = parse_region(args.pivot_region)
+    else:
+        pivots = None
+    res = plan.search_placements(model, bars=bars, pivots=pivots,
+                                 n_candidates=args.samples, n_poses=args.n_poses, rng=rng,
+                                 progress=_progress)
+    print(_table(res, model.joint_names, args.top))
+    best = res[0]
+    if best.T <= 0:
+        raise PlanInputError('no placement in the search has a reachable closed loop')
+    print(_std_table(best))
+    if args.out:
+        best.apply(model).save(args.out)
+        print(f'best placement written to {args.out}')
+    if args.plot:
+        write_coverage_plot(args.plot, best.coverage,
+                            f'{model.name}: bar {best.bar_length:.1f} mm, pivot '
+                            f'({best.pivot[0]:.0f}, {best.pivot[1]:.0f}, {best.pivot[2]:.0f})')
+    return 0
+
+
+# ----- rvcal report -------------------------------------------------------------------------
+def _targets(text):
+    if text is None:
+        return None
+    if '=' not in text:
+        return _float(text, '--target-std')
+    out = {}
+    for item in text.split(','):
+        k, _, v = item.partition('=')
+        out[k.strip()] = _float(v, f'--target-std {k}')
+    return out
+
+
+def report_handler(args) -> int:
+    from .report import load_result, write_report
+    data = load_result(args.result)
+    q = None
+    if args.session:
+        from .model import model_from_dict
+        from .session import load_poses
+        q = np.asarray(load_poses(args.session, model_from_dict(data['model'])).q)
+    out = write_report(data, args.out, session_q=q, targets=_targets(args.target_std))
+    print(f'report written to {out}')
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        'plan', help='plan the fixture placement, a D-optimal pose set or the next poses',
+        description='Search bar length and pivot position for the placement maximising the '
+                    'paper\'s eq. 13 sweep objective T; or write a D-optimal pose set '
+                    '(--poses N --out POSES.yaml); or propose the next poses of a session '
+                    '(--next SESSION).')
+    p.add_argument('--model', required=True, help='model file (YAML)')
+    p.add_argument('--bars', help='bar lengths, lo:hi:count (mm) or a list a,b,c '
+                                  '(default 200:450:10)')
+    p.add_argument('--pivot-region', help='pivot grid X,Y,Z, each lo:hi:count or a value, mm '
+                                          '(default: pivot.x +-150 in 10, pivot.y, '
+                                          'pivot.z -25..+175 in 5)')
+    p.add_argument('--pivots-file', help='YAML list of threaded holes [x, y, z] (mm)')
+    p.add_argument('--out', help='best placement as a model file; with --poses / --next, '
+                                 'the pose set (YAML list of {joint: deg})')
+    p.add_argument('--plot', help='PNG of the per-joint coverage against the limits')
+    p.add_argument('--poses', type=int, help='write N D-optimal poses to --out')
+    p.add_argument('--next', metavar='SESSION', help='propose the next poses for a session')
+    p.add_argument('-k', type=int, default=5, help='how many next poses (default 5)')
+    p.add_argument('--n-poses', type=int, default=50,
+                   help='poses per placement for the predicted std (default 50)')
+    p.add_argument('--samples', type=int, default=1500,
+                   help='reachable sample per placement for T (default 1500)')
+    p.add_argument('--candidates', type=int, default=5000,
+                   help='candidate poses for --poses / --next (default 5000)')
+    p.add_argument('--top', type=int, default=10, help='rows of the ranked table')
+    p.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
+    p.set_defaults(func=plan_handler)
+
+    r = subparsers.add_parser('report', help='figure of a calibration result',
+                              description='One PNG (or PDF) with residuals per pose, joint '
+                                          'coverage, correlation matrix and std vs target.')
+    r.add_argument('result', help='RESULT.yaml written by rvcal calibrate')
+    r.add_argument('session', nargs='?', help='session, for the coverage panel')
+    r.add_argument('--out', required=True, help='output figure (.png or .pdf)')
+    r.add_argument('--target-std', help='one value, or name=value,... (default 0.02 deg, '
+                                        '0.05 mm)')
+    r.set_defaults(func=report_handler)
+
+
+def main(argv=None) -> int:
+    """Stand-alone entry for tests and until the lead's cli.py is in place."""
+    ap = argparse.ArgumentParser(prog='rvcal')
+    register(ap.add_subparsers(dest='command', required=True))
+    args = ap.parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as e:
+        print(f'rvcal: error: {e}', file=sys.stderr)
+        return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,451 @@
+"""Fixture planning and pose guidance (paper section 5, eq. 13).
+
+* :func:`coverage` / :func:`sweep_objective`: how much of each joint's range a sample of
+  the closed-loop reachable set sweeps, and the paper's objective
+  ``T = (sum_i (dtheta_i / dtheta_nom_i)^(1/n))^n``.
+
+  **Sweep estimate.** dtheta_i is the span of the sample (max - min) *minus every gap
+  between consecutive sorted sample values wider than* ``gap_fraction`` (10 %) of the
+  joint's range. Every sample is a reachable pose, so the extremes are true reachable
+  angles (no outlier trimming needed); subtracting wide gaps keeps a reachable set that
+  falls into two separate intervals from being counted as one. Finite samples slightly
+  under-estimate the span; every candidate of a search uses samples of the same size, so
+  the bias is common to all of them.
+* :func:`search_placements`: bar length x pivot position grid, ranked by T (ties, to
+  1e-3, broken by predicted max std). One large uniform joint-space sample and its
+  forward kinematics are computed once and shared by every candidate: a candidate's
+  reachable sample is the set of shared samples nearest to its sphere |E - D| = L that
+  pass the cup limits (no per-candidate kinematics for coverage); only the ``n_poses``
+  used for the predicted std are projected exactly onto the loop.
+* :func:`d_optimal`, :func:`next_targets`, :func:`uncovered_ranges`,
+  :func:`optimal_pose_set`: D-optimal pose choice (greedy, then Fedorov exchange) on the
+  weighted, column-scaled information matrix of the identifiable free parameters.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+import yaml
+
+from .calibrate import cramer_rao_std
+from .identifiability import analyse
+from .kinematics import DEG, forward
+from .model import Model, ModelError
+from .reachable import feasible, sample_reachable
+from .residual import pose_sigma, project_to_loop, residual
+
+GAP_FRACTION = 0.10
+
+
+# ----- coverage and the sweep objective ---------------------------------------------------
+@dataclass
+class Coverage:
+    joint_names: list[str]
+    min_deg: np.ndarray          # (J,) smallest angle reached
+    max_deg: np.ndarray          # (J,) largest angle reached
+    sweep_deg: np.ndarray        # (J,) span minus wide gaps
+    fraction: np.ndarray         # (J,) sweep / joint range
+    limits_deg: np.ndarray       # (J, 2)
+
+    def rows(self) -> list[tuple[str, float, float, float]]:
+        return [(n, float(a), float(b), float(f)) for n, a, b, f in
+                zip(self.joint_names, self.min_deg, self.max_deg, self.fraction)]
+
+    def to_dict(self) -> dict:
+        return {n: {'min_deg': round(a, 3), 'max_deg': round(b, 3), 'fraction': round(f, 4)}
+                for n, a, b, f in self.rows()}
+
+
+def _sweep(q_deg: np.ndarray, limits_deg: np.ndarray, gap_fraction: float = GAP_FRACTION):
+    rng_nom = limits_deg[:, 1] - limits_deg[:, 0]
+    if len(q_deg) == 0:
+        z = np.zeros(len(limits_deg))
+        return z, z, z
+    s = np.sort(q_deg, axis=0)
+    gaps = np.diff(s, axis=0)
+    wide = np.where(gaps > gap_fraction * rng_nom, gaps, 0.0).sum(axis=0)
+    sweep = s[-1] - s[0] - wide
+    return s[0], s[-1], sweep
+
+
+def coverage(model: Model, q: np.ndarray, gap_fraction: float = GAP_FRACTION) -> Coverage:
+    """Per-joint (min, max) in degrees and fraction of the joint range swept by poses q (rad)."""
+    q_deg = np.degrees(np.atleast_2d(np.asarray(q, dtype=float)))
+    lim = model.limits_deg
+    lo, hi, sweep = _sweep(q_deg, lim, gap_fraction)
+    frac = np.clip(sweep / (lim[:, 1] - lim[:, 0]), 0.0, 1.0)
+    return Coverage(list(model.joint_names), lo, hi, sweep, frac, lim.copy())
+
+
+def objective_from_fractions(fractions: Sequence[float], n: float = 2) -> float:
+    """Paper eq. 13: T = (sum_i f_i^(1/n))^n."""
+    if n <= 0:
+        raise ValueError('the sweep exponent n must be positive')
+    f = np.clip(np.asarray(fractions, dtype=float), 0.0, None)
+    return float(np.sum(f ** (1.0 / n)) ** n)
+
+
+def sweep_objective(model: Model, q: np.ndarray, n: float = 2) -> float:
+    """Eq. 13 for a (large) reachable sample q (rad) of one placement."""
+    return objective_from_fractions(coverage(model, q).fraction, n)
+
+
+# ----- placement search ---------------------------------------------------------------------
+@dataclass
+class Placement:
+    bar_length: float
+    pivot: np.ndarray                   # (3,) mm, base frame
+    T: float
+    coverage: Coverage | None
+    max_std: float                      # largest predicted std (file units) over `std`
+    condition_number: float
+    std: dict[str, float] = field(default_factory=dict)   # predicted std per parameter
+    held: list[str] = field(default_factory=list)
+    n_reachable: int = 0                # size of the reachable sample behind T
+
+    def apply(self, model: Model) -> Model:
+        """`model` with this bar length and pivot."""
+        return model.with_values({'bar_length': self.bar_length, 'pivot.x': self.pivot[0],
+                                  'pivot.y': self.pivot[1], 'pivot.z': self.pivot[2]})
+
+
+class SharedSample:
+    """A uniform joint-space sample with its kinematics, shared by every candidate."""
+
+    def __init__(self, model: Model, n: int, rng: np.random.Generator):
+        lim = model.limits_deg * DEG
+        self.q = rng.uniform(lim[:, 0], lim[:, 1], size=(n, model.n_joints))
+        kin = forward(model, self.q, jacobians=False)
+        self.E = kin.E
+        self.R_end = kin.R_end
+        cup = model.cups.get('tool')
+        self.tool_axis = (np.einsum('nij,j->ni', kin.R_end, cup.axis)
+                          if cup is not None and cup.axis is not None else None)
+
+    def select(self, model: Model, pivot: np.ndarray, bar: float, k: int,
+               shell_mm: float = 10.0) -> np.ndarray:
+        """Indices of up to k samples nearest to the sphere that satisfy the cup limits."""
+        diff = self.E - pivot
+        dist = np.sqrt(np.einsum('ni,ni->n', diff, diff))
+        r = np.abs(dist - bar)
+        ok = r < shell_mm
+        if not ok.any():
+            return np.zeros(0, dtype=int)
+        idx = np.flatnonzero(ok)
+        d = diff[idx] / np.maximum(dist[idx], 1e-12)[:, None]     # D -> E
+        keep = np.ones(len(idx), dtype=bool)
+        cup = model.cups.get('pivot')
+        if cup is not None and cup.axis is not None:
+            keep &= d @ cup.axis >= math.cos(cup.tilt_deg * DEG)
+        if self.tool_axis is not None:
+            keep &= np.einsum('ni,ni->n', self.tool_axis[idx], -d) >= \
+                math.cos(model.cups['tool'].tilt_deg * DEG)
+        idx = idx[keep]
+        if len(idx) > k:
+            idx = idx[np.argpartition(r[idx], k)[:k]]
+        return idx
+
+
+def _grid(spec) -> np.ndarray:
+    """A (lo, hi, n) tuple or a sequence of values -> 1-D array."""
+    if isinstance(spec, tuple) and len(spec) == 3:
+        lo, hi, n = spec
+        return np.linspace(lo, hi, int(n)) if int(n) > 1 else np.array([0.5 * (lo + hi)])
+    return np.atleast_1d(np.asarray(spec, dtype=float))
+
+
+def default_bars() -> tuple:
+    return (200.0, 450.0, 10)
+
+
+def default_pivot_region(model: Model) -> tuple:
+    """Around the model's pivot: x +-150 mm in 10 steps, y fixed, z -25..+175 mm in 5 steps.
+
+    The pivot's azimuth about J1 is nearly irrelevant (a rotation about J1's axis), so
+    the 10 x 10 x 5 default search is 10 bars x 10 radial positions x 5 heights.
+    """
+    px, py, pz = model.pivot
+    return ((px - 150.0, px + 150.0, 10), [py], (pz - 25.0, pz + 175.0, 5))
+
+
+def pivot_grid(region) -> np.ndarray:
+    xs, ys, zs = (_grid(r) for r in region)
+    return np.array([[x, y, z] for x in xs for y in ys for z in zs])
+
+
+def evaluate_poses(model: Model, q: np.ndarray) -> tuple[dict[str, float], float, list[str]]:
+    """Predicted std (Cramér-Rao, identifiable free set), condition number, held set."""
+    if not model.free or len(q) == 0:
+        return {}, float('nan'), []
+    ident = analyse(model, q)
+    if not ident.estimated or len(q) < len(ident.estimated):
+        return {}, float('inf'), ident.held
+    std = cramer_rao_std(model, q, ident.estimated)
+    return std, ident.condition_number, ident.held
+
+
+def evaluate_placement(model: Model, q_sample: np.ndarray, n_poses: int,
+                       rng: np.random.Generator, n: float = 2) -> Placement:
+    """T from a reachable sample of `model`'s placement and predicted std of n_poses of it."""
+    cov = coverage(model, q_sample)
+    T = objective_from_fractions(cov.fraction, n)
+    pick = q_sample[rng.permutation(len(q_sample))[:min(len(q_sample), 3 * n_poses)]]
+    pick = project_to_loop(model, pick, iters=10)
+    pick = pick[feasible(model, pick)][:n_poses]
+    std, cond, held = evaluate_poses(model, pick)
+    max_std = max(std.values()) if std else float('inf')
+    return Placement(model.bar_length, model.pivot.copy(), T, cov, max_std, cond, std, held,
+                     len(q_sample))
+
+
+def search_placements(model: Model, bars=None, pivots=None, n_candidates: int = 1500,
+                      n_poses: int = 50, rng: np.random.Generator | None = None,
+                      progress: Callable[[int, int], None] | None = None,
+                      n_shared: int = 200_000, n: float = 2) -> list[Placement]:
+    """Rank (bar length, pivot) placements by eq. 13's T.
+
+    bars: (lo, hi, count) or a list of lengths (default 200..450 mm, 10 lengths).
+    pivots: (N, 3) array of positions, or a region ((x0, x1, nx), (y...), (z...)) where
+    each axis is a (lo, hi, n) tuple or a list (default :func:`default_pivot_region`).
+    n_candidates: size of each placement's reachable sample used for T (nearest shared
+    samples to its sphere). Placements with no reachable pose get T = 0.
+    """
+    rng = np.random.default_rng() if rng is None else rng
+    bar_values = _grid(default_bars() if bars is None else bars)
+    if pivots is None:
+        pivots = default_pivot_region(model)
+    piv = np.asarray(pivots, dtype=float) if not isinstance(pivots, tuple) else \
+        pivot_grid(pivots)
+    if piv.ndim != 2 or piv.shape[1] != 3:
+        raise ModelError('pivots must be an (N, 3) list of x, y, z positions')
+    if np.any(bar_values <= 0):
+        raise ModelError('bar lengths must be positive')
+    shared = SharedSample(model, n_shared, rng)
+    total = len(bar_values) * len(piv)
+    out: list[Placement] = []
+    done = 0
+    for bar in bar_values:
+        for p in piv:
+            m = model.with_values({'bar_length': bar, 'pivot.x': p[0], 'pivot.y': p[1],
+                                   'pivot.z': p[2]})
+            idx = shared.select(m, p, bar, n_candidates)
+            if len(idx) < max(n_poses // 2, 5):
+                pl = Placement(float(bar), p.copy(), 0.0, coverage(m, shared.q[idx]),
+                               float('inf'), float('inf'), {}, [], len(idx))
+            else:
+                pl = evaluate_placement(m, shared.q[idx], n_poses, rng, n)
+            out.append(pl)
+            done += 1
+            if progress is not None:
+                progress(done, total)
+    out.sort(key=lambda pl: (-round(pl.T, 3), pl.max_std))
+    return out
+
+
+# ----- D-optimal pose choice ------------------------------------------------------------------
+@dataclass
+class Candidates:
+    """Candidate poses with their weighted, column-scaled information rows (reusable)."""
+    q: np.ndarray                  # (C, J) rad
+    names: list[str]               # identifiable free parameters
+    scale: np.ndarray              # (P,) column scale
+    rows: np.ndarray               # (C, P) weighted, scaled Jacobian rows
+
+
+def _rows(model: Model, q: np.ndarray, names: list[str], scale: np.ndarray) -> np.ndarray:
+    res = residual(model, q)
+    idx = [model.index(k) for k in names]
+    return res.dr_dp[:, idx] / pose_sigma(model, res.dr_dq)[:, None] / scale
+
+
+def prepare_candidates(model: Model, candidates_q: np.ndarray | None = None, n: int = 2000,
+                       rng: np.random.Generator | None = None) -> Candidates:
+    """Sample (or take) candidate poses once; next_targets can reuse the result."""
+    if candidates_q is None:
+        candidates_q = sample_reachable(model, n, np.random.default_rng() if rng is None
+                                        else rng)
+    q = np.asarray(candidates_q, dtype=float)
+    # the identifiable set from a spread subset: analyse's full SVD is O(C^2) in memory
+    names = analyse(model, q[np.linspace(0, len(q) - 1, min(len(q), 400)).astype(int)]
+                    ).estimated
+    if not names:
+        raise ModelError('no free parameter is identifiable from the reachable set')
+    res = residual(model, q)
+    idx = [model.index(k) for k in names]
+    J = res.dr_dp[:, idx] / pose_sigma(model, res.dr_dq)[:, None]
+    scale = np.sqrt(np.mean(J ** 2, axis=0))
+    scale = np.where(scale > 0, scale, 1.0)
+    return Candidates(q, names, scale, J / scale)
+
+
+def _as_candidates(model: Model, c) -> Candidates:
+    return c if isinstance(c, Candidates) else prepare_candidates(model, c)
+
+
+def _greedy_exchange(A: np.ndarray, n: int, M0: np.ndarray, passes: int = 10) -> np.ndarray:
+    """Pick n rows of A maximising log det(M0 + sum a a^T): greedy, then Fedorov exchange."""
+    Minv = np.linalg.inv(M0)
+    chosen: list[int] = []
+    for _ in range(n):
+        d = np.einsum('ij,jk,ik->i', A, Minv, A)
+        d[chosen] = -np.inf
+        j = int(np.argmax(d))
+        chosen.append(j)
+        v = Minv @ A[j]
+        Minv -= np.outer(v, v) / (1.0 + A[j] @ v)
+    for _ in range(passes):
+        improved = False
+        for pos in range(n):
+            i = chosen[pos]
+            G = A @ Minv                                # (C, P)
+            d = np.einsum('ij,ij->i', G, A)             # d(j)
+            dij = G @ A[i]                              # d(i, j)
+            di = d[i]
+            ratio = (1 + d) * (1 - di) + dij ** 2       # det(M - a_i a_i^T + a_j a_j^T)/det M
+            ratio[chosen] = -np.inf
+            j = int(np.argmax(ratio))
+            if ratio[j] > 1.0 + 1e-9:
+                chosen[pos] = j
+                M = np.linalg.inv(Minv) - np.outer(A[i], A[i]) + np.outer(A[j], A[j])
+                Minv = np.linalg.inv(M)
+                improved = True
+        if not improved:
+            break
+    return np.array(chosen, dtype=int)
+
+
+def _ridge(p: int) -> np.ndarray:
+    return 1e-6 * np.eye(p)
+
+
+def log_det(model: Model, q: np.ndarray, names: list[str], scale: np.ndarray) -> float:
+    """log det of the weighted, column-scaled information matrix of poses q."""
+    A = _rows(model, q, names, scale)
+    return float(np.linalg.slogdet(A.T @ A + _ridge(len(names)))[1])
+
+
+def d_optimal(model: Model, candidates_q, n: int, start: np.ndarray | None = None
+              ) -> np.ndarray:
+    """Indices of n candidate poses maximising log det of the information matrix.
+
+    candidates_q: (C, J) rad, or a :class:`Candidates`. start: poses already captured
+    (rad), whose information is included and kept fixed.
+    """
+    cand = _as_candidates(model, candidates_q)
+    if n > len(cand.q):
+        raise ModelError(f'asked for {n} poses from {len(cand.q)} candidates')
+    p = len(cand.names)
+    M0 = _ridge(p)
+    if start is not None and len(start):
+        S = _rows(model, np.atleast_2d(start), cand.names, cand.scale)
+        M0 = M0 + S.T @ S
+    return _greedy_exchange(cand.rows, n, M0)
+
+
+def next_targets(model: Model, captured_q: np.ndarray, k: int,
+                 rng: np.random.Generator | None = None, candidates=None) -> np.ndarray:
+    """(k, J) configurations (rad) that, added to captured_q, most raise log det.
+
+    candidates: a :class:`Candidates` (from :func:`prepare_candidates`, reuse it between
+    calls: this is what keeps the call cheap), an (C, J) array, or None (2000 sampled).
+    """
+    if candidates is None:
+        candidates = prepare_candidates(model, n=2000, rng=rng)
+    cand = _as_candidates(model, candidates)
+    captured = np.zeros((0, model.n_joints)) if captured_q is None else \
+        np.atleast_2d(np.asarray(captured_q, dtype=float))
+    p = len(cand.names)
+    M0 = _ridge(p)
+    if len(captured):
+        S = _rows(model, captured, cand.names, cand.scale)
+        M0 = M0 + S.T @ S
+    Minv = np.linalg.inv(M0)
+    A = cand.rows
+    chosen: list[int] = []
+    for _ in range(min(k, len(A))):                      # greedy only: cheap and sequential
+        d = np.einsum('ij,jk,ik->i', A, Minv, A)
+        d[chosen] = -np.inf
+        j = int(np.argmax(d))
+        chosen.append(j)
+        v = Minv @ A[j]
+        Minv -= np.outer(v, v) / (1.0 + A[j] @ v)
+    return cand.q[chosen]
+
+
+def uncovered_ranges(model: Model, captured_q: np.ndarray, reachable_q: np.ndarray,
+                     bin_deg: float | None = None) -> list[list[list[float]]]:
+    """Per joint, the [lo, hi] deg intervals the reachable set reaches but no capture has.
+
+    The joint range is cut into bins (default 1/36 of the range); a bin is reachable when
+    a reachable sample falls in it, covered when a captured pose falls in it or in a
+    neighbouring bin. Consecutive reachable, uncovered bins merge into one interval.
+    """
+    lim = model.limits_deg
+    cap = np.degrees(np.atleast_2d(captured_q)) if captured_q is not None and \
+        len(captured_q) else np.zeros((0, model.n_joints))
+    rea = np.degrees(np.atleast_2d(reachable_q))
+    out = []
+    for j in range(model.n_joints):
+        lo, hi = lim[j]
+        w = bin_deg or (hi - lo) / 36.0
+        nb = max(int(math.ceil((hi - lo) / w)), 1)
+        edges = lo + w * np.arange(nb + 1)
+
+        def hit(x):
+            b = np.clip(((x - lo) / w).astype(int), 0, nb - 1)
+            m = np.zeros(nb, dtype=bool)
+            m[b] = True
+            return m
+        reach = hit(rea[:, j])
+        cov = hit(cap[:, j]) if len(cap) else np.zeros(nb, dtype=bool)
+        cov = cov | np.r_[cov[1:], False] | np.r_[False, cov[:-1]]
+        gap = reach & ~cov
+        intervals: list[list[float]] = []
+        b = 0
+        while b < nb:
+            if gap[b]:
+                e = b
+                while e + 1 < nb and gap[e + 1]:
+                    e += 1
+                intervals.append([float(edges[b]), float(min(edges[e + 1], hi))])
+                b = e + 1
+            else:
+                b += 1
+        out.append(intervals)
+    return out
+
+
+def optimal_pose_set(model: Model, n: int, rng: np.random.Generator | None = None,
+                     n_candidates: int = 5000) -> np.ndarray:
+    """(n, J) D-optimal closed-loop poses (rad) chosen from n_candidates reachable ones."""
+    rng = np.random.default_rng() if rng is None else rng
+    cand = prepare_candidates(model, n=max(n_candidates, n), rng=rng)
+    q = cand.q[d_optimal(model, cand, n)]
+    q = project_to_loop(model, q, iters=10, tol=1e-12)
+    return q
+
+
+def pose_set_to_yaml(model: Model, q: np.ndarray) -> str:
+    """A YAML list of {joint name: angle in degrees} maps."""
+    rows = [{jn: float(np.degrees(x)) for jn, x in zip(model.joint_names, qi)}
+            for qi in np.atleast_2d(q)]
+    return yaml.safe_dump(rows, sort_keys=False, default_flow_style=True, width=200)
+
+
+def write_pose_set(path: str | Path, model: Model, q: np.ndarray) -> None:
+    Path(path).write_text(pose_set_to_yaml(model, q))
+
+
+def read_pose_set(path: str | Path, model: Model) -> np.ndarray:
+    """Read a pose set written by :func:`write_pose_set` back to (N, J) radians."""
+    data = yaml.safe_load(Path(path).read_text())
+    if not isinstance(data, list) or not all(isinstance(r, dict) for r in data):
+        raise ModelError(f'{path}: a pose set must be a YAML list of joint: degrees maps')
+    try:
+        return np.radians([[float(r[j]) for j in model.joint_names] for r in data])
+    except KeyError as e:
+        raise ModelError(f'{path}: a pose lacks joint {e.args[0]!r}') from None
