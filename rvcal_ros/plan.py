@@ -286,17 +286,23 @@ def _as_candidates(model: Model, c) -> Candidates:
     return c if isinstance(c, Candidates) else prepare_candidates(model, c)
 
 
-def _greedy_exchange(A: np.ndarray, n: int, M0: np.ndarray, passes: int = 10) -> np.ndarray:
-    """Pick n rows of A maximising log det(M0 + sum a a^T): greedy, then Fedorov exchange."""
-    Minv = np.linalg.inv(M0)
+def _greedy(A: np.ndarray, n: int, Minv: np.ndarray) -> tuple[list[int], np.ndarray]:
+    """Add n rows of A one by one, each the largest gain in log det (a^T M^-1 a)."""
+    Minv = Minv.copy()
     chosen: list[int] = []
-    for _ in range(n):
+    for _ in range(min(n, len(A))):
         d = np.einsum('ij,jk,ik->i', A, Minv, A)
         d[chosen] = -np.inf
         j = int(np.argmax(d))
         chosen.append(j)
         v = Minv @ A[j]
         Minv -= np.outer(v, v) / (1.0 + A[j] @ v)
+    return chosen, Minv
+
+
+def _greedy_exchange(A: np.ndarray, n: int, M0: np.ndarray, passes: int = 10) -> np.ndarray:
+    """Pick n rows of A maximising log det(M0 + sum a a^T): greedy, then Fedorov exchange."""
+    chosen, Minv = _greedy(A, n, np.linalg.inv(M0))
     for _ in range(passes):
         improved = False
         for pos in range(n):
@@ -363,16 +369,7 @@ def next_targets(model: Model, captured_q: np.ndarray, k: int,
     if len(captured):
         S = _rows(model, captured, cand.names, cand.scale)
         M0 = M0 + S.T @ S
-    Minv = np.linalg.inv(M0)
-    A = cand.rows
-    chosen: list[int] = []
-    for _ in range(min(k, len(A))):                      # greedy only: cheap and sequential
-        d = np.einsum('ij,jk,ik->i', A, Minv, A)
-        d[chosen] = -np.inf
-        j = int(np.argmax(d))
-        chosen.append(j)
-        v = Minv @ A[j]
-        Minv -= np.outer(v, v) / (1.0 + A[j] @ v)
+    chosen, _ = _greedy(cand.rows, k, np.linalg.inv(M0))   # greedy only: cheap
     return cand.q[chosen]
 
 
