@@ -20,7 +20,7 @@ import numpy as np
 
 from .identifiability import Identifiability, analyse
 from .model import Model
-from .residual import pose_sigma, residual
+from .residual import pose_sigma, residual, weighted
 from .solver import gauss_newton, levenberg_marquardt
 
 DEFAULT_OUTLIER_Z = 4.5
@@ -111,13 +111,13 @@ def _fit(model: Model, q: np.ndarray, names: list[str], x0: np.ndarray, opts: Op
          loss: str = 'linear', f_scale: float = 1.0):
     idx = np.array([model.index(n) for n in names], dtype=int)
     base = model.vector.copy()
-    res0 = residual(model, q, base)
+    res0 = residual(model, q, base, columns=())
     sigma = pose_sigma(model, res0.dr_dq)
 
     def fun(x):
         v = base.copy()
         v[idx] = x
-        res = residual(model, q, v)
+        res = residual(model, q, v, columns=idx)
         return res.r / sigma, res.dr_dp[:, idx] / sigma[:, None]
 
     if opts.method == 'gn' and loss == 'linear':
@@ -225,10 +225,7 @@ def _reject_outliers(model: Model, q: np.ndarray, names: list[str], idx: np.ndar
 def _studentised(model: Model, q: np.ndarray, vector: np.ndarray, idx: np.ndarray,
                  used: np.ndarray, robust_scale: bool = False) -> np.ndarray:
     """r_w / (s sqrt(1 - h)) for every pose; leverage and s from the poses in `used`."""
-    res = residual(model, q, vector)
-    sigma = pose_sigma(model, res.dr_dq)
-    rw = res.r / sigma
-    J = res.dr_dp[:, idx] / sigma[:, None]
+    rw, J = weighted(model, q, [model.param_names()[i] for i in idx], vector)
     sv, vt = _svd_tall(J[used])
     keep = sv > 1e-12 * sv[0]
     # leverage w.r.t. the fit on `used`: h = j (J^T J)^-1 j^T. A fitted pose's residual
@@ -246,8 +243,7 @@ def _studentised(model: Model, q: np.ndarray, vector: np.ndarray, idx: np.ndarra
 
 
 def _weighted(model: Model, q: np.ndarray, vector: np.ndarray) -> np.ndarray:
-    res = residual(model, q, vector)
-    return res.r / pose_sigma(model, res.dr_dq)
+    return weighted(model, q, [], vector)[0]
 
 
 def _scale(rw: np.ndarray, n_params: int) -> float:
@@ -257,11 +253,7 @@ def _scale(rw: np.ndarray, n_params: int) -> float:
 
 def _uncertainty(model: Model, q: np.ndarray, names: list[str]):
     """std (file units), correlation matrix, residual scale, leave-one-out RMS (mm)."""
-    res = residual(model, q)
-    sigma = pose_sigma(model, res.dr_dq)
-    idx = [model.index(k) for k in names]
-    J = res.dr_dp[:, idx] / sigma[:, None]
-    rw = res.r / sigma
+    rw, J = weighted(model, q, names)
     s = _scale(rw, len(names))
     sv, vt = _svd_tall(J)
     inv = (vt.T / sv ** 2) @ vt
@@ -269,7 +261,8 @@ def _uncertainty(model: Model, q: np.ndarray, names: list[str]):
     std_v = np.sqrt(np.maximum(np.diag(cov), 0.0))
     corr = cov / np.outer(std_v, std_v)
     lev = np.sum((J @ (vt.T / sv)) ** 2, axis=1)
-    loo = res.r / np.maximum(1.0 - lev, 1e-6)
+    r_mm = residual(model, q, jacobians=False).r
+    loo = r_mm / np.maximum(1.0 - lev, 1e-6)
     return ({k: float(v) for k, v in zip(names, std_v)}, corr, s, _rms(loo))
 
 
@@ -277,9 +270,6 @@ def cramer_rao_std(model: Model, q: np.ndarray, names: list[str] | None = None
                    ) -> dict[str, float]:
     """Cramér-Rao bound on the std of each parameter for poses q with the model's noise."""
     names = names or analyse(model, q).estimated
-    res = residual(model, q)
-    sigma = pose_sigma(model, res.dr_dq)
-    J = res.dr_dp[:, [model.index(k) for k in names]] / sigma[:, None]
-    sv, vt = _svd_tall(J)
+    sv, vt = _svd_tall(weighted(model, q, names)[1])
     inv = (vt.T / sv ** 2) @ vt
     return {k: float(np.sqrt(v)) for k, v in zip(names, np.diag(inv))}

@@ -19,7 +19,7 @@ import numpy as np
 import scipy.linalg
 
 from .model import Model
-from .residual import pose_sigma, project_to_loop, residual
+from .residual import project_to_loop, weighted
 
 DEFAULT_RTOL = 1e-7        # singular values below rtol * largest count as zero
 ABS_TOL = 1e-9             # and below this, whatever the largest (weighted, unitless)
@@ -51,11 +51,8 @@ class Identifiability:
 def scaled_jacobian(model: Model, q: np.ndarray, names: list[str],
                     vector: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Weighted Jacobian of `names` at (q, vector) and its column norms."""
-    res = residual(model, q, vector)
-    idx = [model.index(n) for n in names]
-    J = res.dr_dp[:, idx] / pose_sigma(model, res.dr_dq)[:, None]
-    scale = np.linalg.norm(J, axis=0)
-    return J, scale
+    J = weighted(model, q, names, vector)[1]
+    return J, np.linalg.norm(J, axis=0)
 
 
 def _label(model: Model, d: dict[str, float]) -> str:

@@ -64,14 +64,20 @@ class Kin:
     def R_end(self) -> np.ndarray:
         return np.stack(self.cols, axis=1).transpose(2, 0, 1)
 
-    def project(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """u . dE/dp (N, 5J+3) per file unit and u . dE/dq (N, J) per radian."""
+    def project(self, u: np.ndarray, columns=None) -> tuple[np.ndarray, np.ndarray]:
+        """u . dE/dp (N, 5J+3) per file unit and u . dE/dq (N, J) per radian.
+
+        ``columns``: the parameter columns wanted (others are left zero); None for all.
+        """
         nj = self.n_joints
+        want = None if columns is None else set(int(c) for c in columns)
         u = np.ascontiguousarray(np.asarray(u, dtype=float).T)
         E = self.E.T
         dp = np.zeros((5 * nj + 3, len(self.E)))
         dq = np.zeros((nj, len(self.E)))
         for col, kind, axis, org, qj in self.records:
+            if want is not None and col not in want and qj < 0:
+                continue
             if kind == 'R':
                 g = _dot(axis, _cross(E - org, u))       # u . (axis x (E - o))
                 dp[col] = g * DEG

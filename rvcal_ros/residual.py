@@ -23,7 +23,9 @@ class Residual:
 
 
 def residual(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
-             jacobians: bool = True) -> Residual:
+             jacobians: bool = True, columns=None) -> Residual:
+    """``columns``: parameter indices whose dr_dp columns are needed (others are zero);
+    None for all. dr_dq is always complete."""
     vec = model.vector if vector is None else np.asarray(vector, dtype=float)
     nj = model.n_joints
     kin = forward(model, q, jacobians=jacobians, vector=vec)
@@ -35,7 +37,7 @@ def residual(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
     if not jacobians:
         return Residual(r, None, None, kin.E)
     u = diff / np.maximum(dist, 1e-12)[:, None]
-    dp, dr_dq = kin.project(u)
+    dp, dr_dq = kin.project(u, columns)
     dr_dp = np.empty((len(r), 5 * nj + 7))
     dr_dp[:, :5 * nj + 3] = dp
     dr_dp[:, 5 * nj + 3:5 * nj + 6] = -u
@@ -49,6 +51,15 @@ def pose_sigma(model: Model, dr_dq: np.ndarray, noise_deg: float | None = None) 
     return np.maximum(np.linalg.norm(dr_dq, axis=1) * s, 1e-9)
 
 
+def weighted(model: Model, q: np.ndarray, names: list[str], vector: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals r / sigma_r (N,) and their Jacobian (N, len(names)) for named parameters."""
+    idx = [model.index(n) for n in names]
+    res = residual(model, q, vector, columns=idx)
+    sigma = pose_sigma(model, res.dr_dq)
+    return res.r / sigma, res.dr_dp[:, idx] / sigma[:, None]
+
+
 def project_to_loop(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
                     iters: int = 6, tol: float = 1e-10) -> np.ndarray:
     """Move each pose the least (in joint space) onto the model's sphere |E - D| = L.
@@ -58,7 +69,7 @@ def project_to_loop(model: Model, q: np.ndarray, vector: np.ndarray | None = Non
     """
     q = np.array(q, dtype=float, copy=True)
     for _ in range(iters):
-        res = residual(model, q, vector)
+        res = residual(model, q, vector, columns=())
         if np.max(np.abs(res.r)) < tol:
             break
         g = res.dr_dq
