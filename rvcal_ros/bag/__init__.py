@@ -1,0 +1,23 @@
+"""Session log: rosbag2-compatible MCAP (Jazzy layout), written and read without ROS.
+
+Writing goes through ``mcap.writer.Writer`` (:mod:`.writer`); reading parses the MCAP
+record stream itself (:mod:`.scan`: struct over the file and the decompressed chunks),
+which is fast and reads an unfinished file (writer killed: no summary, no footer) up to
+its last complete record. :mod:`.sessions` knows bag folders and single files,
+:mod:`.joint_states` and :mod:`.captured` turn messages into arrays, :mod:`.repair`
+completes a killed session.
+"""
+from .captured import CapturedPoses, read_captured_poses
+from .common import EVENTS_TOPIC, JOINT_STATE, POSES_TOPIC, STRING, SessionError
+from .joint_states import JointStream, read_joint_states
+from .repair import repair
+from .scan import Channel, McapScan
+from .sessions import (iter_messages, session_files, session_info, session_metadata,
+                       session_topics)
+from .writer import SessionWriter, qos_profiles_yaml
+
+__all__ = ['CapturedPoses', 'Channel', 'EVENTS_TOPIC', 'JOINT_STATE', 'JointStream',
+           'McapScan', 'POSES_TOPIC', 'STRING', 'SessionError', 'SessionWriter',
+           'iter_messages', 'qos_profiles_yaml', 'read_captured_poses',
+           'read_joint_states', 'repair', 'session_files', 'session_info',
+           'session_metadata', 'session_topics']

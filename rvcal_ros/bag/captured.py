@@ -1,0 +1,67 @@
+"""Captured poses: /rvcal/poses minus what /rvcal/events undid."""
+from __future__ import annotations
+
+import json
+from typing import NamedTuple
+
+import numpy as np
+
+from ..cdr import CdrError, decode_joint_state, decode_string
+from .common import EVENTS_TOPIC, POSES_TOPIC, SessionError
+from .sessions import _scans, _topic_types, iter_messages
+
+
+# ============================================================================ captured poses
+class CapturedPoses(NamedTuple):
+    positions: np.ndarray  # (N, J) radians, columns in the order of joint_names
+    indices: list          # 0-based position of each kept pose among /rvcal/poses messages
+    joint_names: list
+    t: np.ndarray          # (N,) log time of each kept pose, seconds
+
+
+def read_captured_poses(path, joints=None) -> CapturedPoses | None:
+    """Poses of ``/rvcal/poses`` minus those undone on ``/rvcal/events``; None without poses.
+
+    Events (JSON): capture, ``{"event": "discard", "index": i}`` (i: position in the
+    current pose list), ``{"event": "reset"}`` (drops every pose before it).
+    """
+    types = _topic_types(_scans(path))
+    if POSES_TOPIC not in types:
+        return None
+    current: list[tuple[int, np.ndarray, int]] = []
+    ordinal = 0
+    for topic, _, log, _, data in iter_messages(path, [POSES_TOPIC, EVENTS_TOPIC]):
+        if topic == POSES_TOPIC:
+            try:
+                msg = decode_joint_state(data)
+            except CdrError as exc:
+                raise SessionError(f'{POSES_TOPIC} message {ordinal}: {exc}') from None
+            names = list(msg.names)
+            if joints is None:
+                joints = names
+            missing = [j for j in joints if j not in names]
+            if missing or len(msg.position) != len(names):
+                raise SessionError(f'{POSES_TOPIC} message {ordinal}: '
+                                   + (f'no joint {", ".join(missing)}' if missing
+                                      else 'names and positions differ in length'))
+            q = msg.position[[names.index(j) for j in joints]]
+            current.append((ordinal, q, log))
+            ordinal += 1
+            continue
+        try:
+            event = json.loads(decode_string(data))
+        except (CdrError, ValueError):
+            continue
+        kind = event.get('event') if isinstance(event, dict) else None
+        if kind == 'reset':
+            current.clear()
+        elif kind == 'discard':
+            index = event.get('index')
+            if isinstance(index, int) and 0 <= index < len(current):
+                del current[index]
+            elif index is None and current:
+                current.pop()
+    joints = list(joints or [])
+    positions = np.array([q for _, q, _ in current], dtype=np.float64).reshape(-1, len(joints))
+    return CapturedPoses(positions, [i for i, _, _ in current], joints,
+                         np.array([t for _, _, t in current], dtype=np.float64) / 1e9)
