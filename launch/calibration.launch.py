@@ -1,0 +1,52 @@
+"""Launch the rvcal nodes on a real ROS 2 Jazzy install (colcon workspace).
+
+UNTESTED HERE: the PyPI-wheel environment this package is developed in has no launch /
+launch_ros. Written against the Jazzy launch_ros API.
+
+    ros2 launch rvcal_ros calibration.launch.py                 # recorder + calibrator
+    ros2 launch rvcal_ros calibration.launch.py sim:=true       # plus the simulated arm
+    ros2 launch rvcal_ros calibration.launch.py model_file:=/path/robot.yaml log_dir:=/data
+
+Parameters come from the package's config/recorder.yaml, config/sim_arm.yaml (and
+config/calibrator.yaml when installed); model_file and log_dir given here override them.
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def generate_launch_description():
+    share = get_package_share_directory('rvcal_ros')
+    config = os.path.join(share, 'config')
+    model = LaunchConfiguration('model_file')
+    log_dir = LaunchConfiguration('log_dir')
+    common = {'model_file': model, 'log_dir': log_dir}
+
+    def params(name):
+        path = os.path.join(config, f'{name}.yaml')
+        return ([path] if os.path.exists(path) else []) + [common]
+
+    return LaunchDescription([
+        DeclareLaunchArgument('sim', default_value='false',
+                              description='also start the simulated arm'),
+        DeclareLaunchArgument('model_file',
+                              default_value=os.path.join(config, 'rv3aj_paper.yaml'),
+                              description='robot model YAML'),
+        DeclareLaunchArgument('log_dir', default_value='sessions',
+                              description='folder for session logs and results'),
+        Node(package='rvcal_ros', executable='rvcal_sim_arm', name='sim_arm',
+             namespace='rvcal', output='screen', parameters=[
+                 *([os.path.join(config, 'sim_arm.yaml')]
+                   if os.path.exists(os.path.join(config, 'sim_arm.yaml')) else []),
+                 {'model_file': model}],
+             condition=IfCondition(LaunchConfiguration('sim'))),
+        Node(package='rvcal_ros', executable='rvcal_recorder', name='recorder',
+             namespace='rvcal', output='screen', parameters=params('recorder')),
+        Node(package='rvcal_ros', executable='rvcal_calibrator', name='calibrator',
+             namespace='rvcal', output='screen', parameters=params('calibrator')),
+    ])

@@ -1,0 +1,356 @@
+"""``rvcal demo``: the live pipeline end to end, with a simulated arm.
+
+Three node processes, as on a robot (sim arm, recorder, calibrator), in an isolated DDS
+domain on loopback. The demo captures a pose through ``/rvcal/capture`` at each hold of
+the simulated arm, calls ``/rvcal/calibrate``, prints the calibrator's status, the
+paper's Table 3 layout from the published ``/rvcal/calibration`` YAML with the sim arm's
+true values beside, the session log's path, and checks that an offline calibration of
+that log (what ``rvcal calibrate`` does) gives the same numbers.
+"""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_MODEL = 'config/rv3aj_paper.yaml'
+RATE_HZ = 100.0             # sim arm JointState rate
+HOLD_S = 1.0                # sim arm hold length
+SPEED_DEG_S = 90.0          # sim arm joint speed
+STILL_WINDOW_S = 0.5        # recorder still window
+CAPTURE_TRIES = 4
+HOLD_TIMEOUT_S = 30.0
+SAME_TOLERANCE = 1e-5
+DUPLICATE_DEG = 0.05        # a capture this close to the previous one: the same hold       # live vs offline, file units (the result file keeps 6 digits)
+
+
+class DemoError(ValueError):
+    """Bad demo arguments (the CLI prints one line, exit 2)."""
+
+
+class DemoFailure(RuntimeError):
+    """The pipeline did not do what it should (exit 1)."""
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        'demo', help='simulated arm + recorder + calibrator, end to end',
+        description='Start a simulated arm, the recorder and the calibrator as separate '
+                    'ROS 2 processes, capture a pose at each hold through /rvcal/capture, '
+                    'calibrate through /rvcal/calibrate and compare with the truth.')
+    p.add_argument('--model', default=DEFAULT_MODEL, help='model YAML (default: %(default)s)')
+    p.add_argument('--poses', type=int, default=50, help='poses to capture (default: 50)')
+    p.add_argument('--out', default='demo_out', help='output folder (default: %(default)s)')
+    p.add_argument('--seed', type=int, default=1, help='seed of the true robot and path')
+    p.add_argument('--domain-id', type=int, default=None,
+                   help='ROS_DOMAIN_ID (default: one derived from the process id)')
+    p.set_defaults(func=run_demo)
+
+
+# ===================================================================== table from YAML
+def format_result_table(result: dict, truth=None) -> str:
+    """Table 3 layout from a result file's dict, with the truth (a Model) beside."""
+    head = f'{"parameter":<28}{"nominal":>11}{"calibrated":>12}{"change":>10}{"std":>9}'
+    if truth is not None:
+        head += f'{"true":>11}{"error":>9}'
+    lines = [head, '-' * len(head)]
+    for name, e in result['parameters'].items():
+        unit = 'deg' if name.rsplit('.', 1)[-1] in ('theta_offset', 'alpha', 'beta') else 'mm'
+        nom, cal = e['nominal'], e['calibrated']
+        row = f'{name + " [" + unit + "]":<28}{nom:>11.3f}{cal:>12.3f}{cal - nom:>+10.3f}'
+        row += f'{e["std"]:>9.4f}' if e.get('status') == 'estimated' else f'{"held":>9}'
+        if truth is not None:
+            t = truth.get(name)
+            row += f'{t:>11.3f}{cal - t:>+9.4f}'
+        lines.append(row)
+    ident, poses, res = result['identifiability'], result['poses'], result['residuals_mm']
+    cond = ident.get('condition_number')
+    lines += ['', f'identifiability: rank {ident["rank"]} of {ident["free"]}, condition '
+                  f'number {cond:.1f}' if cond is not None else
+              f'identifiability: rank {ident["rank"]} of {ident["free"]}']
+    for label, d in zip(ident.get('unidentifiable_labels', []), ident['unidentifiable']):
+        combo = ' '.join(f'{v:+.4g}*{k}' for k, v in d.items())
+        lines.append(f'  not separable: {label}: {combo}')
+    if ident['held']:
+        lines.append(f'  held at nominal: {", ".join(ident["held"])}')
+    rej = ', '.join(str(i) for i in poses['rejected'])
+    lines.append(f'poses: {poses["used"]} of {poses["total"]} used'
+                 + (f', rejected {rej}' if rej else ''))
+    lines.append(f'residual RMS: {res["before_rms"]:.3f} mm before, {res["after_rms"]:.4f} '
+                 f'mm after (max {res["after_max"]:.4f}, leave-one-out '
+                 f'{res.get("leave_one_out_rms", float("nan")):.4f})')
+    return '\n'.join(lines)
+
+
+# ===================================================================== processes
+def _env(out: Path, domain_id: int) -> dict:
+    env = dict(os.environ)
+    path = [str(PACKAGE_ROOT)] + [p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p]
+    env.update(ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               ROS_LOG_DIR=str(out / 'ros_log'), PYTHONPATH=os.pathsep.join(path),
+               PYTHONUNBUFFERED='1', PYTHONWARNINGS='ignore::DeprecationWarning')
+    env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    env.pop('ROS_LOCALHOST_ONLY', None)
+    return env
+
+
+def _start(node: str, params: dict, out: Path, env: dict) -> subprocess.Popen:
+    cmd = [sys.executable, '-m', f'rvcal_ros.nodes.{node}', '--ros-args']
+    for k, v in params.items():
+        cmd += ['-p', f'{k}:={v}']
+    log = open(out / 'logs' / f'{node}.log', 'wb')
+    proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+    log.close()
+    proc.node_name = node
+    proc.log_path = out / 'logs' / f'{node}.log'
+    return proc
+
+
+def _stop(procs: list) -> list[str]:
+    """SIGTERM every process (they finalise their files), then wait; problems found."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    problems = []
+    for p in procs:
+        try:
+            rc = p.wait(15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(5)
+            problems.append(f'{p.node_name} did not stop on SIGTERM (killed)')
+            continue
+        if rc != 0:
+            problems.append(f'{p.node_name} exited with {rc}: {_tail(p)}')
+    return problems
+
+
+def _tail(proc, n: int = 3) -> str:
+    try:
+        lines = Path(proc.log_path).read_text(errors='replace').strip().splitlines()
+    except OSError:
+        return ''
+    return ' | '.join(lines[-n:])
+
+
+# ===================================================================== client
+class _Client:
+    """The demo's own rclpy node: hold/joint-state counters, service calls, results."""
+
+    def __init__(self, domain_id: int, procs: list):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Int32, String
+        from std_srvs.srv import Trigger
+
+        from .nodes.common import QOS_LATCHED, QOS_RESULT, QOS_STATUS, QOS_STREAM
+        self.procs = procs
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = Node(f'rvcal_demo_{os.getpid()}', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.samples = 0
+        self.stamp = 0.0                        # stamp of the newest joint state (s)
+        self.hold = (-1, 0.0)                   # (hold index, wall time it was seen)
+        self.result: str | None = None
+        self.status = None
+        latched1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        n = self.node
+        n.create_subscription(JointState, '/joint_states', self._on_sample, QOS_STREAM,
+                              raw=True)
+        n.create_subscription(Int32, '/rvcal/hold_index', self._on_hold, latched1)
+        n.create_subscription(String, '/rvcal/calibration', self._on_result, QOS_RESULT)
+        n.create_subscription(DiagnosticArray, '/rvcal/status', self._on_status, QOS_STATUS)
+        self.poses: list = []
+        n.create_subscription(JointState, '/rvcal/poses',
+                              lambda m: self.poses.append(list(m.position)), QOS_LATCHED)
+        self.discard = n.create_client(Trigger, '/rvcal/discard_last')
+        self.capture = n.create_client(Trigger, '/rvcal/capture')
+        self.calibrate = n.create_client(Trigger, '/rvcal/calibrate')
+        self.Trigger = Trigger
+
+    def _on_sample(self, raw: bytes) -> None:
+        self.samples += 1
+        sec, nsec = struct.unpack_from('<iI', raw, 4)     # header.stamp after the CDR header
+        self.stamp = sec + nsec * 1e-9
+
+    def _on_hold(self, msg) -> None:
+        self.hold = (int(msg.data), time.time())
+
+    def _on_result(self, msg) -> None:
+        self.result = msg.data
+
+    def _on_status(self, msg) -> None:
+        if msg.status:
+            self.status = msg.status[0]
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+    def spin_until(self, predicate, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            for p in self.procs:
+                if p.poll() is not None:
+                    raise DemoFailure(f'{p.node_name} exited with {p.returncode}: '
+                                      f'{_tail(p)}')
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise DemoFailure(f'timed out after {timeout:g} s waiting for {what}')
+            self.executor.spin_once(timeout_sec=min(left, 0.05))
+
+    def call(self, client, name: str, timeout: float):
+        self.spin_until(client.service_is_ready, 20.0, f'service {name}')
+        future = client.call_async(self.Trigger.Request())
+        self.spin_until(future.done, timeout, f'a reply from {name}')
+        return future.result()
+
+
+# ===================================================================== the demo
+def _capture_holds(c: _Client, n_poses: int) -> None:
+    settle = STILL_WINDOW_S * 1.2 + 0.05        # s of joint states after the hold began
+    used = -1
+    k = 0
+    last = None
+    while k < n_poses:
+        c.spin_until(lambda: c.hold[0] >= 0 and c.hold[0] != used, HOLD_TIMEOUT_S,
+                     f'hold {k + 1} of the simulated arm')
+        hold, start = c.hold
+        used = hold
+        c.spin_until(lambda: c.stamp >= start + settle or c.hold[0] != hold,
+                     HOLD_TIMEOUT_S, 'joint states during the hold')
+        for attempt in range(CAPTURE_TRIES):
+            if c.hold[0] != hold:
+                break
+            before = len(c.poses)
+            r = c.call(c.capture, '/rvcal/capture', 15.0)
+            if r.success and _duplicate(c, before, last):
+                d = c.call(c.discard, '/rvcal/discard_last', 15.0)
+                print(f'  capture repeated the previous pose (recorder behind?): '
+                      f'{d.message}', flush=True)
+                break
+            if r.success:
+                k += 1
+                last = c.poses[-1]
+                print(f'pose {k}/{n_poses}: {r.message}', flush=True)
+                break
+            print(f'  capture refused ({r.message}); retrying', flush=True)
+            more = c.samples + int(0.1 * RATE_HZ)
+            c.spin_until(lambda: c.samples >= more or c.hold[0] != hold, 5.0, 'samples')
+        else:
+            print(f'  hold {hold} skipped', flush=True)
+
+
+def _duplicate(c: _Client, before: int, last) -> bool:
+    """The new capture equals the last accepted one: the same hold taken twice."""
+    c.spin_until(lambda: len(c.poses) > before, 10.0, 'the new pose on /rvcal/poses')
+    new = c.poses[-1]
+    return last is not None and \
+        max(abs(x - y) for x, y in zip(new, last)) < math.radians(DUPLICATE_DEG)
+
+
+def _offline_check(session: Path, model, result: dict) -> float:
+    from .calibrate import calibrate
+    from .session import load_poses
+    poses = load_poses(session, model)
+    res = calibrate(model, poses.q)
+    return max(abs(res.calibrated.get(n) - e['calibrated'])
+               for n, e in result['parameters'].items())
+
+
+def cmd_demo(args) -> int:
+    from .model import load_model
+    if args.poses < 1:
+        raise DemoError(f'--poses must be at least 1, got {args.poses}')
+    model_path = Path(args.model)
+    if not model_path.exists() and not model_path.is_absolute() \
+            and (PACKAGE_ROOT / model_path).exists():
+        model_path = PACKAGE_ROOT / model_path
+    model = load_model(model_path)
+    domain = args.domain_id if args.domain_id is not None else 60 + os.getpid() % 40
+    if not 0 <= domain <= 101:
+        raise DemoError(f'--domain-id must be in 0..101, got {domain}')
+    out = Path(args.out).resolve()
+    for sub in ('logs', 'ros_log', 'sessions'):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    sessions = out / 'sessions'
+    before = set(sessions.iterdir())
+    truth_file = out / 'truth.yaml'
+    truth_file.unlink(missing_ok=True)
+    env = _env(out, domain)
+    os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+                      ROS_LOG_DIR=env['ROS_LOG_DIR'])
+    t0 = time.monotonic()
+    mp = str(model_path.resolve())
+    print(f'demo: {model.name}, {args.poses} poses, domain {domain}, output {out}',
+          flush=True)
+    procs = [
+        _start('sim_arm', {'model_file': mp, 'rate_hz': RATE_HZ, 'seed': args.seed,
+                           'n_poses': args.poses + max(3, args.poses // 10),
+                           'hold_s': HOLD_S, 'speed_deg_s': SPEED_DEG_S,
+                           'truth_out': str(truth_file)}, out, env),
+        _start('recorder', {'model_file': mp, 'log_dir': str(sessions),
+                            'still_window_s': STILL_WINDOW_S}, out, env),
+        _start('calibrator', {'model_file': mp, 'log_dir': str(out)}, out, env),
+    ]
+    client = None
+    try:
+        client = _Client(domain, procs)
+        _capture_holds(client, args.poses)
+        r = client.call(client.calibrate, '/rvcal/calibrate', 120.0)
+        if not r.success:
+            raise DemoFailure(f'/rvcal/calibrate refused: {r.message}')
+        client.spin_until(lambda: client.result is not None, 10.0, '/rvcal/calibration')
+        client.spin_until(lambda: client.status is not None, 5.0, '/rvcal/status')
+        status, text = client.status, client.result
+    finally:
+        if client is not None:
+            client.close()
+        problems = _stop(procs)
+    result = yaml.safe_load(text)
+    truth = load_model(truth_file) if truth_file.exists() else None
+    print(f'\ncalibrator: {r.message}')
+    print(f'status: {status.message}')
+    print('\n' + format_result_table(result, truth) + '\n')
+    new = sorted(p for p in set(sessions.iterdir()) - before if p.is_dir())
+    if not new:
+        raise DemoFailure(f'the recorder wrote no session folder into {sessions}')
+    session = new[-1]
+    print(f'session log: {session}')
+    diff = _offline_check(session, model, result)
+    print(f'offline calibration of the session log: max difference {diff:.2e} '
+          f'from the live result')
+    for p in problems:
+        print(f'warning: {p}', file=sys.stderr)
+    print(f'demo finished in {time.monotonic() - t0:.0f} s')
+    if diff > SAME_TOLERANCE:
+        print(f'rvcal demo: error: offline and live results differ by {diff:.3g}',
+              file=sys.stderr)
+        return 1
+    return 1 if problems else 0
+
+
+def run_demo(args) -> int:
+    """cmd_demo with DemoFailure turned into one line and exit 1 (for direct callers)."""
+    try:
+        return cmd_demo(args)
+    except DemoFailure as e:
+        print(f'rvcal demo: failed: {e}', file=sys.stderr)
+        return 1

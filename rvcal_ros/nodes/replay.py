@@ -1,0 +1,153 @@
+"""``rvcal replay SESSION``: republish a recorded session onto the ROS graph.
+
+Messages go out as their recorded CDR bytes (``Publisher.publish(bytes)``), under their
+recorded topic names, at their recorded log-time spacing divided by ``--rate``. The
+session topics of the recorder (``/rvcal/poses``, ``/rvcal/events``,
+``/rvcal/calibration``) and any topic recorded transient_local are republished latched
+(reliable + transient_local, deep), the rest reliable + volatile. The replaying node is
+``/rvcal/replay``.
+"""
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+
+from ..bag import iter_messages, session_topics
+
+LATCHED_TOPICS = ('/rvcal/poses', '/rvcal/events', '/rvcal/calibration')
+ACK_TIMEOUT_S = 5.0
+
+
+class ReplayError(ValueError):
+    """Bad replay input (the CLI prints it on one line and exits 2)."""
+
+
+def message_class(type_name: str):
+    """The rclpy message class of 'pkg/msg/Type'."""
+    try:
+        pkg, kind, name = type_name.split('/')
+        return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
+    except (ValueError, ImportError, AttributeError):
+        raise ReplayError(f'cannot republish type {type_name!r}: no such message '
+                          'package installed') from None
+
+
+def _plan(path, topics):
+    try:
+        recorded = session_topics(path)          # name -> (type, count)
+    except (OSError, ValueError) as exc:
+        raise ReplayError(str(exc).splitlines()[0]) from None
+    chosen = list(recorded) if not topics else list(topics)
+    missing = [t for t in chosen if t not in recorded]
+    if missing:
+        raise ReplayError(f'{path}: no topic {", ".join(missing)} '
+                          f'(recorded: {", ".join(recorded) or "none"})')
+    return {t: recorded[t][0] for t in chosen}
+
+
+def replay(path, rate: float = 1.0, topics=None, loop: bool = False, *,
+           start_delay_s: float = 2.0, progress=None, context=None) -> dict:
+    """Republish ``path``; returns counts and rates. Stops on Ctrl-C / SIGTERM."""
+    import rclpy
+    from rclpy._rclpy_pybind11 import RCLError
+    from rclpy.duration import Duration
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from .common import LATCHED_DEPTH, NAMESPACE, QOS_STREAM
+
+    if not rate > 0:
+        raise ReplayError(f'--rate must be > 0, not {rate}')
+    types = _plan(path, topics)
+    latched = QoSProfile(depth=LATCHED_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    own = context is None
+    if own:
+        from rclpy.context import Context
+        context = Context()
+        rclpy.init(context=context)
+    node = Node('replay', namespace=NAMESPACE, context=context)
+    pubs = {t: node.create_publisher(message_class(ty), t,
+                                     latched if t in LATCHED_TOPICS else QOS_STREAM)
+            for t, ty in types.items()}
+    out = progress if progress is not None else sys.stderr
+    sent = passes = 0
+    first_log = last_log = None
+    t_start = time.monotonic()
+    try:
+        # discovery: give subscribers up to start_delay_s to match every publisher
+        deadline = time.monotonic() + start_delay_s
+        while time.monotonic() < deadline and context.ok() and \
+                not all(p.get_subscription_count() for p in pubs.values()):
+            time.sleep(0.05)
+        t_start = time.monotonic()
+        while context.ok():
+            t0_wall, t0_log = time.monotonic(), None
+            next_report = t0_wall + 5.0
+            for topic, _, log_ns, _, data in iter_messages(path, list(types)):
+                if t0_log is None:
+                    t0_log = log_ns
+                    first_log = log_ns if first_log is None else first_log
+                delay = t0_wall + (log_ns - t0_log) / 1e9 / rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                try:
+                    pubs[topic].publish(data)
+                except RCLError:
+                    if context.ok():
+                        raise
+                    break                    # a signal shut the context down
+                sent += 1
+                last_log = log_ns
+                if time.monotonic() >= next_report:
+                    next_report += 5.0
+                    print(f'replay: {sent} messages, {(log_ns - t0_log) / 1e9:.1f} s of '
+                          'the session', file=out, flush=True)
+            passes += 1
+            if not loop:
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        elapsed = time.monotonic() - t_start
+        # reliable delivery: let subscribers acknowledge the tail before the node goes
+        for pub in pubs.values():
+            if context.ok():
+                pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT_S))
+        node.destroy_node()
+        if own:
+            context.try_shutdown()
+    span = ((last_log or 0) - (first_log or 0)) / 1e9
+    recorded_rate = (sent / passes if passes else sent) / span if span > 0 else 0.0
+    return {'messages': sent, 'passes': passes, 'elapsed_s': elapsed,
+            'rate_msgs_s': sent / elapsed if elapsed > 0 else 0.0,
+            'recorded_rate_msgs_s': recorded_rate}
+
+
+def _run(args) -> int:
+    if not args.rate > 0:
+        raise ReplayError(f'--rate must be > 0, not {args.rate:g}')
+    types = _plan(args.session, args.topics)
+    n = sum(c for t, (_, c) in session_topics(args.session).items() if t in types)
+    print(f'replaying {args.session} ({n} messages) at {args.rate:g}x'
+          + (' in a loop (Ctrl-C stops)' if args.loop else ''), file=sys.stderr)
+    stats = replay(args.session, args.rate, args.topics, args.loop,
+                   start_delay_s=args.start_delay)
+    print(f'republished {stats["messages"]} messages in {stats["elapsed_s"]:.1f} s: '
+          f'{stats["rate_msgs_s"]:.0f} msg/s (recorded {stats["recorded_rate_msgs_s"]:.0f} '
+          f'msg/s x {args.rate:g})')
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        'replay', help='republish a recorded session onto the ROS graph',
+        description='Republish a session (bag folder or .mcap) with its recorded timing.')
+    p.add_argument('session', help='bag folder or .mcap file')
+    p.add_argument('--rate', type=float, default=1.0, help='speed factor (default 1)')
+    p.add_argument('--topics', nargs='+', metavar='TOPIC', help='only these topics')
+    p.add_argument('--loop', action='store_true', help='start over at the end')
+    p.add_argument('--start-delay', type=float, default=2.0, metavar='S',
+                   help='wait up to S seconds for a subscriber on every topic (default 2)')
+    p.set_defaults(func=_run)

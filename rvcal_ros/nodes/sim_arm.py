@@ -1,0 +1,108 @@
+"""Simulated arm: a stand-in robot for the demo and the tests.
+
+Node ``/rvcal/sim_arm`` (``Node('sim_arm', namespace='rvcal')``) plays a hand-guided
+ball-bar session of a true robot that differs from the model (``simulate_session``):
+minimum-jerk moves between closed-loop poses and still holds. It publishes
+
+- ``/joint_states`` (sensor_msgs/JointState, rad, absolute like a robot driver; remap with
+  ``-r /joint_states:=...``) at ``rate_hz`` on wall-clock time from a publishing thread (sample k at
+  t0 + k / rate_hz; a late thread skips samples rather than slowing the motion);
+- ``holding`` (std_msgs/Bool, latched) whenever the holding state changes, and
+  ``hold_index`` (std_msgs/Int32, latched; -1 while moving).
+
+``truth_out`` writes the true model YAML (what a calibration should find). With
+``loop`` the session starts over at its end; otherwise the last hold is held forever.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Int32
+
+from ..cdr import encode_joint_state
+from ..model import load_model
+from ..simulate import simulate_session
+from .common import NAMESPACE, QOS_STREAM, declare, run
+
+QOS_STATE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class SimArm(Node):
+    def __init__(self):
+        super().__init__('sim_arm', namespace=NAMESPACE)
+        model_file = declare(self, 'model_file', '', 'path of the robot model YAML (required)',
+                             lambda v: bool(v) and Path(v).is_file(), 'an existing model file')
+        rate = declare(self, 'rate_hz', 250.0, 'JointState publish rate',
+                       lambda v: 0 < v <= 5000)
+        n_poses = declare(self, 'n_poses', 50, 'number of still holds', lambda v: v >= 1)
+        seed = declare(self, 'seed', 0, 'random seed of the true robot and the path')
+        hold_s = declare(self, 'hold_s', 2.0, 'seconds of each still hold', lambda v: v > 0)
+        speed = declare(self, 'speed_deg_s', 60.0, 'joint speed of the moves',
+                        lambda v: v > 0)
+        truth_out = declare(self, 'truth_out', '', "write the true model YAML here ('': no)")
+        self.loop = declare(self, 'loop', True, 'start over at the end of the session')
+
+        model = load_model(model_file)
+        sim = simulate_session(model, int(n_poses), int(seed), rate_hz=float(rate),
+                               hold_s=float(hold_s), speed_deg_s=float(speed))
+        if truth_out:
+            Path(truth_out).parent.mkdir(parents=True, exist_ok=True)
+            Path(truth_out).write_text(sim.truth.to_yaml(), encoding='utf-8')
+        self.names = list(model.joint_names)
+        self.q = sim.q
+        self.rate = float(rate)
+        self.hold_of = np.full(len(sim.q), -1, dtype=np.int32)
+        for h, (a, b) in enumerate(sim.holds):
+            self.hold_of[a:b] = h
+        self.pub = self.create_publisher(JointState, '/joint_states', QOS_STREAM)
+        self.holding_pub = self.create_publisher(Bool, 'holding', QOS_STATE)
+        self.hold_pub = self.create_publisher(Int32, 'hold_index', QOS_STATE)
+        self.hold = None
+        self.published = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._publish_loop, name='sim_arm', daemon=True)
+        self._thread.start()
+        self.get_logger().info(
+            f'{len(sim.holds)} holds, {sim.t[-1]:.0f} s per session at {self.rate:g} Hz'
+            + (f'; truth written to {truth_out}' if truth_out else ''))
+
+    def _publish_loop(self) -> None:
+        """Publish sample k at t0 + k / rate (wall clock); a late loop skips samples."""
+        n, period = len(self.q), 1.0 / self.rate
+        t0 = time.monotonic()
+        while not self._stop.is_set():
+            k = int((time.monotonic() - t0) * self.rate)
+            i = k % n if self.loop else min(k, n - 1)
+            try:
+                self.pub.publish(encode_joint_state(time.time_ns(), self.names, self.q[i]))
+                self.published += 1
+                hold = int(self.hold_of[i])
+                if hold != self.hold:
+                    self.hold = hold
+                    self.hold_pub.publish(Int32(data=hold))
+                    self.holding_pub.publish(Bool(data=hold >= 0))
+            except RCLError:
+                if self.context.ok():
+                    raise
+                return                   # shutting down (signal)
+            self._stop.wait(max(t0 + (k + 1) * period - time.monotonic(), 0.0))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+
+
+def main(args=None) -> int:
+    return run(SimArm, args, threads=2)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,251 @@
+"""Shared helpers for cross-process ROS 2 tests: isolated env, node processes, a client.
+
+Every test process gets its own ROS_DOMAIN_ID (10 + pid % 90), discovery on localhost
+only, and ROS logs in a temporary folder. Synchronisation is by spinning an executor
+until a future or a predicate is done, with timeouts (discovery can take 2-3 s).
+
+    env = ros_env(tmp_path)
+    proc = start_node('rvcal_ros.nodes.recorder', {'model_file': MODEL}, tmp_path, env)
+    with RosClient() as c:
+        assert c.wait_for_service('/rvcal/capture')
+        r = c.call_trigger('/rvcal/capture')
+    assert stop(proc) == 0
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+REPO = Path(__file__).resolve().parents[1]
+VENV = Path(sys.prefix)
+MODEL = str(REPO / 'config' / 'rv3aj_paper.yaml')
+# children of a test process (and helpers they run) inherit its domain
+DOMAIN_ID = int(os.environ.get('RVCAL_TEST_DOMAIN_ID', 10 + os.getpid() % 90))
+if str(REPO) not in sys.path:          # usable from bench/ scripts too
+    sys.path.insert(0, str(REPO))
+
+# the client in this process must use the same discovery settings as its children
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('AMENT_PREFIX_PATH', str(VENV))
+
+
+def ros_env(tmp: str | Path, **extra: str) -> dict:
+    """Environment for a child node process (starts from os.environ: see the notes)."""
+    log_dir = Path(tmp) / 'ros_log'
+    log_dir.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), RVCAL_TEST_DOMAIN_ID=str(DOMAIN_ID),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               ROS_LOG_DIR=str(log_dir), AMENT_PREFIX_PATH=str(VENV),
+               PYTHONPATH=os.pathsep.join([str(REPO)] + [p for p in
+                                           env.get('PYTHONPATH', '').split(os.pathsep) if p]),
+               PYTHONUNBUFFERED='1', PYTHONWARNINGS='ignore::DeprecationWarning')
+    env.pop('ROS_LOCALHOST_ONLY', None)
+    env.update(extra)
+    return env
+
+
+def _param(value: Any) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, str):
+        return value if value else "''"
+    return repr(value)
+
+
+def node_command(module: str, params: dict | None = None, ros_args: list | tuple = ()) -> list:
+    cmd = [sys.executable, '-m', module, '--ros-args']
+    for name, value in (params or {}).items():
+        cmd += ['-p', f'{name}:={_param(value)}']
+    return cmd + list(ros_args)
+
+
+def start_node(module: str, params: dict | None, tmp: str | Path, env: dict | None = None,
+               ros_args: list | tuple = (), name: str | None = None) -> subprocess.Popen:
+    """Start ``python -m module --ros-args -p ...``; its output goes to tmp/<name>.log."""
+    tmp = Path(tmp)
+    name = name or module.rsplit('.', 1)[-1]
+    log = open(tmp / f'{name}.log', 'ab')
+    proc = subprocess.Popen(node_command(module, params, ros_args), cwd=str(REPO),
+                            env=env if env is not None else ros_env(tmp),
+                            stdout=log, stderr=subprocess.STDOUT)
+    proc.log_path = tmp / f'{name}.log'
+    log.close()
+    return proc
+
+
+def node_log(proc: subprocess.Popen) -> str:
+    try:
+        return Path(proc.log_path).read_text(errors='replace')
+    except (AttributeError, OSError):
+        return ''
+
+
+def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 10.0) -> int:
+    """Signal a node process and wait for it; returns its exit code (kills on timeout)."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+            raise AssertionError(f'{proc.args[2]} did not exit {timeout} s after signal {sig}'
+                                 f'\n{node_log(proc)[-3000:]}')
+    return proc.returncode
+
+
+def spin_until(executor, predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        executor.spin_once(timeout_sec=min(left, 0.05))
+    return True
+
+
+def call_trigger(node, executor, name: str, timeout: float = 10.0, clients: dict | None = None):
+    """Call a std_srvs/Trigger service; returns the response (AssertionError on timeout)."""
+    from std_srvs.srv import Trigger
+    client = (clients or {}).get(name) or node.create_client(Trigger, name)
+    if clients is not None:
+        clients[name] = client
+    assert spin_until(executor, client.service_is_ready, timeout), f'no service {name}'
+    future = client.call_async(Trigger.Request())
+    assert spin_until(executor, future.done, timeout), f'{name}: no reply in {timeout} s'
+    return future.result()
+
+
+class RosClient:
+    """A test-side rclpy Context + node + SingleThreadedExecutor in the test domain."""
+
+    def __init__(self, name: str = 'test_client'):
+        self.name = f'{name}_{os.getpid()}'
+
+    def __enter__(self) -> 'RosClient':
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=DOMAIN_ID)
+        self.node = Node(self.name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._clients: dict = {}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+    # -- helpers
+    def spin_until(self, predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
+        return spin_until(self.executor, predicate, timeout)
+
+    def spin_for(self, seconds: float) -> None:
+        """Keep callbacks flowing for a while (for streams, not for synchronisation)."""
+        spin_until(self.executor, lambda: False, seconds)
+
+    def wait_for_service(self, name: str, srv_type=None, timeout: float = 15.0) -> bool:
+        from std_srvs.srv import Trigger
+        from rclpy.qos import QoSProfile
+        client = self._clients.get(name) or self.node.create_client(
+            srv_type or Trigger, name, qos_profile=QoSProfile(depth=1000))  # bursts
+        self._clients[name] = client
+        return self.spin_until(client.service_is_ready, timeout)
+
+    def call_trigger(self, name: str, timeout: float = 10.0):
+        return call_trigger(self.node, self.executor, name, timeout, self._clients)
+
+    def call_many(self, name: str, n: int, timeout: float = 30.0) -> list:
+        """n concurrent Trigger calls (all sent before any reply); their responses."""
+        from std_srvs.srv import Trigger
+        assert self.wait_for_service(name)
+        client = self._clients[name]
+        futures = [client.call_async(Trigger.Request()) for _ in range(n)]
+        assert self.spin_until(lambda: all(f.done() for f in futures), timeout), \
+            f'{name}: {sum(not f.done() for f in futures)} of {n} calls unanswered'
+        return [f.result() for f in futures]
+
+    def collect(self, msg_type, topic: str, qos, raw: bool = False) -> list:
+        """Subscribe; every message received is appended to the returned list."""
+        got: list = []
+        self.node.create_subscription(msg_type, topic, got.append, qos, raw=raw)
+        return got
+
+    def publisher(self, msg_type, topic: str, qos):
+        return self.node.create_publisher(msg_type, topic, qos)
+
+    def wait_for_subscriber(self, publisher, timeout: float = 15.0) -> bool:
+        return self.spin_until(lambda: publisher.get_subscription_count() > 0, timeout)
+
+
+class JointFeeder:
+    """Publishes JointState (raw CDR) from a thread at ``rate_hz``; change it live.
+
+    ``q_deg`` (dict name -> deg, or a callable t -> dict), ``noise_deg`` per sample,
+    ``names`` (defaults to q's keys), ``nan`` (names whose value is NaN). ``stop()``/
+    ``start()`` pause and resume the stream; ``published`` counts messages.
+    """
+
+    def __init__(self, client: RosClient, q_deg, rate_hz: float = 200.0,
+                 noise_deg: float = 0.0, topic: str = '/joint_states', seed: int = 0):
+        import threading
+
+        import numpy as np
+        from sensor_msgs.msg import JointState
+
+        from rvcal_ros.nodes.common import QOS_STREAM
+        self.pub = client.publisher(JointState, topic, QOS_STREAM)
+        self.q_deg, self.rate, self.noise = q_deg, rate_hz, noise_deg
+        self.names: list | None = None
+        self.nan: set = set()
+        self.rng = np.random.default_rng(seed)
+        self.published = 0
+        self._np = np
+        self._run = threading.Event()
+        self._quit = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._t0 = time.monotonic()
+        self._thread.start()
+
+    def start(self) -> None:
+        self._run.set()
+
+    def stop(self) -> None:
+        self._run.clear()
+
+    def close(self) -> None:
+        self._quit.set()
+        self._run.set()
+        self._thread.join(2.0)
+
+    def _loop(self) -> None:
+        from rvcal_ros.cdr import encode_joint_state
+        np = self._np
+        k = 0
+        while True:
+            self._run.wait()
+            if self._quit.is_set():
+                return
+            now = time.monotonic() - self._t0
+            q = self.q_deg(now) if callable(self.q_deg) else self.q_deg
+            names = list(self.names if self.names is not None else q)
+            vals = np.array([np.nan if n in self.nan else q.get(n, 0.0) for n in names])
+            vals = np.radians(vals + self.rng.normal(0, self.noise, len(vals))
+                              if self.noise else vals)
+            try:
+                self.pub.publish(encode_joint_state(time.time_ns(), names, vals))
+            except Exception:  # noqa: BLE001 - the client context closed under us
+                return
+            self.published += 1
+            k += 1
+            self._quit.wait(1.0 / self.rate)

@@ -1,0 +1,57 @@
+"""`rvcal demo` end to end: three node processes, real services, a session log on disk."""
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+from ros_helpers import DOMAIN_ID, REPO, ros_env
+
+N_POSES = 12
+
+
+def _run_demo(out: Path) -> subprocess.CompletedProcess:
+    args = ['demo', '--poses', str(N_POSES), '--out', str(out), '--domain-id', str(DOMAIN_ID)]
+    if (REPO / 'rvcal_ros' / 'cli.py').exists():
+        cmd = [sys.executable, '-m', 'rvcal_ros.cli', *args]
+    else:                                     # the lead's CLI not there: the handler itself
+        code = ('import argparse, sys; from rvcal_ros import cli_ros; '
+                'p = argparse.ArgumentParser(); s = p.add_subparsers(dest="command"); '
+                'cli_ros.register(s); a = p.parse_args(sys.argv[1:]); sys.exit(a.func(a))')
+        cmd = [sys.executable, '-c', code, *args]
+    return subprocess.run(cmd, cwd=str(REPO), env=ros_env(out), capture_output=True,
+                          text=True, timeout=150)
+
+
+def test_demo_end_to_end(tmp_path):
+    out = tmp_path / 'demo'
+    p = _run_demo(out)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    text = p.stdout
+    assert f'pose {N_POSES}/{N_POSES}' in text
+    # the paper's Table 3 layout with the truth beside
+    assert re.search(r'parameter\s+nominal\s+calibrated\s+change\s+std\s+true\s+error', text)
+    assert re.search(r'J2\.a \[mm\]\s+115\.000\s+\d', text)
+    assert 'pivot.y [mm]' in text and 'held' in text
+    m = re.search(r'max difference (\S+) from the live result', text)
+    assert m and float(m.group(1)) < 1e-5
+    assert 'calibrator: rank 10/11' in text
+    # the session log: a bag folder the rosbags library opens
+    session = Path(re.search(r'session log: (.+)', text).group(1).strip())
+    assert session.is_dir() and (session / 'metadata.yaml').exists()
+    from rosbags.highlevel import AnyReader
+    with AnyReader([session]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        assert counts.get('/rvcal/poses', 0) >= N_POSES     # a repeated hold is discarded
+        assert counts.get('/rvcal/events', 0) >= N_POSES
+        assert counts.get('/joint_states', 0) > 100 * N_POSES
+        conns = [c for c in reader.connections if c.topic == '/rvcal/poses']
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            assert list(msg.name) == ['J1', 'J2', 'J3', 'J4', 'J5']
+    from rvcal_ros.model import load_model
+    from rvcal_ros.session import load_poses
+    poses = load_poses(session, load_model(REPO / 'config' / 'rv3aj_paper.yaml'))
+    assert poses.source == 'captured' and len(poses.q) == N_POSES
+    results = list(out.glob('*_rv3aj_paper_result.yaml'))
+    assert len(results) == 1
+    assert (out / 'truth.yaml').exists()

@@ -1,0 +1,94 @@
+"""`rvcal replay` across processes: recorded bytes, timing, latched session topics."""
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from rvcal_ros.bag import SessionWriter, iter_messages
+from rvcal_ros.cdr import encode_joint_state, encode_string
+from rvcal_ros.model import load_model
+from rvcal_ros.nodes.common import QOS_LATCHED, QOS_STREAM
+from ros_helpers import MODEL, REPO, RosClient, ros_env
+
+T0 = 1_760_000_000 * 10**9
+
+
+@pytest.fixture(scope='module')
+def session(tmp_path_factory):
+    """2 s of 200 Hz joint states, 3 poses + events in the middle."""
+    path = tmp_path_factory.mktemp('replay') / 'session'
+    names = load_model(MODEL).joint_names
+    with SessionWriter(path) as w:
+        w.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+        w.add_topic('/rvcal/poses', 'sensor_msgs/msg/JointState', 'reliable_transient_local')
+        w.add_topic('/rvcal/events', 'std_msgs/msg/String', 'reliable_transient_local')
+        for k in range(400):
+            t = T0 + k * 5_000_000
+            w.write('/joint_states', encode_joint_state(t, names, np.full(5, k * 1e-3)), t, t)
+            if k in (100, 200, 300):
+                i = k // 100 - 1
+                w.write('/rvcal/poses', encode_joint_state(t, names, np.full(5, i)), t, t)
+                w.write('/rvcal/events', encode_string(json.dumps(
+                    {'event': 'capture', 'index': i})), t, t)
+    return path
+
+
+def run_replay(tmp, *args, timeout=60):
+    return subprocess.run([sys.executable, '-m', 'rvcal_ros.cli', 'replay', *map(str, args)],
+                          cwd=str(REPO), env=ros_env(tmp), capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_replay_republishes_recorded_bytes_with_timing(session, tmp_path):
+    recorded = [m[4] for m in iter_messages(session, ['/joint_states'])]
+    with RosClient() as c:
+        stamps = []
+        states = c.collect(JointState, '/joint_states', QOS_STREAM, raw=True)
+        c.node.create_subscription(JointState, '/joint_states',
+                                   lambda m: stamps.append(time.monotonic()), QOS_STREAM)
+        poses = c.collect(JointState, '/rvcal/poses', QOS_LATCHED)
+        events = c.collect(String, '/rvcal/events', QOS_LATCHED)
+        proc = subprocess.Popen(
+            [sys.executable, '-m', 'rvcal_ros.cli', 'replay', str(session), '--rate', '2',
+             '--start-delay', '15'], cwd=str(REPO), env=ros_env(tmp_path),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert c.spin_until(lambda: len(states) == len(recorded), 30.0), \
+            f'{len(states)} of {len(recorded)}'
+        out, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0, err
+        assert c.spin_until(lambda: len(poses) == 3 and len(events) == 3, 5.0)
+    assert states == recorded                      # exact CDR bytes, in order
+    span = stamps[-1] - stamps[0]
+    assert 0.8 * 1.0 < span < 1.6, span            # 2 s recorded, at 2x
+    assert [json.loads(e.data)['index'] for e in events] == [0, 1, 2]
+    assert 'republished 406 messages' in out and 'msg/s' in out, out
+
+
+def test_replay_topic_filter(session, tmp_path):
+    with RosClient() as c:
+        states = c.collect(JointState, '/joint_states', QOS_STREAM, raw=True)
+        poses = c.collect(JointState, '/rvcal/poses', QOS_LATCHED)
+        r = run_replay(tmp_path, session, '--rate', '8', '--topics', '/rvcal/poses',
+                       '--start-delay', '15')
+        assert r.returncode == 0, r.stderr
+        assert c.spin_until(lambda: len(poses) == 3, 10.0)
+        c.spin_for(0.2)
+        assert states == []
+    assert 'republished 3 messages' in r.stdout
+
+
+@pytest.mark.parametrize('args, words', [
+    (['/no/such/session'], 'no such'),
+    (['SESSION', '--topics', '/nope'], 'no topic /nope'),
+    (['SESSION', '--rate', '0'], 'rate'),
+])
+def test_replay_bad_input_exits_2_with_one_line(session, tmp_path, args, words):
+    r = run_replay(tmp_path, *[str(session) if a == 'SESSION' else a for a in args])
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], r.stderr

@@ -1,0 +1,87 @@
+"""Simulated arm across processes, and the recorder capturing its holds (the demo path).
+
+The recorder here is started from config/recorder.yaml (``--params-file``) with the
+log folder overridden on the command line.
+"""
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Int32
+
+from rvcal_ros.cdr import decode_joint_state
+from rvcal_ros.model import load_model
+from rvcal_ros.nodes.common import QOS_RESULT, QOS_STREAM
+from ros_helpers import MODEL, RosClient, node_log, start_node, stop
+
+RATE = 250.0
+
+
+@pytest.fixture(scope='module')
+def rig(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp('sim_arm')
+    truth = tmp / 'truth.yaml'
+    sim = start_node('rvcal_ros.nodes.sim_arm',
+                     {'model_file': MODEL, 'rate_hz': RATE, 'n_poses': 4, 'hold_s': 1.5,
+                      'seed': 3, 'truth_out': str(truth)}, tmp)
+    rec = start_node('rvcal_ros.nodes.recorder', None, tmp,
+                     ros_args=['--params-file', 'config/recorder.yaml',
+                               '-p', f'log_dir:={tmp / "sessions"}',
+                               '-p', 'still_timeout_s:=1.0'])
+    with RosClient() as c:
+        states = c.collect(JointState, '/joint_states', QOS_STREAM, raw=True)
+        holding = c.collect(Bool, '/rvcal/holding', QOS_RESULT)
+        hold_index = c.collect(Int32, '/rvcal/hold_index', QOS_RESULT)
+        assert c.spin_until(lambda: len(states) > 10, 20.0), node_log(sim)
+        assert c.wait_for_service('/rvcal/capture'), node_log(rec)
+        yield c, sim, rec, tmp, truth, states, holding, hold_index
+    for p in (sim, rec):
+        if p.poll() is None:
+            p.kill()
+            p.wait(5)
+
+
+def test_publishes_model_joints_at_the_rate(rig):
+    c, sim, rec, tmp, truth, states, holding, hold_index = rig
+    n0 = len(states)
+    c.spin_for(2.0)
+    rate = (len(states) - n0) / 2.0
+    assert 0.7 * RATE < rate < 1.2 * RATE, rate
+    msg = decode_joint_state(states[-1])
+    assert list(msg.names) == load_model(MODEL).joint_names
+    assert np.all(np.isfinite(msg.position))
+
+
+def test_truth_file_is_a_perturbed_model(rig):
+    truth = load_model(rig[4])
+    nominal = load_model(MODEL)
+    assert truth.joint_names == nominal.joint_names
+    assert not np.allclose(truth.vector, nominal.vector)
+
+
+def test_holds_are_announced_and_captured_by_the_recorder(rig):
+    c, sim, rec, tmp, truth, states, holding, hold_index = rig
+    captured = []
+    seen = set()
+    for _ in range(2):
+        # wait for the next hold to start, then capture (the recorder waits to settle)
+        n = len(hold_index)
+        assert c.spin_until(lambda: len(hold_index) > n and hold_index[-1].data >= 0, 20.0)
+        assert c.spin_until(lambda: holding[-1].data is True, 5.0)
+        seen.add(hold_index[-1].data)
+        r = c.call_trigger('/rvcal/capture')
+        assert r.success, r.message
+        captured.append(r.message)
+    assert len(seen) == 2
+    assert captured[0].startswith('pose 0') and captured[1].startswith('pose 1')
+    # while moving, holding goes false and hold_index to -1
+    assert any(m.data == -1 for m in hold_index) or c.spin_until(
+        lambda: hold_index[-1].data == -1, 10.0)
+    assert any(m.data is False for m in holding)
+
+
+def test_both_nodes_exit_cleanly_on_sigterm(rig):
+    c, sim, rec, tmp, *_ = rig
+    assert stop(sim) == 0, node_log(sim)
+    assert stop(rec) == 0, node_log(rec)
+    (folder,) = (tmp / 'sessions').iterdir()
+    assert (folder / 'metadata.yaml').exists()
