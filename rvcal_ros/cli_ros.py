@@ -55,41 +55,6 @@ def register(subparsers) -> None:
     p.set_defaults(func=run_demo)
 
 
-# ===================================================================== table from YAML
-def format_result_table(result: dict, truth=None) -> str:
-    """Table 3 layout from a result file's dict, with the truth (a Model) beside."""
-    head = f'{"parameter":<28}{"nominal":>11}{"calibrated":>12}{"change":>10}{"std":>9}'
-    if truth is not None:
-        head += f'{"true":>11}{"error":>9}'
-    lines = [head, '-' * len(head)]
-    for name, e in result['parameters'].items():
-        unit = 'deg' if name.rsplit('.', 1)[-1] in ('theta_offset', 'alpha', 'beta') else 'mm'
-        nom, cal = e['nominal'], e['calibrated']
-        row = f'{name + " [" + unit + "]":<28}{nom:>11.3f}{cal:>12.3f}{cal - nom:>+10.3f}'
-        row += f'{e["std"]:>9.4f}' if e.get('status') == 'estimated' else f'{"held":>9}'
-        if truth is not None:
-            t = truth.get(name)
-            row += f'{t:>11.3f}{cal - t:>+9.4f}'
-        lines.append(row)
-    ident, poses, res = result['identifiability'], result['poses'], result['residuals_mm']
-    cond = ident.get('condition_number')
-    lines += ['', f'identifiability: rank {ident["rank"]} of {ident["free"]}, condition '
-                  f'number {cond:.1f}' if cond is not None else
-              f'identifiability: rank {ident["rank"]} of {ident["free"]}']
-    for label, d in zip(ident.get('unidentifiable_labels', []), ident['unidentifiable']):
-        combo = ' '.join(f'{v:+.4g}*{k}' for k, v in d.items())
-        lines.append(f'  not separable: {label}: {combo}')
-    if ident['held']:
-        lines.append(f'  held at nominal: {", ".join(ident["held"])}')
-    rej = ', '.join(str(i) for i in poses['rejected'])
-    lines.append(f'poses: {poses["used"]} of {poses["total"]} used'
-                 + (f', rejected {rej}' if rej else ''))
-    lines.append(f'residual RMS: {res["before_rms"]:.3f} mm before, {res["after_rms"]:.4f} '
-                 f'mm after (max {res["after_max"]:.4f}, leave-one-out '
-                 f'{res.get("leave_one_out_rms", float("nan")):.4f})')
-    return '\n'.join(lines)
-
-
 # ===================================================================== processes
 def _env(out: Path, domain_id: int) -> dict:
     env = dict(os.environ)
@@ -269,14 +234,16 @@ def _duplicate(c: _Client, before: int, last) -> bool:
 def _offline_check(session: Path, model, result: dict) -> float:
     from .calibrate import calibrate
     from .session import load_poses
+    from .result import result_to_dict
     poses = load_poses(session, model)
-    res = calibrate(model, poses.q)
-    return max(abs(res.calibrated.get(n) - e['calibrated'])
+    offline = result_to_dict(calibrate(model, poses.q))['parameters']   # same rounding
+    return max(abs(offline[n]['calibrated'] - e['calibrated'])
                for n, e in result['parameters'].items())
 
 
 def cmd_demo(args) -> int:
     from .model import load_model
+    from .result import format_result
     if args.poses < 1:
         raise DemoError(f'--poses must be at least 1, got {args.poses}')
     model_path = Path(args.model)
@@ -328,7 +295,7 @@ def cmd_demo(args) -> int:
     truth = load_model(truth_file) if truth_file.exists() else None
     print(f'\ncalibrator: {r.message}')
     print(f'status: {status.message}')
-    print('\n' + format_result_table(result, truth) + '\n')
+    print('\n' + format_result(result, truth) + '\n')
     new = sorted(p for p in set(sessions.iterdir()) - before if p.is_dir())
     if not new:
         raise DemoFailure(f'the recorder wrote no session folder into {sessions}')

@@ -7,7 +7,7 @@ import numpy as np
 import yaml
 
 from .calibrate import CalibrationResult
-from .model import Model
+from .model import ANGLE_FIELDS, Model
 
 CORRELATION_REPORT = 0.9
 
@@ -89,39 +89,45 @@ def result_yaml(res: CalibrationResult, q: np.ndarray | None = None) -> str:
                           width=100)
 
 
-def _unit(name: str, model: Model) -> str:
-    return 'deg' if model.is_angle(name) else 'mm'
-
-
 def format_table(res: CalibrationResult, truth: Model | None = None) -> str:
-    """The paper's Table 3: nominal, calibrated, change, std (and the truth when known)."""
-    m = res.nominal
+    """The paper's Table 3 for a calibration (see :func:`format_result`)."""
+    return format_result(result_to_dict(res), truth)
+
+
+def format_result(result: dict, truth: Model | None = None) -> str:
+    """Table 3 from a result file's dict: nominal, calibrated, change, std (and the truth
+    when known), then identifiability, poses and residuals."""
     head = f'{"parameter":<28}{"nominal":>11}{"calibrated":>12}{"change":>10}{"std":>9}'
     if truth is not None:
         head += f'{"true":>11}{"error":>9}'
     lines = [head, '-' * len(head)]
-    for name in res.ident.free:
-        nom, cal = m.get(name), res.calibrated.get(name)
-        std = res.std.get(name)
-        label = f'{name} [{_unit(name, m)}]'
-        row = f'{label:<28}{nom:>11.3f}{cal:>12.3f}{cal - nom:>+10.3f}'
-        row += f'{std:>9.4f}' if std is not None else f'{"held":>9}'
+    for name, e in result['parameters'].items():
+        unit = 'deg' if name.rsplit('.', 1)[-1] in ANGLE_FIELDS else 'mm'
+        nom, cal = e['nominal'], e['calibrated']
+        row = f'{name + " [" + unit + "]":<28}{nom:>11.3f}{cal:>12.3f}{cal - nom:>+10.3f}'
+        row += f'{e["std"]:>9.4f}' if e.get('status') == 'estimated' else f'{"held":>9}'
         if truth is not None:
             t = truth.get(name)
             row += f'{t:>11.3f}{cal - t:>+9.4f}'
         lines.append(row)
-    lines.append('')
-    lines.append(f'identifiability: rank {res.ident.rank} of {len(res.ident.free)}, '
-                 f'condition number {res.ident.condition_number:.1f}')
-    for text in res.ident.describe():
-        lines.append(f'  not separable: {text}')
-    if res.ident.held:
-        lines.append(f'  held at nominal: {", ".join(res.ident.held)}')
-    lines.append(f'poses: {len(res.used)} of {res.n_poses} used'
-                 + (', rejected ' + ', '.join(f'{r.index} ({r.residual_mm:+.2f} mm)'
-                                              for r in res.rejected) if res.rejected else ''))
-    lines.append(f'residual RMS: {res.rms_before:.3f} mm before, {res.rms_after:.4f} mm '
-                 f'after (max {res.max_after:.4f}, leave-one-out {res.loo_rms_mm:.4f})')
+    ident, poses, res = result['identifiability'], result['poses'], result['residuals_mm']
+    cond = ident.get('condition_number')
+    lines += ['', f'identifiability: rank {ident["rank"]} of {ident["free"]}'
+              + (f', condition number {cond:.1f}' if cond is not None else '')]
+    for label, d in zip(ident.get('unidentifiable_labels', []), ident['unidentifiable']):
+        combo = ' '.join(f'{v:+.4g}*{k}' for k, v in d.items())
+        lines.append(f'  not separable: {label}: {combo}')
+    if ident['held']:
+        lines.append(f'  held at nominal: {", ".join(ident["held"])}')
+    rejections = result.get('rejections') or [{'index': i} for i in poses['rejected']]
+    rej = ', '.join(f'{r["index"]}' + (f' ({r["residual_mm"]:+.2f} mm)'
+                                       if 'residual_mm' in r else '') for r in rejections)
+    lines.append(f'poses: {poses["used"]} of {poses["total"]} used'
+                 + (f', rejected {rej}' if rej else ''))
+    loo = res.get('leave_one_out_rms')
+    lines.append(f'residual RMS: {res["before_rms"]:.3f} mm before, {res["after_rms"]:.4f} '
+                 f'mm after (max {res["after_max"]:.4f}'
+                 + (f', leave-one-out {loo:.4f})' if loo is not None else ')'))
     return '\n'.join(lines)
 
 
