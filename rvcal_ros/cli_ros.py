@@ -29,6 +29,7 @@ STILL_WINDOW_S = 0.5        # recorder still window
 CAPTURE_TRIES = 4
 HOLD_TIMEOUT_S = 30.0
 SAME_TOLERANCE = 1e-5
+GUIDANCE_EVERY = 10              # print the calibrator's live guidance every N poses
 DUPLICATE_DEG = 0.05        # a capture this close to the previous one: the same hold       # live vs offline, file units (the result file keeps 6 digits)
 
 
@@ -121,7 +122,9 @@ class _Client:
         from std_msgs.msg import Int32, String
         from std_srvs.srv import Trigger
 
+        from .nodes.calibrator import STATUS_NAME
         from .nodes.common import QOS_LATCHED, QOS_RESULT, QOS_STATUS, QOS_STREAM
+        self.status_name = STATUS_NAME
         self.procs = procs
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
@@ -161,8 +164,10 @@ class _Client:
         self.result = msg.data
 
     def _on_status(self, msg) -> None:
-        if msg.status:
-            self.status = msg.status[0]
+        # recorder and calibrator both report on status: keep the calibrator's
+        for st in msg.status:
+            if st.name == self.status_name:
+                self.status = st
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)
@@ -215,12 +220,35 @@ def _capture_holds(c: _Client, n_poses: int) -> None:
                 k += 1
                 last = c.poses[-1]
                 print(f'pose {k}/{n_poses}: {r.message}', flush=True)
+                if k % GUIDANCE_EVERY == 0:
+                    c.spin_until(lambda: _status_poses(c.status) >= k, 10.0,
+                                 f'the calibrator status with {k} poses')
+                    print(_guidance(c.status), flush=True)
                 break
             print(f'  capture refused ({r.message}); retrying', flush=True)
             more = c.samples + int(0.1 * RATE_HZ)
             c.spin_until(lambda: c.samples >= more or c.hold[0] != hold, 5.0, 'samples')
         else:
             print(f'  hold {hold} skipped', flush=True)
+
+
+def _status_poses(status) -> int:
+    if status is None:
+        return -1
+    return next((int(v.value) for v in status.values if v.key == 'poses'), -1)
+
+
+def _guidance(status) -> str:
+    """The calibrator's live picture in two lines: verdict, worst std, next target."""
+    kv = {v.key: v.value for v in status.values}
+    stds = {k[4:]: v for k, v in kv.items() if k.startswith('std.') and v[:1].isdigit()}
+    worst = max(stds.items(), key=lambda kv_: float(kv_[1].split()[0])) if stds else None
+    line = f'  calibrator: {status.message}'
+    if worst:
+        line += f'; largest predicted std {worst[0]} {worst[1]}'
+    if 'next_target_deg' in kv:
+        line += f'\n  calibrator: next target {kv["next_target_deg"]}'
+    return line
 
 
 def _duplicate(c: _Client, before: int, last) -> bool:

@@ -72,7 +72,8 @@ def simulate_session(model: Model, n_poses: int = 50, seed: int = 0, *,
                      truth: Model | None = None, rate_hz: float = 100.0,
                      hold_s: float = 2.0, speed_deg_s: float = 30.0,
                      sample_noise_deg: float | None = None, n_gross: int = 0,
-                     gross_mm: tuple[float, float] = (2.0, 4.0)) -> SimSession:
+                     gross_mm: tuple[float, float] = (2.0, 4.0),
+                     return_to_start: bool = False) -> SimSession:
     rng = np.random.default_rng(seed)
     if truth is None:
         truth = perturb(model, rng)
@@ -89,24 +90,30 @@ def simulate_session(model: Model, n_poses: int = 50, seed: int = 0, *,
         mm = rng.uniform(*gross_mm) * rng.choice([-1.0, 1.0])
         offsets[h] = g * mm / float(g @ g)
     dt = 1.0 / rate_hz
+
+    def move(a: int, b: int) -> np.ndarray:
+        """Samples strictly between hold a and hold b, on the truth's loop."""
+        dist = np.max(np.abs(poses[b] - poses[a])) / DEG
+        n_move = max(int(np.ceil(max(dist / speed_deg_s, 1.0) * rate_hz)), 2)
+        s = _min_jerk(np.linspace(0, 1, n_move + 1)[1:-1])[:, None]
+        path = project_to_loop(truth, poses[a] + s * (poses[b] - poses[a]), iters=8)
+        path += (1 - s) * offsets[a] + s * offsets[b]
+        return path + rng.normal(0, sig_s, path.shape)
+
     chunks, holds = [], []
     count = 0
     for h, target in enumerate(poses):
         if h > 0:
-            prev = poses[h - 1]
-            dist = np.max(np.abs(target - prev)) / DEG
-            n_move = max(int(np.ceil(max(dist / speed_deg_s, 1.0) * rate_hz)), 2)
-            s = _min_jerk(np.linspace(0, 1, n_move + 1)[1:-1])[:, None]
-            path = project_to_loop(truth, prev + s * (target - prev), iters=8)
-            path += (1 - s) * offsets[h - 1] + s * offsets[h]
-            chunks.append(path + rng.normal(0, sig_s, path.shape))
-            count += len(path)
+            chunks.append(move(h - 1, h))
+            count += len(chunks[-1])
         n_hold = max(int(hold_s * rate_hz), 2)
         err = rng.normal(0, sig_h, model.n_joints)
         hold = target + offsets[h] + err + rng.normal(0, sig_s, (n_hold, model.n_joints))
         chunks.append(hold)
         holds.append((count, count + n_hold))
         count += n_hold
+    if return_to_start and n_poses > 1:
+        chunks.append(move(n_poses - 1, 0))     # so that a looped session has no jump
     q = np.concatenate(chunks)
     t = np.arange(len(q)) * dt
     return SimSession(truth, t, q, np.array(holds), poses, gross)

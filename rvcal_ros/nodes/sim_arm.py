@@ -11,7 +11,8 @@ minimum-jerk moves between closed-loop poses and still holds. It publishes
   ``hold_index`` (std_msgs/Int32, latched; -1 while moving).
 
 ``truth_out`` writes the true model YAML (what a calibration should find). With
-``loop`` the session starts over at its end; otherwise the last hold is held forever.
+``loop`` the arm moves back to the first hold and starts over; otherwise the last hold
+is held forever.
 """
 from __future__ import annotations
 
@@ -52,7 +53,8 @@ class SimArm(Node):
 
         model = load_model(model_file)
         sim = simulate_session(model, int(n_poses), int(seed), rate_hz=float(rate),
-                               hold_s=float(hold_s), speed_deg_s=float(speed))
+                               hold_s=float(hold_s), speed_deg_s=float(speed),
+                               return_to_start=bool(self.loop))
         if truth_out:
             Path(truth_out).parent.mkdir(parents=True, exist_ok=True)
             Path(truth_out).write_text(sim.truth.to_yaml(), encoding='utf-8')
