@@ -27,6 +27,7 @@ from rvcal_ros.calibrate import Options, calibrate, cramer_rao_std  # noqa: E402
 from rvcal_ros.model import load_model  # noqa: E402
 from rvcal_ros.residual import pose_sigma, residual  # noqa: E402
 from rvcal_ros.simulate import perturb, simulate_session  # noqa: E402
+from rvcal_ros.solver import levenberg_marquardt  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = load_model(ROOT / 'config' / 'rv3aj_paper.yaml')
@@ -108,21 +109,36 @@ def speed() -> None:
     idx = np.array([SIX.index(n) for n in SIX.free])
     sigma = pose_sigma(SIX, residual(SIX, qb).dr_dq)
 
-    def fun(x):
+    def vec(x):
         v = SIX.vector.copy()
         v[idx] = x
-        return residual(SIX, qb, v, jacobians=False).r / sigma
+        return v
 
-    def scipy_fd():
-        return least_squares(fun, SIX.vector[idx], jac='2-point', method='trf',
-                             x_scale='jac')
-    t_sp = _median_time(scipy_fd, 3)
-    sol = scipy_fd()
-    ours = calibrate(SIX, qb, Options(robust=False))
-    diff = np.max(np.abs(sol.x - ours.calibrated.vector[idx]))
-    print(f'20000 poses x 14 params: ours {t_ours:.3f} s (plain; {t_rob:.3f} s with robust '
-          f'pass), scipy least_squares 2-point FD {t_sp:.3f} s: {t_sp / t_ours:.1f}x '
-          f'(goal < 2 s and >= 10x); max parameter difference {diff:.2e}')
+    def fun_r(x):
+        return residual(SIX, qb, vec(x), jacobians=False).r / sigma
+
+    def fun_j(x):
+        return residual(SIX, qb, vec(x), columns=idx).dr_dp[:, idx] / sigma[:, None]
+
+    def fun_rj(x):
+        res = residual(SIX, qb, vec(x), columns=idx)
+        return res.r / sigma, res.dr_dp[:, idx] / sigma[:, None]
+
+    x0 = SIX.vector[idx]
+    t_lm = _median_time(lambda: levenberg_marquardt(fun_rj, x0), 3)
+    t_fd = _median_time(lambda: least_squares(fun_r, x0, jac='2-point', method='trf',
+                                              x_scale='jac'), 3)
+    t_an = _median_time(lambda: least_squares(fun_r, x0, jac=fun_j, method='trf',
+                                              x_scale='jac'), 3)
+    x_fd = least_squares(fun_r, x0, jac='2-point', method='trf', x_scale='jac').x
+    x_lm = levenberg_marquardt(fun_rj, x0).x
+    print('20000 poses x 14 params (6-axis), same weighted problem, same start:')
+    print(f'  solve only: ours LM analytic {t_lm:.3f} s | scipy trf 2-point FD {t_fd:.3f} s '
+          f'({t_fd / t_lm:.1f}x) | scipy trf with our analytic Jacobian {t_an:.3f} s')
+    print(f'  whole calibration (identifiability at a consistent point, solve, std, '
+          f'leave-one-out): {t_ours:.3f} s plain, {t_rob:.3f} s with robust pass and '
+          f'outlier check; {t_fd / t_ours:.1f}x faster than the scipy FD solve alone')
+    print(f'  max parameter difference ours vs scipy FD: {np.max(np.abs(x_fd - x_lm)):.2e}')
 
 
 def main() -> None:

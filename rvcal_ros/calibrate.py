@@ -166,20 +166,13 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None) -> Ca
     if not np.all(np.isfinite(final)):
         raise CalibrationError('the fit diverged (non-finite parameters)')
     # identifiability and uncertainty at the solution, on the poses used
-    ident_final = analyse(calibrated, q[used], rtol=opts.rtol)
-    std, corr, s, loo = _uncertainty(calibrated, q[used], names)
+    std, corr, s, loo, cond = _uncertainty(calibrated, q[used], names)
+    ident.condition_number = cond              # at the solution, on the poses used
     res_before = residual(model, q, jacobians=False).r
     res_after = residual(calibrated, q, jacobians=False).r
     msg = 'converged' if sol.converged else sol.message
-    return CalibrationResult(model, calibrated, _merge(ident, ident_final), std, corr, used,
+    return CalibrationResult(model, calibrated, ident, std, corr, used,
                              rejected, n, res_before, res_after, loo, s, iterations, msg)
-
-
-def _merge(first: Identifiability, final: Identifiability) -> Identifiability:
-    """The held set chosen at the nominal, with the condition number at the solution."""
-    if final.estimated == first.estimated:
-        first.condition_number = final.condition_number
-    return first
 
 
 def _reject_outliers(model: Model, q: np.ndarray, names: list[str], idx: np.ndarray,
@@ -252,10 +245,13 @@ def _scale(rw: np.ndarray, n_params: int) -> float:
 
 
 def _uncertainty(model: Model, q: np.ndarray, names: list[str]):
-    """std (file units), correlation matrix, residual scale, leave-one-out RMS (mm)."""
+    """std (file units), correlation matrix, residual scale, leave-one-out RMS (mm) and
+    the condition number of the column-scaled weighted Jacobian."""
     rw, J = weighted(model, q, names)
     s = _scale(rw, len(names))
     sv, vt = _svd_tall(J)
+    scaled = _svd_tall(J / np.linalg.norm(J, axis=0))[0]
+    cond = float(scaled[0] / scaled[-1]) if scaled[-1] > 0 else float('inf')
     inv = (vt.T / sv ** 2) @ vt
     cov = s ** 2 * inv
     std_v = np.sqrt(np.maximum(np.diag(cov), 0.0))
@@ -263,7 +259,7 @@ def _uncertainty(model: Model, q: np.ndarray, names: list[str]):
     lev = np.sum((J @ (vt.T / sv)) ** 2, axis=1)
     r_mm = residual(model, q, jacobians=False).r
     loo = r_mm / np.maximum(1.0 - lev, 1e-6)
-    return ({k: float(v) for k, v in zip(names, std_v)}, corr, s, _rms(loo))
+    return ({k: float(v) for k, v in zip(names, std_v)}, corr, s, _rms(loo), cond)
 
 
 def cramer_rao_std(model: Model, q: np.ndarray, names: list[str] | None = None

@@ -48,20 +48,22 @@ def _cost(r: np.ndarray, loss: str, f_scale: float) -> float:
 
 def levenberg_marquardt(fun: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
                         x0: np.ndarray, loss: str = 'linear', f_scale: float = 1.0,
-                        max_iter: int = 100, xtol: float = 1e-9, ftol: float = 1e-12
+                        max_iter: int = 100, xtol: float = 1e-9, ftol: float = 1e-10
                         ) -> SolveResult:
     x = np.asarray(x0, dtype=float).copy()
     r, J = fun(x)
     cost = _cost(r, loss, f_scale)
     lam, nu = None, 2.0
     for it in range(1, max_iter + 1):
-        w = rho((r / f_scale) ** 2, loss)[1]          # IRLS weights
-        JtW = J.T * w
+        if loss == 'linear':
+            JtW = J.T
+        else:
+            JtW = J.T * rho((r / f_scale) ** 2, loss)[1]    # IRLS weights
         A = JtW @ J
         g = JtW @ r
         diag = np.maximum(np.diag(A), 1e-12 * max(np.max(np.diag(A)), 1e-300))
         if lam is None:
-            lam = 1e-6 * float(np.max(diag))
+            lam = 1e-4            # dimensionless: the damping is lam * diag(J^T W J)
         while True:
             try:
                 step = -np.linalg.solve(A + lam * np.diag(diag), g)
@@ -85,7 +87,7 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray
                 break
             lam *= nu
             nu *= 2
-            if lam > 1e16 * float(np.max(diag)):
+            if lam > 1e16:
                 return SolveResult(x, cost, it, True, 'converged (no further decrease)')
     return SolveResult(x, cost, max_iter, False, f'stopped after {max_iter} iterations')
 
