@@ -85,3 +85,42 @@ def test_bad_inputs_exit_2_with_one_line(session, tmp_path):
     for args, words in cases:
         line = _one_line_error(rvcal(*args))
         assert words in line, line
+
+
+def test_calibrate_a_bag_written_by_rosbags(tmp_path, paper_model):
+    """An independent writer (the rosbags library): another topic, joints in another
+    order plus a gripper joint, a few NaN and mismatched messages."""
+    import numpy as np
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from rvcal_ros.simulate import simulate_session
+    sim = simulate_session(paper_model, 25, seed=21, rate_hz=50, hold_s=1.5)
+    store = get_typestore(Stores.ROS2_JAZZY)
+    JS = 'sensor_msgs/msg/JointState'
+    JointState = store.types[JS]
+    Header, Time = store.types['std_msgs/msg/Header'], store.types['builtin_interfaces/msg/Time']
+    names = ['gripper'] + paper_model.joint_names[::-1]
+    path = tmp_path / 'rosbags_bag'
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    t0 = 1_700_000_000 * 10**9
+    with writer:
+        conn = writer.add_connection('/arm/joint_states', JS, typestore=store)
+        for i, (t, q) in enumerate(zip(sim.t, sim.q)):
+            ns = t0 + int(t * 1e9)
+            pos = np.concatenate(([0.01], q[::-1]))
+            if i in (10, 500):
+                pos[2] = np.nan
+            nm = names[:-1] if i == 700 else names
+            msg = JointState(Header(Time(ns // 10**9, ns % 10**9), ''), nm, pos,
+                             np.array([]), np.array([]))
+            writer.write(conn, ns, store.serialize_cdr(msg, JS))
+    out = tmp_path / 'r.yaml'
+    p = rvcal('calibrate', path, '--model', PAPER, '--out', out, check=0)
+    assert '25 poses extracted from /arm/joint_states' in p.stderr
+    assert 'skipped messages' in p.stderr and 'nan_or_inf' in p.stderr
+    r = yaml.safe_load(out.read_text())
+    for name, e in r['parameters'].items():
+        if e['status'] == 'estimated':
+            assert abs(e['calibrated'] - sim.truth.get(name)) < 6 * e['std'], name
