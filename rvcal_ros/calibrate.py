@@ -139,10 +139,10 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None) -> Ca
     ident = analyse(model, q, rtol=opts.rtol)
     if not ident.estimated:
         raise CalibrationError('no free parameter is identifiable from these poses')
-    if n < len(ident.estimated) + 1:
-        raise CalibrationError(f'{n} poses are too few for {len(ident.estimated)} '
-                               f'identifiable parameters (need at least '
-                               f'{len(ident.estimated) + 1})')
+    if n <= ident.rank:       # the pose count, not the geometry, bounds the rank
+        raise CalibrationError(f'{n} poses are too few for {len(model.free)} free '
+                               f'parameters (at most {n - 1} can be estimated with a '
+                               f'residual left to judge the fit); capture more poses')
     names = ident.estimated
     idx = np.array([model.index(k) for k in names], dtype=int)
     x0 = model.vector[idx].copy()

@@ -49,10 +49,13 @@ def cmd_calibrate(args) -> int:
     from .session import load_poses
     model = load_model(args.model)
     poses = load_poses(args.session, model, topic=args.topic, still=_still(args))
-    print(poses.describe(), file=sys.stderr)
     opts = Options(method=args.method, robust=not args.no_robust,
                    outlier_z=args.outlier_z)
-    res = calibrate(model, poses.q, opts)
+    try:
+        res = calibrate(model, poses.q, opts)
+    except CalibrationError as exc:        # one line: the problem and where the poses came from
+        raise CalibrationError(f'{exc} ({poses.describe()})') from None
+    print(poses.describe(), file=sys.stderr)
     truth = load_model(args.truth) if args.truth else None
     print(format_table(res, truth))
     if args.out:

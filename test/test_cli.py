@@ -51,7 +51,7 @@ def test_single_mcap_and_info(session, tmp_path):
 
 def _one_line_error(p):
     assert p.returncode == 2, (p.stdout, p.stderr)
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and 'poses' not in ln]
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and 'Traceback' not in p.stderr, p.stderr
     return lines[0]
 
@@ -72,7 +72,22 @@ def test_bad_inputs_exit_2_with_one_line(session, tmp_path):
     d['joints'][4]['name'] = 'wrist_roll'
     d['free'] = [f for f in d['free']]
     renamed.write_text(yaml.safe_dump(d))
+    from rvcal_ros.bag import SessionWriter
+    from rvcal_ros.cdr import encode_string
+    nojs = tmp_path / 'nojs'
+    with SessionWriter(nojs) as w:
+        w.add_topic('/rvcal/events', 'std_msgs/msg/String')
+        w.write('/rvcal/events', encode_string('{}'), 1, 1)
+    short = tmp_path / 'short'
+    rvcal('simulate', '--model', PAPER, '--out', short, '--poses', 5, '--rate', 50, check=0)
+    blind = tmp_path / 'blind.yaml'
+    d = yaml.safe_load(PAPER.read_text())
+    d['free'] = ['J5.theta_offset']
+    blind.write_text(yaml.safe_dump(d))
     cases = [
+        (('calibrate', nojs, '--model', PAPER), 'no sensor_msgs/msg/JointState'),
+        (('calibrate', short, '--model', PAPER), 'too few'),
+        (('calibrate', session / 'bag', '--model', blind), 'identifiable'),
         (('calibrate', tmp_path / 'missing', '--model', PAPER), 'not found'),
         (('calibrate', folder, '--model', PAPER), ''),
         (('calibrate', junk, '--model', PAPER), ''),
