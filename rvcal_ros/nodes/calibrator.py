@@ -11,7 +11,7 @@ A thin adapter over :func:`rvcal_ros.calibrate.calibrate`:
   ``<YYYYmmdd-HHMMSS>_<robot>_result.yaml`` into ``log_dir``;
 - ``status`` (DiagnosticArray): poses, coverage, predicted std of every free parameter
   (Cramér-Rao at the nominal model), ``ready`` once each is below its ``target_std``, and
-  the planner's next target and uncovered ranges when :mod:`rvcal_ros.plan` is there.
+  the planner's next target and the joint ranges still uncovered (:mod:`rvcal_ros.plan`).
 
 Run: ``rvcal_calibrator --ros-args -p model_file:=config/rv3aj_paper.yaml``.
 """
@@ -39,6 +39,7 @@ from std_srvs.srv import Trigger
 
 from ..calibrate import CalibrationError, calibrate, cramer_rao_std
 from ..identifiability import analyse
+from .. import plan as planner
 from ..model import Model, load_model
 from ..reachable import sample_reachable
 from ..result import result_yaml
@@ -155,14 +156,6 @@ def parse_target_std(value, free: list[str]) -> dict[str, float]:
 
 
 # ===================================================================== status
-def _plan():
-    try:
-        from .. import plan
-        return plan
-    except Exception:              # not there yet, or broken: status goes without it
-        return None
-
-
 def status_values(model: Model, q: np.ndarray, estimated: list[str],
                   targets: dict[str, float], min_poses: int,
                   reachable: np.ndarray | None = None, plan=None,
@@ -188,21 +181,12 @@ def status_values(model: Model, q: np.ndarray, estimated: list[str],
 
 
 def _plan_values(model, q, reachable, plan, candidates):
-    target = uncovered = None
-    try:
-        t = plan.next_targets(model, q, 1, np.random.default_rng(len(q)),
-                              candidates=candidates if candidates is not None
-                              else reachable)
-        t = np.asarray(t, dtype=float).reshape(-1, model.n_joints)
-        if len(t):
-            target = [float(x) for x in np.degrees(t[0])]
-    except Exception:
-        pass
-    try:
-        if reachable is not None:
-            uncovered = plan.uncovered_ranges(model, q, reachable)
-    except Exception:
-        pass
+    """Best next target (deg) and per-joint uncovered ranges, from the planner."""
+    t = plan.next_targets(model, q, 1, np.random.default_rng(len(q)),
+                          candidates=candidates if candidates is not None else reachable)
+    t = np.asarray(t, dtype=float).reshape(-1, model.n_joints)
+    target = [float(x) for x in np.degrees(t[0])] if len(t) else None
+    uncovered = plan.uncovered_ranges(model, q, reachable) if reachable is not None else None
     return target, uncovered
 
 
@@ -303,14 +287,9 @@ class Calibrator(Node):
         generic = analyse(self.model, self.reachable[:60])
         self.estimated, self.held = generic.estimated, generic.held
         self.min_poses = self.min_poses or len(self.estimated) + 1
-        self.plan = _plan()
-        self.candidates = self.reachable
-        if self.plan is not None and hasattr(self.plan, 'prepare_candidates'):
-            try:        # sampled once: keeps next_targets a sub-millisecond call
-                self.candidates = self.plan.prepare_candidates(self.model, self.reachable)
-            except Exception as e:
-                self.get_logger().warning(f'planner unavailable: {e}')
-                self.plan = None
+        self.plan = planner
+        # candidates sampled once: keeps next_targets a millisecond call
+        self.candidates = planner.prepare_candidates(self.model, self.reachable)
 
         self.book = PoseBook()
         self.lock = threading.Lock()

@@ -47,6 +47,7 @@ from std_srvs.srv import Trigger
 from ..bag import JOINT_STATE, STRING, SessionWriter
 from ..cdr import CdrError, decode_joint_state, encode_joint_state, encode_string
 from ..model import load_model
+from ..poses import window_motion
 from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STATUS,
                      QOS_STREAM, ParameterError, declare, run)
 
@@ -305,7 +306,7 @@ class Recorder(Node):
         if len(t) == 0 or oldest > newest - window_ns:
             have = 0.0 if len(t) == 0 else (newest - oldest) / 1e9
             raise Refusal(f'only {have:.2f} s of data, need {self.window_s:g} s', wait=True)
-        ptp = np.degrees(q.max(axis=0) - q.min(axis=0))
+        ptp = np.degrees(window_motion(q))          # the same test as offline extraction
         j = int(np.argmax(ptp))
         if ptp[j] > self.tol_deg:
             raise Refusal(f'{self.names[j]} moved {ptp[j]:.2f} deg in the last '
