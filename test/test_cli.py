@@ -139,3 +139,12 @@ def test_calibrate_a_bag_written_by_rosbags(tmp_path, paper_model):
     for name, e in r['parameters'].items():
         if e['status'] == 'estimated':
             assert abs(e['calibrated'] - sim.truth.get(name)) < 6 * e['std'], name
+
+
+def test_plan_next_and_report_on_a_session(session, tmp_path):
+    p = rvcal('plan', '--model', PAPER, '--next', session / 'bag', '-k', 3, check=0)
+    assert 'uncovered' in p.stdout and 'J2' in p.stdout
+    out = tmp_path / 'res.yaml'
+    rvcal('calibrate', session / 'bag', '--model', PAPER, '--out', out, check=0)
+    rvcal('report', out, session / 'bag', '--out', tmp_path / 'rep.png', check=0)
+    assert (tmp_path / 'rep.png').read_bytes()[:4] == b'\x89PNG'
