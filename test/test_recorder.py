@@ -67,6 +67,16 @@ def recorder_status(rig):
     return [m for m in rig.status if m.status and m.status[0].name == '/rvcal/recorder']
 
 
+def _receiving(rig, log_dir) -> bool:
+    """A recorder logging into log_dir reports received JointState messages."""
+    for m in recorder_status(rig):
+        kv = {v.key: v.value for v in m.status[0].values}
+        if kv.get('log_path', '').startswith(str(log_dir)) and \
+                int(kv.get('messages_received', 0)) > 0:
+            return True
+    return False
+
+
 def events(rig):
     return [json.loads(m.data) for m in rig.events]
 
@@ -218,16 +228,21 @@ def _digest(folder: Path) -> str:
 def test_settle_wait_sigkill_repair_and_restart(rig, tmp_path):
     from rosbags.highlevel import AnyReader
     log = tmp_path / 'sessions'
-    proc = start_node(RECORDER, params(log, still_timeout_s=3.0), tmp_path, name='rec2')
+    if rig.proc.poll() is None:          # run alone: one /rvcal/capture server at a time
+        stop(rig.proc)
+    proc = start_node(RECORDER, params(log, still_timeout_s=3.0, stale_s=2.0), tmp_path, name='rec2')
     c = rig.c
     try:
         assert c.wait_for_service('/rvcal/capture'), node_log(proc)
+        # this recorder receives the feeder's stream before the test asks anything
+        still(rig)
+        assert c.spin_until(lambda: _receiving(rig, log), 15.0), node_log(proc)
         # moving when asked: the capture waits until the arm settles
         rig.feeder.q_deg = lambda t: {**POSE, 'J1': 10.0 + 5.0 * (t % 10)}
         c.spin_for(0.5)
         future = c._clients['/rvcal/capture'].call_async(Trigger.Request())
         c.spin_for(0.5)
-        assert not future.done()
+        assert not future.done(), future.result().message
         rig.feeder.q_deg = dict(POSE)
         assert c.spin_until(future.done, 5.0)
         assert future.result().success, future.result().message
@@ -247,7 +262,7 @@ def test_settle_wait_sigkill_repair_and_restart(rig, tmp_path):
         digest = _digest(folder)
         # restarted mid-session: a new session folder, the old one untouched
         n_status = len(recorder_status(rig))
-        proc = start_node(RECORDER, params(log, still_timeout_s=3.0), tmp_path, name='rec3')
+        proc = start_node(RECORDER, params(log, still_timeout_s=3.0, stale_s=2.0), tmp_path, name='rec3')
         assert c.spin_until(lambda: len(recorder_status(rig)) > n_status, 15.0), \
             node_log(proc)
         assert len(list(log.iterdir())) == 2
