@@ -67,12 +67,14 @@ def recorder_status(rig):
     return [m for m in rig.status if m.status and m.status[0].name == '/rvcal/recorder']
 
 
-def _receiving(rig, log_dir) -> bool:
-    """A recorder logging into log_dir reports received JointState messages."""
+def _receiving(rig, log_dir, not_in=None) -> bool:
+    """A recorder logging into log_dir (not into folder not_in) reports received
+    JointState messages."""
     for m in recorder_status(rig):
         kv = {v.key: v.value for v in m.status[0].values}
-        if kv.get('log_path', '').startswith(str(log_dir)) and \
-                int(kv.get('messages_received', 0)) > 0:
+        path = kv.get('log_path', '')
+        if path.startswith(str(log_dir)) and (not_in is None or path != str(not_in)) \
+                and int(kv.get('messages_received', 0)) > 0:
             return True
     return False
 
@@ -261,9 +263,8 @@ def test_settle_wait_sigkill_repair_and_restart(rig, tmp_path):
         assert n['/rvcal/poses'] == 3
         digest = _digest(folder)
         # restarted mid-session: a new session folder, the old one untouched
-        n_status = len(recorder_status(rig))
         proc = start_node(RECORDER, params(log, still_timeout_s=3.0, stale_s=2.0), tmp_path, name='rec3')
-        assert c.spin_until(lambda: len(recorder_status(rig)) > n_status, 15.0), \
+        assert c.spin_until(lambda: _receiving(rig, log, not_in=folder), 15.0), \
             node_log(proc)
         assert len(list(log.iterdir())) == 2
         c.spin_for(WINDOW + LAG)
