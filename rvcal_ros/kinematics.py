@@ -144,7 +144,14 @@ def forward(model: Model, q: np.ndarray, jacobians: bool = True,
                     continue
                 a, b = [(1, 2), (2, 0), (0, 1)][ax]
                 ca, cb = cols[a], cols[b]
-                cols[a], cols[b] = c * ca + s * cb, c * cb - s * ca
+                if field != _TH and val in (90.0, -90.0):     # a quarter turn: swap axes
+                    cols[a], cols[b] = (cb, -ca) if val > 0 else (-cb, ca)
+                else:
+                    na = ca * c
+                    na += s * cb
+                    nb = cb * c
+                    nb -= s * ca
+                    cols[a], cols[b] = na, nb
             else:
                 if jacobians:
                     records.append((col, 'T', cols[ax], None, -1))

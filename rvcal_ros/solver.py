@@ -71,10 +71,13 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray
                 lam *= nu
                 nu *= 2
                 continue
+            predicted = 0.5 * float(step @ (lam * diag * step - g))
+            if loss == 'linear' and predicted <= ftol * cost:
+                # the quadratic model promises nothing measurable: x is the minimum
+                return SolveResult(x, cost, it, True, 'converged (predicted reduction)')
             x_new = x + step
             r_new, J_new = fun(x_new)
             cost_new = _cost(r_new, loss, f_scale) if np.all(np.isfinite(r_new)) else np.inf
-            predicted = 0.5 * float(step @ (lam * diag * step - g))
             if cost_new < cost:
                 rel_drop = (cost - cost_new) / max(cost, 1e-300)
                 ratio = (cost - cost_new) / max(predicted, 1e-300)
