@@ -1,4 +1,5 @@
-# Both targets bootstrap .venv from PyPI (pinned) when it is missing.
+# Both targets bootstrap .venv from PyPI (pinned) when it is missing; the package is
+# installed editable, so .venv/bin/rvcal and the node scripts run this checkout.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -12,7 +13,7 @@ $(STAMP): requirements.txt constraints.txt setup.py package.xml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade 'pip==26.3'
 	$(PY) -m pip install -q -r requirements.txt -c constraints.txt
-	$(PY) -m pip install -q --no-deps --no-build-isolation .
+	PYTHONWARNINGS=ignore $(PY) -m pip install -q --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 
 demo: $(STAMP)
