@@ -9,7 +9,7 @@ import yaml
 
 from rvcal_ros.calibrate import calibrate
 from rvcal_ros.model import load_model
-from rvcal_ros.nodes.calibrator import PoseBook, parse_target_std, status_values
+from rvcal_ros.nodes.calibrator import parse_target_std, status_values
 from rvcal_ros.nodes.common import ParameterError
 from rvcal_ros.simulate import simulate_session
 
@@ -29,28 +29,6 @@ def poses(model):
 
 
 # ----- in-process pieces ----------------------------------------------------------------
-def test_pose_book_events_and_arrival_order():
-    b = PoseBook()
-    for k in range(3):
-        b.add_pose(np.array([k, 0.0]))
-    # capture events lag behind the poses; reset, then a discard of index 0
-    b.add_event({'event': 'capture', 'index': 0})
-    b.add_event({'event': 'capture', 'index': 1})
-    b.add_event({'event': 'reset'})
-    assert b.current()[:, 0].tolist() == [2.0]          # pose 2: captured after the reset
-    b.add_event({'event': 'capture', 'index': 0})
-    b.add_pose(np.array([3, 0.0]))
-    b.add_event({'event': 'capture', 'index': 1})
-    b.add_event({'event': 'discard', 'index': 0})
-    assert b.current()[:, 0].tolist() == [3.0]
-    plain = PoseBook()                                   # no capture events at all
-    for k in range(3):
-        plain.add_pose(np.array([k, 0.0]))
-    plain.add_event({'event': 'discard', 'index': 1})
-    plain.add_event({'event': 'discard'})                # no index: the last one
-    assert plain.current()[:, 0].tolist() == [0.0]
-
-
 def test_target_std_parsing(model):
     free = model.free
     assert set(parse_target_std(0.05, free).values()) == {0.05}

@@ -7,6 +7,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..cdr import CdrError, decode_joint_state, decode_string
+from ..posebook import PoseBook
 from .common import EVENTS_TOPIC, POSES_TOPIC, SessionError
 from .sessions import _scans, _topic_types, iter_messages
 
@@ -22,13 +23,14 @@ class CapturedPoses(NamedTuple):
 def read_captured_poses(path, joints=None) -> CapturedPoses | None:
     """Poses of ``/rvcal/poses`` minus those undone on ``/rvcal/events``; None without poses.
 
-    Events (JSON): capture, ``{"event": "discard", "index": i}`` (i: position in the
-    current pose list), ``{"event": "reset"}`` (drops every pose before it).
+    Events (JSON) apply as :mod:`rvcal_ros.posebook` says: the same rule as the live
+    calibrator's.
     """
     types = _topic_types(_scans(path))
     if POSES_TOPIC not in types:
         return None
-    current: list[tuple[int, np.ndarray, int]] = []
+    book = PoseBook()
+    times: list[int] = []
     ordinal = 0
     for topic, _, log, _, data in iter_messages(path, [POSES_TOPIC, EVENTS_TOPIC]):
         if topic == POSES_TOPIC:
@@ -44,24 +46,19 @@ def read_captured_poses(path, joints=None) -> CapturedPoses | None:
                 raise SessionError(f'{POSES_TOPIC} message {ordinal}: '
                                    + (f'no joint {", ".join(missing)}' if missing
                                       else 'names and positions differ in length'))
-            q = msg.position[[names.index(j) for j in joints]]
-            current.append((ordinal, q, log))
+            book.add_pose(msg.position[[names.index(j) for j in joints]])
+            times.append(log)
             ordinal += 1
             continue
         try:
             event = json.loads(decode_string(data))
         except (CdrError, ValueError):
             continue
-        kind = event.get('event') if isinstance(event, dict) else None
-        if kind == 'reset':
-            current.clear()
-        elif kind == 'discard':
-            index = event.get('index')
-            if isinstance(index, int) and 0 <= index < len(current):
-                del current[index]
-            elif index is None and current:
-                current.pop()
+        if isinstance(event, dict):
+            book.add_event(event)
     joints = list(joints or [])
-    positions = np.array([q for _, q, _ in current], dtype=np.float64).reshape(-1, len(joints))
-    return CapturedPoses(positions, [i for i, _, _ in current], joints,
-                         np.array([t for _, _, t in current], dtype=np.float64) / 1e9)
+    order = book.order()
+    positions = np.array([book.poses[k] for k in order],
+                         dtype=np.float64).reshape(-1, len(joints))
+    return CapturedPoses(positions, order, joints,
+                         np.array([times[k] for k in order], dtype=np.float64) / 1e9)

@@ -41,6 +41,7 @@ from ..calibrate import CalibrationError, calibrate, cramer_rao_std
 from ..identifiability import analyse
 from .. import plan as planner
 from ..model import Model, load_model
+from ..posebook import PoseBook
 from ..reachable import sample_reachable
 from ..result import result_yaml
 from .common import (NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STATUS, ParameterError,
@@ -49,76 +50,6 @@ from .common import (NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STATUS, ParameterEr
 DEFAULT_TARGET_STD = 0.05          # deg or mm, per free parameter
 STATUS_NAME = 'rvcal calibrator'
 STATUS_PERIOD_S = 1.0
-
-
-# ===================================================================== pose list
-class PoseBook:
-    """The session's pose list from pose messages and events, whatever order they arrive in.
-
-    With capture events (the recorder sends one per pose) the list is replayed from the
-    event stream, the n-th capture taking the n-th pose message; poses whose capture
-    event has not arrived yet are appended. Without any capture event, poses and
-    discard/reset events are applied in arrival order.
-    """
-
-    def __init__(self):
-        self.poses: list[np.ndarray | None] = []     # every pose message, in order
-        self.events: list[dict] = []
-        self.timeline: list[tuple[str, int]] = []    # ('pose', k) / ('event', k)
-
-    def add_pose(self, q: np.ndarray | None) -> None:
-        self.timeline.append(('pose', len(self.poses)))
-        self.poses.append(q)
-
-    def add_event(self, event: dict) -> None:
-        self.timeline.append(('event', len(self.events)))
-        self.events.append(event)
-
-    def current(self) -> np.ndarray:
-        if any(e.get('event') == 'capture' for e in self.events):
-            order = self._by_events()
-        else:
-            order = self._by_arrival()
-        rows = [self.poses[k] for k in order if self.poses[k] is not None]
-        width = len(rows[0]) if rows else 0
-        return np.array(rows, dtype=float).reshape(len(rows), width)
-
-    def _by_events(self) -> list[int]:
-        current: list[int] = []
-        taken = 0
-        for e in self.events:
-            kind = e.get('event')
-            if kind == 'capture':
-                if taken < len(self.poses):
-                    current.append(taken)
-                taken += 1
-            else:
-                _undo(current, e)
-        current += range(taken, len(self.poses))
-        return current
-
-    def _by_arrival(self) -> list[int]:
-        current: list[int] = []
-        for kind, k in self.timeline:
-            if kind == 'pose':
-                current.append(k)
-            else:
-                _undo(current, self.events[k])
-        return current
-
-
-def _undo(current: list[int], event: dict) -> None:
-    """Apply a discard or reset event, as rvcal_ros.bag.read_captured_poses does."""
-    kind = event.get('event')
-    if kind == 'reset':
-        current.clear()
-    elif kind == 'discard':
-        index = event.get('index')
-        if isinstance(index, int) and not isinstance(index, bool) \
-                and 0 <= index < len(current):
-            del current[index]
-        elif index is None and current:
-            current.pop()
 
 
 # ===================================================================== parameters
@@ -345,7 +276,7 @@ class Calibrator(Node):
     def poses(self) -> np.ndarray:
         with self.lock:
             q = self.book.current()
-        return q.reshape(-1, self.model.n_joints)
+        return np.array(q, dtype=float).reshape(-1, self.model.n_joints)
 
     # ----- status -------------------------------------------------------------------
     def _update_status(self) -> None:
