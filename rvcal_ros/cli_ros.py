@@ -12,13 +12,14 @@ from __future__ import annotations
 import math
 import os
 import signal
-import struct
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import yaml
+
+from .cdr import decode_joint_state_names
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_MODEL = 'config/rv3aj_paper.yaml'
@@ -154,8 +155,7 @@ class _Client:
 
     def _on_sample(self, raw: bytes) -> None:
         self.samples += 1
-        sec, nsec = struct.unpack_from('<iI', raw, 4)     # header.stamp after the CDR header
-        self.stamp = sec + nsec * 1e-9
+        self.stamp = decode_joint_state_names(raw)[0] * 1e-9
 
     def _on_hold(self, msg) -> None:
         self.hold = (int(msg.data), time.time())
