@@ -7,8 +7,8 @@ launch_ros. Written against the Jazzy launch_ros API.
     ros2 launch rvcal_ros calibration.launch.py sim:=true       # plus the simulated arm
     ros2 launch rvcal_ros calibration.launch.py model_file:=/path/robot.yaml log_dir:=/data
 
-Parameters come from the package's config/recorder.yaml, config/sim_arm.yaml (and
-config/calibrator.yaml when installed); model_file and log_dir given here override them.
+Parameters come from the package's config/recorder.yaml, config/calibrator.yaml and
+config/sim_arm.yaml; model_file and log_dir given here override them.
 """
 import os
 
@@ -28,8 +28,7 @@ def generate_launch_description():
     common = {'model_file': model, 'log_dir': log_dir}
 
     def params(name):
-        path = os.path.join(config, f'{name}.yaml')
-        return ([path] if os.path.exists(path) else []) + [common]
+        return [os.path.join(config, f'{name}.yaml'), common]
 
     return LaunchDescription([
         DeclareLaunchArgument('sim', default_value='false',
@@ -40,10 +39,8 @@ def generate_launch_description():
         DeclareLaunchArgument('log_dir', default_value='sessions',
                               description='folder for session logs and results'),
         Node(package='rvcal_ros', executable='rvcal_sim_arm', name='sim_arm',
-             namespace='rvcal', output='screen', parameters=[
-                 *([os.path.join(config, 'sim_arm.yaml')]
-                   if os.path.exists(os.path.join(config, 'sim_arm.yaml')) else []),
-                 {'model_file': model}],
+             namespace='rvcal', output='screen',
+             parameters=[os.path.join(config, 'sim_arm.yaml'), {'model_file': model}],
              condition=IfCondition(LaunchConfiguration('sim'))),
         Node(package='rvcal_ros', executable='rvcal_recorder', name='recorder',
              namespace='rvcal', output='screen', parameters=params('recorder')),
