@@ -269,15 +269,27 @@ def _offline_check(session: Path, model, result: dict) -> float:
                for n, e in result['parameters'].items())
 
 
+def _find_model(path: Path) -> Path:
+    """A model path as given, else relative to this checkout, else in the installed
+    package's share folder (a colcon install: share/rvcal_ros/config/...)."""
+    if path.exists() or path.is_absolute():
+        return path
+    if (PACKAGE_ROOT / path).exists():
+        return PACKAGE_ROOT / path
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        shared = Path(get_package_share_directory('rvcal_ros')) / path
+    except (ImportError, LookupError, OSError, ValueError):
+        return path
+    return shared if shared.exists() else path
+
+
 def cmd_demo(args) -> int:
     from .model import load_model
     from .result import format_result
     if args.poses < 1:
         raise DemoError(f'--poses must be at least 1, got {args.poses}')
-    model_path = Path(args.model)
-    if not model_path.exists() and not model_path.is_absolute() \
-            and (PACKAGE_ROOT / model_path).exists():
-        model_path = PACKAGE_ROOT / model_path
+    model_path = _find_model(Path(args.model))
     model = load_model(model_path)
     domain = args.domain_id if args.domain_id is not None else 60 + os.getpid() % 40
     if not 0 <= domain <= 101:
