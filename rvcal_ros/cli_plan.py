@@ -6,9 +6,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from .model import ModelError, load_model
+from .yamlfile import read_yaml
 
 
 class PlanInputError(ModelError):
@@ -55,12 +55,7 @@ def parse_region(text: str):
 
 def load_holes(path: str) -> np.ndarray:
     p = Path(path)
-    if not p.is_file():
-        raise PlanInputError(f'pivots file not found: {p}')
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError:
-        raise PlanInputError(f'pivots file {p} is not valid YAML') from None
+    data = read_yaml(p, 'pivots file', PlanInputError)
     if isinstance(data, dict):
         data = data.get('holes', data.get('pivots'))
     if not isinstance(data, list) or not data:

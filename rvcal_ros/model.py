@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .yamlfile import read_yaml
+
 JOINT_FIELDS = ('theta_offset', 'd', 'a', 'alpha', 'beta')
 ANGLE_FIELDS = frozenset({'theta_offset', 'alpha', 'beta'})
 CONVENTIONS = ('dh', 'mdh')
@@ -171,22 +173,10 @@ def _clean(x: float) -> float:
 
 # ----- loading and validation -----------------------------------------------------------
 def load_model(path: str | Path) -> Model:
-    p = Path(path)
-    if not p.exists():
-        raise ModelError(f'model file not found: {p}')
-    if p.is_dir():
-        raise ModelError(f'model path is a folder, not a YAML file: {p}')
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        mark = getattr(e, 'problem_mark', None)
-        where = f' (line {mark.line + 1})' if mark is not None else ''
-        raise ModelError(f'model file {p} is not valid YAML{where}') from None
-    except UnicodeDecodeError:
-        raise ModelError(f'model file {p} is not a text file') from None
+    data = read_yaml(path, 'model file', ModelError)
     if isinstance(data, dict) and 'rvcal_result' in data and 'model' in data:
         data = data['model']          # a result file is loadable as its calibrated model
-    return model_from_dict(data, source=str(p))
+    return model_from_dict(data, source=str(path))
 
 
 def model_from_yaml(text: str, source: str = '<yaml>') -> Model:

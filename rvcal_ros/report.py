@@ -10,9 +10,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from .model import ModelError
+from .yamlfile import read_yaml
 
 DEFAULT_TARGET_DEG = 0.02        # std target for angle parameters when none is given
 DEFAULT_TARGET_MM = 0.05         # ... and for lengths
@@ -31,12 +31,7 @@ def _plt():
 
 def load_result(path: str | Path) -> dict:
     p = Path(path)
-    if not p.is_file():
-        raise ReportError(f'result file not found: {p}')
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError:
-        raise ReportError(f'result file {p} is not valid YAML') from None
+    data = read_yaml(p, 'result file', ReportError)
     if not isinstance(data, dict) or 'rvcal_result' not in data:
         raise ReportError(f'{p} is not an rvcal result file (no rvcal_result key)')
     return data

@@ -1,7 +1,6 @@
 """Session log: rosbag2-compatible writing, fast reading, killed writers, repair."""
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
