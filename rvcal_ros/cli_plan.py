@@ -1,7 +1,6 @@
-"""`rvcal plan` and `rvcal report`: registered on the lead's argparse subparsers."""
+"""`rvcal plan` and `rvcal report`: subcommands that rvcal_ros.cli registers."""
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -233,19 +232,3 @@ def register(subparsers) -> None:
     r.add_argument('--target-std', help='one value, or name=value,... (default 0.02 deg, '
                                         '0.05 mm)')
     r.set_defaults(func=report_handler)
-
-
-def main(argv=None) -> int:
-    """Stand-alone entry for tests and until the lead's cli.py is in place."""
-    ap = argparse.ArgumentParser(prog='rvcal')
-    register(ap.add_subparsers(dest='command', required=True))
-    args = ap.parse_args(argv)
-    try:
-        return args.func(args)
-    except ValueError as e:
-        print(f'rvcal: error: {e}', file=sys.stderr)
-        return 2
-
-
-if __name__ == '__main__':
-    sys.exit(main())

@@ -11,13 +11,7 @@ N_POSES = 12
 
 def _run_demo(out: Path) -> subprocess.CompletedProcess:
     args = ['demo', '--poses', str(N_POSES), '--out', str(out), '--domain-id', str(DOMAIN_ID)]
-    if (REPO / 'rvcal_ros' / 'cli.py').exists():
-        cmd = [sys.executable, '-m', 'rvcal_ros.cli', *args]
-    else:                                     # the lead's CLI not there: the handler itself
-        code = ('import argparse, sys; from rvcal_ros import cli_ros; '
-                'p = argparse.ArgumentParser(); s = p.add_subparsers(dest="command"); '
-                'cli_ros.register(s); a = p.parse_args(sys.argv[1:]); sys.exit(a.func(a))')
-        cmd = [sys.executable, '-c', code, *args]
+    cmd = [sys.executable, '-m', 'rvcal_ros.cli', *args]
     return subprocess.run(cmd, cwd=str(REPO), env=ros_env(out), capture_output=True,
                           text=True, timeout=150)
 

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rvcal_ros import plan
-from rvcal_ros.cli_plan import main as cli_main
+from rvcal_ros.cli import main as cli_main
 from rvcal_ros.kinematics import DEG
 from rvcal_ros.model import ModelError, load_model
 from rvcal_ros.reachable import sample_reachable

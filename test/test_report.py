@@ -5,7 +5,7 @@ import numpy as np
 import yaml
 
 from rvcal_ros.calibrate import calibrate
-from rvcal_ros.cli_plan import main as cli_main
+from rvcal_ros.cli import main as cli_main
 from rvcal_ros.model import load_model
 from rvcal_ros.report import write_report
 from rvcal_ros.simulate import simulate_session
