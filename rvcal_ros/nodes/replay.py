@@ -43,7 +43,7 @@ def _plan(path, topics):
     if missing:
         raise ReplayError(f'{path}: no topic {", ".join(missing)} '
                           f'(recorded: {", ".join(recorded) or "none"})')
-    return {t: recorded[t][0] for t in chosen}
+    return {t: recorded[t] for t in chosen}          # topic -> (type, count)
 
 
 def replay(path, rate: float = 1.0, topics=None, loop: bool = False, *,
@@ -58,8 +58,11 @@ def replay(path, rate: float = 1.0, topics=None, loop: bool = False, *,
     from .common import LATCHED_DEPTH, NAMESPACE, QOS_STREAM
 
     if not rate > 0:
-        raise ReplayError(f'--rate must be > 0, not {rate}')
-    types = _plan(path, topics)
+        raise ReplayError(f'--rate must be > 0, not {rate:g}')
+    chosen = _plan(path, topics)
+    out = progress if progress is not None else sys.stderr
+    print(f'replaying {path} ({sum(c for _, c in chosen.values())} messages) at {rate:g}x'
+          + (' in a loop (Ctrl-C stops)' if loop else ''), file=out, flush=True)
     latched = QoSProfile(depth=LATCHED_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
     own = context is None
@@ -70,8 +73,7 @@ def replay(path, rate: float = 1.0, topics=None, loop: bool = False, *,
     node = Node('replay', namespace=NAMESPACE, context=context)
     pubs = {t: node.create_publisher(message_class(ty), t,
                                      latched if t in LATCHED_TOPICS else QOS_STREAM)
-            for t, ty in types.items()}
-    out = progress if progress is not None else sys.stderr
+            for t, (ty, _) in chosen.items()}
     sent = passes = 0
     first_log = last_log = None
     t_start = time.monotonic()
@@ -85,7 +87,7 @@ def replay(path, rate: float = 1.0, topics=None, loop: bool = False, *,
         while context.ok():
             t0_wall, t0_log = time.monotonic(), None
             next_report = t0_wall + 5.0
-            for topic, _, log_ns, _, data in iter_messages(path, list(types)):
+            for topic, _, log_ns, _, data in iter_messages(path, list(chosen)):
                 if t0_log is None:
                     t0_log = log_ns
                     first_log = log_ns if first_log is None else first_log
@@ -126,12 +128,6 @@ def replay(path, rate: float = 1.0, topics=None, loop: bool = False, *,
 
 
 def _run(args) -> int:
-    if not args.rate > 0:
-        raise ReplayError(f'--rate must be > 0, not {args.rate:g}')
-    types = _plan(args.session, args.topics)
-    n = sum(c for t, (_, c) in session_topics(args.session).items() if t in types)
-    print(f'replaying {args.session} ({n} messages) at {args.rate:g}x'
-          + (' in a loop (Ctrl-C stops)' if args.loop else ''), file=sys.stderr)
     stats = replay(args.session, args.rate, args.topics, args.loop,
                    start_delay_s=args.start_delay)
     print(f'republished {stats["messages"]} messages in {stats["elapsed_s"]:.1f} s: '
