@@ -94,8 +94,9 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_info(args) -> int:
-    from .bag import session_info
-    info = session_info(args.session)
+    from .bag import open_session, session_info
+    session = open_session(args.session)
+    info = session_info(session)
     for key, value in info.items():
         if isinstance(value, dict):
             print(f'{key}:')
@@ -106,7 +107,7 @@ def cmd_info(args) -> int:
     if args.model:
         from .session import load_poses
         model = load_model(args.model)
-        print(load_poses(args.session, model, topic=args.topic, still=_still(args)).describe())
+        print(load_poses(session, model, topic=args.topic, still=_still(args)).describe())
     return 0
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bag import SessionError, read_captured_poses, read_joint_states
+from .bag import OpenedSession, SessionError, open_session, read_captured_poses, read_joint_states
 from .model import Model
 from .poses import StillParams, extract_poses
 
@@ -33,11 +33,13 @@ class SessionPoses:
         return text + (f'; skipped messages: {bad}' if bad else '')
 
 
-def load_poses(path: str | Path, model: Model, topic: str | None = None,
+def load_poses(path, model: Model, topic: str | None = None,
                still: StillParams | None = None) -> SessionPoses:
-    path = Path(path)
-    if not path.exists():
-        raise SessionError(f'session not found: {path}')
+    """`path`: a bag folder, a .mcap file, or an OpenedSession already read."""
+    if not isinstance(path, OpenedSession):
+        if not Path(path).exists():
+            raise SessionError(f'session not found: {path}')
+        path = open_session(path)             # one pass over the files for both reads
     if topic is None:
         captured = read_captured_poses(path, joints=model.joint_names)
         if captured is not None:

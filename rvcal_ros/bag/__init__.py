@@ -12,12 +12,12 @@ from .common import EVENTS_TOPIC, JOINT_STATE, POSES_TOPIC, STRING, SessionError
 from .joint_states import JointStream, read_joint_states
 from .repair import repair
 from .scan import Channel, McapScan
-from .sessions import (iter_messages, session_files, session_info, session_metadata,
-                       session_topics)
+from .sessions import (OpenedSession, iter_messages, open_session, session_files,
+                       session_info, session_metadata, session_topics)
 from .writer import SessionWriter, qos_profiles_yaml
 
 __all__ = ['CapturedPoses', 'Channel', 'EVENTS_TOPIC', 'JOINT_STATE', 'JointStream',
-           'McapScan', 'POSES_TOPIC', 'STRING', 'SessionError', 'SessionWriter',
-           'iter_messages', 'qos_profiles_yaml', 'read_captured_poses',
+           'McapScan', 'OpenedSession', 'POSES_TOPIC', 'STRING', 'SessionError', 'SessionWriter',
+           'iter_messages', 'open_session', 'qos_profiles_yaml', 'read_captured_poses',
            'read_joint_states', 'repair', 'session_files', 'session_info',
            'session_metadata', 'session_topics']

@@ -9,7 +9,7 @@ import numpy as np
 from ..cdr import CdrError, decode_joint_state, decode_string
 from ..posebook import PoseBook
 from .common import EVENTS_TOPIC, POSES_TOPIC, SessionError
-from .sessions import _scans, _topic_types, iter_messages
+from .sessions import _topic_types, iter_messages, open_session
 
 
 # ============================================================================ captured poses
@@ -26,7 +26,8 @@ def read_captured_poses(path, joints=None) -> CapturedPoses | None:
     Events (JSON) apply as :mod:`rvcal_ros.posebook` says: the same rule as the live
     calibrator's.
     """
-    types = _topic_types(_scans(path))
+    path = open_session(path)
+    types = _topic_types(path)
     if POSES_TOPIC not in types:
         return None
     book = PoseBook()

@@ -41,8 +41,27 @@ def session_files(path) -> list[Path]:
     return files
 
 
+class OpenedSession(list):
+    """A session read into memory once (its McapScan per file). Every reader here takes
+    one in place of a path, so several reads of one session cost one pass over its files."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        super().__init__(McapScan(f) for f in session_files(self.path))
+
+    def __str__(self) -> str:
+        return str(self.path)
+
+    def __fspath__(self) -> str:
+        return str(self.path)
+
+
+def open_session(path) -> OpenedSession:
+    return path if isinstance(path, OpenedSession) else OpenedSession(path)
+
+
 def _scans(path) -> list[McapScan]:
-    return [McapScan(f) for f in session_files(path)]
+    return open_session(path)
 
 
 def _topic_types(scans) -> dict[str, str]:
@@ -92,8 +111,8 @@ def session_metadata(path) -> dict[str, dict]:
 
 def session_info(path) -> dict:
     """Summary for ``rvcal info``: files, times, topics, completeness, metadata names."""
-    path = Path(path)
-    scans = _scans(path)
+    scans = open_session(path)
+    path = scans.path
     topics: dict[str, dict] = {}
     t0 = t1 = None
     for scan in scans:

@@ -13,7 +13,7 @@ import importlib
 import sys
 import time
 
-from ..bag import iter_messages, session_topics
+from ..bag import iter_messages, open_session, session_topics
 
 LATCHED_TOPICS = ('/rvcal/poses', '/rvcal/events', '/rvcal/calibration')
 ACK_TIMEOUT_S = 5.0
@@ -31,6 +31,13 @@ def message_class(type_name: str):
     except (ValueError, ImportError, AttributeError):
         raise ReplayError(f'cannot republish type {type_name!r}: no such message '
                           'package installed') from None
+
+
+def _open(path):
+    try:
+        return open_session(path)
+    except (OSError, ValueError) as exc:
+        raise ReplayError(str(exc).splitlines()[0]) from None
 
 
 def _plan(path, topics):
@@ -59,6 +66,7 @@ def replay(path, rate: float = 1.0, topics=None, loop: bool = False, *,
 
     if not rate > 0:
         raise ReplayError(f'--rate must be > 0, not {rate:g}')
+    path = _open(path)                        # read once, also across --loop passes
     chosen = _plan(path, topics)
     out = progress if progress is not None else sys.stderr
     print(f'replaying {path} ({sum(c for _, c in chosen.values())} messages) at {rate:g}x'
