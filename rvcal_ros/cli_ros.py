@@ -9,7 +9,6 @@ that log (what ``rvcal calibrate`` does) gives the same numbers.
 """
 from __future__ import annotations
 
-import math
 import os
 import signal
 import subprocess
@@ -29,9 +28,8 @@ SPEED_DEG_S = 90.0          # sim arm joint speed
 STILL_WINDOW_S = 0.5        # recorder still window
 CAPTURE_TRIES = 4
 HOLD_TIMEOUT_S = 30.0
-SAME_TOLERANCE = 1e-5
-GUIDANCE_EVERY = 10              # print the calibrator's live guidance every N poses
-DUPLICATE_DEG = 0.05        # a capture this close to the previous one: the same hold       # live vs offline, file units (the result file keeps 6 digits)
+SAME_TOLERANCE = 1e-5       # live vs offline, file units (the result file keeps 6 digits)
+GUIDANCE_EVERY = 10         # print the calibrator's live guidance every N poses
 
 
 class DemoError(ValueError):
@@ -124,7 +122,7 @@ class _Client:
         from std_srvs.srv import Trigger
 
         from .nodes.calibrator import STATUS_NAME
-        from .nodes.common import QOS_LATCHED, QOS_RESULT, QOS_STATUS, QOS_STREAM
+        from .nodes.common import QOS_RESULT, QOS_STATUS, QOS_STREAM
         self.status_name = STATUS_NAME
         self.procs = procs
         self.context = Context()
@@ -145,10 +143,6 @@ class _Client:
         n.create_subscription(Int32, '/rvcal/hold_index', self._on_hold, latched1)
         n.create_subscription(String, '/rvcal/calibration', self._on_result, QOS_RESULT)
         n.create_subscription(DiagnosticArray, '/rvcal/status', self._on_status, QOS_STATUS)
-        self.poses: list = []
-        n.create_subscription(JointState, '/rvcal/poses',
-                              lambda m: self.poses.append(list(m.position)), QOS_LATCHED)
-        self.discard = n.create_client(Trigger, '/rvcal/discard_last')
         self.capture = n.create_client(Trigger, '/rvcal/capture')
         self.calibrate = n.create_client(Trigger, '/rvcal/calibrate')
         self.Trigger = Trigger
@@ -198,7 +192,6 @@ def _capture_holds(c: _Client, n_poses: int) -> None:
     settle = STILL_WINDOW_S * 1.2 + 0.05        # s of joint states after the hold began
     used = -1
     k = 0
-    last = None
     while k < n_poses:
         c.spin_until(lambda: c.hold[0] >= 0 and c.hold[0] != used, HOLD_TIMEOUT_S,
                      f'hold {k + 1} of the simulated arm')
@@ -209,16 +202,9 @@ def _capture_holds(c: _Client, n_poses: int) -> None:
         for attempt in range(CAPTURE_TRIES):
             if c.hold[0] != hold:
                 break
-            before = len(c.poses)
             r = c.call(c.capture, '/rvcal/capture', 15.0)
-            if r.success and _duplicate(c, before, last):
-                d = c.call(c.discard, '/rvcal/discard_last', 15.0)
-                print(f'  capture repeated the previous pose (recorder behind?): '
-                      f'{d.message}', flush=True)
-                break
             if r.success:
                 k += 1
-                last = c.poses[-1]
                 print(f'pose {k}/{n_poses}: {r.message}', flush=True)
                 if k % GUIDANCE_EVERY == 0:
                     c.spin_until(lambda: _status_poses(c.status) >= k, 10.0,
@@ -249,14 +235,6 @@ def _guidance(status) -> str:
     if 'next_target_deg' in kv:
         line += f'\n  calibrator: next target {kv["next_target_deg"]}'
     return line
-
-
-def _duplicate(c: _Client, before: int, last) -> bool:
-    """The new capture equals the last accepted one: the same hold taken twice."""
-    c.spin_until(lambda: len(c.poses) > before, 10.0, 'the new pose on /rvcal/poses')
-    new = c.poses[-1]
-    return last is not None and \
-        max(abs(x - y) for x, y in zip(new, last)) < math.radians(DUPLICATE_DEG)
 
 
 def _offline_check(session: Path, model, result: dict) -> float:
