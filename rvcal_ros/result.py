@@ -8,6 +8,7 @@ import yaml
 
 from .calibrate import CalibrationResult
 from .model import ANGLE_FIELDS, Model
+from .plan import coverage
 
 CORRELATION_REPORT = 0.9
 
@@ -18,14 +19,6 @@ def _f(x: float, digits: int = 6) -> float:
     if not math.isfinite(x):
         raise ValueError('non-finite value in a calibration result')
     return float(round(x, digits))
-
-
-def coverage_deg(model: Model, q: np.ndarray) -> dict[str, list[float]]:
-    """Per joint: [min, max] of the poses in degrees."""
-    if len(q) == 0:
-        return {}
-    lo, hi = np.degrees(q.min(axis=0)), np.degrees(q.max(axis=0))
-    return {j: [_f(a, 3), _f(b, 3)] for j, a, b in zip(model.joint_names, lo, hi)}
 
 
 def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None) -> dict:
@@ -80,7 +73,7 @@ def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None) -> dict:
         'solver': {'iterations': int(res.iterations), 'message': res.message},
     }
     if q is not None:
-        out['coverage'] = coverage_deg(res.nominal, q)
+        out['coverage'] = coverage(res.nominal, q).to_dict()   # min_deg, max_deg, fraction
     return out
 
 

@@ -91,3 +91,8 @@ def test_result_file_has_no_nan_and_loads_as_model(paper_model, tmp_path):
     d = result_to_dict(res)
     assert d['identifiability']['rank'] == 10 and d['identifiability']['held'] == ['pivot.y']
     assert d['parameters']['pivot.y']['status'] == 'held'
+    # coverage in the form the report reads without a session
+    cov = result_to_dict(res, sim.hold_means())['coverage']
+    assert set(cov) == set(paper_model.joint_names)
+    assert all(set(c) == {'min_deg', 'max_deg', 'fraction'} and 0 < c['fraction'] <= 1
+               for c in cov.values())
