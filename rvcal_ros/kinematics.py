@@ -53,7 +53,7 @@ class Kin:
     ``records`` keeps, per elementary motion, (parameter column, 'R' or 'T', axis in the
     base frame (N, 3), origin (N, 3) or None, joint index for theta or -1): all that the
     Jacobians need. :meth:`project` gives u . dE/dp and u . dE/dq for a direction u per
-    pose without forming the (N, 3, P) array; ``dE_dp`` / ``dE_dq`` form it.
+    pose (the bar direction, for the residual) without forming the (N, 3, P) array.
     """
     E: np.ndarray                   # (N, 3) ball centre in the base frame, mm
     cols: tuple                     # three (3, N) columns of the last joint frame
@@ -88,20 +88,6 @@ class Kin:
         for k in range(3):
             dp[5 * nj + k] = _dot(self.cols[k], u)
         return dp.T, dq.T
-
-    @property
-    def dE_dp(self) -> np.ndarray:
-        """(N, 3, 5J+3) per file unit: joint table then tool."""
-        eye = np.eye(3)
-        return np.stack([self.project(np.broadcast_to(eye[k], self.E.shape))[0]
-                         for k in range(3)], axis=1)
-
-    @property
-    def dE_dq(self) -> np.ndarray:
-        """(N, 3, J) per radian of joint angle."""
-        eye = np.eye(3)
-        return np.stack([self.project(np.broadcast_to(eye[k], self.E.shape))[1]
-                         for k in range(3)], axis=1)
 
 
 def forward(model: Model, q: np.ndarray, jacobians: bool = True,
@@ -159,8 +145,3 @@ def forward(model: Model, q: np.ndarray, jacobians: bool = True,
                     o = o + val * cols[ax]
     E = o + tool[0] * cols[0] + tool[1] * cols[1] + tool[2] * cols[2]
     return Kin(E.T, tuple(cols), records, nj)
-
-
-def ball_centre(model: Model, q: np.ndarray, vector: np.ndarray | None = None) -> np.ndarray:
-    """E(q; p), (N, 3) mm, without Jacobians."""
-    return forward(model, q, jacobians=False, vector=vector).E
