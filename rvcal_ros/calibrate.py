@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import RvcalError
 from .identifiability import Identifiability, analyse
 from .model import Model
 from .residual import pose_sigma, residual, weighted
@@ -26,7 +27,7 @@ from .solver import gauss_newton, levenberg_marquardt
 DEFAULT_OUTLIER_Z = 4.5
 
 
-class CalibrationError(ValueError):
+class CalibrationError(RvcalError):
     """The poses cannot be calibrated (too few, nothing identifiable, bad values)."""
 
 

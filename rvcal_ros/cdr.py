@@ -15,12 +15,14 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from .errors import RvcalError
+
 ENCAPSULATION = b'\x00\x01\x00\x00'
 _U32 = struct.Struct('<I')
 _STAMP = struct.Struct('<iI')
 
 
-class CdrError(ValueError):
+class CdrError(RvcalError):
     """Bytes that are not a valid CDR message of the expected type."""
 
 

@@ -1,7 +1,8 @@
 """`rvcal`: the command line. Every subcommand calls the same core as the nodes.
 
-Bad input (a missing or malformed file, a session without joint states, too few poses)
-gives one line on stderr and exit 2, never a traceback (``--debug`` shows it).
+Bad input (a missing or malformed file, a session without joint states, too few poses:
+an :class:`~rvcal_ros.errors.RvcalError`) gives one line on stderr and exit 2, never a
+traceback (``--debug`` shows it). Anything else is a bug: Python's traceback, exit 1.
 """
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from .calibrate import CalibrationError, Options, calibrate
-from .model import ModelError, load_model
+from .errors import RvcalError
+from .model import load_model
 
 EXIT_BAD_INPUT = 2
 EXIT_NOT_IDENTIFIABLE = 3
@@ -21,7 +23,7 @@ EXIT_NOT_IDENTIFIABLE = 3
 COMMAND_MODULES = ('rvcal_ros.cli_plan', 'rvcal_ros.cli_ros', 'rvcal_ros.nodes.replay')
 
 
-class UsageError(ValueError):
+class UsageError(RvcalError):
     pass
 
 
@@ -190,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         return 130
-    except (ModelError, CalibrationError, UsageError, ValueError, OSError) as exc:
+    except (RvcalError, OSError) as exc:      # bad input; anything else is a bug: exit 1
         if args.debug:
             raise
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__

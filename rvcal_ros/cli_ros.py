@@ -19,6 +19,7 @@ from pathlib import Path
 import yaml
 
 from .cdr import decode_joint_state_names
+from .errors import RvcalError
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_MODEL = 'config/rv3aj_paper.yaml'
@@ -32,7 +33,7 @@ SAME_TOLERANCE = 1e-5       # live vs offline, file units (the result file keeps
 GUIDANCE_EVERY = 10         # print the calibrator's live guidance every N poses
 
 
-class DemoError(ValueError):
+class DemoError(RvcalError):
     """Bad demo arguments (the CLI prints one line, exit 2)."""
 
 

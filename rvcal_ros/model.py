@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .errors import RvcalError
 from .yamlfile import read_yaml
 
 JOINT_FIELDS = ('theta_offset', 'd', 'a', 'alpha', 'beta')
@@ -32,7 +33,7 @@ DEFAULT_CUP_TILT_DEG = 25.0        # paper: +-25 deg about two axes of each ball
 DEFAULT_NOISE_DEG = 0.01
 
 
-class ModelError(ValueError):
+class ModelError(RvcalError):
     """A model file or model dictionary that cannot be used; the message names the key."""
 
 

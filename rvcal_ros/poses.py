@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import RvcalError
 from .kinematics import DEG
 
 
@@ -27,9 +28,9 @@ class StillParams:
     def validate(self) -> None:
         for k in ('window_s', 'tolerance_deg', 'min_hold_s'):
             if not getattr(self, k) > 0:
-                raise ValueError(f'{k} must be positive')
+                raise RvcalError(f'{k} must be positive')
         if self.trim_s < 0 or 2 * self.trim_s >= self.min_hold_s + self.window_s:
-            raise ValueError('trim_s must be >= 0 and leave part of each hold')
+            raise RvcalError('trim_s must be >= 0 and leave part of each hold')
 
 
 @dataclass

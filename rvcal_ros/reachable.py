@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .kinematics import DEG
-from .model import Model
+from .model import Model, ModelError
 from .residual import project_to_loop, residual
 
 
@@ -66,6 +66,6 @@ def sample_reachable(model: Model, n: int, rng: np.random.Generator,
             break
     allq = np.concatenate(found) if found else np.zeros((0, model.n_joints))
     if len(allq) < n:
-        raise ValueError(f'could find only {len(allq)} of {n} closed-loop poses for model '
+        raise ModelError(f'could find only {len(allq)} of {n} closed-loop poses for model '
                          f'{model.name!r}: check pivot, bar_length, limits and cups')
     return allq[:n]

@@ -148,3 +148,26 @@ def test_plan_next_and_report_on_a_session(session, tmp_path):
     rvcal('calibrate', session / 'bag', '--model', PAPER, '--out', out, check=0)
     rvcal('report', out, session / 'bag', '--out', tmp_path / 'rep.png', check=0)
     assert (tmp_path / 'rep.png').read_bytes()[:4] == b'\x89PNG'
+
+
+def test_a_bug_is_not_reported_as_bad_input(session, monkeypatch):
+    """A programming error (here a numpy shape error inside the engine) escapes the
+    CLI's bad-input handler: traceback and exit 1, not 'error: ...' and exit 2."""
+    import numpy as np
+
+    from rvcal_ros import cli
+
+    def broken(*args, **kwargs):
+        return np.zeros((2, 3)) @ np.zeros((4, 5))
+
+    monkeypatch.setattr(cli, 'calibrate', broken)
+    with pytest.raises(ValueError, match='mismatch'):
+        cli.main(['calibrate', str(session / 'bag'), '--model', str(PAPER)])
+    # and as a process: Python's traceback, exit 1
+    code = ('import sys, numpy as np; from rvcal_ros import cli; '
+            'cli.calibrate = lambda *a, **k: np.zeros((2, 3)) @ np.zeros((4, 5)); '
+            f'sys.exit(cli.main(["calibrate", {str(session / "bag")!r}, "--model", '
+            f'{str(PAPER)!r}]))')
+    p = subprocess.run([sys.executable, '-c', code], cwd=ROOT, capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 1 and 'Traceback' in p.stderr and 'error:' not in p.stderr

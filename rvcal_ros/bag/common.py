@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from .. import __version__
+from ..errors import RvcalError
 
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -18,7 +19,7 @@ _QOS = {  # name -> (reliability, durability)
 }
 
 
-class SessionError(ValueError):
+class SessionError(RvcalError):
     """A session path that cannot be read; the message is one line for the user."""
 
 

@@ -14,6 +14,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rcl_interfaces.msg import ParameterDescriptor
 
+from ..errors import RvcalError
+
 # Captures, events and results: reliable + transient_local, deep enough for a session,
 # so a node started late still gets every pose and the last result.
 LATCHED_DEPTH = 10000
@@ -57,7 +59,7 @@ def declare(node: Node, name: str, default: Any, description: str,
     return value
 
 
-class ParameterError(ValueError):
+class ParameterError(RvcalError):
     pass
 
 
@@ -95,7 +97,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None,
         # a signal shut the context down while the executor built its wait set
         if rclpy.ok():
             raise
-    except (ParameterError, ValueError) as e:
+    except RvcalError as e:
         print(f'{getattr(node, "get_name", lambda: "rvcal")()}: error: {e}', file=sys.stderr)
         return 2
     finally:

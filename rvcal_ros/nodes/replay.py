@@ -13,13 +13,14 @@ import importlib
 import sys
 import time
 
+from ..errors import RvcalError
 from ..bag import iter_messages, open_session, session_topics
 
 LATCHED_TOPICS = ('/rvcal/poses', '/rvcal/events', '/rvcal/calibration')
 ACK_TIMEOUT_S = 5.0
 
 
-class ReplayError(ValueError):
+class ReplayError(RvcalError):
     """Bad replay input (the CLI prints it on one line and exits 2)."""
 
 
@@ -36,14 +37,14 @@ def message_class(type_name: str):
 def _open(path):
     try:
         return open_session(path)
-    except (OSError, ValueError) as exc:
+    except (OSError, RvcalError) as exc:
         raise ReplayError(str(exc).splitlines()[0]) from None
 
 
 def _plan(path, topics):
     try:
         recorded = session_topics(path)          # name -> (type, count)
-    except (OSError, ValueError) as exc:
+    except (OSError, RvcalError) as exc:
         raise ReplayError(str(exc).splitlines()[0]) from None
     chosen = list(recorded) if not topics else list(topics)
     missing = [t for t in chosen if t not in recorded]
