@@ -19,12 +19,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import RvcalError
-from .identifiability import Identifiability, analyse
+from .identifiability import Identifiability, analyse, generic_rank
 from .model import Model
 from .residual import pose_sigma, residual, weighted
 from .solver import gauss_newton, levenberg_marquardt
 
 DEFAULT_OUTLIER_Z = 4.5
+# a std beyond these says the fit does not determine the parameter at all (the
+# linearisation behind every figure is meaningless there): refuse, publish nothing
+ABSURD_STD = {'angle': 45.0, 'length': 1000.0}       # deg, mm
 
 
 class CalibrationError(RvcalError):
@@ -131,19 +134,38 @@ def _fit(model: Model, q: np.ndarray, names: list[str], x0: np.ndarray, opts: Op
 
 
 def calibrate(model: Model, q: np.ndarray, options: Options | None = None) -> CalibrationResult:
-    """Calibrate `model`'s free parameters from closed-loop poses q (N, J) in radians."""
+    """Calibrate `model`'s free parameters from closed-loop poses q (N, J) in radians.
+
+    Refuses (CalibrationError, one line) rather than return a result it cannot vouch
+    for: no poses, poses that reach a lower rank than the model reaches from a sound pose
+    set (too alike: a degenerate set), too few poses, a fit that did not converge, or a
+    parameter the fit does not determine at all (absurd std).
+    """
     opts = options or Options()
     q = _check_poses(model, q)
     n = len(q)
     if not model.free:
         raise CalibrationError('the model frees no parameter (free: [] in the model file)')
-    ident = analyse(model, q, rtol=opts.rtol)
-    if not ident.estimated:
-        raise CalibrationError('no free parameter is identifiable from these poses')
-    if n <= ident.rank:       # the pose count, not the geometry, bounds the rank
+    if n == 0:
+        raise CalibrationError('no poses to calibrate from')
+    expected = generic_rank(model, opts.rtol)
+    if expected == 0:
+        raise CalibrationError('no free parameter is identifiable from distance data '
+                               'with this model')
+    if n <= expected:       # the pose count bounds the rank
         raise CalibrationError(f'{n} poses are too few for {len(model.free)} free '
-                               f'parameters (at most {n - 1} can be estimated with a '
-                               f'residual left to judge the fit); capture more poses')
+                               f'parameters ({expected} identifiable: capture at least '
+                               f'{expected + 1}, better {3 * expected}, so that a residual '
+                               f'is left to judge the fit)')
+    ident = analyse(model, q, rtol=opts.rtol)
+    if ident.rank < expected:
+        spread = np.degrees(np.ptp(q, axis=0))
+        raise CalibrationError(
+            f'degenerate pose set: the {n} poses determine {ident.rank} of the '
+            f'{expected} parameter combinations this model identifies from a sound pose '
+            f'set (joint spread ' + ', '.join(f'{j} {s:.1f}' for j, s in
+                                              zip(model.joint_names, spread))
+            + ' deg); capture poses that move every joint')
     names = ident.estimated
     idx = np.array([model.index(k) for k in names], dtype=int)
     x0 = model.vector[idx].copy()
@@ -153,7 +175,7 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None) -> Ca
     iterations = sol.iterations
     x = sol.x
     if opts.robust and n > len(names) + 2:
-        x, used, its = _reject_outliers(model, q, names, idx, x, opts)
+        x, used, its, sol = _reject_outliers(model, q, names, idx, x, opts)
         iterations += its
         cur = model.vector.copy()
         cur[idx] = x
@@ -163,17 +185,26 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None) -> Ca
                     for i in np.setdiff1d(np.arange(n), used)]
     final = model.vector.copy()
     final[idx] = x
+    if not sol.converged or not np.all(np.isfinite(final)):
+        raise CalibrationError(f'the fit did not converge ({sol.message}); nothing '
+                               f'calibrated')
     calibrated = model.with_vector(final, name=model.name)
-    if not np.all(np.isfinite(final)):
-        raise CalibrationError('the fit diverged (non-finite parameters)')
     # identifiability and uncertainty at the solution, on the poses used
     std, corr, s, loo, cond = _uncertainty(calibrated, q[used], names)
+    absurd = [k for k, v in std.items() if not np.isfinite(v) or
+              v > ABSURD_STD['angle' if model.is_angle(k) else 'length']]
+    if absurd:
+        k = absurd[0]
+        unit = 'deg' if model.is_angle(k) else 'mm'
+        raise CalibrationError(f'the poses do not determine {k} (std {std[k]:.3g} {unit}'
+                               + (f', and {len(absurd) - 1} more' if len(absurd) > 1 else '')
+                               + '); capture poses that move every joint')
     ident.condition_number = cond              # at the solution, on the poses used
     res_before = residual(model, q, jacobians=False).r
     res_after = residual(calibrated, q, jacobians=False).r
-    msg = 'converged' if sol.converged else sol.message
     return CalibrationResult(model, calibrated, ident, std, corr, used,
-                             rejected, n, res_before, res_after, loo, s, iterations, msg)
+                             rejected, n, res_before, res_after, loo, s, iterations,
+                             sol.message)
 
 
 def _reject_outliers(model: Model, q: np.ndarray, names: list[str], idx: np.ndarray,
@@ -198,6 +229,7 @@ def _reject_outliers(model: Model, q: np.ndarray, names: list[str], idx: np.ndar
         sol, _ = _fit(model, q, names, x, opts, loss=opts.loss, f_scale=2.5 * s_mad)
         x, its = sol.x, its + sol.iterations
     used = np.arange(n)
+    sol = None
     for round_ in range(6):
         cur[idx] = x
         z = _studentised(model, q, cur, idx, used, robust_scale=(round_ == 0))
@@ -213,7 +245,7 @@ def _reject_outliers(model: Model, q: np.ndarray, names: list[str], idx: np.ndar
         used = new_used
         sol, _ = _fit(model, q[used], names, x, opts)
         x, its = sol.x, its + sol.iterations
-    return x, used, its
+    return x, used, its, sol
 
 
 def _studentised(model: Model, q: np.ndarray, vector: np.ndarray, idx: np.ndarray,

@@ -8,8 +8,14 @@ the solver can follow it to a shrunken robot.
 
 Each null direction is reported as a parameter combination in file units (deg, mm),
 scaled so that its largest coefficient is 1. Held parameters are chosen so that they
-remove the null space: first those with the smallest prior ``uncertainty``, then those
-that column-pivoted QR puts last (most dependent).
+remove the null space: first those with the smallest prior 1-sigma (the model's
+``uncertainty``, else the default prior: the bar length is measured, so it is the scale
+reference and held before anything else), then those that column-pivoted QR puts last
+(most dependent).
+
+:func:`generic_rank` is the rank a model's free set reaches from a sound pose set
+(random configurations over the joint ranges, on the loop): a session whose poses reach
+less is degenerate (too alike), whatever its pose count.
 """
 from __future__ import annotations
 
@@ -19,10 +25,13 @@ import numpy as np
 import scipy.linalg
 
 from .model import Model
-from .residual import project_to_loop, weighted
+from .residual import project_to_loop, residual, weighted
 
 DEFAULT_RTOL = 1e-7        # singular values below rtol * largest count as zero
 ABS_TOL = 1e-9             # and below this, whatever the largest (weighted, unitless)
+# prior 1-sigma of parameters the model's `uncertainty` does not mention: the bar is a
+# measured length (the scale reference), everything else is unknown
+DEFAULT_PRIOR = {'bar_length': 0.01}
 
 
 @dataclass
@@ -92,8 +101,9 @@ def analyse(model: Model, q: np.ndarray, free: list[str] | None = None,
     null = vt[rank:].T                                      # (n, k), scaled space
     held: list[str] = []
     if null.shape[1]:
-        order = sorted((n for n in free if n in model.uncertainty),
-                       key=lambda n: model.uncertainty[n])
+        prior = {**{k: v for k, v in DEFAULT_PRIOR.items() if k in free},
+                 **{k: v for k, v in model.uncertainty.items() if k in free}}
+        order = sorted(prior, key=lambda n: prior[n])
         piv = scipy.linalg.qr(R, pivoting=True, mode='r')[1]
         order += [free[i] for i in piv[::-1] if free[i] not in order]
         rows: list[int] = []
@@ -122,3 +132,22 @@ def analyse(model: Model, q: np.ndarray, free: list[str] | None = None,
     else:
         cond = float('inf')
     return Identifiability(free, rank, held, estimated, directions, labels, cond, sv_full)
+
+
+_GENERIC: dict = {}
+
+
+def generic_rank(model: Model, rtol: float = DEFAULT_RTOL) -> int:
+    """Rank of the free set from a sound pose set: 4 x (free + 10) configurations drawn
+    uniformly over the joint ranges (fixed seed) and moved onto the loop. Cached per
+    model geometry and free set."""
+    key = (model.convention, model.vector.tobytes(), model.limits_deg.tobytes(),
+           tuple(model.free), rtol)
+    if key not in _GENERIC:
+        lim = np.radians(model.limits_deg)
+        rng = np.random.default_rng(20240917)
+        q = rng.uniform(lim[:, 0], lim[:, 1], size=(4 * (len(model.free) + 10), len(lim)))
+        q = project_to_loop(model, q, iters=12)
+        q = q[np.abs(residual(model, q, jacobians=False).r) < 1e-6]   # on the loop only
+        _GENERIC[key] = analyse(model, q, rtol=rtol, consistent=False).rank
+    return _GENERIC[key]

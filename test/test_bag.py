@@ -214,7 +214,8 @@ def test_bad_inputs_raise_session_error(tmp_path):
         for fn in (bag.session_info, bag.read_joint_states, lambda p: list(bag.iter_messages(p))):
             with pytest.raises(SessionError, match=message):
                 fn(path)
-    assert issubclass(SessionError, ValueError)
+    from rvcal_ros.errors import RvcalError
+    assert issubclass(SessionError, RvcalError)      # bad input, not a bug
 
 
 def test_corrupt_bytes_after_magic(tmp_path):

@@ -96,3 +96,43 @@ def test_result_file_has_no_nan_and_loads_as_model(paper_model, tmp_path):
     assert set(cov) == set(paper_model.joint_names)
     assert all(set(c) == {'min_deg', 'max_deg', 'fraction'} and 0 < c['fraction'] <= 1
                for c in cov.values())
+
+
+def test_degenerate_pose_sets_are_refused(paper_model):
+    """Twelve captures of one still pose reach rank 1 of the 10 the model identifies:
+    refused, whatever the pose count; so are zero poses."""
+    q = sample_reachable(paper_model, 1, np.random.default_rng(3))
+    same = np.repeat(q, 12, axis=0) + np.random.default_rng(0).normal(0, 1e-5, (12, 5))
+    with pytest.raises(CalibrationError, match=r'degenerate pose set.*determine [0-9] of the 10'):
+        calibrate(paper_model, same)
+    with pytest.raises(CalibrationError, match='no poses'):
+        calibrate(paper_model, np.zeros((0, 5)))
+    # poses along one joint only: more than one, still short of the sound rank
+    line = np.repeat(q, 30, axis=0)
+    line[:, 4] = np.linspace(-3, 3, 30)       # the roll about the tool axis moves nothing
+    with pytest.raises(CalibrationError, match='degenerate'):
+        calibrate(paper_model, line)
+
+
+def test_a_parameter_the_fit_cannot_see_is_refused(paper_model):
+    """Poses within a few tenths of a degree of one configuration reach the full rank,
+    but the fit cannot determine the parameters (std of 1e5 deg): refused."""
+    from rvcal_ros.residual import project_to_loop
+    q = sample_reachable(paper_model, 1, np.random.default_rng(3))
+    q = project_to_loop(paper_model, q + np.random.default_rng(0).normal(0, 0.03, (40, 5)))
+    q += np.random.default_rng(1).normal(0, 1.7e-4, q.shape)
+    with pytest.raises(CalibrationError, match=r'do not determine \S+ \(std'):
+        calibrate(paper_model, q)
+
+
+def test_free_bar_without_uncertainty_is_the_scale_reference(paper_model):
+    """bar_length freed and no uncertainty map: the measured bar is held (not a pivot
+    coordinate), so lengths keep the bar's scale."""
+    m = paper_model.with_values({})
+    m.free = m.free + ['bar_length']
+    m.uncertainty = {}
+    sim = simulate_session(m, 50, seed=8, rate_hz=50, hold_s=1.0)
+    res = calibrate(m, sim.hold_means())
+    assert res.ident.held[0] == 'bar_length'
+    assert res.calibrated.bar_length == m.bar_length
+    _check_close(res, sim.truth)

@@ -44,7 +44,8 @@ def test_every_truncation_and_bad_header_raise_cdr_error():
         decode_joint_state(b'\x00\x00\x00\x00' + data[4:])
     with pytest.raises(CdrError):
         decode_string(b'\x00\x01\x00\x00\xff\xff\xff\xff')
-    assert issubclass(CdrError, ValueError)
+    from rvcal_ros.errors import RvcalError
+    assert issubclass(CdrError, RvcalError)      # bad input, not a bug
 
 
 def test_trailing_junk_padding_is_tolerated():
