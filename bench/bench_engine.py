@@ -23,11 +23,11 @@ from scipy.optimize import least_squares
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rvcal_ros.calibrate import Options, calibrate, cramer_rao_std  # noqa: E402
+from rvcal_ros.estimation.calibrate import Options, calibrate, cramer_rao_std  # noqa: E402
 from rvcal_ros.model import load_model  # noqa: E402
-from rvcal_ros.residual import pose_sigma, residual  # noqa: E402
+from rvcal_ros.estimation.residual import pose_sigma, residual  # noqa: E402
 from rvcal_ros.simulate import perturb, simulate_session  # noqa: E402
-from rvcal_ros.solver import levenberg_marquardt  # noqa: E402
+from rvcal_ros.estimation.solver import levenberg_marquardt  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = load_model(ROOT / 'config' / 'rv3aj_paper.yaml')
@@ -101,7 +101,7 @@ def speed() -> None:
           f'check, {t_plain * 1e3:.1f} ms plain (solve + identifiability + std; goal 20 ms)')
     rng = np.random.default_rng(8)
     truth = perturb(SIX, rng)
-    from rvcal_ros.reachable import sample_reachable
+    from rvcal_ros.planning.reachable import sample_reachable
     qb = sample_reachable(truth, 20000, rng)
     qb += rng.normal(0, np.radians(SIX.noise_deg), qb.shape)
     t_ours = _median_time(lambda: calibrate(SIX, qb, Options(robust=False)), 3)

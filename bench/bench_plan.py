@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from rvcal_ros import plan  # noqa: E402
+from rvcal_ros.planning import plan  # noqa: E402
 from rvcal_ros.model import load_model  # noqa: E402
-from rvcal_ros.reachable import sample_reachable  # noqa: E402
+from rvcal_ros.planning.reachable import sample_reachable  # noqa: E402
 
 MODEL = Path(__file__).resolve().parents[1] / 'config' / 'rv3aj_paper.yaml'
 

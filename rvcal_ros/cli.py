@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .calibrate import CalibrationError, Options, calibrate
+from .estimation.calibrate import CalibrationError, Options, calibrate
 from .errors import RvcalError
 from .model import load_model
 

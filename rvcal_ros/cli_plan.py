@@ -99,7 +99,7 @@ def _std_table(p) -> str:
 
 
 def _plan_next(args, model, rng) -> int:
-    from . import plan
+    from .planning import plan
     try:
         from .session import load_poses
     except ImportError:
@@ -121,7 +121,7 @@ def _plan_next(args, model, rng) -> int:
 
 
 def plan_handler(args) -> int:
-    from . import plan
+    from .planning import plan
     from .report import write_coverage_plot
     model = load_model(args.model)
     rng = np.random.default_rng(args.seed)

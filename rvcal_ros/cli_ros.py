@@ -239,7 +239,7 @@ def _guidance(status) -> str:
 
 
 def _offline_check(session: Path, model, result: dict) -> float:
-    from .calibrate import calibrate
+    from .estimation.calibrate import calibrate
     from .session import load_poses
     from .result import result_to_dict
     poses = load_poses(session, model)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import RvcalError
-from .kinematics import DEG
+from .model.kinematics import DEG
 
 
 @dataclass

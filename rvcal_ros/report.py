@@ -66,7 +66,7 @@ def plot_coverage(ax, names, limits_deg, min_deg, max_deg, fraction=None,
 
 
 def write_coverage_plot(path, cov, title: str = 'Joint coverage against limits') -> None:
-    """PNG of a :class:`rvcal_ros.plan.Coverage`."""
+    """PNG of a :class:`rvcal_ros.planning.plan.Coverage`."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 0.5 * len(cov.joint_names) + 1.5))
     plot_coverage(ax, cov.joint_names, cov.limits_deg, cov.min_deg, cov.max_deg,
@@ -198,7 +198,7 @@ def write_report(result: dict | str | Path, out: str | Path, session_q=None,
     session_cov = None
     if session_q is not None and isinstance(data.get('model'), dict):
         from .model import model_from_dict
-        from .plan import coverage
+        from .planning.plan import coverage
         session_cov = coverage(model_from_dict(data['model'], 'result model'), session_q)
     if targets is None:
         targets = data.get('target_std')

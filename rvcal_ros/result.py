@@ -6,9 +6,9 @@ import math
 import numpy as np
 import yaml
 
-from .calibrate import CalibrationResult
+from .estimation.calibrate import CalibrationResult
 from .model import ANGLE_FIELDS, Model
-from .plan import coverage
+from .planning.plan import coverage
 
 CORRELATION_REPORT = 0.9
 

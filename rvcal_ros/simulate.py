@@ -14,11 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .identifiability import analyse
-from .kinematics import DEG
+from .estimation.identifiability import analyse
+from .model.kinematics import DEG
 from .model import Model
-from .reachable import sample_reachable
-from .residual import project_to_loop, residual
+from .planning.reachable import sample_reachable
+from .estimation.residual import project_to_loop, residual
 
 START_NS = 1_760_000_000 * 10**9          # a fixed epoch so sessions are reproducible
 

@@ -2,10 +2,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from rvcal_ros.calibrate import CalibrationError, Options, calibrate
+from rvcal_ros.estimation.calibrate import CalibrationError, Options, calibrate
 from rvcal_ros.result import result_to_dict, result_yaml
 from rvcal_ros.simulate import perturb, simulate_session
-from rvcal_ros.reachable import sample_reachable
+from rvcal_ros.planning.reachable import sample_reachable
 
 
 def _check_close(res, truth, k=6.0):
@@ -115,13 +115,14 @@ def test_degenerate_pose_sets_are_refused(paper_model):
 
 
 def test_a_parameter_the_fit_cannot_see_is_refused(paper_model):
-    """Poses within a few tenths of a degree of one configuration reach the full rank,
-    but the fit cannot determine the parameters (std of 1e5 deg): refused."""
-    from rvcal_ros.residual import project_to_loop
+    """Poses within a few degrees of one configuration reach the full rank, but the fit
+    cannot determine the parameters: it drifts to a shrunken arm that fits every distance
+    (or, with other noise, to stds of 1e5 deg). Refused either way."""
+    from rvcal_ros.estimation.residual import project_to_loop
     q = sample_reachable(paper_model, 1, np.random.default_rng(3))
     q = project_to_loop(paper_model, q + np.random.default_rng(0).normal(0, 0.03, (40, 5)))
     q += np.random.default_rng(1).normal(0, 1.7e-4, q.shape)
-    with pytest.raises(CalibrationError, match=r'do not determine \S+ \(std'):
+    with pytest.raises(CalibrationError, match=r'do not determine'):
         calibrate(paper_model, q)
 
 

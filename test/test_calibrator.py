@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import yaml
 
-from rvcal_ros.calibrate import calibrate
+from rvcal_ros.estimation.calibrate import calibrate
 from rvcal_ros.model import load_model
 from rvcal_ros.nodes.calibrator import parse_target_std, status_values
 from rvcal_ros.nodes.common import ParameterError
@@ -162,7 +162,7 @@ def test_live_session(tmp_path, model, poses):
             assert float(kv['std.J2.a'].split()[0]) < 0.5
             assert kv['std.pivot.y'] == 'held'
             assert kv['range_deg.J1'] != 'n/a'
-            if importlib.util.find_spec('rvcal_ros.plan'):       # the planner's guidance
+            if importlib.util.find_spec('rvcal_ros.planning.plan'):       # the planner's guidance
                 assert len(kv['next_target_deg'].split()) == model.n_joints
                 assert 'uncovered_deg.J1' in kv
 

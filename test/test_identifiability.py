@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from rvcal_ros.identifiability import analyse
-from rvcal_ros.reachable import sample_reachable
-from rvcal_ros.residual import project_to_loop, residual
+from rvcal_ros.estimation.identifiability import analyse
+from rvcal_ros.planning.reachable import sample_reachable
+from rvcal_ros.estimation.residual import project_to_loop, residual
 
 
 @pytest.fixture(scope='module')
@@ -82,3 +82,19 @@ def test_six_axis_free_set_is_identifiable(six_model):
     q = sample_reachable(six_model, 60, np.random.default_rng(2))
     a = analyse(six_model, q)
     assert a.rank == len(a.free) == 14 and not a.held and np.isfinite(a.condition_number)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10**6))
+def test_pivot_order_is_lapacks(seed):
+    import scipy.linalg
+
+    from rvcal_ros.estimation.identifiability import pivot_order
+    rng = np.random.default_rng(seed)
+    m, n = int(rng.integers(5, 60)), int(rng.integers(2, 40))
+    A = rng.normal(size=(m, n)) * rng.lognormal(0, 2, size=n)
+    if n > 2:
+        A[:, -1] = 2 * A[:, 0] + A[:, 1]          # a dependent column goes last
+    k = min(m, n)
+    assert np.array_equal(pivot_order(A)[:k], scipy.linalg.qr(A, pivoting=True,
+                                                              mode='r')[1][:k])

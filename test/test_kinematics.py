@@ -2,8 +2,8 @@
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
-from rvcal_ros.kinematics import forward
-from rvcal_ros.residual import project_to_loop, residual
+from rvcal_ros.model.kinematics import forward
+from rvcal_ros.estimation.residual import project_to_loop, residual
 
 
 def _fd(f, x, h=1e-6):

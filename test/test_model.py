@@ -62,3 +62,64 @@ def test_not_yaml_and_missing(tmp_path):
     p.write_bytes(b'\xff\xfe\x00garbage')
     with pytest.raises(ModelError):
         load_model(p)
+
+
+def _setups_model():
+    d = base()
+    del d['pivot'], d['bar_length']
+    d['bars'] = {'short': 307.9, 'long': 400.0}
+    d['setups'] = [{'name': 'A', 'pivot': {'x': 417, 'y': 0, 'z': 30}, 'bar': 'short'},
+                   {'name': 'B', 'pivot': {'x': 150, 'y': 300, 'z': 250}, 'bar': 'long'}]
+    d['free'] = ['J2.a', 'A.pivot.x', 'B.pivot.z', 'bar.long']
+    d['uncertainty'] = {'bar.short': 0.01, 'A.pivot.y': 0.05}
+    return d
+
+
+def test_setups_and_bars_are_parameters():
+    m = model_from_dict(_setups_model(), 'm.yaml')
+    assert m.setup_names == ['A', 'B'] and m.n_setups == 2
+    assert m.get('B.pivot.y') == 300 and m.get('bar.long') == 400
+    assert list(m.pivot_of(1)) == [150, 300, 250] and m.bar_of(0) == 307.9
+    assert 'pivot.x' not in m.layout and 'bar_length' not in m.layout
+    back = model_from_dict(m.to_dict(), 'again')
+    assert back.param_names() == m.param_names() and back.free == m.free
+    assert model_from_dict(base(), 'm').param_names()[-4:] == \
+        ['pivot.x', 'pivot.y', 'pivot.z', 'bar_length']     # one placement as before
+
+
+@pytest.mark.parametrize('mutate, words', [
+    (lambda d: d['setups'][1].update(bar='medium'), "bar 'medium' is not in bars"),
+    (lambda d: d['bars'].update(spare=250.0), "bar 'spare' is used by no setup"),
+    (lambda d: d['setups'][1].update(name='A'), "'A' is used twice"),
+    (lambda d: d['setups'][0].update(name='A.1'), 'without dots'),
+    (lambda d: d.update(pivot={'x': 1}), 'pivot cannot be given with setups'),
+    (lambda d: d['bars'].update(short=-3), 'bar.short must be positive'),
+    (lambda d: d['setups'][0].pop('pivot'), 'setup A has no pivot'),
+    (lambda d: d.update(free=['pivot.x']), "'pivot.x'"),
+    (lambda d: d['setups'][0].update(cups={'pivot': {'axis': [0, 0, 0]}}), 'must not be zero'),
+    (lambda d: d['setups'][0].update(cups={'pivot': {'axis': [0, 0, 1], 'tilt_deg': 0}}),
+     'tilt_deg must be in'),
+])
+def test_bad_setups_name_the_problem(mutate, words):
+    d = _setups_model()
+    mutate(d)
+    with pytest.raises(ModelError) as e:
+        model_from_dict(d, 'm.yaml')
+    assert words in str(e.value)
+
+
+@pytest.mark.parametrize('joint, words', [
+    ({'name': 'j', 'type': 'floating'}, 'floating, planar and mimic joints are not supported'),
+    ({'name': 'j', 'type': 'revolute', 'axis': [0, 0, 0]}, 'j.axis must not be zero'),
+    ({'name': 'j', 'type': 'revolute', 'xyz': [1, 2]}, 'j.xyz must be a list of three'),
+    ({'name': 'j', 'type': 'fixed', 'axis': [0, 0, 1]}, 'fixed joint: it takes no axis'),
+    ({'name': 'j', 'type': 'prismatic', 'theta_offset': 1, 'limits': [0, 1]},
+     'its encoder zero is offset, not theta_offset'),
+    ({'name': 'j', 'type': 'prismatic'}, 'limits is required for a prismatic joint'),
+])
+def test_bad_urdf_joints_name_the_problem(joint, words):
+    d = {'rvcal_model': 1, 'convention': 'urdf', 'joints': [joint],
+         'pivot': {'x': 1}, 'bar_length': 100}
+    with pytest.raises(ModelError) as e:
+        model_from_dict(d, 'm.yaml')
+    assert words in str(e.value)

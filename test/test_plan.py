@@ -7,12 +7,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rvcal_ros import plan
+from rvcal_ros.planning import plan
 from rvcal_ros.cli import main as cli_main
-from rvcal_ros.kinematics import DEG
+from rvcal_ros.model.kinematics import DEG
 from rvcal_ros.model import ModelError, load_model
-from rvcal_ros.reachable import sample_reachable
-from rvcal_ros.residual import residual
+from rvcal_ros.planning.reachable import sample_reachable
+from rvcal_ros.estimation.residual import residual
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / 'config' / 'rv3aj_paper.yaml'

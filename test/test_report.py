@@ -4,7 +4,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from rvcal_ros.calibrate import calibrate
+from rvcal_ros.estimation.calibrate import calibrate
 from rvcal_ros.cli import main as cli_main
 from rvcal_ros.model import load_model
 from rvcal_ros.report import write_report

@@ -4,10 +4,10 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.optimize import least_squares
 
-from rvcal_ros.calibrate import _fit, Options
-from rvcal_ros.identifiability import analyse
+from rvcal_ros.estimation.calibrate import _fit, Options
+from rvcal_ros.estimation.identifiability import analyse
 from rvcal_ros.simulate import simulate_session
-from rvcal_ros.solver import levenberg_marquardt
+from rvcal_ros.estimation.solver import levenberg_marquardt
 
 
 @settings(max_examples=6, deadline=None)

@@ -1,6 +1,6 @@
 """Calibrator node /rvcal/calibrator: captured poses in, calibrated parameters out.
 
-A thin adapter over :func:`rvcal_ros.calibrate.calibrate`:
+A thin adapter over :func:`rvcal_ros.estimation.calibrate.calibrate`:
 
 - the pose list is built from ``poses`` (JointState, radians) and ``events`` (JSON
   capture / discard / reset), both latched, so a calibrator started late still gets the
@@ -11,7 +11,7 @@ A thin adapter over :func:`rvcal_ros.calibrate.calibrate`:
   ``<YYYYmmdd-HHMMSS>_<robot>_result.yaml`` into ``log_dir``;
 - ``status`` (DiagnosticArray): poses, coverage, predicted std of every free parameter
   (Cramér-Rao at the nominal model), ``ready`` once each is below its ``target_std``, and
-  the planner's next target and the joint ranges still uncovered (:mod:`rvcal_ros.plan`).
+  the planner's next target and the joint ranges still uncovered (:mod:`rvcal_ros.planning.plan`).
 
 Run: ``rvcal_calibrator --ros-args -p model_file:=config/rv3aj_paper.yaml``.
 """
@@ -37,12 +37,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from ..calibrate import CalibrationError, calibrate, cramer_rao_std
-from ..identifiability import analyse
-from .. import plan as planner
+from ..estimation.calibrate import CalibrationError, calibrate, cramer_rao_std
+from ..estimation.identifiability import analyse
+from ..planning import plan as planner
 from ..model import Model, load_model
 from ..posebook import PoseBook
-from ..reachable import sample_reachable
+from ..planning.reachable import sample_reachable
 from ..result import result_yaml
 from .common import (NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STATUS, ParameterError,
                      declare, run)

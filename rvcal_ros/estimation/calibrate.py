@@ -18,16 +18,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import RvcalError
+from ..errors import RvcalError
+from ..model import Model
 from .identifiability import Identifiability, analyse, generic_rank
-from .model import Model
-from .residual import pose_sigma, residual, weighted
+from .residual import pose_sigma, residual, setup_index, weighted
 from .solver import gauss_newton, levenberg_marquardt
 
 DEFAULT_OUTLIER_Z = 4.5
 # a std beyond these says the fit does not determine the parameter at all (the
 # linearisation behind every figure is meaningless there): refuse, publish nothing
 ABSURD_STD = {'angle': 45.0, 'length': 1000.0}       # deg, mm
+# no calibration moves an encoder zero by more than this, or a length by more than half
+# its nominal plus this: beyond, the fit found another (degenerate) geometry, such as a
+# shrunken arm that fits every distance, not the robot
+PLAUSIBLE_CHANGE = {'angle': 30.0, 'length': 50.0, 'length_fraction': 0.5}
 
 
 class CalibrationError(RvcalError):
@@ -67,6 +71,7 @@ class CalibrationResult:
     sigma_scale: float                  # sqrt of weighted residual variance
     iterations: int
     message: str = ''
+    setup: np.ndarray | None = None     # (N,) setup index of each pose
     extra: dict = field(default_factory=dict)
 
     @property
@@ -112,16 +117,16 @@ def _check_poses(model: Model, q: np.ndarray) -> np.ndarray:
 
 
 def _fit(model: Model, q: np.ndarray, names: list[str], x0: np.ndarray, opts: Options,
-         loss: str = 'linear', f_scale: float = 1.0):
-    idx = np.array([model.index(n) for n in names], dtype=int)
+         loss: str = 'linear', f_scale: float = 1.0, setup=None):
+    idx = model.layout.indices(names)
     base = model.vector.copy()
-    res0 = residual(model, q, base, columns=())
+    res0 = residual(model, q, base, columns=(), setup=setup)
     sigma = pose_sigma(model, res0.dr_dq)
 
     def fun(x):
         v = base.copy()
         v[idx] = x
-        res = residual(model, q, v, columns=idx)
+        res = residual(model, q, v, columns=idx, setup=setup)
         return res.r / sigma, res.dr_dp[:, idx] / sigma[:, None]
 
     if opts.method == 'gn' and loss == 'linear':
@@ -133,8 +138,11 @@ def _fit(model: Model, q: np.ndarray, names: list[str], x0: np.ndarray, opts: Op
     return sol, fun
 
 
-def calibrate(model: Model, q: np.ndarray, options: Options | None = None) -> CalibrationResult:
-    """Calibrate `model`'s free parameters from closed-loop poses q (N, J) in radians.
+def calibrate(model: Model, q: np.ndarray, options: Options | None = None,
+              setup=None) -> CalibrationResult:
+    """Calibrate `model`'s free parameters from closed-loop poses q (N, J) in radians
+    (metres for prismatic joints); ``setup``: (N,) the setup (placement) of each pose,
+    None for a single-placement model.
 
     Refuses (CalibrationError, one line) rather than return a result it cannot vouch
     for: no poses, poses that reach a lower rank than the model reaches from a sound pose
@@ -144,6 +152,9 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None) -> Ca
     opts = options or Options()
     q = _check_poses(model, q)
     n = len(q)
+    S = setup_index(model, n, setup)
+    if len(S) and (S.min() < 0 or S.max() >= model.n_setups):
+        raise CalibrationError(f'setup index out of range 0..{model.n_setups - 1}')
     if not model.free:
         raise CalibrationError('the model frees no parameter (free: [] in the model file)')
     if n == 0:
@@ -157,7 +168,7 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None) -> Ca
                                f'parameters ({expected} identifiable: capture at least '
                                f'{expected + 1}, better {3 * expected}, so that a residual '
                                f'is left to judge the fit)')
-    ident = analyse(model, q, rtol=opts.rtol)
+    ident = analyse(model, q, rtol=opts.rtol, setup=S)
     if ident.rank < expected:
         spread = np.degrees(np.ptp(q, axis=0))
         raise CalibrationError(
@@ -167,20 +178,20 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None) -> Ca
                                               zip(model.joint_names, spread))
             + ' deg); capture poses that move every joint')
     names = ident.estimated
-    idx = np.array([model.index(k) for k in names], dtype=int)
+    idx = model.layout.indices(names)
     x0 = model.vector[idx].copy()
     used = np.arange(n)
     rejected: list[Rejection] = []
-    sol, _ = _fit(model, q, names, x0, opts)
+    sol, _ = _fit(model, q, names, x0, opts, setup=S)
     iterations = sol.iterations
     x = sol.x
     if opts.robust and n > len(names) + 2:
-        x, used, its, sol = _reject_outliers(model, q, names, idx, x, opts)
+        x, used, its, sol = _reject_outliers(model, q, names, idx, x, opts, S)
         iterations += its
         cur = model.vector.copy()
         cur[idx] = x
-        z = _studentised(model, q, cur, idx, used)
-        res_all = residual(model, q, cur, jacobians=False).r
+        z = _studentised(model, q, cur, idx, used, setup=S)
+        res_all = residual(model, q, cur, jacobians=False, setup=S).r
         rejected = [Rejection(int(i), float(res_all[i]), float(z[i]))
                     for i in np.setdiff1d(np.arange(n), used)]
     final = model.vector.copy()
@@ -188,9 +199,10 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None) -> Ca
     if not sol.converged or not np.all(np.isfinite(final)):
         raise CalibrationError(f'the fit did not converge ({sol.message}); nothing '
                                f'calibrated')
+    _check_plausible(model, names, final)
     calibrated = model.with_vector(final, name=model.name)
     # identifiability and uncertainty at the solution, on the poses used
-    std, corr, s, loo, cond = _uncertainty(calibrated, q[used], names)
+    std, corr, s, loo, cond = _uncertainty(calibrated, q[used], names, S[used])
     absurd = [k for k, v in std.items() if not np.isfinite(v) or
               v > ABSURD_STD['angle' if model.is_angle(k) else 'length']]
     if absurd:
@@ -200,15 +212,31 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None) -> Ca
                                + (f', and {len(absurd) - 1} more' if len(absurd) > 1 else '')
                                + '); capture poses that move every joint')
     ident.condition_number = cond              # at the solution, on the poses used
-    res_before = residual(model, q, jacobians=False).r
-    res_after = residual(calibrated, q, jacobians=False).r
+    res_before = residual(model, q, jacobians=False, setup=S).r
+    res_after = residual(calibrated, q, jacobians=False, setup=S).r
     return CalibrationResult(model, calibrated, ident, std, corr, used,
                              rejected, n, res_before, res_after, loo, s, iterations,
-                             sol.message)
+                             sol.message, S)
+
+
+def _check_plausible(model: Model, names: list[str], final: np.ndarray) -> None:
+    """Refuse a solution that moved a parameter further than any calibration does."""
+    for k in names:
+        nom, cal = model.get(k), float(final[model.index(k)])
+        if model.is_angle(k):
+            limit = PLAUSIBLE_CHANGE['angle']
+        else:
+            limit = PLAUSIBLE_CHANGE['length_fraction'] * abs(nom) + PLAUSIBLE_CHANGE['length']
+        if abs(cal - nom) > limit:
+            unit = model.unit(k)
+            raise CalibrationError(
+                f'the poses do not determine the geometry: the fit moved {k} from '
+                f'{nom:g} to {cal:.4g} {unit} (more than a calibration can, {limit:g} '
+                f'{unit}); check the nominal model and capture poses that move every joint')
 
 
 def _reject_outliers(model: Model, q: np.ndarray, names: list[str], idx: np.ndarray,
-                     x: np.ndarray, opts: Options):
+                     x: np.ndarray, opts: Options, S: np.ndarray):
     """Robust fit, then reject large studentised residuals and refit until stable.
 
     The robust loss's scale shrinks round by round (2.5 x the MAD scale of the current
@@ -222,17 +250,18 @@ def _reject_outliers(model: Model, q: np.ndarray, names: list[str], idx: np.ndar
     prev = np.inf
     for _ in range(6):
         cur[idx] = x
-        s_mad = 1.4826 * float(np.median(np.abs(_weighted(model, q, cur)))) or 1.0
+        s_mad = 1.4826 * float(np.median(np.abs(_weighted(model, q, cur, S)))) or 1.0
         if s_mad > 0.95 * prev:
             break
         prev = s_mad
-        sol, _ = _fit(model, q, names, x, opts, loss=opts.loss, f_scale=2.5 * s_mad)
+        sol, _ = _fit(model, q, names, x, opts, loss=opts.loss, f_scale=2.5 * s_mad,
+                      setup=S)
         x, its = sol.x, its + sol.iterations
     used = np.arange(n)
     sol = None
     for round_ in range(6):
         cur[idx] = x
-        z = _studentised(model, q, cur, idx, used, robust_scale=(round_ == 0))
+        z = _studentised(model, q, cur, idx, used, robust_scale=(round_ == 0), setup=S)
         out = np.flatnonzero(np.abs(z) > opts.outlier_z)
         cap = int(opts.max_rejected_fraction * n)
         if len(out) > cap:
@@ -243,15 +272,15 @@ def _reject_outliers(model: Model, q: np.ndarray, names: list[str], idx: np.ndar
         if round_ > 0 and np.array_equal(new_used, used):
             break
         used = new_used
-        sol, _ = _fit(model, q[used], names, x, opts)
+        sol, _ = _fit(model, q[used], names, x, opts, setup=S[used])
         x, its = sol.x, its + sol.iterations
     return x, used, its, sol
 
 
 def _studentised(model: Model, q: np.ndarray, vector: np.ndarray, idx: np.ndarray,
-                 used: np.ndarray, robust_scale: bool = False) -> np.ndarray:
+                 used: np.ndarray, robust_scale: bool = False, setup=None) -> np.ndarray:
     """r_w / (s sqrt(1 - h)) for every pose; leverage and s from the poses in `used`."""
-    rw, J = weighted(model, q, [model.param_names()[i] for i in idx], vector)
+    rw, J = weighted(model, q, [model.layout.names[i] for i in idx], vector, setup)
     sv, vt = _svd_tall(J[used])
     keep = sv > 1e-12 * sv[0]
     # leverage w.r.t. the fit on `used`: h = j (J^T J)^-1 j^T. A fitted pose's residual
@@ -268,8 +297,8 @@ def _studentised(model: Model, q: np.ndarray, vector: np.ndarray, idx: np.ndarra
     return rw / ((s or 1.0) * np.sqrt(var))
 
 
-def _weighted(model: Model, q: np.ndarray, vector: np.ndarray) -> np.ndarray:
-    return weighted(model, q, [], vector)[0]
+def _weighted(model: Model, q: np.ndarray, vector: np.ndarray, setup=None) -> np.ndarray:
+    return weighted(model, q, [], vector, setup)[0]
 
 
 def _scale(rw: np.ndarray, n_params: int) -> float:
@@ -277,10 +306,10 @@ def _scale(rw: np.ndarray, n_params: int) -> float:
     return float(np.sqrt(np.sum(rw ** 2) / dof)) or 1.0
 
 
-def _uncertainty(model: Model, q: np.ndarray, names: list[str]):
+def _uncertainty(model: Model, q: np.ndarray, names: list[str], setup=None):
     """std (file units), correlation matrix, residual scale, leave-one-out RMS (mm) and
     the condition number of the column-scaled weighted Jacobian."""
-    rw, J = weighted(model, q, names)
+    rw, J = weighted(model, q, names, setup=setup)
     s = _scale(rw, len(names))
     sv, vt = _svd_tall(J)
     scaled = _svd_tall(J / np.linalg.norm(J, axis=0))[0]
@@ -290,15 +319,15 @@ def _uncertainty(model: Model, q: np.ndarray, names: list[str]):
     std_v = np.sqrt(np.maximum(np.diag(cov), 0.0))
     corr = cov / np.outer(std_v, std_v)
     lev = np.sum((J @ (vt.T / sv)) ** 2, axis=1)
-    r_mm = residual(model, q, jacobians=False).r
+    r_mm = residual(model, q, jacobians=False, setup=setup).r
     loo = r_mm / np.maximum(1.0 - lev, 1e-6)
     return ({k: float(v) for k, v in zip(names, std_v)}, corr, s, _rms(loo), cond)
 
 
-def cramer_rao_std(model: Model, q: np.ndarray, names: list[str] | None = None
-                   ) -> dict[str, float]:
+def cramer_rao_std(model: Model, q: np.ndarray, names: list[str] | None = None,
+                   setup=None) -> dict[str, float]:
     """Cramér-Rao bound on the std of each parameter for poses q with the model's noise."""
-    names = names or analyse(model, q).estimated
-    sv, vt = _svd_tall(weighted(model, q, names)[1])
+    names = names or analyse(model, q, setup=setup).estimated
+    sv, vt = _svd_tall(weighted(model, q, names, setup=setup)[1])
     inv = (vt.T / sv ** 2) @ vt
     return {k: float(np.sqrt(v)) for k, v in zip(names, np.diag(inv))}

@@ -12,54 +12,57 @@ from __future__ import annotations
 
 import numpy as np
 
-from .kinematics import DEG
-from .model import Model, ModelError
-from .residual import project_to_loop, residual
+from ..model import Model, ModelError
+from ..model.kinematics import forward
+from ..estimation.residual import project_to_loop, residual
 
 
-def cup_tilts_deg(model: Model, q: np.ndarray, vector: np.ndarray | None = None
-                  ) -> dict[str, np.ndarray]:
-    """Angle (deg) between the bar and each cup's axis, per pose."""
-    from .kinematics import forward
+def cup_tilts_deg(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
+                  setup: int = 0) -> dict[str, np.ndarray]:
+    """Angle (deg) between the bar and each cup's axis, per pose (poses of one setup)."""
     vec = model.vector if vector is None else vector
-    nj = model.n_joints
     kin = forward(model, q, jacobians=False, vector=vec)
-    D = vec[5 * nj + 3:5 * nj + 6]
+    D = vec[model.layout.setups[setup].pivot]
     bar = D - kin.E                                   # from E towards D
     bar /= np.maximum(np.linalg.norm(bar, axis=1), 1e-12)[:, None]
     out = {}
-    if 'tool' in model.cups and model.cups['tool'].axis is not None:
-        ax_world = np.einsum('nij,j->ni', kin.R_end, model.cups['tool'].axis)
+    cups = model.cups_of(setup)
+    if 'tool' in cups and cups['tool'].axis is not None:
+        ax_world = np.einsum('nij,j->ni', kin.R_end, cups['tool'].axis)
         out['tool'] = np.degrees(np.arccos(np.clip(np.sum(ax_world * bar, 1), -1, 1)))
-    if 'pivot' in model.cups and model.cups['pivot'].axis is not None:
-        ax = model.cups['pivot'].axis
+    if 'pivot' in cups and cups['pivot'].axis is not None:
+        ax = cups['pivot'].axis
         out['pivot'] = np.degrees(np.arccos(np.clip(-bar @ ax, -1, 1)))
     return out
 
 
 def feasible(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
-             tol_mm: float = 1e-6) -> np.ndarray:
-    """Boolean mask: pose closes the loop, is within joint limits and cup limits."""
+             tol_mm: float = 1e-6, setup: int = 0) -> np.ndarray:
+    """Boolean mask: pose closes the loop of `setup`, is within joint and cup limits."""
     q = np.atleast_2d(q)
-    ok = np.abs(residual(model, q, vector, jacobians=False).r) < tol_mm
-    lim = model.limits_deg * DEG
+    ok = np.abs(residual(model, q, vector, jacobians=False,
+                         setup=np.full(len(q), setup)).r) < tol_mm
+    lim = model.q_limits
     ok &= np.all((q >= lim[:, 0]) & (q <= lim[:, 1]), axis=1)
-    for name, tilt in cup_tilts_deg(model, q, vector).items():
-        ok &= tilt <= model.cups[name].tilt_deg
+    cups = model.cups_of(setup)
+    for name, tilt in cup_tilts_deg(model, q, vector, setup).items():
+        ok &= tilt <= cups[name].tilt_deg
     return ok
 
 
 def sample_reachable(model: Model, n: int, rng: np.random.Generator,
                      vector: np.ndarray | None = None, max_batches: int = 200,
-                     batch: int = 4000) -> np.ndarray:
-    """n reachable configurations (radians), uniform draws projected onto the loop."""
-    lim = model.limits_deg * DEG
+                     batch: int = 4000, setup: int = 0) -> np.ndarray:
+    """n reachable configurations of `setup` (q units), uniform draws projected onto
+    the loop."""
+    lim = model.q_limits
     found: list[np.ndarray] = []
     count = 0
     for _ in range(max_batches):
         q = rng.uniform(lim[:, 0], lim[:, 1], size=(batch, model.n_joints))
-        q = project_to_loop(model, q, vector, iters=12)
-        good = q[feasible(model, q, vector)]
+        S = np.full(batch, setup)
+        q = project_to_loop(model, q, vector, iters=12, setup=S)
+        good = q[feasible(model, q, vector, setup=setup)]
         found.append(good)
         count += len(good)
         if count >= n:

@@ -9,9 +9,9 @@ the solver can follow it to a shrunken robot.
 Each null direction is reported as a parameter combination in file units (deg, mm),
 scaled so that its largest coefficient is 1. Held parameters are chosen so that they
 remove the null space: first those with the smallest prior 1-sigma (the model's
-``uncertainty``, else the default prior: the bar length is measured, so it is the scale
-reference and held before anything else), then those that column-pivoted QR puts last
-(most dependent).
+``uncertainty``, else the layout's default prior: a bar length is measured, so it is the
+scale reference and held before anything else), then those that column-pivoted QR puts
+last (most dependent).
 
 :func:`generic_rank` is the rank a model's free set reaches from a sound pose set
 (random configurations over the joint ranges, on the loop): a session whose poses reach
@@ -22,16 +22,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 
-from .model import Model
+from ..model import Model
 from .residual import project_to_loop, residual, weighted
 
 DEFAULT_RTOL = 1e-7        # singular values below rtol * largest count as zero
 ABS_TOL = 1e-9             # and below this, whatever the largest (weighted, unitless)
-# prior 1-sigma of parameters the model's `uncertainty` does not mention: the bar is a
-# measured length (the scale reference), everything else is unknown
-DEFAULT_PRIOR = {'bar_length': 0.01}
 
 
 @dataclass
@@ -58,36 +54,88 @@ class Identifiability:
 
 
 def scaled_jacobian(model: Model, q: np.ndarray, names: list[str],
-                    vector: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                    vector: np.ndarray | None = None, setup=None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Weighted Jacobian of `names` at (q, vector) and its column norms."""
-    J = weighted(model, q, names, vector)[1]
+    J = weighted(model, q, names, vector, setup=setup)[1]
     return J, np.linalg.norm(J, axis=0)
 
 
+def pivot_order(A: np.ndarray) -> np.ndarray:
+    """Column order of QR with column pivoting (LAPACK geqp3's choice: at each step the
+    column with the largest norm orthogonal to those already taken).
+
+    Written with numpy (modified Gram-Schmidt, re-orthogonalised) rather than
+    scipy.linalg.qr: importing scipy.linalg costs ~0.2 s, most of a small calibration.
+    """
+    Q = np.array(A, dtype=float, copy=True)
+    n = Q.shape[1]
+    order: list[int] = []
+    left = list(range(n))
+    for _ in range(min(n, Q.shape[0])):
+        norms = np.einsum('ij,ij->j', Q[:, left], Q[:, left])
+        k = left[int(np.argmax(norms))]
+        order.append(k)
+        left.remove(k)
+        v = Q[:, k] / max(np.sqrt(norms.max()), 1e-300)
+        for _ in range(2):                      # twice is enough (Kahan)
+            Q[:, left] -= np.outer(v, v @ Q[:, left])
+    return np.array(order + left, dtype=int)
+
+
+def _base_joints(model: Model) -> set[str]:
+    """Chain joints up to and including the first moving one (they carry the base)."""
+    out = set()
+    for cj in model.chain:
+        out.add(cj.name)
+        if cj.moves:
+            break
+    return out
+
+
 def _label(model: Model, d: dict[str, float]) -> str:
-    keys = set(d)
+    """A null direction in words, from what its parameters are (layout, not names)."""
+    lay = model.layout
+    params = [lay.param(k) for k in d]
+    groups = {p.group for p in params}
     j1 = model.joint_names[0]
-    if 'bar_length' in keys:
+    base = _base_joints(model)
+    several = model.n_setups > 1
+    base_angle = [p for p in params if p.group == 'joint' and p.owner in base and p.is_angle]
+    base_length = [p for p in params if p.group == 'joint' and p.owner in base
+                   and not p.is_angle]
+    pivots = [p for p in params if p.group == 'pivot']
+    if 'bar' in groups:
         return 'uniform scale of every length (bar length included)'
-    if f'{j1}.theta_offset' in keys and keys & {'pivot.x', 'pivot.y'}:
-        return f'rotation about {j1} axis (offset against pivot azimuth)'
-    if 'pivot.z' in keys and (f'{j1}.d' in keys or len(keys) == 1):
-        return f'shift along {j1} axis (base height against pivot height)'
-    if all(k.endswith('.theta_offset') for k in keys) and len(keys) == 1:
-        return 'joint offset invisible at the ball centre (axis through E)'
-    if len(keys) == 1:
-        return f'{next(iter(keys))} has no effect on the residual'
+    if base_angle and any(p.field in ('x', 'y') for p in pivots):
+        return (f'every pivot rotated together with the {j1} offset' if several else
+                f'rotation about {j1} axis (offset against pivot azimuth)')
+    if any(p.field == 'z' for p in pivots) and (base_length or len(params) == len(pivots)):
+        return ('every pivot height together with the base height' if several else
+                f'shift along {j1} axis (base height against pivot height)')
+    if len(params) == 1:
+        p = params[0]
+        if p.field in ('theta_offset', 'offset'):
+            return f'{p.owner} offset invisible at the ball centre (axis through E)'
+        return f'{p.name} has no effect on the residual'
+    owners = {p.owner for p in params}
+    if groups == {'joint'} and len(owners) == 1 and all(p.is_angle for p in params):
+        return f'{params[0].owner}: offset and origin rotations about one axis'
+    if groups <= {'joint', 'tool'} and not any(p.is_angle for p in params):
+        return 'shift along one axis shared by ' + ', '.join(sorted(owners))
+    if groups <= {'joint', 'tool'} and len(owners) <= 2:
+        return 'rotation about one axis shared by ' + ', '.join(sorted(owners))
     return 'parameters not separable by distance data'
 
 
 def analyse(model: Model, q: np.ndarray, free: list[str] | None = None,
             vector: np.ndarray | None = None, rtol: float = DEFAULT_RTOL,
-            consistent: bool = True) -> Identifiability:
+            consistent: bool = True, setup=None) -> Identifiability:
     free = list(model.free if free is None else free)
     if not free:
         return Identifiability([], 0, [], [], [], [], float('nan'), np.zeros(0))
-    qc = project_to_loop(model, q, vector) if consistent else q
-    J, scale = scaled_jacobian(model, qc, free, vector)
+    qc = project_to_loop(model, q, vector, setup=setup) if consistent else q
+    J, scale = scaled_jacobian(model, qc, free, vector, setup)
     zero_col = scale <= ABS_TOL * max(float(scale.max()), 1.0)
     scale = np.where(zero_col, 1.0, scale)
     Js = J / scale
@@ -101,10 +149,9 @@ def analyse(model: Model, q: np.ndarray, free: list[str] | None = None,
     null = vt[rank:].T                                      # (n, k), scaled space
     held: list[str] = []
     if null.shape[1]:
-        prior = {**{k: v for k, v in DEFAULT_PRIOR.items() if k in free},
-                 **{k: v for k, v in model.uncertainty.items() if k in free}}
+        prior = {k: model.prior(k) for k in free if model.prior(k) is not None}
         order = sorted(prior, key=lambda n: prior[n])
-        piv = scipy.linalg.qr(R, pivoting=True, mode='r')[1]
+        piv = pivot_order(R)
         order += [free[i] for i in piv[::-1] if free[i] not in order]
         rows: list[int] = []
         for name in order:
@@ -141,13 +188,16 @@ def generic_rank(model: Model, rtol: float = DEFAULT_RTOL) -> int:
     """Rank of the free set from a sound pose set: 4 x (free + 10) configurations drawn
     uniformly over the joint ranges (fixed seed) and moved onto the loop. Cached per
     model geometry and free set."""
-    key = (model.convention, model.vector.tobytes(), model.limits_deg.tobytes(),
-           tuple(model.free), rtol)
+    key = (model.name, model.convention, tuple(model.layout.names),
+           model.vector.tobytes(), model.limits.tobytes(), tuple(model.free), rtol)
     if key not in _GENERIC:
-        lim = np.radians(model.limits_deg)
+        lim = model.q_limits
         rng = np.random.default_rng(20240917)
-        q = rng.uniform(lim[:, 0], lim[:, 1], size=(4 * (len(model.free) + 10), len(lim)))
-        q = project_to_loop(model, q, iters=12)
-        q = q[np.abs(residual(model, q, jacobians=False).r) < 1e-6]   # on the loop only
-        _GENERIC[key] = analyse(model, q, rtol=rtol, consistent=False).rank
+        n = 4 * (len(model.free) + 10) * model.n_setups
+        q = rng.uniform(lim[:, 0], lim[:, 1], size=(n, len(lim)))
+        setup = np.arange(n) % model.n_setups
+        q = project_to_loop(model, q, iters=12, setup=setup)
+        ok = np.abs(residual(model, q, jacobians=False, setup=setup).r) < 1e-6
+        _GENERIC[key] = analyse(model, q[ok], rtol=rtol, consistent=False,
+                                setup=setup[ok]).rank
     return _GENERIC[key]

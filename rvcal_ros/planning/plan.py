@@ -31,12 +31,12 @@ from typing import Callable, Sequence
 import numpy as np
 import yaml
 
-from .calibrate import cramer_rao_std
-from .identifiability import analyse
-from .kinematics import DEG, forward
-from .model import Model, ModelError
+from ..estimation.calibrate import cramer_rao_std
+from ..estimation.identifiability import analyse
+from ..model.kinematics import DEG, forward
+from ..model import Model, ModelError
 from .reachable import feasible, sample_reachable
-from .residual import pose_sigma, project_to_loop, residual
+from ..estimation.residual import pose_sigma, project_to_loop, residual
 
 GAP_FRACTION = 0.10
 
@@ -117,7 +117,7 @@ class SharedSample:
     """A uniform joint-space sample with its kinematics, shared by every candidate."""
 
     def __init__(self, model: Model, n: int, rng: np.random.Generator):
-        lim = model.limits_deg * DEG
+        lim = model.q_limits
         self.q = rng.uniform(lim[:, 0], lim[:, 1], size=(n, model.n_joints))
         kin = forward(model, self.q, jacobians=False)
         self.E = kin.E

@@ -1,0 +1,17 @@
+"""The robot model: parameter layout, conventions (dh, mdh, urdf), model files and the
+forward kinematics of the ball centre.
+
+    layout.py       every calibratable quantity, named, with its unit kind and prior
+    conventions.py  dh / mdh / urdf chains as lists of elementary motions
+    robot.py        Model, model files (load, validate, save)
+    kinematics.py   E(q; p) and its analytic Jacobians, vectorised over poses
+"""
+from .layout import ANGLE, ANGLE_FIELDS, LENGTH, Layout, Param
+from .robot import (CONVENTIONS, DEFAULT_CUP_TILT_DEG, DEFAULT_NOISE_DEG, JOINT_FIELDS,
+                    Cup, Model, ModelError, Setup, all_param_names, load_model,
+                    model_from_dict, model_from_yaml)
+
+__all__ = ['ANGLE', 'ANGLE_FIELDS', 'CONVENTIONS', 'Cup', 'DEFAULT_CUP_TILT_DEG',
+           'DEFAULT_NOISE_DEG', 'JOINT_FIELDS', 'LENGTH', 'Layout', 'Model', 'ModelError',
+           'Param', 'Setup', 'all_param_names', 'load_model', 'model_from_dict',
+           'model_from_yaml']

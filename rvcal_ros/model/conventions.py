@@ -1,0 +1,117 @@
+"""Kinematic conventions as data: each writes a chain as a list of elementary motions.
+
+A :class:`Step` is one rotation or translation along an axis of the current frame, by
+a parameter's value plus (for a joint's own motion) the joint variable. The forward
+kinematics (:mod:`.kinematics`) walks the steps; no convention is written there.
+
+    dh   : Rz(theta) Tz(d) Tx(a) Rx(alpha) Ry(beta)           theta = q + theta_offset
+    mdh  : Rx(alpha) Ry(beta) Tx(a) Rz(theta) Tz(d)
+    urdf : Tx(x) Ty(y) Tz(z) Rz(yaw) Ry(pitch) Rx(roll)  then the joint's motion along
+           its axis: a rotation by q + theta_offset (revolute, continuous), a translation
+           by q + offset (prismatic), nothing (fixed)
+
+The urdf origin is URDF's ``<origin xyz rpy>`` exactly: rpy are fixed-axis X, Y, Z
+rotations, R = Rz(yaw) Ry(pitch) Rx(roll), which in moving-frame order is yaw about z,
+then pitch about the new y, then roll about the newer x.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .layout import DH_FIELDS, Layout, URDF_ORIGIN_FIELDS
+
+ROTATION, TRANSLATION = 'R', 'T'
+M_TO_MM = 1000.0          # prismatic joint variables: metres in ROS, millimetres inside
+
+
+@dataclass(frozen=True)
+class Step:
+    kind: str                    # ROTATION or TRANSLATION
+    axis: int                    # 0, 1, 2: local axis (times `sign`); -1: along `vec`
+    sign: float = 1.0
+    vec: tuple | None = None     # unit vector in the current frame (axis == -1)
+    param: int = -1              # vector index whose value is added (deg or mm), or -1
+    joint: int = -1              # joint variable (column of q) driving it, or -1
+    q_scale: float = 1.0         # q units -> step units (rad: 1, m -> mm: 1000)
+
+
+@dataclass(frozen=True)
+class ChainJoint:
+    """A joint of the chain as the model file gives it (urdf keeps type and axis)."""
+    name: str
+    type: str = 'revolute'       # revolute | continuous | prismatic | fixed
+    axis: tuple = (0.0, 0.0, 1.0)
+
+    @property
+    def moves(self) -> bool:
+        return self.type != 'fixed'
+
+    @property
+    def prismatic(self) -> bool:
+        return self.type == 'prismatic'
+
+    @property
+    def offset_field(self) -> str | None:
+        if self.type == 'fixed':
+            return None
+        return 'offset' if self.prismatic else 'theta_offset'
+
+
+_DH_ORDER = {
+    # (field, kind, local axis)
+    'dh': (('theta_offset', ROTATION, 2), ('d', TRANSLATION, 2), ('a', TRANSLATION, 0),
+           ('alpha', ROTATION, 0), ('beta', ROTATION, 1)),
+    'mdh': (('alpha', ROTATION, 0), ('beta', ROTATION, 1), ('a', TRANSLATION, 0),
+            ('theta_offset', ROTATION, 2), ('d', TRANSLATION, 2)),
+}
+
+
+def dh_steps(convention: str, layout: Layout, joints: list[ChainJoint]) -> list[Step]:
+    steps = []
+    for j, cj in enumerate(joints):
+        for field, kind, ax in _DH_ORDER[convention]:
+            steps.append(Step(kind, ax, param=layout.index(f'{cj.name}.{field}'),
+                              joint=j if field == 'theta_offset' else -1))
+    return steps
+
+
+def axis_step(kind: str, axis, **kw) -> Step:
+    """A step along a unit vector: a signed local axis when it is one, else general."""
+    a = np.asarray(axis, dtype=float)
+    a = a / np.linalg.norm(a)
+    k = int(np.argmax(np.abs(a)))
+    if abs(abs(a[k]) - 1.0) < 1e-15:
+        return Step(kind, k, sign=float(np.sign(a[k])), **kw)
+    return Step(kind, -1, vec=tuple(float(x) for x in a), **kw)
+
+
+def urdf_steps(layout: Layout, joints: list[ChainJoint]) -> list[Step]:
+    steps = []
+    q = 0
+    for cj in joints:
+        idx = {f: layout.index(f'{cj.name}.{f}') for f in URDF_ORIGIN_FIELDS}
+        steps += [Step(TRANSLATION, 0, param=idx['x']), Step(TRANSLATION, 1, param=idx['y']),
+                  Step(TRANSLATION, 2, param=idx['z']), Step(ROTATION, 2, param=idx['yaw']),
+                  Step(ROTATION, 1, param=idx['pitch']), Step(ROTATION, 0, param=idx['roll'])]
+        if cj.moves:
+            kind = TRANSLATION if cj.prismatic else ROTATION
+            steps.append(axis_step(kind, cj.axis, param=layout.index(
+                f'{cj.name}.{cj.offset_field}'), joint=q,
+                q_scale=M_TO_MM if cj.prismatic else 1.0))
+            q += 1
+    return steps
+
+
+def chain_fields(convention: str, cj: ChainJoint) -> tuple[str, ...]:
+    """The parameter fields of one chain joint, in storage order."""
+    if convention in _DH_ORDER:
+        return DH_FIELDS
+    return URDF_ORIGIN_FIELDS + ((cj.offset_field,) if cj.moves else ())
+
+
+def steps_for(convention: str, layout: Layout, joints: list[ChainJoint]) -> list[Step]:
+    if convention in _DH_ORDER:
+        return dh_steps(convention, layout, joints)
+    return urdf_steps(layout, joints)

@@ -1,0 +1,172 @@
+"""Forward kinematics of the ball centre E, vectorised over poses, with analytic Jacobians.
+
+One implementation for every convention: the model's chain is a list of elementary
+motions (:mod:`.conventions`), each a rotation or a translation along an axis of the
+current frame by a parameter plus, for a joint's own motion, the joint variable.
+Walking the chain once gives, for every motion, its axis u and origin o in the base
+frame; then for the ball centre E
+
+    rotation about u through o :  dE/dx = u x (E - o)
+    translation along u        :  dE/dx = u
+
+which is the whole Jacobian (columns for every chain parameter and the tool point, and
+for the joint variables q). Angles inside are radians, lengths millimetres; parameter
+Jacobian columns are per file unit (per degree for angles, per millimetre for lengths),
+joint columns per unit of q (radian, or metre for a prismatic joint).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .conventions import ROTATION
+
+DEG = math.pi / 180.0
+_PAIRS = ((1, 2), (2, 0), (0, 1))          # the two frame axes a rotation about k mixes
+
+
+# Inside, vectors over poses are (3, N) arrays: contiguous rows make each operation one
+# pass over memory.
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Cross product of (3, N) arrays (or a (3, N) and a (3, 1)), pose by pose."""
+    return np.stack((u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2],
+                     u[0] * v[1] - u[1] * v[0]))
+
+
+def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+
+
+@dataclass
+class Kin:
+    """Result of one chain walk over N poses.
+
+    ``records`` keeps, per elementary motion, (parameter column, 'R' or 'T', axis in the
+    base frame (3, N), origin (3, N) or None, joint column or -1, q scale): all that the
+    Jacobians need. :meth:`project` gives u . dE/dp and u . dE/dq for a direction u per
+    pose (the bar direction, for the residual) without forming the (N, 3, P) array;
+    :meth:`jacobian` forms it (for propagating the covariance to ball positions).
+    """
+    E: np.ndarray                   # (N, 3) ball centre in the base frame, mm
+    cols: tuple                     # three (3, N) columns of the last frame
+    records: list
+    n_params: int
+    n_joints: int
+    tool: np.ndarray                # (3,) parameter indices of tool.x, y, z
+
+    @property
+    def R_end(self) -> np.ndarray:
+        return np.stack(self.cols, axis=1).transpose(2, 0, 1)
+
+    def project(self, u: np.ndarray, columns=None) -> tuple[np.ndarray, np.ndarray]:
+        """u . dE/dp (N, P) per file unit and u . dE/dq (N, J) per unit of q.
+
+        ``columns``: the parameter columns wanted (others, and those of parameters E does
+        not depend on -- pivots, bars -- are zero); None for all.
+        """
+        want = None if columns is None else set(int(c) for c in columns)
+        u = np.ascontiguousarray(np.asarray(u, dtype=float).T)
+        E = self.E.T
+        n = len(self.E)
+        dp = np.zeros((self.n_params, n))
+        dq = np.zeros((self.n_joints, n))
+        for col, kind, axis, org, qj, qs in self.records:
+            need_p = col >= 0 and (want is None or col in want)
+            if not need_p and qj < 0:
+                continue
+            if kind == ROTATION:
+                g = _dot(axis, _cross(E - org, u))       # u . (axis x (E - o))
+                if need_p:
+                    dp[col] = g * DEG
+            else:
+                g = _dot(axis, u)
+                if need_p:
+                    dp[col] = g
+            if qj >= 0:
+                dq[qj] += g * qs
+        for k in range(3):
+            if want is None or int(self.tool[k]) in want:
+                dp[self.tool[k]] = _dot(self.cols[k], u)
+        return dp.T, dq.T
+
+    def jacobian(self, columns=None) -> np.ndarray:
+        """dE/dp (N, 3, P) per file unit (columns not wanted are zero)."""
+        n = len(self.E)
+        out = np.empty((n, 3, self.n_params))
+        for k in range(3):
+            e = np.zeros((n, 3))
+            e[:, k] = 1.0
+            out[:, k, :] = self.project(e, columns)[0]
+        return out
+
+
+def forward(model, q: np.ndarray, jacobians: bool = True,
+            vector: np.ndarray | None = None) -> Kin:
+    """Ball centre E(q; p) for joint variables q (N, J): radians, metres for prismatic.
+
+    ``vector`` overrides the model's parameter vector (same layout), which is how the
+    solver evaluates trial points without building models. The frame is kept as three
+    column arrays: a rotation about a local axis mixes two of them, a translation adds
+    one to the origin, so no batched 3x3 products are needed.
+    """
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    n, nj = q.shape
+    if nj != model.n_joints:
+        raise ValueError(f'expected {model.n_joints} joint values per pose, got {nj}')
+    vec = model.vector if vector is None else vector
+    cols = [np.zeros((3, n)) for _ in range(3)]
+    for k in range(3):
+        cols[k][k] = 1.0
+    o = np.zeros((3, n))
+    qt = np.ascontiguousarray(q.T)
+    records = []
+    for st in model.steps:
+        val = vec[st.param] if st.param >= 0 else 0.0
+        if st.axis >= 0:
+            axis = cols[st.axis] if st.sign > 0 else -cols[st.axis]
+        else:
+            a = st.vec
+            axis = a[0] * cols[0] + a[1] * cols[1] + a[2] * cols[2]
+        if st.kind == ROTATION:
+            if jacobians:
+                records.append((st.param, ROTATION, axis, o, st.joint, st.q_scale))
+            if st.joint >= 0:
+                ang = st.sign * (qt[st.joint] * st.q_scale + val * DEG)
+                c, s = np.cos(ang), np.sin(ang)
+            elif val != 0.0:
+                c, s = math.cos(st.sign * val * DEG), math.sin(st.sign * val * DEG)
+            else:
+                continue
+            if st.axis >= 0:
+                a, b = _PAIRS[st.axis]
+                ca, cb = cols[a], cols[b]
+                if st.joint < 0 and val in (90.0, -90.0):     # a quarter turn: swap axes
+                    cols[a], cols[b] = (cb, -ca) if st.sign * val > 0 else (-cb, ca)
+                else:
+                    na = ca * c
+                    na += s * cb
+                    nb = cb * c
+                    nb -= s * ca
+                    cols[a], cols[b] = na, nb
+            else:
+                # Rodrigues about the frame's unit vector w = axis:
+                # col_k' = c col_k + s (w x col_k) + (1 - c) a_k w
+                new = []
+                for k in range(3):
+                    nk = c * cols[k] + s * _cross(axis, cols[k])
+                    if st.vec[k] != 0.0:
+                        nk += ((1.0 - c) * st.vec[k]) * axis
+                    new.append(nk)
+                cols = new
+        else:
+            if jacobians:
+                records.append((st.param, 'T', axis, None, st.joint, st.q_scale))
+            if st.joint >= 0:
+                o = o + (qt[st.joint] * st.q_scale + val) * axis
+            elif val != 0.0:
+                o = o + val * axis
+    tool = model.layout.tool
+    E = o + vec[tool[0]] * cols[0] + vec[tool[1]] * cols[1] + vec[tool[2]] * cols[2]
+    return Kin(E.T, tuple(cols), records, len(vec), nj, tool)

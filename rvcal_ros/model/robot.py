@@ -1,0 +1,552 @@
+"""Robot model files: load, validate, save; the model as a named parameter vector.
+
+A model is the kinematic chain (standard DH, modified DH with optional Hayati beta, or
+a URDF chain of origins and axes), the tool point E (ball centre in the last frame), and
+its placements: one pivot D (fixed ball centre in the base frame) with its bar length,
+or several ``setups`` (a pivot each) sharing ``bars``. Units are those of the file:
+millimetres and degrees. Joint values from ROS (radians; metres for prismatic joints)
+are converted at the boundary only.
+
+Every parameter has a name (see :mod:`.layout`); :class:`Model` keeps them in one
+vector in the order of its :class:`~.layout.Layout`; calibration works on a subset
+(``free``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..errors import RvcalError
+from ..yamlfile import read_yaml
+from .conventions import M_TO_MM, ChainJoint, Step, chain_fields, steps_for
+from .layout import (DEG, DH_FIELDS, LENGTH, URDF_ORIGIN_FIELDS, XYZ, Layout, build_layout,
+                     joint_params)
+
+JOINT_FIELDS = DH_FIELDS          # dh / mdh joint fields (kept for callers)
+CONVENTIONS = ('dh', 'mdh', 'urdf')
+URDF_JOINT_TYPES = ('revolute', 'continuous', 'prismatic', 'fixed')
+_TOP_KEYS = {'rvcal_model', 'name', 'convention', 'joints', 'tool', 'pivot', 'bar_length',
+             'free', 'uncertainty', 'noise_deg', 'noise_mm', 'cups', 'description', 'urdf',
+             'setups', 'bars'}
+_DH_JOINT_KEYS = {'name', 'limits', *DH_FIELDS}
+_URDF_JOINT_KEYS = {'name', 'type', 'xyz', 'rpy', 'axis', 'theta_offset', 'offset', 'limits'}
+_SETUP_KEYS = {'name', 'pivot', 'bar', 'cups'}
+_CUP_KEYS = {'axis', 'tilt_deg'}
+_URDF_KEYS = {'source', 'base', 'tip'}
+_RESERVED = {'tool', 'pivot', 'bar', 'bar_length'}
+DEFAULT_CUP_TILT_DEG = 25.0        # paper: +-25 deg about two axes of each ball joint
+DEFAULT_NOISE_DEG = 0.01
+DEFAULT_NOISE_MM = 0.01            # prismatic joints
+FREE_AUTO = 'auto'
+
+
+class ModelError(RvcalError):
+    """A model file or model dictionary that cannot be used; the message names the key."""
+
+
+@dataclass
+class Cup:
+    """Angular limit of one ball joint: the bar may tilt at most ``tilt_deg`` from ``axis``.
+
+    ``axis`` is in the tool frame for the end ball (E) and in the base frame for the
+    fixed ball (D); it points from the ball along the nominal bar direction.
+    """
+    axis: np.ndarray | None = None          # None: no limit checked
+    tilt_deg: float = DEFAULT_CUP_TILT_DEG
+
+
+@dataclass
+class Setup:
+    """One placement: its name ('' alone), its bar's name ('' alone), its cups."""
+    name: str
+    bar: str
+    cups: dict = field(default_factory=dict)
+
+
+@dataclass
+class Model:
+    name: str
+    convention: str
+    chain: list[ChainJoint]                  # every joint of the chain (urdf: fixed too)
+    layout: Layout
+    steps: list[Step]
+    vector: np.ndarray                       # every parameter, file units, layout order
+    limits: np.ndarray                       # (J, 2) moving joints, deg (mm: prismatic)
+    free: list[str]
+    uncertainty: dict[str, float] = field(default_factory=dict)
+    noise_deg: float = DEFAULT_NOISE_DEG
+    noise_mm: float = DEFAULT_NOISE_MM
+    cups: dict[str, Cup] = field(default_factory=dict)
+    setups: list[Setup] = field(default_factory=lambda: [Setup('', '')])
+    description: str = ''
+    urdf: dict | None = None                 # {source, base, tip} of an imported chain
+    free_auto: bool = False                  # the file said `free: auto`
+
+    # ----- the moving joints (what a JointState carries) --------------------------------
+    @property
+    def moving(self) -> list[ChainJoint]:
+        return [j for j in self.chain if j.moves]
+
+    @property
+    def joint_names(self) -> list[str]:
+        return [j.name for j in self.chain if j.moves]
+
+    @property
+    def n_joints(self) -> int:
+        return sum(j.moves for j in self.chain)
+
+    @property
+    def prismatic(self) -> np.ndarray:
+        """(J,) True for a prismatic joint (its q in metres, its limits in mm)."""
+        return np.array([j.prismatic for j in self.moving], dtype=bool)
+
+    @property
+    def q_to_file(self) -> np.ndarray:
+        """(J,) factor from q units (rad, m) to file units (deg, mm)."""
+        return np.where(self.prismatic, M_TO_MM, 180.0 / math.pi)
+
+    @property
+    def q_limits(self) -> np.ndarray:
+        """(J, 2) joint limits in q units (rad; m for prismatic)."""
+        return self.limits / self.q_to_file[:, None]
+
+    @property
+    def limits_deg(self) -> np.ndarray:
+        """(J, 2) joint limits in file units (deg; mm for prismatic)."""
+        return self.limits
+
+    @property
+    def q_sigma(self) -> np.ndarray:
+        """(J,) 1-sigma of a captured joint value, in q units."""
+        return np.where(self.prismatic, self.noise_mm / M_TO_MM, self.noise_deg * DEG)
+
+    # ----- parameter naming -------------------------------------------------------------
+    def param_names(self) -> list[str]:
+        return list(self.layout.names)
+
+    def index(self, name: str) -> int:
+        if name not in self.layout:
+            raise ModelError(f'unknown parameter name {name!r}')
+        return self.layout.index(name)
+
+    def free_indices(self) -> np.ndarray:
+        return self.layout.indices(self.free)
+
+    def get(self, name: str) -> float:
+        return float(self.vector[self.index(name)])
+
+    def is_angle(self, name: str) -> bool:
+        return self.layout.kind_of(name) != LENGTH
+
+    def unit(self, name: str) -> str:
+        return self.layout.param(name).unit
+
+    def unit_scale(self) -> np.ndarray:
+        """Per-parameter factor from file units to internal units (deg -> rad, mm -> mm)."""
+        return self.layout.unit_scale.copy()
+
+    def prior(self, name: str) -> float | None:
+        """1-sigma of `name`: the model's `uncertainty`, else the layout's default."""
+        return self.layout.prior(name, self.uncertainty)
+
+    def with_vector(self, vector: np.ndarray, name: str | None = None) -> 'Model':
+        m = dataclasses.replace(self, vector=np.asarray(vector, dtype=float).copy(),
+                                free=list(self.free), uncertainty=dict(self.uncertainty))
+        if name is not None:
+            m.name = name
+        return m
+
+    def with_values(self, values: dict[str, float], name: str | None = None) -> 'Model':
+        v = self.vector.copy()
+        for k, x in values.items():
+            v[self.index(k)] = float(x)
+        return self.with_vector(v, name)
+
+    # ----- geometry ---------------------------------------------------------------------
+    @property
+    def tool(self) -> np.ndarray:
+        return self.vector[self.layout.tool]
+
+    def pivot_of(self, setup: int = 0) -> np.ndarray:
+        return self.vector[self.layout.setups[setup].pivot]
+
+    def bar_of(self, setup: int = 0) -> float:
+        return float(self.vector[self.layout.setups[setup].bar])
+
+    @property
+    def pivot(self) -> np.ndarray:
+        """The pivot of the first (for most models the only) setup."""
+        return self.pivot_of(0)
+
+    @property
+    def bar_length(self) -> float:
+        return self.bar_of(0)
+
+    @property
+    def n_setups(self) -> int:
+        return len(self.setups)
+
+    @property
+    def setup_names(self) -> list[str]:
+        return [s.name for s in self.setups]
+
+    def cups_of(self, setup: int = 0) -> dict[str, Cup]:
+        """The ball-joint limits of a setup: its own cups over the model's."""
+        return {**self.cups, **self.setups[setup].cups}
+
+    def setup_index(self, name: str) -> int:
+        try:
+            return self.setup_names.index(name)
+        except ValueError:
+            raise ModelError(f'setup {name!r} is not in model {self.name!r} (setups: '
+                             f'{", ".join(self.setup_names) or "none"})') from None
+
+    # ----- serialisation ----------------------------------------------------------------
+    def to_dict(self) -> dict:
+        v = {n: _clean(x) for n, x in zip(self.layout.names, self.vector)}
+        joints = []
+        limits = iter(self.limits)
+        for cj in self.chain:
+            entry: dict = {'name': cj.name}
+            if self.convention == 'urdf':
+                entry['type'] = cj.type
+                entry['xyz'] = [v[f'{cj.name}.{c}'] for c in XYZ]
+                entry['rpy'] = [v[f'{cj.name}.{c}'] for c in ('roll', 'pitch', 'yaw')]
+                if cj.moves:
+                    entry['axis'] = [_clean(x) for x in cj.axis]
+                    entry[cj.offset_field] = v[f'{cj.name}.{cj.offset_field}']
+            else:
+                for f in DH_FIELDS:
+                    if f == 'beta' and v[f'{cj.name}.beta'] == 0.0:
+                        continue
+                    entry[f] = v[f'{cj.name}.{f}']
+            if cj.moves:
+                entry['limits'] = [_clean(x) for x in next(limits)]
+            joints.append(entry)
+        out = {'rvcal_model': 1, 'name': self.name, 'convention': self.convention}
+        if self.urdf:
+            out['urdf'] = dict(self.urdf)
+        out['joints'] = joints
+        out['tool'] = {c: v[f'tool.{c}'] for c in XYZ}
+        if self.setups[0].name == '':
+            out['pivot'] = {c: v[f'pivot.{c}'] for c in XYZ}
+            out['bar_length'] = v['bar_length']
+        else:
+            bars = dict.fromkeys(s.bar for s in self.setups)
+            out['bars'] = {b: v[f'bar.{b}'] for b in bars}
+            out['setups'] = []
+            for s in self.setups:
+                entry = {'name': s.name,
+                         'pivot': {c: v[f'{s.name}.pivot.{c}'] for c in XYZ},
+                         'bar': s.bar}
+                if s.cups:
+                    entry['cups'] = _cups_dict(s.cups)
+                out['setups'].append(entry)
+        out['free'] = FREE_AUTO if self.free_auto else list(self.free)
+        out['noise_deg'] = _clean(self.noise_deg)
+        if (self.prismatic.any()):
+            out['noise_mm'] = _clean(self.noise_mm)
+        if self.uncertainty:
+            out['uncertainty'] = {k: _clean(x) for k, x in self.uncertainty.items()}
+        cups = _cups_dict(self.cups)
+        if cups:
+            out['cups'] = cups
+        if self.description:
+            out['description'] = self.description
+        return out
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None,
+                              width=100)
+
+    def save(self, path: str | Path) -> None:
+        Path(path).write_text(self.to_yaml())
+
+
+def _cups_dict(cups: dict) -> dict:
+    return {k: {'axis': [_clean(x) for x in c.axis], 'tilt_deg': _clean(c.tilt_deg)}
+            for k, c in cups.items() if c.axis is not None}
+
+
+def _clean(x: float) -> float:
+    """A float for YAML: plain Python float, rounded to 1e-9 so files stay readable."""
+    return float(round(float(x), 9))
+
+
+def all_param_names(joint_names: list[str]) -> list[str]:
+    """Parameter names of a single-placement dh/mdh model with these joints."""
+    names = [f'{j}.{f}' for j in joint_names for f in DH_FIELDS]
+    return names + ['tool.x', 'tool.y', 'tool.z', 'pivot.x', 'pivot.y', 'pivot.z',
+                    'bar_length']
+
+
+# ----- loading and validation -----------------------------------------------------------
+def load_model(path: str | Path) -> Model:
+    data = read_yaml(path, 'model file', ModelError)
+    if isinstance(data, dict) and 'rvcal_result' in data and 'model' in data:
+        data = data['model']          # a result file is loadable as its calibrated model
+    return model_from_dict(data, source=str(path))
+
+
+def model_from_yaml(text: str, source: str = '<yaml>') -> Model:
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError:
+        raise ModelError(f'{source}: not valid YAML') from None
+    return model_from_dict(data, source)
+
+
+class _Reader:
+    """Validating accessors that name the key and the file in every error."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, text: str):
+        raise ModelError(f'{self.source}: {text}')
+
+    def num(self, value, key: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self.fail(f'{key} must be a number, got {value!r}')
+        x = float(value)
+        if not math.isfinite(x):
+            self.fail(f'{key} must be finite, got {value!r}')
+        return x
+
+    def triple(self, value, key: str) -> list[float]:
+        if not isinstance(value, (list, tuple)) or len(value) != 3:
+            self.fail(f'{key} must be a list of three numbers, got {value!r}')
+        return [self.num(x, key) for x in value]
+
+    def xyz(self, value, key: str) -> list[float]:
+        if not isinstance(value, dict):
+            self.fail(f'{key} must be a mapping with x, y, z')
+        unknown = set(value) - set(XYZ)
+        if unknown:
+            self.fail(f'unknown key {key}.{sorted(unknown)[0]}')
+        return [self.num(value.get(c, 0.0), f'{key}.{c}') for c in XYZ]
+
+    def name(self, value, key: str) -> str:
+        if not isinstance(value, str) or not value or '.' in value or ' ' in value:
+            self.fail(f'{key} must be a non-empty string without dots or spaces, '
+                      f'got {value!r}')
+        return value
+
+    def limits(self, value, key: str, default) -> list[float]:
+        lim = default if value is None else value
+        if not isinstance(lim, (list, tuple)) or len(lim) != 2:
+            self.fail(f'{key} must be [min, max]')
+        lo, hi = (self.num(x, key) for x in lim)
+        if not lo < hi:
+            self.fail(f'{key} must have min < max')
+        return [lo, hi]
+
+    def cups(self, data, key: str) -> dict[str, Cup]:
+        out = {}
+        if data is None:
+            return out
+        if not isinstance(data, dict):
+            self.fail(f'{key} must be a mapping with tool and/or pivot')
+        for k, c in data.items():
+            if k not in ('tool', 'pivot'):
+                self.fail(f'unknown key {key}.{k} (expected tool or pivot)')
+            if not isinstance(c, dict) or set(c) - _CUP_KEYS:
+                self.fail(f'{key}.{k} takes axis: [x, y, z] and tilt_deg')
+            ax = np.array(self.triple(c.get('axis'), f'{key}.{k}.axis'))
+            if np.linalg.norm(ax) == 0:
+                self.fail(f'{key}.{k}.axis must not be zero')
+            tilt = self.num(c.get('tilt_deg', DEFAULT_CUP_TILT_DEG), f'{key}.{k}.tilt_deg')
+            if not 0 < tilt <= 180:
+                self.fail(f'{key}.{k}.tilt_deg must be in (0, 180]')
+            out[k] = Cup(ax / np.linalg.norm(ax), tilt)
+        return out
+
+
+def _dh_joint(rd: _Reader, i: int, j: dict) -> tuple[ChainJoint, dict, list]:
+    bad = set(j) - _DH_JOINT_KEYS
+    if bad:
+        rd.fail(f'unknown key joints[{i}].{sorted(bad)[0]}')
+    jn = rd.name(j.get('name'), f'joints[{i}].name')
+    values = {f: rd.num(j.get(f, 0.0), f'{jn}.{f}') for f in DH_FIELDS}
+    return ChainJoint(jn), values, rd.limits(j.get('limits'), f'{jn}.limits', [-180, 180])
+
+
+def _urdf_joint(rd: _Reader, i: int, j: dict) -> tuple[ChainJoint, dict, list | None]:
+    bad = set(j) - _URDF_JOINT_KEYS
+    if bad:
+        rd.fail(f'unknown key joints[{i}].{sorted(bad)[0]}')
+    jn = rd.name(j.get('name'), f'joints[{i}].name')
+    kind = j.get('type', 'revolute')
+    if kind not in URDF_JOINT_TYPES:
+        rd.fail(f'{jn}.type must be one of {", ".join(URDF_JOINT_TYPES)}, got {kind!r} '
+                f'(floating, planar and mimic joints are not supported on the chain)')
+    xyz = rd.triple(j.get('xyz', [0, 0, 0]), f'{jn}.xyz')
+    rpy = rd.triple(j.get('rpy', [0, 0, 0]), f'{jn}.rpy')
+    values = dict(zip(URDF_ORIGIN_FIELDS, xyz + rpy))
+    if kind == 'fixed':
+        for k in ('axis', 'theta_offset', 'offset', 'limits'):
+            if k in j:
+                rd.fail(f'{jn} is a fixed joint: it takes no {k}')
+        return ChainJoint(jn, 'fixed'), values, None
+    axis = np.array(rd.triple(j.get('axis', [1, 0, 0]), f'{jn}.axis'))
+    if not np.linalg.norm(axis) > 1e-12:
+        rd.fail(f'{jn}.axis must not be zero')
+    axis = axis / np.linalg.norm(axis)
+    cj = ChainJoint(jn, kind, tuple(float(x) for x in axis))
+    wrong = 'theta_offset' if cj.prismatic else 'offset'
+    if wrong in j:
+        rd.fail(f'{jn} is {kind}: its encoder zero is {cj.offset_field}, not {wrong}')
+    values[cj.offset_field] = rd.num(j.get(cj.offset_field, 0.0), f'{jn}.{cj.offset_field}')
+    default = [-360.0, 360.0] if kind == 'continuous' else [-180.0, 180.0]
+    if cj.prismatic and j.get('limits') is None:
+        rd.fail(f'{jn}.limits is required for a prismatic joint ([min, max] in mm)')
+    return cj, values, rd.limits(j.get('limits'), f'{jn}.limits', default)
+
+
+def _placements(rd: _Reader, data: dict):
+    """[(setup name, bar name, pivot xyz, cups)], {bar name: length}."""
+    if 'setups' in data or 'bars' in data:
+        for k in ('pivot', 'bar_length'):
+            if k in data:
+                rd.fail(f'{k} cannot be given with setups/bars (each setup has its pivot, '
+                        f'each bar its length)')
+        bars_in = data.get('bars')
+        if not isinstance(bars_in, dict) or not bars_in:
+            rd.fail('bars must be a mapping name: length (mm) when setups are given')
+        bars = {}
+        for b, length in bars_in.items():
+            rd.name(b, f'bars name {b!r}')
+            x = rd.num(length, f'bar.{b}')
+            if x <= 0:
+                rd.fail(f'bar.{b} must be positive')
+            bars[b] = x
+        setups_in = data.get('setups')
+        if not isinstance(setups_in, list) or not setups_in:
+            rd.fail('setups must be a non-empty list when bars are given')
+        out, seen = [], set()
+        for i, s in enumerate(setups_in):
+            if not isinstance(s, dict):
+                rd.fail(f'setups[{i}] must be a mapping')
+            bad = set(s) - _SETUP_KEYS
+            if bad:
+                rd.fail(f'unknown key setups[{i}].{sorted(bad)[0]}')
+            name = rd.name(s.get('name'), f'setups[{i}].name')
+            if name in seen or name in _RESERVED:
+                rd.fail(f'setup name {name!r} is ' + ('used twice' if name in seen
+                                                      else 'reserved'))
+            seen.add(name)
+            if 'pivot' not in s:
+                rd.fail(f'setup {name} has no pivot')
+            bar = s.get('bar')
+            if bar not in bars:
+                rd.fail(f'setup {name}: bar {bar!r} is not in bars '
+                        f'({", ".join(map(str, bars))})')
+            out.append((name, bar, rd.xyz(s['pivot'], f'{name}.pivot'),
+                        rd.cups(s.get('cups'), f'setups[{i}].cups')))
+        unused = [b for b in bars if b not in {s[1] for s in out}]
+        if unused:
+            rd.fail(f'bar {unused[0]!r} is used by no setup')
+        return out, bars
+    if 'pivot' not in data:
+        rd.fail('missing key pivot')
+    pivot = rd.xyz(data['pivot'], 'pivot')
+    if 'bar_length' not in data:
+        rd.fail('missing key bar_length')
+    bar = rd.num(data['bar_length'], 'bar_length')
+    if bar <= 0:
+        rd.fail('bar_length must be positive')
+    return [('', '', pivot, {})], {'': bar}
+
+
+def model_from_dict(data, source: str = '<model>') -> Model:
+    rd = _Reader(source)
+    if not isinstance(data, dict):
+        rd.fail('a model file must be a YAML mapping')
+    unknown = set(data) - _TOP_KEYS
+    if unknown:
+        rd.fail(f'unknown key {sorted(unknown)[0]!r}')
+    if data.get('rvcal_model') != 1:
+        rd.fail('missing or unsupported rvcal_model version (expected rvcal_model: 1)')
+    conv = data.get('convention', 'mdh')
+    if conv not in CONVENTIONS:
+        rd.fail(f'convention must be one of {CONVENTIONS}, got {conv!r}')
+    joints_in = data.get('joints')
+    if not isinstance(joints_in, list) or not joints_in:
+        rd.fail('joints must be a non-empty list')
+    chain, values, limits = [], {}, []
+    for i, j in enumerate(joints_in):
+        if not isinstance(j, dict):
+            rd.fail(f'joints[{i}] must be a mapping')
+        cj, vals, lim = (_urdf_joint if conv == 'urdf' else _dh_joint)(rd, i, j)
+        if cj.name in {c.name for c in chain} or cj.name in _RESERVED:
+            rd.fail(f'joint name {cj.name!r} ' + ('appears twice' if cj.name in
+                                                  {c.name for c in chain} else 'is reserved'))
+        chain.append(cj)
+        values.update({f'{cj.name}.{f}': x for f, x in vals.items()})
+        if lim is not None:
+            limits.append(lim)
+    if not limits:
+        rd.fail('the chain has no moving joint')
+    urdf = data.get('urdf')
+    if urdf is not None:
+        if conv != 'urdf':
+            rd.fail('urdf: {source, base, tip} belongs to a convention: urdf model')
+        if not isinstance(urdf, dict) or set(urdf) - _URDF_KEYS:
+            rd.fail('urdf must be a mapping with source, base and tip')
+        urdf = {k: str(v) for k, v in urdf.items()}
+    tool = rd.xyz(data.get('tool', {}), 'tool')
+    placements, bars = _placements(rd, data)
+    values.update(zip(('tool.x', 'tool.y', 'tool.z'), tool))
+    for name, _, pivot, _ in placements:
+        prefix = 'pivot' if name == '' else f'{name}.pivot'
+        values.update({f'{prefix}.{c}': x for c, x in zip(XYZ, pivot)})
+    for b, length in bars.items():
+        values['bar_length' if b == '' else f'bar.{b}'] = length
+    chain_params = []
+    for cj in chain:
+        chain_params += joint_params(cj.name, chain_fields(conv, cj))
+    layout = build_layout(chain_params, [(n, b) for n, b, _, _ in placements], list(bars))
+    vector = np.array([values[n] for n in layout.names], dtype=float)
+    free_auto = data.get('free', []) == FREE_AUTO
+    if free_auto:
+        free = [p.name for p in layout if p.group != 'bar']
+    else:
+        free = data.get('free', [])
+        if not isinstance(free, list) or not all(isinstance(f, str) for f in free):
+            rd.fail('free must be a list of parameter names, or auto')
+        for f in free:
+            if f not in layout:
+                rd.fail(f'unknown parameter name in free: {f!r}')
+        if len(set(free)) != len(free):
+            rd.fail('free lists a parameter twice')
+    unc = data.get('uncertainty', {}) or {}
+    if not isinstance(unc, dict):
+        rd.fail('uncertainty must be a mapping name: 1-sigma')
+    uncertainty = {}
+    for k, x in unc.items():
+        if k not in layout:
+            rd.fail(f'unknown parameter name in uncertainty: {k!r}')
+        s = rd.num(x, f'uncertainty.{k}')
+        if s < 0:
+            rd.fail(f'uncertainty.{k} must not be negative')
+        uncertainty[k] = s
+    noise = rd.num(data.get('noise_deg', DEFAULT_NOISE_DEG), 'noise_deg')
+    noise_mm = rd.num(data.get('noise_mm', DEFAULT_NOISE_MM), 'noise_mm')
+    if noise <= 0 or noise_mm <= 0:
+        rd.fail('noise_deg and noise_mm must be positive')
+    name = data.get('name', Path(source).stem)
+    if not isinstance(name, str):
+        rd.fail('name must be a string')
+    steps = steps_for(conv, layout, chain)
+    return Model(name=name, convention=conv, chain=chain, layout=layout, steps=steps,
+                 vector=vector, limits=np.array(limits, dtype=float), free=list(free),
+                 uncertainty=uncertainty, noise_deg=noise, noise_mm=noise_mm,
+                 cups=rd.cups(data.get('cups'), 'cups'),
+                 setups=[Setup(n, b, c) for n, b, _, c in placements],
+                 description=str(data.get('description', '')), urdf=urdf,
+                 free_auto=free_auto)
