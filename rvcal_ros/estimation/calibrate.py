@@ -72,6 +72,7 @@ class CalibrationResult:
     iterations: int
     message: str = ''
     setup: np.ndarray | None = None     # (N,) setup index of each pose
+    poses: np.ndarray | None = None     # (N, J) the poses calibrated from (q units)
     extra: dict = field(default_factory=dict)
 
     @property
@@ -216,7 +217,7 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None,
     res_after = residual(calibrated, q, jacobians=False, setup=S).r
     return CalibrationResult(model, calibrated, ident, std, corr, used,
                              rejected, n, res_before, res_after, loo, s, iterations,
-                             sol.message, S)
+                             sol.message, S, q)
 
 
 def _check_plausible(model: Model, names: list[str], final: np.ndarray) -> None:
