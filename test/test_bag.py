@@ -14,6 +14,7 @@ import yaml
 from rvcal_ros import bag
 from rvcal_ros.bag import SessionError, SessionWriter
 from rvcal_ros.cdr import decode_joint_state, encode_joint_state, encode_string
+from rvcal_ros.errors import RvcalError
 
 JS = 'sensor_msgs/msg/JointState'
 NAMES = ['J1', 'J2', 'J3', 'J4', 'J5', 'J6']
@@ -214,7 +215,7 @@ def test_bad_inputs_raise_session_error(tmp_path):
         for fn in (bag.session_info, bag.read_joint_states, lambda p: list(bag.iter_messages(p))):
             with pytest.raises(SessionError, match=message):
                 fn(path)
-    assert issubclass(SessionError, ValueError)
+    assert issubclass(SessionError, RvcalError)   # bad input: the CLI exits 2
 
 
 def test_corrupt_bytes_after_magic(tmp_path):

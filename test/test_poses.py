@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from rvcal_ros.errors import RvcalError
 from rvcal_ros.poses import StillParams, extract_poses
 from rvcal_ros.simulate import simulate_session
 
@@ -28,5 +29,5 @@ def test_short_holds_and_motion_are_not_poses():
 def test_unsorted_input_and_bad_params():
     t = np.array([0.0, 0.1])
     assert len(extract_poses(t, np.zeros((2, 3))).q) == 0
-    with pytest.raises(ValueError):
+    with pytest.raises(RvcalError):
         extract_poses(t, np.zeros((2, 3)), StillParams(window_s=0))

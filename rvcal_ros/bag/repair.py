@@ -3,33 +3,36 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import time
 from pathlib import Path
 
-
+from .common import SessionError
+from .joint_states import damaged_note
 from .scan import McapScan
-from .sessions import _scans
+from .sessions import _scans, iter_messages
 from .writer import SessionWriter, _bag_info, _write_metadata_yaml
 
 
 # ============================================================================ repair
 def _copy_into(writer: SessionWriter, scans: list[McapScan]) -> None:
+    """Every readable message, in log-time order, streamed (memory: a chunk or two)."""
     for scan in scans:
         for name, data in scan.metadata:
             if name != 'rosbag2' and name not in writer._meta_names:
                 writer.add_metadata(name, data)
-    rows = []
     for scan in scans:
         for ch in scan.channels.values():
             writer._add_channel(ch.topic, ch.type_name,
                                 ch.metadata.get('offered_qos_profiles', ''),
                                 ch.metadata.get('topic_type_hash', ''), ch.schema_data,
                                 ch.schema_encoding)
-        for cid, log, pub, buf, start, end in scan.iter_records():
-            rows.append((log, scan.channels[cid].topic, pub, bytes(buf[start:end])))
-    rows.sort(key=lambda r: r[0])
-    for log, topic, pub, data in rows:
+    for topic, _, log, pub, data in iter_messages(scans):
         writer.write(topic, data, log, pub)
+    damaged = [d for scan in scans for d in scan.bad_list()]
+    if damaged:                # the original is kept (.bak, or the source of --out)
+        print(f'repair: {damaged_note(damaged)}; their messages are not in the repaired '
+              'session', file=sys.stderr)
 
 
 def _rewrite(scans, out: Path) -> None:
@@ -52,10 +55,13 @@ def repair(path, out=None) -> Path:
         out = Path(out)
         _rewrite(scans, out)
         return out
+    if any(scan.file_compression for scan in scans):
+        raise SessionError(f'{path}: a file-compressed bag is repaired only into a new '
+                           'file (--out)')
     if path.is_file():
         backup = _backup(path)
         try:
-            _rewrite([McapScan(backup)], path)
+            _rewrite([_rescan(backup, scans[0])], path)
         except BaseException:
             os.replace(backup, path)
             raise
@@ -68,7 +74,7 @@ def repair(path, out=None) -> Path:
     for scan in scans:
         backup = _backup(scan.path)
         writer = SessionWriter(scan.path)
-        _copy_into(writer, [McapScan(backup)])
+        _copy_into(writer, [_rescan(backup, scan)])
         writer.close()
         stats.append((scan.path.name, writer._t0 or 0, writer._t1 or 0, writer._count))
         for name, topic in writer._topics.items():
@@ -77,6 +83,10 @@ def repair(path, out=None) -> Path:
                 merged.count += topic.count
     _write_metadata_yaml(path, _bag_info(stats, list(topics.values())))
     return path
+
+
+def _rescan(backup: Path, scan: McapScan) -> McapScan:
+    return McapScan(backup, message_compression=scan.message_compression)
 
 
 def _backup(file: Path) -> Path:

@@ -1,19 +1,54 @@
 """A session on disk: a bag folder or one .mcap file; its messages and what it holds."""
 from __future__ import annotations
 
+import heapq
 from pathlib import Path
 from typing import Iterator
 
+import numpy as np
 import yaml
 
 from .common import SessionError
-from .scan import McapScan
+from .scan import McapScan, _OP_MESSAGE, gather_u16, gather_u64
 
 
 # ============================================================================ sessions
+_FILE_SUFFIXES = {'.mcap': '', '.zstd': 'zstd'}
+
+
+def _bag_compression(path: Path) -> tuple[str, str]:
+    """(mode, format) of a bag folder's metadata.yaml: mode '', 'file' or 'message'."""
+    meta = path / 'metadata.yaml'
+    if not path.is_dir() or not meta.is_file():
+        return '', ''
+    try:
+        info = yaml.safe_load(meta.read_text(encoding='utf-8'))['rosbag2_bagfile_information']
+    except Exception:  # noqa: BLE001 - session_files says what is wrong with it
+        return '', ''
+    mode = str(info.get('compression_mode') or '').strip().lower()
+    fmt = str(info.get('compression_format') or '').strip().lower()
+    if mode in ('', 'none') or not fmt:
+        return '', ''
+    if mode not in ('file', 'message'):
+        raise SessionError(f'{meta}: unknown compression_mode {mode!r} (file or message)')
+    if fmt not in ('zstd', 'lz4') or (mode == 'file' and fmt != 'zstd'):
+        raise SessionError(f'{meta}: {mode} compression {fmt!r} is not read '
+                           f'(zstd{" or lz4" if mode == "message" else ""} is)')
+    return mode, fmt
+
+
+def _file_compression(f: Path) -> str:
+    if f.name.endswith('.mcap.zstd'):
+        return 'zstd'
+    if f.suffix == '.mcap':
+        return ''
+    raise SessionError(f'{f}: not an MCAP file name (.mcap, or .mcap.zstd for rosbag2 '
+                       'file compression)')
+
+
 def session_files(path) -> list[Path]:
     """The .mcap files of a session: a bag folder (metadata.yaml order, else sorted *.mcap)
-    or a single .mcap file."""
+    or a single .mcap file (``.mcap.zstd``: a rosbag2 file-compressed one)."""
     path = Path(path)
     if not path.exists():
         raise SessionError(f'{path}: no such file or folder')
@@ -31,23 +66,31 @@ def session_files(path) -> list[Path]:
         if missing:
             raise SessionError(f'{path}: bag files listed in metadata.yaml are missing: '
                                f'{", ".join(missing)}')
-        if any(f.suffix != '.mcap' for f in files):
-            raise SessionError(f'{path}: only uncompressed-file MCAP bags are supported '
-                               f'(found {", ".join(n for n in names)})')
+        for f in files:
+            _file_compression(f)
         return files
-    files = sorted(path.glob('*.mcap'))
+    files = sorted(path.glob('*.mcap')) or sorted(path.glob('*.mcap.zstd'))
     if not files:
         raise SessionError(f'{path}: not a bag (no .mcap file in the folder)')
     return files
 
 
 class OpenedSession(list):
-    """A session read into memory once (its McapScan per file). Every reader here takes
-    one in place of a path, so several reads of one session cost one pass over its files."""
+    """A session opened once: its McapScan per file (definitions and where the chunks
+    lie; messages are streamed from disk by each read). Every reader here takes one in
+    place of a path, so several reads of one session open and index its files once."""
 
     def __init__(self, path):
         self.path = Path(path)
-        super().__init__(McapScan(f) for f in session_files(self.path))
+        mode, fmt = _bag_compression(self.path)
+        scans = []
+        for f in session_files(self.path):
+            fc = _file_compression(f)
+            if mode == 'file' and not fc:
+                fc = fmt if f.name.endswith('.zstd') else ''
+            scans.append(McapScan(f, file_compression=fc,
+                                  message_compression=fmt if mode == 'message' else ''))
+        super().__init__(scans)
 
     def __str__(self) -> str:
         return str(self.path)
@@ -55,12 +98,18 @@ class OpenedSession(list):
     def __fspath__(self) -> str:
         return str(self.path)
 
+    def damaged(self) -> list[tuple[str, int, str]]:
+        """(file, byte offset, reason) of every damaged block found so far."""
+        return [d for scan in self for d in scan.bad_list()]
+
 
 def open_session(path) -> OpenedSession:
     return path if isinstance(path, OpenedSession) else OpenedSession(path)
 
 
 def _scans(path) -> list[McapScan]:
+    if isinstance(path, list) and all(isinstance(s, McapScan) for s in path):
+        return path
     return open_session(path)
 
 
@@ -72,30 +121,91 @@ def _topic_types(scans) -> dict[str, str]:
     return out
 
 
+def _block_rows(scan: McapScan, region, chans: dict, fi: int) -> list[tuple]:
+    buf, offs = region.buf, region.offs
+    u8 = np.frombuffer(buf, dtype=np.uint8)
+    offs = offs[u8[offs] == _OP_MESSAGE]
+    if not len(offs):
+        return []
+    cids = gather_u16(u8, offs + 9)
+    sel = np.isin(cids, np.fromiter(chans, dtype=np.int64))
+    offs, cids = offs[sel], cids[sel]
+    ends = (offs + 9 + gather_u64(u8, offs + 1)).tolist()
+    logs = gather_u64(u8, offs + 15).tolist()
+    pubs = gather_u64(u8, offs + 23).tolist()
+    order = region.block.order
+    return [(log, fi, order, k, chans[c], pub, buf[o + 31:e])
+            for k, (log, c, pub, o, e) in enumerate(zip(logs, cids.tolist(), pubs,
+                                                        offs.tolist(), ends))]
+
+
 def iter_messages(path, topics=None) -> Iterator[tuple[str, str, int, int, bytes]]:
-    """(topic, type name, log time ns, publish time ns, CDR bytes) in log-time order."""
+    """(topic, type name, log time ns, publish time ns, CDR bytes) in log-time order.
+
+    Streaming: blocks are read in the order of their first log time and merged, so
+    memory is the blocks whose time ranges overlap (one, for a file written in order).
+    Among equal log times, file order.
+    """
     wanted = None if topics is None else set([topics] if isinstance(topics, str) else topics)
-    rows = []
-    for scan in _scans(path):
-        chans = {cid: ch for cid, ch in scan.channels.items()
-                 if wanted is None or ch.topic in wanted}
-        for cid, log, pub, buf, start, end in scan.iter_records(chans):
-            rows.append((log, chans[cid].topic, chans[cid].type_name, pub, bytes(buf[start:end])))
-    rows.sort(key=lambda r: r[0])  # stable: file order among equal times
-    for log, topic, type_name, pub, data in rows:
-        yield topic, type_name, log, pub, data
+    scans = _scans(path)
+    chans, items = [], []
+    for fi, scan in enumerate(scans):
+        ch = {cid: c for cid, c in scan.channels.items() if wanted is None or c.topic in wanted}
+        chans.append(ch)
+        if not ch:
+            continue
+        for b in scan.blocks:
+            if b.channels and not b.channels & ch.keys():
+                continue               # its message index says: none of these topics
+            items.append((b.start_ns, fi, b.order, b))
+    items.sort(key=lambda it: it[:3])
+    files = [None] * len(scans)
+    heap: list[tuple] = []
+    try:
+        i = 0
+        while True:
+            while i < len(items) and (not heap or items[i][0] <= heap[0][0]):
+                _, fi, order, b = items[i]
+                i += 1
+                scan = scans[fi]
+                if files[fi] is None:
+                    files[fi] = scan.opened()
+                region = scan.read_block(files[fi], b)
+                if region is None:
+                    continue
+                rows = _block_rows(scan, region, chans[fi], fi)
+                if not rows:
+                    continue
+                last = max(r[0] for r in rows)
+                in_order = all(rows[k][0] <= rows[k + 1][0] for k in range(len(rows) - 1))
+                nxt = items[i] if i < len(items) else None
+                if not heap and in_order and (nxt is None or nxt[0] > last or (
+                        nxt[0] == last and nxt[1:3] > (fi, order))):
+                    for log, _, _, _, c, pub, data in rows:
+                        yield c.topic, c.type_name, log, pub, data
+                    continue
+                for r in rows:
+                    heapq.heappush(heap, r)
+            if not heap:
+                break
+            log, _, _, _, c, pub, data = heapq.heappop(heap)
+            yield c.topic, c.type_name, log, pub, data
+    finally:
+        for f in files:
+            if f is not None:
+                f.close()
 
 
 def session_topics(path) -> dict[str, tuple[str, int]]:
-    """topic -> (type name, message count)."""
+    """topic -> (type name, message count); a finished file's statistics record when it
+    has one, else counted."""
     out: dict[str, list] = {}
     for scan in _scans(path):
-        for cid, n in scan.counts().items():
-            ch = scan.channels.get(cid)
-            if ch is None:
-                continue
+        counts = scan.statistics if scan.complete and scan.statistics is not None \
+            else scan.counts()
+        for cid, ch in scan.channels.items():
             entry = out.setdefault(ch.topic, [ch.type_name, 0])
-            entry[1] += n
+            entry[1] += counts.get(cid, 0)
     return {topic: (t, n) for topic, (t, n) in out.items()}
 
 
@@ -110,16 +220,26 @@ def session_metadata(path) -> dict[str, dict]:
 
 
 def session_info(path) -> dict:
-    """Summary for ``rvcal info``: files, times, topics, completeness, metadata names."""
+    """Summary for ``rvcal info``: files, times, topics, completeness, metadata names,
+    damaged chunks (one streaming pass over the messages)."""
     scans = open_session(path)
     path = scans.path
     topics: dict[str, dict] = {}
     t0 = t1 = None
     for scan in scans:
-        counts = scan.counts()
-        for cid, log, _, _, _, _ in scan.iter_records():
-            t0 = log if t0 is None else min(t0, log)
-            t1 = log if t1 is None else max(t1, log)
+        counts = dict.fromkeys(scan.channels, 0)
+        for region in scan.regions():
+            u8 = np.frombuffer(region.buf, dtype=np.uint8)
+            offs = region.offs[u8[region.offs] == _OP_MESSAGE]
+            if not len(offs):
+                continue
+            logs = gather_u64(u8, offs + 15)
+            lo, hi = int(logs.min()), int(logs.max())
+            t0 = lo if t0 is None else min(t0, lo)
+            t1 = hi if t1 is None else max(t1, hi)
+            cids, n = np.unique(gather_u16(u8, offs + 9), return_counts=True)
+            for c, k in zip(cids.tolist(), n.tolist()):
+                counts[c] = counts.get(c, 0) + k
         for cid, ch in scan.channels.items():
             entry = topics.setdefault(ch.topic, {'type': ch.type_name, 'count': 0})
             entry['count'] += counts.get(cid, 0)
@@ -127,6 +247,7 @@ def session_info(path) -> dict:
     for scan in scans:
         names += [n for n, _ in scan.metadata if n != 'rosbag2' and n not in names]
     is_folder = path.is_dir()
+    damaged = scans.damaged()
     return {
         'path': str(path),
         'files': [str(s.path) for s in scans],
@@ -138,4 +259,5 @@ def session_info(path) -> dict:
         'topics': topics,
         'metadata': names,
         'library': scans[0].header[1] if scans and scans[0].header else '',
+        'damaged_chunks': [f'{f} at byte {off}: {why}' for f, off, why in damaged],
     }
