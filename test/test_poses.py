@@ -31,3 +31,95 @@ def test_unsorted_input_and_bad_params():
     assert len(extract_poses(t, np.zeros((2, 3))).q) == 0
     with pytest.raises(RvcalError):
         extract_poses(t, np.zeros((2, 3)), StillParams(window_s=0))
+
+
+# ---------------------------------------------------------------- streaming extraction
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+from rvcal_ros.poses import StillExtractor, UnsortedStream  # noqa: E402
+
+
+def _stream(seed, n_holds=12, rate=200.0, dup=0.0):
+    """Holds (noise well under the tolerance) and moves, jittered timing; with ``dup``
+    that fraction of samples repeats the previous stamp."""
+    rng = np.random.default_rng(seed)
+    ts, qs, t, q = [], [], 0.0, np.zeros(3)
+    for _ in range(n_holds):
+        hold = rng.uniform(0.3, 3.0)
+        n = int(hold * rate)
+        ts.append(t + np.cumsum(rng.uniform(0.5, 1.5, n) / rate))
+        qs.append(q + rng.normal(0, np.radians(0.01), (n, 3)))
+        t = ts[-1][-1]
+        target = q + rng.normal(0, 0.3, 3)
+        n = int(rng.uniform(0.1, 1.5) * rate)
+        s = np.linspace(0, 1, n)[:, None]
+        ts.append(t + np.cumsum(rng.uniform(0.5, 1.5, n) / rate))
+        qs.append(q + s * (target - q))
+        t, q = ts[-1][-1], target
+    t, q = np.concatenate(ts), np.concatenate(qs)
+    if dup:
+        same = rng.random(len(t)) < dup
+        same[0] = False
+        t = t.copy()
+        for i in np.flatnonzero(same):
+            t[i] = t[i - 1]
+    return t, q
+
+
+def _streamed(t, q, cuts, params):
+    ex = StillExtractor(params)
+    bounds = [0, *sorted(cuts), len(t)]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        ex.feed(t[a:b], q[a:b])
+    return ex.finish()
+
+
+def _same(a, b):
+    assert len(a.q) == len(b.q)
+    np.testing.assert_array_equal(a.spans, b.spans)
+    np.testing.assert_array_equal(a.samples, b.samples)
+    np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), data=st.data(),
+       window=st.sampled_from([0.2, 0.5]), trim=st.sampled_from([0.0, 0.1, 0.2]),
+       dup=st.sampled_from([0.0, 0.3]))
+def test_streamed_extraction_equals_whole_array(seed, data, window, trim, dup):
+    """Fed in blocks cut anywhere (single samples, empty blocks, repeated stamps at the
+    cut), the streaming extractor finds exactly the holds of the whole-array one."""
+    t, q = _stream(seed, dup=dup)
+    params = StillParams(window_s=window, min_hold_s=0.6, trim_s=trim)
+    cuts = data.draw(st.lists(st.integers(0, len(t)), max_size=40))
+    whole = extract_poses(t, q, params)
+    assert len(whole.q) >= 3
+    _same(_streamed(t, q, cuts, params), whole)
+
+
+def test_streamed_extraction_every_boundary_of_a_short_stream():
+    t, q = _stream(3, n_holds=4, rate=60.0, dup=0.2)
+    params = StillParams(window_s=0.2, min_hold_s=0.6, trim_s=0.0)
+    whole = extract_poses(t, q, params)
+    assert len(whole.q) >= 2
+    for cut in range(len(t) + 1):
+        _same(_streamed(t, q, [cut], params), whole)
+    _same(_streamed(t, q, list(range(len(t))), params), whole)   # one sample at a time
+
+
+def test_streamed_extraction_refuses_unsorted_and_drops_holds_at_a_gap():
+    t, q = _stream(5, n_holds=6)
+    ex = StillExtractor()
+    ex.feed(t[:100], q[:100])
+    with pytest.raises(UnsortedStream):
+        ex.feed(t[:10], q[:10])
+    whole = extract_poses(t, q)
+    # a gap inside the third hold: that hold is not averaged (neither part of it)
+    a, b = whole.spans[2]
+    mid = int(np.searchsorted(t, (a + b) / 2))
+    ex = StillExtractor()
+    ex.feed(t[:mid], q[:mid])
+    ex.gap()
+    ex.feed(t[mid + 50:], q[mid + 50:])
+    got = ex.finish()
+    assert ex.dropped == 2 and len(got.q) == len(whole.q) - 1
+    np.testing.assert_array_equal(np.delete(whole.spans, 2, axis=0), got.spans)
