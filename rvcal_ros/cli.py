@@ -59,12 +59,12 @@ def cmd_calibrate(args) -> int:
         raise CalibrationError(f'{exc} ({poses.describe()})') from None
     print(poses.describe(), file=sys.stderr)
     truth = load_model(args.truth) if args.truth else None
-    print(format_table(res, truth))
+    print(format_table(res, truth, poses))
     if args.out:
-        Path(args.out).write_text(result_yaml(res, poses.q))
+        Path(args.out).write_text(result_yaml(res, poses.q, poses))
         print(f'result written to {args.out}', file=sys.stderr)
     if args.plot:
-        plot_residuals(res, args.plot)
+        plot_residuals(res, args.plot, poses.indices)
         print(f'plot written to {args.plot}', file=sys.stderr)
     if args.strict and not res.ident.identifiable:
         print(f'rvcal: free set not identifiable (rank {res.ident.rank} of '
@@ -104,6 +104,10 @@ def cmd_info(args) -> int:
             print(f'{key}:')
             for k, v in value.items():
                 print(f'  {k}: {v}')
+        elif isinstance(value, list) and key == 'damaged_chunks':
+            print(f'{key}: {len(value)}')          # skipped by every reader
+            for v in value:
+                print(f'  {v}')
         else:
             print(f'{key}: {value}')
     if args.model:

@@ -89,6 +89,7 @@ def _residual_panel(ax, res: dict, poses: dict) -> None:
             continue
         v = np.abs(np.asarray(vals, dtype=float))
         kept = np.array([i not in rejected for i in range(len(v))], dtype=bool)
+        kept &= np.isfinite(v)                   # null: a pose skipped before calibrating
         rms = np.sqrt(np.mean(v[kept] ** 2)) if kept.any() else float('nan')
         ax.semilogy(np.arange(len(v)), np.maximum(v, 1e-6), 'o', ms=3, color=col,
                     label=f'{lab} (RMS of used poses {rms:.3g} mm)')

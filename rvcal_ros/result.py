@@ -21,8 +21,23 @@ def _f(x: float, digits: int = 6) -> float:
     return float(round(x, digits))
 
 
-def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None) -> dict:
+def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None,
+                   poses=None) -> dict:
+    """``poses`` (a :class:`rvcal_ros.session.SessionPoses`, optional): pose indices become
+    positions in the session's pose list (rows of q are its usable poses), and the poses
+    skipped before calibrating are listed with their reason; per-pose residuals are then
+    per pose-list position, null for a skipped pose."""
     ident = res.ident
+    idx = list(range(res.n_poses)) if poses is None else [int(i) for i in poses.indices]
+    if len(idx) != res.n_poses:
+        raise ValueError('poses.indices does not match the poses calibrated')
+    total = res.n_poses if poses is None else int(poses.total)
+
+    def per_pose(values, digits):
+        out = [None] * total if poses is not None else [0.0] * res.n_poses
+        for i, x in zip(idx, values):
+            out[i] = _f(x, digits)
+        return out
     params = {}
     for name in ident.free:
         entry = {'nominal': _f(res.nominal.get(name)),
@@ -54,17 +69,17 @@ def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None) -> dict:
             'unidentifiable_labels': list(ident.labels),
             'correlations': pairs,
         },
-        'poses': {'total': int(res.n_poses), 'used': int(len(res.used)),
-                  'rejected': [int(r.index) for r in res.rejected]},
-        'rejections': [{'index': r.index, 'residual_mm': _f(r.residual_mm, 4),
+        'poses': {'total': total, 'used': int(len(res.used)),
+                  'rejected': [idx[r.index] for r in res.rejected]},
+        'rejections': [{'index': idx[r.index], 'residual_mm': _f(r.residual_mm, 4),
                         'z': _f(r.z, 2)} for r in res.rejected],
         'residuals_mm': {
             'before_rms': _f(res.rms_before, 4),
             'after_rms': _f(res.rms_after, 5),
             'after_max': _f(res.max_after, 5),
             'leave_one_out_rms': _f(res.loo_rms_mm, 5),
-            'before_per_pose': [_f(x, 5) for x in res.residual_before],
-            'after_per_pose': [_f(x, 5) for x in res.residual_after],
+            'before_per_pose': per_pose(res.residual_before, 5),
+            'after_per_pose': per_pose(res.residual_after, 5),
         },
         'noise': {'sigma_scale': _f(res.sigma_scale, 4),
                   'noise_deg': _f(res.nominal.noise_deg, 6)},
@@ -72,19 +87,26 @@ def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None) -> dict:
                         'matrix': [[_f(x, 4) for x in row] for row in res.correlation]},
         'solver': {'iterations': int(res.iterations), 'message': res.message},
     }
+    if poses is not None:
+        out['poses']['skipped'] = [{'index': int(i), 'reason': str(why)}
+                                   for i, why in poses.skipped_poses]
+        if poses.damaged:
+            out['poses']['damaged_chunks'] = [{'file': f, 'offset': int(off), 'reason': why}
+                                              for f, off, why in poses.damaged]
     if q is not None:
         out['coverage'] = coverage(res.nominal, q).to_dict()   # min_deg, max_deg, fraction
     return out
 
 
-def result_yaml(res: CalibrationResult, q: np.ndarray | None = None) -> str:
-    return yaml.safe_dump(result_to_dict(res, q), sort_keys=False, default_flow_style=None,
-                          width=100)
+def result_yaml(res: CalibrationResult, q: np.ndarray | None = None, poses=None) -> str:
+    return yaml.safe_dump(result_to_dict(res, q, poses), sort_keys=False,
+                          default_flow_style=None, width=100)
 
 
-def format_table(res: CalibrationResult, truth: Model | None = None) -> str:
-    """The paper's Table 3 for a calibration (see :func:`format_result`)."""
-    return format_result(result_to_dict(res), truth)
+def format_table(res: CalibrationResult, truth: Model | None = None, poses=None) -> str:
+    """The paper's Table 3 for a calibration (see :func:`format_result`); ``poses`` as in
+    :func:`result_to_dict`."""
+    return format_result(result_to_dict(res, poses=poses), truth)
 
 
 def format_result(result: dict, truth: Model | None = None) -> str:
@@ -115,8 +137,10 @@ def format_result(result: dict, truth: Model | None = None) -> str:
     rejections = result.get('rejections') or [{'index': i} for i in poses['rejected']]
     rej = ', '.join(f'{r["index"]}' + (f' ({r["residual_mm"]:+.2f} mm)'
                                        if 'residual_mm' in r else '') for r in rejections)
+    skipped = ', '.join(f'{s["index"]} ({s["reason"]})' for s in poses.get('skipped') or [])
     lines.append(f'poses: {poses["used"]} of {poses["total"]} used'
-                 + (f', rejected {rej}' if rej else ''))
+                 + (f', rejected {rej}' if rej else '')
+                 + (f', skipped {skipped}' if skipped else ''))
     loo = res.get('leave_one_out_rms')
     lines.append(f'residual RMS: {res["before_rms"]:.3f} mm before, {res["after_rms"]:.4f} '
                  f'mm after (max {res["after_max"]:.4f}'
@@ -124,12 +148,13 @@ def format_result(result: dict, truth: Model | None = None) -> str:
     return '\n'.join(lines)
 
 
-def plot_residuals(res: CalibrationResult, path: str) -> None:
-    """PNG of residuals before/after per pose, rejected poses marked."""
+def plot_residuals(res: CalibrationResult, path: str, indices=None) -> None:
+    """PNG of residuals before/after per pose, rejected poses marked; ``indices``: the
+    pose-list index of each pose calibrated (default 0..N-1)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    idx = np.arange(res.n_poses)
+    idx = np.arange(res.n_poses) if indices is None else np.asarray(indices)
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     a1.bar(idx, res.residual_before, color='0.6')
     a1.set_ylabel('before [mm]')
@@ -137,7 +162,7 @@ def plot_residuals(res: CalibrationResult, path: str) -> None:
     a2.bar(idx, res.residual_after * 1000.0, color='tab:blue', label='used')
     rej = [r.index for r in res.rejected]
     if rej:
-        a2.bar(rej, res.residual_after[rej] * 1000.0, color='tab:red', label='rejected')
+        a2.bar(idx[rej], res.residual_after[rej] * 1000.0, color='tab:red', label='rejected')
         lim = 5 * max(float(np.max(np.abs(res.residual_after[res.used]))) * 1000, 1e-3)
         a2.set_ylim(-lim, lim)
     a2.set_ylabel('after [µm]')

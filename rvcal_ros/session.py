@@ -2,8 +2,14 @@
 
 Poses come from ``/rvcal/poses`` (minus discards on ``/rvcal/events``) when the session
 has that topic; otherwise they are extracted from the still stretches of a JointState
-topic (``/joint_states`` or the one named). Joints are mapped by name; joints the model
-does not name are ignored; a model joint missing from the session is an error.
+topic (``/joint_states`` or the one named), streaming: memory does not grow with the
+session's length. Joints are mapped by name; joints the model does not name are
+ignored; a model joint missing from the session is an error.
+
+Captured poses that cannot be used (NaN, arrays of different lengths, a model joint
+missing) are skipped and listed with their pose-list index; the others keep theirs.
+Damaged chunks are skipped and named; see :mod:`rvcal_ros.bag.captured` for when they
+refuse a captured session.
 """
 from __future__ import annotations
 
@@ -13,8 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from .bag import OpenedSession, SessionError, open_session, read_captured_poses, read_joint_states
+from .bag.joint_states import JointReader, damaged_note
 from .model import Model
-from .poses import StillParams, extract_poses
+from .poses import StillExtractor, StillParams, UnsortedStream, extract_poses
 
 
 @dataclass
@@ -22,35 +29,83 @@ class SessionPoses:
     q: np.ndarray                    # (N, J) rad, model joint order
     source: str                      # 'captured' | 'extracted'
     topic: str
-    skipped: dict = field(default_factory=dict)
+    skipped: dict = field(default_factory=dict)   # reason -> count (messages, poses, chunks)
     samples: int = 0                 # JointState samples read (extracted)
+    indices: list | None = None      # pose-list index of each row of q (None: 0..N-1)
+    skipped_poses: list = field(default_factory=list)   # (pose-list index, reason)
+    damaged: list = field(default_factory=list)   # (file, byte offset, reason)
+    dropped_holds: int = 0           # holds cut by a damaged chunk, not averaged
+
+    def __post_init__(self):
+        if self.indices is None:
+            self.indices = list(range(len(self.q)))
+
+    @property
+    def total(self) -> int:
+        """Length of the session's pose list: usable and skipped poses."""
+        return len(self.q) + len(self.skipped_poses)
 
     def describe(self) -> str:
-        bad = ', '.join(f'{v} {k}' for k, v in self.skipped.items() if v)
         text = f'{len(self.q)} poses {self.source} from {self.topic}'
         if self.source == 'extracted':
             text += f' ({self.samples} samples)'
-        return text + (f'; skipped messages: {bad}' if bad else '')
+        if self.skipped_poses:
+            text += (f'; skipped {len(self.skipped_poses)} of {self.total} poses: '
+                     + ', '.join(f'{i} ({why})' for i, why in self.skipped_poses[:10])
+                     + (', ...' if len(self.skipped_poses) > 10 else ''))
+        bad = ', '.join(f'{v} {k}' for k, v in self.skipped.items()
+                        if v and self.source == 'extracted' and k != 'damaged_chunk')
+        if bad:
+            text += f'; skipped messages: {bad}'
+        if self.damaged:
+            text += f'; {damaged_note(self.damaged)}'
+        if self.dropped_holds:
+            text += f'; {self.dropped_holds} holds cut by a damaged chunk not used'
+        return text
 
 
 def load_poses(path, model: Model, topic: str | None = None,
                still: StillParams | None = None) -> SessionPoses:
-    """`path`: a bag folder, a .mcap file, or an OpenedSession already read."""
+    """`path`: a bag folder, a .mcap file, or an OpenedSession already opened."""
     if not isinstance(path, OpenedSession):
         if not Path(path).exists():
             raise SessionError(f'session not found: {path}')
-        path = open_session(path)             # one pass over the files for both reads
+        path = open_session(path)             # files opened and indexed once for both reads
     if topic is None:
         captured = read_captured_poses(path, joints=model.joint_names)
         if captured is not None:
-            return SessionPoses(captured.positions, 'captured', '/rvcal/poses')
-    stream = read_joint_states(path, topic=topic, joints=model.joint_names)
-    if len(stream.t) == 0:
-        raise SessionError(f'{stream.topic} in {path} has no usable JointState message'
-                           + _skipped_note(stream.skipped))
-    ex = extract_poses(stream.t, stream.positions, still)
-    return SessionPoses(ex.q, 'extracted', stream.topic, dict(stream.skipped),
-                        len(stream.t))
+            counts: dict = {}
+            for _, why in captured.skipped:
+                counts[why.split()[0]] = counts.get(why.split()[0], 0) + 1
+            if captured.damaged:
+                counts['damaged_chunk'] = len(captured.damaged)
+            return SessionPoses(captured.positions, 'captured', '/rvcal/poses', counts,
+                                indices=list(captured.list_indices),
+                                skipped_poses=list(captured.skipped),
+                                damaged=list(captured.damaged))
+    reader = JointReader(path, topic=topic, joints=model.joint_names)
+    ex = StillExtractor(still, n_joints=len(model.joint_names))
+    try:
+        for t_ns, q, gap in reader:
+            if gap:
+                ex.gap()
+            ex.feed(t_ns / 1e9, q)
+        poses, samples, dropped = ex.finish(), ex.samples, ex.dropped
+    except UnsortedStream:                    # stamps out of order: sort the whole stream
+        stream = read_joint_states(path, topic=topic, joints=model.joint_names)
+        reader.damaged = stream.damaged
+        reader._scanner.skipped = stream.skipped
+        poses, samples, dropped = extract_poses(stream.t, stream.positions, still), \
+            len(stream.t), 0
+    skipped = dict(reader.skipped)
+    if reader.damaged:
+        skipped['damaged_chunk'] = len(reader.damaged)
+    if samples == 0:
+        raise SessionError(f'{reader.topic} in {path} has no usable JointState message'
+                           + _skipped_note(reader.skipped)
+                           + (f'; {damaged_note(reader.damaged)}' if reader.damaged else ''))
+    return SessionPoses(poses.q, 'extracted', reader.topic, skipped, samples,
+                        damaged=list(reader.damaged), dropped_holds=dropped)
 
 
 def _skipped_note(skipped: dict) -> str:

@@ -1,4 +1,19 @@
-"""Captured poses: /rvcal/poses minus what /rvcal/events undid."""
+"""Captured poses: /rvcal/poses minus what /rvcal/events undid.
+
+The pose list is the one :mod:`rvcal_ros.posebook` builds (the live calibrator's rule).
+A pose message that cannot be used (does not decode, lacks a requested joint, arrays of
+different lengths, NaN/inf) keeps its slot in the list, so every pose keeps the index
+the recorder gave it ("pose 5 captured"); it is skipped and reported with its reason.
+
+Events of the recorder carry ``"session"`` (one recorder session per file: events of
+several are refused, not mixed) and capture events ``"stamp_ns"``, the header stamp of
+their pose message: a capture whose pose has another stamp means a pose message is
+missing or out of order, and the list is refused. Old logs without either are read as
+before.
+
+A damaged chunk that may have held pose or event records could shift the pose list: the
+session is refused unless the file proves the list complete (see :func:`_proof`).
+"""
 from __future__ import annotations
 
 import json
@@ -18,38 +33,66 @@ class CapturedPoses(NamedTuple):
     indices: list          # 0-based position of each kept pose among /rvcal/poses messages
     joint_names: list
     t: np.ndarray          # (N,) log time of each kept pose, seconds
+    list_indices: list = []  # position of each kept pose in the session's pose list
+    skipped: list = []     # (pose-list position, reason) of each pose that cannot be used
+    damaged: list = []     # (file, byte offset, reason) of damaged chunks met
+    session: str | None = None  # the recorder session id its events name, if any
+
+    @property
+    def total(self) -> int:
+        """Length of the session's pose list (kept and skipped)."""
+        return len(self.list_indices) + len(self.skipped)
+
+
+class _Pose(NamedTuple):
+    q: np.ndarray | None
+    reason: str            # '' when usable
+    stamp: int | None      # header stamp, ns
+    log: int               # log time, ns
+
+
+def _pose(data, joints, log: int) -> tuple[_Pose, list | None, list]:
+    """(the pose, the joints asked for, the names it has)."""
+    try:
+        msg = decode_joint_state(data)
+    except CdrError:
+        return _Pose(None, 'undecodable', None, log), joints, []
+    names = list(msg.names)
+    if joints is None:
+        joints = names
+    if len(msg.position) != len(names):
+        return _Pose(None, 'length_mismatch', msg.stamp_ns, log), joints, names
+    missing = [j for j in joints if j not in names]
+    if missing:
+        return (_Pose(None, f'missing_joint {" ".join(missing)}', msg.stamp_ns, log),
+                joints, names)
+    q = np.asarray(msg.position, dtype=np.float64)[[names.index(j) for j in joints]]
+    if not np.isfinite(q).all():
+        return _Pose(None, 'nan_or_inf', msg.stamp_ns, log), joints, names
+    return _Pose(q, '', msg.stamp_ns, log), joints, names
 
 
 def read_captured_poses(path, joints=None) -> CapturedPoses | None:
     """Poses of ``/rvcal/poses`` minus those undone on ``/rvcal/events``; None without poses.
 
     Events (JSON) apply as :mod:`rvcal_ros.posebook` says: the same rule as the live
-    calibrator's.
+    calibrator's. ``joints`` None: the names of the first pose that decodes.
     """
-    path = open_session(path)
-    types = _topic_types(path)
+    session = open_session(path)
+    types = _topic_types(session)
     if POSES_TOPIC not in types:
         return None
     book = PoseBook()
-    times: list[int] = []
-    ordinal = 0
-    for topic, _, log, _, data in iter_messages(path, [POSES_TOPIC, EVENTS_TOPIC]):
+    poses: list[_Pose] = []
+    event_logs: list[int] = []
+    names_seen: set = set()
+    asked = joints is not None
+    for topic, _, log, _, data in iter_messages(session, [POSES_TOPIC, EVENTS_TOPIC]):
         if topic == POSES_TOPIC:
-            try:
-                msg = decode_joint_state(data)
-            except CdrError as exc:
-                raise SessionError(f'{POSES_TOPIC} message {ordinal}: {exc}') from None
-            names = list(msg.names)
-            if joints is None:
-                joints = names
-            missing = [j for j in joints if j not in names]
-            if missing or len(msg.position) != len(names):
-                raise SessionError(f'{POSES_TOPIC} message {ordinal}: '
-                                   + (f'no joint {", ".join(missing)}' if missing
-                                      else 'names and positions differ in length'))
-            book.add_pose(msg.position[[names.index(j) for j in joints]])
-            times.append(log)
-            ordinal += 1
+            pose, joints, names = _pose(data, joints, log)
+            names_seen.update(names)
+            poses.append(pose)
+            book.add_pose(pose)            # never None: an unusable pose keeps its slot
             continue
         try:
             event = json.loads(decode_string(data))
@@ -57,9 +100,117 @@ def read_captured_poses(path, joints=None) -> CapturedPoses | None:
             continue
         if isinstance(event, dict):
             book.add_event(event)
+            event_logs.append(log)
     joints = list(joints or [])
+    if asked and poses and names_seen:
+        absent = [j for j in joints if j not in names_seen]
+        if absent:
+            raise SessionError(f'joint {", ".join(absent)} is in no pose message on '
+                               f'{POSES_TOPIC} (names seen: {", ".join(sorted(names_seen))})')
+    sessions = list(dict.fromkeys(e['session'] for e in book.events
+                                  if isinstance(e.get('session'), str)))
+    if len(sessions) > 1:
+        raise SessionError(f'{session}: events of {len(sessions)} recorder sessions '
+                           f'({", ".join(sessions[:4])}{", ..." if len(sessions) > 4 else ""}) '
+                           'in one session log; refusing to mix their pose lists')
+    damaged = session.damaged()
+    _check_damage(session, book, poses, event_logs)
+    _check_stamps(book, poses)
     order = book.order()
-    positions = np.array([book.poses[k] for k in order],
+    kept = [(k, i) for k, i in enumerate(order) if poses[i].q is not None]
+    skipped = [(k, poses[i].reason) for k, i in enumerate(order) if poses[i].q is None]
+    positions = np.array([poses[i].q for _, i in kept],
                          dtype=np.float64).reshape(-1, len(joints))
-    return CapturedPoses(positions, order, joints,
-                         np.array([times[k] for k in order], dtype=np.float64) / 1e9)
+    return CapturedPoses(positions, [i for _, i in kept], joints,
+                         np.array([poses[i].log for _, i in kept], dtype=np.float64) / 1e9,
+                         [k for k, _ in kept], skipped, damaged,
+                         sessions[0] if sessions else None)
+
+
+def _captures(book: PoseBook) -> list[dict]:
+    return [e for e in book.events if e.get('event') == 'capture']
+
+
+def _check_stamps(book: PoseBook, poses: list[_Pose]) -> None:
+    """The n-th capture takes the n-th pose message (posebook): with stamps, prove it."""
+    for n, e in enumerate(_captures(book)):
+        stamp = e.get('stamp_ns')
+        if n >= len(poses) or not isinstance(stamp, int) or poses[n].stamp is None:
+            continue
+        if poses[n].stamp != stamp:
+            raise SessionError(
+                f'capture event {n} (index {e.get("index")}) names stamp {stamp} but pose '
+                f'message {n} has stamp {poses[n].stamp}: a pose message is missing or out '
+                'of order; refusing a possibly shifted pose list')
+
+
+def _check_damage(session, book: PoseBook, poses: list[_Pose], event_logs: list[int]) -> None:
+    """Refuse when a damaged chunk may have held pose or event records, unless the file
+    proves the pose list complete."""
+    suspect = []
+    for scan in session:
+        cids = {cid for cid, ch in scan.channels.items()
+                if ch.topic in (POSES_TOPIC, EVENTS_TOPIC)}
+        blocks = {b.offset: b for b in scan.blocks}
+        for off, why in sorted(scan.bad.items()):
+            b = blocks.get(off)
+            if b is not None and b.channels and not b.channels & cids:
+                continue                    # its message index: no pose, no event in it
+            suspect.append((scan, off, why, b))
+    if not suspect:
+        return
+    why_not = _proof(session, book, poses, event_logs, suspect)
+    if why_not:
+        scan, off, why, _ = suspect[0]
+        more = f' (and {len(suspect) - 1} more)' if len(suspect) > 1 else ''
+        raise SessionError(f'{scan.path}: damaged chunk at byte {off} ({why}){more} may have '
+                           f'held {POSES_TOPIC} or {EVENTS_TOPIC} records, and {why_not}; '
+                           'refusing a possibly wrong pose list')
+
+
+def _proof(session, book, poses, event_logs, suspect) -> str:
+    """'' when the surviving records prove the pose list complete, else why they do not.
+
+    Proof one: every damaged file's statistics record counts as many pose and event
+    messages as were read. Proof two: every capture event carries the stamp of its pose
+    and the index the list had then (so no capture, pose or discard before it is
+    missing), as many poses as captures, and every damaged chunk ends before the last
+    capture event (so none can have held a later discard).
+    """
+    read = {POSES_TOPIC: len(poses), EVENTS_TOPIC: len(book.events)}
+    if all(scan.statistics is not None for scan in session):
+        stated = dict.fromkeys(read, 0)
+        for scan in session:
+            for cid, ch in scan.channels.items():
+                if ch.topic in stated:
+                    stated[ch.topic] += scan.statistics.get(cid, 0)
+        if stated == read:
+            return ''
+    captures = _captures(book)
+    if not captures:
+        return 'the events hold no capture to check the list against'
+    if len(captures) != len(poses):
+        return f'{len(captures)} capture events against {len(poses)} pose messages'
+    size = 0
+    for n, e in enumerate(book.events):
+        kind = e.get('event')
+        if kind == 'capture':
+            if e.get('index') != size:
+                return f'capture event {n} has index {e.get("index")}, the list had {size}'
+            size += 1
+        elif kind == 'discard':
+            i = e.get('index')
+            if isinstance(i, int) and 0 <= i < size or i is None and size:
+                size -= 1
+        elif kind == 'reset':
+            size = 0
+    for n, e in enumerate(captures):
+        if not isinstance(e.get('stamp_ns'), int) or poses[n].stamp != e['stamp_ns']:
+            return f'capture event {n} is not matched by the stamp of its pose'
+    last = max(log for log, e in zip(event_logs, book.events) if e.get('event') == 'capture')
+    for scan, off, why, b in suspect:
+        if b is None:
+            return 'the rest of that file could not be read'
+        if not b.end_ns < last:
+            return 'it may hold records after the last capture event'
+    return ''
