@@ -78,8 +78,10 @@ class SessionWriter:
     """
 
     def __init__(self, path, *, metadata: dict | None = None, compression: str | None = 'zstd',
-                 chunk_size: int = 1 << 20):
-        from mcap.writer import CompressionType, Writer
+                 chunk_size: int = 1 << 20, indexed: bool = True):
+        """``indexed`` False: no message indexes, statistics or summary offsets (as some
+        writers do; the readers must not need them)."""
+        from mcap.writer import CompressionType, IndexType, Writer
 
         path = Path(path)
         if path.exists():
@@ -95,7 +97,10 @@ class SessionWriter:
             self.folder, self.file = path, path / f'{path.name}_0.mcap'
             path.mkdir(parents=True)
         self._stream = open(self.file, 'xb')
-        self._mcap = Writer(self._stream, chunk_size=chunk_size, compression=kinds[compression])
+        options = {} if indexed else {'index_types': IndexType.NONE, 'use_statistics': False,
+                                      'use_summary_offsets': False}
+        self._mcap = Writer(self._stream, chunk_size=chunk_size, compression=kinds[compression],
+                            **options)
         self._mcap.start(profile='ros2', library=LIBRARY)
         self._schemas: dict[str, int] = {}
         self._topics: dict[str, _Topic] = {}

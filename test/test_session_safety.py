@@ -1,0 +1,414 @@
+"""Never calibrate a wrong pose list: unusable captured poses are skipped and keep their
+index, damaged chunks are skipped and named (and refuse a captured session they may
+have shifted), compressed bags of every rosbag2 kind are read."""
+import json
+import struct
+import subprocess
+import sys
+import zlib
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import PAPER, ROOT
+from rvcal_ros import bag
+from rvcal_ros.bag import SessionError, SessionWriter
+from rvcal_ros.bag.scan import McapScan
+from rvcal_ros.cdr import encode_joint_state, encode_string
+from rvcal_ros.session import load_poses
+from rvcal_ros.simulate import simulate_session, write_session
+
+JS = 'sensor_msgs/msg/JointState'
+T0 = 1_700_000_000_000_000_000
+SESSION = '20261214-211500_rv3aj_paper'
+
+
+def rvcal(*args):
+    return subprocess.run([sys.executable, '-m', 'rvcal_ros.cli', *map(str, args)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+
+
+def _one_line_error(p):
+    assert p.returncode == 2, (p.stdout, p.stderr)
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and 'Traceback' not in p.stderr, p.stderr
+    return lines[0]
+
+
+def captured_session(path, model, q, *, bad=None, events=True, stamps=True, session=SESSION,
+                     js_per_hold=20, tail=0, **kw):
+    """A recorder-like session log: per pose a burst of /joint_states, then (each in a
+    chunk of its own, as the recorder flushes) the pose and its capture event."""
+    bad = bad or {}
+    names = model.joint_names
+    with SessionWriter(path, **kw) as w:
+        w.add_topic('/joint_states', JS, 'best_effort')
+        w.add_topic('/rvcal/poses', JS, 'reliable_transient_local', 1)
+        w.add_topic('/rvcal/events', 'std_msgs/msg/String', 'reliable_transient_local', 1)
+        t = T0
+
+        def event(**e):
+            body = {'session': session, **e} if session else e
+            w.write('/rvcal/events', encode_string(json.dumps(body)), t, t)
+
+        if events:
+            event(event='session_start', time_ns=t, recorder='/rvcal/recorder',
+                  model=model.name, setup='')
+        for k, pose in enumerate(q):
+            for _ in range(js_per_hold):
+                t += 10_000_000
+                w.write('/joint_states', encode_joint_state(t, names, pose), t, t)
+            w.flush()
+            t += 1_000_000
+            data = bad[k](t, names, pose) if k in bad else encode_joint_state(t, names, pose)
+            w.write('/rvcal/poses', data, t, t)
+            if events:
+                extra = {'stamp_ns': t} if stamps else {}
+                event(event='capture', index=k, setup='', samples=js_per_hold, time_ns=t,
+                      **extra)
+            w.flush()
+        for _ in range(tail):                # the arm still streaming after the last capture
+            t += 10_000_000
+            w.write('/joint_states', encode_joint_state(t, names, q[-1]), t, t)
+    return path
+
+
+def sim_poses(model, n=30, seed=7):
+    sim = simulate_session(model, n, seed=seed, n_gross=1)
+    return sim.hold_means(), int(sim.gross[0])
+
+
+def flip(path, pos):
+    data = bytearray(path.read_bytes())
+    data[pos] ^= 0x55
+    path.write_bytes(bytes(data))
+
+
+def chunk_of(path, topic, k=0):
+    """The k-th chunk holding messages of ``topic`` (by its message index)."""
+    scan = McapScan(path)
+    cid = next(c for c, ch in scan.channels.items() if ch.topic == topic)
+    return [b for b in scan.blocks if b.chunk and cid in b.channels][k]
+
+
+# ---------------------------------------------------------------- 1: unusable captured poses
+def test_unusable_captured_poses_are_skipped_and_keep_their_index(tmp_path, paper_model):
+    q, gross = sim_poses(paper_model, 30, seed=next(s for s in range(100) if
+                                                    simulate_session(paper_model, 30, seed=s,
+                                                                     n_gross=1).gross[0] > 8))
+    assert gross > 8
+
+    def nan(t, names, pose):
+        return encode_joint_state(t, names, np.r_[pose[:2], np.nan, pose[3:]])
+
+    def no_j3(t, names, pose):
+        keep = [i for i, n in enumerate(names) if n != 'J3']
+        return encode_joint_state(t, [names[i] for i in keep], pose[keep])
+
+    def mismatch(t, names, pose):
+        return encode_joint_state(t, names, pose[:-1])
+
+    path = captured_session(tmp_path / 'cap.mcap', paper_model, q,
+                            bad={2: nan, 4: no_j3, 7: mismatch})
+    out = tmp_path / 'r.yaml'
+    p = rvcal('calibrate', path, '--model', PAPER, '--out', out)
+    assert p.returncode == 0, p.stderr
+    assert ('27 poses captured from /rvcal/poses; skipped 3 of 30 poses: 2 (nan_or_inf), '
+            '4 (missing_joint J3), 7 (length_mismatch)') in p.stderr
+    r = yaml.safe_load(out.read_text())
+    assert r['poses']['total'] == 30 and r['poses']['used'] == 26
+    assert r['poses']['skipped'] == [{'index': 2, 'reason': 'nan_or_inf'},
+                                     {'index': 4, 'reason': 'missing_joint J3'},
+                                     {'index': 7, 'reason': 'length_mismatch'}]
+    assert r['poses']['rejected'] == [gross]                 # a pose-list position
+    assert r['rejections'][0]['index'] == gross
+    after = r['residuals_mm']['after_per_pose']
+    assert len(after) == 30 and after[2] is None and after[4] is None and after[7] is None
+    assert abs(after[gross]) > 1.0 and all(abs(x) < 0.1 for i, x in enumerate(after)
+                                           if x is not None and i != gross)
+    assert f'rejected {gross}' in p.stdout and 'skipped 2 (nan_or_inf)' in p.stdout
+
+
+def test_captured_poses_api_positions_and_old_logs(tmp_path, paper_model):
+    q, _ = sim_poses(paper_model, 12)
+
+    def nan(t, names, pose):
+        return encode_joint_state(t, names, np.full(len(pose), np.inf))
+
+    for events, stamps, session in ((True, True, SESSION), (True, False, None),
+                                    (False, False, None)):
+        path = captured_session(tmp_path / f'c{events}{stamps}.mcap', paper_model, q,
+                                bad={5: nan}, events=events, stamps=stamps, session=session)
+        got = bag.read_captured_poses(path, joints=paper_model.joint_names)
+        assert got.list_indices == [i for i in range(12) if i != 5]
+        assert got.skipped == [(5, 'nan_or_inf')] and got.total == 12
+        assert got.session == session
+        np.testing.assert_array_equal(got.positions, np.delete(q, 5, axis=0))
+    poses = load_poses(path, paper_model)
+    assert poses.indices == got.list_indices and poses.total == 12
+    assert poses.skipped == {'nan_or_inf': 1}
+
+
+def test_a_joint_in_no_pose_is_an_error(tmp_path, paper_model):
+    q, _ = sim_poses(paper_model, 8)
+    path = captured_session(tmp_path / 'c.mcap', paper_model, q)
+    with pytest.raises(SessionError, match='joint J9 is in no pose message'):
+        bag.read_captured_poses(path, joints=paper_model.joint_names[:5] + ['J9'])
+
+
+def test_events_of_two_sessions_are_refused(tmp_path, paper_model):
+    q, _ = sim_poses(paper_model, 12)
+    path = captured_session(tmp_path / 'c.mcap', paper_model, q)
+    mixed = tmp_path / 'mixed.mcap'
+    with SessionWriter(mixed) as w:
+        for topic, type_name, log, pub, data in bag.iter_messages(path):
+            if topic not in w._topics:
+                w.add_topic(topic, type_name)
+            w.write(topic, data, log, pub)
+        w.write('/rvcal/events', encode_string(json.dumps(
+            {'event': 'session_start', 'session': '20261214-220000_rv3aj_paper',
+             'time_ns': log + 1})), log + 1)
+    line = _one_line_error(rvcal('calibrate', mixed, '--model', PAPER))
+    assert 'events of 2 recorder sessions' in line and SESSION in line
+
+
+def test_a_capture_whose_pose_has_another_stamp_is_refused(tmp_path, paper_model):
+    q, _ = sim_poses(paper_model, 12)
+
+    def late(t, names, pose):
+        return encode_joint_state(t + 5, names, pose)
+
+    path = captured_session(tmp_path / 'c.mcap', paper_model, q, bad={3: late})
+    line = _one_line_error(rvcal('calibrate', path, '--model', PAPER))
+    assert 'capture event 3 (index 3)' in line and 'missing or out of order' in line
+
+
+# ---------------------------------------------------------------- 4: damaged chunks
+def _zstd_flip_that_decodes(path, block):
+    """A byte of the chunk whose flip still decompresses (to wrong bytes), if any."""
+    import zstandard
+    data = bytearray(path.read_bytes())
+    good = zstandard.ZstdDecompressor().decompress(
+        bytes(data[block.data_pos:block.data_pos + block.data_len]), max_output_size=block.size)
+    for pos in range(block.data_pos + block.data_len - 8, block.data_pos + 16, -7):
+        data[pos] ^= 0x55
+        try:
+            out = zstandard.ZstdDecompressor().decompress(
+                bytes(data[block.data_pos:block.data_pos + block.data_len]),
+                max_output_size=block.size)
+            if out != good and len(out) == len(good):
+                return pos
+        except zstandard.ZstdError:
+            pass
+        data[pos] ^= 0x55
+    return None
+
+
+def test_a_flipped_byte_in_a_chunk_is_named_and_skipped(tmp_path, paper_model):
+    sim = simulate_session(paper_model, 30, seed=3, rate_hz=100, hold_s=2.0)
+    path = tmp_path / 's.mcap'
+    from rvcal_ros.bag import writer as writer_mod
+    real = writer_mod.SessionWriter.__init__
+
+    def small_chunks(self, *a, **kw):
+        kw['chunk_size'] = 20_000
+        real(self, *a, **kw)
+
+    writer_mod.SessionWriter.__init__ = small_chunks
+    try:
+        write_session(sim, paper_model, path)
+    finally:
+        writer_mod.SessionWriter.__init__ = real
+    clean = load_poses(path, paper_model)
+    scan = McapScan(path)
+    block = scan.blocks[len(scan.blocks) // 2]
+    pos = _zstd_flip_that_decodes(path, block)
+    assert pos is not None                      # decodes silently: only the CRC tells
+    flip(path, pos)
+    p = rvcal('info', path)
+    assert p.returncode == 0, p.stderr
+    assert f'damaged_chunks: 1\n  {path} at byte {block.offset}: CRC mismatch' in p.stdout
+    n_js = int(p.stdout.split('/joint_states: ')[0] and
+               yaml.safe_load(p.stdout.split('topics:')[1].split('metadata:')[0])
+               ['/joint_states']['count'])
+    assert 0 < len(sim.t) - n_js < 2000          # only that chunk's messages are missing
+    p = rvcal('calibrate', path, '--model', PAPER)
+    assert p.returncode == 0, p.stderr
+    assert f'1 damaged chunk skipped ({path} at byte {block.offset}: CRC mismatch)' in p.stderr
+    got = load_poses(path, paper_model)
+    assert got.damaged == [(str(path), block.offset, 'CRC mismatch')]
+    assert got.skipped['damaged_chunk'] == 1
+    assert len(clean.q) - 1 <= len(got.q) + got.dropped_holds <= len(clean.q)
+    # a flip that breaks the zstd data itself: also named, never a whole-session error
+    flip(path, pos)
+    flip(path, block.data_pos + 5)
+    info = bag.session_info(path)
+    assert len(info['damaged_chunks']) == 1 and f'at byte {block.offset}' in \
+        info['damaged_chunks'][0]
+
+
+def test_damaged_chunk_with_a_pose_refuses_the_session(tmp_path, paper_model):
+    q, _ = sim_poses(paper_model, 20)
+    path = captured_session(tmp_path / 'c.mcap', paper_model, q, compression=None)
+    block = chunk_of(path, '/rvcal/poses', 6)
+    flip(path, block.data_pos + block.data_len - 3)
+    line = _one_line_error(rvcal('calibrate', path, '--model', PAPER))
+    assert f'damaged chunk at byte {block.offset} (CRC mismatch)' in line
+    assert 'refusing a possibly wrong pose list' in line
+
+
+def test_damaged_chunk_of_joint_states_only_leaves_captured_poses(tmp_path, paper_model):
+    q, _ = sim_poses(paper_model, 20)
+    path = captured_session(tmp_path / 'c.mcap', paper_model, q, compression=None)
+    block = chunk_of(path, '/joint_states', 6)
+    flip(path, block.data_pos + 40)
+    p = rvcal('calibrate', path, '--model', PAPER)      # that chunk is not even read
+    assert p.returncode == 0, p.stderr
+    assert '20 poses captured from /rvcal/poses' in p.stderr
+    p = rvcal('info', path)
+    assert f'damaged_chunks: 1\n  {path} at byte {block.offset}: CRC mismatch' in p.stdout
+
+
+def test_without_message_indexes_the_events_must_prove_the_list(tmp_path, paper_model):
+    """No message index and no statistics: a damaged chunk may have held anything. The
+    capture events (stamps, indices) prove the list when the chunk lies before the last
+    capture; a damaged chunk after it could have held a discard: refused."""
+    q, _ = sim_poses(paper_model, 20)
+    for where, ok in ((6, True), (-1, False)):
+        path = captured_session(tmp_path / f'c{where}.mcap', paper_model, q,
+                                compression=None, indexed=False, tail=20)
+        scan = McapScan(path)
+        assert scan.statistics is None and all(not b.channels for b in scan.blocks)
+        bursts = [b for b in scan.blocks if b.size > 2000]      # the /joint_states bursts
+        assert len(bursts) == 21
+        flip(path, bursts[where].data_pos + 40)
+        p = rvcal('calibrate', path, '--model', PAPER)
+        if ok:
+            assert p.returncode == 0, p.stderr
+            assert '20 poses captured' in p.stderr and '1 damaged chunk' in p.stderr
+        else:
+            line = _one_line_error(p)
+            assert f'damaged chunk at byte {bursts[where].offset}' in line
+            assert 'may hold records after the last capture event' in line
+
+
+# ---------------------------------------------------------------- 2: compressed bags
+def _rosbags_session(path, model, mode, seed=11):
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    sim = simulate_session(model, 20, seed=seed, rate_hz=50, hold_s=1.5)
+    JointState = store.types[JS]
+    Header, Time = store.types['std_msgs/msg/Header'], store.types['builtin_interfaces/msg/Time']
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.set_compression(getattr(CompressionMode, mode), CompressionFormat.ZSTD)
+    with writer:
+        conn = writer.add_connection('/joint_states', JS, typestore=store)
+        for i, (t, q) in enumerate(zip(sim.t, sim.q)):
+            ns = T0 + int(t * 1e9)
+            msg = JointState(Header(Time(ns // 10**9, ns % 10**9), ''), model.joint_names, q,
+                             np.array([]), np.array([]))
+            writer.write(conn, ns, store.serialize_cdr(msg, JS))
+    return sim
+
+
+@pytest.mark.parametrize('mode', ['MESSAGE', 'FILE'])
+def test_rosbag2_message_and_file_compression(tmp_path, paper_model, mode):
+    path = tmp_path / 'rb'
+    sim = _rosbags_session(path, paper_model, mode)
+    assert yaml.safe_load((path / 'metadata.yaml').read_text())[
+        'rosbag2_bagfile_information']['compression_mode'] == mode.lower()
+    stream = bag.read_joint_states(path)
+    assert sum(stream.skipped.values()) == 0 and len(stream.t) == len(sim.t)
+    np.testing.assert_array_equal(stream.positions, sim.q)
+    assert len(list(bag.iter_messages(path))) == len(sim.t)
+    p = rvcal('calibrate', path, '--model', PAPER)
+    assert p.returncode == 0, p.stderr
+    assert '20 poses extracted from /joint_states' in p.stderr
+
+
+def _rechunk(src, dst, frames, kind='zstd'):
+    """Copy an uncompressed-chunk MCAP, compressing each chunk as ``frames`` separate
+    frames (as a streaming compressor may write them); the copy ends after its chunks
+    (no summary: read as an unfinished file)."""
+    import lz4.frame
+    import zstandard
+    data = src.read_bytes()
+    out = bytearray(data[:8])
+    pos = 8
+    while pos + 9 <= len(data):
+        op = data[pos]
+        (length,) = struct.unpack_from('<Q', data, pos + 1)
+        body = data[pos + 9:pos + 9 + length]
+        if op == 0x0F:
+            break
+        if op == 0x06:
+            start, end, size, crc = struct.unpack_from('<QQQI', body, 0)
+            (n,) = struct.unpack_from('<I', body, 28)
+            assert body[32:32 + n] == b''
+            raw = body[32 + n + 8:]
+            cuts = np.linspace(0, len(raw), frames + 1).astype(int)
+            if kind == 'zstd':
+                comp = b''.join(zstandard.ZstdCompressor().compress(raw[a:b])
+                                for a, b in zip(cuts[:-1], cuts[1:]))
+            else:
+                comp = b''.join(lz4.frame.compress(raw[a:b]) for a, b in zip(cuts[:-1], cuts[1:]))
+            kb = kind.encode()
+            body = (struct.pack('<QQQI', start, end, size, zlib.crc32(raw))
+                    + struct.pack('<I', len(kb)) + kb + struct.pack('<Q', len(comp)) + comp)
+        out += bytes([op]) + struct.pack('<Q', len(body)) + body
+        pos += 9 + length
+    dst.write_bytes(bytes(out))
+    return dst
+
+
+@pytest.mark.parametrize('kind', ['zstd', 'lz4'])
+def test_chunks_of_several_frames(tmp_path, kind):
+    names = [f'J{i}' for i in range(1, 7)]
+    src = tmp_path / 'plain.mcap'
+    with SessionWriter(src, compression=None, chunk_size=5000) as w:
+        w.add_topic('/joint_states', JS)
+        for i in range(400):
+            w.write('/joint_states', encode_joint_state(T0 + i, names, np.arange(6) + i), T0 + i)
+    dst = _rechunk(src, tmp_path / 'frames.mcap', 3, kind)
+    scan = McapScan(dst)
+    assert len(scan.blocks) > 5 and all(b.compression == kind for b in scan.blocks)
+    stream = bag.read_joint_states(dst)
+    assert len(stream.t) == 400 and not stream.damaged
+    np.testing.assert_array_equal(stream.positions[:, 0], np.arange(400))
+
+
+# ---------------------------------------------------------------- 3: bounded memory
+def test_reading_keeps_one_chunk_in_memory(tmp_path, paper_model):
+    """A 300k-message session: reading it for poses, iterating it for replay and
+    counting it allocate a small fraction of its decompressed size."""
+    import tracemalloc
+    names = paper_model.joint_names
+    path = tmp_path / 'big.mcap'
+    n = 300_000
+    i = np.arange(n)
+    level = i // 3000 + np.clip((i % 3000 - 2000) / 1000, 0, 1)   # 2 s holds, 1 s moves
+    q = np.radians([10.0, 20, 30, 40, 50]) + 0.01 * level[:, None]
+    with SessionWriter(path) as w:
+        w.add_topic('/joint_states', JS)
+        for k in range(n):
+            t = T0 + k * 1_000_000
+            w.write('/joint_states', encode_joint_state(t, names, q[k]), t, t)
+    raw = sum(b.size for b in McapScan(path).blocks)
+    assert raw > 40e6
+    tracemalloc.start()
+    try:
+        poses = load_poses(path, paper_model)
+        _, peak_poses = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        count = sum(1 for _ in bag.iter_messages(path))
+        _, peak_iter = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        info = bag.session_info(path)
+        _, peak_info = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert len(poses.q) == 100 and count == n and info['message_count'] == n
+    assert max(peak_poses, peak_iter, peak_info) < raw / 4, (peak_poses, peak_iter,
+                                                              peak_info, raw)
