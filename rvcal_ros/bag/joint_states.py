@@ -60,8 +60,28 @@ def _align(rel, a: int):
     return rel + (-(rel - 4)) % a
 
 
+def _col_u32(rows: np.ndarray, a: int) -> np.ndarray:
+    return np.ascontiguousarray(rows[:, a:a + 4]).view('<u4')[:, 0].astype(np.int64)
+
+
+def _rows(u8: np.ndarray, offs: np.ndarray, size: int) -> np.ndarray:
+    """(n, size) byte rows of the records at offs: a view when they lie back to back."""
+    if len(offs) == 1 or bool((np.diff(offs) == size).all()):
+        return np.lib.stride_tricks.as_strided(u8[offs[0]:], shape=(len(offs), size),
+                                               strides=(size, 1), writeable=False)
+    return u8[offs[:, None] + np.arange(size)]
+
+
+_P0 = 31        # payload start in a message record: opcode, length, channel, seq, 2 times
+
+
 class _JointScanner:
-    """Turns the message records of one topic, a chunk at a time, into (t_ns, q)."""
+    """Turns the message records of one topic, a chunk at a time, into (t_ns, q).
+
+    Records of one length are handled together as rows of a byte matrix (a view of the
+    chunk when they lie back to back, as a chunk of one topic does), so every field is a
+    column: the name block compared with the layouts seen, the CDR tail checked, stamps
+    and positions read, all without a Python loop over messages."""
 
     def __init__(self, joints):
         self.joints = joints
@@ -70,121 +90,145 @@ class _JointScanner:
             ('nan_or_inf', 'length_mismatch', 'missing_joint', 'undecodable'), 0)
         self.names_seen: set = set()
 
-    def _new_layout(self, buf, p0: int, end: int) -> None:
-        _, _, names, key_end = decode_joint_state_names(memoryview(buf)[p0:end])
+    def _new_layout(self, payload: bytes) -> None:
+        _, _, names, key_end = decode_joint_state_names(payload)
         if self.joints is None:
             self.joints = list(names)
         self.names_seen.update(names)
         cols = None
         if all(j in names for j in self.joints):
             cols = tuple(names.index(j) for j in self.joints)
-        key = np.frombuffer(bytes(buf[p0 + 12:p0 + key_end]), dtype=np.uint8)
+        key = np.frombuffer(payload[12:key_end], dtype=np.uint8)
         self.table.append(_Layout(key_end, _align(key_end, 4), len(names), cols, names, key))
 
-    def _match(self, u8, p0, rend, cand, lay, layouts) -> None:
+    def _match(self, rows, lay, layouts, plen: int) -> None:
+        head_ok = None
         for lid in layouts:
             L = self.table[lid]
-            c = cand[(lay[cand] < 0) & (p0[cand] + L.key_end <= rend[cand])]
-            if not c.size:
+            if L.key_end > plen:
                 continue
+            if head_ok is None:
+                head_ok = (rows[:, _P0] == 0) & (rows[:, _P0 + 1] == 1)
+            hit = head_ok & (lay < 0)
             k = len(L.key)
-            hit = (u8[p0[c]] == 0) & (u8[p0[c] + 1] == 1)
             if k:
-                hit &= (u8[(p0[c] + 12)[:, None] + np.arange(k)] == L.key).all(axis=1)
-            lay[c[hit]] = lid
+                hit &= (rows[:, _P0 + 12:_P0 + 12 + k] == L.key).all(axis=1)
+            lay[hit] = lid
 
     def block(self, buf, offs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Times (ns) and requested positions of the valid messages at ``offs``."""
+        """Times (ns) and requested positions of the valid messages at ``offs``, in order."""
         u8 = np.frombuffer(buf, dtype=np.uint8)
-        n_msg = len(offs)
-        rend = offs + 9 + gather_u64(u8, offs + 1).astype(np.int64)
-        p0 = offs + 31
-        short = p0 + 16 > rend          # not even a header: undecodable
-        lay = np.where(short, -2, -1).astype(np.int64)
-        every = np.arange(n_msg)
-        self._match(u8, p0, rend, every, lay, range(len(self.table)))
+        sizes = 9 + gather_u64(u8, offs + 1)
+        groups = [(int(sizes[0]), None)] if bool((sizes == sizes[0]).all()) else \
+            [(int(z), np.flatnonzero(sizes == z)) for z in np.unique(sizes)]
+        nj = len(self.joints) if self.joints is not None else None
+        parts = []
+        for size, idx in groups:
+            go = offs if idx is None else offs[idx]
+            t, q, keep = self._group(_rows(u8, go, size), size)
+            if len(t):
+                parts.append((t, q, None if idx is None else idx[keep]))
+        nj = len(self.joints or [])
+        if not parts:
+            return np.empty(0, np.int64), np.empty((0, nj))
+        if len(parts) == 1:
+            return parts[0][0], parts[0][1]
+        order = np.argsort(np.concatenate([p[2] for p in parts]), kind='stable')
+        return (np.concatenate([p[0] for p in parts])[order],
+                np.concatenate([p[1] for p in parts])[order])
+
+    def _group(self, rows, size: int):
+        """(t_ns, q, kept row numbers) of one group of equal-length records."""
+        n_msg, plen = len(rows), size - _P0
+        skipped = self.skipped
+        if plen < 16:                                   # not even a header
+            skipped['undecodable'] += n_msg
+            return np.empty(0, np.int64), None, None
+        lay = np.full(n_msg, -1, dtype=np.int64)
+        self._match(rows, lay, range(len(self.table)), plen)
         while True:
             pending = np.flatnonzero(lay == -1)
             if not pending.size:
                 break
             j = int(pending[0])
             try:
-                self._new_layout(buf, int(p0[j]), int(rend[j]))
+                self._new_layout(rows[j, _P0:].tobytes())
             except CdrError:
                 lay[j] = -2
                 continue
-            self._match(u8, p0, rend, pending, lay, [len(self.table) - 1])
+            self._match(rows, lay, [len(self.table) - 1], plen)
             if lay[j] < 0:              # a layout that does not match its own message
                 lay[j] = -2
-        skipped = self.skipped
         skipped['undecodable'] += int((lay == -2).sum())
         nj = len(self.joints or [])
-        keep_all = np.zeros(n_msg, dtype=bool)
+        ts, qs, keeps = [], [], []
         for lid in np.unique(lay[lay >= 0]).tolist():
             L = self.table[lid]
-            idx = np.flatnonzero(lay == lid)
+            sel = np.flatnonzero(lay == lid)
             if L.cols is None:
-                skipped['missing_joint'] += len(idx)
+                skipped['missing_joint'] += len(sel)
                 continue
-            ok = self._tail_ok(u8, p0[idx], rend[idx], L)
-            keep_all[idx[ok]] = True
-        keep = np.flatnonzero(keep_all)
-        if not keep.size:
-            return np.empty(0, np.int64), np.empty((0, nj))
-        kp0 = p0[keep]
-        klay = lay[keep]
-        names_end = np.array([t.names_end for t in self.table], dtype=np.int64)[klay]
-        cols = np.array([t.cols or (0,) * nj for t in self.table],
-                        dtype=np.int64).reshape(len(self.table), nj)[klay]
-        data0 = _align(names_end + 4, 8) + kp0
-        byte_idx = (data0[:, None] + 8 * cols)[..., None] + np.arange(8)
-        q = u8[byte_idx].view('<f8').reshape(len(kp0), nj).astype(np.float64)
-        log = gather_u64(u8, kp0 - 16).astype(np.int64)
-        sec = u8[(kp0 + 4)[:, None] + np.arange(4)].view('<i4').reshape(-1).astype(np.int64)
-        nsec = u8[(kp0 + 8)[:, None] + np.arange(4)].view('<u4').reshape(-1).astype(np.int64)
-        stamp = sec * 1_000_000_000 + nsec
-        t_ns = np.where(stamp != 0, stamp, log)
-        good = np.isfinite(q).all(axis=1)
-        if not good.all():
-            skipped['nan_or_inf'] += int((~good).sum())
-            t_ns, q = t_ns[good], q[good]
-        return t_ns, q
+            sub = rows if len(sel) == n_msg else rows[sel]
+            ok = self._tail_ok(sub, plen, L)
+            if not ok.all():
+                sel, sub = sel[ok], sub[ok]
+            if not len(sel):
+                continue
+            data0 = _P0 + _align(L.names_end + 4, 8)
+            raw = np.concatenate([sub[:, data0 + 8 * c:data0 + 8 * c + 8] for c in L.cols],
+                                 axis=1) if nj else np.empty((len(sel), 0), np.uint8)
+            q = np.ascontiguousarray(raw).view('<f8').astype(np.float64)
+            log = np.ascontiguousarray(sub[:, 15:23]).view('<i8')[:, 0]
+            sec = np.ascontiguousarray(sub[:, 35:39]).view('<i4')[:, 0].astype(np.int64)
+            nsec = np.ascontiguousarray(sub[:, 39:43]).view('<u4')[:, 0].astype(np.int64)
+            stamp = sec * 1_000_000_000 + nsec
+            t_ns = np.where(stamp != 0, stamp, log)
+            good = np.isfinite(q).all(axis=1)
+            if not good.all():
+                skipped['nan_or_inf'] += int((~good).sum())
+                t_ns, q, sel = t_ns[good], q[good], sel[good]
+            ts.append(t_ns)
+            qs.append(q)
+            keeps.append(sel)
+        if not ts:
+            return np.empty(0, np.int64), None, None
+        if len(ts) == 1:
+            return ts[0], qs[0], keeps[0]
+        keep = np.concatenate(keeps)
+        order = np.argsort(keep, kind='stable')
+        return np.concatenate(ts)[order], np.concatenate(qs)[order], keep[order]
 
-    def _tail_ok(self, u8, p0, rend, L: _Layout) -> np.ndarray:
-        """Position array of n, then velocity and effort each of n or 0, inside the record."""
-        skipped, n = self.skipped, L.n
-        ok = np.ones(len(p0), dtype=bool)
-        bad_len = np.zeros(len(p0), dtype=bool)
+    def _tail_ok(self, rows, plen: int, L: _Layout) -> np.ndarray:
+        """Position array of n, then velocity and effort each of n or 0, inside the
+        payload (plen bytes): per row, as the CDR decoder would."""
+        skipped, n, m_rows = self.skipped, L.n, len(rows)
+        undec = np.zeros(m_rows, dtype=bool)
+        bad_len = np.zeros(m_rows, dtype=bool)
         o = L.names_end
-        fits = p0 + o + 4 <= rend
-        count = np.zeros(len(p0), dtype=np.int64)
-        count[fits] = _u32(u8, p0[fits] + o)
-        undec = ~fits
-        bad_len |= fits & (count != n)
-        rel = np.full(len(p0), o + 4, dtype=np.int64)
-        if n:
-            rel = _align(rel, 8) + 8 * n
+        if o + 4 > plen:
+            skipped['undecodable'] += m_rows
+            return undec
+        bad_len |= _col_u32(rows, _P0 + o) != n
+        rel = np.full(m_rows, o + 4 if not n else _align(o + 4, 8) + 8 * n, dtype=np.int64)
         for _ in range(2):                      # velocity, effort
             rel = _align(rel, 4)
             alive = ~undec & ~bad_len
-            fits = p0 + rel + 4 <= rend
-            undec |= alive & ~fits
-            alive &= fits
-            m = np.zeros(len(p0), dtype=np.int64)
-            m[alive] = _u32(u8, p0[alive] + rel[alive])
+            m = np.zeros(m_rows, dtype=np.int64)
+            for r in np.unique(rel[alive]).tolist():   # one or two offsets
+                at = alive & (rel == r)
+                if r + 4 > plen:
+                    undec |= at
+                    continue
+                m[at] = _col_u32(rows[at], _P0 + r) if not at.all() else _col_u32(rows, _P0 + r)
+            alive &= ~undec
             bad_len |= alive & (m != 0) & (m != n)
             rel = rel + 4
             if n:
                 rel = np.where(m == n, _align(rel, 8) + 8 * n, rel)
-        undec |= ~undec & ~bad_len & (p0 + rel > rend)
+        undec |= ~bad_len & (rel > plen)
         skipped['undecodable'] += int(undec.sum())
         skipped['length_mismatch'] += int((bad_len & ~undec).sum())
-        ok &= ~undec & ~bad_len
-        return ok
-
-
-def _u32(u8, offs):
-    return u8[offs[:, None] + np.arange(4)].view('<u4').reshape(-1).astype(np.int64)
+        return ~undec & ~bad_len
 
 
 class JointReader:
