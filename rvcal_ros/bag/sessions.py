@@ -13,7 +13,6 @@ from .scan import McapScan, _OP_MESSAGE, gather_u16, gather_u64
 
 
 # ============================================================================ sessions
-_FILE_SUFFIXES = {'.mcap': '', '.zstd': 'zstd'}
 
 
 def _bag_compression(path: Path) -> tuple[str, str]:
@@ -37,13 +36,18 @@ def _bag_compression(path: Path) -> tuple[str, str]:
     return mode, fmt
 
 
+_ZSTD_MAGIC = b'\x28\xb5\x2f\xfd'
+
+
 def _file_compression(f: Path) -> str:
-    if f.name.endswith('.mcap.zstd'):
-        return 'zstd'
-    if f.suffix == '.mcap':
-        return ''
-    raise SessionError(f'{f}: not an MCAP file name (.mcap, or .mcap.zstd for rosbag2 '
-                       'file compression)')
+    """'zstd' for a file that is one zstd stream (rosbag2 file compression, .mcap.zstd),
+    by its first bytes; else '' (the MCAP reader then checks its magic)."""
+    try:
+        with open(f, 'rb') as fh:
+            head = fh.read(4)
+    except OSError as exc:
+        raise SessionError(f'{f}: cannot be read ({exc.strerror})') from None
+    return 'zstd' if head == _ZSTD_MAGIC else ''
 
 
 def session_files(path) -> list[Path]:
@@ -66,8 +70,6 @@ def session_files(path) -> list[Path]:
         if missing:
             raise SessionError(f'{path}: bag files listed in metadata.yaml are missing: '
                                f'{", ".join(missing)}')
-        for f in files:
-            _file_compression(f)
         return files
     files = sorted(path.glob('*.mcap')) or sorted(path.glob('*.mcap.zstd'))
     if not files:
@@ -86,8 +88,6 @@ class OpenedSession(list):
         scans = []
         for f in session_files(self.path):
             fc = _file_compression(f)
-            if mode == 'file' and not fc:
-                fc = fmt if f.name.endswith('.zstd') else ''
             scans.append(McapScan(f, file_compression=fc,
                                   message_compression=fmt if mode == 'message' else ''))
         super().__init__(scans)
