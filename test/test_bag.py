@@ -364,3 +364,57 @@ def test_repair_file_with_out(tmp_path):
     in_place = bag.repair(src)
     assert in_place == src and (tmp_path / 'sess' / 'sess_0.mcap.bak').exists()
     assert len(rosbags_read(src)) == 40
+
+
+# ---------------------------------------------------------------- record walk, loose records
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([3, 4, 5, 5, 5, 7]), st.sampled_from([0, 1, 22, 40]),
+                          st.integers(1, 300)), min_size=0, max_size=12))
+def test_walk_finds_every_record_as_a_plain_walk(runs):
+    """Runs of equal records (walked with numpy) mixed with odd ones: the same offsets as
+    a record-by-record walk, and a cut record is refused."""
+    from rvcal_ros.bag.scan import BadBlock, walk
+    buf = bytearray()
+    expect = []
+    for op, length, count in runs:
+        for _ in range(count):
+            expect.append(len(buf))
+            buf += bytes([op]) + length.to_bytes(8, 'little') + bytes([op ^ 0x5A]) * length
+    assert walk(bytes(buf), 0, len(buf)).tolist() == expect
+    if buf and len(buf) > 9:
+        with pytest.raises(BadBlock):
+            walk(bytes(buf[:-1]), 0, len(buf) - 1)
+
+
+@pytest.mark.parametrize('chunking', [False, True])
+def test_loose_and_interleaved_records_as_the_mcap_reader_reads_them(tmp_path, chunking):
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    from rvcal_ros.msgdefs import schema_text
+    path = tmp_path / 'x.mcap'
+    with open(path, 'wb') as f:
+        w = Writer(f, use_chunking=chunking, compression=CompressionType.NONE, chunk_size=3000)
+        w.start('ros2', 'test')
+        ids = {}
+        for topic, type_name in (('/joint_states', JS), ('/other', 'std_msgs/msg/String')):
+            sid = w.register_schema(type_name, 'ros2msg', schema_text(type_name).encode())
+            ids[topic] = w.register_channel(topic, 'cdr', sid)
+        for i in range(3000):
+            t = 3000 - i if i % 500 == 0 else i        # a few out of log-time order
+            w.add_message(ids['/joint_states'], t, encode_joint_state(i + 1, NAMES, _q(i)), t)
+            if i % 3 == 0:
+                w.add_message(ids['/other'], t, encode_string('x' * (i % 7)), t)
+        w.finish()
+    with open(path, 'rb') as f:
+        theirs = [(c.topic, m.log_time, m.data)
+                  for _, c, m in make_reader(f).iter_messages(log_time_order=True)]
+    ours = [(topic, log, data) for topic, _, log, _, data in bag.iter_messages(path)]
+    assert sorted(ours, key=lambda r: r[1]) == sorted(theirs, key=lambda r: r[1])
+    assert [r[1] for r in ours] == sorted(r[1] for r in ours)
+    stream = bag.read_joint_states(path)
+    assert len(stream.t) == 3000 and sum(stream.skipped.values()) == 0
+    np.testing.assert_array_equal(stream.positions[-1], _q(2999))

@@ -258,13 +258,10 @@ class JointReader:
             if not cids:
                 continue
             wanted = np.fromiter(cids, dtype=np.int64)
-            for region in scan.regions(include_bad=True):
-                b = region.block
-                if region.buf is None:
-                    if b.channels is None or not b.channels or b.channels & cids:
-                        gap = True
-                    continue
-                if b.channels and not b.channels & cids:
+            blocks = [b for b in scan.blocks if not b.channels or b.channels & cids]
+            for region in scan.regions(blocks, include_bad=True):
+                if region.buf is None:      # damaged: it may have held some of the topic
+                    gap = True
                     continue
                 u8 = np.frombuffer(region.buf, dtype=np.uint8)
                 offs = region.offs[u8[region.offs] == _OP_MESSAGE]

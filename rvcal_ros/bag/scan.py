@@ -336,8 +336,8 @@ class McapScan:
             if op == 0 or 0x10 <= op < 0x80:
                 self._stop(pos, f'no MCAP record (opcode {op:#x})')
                 break
-            if op != _OP_MESSAGE and op != _OP_MESSAGE_INDEX:
-                loose = None
+            if op != _OP_MESSAGE:
+                loose = None          # a block of loose messages is one contiguous range
             if op == _OP_MESSAGE:
                 last_chunk = None
                 if length < 22:
