@@ -1,48 +1,189 @@
 """The session's pose list from pose messages and capture/discard/reset events.
 
 One rule for the live calibrator (messages on two topics, in whatever order DDS
-delivers them) and for a recorded session (messages in log order):
+delivers them) and for a recorded session (messages in log order).
 
-* with capture events (the recorder sends one per pose), the list is replayed from the
-  event stream, the n-th capture taking the n-th pose message; poses whose capture event
-  has not arrived yet are appended;
+Events with a ``"session"`` (the recorder's protocol, see the project's interfaces):
+
+* every session keeps its own list: ``capture`` appends a slot, ``discard`` with
+  ``"index": i`` removes position i of that session's list (no index: the last one),
+  ``reset`` empties it (and closes the session);
+* a capture's pose is the pose message whose header stamp equals the event's
+  ``stamp_ns``, whichever of the two arrives first; a pose message added without a
+  stamp (a reader that does not pass one) is taken by position instead: the n-th
+  capture event takes the n-th pose message;
+* the current list is the newest session's, by its ``session_start`` ``time_ns`` (the
+  earliest ``time_ns`` of its events when its start was not seen); the poses still
+  listed in older sessions are not used, only counted (``dropped``).
+
+Events without a session (old logs, and only while no event carries one):
+
+* with capture events, the list is replayed from the event stream, the n-th capture
+  taking the n-th pose message; poses whose capture event has not arrived yet are
+  appended;
 * without any capture event, poses and discard/reset events apply in arrival order;
-* ``{"event": "discard", "index": i}`` removes position i of the current list (no index:
-  the last one); ``{"event": "reset"}`` empties it.
+* discard and reset as above, on the one list.
 
-Pose indices everywhere (capture replies, result files) are positions in this list.
+Pose indices everywhere (capture replies, result files) are positions in this list; a
+pose message that could not be used (``add_pose(None, reason=...)``) keeps its position
+and is reported as skipped.
+
+Adding a message is O(1) (a discard O(list length)); :meth:`PoseBook.snapshot` is
+O(length of the current list) for session events, O(messages) for session-less ones.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Any
+
+NOT_RECEIVED = 'pose message not received'
+
+
+@dataclass
+class _Session:
+    name: str
+    seq: int                              # arrival order of its first event
+    start_ns: int | None = None           # session_start time_ns
+    first_ns: int | None = None           # earliest time_ns of any of its events
+    slots: list = field(default_factory=list)   # (stamp_ns or None, capture ordinal)
+    closed: bool = False
+
+    def key(self) -> tuple:
+        t = self.start_ns if self.start_ns is not None else self.first_ns
+        return (t if t is not None else -1, self.seq)
+
+
+@dataclass
+class PoseList:
+    """The current pose list: what the calibrator and the session reader use."""
+    session: str | None                   # None: session-less events (old logs)
+    size: int                             # positions in the list (skipped ones too)
+    ordinals: list                        # pose message ordinal of each usable pose
+    positions: list                       # its position in the list
+    skipped: list                         # (position, reason) of the unusable ones
+    dropped: int = 0                      # poses still listed in older sessions
+    older_sessions: int = 0
+    unmatched: int = 0                    # stamped pose messages no capture names (yet)
+    ignored_events: int = 0               # session-less events once sessions are in use
 
 
 class PoseBook:
     def __init__(self):
         self.poses: list[Any] = []                   # every pose message, in order
+        self.reasons: list[str] = []                 # why a pose is None ('' if usable)
+        self.stamps: list[int | None] = []
         self.events: list[dict] = []
         self.timeline: list[tuple[str, int]] = []    # ('pose', k) / ('event', k)
+        self.sessions: dict[str, _Session] = {}
+        self._sessionless = 0                        # events without a session
+        self._by_stamp: dict[int, int] = {}          # header stamp -> pose ordinal
+        self._capture_stamps: set[int] = set()
+        self._unmatched: set[int] = set()            # stamps of poses without capture
+        self._captures = 0                           # session capture events seen
+        self._legacy_capture = False
 
-    def add_pose(self, pose: Any) -> None:
-        """A pose message (None: one that could not be used; it keeps its slot)."""
-        self.timeline.append(('pose', len(self.poses)))
+    # ----- input ------------------------------------------------------------------
+    def add_pose(self, pose: Any, stamp_ns: int | None = None, reason: str = '') -> None:
+        """A pose message (None: one that could not be used, ``reason`` says why; it
+        keeps its slot). ``stamp_ns``: its header stamp, which ties it to its capture."""
+        k = len(self.poses)
+        self.timeline.append(('pose', k))
         self.poses.append(pose)
+        self.reasons.append(reason if pose is None else '')
+        self.stamps.append(stamp_ns)
+        if stamp_ns is not None and stamp_ns not in self._by_stamp:
+            self._by_stamp[stamp_ns] = k
+            if stamp_ns not in self._capture_stamps:
+                self._unmatched.add(stamp_ns)
 
     def add_event(self, event: dict) -> None:
         self.timeline.append(('event', len(self.events)))
         self.events.append(event)
+        name = event.get('session')
+        if isinstance(name, str) and name:
+            self._session_event(name, event)
+            return
+        self._sessionless += 1
+        if event.get('event') == 'capture':
+            self._legacy_capture = True
 
+    @property
+    def ignored_events(self) -> int:
+        """Session-less events, which do not count once any event carries a session."""
+        return self._sessionless if self.sessions else 0
+
+    def _session_event(self, name: str, event: dict) -> None:
+        s = self.sessions.get(name)
+        if s is None:
+            s = self.sessions[name] = _Session(name, len(self.sessions))
+        t = _int(event.get('time_ns'))
+        if t is not None and (s.first_ns is None or t < s.first_ns):
+            s.first_ns = t
+        kind = event.get('event')
+        if kind == 'session_start':
+            if t is not None:
+                s.start_ns = t
+        elif kind == 'capture':
+            stamp = _int(event.get('stamp_ns'))
+            s.slots.append((stamp, self._captures))
+            self._captures += 1
+            if stamp is not None:
+                self._capture_stamps.add(stamp)
+                self._unmatched.discard(stamp)
+        elif kind == 'reset':
+            s.slots.clear()
+            s.closed = True
+        else:
+            _undo(s.slots, event)
+
+    # ----- output -----------------------------------------------------------------
     def order(self) -> list[int]:
         """Ordinals (among the pose messages) of the current pose list, in list order."""
-        if any(e.get('event') == 'capture' for e in self.events):
-            order = self._by_events()
-        else:
-            order = self._by_arrival()
-        return [k for k in order if self.poses[k] is not None]
+        return self.snapshot().ordinals
 
     def current(self) -> list[Any]:
         return [self.poses[k] for k in self.order()]
 
+    def current_session(self) -> _Session | None:
+        if not self.sessions:
+            return None
+        return max(self.sessions.values(), key=_Session.key)
+
+    def snapshot(self) -> PoseList:
+        """The current list: usable poses, skipped positions, what was left aside."""
+        cur = self.current_session()
+        if cur is None:
+            slots = self._by_events() if self._legacy_capture else self._by_arrival()
+            return self._pose_list(None, slots, 0, 0)
+        slots = [self._resolve(stamp, ordinal) for stamp, ordinal in cur.slots]
+        older = [s for s in self.sessions.values() if s is not cur]
+        return self._pose_list(cur.name, slots, sum(len(s.slots) for s in older),
+                               len(older))
+
+    def _resolve(self, stamp: int | None, ordinal: int) -> int | None:
+        if stamp is not None:
+            k = self._by_stamp.get(stamp)
+            if k is not None:
+                return k
+        if ordinal < len(self.stamps) and self.stamps[ordinal] is None:
+            return ordinal                 # a reader that gave no stamps: by position
+        return None
+
+    def _pose_list(self, session, slots: list, dropped: int, older: int) -> PoseList:
+        ordinals, positions, skipped = [], [], []
+        for i, k in enumerate(slots):
+            if k is None:
+                skipped.append((i, NOT_RECEIVED))
+            elif self.poses[k] is None:
+                skipped.append((i, self.reasons[k] or 'unusable pose message'))
+            else:
+                ordinals.append(k)
+                positions.append(i)
+        return PoseList(session, len(slots), ordinals, positions, skipped, dropped, older,
+                        len(self._unmatched) if session is not None else 0,
+                        self.ignored_events)
+
+    # ----- session-less events (old logs) -------------------------------------------
     def _by_events(self) -> list[int]:
         current: list[int] = []
         taken = 0
@@ -66,7 +207,11 @@ class PoseBook:
         return current
 
 
-def _undo(current: list[int], event: dict) -> None:
+def _int(x) -> int | None:
+    return x if isinstance(x, int) and not isinstance(x, bool) else None
+
+
+def _undo(current: list, event: dict) -> None:
     kind = event.get('event')
     if kind == 'reset':
         current.clear()

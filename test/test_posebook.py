@@ -39,3 +39,111 @@ def test_unusable_pose_keeps_its_slot_and_indices_are_ordinals():
     assert b.order() == [0, 2]
     b.add_event({'event': 'discard', 'index': 1})
     assert b.order() == [0] and [q[0] for q in b.current()] == [0.0]
+
+
+# ----- the session protocol: session ids, poses tied to captures by stamp -------------
+def _start(book, session, t):
+    book.add_event({'event': 'session_start', 'session': session, 'time_ns': t})
+
+
+def _capture(book, session, index, stamp, value=None, pose_first=True):
+    """A capture event and its pose message (header stamp == stamp_ns), either order."""
+    event = {'event': 'capture', 'session': session, 'index': index, 'stamp_ns': stamp,
+             'time_ns': stamp}
+    pose = np.array([float(stamp if value is None else value), 0.0])
+    if pose_first:
+        book.add_pose(pose, stamp)
+        book.add_event(event)
+    else:
+        book.add_event(event)
+        book.add_pose(pose, stamp)
+
+
+def test_restarted_recorder_new_session_is_followed_and_its_discard_stays_in_it():
+    b = PoseBook()
+    _start(b, 'A', 100)
+    for i in range(3):
+        _capture(b, 'A', i, 110 + i)
+    # the recorder is killed and started again: a new session, indices from 0
+    _start(b, 'B', 200)
+    _capture(b, 'B', 0, 210)
+    _capture(b, 'B', 1, 211, pose_first=False)       # the event overtakes its pose
+    b.add_event({'event': 'discard', 'session': 'B', 'index': 1, 'time_ns': 220})
+    p = b.snapshot()
+    assert p.session == 'B' and p.size == 1
+    assert [b.poses[k][0] for k in p.ordinals] == [210.0]     # not 110, 111, 112, 211
+    assert p.dropped == 3 and p.older_sessions == 1 and p.skipped == []
+    assert [q[0] for q in b.current()] == [210.0]
+    # the old session's own discard still applies to the old session only
+    b.add_event({'event': 'discard', 'session': 'A', 'index': 0, 'time_ns': 230})
+    assert b.snapshot().dropped == 2 and [q[0] for q in b.current()] == [210.0]
+
+
+def test_newest_session_by_time_not_by_arrival():
+    b = PoseBook()
+    _start(b, 'new', 500)
+    _capture(b, 'new', 0, 510)
+    _start(b, 'old', 100)                # a late delivery of an older session
+    _capture(b, 'old', 0, 110)
+    _capture(b, 'old', 1, 111)
+    p = b.snapshot()
+    assert p.session == 'new' and p.size == 1 and p.dropped == 2
+    # a session whose start was not seen is placed by the earliest time_ns of its events
+    _capture(b, 'later', 0, 900)
+    assert b.snapshot().session == 'later'
+
+
+def test_reset_closes_the_session_until_the_next_starts():
+    b = PoseBook()
+    _start(b, 'A', 100)
+    _capture(b, 'A', 0, 110)
+    _capture(b, 'A', 1, 111)
+    b.add_event({'event': 'reset', 'session': 'A', 'time_ns': 120})
+    p = b.snapshot()
+    assert p.session == 'A' and p.size == 0 and p.ordinals == []
+    _start(b, 'B', 130)
+    _capture(b, 'B', 0, 140)
+    p = b.snapshot()
+    assert p.session == 'B' and p.size == 1 and p.dropped == 0   # the reset dropped them
+
+
+def test_session_skipped_and_missing_poses_keep_their_index():
+    b = PoseBook()
+    _start(b, 'S', 100)
+    _capture(b, 'S', 0, 110)
+    b.add_pose(None, 111, reason='non-finite angle of J2')      # a bad message
+    b.add_event({'event': 'capture', 'session': 'S', 'index': 1, 'stamp_ns': 111})
+    b.add_event({'event': 'capture', 'session': 'S', 'index': 2, 'stamp_ns': 112})
+    _capture(b, 'S', 3, 113)
+    b.add_pose(np.array([999.0, 0.0]), 999)                   # no capture names it
+    p = b.snapshot()
+    assert p.size == 4 and p.positions == [0, 3]
+    assert p.skipped == [(1, 'non-finite angle of J2'), (2, 'pose message not received')]
+    assert p.unmatched == 1
+    b.add_pose(np.array([112.0, 0.0]), 112)                   # it arrives after all
+    p = b.snapshot()
+    assert p.positions == [0, 2, 3] and p.skipped == [(1, 'non-finite angle of J2')]
+
+
+def test_sessionless_events_do_not_count_once_sessions_are_used():
+    b = PoseBook()
+    b.add_pose(np.array([1.0, 0.0]))
+    b.add_event({'event': 'capture', 'index': 0})
+    assert b.snapshot().session is None and len(b.current()) == 1
+    _start(b, 'S', 100)
+    _capture(b, 'S', 0, 110)
+    b.add_event({'event': 'reset'})                            # no session: ignored
+    p = b.snapshot()
+    assert p.session == 'S' and p.size == 1 and p.ignored_events == 2
+
+
+def test_reader_without_stamps_ties_captures_by_position():
+    """A reader that passes no header stamps (positions in log order) still works."""
+    b = PoseBook()
+    _start(b, 'S', 100)
+    for i in range(3):
+        b.add_pose(np.array([float(i), 0.0]))
+        b.add_event({'event': 'capture', 'session': 'S', 'index': i, 'stamp_ns': 110 + i})
+    b.add_event({'event': 'discard', 'session': 'S', 'index': 0})
+    assert b.order() == [1, 2]
+
