@@ -2,6 +2,7 @@
 import importlib.util
 import json
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -75,22 +76,50 @@ def _pose_msg(model, q):
 
 
 class Publisher:
-    """Plays the recorder's part: latched poses and events."""
+    """Plays the recorder's part: latched poses and events.
 
-    def __init__(self, client, model):
+    Without ``session``: the old protocol (capture events without session or stamp).
+    With it: a session_start, then captures carrying the session and the stamp of their
+    pose message (header.stamp == stamp_ns), as the recorder sends them.
+    """
+
+    def __init__(self, client, model, session=None, start_ns=None):
         from std_msgs.msg import String
         from sensor_msgs.msg import JointState
         from rvcal_ros.nodes.common import QOS_LATCHED
-        self.String, self.model, self.n = String, model, 0
+        self.String, self.JointState, self.model, self.n = String, JointState, model, 0
+        self.session = session
+        self.t = start_ns if start_ns is not None else time.time_ns()
         self.poses = client.publisher(JointState, '/rvcal/poses', QOS_LATCHED)
         self.events = client.publisher(String, '/rvcal/events', QOS_LATCHED)
+        if session is not None:
+            self.event({'event': 'session_start', 'recorder': '/rvcal/recorder',
+                        'model': model.name, 'setup': ''})
 
-    def capture(self, q):
-        self.poses.publish(_pose_msg(self.model, q))
-        self.event({'event': 'capture', 'index': self.n})
+    def capture(self, q, names=None, positions=None):
+        """A pose (radians, model order) and its capture event; ``names``/``positions``
+        replace the message's content (to send a malformed one)."""
+        self.t += 1_000_000
+        msg = _pose_msg(self.model, q) if q is not None else self.JointState()
+        if names is not None:
+            msg.name = list(names)
+        if positions is not None:
+            msg.position = [float(x) for x in positions]
+        event = {'event': 'capture', 'index': self.n}
+        if self.session is not None:
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.t, 10 ** 9)
+            event.update(stamp_ns=self.t, setup='', samples=100)
+        self.poses.publish(msg)
+        self.event(event)
         self.n += 1
 
+    def discard(self, index):
+        self.event({'event': 'discard', 'index': index})
+
     def event(self, e):
+        if self.session is not None:
+            self.t += 1_000_000
+            e = {**e, 'session': self.session, 'time_ns': self.t}
         self.events.publish(self.String(data=json.dumps(e)))
 
 
@@ -111,6 +140,12 @@ def _wait_status(client, got, pred, timeout=15.0):
     return _kv(got[-1])
 
 
+def _wait_counts(client, got, poses, events, timeout=15.0):
+    """The status once the calibrator has taken this many pose and event messages."""
+    return _wait_status(client, got, lambda kv: kv['pose_messages'] == str(poses)
+                        and kv['event_messages'] == str(events), timeout)
+
+
 def _get_params(client, names):
     from rcl_interfaces.srv import GetParameters
     cli = client.node.create_client(GetParameters, '/rvcal/calibrator/get_parameters')
@@ -123,7 +158,7 @@ def _get_params(client, names):
 def _check_result(text, model, q):
     data = yaml.safe_load(text)
     ref = calibrate(model, q)
-    assert data['poses']['total'] == len(q)
+    assert data['poses']['total'] == len(q) + len(data['poses'].get('skipped', []))
     for name, entry in data['parameters'].items():
         assert abs(entry['calibrated'] - ref.calibrated.get(name)) <= 1e-6, name
         if name in ref.std:
@@ -215,3 +250,271 @@ def test_late_start_gets_latched_poses(tmp_path, model, poses):
             _check_result(results[-1].data, model, poses)
         finally:
             assert stop(proc) == 0, node_log(proc)[-2000:]
+
+
+# ----- sessions ---------------------------------------------------------------------------
+def _results(client):
+    from std_msgs.msg import String
+    from rvcal_ros.nodes.common import QOS_RESULT
+    return client.collect(String, '/rvcal/calibration', QOS_RESULT)
+
+
+def test_restarted_recorder_new_session_followed(tmp_path, model, poses):
+    """A recorder killed and started again: the calibrator follows the new session, whose
+    discard_last removes the new session's pose (not one of the old session's)."""
+    proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(tmp_path)}, tmp_path,
+                      ros_env(tmp_path))
+    try:
+        with RosClient('cal_restart') as c:
+            status = _status(c)
+            results = _results(c)
+            with RosClient('old_recorder') as old:
+                pub = Publisher(old, model, session='20260101-100000_old')
+                assert old.wait_for_subscriber(pub.poses) \
+                    and old.wait_for_subscriber(pub.events)
+                for q in poses[:6]:
+                    pub.capture(q + 0.1)              # poses of another placement
+                kv = _wait_counts(c, status, poses=6, events=7)
+                assert kv['poses'] == '6', kv
+            # killed: its latched messages are gone with it; a new recorder starts
+            with RosClient('new_recorder') as new:
+                pub = Publisher(new, model, session='20260101-100500_new')
+                assert new.wait_for_subscriber(pub.poses) \
+                    and new.wait_for_subscriber(pub.events)
+                for q in poses:
+                    pub.capture(q)
+                pub.capture(poses[0] + 0.05)          # thrown away by discard_last
+                pub.discard(len(poses))
+                kv = _wait_counts(c, status, poses=6 + len(poses) + 1,
+                                  events=7 + 1 + len(poses) + 2)
+                assert kv['poses'] == str(len(poses)), kv      # not 6 + 25 - 1
+                assert kv['session'] == '20260101-100500_new', kv
+                assert kv['dropped_poses'] == '6' and kv['older_sessions'] == '1', kv
+                assert 'of session 20260101-100500_new' in status[-1].status[0].message
+                assert '6 poses of 1 older session not used' in status[-1].status[0].message
+                r = c.call_trigger('/rvcal/calibrate', 30)
+                assert r.success, r.message
+                assert 'session 20260101-100500_new' in r.message
+                assert c.spin_until(lambda: bool(results), 10)
+                data, _ = _check_result(results[-1].data, model, poses)
+                assert data['session'] == '20260101-100500_new'
+                assert data['poses']['skipped'] == []
+    finally:
+        assert stop(proc) == 0, node_log(proc)[-2000:]
+
+
+def test_late_start_newest_session_and_bad_pose_messages(tmp_path, model, poses):
+    """Joining late: a reset session and the new one latched; malformed pose messages of
+    the new session are skipped with their index and reason, in status and result."""
+    nan = poses[1].copy()
+    nan[2] = float('nan')
+    names = list(model.joint_names)
+    bad = {  # position in the session's list -> (names, positions, reason fragment)
+        3: (names, nan, 'non-finite angle of J3'),
+        7: (names, [0.1, 0.2, float('inf'), 0.3, 0.4], 'non-finite angle of J3'),
+        10: (names, poses[2][:4], 'differ in length'),
+        14: (names[:4] + ['gripper'], poses[3], 'no joint J5'),
+        20: (names[:4] + ['J1'], poses[4], 'J1 named twice'),
+    }
+    with RosClient('cal_late_sessions') as c:
+        pub = Publisher(c, model, session='20260101-090000_first', start_ns=10 ** 18)
+        for q in poses[:4]:
+            pub.capture(q + 0.2)
+        pub.event({'event': 'reset'})
+        pub = Publisher(c, model, session='20260101-091000_second', start_ns=2 * 10 ** 18)
+        good = iter(poses)
+        for i in range(len(poses) + len(bad)):
+            if i in bad:
+                pub.capture(None, names=bad[i][0], positions=bad[i][1])
+            else:
+                pub.capture(next(good))
+        c.spin_for(0.2)
+        proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(tmp_path)}, tmp_path,
+                          ros_env(tmp_path))
+        try:
+            status = _status(c)
+            results = _results(c)
+            n = len(poses) + len(bad)
+            kv = _wait_counts(c, status, poses=4 + n, events=1 + 4 + 1 + 1 + n, timeout=20)
+            assert kv['poses'] == str(len(poses)), kv
+            assert kv['session_size'] == str(n), kv
+            assert kv['session'] == '20260101-091000_second'
+            assert kv['older_sessions'] == '1' and kv['dropped_poses'] == '0'
+            assert kv['skipped_poses'] == str(len(bad)) and kv['bad_pose_messages'] == '5'
+            for i, (_, _, why) in bad.items():
+                assert f'{i}: ' in kv['skipped'] and why in kv['skipped'], kv['skipped']
+            r = c.call_trigger('/rvcal/calibrate', 30)
+            assert r.success, r.message
+            assert f'{len(bad)} skipped' in r.message
+            assert c.spin_until(lambda: bool(results), 10)
+            data, ref = _check_result(results[-1].data, model, poses)
+            p = data['poses']
+            assert p['used'] == len(poses) and p['total'] == len(poses) + len(bad)
+            assert [s['index'] for s in p['skipped']] == sorted(bad)
+            for s in p['skipped']:
+                assert bad[s['index']][2] in s['reason'], s
+            after = data['residuals_mm']['after_per_pose']
+            assert len(after) == p['total']
+            assert [i for i, v in enumerate(after) if v is None] == sorted(bad)
+            kept = [v for v in after if v is not None]
+            assert np.allclose(kept, ref.residual_after, atol=1e-5)
+        finally:
+            assert stop(proc) == 0, node_log(proc)[-2000:]
+
+
+# ----- refusals ---------------------------------------------------------------------------
+def test_std_refusal_pure():
+    from rvcal_ros.nodes.calibrator import std_refusal
+    units = {'J1.theta_offset': 'deg', 'J2.a': 'mm'}
+    assert std_refusal({'J1.theta_offset': 0.01, 'J2.a': 0.05}, units) is None
+    assert 'J1.theta_offset' in std_refusal({'J1.theta_offset': 2e6}, units)
+    assert std_refusal({'J1.theta_offset': 2.0, 'J2.a': 25.0}, units) is None
+    assert 'J2.a' in std_refusal({'J1.theta_offset': 0.01, 'J2.a': 2500.0}, units)
+    assert 'not finite' in std_refusal({'J2.a': float('nan')}, units)
+    assert 'not finite' in std_refusal({'J2.a': float('inf')}, units)
+    assert 'J2.a' in std_refusal({'J2.a': 0.05}, units, {'J2.a': float('nan')})
+    assert std_refusal({}, units) is None
+
+
+def test_pose_from_message_pure():
+    from rvcal_ros.nodes.calibrator import pose_from_message
+    joints = ['J1', 'J2']
+    q, why = pose_from_message(['x', 'J2', 'J1'], [9.0, 2.0, 1.0], joints)
+    assert list(q) == [1.0, 2.0] and why == ''
+    cases = [(['J1', 'J2'], [1.0], 'differ in length'),
+             (['J1', 'J2', 'J1'], [1, 2, 3], 'J1 named twice'),
+             (['J1'], [1.0], 'no joint J2'),
+             (['J1', 'J2'], [1.0, float('nan')], 'non-finite angle of J2'),
+             (['J1', 'J2'], [float('-inf'), 1.0], 'non-finite angle of J1')]
+    for names, pos, text in cases:
+        q, why = pose_from_message(names, pos, joints)
+        assert q is None and text in why, (names, why)
+    q, why = pose_from_message(['J1', 'J2', 'x'], [1.0, 2.0, float('nan')], joints)
+    assert q is not None                 # a NaN in a joint the model does not use
+
+
+def _refused_and_nothing_changed(c, results, before, log_dir, files, r):
+    assert not r.success
+    c.spin_for(0.5)                        # a result published now would arrive here
+    assert len(results) == 1, 'a refused calibration published a result'
+    assert _get_params(c, list(before)) == list(before.values())
+    assert sorted(log_dir.glob('*_result*.yaml')) == files
+
+
+def test_degenerate_pose_sets_refused(tmp_path, model, poses):
+    """Zero poses, and twelve captures of one still pose: refused with the reason, nothing
+    published, no calibrated.* changed, no result file."""
+    log_dir = tmp_path / 'results'
+    proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(log_dir)}, tmp_path,
+                      ros_env(tmp_path))
+    try:
+        with RosClient('cal_degenerate') as c:
+            status, results = _status(c), _results(c)
+            pub = Publisher(c, model, session='20260101-080000_good')
+            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
+            for q in poses:
+                pub.capture(q)
+            _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
+            assert c.call_trigger('/rvcal/calibrate', 30).success
+            assert c.spin_until(lambda: bool(results), 10)
+            names = [f'calibrated.{n}' for n in model.free]
+            before = dict(zip(names, _get_params(c, names)))
+            files = sorted(log_dir.glob('*_result*.yaml'))
+            assert len(files) == 1
+
+            pub = Publisher(c, model, session='20260101-081000_empty')
+            kv = _wait_counts(c, status, poses=len(poses), events=len(poses) + 2)
+            assert kv['poses'] == '0', kv
+            r = c.call_trigger('/rvcal/calibrate', 30)
+            assert r.message == 'no poses captured in session 20260101-081000_empty', r
+            _refused_and_nothing_changed(c, results, before, log_dir, files, r)
+
+            # one still pose captured twelve times: each the mean of ~100 noisy samples
+            rng = np.random.default_rng(5)
+            sigma = np.radians(model.noise_deg) / 10
+            for _ in range(12):
+                pub.capture(poses[0] + rng.normal(0, sigma, model.n_joints))
+            _wait_status(c, status, lambda kv: kv['poses'] == '12')
+            r = c.call_trigger('/rvcal/calibrate', 30)
+            assert 'the poses do not determine it' in r.message, r.message
+            assert 'Traceback' not in node_log(proc)
+            _refused_and_nothing_changed(c, results, before, log_dir, files, r)
+    finally:
+        assert stop(proc) == 0, node_log(proc)[-2000:]
+
+
+@pytest.mark.xfail(strict=True, reason='needs the engine refusal')
+def test_twelve_identical_poses_refused(tmp_path, model, poses):
+    """Twelve exact copies of one pose: today rank 1 of 11 'succeeds'; must be refused."""
+    log_dir = tmp_path / 'results'
+    proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(log_dir)}, tmp_path,
+                      ros_env(tmp_path))
+    try:
+        with RosClient('cal_identical') as c:
+            status, results = _status(c), _results(c)
+            pub = Publisher(c, model, session='20260101-070000_still')
+            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
+            for _ in range(12):
+                pub.capture(poses[0])
+            _wait_status(c, status, lambda kv: kv['poses'] == '12')
+            r = c.call_trigger('/rvcal/calibrate', 30)
+            assert not r.success, r.message
+            c.spin_for(0.5)
+            assert results == []
+            assert _list_params(c, 'calibrated') == []
+            assert list(log_dir.glob('*_result*.yaml')) == []
+    finally:
+        assert stop(proc) == 0, node_log(proc)[-2000:]
+
+
+def _list_params(client, prefix):
+    from rcl_interfaces.srv import ListParameters
+    cli = client.node.create_client(ListParameters, '/rvcal/calibrator/list_parameters')
+    assert client.spin_until(cli.service_is_ready, 15)
+    fut = cli.call_async(ListParameters.Request(prefixes=[prefix]))
+    assert client.spin_until(fut.done, 10)
+    return list(fut.result().result.names)
+
+
+FAULTY = '''
+import rvcal_ros.nodes.calibrator as node
+real, calls = node.calibrate, []
+def calibrate(model, q, options=None):        # a bug on the first call only
+    calls.append(1)
+    if len(calls) == 1:
+        raise ZeroDivisionError('injected fault')
+    return real(model, q, options)
+node.calibrate = calibrate
+raise SystemExit(node.main())
+'''
+
+
+def test_bug_in_calibrate_answered_logged_and_serving(tmp_path, model, poses):
+    """An exception that is not bad input: 'internal error', traceback in the log, no
+    result; the node keeps serving (the next call succeeds)."""
+    (tmp_path / 'faulty_calibrator.py').write_text(FAULTY)
+    env = ros_env(tmp_path)
+    env['PYTHONPATH'] = env['PYTHONPATH'] + ':' + str(tmp_path)
+    proc = start_node('faulty_calibrator', {'model_file': MODEL, 'log_dir': str(tmp_path)},
+                      tmp_path, env)
+    try:
+        with RosClient('cal_bug') as c:
+            status, results = _status(c), _results(c)
+            pub = Publisher(c, model, session='20260101-060000_bug')
+            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
+            for q in poses:
+                pub.capture(q)
+            _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
+            r = c.call_trigger('/rvcal/calibrate', 30)
+            assert not r.success
+            assert r.message == ('internal error: ZeroDivisionError: injected fault '
+                                 '(see the log)'), r.message
+            log = node_log(proc)
+            assert 'Traceback' in log and "raise ZeroDivisionError('injected fault')" in log
+            c.spin_for(0.3)
+            assert results == []
+            r = c.call_trigger('/rvcal/calibrate', 30)
+            assert r.success, r.message
+            assert c.spin_until(lambda: bool(results), 10)
+    finally:
+        assert stop(proc) == 0, node_log(proc)[-2000:]

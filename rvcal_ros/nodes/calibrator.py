@@ -3,15 +3,44 @@
 A thin adapter over :func:`rvcal_ros.calibrate.calibrate`:
 
 - the pose list is built from ``poses`` (JointState, radians) and ``events`` (JSON
-  capture / discard / reset), both latched, so a calibrator started late still gets the
-  whole session; pose index = position in that list;
-- ``calibrate`` (Trigger) runs the engine in its own callback group (the multi-threaded
-  executor keeps taking poses meanwhile); on success it publishes the result file's YAML
-  on ``calibration`` (latched), sets ``calibrated.<name>`` parameters and writes
-  ``<YYYYmmdd-HHMMSS>_<robot>_result.yaml`` into ``log_dir``;
-- ``status`` (DiagnosticArray): poses, coverage, predicted std of every free parameter
-  (Cramér-Rao at the nominal model), ``ready`` once each is below its ``target_std``, and
-  the planner's next target and the joint ranges still uncovered (:mod:`rvcal_ros.plan`).
+  session_start / capture / discard / reset), both latched, so a calibrator started late
+  still gets the whole session (rule: :mod:`rvcal_ros.posebook`). It follows the
+  recorder's current session (the newest ``session_start``): poses of older sessions (a
+  recorder restarted or reset) are counted, not used. Pose index = position in the
+  session's list. A pose message that cannot be used (NaN/inf, names and positions of
+  different length, a model joint missing, a joint named twice) keeps its index and is
+  skipped, counted and reported;
+- the two subscriptions belong to a helper node in the same process,
+  ``/rvcal/calibrator_inputs``, spun by its own single-threaded executor: a late join
+  replays the whole session at once, and rclpy's multi-threaded executor takes ~0.29 ms
+  of CPU per message against ~0.07 ms (measured here). rclpy's experimental
+  EventsExecutor is faster again (~0.02 ms) but, in the Jazzy rclpy pinned here, kills
+  the process when a callback raises with one node (ros2/rclpy#1718). Global remaps
+  apply to the helper (``-r poses:=...``, ``-r __ns:=...``), node-specific ones
+  (``calibrator:poses:=...``) do not;
+- ``calibrate`` (Trigger) runs the engine in its own callback group. A refusal (bad or
+  degenerate poses: :class:`~rvcal_ros.errors.RvcalError`, or an estimate whose std is
+  non-finite or absurd, :func:`std_refusal`) answers success false with the reason and
+  changes nothing. On success it publishes the result file's YAML on ``calibration``
+  (latched), sets the ``calibrated.<name>`` parameters and writes
+  ``<YYYYmmdd-HHMMSS>_<robot>_result.yaml`` (node clock) into ``log_dir``. Any other
+  exception is a bug: "internal error: ... (see the log)", the traceback is logged, the
+  node keeps serving;
+- ``status`` and ``/diagnostics`` (DiagnosticArray): session, poses, skipped poses, poses
+  of older sessions left aside, coverage, predicted std of every free parameter
+  (Cramér-Rao at the nominal model), ``ready`` once each is below its target, and the
+  planner's next target and the joint ranges still uncovered (:mod:`rvcal_ros.plan`).
+  Computed in a thread of its own when the poses change, coalescing: a new computation
+  at most every three times the CPU the last one took (a burst of messages costs a few
+  computations, not one per message); republished every second.
+
+Parameters: ``model_file`` and ``log_dir`` (read-only: read once at start);
+``target_std`` (double, deg or mm) and ``target_std.<free parameter>`` (double, 0: use
+``target_std``), ``min_poses`` (int, 0: identifiable + 1), all changeable at run time;
+``calibrated.<name>`` (outputs: declared at the first calibration, updated by each;
+others cannot set them: rclpy refuses a ``read_only`` parameter to its own node as
+well, so an on-set callback rejects every change that does not come from the node's own
+publishing thread).
 
 Run: ``rvcal_calibrator --ros-args -p model_file:=config/rv3aj_paper.yaml``.
 """
@@ -22,39 +51,58 @@ import math
 import sys
 import threading
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
+import rclpy
 import yaml
-from rclpy._rclpy_pybind11 import RCLError
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.exceptions import (InvalidParameterTypeException,
+                              InvalidParameterValueException)
+from rclpy.executors import (ExternalShutdownException, MultiThreadedExecutor,
+                              SingleThreadedExecutor)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from ..calibrate import CalibrationError, calibrate, cramer_rao_std
+from ..calibrate import CalibrationError, CalibrationResult, calibrate, cramer_rao_std
+from ..errors import RvcalError
 from ..identifiability import analyse
 from .. import plan as planner
 from ..model import Model, load_model
-from ..posebook import PoseBook
+from ..posebook import PoseBook, PoseList
 from ..reachable import sample_reachable
-from ..result import result_yaml
-from .common import (NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STATUS, ParameterError,
-                     declare, run)
+from ..result import result_to_dict
+from .common import NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STATUS, ParameterError
 
 DEFAULT_TARGET_STD = 0.05          # deg or mm, per free parameter
+MAX_TARGET_STD = 1000.0
+MAX_MIN_POSES = 100000
 STATUS_NAME = 'rvcal calibrator'
-STATUS_PERIOD_S = 1.0
+STATUS_PERIOD_S = 1.0              # republished this often
+STATUS_MIN_GAP_S = 0.02            # a new computation at most this often ...
+STATUS_GAP_FACTOR = 3.0            # ... and at most this many times its own cost
+DIAGNOSTICS_TOPIC = '/diagnostics'
+# An estimated 1-sigma above these says the fit does not determine the parameter at all
+# (the linearisation behind every figure is meaningless there): the engine's own limits
+# (it refuses such a fit too); checked again here before anything is published.
+ABSURD_STD = {'deg': 45.0, 'mm': 1000.0}
+LISTED_SKIPPED = 10                # skipped poses named in the status
 
 
 # ===================================================================== parameters
 def parse_target_std(value, free: list[str]) -> dict[str, float]:
-    """One number for every free parameter, or a YAML/JSON map name -> value."""
+    """One number for every free parameter, or a YAML/JSON map name -> value.
+
+    The map form (a string) is deprecated in favour of ``target_std.<name>`` doubles.
+    """
     if isinstance(value, bool):
         raise ParameterError('target_std must be a number or a map name: value')
     if isinstance(value, (int, float)):
@@ -79,11 +127,93 @@ def parse_target_std(value, free: list[str]) -> dict[str, float]:
                              f'parameter of the model')
     for k, v in table.items():
         if isinstance(v, bool) or not isinstance(v, (int, float)) \
-                or not math.isfinite(v) or v <= 0:
-            raise ParameterError(f'target_std for {k} must be a positive number, '
-                                 f'got {v!r}')
+                or not math.isfinite(v) or v <= 0 or v > MAX_TARGET_STD:
+            raise ParameterError(f'target_std for {k} must be a positive number '
+                                 f'(at most {MAX_TARGET_STD:g}), got {v!r}')
     default = float(table.get('default', DEFAULT_TARGET_STD))
     return {n: float(table.get(n, default)) for n in free}
+
+
+def resolve_targets(default, per_name: dict, free: list[str]) -> dict[str, float]:
+    """Targets from ``target_std`` and the ``target_std.<name>`` values (0: the default)."""
+    targets = parse_target_std(default, free)
+    for name, v in per_name.items():
+        if name not in free:
+            raise ParameterError(f'target_std.{name}: {name} is not a free parameter')
+        if isinstance(v, bool) or not isinstance(v, (int, float)) \
+                or not math.isfinite(v) or v < 0 or v > MAX_TARGET_STD:
+            raise ParameterError(f'target_std.{name} must be a number in [0, '
+                                 f'{MAX_TARGET_STD:g}] (0: use target_std), got {v!r}')
+        if v > 0:
+            targets[name] = float(v)
+    return targets
+
+
+# ===================================================================== pure checks
+def pose_from_message(names, positions, joints) -> tuple[np.ndarray | None, str]:
+    """Model joint angles (rad, model order) of a JointState, or None and why not."""
+    names = list(names)
+    positions = np.asarray(positions, dtype=float)
+    if len(positions) != len(names):
+        return None, (f'names and positions differ in length ({len(names)} names, '
+                      f'{len(positions)} positions)')
+    if len(set(names)) != len(names):
+        seen: set = set()
+        dup = next(n for n in names if n in seen or seen.add(n))
+        return None, f'joint {dup} named twice'
+    where = {n: i for i, n in enumerate(names)}
+    missing = [j for j in joints if j not in where]
+    if missing:
+        return None, f'no joint {", ".join(missing)}'
+    q = positions[[where[j] for j in joints]]
+    bad = [j for j, v in zip(joints, q) if not math.isfinite(v)]
+    if bad:
+        return None, f'non-finite angle of {", ".join(bad)}'
+    return q, ''
+
+
+def std_refusal(std: dict[str, float], units: dict[str, str],
+                calibrated: dict[str, float] | None = None) -> str | None:
+    """Why an estimate must not be published (non-finite or absurd std), or None."""
+    for name, value in (calibrated or {}).items():
+        if not math.isfinite(value):
+            return f'the calibrated {name} is not finite'
+    for name, s in std.items():
+        unit = units.get(name, 'mm')
+        if not math.isfinite(s):
+            return (f'the std of {name} is not finite: the poses do not determine it; '
+                    f'capture poses spread over the joint ranges')
+        if s > ABSURD_STD[unit]:
+            return (f'the std of {name} is {s:.3g} {unit} (above {ABSURD_STD[unit]:g} '
+                    f'{unit}): the poses do not determine it; capture poses spread over '
+                    f'the joint ranges')
+    return None
+
+
+def session_result(res: CalibrationResult, q: np.ndarray, poses: PoseList) -> dict:
+    """The result file's dict with pose indices as positions in the session's list.
+
+    ``q`` holds the usable poses (``poses.positions`` gives the list position of each);
+    the skipped ones keep their index: ``poses.skipped`` lists them with the reason and
+    the per-pose residuals hold ``null`` there.
+    """
+    data = result_to_dict(res, q)
+    where = poses.positions
+    data['poses'] = {'total': int(poses.size), 'used': int(len(res.used)),
+                     'rejected': [int(where[r.index]) for r in res.rejected],
+                     'skipped': [{'index': int(i), 'reason': why}
+                                 for i, why in poses.skipped]}
+    for r in data['rejections']:
+        r['index'] = int(where[r['index']])
+    for key in ('before_per_pose', 'after_per_pose'):
+        values = data['residuals_mm'][key]
+        full: list = [None] * poses.size
+        for i, v in zip(where, values):
+            full[i] = v
+        data['residuals_mm'][key] = full
+    if poses.session is not None:
+        data['session'] = poses.session
+    return data
 
 
 # ===================================================================== status
@@ -122,18 +252,35 @@ def _plan_values(model, q, reachable, plan, candidates):
 
 
 def status_message(model: Model, values: dict, held: list[str],
-                   targets: dict[str, float]) -> DiagnosticArray:
+                   targets: dict[str, float], poses: PoseList | None = None
+                   ) -> DiagnosticArray:
     st = DiagnosticStatus(name=STATUS_NAME, hardware_id=model.name)
     n, ready = values['poses'], values['ready']
     st.level = DiagnosticStatus.OK if ready else DiagnosticStatus.WARN
+    of = f' of session {poses.session}' if poses is not None and poses.session else ''
     if ready:
-        st.message = f'ready: {n} poses, every predicted std below its target'
+        st.message = f'ready: {n} poses{of}, every predicted std below its target'
     elif n < values['min_poses']:
-        st.message = f'collecting: {n} poses, at least {values["min_poses"]} needed'
+        st.message = f'collecting: {n} poses{of}, at least {values["min_poses"]} needed'
     else:
-        st.message = f'collecting: {n} poses, predicted std not yet below target'
+        st.message = f'collecting: {n} poses{of}, predicted std not yet below target'
     kv = [('poses', str(n)), ('min_poses', str(values['min_poses'])),
           ('ready', 'true' if ready else 'false')]
+    if poses is not None:
+        if poses.skipped:
+            st.message += f'; {len(poses.skipped)} skipped'
+        if poses.dropped:
+            st.message += (f'; {poses.dropped} poses of {poses.older_sessions} older '
+                           f'session{"s" if poses.older_sessions > 1 else ""} not used')
+        kv += [('session', poses.session or ''), ('session_size', str(poses.size)),
+               ('skipped_poses', str(len(poses.skipped))),
+               ('skipped', '; '.join(f'{i}: {why}' for i, why in
+                                     poses.skipped[:LISTED_SKIPPED])
+                + ('; ...' if len(poses.skipped) > LISTED_SKIPPED else '')),
+               ('older_sessions', str(poses.older_sessions)),
+               ('dropped_poses', str(poses.dropped)),
+               ('unmatched_pose_messages', str(poses.unmatched)),
+               ('ignored_events', str(poses.ignored_events))]
     for j, r in values['ranges'].items():
         kv.append((f'range_deg.{j}', 'n/a' if r is None else f'{r[0]:.2f} .. {r[1]:.2f}'))
     for name, s in values['std'].items():
@@ -170,8 +317,10 @@ def _ranges_text(ranges) -> str:
 
 
 # ===================================================================== node
-def result_path(log_dir: Path, robot: str) -> Path:
-    stamp = time.strftime('%Y%m%d-%H%M%S')
+def result_path(log_dir: Path, robot: str, now_s: float | None = None) -> Path:
+    """``log_dir/<YYYYmmdd-HHMMSS>_<robot>_result.yaml`` (local time of ``now_s``),
+    ``_1``, ``_2`` ... appended when taken."""
+    stamp = time.strftime('%Y%m%d-%H%M%S', time.localtime(now_s))
     path = log_dir / f'{stamp}_{robot}_result.yaml'
     k = 1
     while path.exists():
@@ -180,86 +329,176 @@ def result_path(log_dir: Path, robot: str) -> Path:
     return path
 
 
+class Inputs(Node):
+    """The calibrator's subscriptions, on a single-threaded executor of their own."""
+
+    def __init__(self, owner: 'Calibrator'):
+        super().__init__('calibrator_inputs', namespace=NAMESPACE,
+                         start_parameter_services=False)
+        self.create_subscription(JointState, 'poses', owner._on_pose, QOS_LATCHED)
+        self.create_subscription(String, 'events', owner._on_event, QOS_LATCHED)
+
+
 class Calibrator(Node):
     def __init__(self):
         super().__init__('calibrator', namespace=NAMESPACE)
+        self.lock = threading.Lock()            # book, targets (held briefly)
+        self._wake = threading.Event()          # the poses (or targets) changed
+        self._quit = threading.Event()
+        self.estimated: list[str] = []
         try:
             self._declare_parameters()
         except InvalidParameterTypeException as e:
             raise ParameterError(str(e).split(':')[0]) from None
         self._setup()
 
+    # ----- parameters ---------------------------------------------------------------
+    def _declare(self, name: str, default, description: str, **descriptor):
+        try:
+            self.declare_parameter(name, default, ParameterDescriptor(
+                description=description, **descriptor))
+        except InvalidParameterValueException as e:
+            raise ParameterError(f'parameter {name} is invalid: {e}') from None
+        except InvalidParameterTypeException as e:
+            raise ParameterError(f'parameter {name}: wrong type ({e})') from None
+        return self.get_parameter(name).value
+
     def _declare_parameters(self) -> None:
-        model_file = declare(self, 'model_file', '', 'path of the robot model YAML',
-                             lambda v: isinstance(v, str) and v != '',
-                             'model_file is required (-p model_file:=MODEL.yaml)')
+        model_file = self._declare('model_file', '', 'path of the robot model YAML '
+                                   '(read at start)', read_only=True)
+        if not isinstance(model_file, str) or not model_file:
+            raise ParameterError('model_file is required (-p model_file:=MODEL.yaml)')
         self.model = load_model(model_file)
         if not self.model.free:
             raise ParameterError(f'model {model_file} frees no parameter')
-        log_dir = declare(self, 'log_dir', 'sessions',
-                          'folder the result YAML files are written into',
-                          lambda v: isinstance(v, str) and v != '' and not Path(v).is_file(),
-                          'log_dir must be a folder path')
+        log_dir = self._declare('log_dir', 'sessions', 'folder the result YAML files are '
+                                'written into (read at start)', read_only=True)
+        if not isinstance(log_dir, str) or not log_dir or Path(log_dir).is_file():
+            raise ParameterError(f'parameter log_dir={log_dir!r} is invalid: a folder path')
         self.log_dir = Path(log_dir)
-        self.declare_parameter('target_std', DEFAULT_TARGET_STD, ParameterDescriptor(
-            description='target 1-sigma of every free parameter (deg or mm): one value, '
-                        'or a YAML/JSON map name: value', dynamic_typing=True))
-        self.targets = parse_target_std(self.get_parameter('target_std').value,
-                                        self.model.free)
-        self.min_poses = declare(self, 'min_poses', 0,
-                                 'poses before the std is predicted (0: identifiable + 1)',
-                                 lambda v: isinstance(v, int) and not isinstance(v, bool)
-                                 and v >= 0, 'min_poses must be an integer >= 0')
+        self.units = {n: 'deg' if self.model.is_angle(n) else 'mm' for n in self.model.free}
+        self._declare('target_std', DEFAULT_TARGET_STD,
+                      'target 1-sigma (deg or mm) of every free parameter without a '
+                      'target_std.<name> of its own; status says ready once every '
+                      'predicted std is below its target',
+                      dynamic_typing=True, floating_point_range=[FloatingPointRange(
+                          from_value=1e-9, to_value=MAX_TARGET_STD, step=0.0)])
+        for name in self.model.free:
+            self._declare(f'target_std.{name}', 0.0,
+                          f'target 1-sigma of {name} [{self.units[name]}] (0: target_std)',
+                          dynamic_typing=True, floating_point_range=[FloatingPointRange(
+                              from_value=0.0, to_value=MAX_TARGET_STD, step=0.0)])
+        self._declare('min_poses', 0, 'poses before the std is predicted (0: number of '
+                      'identifiable parameters + 1)', integer_range=[IntegerRange(
+                          from_value=0, to_value=MAX_MIN_POSES, step=1)])
+        self.targets = self._targets({})
+        self.min_poses_param = self._min_poses({})
+        self._own_set = threading.local()      # set while the node publishes a result
+        self.add_on_set_parameters_callback(self._on_set_parameters)
 
+    def _values(self, changes: dict) -> dict:
+        keys = ['target_std', 'min_poses'] + [f'target_std.{n}' for n in self.model.free]
+        out = {k: self.get_parameter(k).value for k in keys}
+        out.update(changes)
+        return out
+
+    def _targets(self, changes: dict) -> dict[str, float]:
+        v = self._values(changes)
+        default = v['target_std']
+        if isinstance(default, str):
+            self.get_logger().warning(
+                'target_std as a YAML map in a string is deprecated and will be dropped: '
+                'give target_std one number and each parameter its own double, e.g. '
+                '-p target_std.J2.a:=0.02')
+        per_name = {n: v[f'target_std.{n}'] for n in self.model.free}
+        return resolve_targets(default, per_name, self.model.free)
+
+    def _min_poses(self, changes: dict) -> int:
+        v = self._values(changes)['min_poses']
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_MIN_POSES:
+            raise ParameterError(f'min_poses must be an integer in [0, {MAX_MIN_POSES}], '
+                                 f'got {v!r}')
+        return v
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """Validate run-time changes; ``calibrated.*`` only from the node itself."""
+        changes = {p.name: p.value for p in params}
+        if any(k.startswith('calibrated.') for k in changes) \
+                and not getattr(self._own_set, 'active', False):
+            return SetParametersResult(successful=False, reason=(
+                'calibrated.* are outputs: read-only, set by the calibrator after each '
+                'calibration'))
+        if not any(k == 'min_poses' or k == 'target_std' or k.startswith('target_std.')
+                   for k in changes):
+            return SetParametersResult(successful=True)
+        try:
+            targets = self._targets(changes)
+            min_poses = self._min_poses(changes)
+        except ParameterError as e:
+            return SetParametersResult(successful=False, reason=str(e))
+        with self.lock:
+            self.targets = targets
+            self.min_poses_param = min_poses
+            self.min_poses = min_poses or len(self.estimated) + 1
+        self._wake.set()
+        return SetParametersResult(successful=True)
+
+    # ----- setup --------------------------------------------------------------------
     def _setup(self) -> None:
         # the identifiable set on a generic pose set: what the session can reach
         rng = np.random.default_rng(12345)
         self.reachable = sample_reachable(self.model, 200, rng)
         generic = analyse(self.model, self.reachable[:60])
         self.estimated, self.held = generic.estimated, generic.held
-        self.min_poses = self.min_poses or len(self.estimated) + 1
+        self.min_poses = self.min_poses_param or len(self.estimated) + 1
         self.plan = planner
         # candidates sampled once: keeps next_targets a millisecond call
         self.candidates = planner.prepare_candidates(self.model, self.reachable)
 
         self.book = PoseBook()
-        self.lock = threading.Lock()
-        self.status = None
+        self.busy = threading.Lock()            # a calibration in progress
         self.bad_poses = 0
-        topics = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(JointState, 'poses', self._on_pose, QOS_LATCHED,
-                                 callback_group=topics)
-        self.create_subscription(String, 'events', self._on_event, QOS_LATCHED,
-                                 callback_group=topics)
+        self.status = None                      # (cache key, values, message)
         self.pub_result = self.create_publisher(String, 'calibration', QOS_RESULT)
         self.pub_status = self.create_publisher(DiagnosticArray, 'status', QOS_STATUS)
+        self.pub_diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
+                                                     QOS_STATUS)
         self.create_service(Trigger, 'calibrate', self._on_calibrate,
                             callback_group=MutuallyExclusiveCallbackGroup())
-        self.create_timer(STATUS_PERIOD_S, self._on_timer, callback_group=topics)
-        self._update_status()
+        self._publishing = threading.Lock()
+        self._compute_status()
+        self._publish_status()
+        self.create_timer(STATUS_PERIOD_S, self._on_timer,
+                          callback_group=MutuallyExclusiveCallbackGroup())
+        self.inputs = Inputs(self)
+        self.status_thread = threading.Thread(target=self._status_loop, daemon=True,
+                                              name='calibrator status')
+        self.status_thread.start()
         self.get_logger().info(
             f'model {self.model.name}: {len(self.estimated)} identifiable of '
             f'{len(self.model.free)} free'
             + (f' (held {", ".join(self.held)})' if self.held else '')
             + f'; std predicted from {self.min_poses} poses')
 
+    def close(self) -> None:
+        """Stop the status thread; let a calibration in progress finish."""
+        self._quit.set()
+        self._wake.set()
+        self.status_thread.join(10.0)
+        if self.busy.acquire(timeout=60.0):
+            self.busy.release()
+
     # ----- inputs -------------------------------------------------------------------
     def _on_pose(self, msg: JointState) -> None:
-        names = list(msg.name)
-        q = None
-        try:
-            if len(msg.position) != len(names):
-                raise ValueError('names and positions differ in length')
-            q = np.array([msg.position[names.index(j)] for j in self.model.joint_names])
-            if not np.all(np.isfinite(q)):
-                raise ValueError('NaN joint angle')
-        except ValueError as e:
-            q = None
+        q, why = pose_from_message(msg.name, msg.position, self.model.joint_names)
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if q is None:
             self.bad_poses += 1
-            self.get_logger().warning(f'pose message ignored: {e} (joints {names})')
+            self.get_logger().warning(f'pose message skipped: {why} (joints '
+                                      f'{list(msg.name)})', throttle_duration_sec=5.0)
         with self.lock:
-            self.book.add_pose(q)
-        self._update_status()
+            self.book.add_pose(q, stamp, why)
+        self._wake.set()
 
     def _on_event(self, msg: String) -> None:
         try:
@@ -267,96 +506,210 @@ class Calibrator(Node):
         except ValueError:
             event = None
         if not isinstance(event, dict):
-            self.get_logger().warning(f'event ignored (not a JSON object): {msg.data!r}')
+            self.get_logger().warning(f'event ignored (not a JSON object): {msg.data!r}',
+                                      throttle_duration_sec=5.0)
             return
         with self.lock:
             self.book.add_event(event)
-        self._update_status()
+        self._wake.set()
+
+    def current(self) -> tuple[PoseList, np.ndarray]:
+        """The current session's pose list and its usable poses (N, J) in radians."""
+        with self.lock:
+            poses = self.book.snapshot()
+            q = np.array([self.book.poses[k] for k in poses.ordinals], dtype=float)
+        return poses, q.reshape(-1, self.model.n_joints)
 
     def poses(self) -> np.ndarray:
-        with self.lock:
-            q = self.book.current()
-        return np.array(q, dtype=float).reshape(-1, self.model.n_joints)
+        return self.current()[1]
 
     # ----- status -------------------------------------------------------------------
-    def _update_status(self) -> None:
-        q = self.poses()
-        if self.status is not None and len(q) == self.status[0] \
-                and np.array_equal(q, self.status[1]):
-            self._publish_status()          # same poses: only the message counts moved
-            return
-        values = status_values(self.model, q, self.estimated, self.targets,
-                               self.min_poses, self.reachable, self.plan, self.candidates)
-        msg = status_message(self.model, values, self.held, self.targets)
-        self.status = (len(q), q, msg)
-        self._publish_status()
+    def _status_loop(self) -> None:
+        """Compute and publish when the poses change, coalescing what arrives meanwhile:
+        a new computation at most every STATUS_GAP_FACTOR times the CPU the last took."""
+        next_ok = 0.0
+        while not self._quit.is_set():
+            if not self._wake.wait(STATUS_PERIOD_S):
+                continue
+            delay = next_ok - time.monotonic()
+            if delay > 0 and self._quit.wait(delay):
+                return
+            if self._quit.is_set():
+                return
+            self._wake.clear()
+            try:
+                t0 = time.thread_time()         # its CPU, not its wait for the GIL
+                self._compute_status()
+                cost = time.thread_time() - t0
+                self._publish_status()
+            except Exception:  # noqa: BLE001 - a bug: log it, keep the node serving
+                if self._quit.is_set() or not self.context.ok():
+                    return
+                cost = STATUS_PERIOD_S
+                self.get_logger().error(f'status failed:\n{traceback.format_exc()}')
+            next_ok = time.monotonic() + max(STATUS_MIN_GAP_S, STATUS_GAP_FACTOR * cost)
 
-    def _publish_status(self) -> None:
-        msg = self.status[2]
+    def _compute_status(self) -> None:
+        """The status message from one consistent snapshot of the book."""
         with self.lock:
+            poses = self.book.snapshot()
+            q = np.array([self.book.poses[k] for k in poses.ordinals], dtype=float)
             counts = [('pose_messages', len(self.book.poses)),
                       ('event_messages', len(self.book.events)),
                       ('bad_pose_messages', self.bad_poses)]
-        st = msg.status[0]
-        st.values = [v for v in st.values if not v.key.endswith('_messages')] \
-            + [KeyValue(key=k, value=str(v)) for k, v in counts]
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.pub_status.publish(msg)
+            targets, min_poses = dict(self.targets), self.min_poses
+        q = q.reshape(-1, self.model.n_joints)
+        key = (tuple(poses.ordinals), tuple(sorted(targets.items())), min_poses)
+        if self.status is not None and self.status[0] == key:
+            values = self.status[1]             # same poses: only the counts moved
+        else:
+            values = status_values(self.model, q, self.estimated, targets, min_poses,
+                                   self.reachable, self.plan, self.candidates)
+        msg = status_message(self.model, values, self.held, targets, poses)
+        msg.status[0].values += [KeyValue(key=k, value=str(v)) for k, v in counts]
+        self.status = (key, values, msg)
+
+    def _publish_status(self) -> None:
+        with self._publishing:
+            msg = self.status[2]
+            msg.header.stamp = self.get_clock().now().to_msg()
+            self.pub_status.publish(msg)
+            self.pub_diagnostics.publish(msg)
 
     def _on_timer(self) -> None:
-        if self.status is not None:
-            self._publish_status()
+        """Republish every STATUS_PERIOD_S (and wake the executor: see main)."""
+        self._publish_status()
 
     # ----- calibrate ----------------------------------------------------------------
     def _on_calibrate(self, request, response):
-        q = self.poses()
-        try:
-            res = calibrate(self.model, q)
-        except CalibrationError as e:
-            response.success, response.message = False, str(e)
-            self.get_logger().warning(f'calibrate refused: {e}')
-            return response
-        except Exception as e:      # a bug or a numerical failure: answer, do not die
-            response.success = False
-            response.message = f'calibration failed: {type(e).__name__}: {e}'
-            self.get_logger().error(response.message)
-            return response
-        text = result_yaml(res, q)
+        with self.busy:
+            try:
+                response.message = self._calibrate()
+                response.success = True
+                self.get_logger().info(f'calibrated: {response.message}')
+            except RvcalError as e:         # bad or degenerate input: its one line
+                response.success = False
+                response.message = ' '.join(str(e).split())
+                self.get_logger().warning(f'calibrate refused: {response.message}')
+            except Exception as e:  # noqa: BLE001 - a bug: answer, log, keep serving
+                response.success = False
+                first = ' '.join(str(e).split())
+                response.message = (f'internal error: {type(e).__name__}: {first} '
+                                    f'(see the log)')
+                self.get_logger().error(f'calibrate failed (a bug):\n'
+                                        f'{traceback.format_exc()}')
+        return response
+
+    def _calibrate(self) -> str:
+        """Calibrate the current session; publish, set and write only a sound result."""
+        poses, q = self.current()
+        if not len(q):
+            where = f' in session {poses.session}' if poses.session else ''
+            why = (f' ({len(poses.skipped)} skipped, e.g. pose {poses.skipped[0][0]}: '
+                   f'{poses.skipped[0][1]})' if poses.skipped else '')
+            raise CalibrationError(f'no poses captured{where}{why}')
+        res = calibrate(self.model, q)
+        why = std_refusal(res.std, self.units,
+                          {n: float(res.calibrated.get(n)) for n in self.model.free})
+        if why:
+            raise CalibrationError(f'{why} (rank {res.ident.rank}/{len(res.ident.free)}, '
+                                   f'{len(q)} poses); nothing published')
+        text = yaml.safe_dump(session_result(res, q, poses), sort_keys=False,
+                              default_flow_style=None, width=100)
+        if self._quit.is_set():
+            raise CalibrationError('the calibrator is shutting down; nothing published')
         self.pub_result.publish(String(data=text))
-        self._set_parameters(res.calibrated)
+        self._set_calibrated(res.calibrated)
         where = ''
         try:
             self.log_dir.mkdir(parents=True, exist_ok=True)
-            path = result_path(self.log_dir, self.model.name)
+            now = self.get_clock().now().nanoseconds / 1e9
+            path = result_path(self.log_dir, self.model.name, now if now > 0 else None)
             with open(path, 'x') as f:
                 f.write(text)
             where = f'; result {path}'
         except OSError as e:
             where = f'; result NOT written: {e}'
             self.get_logger().error(f'cannot write the result file: {e}')
-        response.success = True
-        response.message = res.summary_line() + where
-        self.get_logger().info(f'calibrated: {response.message}')
-        return response
+        skipped = f', {len(poses.skipped)} skipped' if poses.skipped else ''
+        session = f'; session {poses.session}' if poses.session else ''
+        return res.summary_line() + skipped + session + where
 
-    def _set_parameters(self, calibrated: Model) -> None:
-        for name in self.model.free:
-            key = f'calibrated.{name}'
-            value = float(calibrated.get(name))
-            if self.has_parameter(key):
-                self.set_parameters([Parameter(key, Parameter.Type.DOUBLE, value)])
+    def _set_calibrated(self, calibrated: Model) -> None:
+        """Declare (first time) or update every ``calibrated.<name>``, all at once."""
+        values = {f'calibrated.{n}': float(calibrated.get(n)) for n in self.model.free}
+        self._own_set.active = True
+        try:
+            if self.has_parameter(next(iter(values))):
+                result = self.set_parameters_atomically(
+                    [Parameter(k, Parameter.Type.DOUBLE, v) for k, v in values.items()])
+                if not result.successful:
+                    raise RuntimeError(f'calibrated.* not set: {result.reason}')
             else:
-                unit = 'deg' if self.model.is_angle(name) else 'mm'
-                self.declare_parameter(key, value, ParameterDescriptor(
-                    description=f'calibrated {name} [{unit}] from the last calibration'))
+                self.declare_parameters('', [
+                    (k, v, ParameterDescriptor(
+                        description=f'calibrated {n} [{self.units[n]}] from the last '
+                                    f'calibration (read-only: set by the calibrator)'))
+                    for (k, v), n in zip(values.items(), self.model.free)])
+        finally:
+            self._own_set.active = False
+
+
+# ===================================================================== main
+def _spin(executor) -> None:
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except RCLError:
+        if rclpy.ok():
+            raise
 
 
 def main(args: list[str] | None = None) -> int:
+    """Spin the node (multi-threaded) and its inputs (single-threaded, own thread); on
+    SIGINT/SIGTERM shut both executors down, join the inputs' thread and the status
+    thread, let a calibration in progress finish, then destroy the nodes.
+
+    rclpy's executor can miss a signal's wake-up (it wakes before the context is shut
+    down and waits again; seen here about once in six exits of a node without timers):
+    the node's 1 s status timer bounds that wait, and ``shutdown()`` wakes the inputs'
+    executor."""
     try:
-        return run(Calibrator, args, threads=3)
+        rclpy.init(args=args if args is not None else sys.argv)
     except RCLError as e:          # unparsable --ros-args: one line, exit 2
         print(f'rvcal_calibrator: error: {str(e).split(", at ")[0]}', file=sys.stderr)
         return 2
+    node = spinner = None
+    executor = side_executor = None
+    code = 0
+    try:
+        node = Calibrator()
+        side_executor = SingleThreadedExecutor()
+        side_executor.add_node(node.inputs)
+        spinner = threading.Thread(target=_spin, args=(side_executor,),
+                                   name='calibrator inputs')
+        spinner.start()
+        executor = MultiThreadedExecutor(num_threads=3)
+        executor.add_node(node)
+        _spin(executor)
+    except KeyboardInterrupt:
+        pass
+    except RvcalError as e:
+        print(f'rvcal_calibrator: error: {e}', file=sys.stderr)
+        code = 2
+    finally:
+        for ex in (executor, side_executor):
+            if ex is not None:
+                ex.shutdown(timeout_sec=5.0)
+        if spinner is not None:
+            spinner.join(10.0)
+        if node is not None:
+            node.close()
+            node.inputs.destroy_node()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
 
 
 if __name__ == '__main__':
