@@ -60,6 +60,9 @@ def test_status_values_cheap_and_ready(model, poses):
     ({'model_file': 'no/such.yaml'}, 'not found'),
     ({'model_file': MODEL, 'min_poses': -3}, 'min_poses'),
     ({'model_file': MODEL, 'target_std': '"{J9.a: 1}"'}, 'J9.a'),
+    ({'model_file': MODEL, 'target_std.J2.a': -1.0}, 'target_std.J2.a'),
+    ({'model_file': MODEL, 'target_std.J9.a': 0.1}, 'target_std.J9.a'),
+    ({'model_file': MODEL, 'target_std': 0.0}, 'target_std'),
 ])
 def test_bad_parameters_exit_2(tmp_path, params, text):
     from ros_helpers import node_command
@@ -436,7 +439,9 @@ def test_degenerate_pose_sets_refused(tmp_path, model, poses):
                 pub.capture(poses[0] + rng.normal(0, sigma, model.n_joints))
             _wait_status(c, status, lambda kv: kv['poses'] == '12')
             r = c.call_trigger('/rvcal/calibrate', 30)
-            assert 'the poses do not determine it' in r.message, r.message
+            # the node's std guard says 'do not determine it', the engine's rank check
+            # 'determine 4 of the 10': either refusal names the cause
+            assert 'determine' in r.message, r.message
             assert 'Traceback' not in node_log(proc)
             _refused_and_nothing_changed(c, results, before, log_dir, files, r)
     finally:
@@ -516,5 +521,107 @@ def test_bug_in_calibrate_answered_logged_and_serving(tmp_path, model, poses):
             r = c.call_trigger('/rvcal/calibrate', 30)
             assert r.success, r.message
             assert c.spin_until(lambda: bool(results), 10)
+    finally:
+        assert stop(proc) == 0, node_log(proc)[-2000:]
+
+
+# ----- ROS conventions: parameters, diagnostics, arguments --------------------------------
+def test_bad_ros_args_exit_2(tmp_path):
+    from ros_helpers import node_command
+    p = subprocess.run(node_command(CAL, {}, ros_args=['-p']), env=ros_env(tmp_path),
+                       cwd=tmp_path, capture_output=True, text=True, timeout=30)
+    assert p.returncode == 2, p.stderr
+    assert 'Traceback' not in p.stderr
+    ours = [line for line in p.stderr.splitlines() if line.startswith('rvcal_calibrator')]
+    assert len(ours) == 1 and 'error: ' in ours[0] and '-p' in ours[0], p.stderr
+
+
+def _param_call(client, srv, request, service):
+    cli = client.node.create_client(srv, f'/rvcal/calibrator/{service}')
+    assert client.spin_until(cli.service_is_ready, 15)
+    fut = cli.call_async(request)
+    assert client.spin_until(fut.done, 10)
+    return fut.result()
+
+
+def _set(client, name, value):
+    """Set one parameter from outside; (successful, reason)."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    r = _param_call(client, SetParameters, SetParameters.Request(
+        parameters=[Parameter(name, value=value).to_parameter_msg()]), 'set_parameters')
+    return r.results[0].successful, r.results[0].reason
+
+
+def _describe(client, names):
+    from rcl_interfaces.srv import DescribeParameters
+    r = _param_call(client, DescribeParameters, DescribeParameters.Request(names=names),
+                    'describe_parameters')
+    return dict(zip(names, r.descriptors))
+
+
+def test_parameters_declared_validated_and_outputs_read_only(tmp_path, model, poses):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rvcal_ros.nodes.common import QOS_STATUS
+    params_file = tmp_path / 'calibrator.yaml'
+    params_file.write_text('/rvcal/calibrator:\n  ros__parameters:\n'
+                           '    target_std: 0.5\n    target_std.J2.a: 0.02\n')
+    proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(tmp_path),
+                            'target_std.J3.a': 0.03}, tmp_path, ros_env(tmp_path),
+                      ros_args=['--params-file', str(params_file)])
+    try:
+        with RosClient('cal_params') as c:
+            status = _status(c)
+            diagnostics = c.collect(DiagnosticArray, '/diagnostics', QOS_STATUS)
+            pub = Publisher(c, model, session='20260101-050000_params')
+            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
+            for q in poses:
+                pub.capture(q)
+            kv = _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
+            assert kv['std.J2.a'].endswith('(target 0.02)'), kv        # params file
+            assert kv['std.J3.a'].endswith('(target 0.03)'), kv        # -p target_std.J3.a
+            assert kv['std.J4.a'].endswith('(target 0.5)'), kv         # target_std
+            assert c.spin_until(lambda: any(s.name == 'rvcal calibrator'
+                                            and s.hardware_id == model.name
+                                            for m in diagnostics for s in m.status), 10)
+
+            d = _describe(c, ['model_file', 'log_dir', 'target_std', 'target_std.J2.a',
+                              'min_poses'])
+            assert d['model_file'].read_only and d['log_dir'].read_only
+            assert d['model_file'].description and d['target_std.J2.a'].description
+            assert d['target_std'].floating_point_range[0].to_value > 0
+            assert d['min_poses'].integer_range[0].from_value == 0
+            ok, why = _set(c, 'model_file', '/other.yaml')
+            assert not ok and 'read-only' in why
+            assert not _set(c, 'log_dir', '/tmp')[0]
+            for name, value in [('target_std', -1.0), ('target_std', 0.0),
+                                ('target_std.J2.a', -0.1), ('min_poses', -1),
+                                ('target_std', '{J9.a: 1}'), ('target_std', True)]:
+                assert not _set(c, name, value)[0], (name, value)
+
+            assert _set(c, 'target_std.J3.a', 0.04) == (True, '')
+            assert _set(c, 'min_poses', 30) == (True, '')
+            kv = _wait_status(c, status, lambda kv: kv['min_poses'] == '30')
+            assert 'at least 30 needed' in status[-1].status[0].message
+            assert _set(c, 'min_poses', 0) == (True, '')
+            kv = _wait_status(c, status, lambda kv: kv['min_poses'] == '11'
+                              and kv['std.J3.a'].endswith('(target 0.04)'))
+            # the map in a string: still accepted, with a deprecation warning
+            assert _set(c, 'target_std', '{default: 0.7, J4.a: 0.06}') == (True, '')
+            kv = _wait_status(c, status, lambda kv: kv['std.J4.a'].endswith('(target 0.06)'))
+            assert kv['std.J3.a'].endswith('(target 0.04)')
+            assert kv['std.tool.z'].endswith('(target 0.7)')
+            assert 'deprecated' in node_log(proc)
+
+            # calibrated.*: outputs. Not there before a calibration, read-only after it
+            assert not _set(c, 'calibrated.J2.a', 1.0)[0]
+            assert c.call_trigger('/rvcal/calibrate', 30).success
+            value = _get_params(c, ['calibrated.J2.a'])[0]
+            ok, why = _set(c, 'calibrated.J2.a', value + 1.0)
+            assert not ok and 'read-only' in why
+            assert _get_params(c, ['calibrated.J2.a']) == [value]
+            assert 'read-only' in _describe(c, ['calibrated.J2.a'])[
+                'calibrated.J2.a'].description
+            assert c.call_trigger('/rvcal/calibrate', 30).success   # the node still can
     finally:
         assert stop(proc) == 0, node_log(proc)[-2000:]

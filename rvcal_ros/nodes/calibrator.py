@@ -388,6 +388,12 @@ class Calibrator(Node):
                           f'target 1-sigma of {name} [{self.units[name]}] (0: target_std)',
                           dynamic_typing=True, floating_point_range=[FloatingPointRange(
                               from_value=0.0, to_value=MAX_TARGET_STD, step=0.0)])
+        overrides = getattr(self, '_parameter_overrides', {})   # rclpy keeps them here
+        typo = [k for k in overrides if k.startswith('target_std.')
+                and k[len('target_std.'):] not in self.model.free]
+        if typo:
+            raise ParameterError(f'parameter {typo[0]}: {typo[0][len("target_std."):]} is '
+                                 f'not a free parameter of model {self.model.name}')
         self._declare('min_poses', 0, 'poses before the std is predicted (0: number of '
                       'identifiable parameters + 1)', integer_range=[IntegerRange(
                           from_value=0, to_value=MAX_MIN_POSES, step=1)])
