@@ -625,3 +625,29 @@ def test_parameters_declared_validated_and_outputs_read_only(tmp_path, model, po
             assert c.call_trigger('/rvcal/calibrate', 30).success   # the node still can
     finally:
         assert stop(proc) == 0, node_log(proc)[-2000:]
+
+
+def test_late_join_of_a_long_session_is_not_quadratic(tmp_path, model):
+    """2,000 latched poses: the status reports them all within a generous limit from the
+    moment the calibrator's subscriptions match (~1 s here; 16 s when every message
+    replayed the event list and recomputed the status)."""
+    from rvcal_ros.reachable import sample_reachable
+    n = 2000
+    q = sample_reachable(model, n, np.random.default_rng(11))
+    with RosClient('cal_many') as c:
+        pub = Publisher(c, model, session='20260101-040000_long')
+        for row in q:
+            pub.capture(row)
+        status = _status(c)
+        proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(tmp_path)}, tmp_path,
+                          ros_env(tmp_path))
+        try:
+            assert c.spin_until(lambda: pub.poses.get_subscription_count() > 0
+                                and pub.events.get_subscription_count() > 0, 30)
+            t0 = time.monotonic()
+            kv = _wait_status(c, status, lambda kv: kv['poses'] == str(n), 60)
+            took = time.monotonic() - t0
+            assert took < 8.0, f'{n} latched poses took {took:.1f} s'
+            assert kv['pose_messages'] == str(n) and kv['event_messages'] == str(n + 1)
+        finally:
+            assert stop(proc) == 0, node_log(proc)[-2000:]
