@@ -499,11 +499,11 @@ class Calibrator(Node):
         q, why = pose_from_message(msg.name, msg.position, self.model.joint_names)
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         if q is None:
-            self.bad_poses += 1
             self.get_logger().warning(f'pose message skipped: {why} (joints '
                                       f'{list(msg.name)})', throttle_duration_sec=5.0)
         with self.lock:
             self.book.add_pose(q, stamp, why)
+            self.bad_poses += q is None
         self._wake.set()
 
     def _on_event(self, msg: String) -> None:
