@@ -36,7 +36,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-NOT_RECEIVED = 'pose message not received'
+NOT_RECEIVED = 'not_received'              # a capture whose pose message is not here
 
 
 @dataclass
@@ -65,6 +65,23 @@ class PoseList:
     older_sessions: int = 0
     unmatched: int = 0                    # stamped pose messages no capture names (yet)
     ignored_events: int = 0               # session-less events once sessions are in use
+
+    # the names the session reader's pose lists use (a result's pose indices)
+    @property
+    def indices(self) -> list:
+        return self.positions
+
+    @property
+    def total(self) -> int:
+        return self.size
+
+    @property
+    def skipped_poses(self) -> list:
+        return self.skipped
+
+    @property
+    def damaged(self) -> list:
+        return []
 
 
 class PoseBook:

@@ -313,11 +313,11 @@ def test_late_start_newest_session_and_bad_pose_messages(tmp_path, model, poses)
     nan[2] = float('nan')
     names = list(model.joint_names)
     bad = {  # position in the session's list -> (names, positions, reason fragment)
-        3: (names, nan, 'non-finite angle of J3'),
-        7: (names, [0.1, 0.2, float('inf'), 0.3, 0.4], 'non-finite angle of J3'),
-        10: (names, poses[2][:4], 'differ in length'),
-        14: (names[:4] + ['gripper'], poses[3], 'no joint J5'),
-        20: (names[:4] + ['J1'], poses[4], 'J1 named twice'),
+        3: (names, nan, 'nan_or_inf J3'),
+        7: (names, [0.1, 0.2, float('inf'), 0.3, 0.4], 'nan_or_inf J3'),
+        10: (names, poses[2][:4], 'length_mismatch (5 names, 4 positions)'),
+        14: (names[:4] + ['gripper'], poses[3], 'missing_joint J5'),
+        20: (names[:4] + ['J1'], poses[4], 'duplicate_joint J1'),
     }
     with RosClient('cal_late_sessions') as c:
         pub = Publisher(c, model, session='20260101-090000_first', start_ns=10 ** 18)
@@ -384,11 +384,11 @@ def test_pose_from_message_pure():
     joints = ['J1', 'J2']
     q, why = pose_from_message(['x', 'J2', 'J1'], [9.0, 2.0, 1.0], joints)
     assert list(q) == [1.0, 2.0] and why == ''
-    cases = [(['J1', 'J2'], [1.0], 'differ in length'),
-             (['J1', 'J2', 'J1'], [1, 2, 3], 'J1 named twice'),
-             (['J1'], [1.0], 'no joint J2'),
-             (['J1', 'J2'], [1.0, float('nan')], 'non-finite angle of J2'),
-             (['J1', 'J2'], [float('-inf'), 1.0], 'non-finite angle of J1')]
+    cases = [(['J1', 'J2'], [1.0], 'length_mismatch'),
+             (['J1', 'J2', 'J1'], [1, 2, 3], 'duplicate_joint J1'),
+             (['J1'], [1.0], 'missing_joint J2'),
+             (['J1', 'J2'], [1.0, float('nan')], 'nan_or_inf J2'),
+             (['J1', 'J2'], [float('-inf'), 1.0], 'nan_or_inf J1')]
     for names, pos, text in cases:
         q, why = pose_from_message(names, pos, joints)
         assert q is None and text in why, (names, why)

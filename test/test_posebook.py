@@ -111,18 +111,18 @@ def test_session_skipped_and_missing_poses_keep_their_index():
     b = PoseBook()
     _start(b, 'S', 100)
     _capture(b, 'S', 0, 110)
-    b.add_pose(None, 111, reason='non-finite angle of J2')      # a bad message
+    b.add_pose(None, 111, reason='nan_or_inf J2')      # a bad message
     b.add_event({'event': 'capture', 'session': 'S', 'index': 1, 'stamp_ns': 111})
     b.add_event({'event': 'capture', 'session': 'S', 'index': 2, 'stamp_ns': 112})
     _capture(b, 'S', 3, 113)
     b.add_pose(np.array([999.0, 0.0]), 999)                   # no capture names it
     p = b.snapshot()
     assert p.size == 4 and p.positions == [0, 3]
-    assert p.skipped == [(1, 'non-finite angle of J2'), (2, 'pose message not received')]
+    assert p.skipped == [(1, 'nan_or_inf J2'), (2, 'not_received')]
     assert p.unmatched == 1
     b.add_pose(np.array([112.0, 0.0]), 112)                   # it arrives after all
     p = b.snapshot()
-    assert p.positions == [0, 2, 3] and p.skipped == [(1, 'non-finite angle of J2')]
+    assert p.positions == [0, 2, 3] and p.skipped == [(1, 'nan_or_inf J2')]
 
 
 def test_sessionless_events_do_not_count_once_sessions_are_used():

@@ -8,8 +8,8 @@ A thin adapter over :func:`rvcal_ros.calibrate.calibrate`:
   recorder's current session (the newest ``session_start``): poses of older sessions (a
   recorder restarted or reset) are counted, not used. Pose index = position in the
   session's list. A pose message that cannot be used (NaN/inf, names and positions of
-  different length, a model joint missing, a joint named twice) keeps its index and is
-  skipped, counted and reported;
+  different length, a model joint missing, a joint named twice: :func:`pose_from_message`)
+  keeps its index and is skipped, counted and reported;
 - the two subscriptions belong to a helper node in the same process,
   ``/rvcal/calibrator_inputs``, spun by its own single-threaded executor: a late join
   replays the whole session at once, and rclpy's multi-threaded executor takes ~0.29 ms
@@ -151,24 +151,28 @@ def resolve_targets(default, per_name: dict, free: list[str]) -> dict[str, float
 
 # ===================================================================== pure checks
 def pose_from_message(names, positions, joints) -> tuple[np.ndarray | None, str]:
-    """Model joint angles (rad, model order) of a JointState, or None and why not."""
+    """Model joint angles (rad, model order) of a JointState, or None and why not.
+
+    The reasons start with the kinds the session reader reports for the same faults
+    (``length_mismatch``, ``missing_joint``, ``nan_or_inf``), then say which.
+    """
     names = list(names)
     positions = np.asarray(positions, dtype=float)
     if len(positions) != len(names):
-        return None, (f'names and positions differ in length ({len(names)} names, '
-                      f'{len(positions)} positions)')
+        return None, (f'length_mismatch ({len(names)} names, {len(positions)} '
+                      f'positions)')
     if len(set(names)) != len(names):
         seen: set = set()
         dup = next(n for n in names if n in seen or seen.add(n))
-        return None, f'joint {dup} named twice'
+        return None, f'duplicate_joint {dup}'
     where = {n: i for i, n in enumerate(names)}
     missing = [j for j in joints if j not in where]
     if missing:
-        return None, f'no joint {", ".join(missing)}'
+        return None, f'missing_joint {" ".join(missing)}'
     q = positions[[where[j] for j in joints]]
     bad = [j for j, v in zip(joints, q) if not math.isfinite(v)]
     if bad:
-        return None, f'non-finite angle of {", ".join(bad)}'
+        return None, f'nan_or_inf {" ".join(bad)}'
     return q, ''
 
 
