@@ -362,7 +362,9 @@ class Calibrator(Node):
             self.declare_parameter(name, default, ParameterDescriptor(
                 description=description, **descriptor))
         except InvalidParameterValueException as e:
-            raise ParameterError(f'parameter {name} is invalid: {e}') from None
+            why = str(e.args[0] if e.args else e).split('Reason: ', 1)[-1]
+            why = why.removesuffix(f': {name}')
+            raise ParameterError(f'parameter {name} is invalid: {why}') from None
         except InvalidParameterTypeException as e:
             raise ParameterError(f'parameter {name}: wrong type ({e})') from None
         return self.get_parameter(name).value
@@ -415,13 +417,14 @@ class Calibrator(Node):
     def _targets(self, changes: dict) -> dict[str, float]:
         v = self._values(changes)
         default = v['target_std']
+        per_name = {n: v[f'target_std.{n}'] for n in self.model.free}
+        targets = resolve_targets(default, per_name, self.model.free)
         if isinstance(default, str):
             self.get_logger().warning(
                 'target_std as a YAML map in a string is deprecated and will be dropped: '
                 'give target_std one number and each parameter its own double, e.g. '
                 '-p target_std.J2.a:=0.02')
-        per_name = {n: v[f'target_std.{n}'] for n in self.model.free}
-        return resolve_targets(default, per_name, self.model.free)
+        return targets
 
     def _min_poses(self, changes: dict) -> int:
         v = self._values(changes)['min_poses']
