@@ -146,4 +146,3 @@ def test_reader_without_stamps_ties_captures_by_position():
         b.add_event({'event': 'capture', 'session': 'S', 'index': i, 'stamp_ns': 110 + i})
     b.add_event({'event': 'discard', 'session': 'S', 'index': 0})
     assert b.order() == [1, 2]
-
