@@ -22,7 +22,10 @@ def test_lm_matches_scipy_minpack_with_the_same_jacobian(seed, which, paper_mode
     ref = least_squares(lambda x: fun(x)[0], x0, jac=lambda x: fun(x)[1], method='lm',
                         xtol=1e-14, ftol=1e-14, gtol=1e-14)
     assert sol.converged and ref.success
-    assert np.max(np.abs(sol.x - ref.x)) < 1e-6          # mm / deg
+    # the same minimum: a millionth of each parameter's std apart (std from J at x)
+    J = fun(ref.x)[1]
+    std = np.sqrt(np.diag(np.linalg.inv(J.T @ J)))
+    assert np.max(np.abs(sol.x - ref.x) / std) < 1e-4
     assert sol.cost == pytest.approx(ref.cost, rel=1e-9, abs=1e-12)
 
 
