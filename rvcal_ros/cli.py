@@ -20,7 +20,8 @@ from .model import load_model
 EXIT_BAD_INPUT = 2
 EXIT_NOT_IDENTIFIABLE = 3
 # modules adding their own subcommands with register(subparsers)
-COMMAND_MODULES = ('rvcal_ros.cli_plan', 'rvcal_ros.cli_ros', 'rvcal_ros.nodes.replay')
+COMMAND_MODULES = ('rvcal_ros.cli_plan', 'rvcal_ros.cli_ros', 'rvcal_ros.nodes.replay',
+                   'rvcal_ros.cli_urdf')
 
 
 class UsageError(RvcalError):

@@ -290,7 +290,14 @@ def load_model(path: str | Path) -> Model:
     data = read_yaml(path, 'model file', ModelError)
     if isinstance(data, dict) and 'rvcal_result' in data and 'model' in data:
         data = data['model']          # a result file is loadable as its calibrated model
-    return model_from_dict(data, source=str(path))
+    model = model_from_dict(data, source=str(path))
+    if model.urdf and model.urdf.get('source'):
+        # a relative urdf.source is relative to the model file; kept absolute from here on
+        # so that result files written elsewhere still find it
+        src = Path(model.urdf['source'])
+        if not src.is_absolute() and ':' not in str(src) and not str(src).startswith('<'):
+            model.urdf['source'] = str((Path(path).resolve().parent / src))
+    return model
 
 
 def model_from_yaml(text: str, source: str = '<yaml>') -> Model:

@@ -1,0 +1,201 @@
+"""``rvcal import`` and ``rvcal export``: URDF in, calibrated URDF out.
+
+    rvcal import robot.urdf --base base_link --tip tool0 --ball 0,0,120 \\
+                 --pivot 500,-200,80 --bar 400 --out ur5.yaml
+    rvcal export result.yaml --out ur5_calibrated.urdf [--template robot.urdf]
+
+Bad input is one line and exit 2, and nothing is written: every check runs before the
+output file is created, and the file is written whole (a temporary file renamed).
+"""
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from .errors import RvcalError
+
+TOPIC_TIMEOUT_S = 10.0
+
+
+class UrdfInputError(RvcalError):
+    """An import/export argument that cannot be used."""
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        'import', help='a model file from a URDF chain',
+        description='Write a convention: urdf model file (mm, deg, free: auto) for the chain '
+                    'of a URDF from --base to --tip. Joints off the chain are ignored.')
+    p.add_argument('urdf', nargs='?', help="URDF file, or '-' for stdin (or use --topic)")
+    p.add_argument('--topic', help='read the URDF from a running graph: a latched '
+                   'std_msgs/String such as /robot_description')
+    p.add_argument('--timeout', type=float, default=TOPIC_TIMEOUT_S,
+                   help='seconds to wait for --topic (default %(default)s)')
+    p.add_argument('--base', required=True, help='base link (the pivot is in its frame)')
+    p.add_argument('--tip', required=True, help='tip link (the ball is in its frame)')
+    p.add_argument('--ball', required=True, metavar='X,Y,Z',
+                   help='ball centre E in the tip link frame, mm')
+    p.add_argument('--pivot', required=True, metavar='X,Y,Z',
+                   help='fixed ball centre D in the base link frame, mm')
+    p.add_argument('--bar', required=True, metavar='L', help='bar length, centre to centre, mm')
+    p.add_argument('--name', help='model name (default: the robot name of the URDF)')
+    p.add_argument('--noise-deg', type=float, help='1-sigma joint noise of a captured pose')
+    p.add_argument('--save-urdf', metavar='FILE',
+                   help='keep the URDF read from stdin or --topic in FILE and record it as '
+                        'the model\'s source (the template of rvcal export)')
+    p.add_argument('--out', required=True, help='model YAML to write')
+    p.set_defaults(func=cmd_import)
+
+    e = subparsers.add_parser(
+        'export', help='a calibrated URDF from a result (or model) file',
+        description='Write the calibrated URDF: the template with only the chain joints\' '
+                    'origins changed (encoder offsets folded in) and a ball frame added; a '
+                    'dh/mdh model without a template gives a kinematic URDF.')
+    e.add_argument('result', help='result YAML (rvcal calibrate --out) or a model file')
+    e.add_argument('--out', required=True, help="URDF to write ('-' for stdout)")
+    e.add_argument('--template', help='URDF to edit (default: the urdf.source of a urdf model)')
+    e.add_argument('--ball-frame', default='rvcal_ball', metavar='NAME',
+                   help='link added at the ball centre (default %(default)s)')
+    e.add_argument('--no-ball-frame', action='store_true', help='add no ball frame')
+    e.set_defaults(func=cmd_export)
+
+
+# ===================================================================== reading
+def read_topic(topic: str, timeout: float) -> str:
+    """The latest message of a latched std_msgs/String topic (robot_state_publisher's
+    /robot_description is reliable + transient_local)."""
+    import time
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    if not timeout > 0:
+        raise UrdfInputError(f'--timeout must be positive, got {timeout:g}')
+    ctx = Context()
+    rclpy.init(context=ctx)
+    got: list[str] = []
+    try:
+        node = Node(f'rvcal_import_{os.getpid()}', context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        node.create_subscription(String, topic, lambda m: got.append(m.data), qos)
+        deadline = time.monotonic() + timeout
+        while not got and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=min(0.1, max(deadline - time.monotonic(), 0.0)))
+        ex.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+    finally:
+        ctx.try_shutdown()
+    if not got:
+        raise UrdfInputError(
+            f'no URDF arrived on {topic} within {timeout:g} s (ROS_DOMAIN_ID '
+            f'{os.environ.get("ROS_DOMAIN_ID", "0")}; is robot_state_publisher running?)')
+    return got[-1]
+
+
+def _read_urdf(args) -> tuple[bytes, str]:
+    if args.topic and args.urdf:
+        raise UrdfInputError('give a URDF file or --topic, not both')
+    if args.topic:
+        return read_topic(args.topic, args.timeout).encode('utf-8'), f'topic:{args.topic}'
+    if not args.urdf:
+        raise UrdfInputError("give a URDF file, '-' for stdin, or --topic /robot_description")
+    if args.urdf == '-':
+        return sys.stdin.buffer.read(), '<stdin>'
+    p = Path(args.urdf)
+    if not p.is_file():
+        raise UrdfInputError(f'URDF file not found: {p}' if not p.exists() else
+                             f'{p} is not a file')
+    return p.read_bytes(), str(p)
+
+
+def write_atomic(path: str | Path, text: str) -> None:
+    """Write the whole file or nothing (a temporary file in the same folder, renamed)."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', dir=path.parent if
+                               str(path.parent) else '.')
+    try:
+        with os.fdopen(fd, 'w', encoding='utf-8') as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+# ===================================================================== commands
+def cmd_import(args) -> int:
+    from .model import model_from_dict
+    from .model.urdf import model_dict_from_urdf, parse_urdf
+    data, where = _read_urdf(args)
+    doc = parse_urdf(data, where)
+    if args.save_urdf:
+        source = str(Path(args.save_urdf).resolve())
+    elif where.startswith('topic:') or where == '<stdin>':
+        source = where
+    else:
+        source = str(Path(where).resolve())
+    d = model_dict_from_urdf(doc, args.base, args.tip, args.ball, args.pivot, args.bar,
+                             name=args.name, source=source, noise_deg=args.noise_deg)
+    model = model_from_dict(d, where)        # validates what the file will say
+    out = Path(args.out)
+    if args.save_urdf:
+        write_atomic(args.save_urdf, data.decode('utf-8'))
+    write_atomic(out, model.to_yaml())
+    n_fixed = sum(not j.moves for j in model.chain)
+    print(f'{out}: {model.name}, chain {args.base} -> {args.tip}: {model.n_joints} moving '
+          f'joints' + (f' and {n_fixed} fixed' if n_fixed else '')
+          + f', {len(model.free)} free parameters (free: auto)', file=sys.stderr)
+    if source.startswith('topic:') or source == '<stdin>':
+        print(f'note: the URDF came from {where}; rvcal export will need --template '
+              f'(or import with --save-urdf FILE)', file=sys.stderr)
+    return 0
+
+
+def _load_result_model(path: str):
+    """The calibrated model of a result file, or a model file as it is."""
+    from .model import ModelError, model_from_dict
+    from .yamlfile import read_yaml
+    data = read_yaml(path, 'result file', ModelError)
+    if isinstance(data, dict) and 'rvcal_result' in data:
+        if not isinstance(data.get('model'), dict):
+            raise UrdfInputError(f'{path}: a result file without its model')
+        data = data['model']
+    return model_from_dict(data, str(path))
+
+
+def cmd_export(args) -> int:
+    from .model.urdf import export_urdf, template_path
+    model = _load_result_model(args.result)
+    if args.template:
+        tpath = Path(args.template)
+    else:
+        tpath = template_path(model, args.result)
+        if tpath is not None and (str(tpath).startswith('topic:') or str(tpath) == '<stdin>'):
+            raise UrdfInputError(f'the URDF of model {model.name!r} came from {tpath}: give '
+                                 f'--template FILE')
+    template = None
+    if tpath is not None:
+        if not tpath.is_file():
+            raise UrdfInputError(f'template URDF not found: {tpath}'
+                                 + ('' if args.template else ' (the model\'s urdf.source; '
+                                    'give --template FILE)'))
+        template = tpath.read_bytes()
+    frame = None if args.no_ball_frame else args.ball_frame
+    text = export_urdf(model, template, frame, template_source=str(tpath))
+    if args.out == '-':
+        sys.stdout.write(text)
+    else:
+        write_atomic(args.out, text)
+        what = f'template {tpath}' if template is not None else 'a kinematic URDF'
+        print(f'{args.out}: calibrated URDF of {model.name} ({what}'
+              + (f', ball frame {frame}' if frame else '') + ')', file=sys.stderr)
+    return 0

@@ -1,0 +1,617 @@
+"""URDF in, calibrated URDF out.
+
+Import: the chain of a URDF from a base link to a tip link becomes a ``convention: urdf``
+model (every joint on the chain, fixed ones included, in order; joints off the chain are
+ignored). Export: a calibrated model goes back into its URDF, the template, with nothing
+changed but the ``<origin>`` of the chain's joints (encoder offsets folded in, so the
+file takes the driver's raw readings), plus a fixed joint to a ball frame. A dh/mdh model
+without a template becomes a kinematic URDF (one link per joint frame) with the same
+forward kinematics.
+
+Libraries, and why:
+
+* Parsing: ``urdfdom-py`` (ROS's own ``urdf_parser_py``, BSD, a 50 KB pure-Python wheel
+  on top of lxml and PyYAML). It reads every joint field the URDF spec defines (origin,
+  axis, limit, mimic, calibration, dynamics) with ROS's own defaults, which is what a
+  chain needs. It drops tags it does not know (gazebo, ros2_control) when it writes, so
+  it is used for reading only. yourdfpy would pull in trimesh[easy] (shapely, rtree,
+  embreex, manifold3d: tens of MB) for meshes rvcal never looks at; pytransform3d reads
+  URDF too, but is the independent forward kinematics the tests check ours against.
+* Export: the template's own XML tree (lxml: keeps comments, processing instructions,
+  namespace prefixes such as ``xmlns:xacro`` and attribute order, which xml.etree
+  renames or drops), edited in place: only the chain joints' ``<origin>`` attributes
+  change, and one link and joint are appended for the ball frame. The tree is never
+  re-serialised through a URDF object model.
+
+Units: URDF files are metres and radians, model files millimetres and degrees. Numbers
+written back keep 1e-12 m / 1e-12 rad, far below the 1e-9 m the calibration resolves.
+"""
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .conventions import ROTATION
+from .robot import Model, ModelError, model_from_dict
+
+DEFAULT_BALL_FRAME = 'rvcal_ball'
+SUPPORTED = ('revolute', 'continuous', 'prismatic', 'fixed')
+M_TO_MM = 1000.0
+DIGITS = 12                       # decimals written: 1e-12 m, 1e-12 rad
+SAME_POS_M = 1e-11                # an origin this close to the template's is left as is
+SAME_ROT_RAD = 1e-11
+
+
+class UrdfError(ModelError):
+    """A URDF, a chain or an export request that cannot be used (one line)."""
+
+
+# ===================================================================== small geometry
+def rot_rpy(r: float, p: float, y: float) -> np.ndarray:
+    """URDF's rpy: fixed-axis X, then Y, then Z: R = Rz(y) Ry(p) Rx(r)."""
+    cr, sr, cp, sp, cy, sy = (math.cos(r), math.sin(r), math.cos(p), math.sin(p),
+                              math.cos(y), math.sin(y))
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def rpy_of(R: np.ndarray) -> tuple[float, float, float]:
+    """rpy with rot_rpy(*rpy_of(R)) == R to 1e-15, also at and near pitch +-90 deg.
+
+    The closed form loses digits near the lock (roll and yaw come from atan2 of numbers
+    of the size cos(pitch)); two Gauss-Newton steps on the rotation error restore them.
+    """
+    cp = math.hypot(R[0, 0], R[1, 0])
+    p = math.atan2(-R[2, 0], cp)
+    if cp > 1e-3:
+        rpy = np.array([math.atan2(R[2, 1], R[2, 2]), p, math.atan2(R[1, 0], R[0, 0])])
+    else:
+        # near the lock roll is known to ~1e-16 / cos(pitch), but only roll -+ yaw shows
+        # in R; take roll (0 at the lock) and solve R01, R11 for yaw given roll and pitch
+        r = math.atan2(R[2, 1], R[2, 2]) if cp > 1e-12 else 0.0
+        sp, cr, sr = math.sin(p), math.cos(r), math.sin(r)
+        sy, cy = np.linalg.solve([[-cr, sp * sr], [sp * sr, cr]], [R[0, 1], R[1, 1]])
+        rpy = np.array([r, p, math.atan2(sy, cy)])
+    for _ in range(2):
+        C = rot_rpy(*rpy)
+        E = R @ C.T                                    # remaining rotation, world frame
+        w = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
+        if np.max(np.abs(w)) < 1e-17:
+            break
+        Rz = rot_rpy(0.0, 0.0, rpy[2])
+        Rzy = Rz @ rot_rpy(0.0, rpy[1], 0.0)
+        J = np.column_stack((Rzy[:, 0], Rz[:, 1], [0.0, 0.0, 1.0]))   # d w / d(r, p, y)
+        rpy = rpy + np.linalg.lstsq(J, w, rcond=1e-12)[0]
+    return float(rpy[0]), float(rpy[1]), float(rpy[2])
+
+
+def rot_axis(axis, angle: float) -> np.ndarray:
+    a = np.asarray(axis, dtype=float)
+    a = a / np.linalg.norm(a)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * (K @ K)
+
+
+def transform(xyz, R) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = xyz
+    return T
+
+
+def _num(x: float) -> str:
+    """A number for a URDF attribute: shortest repr after rounding to DIGITS decimals."""
+    v = round(float(x), DIGITS)
+    if v == 0.0:
+        return '0'
+    s = repr(v)
+    return s[:-2] if s.endswith('.0') else s
+
+
+def _vec_text(v) -> str:
+    return ' '.join(_num(x) for x in v)
+
+
+# ===================================================================== parsing
+@dataclass
+class UrdfJoint:
+    name: str
+    type: str
+    parent: str
+    child: str
+    xyz: tuple              # metres
+    rpy: tuple              # radians
+    axis: tuple             # as written (default 1 0 0)
+    limits: tuple | None    # (lower, upper) in q units, None when absent
+    mimic: str | None
+    element: object         # the lxml <joint> element
+
+
+@dataclass
+class UrdfDoc:
+    """A parsed URDF: its XML tree (to edit) and its kinematic tree (to read)."""
+    source: str
+    tree: object            # lxml ElementTree
+    name: str
+    links: list[str]
+    joints: dict[str, UrdfJoint]
+    parent_joint: dict[str, str]     # child link -> joint name
+    warnings: list[str]
+
+    @property
+    def root(self):
+        return self.tree.getroot()
+
+
+def _floats(text, what: str, source: str, n: int = 3) -> tuple:
+    try:
+        vals = tuple(float(x) for x in str(text).split())
+    except ValueError:
+        vals = ()
+    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+        raise UrdfError(f'{source}: {what} must be {n} numbers, got {text!r}')
+    return vals
+
+
+def parse_urdf(text, source: str = '<urdf>') -> UrdfDoc:
+    """Parse URDF text (str or bytes). Errors are one line that names the problem."""
+    from lxml import etree
+    from urdf_parser_py import urdf as urdf_model
+    from urdf_parser_py.xml_reflection import core as xml_core
+
+    data = text.encode('utf-8') if isinstance(text, str) else bytes(text)
+    if not data.strip():
+        raise UrdfError(f'{source}: empty, not a URDF')
+    parser = etree.XMLParser(remove_blank_text=False, resolve_entities=False,
+                             huge_tree=True)
+    try:
+        tree = etree.ElementTree(etree.fromstring(data, parser))
+    except etree.XMLSyntaxError as e:
+        line = e.lineno if e.lineno else e.position[0]
+        msg = str(e.msg).split(', line')[0]
+        raise UrdfError(f'{source}: not XML (line {line}: {msg})') from None
+    root = tree.getroot()
+    if etree.QName(root).localname != 'robot':
+        raise UrdfError(f'{source}: not a URDF (the root element is '
+                        f'<{etree.QName(root).localname}>, not <robot>)')
+    if any(etree.QName(el).namespace == 'http://www.ros.org/wiki/xacro'
+           for el in root.iter() if isinstance(el.tag, str)):
+        raise UrdfError(f'{source}: still contains xacro macros: run xacro first '
+                        f'(xacro robot.urdf.xacro > robot.urdf)')
+    warnings: list[str] = []
+    saved = xml_core.on_error
+    xml_core.on_error = warnings.append          # its default prints to stderr
+    try:
+        robot = urdf_model.Robot.from_xml(root, xml_core.Path('robot', tree=tree))
+    except Exception as e:                        # urdf_parser_py raises ParseError etc.
+        raise UrdfError(f'{source}: not a valid URDF ({str(e).splitlines()[0]})') from None
+    finally:
+        xml_core.on_error = saved
+    elements = {el.get('name'): el for el in root if isinstance(el.tag, str)
+                and etree.QName(el).localname == 'joint'}
+    joints: dict[str, UrdfJoint] = {}
+    parent_joint: dict[str, str] = {}
+    links = [ln.name for ln in robot.links]
+    for j in robot.joints:
+        if j.name in joints:
+            raise UrdfError(f'{source}: joint {j.name!r} is defined twice')
+        if j.parent is None or j.child is None:
+            raise UrdfError(f'{source}: joint {j.name!r} lacks a parent or child link')
+        o = j.origin
+        xyz = tuple(float(x) for x in (o.xyz if o is not None and o.xyz is not None
+                                       else (0, 0, 0)))
+        rpy = tuple(float(x) for x in (o.rpy if o is not None and o.rpy is not None
+                                       else (0, 0, 0)))
+        if len(xyz) != 3 or len(rpy) != 3 or not all(map(math.isfinite, xyz + rpy)):
+            raise UrdfError(f'{source}: joint {j.name!r}: origin xyz and rpy must be three '
+                            f'finite numbers each')
+        axis = tuple(float(x) for x in (j.axis if j.axis is not None else (1, 0, 0)))
+        lim = None
+        if j.limit is not None and j.limit.lower is not None and j.limit.upper is not None:
+            lim = (float(j.limit.lower), float(j.limit.upper))
+        mimic = j.mimic.joint if j.mimic is not None else None
+        if j.child in parent_joint:
+            raise UrdfError(f'{source}: link {j.child!r} is the child of two joints '
+                            f'({parent_joint[j.child]!r} and {j.name!r})')
+        joints[j.name] = UrdfJoint(j.name, str(j.type), j.parent, j.child, xyz, rpy, axis,
+                                   lim, mimic, elements.get(j.name))
+        parent_joint[j.child] = j.name
+    return UrdfDoc(source, tree, str(robot.name or ''), links, joints, parent_joint,
+                   warnings)
+
+
+def _nearest(name: str, names: list[str]) -> str:
+    near = difflib.get_close_matches(name, names, n=3, cutoff=0.4)
+    if not near:
+        near = sorted(names)[:3]
+    return ', '.join(near)
+
+
+def chain_of(doc: UrdfDoc, base: str, tip: str) -> list[UrdfJoint]:
+    """The joints from base link to tip link, in order; refuses what rvcal cannot model."""
+    for what, link in (('base', base), ('tip', tip)):
+        if link not in doc.links:
+            raise UrdfError(f'{doc.source}: {what} link {link!r} does not exist (nearest: '
+                            f'{_nearest(link, doc.links)})')
+    if base == tip:
+        raise UrdfError(f'{doc.source}: base and tip are the same link {base!r}')
+    path: list[UrdfJoint] = []
+    link = tip
+    while link != base:
+        jn = doc.parent_joint.get(link)
+        if jn is None:
+            raise UrdfError(f'{doc.source}: tip {tip!r} is not below base {base!r} (going '
+                            f'up from {tip!r} reaches the root {link!r}'
+                            + (f' through {path[-1].name!r}' if path else '') + ')')
+        j = doc.joints[jn]
+        path.append(j)
+        link = j.parent
+        if len(path) > len(doc.joints):
+            raise UrdfError(f'{doc.source}: the joints above {tip!r} form a loop')
+    path.reverse()
+    moving = 0
+    for j in path:
+        if j.type not in SUPPORTED:
+            raise UrdfError(f'{doc.source}: joint {j.name!r} on the chain is {j.type}: '
+                            f'unsupported (the chain may have revolute, continuous, '
+                            f'prismatic and fixed joints)')
+        if j.mimic is not None:
+            raise UrdfError(f'{doc.source}: joint {j.name!r} on the chain mimics '
+                            f'{j.mimic!r}: mimic joints are unsupported on the chain')
+        if j.type != 'fixed':
+            moving += 1
+            if not np.linalg.norm(j.axis) > 1e-12:
+                raise UrdfError(f'{doc.source}: joint {j.name!r} has a zero axis '
+                                f'({_vec_text(j.axis)})')
+            if j.type != 'continuous' and j.limits is None:
+                raise UrdfError(f'{doc.source}: joint {j.name!r} is {j.type} but has no '
+                                f'<limit lower=... upper=...> (the URDF spec requires it)')
+            if j.limits is not None and j.type != 'continuous' and not j.limits[0] < j.limits[1]:
+                raise UrdfError(f'{doc.source}: joint {j.name!r}: limit lower '
+                                f'{j.limits[0]:g} is not below upper {j.limits[1]:g}')
+    if not moving:
+        raise UrdfError(f'{doc.source}: the chain from {base!r} to {tip!r} has no moving '
+                        f'joint')
+    return path
+
+
+# ===================================================================== import
+def _parse_triple(value, what: str) -> list[float]:
+    if isinstance(value, str):
+        parts = [p for p in value.replace(',', ' ').split()]
+    else:
+        parts = list(value)
+    try:
+        vals = [float(p) for p in parts]
+    except (TypeError, ValueError):
+        vals = []
+    if len(vals) != 3 or not all(map(math.isfinite, vals)):
+        raise UrdfError(f'{what} must be three numbers X,Y,Z (mm), got {value!r}')
+    return vals
+
+
+def joint_entry(j: UrdfJoint) -> dict:
+    """A model-file joint (mm, deg) from a URDF joint (m, rad)."""
+    e = {'name': j.name, 'type': j.type,
+         'xyz': [float(round(x * M_TO_MM, 9)) for x in j.xyz],
+         'rpy': [float(round(math.degrees(x), 9)) for x in j.rpy]}
+    if j.type == 'fixed':
+        return e
+    e['axis'] = [float(x) for x in j.axis]
+    if j.type == 'prismatic':
+        e['offset'] = 0.0
+        e['limits'] = [float(round(x * M_TO_MM, 9)) for x in j.limits]
+    else:
+        e['theta_offset'] = 0.0
+        e['limits'] = ([-360.0, 360.0] if j.type == 'continuous' else
+                       [float(round(math.degrees(x), 9)) for x in j.limits])
+    return e
+
+
+def model_dict_from_urdf(doc: UrdfDoc, base: str, tip: str, ball, pivot, bar: float,
+                         name: str | None = None, source: str | None = None,
+                         noise_deg: float | None = None) -> dict:
+    """The model-file dict of the chain base -> tip (see :func:`model_from_urdf`)."""
+    chain = chain_of(doc, base, tip)
+    b = _parse_triple(ball, '--ball')
+    p = _parse_triple(pivot, '--pivot')
+    try:
+        bar = float(bar)
+    except (TypeError, ValueError):
+        raise UrdfError(f'--bar must be a number (mm), got {bar!r}') from None
+    if not (math.isfinite(bar) and bar > 0):
+        raise UrdfError(f'--bar must be a positive length (mm), got {bar!r}')
+    d = {'rvcal_model': 1, 'name': name or doc.name or 'robot', 'convention': 'urdf',
+         'urdf': {'source': source or doc.source, 'base': base, 'tip': tip},
+         'joints': [joint_entry(j) for j in chain],
+         'tool': dict(zip('xyz', b)), 'pivot': dict(zip('xyz', p)), 'bar_length': bar,
+         'free': 'auto', 'uncertainty': {'bar_length': 0.01}}
+    if noise_deg is not None:
+        d['noise_deg'] = float(noise_deg)
+    return d
+
+
+def model_from_urdf(text, base: str, tip: str, ball, pivot, bar: float,
+                    name: str | None = None, source: str = '<urdf>',
+                    noise_deg: float | None = None) -> Model:
+    """A ``convention: urdf`` model of the chain base -> tip of a URDF string.
+
+    ``ball``: ball centre E in the tip link's frame (mm), ``pivot``: ball centre D in the
+    base link's frame (mm), ``bar``: centre-to-centre length (mm). ``free: auto``.
+    """
+    doc = parse_urdf(text, source)
+    d = model_dict_from_urdf(doc, base, tip, ball, pivot, bar, name, source, noise_deg)
+    return model_from_dict(d, source)
+
+
+# ===================================================================== export
+def joint_origins(model: Model) -> list[tuple[str, np.ndarray]]:
+    """(joint name, 4x4 origin in metres) of each chain joint of a urdf model, with the
+    encoder offset folded in: origin . Rot(axis, theta_offset) for a revolute joint,
+    origin . Trans(axis * offset) for a prismatic one."""
+    out = []
+    for cj in model.chain:
+        g = {f: model.get(f'{cj.name}.{f}') for f in ('x', 'y', 'z', 'roll', 'pitch', 'yaw')}
+        T = transform(np.array([g['x'], g['y'], g['z']]) / M_TO_MM,
+                      rot_rpy(*np.radians([g['roll'], g['pitch'], g['yaw']])))
+        if cj.moves:
+            off = model.get(f'{cj.name}.{cj.offset_field}')
+            if cj.prismatic:
+                M = transform(np.asarray(cj.axis) * off / M_TO_MM, np.eye(3))
+            else:
+                M = transform(np.zeros(3), rot_axis(cj.axis, math.radians(off)))
+            T = T @ M
+        out.append((cj.name, T))
+    return out
+
+
+def _same(T: np.ndarray, xyz, rpy) -> bool:
+    R0 = rot_rpy(*rpy)
+    return (np.max(np.abs(T[:3, 3] - np.asarray(xyz))) < SAME_POS_M
+            and np.max(np.abs(T[:3, :3] - R0)) < SAME_ROT_RAD)
+
+
+def _set_origin(joint_el, T: np.ndarray) -> None:
+    from lxml import etree
+    origin = next((c for c in joint_el if isinstance(c.tag, str)
+                   and etree.QName(c).localname == 'origin'), None)
+    if origin is None:
+        origin = etree.Element('origin')
+        # after the name/type attributes, as the first child (indented like a sibling)
+        first = next((c for c in joint_el if isinstance(c.tag, str)), None)
+        if first is not None:
+            origin.tail = joint_el.text
+            joint_el.insert(joint_el.index(first), origin)
+        else:
+            joint_el.append(origin)
+    origin.set('xyz', _vec_text(T[:3, 3]))
+    origin.set('rpy', _vec_text(rpy_of(T[:3, :3])))
+
+
+def _template_chain(model: Model, doc: UrdfDoc) -> list[UrdfJoint]:
+    """The template's joints for the model's chain; refuses a template that differs."""
+    missing = [cj.name for cj in model.chain if cj.name not in doc.joints]
+    if missing:
+        raise UrdfError(f'{doc.source}: the template has no joint {missing[0]!r} of model '
+                        f'{model.name!r}' + (f' (nor {len(missing) - 1} more)'
+                                             if len(missing) > 1 else '')
+                        + f'; its joints: {_nearest(missing[0], list(doc.joints))} ...')
+    if model.urdf and model.urdf.get('base') and model.urdf.get('tip'):
+        base, tip = model.urdf['base'], model.urdf['tip']
+    else:
+        base = doc.joints[model.chain[0].name].parent
+        tip = doc.joints[model.chain[-1].name].child
+    try:
+        chain = chain_of(doc, base, tip)
+    except UrdfError as e:
+        raise UrdfError(f'the template\'s chain differs from the model\'s: {e}') from None
+    names = [j.name for j in chain]
+    if names != [cj.name for cj in model.chain]:
+        raise UrdfError(f'{doc.source}: the template\'s chain {base} -> {tip} differs '
+                        f'from model {model.name!r}: template joints {names}, model '
+                        f'{[cj.name for cj in model.chain]}')
+    for j, cj in zip(chain, model.chain):
+        if j.type != cj.type:
+            raise UrdfError(f'{doc.source}: joint {j.name!r} is {j.type} in the template '
+                            f'but {cj.type} in model {model.name!r}')
+        if cj.moves:
+            a = np.asarray(j.axis) / np.linalg.norm(j.axis)
+            if np.max(np.abs(a - np.asarray(cj.axis))) > 1e-9:
+                raise UrdfError(f'{doc.source}: joint {j.name!r} has axis '
+                                f'{_vec_text(j.axis)} in the template but '
+                                f'{_vec_text(cj.axis)} in model {model.name!r}')
+    return chain
+
+
+def _add_ball_frame(doc: UrdfDoc, tip: str, frame: str, ball_mm) -> None:
+    """A fixed joint ``<frame>_joint`` from the tip to link ``frame`` at the ball centre;
+    an existing one (a template that is an earlier export) is moved, not duplicated."""
+    from lxml import etree
+    root = doc.root
+    jname = f'{frame}_joint'
+    xyz = np.asarray(ball_mm, dtype=float) / M_TO_MM
+    if frame in doc.links:
+        j = doc.joints.get(jname)
+        if j is None or j.parent != tip or j.type != 'fixed' or j.child != frame:
+            raise UrdfError(f'{doc.source}: a link named {frame!r} exists already: choose '
+                            f'another --ball-frame NAME')
+        _set_origin(j.element, transform(xyz, np.eye(3)))
+        return
+    if jname in doc.joints:
+        raise UrdfError(f'{doc.source}: a joint named {jname!r} exists already: choose '
+                        f'another --ball-frame NAME')
+    # indentation like the robot's children
+    kids = [c for c in root if isinstance(c.tag, str)]
+    indent = (kids[0].getprevious().tail if kids and kids[0].getprevious() is not None
+              else root.text) or '\n  '
+    inner = indent + '  '
+    last = root[-1] if len(root) else None
+    if last is not None:
+        last_tail = last.tail
+        last.tail = indent
+    else:
+        last_tail = '\n'
+        root.text = indent
+    root.append(etree.Comment(f' ball centre of the rvcal ball-bar (added by rvcal export) '))
+    root[-1].tail = indent
+    link = etree.SubElement(root, 'link', name=frame)
+    link.tail = indent
+    joint = etree.SubElement(root, 'joint', name=jname, type='fixed')
+    joint.text = inner
+    for tag, attrs in (('parent', {'link': tip}), ('child', {'link': frame}),
+                       ('origin', {'xyz': _vec_text(xyz), 'rpy': '0 0 0'})):
+        el = etree.SubElement(joint, tag, attrs)
+        el.tail = inner
+    el.tail = indent
+    joint.tail = last_tail if last_tail is not None else '\n'
+
+
+def _serialise(doc: UrdfDoc, original: bytes) -> str:
+    from lxml import etree
+    decl = original.lstrip().startswith(b'<?xml')
+    enc = doc.tree.docinfo.encoding or 'UTF-8'
+    out = etree.tostring(doc.tree, xml_declaration=decl, encoding=enc)
+    text = out.decode(enc)
+    return text if text.endswith('\n') else text + '\n'
+
+
+def export_urdf(model: Model, template=None, ball_frame: str | None = DEFAULT_BALL_FRAME,
+                template_source: str = '<template>') -> str:
+    """The calibrated URDF of `model` as a string.
+
+    With ``template`` (URDF text, str or bytes), the template with only the ``<origin>``
+    of the chain's joints changed (offsets folded in) and, unless ``ball_frame`` is None,
+    a fixed joint from the tip to a link ``ball_frame`` at the ball centre. Without one, a
+    kinematic URDF whose forward kinematics equal the model's (any convention).
+    """
+    if ball_frame is not None:
+        _check_frame_name(ball_frame)
+    if template is None:
+        return kinematic_urdf(model, ball_frame)
+    data = template.encode('utf-8') if isinstance(template, str) else bytes(template)
+    doc = parse_urdf(data, template_source)
+    if model.convention != 'urdf':
+        missing = [n for n in model.joint_names if n not in doc.joints]
+        if missing:
+            raise UrdfError(f'{template_source}: the template has no joint {missing[0]!r} '
+                            f'of {model.convention} model {model.name!r}: export it '
+                            f'without --template for a kinematic URDF')
+        raise UrdfError(f'{template_source}: model {model.name!r} is {model.convention}, '
+                        f'whose joint frames are not the template\'s link frames: export it '
+                        f'without --template (a kinematic URDF), or import the template '
+                        f'(rvcal import) and calibrate that model')
+    chain = _template_chain(model, doc)
+    for (name, T), j in zip(joint_origins(model), chain):
+        if not _same(T, j.xyz, j.rpy):
+            _set_origin(j.element, T)
+    if ball_frame is not None:
+        _add_ball_frame(doc, chain[-1].child, ball_frame, model.tool)
+    return _serialise(doc, data)
+
+
+def _check_frame_name(name: str) -> None:
+    if not name or any(c.isspace() for c in name) or any(c in name for c in '<>&"\''):
+        raise UrdfError(f'--ball-frame must be a link name without spaces or markup, '
+                        f'got {name!r}')
+
+
+# ----- kinematic URDF (dh / mdh, or a urdf model without its file) ----------------------
+def _step_matrix(kind: str, axis: np.ndarray, value: float) -> np.ndarray:
+    """4x4 of one elementary step: value in rad (rotation) or m (translation)."""
+    if kind == ROTATION:
+        return transform(np.zeros(3), rot_axis(axis, value))
+    return transform(axis * value, np.eye(3))
+
+
+def _step_axis(st) -> np.ndarray:
+    if st.axis >= 0:
+        a = np.zeros(3)
+        a[st.axis] = st.sign
+        return a
+    return np.asarray(st.vec, dtype=float)
+
+
+def kinematic_urdf(model: Model, ball_frame: str | None = DEFAULT_BALL_FRAME) -> str:
+    """A URDF of the model's kinematics only: ``base_link``, one link per joint frame
+    (``<joint>_link``), a fixed ``tool0`` at the end of the chain and the ball frame.
+
+    Walks the model's elementary steps: the static ones accumulate into the next joint's
+    origin; a joint's own motion becomes its axis, with its offset folded into the
+    origin. The joint frame is the frame in which the joint turns or slides."""
+    from xml.sax.saxutils import quoteattr
+    vec = model.vector
+    M = np.eye(4)
+    joints_xml = []
+    parent = 'base_link'
+    links = ['base_link']
+    limits = iter(model.limits)
+    moving = {cj.name: cj for cj in model.moving}
+    names = iter(model.joint_names)
+    for st in model.steps:
+        axis = _step_axis(st)
+        val = vec[st.param] if st.param >= 0 else 0.0
+        scale = math.pi / 180.0 if st.kind == ROTATION else 1.0 / M_TO_MM
+        if st.joint < 0:
+            M = M @ _step_matrix(st.kind, axis, val * scale)
+            continue
+        name = next(names)
+        cj = moving[name]
+        T = M @ _step_matrix(st.kind, axis, val * scale)       # offset folded in
+        lo, hi = next(limits)
+        child = f'{name}_link'
+        kind = 'prismatic' if st.kind != ROTATION else (
+            'continuous' if cj.type == 'continuous' else 'revolute')
+        s = 1.0 / M_TO_MM if kind == 'prismatic' else math.pi / 180.0
+        lim = ('' if kind == 'continuous' else
+               f'\n    <limit lower="{_num(lo * s)}" upper="{_num(hi * s)}" effort="0" '
+               f'velocity="0"/>')
+        joints_xml.append(
+            f'  <joint name={quoteattr(name)} type="{kind}">\n'
+            f'    <parent link={quoteattr(parent)}/>\n    <child link={quoteattr(child)}/>\n'
+            f'    <origin xyz="{_vec_text(T[:3, 3])}" rpy="{_vec_text(rpy_of(T[:3, :3]))}"/>\n'
+            f'    <axis xyz="{_vec_text(axis)}"/>{lim}\n  </joint>')
+        links.append(child)
+        parent = child
+        M = np.eye(4)
+    joints_xml.append(
+        f'  <joint name="tool0_joint" type="fixed">\n    <parent link={quoteattr(parent)}/>\n'
+        f'    <child link="tool0"/>\n'
+        f'    <origin xyz="{_vec_text(M[:3, 3])}" rpy="{_vec_text(rpy_of(M[:3, :3]))}"/>\n'
+        f'  </joint>')
+    links.append('tool0')
+    if ball_frame is not None:
+        if ball_frame in links:
+            raise UrdfError(f'--ball-frame {ball_frame!r} is a link of the kinematic URDF: '
+                            f'choose another name')
+        joints_xml.append(
+            f'  <joint name={quoteattr(ball_frame + "_joint")} type="fixed">\n'
+            f'    <parent link="tool0"/>\n    <child link={quoteattr(ball_frame)}/>\n'
+            f'    <origin xyz="{_vec_text(model.tool / M_TO_MM)}" rpy="0 0 0"/>\n  </joint>')
+        links.append(ball_frame)
+    body = '\n'.join(f'  <link name={quoteattr(n)}/>' for n in links)
+    return (f'<?xml version="1.0"?>\n<!-- kinematic URDF of {_xml_comment(model.name)} '
+            f'({model.convention}), written by rvcal export: one link per joint frame, '
+            f'encoder offsets folded into the origins -->\n'
+            f'<robot name={quoteattr(model.name)}>\n{body}\n' + '\n'.join(joints_xml)
+            + '\n</robot>\n')
+
+
+def _xml_comment(s: str) -> str:
+    return s.replace('--', '- -')
+
+
+def template_path(model: Model, relative_to: str | Path | None = None) -> Path | None:
+    """The model's urdf.source as a path (relative ones against `relative_to`'s folder)."""
+    if not model.urdf or not model.urdf.get('source'):
+        return None
+    p = Path(model.urdf['source'])
+    if not p.is_absolute() and relative_to is not None:
+        cand = Path(relative_to).resolve().parent / p
+        if cand.exists():
+            return cand
+    return p
