@@ -37,17 +37,40 @@ class SimSession:
         return np.array([self.q[a:b].mean(axis=0) for a, b in self.holds])
 
 
+ORIGIN_DEG = 0.1            # 1-sigma of a urdf truth's origin rotations (roll, pitch, yaw)
+
+
 def perturb(model: Model, rng: np.random.Generator, offset_deg: float = 0.5,
-            length_mm: float = 1.0, poses: np.ndarray | None = None) -> Model:
+            length_mm: float = 1.0, poses: np.ndarray | None = None,
+            origins: bool | None = None, origin_deg: float = ORIGIN_DEG) -> Model:
     """A 'true' robot: the model's identifiable free parameters moved at random.
 
     Parameters the data cannot separate (held by the identifiability analysis) keep
     their nominal value, so that a calibration can be compared with the truth one to one.
+
+    ``origins`` (default: for urdf chains) perturbs instead every joint origin of the
+    chain (x, y, z by ``length_mm``; roll, pitch, yaw by ``origin_deg``) and every
+    encoder zero (by ``offset_deg``), held or not, plus the free tool and pivot: a real
+    arm errs everywhere, and a calibration can then be judged only by what the data
+    sees (ball-centre distances), not parameter by parameter.
     """
+    if origins is None:
+        origins = model.convention == 'urdf'
+    values = {}
+    if origins:
+        for p in model.layout:
+            if p.group == 'joint':
+                sd = (offset_deg if p.field in ('theta_offset',) else
+                      origin_deg if p.is_angle else length_mm)
+            elif p.group in ('tool', 'pivot') and p.name in model.free:
+                sd = length_mm
+            else:
+                continue
+            values[p.name] = model.get(p.name) + rng.normal(0.0, sd)
+        return model.with_values(values, name=f'{model.name}_truth')
     if poses is None:
         poses = sample_reachable(model, 60, np.random.default_rng(12345))
     est = analyse(model, poses).estimated
-    values = {}
     for name in est:
         sd = offset_deg if model.is_angle(name) else length_mm
         values[name] = model.get(name) + rng.normal(0.0, sd)

@@ -11,7 +11,18 @@ scaled so that its largest coefficient is 1. Held parameters are chosen so that 
 remove the null space: first those with the smallest prior 1-sigma (the model's
 ``uncertainty``, else the layout's default prior: a bar length is measured, so it is the
 scale reference and held before anything else), then those that column-pivoted QR puts
-last (most dependent).
+last (most dependent). A URDF chain frees far more than a distance can see (a 6-axis
+arm: ~48 free, ~21-24 identifiable), and there which of several exactly equivalent
+parameters is held decides what the calibrated URDF changes. Its frames are the user's
+own (meshes, ``tool0``, ``base_link``), so without a stated uncertainty the held set is
+taken, before QR's order, from the parameters least worth changing (:func:`hold_order`):
+fixed joints' origins, then moving joints' origins, then encoder offsets, then the tool
+(the ball holder), and the pivot last (a tape-measured point, the usual unknown). So an
+offset is estimated rather than the origin rotation about its own axis, the arm's azimuth
+and height in ``base_link`` stay nominal and the pivot takes the difference, and a ball
+holder's length or angle goes into the ball frame, not into the flange. Among candidates
+of one class those whose null-space share is large are held first (a threshold that is
+lowered only when needed), so that the estimated set stays well conditioned.
 
 :func:`generic_rank` is the rank a model's free set reaches from a sound pose set
 (random configurations over the joint ranges, on the loop): a session whose poses reach
@@ -93,6 +104,110 @@ def _base_joints(model: Model) -> set[str]:
     return out
 
 
+# hold classes of a urdf chain, held first to last (see the module docstring)
+_FIXED, _ORIGIN, _OFFSET, _TOOL, _PIVOT = range(5)
+
+
+def _hold_class(model: Model, name: str) -> int:
+    p = model.layout.param(name)
+    if p.group == 'joint':
+        if p.field in ('theta_offset', 'offset'):
+            return _OFFSET
+        fixed = next(cj for cj in model.chain if cj.name == p.owner).type == 'fixed'
+        return _FIXED if fixed else _ORIGIN
+    return {'tool': _TOOL, 'pivot': _PIVOT}.get(p.group, _ORIGIN)
+
+
+def hold_order(model: Model, free: list[str], qr_order: np.ndarray) -> list[list[str]]:
+    """Candidates to hold, in groups tried one after the other: the parameters with a
+    prior 1-sigma (smallest first), then the rest in QR's order (most dependent first);
+    for a urdf chain the rest is split by class first (fixed-joint origins, moving-joint
+    origins, offsets, tool, pivot)."""
+    prior = {k: model.prior(k) for k in free if model.prior(k) is not None}
+    first = sorted(prior, key=lambda n: prior[n])
+    rest = [free[i] for i in qr_order[::-1] if free[i] not in prior]
+    if model.convention != 'urdf':
+        return [first, rest]
+    classes = [[n for n in rest if _hold_class(model, n) == c] for c in range(5)]
+    return [first] + [c for c in classes if c]
+
+
+def _choose_held(null: np.ndarray, free: list[str], groups: list[list[str]]) -> list[int]:
+    """Rows of the (orthonormal) null basis to hold: one per null direction.
+
+    A candidate is taken when the part of its null-space row outside the span of those
+    already taken is at least ``tau``; within each group the threshold starts high and
+    is lowered only when the group has no candidate left above it, so that a parameter
+    barely touched by a null direction is not held for it (which would make the
+    estimated set ill-conditioned). The prior group takes any independent candidate.
+    """
+    k = null.shape[1]
+    rows: list[int] = []
+    basis = np.zeros((0, k))
+    for g, group in enumerate(groups):
+        taus = (1e-6,) if g == 0 else (0.3, 0.1, 0.03, 1e-3, 1e-6)
+        for tau in taus:
+            for name in group:
+                if len(rows) == k:
+                    return rows
+                i = free.index(name)
+                if i in rows:
+                    continue
+                v = null[i] - basis.T @ (basis @ null[i])
+                nv = float(np.linalg.norm(v))
+                if nv >= tau:
+                    rows.append(i)
+                    basis = np.vstack((basis, v / nv))
+    return rows
+
+
+def _joint_axis_in_parent(model: Model, joint: str) -> np.ndarray | None:
+    """A urdf joint's axis in its parent link's frame (origin rotation applied)."""
+    cj = next((c for c in model.chain if c.name == joint), None)
+    if cj is None or not cj.moves or model.convention != 'urdf':
+        return None
+    r, p, y = np.radians([model.get(f'{joint}.{f}') for f in ('roll', 'pitch', 'yaw')])
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    R = np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                  [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                  [-sp, cp * sr, cp * cr]])
+    return R @ np.asarray(cj.axis)
+
+
+def _along_own_axis(model: Model, p) -> bool:
+    """A urdf origin translation that runs along its own joint's axis."""
+    if p.field not in ('x', 'y', 'z'):
+        return False
+    a = _joint_axis_in_parent(model, p.owner)
+    return a is not None and abs(abs(a['xyz'.index(p.field)]) - 1.0) < 1e-6
+
+
+def _pivot_motion(model: Model, d: dict[str, float]) -> str:
+    """How a null direction moves the (first) pivot it touches, seen from joint 1's axis:
+    'azimuth' (about the axis), 'height' (along it), 'across' (a shift across it), or
+    'other'."""
+    from ..model.kinematics import forward
+    setup = next(s for s in model.layout.setups
+                 if any(model.layout.names[i] in d for i in s.pivot))
+    dp = np.array([d.get(model.layout.names[i], 0.0) for i in setup.pivot])
+    kin = forward(model, np.zeros((1, model.n_joints)))
+    rec = next(r for r in kin.records if r[4] == 0)        # joint 1's own motion
+    a = rec[2][:, 0] / np.linalg.norm(rec[2][:, 0])
+    o = rec[3][:, 0] if rec[3] is not None else np.zeros(3)
+    n = float(np.linalg.norm(dp))
+    if n == 0.0:
+        return 'other'
+    dp = dp / n
+    az = np.cross(a, model.vector[setup.pivot] - o)
+    if np.linalg.norm(az) > 1e-9 and abs(abs(dp @ az) / np.linalg.norm(az) - 1.0) < 1e-3:
+        return 'azimuth'
+    if abs(abs(dp @ a) - 1.0) < 1e-3:
+        return 'height'
+    if abs(dp @ a) < 1e-3:
+        return 'across'
+    return 'other'
+
+
 def _label(model: Model, d: dict[str, float]) -> str:
     """A null direction in words, from what its parameters are (layout, not names)."""
     lay = model.layout
@@ -101,27 +216,56 @@ def _label(model: Model, d: dict[str, float]) -> str:
     j1 = model.joint_names[0]
     base = _base_joints(model)
     several = model.n_setups > 1
+    urdf = model.convention == 'urdf'
+    fixed = {cj.name for cj in model.chain if not cj.moves}
     base_angle = [p for p in params if p.group == 'joint' and p.owner in base and p.is_angle]
     base_length = [p for p in params if p.group == 'joint' and p.owner in base
                    and not p.is_angle]
     pivots = [p for p in params if p.group == 'pivot']
     if 'bar' in groups:
         return 'uniform scale of every length (bar length included)'
-    if base_angle and any(p.field in ('x', 'y') for p in pivots):
+    if urdf and pivots:
+        kind = _pivot_motion(model, d)
+        angles = any(p.is_angle for p in params)
+        if kind == 'azimuth' and angles:
+            return (f'every pivot rotated together with the {j1} offset' if several else
+                    f'rotation about {j1} axis (offset against pivot azimuth)')
+        if kind == 'height' and not angles:
+            return ('every pivot height together with the base height' if several else
+                    f'shift along {j1} axis (base height against pivot height)')
+        if kind == 'across' and not angles:
+            return ('every pivot shifted together with the base origin' if several else
+                    'the base origin shifted together with the pivot')
+        if angles:
+            return 'the arm tilted about a line across its base, against the pivot'
+    elif base_angle and any(p.field in ('x', 'y') for p in pivots):
         return (f'every pivot rotated together with the {j1} offset' if several else
                 f'rotation about {j1} axis (offset against pivot azimuth)')
-    if any(p.field == 'z' for p in pivots) and (base_length or len(params) == len(pivots)):
+    elif any(p.field == 'z' for p in pivots) and (base_length or len(params) == len(pivots)):
         return ('every pivot height together with the base height' if several else
                 f'shift along {j1} axis (base height against pivot height)')
     if len(params) == 1:
         p = params[0]
         if p.field in ('theta_offset', 'offset'):
             return f'{p.owner} offset invisible at the ball centre (axis through E)'
+        if urdf and p.is_angle:
+            return (f'{p.name}: a rotation about an axis through the ball centre (E is a '
+                    f'point)')
         return f'{p.name} has no effect on the residual'
     owners = {p.owner for p in params}
     if groups == {'joint'} and len(owners) == 1 and all(p.is_angle for p in params):
         return f'{params[0].owner}: offset and origin rotations about one axis'
+    if urdf and owners & fixed and groups <= {'joint', 'tool'}:
+        f = sorted(owners & fixed)
+        others = sorted(owners - fixed)
+        return (f'fixed joint {", ".join(f)}: its origin against '
+                + (', '.join(others) if others else 'the other fixed joints'))
     if groups <= {'joint', 'tool'} and not any(p.is_angle for p in params):
+        own = [p for p in params if urdf and _along_own_axis(model, p)]
+        if len(owners) == 2 and own:
+            a = own[0].owner
+            b = next(o for o in sorted(owners) if o != a)
+            return f'{a} origin shift along its own axis against {b}'
         return 'shift along one axis shared by ' + ', '.join(sorted(owners))
     if groups <= {'joint', 'tool'} and len(owners) <= 2:
         return 'rotation about one axis shared by ' + ', '.join(sorted(owners))
@@ -149,18 +293,8 @@ def analyse(model: Model, q: np.ndarray, free: list[str] | None = None,
     null = vt[rank:].T                                      # (n, k), scaled space
     held: list[str] = []
     if null.shape[1]:
-        prior = {k: model.prior(k) for k in free if model.prior(k) is not None}
-        order = sorted(prior, key=lambda n: prior[n])
-        piv = pivot_order(R)
-        order += [free[i] for i in piv[::-1] if free[i] not in order]
-        rows: list[int] = []
-        for name in order:
-            trial = rows + [free.index(name)]
-            if np.linalg.matrix_rank(null[trial], tol=1e-6) == len(trial):
-                rows = trial
-                held.append(name)
-            if len(rows) == null.shape[1]:
-                break
+        rows = _choose_held(null, free, hold_order(model, free, pivot_order(R)))
+        held = [free[i] for i in rows]
         basis = null @ np.linalg.inv(null[rows])           # 1 on each held parameter
     else:
         basis = np.zeros((len(free), 0))

@@ -471,13 +471,59 @@ def _add_ball_frame(doc: UrdfDoc, tip: str, frame: str, ball_mm) -> None:
     joint.tail = last_tail if last_tail is not None else '\n'
 
 
+def _start_tag_end(text: str, start: int) -> int:
+    """Index just past the '>' of the start tag beginning at `start` (quotes respected)."""
+    quote = None
+    for i in range(start, len(text)):
+        c = text[i]
+        if quote:
+            if c == quote:
+                quote = None
+        elif c in '"\'':
+            quote = c
+        elif c == '>':
+            return i + 1
+    raise UrdfError('unterminated start tag')
+
+
+def _root_span(text: str) -> tuple[int, int]:
+    """(end of the root's start tag, start of the text after the root) in `text`."""
+    import re
+    i = 0
+    while True:
+        i = text.index('<', i)
+        if text.startswith('<?', i):
+            i = text.index('?>', i) + 2
+        elif text.startswith('<!--', i):
+            i = text.index('-->', i) + 3
+        elif text.startswith('<!', i):              # DOCTYPE (no internal subset here)
+            i = _start_tag_end(text, i)
+        else:
+            break
+    head_end = _start_tag_end(text, i)
+    close = list(re.finditer(r'</\s*([\w:.-]+)\s*>', text))
+    tail = close[-1].end() if close else head_end
+    return head_end, tail
+
+
 def _serialise(doc: UrdfDoc, original: bytes) -> str:
+    """The edited tree as text. What lies outside the root's content (the XML
+    declaration, comments before the root, the root's own start tag with its namespace
+    declarations, anything after it) is copied from the template byte for byte; the
+    content is lxml's serialisation of the edited tree."""
     from lxml import etree
-    decl = original.lstrip().startswith(b'<?xml')
     enc = doc.tree.docinfo.encoding or 'UTF-8'
-    out = etree.tostring(doc.tree, xml_declaration=decl, encoding=enc)
-    text = out.decode(enc)
-    return text if text.endswith('\n') else text + '\n'
+    text = original.decode(enc)
+    body = etree.tostring(doc.root, encoding=enc, xml_declaration=False,
+                          with_tail=False).decode(enc)
+    try:
+        head_end, tail = _root_span(text)
+        inner = body[_start_tag_end(body, 0):]
+    except (ValueError, UrdfError):            # fall back to lxml's whole document
+        out = etree.tostring(doc.tree, encoding=enc, xml_declaration=True).decode(enc)
+        return out if out.endswith('\n') else out + '\n'
+    out = text[:head_end] + inner + text[tail:]
+    return out if out.endswith('\n') else out + '\n'
 
 
 def export_urdf(model: Model, template=None, ball_frame: str | None = DEFAULT_BALL_FRAME,
