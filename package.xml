@@ -15,8 +15,14 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- rvcal import / export: ROS's URDF parser, and lxml to edit the template in place -->
+  <exec_depend>urdfdom_py</exec_depend>
+  <exec_depend>python3-lxml</exec_depend>
+  <!-- pip: pytransform3d==3.17.0, the URDF forward kinematics that rvcal demo - -robot
+       ur5e and the tests check the calibrated URDF with (no rosdep key) -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-lxml</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

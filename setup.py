@@ -11,10 +11,10 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.urdf')),
         ('share/' + package_name + '/launch', glob('launch/*.py')),
     ],
-    install_requires=['setuptools', 'numpy', 'scipy', 'pyyaml', 'mcap'],
+    install_requires=['setuptools', 'numpy', 'scipy', 'pyyaml', 'mcap', 'lxml', 'urdfdom-py'],
     zip_safe=True,
     maintainer='rvcal maintainers',
     maintainer_email='maintainers@rvcal.invalid',
