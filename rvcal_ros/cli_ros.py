@@ -23,9 +23,11 @@ from .errors import RvcalError
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_MODEL = 'config/rv3aj_paper.yaml'
+ROBOTS = {'paper': DEFAULT_MODEL, 'ur5e': 'config/ur5e.yaml'}
 RATE_HZ = 100.0             # sim arm JointState rate
 HOLD_S = 1.0                # sim arm hold length
 SPEED_DEG_S = 90.0          # sim arm joint speed
+SPEED_DEG_S_URDF = 360.0    # a UR-class arm's joints turn +-360 deg: quicker moves
 STILL_WINDOW_S = 0.5        # recorder still window
 CAPTURE_TRIES = 4
 HOLD_TIMEOUT_S = 30.0
@@ -47,7 +49,12 @@ def register(subparsers) -> None:
         description='Start a simulated arm, the recorder and the calibrator as separate '
                     'ROS 2 processes, capture a pose at each hold through /rvcal/capture, '
                     'calibrate through /rvcal/calibrate and compare with the truth.')
-    p.add_argument('--model', default=DEFAULT_MODEL, help='model YAML (default: %(default)s)')
+    p.add_argument('--model', default=None,
+                   help=f'model YAML (default: {DEFAULT_MODEL}, or the --robot one)')
+    p.add_argument('--robot', choices=sorted(ROBOTS), default='paper',
+                   help='example robot: paper (the paper\'s 5-axis arm, default) or ur5e '
+                        '(a URDF arm: the demo ends by writing its calibrated URDF and '
+                        'checking it with a URDF library\'s forward kinematics)')
     p.add_argument('--poses', type=int, default=50, help='poses to capture (default: 50)')
     p.add_argument('--out', default='demo_out', help='output folder (default: %(default)s)')
     p.add_argument('--seed', type=int, default=1, help='seed of the true robot and path')
@@ -268,7 +275,7 @@ def cmd_demo(args) -> int:
     from .result import format_result
     if args.poses < 1:
         raise DemoError(f'--poses must be at least 1, got {args.poses}')
-    model_path = _find_model(Path(args.model))
+    model_path = _find_model(Path(args.model or ROBOTS[getattr(args, 'robot', 'paper')]))
     model = load_model(model_path)
     domain = args.domain_id if args.domain_id is not None else 60 + os.getpid() % 40
     if not 0 <= domain <= 101:
@@ -290,7 +297,8 @@ def cmd_demo(args) -> int:
     procs = [
         _start('sim_arm', {'model_file': mp, 'rate_hz': RATE_HZ, 'seed': args.seed,
                            'n_poses': args.poses + max(3, args.poses // 10),
-                           'hold_s': HOLD_S, 'speed_deg_s': SPEED_DEG_S,
+                           'hold_s': HOLD_S, 'speed_deg_s': SPEED_DEG_S_URDF
+                           if model.convention == 'urdf' else SPEED_DEG_S,
                            'truth_out': str(truth_file)}, out, env),
         _start('recorder', {'model_file': mp, 'log_dir': str(sessions),
                             'still_window_s': STILL_WINDOW_S}, out, env),
@@ -314,7 +322,10 @@ def cmd_demo(args) -> int:
     truth = load_model(truth_file) if truth_file.exists() else None
     print(f'\ncalibrator: {r.message}')
     print(f'status: {status.message}')
-    print('\n' + format_result(result, truth) + '\n')
+    # a urdf truth errs in every origin, held ones too: judge it by distances, not by
+    # parameter (see _urdf_check)
+    print('\n' + format_result(result, truth if model.convention != 'urdf' else None)
+          + '\n')
     new = sorted(p for p in set(sessions.iterdir()) - before if p.is_dir())
     if not new:
         raise DemoFailure(f'the recorder wrote no session folder into {sessions}')
@@ -323,6 +334,9 @@ def cmd_demo(args) -> int:
     diff = _offline_check(session, model, result)
     print(f'offline calibration of the session log: max difference {diff:.2e} '
           f'from the live result')
+    urdf_ok = True
+    if model.convention == 'urdf':
+        urdf_ok = _urdf_check(model, result, session, out, truth)
     for p in problems:
         print(f'warning: {p}', file=sys.stderr)
     print(f'demo finished in {time.monotonic() - t0:.0f} s')
@@ -330,7 +344,61 @@ def cmd_demo(args) -> int:
         print(f'rvcal demo: error: offline and live results differ by {diff:.3g}',
               file=sys.stderr)
         return 1
-    return 1 if problems else 0
+    return 1 if problems or not urdf_ok else 0
+
+
+URDF_TOLERANCE_MM = 1e-6
+
+
+def _urdf_check(model, result: dict, session: Path, out: Path, truth=None) -> bool:
+    """Write the calibrated URDF from the published result and check it: the ball
+    frame's position computed by pytransform3d's URDF forward kinematics must equal the
+    calibrated model's ball centre at every captured pose."""
+    import numpy as np
+
+    from .model import model_from_dict
+    from .model.kinematics import forward
+    from .model.urdf import DEFAULT_BALL_FRAME, export_urdf, template_path
+    from .session import load_poses
+    calibrated = model_from_dict(result['model'], 'published result')
+    tpath = template_path(calibrated)
+    text = export_urdf(calibrated, tpath.read_bytes(), template_source=str(tpath))
+    path = out / f'{model.name}_calibrated.urdf'
+    path.write_text(text, encoding='utf-8')
+    print(f'calibrated URDF: {path} (template {tpath}, ball frame {DEFAULT_BALL_FRAME})')
+    try:
+        from pytransform3d.urdf import UrdfTransformManager
+    except ImportError:
+        print('rvcal demo: error: the URDF check needs pytransform3d '
+              '(pip install pytransform3d==3.17.0)', file=sys.stderr)
+        return False
+    q = load_poses(session, model).q
+    tm = UrdfTransformManager(check=False)
+    tm.load_urdf(text)
+    E_urdf = []
+    for row in q:
+        for name, v in zip(model.joint_names, row):
+            tm.set_joint(name, float(v))
+        E_urdf.append(tm.get_transform(DEFAULT_BALL_FRAME, model.urdf['base'])[:3, 3] * 1000)
+    E_urdf = np.array(E_urdf)
+    if truth is not None:
+        iu = np.triu_indices(len(q), 1)
+
+        def dist(E):
+            return np.linalg.norm(E[:, None] - E[None], axis=2)[iu]
+        d_true = dist(forward(truth, q, False).E)
+        rms = [float(np.sqrt(np.mean((dist(E) - d_true) ** 2)))
+               for E in (forward(model, q, False).E, E_urdf)]
+        print(f'ball-centre distances between the captured poses against the true arm: '
+              f'nominal URDF {rms[0]:.3f} mm RMS, calibrated URDF {rms[1]:.4f} mm RMS')
+    diff = float(np.max(np.abs(E_urdf - forward(calibrated, q, False).E)))
+    print(f'URDF check: ball frame by pytransform3d vs the calibrated model at the '
+          f'{len(q)} captured poses: max difference {diff:.2e} mm')
+    if not diff < URDF_TOLERANCE_MM:
+        print(f'rvcal demo: error: the calibrated URDF differs from the calibrated model by '
+              f'{diff:.3g} mm', file=sys.stderr)
+        return False
+    return True
 
 
 def run_demo(args) -> int:

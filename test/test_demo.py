@@ -49,3 +49,21 @@ def test_demo_end_to_end(tmp_path):
     results = list(out.glob('*_rv3aj_paper_result.yaml'))
     assert len(results) == 1
     assert (out / 'truth.yaml').exists()
+
+
+def test_demo_ur5e_writes_and_checks_the_calibrated_urdf(tmp_path):
+    out = tmp_path / 'demo'
+    n = 40                                   # rank 22: room for the outlier check
+    cmd = [sys.executable, '-m', 'rvcal_ros.cli', 'demo', '--robot', 'ur5e', '--poses',
+           str(n), '--out', str(out), '--domain-id', str(DOMAIN_ID)]
+    p = subprocess.run(cmd, cwd=str(REPO), env=ros_env(out), capture_output=True,
+                       text=True, timeout=400)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    text = p.stdout
+    assert 'demo: ur5e' in text and 'calibrator: rank 22/66' in text
+    m = re.search(r'max difference (\S+) mm', text)
+    assert m and float(m.group(1)) < 1e-6
+    m = re.search(r'nominal URDF (\S+) mm RMS, calibrated URDF (\S+) mm RMS', text)
+    assert m and float(m.group(2)) < 0.1 * float(m.group(1))
+    urdf = out / 'ur5e_calibrated.urdf'
+    assert urdf.exists() and '<ros2_control' in urdf.read_text()
