@@ -82,8 +82,7 @@ def test_uncertainty_comes_first():
     q = sample_reachable(m, 100, np.random.default_rng(3))
     a = analyse(m, q)
     assert a.held[:2] == ['pivot.z', 'bar_length']
-    # the base height goes to the arm (one of the heights along joint 1's axis)
-    assert {'shoulder_pan_joint.z', 'shoulder_lift_joint.z'} & set(a.estimated)
+    assert 'pivot.z' not in a.estimated and 'pivot.x' in a.estimated
     assert any('uniform scale' in lab for lab in a.labels)
 
 
