@@ -5,7 +5,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 SCRIPTS = ['bench_engine.py', 'bench_decode.py', 'bench_plan.py', 'bench_recorder.py',
-           'bench_replay.py']
+           'bench_replay.py', 'bench_urdf.py']
 
 if __name__ == '__main__':
     failed = 0

@@ -297,7 +297,8 @@ def analyse(model: Model, q: np.ndarray, free: list[str] | None = None,
     null = vt[rank:].T                                      # (n, k), scaled space
     held: list[str] = []
     if null.shape[1]:
-        rows = _choose_held(null, free, hold_order(model, free, pivot_order(R)))
+        rows = _choose_held(null, free, hold_order(model, free,
+                                                   _generic_pivot_order(model, free, rtol)))
         held = [free[i] for i in rows]
         basis = null @ np.linalg.inv(null[rows])           # 1 on each held parameter
     else:
@@ -320,22 +321,50 @@ def analyse(model: Model, q: np.ndarray, free: list[str] | None = None,
 
 
 _GENERIC: dict = {}
+_GENERIC_ORDER: dict = {}
+
+
+def _generic_key(model: Model, free, rtol: float) -> tuple:
+    return (model.name, model.convention, tuple(model.layout.names),
+            model.vector.tobytes(), model.limits.tobytes(), tuple(free), rtol)
+
+
+def _generic_poses(model: Model, n_free: int) -> tuple[np.ndarray, np.ndarray]:
+    """4 x (free + 10) configurations drawn uniformly over the joint ranges (fixed seed),
+    moved onto the loop; those that close it."""
+    lim = model.q_limits
+    rng = np.random.default_rng(20240917)
+    n = 4 * (n_free + 10) * model.n_setups
+    q = rng.uniform(lim[:, 0], lim[:, 1], size=(n, len(lim)))
+    setup = np.arange(n) % model.n_setups
+    q = project_to_loop(model, q, iters=12, setup=setup)
+    ok = np.abs(residual(model, q, jacobians=False, setup=setup).r) < 1e-6
+    return q[ok], setup[ok]
+
+
+def _generic_pivot_order(model: Model, free: list[str], rtol: float) -> np.ndarray:
+    """QR's column order of the free set on the sound pose set of :func:`generic_rank`.
+
+    The held set is chosen in this order (after the priors and, for urdf chains, the
+    classes) rather than in the session's own, so that the same robot gets the same held
+    set from every session whose poses see what a sound set sees (a session's QR order
+    among exactly equivalent parameters is a matter of its noise)."""
+    key = _generic_key(model, free, rtol)
+    if key not in _GENERIC_ORDER:
+        q, setup = _generic_poses(model, len(free))
+        J, scale = scaled_jacobian(model, q, free, setup=setup)
+        Js = J / np.where(scale <= ABS_TOL * max(float(scale.max()), 1.0), 1.0, scale)
+        R = np.linalg.qr(Js, mode='r') if Js.shape[0] > 2 * Js.shape[1] else Js
+        _GENERIC_ORDER[key] = pivot_order(R)
+    return _GENERIC_ORDER[key]
 
 
 def generic_rank(model: Model, rtol: float = DEFAULT_RTOL) -> int:
     """Rank of the free set from a sound pose set: 4 x (free + 10) configurations drawn
     uniformly over the joint ranges (fixed seed) and moved onto the loop. Cached per
     model geometry and free set."""
-    key = (model.name, model.convention, tuple(model.layout.names),
-           model.vector.tobytes(), model.limits.tobytes(), tuple(model.free), rtol)
+    key = _generic_key(model, model.free, rtol)
     if key not in _GENERIC:
-        lim = model.q_limits
-        rng = np.random.default_rng(20240917)
-        n = 4 * (len(model.free) + 10) * model.n_setups
-        q = rng.uniform(lim[:, 0], lim[:, 1], size=(n, len(lim)))
-        setup = np.arange(n) % model.n_setups
-        q = project_to_loop(model, q, iters=12, setup=setup)
-        ok = np.abs(residual(model, q, jacobians=False, setup=setup).r) < 1e-6
-        _GENERIC[key] = analyse(model, q[ok], rtol=rtol, consistent=False,
-                                setup=setup[ok]).rank
+        q, setup = _generic_poses(model, len(model.free))
+        _GENERIC[key] = analyse(model, q, rtol=rtol, consistent=False, setup=setup).rank
     return _GENERIC[key]

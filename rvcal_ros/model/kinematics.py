@@ -31,8 +31,14 @@ _PAIRS = ((1, 2), (2, 0), (0, 1))          # the two frame axes a rotation about
 # pass over memory.
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Cross product of (3, N) arrays (or a (3, N) and a (3, 1)), pose by pose."""
-    return np.stack((u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2],
-                     u[0] * v[1] - u[1] * v[0]))
+    out = np.empty(np.broadcast_shapes(u.shape, v.shape))
+    np.multiply(u[1], v[2], out=out[0])
+    out[0] -= u[2] * v[1]
+    np.multiply(u[2], v[0], out=out[1])
+    out[1] -= u[0] * v[2]
+    np.multiply(u[0], v[1], out=out[2])
+    out[2] -= u[1] * v[0]
+    return out
 
 
 def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -72,12 +78,18 @@ class Kin:
         n = len(self.E)
         dp = np.zeros((self.n_params, n))
         dq = np.zeros((self.n_joints, n))
+        # u . (axis x (E - o)) = axis . ((E - o) x u): (E - o) x u once per origin, which
+        # the rotations of one joint (urdf: its rpy and its motion) share
+        moments: dict = {}
         for col, kind, axis, org, qj, qs in self.records:
             need_p = col >= 0 and (want is None or col in want)
             if not need_p and qj < 0:
                 continue
             if kind == ROTATION:
-                g = _dot(axis, _cross(E - org, u))       # u . (axis x (E - o))
+                w = moments.get(id(org))
+                if w is None:
+                    w = moments[id(org)] = (_cross(E - org, u), org)
+                g = _dot(axis, w[0])
                 if need_p:
                     dp[col] = g * DEG
             else:
