@@ -248,3 +248,29 @@ def test_a_template_whose_chain_differs_is_refused():
         export_urdf(load_model(SIX), UR5E.read_text())
     with pytest.raises(UrdfError, match="no joint 'J1'"):
         export_urdf(load_model(PAPER), UR5E.read_text())
+
+
+def test_calibrated_urdf_from_a_published_result(tmp_path):
+    """What the calibrator node will publish on /rvcal/robot_description: the URDF of a
+    result file's dict, the template given as text (from /robot_description)."""
+    import yaml
+
+    from rvcal_ros.estimation.calibrate import calibrate
+    from rvcal_ros.model.urdf import calibrated_urdf
+    from rvcal_ros.planning.reachable import sample_reachable
+    from rvcal_ros.result import result_yaml
+    from rvcal_ros.simulate import perturb
+    text = UR5E.read_text()
+    m = model_from_urdf(text, 'base_link', 'tool0', (0, 0, 120), (500, -200, 80), 400,
+                        source='topic:/robot_description')
+    rng = np.random.default_rng(6)
+    truth = perturb(m, rng)
+    q = sample_reachable(truth, 60, rng)
+    res = calibrate(m, q)
+    published = yaml.safe_load(result_yaml(res))
+    out = calibrated_urdf(published, text)
+    assert out == calibrated_urdf(res, text.encode())
+    ref = library_fk_many(out, 'base_link', 'rvcal_ball', m.joint_names, q)
+    assert np.abs(forward(res.calibrated, q, jacobians=False).E / 1000 - ref).max() < 1e-9
+    with pytest.raises(UrdfError, match='give the template'):
+        calibrated_urdf(published)

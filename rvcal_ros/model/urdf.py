@@ -416,6 +416,8 @@ def _template_chain(model: Model, doc: UrdfDoc) -> list[UrdfJoint]:
                         f'from model {model.name!r}: template joints {names}, model '
                         f'{[cj.name for cj in model.chain]}')
     for j, cj in zip(chain, model.chain):
+        if j.element is None:
+            raise UrdfError(f'{doc.source}: joint {j.name!r} is not a child of <robot>')
         if j.type != cj.type:
             raise UrdfError(f'{doc.source}: joint {j.name!r} is {j.type} in the template '
                             f'but {cj.type} in model {model.name!r}')
@@ -558,6 +560,28 @@ def export_urdf(model: Model, template=None, ball_frame: str | None = DEFAULT_BA
     if ball_frame is not None:
         _add_ball_frame(doc, chain[-1].child, ball_frame, model.tool)
     return _serialise(doc, data)
+
+
+def calibrated_urdf(result, template=None, ball_frame: str | None = DEFAULT_BALL_FRAME,
+                    template_source: str = '<template>') -> str:
+    """The calibrated URDF of a calibration: ``result`` is a CalibrationResult, a result
+    file's dict (what /rvcal/calibration carries, parsed) or a Model. ``template``: the
+    URDF text (for a node: what /robot_description carried); None for a urdf model reads
+    its ``urdf.source`` file, and gives a kinematic URDF for a dh/mdh one."""
+    if isinstance(result, Model):
+        model = result
+    elif isinstance(result, dict):
+        data = result.get('model', result) if 'rvcal_result' in result else result
+        model = model_from_dict(data, 'calibration result')
+    else:
+        model = result.calibrated
+    if template is None and model.convention == 'urdf':
+        src = template_path(model)
+        if src is None or not src.is_file():
+            raise UrdfError(f'model {model.name!r}: its URDF ({src}) is not a file: give '
+                            f'the template')
+        template, template_source = src.read_bytes(), str(src)
+    return export_urdf(model, template, ball_frame, template_source)
 
 
 def _check_frame_name(name: str) -> None:
