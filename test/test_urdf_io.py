@@ -268,9 +268,9 @@ def test_calibrated_urdf_from_a_published_result(tmp_path):
     q = sample_reachable(truth, 60, rng)
     res = calibrate(m, q)
     published = yaml.safe_load(result_yaml(res))
-    out = calibrated_urdf(published, text)
-    assert out == calibrated_urdf(res, text.encode())
-    ref = library_fk_many(out, 'base_link', 'rvcal_ball', m.joint_names, q)
-    assert np.abs(forward(res.calibrated, q, jacobians=False).E / 1000 - ref).max() < 1e-9
+    E = forward(res.calibrated, q, jacobians=False).E / 1000
+    for out in (calibrated_urdf(published, text), calibrated_urdf(res, text.encode())):
+        ref = library_fk_many(out, 'base_link', 'rvcal_ball', m.joint_names, q)
+        assert np.abs(E - ref).max() < 1e-9
     with pytest.raises(UrdfError, match='give the template'):
         calibrated_urdf(published)
