@@ -7,7 +7,7 @@ import pytest
 from rvcal_ros.estimation.calibrate import calibrate
 from rvcal_ros.estimation.identifiability import analyse
 from rvcal_ros.estimation.residual import project_to_loop, residual
-from rvcal_ros.model import load_model, model_from_dict
+from rvcal_ros.model import model_from_dict
 from rvcal_ros.model.urdf import model_dict_from_urdf, parse_urdf
 from rvcal_ros.planning.reachable import sample_reachable
 from rvcal_ros.simulate import perturb

@@ -148,16 +148,6 @@ class UrdfDoc:
         return self.tree.getroot()
 
 
-def _floats(text, what: str, source: str, n: int = 3) -> tuple:
-    try:
-        vals = tuple(float(x) for x in str(text).split())
-    except ValueError:
-        vals = ()
-    if len(vals) != n or not all(math.isfinite(v) for v in vals):
-        raise UrdfError(f'{source}: {what} must be {n} numbers, got {text!r}')
-    return vals
-
-
 def parse_urdf(text, source: str = '<urdf>') -> UrdfDoc:
     """Parse URDF text (str or bytes). Errors are one line that names the problem."""
     from lxml import etree
@@ -459,7 +449,7 @@ def _add_ball_frame(doc: UrdfDoc, tip: str, frame: str, ball_mm) -> None:
     else:
         last_tail = '\n'
         root.text = indent
-    root.append(etree.Comment(f' ball centre of the rvcal ball-bar (added by rvcal export) '))
+    root.append(etree.Comment(' ball centre of the rvcal ball-bar (added by rvcal export) '))
     root[-1].tail = indent
     link = etree.SubElement(root, 'link', name=frame)
     link.tail = indent
