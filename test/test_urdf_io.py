@@ -274,3 +274,17 @@ def test_calibrated_urdf_from_a_published_result(tmp_path):
         assert np.abs(E - ref).max() < 1e-9
     with pytest.raises(UrdfError, match='give the template'):
         calibrated_urdf(published)
+
+
+def test_a_joint_without_origin_gets_one():
+    text = toy_urdf().replace('    <origin xyz="0.04 0.0 0.0" rpy="0 -0.5 0"/>\n', '')
+    m = toy_model(text)
+    assert m.get('j2.x') == 0.0 and m.get('j2.pitch') == 0.0
+    cal = m.with_values({'j2.x': 1.5, 'j2.theta_offset': 0.3})
+    out = export_urdf(cal, text, ball_frame=None)
+    j2 = next(j for j in etree.fromstring(out.encode()).findall('joint')
+              if j.get('name') == 'j2')
+    assert j2.find('origin') is not None and '    <origin xyz="0.0015 0 0"' in out
+    q = _q(cal, np.random.default_rng(1), 6)
+    ref = library_fk_many(out, 'base', 'tool0', TOY_MOVING, q, np.array(BALL) / 1000)
+    assert np.abs(forward(cal, q, jacobians=False).E / 1000 - ref).max() < 1e-9
