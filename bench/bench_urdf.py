@@ -37,6 +37,8 @@ from rvcal_ros.simulate import perturb, simulate_session  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DH = load_model(ROOT / 'config' / 'ur_like_6axis.yaml')
+# the same numbers read as modified DH: another chain, the same 5 steps per joint
+MDH = model_from_dict({**DH.to_dict(), 'convention': 'mdh'}, 'mdh')
 
 
 def ur_chain() -> object:
@@ -56,8 +58,10 @@ def _median_time(fn, repeat: int) -> float:
 
 
 def fk_speed(m, repeat: int) -> None:
-    print('\n1. forward kinematics, 6 joints: urdf chain vs standard DH (median ms)')
-    print(f'{"poses":>7}{"urdf E":>10}{"dh E":>10}{"urdf E+J":>11}{"dh E+J":>10}')
+    print('\n1. forward kinematics, 6 joints: urdf chain vs standard and modified DH '
+          '(median ms; E alone, and E with the projected Jacobians)')
+    print(f'{"poses":>7}{"urdf E":>10}{"dh E":>10}{"mdh E":>10}{"urdf E+J":>11}'
+          f'{"dh E+J":>10}{"mdh E+J":>10}')
     rng = np.random.default_rng(0)
     for n in (100, 20000):
         q = rng.uniform(-3, 3, (n, 6))
@@ -65,13 +69,15 @@ def fk_speed(m, repeat: int) -> None:
         r = max(3, repeat if n == 100 else repeat // 10)
         row = []
         for jac in (False, True):
-            for model in (m, DH):
+            for model in (m, DH, MDH):
                 if jac:
                     fn = lambda model=model: forward(model, q).project(u)   # noqa: E731
                 else:
                     fn = lambda model=model: forward(model, q, jacobians=False)  # noqa: E731
                 row.append(_median_time(fn, r) * 1e3)
-        print(f'{n:>7}{row[0]:>10.3f}{row[1]:>10.3f}{row[2]:>11.3f}{row[3]:>10.3f}')
+        print(f'{n:>7}' + ''.join(f'{x:>10.3f}' if i != 3 else f'{x:>11.3f}'
+                                  for i, x in enumerate(row)))
+    print('   (parameters per joint: urdf 7, dh/mdh 5)')
 
 
 def _scipy_fit(m, q, names, method):
