@@ -96,3 +96,12 @@ def test_calibration_at_urdf_scale_recovers_distances():
     q = q + rng.normal(0, np.radians(0.01), q.shape)
     res = calibrate(m, q)
     assert res.ident.rank == 24 and res.rms_after < 0.1 < res.rms_before
+
+
+def test_a_prismatic_offset_against_its_origin_shift():
+    from urdf_helpers import toy_urdf
+    from rvcal_ros.model.urdf import model_from_urdf
+    m = model_from_urdf(toy_urdf(), 'base', 'tool0', (15, -7, 60), (400, 100, 0), 350)
+    a = analyse(m, sample_reachable(m, 120, np.random.default_rng(0)))
+    assert 'slide.offset' in a.estimated and 'slide.x' in a.held
+    assert 'slide: offset and origin shift along its axis' in a.labels

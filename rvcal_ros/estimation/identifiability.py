@@ -255,6 +255,9 @@ def _label(model: Model, d: dict[str, float]) -> str:
     owners = {p.owner for p in params}
     if groups == {'joint'} and len(owners) == 1 and all(p.is_angle for p in params):
         return f'{params[0].owner}: offset and origin rotations about one axis'
+    if (groups == {'joint'} and len(owners) == 1 and not any(p.is_angle for p in params)
+            and any(p.field == 'offset' for p in params)):
+        return f'{params[0].owner}: offset and origin shift along its axis'
     last = model.joint_names[-1]
     if (urdf and 'tool' in groups and owners - {'tool'} == {last}
             and any(p.is_angle for p in params)):
