@@ -14,6 +14,7 @@ from rvcal_ros.nodes.calibrator import parse_target_std, status_values
 from rvcal_ros.nodes.common import ParameterError
 from rvcal_ros.simulate import simulate_session
 
+from conftest import ROOT
 from ros_helpers import MODEL, RosClient, node_log, ros_env, start_node, stop
 
 CAL = 'rvcal_ros.nodes.calibrator'
@@ -650,3 +651,63 @@ def test_late_join_of_a_long_session_is_not_quadratic(tmp_path, model):
             assert kv['pose_messages'] == str(n) and kv['event_messages'] == str(n + 1)
         finally:
             assert stop(proc) == 0, node_log(proc)[-2000:]
+
+
+def test_model_from_robot_description_and_calibrated_urdf_latched(tmp_path):
+    """A cell that runs robot_state_publisher: the calibrator builds its model from the
+    latched /robot_description, and after calibrating latches the calibrated URDF on
+    /rvcal/robot_description; an independent subscriber parses it with the URDF library
+    and its forward kinematics (pytransform3d) equal the calibrated model's."""
+    from std_msgs.msg import String
+
+    from rvcal_ros.model.kinematics import forward
+    from rvcal_ros.model.urdf import model_from_urdf
+    from rvcal_ros.nodes.common import QOS_RESULT
+    from urdf_helpers import library_fk_many
+    from urdf_parser_py.urdf import URDF
+    text = (ROOT / 'config' / 'ur5e.urdf').read_text()
+    ball, pivot, bar = [0.0, 0.0, 120.0], [500.0, -200.0, 80.0], 400.0
+    nominal = model_from_urdf(text, 'base_link', 'tool0', ball, pivot, bar)
+    sim = simulate_session(nominal, 60, seed=3, rate_hz=20.0, hold_s=0.5)
+    q = sim.hold_means()
+    with RosClient('cal_urdf') as c:
+        desc = c.publisher(String, '/robot_description', QOS_RESULT)
+        desc.publish(String(data=text))
+        urdfs = c.collect(String, '/rvcal/robot_description', QOS_RESULT)
+        proc = start_node(CAL, {'urdf_base': 'base_link', 'urdf_tip': 'tool0',
+                                'ball': ball, 'pivot': pivot, 'bar_length': bar,
+                                'log_dir': str(tmp_path / 'results')}, tmp_path,
+                          ros_env(tmp_path))
+        try:
+            pub = Publisher(c, nominal, session='s1')
+            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
+            for qi in q:
+                pub.capture(qi)
+            status = _status(c)
+            _wait_status(c, status, lambda kv: kv['poses'] == str(len(q)), 30)
+            r = c.call_trigger('/rvcal/calibrate', 60)
+            assert r.success, r.message
+            assert c.spin_until(lambda: bool(urdfs), 10)
+        finally:
+            assert stop(proc) == 0, node_log(proc)[-2000:]
+    published = urdfs[-1].data
+    robot = URDF.from_xml_string(published.encode())
+    assert 'rvcal_ball' in robot.link_map and robot.name == URDF.from_xml_string(
+        text.encode()).name
+    ref = calibrate(nominal, q)
+    E_model = forward(ref.calibrated, q, jacobians=False).E / 1000.0
+    # the calibrated URDF takes the raw joint readings: offsets are in its origins
+    E_urdf = library_fk_many(published, 'base_link', 'rvcal_ball', nominal.joint_names, q,
+                             np.zeros(3))
+    assert np.abs(E_urdf - E_model).max() < 1e-8
+
+
+def test_model_from_robot_description_missing_is_one_line(tmp_path):
+    from ros_helpers import node_command
+    params = {'urdf_base': 'base_link', 'urdf_tip': 'tool0', 'ball': [0.0, 0.0, 120.0],
+              'pivot': [500.0, -200.0, 80.0], 'bar_length': 400.0,
+              'robot_description_timeout_s': 1.0}
+    p = subprocess.run(node_command(CAL, params), env=ros_env(tmp_path), cwd=tmp_path,
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and 'no URDF on /robot_description' in p.stderr, p.stderr
+    assert 'Traceback' not in p.stderr

@@ -22,7 +22,9 @@ A thin adapter over :func:`rvcal_ros.estimation.calibrate.calibrate`:
   degenerate poses: :class:`~rvcal_ros.errors.RvcalError`, or an estimate whose std is
   non-finite or absurd, :func:`std_refusal`) answers success false with the reason and
   changes nothing. On success it publishes the result file's YAML on ``calibration``
-  (latched), sets the ``calibrated.<name>`` parameters and writes
+  and the calibrated URDF on ``robot_description`` (both latched; the URDF is the
+  template's with only the chain's origins changed and the ball frame added, or a
+  kinematic URDF for a dh/mdh model), sets the ``calibrated.<name>`` parameters and writes
   ``<YYYYmmdd-HHMMSS>_<robot>_result.yaml`` (node clock) into ``log_dir``. Any other
   exception is a bug: "internal error: ... (see the log)", the traceback is logged, the
   node keeps serving;
@@ -34,7 +36,10 @@ A thin adapter over :func:`rvcal_ros.estimation.calibrate.calibrate`:
   at most every three times the CPU the last one took (a burst of messages costs a few
   computations, not one per message); republished every second.
 
-Parameters: ``model_file`` and ``log_dir`` (read-only: read once at start);
+Parameters: ``model_file`` and ``log_dir`` (read-only: read once at start); instead of a
+model file, ``urdf_base``, ``urdf_tip``, ``ball``, ``pivot``, ``bar_length`` build the
+model from the latched ``/robot_description`` (as robot_state_publisher publishes it,
+waited for ``robot_description_timeout_s``), which is then the calibrated URDF's template;
 ``target_std`` (double, deg or mm) and ``target_std.<free parameter>`` (double, 0: use
 ``target_std``), ``min_poses`` (int, 0: identifiable + 1), all changeable at run time;
 ``calibrated.<name>`` (outputs: declared at the first calibration, updated by each;
@@ -42,7 +47,9 @@ others cannot set them: rclpy refuses a ``read_only`` parameter to its own node 
 well, so an on-set callback rejects every change that does not come from the node's own
 publishing thread).
 
-Run: ``rvcal_calibrator --ros-args -p model_file:=config/rv3aj_paper.yaml``.
+Run: ``rvcal_calibrator --ros-args -p model_file:=config/rv3aj_paper.yaml``, or in a cell
+that runs robot_state_publisher ``rvcal_calibrator --ros-args -p urdf_base:=base_link -p
+urdf_tip:=tool0 -p ball:=[0.0,0.0,120.0] -p pivot:=[500.0,-200.0,80.0] -p bar_length:=400.0``.
 """
 from __future__ import annotations
 
@@ -77,6 +84,7 @@ from ..estimation.calibrate import (ABSURD_STD, CalibrationError, CalibrationRes
                                     cramer_rao_std)
 from ..estimation.identifiability import analyse
 from ..model import Model, load_model
+from ..model.urdf import calibrated_urdf, model_from_urdf
 from ..planning import plan as planner
 from ..planning.reachable import sample_reachable
 from ..posebook import PoseBook, PoseList
@@ -359,12 +367,29 @@ class Calibrator(Node):
 
     def _declare_parameters(self) -> None:
         model_file = self._declare('model_file', '', 'path of the robot model YAML '
-                                   '(read at start)', read_only=True)
-        if not isinstance(model_file, str) or not model_file:
-            raise ParameterError('model_file is required (-p model_file:=MODEL.yaml)')
-        self.model = load_model(model_file)
+                                   '(read at start); empty: build the model from the '
+                                   'latched /robot_description (urdf_base, urdf_tip, ball, '
+                                   'pivot, bar_length)', read_only=True)
+        urdf = {k: self._declare(k, default, text, read_only=True, dynamic_typing=True)
+                for k, default, text in (
+                    ('urdf_base', '', 'base link of the chain in /robot_description'),
+                    ('urdf_tip', '', 'tip link of the chain in /robot_description'),
+                    ('ball', [0.0, 0.0, 0.0], 'ball centre E in the tip link frame [mm]'),
+                    ('pivot', [0.0, 0.0, 0.0], 'ball centre D in the base link frame [mm]'),
+                    ('bar_length', 0.0, 'bar length centre to centre [mm]'),
+                    ('robot_description_timeout_s', 30.0,
+                     'seconds to wait for /robot_description at start'))}
+        self.urdf_template = None      # the URDF the calibrated one is written into
+        if isinstance(model_file, str) and model_file:
+            self.model = load_model(model_file)
+        elif urdf['urdf_base'] and urdf['urdf_tip']:
+            self.model, self.urdf_template = self._model_from_description(urdf)
+        else:
+            raise ParameterError('model_file is required (-p model_file:=MODEL.yaml), or '
+                                 'urdf_base and urdf_tip to build the model from '
+                                 '/robot_description')
         if not self.model.free:
-            raise ParameterError(f'model {model_file} frees no parameter')
+            raise ParameterError(f'model {self.model.name} frees no parameter')
         log_dir = self._declare('log_dir', 'sessions', 'folder the result YAML files are '
                                 'written into (read at start)', read_only=True)
         if not isinstance(log_dir, str) or not log_dir or Path(log_dir).is_file():
@@ -395,6 +420,34 @@ class Calibrator(Node):
         self.min_poses_param = self._min_poses({})
         self._own_set = threading.local()      # set while the node publishes a result
         self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _model_from_description(self, p: dict) -> tuple[Model, str]:
+        """The model of the latched /robot_description's chain (robot_state_publisher's
+        topic: remap ``-r /robot_description:=...``)."""
+        from rclpy.wait_for_message import wait_for_message
+        for key in ('ball', 'pivot'):
+            v = p[key]
+            if not isinstance(v, (list, tuple)) or len(v) != 3 or not all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+                raise ParameterError(f'parameter {key} must be three numbers [x, y, z] in '
+                                     f'mm, got {v!r}')
+        bar, timeout = p['bar_length'], p['robot_description_timeout_s']
+        if isinstance(bar, bool) or not isinstance(bar, (int, float)) or not bar > 0:
+            raise ParameterError(f'parameter bar_length must be a positive length in mm, '
+                                 f'got {bar!r}')
+        topic = self.resolve_topic_name('/robot_description')
+        ok, msg = wait_for_message(String, self, topic, qos_profile=QOS_RESULT,
+                                   time_to_wait=float(timeout))
+        if not ok:
+            raise ParameterError(f'no URDF on {topic} within {float(timeout):g} s (is '
+                                 f'robot_state_publisher running?)')
+        model = model_from_urdf(msg.data, p['urdf_base'], p['urdf_tip'],
+                                [float(x) for x in p['ball']], [float(x) for x in p['pivot']],
+                                float(bar), source=topic)
+        self.get_logger().info(f'model {model.name} built from {topic}: chain '
+                               f'{p["urdf_base"]} -> {p["urdf_tip"]}, '
+                               f'{len(model.free)} free parameters')
+        return model, msg.data
 
     def _values(self, changes: dict) -> dict:
         keys = ['target_std', 'min_poses'] + [f'target_std.{n}' for n in self.model.free]
@@ -461,6 +514,7 @@ class Calibrator(Node):
         self.bad_poses = 0
         self.status = None                      # (cache key, values, message)
         self.pub_result = self.create_publisher(String, 'calibration', QOS_RESULT)
+        self.pub_urdf = self.create_publisher(String, 'robot_description', QOS_RESULT)
         self.pub_status = self.create_publisher(DiagnosticArray, 'status', QOS_STATUS)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                                      QOS_STATUS)
@@ -617,9 +671,16 @@ class Calibrator(Node):
                                    f'{len(q)} poses); nothing published')
         text = yaml.safe_dump(session_result(res, q, poses), sort_keys=False,
                               default_flow_style=None, width=100)
+        try:        # the calibrated URDF: the template's chain origins, the ball frame
+            urdf, urdf_note = calibrated_urdf(res, self.urdf_template), ''
+        except RvcalError as e:
+            urdf, urdf_note = None, f'; calibrated URDF not published: {e}'
+            self.get_logger().warning(urdf_note[2:])
         if self._quit.is_set():
             raise CalibrationError('the calibrator is shutting down; nothing published')
         self.pub_result.publish(String(data=text))
+        if urdf is not None:
+            self.pub_urdf.publish(String(data=urdf))
         self._set_calibrated(res.calibrated)
         where = ''
         try:
@@ -634,7 +695,7 @@ class Calibrator(Node):
             self.get_logger().error(f'cannot write the result file: {e}')
         skipped = f', {len(poses.skipped)} skipped' if poses.skipped else ''
         session = f'; session {poses.session}' if poses.session else ''
-        return res.summary_line() + skipped + session + where
+        return res.summary_line() + skipped + session + where + urdf_note
 
     def _set_calibrated(self, calibrated: Model) -> None:
         """Declare (first time) or update every ``calibrated.<name>``, all at once."""
