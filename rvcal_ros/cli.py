@@ -46,22 +46,72 @@ def _still(args):
     return StillParams(args.still_window, args.still_tolerance, args.min_hold, args.trim)
 
 
+def _load_sessions(args, model):
+    """Poses of every session, each with the setup it recorded, combined for the model."""
+    from .bag import open_session
+    from .multisession import SessionPart, combine, recorded_setups
+    from .session import load_poses
+    parts, described = [], []
+    for path in args.session:
+        if not Path(path).exists():
+            raise UsageError(f'session not found: {path}')
+        opened = open_session(path)
+        poses = load_poses(opened, model, topic=args.topic, still=_still(args))
+        rec = recorded_setups(opened, len(poses.q), poses.source)
+        parts.append(SessionPart(str(path), poses.q, rec, poses.describe()))
+        described.append(poses)
+    setups = None
+    if args.setups is not None:
+        setups = [t.strip() for t in args.setups.split(',')]
+    return combine(model, parts, setups, args.allow_missing_setups), described
+
+
+def _accuracy(args, res, model, combined):
+    """Predicted distance accuracy and the verdict against --target-accuracy."""
+    from .estimation.accuracy import predict_accuracy, verdict
+    workspace = None
+    if args.workspace:
+        from .planning.plan import read_workspace
+        workspace = read_workspace(args.workspace, model)
+    acc = predict_accuracy(res, q_eval=workspace, method=args.accuracy_method,
+                           rng=np.random.default_rng(0))
+    advice = None
+    if acc.distance_rms_mm > args.target_accuracy and not args.no_advice:
+        from .planning.placements import advise_next
+        try:
+            advice = advise_next(res.nominal, res.poses[res.used], res.setup[res.used],
+                                 k=max(10, len(res.used) // max(len(set(res.setup)), 1)),
+                                 workspace=workspace, rng=np.random.default_rng(0),
+                                 sigma_scale=res.sigma_scale)
+        except RvcalError:
+            advice = None        # no other placement reachable: the verdict says so
+    return acc, verdict(acc, args.target_accuracy, advice)
+
+
 def cmd_calibrate(args) -> int:
     from .result import format_table, plot_residuals, result_yaml
-    from .session import load_poses
     model = load_model(args.model)
-    poses = load_poses(args.session, model, topic=args.topic, still=_still(args))
+    if not args.target_accuracy > 0:
+        raise UsageError('--target-accuracy must be positive (mm)')
+    combined, loaded = _load_sessions(args, model)
+    what = '; '.join(p.describe() for p in loaded)
     opts = Options(method=args.method, robust=not args.no_robust,
                    outlier_z=args.outlier_z)
     try:
-        res = calibrate(model, poses.q, opts)
+        res = calibrate(combined.model, combined.q, opts,
+                        setup=combined.setup if combined.model.n_setups > 1 else None)
     except CalibrationError as exc:        # one line: the problem and where the poses came from
-        raise CalibrationError(f'{exc} ({poses.describe()})') from None
-    print(poses.describe(), file=sys.stderr)
+        raise CalibrationError(f'{exc} ({what})') from None
+    print(what, file=sys.stderr)
+    if combined.missing:
+        print(f'setups without poses, left out: {", ".join(combined.missing)}',
+              file=sys.stderr)
+    acc, verdict = _accuracy(args, res, combined.model, combined)
     truth = load_model(args.truth) if args.truth else None
-    print(format_table(res, truth))
+    print(format_table(res, truth, accuracy=acc, verdict=verdict))
     if args.out:
-        Path(args.out).write_text(result_yaml(res, poses.q))
+        Path(args.out).write_text(result_yaml(res, combined.q, accuracy=acc, verdict=verdict,
+                                              sessions=combined.parts))
         print(f'result written to {args.out}', file=sys.stderr)
     if args.plot:
         plot_residuals(res, args.plot)
@@ -81,15 +131,30 @@ def cmd_simulate(args) -> int:
     out = Path(args.out)
     if out.exists():
         raise UsageError(f'{out} exists; rvcal never overwrites a session')
+    setups = None
+    if args.setup is not None:
+        if args.setup not in model.setup_names or not args.setup:
+            raise UsageError(f'--setup {args.setup!r} is not a setup of model {model.name!r}'
+                             f' (setups: {", ".join(model.setup_names) or "none"})')
+        setups = [model.setup_names.index(args.setup)]
     rng = np.random.default_rng(args.seed)
     truth = load_model(args.true_model) if args.true_model else perturb(model, rng)
+    if truth.layout.names != model.layout.names:
+        raise UsageError(f'--true-model {args.true_model} does not have the parameters of '
+                         f'{args.model} (other joints, setups or bars)')
     print(f'simulating {args.poses} holds of {truth.name} ...', file=sys.stderr)
     sim = simulate_session(model, args.poses, seed=args.seed, truth=truth,
-                           rate_hz=args.rate, hold_s=args.hold, n_gross=args.gross)
-    write_session(sim, model, out)
+                           rate_hz=args.rate, hold_s=args.hold, n_gross=args.gross,
+                           setups=setups)
+    captures = args.captures or model.n_setups > 1
+    write_session(sim, model, out, captures=captures)
     if args.truth:
         truth.save(args.truth)
-    print(f'{out}: {len(sim.t)} JointState messages, {args.poses} holds'
+    print(f'{out}: {len(sim.t)} JointState messages, {len(sim.holds)} holds'
+          + (' of setup' + ('s ' if len(set(sim.hold_setup)) > 1 else ' ')
+             + ', '.join(dict.fromkeys(model.setup_names[k] for k in sim.hold_setup))
+             if model.n_setups > 1 else '')
+          + (', captured as the recorder does' if captures else '')
           + (f', gross errors at holds {list(map(int, sim.gross))}' if len(sim.gross) else '')
           + (f'; truth in {args.truth}' if args.truth else ''))
     return 0
@@ -126,10 +191,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--debug', action='store_true', help='show tracebacks')
     sub = p.add_subparsers(dest='command', metavar='COMMAND')
 
-    c = sub.add_parser('calibrate', help='calibrate a recorded session',
+    c = sub.add_parser('calibrate', help='calibrate recorded sessions',
                        description='Calibrate the free parameters of MODEL from SESSION (a '
-                       'rosbag2 bag folder or a .mcap file).')
-    c.add_argument('session')
+                       'rosbag2 bag folder or a .mcap file); several sessions of a model '
+                       'with setups (one placement each) calibrate one robot together.')
+    c.add_argument('session', nargs='+')
     c.add_argument('--model', required=True, help='model YAML (mm, deg)')
     c.add_argument('--out', help='write the result YAML here')
     c.add_argument('--strict', action='store_true',
@@ -142,6 +208,25 @@ def build_parser() -> argparse.ArgumentParser:
                    help='no robust loss and no outlier rejection')
     c.add_argument('--outlier-z', type=float, default=4.5,
                    help='reject poses beyond this many residual sigmas (default 4.5)')
+    c.add_argument('--setups', metavar='A,B,...',
+                   help='the setup of each session, in order (default: what each session '
+                        'recorded)')
+    c.add_argument('--allow-missing-setups', action='store_true',
+                   help='calibrate even if a setup of the model has no poses (it is left '
+                        'out)')
+    c.add_argument('--workspace', metavar='W.yaml',
+                   help='predict the distance accuracy over these task poses (YAML list '
+                        'of {joint: deg}) instead of the captured ones')
+    c.add_argument('--target-accuracy', type=float, default=0.1, metavar='MM',
+                   help='predicted distance error (1 sigma RMS, mm) the calibration should '
+                        'meet; a verdict line says what would help when it does not '
+                        '(default 0.1)')
+    c.add_argument('--accuracy-method', choices=('auto', 'linear', 'bootstrap'),
+                   default='auto', help='how to predict the distance accuracy: first order, '
+                                        'a parametric bootstrap, or auto (first order '
+                                        'checked by a short bootstrap; default)')
+    c.add_argument('--no-advice', action='store_true',
+                   help='do not search for a placement to suggest when the target is missed')
     _still_args(c)
     c.set_defaults(func=cmd_calibrate)
 
@@ -158,6 +243,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument('--hold', type=float, default=2.0, help='hold duration (s)')
     s.add_argument('--gross', type=int, default=0,
                    help='holds with a 2-4 mm gross error (bar slipped)')
+    s.add_argument('--setup', metavar='NAME',
+                   help='a model with setups: simulate this setup only (default: every '
+                        'setup in turn, --poses holds each, in one session)')
+    s.add_argument('--captures', action='store_true',
+                   help='also write /rvcal/poses and /rvcal/events as the recorder does '
+                        '(always on for a model with setups: they record each pose\'s '
+                        'setup)')
     s.set_defaults(func=cmd_simulate)
 
     i = sub.add_parser('info', help='what a session holds')

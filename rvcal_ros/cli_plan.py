@@ -120,11 +120,82 @@ def _plan_next(args, model, rng) -> int:
     return 0
 
 
+def _say(text: str) -> None:
+    print(f'plan: {text}', file=sys.stderr, flush=True)
+
+
+def _bars_arg(args, model) -> dict | None:
+    from .planning import placements
+    if not args.bars:
+        return None
+    spec = parse_range(args.bars, '--bars')
+    lengths = np.linspace(spec[0], spec[1], spec[2]) if isinstance(spec, tuple) else spec
+    if any(x <= 0 for x in lengths):
+        raise PlanInputError('--bars: lengths must be positive')
+    known = placements.model_bars(model)
+    return {placements._bar_name(float(x), known): float(x) for x in lengths}
+
+
+def _plan_setups(args, model, rng) -> int:
+    from .estimation.calibrate import cramer_rao_std
+    from .planning import placements, plan
+    if args.setups < 1:
+        raise PlanInputError('--setups must be at least 1')
+    if not args.out:
+        raise PlanInputError('--setups N needs --out PLAN.yaml (the model with the N setups)')
+    k = 30 if args.poses is None else args.poses
+    if k < 2:
+        raise PlanInputError('--poses must be at least 2 per setup')
+    region = parse_region(args.pivot_region) if args.pivot_region else None
+    if args.pivots_file:
+        region = load_holes(args.pivots_file)
+    workspace = plan.read_workspace(args.workspace, model) if args.workspace else None
+    res = placements.search_setups(model, args.setups, k, region=region,
+                                   bars=_bars_arg(args, model), workspace=workspace,
+                                   rng=rng, progress=_say)
+    names = list(res.poses)
+    q_all = np.concatenate([res.poses[n] for n in names])
+    S = np.concatenate([np.full(len(res.poses[n]), i) for i, n in enumerate(names)])
+    std = cramer_rao_std(res.model, q_all, setup=S)
+    head = (f'{"setup":>6} {"pivot x":>8} {"y":>7} {"z":>7} {"bar":>8} {"mm":>7} '
+            f'{"poses":>5} {"T":>6}  ' + ' '.join(f'{j[:7]:>7}' for j in model.joint_names))
+    print(head)
+    print('-' * len(head))
+    for i, st in enumerate(res.per_setup):
+        cov = plan.coverage(model, st['reachable'])
+        T = plan.objective_from_fractions(cov.fraction)
+        p = st['pivot']
+        print(f'{st["name"]:>6} {p[0]:8.1f} {p[1]:7.1f} {p[2]:7.1f} {st["bar"]:>8} '
+              f'{st["bar_length"]:7.1f} {len(res.poses[st["name"]]):5d} {T:6.3f}  '
+              + ' '.join(f'{100 * f:6.0f}%' for f in cov.fraction))
+    ws = ('your workspace' if res.workspace_source == 'user' else
+          'what the candidate placements reach under the cups')
+    print(f'predicted distance error (first order, 1 sigma, RMS over the pairs of '
+          f'{res.workspace_poses} poses of {ws}): {res.predicted_rms_mm:.3g} mm '
+          f'({res.random_rms_mm:.3g} mm with {k} random poses at the same placements)')
+    if std:
+        worst = max(std, key=std.get)
+        print(f'predicted max std {std[worst]:.4g} ({worst}); {res.candidates} candidate '
+              f'placements reach a closed loop')
+    res.model.save(args.out)
+    print(f'plan written to {args.out}')
+    if args.poses_out:
+        plan.write_setup_poses(args.poses_out, model, res.poses)
+        print(f'poses written to {args.poses_out}')
+    return 0
+
+
 def plan_handler(args) -> int:
     from .planning import plan
     from .report import write_coverage_plot
     model = load_model(args.model)
     rng = np.random.default_rng(args.seed)
+    if args.setups is not None:
+        if args.next:
+            raise PlanInputError('--setups and --next are separate questions: give one')
+        return _plan_setups(args, model, rng)
+    if args.poses_out:
+        raise PlanInputError('--poses-out goes with --setups N')
     if args.next:
         return _plan_next(args, model, rng)
     if args.poses is not None:
@@ -198,8 +269,10 @@ def register(subparsers) -> None:
         'plan', help='plan the fixture placement, a D-optimal pose set or the next poses',
         description='Search bar length and pivot position for the placement maximising the '
                     'paper\'s eq. 13 sweep objective T; or write a D-optimal pose set '
-                    '(--poses N --out POSES.yaml); or propose the next poses of a session '
-                    '(--next SESSION).')
+                    '(--poses N --out POSES.yaml); or propose N placements and their poses '
+                    'by the predicted distance accuracy (--setups N --out PLAN.yaml '
+                    '[--poses-out POSES.yaml]); or propose the next poses of a session and '
+                    'say whether moving the pivot would help more (--next SESSION).')
     p.add_argument('--model', required=True, help='model file (YAML)')
     p.add_argument('--bars', help='bar lengths, lo:hi:count (mm) or a list a,b,c '
                                   '(default 200:450:10)')
@@ -220,6 +293,19 @@ def register(subparsers) -> None:
     p.add_argument('--candidates', type=int, default=5000,
                    help='candidate poses for --poses / --next (default 5000)')
     p.add_argument('--top', type=int, default=10, help='rows of the ranked table')
+    p.add_argument('--setups', type=int, metavar='N',
+                   help='propose N complementary placements (pivot positions and heights '
+                        'on --pivot-region or --pivots-file, bar from --bars or the '
+                        'model\'s) and --poses K poses at each (default 30), minimising '
+                        'the predicted distance error; --out PLAN.yaml gets a model file '
+                        'with the N setups')
+    p.add_argument('--workspace', metavar='W.yaml',
+                   help='your task poses (YAML list of {joint: deg}): the predicted distance '
+                        'accuracy is judged over them (default: what the candidate '
+                        'placements reach under the cups)')
+    p.add_argument('--poses-out', metavar='POSES.yaml',
+                   help='with --setups: each setup\'s poses, setup name -> list of '
+                        '{joint: deg}')
     p.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
     p.set_defaults(func=plan_handler)
 

@@ -21,7 +21,14 @@ def _f(x: float, digits: int = 6) -> float:
     return float(round(x, digits))
 
 
-def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None) -> dict:
+def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None, accuracy=None,
+                   verdict=None, sessions: list[dict] | None = None,
+                   target_accuracy: float | None = None) -> dict:
+    """The result file's content. ``accuracy``: an
+    :class:`~rvcal_ros.estimation.accuracy.Accuracy` (None: predicted here, over the
+    captured poses; False: left out); ``verdict``: its
+    :class:`~rvcal_ros.estimation.accuracy.Verdict` (None: judged against
+    ``target_accuracy`` when one is given); ``sessions``: what each session gave."""
     ident = res.ident
     params = {}
     for name in ident.free:
@@ -74,17 +81,54 @@ def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None) -> dict:
     }
     if q is not None:
         out['coverage'] = coverage(res.nominal, q).to_dict()   # min_deg, max_deg, fraction
+    if res.nominal.n_setups > 1 and res.setup is not None:
+        S = np.asarray(res.setup)
+        used = np.zeros(len(S), dtype=bool)
+        used[np.asarray(res.used)] = True
+        out['setups'] = {name: {'poses': int(np.sum(S == k)),
+                                'used': int(np.sum((S == k) & used))}
+                         for k, name in enumerate(res.nominal.setup_names)}
+    if sessions:
+        out['sessions'] = [dict(p) for p in sessions]
+    if accuracy is None:
+        from .estimation.accuracy import predict_accuracy
+        accuracy = predict_accuracy(res)
+    if accuracy is not False:
+        acc = accuracy.to_dict()
+        if len(accuracy.per_pose_mm):
+            acc['per_pose_mm'] = [_f(x, 5) for x in accuracy.per_pose_mm]
+        out['accuracy'] = acc
+        if verdict is None and target_accuracy is not None:
+            from .estimation.accuracy import verdict as judge
+            verdict = judge(accuracy, target_accuracy)
+    if verdict is not None:
+        out['verdict'] = verdict.to_dict()
     return out
 
 
-def result_yaml(res: CalibrationResult, q: np.ndarray | None = None) -> str:
-    return yaml.safe_dump(result_to_dict(res, q), sort_keys=False, default_flow_style=None,
-                          width=100)
+def result_yaml(res: CalibrationResult, q: np.ndarray | None = None, **kw) -> str:
+    """The result file's YAML (keywords as :func:`result_to_dict`)."""
+    return yaml.safe_dump(result_to_dict(res, q, **kw), sort_keys=False,
+                          default_flow_style=None, width=100)
 
 
-def format_table(res: CalibrationResult, truth: Model | None = None) -> str:
+def format_table(res: CalibrationResult, truth: Model | None = None, accuracy=None,
+                 verdict=None) -> str:
     """The paper's Table 3 for a calibration (see :func:`format_result`)."""
-    return format_result(result_to_dict(res), truth)
+    return format_result(result_to_dict(res, accuracy=accuracy, verdict=verdict), truth)
+
+
+def accuracy_line(acc: dict) -> str:
+    """The summary's line for a result file's ``accuracy`` section."""
+    how = {'linear': 'first order', 'bootstrap': 'parametric bootstrap'}.get(
+        acc.get('method'), str(acc.get('method')))
+    if acc.get('method') == 'bootstrap' and 'linear_rms_mm' in acc:
+        how += f'; first order says {acc["linear_rms_mm"]:.3g} mm'
+    bound = 'at least ' if acc.get('reliable') is False else ''
+    return (f'predicted distance error (1 sigma, ball centre to ball centre): {bound}'
+            f'{acc["distance_rms_mm"]:.3g} mm RMS, {acc["distance_p95_mm"]:.3g} mm p95 over '
+            f'{acc.get("pairs", "?")} pairs of {acc["poses"]} {acc.get("source", "captured")} '
+            f'poses ({how})')
 
 
 def format_result(result: dict, truth: Model | None = None) -> str:
@@ -121,6 +165,14 @@ def format_result(result: dict, truth: Model | None = None) -> str:
     lines.append(f'residual RMS: {res["before_rms"]:.3f} mm before, {res["after_rms"]:.4f} '
                  f'mm after (max {res["after_max"]:.4f}'
                  + (f', leave-one-out {loo:.4f})' if loo is not None else ')'))
+    if isinstance(result.get('setups'), dict):
+        lines.append('setups: ' + ', '.join(f'{k} {v.get("used", "?")}/{v.get("poses", "?")}'
+                                            for k, v in result['setups'].items()))
+    if isinstance(result.get('accuracy'), dict):
+        lines.append(accuracy_line(result['accuracy']))
+    if isinstance(result.get('verdict'), dict) and result['verdict'].get('line'):
+        mark = 'ok' if result['verdict'].get('met') else 'NOT MET'
+        lines.append(f'verdict ({mark}): {result["verdict"]["line"]}')
     return '\n'.join(lines)
 
 

@@ -3,10 +3,18 @@ its model.
 
 The true robot closes the loop at every sample: holds are closed-loop poses drawn from
 the reachable set of the truth, moves are minimum-jerk joint paths between them, each
-sample moved back onto the truth's sphere. What the encoders report is the truth plus,
+sample moved back onto the truth's sphere and, where the model gives cups, into them
+(no sample of the true path leaves a cup). What the encoders report is the truth plus,
 per hold, a constant error (what a captured pose carries even after averaging) and,
 per sample, white noise. A few holds can carry a gross error (the bar slipped in its
 cup): the reported angles are shifted so that the loop is off by 2-4 mm.
+
+Several placements: a session of one setup (``setups=[k]``), or a combined one holding
+every setup in turn (the bar is taken off and the pivot moved between them: that move is
+free, off any loop; so is a move between two holds of one setup that the reachable set
+does not join by straight pieces: the bar is taken off for it). :func:`write_session` can also write the captures as the recorder
+does (``/rvcal/poses`` with the setup in ``header.frame_id``, ``/rvcal/events`` with
+``session_start`` and ``capture`` events carrying ``"setup"``).
 """
 from __future__ import annotations
 
@@ -17,7 +25,7 @@ import numpy as np
 from .estimation.identifiability import analyse
 from .model.kinematics import DEG
 from .model import Model
-from .planning.reachable import sample_reachable
+from .planning.reachable import feasible, sample_reachable, seed_feasible
 from .estimation.residual import project_to_loop, residual
 
 START_NS = 1_760_000_000 * 10**9          # a fixed epoch so sessions are reproducible
@@ -31,6 +39,13 @@ class SimSession:
     holds: np.ndarray             # (H, 2) sample index ranges [start, stop) of each hold
     true_poses: np.ndarray        # (H, J) truth configuration of each hold, rad
     gross: np.ndarray             # indices of holds with a gross error
+    setup: np.ndarray | None = None       # (H,) setup index of each hold
+    true_q: np.ndarray | None = None      # (S, J) the true path (no encoder noise), rad
+    on_loop: np.ndarray | None = None     # (S,) setup whose loop a sample is on, -1: none
+
+    @property
+    def hold_setup(self) -> np.ndarray:
+        return np.zeros(len(self.holds), dtype=int) if self.setup is None else self.setup
 
     def hold_means(self) -> np.ndarray:
         """What an ideal still-window capture gives: the mean of each hold."""
@@ -38,15 +53,21 @@ class SimSession:
 
 
 def perturb(model: Model, rng: np.random.Generator, offset_deg: float = 0.5,
-            length_mm: float = 1.0, poses: np.ndarray | None = None) -> Model:
+            length_mm: float = 1.0, poses: np.ndarray | None = None,
+            setup: np.ndarray | None = None) -> Model:
     """A 'true' robot: the model's identifiable free parameters moved at random.
 
     Parameters the data cannot separate (held by the identifiability analysis) keep
     their nominal value, so that a calibration can be compared with the truth one to one.
+    With several setups the analysis sees poses of every setup.
     """
     if poses is None:
-        poses = sample_reachable(model, 60, np.random.default_rng(12345))
-    est = analyse(model, poses).estimated
+        r = np.random.default_rng(12345)
+        per = max(60 // model.n_setups, 30) if model.n_setups > 1 else 60
+        poses = np.concatenate([sample_reachable(model, per, r, setup=k)
+                                for k in range(model.n_setups)])
+        setup = np.repeat(np.arange(model.n_setups), per)
+    est = analyse(model, poses, setup=setup).estimated
     values = {}
     for name in est:
         sd = offset_deg if model.is_angle(name) else length_mm
@@ -68,64 +89,178 @@ def _min_jerk(s: np.ndarray) -> np.ndarray:
     return 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
 
 
+def _segment_ok(truth: Model, a: np.ndarray, b: np.ndarray, setup: int, n: int = 24) -> bool:
+    s = np.linspace(0, 1, n)[1:-1, None]
+    path = project_to_loop(truth, a + s * (b - a), iters=8, setup=np.full(len(s), setup))
+    return bool(feasible(truth, path, tol_mm=1e-6, setup=setup).all())
+
+
+def _waypoints(truth: Model, a: np.ndarray, b: np.ndarray, setup: int, depth: int = 4
+               ) -> list[np.ndarray] | None:
+    """Reachable configurations between a and b such that the straight (projected) path
+    through them stays in the truth's reachable set (cups and joint limits included):
+    [a, ..., b]; None when none is found within ``depth`` halvings."""
+    if _segment_ok(truth, a, b, setup):
+        return [a, b]
+    if depth == 0:
+        return None
+    mid = project_to_loop(truth, 0.5 * (a + b)[None], iters=8, setup=np.full(1, setup))
+    if not feasible(truth, mid, setup=setup)[0]:
+        mid = seed_feasible(truth, mid, setup=setup)
+        if not feasible(truth, mid, setup=setup)[0]:
+            return None
+    left = _waypoints(truth, a, mid[0], setup, depth - 1)
+    right = _waypoints(truth, mid[0], b, setup, depth - 1) if left is not None else None
+    return None if right is None else left[:-1] + right
+
+
+def _along(points: list[np.ndarray], s: np.ndarray) -> np.ndarray:
+    """Positions at fractions s of the polyline's length (joint space)."""
+    P = np.array(points)
+    seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    total = cum[-1] if cum[-1] > 0 else 1.0
+    x = s.reshape(-1) * total
+    k = np.clip(np.searchsorted(cum, x, side='right') - 1, 0, len(seg) - 1)
+    f = ((x - cum[k]) / np.maximum(seg[k], 1e-300))[:, None]
+    return P[k] + f * (P[k + 1] - P[k])
+
+
 def simulate_session(model: Model, n_poses: int = 50, seed: int = 0, *,
                      truth: Model | None = None, rate_hz: float = 100.0,
                      hold_s: float = 2.0, speed_deg_s: float = 30.0,
                      sample_noise_deg: float | None = None, n_gross: int = 0,
                      gross_mm: tuple[float, float] = (2.0, 4.0),
-                     return_to_start: bool = False) -> SimSession:
+                     return_to_start: bool = False,
+                     setups: list[int] | None = None) -> SimSession:
+    """``n_poses`` holds per setup in ``setups`` (setup indices of the model; default:
+    every setup in turn), poses drawn from the truth's reachable set of each."""
     rng = np.random.default_rng(seed)
     if truth is None:
         truth = perturb(model, rng)
-    poses = _order_nearest(sample_reachable(truth, n_poses, rng))
+    setups = list(range(model.n_setups)) if setups is None else list(setups)
+    if not setups or any(not 0 <= k < model.n_setups for k in setups):
+        raise ValueError(f'setups must be indices 0..{model.n_setups - 1}')
+    if len(setups) == 1:
+        poses = _order_nearest(sample_reachable(truth, n_poses, rng, setup=setups[0]))
+    else:
+        poses = np.concatenate([_order_nearest(sample_reachable(truth, n_poses, rng, setup=k))
+                                for k in setups])
+    hold_setup = np.repeat(np.array(setups, dtype=int), n_poses)
+    total = len(poses)
     sig_s = (model.noise_deg if sample_noise_deg is None else sample_noise_deg) * DEG
     n_avg = max(int(hold_s * rate_hz * 0.5), 1)
     sig_h = np.sqrt(max((model.noise_deg * DEG) ** 2 - sig_s ** 2 / n_avg, 0.0))
-    gross = np.sort(rng.choice(n_poses, size=n_gross, replace=False)) if n_gross else \
+    gross = np.sort(rng.choice(total, size=n_gross, replace=False)) if n_gross else \
         np.zeros(0, dtype=int)
     # a slipped bar: that hold sits off the sphere by 2-4 mm; moves blend into it
     offsets = np.zeros_like(poses)
     for h in gross:
-        g = residual(truth, poses[h][None]).dr_dq[0]
+        g = residual(truth, poses[h][None], setup=hold_setup[h:h + 1]).dr_dq[0]
         mm = rng.uniform(*gross_mm) * rng.choice([-1.0, 1.0])
         offsets[h] = g * mm / float(g @ g)
     dt = 1.0 / rate_hz
+    cupped = any(c.axis is not None for k in setups for c in truth.cups_of(k).values())
 
-    def move(a: int, b: int) -> np.ndarray:
-        """Samples strictly between hold a and hold b, on the truth's loop."""
+    def move(a: int, b: int) -> tuple[np.ndarray, np.ndarray, int]:
+        """Samples strictly between hold a and hold b (true, reported), on the truth's
+        loop when both are of one setup."""
         dist = np.max(np.abs(poses[b] - poses[a])) / DEG
         n_move = max(int(np.ceil(max(dist / speed_deg_s, 1.0) * rate_hz)), 2)
         s = _min_jerk(np.linspace(0, 1, n_move + 1)[1:-1])[:, None]
-        path = project_to_loop(truth, poses[a] + s * (poses[b] - poses[a]), iters=8)
-        path += (1 - s) * offsets[a] + s * offsets[b]
-        return path + rng.normal(0, sig_s, path.shape)
+        loop = int(hold_setup[a]) if hold_setup[a] == hold_setup[b] else -1
+        path = poses[a] + s * (poses[b] - poses[a])
+        if loop >= 0 and cupped:
+            # within the cups along a chain of straight pieces; where the set does not
+            # join a to b that way, the bar is taken off for the move (off any loop)
+            way = _waypoints(truth, poses[a], poses[b], loop)
+            if way is None:
+                loop = -1
+            else:
+                path = _along(way, s)
+        if loop >= 0:
+            path = project_to_loop(truth, path, iters=8, setup=np.full(len(path), loop))
+            if cupped:
+                off = ~feasible(truth, path, setup=loop)
+                if off.any():        # a piece's sample between the checked ones
+                    path[off] = seed_feasible(truth, path[off], setup=loop)
+        true = path.copy()
+        path = path + (1 - s) * offsets[a] + s * offsets[b]
+        return true, path + rng.normal(0, sig_s, path.shape), loop
 
-    chunks, holds = [], []
+    chunks, true_chunks, loops, holds = [], [], [], []
     count = 0
     for h, target in enumerate(poses):
         if h > 0:
-            chunks.append(move(h - 1, h))
-            count += len(chunks[-1])
+            true, rep, loop = move(h - 1, h)
+            chunks.append(rep)
+            true_chunks.append(true)
+            loops.append(np.full(len(rep), loop))
+            count += len(rep)
         n_hold = max(int(hold_s * rate_hz), 2)
         err = rng.normal(0, sig_h, model.n_joints)
         hold = target + offsets[h] + err + rng.normal(0, sig_s, (n_hold, model.n_joints))
         chunks.append(hold)
+        true_chunks.append(np.repeat(target[None], n_hold, axis=0))
+        loops.append(np.full(n_hold, hold_setup[h]))
         holds.append((count, count + n_hold))
         count += n_hold
-    if return_to_start and n_poses > 1:
-        chunks.append(move(n_poses - 1, 0))     # so that a looped session has no jump
+    if return_to_start and total > 1:
+        true, rep, loop = move(total - 1, 0)     # so that a looped session has no jump
+        chunks.append(rep)
+        true_chunks.append(true)
+        loops.append(np.full(len(rep), loop))
     q = np.concatenate(chunks)
     t = np.arange(len(q)) * dt
-    return SimSession(truth, t, q, np.array(holds), poses, gross)
+    return SimSession(truth, t, q, np.array(holds), poses, gross, hold_setup,
+                      np.concatenate(true_chunks), np.concatenate(loops))
 
 
-def write_session(sim: SimSession, model: Model, out, topic: str = '/joint_states') -> None:
-    """Write the stream as a rosbag2-compatible MCAP (a bag folder, or a .mcap file)."""
-    from .bag import SessionWriter
-    from .cdr import encode_joint_state
+def hold_captures(sim: SimSession) -> np.ndarray:
+    """What a recorder captures at each hold: the mean of its second half."""
+    out = []
+    for a, b in sim.holds:
+        out.append(sim.q[(a + b) // 2:b].mean(axis=0))
+    return np.array(out)
+
+
+def write_session(sim: SimSession, model: Model, out, topic: str = '/joint_states',
+                  captures: bool = False, session_id: str | None = None) -> None:
+    """Write the stream as a rosbag2-compatible MCAP (a bag folder, or a .mcap file).
+
+    ``captures``: also write what the recorder writes at each hold (``/rvcal/poses`` with
+    ``header.frame_id`` = the setup name, ``/rvcal/events`` with a ``session_start`` and a
+    ``capture`` event per hold carrying ``"setup"``), as the agreed protocol says.
+    """
+    import json
+    from pathlib import Path
+    from .bag import EVENTS_TOPIC, JOINT_STATE, POSES_TOPIC, STRING, SessionWriter
+    from .cdr import encode_joint_state, encode_string
     names = list(model.joint_names)
+    session = session_id or Path(str(out)).name.removesuffix('.mcap')
     with SessionWriter(out, metadata={'rvcal_model': {'yaml': model.to_yaml()}}) as w:
-        w.add_topic(topic, 'sensor_msgs/msg/JointState', qos='reliable_volatile')
+        w.add_topic(topic, JOINT_STATE, qos='reliable_volatile')
+        if captures:
+            w.add_topic(POSES_TOPIC, JOINT_STATE, qos='reliable_transient_local')
+            w.add_topic(EVENTS_TOPIC, STRING, qos='reliable_transient_local')
+            setup0 = model.setup_names[int(sim.hold_setup[0])] if len(sim.holds) else ''
+            w.write(EVENTS_TOPIC, encode_string(json.dumps(
+                {'event': 'session_start', 'session': session, 'time_ns': START_NS,
+                 'recorder': '/rvcal/sim', 'model': model.name, 'setup': setup0})),
+                START_NS, START_NS)
+        means = hold_captures(sim) if captures else None
+        ends = {int(b) - 1: h for h, (_, b) in enumerate(sim.holds)}
         for i in range(len(sim.t)):
             stamp = START_NS + int(round(sim.t[i] * 1e9))
             w.write(topic, encode_joint_state(stamp, names, sim.q[i]), stamp, stamp)
+            if captures and i in ends:
+                h = ends[i]
+                sname = model.setup_names[int(sim.hold_setup[h])]
+                w.write(POSES_TOPIC, encode_joint_state(stamp, names, means[h],
+                                                        frame_id=sname), stamp, stamp)
+                deg = {n: round(float(v) / DEG, 6) for n, v in zip(names, means[h])}
+                a, b = sim.holds[h]
+                w.write(EVENTS_TOPIC, encode_string(json.dumps(
+                    {'event': 'capture', 'session': session, 'index': h, 'setup': sname,
+                     'stamp_ns': stamp, 'positions_deg': deg, 'samples': int(b - (a + b) // 2),
+                     'time_ns': stamp})), stamp, stamp)

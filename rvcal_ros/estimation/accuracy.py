@@ -15,29 +15,52 @@ First order: for a pair (i, j), d_ij = |E_i - E_j| and
 with G = dE/dp over the estimated parameters and C their covariance (scaled by the
 residual variance, as the reported std).
 
-The linearisation fails in a poorly conditioned cell (one placement, real 25 deg ball
-joints: parameter std of several mm): the estimator is then far from Gaussian and the
-first-order figure understates the error about twofold. The linearity is checked along
-the principal axes of C (the second-order part of the residual change over a 2-sigma
-step, relative to the first-order part); where it fails, the error is predicted by a
-parametric bootstrap: sessions simulated from the fitted model and the measured noise
-are calibrated again, and the spread of their distances is the prediction. Which method
-was used is reported.
+In a poorly conditioned cell (one placement, real 25 deg ball joints: parameter std of
+several mm) the estimator is far from Gaussian: the least-squares solution wanders
+along the valleys of the cost by several times its first-order std, and the first-order
+figure understates the distance error (measured: 4x). So the prediction is checked by
+a *parametric bootstrap*: sessions simulated from a centre model (the captured poses
+moved onto its loop, the measured noise added) are calibrated again exactly as the
+calibration was (from the nominal, the same estimated set), and the spread of their
+distances about the centre's is the prediction.
+
+**The centre** is not the fitted model but a regularised fit: the same cost plus a
+weak prior pulling each estimated parameter towards its nominal value (1-sigma: the
+model's ``uncertainty``, else :data:`DEFAULT_PRIOR`). Where the data determine a
+direction well the two agree; where they do not (the valleys), the fitted model has
+wandered from the truth by far more than a robot's geometry differs from its drawing,
+and a bootstrap about the fitted model then samples a different part of the valley than
+the one the calibration came from: measured on one placement with 25 deg cups, a
+bootstrap about the fitted model still understated the realised error 1.7x, about the
+regularised centre it was within 15 %.
+
+**Which method.** A short pilot bootstrap (:data:`PILOT_RUNS` re-fits) is compared
+with the first-order figure; when they agree within :data:`NONLINEARITY_LIMIT` the
+first-order figure is reported (it is exact in the linear regime and has no sampling
+noise), otherwise the bootstrap is completed to ``runs`` re-fits and reported. Which
+one was used, and the pilot's ratio, are in the result.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..model import Model
 from ..model.kinematics import forward
-from .residual import project_to_loop, weighted
+from .residual import pose_sigma, project_to_loop, residual
 
 MAX_POSES = 200             # pairs are drawn from at most this many poses (spread subset)
-NONLINEARITY_LIMIT = 0.1    # second-order / first-order residual change at 2 sigma
+NONLINEARITY_LIMIT = 0.25   # |pilot bootstrap / first order - 1| beyond this: bootstrap
+PILOT_RUNS = 30
 BOOTSTRAP_RUNS = 100
+MIN_CONVERGED = 0.8         # share of re-fits that must converge for a sound bootstrap
 METHODS = ('auto', 'linear', 'bootstrap')
+# weak prior 1-sigma of the regularised centre (file units) where the model's
+# `uncertainty` says nothing: generous against manufacturing tolerances
+DEFAULT_PRIOR = {'angle': 1.0, 'length': 2.0, 'pivot': 10.0}
+DEFAULT_TARGET_MM = 0.1
 
 
 @dataclass
@@ -48,25 +71,36 @@ class Accuracy:
     pairs: int
     method: str                     # 'linear' or 'bootstrap'
     linear_rms_mm: float            # the first-order figure (always computed)
-    nonlinearity: float             # see NONLINEARITY_LIMIT
+    nonlinearity: float | None      # |pilot / first order - 1|; None: not checked
     source: str = 'captured'        # 'captured' or 'workspace'
     per_pose_mm: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
-    bootstrap_failures: int = 0
+    runs: int = 0                   # bootstrap re-fits made (pilot included)
+    bootstrap_failures: int = 0     # re-fits that did not converge
+    reliable: bool = True           # False: too many re-fits failed; a lower bound
 
     def to_dict(self) -> dict:
         out = {'distance_rms_mm': _r(self.distance_rms_mm), 'distance_p95_mm':
                _r(self.distance_p95_mm), 'poses': int(self.poses), 'pairs': int(self.pairs),
                'method': self.method, 'linear_rms_mm': _r(self.linear_rms_mm),
-               'nonlinearity': _r(self.nonlinearity, 4), 'source': self.source}
-        if self.method == 'bootstrap':
+               'source': self.source}
+        if self.nonlinearity is not None:
+            out['nonlinearity'] = _r(self.nonlinearity, 4)
+        if self.runs:
+            out['bootstrap_runs'] = int(self.runs)
             out['bootstrap_failures'] = int(self.bootstrap_failures)
+        if not self.reliable:
+            out['reliable'] = False
         return out
 
     def summary(self) -> str:
-        how = ('first order' if self.method == 'linear' else
-               f'bootstrap; first order says {self.linear_rms_mm:.3g} mm, too optimistic '
-               f'here (nonlinearity {self.nonlinearity:.2f})')
-        return (f'predicted distance error {self.distance_rms_mm:.3g} mm RMS, '
+        if self.method == 'linear':
+            how = 'first order' + (f', checked by {self.runs} re-fits' if self.runs else '')
+        else:
+            how = (f'bootstrap of {self.runs - self.bootstrap_failures} re-fits; first order '
+                   f'says {self.linear_rms_mm:.3g} mm, too optimistic here')
+        bound = '' if self.reliable else (f'at least ({self.bootstrap_failures} of '
+                                          f'{self.runs} re-fits failed) ')
+        return (f'predicted distance error {bound}{self.distance_rms_mm:.3g} mm RMS, '
                 f'{self.distance_p95_mm:.3g} mm p95 over {self.pairs} pairs of '
                 f'{self.poses} {self.source} poses ({how})')
 
@@ -105,33 +139,57 @@ def linear_prediction(model: Model, q: np.ndarray, names: list[str], cov: np.nda
     return np.sqrt(np.maximum(var, 0.0)), ij
 
 
-def nonlinearity(model: Model, q: np.ndarray, names: list[str], cov: np.ndarray,
-                 setup=None, k: int = 3) -> float:
-    """Largest second-order / first-order ratio of the weighted residual change along the
-    top-k principal axes of `cov` at 2 sigma (0: linear)."""
-    if not names:
-        return 0.0
-    idx = model.layout.indices(names)
-    r0, J = weighted(model, q, names, setup=setup)
-    w, V = np.linalg.eigh(cov)
-    worst = 0.0
-    for m in np.argsort(w)[::-1][:k]:
-        if w[m] <= 0:
-            continue
-        step = 2.0 * np.sqrt(w[m]) * V[:, m]
-        lin = J @ step
-        v = model.vector.copy()
-        v[idx] += step
-        r1 = weighted(model, q, [], v, setup=setup)[0]
-        worst = max(worst, float(np.linalg.norm(r1 - r0 - lin) /
-                                 max(np.linalg.norm(lin), 1e-300)))
-    return worst
-
-
-def _covariance(res) -> np.ndarray:
+def covariance(res) -> np.ndarray:
+    """Covariance (file units) of the estimated parameters of a CalibrationResult."""
     names = res.ident.estimated
     std = np.array([res.std[k] for k in names])
     return res.correlation * np.outer(std, std)
+
+
+_covariance = covariance
+
+
+def prior_sigma(model: Model, names: list[str]) -> np.ndarray:
+    """1-sigma of the regularised centre's prior for each name (file units)."""
+    out = []
+    for k in names:
+        p = model.layout.param(k)
+        s = model.uncertainty.get(k)
+        if s is None or s <= 0:
+            s = DEFAULT_PRIOR['pivot' if p.group == 'pivot' else
+                              ('angle' if p.is_angle else 'length')]
+        out.append(float(s))
+    return np.array(out)
+
+
+def regularised_centre(res) -> Model:
+    """The calibration's cost plus a weak prior towards the nominal (see the module's
+    text), minimised from the fitted model."""
+    from .solver import levenberg_marquardt
+    nominal = res.nominal
+    names = list(res.ident.estimated)
+    idx = nominal.layout.indices(names)
+    used = np.asarray(res.used)
+    q = res.poses[used]
+    setup = None if res.setup is None else np.asarray(res.setup)[used]
+    base = nominal.vector.copy()
+    sigma = pose_sigma(nominal, residual(nominal, q, base, columns=(), setup=setup).dr_dq)
+    sigma = sigma * max(float(res.sigma_scale), 1e-3)
+    x_nom = base[idx]
+    ps = prior_sigma(nominal, names)
+
+    def fun(x):
+        v = base.copy()
+        v[idx] = x
+        r = residual(nominal, q, v, columns=idx, setup=setup)
+        rr = np.concatenate([r.r / sigma, (x - x_nom) / ps])
+        J = np.vstack([r.dr_dp[:, idx] / sigma[:, None], np.diag(1.0 / ps)])
+        return rr, J
+
+    sol = levenberg_marquardt(fun, res.calibrated.vector[idx], max_iter=200)
+    v = base.copy()
+    v[idx] = sol.x if np.all(np.isfinite(sol.x)) else res.calibrated.vector[idx]
+    return nominal.with_vector(v, name=f'{nominal.name}_centre')
 
 
 def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto',
@@ -144,46 +202,63 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
     """
     if method not in METHODS:
         raise ValueError(f'method must be one of {METHODS}')
+    rng = np.random.default_rng(0) if rng is None else rng
     model = res.calibrated
     names = list(res.ident.estimated)
     used = np.asarray(res.used)
     source = 'captured' if q_eval is None else 'workspace'
     q_all = res.poses[used] if q_eval is None else np.atleast_2d(q_eval)
     q = q_all[_spread_subset(len(q_all))]
-    cov = _covariance(res)
-    sig, (i, j) = linear_prediction(model, q, names, cov)
-    setup = None if res.setup is None else np.asarray(res.setup)[used]
-    nl = nonlinearity(model, res.poses[used], names, cov, setup)
+    sig, (i, j) = linear_prediction(model, q, names, covariance(res))
     lin_rms = _rms(sig)
-    chosen = method if method != 'auto' else ('bootstrap' if nl > NONLINEARITY_LIMIT
-                                              else 'linear')
-    failures = 0
-    if chosen == 'bootstrap':
-        err, failures = bootstrap_errors(res, q, runs, rng)
-        per_pair = np.sqrt(np.mean(err ** 2, axis=0))
-    else:
-        per_pair = sig
+    per_pair, chosen, nl = sig, 'linear', None
+    made = failures = 0
+    reliable = True
+    if method != 'linear' and len(sig):
+        centre = regularised_centre(res)
+        pilot = runs if method == 'bootstrap' else min(PILOT_RUNS, runs)
+        err, failures = bootstrap_errors(res, q, pilot, rng, centre)
+        made = pilot
+        boot = _rms_runs(err)
+        nl = abs(boot / lin_rms - 1.0) if lin_rms > 0 and math.isfinite(boot) else math.inf
+        if method == 'bootstrap' or nl > NONLINEARITY_LIMIT:
+            if method == 'auto' and runs > pilot:
+                more, f2 = bootstrap_errors(res, q, runs - pilot, rng, centre)
+                err = np.concatenate([err, more]) if len(more) else err
+                failures += f2
+                made = runs
+            chosen = 'bootstrap'
+            if len(err):
+                per_pair = np.sqrt(np.mean(err ** 2, axis=0))
+            reliable = made - failures >= MIN_CONVERGED * made
+            if not len(err) or _rms(per_pair) < lin_rms and not reliable:
+                per_pair = np.maximum(per_pair, sig) if len(err) else sig
     per_pose = _per_pose(per_pair, i, j, len(q))
     return Accuracy(_rms(per_pair), float(np.percentile(per_pair, 95)) if len(per_pair)
                     else 0.0, len(q), len(per_pair), chosen, lin_rms, nl, source,
-                    per_pose, failures)
+                    per_pose, made, failures, reliable)
 
 
 def bootstrap_errors(res, q_eval: np.ndarray, runs: int = BOOTSTRAP_RUNS,
-                     rng: np.random.Generator | None = None) -> tuple[np.ndarray, int]:
-    """(runs, pairs) distance errors of re-calibrations of sessions simulated from the
-    fitted model: the captured poses moved onto its loop, the measured noise added,
-    calibrated from the nominal model with the same free and held parameters."""
+                     rng: np.random.Generator | None = None, centre: Model | None = None
+                     ) -> tuple[np.ndarray, int]:
+    """(converged runs, pairs) distance errors of re-calibrations of sessions simulated
+    from `centre` (default: the fitted model): the captured poses moved onto its loop,
+    the measured noise added, calibrated from the nominal model with the same estimated
+    set, as :func:`~.calibrate.calibrate` fits. Also the count of re-fits that failed."""
     from .calibrate import Options, _fit
     rng = np.random.default_rng(0) if rng is None else rng
-    nominal, fitted = res.nominal, res.calibrated
+    nominal = res.nominal
+    centre = res.calibrated if centre is None else centre
     names = list(res.ident.estimated)
     idx = nominal.layout.indices(names)
     used = np.asarray(res.used)
     setup = None if res.setup is None else np.asarray(res.setup)[used]
-    q_true = project_to_loop(fitted, res.poses[used], setup=setup, iters=10)
+    q_true = project_to_loop(centre, res.poses[used], setup=setup, iters=10)
     sigma = nominal.q_sigma * max(float(res.sigma_scale), 1e-3)
-    _, d_fit, _ = distance_rows(fitted, q_eval, names)
+    Ec = forward(centre, q_eval, jacobians=False).E
+    i, j = _pairs(len(q_eval))
+    d_centre = np.linalg.norm(Ec[i] - Ec[j], axis=1)
     x0 = nominal.vector[idx]
     errs, failures = [], 0
     opts = Options(robust=False)
@@ -196,11 +271,12 @@ def bootstrap_errors(res, q_eval: np.ndarray, runs: int = BOOTSTRAP_RUNS,
         v = nominal.vector.copy()
         v[idx] = sol.x
         E = forward(nominal, q_eval, jacobians=False, vector=v).E
-        i, j = _pairs(len(q_eval))
-        errs.append(np.linalg.norm(E[i] - E[j], axis=1) - d_fit)
-    if not errs:
-        errs = [np.full(len(d_fit), np.inf)]
-    return np.array(errs), failures
+        errs.append(np.linalg.norm(E[i] - E[j], axis=1) - d_centre)
+    return (np.array(errs) if errs else np.zeros((0, len(d_centre)))), failures
+
+
+def _rms_runs(err: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(err ** 2))) if err.size else math.inf
 
 
 def _per_pose(per_pair: np.ndarray, i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
@@ -225,3 +301,62 @@ def realised_errors(calibrated: Model, truth: Model, q: np.ndarray) -> np.ndarra
     Et = forward(truth, q, jacobians=False).E
     i, j = _pairs(len(q))
     return np.linalg.norm(Ec[i] - Ec[j], axis=1) - np.linalg.norm(Et[i] - Et[j], axis=1)
+
+
+# ----- the verdict ------------------------------------------------------------------------
+@dataclass
+class Verdict:
+    ok: bool
+    target_mm: float
+    predicted_mm: float
+    line: str                           # one line for a person
+    advice: dict | None = None          # what would help, as data
+
+    def to_dict(self) -> dict:
+        out = {'target_mm': _r(self.target_mm), 'met': bool(self.ok), 'line': self.line}
+        if self.advice:
+            out['advice'] = self.advice
+        return out
+
+
+def verdict(acc: Accuracy, target_mm: float = DEFAULT_TARGET_MM, advice=None) -> Verdict:
+    """Is the predicted distance error within the target? If not, say what would help.
+
+    ``advice``: a :class:`rvcal_ros.planning.placements.NextAdvice` (another pose here
+    against another placement), or None.
+    """
+    if not target_mm > 0:
+        raise ValueError('the target accuracy must be positive')
+    pred = acc.distance_rms_mm
+    bound = '' if acc.reliable else 'at least '
+    if pred <= target_mm and acc.reliable:
+        return Verdict(True, target_mm, pred,
+                       f'predicted distance error {pred:.3g} mm RMS meets the target '
+                       f'{target_mm:g} mm')
+    line = (f'predicted distance error {bound}{pred:.3g} mm RMS ({acc.method}) is worse than '
+            f'the target {target_mm:g} mm')
+    data = None
+    if advice is not None and advice.pivot is not None and advice.move:
+        p = advice.pivot
+        line += (f': add a placement, e.g. the pivot at ({p[0]:.0f}, {p[1]:.0f}, '
+                 f'{p[2]:.0f}) mm' + (f' on bar {advice.bar_name}' if advice.bar_name else '')
+                 + f' with {advice.k} poses (predicted {_mm(advice.move_mm)} mm first '
+                 f'order; {advice.k} more poses here: {_mm(advice.here_mm)} mm)')
+        data = {'action': 'add_placement', 'pivot': [_r(x, 1) for x in p],
+                'bar': advice.bar_name, 'bar_length': _r(advice.bar, 3), 'poses': advice.k,
+                'predicted_mm': _r(advice.move_mm), 'more_here_mm': _r(advice.here_mm)}
+    elif advice is not None:
+        line += (f': capture more poses here ({advice.k} more: predicted '
+                 f'{_mm(advice.here_mm)} mm first order' +
+                 (f'; a new placement: {_mm(advice.move_mm)} mm)' if advice.pivot is not None
+                  else ')'))
+        data = {'action': 'more_poses', 'poses': advice.k, 'predicted_mm': _r(advice.here_mm)
+                if math.isfinite(advice.here_mm) else None}
+    else:
+        line += ': another placement of the pivot (position and height) sees what this one ' \
+                'cannot (rvcal plan --setups N)'
+    return Verdict(False, target_mm, pred, line, data)
+
+
+def _mm(x: float) -> str:
+    return f'{x:.3g}' if math.isfinite(x) else 'not identifiable'

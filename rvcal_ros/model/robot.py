@@ -36,7 +36,7 @@ _TOP_KEYS = {'rvcal_model', 'name', 'convention', 'joints', 'tool', 'pivot', 'ba
 _DH_JOINT_KEYS = {'name', 'limits', *DH_FIELDS}
 _URDF_JOINT_KEYS = {'name', 'type', 'xyz', 'rpy', 'axis', 'theta_offset', 'offset', 'limits'}
 _SETUP_KEYS = {'name', 'pivot', 'bar', 'cups'}
-_CUP_KEYS = {'axis', 'tilt_deg'}
+_CUP_KEYS = {'axis', 'tilt_deg', 'limits_deg', 'ref'}
 _URDF_KEYS = {'source', 'base', 'tip'}
 _RESERVED = {'tool', 'pivot', 'bar', 'bar_length'}
 DEFAULT_CUP_TILT_DEG = 25.0        # paper: +-25 deg about two axes of each ball joint
@@ -51,13 +51,43 @@ class ModelError(RvcalError):
 
 @dataclass
 class Cup:
-    """Angular limit of one ball joint: the bar may tilt at most ``tilt_deg`` from ``axis``.
+    """Angular limits of one ball joint (its cup): how far the bar may tilt from ``axis``.
 
     ``axis`` is in the tool frame for the end ball (E) and in the base frame for the
-    fixed ball (D); it points from the ball along the nominal bar direction.
+    fixed ball (D); it points from the ball along the nominal bar direction. The cup's
+    frame is x = ``ref`` made normal to the axis (default: the frame's x axis, or its y
+    axis when x is within 8 deg of the axis), y = axis x x, z = axis. The bar's tilt is
+    the rotation taking z to the bar direction, a rotation vector normal to z (twist
+    about the bar is free); ``limits_deg = (a, b)`` bounds its components about x and
+    about y, and the allowed set is the ellipse through those four limits:
+    (tilt_x / a)^2 + (tilt_y / b)^2 <= 1 (a cone of half-angle a when a == b, which is
+    what ``tilt_deg`` gives).
     """
     axis: np.ndarray | None = None          # None: no limit checked
-    tilt_deg: float = DEFAULT_CUP_TILT_DEG
+    tilt_deg: float = DEFAULT_CUP_TILT_DEG  # a cone: both limits equal
+    limits: tuple[float, float] | None = None   # (about x, about y) deg; None: tilt_deg
+    ref: np.ndarray | None = None           # the cup frame's x direction (before making
+    #                                         it normal to the axis); None: default
+
+    @property
+    def limits_deg(self) -> tuple[float, float]:
+        return tuple(self.limits) if self.limits is not None else (self.tilt_deg,
+                                                                   self.tilt_deg)
+
+    @property
+    def max_tilt_deg(self) -> float:
+        return float(max(self.limits_deg))
+
+    def frame(self) -> np.ndarray:
+        """(3, 3) rows x, y, z of the cup frame, in the frame ``axis`` is given in."""
+        z = np.asarray(self.axis, dtype=float)
+        z = z / np.linalg.norm(z)
+        ref = self.ref
+        if ref is None:
+            ref = np.eye(3)[0] if abs(z[0]) < math.cos(math.radians(8.0)) else np.eye(3)[1]
+        x = np.asarray(ref, dtype=float) - float(np.dot(ref, z)) * z
+        x = x / np.linalg.norm(x)
+        return np.array([x, np.cross(z, x), z])
 
 
 @dataclass
@@ -269,8 +299,19 @@ class Model:
 
 
 def _cups_dict(cups: dict) -> dict:
-    return {k: {'axis': [_clean(x) for x in c.axis], 'tilt_deg': _clean(c.tilt_deg)}
-            for k, c in cups.items() if c.axis is not None}
+    out = {}
+    for k, c in cups.items():
+        if c.axis is None:
+            continue
+        entry = {'axis': [_clean(x) for x in c.axis]}
+        if c.limits is not None:
+            entry['limits_deg'] = [_clean(x) for x in c.limits]
+        else:
+            entry['tilt_deg'] = _clean(c.tilt_deg)
+        if c.ref is not None:
+            entry['ref'] = [_clean(x) for x in c.ref]
+        out[k] = entry
+    return out
 
 
 def _clean(x: float) -> float:
@@ -356,14 +397,35 @@ class _Reader:
             if k not in ('tool', 'pivot'):
                 self.fail(f'unknown key {key}.{k} (expected tool or pivot)')
             if not isinstance(c, dict) or set(c) - _CUP_KEYS:
-                self.fail(f'{key}.{k} takes axis: [x, y, z] and tilt_deg')
+                self.fail(f'{key}.{k} takes axis: [x, y, z] and limits_deg: [a, b] (or '
+                          f'tilt_deg), and optionally ref: [x, y, z]')
             ax = np.array(self.triple(c.get('axis'), f'{key}.{k}.axis'))
-            if np.linalg.norm(ax) == 0:
+            if not np.linalg.norm(ax) > 1e-12:
                 self.fail(f'{key}.{k}.axis must not be zero')
+            ax = ax / np.linalg.norm(ax)
+            if 'tilt_deg' in c and 'limits_deg' in c:
+                self.fail(f'{key}.{k}: give limits_deg or tilt_deg, not both')
             tilt = self.num(c.get('tilt_deg', DEFAULT_CUP_TILT_DEG), f'{key}.{k}.tilt_deg')
             if not 0 < tilt <= 180:
-                self.fail(f'{key}.{k}.tilt_deg must be in (0, 180]')
-            out[k] = Cup(ax / np.linalg.norm(ax), tilt)
+                self.fail(f'{key}.{k}.tilt_deg must be in (0, 180] deg, got {tilt:g}')
+            limits = None
+            if 'limits_deg' in c:
+                lim = c['limits_deg']
+                if not isinstance(lim, (list, tuple)) or len(lim) != 2:
+                    self.fail(f'{key}.{k}.limits_deg must be [a, b]: the tilt limits (deg) '
+                              f'about the cup frame\'s x and y axes')
+                limits = tuple(self.num(x, f'{key}.{k}.limits_deg') for x in lim)
+                if not all(0 < x <= 180 for x in limits):
+                    self.fail(f'{key}.{k}.limits_deg must be two angles in (0, 180] deg, '
+                              f'got [{limits[0]:g}, {limits[1]:g}]')
+            ref = None
+            if 'ref' in c:
+                ref = np.array(self.triple(c['ref'], f'{key}.{k}.ref'))
+                n = np.linalg.norm(ref)
+                if not n > 1e-12 or np.linalg.norm(np.cross(ref / n, ax)) < 1e-3:
+                    self.fail(f'{key}.{k}.ref must be a direction not along the axis')
+                ref = ref / n
+            out[k] = Cup(ax, tilt, limits, ref)
         return out
 
 

@@ -35,7 +35,7 @@ from ..estimation.calibrate import cramer_rao_std
 from ..estimation.identifiability import analyse
 from ..model.kinematics import DEG, forward
 from ..model import Model, ModelError
-from .reachable import feasible, sample_reachable
+from .reachable import Loop, feasible, sample_placements, sample_reachable
 from ..estimation.residual import pose_sigma, project_to_loop, residual
 
 GAP_FRACTION = 0.10
@@ -122,9 +122,6 @@ class SharedSample:
         kin = forward(model, self.q, jacobians=False)
         self.E = kin.E
         self.R_end = kin.R_end
-        cup = model.cups.get('tool')
-        self.tool_axis = (np.einsum('nij,j->ni', kin.R_end, cup.axis)
-                          if cup is not None and cup.axis is not None else None)
 
     def select(self, model: Model, pivot: np.ndarray, bar: float, k: int,
                shell_mm: float = 10.0) -> np.ndarray:
@@ -136,14 +133,10 @@ class SharedSample:
         if not ok.any():
             return np.zeros(0, dtype=int)
         idx = np.flatnonzero(ok)
-        d = diff[idx] / np.maximum(dist[idx], 1e-12)[:, None]     # D -> E
+        loop = Loop(np.asarray(pivot, dtype=float), float(bar), Loop.of(model).cups)
         keep = np.ones(len(idx), dtype=bool)
-        cup = model.cups.get('pivot')
-        if cup is not None and cup.axis is not None:
-            keep &= d @ cup.axis >= math.cos(cup.tilt_deg * DEG)
-        if self.tool_axis is not None:
-            keep &= np.einsum('ni,ni->n', self.tool_axis[idx], -d) >= \
-                math.cos(model.cups['tool'].tilt_deg * DEG)
+        for u in loop.usages(self.E[idx], self.R_end[idx]).values():
+            keep &= u <= 1.0
         idx = idx[keep]
         if len(idx) > k:
             idx = idx[np.argpartition(r[idx], k)[:k]]
@@ -226,22 +219,31 @@ def search_placements(model: Model, bars=None, pivots=None, n_candidates: int = 
         raise ModelError('bar lengths must be positive')
     shared = SharedSample(model, n_shared, rng)
     total = len(bar_values) * len(piv)
+    items = [(float(bar), p) for bar in bar_values for p in piv]
+    picks = [shared.select(model, p, bar, n_candidates) for bar, p in items]
+    few = [k for k, idx in enumerate(picks) if len(idx) < max(n_poses // 2, 5)]
+    walked = {}
+    if few and Loop.of(model).cups:
+        # tight cups: the shared sample hardly reaches the caps; walk inside them instead
+        got = sample_placements(model, np.array([items[k][1] for k in few]),
+                                np.array([items[k][0] for k in few]),
+                                min(n_candidates, 400), rng)
+        walked = dict(zip(few, got))
     out: list[Placement] = []
     done = 0
-    for bar in bar_values:
-        for p in piv:
-            m = model.with_values({'bar_length': bar, 'pivot.x': p[0], 'pivot.y': p[1],
-                                   'pivot.z': p[2]})
-            idx = shared.select(m, p, bar, n_candidates)
-            if len(idx) < max(n_poses // 2, 5):
-                pl = Placement(float(bar), p.copy(), 0.0, coverage(m, shared.q[idx]),
-                               float('inf'), float('inf'), {}, [], len(idx))
-            else:
-                pl = evaluate_placement(m, shared.q[idx], n_poses, rng, n)
-            out.append(pl)
-            done += 1
-            if progress is not None:
-                progress(done, total)
+    for k, (bar, p) in enumerate(items):
+        m = model.with_values({'bar_length': bar, 'pivot.x': p[0], 'pivot.y': p[1],
+                               'pivot.z': p[2]})
+        qs = walked.get(k, shared.q[picks[k]])
+        if len(qs) < max(n_poses // 2, 5):
+            pl = Placement(float(bar), p.copy(), 0.0, coverage(m, qs),
+                           float('inf'), float('inf'), {}, [], len(qs))
+        else:
+            pl = evaluate_placement(m, qs, n_poses, rng, n)
+        out.append(pl)
+        done += 1
+        if progress is not None:
+            progress(done, total)
     out.sort(key=lambda pl: (-round(pl.T, 3), pl.max_std))
     return out
 
@@ -446,3 +448,64 @@ def read_pose_set(path: str | Path, model: Model) -> np.ndarray:
         return np.radians([[float(r[j]) for j in model.joint_names] for r in data])
     except KeyError as e:
         raise ModelError(f'{path}: a pose lacks joint {e.args[0]!r}') from None
+
+
+def write_setup_poses(path: str | Path, model: Model, poses: dict) -> None:
+    """{setup name: [{joint: deg}, ...]} for a plan of several setups."""
+    data = {name: [{jn: float(np.degrees(x)) for jn, x in zip(model.joint_names, qi)}
+                   for qi in np.atleast_2d(q)] for name, q in poses.items()}
+    Path(path).write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None,
+                                         width=200))
+
+
+def read_setup_poses(path: str | Path, model: Model) -> dict[str, np.ndarray]:
+    """Read :func:`write_setup_poses` back: {setup name: (K, J) rad}."""
+    data = yaml.safe_load(Path(path).read_text())
+    if not isinstance(data, dict):
+        raise ModelError(f'{path}: expected a mapping setup name -> list of poses')
+    return {str(k): _poses_from(v, model, f'{path}: setup {k}') for k, v in data.items()}
+
+
+def _poses_from(rows, model: Model, where: str, check_limits: bool = False) -> np.ndarray:
+    if not isinstance(rows, list) or not rows or not all(isinstance(r, dict) for r in rows):
+        raise ModelError(f'{where}: expected a non-empty YAML list of joint: degrees maps')
+    names = model.joint_names
+    out = []
+    for i, r in enumerate(rows):
+        extra = [k for k in r if k not in names]
+        if extra:
+            raise ModelError(f'{where}: pose {i} names joint {extra[0]!r}, which model '
+                             f'{model.name!r} does not have (joints: {", ".join(names)})')
+        missing = [j for j in names if j not in r]
+        if missing:
+            raise ModelError(f'{where}: pose {i} lacks joint {missing[0]!r}')
+        vals = []
+        for j in names:
+            v = r[j]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ModelError(f'{where}: pose {i} {j} must be a number (deg), got {v!r}')
+            vals.append(float(v))
+        out.append(vals)
+    deg = np.array(out)
+    if check_limits:
+        lim = model.limits_deg
+        for i, row in enumerate(deg):
+            for j, (v, (lo, hi)) in enumerate(zip(row, lim)):
+                if not lo - 1e-9 <= v <= hi + 1e-9:
+                    raise ModelError(f'{where}: pose {i} {names[j]} = {v:g} deg is outside '
+                                     f'its limits [{lo:g}, {hi:g}]')
+    return deg / model.q_to_file
+
+
+def read_workspace(path: str | Path, model: Model) -> np.ndarray:
+    """The user's task poses (a YAML list of {joint: deg}, or {poses: [...]}) in q units;
+    every pose must name exactly the model's joints, within their limits."""
+    from ..yamlfile import read_yaml
+    data = read_yaml(Path(path), 'workspace file', ModelError)
+    if isinstance(data, dict) and 'poses' in data:
+        data = data['poses']
+    q = _poses_from(data, model, f'{path}', check_limits=True)
+    if len(q) < 2:
+        raise ModelError(f'{path}: a workspace needs at least two poses (a distance is '
+                         f'between two)')
+    return q

@@ -1,0 +1,189 @@
+"""Several sessions, several placements: which setup each captured pose belongs to.
+
+A recorder records the setup of every capture (in the capture event's ``"setup"`` and in
+the pose message's ``header.frame_id``; '' for a single-placement model). A calibration
+of several sessions (``rvcal calibrate S1 S2 ... --setups A,B,...``) takes one setup
+name per session from the command line, or the setups each session recorded; the poses
+are then put in the model's setup order (stable within a setup), so that the order the
+sessions are given in does not change the result.
+
+Refusals (one line each): a setup name a capture used that the model lacks, a session
+whose recorded setup disagrees with ``--setups``, a count of ``--setups`` names other
+than the count of sessions, a multi-setup session without any recorded setup and no
+``--setups``, a model setup without poses (unless asked to calibrate the rest).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import RvcalError
+from .model import Model
+
+
+class SetupError(RvcalError):
+    """Poses and setups that do not fit the model (the message says which)."""
+
+
+def recorded_setups(session, n_poses: int, source: str) -> list[str] | None:
+    """The setup name recorded with each of a session's poses, or None when it recorded
+    none (an old log, or poses extracted from /joint_states without a session_start
+    that names a setup). ``session``: an OpenedSession; ``source``: 'captured' or
+    'extracted' (as :class:`~rvcal_ros.session.SessionPoses` says)."""
+    from .bag import EVENTS_TOPIC, POSES_TOPIC, iter_messages, read_captured_poses
+    from .cdr import CdrError, decode_joint_state_names, decode_string
+    if source == 'captured':
+        cap = read_captured_poses(session)
+        if cap is None or len(cap.indices) != n_poses:
+            return None
+        frames = []
+        for topic, _, _, _, data in iter_messages(session, [POSES_TOPIC]):
+            try:
+                frames.append(decode_joint_state_names(data)[1])
+            except CdrError:
+                frames.append('')
+        names = [frames[k] if k < len(frames) else '' for k in cap.indices]
+        return names if any(names) else None
+    starts = []
+    for topic, _, _, _, data in iter_messages(session, [EVENTS_TOPIC]):
+        try:
+            event = json.loads(decode_string(data))
+        except (CdrError, ValueError):
+            continue
+        if isinstance(event, dict) and event.get('event') == 'session_start':
+            starts.append(str(event.get('setup') or ''))
+    if starts and len(set(starts)) == 1 and starts[0]:
+        return [starts[0]] * n_poses
+    return None
+
+
+@dataclass
+class SessionPart:
+    name: str                         # how the session is named in messages (its path)
+    q: np.ndarray                     # (N, J) rad
+    recorded: list[str] | None        # per pose, or None
+    describe: str = ''
+
+
+@dataclass
+class Combined:
+    model: Model                      # the model calibrated (without setups lacking poses)
+    q: np.ndarray                     # (N, J), in setup order
+    setup: np.ndarray                 # (N,) setup index of each pose
+    order: np.ndarray                 # (N,) index into the sessions' concatenation
+    parts: list[dict] = field(default_factory=list)   # per session: name, setup, poses
+    missing: list[str] = field(default_factory=list)  # setups without poses (held)
+
+    def counts(self) -> dict[str, int]:
+        names = self.model.setup_names
+        return {names[k]: int(np.sum(self.setup == k)) for k in range(len(names))}
+
+
+def _known(model: Model) -> str:
+    return ', '.join(repr(n) if n else "'' (one placement)" for n in model.setup_names)
+
+
+def setup_indices(model: Model, names: list[str], where: str = '') -> np.ndarray:
+    """Setup index of each name; an unknown one is refused, naming it."""
+    out = []
+    for i, n in enumerate(names):
+        if n not in model.setup_names:
+            raise SetupError(f'setup {n!r} used by a capture{where} (pose {i}) is not in '
+                             f'model {model.name!r} (setups: {_known(model)})')
+        out.append(model.setup_names.index(n))
+    return np.array(out, dtype=int)
+
+
+def combine(model: Model, parts: list[SessionPart], setups: list[str] | None = None,
+            allow_missing: bool = False) -> Combined:
+    """The poses of several sessions, each assigned its setup, in the model's setup
+    order. ``setups``: one name per session (the command line's ``--setups``), or None
+    for what each session recorded."""
+    single = model.n_setups == 1 and model.setup_names[0] == ''
+    if setups is not None:
+        if single:
+            raise SetupError(f'model {model.name!r} has one placement (pivot, bar_length): '
+                             f'--setups is for models with setups')
+        if len(setups) != len(parts):
+            raise SetupError(f'--setups gives {len(setups)} name'
+                             f'{"s" if len(setups) != 1 else ""} for {len(parts)} session'
+                             f'{"s" if len(parts) != 1 else ""} (one setup per session, '
+                             f'in order)')
+        for s in setups:
+            if s not in model.setup_names:
+                raise SetupError(f'--setups: setup {s!r} is not in model {model.name!r} '
+                                 f'(setups: {_known(model)})')
+    qs, S, info = [], [], []
+    for k, part in enumerate(parts):
+        n = len(part.q)
+        rec = part.recorded
+        if setups is not None:
+            given = setups[k]
+            if rec is not None:
+                bad = [i for i, r in enumerate(rec) if r and r != given]
+                if bad:
+                    raise SetupError(f'session {part.name} recorded setup {rec[bad[0]]!r} '
+                                     f'for pose {bad[0]} but --setups gives {given!r} for '
+                                     f'it')
+            idx = np.full(n, model.setup_names.index(given), dtype=int)
+        elif rec is None:
+            if not single:
+                raise SetupError(f'session {part.name} records no setup: give --setups '
+                                 f'(one of {_known(model)} per session)')
+            idx = np.zeros(n, dtype=int)
+        else:
+            names = ['' if single and not r else r for r in rec]
+            if not single and any(not r for r in names):
+                i = next(i for i, r in enumerate(names) if not r)
+                raise SetupError(f'session {part.name} pose {i} records no setup: give '
+                                 f'--setups')
+            idx = setup_indices(model, names, f' in session {part.name}')
+        qs.append(part.q)
+        S.append(idx)
+        info.append({'session': part.name, 'poses': int(n),
+                     'setups': sorted({model.setup_names[i] for i in idx}) or
+                     ([setups[k]] if setups is not None else [])})
+    q = np.concatenate(qs) if qs else np.zeros((0, model.n_joints))
+    S = np.concatenate(S) if S else np.zeros(0, dtype=int)
+    order = np.argsort(S, kind='stable')
+    present = set(S.tolist())
+    missing = [model.setup_names[k] for k in range(model.n_setups) if k not in present]
+    used_model = model
+    if missing and not single:
+        if not allow_missing:
+            have = ', '.join(model.setup_names[k] for k in sorted(present)) or 'none'
+            raise SetupError(f'setup{"s" if len(missing) > 1 else ""} {", ".join(missing)} '
+                             f'{"have" if len(missing) > 1 else "has"} no poses (the sessions '
+                             f'give {have}): capture {"them" if len(missing) > 1 else "it"}, '
+                             f'or --allow-missing-setups calibrates the rest without '
+                             f'{"them" if len(missing) > 1 else "it"}')
+        used_model = without_setups(model, missing)
+        remap = {model.setup_names.index(n): used_model.setup_names.index(n)
+                 for n in used_model.setup_names}
+        S = np.array([remap[k] for k in S], dtype=int)
+    return Combined(used_model, q[order], S[order], order, info, missing)
+
+
+def without_setups(model: Model, names: list[str]) -> Model:
+    """`model` without these setups (and bars only they use): what the poses of the
+    other setups can calibrate. Free and uncertainty entries of what is gone are dropped."""
+    from .model import model_from_dict
+    gone = set(names)
+    d = model.to_dict()
+    d['setups'] = [s for s in d['setups'] if s['name'] not in gone]
+    if not d['setups']:
+        raise SetupError('no setup of the model has poses')
+    bars = {s['bar'] for s in d['setups']}
+    d['bars'] = {b: v for b, v in d['bars'].items() if b in bars}
+
+    def keep(name: str) -> bool:
+        p = model.layout.param(name)
+        return not ((p.group == 'pivot' and p.owner in gone) or
+                    (p.group == 'bar' and p.owner not in bars))
+    if isinstance(d.get('free'), list):
+        d['free'] = [n for n in d['free'] if keep(n)]
+    if d.get('uncertainty'):
+        d['uncertainty'] = {k: v for k, v in d['uncertainty'].items() if keep(k)}
+    return model_from_dict(d, f'{model.name} without {", ".join(names)}')

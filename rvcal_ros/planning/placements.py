@@ -1,0 +1,605 @@
+"""Several placements: where to put the pivot (and which bar), and which poses to take
+at each, judged by the predicted distance accuracy over a workspace.
+
+A ball-bar sees one distance per pose, so one placement leaves errors of E tangential to
+its sphere unseen; other placements (pivots at other positions and heights) see them.
+The criterion is the one a user needs (see :mod:`rvcal_ros.estimation.accuracy`): the
+predicted 1-sigma error of the distance between the ball centres of two poses, RMS over
+the pairs of a workspace,
+
+    rms^2 = mean_ij a_ij^T C a_ij = trace(C M),   M = mean_ij a_ij a_ij^T
+
+with C the Cramér-Rao covariance of the design (the model's encoder noise) and a_ij the
+gradient of the pair's distance. M depends on the workspace only, so it is formed once;
+a design is then one small matrix inverse. The distance is gauge-free (what no distance
+can see, such as every pivot rotated with the joint-1 offset, leaves every distance as
+it is), so C may be any generalised inverse of the information: its pseudo-inverse is
+used, and a design whose null space reaches a distance (a_ij . n != 0) is worth inf.
+The bars are measured: held, as the calibration holds them.
+
+* :func:`search_setups`: N placements from a grid (pivot positions on a plate region and
+  heights, bar choice), greedily then by exchange, on the average information of each
+  placement's reachable sample (what K random poses there give); then K poses at each by
+  I-optimal exchange (minimising trace(C M) over the reachable samples).
+* :func:`advise_next`: for a session in progress, another pose here against K poses at
+  the best new placement.
+* :func:`with_setups`: a loadable model with the chosen setups and bars.
+"""
+from __future__ import annotations
+
+import math
+import string
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ..estimation.accuracy import distance_rows
+from ..estimation.residual import pose_sigma, residual
+from ..model import Model, ModelError, model_from_dict
+from .reachable import sample_placements
+
+DEFAULT_POSES = 30                # poses per placement
+CANDIDATE_POSES = 160             # reachable sample per candidate placement
+WORKSPACE_POSES = 240             # default workspace: this many poses over the candidates
+NULL_RTOL = 1e-10                 # eigenvalues below this x the largest are null
+
+
+# ----- names -------------------------------------------------------------------------------
+def robot_names(model: Model) -> list[str]:
+    """Free parameters of the robot itself (chain and tool): what every setup shares."""
+    return [n for n in model.free if model.layout.param(n).group in ('joint', 'tool')]
+
+
+def pivot_fields(model: Model) -> list[str]:
+    """Which of x, y, z of a pivot are free (in any setup of the model)."""
+    fields = {model.layout.param(n).field for n in model.free
+              if model.layout.param(n).group == 'pivot'}
+    return [c for c in 'xyz' if c in fields]
+
+
+def setup_names(n: int) -> list[str]:
+    """A, B, C, ... (then S27, S28, ...)."""
+    letters = string.ascii_uppercase
+    return [letters[k] if k < len(letters) else f'S{k + 1}' for k in range(n)]
+
+
+# ----- the criterion -------------------------------------------------------------------------
+class DistanceCriterion:
+    """M = mean over pose pairs of a_ij a_ij^T, for the robot's free parameters."""
+
+    def __init__(self, model: Model, q_workspace: np.ndarray, names: list[str] | None = None,
+                 max_poses: int = WORKSPACE_POSES):
+        q = np.atleast_2d(np.asarray(q_workspace, dtype=float))
+        if len(q) < 2:
+            raise ModelError('a workspace needs at least two poses')
+        if len(q) > max_poses:
+            q = q[np.linspace(0, len(q) - 1, max_poses).astype(int)]
+        self.names = robot_names(model) if names is None else list(names)
+        self.q = q
+        A = distance_rows(model, q, self.names)[0]
+        self.M = A.T @ A / len(A)
+        self.pairs = len(A)
+
+
+def _pinv_trace(I: np.ndarray, M: np.ndarray) -> float:
+    """trace(pinv(I)[:m, :m] M) for the leading m = len(M) parameters; inf when a null
+    direction of I moves a distance."""
+    m = len(M)
+    d = np.sqrt(np.maximum(np.diag(I), 0.0))
+    d = np.where(d > 0, d, 1.0)
+    Is = I / np.outer(d, d)
+    w, V = np.linalg.eigh(Is)
+    keep = w > NULL_RTOL * max(w[-1], 1e-300)
+    Ms = M / np.outer(d[:m], d[:m])
+    null = V[:m, ~keep]
+    if null.size and np.trace(null.T @ Ms @ null) > 1e-9 * max(np.trace(Ms), 1e-300):
+        return math.inf
+    Vk = V[:m, keep] / np.sqrt(w[keep])
+    return float(np.sum((Ms @ Vk) * Vk))
+
+
+def distance_rms(I: np.ndarray, M: np.ndarray) -> float:
+    """Predicted RMS distance error (mm) of information I (robot parameters first, in the
+    order of M) over M's workspace."""
+    t = _pinv_trace(I, M)
+    return math.sqrt(max(t, 0.0)) if math.isfinite(t) else math.inf
+
+
+# ----- candidate placements ----------------------------------------------------------------
+@dataclass
+class Candidate:
+    pivot: np.ndarray                 # (3,) mm, base frame
+    bar: float                        # mm
+    bar_name: str
+    q: np.ndarray                     # (n, J) reachable sample, rad
+    R: np.ndarray | None = None       # (n, Pr) weighted rows, robot parameters
+    V: np.ndarray | None = None       # (n, F) weighted rows, this pivot's free fields
+
+    def info(self, k: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Blocks of the information of k poses drawn at random from the sample."""
+        s = k / len(self.q)
+        return s * self.R.T @ self.R, s * self.R.T @ self.V, s * self.V.T @ self.V
+
+
+def placement_model(model: Model, pivot, bar: float) -> Model:
+    """A single-placement view of `model` at (pivot, bar): what rows are computed on."""
+    d = model.to_dict()
+    for k in ('setups', 'bars'):
+        d.pop(k, None)
+    d['pivot'] = {c: float(v) for c, v in zip('xyz', pivot)}
+    d['bar_length'] = float(bar)
+    d['free'] = robot_names(model) + [f'pivot.{c}' for c in pivot_fields(model)]
+    d['uncertainty'] = {}
+    d.pop('cups', None)
+    m = model_from_dict(d, f'{model.name} placement')
+    m.cups = dict(model.cups_of(0))
+    return m
+
+
+def candidate_rows(model: Model, cand: Candidate) -> Candidate:
+    """Weighted Jacobian rows (model noise) of the candidate's sample."""
+    m = placement_model(model, cand.pivot, cand.bar)
+    rn = robot_names(model)
+    pf = [f'pivot.{c}' for c in pivot_fields(model)]
+    idx = m.layout.indices(rn + pf)
+    res = residual(m, cand.q, columns=idx)
+    J = res.dr_dp[:, idx] / pose_sigma(m, res.dr_dq)[:, None]
+    cand.R, cand.V = J[:, :len(rn)], J[:, len(rn):]
+    return cand
+
+
+def assemble(blocks: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Information over [robot | pivot 1 | pivot 2 | ...] from per-setup blocks."""
+    pr = blocks[0][0].shape[0]
+    f = blocks[0][2].shape[0]
+    n = pr + f * len(blocks)
+    I = np.zeros((n, n))
+    for k, (rr, rv, vv) in enumerate(blocks):
+        a = pr + f * k
+        I[:pr, :pr] += rr
+        I[:pr, a:a + f] = rv
+        I[a:a + f, :pr] = rv.T
+        I[a:a + f, a:a + f] = vv
+    return I
+
+
+def default_region(model: Model) -> tuple:
+    """Around the model's (first) pivot: x and y +-150 mm (5 and 3 values), heights from
+    -150 to +150 mm (4 values)."""
+    px, py, pz = model.pivot_of(0)
+    return ((px - 150.0, px + 150.0, 5), (py - 150.0, py + 150.0, 3),
+            (pz - 150.0, pz + 150.0, 4))
+
+
+def model_bars(model: Model) -> dict[str, float]:
+    """The bars the model has, by name ('' for a single-placement model's bar)."""
+    out = {}
+    for k, s in enumerate(model.setups):
+        out.setdefault(s.bar, model.bar_of(k))
+    return out
+
+
+def _bar_name(length: float, known: dict[str, float]) -> str:
+    for name, x in known.items():
+        if abs(x - length) < 1e-6:
+            return name or 'bar'
+    return f'b{length:g}'.replace('.', '_')
+
+
+def candidates(model: Model, pivots: np.ndarray, bars: dict[str, float], n: int,
+               rng: np.random.Generator, min_poses: int = 20) -> list[Candidate]:
+    """Every (pivot, bar) with a reachable sample of n poses under the model's cups."""
+    pivots = np.atleast_2d(np.asarray(pivots, dtype=float))
+    items = [(p, name, L) for name, L in bars.items() for p in pivots]
+    P = np.array([p for p, _, _ in items])
+    L = np.array([x for _, _, x in items])
+    samples = sample_placements(model, P, L, n, rng)
+    out = []
+    for (p, name, length), q in zip(items, samples):
+        if len(q) >= min_poses:
+            out.append(candidate_rows(model, Candidate(p.copy(), float(length), name, q)))
+    return out
+
+
+# ----- choosing placements -------------------------------------------------------------------
+def _value(cands: list[Candidate], chosen: Sequence[int], k: int, M: np.ndarray) -> float:
+    return distance_rms(assemble([cands[c].info(k) for c in chosen]), M)
+
+
+def choose_placements(cands: list[Candidate], n_setups: int, k: int, M: np.ndarray,
+                      fixed: Sequence[tuple] = (), passes: int = 3) -> tuple[list[int], float]:
+    """Indices of n_setups candidates minimising the predicted distance RMS of k random
+    poses at each (greedy, then exchange). ``fixed``: information blocks of setups that
+    are already there (captured poses)."""
+    if len(cands) < n_setups:
+        raise ModelError(f'only {len(cands)} candidate placements reach a closed loop under '
+                         f'the cups; {n_setups} were asked for (widen the region)')
+
+    def value(chosen):
+        return distance_rms(assemble(list(fixed) + [cands[c].info(k) for c in chosen]), M)
+
+    chosen: list[int] = []
+    while len(chosen) < n_setups:
+        best, best_v = None, math.inf
+        for c in range(len(cands)):
+            if c in chosen:
+                continue
+            v = value(chosen + [c])
+            if v < best_v:
+                best, best_v = c, v
+        if best is None:                 # nothing identifiable yet: take pairs
+            pair, best_v = None, math.inf
+            for a in range(len(cands)):
+                for b in range(a + 1, len(cands)):
+                    if a in chosen or b in chosen or len(chosen) + 2 > n_setups:
+                        continue
+                    v = value(chosen + [a, b])
+                    if v < best_v:
+                        pair, best_v = [a, b], v
+            if pair is None:
+                best = next(c for c in range(len(cands)) if c not in chosen)
+                chosen.append(best)
+            else:
+                chosen += pair
+            continue
+        chosen.append(best)
+    current = value(chosen)
+    for _ in range(passes):
+        improved = False
+        for pos in range(len(chosen)):
+            for c in range(len(cands)):
+                if c in chosen:
+                    continue
+                trial = chosen[:pos] + [c] + chosen[pos + 1:]
+                v = value(trial)
+                if v < current * (1 - 1e-9):
+                    chosen, current, improved = trial, v, True
+        if not improved:
+            break
+    return chosen, current
+
+
+# ----- choosing poses ---------------------------------------------------------------------
+def _full_rows(cands: list[Candidate], chosen: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of every chosen candidate's sample in the assembled parameter space, and the
+    setup (position in `chosen`) of each row."""
+    pr = cands[chosen[0]].R.shape[1]
+    f = cands[chosen[0]].V.shape[1]
+    rows, owner = [], []
+    for k, c in enumerate(chosen):
+        cd = cands[c]
+        A = np.zeros((len(cd.q), pr + f * len(chosen)))
+        A[:, :pr] = cd.R
+        A[:, pr + f * k:pr + f * (k + 1)] = cd.V
+        rows.append(A)
+        owner.append(np.full(len(cd.q), k))
+    return np.concatenate(rows), np.concatenate(owner)
+
+
+def i_optimal(A: np.ndarray, owner: np.ndarray, quota: Sequence[int], M: np.ndarray,
+              I0: np.ndarray | None = None, passes: int = 4) -> np.ndarray:
+    """Row indices of A (quota[s] rows of each setup s) minimising trace(C M), C the
+    inverse of I0 + the chosen rows' information: greedy, then exchange within a setup.
+
+    Columns are scaled to unit RMS and a small ridge keeps C finite while the design is
+    still short of rank; the ridge is far below any row's information.
+    """
+    n, p = A.shape
+    m = len(M)
+    s = np.sqrt(np.mean(A ** 2, axis=0))
+    s = np.where(s > 0, s, 1.0)
+    As = A / s
+    Ms = np.zeros((p, p))
+    Ms[:m, :m] = M / np.outer(s[:m], s[:m])
+    base = 1e-8 * np.eye(p) * len(A) if I0 is None else I0 / np.outer(s, s) + 1e-8 * np.eye(p)
+    Minv = np.linalg.inv(base)
+    chosen: list[int] = []
+    left = np.array(quota, dtype=int).copy()
+    taken = np.zeros(n, dtype=bool)
+    while left.sum() > 0:
+        G = As @ Minv
+        gain = np.einsum('ij,jk,ik->i', G, Ms, G) / (1.0 + np.einsum('ij,ij->i', G, As))
+        gain[taken | (left[owner] <= 0)] = -np.inf
+        j = int(np.argmax(gain))
+        chosen.append(j)
+        taken[j] = True
+        left[owner[j]] -= 1
+        v = Minv @ As[j]
+        Minv -= np.outer(v, v) / (1.0 + As[j] @ v)
+    for _ in range(passes):
+        improved = False
+        for pos in range(len(chosen)):
+            i = chosen[pos]
+            a = As[i]
+            v = Minv @ a
+            Mi = Minv + np.outer(v, v) / (1.0 - a @ v)          # without row i
+            G = As @ Mi
+            gain = np.einsum('ij,jk,ik->i', G, Ms, G) / (1.0 + np.einsum('ij,ij->i', G, As))
+            gain[taken | (owner != owner[i])] = -np.inf
+            gi = Mi @ a
+            own = (gi @ Ms @ gi) / (1.0 + a @ gi)
+            j = int(np.argmax(gain))
+            if gain[j] > own * (1 + 1e-9) + 1e-15:
+                taken[i], taken[j] = False, True
+                chosen[pos] = j
+                v = Mi @ As[j]
+                Minv = Mi - np.outer(v, v) / (1.0 + As[j] @ v)
+                improved = True
+        if not improved:
+            break
+    return np.array(chosen, dtype=int)
+
+
+# ----- the plan ------------------------------------------------------------------------------
+@dataclass
+class SetupPlan:
+    model: Model                              # loadable: the chosen setups and bars
+    poses: dict[str, np.ndarray]              # setup name -> (K, J) rad
+    predicted_rms_mm: float                   # first order, over the workspace pairs
+    random_rms_mm: float                      # the same placements, K random poses each
+    workspace_poses: int
+    workspace_source: str                     # 'user' or 'reachable'
+    candidates: int                           # placements that reach a closed loop
+    per_setup: list[dict] = field(default_factory=list)
+
+
+def with_setups(model: Model, placements: Sequence[tuple[str, np.ndarray, str, float]]
+                ) -> Model:
+    """`model` with its placements replaced by (setup name, pivot, bar name, bar length)
+    for each setup: the robot's free set and every setup's pivot fields the model frees;
+    the model's pivot uncertainty goes to the first setup (it fixes the gauge the same
+    way), a bar length's to each bar."""
+    d = model.to_dict()
+    for k in ('pivot', 'bar_length', 'setups', 'bars'):
+        d.pop(k, None)
+    bars: dict[str, float] = {}
+    for _, _, bname, length in placements:
+        bars.setdefault(bname, float(length))
+    d['bars'] = bars
+    d['setups'] = [{'name': name, 'pivot': {c: float(v) for c, v in zip('xyz', pivot)},
+                    'bar': bname} for name, pivot, bname, _ in placements]
+    pf = pivot_fields(model)
+    d['free'] = robot_names(model) + [f'{name}.pivot.{c}' for name, _, _, _ in placements
+                                      for c in pf]
+    unc = {}
+    first = placements[0][0]
+    for k, v in model.uncertainty.items():
+        p = model.layout.param(k)
+        if p.group == 'pivot':
+            if p.owner == model.setups[0].name:
+                unc[f'{first}.pivot.{p.field}'] = v
+        elif p.group == 'bar':
+            for b in bars:
+                unc[f'bar.{b}'] = v
+        else:
+            unc[k] = v
+    d['uncertainty'] = unc
+    return model_from_dict(d, f'{model.name} plan')
+
+
+def pivot_grid(region) -> np.ndarray:
+    from .plan import pivot_grid as grid
+    return grid(region)
+
+
+def _workspace(cands: list[Candidate], n: int, rng: np.random.Generator) -> np.ndarray:
+    per = max(int(math.ceil(n / max(len(cands), 1))), 2)
+    q = np.concatenate([c.q[rng.permutation(len(c.q))[:per]] for c in cands])
+    return q[rng.permutation(len(q))[:n]]
+
+
+def search_setups(model: Model, n_setups: int, n_poses: int = DEFAULT_POSES,
+                  region=None, bars: dict[str, float] | None = None,
+                  workspace: np.ndarray | None = None,
+                  rng: np.random.Generator | None = None, n_candidate: int = CANDIDATE_POSES,
+                  progress: Callable[[str], None] | None = None) -> SetupPlan:
+    """N placements and K poses at each minimising the predicted distance error.
+
+    region: pivot grid ((x0, x1, nx), (y...), (z...)) or an (P, 3) array (default
+    :func:`default_region`); bars: {name: length} to choose from (default: the model's);
+    workspace: (W, J) task poses (rad), default a sample of everything the candidate
+    placements reach under the cups.
+    """
+    rng = np.random.default_rng() if rng is None else rng
+    if n_setups < 1:
+        raise ModelError('the number of setups must be at least 1')
+    if n_poses < 2:
+        raise ModelError('the number of poses per setup must be at least 2')
+    if not robot_names(model):
+        raise ModelError('the model frees no robot parameter: nothing to plan for')
+    region = default_region(model) if region is None else region
+    piv = np.asarray(region, dtype=float) if not isinstance(region, tuple) else \
+        pivot_grid(region)
+    if piv.ndim != 2 or piv.shape[1] != 3:
+        raise ModelError('pivots must be an (N, 3) list of x, y, z positions')
+    bars = model_bars(model) if bars is None else dict(bars)
+    if any(v <= 0 for v in bars.values()):
+        raise ModelError('bar lengths must be positive')
+    say = progress or (lambda text: None)
+    say(f'sampling {len(piv) * len(bars)} candidate placements ...')
+    cands = candidates(model, piv, bars, n_candidate, rng)
+    if not cands:
+        raise ModelError('no candidate placement reaches a closed loop under the cups '
+                         '(check the region, the bars and the cups)')
+    if workspace is None:
+        q_ws, source = _workspace(cands, WORKSPACE_POSES, rng), 'reachable'
+    else:
+        q_ws, source = np.atleast_2d(workspace), 'user'
+    crit = DistanceCriterion(model, q_ws)
+    say(f'{len(cands)} placements reach a closed loop; choosing {n_setups} ...')
+    chosen, random_rms = choose_placements(cands, n_setups, n_poses, crit.M)
+    A, owner = _full_rows(cands, chosen)
+    pick = i_optimal(A, owner, [n_poses] * n_setups, crit.M)
+    names = setup_names(n_setups)
+    poses = {}
+    rows = A[pick]
+    pred = distance_rms(rows.T @ rows, crit.M)
+    offset = np.cumsum([0] + [len(cands[c].q) for c in chosen])
+    per_setup = []
+    placements = []
+    for k, c in enumerate(chosen):
+        sel = pick[owner[pick] == k] - offset[k]
+        poses[names[k]] = cands[c].q[np.sort(sel)]
+        bname = _bar_name(cands[c].bar, model_bars(model))
+        placements.append((names[k], cands[c].pivot, bname, cands[c].bar))
+        per_setup.append({'name': names[k], 'pivot': [float(x) for x in cands[c].pivot],
+                          'bar': bname, 'bar_length': cands[c].bar,
+                          'reachable': cands[c].q})
+    out = with_setups(model, placements)
+    return SetupPlan(out, poses, pred, random_rms, len(crit.q), source, len(cands), per_setup)
+
+
+def random_setups(model: Model, cands: list[Candidate], n_setups: int, n_poses: int,
+                  M: np.ndarray, rng: np.random.Generator, optimal_poses: bool = False
+                  ) -> float:
+    """Predicted distance RMS of n_setups placements drawn at random from the candidates,
+    with n_poses random poses at each (or I-optimal ones): the baseline a plan beats."""
+    chosen = list(rng.choice(len(cands), n_setups, replace=False))
+    A, owner = _full_rows(cands, chosen)
+    if optimal_poses:
+        pick = i_optimal(A, owner, [n_poses] * n_setups, M)
+    else:
+        offset = np.cumsum([0] + [len(cands[c].q) for c in chosen])
+        pick = np.concatenate([offset[k] + rng.choice(len(cands[c].q), n_poses, False)
+                               for k, c in enumerate(chosen)])
+    rows = A[pick]
+    return distance_rms(rows.T @ rows, M)
+
+
+# ----- guidance: another pose here, or another placement ----------------------------------
+@dataclass
+class NextAdvice:
+    now_mm: float                 # predicted distance RMS of the captured poses
+    here_mm: float                # ... with k more poses at the current placement(s)
+    move_mm: float                # ... with k poses at the best new placement instead
+    k: int
+    pivot: np.ndarray | None      # the best new placement's pivot
+    bar: float | None
+    bar_name: str | None
+    targets: np.ndarray           # (k, J) best poses here (rad)
+    move_targets: np.ndarray      # (k, J) poses at the new placement (rad)
+
+    @property
+    def move(self) -> bool:
+        return self.move_mm < self.here_mm
+
+    def text(self) -> str:
+        here = (f'{self.k} more poses here: predicted distance error '
+                f'{_fmt(self.now_mm)} -> {_fmt(self.here_mm)} mm')
+        if self.pivot is None:
+            return here + ' (no other placement in the region reaches a closed loop)'
+        move = (f'{self.k} poses with the pivot moved to ({self.pivot[0]:.0f}, '
+                f'{self.pivot[1]:.0f}, {self.pivot[2]:.0f}) mm'
+                + (f' on bar {self.bar_name}' if self.bar_name else '')
+                + f': {_fmt(self.move_mm)} mm')
+        verdict = 'move the pivot' if self.move else 'stay: another pose here helps more'
+        return f'{here}; {move}: {verdict}'
+
+
+def _fmt(x: float) -> str:
+    return f'{x:.3g}' if math.isfinite(x) else 'not identifiable'
+
+
+def captured_blocks(model: Model, q: np.ndarray, setup: np.ndarray, sigma_scale: float = 1.0
+                    ) -> tuple[list[tuple], list[int], list[np.ndarray]]:
+    """Information blocks of captured poses per setup of `model` (only setups with
+    poses), the setup indices, and each one's rows; ``sigma_scale`` scales the noise."""
+    blocks, used, rows = [], [], []
+    setup = np.zeros(len(q), dtype=int) if setup is None else np.asarray(setup, dtype=int)
+    for k in range(model.n_setups):
+        sel = setup == k
+        if not sel.any():
+            continue
+        c = candidate_rows(model, Candidate(model.pivot_of(k), model.bar_of(k),
+                                            model.setups[k].bar, q[sel]))
+        f = 1.0 / max(sigma_scale, 1e-12)
+        c.R, c.V = c.R * f, c.V * f
+        blocks.append(c.info(len(c.q)))
+        used.append(k)
+        rows.append(c)
+    return blocks, used, rows
+
+
+def advise_next(model: Model, q: np.ndarray, setup: np.ndarray | None = None, k: int = 10,
+                region=None, bars: dict[str, float] | None = None,
+                workspace: np.ndarray | None = None,
+                rng: np.random.Generator | None = None, sigma_scale: float = 1.0,
+                n_candidate: int = 120) -> NextAdvice:
+    """Would k more poses at the current placement(s) or k poses at a new placement lower
+    the predicted distance error more? Workspace: the task poses, else the captured poses
+    together with what the candidate placements reach."""
+    rng = np.random.default_rng(0) if rng is None else rng
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    setup = np.zeros(len(q), dtype=int) if setup is None else np.asarray(setup, dtype=int)
+    blocks, used, rows = captured_blocks(model, q, setup, sigma_scale)
+    if not blocks:
+        raise ModelError('no captured poses to advise on')
+    region = default_region(model) if region is None else region
+    piv = np.asarray(region, dtype=float) if not isinstance(region, tuple) else \
+        pivot_grid(region)
+    bars = model_bars(model) if bars is None else bars
+    cands = candidates(model, piv, bars, n_candidate, rng)
+    # the current placements' own reachable samples (for poses here)
+    here = [candidate_rows(model, Candidate(model.pivot_of(s), model.bar_of(s),
+                                            model.setups[s].bar, qs))
+            for s, qs in zip(used, sample_placements(
+                model, np.array([model.pivot_of(s) for s in used]),
+                np.array([model.bar_of(s) for s in used]), n_candidate, rng))]
+    if workspace is None:
+        pool = [c.q for c in here] + ([_workspace(cands, WORKSPACE_POSES // 2, rng)]
+                                       if cands else [])
+        q_ws = np.concatenate([q] + pool)
+    else:
+        q_ws = np.atleast_2d(workspace)
+    crit = DistanceCriterion(model, q_ws)
+    I_now = assemble(blocks)
+    now = distance_rms(I_now, crit.M)
+    # k more poses here: I-optimal among the current placements' samples
+    here_ok = [c for c in here if len(c.q)]
+    pr = len(crit.M)
+    f = blocks[0][2].shape[0]
+    targets = np.zeros((0, model.n_joints))
+    here_v = now
+    if here_ok:
+        A = []
+        owner = []
+        for j, c in enumerate(here):
+            if not len(c.q):
+                continue
+            block = np.zeros((len(c.q), pr + f * len(blocks)))
+            block[:, :pr] = c.R
+            block[:, pr + f * j:pr + f * (j + 1)] = c.V
+            A.append(block)
+            owner.append(np.full(len(c.q), j))
+        A = np.concatenate(A)
+        owner_all = np.concatenate(owner)
+        pick = i_optimal(A, np.zeros(len(A), dtype=int), [min(k, len(A))], crit.M, I0=I_now)
+        here_v = distance_rms(I_now + A[pick].T @ A[pick], crit.M)
+        allq = np.concatenate([c.q for c in here if len(c.q)])
+        targets = allq[pick]
+        del owner_all
+    # k poses at a new placement
+    best_v, best_c = math.inf, None
+    move_targets = np.zeros((0, model.n_joints))
+    for ci, c in enumerate(cands):
+        if any(np.allclose(c.pivot, model.pivot_of(s)) and abs(c.bar - model.bar_of(s)) < 1e-9
+               for s in used):
+            continue
+        v = distance_rms(assemble(blocks + [c.info(k)]), crit.M)
+        if v < best_v:
+            best_v, best_c = v, ci
+    if best_c is not None:
+        c = cands[best_c]
+        n_now = I_now.shape[0]
+        A = np.zeros((len(c.q), n_now + f))
+        A[:, :pr] = c.R
+        A[:, n_now:] = c.V
+        I0 = np.zeros((n_now + f, n_now + f))
+        I0[:n_now, :n_now] = I_now
+        pick = i_optimal(A, np.zeros(len(A), dtype=int), [min(k, len(A))], crit.M, I0=I0)
+        best_v = distance_rms(I0 + A[pick].T @ A[pick], crit.M)
+        move_targets = c.q[pick]
+        return NextAdvice(now, here_v, best_v, k, c.pivot, c.bar, c.bar_name, targets,
+                          move_targets)
+    return NextAdvice(now, here_v, math.inf, k, None, None, None, targets, move_targets)
