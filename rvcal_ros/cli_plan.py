@@ -105,7 +105,13 @@ def _plan_next(args, model, rng) -> int:
     except ImportError:
         raise PlanInputError('reading sessions needs rvcal_ros.session (not installed)') \
             from None
-    captured = np.asarray(load_poses(args.next, model).q, dtype=float)
+    from .bag import open_session
+    from .multisession import SessionPart, combine, recorded_setups
+    opened = open_session(args.next)
+    poses = load_poses(opened, model)
+    captured = np.asarray(poses.q, dtype=float)
+    combined = combine(model, [SessionPart(str(args.next), captured, recorded_setups(
+        opened, len(captured), poses.source))], None, allow_missing=True)
     cand = plan.prepare_candidates(model, n=args.candidates, rng=rng)
     targets = plan.next_targets(model, captured, args.k, candidates=cand)
     print(f'{len(captured)} poses captured; next {len(targets)} targets (deg):')
@@ -115,9 +121,30 @@ def _plan_next(args, model, rng) -> int:
     print('uncovered reachable ranges (deg):')
     for jn, iv in zip(model.joint_names, plan.uncovered_ranges(model, captured, cand.q)):
         print(f'  {jn}: ' + (', '.join(f'[{a:.0f}, {b:.0f}]' for a, b in iv) or 'none'))
+    _advice(args, model, combined, rng)
     if args.out:
         plan.write_pose_set(args.out, model, targets)
     return 0
+
+
+def _advice(args, model, combined, rng) -> None:
+    """Another pose here, or move the pivot? By the predicted distance accuracy."""
+    from .planning import placements, plan
+    region = parse_region(args.pivot_region) if args.pivot_region else None
+    if args.pivots_file:
+        region = load_holes(args.pivots_file)
+    workspace = plan.read_workspace(args.workspace, model) if args.workspace else None
+    used = [model.setup_names.index(n) for n in combined.model.setup_names]
+    S = np.array([used[k] for k in combined.setup], dtype=int)
+    try:
+        adv = placements.advise_next(model, combined.q, S, k=args.k, region=region,
+                                     bars=_bars_arg(args, model), workspace=workspace,
+                                     rng=rng)
+    except ModelError as exc:
+        print(f'placement advice: none ({exc})')
+        return
+    print('placement advice (predicted distance error, first order, model noise):')
+    print(f'  {adv.text()}')
 
 
 def _say(text: str) -> None:
@@ -259,7 +286,10 @@ def report_handler(args) -> int:
         from .model import model_from_dict
         from .session import load_poses
         q = np.asarray(load_poses(args.session, model_from_dict(data['model'])).q)
-    out = write_report(data, args.out, session_q=q, targets=_targets(args.target_std))
+    if args.target_accuracy is not None and not args.target_accuracy > 0:
+        raise PlanInputError('--target-accuracy must be positive (mm)')
+    out = write_report(data, args.out, session_q=q, targets=_targets(args.target_std),
+                       target_accuracy=args.target_accuracy)
     print(f'report written to {out}')
     return 0
 
@@ -311,10 +341,14 @@ def register(subparsers) -> None:
 
     r = subparsers.add_parser('report', help='figure of a calibration result',
                               description='One PNG (or PDF) with residuals per pose, joint '
-                                          'coverage, correlation matrix and std vs target.')
+                                          'coverage, correlation matrix, std vs target and '
+                                          'the predicted distance error per pose.')
     r.add_argument('result', help='RESULT.yaml written by rvcal calibrate')
     r.add_argument('session', nargs='?', help='session, for the coverage panel')
     r.add_argument('--out', required=True, help='output figure (.png or .pdf)')
     r.add_argument('--target-std', help='one value, or name=value,... (default 0.02 deg, '
                                         '0.05 mm)')
+    r.add_argument('--target-accuracy', type=float, metavar='MM',
+                   help='target distance error for the predicted-accuracy panel (default: '
+                        'the one the calibration was judged against)')
     r.set_defaults(func=report_handler)

@@ -1,7 +1,10 @@
 """The calibration report figure (`rvcal report`) and the planner's coverage plot.
 
 Panels: residuals before / after per pose (rejected poses marked), per-joint coverage
-against the limits, the correlation matrix, the std of each parameter against its target.
+against the limits, the correlation matrix, the std of each parameter against its target,
+and the predicted distance error per captured pose (the RMS predicted 1-sigma error of the
+distances from that pose's ball centre to every other one) against the target accuracy,
+with the verdict.
 Keys missing from the result file leave their panel with 'not in result file'.
 Matplotlib is imported lazily with the Agg backend (no display needed).
 """
@@ -191,8 +194,47 @@ def _std_panel(ax, data: dict, targets) -> None:
     ax.set_title('Parameter std against target')
 
 
+def _accuracy_panel(ax, data: dict, target_mm: float | None) -> None:
+    acc = data.get('accuracy')
+    if not isinstance(acc, dict) or 'distance_rms_mm' not in acc:
+        _missing(ax, 'Predicted distance error per pose')
+        return
+    per = acc.get('per_pose_mm')
+    verdict = data.get('verdict') if isinstance(data.get('verdict'), dict) else {}
+    target = target_mm if target_mm is not None else verdict.get('target_mm')
+    rms = float(acc['distance_rms_mm'])
+    method = {'linear': 'first order', 'bootstrap': 'bootstrap'}.get(acc.get('method'),
+                                                                      acc.get('method'))
+    title = (f'Predicted distance error per pose: {rms:.3g} mm RMS '
+             f'({method}, {acc.get("source", "captured")} poses)')
+    if not isinstance(per, list) or not per:
+        _missing(ax, title, f'{rms:.3g} mm RMS over {acc.get("poses", "?")} poses '
+                 '(no per-pose figures in the result file)')
+        return
+    v = np.asarray(per, dtype=float)
+    x = np.arange(len(v))
+    ok = v <= target if target is not None else np.ones(len(v), dtype=bool)
+    if ok.any():
+        ax.bar(x[ok], v[ok], color='tab:green',
+               label='within target' if target is not None else None)
+    if (~ok).any():
+        ax.bar(x[~ok], v[~ok], color='tab:red', label='above target')
+    ax.axhline(rms, color='k', lw=1, label=f'RMS {rms:.3g} mm')
+    if target is not None:
+        ax.axhline(float(target), color='k', lw=1, ls='--', label=f'target {target:g} mm')
+    ax.set_xlabel('pose (of the poses the prediction is over)')
+    ax.set_ylabel('mm (1 sigma)')
+    ax.legend(fontsize=7, loc='lower right')
+    line = verdict.get('line')
+    if line:
+        import textwrap
+        title += '\n' + '\n'.join(textwrap.wrap(('ok: ' if verdict.get('met') else
+                                                  'NOT MET: ') + line, 140))
+    ax.set_title(title, fontsize=8)
+
+
 def write_report(result: dict | str | Path, out: str | Path, session_q=None,
-                 targets=None) -> Path:
+                 targets=None, target_accuracy: float | None = None) -> Path:
     """Write the report PNG (or PDF, by suffix). session_q: (N, J) rad poses, optional."""
     data = load_result(result) if not isinstance(result, dict) else result
     session_cov = None
@@ -203,11 +245,14 @@ def write_report(result: dict | str | Path, out: str | Path, session_q=None,
     if targets is None:
         targets = data.get('target_std')
     plt = _plt()
-    fig, axes = plt.subplots(2, 2, figsize=(13, 10))
+    fig = plt.figure(figsize=(13, 14))
+    grid = fig.add_gridspec(3, 2, height_ratios=[1, 1, 0.7])
+    axes = np.array([[fig.add_subplot(grid[r, c]) for c in range(2)] for r in range(2)])
     _residual_panel(axes[0, 0], data.get('residuals_mm') or {}, data.get('poses') or {})
     _coverage_panel(axes[0, 1], data, session_cov)
     _correlation_panel(fig, axes[1, 0], data)
     _std_panel(axes[1, 1], data, targets)
+    _accuracy_panel(fig.add_subplot(grid[2, :]), data, target_accuracy)
     name = (data.get('model') or {}).get('name', '')
     fig.suptitle(f'rvcal calibration report {name}')
     fig.tight_layout()

@@ -333,16 +333,19 @@ def verdict(acc: Accuracy, target_mm: float = DEFAULT_TARGET_MM, advice=None) ->
         return Verdict(True, target_mm, pred,
                        f'predicted distance error {pred:.3g} mm RMS meets the target '
                        f'{target_mm:g} mm')
-    line = (f'predicted distance error {bound}{pred:.3g} mm RMS ({acc.method}) is worse than '
+    how = 'first order' if acc.method == 'linear' else acc.method
+    line = (f'predicted distance error {bound}{pred:.3g} mm RMS ({how}) is worse than '
             f'the target {target_mm:g} mm')
     data = None
     if advice is not None and advice.pivot is not None and advice.move:
         p = advice.pivot
-        line += (f': add a placement, e.g. the pivot at ({p[0]:.0f}, {p[1]:.0f}, '
+        where = f'setup {advice.setup_name} ' if getattr(advice, 'setup_name', '') else ''
+        line += (f': add a placement, e.g. the pivot at {where}({p[0]:.0f}, {p[1]:.0f}, '
                  f'{p[2]:.0f}) mm' + (f' on bar {advice.bar_name}' if advice.bar_name else '')
                  + f' with {advice.k} poses (predicted {_mm(advice.move_mm)} mm first '
                  f'order; {advice.k} more poses here: {_mm(advice.here_mm)} mm)')
-        data = {'action': 'add_placement', 'pivot': [_r(x, 1) for x in p],
+        data = {'action': 'add_placement', 'setup': getattr(advice, 'setup_name', '') or None,
+                'pivot': [_r(x, 1) for x in p],
                 'bar': advice.bar_name, 'bar_length': _r(advice.bar, 3), 'poses': advice.k,
                 'predicted_mm': _r(advice.move_mm), 'more_here_mm': _r(advice.here_mm)}
     elif advice is not None:

@@ -115,6 +115,7 @@ class Candidate:
     q: np.ndarray                     # (n, J) reachable sample, rad
     R: np.ndarray | None = None       # (n, Pr) weighted rows, robot parameters
     V: np.ndarray | None = None       # (n, F) weighted rows, this pivot's free fields
+    setup_name: str = ''              # a setup of the model this placement is, if any
 
     def info(self, k: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Blocks of the information of k poses drawn at random from the sample."""
@@ -428,6 +429,12 @@ def search_setups(model: Model, n_setups: int, n_poses: int = DEFAULT_POSES,
         q_ws, source = np.atleast_2d(workspace), 'user'
     crit = DistanceCriterion(model, q_ws)
     say(f'{len(cands)} placements reach a closed loop; choosing {n_setups} ...')
+    return plan_from(model, cands, crit, n_setups, n_poses, source)
+
+
+def plan_from(model: Model, cands: list[Candidate], crit: DistanceCriterion, n_setups: int,
+              n_poses: int, source: str = 'reachable') -> SetupPlan:
+    """The plan from candidates already sampled and a criterion already formed."""
     chosen, random_rms = choose_placements(cands, n_setups, n_poses, crit.M)
     A, owner = _full_rows(cands, chosen)
     pick = i_optimal(A, owner, [n_poses] * n_setups, crit.M)
@@ -479,6 +486,7 @@ class NextAdvice:
     bar_name: str | None
     targets: np.ndarray           # (k, J) best poses here (rad)
     move_targets: np.ndarray      # (k, J) poses at the new placement (rad)
+    setup_name: str = ''          # the new placement is this setup of the model
 
     @property
     def move(self) -> bool:
@@ -489,8 +497,9 @@ class NextAdvice:
                 f'{_fmt(self.now_mm)} -> {_fmt(self.here_mm)} mm')
         if self.pivot is None:
             return here + ' (no other placement in the region reaches a closed loop)'
-        move = (f'{self.k} poses with the pivot moved to ({self.pivot[0]:.0f}, '
-                f'{self.pivot[1]:.0f}, {self.pivot[2]:.0f}) mm'
+        move = (f'{self.k} poses with the pivot moved to '
+                + (f'setup {self.setup_name} ' if self.setup_name else '')
+                + f'({self.pivot[0]:.0f}, {self.pivot[1]:.0f}, {self.pivot[2]:.0f}) mm'
                 + (f' on bar {self.bar_name}' if self.bar_name else '')
                 + f': {_fmt(self.move_mm)} mm')
         verdict = 'move the pivot' if self.move else 'stay: another pose here helps more'
@@ -540,6 +549,19 @@ def advise_next(model: Model, q: np.ndarray, setup: np.ndarray | None = None, k:
         pivot_grid(region)
     bars = model_bars(model) if bars is None else bars
     cands = candidates(model, piv, bars, n_candidate, rng)
+    # the model's own setups that have no poses yet come first: they are planned
+    spare = [s for s in range(model.n_setups) if s not in used]
+    if spare:
+        own = sample_placements(model, np.array([model.pivot_of(s) for s in spare]),
+                                np.array([model.bar_of(s) for s in spare]), n_candidate, rng)
+        mine = []
+        for s, qs in zip(spare, own):
+            if len(qs) >= 20:
+                c = candidate_rows(model, Candidate(model.pivot_of(s).copy(), model.bar_of(s),
+                                                    model.setups[s].bar, qs))
+                c.setup_name = model.setup_names[s]
+                mine.append(c)
+        cands = mine + cands
     # the current placements' own reachable samples (for poses here)
     here = [candidate_rows(model, Candidate(model.pivot_of(s), model.bar_of(s),
                                             model.setups[s].bar, qs))
@@ -601,5 +623,5 @@ def advise_next(model: Model, q: np.ndarray, setup: np.ndarray | None = None, k:
         best_v = distance_rms(I0 + A[pick].T @ A[pick], crit.M)
         move_targets = c.q[pick]
         return NextAdvice(now, here_v, best_v, k, c.pivot, c.bar, c.bar_name, targets,
-                          move_targets)
+                          move_targets, c.setup_name)
     return NextAdvice(now, here_v, math.inf, k, None, None, None, targets, move_targets)

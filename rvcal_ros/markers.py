@@ -1,0 +1,112 @@
+"""The live picture of a calibration as plain data: what /rvcal/markers shows.
+
+:func:`markers` returns a list of dicts laid out as visualization_msgs/msg/Marker
+(``header.frame_id``, ``ns``, ``id``, ``type``, ``action``, ``pose``, ``scale``,
+``color``, ``points``, ``colors``, ``text``), in metres (REP 103) in the model's base
+frame, so that a node turns it into a MarkerArray field by field and a session log can
+store it as JSON. Namespaces:
+
+* ``pivots``: a sphere per setup's pivot D (and a text label with the setup's name);
+* ``bar_sphere``: the sphere |E - D| = L of each setup, translucent;
+* ``balls``: the captured ball centres E, one SPHERE_LIST per setup, each coloured by
+  its residual (green at 0, yellow at ``residual_scale_mm``, red at twice that and above);
+* ``next``: the suggested next ball position, when there is one.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .model import Model
+from .model.kinematics import forward
+
+SPHERE, SPHERE_LIST, TEXT_VIEW_FACING = 2, 7, 9     # visualization_msgs/Marker types
+ADD = 0
+MM = 1e-3                                           # file units (mm) -> metres
+BALL_MM = 12.0                                      # drawn ball diameter
+PIVOT_MM = 25.0
+
+
+def base_frame(model: Model) -> str:
+    """The model's base frame: the URDF base link of an imported chain, else base_link."""
+    return (model.urdf or {}).get('base') or 'base_link'
+
+
+def _point(p) -> dict:
+    return {'x': float(p[0]) * MM, 'y': float(p[1]) * MM, 'z': float(p[2]) * MM}
+
+
+def _color(r: float, g: float, b: float, a: float = 1.0) -> dict:
+    return {'r': float(r), 'g': float(g), 'b': float(b), 'a': float(a)}
+
+
+def residual_color(r_mm: float, scale_mm: float) -> dict:
+    """Green at 0, yellow at scale, red at 2 x scale and beyond."""
+    t = min(abs(float(r_mm)) / max(scale_mm, 1e-12), 2.0) / 2.0
+    return _color(min(2.0 * t, 1.0), min(2.0 * (1.0 - t), 1.0), 0.0)
+
+
+def _marker(frame: str, ns: str, mid: int, kind: int, position=(0.0, 0.0, 0.0),
+            scale_m: float = 0.01, color: dict | None = None, **extra) -> dict:
+    m = {'header': {'frame_id': frame}, 'ns': ns, 'id': int(mid), 'type': kind,
+         'action': ADD,
+         'pose': {'position': _point(position) if kind != SPHERE_LIST else
+                  {'x': 0.0, 'y': 0.0, 'z': 0.0},
+                  'orientation': {'x': 0.0, 'y': 0.0, 'z': 0.0, 'w': 1.0}},
+         'scale': {'x': scale_m, 'y': scale_m, 'z': scale_m},
+         'color': color or _color(1, 1, 1), 'points': [], 'colors': [], 'text': '',
+         'frame_locked': False}
+    m.update(extra)
+    return m
+
+
+def markers(model: Model, q: np.ndarray | None = None, setup: np.ndarray | None = None,
+            residual_mm: np.ndarray | None = None, next_q: np.ndarray | None = None,
+            next_setup: int = 0, residual_scale_mm: float | None = None,
+            frame_id: str | None = None) -> list[dict]:
+    """Markers of the model's placements, the captured ball centres and the next target.
+
+    ``q``: captured poses (N, J) in q units, ``setup``: (N,) their setups, ``residual_mm``:
+    (N,) their loop residuals (default: under ``model``); ``next_q``: a suggested pose
+    (J,) of setup ``next_setup``; ``residual_scale_mm``: the residual drawn yellow
+    (default: 3 x the model's expected residual spread, from noise_deg).
+    """
+    frame = frame_id or base_frame(model)
+    out: list[dict] = []
+    for k, name in enumerate(model.setup_names):
+        D = model.pivot_of(k)
+        L = model.bar_of(k)
+        out.append(_marker(frame, 'pivots', k, SPHERE, D, PIVOT_MM * MM, _color(0.2, 0.4, 1)))
+        out.append(_marker(frame, 'pivots', 1000 + k, TEXT_VIEW_FACING,
+                           D + np.array([0.0, 0.0, 2 * PIVOT_MM]), 0.03, _color(1, 1, 1),
+                           text=name or 'pivot'))
+        out.append(_marker(frame, 'bar_sphere', k, SPHERE, D, 2 * L * MM,
+                           _color(0.6, 0.6, 0.9, 0.12)))
+    if q is not None and len(q):
+        from .estimation.residual import residual
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        S = np.zeros(len(q), dtype=int) if setup is None else np.asarray(setup, dtype=int)
+        E = forward(model, q, jacobians=False).E
+        r = residual(model, q, jacobians=False, setup=S).r if residual_mm is None else \
+            np.asarray(residual_mm, dtype=float)
+        if residual_scale_mm is None:
+            from .estimation.residual import pose_sigma
+            sig = pose_sigma(model, residual(model, q, columns=(), setup=S).dr_dq)
+            residual_scale_mm = 3.0 * float(np.median(sig))
+        for k in range(model.n_setups):
+            sel = np.flatnonzero(S == k)
+            if not len(sel):
+                continue
+            out.append(_marker(frame, 'balls', k, SPHERE_LIST, scale_m=BALL_MM * MM,
+                               color=_color(1, 1, 1),
+                               points=[_point(E[i]) for i in sel],
+                               colors=[residual_color(r[i], residual_scale_mm)
+                                       for i in sel]))
+    if next_q is not None:
+        En = forward(model, np.atleast_2d(next_q), jacobians=False).E[0]
+        out.append(_marker(frame, 'next', 0, SPHERE, En, 1.5 * BALL_MM * MM,
+                           _color(1.0, 0.0, 1.0, 0.9)))
+        out.append(_marker(frame, 'next', 1, TEXT_VIEW_FACING,
+                           En + np.array([0.0, 0.0, 2 * BALL_MM]), 0.025, _color(1, 0, 1),
+                           text='next' + (f' ({model.setup_names[next_setup]})'
+                                          if model.setup_names[next_setup] else '')))
+    return out

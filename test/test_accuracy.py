@@ -1,0 +1,163 @@
+"""Predicted distance accuracy: honest against simulated truths, gauge-free, in the result
+file, the summary and the verdict; the markers as plain data."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from rvcal_ros.cli import main as cli_main
+from rvcal_ros.estimation import accuracy as AC
+from rvcal_ros.estimation.calibrate import calibrate
+from rvcal_ros.markers import SPHERE, SPHERE_LIST, markers
+from rvcal_ros.model import load_model, model_from_dict
+from rvcal_ros.planning.reachable import sample_reachable
+from rvcal_ros.result import format_table, result_to_dict
+from rvcal_ros.simulate import perturb, simulate_session, write_session
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / 'config' / 'rv3aj_paper.yaml'
+CUPS = ROOT / 'config' / 'rv3aj_paper_cups.yaml'
+
+
+def _session(model, truth, n, rng):
+    q = sample_reachable(truth, n, rng)
+    return q + rng.normal(0, 1, q.shape) * model.q_sigma
+
+
+def _realised(res, truth):
+    qe = res.poses[res.used][AC._spread_subset(len(res.used))]
+    return float(np.sqrt(np.mean(AC.realised_errors(res.calibrated, truth, qe) ** 2)))
+
+
+def test_prediction_is_consistent_with_the_realised_error():
+    """One placement, 25 deg cups: per session the realised RMS distance error is within
+    a loose band of the prediction (it is one draw of a few-degree-of-freedom error), and
+    over the sessions the two agree (the tight figure is bench/bench_cells.py's)."""
+    model = load_model(CUPS)
+    rng = np.random.default_rng(17)
+    real, pred = [], []
+    for _ in range(8):
+        truth = perturb(model, rng)
+        res = calibrate(model, _session(model, truth, 60, rng))
+        acc = AC.predict_accuracy(res, rng=rng)
+        r = _realised(res, truth)
+        assert r < 3.0 * acc.distance_rms_mm, (r, acc)
+        real.append(r)
+        pred.append(acc.distance_rms_mm)
+    ratio = np.sqrt(np.mean(np.square(real)) / np.mean(np.square(pred)))
+    assert 0.5 < ratio < 1.6, (real, pred)
+
+
+def test_where_first_order_fails_the_bootstrap_is_used():
+    """A placement in front of the robot, 25 deg cups: the least-squares fit wanders
+    along the valleys of its cost far beyond its first-order std. The prediction says so
+    (bootstrap, several times the first-order figure) and is near the realised error."""
+    model = load_model(CUPS).with_values({'pivot.x': 400.0, 'pivot.z': -150.0})
+    rng = np.random.default_rng(23)
+    real, pred, first = [], [], []
+    for _ in range(3):
+        truth = perturb(model, rng)
+        res = calibrate(model, _session(model, truth, 90, rng))
+        acc = AC.predict_accuracy(res, rng=rng, runs=60)
+        assert acc.method == 'bootstrap' and acc.nonlinearity > AC.NONLINEARITY_LIMIT
+        assert acc.distance_rms_mm > 2.0 * acc.linear_rms_mm
+        real.append(_realised(res, truth))
+        pred.append(acc.distance_rms_mm)
+        first.append(acc.linear_rms_mm)
+        assert 'bootstrap of' in acc.summary()
+    ratio = np.sqrt(np.mean(np.square(real)) / np.mean(np.square(pred)))
+    lin = np.sqrt(np.mean(np.square(real)) / np.mean(np.square(first)))
+    assert 0.5 < ratio < 2.0 and lin > 2.0, (real, pred, first)
+
+
+def test_prediction_is_gauge_free():
+    """Holding pivot.y or the J1 offset (the same null direction) changes the stds, not
+    the predicted distance error."""
+    model = load_model(PAPER)
+    rng = np.random.default_rng(3)
+    q = _session(model, perturb(model, rng), 40, rng)
+    a = calibrate(model, q)
+    d = model.to_dict()
+    d['uncertainty'] = {'bar_length': 0.01, 'J1.theta_offset': 0.001}
+    b = calibrate(model_from_dict(d), q)
+    assert a.ident.held == ['pivot.y'] and b.ident.held == ['J1.theta_offset']
+    assert a.std['J1.theta_offset'] != pytest.approx(b.std['pivot.y'], rel=1e-3)
+    pa = AC.predict_accuracy(a, method='linear').distance_rms_mm
+    pb = AC.predict_accuracy(b, method='linear').distance_rms_mm
+    assert pa == pytest.approx(pb, rel=1e-4)
+
+
+def test_workspace_poses_and_the_verdict():
+    model = load_model(PAPER)
+    rng = np.random.default_rng(4)
+    res = calibrate(model, _session(model, perturb(model, rng), 40, rng))
+    task = sample_reachable(model, 12, rng)
+    acc = AC.predict_accuracy(res, q_eval=task, method='linear')
+    assert acc.source == 'workspace' and acc.poses == 12 and acc.pairs == 66
+    assert len(acc.per_pose_mm) == 12
+    good = AC.verdict(acc, 10 * acc.distance_rms_mm)
+    assert good.ok and 'meets the target' in good.line
+    bad = AC.verdict(acc, 0.5 * acc.distance_rms_mm)
+    assert not bad.ok and 'worse than the target' in bad.line and 'plan --setups' in bad.line
+    with pytest.raises(ValueError):
+        AC.verdict(acc, 0.0)
+
+
+def test_result_file_summary_and_cli(tmp_path, capsys):
+    model = load_model(PAPER)
+    sim = simulate_session(model, 30, seed=9, rate_hz=40, hold_s=1.5)
+    write_session(sim, model, tmp_path / 's')
+    res = calibrate(model, sim.hold_means())
+    d = result_to_dict(res, target_accuracy=0.001)
+    acc = d['accuracy']
+    assert {'distance_rms_mm', 'distance_p95_mm', 'poses', 'method'} <= set(acc)
+    assert acc['poses'] == len(res.used) and len(acc['per_pose_mm']) == len(res.used)
+    assert d['verdict']['met'] is False
+    table = format_table(res)
+    assert 'predicted distance error (1 sigma, ball centre to ball centre)' in table
+    out = tmp_path / 'r.yaml'
+    assert cli_main(['calibrate', str(tmp_path / 's'), '--model', str(PAPER), '--out',
+                     str(out), '--target-accuracy', '0.001']) == 0
+    text = capsys.readouterr().out
+    assert 'verdict (NOT MET)' in text and ('add a placement' in text or 'more poses' in text)
+    saved = yaml.safe_load(out.read_text())
+    assert saved['verdict']['target_mm'] == 0.001 and 'advice' in saved['verdict']
+    assert cli_main(['calibrate', str(tmp_path / 's'), '--model', str(PAPER),
+                     '--target-accuracy', '100']) == 0
+    assert 'verdict (ok)' in capsys.readouterr().out
+    assert cli_main(['calibrate', str(tmp_path / 's'), '--model', str(PAPER),
+                     '--target-accuracy', '-1']) == 2
+    ws = tmp_path / 'w.yaml'
+    ws.write_text(yaml.safe_dump([{j: 10.0 * k for j in model.joint_names} for k in range(1, 4)]))
+    assert cli_main(['calibrate', str(tmp_path / 's'), '--model', str(PAPER), '--out',
+                     str(out), '--workspace', str(ws), '--no-advice']) == 0
+    assert yaml.safe_load(out.read_text())['accuracy']['source'] == 'workspace'
+    report = tmp_path / 'rep.png'
+    capsys.readouterr()
+    assert cli_main(['report', str(out), '--out', str(report)]) == 0
+    assert report.read_bytes()[:4] == b'\x89PNG'
+
+
+def test_markers_are_plain_data_in_metres():
+    cells = load_model(ROOT / 'config' / 'rv3aj_paper_cells.yaml')
+    rng = np.random.default_rng(1)
+    q = np.concatenate([sample_reachable(cells, 5, rng, setup=k) for k in range(3)])
+    S = np.repeat(np.arange(3), 5)
+    r = np.linspace(0, 0.3, 15)
+    ms = markers(cells, q, S, residual_mm=r, next_q=q[0], next_setup=0,
+                 residual_scale_mm=0.1)
+    assert {m['ns'] for m in ms} == {'pivots', 'bar_sphere', 'balls', 'next'}
+    assert all(m['header']['frame_id'] == 'base_link' for m in ms)
+    piv = [m for m in ms if m['ns'] == 'pivots' and m['type'] == SPHERE]
+    assert len(piv) == 3 and piv[1]['pose']['position']['x'] == pytest.approx(0.150)
+    spheres = [m for m in ms if m['ns'] == 'bar_sphere']
+    assert spheres[0]['scale']['x'] == pytest.approx(2 * 0.3079) and \
+        spheres[0]['color']['a'] < 0.5
+    balls = [m for m in ms if m['ns'] == 'balls']
+    assert [m['type'] for m in balls] == [SPHERE_LIST] * 3
+    assert sum(len(m['points']) for m in balls) == 15
+    first, last = balls[0]['colors'][0], balls[2]['colors'][-1]
+    assert first['g'] == 1.0 and first['r'] == 0.0          # 0 mm: green
+    assert last['r'] == 1.0 and last['g'] == 0.0            # 3 x the scale: red
+    assert yaml.safe_load(yaml.safe_dump(ms)) == ms         # plain data (also JSON-able)
