@@ -79,13 +79,14 @@ def _progress(done: int, total: int) -> None:
 # ----- rvcal plan ---------------------------------------------------------------------------
 def _table(placements, joint_names, top: int) -> str:
     head = (f'{"rank":>4} {"bar mm":>8} {"pivot x":>8} {"y":>7} {"z":>7} {"T":>7} '
-            f'{"max std":>9} {"cond":>8}  ' + ' '.join(f'{j[:8]:>8}' for j in joint_names))
+            f'{"max std":>9} {"cond":>8} {"dist mm":>8}  '
+            + ' '.join(f'{j[:8]:>8}' for j in joint_names))
     lines = [head, '-' * len(head)]
     for k, p in enumerate(placements[:top]):
         fr = p.coverage.fraction if p.coverage is not None else np.zeros(len(joint_names))
         lines.append(f'{k + 1:>4} {p.bar_length:8.2f} {p.pivot[0]:8.1f} {p.pivot[1]:7.1f} '
                      f'{p.pivot[2]:7.1f} {p.T:7.3f} {p.max_std:9.4g} '
-                     f'{p.condition_number:8.3g}  '
+                     f'{p.condition_number:8.3g} {p.distance_mm:8.3g}  '
                      + ' '.join(f'{100 * f:7.0f}%' for f in fr))
     return '\n'.join(lines)
 
@@ -230,13 +231,30 @@ def plan_handler(args) -> int:
             raise PlanInputError('--poses must be at least 1')
         if not args.out:
             raise PlanInputError('--poses N needs --out POSES.yaml')
-        q = plan.optimal_pose_set(model, args.poses, rng, n_candidates=args.candidates)
-        plan.write_pose_set(args.out, model, q)
+        from .planning import placements
+        workspace = plan.read_workspace(args.workspace, model) if args.workspace else None
+        poses, pred, crit = placements.plan_poses(model, args.poses, rng,
+                                                  n_candidate=args.candidates,
+                                                  workspace=workspace)
+        names = list(poses)
+        q = np.concatenate([poses[n] for n in names])
+        S = np.concatenate([np.full(len(poses[n]), k) for k, n in enumerate(names)])
+        if model.n_setups > 1:
+            plan.write_setup_poses(args.out, model, poses)
+        else:
+            plan.write_pose_set(args.out, model, q)
         cov = plan.coverage(model, q)
-        print(f'wrote {len(q)} D-optimal poses to {args.out}')
-        std, cond, held = plan.evaluate_poses(model, q)
+        print(f'wrote {len(q)} poses to {args.out}' + (f' ({args.poses} per setup)'
+                                                        if model.n_setups > 1 else ''))
+        ws = 'your workspace' if workspace is not None else 'what the placement reaches' \
+            if model.n_setups == 1 else 'what the placements reach'
+        print(f'predicted distance error (first order, 1 sigma, RMS over the pairs of '
+              f'{len(crit.q)} poses of {ws}): {pred:.3g} mm')
+        std, cond, held = plan.evaluate_poses(model, q) if model.n_setups == 1 else \
+            (plan.cramer_rao_std(model, q, setup=S), float('nan'), [])
         if std:
-            print(f'predicted max std {max(std.values()):.4g}, condition number {cond:.3g}')
+            print(f'predicted max std {max(std.values()):.4g}'
+                  + (f', condition number {cond:.3g}' if np.isfinite(cond) else ''))
         if args.plot:
             write_coverage_plot(args.plot, cov, f'{model.name}: coverage of {len(q)} poses')
         return 0
@@ -313,7 +331,10 @@ def register(subparsers) -> None:
     p.add_argument('--out', help='best placement as a model file; with --poses / --next, '
                                  'the pose set (YAML list of {joint: deg})')
     p.add_argument('--plot', help='PNG of the per-joint coverage against the limits')
-    p.add_argument('--poses', type=int, help='write N D-optimal poses to --out')
+    p.add_argument('--poses', type=int,
+                   help='write N poses to --out, chosen (I-optimal) for the predicted '
+                        'distance accuracy at the model\'s placement(s); with --setups: '
+                        'poses per setup')
     p.add_argument('--next', metavar='SESSION', help='propose the next poses for a session')
     p.add_argument('-k', type=int, default=5, help='how many next poses (default 5)')
     p.add_argument('--n-poses', type=int, default=50,

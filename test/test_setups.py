@@ -199,3 +199,27 @@ def test_plan_and_calibrate_workspace_bad_input(tmp_path, capsys):
         assert cli_main(['plan', '--model', cups, '--setups', '1', '--out',
                          str(tmp_path / 'p.yaml'), '--workspace', str(w)]) == 2, name
         assert words in _err(capsys), name
+
+
+def test_planned_poses_and_placements_beat_random_ones():
+    """The plan's criterion: I-optimal poses beat random ones at one placement, and the
+    planned placements beat random ones of the same region (predicted distance RMS)."""
+    from rvcal_ros.planning import placements as PL
+    cups = load_model(ROOT / 'config' / 'rv3aj_paper_cups.yaml')
+    rng = np.random.default_rng(12)
+    cand = PL.candidates(cups, cups.pivot[None], PL.model_bars(cups), 300, rng)[0]
+    crit = PL.DistanceCriterion(cups, cand.q)
+    A, owner = PL._full_rows([cand], [0])
+
+    def rms(rows):
+        return PL.distance_rms(rows.T @ rows, crit.M)
+    best = rms(A[PL.i_optimal(A, owner, [15], crit.M)])
+    rand = [rms(A[rng.choice(len(A), 15, False)]) for _ in range(10)]
+    assert best < min(rand)
+    region = ((150.0, 450.0, 3), (-150.0, 150.0, 2), (-250.0, -100.0, 2))
+    cands = PL.candidates(cups, PL.pivot_grid(region), PL.model_bars(cups), 80, rng)
+    crit = PL.DistanceCriterion(cups, PL._workspace(cands, 120, rng))
+    planned = PL.plan_from(cups, cands, crit, 2, 10)
+    rand = [PL.random_setups(cups, cands, 2, 10, crit.M, rng) for _ in range(10)]
+    assert planned.predicted_rms_mm < np.median(rand)
+    assert planned.predicted_rms_mm <= planned.random_rms_mm

@@ -625,3 +625,43 @@ def advise_next(model: Model, q: np.ndarray, setup: np.ndarray | None = None, k:
         return NextAdvice(now, here_v, best_v, k, c.pivot, c.bar, c.bar_name, targets,
                           move_targets, c.setup_name)
     return NextAdvice(now, here_v, math.inf, k, None, None, None, targets, move_targets)
+
+
+# ----- poses for the model's own placements ---------------------------------------------
+def design_rms(model: Model, q: np.ndarray, setup: np.ndarray | None, crit: DistanceCriterion
+               ) -> float:
+    """Predicted distance RMS (first order, model noise) of poses q of the model's setups
+    over the criterion's workspace."""
+    blocks = captured_blocks(model, q, setup)[0]
+    return distance_rms(assemble(blocks), crit.M) if blocks else math.inf
+
+
+def plan_poses(model: Model, k: int, rng: np.random.Generator, n_candidate: int = 1500,
+               workspace: np.ndarray | None = None) -> tuple[dict[str, np.ndarray], float,
+                                                             DistanceCriterion]:
+    """k poses at each of the model's own placements, minimising the predicted distance
+    error (I-optimal) over the workspace (default: what those placements reach).
+    Returns {setup name: (k, J) rad}, the predicted RMS and the criterion."""
+    piv = np.array([model.pivot_of(s) for s in range(model.n_setups)])
+    bars = np.array([model.bar_of(s) for s in range(model.n_setups)])
+    samples = sample_placements(model, piv, bars, n_candidate, rng)
+    cands = []
+    for s, qs in enumerate(samples):
+        if len(qs) < k:
+            name = model.setup_names[s]
+            raise ModelError(f'setup {name or "(the placement)"} reaches only {len(qs)} '
+                             f'closed-loop poses under the cups; asked for {k}')
+        cands.append(candidate_rows(model, Candidate(piv[s].copy(), float(bars[s]),
+                                                     model.setups[s].bar, qs)))
+    q_ws = _workspace(cands, WORKSPACE_POSES, rng) if workspace is None else workspace
+    crit = DistanceCriterion(model, q_ws)
+    chosen = list(range(len(cands)))
+    A, owner = _full_rows(cands, chosen)
+    pick = i_optimal(A, owner, [k] * len(cands), crit.M)
+    rows = A[pick]
+    offset = np.cumsum([0] + [len(c.q) for c in cands])
+    out = {}
+    for s in chosen:
+        sel = np.sort(pick[owner[pick] == s] - offset[s])
+        out[model.setup_names[s]] = cands[s].q[sel]
+    return out, distance_rms(rows.T @ rows, crit.M), crit

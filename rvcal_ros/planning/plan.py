@@ -106,6 +106,8 @@ class Placement:
     std: dict[str, float] = field(default_factory=dict)   # predicted std per parameter
     held: list[str] = field(default_factory=list)
     n_reachable: int = 0                # size of the reachable sample behind T
+    distance_mm: float = float('nan')   # predicted distance RMS of the n_poses over the
+    #                                     placement's own reachable sample (first order)
 
     def apply(self, model: Model) -> Model:
         """`model` with this bar length and pivot."""
@@ -191,8 +193,13 @@ def evaluate_placement(model: Model, q_sample: np.ndarray, n_poses: int,
     pick = pick[feasible(model, pick)][:n_poses]
     std, cond, held = evaluate_poses(model, pick)
     max_std = max(std.values()) if std else float('inf')
+    from .placements import DistanceCriterion, design_rms
+    dist = float('inf')
+    if std and len(q_sample) >= 2:
+        ws = q_sample[np.linspace(0, len(q_sample) - 1, min(len(q_sample), 120)).astype(int)]
+        dist = design_rms(model, pick, None, DistanceCriterion(model, ws))
     return Placement(model.bar_length, model.pivot.copy(), T, cov, max_std, cond, std, held,
-                     len(q_sample))
+                     len(q_sample), dist)
 
 
 def search_placements(model: Model, bars=None, pivots=None, n_candidates: int = 1500,
