@@ -84,7 +84,8 @@ class Accuracy:
                'method': self.method, 'linear_rms_mm': _r(self.linear_rms_mm),
                'source': self.source}
         if self.nonlinearity is not None:
-            out['nonlinearity'] = _r(self.nonlinearity, 4)
+            out['nonlinearity'] = (_r(self.nonlinearity, 4) if math.isfinite(self.nonlinearity)
+                                   else None)        # no re-fit converged
         if self.runs:
             out['bootstrap_runs'] = int(self.runs)
             out['bootstrap_failures'] = int(self.bootstrap_failures)
@@ -356,8 +357,8 @@ def verdict(acc: Accuracy, target_mm: float = DEFAULT_TARGET_MM, advice=None) ->
         data = {'action': 'more_poses', 'poses': advice.k, 'predicted_mm': _r(advice.here_mm)
                 if math.isfinite(advice.here_mm) else None}
     else:
-        line += ': another placement of the pivot (position and height) sees what this one ' \
-                'cannot (rvcal plan --setups N)'
+        line += (': other placements of the pivot (positions and heights) see what these '
+                 'poses cannot (rvcal plan --setups N)')
     return Verdict(False, target_mm, pred, line, data)
 
 
