@@ -244,8 +244,8 @@ def plan_handler(args) -> int:
         else:
             plan.write_pose_set(args.out, model, q)
         cov = plan.coverage(model, q)
-        print(f'wrote {len(q)} poses to {args.out}' + (f' ({args.poses} per setup)'
-                                                        if model.n_setups > 1 else ''))
+        per = f' ({args.poses} per setup)' if model.n_setups > 1 else ''
+        print(f'wrote {len(q)} poses to {args.out}{per}')
         ws = 'your workspace' if workspace is not None else 'what the placement reaches' \
             if model.n_setups == 1 else 'what the placements reach'
         print(f'predicted distance error (first order, 1 sigma, RMS over the pairs of '

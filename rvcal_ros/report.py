@@ -203,8 +203,8 @@ def _accuracy_panel(ax, data: dict, target_mm: float | None) -> None:
     verdict = data.get('verdict') if isinstance(data.get('verdict'), dict) else {}
     target = target_mm if target_mm is not None else verdict.get('target_mm')
     rms = float(acc['distance_rms_mm'])
-    method = {'linear': 'first order', 'bootstrap': 'bootstrap'}.get(acc.get('method'),
-                                                                      acc.get('method'))
+    words = {'linear': 'first order', 'bootstrap': 'bootstrap'}
+    method = words.get(acc.get('method'), acc.get('method'))
     title = (f'Predicted distance error per pose: {rms:.3g} mm RMS '
              f'({method}, {acc.get("source", "captured")} poses)')
     if not isinstance(per, list) or not per:
@@ -228,8 +228,8 @@ def _accuracy_panel(ax, data: dict, target_mm: float | None) -> None:
     line = verdict.get('line')
     if line:
         import textwrap
-        title += '\n' + '\n'.join(textwrap.wrap(('ok: ' if verdict.get('met') else
-                                                  'NOT MET: ') + line, 140))
+        mark = 'ok: ' if verdict.get('met') else 'NOT MET: '
+        title += '\n' + '\n'.join(textwrap.wrap(mark + line, 140))
     ax.set_title(title, fontsize=8)
 
 

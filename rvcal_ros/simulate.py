@@ -12,9 +12,10 @@ cup): the reported angles are shifted so that the loop is off by 2-4 mm.
 Several placements: a session of one setup (``setups=[k]``), or a combined one holding
 every setup in turn (the bar is taken off and the pivot moved between them: that move is
 free, off any loop; so is a move between two holds of one setup that the reachable set
-does not join by straight pieces: the bar is taken off for it). :func:`write_session` can also write the captures as the recorder
-does (``/rvcal/poses`` with the setup in ``header.frame_id``, ``/rvcal/events`` with
-``session_start`` and ``capture`` events carrying ``"setup"``).
+does not join by straight pieces: the bar is taken off for it). :func:`write_session`
+can also write the captures as the recorder does (``/rvcal/poses`` with the setup in
+``header.frame_id``, ``/rvcal/events`` with ``session_start`` and ``capture`` events
+carrying ``"setup"``).
 """
 from __future__ import annotations
 

@@ -541,7 +541,7 @@ def advise_next(model: Model, q: np.ndarray, setup: np.ndarray | None = None, k:
     rng = np.random.default_rng(0) if rng is None else rng
     q = np.atleast_2d(np.asarray(q, dtype=float))
     setup = np.zeros(len(q), dtype=int) if setup is None else np.asarray(setup, dtype=int)
-    blocks, used, rows = captured_blocks(model, q, setup, sigma_scale)
+    blocks, used, _ = captured_blocks(model, q, setup, sigma_scale)
     if not blocks:
         raise ModelError('no captured poses to advise on')
     region = default_region(model) if region is None else region
@@ -569,8 +569,9 @@ def advise_next(model: Model, q: np.ndarray, setup: np.ndarray | None = None, k:
                 model, np.array([model.pivot_of(s) for s in used]),
                 np.array([model.bar_of(s) for s in used]), n_candidate, rng))]
     if workspace is None:
-        pool = [c.q for c in here] + ([_workspace(cands, WORKSPACE_POSES // 2, rng)]
-                                       if cands else [])
+        pool = [c.q for c in here]
+        if cands:
+            pool.append(_workspace(cands, WORKSPACE_POSES // 2, rng))
         q_ws = np.concatenate([q] + pool)
     else:
         q_ws = np.atleast_2d(workspace)
@@ -585,7 +586,6 @@ def advise_next(model: Model, q: np.ndarray, setup: np.ndarray | None = None, k:
     here_v = now
     if here_ok:
         A = []
-        owner = []
         for j, c in enumerate(here):
             if not len(c.q):
                 continue
@@ -593,14 +593,10 @@ def advise_next(model: Model, q: np.ndarray, setup: np.ndarray | None = None, k:
             block[:, :pr] = c.R
             block[:, pr + f * j:pr + f * (j + 1)] = c.V
             A.append(block)
-            owner.append(np.full(len(c.q), j))
         A = np.concatenate(A)
-        owner_all = np.concatenate(owner)
         pick = i_optimal(A, np.zeros(len(A), dtype=int), [min(k, len(A))], crit.M, I0=I_now)
         here_v = distance_rms(I_now + A[pick].T @ A[pick], crit.M)
-        allq = np.concatenate([c.q for c in here if len(c.q)])
-        targets = allq[pick]
-        del owner_all
+        targets = np.concatenate([c.q for c in here_ok])[pick]
     # k poses at a new placement
     best_v, best_c = math.inf, None
     move_targets = np.zeros((0, model.n_joints))

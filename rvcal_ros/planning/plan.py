@@ -33,7 +33,7 @@ import yaml
 
 from ..estimation.calibrate import cramer_rao_std
 from ..estimation.identifiability import analyse
-from ..model.kinematics import DEG, forward
+from ..model.kinematics import forward
 from ..model import Model, ModelError
 from .reachable import Loop, feasible, sample_placements, sample_reachable
 from ..estimation.residual import pose_sigma, project_to_loop, residual

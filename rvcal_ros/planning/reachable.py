@@ -31,7 +31,6 @@ iteration for all of them), so a few hundred samples take a fraction of a second
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
