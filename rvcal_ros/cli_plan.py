@@ -79,13 +79,14 @@ def _progress(done: int, total: int) -> None:
 # ----- rvcal plan ---------------------------------------------------------------------------
 def _table(placements, joint_names, top: int) -> str:
     head = (f'{"rank":>4} {"bar mm":>8} {"pivot x":>8} {"y":>7} {"z":>7} {"T":>7} '
-            f'{"max std":>9} {"cond":>8}  ' + ' '.join(f'{j[:8]:>8}' for j in joint_names))
+            f'{"max std":>9} {"cond":>8} {"dist mm":>8}  '
+            + ' '.join(f'{j[:8]:>8}' for j in joint_names))
     lines = [head, '-' * len(head)]
     for k, p in enumerate(placements[:top]):
         fr = p.coverage.fraction if p.coverage is not None else np.zeros(len(joint_names))
         lines.append(f'{k + 1:>4} {p.bar_length:8.2f} {p.pivot[0]:8.1f} {p.pivot[1]:7.1f} '
                      f'{p.pivot[2]:7.1f} {p.T:7.3f} {p.max_std:9.4g} '
-                     f'{p.condition_number:8.3g}  '
+                     f'{p.condition_number:8.3g} {p.distance_mm:8.3g}  '
                      + ' '.join(f'{100 * f:7.0f}%' for f in fr))
     return '\n'.join(lines)
 
@@ -105,7 +106,13 @@ def _plan_next(args, model, rng) -> int:
     except ImportError:
         raise PlanInputError('reading sessions needs rvcal_ros.session (not installed)') \
             from None
-    captured = np.asarray(load_poses(args.next, model).q, dtype=float)
+    from .bag import open_session
+    from .multisession import SessionPart, combine, recorded_setups
+    opened = open_session(args.next)
+    poses = load_poses(opened, model)
+    captured = np.asarray(poses.q, dtype=float)
+    combined = combine(model, [SessionPart(str(args.next), captured, recorded_setups(
+        opened, len(captured), poses.source))], None, allow_missing=True)
     cand = plan.prepare_candidates(model, n=args.candidates, rng=rng)
     targets = plan.next_targets(model, captured, args.k, candidates=cand)
     print(f'{len(captured)} poses captured; next {len(targets)} targets (deg):')
@@ -115,8 +122,94 @@ def _plan_next(args, model, rng) -> int:
     print('uncovered reachable ranges (deg):')
     for jn, iv in zip(model.joint_names, plan.uncovered_ranges(model, captured, cand.q)):
         print(f'  {jn}: ' + (', '.join(f'[{a:.0f}, {b:.0f}]' for a, b in iv) or 'none'))
+    _advice(args, model, combined, rng)
     if args.out:
         plan.write_pose_set(args.out, model, targets)
+    return 0
+
+
+def _advice(args, model, combined, rng) -> None:
+    """Another pose here, or move the pivot? By the predicted distance accuracy."""
+    from .planning import placements, plan
+    region = parse_region(args.pivot_region) if args.pivot_region else None
+    if args.pivots_file:
+        region = load_holes(args.pivots_file)
+    workspace = plan.read_workspace(args.workspace, model) if args.workspace else None
+    used = [model.setup_names.index(n) for n in combined.model.setup_names]
+    S = np.array([used[k] for k in combined.setup], dtype=int)
+    try:
+        adv = placements.advise_next(model, combined.q, S, k=args.k, region=region,
+                                     bars=_bars_arg(args, model), workspace=workspace,
+                                     rng=rng)
+    except ModelError as exc:
+        print(f'placement advice: none ({exc})')
+        return
+    print('placement advice (predicted distance error, first order, model noise):')
+    print(f'  {adv.text()}')
+
+
+def _say(text: str) -> None:
+    print(f'plan: {text}', file=sys.stderr, flush=True)
+
+
+def _bars_arg(args, model) -> dict | None:
+    from .planning import placements
+    if not args.bars:
+        return None
+    spec = parse_range(args.bars, '--bars')
+    lengths = np.linspace(spec[0], spec[1], spec[2]) if isinstance(spec, tuple) else spec
+    if any(x <= 0 for x in lengths):
+        raise PlanInputError('--bars: lengths must be positive')
+    known = placements.model_bars(model)
+    return {placements._bar_name(float(x), known): float(x) for x in lengths}
+
+
+def _plan_setups(args, model, rng) -> int:
+    from .estimation.calibrate import cramer_rao_std
+    from .planning import placements, plan
+    if args.setups < 1:
+        raise PlanInputError('--setups must be at least 1')
+    if not args.out:
+        raise PlanInputError('--setups N needs --out PLAN.yaml (the model with the N setups)')
+    k = 30 if args.poses is None else args.poses
+    if k < 2:
+        raise PlanInputError('--poses must be at least 2 per setup')
+    region = parse_region(args.pivot_region) if args.pivot_region else None
+    if args.pivots_file:
+        region = load_holes(args.pivots_file)
+    workspace = plan.read_workspace(args.workspace, model) if args.workspace else None
+    res = placements.search_setups(model, args.setups, k, region=region,
+                                   bars=_bars_arg(args, model), workspace=workspace,
+                                   rng=rng, progress=_say)
+    names = list(res.poses)
+    q_all = np.concatenate([res.poses[n] for n in names])
+    S = np.concatenate([np.full(len(res.poses[n]), i) for i, n in enumerate(names)])
+    std = cramer_rao_std(res.model, q_all, setup=S)
+    head = (f'{"setup":>6} {"pivot x":>8} {"y":>7} {"z":>7} {"bar":>8} {"mm":>7} '
+            f'{"poses":>5} {"T":>6}  ' + ' '.join(f'{j[:7]:>7}' for j in model.joint_names))
+    print(head)
+    print('-' * len(head))
+    for i, st in enumerate(res.per_setup):
+        cov = plan.coverage(model, st['reachable'])
+        T = plan.objective_from_fractions(cov.fraction)
+        p = st['pivot']
+        print(f'{st["name"]:>6} {p[0]:8.1f} {p[1]:7.1f} {p[2]:7.1f} {st["bar"]:>8} '
+              f'{st["bar_length"]:7.1f} {len(res.poses[st["name"]]):5d} {T:6.3f}  '
+              + ' '.join(f'{100 * f:6.0f}%' for f in cov.fraction))
+    ws = ('your workspace' if res.workspace_source == 'user' else
+          'what the candidate placements reach under the cups')
+    print(f'predicted distance error (first order, 1 sigma, RMS over the pairs of '
+          f'{res.workspace_poses} poses of {ws}): {res.predicted_rms_mm:.3g} mm '
+          f'({res.random_rms_mm:.3g} mm with {k} random poses at the same placements)')
+    if std:
+        worst = max(std, key=std.get)
+        print(f'predicted max std {std[worst]:.4g} ({worst}); {res.candidates} candidate '
+              f'placements reach a closed loop')
+    res.model.save(args.out)
+    print(f'plan written to {args.out}')
+    if args.poses_out:
+        plan.write_setup_poses(args.poses_out, model, res.poses)
+        print(f'poses written to {args.poses_out}')
     return 0
 
 
@@ -125,6 +218,12 @@ def plan_handler(args) -> int:
     from .report import write_coverage_plot
     model = load_model(args.model)
     rng = np.random.default_rng(args.seed)
+    if args.setups is not None:
+        if args.next:
+            raise PlanInputError('--setups and --next are separate questions: give one')
+        return _plan_setups(args, model, rng)
+    if args.poses_out:
+        raise PlanInputError('--poses-out goes with --setups N')
     if args.next:
         return _plan_next(args, model, rng)
     if args.poses is not None:
@@ -132,13 +231,30 @@ def plan_handler(args) -> int:
             raise PlanInputError('--poses must be at least 1')
         if not args.out:
             raise PlanInputError('--poses N needs --out POSES.yaml')
-        q = plan.optimal_pose_set(model, args.poses, rng, n_candidates=args.candidates)
-        plan.write_pose_set(args.out, model, q)
+        from .planning import placements
+        workspace = plan.read_workspace(args.workspace, model) if args.workspace else None
+        poses, pred, crit = placements.plan_poses(model, args.poses, rng,
+                                                  n_candidate=args.candidates,
+                                                  workspace=workspace)
+        names = list(poses)
+        q = np.concatenate([poses[n] for n in names])
+        S = np.concatenate([np.full(len(poses[n]), k) for k, n in enumerate(names)])
+        if model.n_setups > 1:
+            plan.write_setup_poses(args.out, model, poses)
+        else:
+            plan.write_pose_set(args.out, model, q)
         cov = plan.coverage(model, q)
-        print(f'wrote {len(q)} D-optimal poses to {args.out}')
-        std, cond, held = plan.evaluate_poses(model, q)
+        per = f' ({args.poses} per setup)' if model.n_setups > 1 else ''
+        print(f'wrote {len(q)} poses to {args.out}{per}')
+        ws = 'your workspace' if workspace is not None else 'what the placement reaches' \
+            if model.n_setups == 1 else 'what the placements reach'
+        print(f'predicted distance error (first order, 1 sigma, RMS over the pairs of '
+              f'{len(crit.q)} poses of {ws}): {pred:.3g} mm')
+        std, cond, held = plan.evaluate_poses(model, q) if model.n_setups == 1 else \
+            (plan.cramer_rao_std(model, q, setup=S), float('nan'), [])
         if std:
-            print(f'predicted max std {max(std.values()):.4g}, condition number {cond:.3g}')
+            print(f'predicted max std {max(std.values()):.4g}'
+                  + (f', condition number {cond:.3g}' if np.isfinite(cond) else ''))
         if args.plot:
             write_coverage_plot(args.plot, cov, f'{model.name}: coverage of {len(q)} poses')
         return 0
@@ -188,7 +304,10 @@ def report_handler(args) -> int:
         from .model import model_from_dict
         from .session import load_poses
         q = np.asarray(load_poses(args.session, model_from_dict(data['model'])).q)
-    out = write_report(data, args.out, session_q=q, targets=_targets(args.target_std))
+    if args.target_accuracy is not None and not args.target_accuracy > 0:
+        raise PlanInputError('--target-accuracy must be positive (mm)')
+    out = write_report(data, args.out, session_q=q, targets=_targets(args.target_std),
+                       target_accuracy=args.target_accuracy)
     print(f'report written to {out}')
     return 0
 
@@ -198,8 +317,10 @@ def register(subparsers) -> None:
         'plan', help='plan the fixture placement, a D-optimal pose set or the next poses',
         description='Search bar length and pivot position for the placement maximising the '
                     'paper\'s eq. 13 sweep objective T; or write a D-optimal pose set '
-                    '(--poses N --out POSES.yaml); or propose the next poses of a session '
-                    '(--next SESSION).')
+                    '(--poses N --out POSES.yaml); or propose N placements and their poses '
+                    'by the predicted distance accuracy (--setups N --out PLAN.yaml '
+                    '[--poses-out POSES.yaml]); or propose the next poses of a session and '
+                    'say whether moving the pivot would help more (--next SESSION).')
     p.add_argument('--model', required=True, help='model file (YAML)')
     p.add_argument('--bars', help='bar lengths, lo:hi:count (mm) or a list a,b,c '
                                   '(default 200:450:10)')
@@ -210,7 +331,10 @@ def register(subparsers) -> None:
     p.add_argument('--out', help='best placement as a model file; with --poses / --next, '
                                  'the pose set (YAML list of {joint: deg})')
     p.add_argument('--plot', help='PNG of the per-joint coverage against the limits')
-    p.add_argument('--poses', type=int, help='write N D-optimal poses to --out')
+    p.add_argument('--poses', type=int,
+                   help='write N poses to --out, chosen (I-optimal) for the predicted '
+                        'distance accuracy at the model\'s placement(s); with --setups: '
+                        'poses per setup')
     p.add_argument('--next', metavar='SESSION', help='propose the next poses for a session')
     p.add_argument('-k', type=int, default=5, help='how many next poses (default 5)')
     p.add_argument('--n-poses', type=int, default=50,
@@ -220,15 +344,32 @@ def register(subparsers) -> None:
     p.add_argument('--candidates', type=int, default=5000,
                    help='candidate poses for --poses / --next (default 5000)')
     p.add_argument('--top', type=int, default=10, help='rows of the ranked table')
+    p.add_argument('--setups', type=int, metavar='N',
+                   help='propose N complementary placements (pivot positions and heights '
+                        'on --pivot-region or --pivots-file, bar from --bars or the '
+                        'model\'s) and --poses K poses at each (default 30), minimising '
+                        'the predicted distance error; --out PLAN.yaml gets a model file '
+                        'with the N setups')
+    p.add_argument('--workspace', metavar='W.yaml',
+                   help='your task poses (YAML list of {joint: deg}): the predicted distance '
+                        'accuracy is judged over them (default: what the candidate '
+                        'placements reach under the cups)')
+    p.add_argument('--poses-out', metavar='POSES.yaml',
+                   help='with --setups: each setup\'s poses, setup name -> list of '
+                        '{joint: deg}')
     p.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
     p.set_defaults(func=plan_handler)
 
     r = subparsers.add_parser('report', help='figure of a calibration result',
                               description='One PNG (or PDF) with residuals per pose, joint '
-                                          'coverage, correlation matrix and std vs target.')
+                                          'coverage, correlation matrix, std vs target and '
+                                          'the predicted distance error per pose.')
     r.add_argument('result', help='RESULT.yaml written by rvcal calibrate')
     r.add_argument('session', nargs='?', help='session, for the coverage panel')
     r.add_argument('--out', required=True, help='output figure (.png or .pdf)')
     r.add_argument('--target-std', help='one value, or name=value,... (default 0.02 deg, '
                                         '0.05 mm)')
+    r.add_argument('--target-accuracy', type=float, metavar='MM',
+                   help='target distance error for the predicted-accuracy panel (default: '
+                        'the one the calibration was judged against)')
     r.set_defaults(func=report_handler)
