@@ -58,7 +58,7 @@ def _load_sessions(args, model):
             raise UsageError(f'session not found: {path}')
         opened = open_session(path)
         poses = load_poses(opened, model, topic=args.topic, still=_still(args))
-        rec = recorded_setups(opened, len(poses.q), poses.source)
+        rec = recorded_setups(opened, poses)
         parts.append(SessionPart(str(path), poses.q, rec, poses.describe()))
         described.append(poses)
     setups = None

@@ -111,8 +111,9 @@ def _plan_next(args, model, rng) -> int:
     opened = open_session(args.next)
     poses = load_poses(opened, model)
     captured = np.asarray(poses.q, dtype=float)
-    combined = combine(model, [SessionPart(str(args.next), captured, recorded_setups(
-        opened, len(captured), poses.source))], None, allow_missing=True)
+    combined = combine(model, [SessionPart(str(args.next), captured,
+                                           recorded_setups(opened, poses))],
+                       None, allow_missing=True)
     cand = plan.prepare_candidates(model, n=args.candidates, rng=rng)
     targets = plan.next_targets(model, captured, args.k, candidates=cand)
     print(f'{len(captured)} poses captured; next {len(targets)} targets (deg):')

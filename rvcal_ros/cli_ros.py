@@ -16,10 +16,9 @@ import sys
 import time
 from pathlib import Path
 
-import yaml
-
 from .cdr import decode_joint_state_names
 from .errors import RvcalError
+from .yamlfile import load_yaml
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_MODEL = 'config/rv3aj_paper.yaml'
@@ -318,7 +317,7 @@ def cmd_demo(args) -> int:
         if client is not None:
             client.close()
         problems = _stop(procs)
-    result = yaml.safe_load(text)
+    result = load_yaml(text)
     truth = load_model(truth_file) if truth_file.exists() else None
     print(f'\ncalibrator: {r.message}')
     print(f'status: {status.message}')

@@ -27,25 +27,17 @@ class SetupError(RvcalError):
     """Poses and setups that do not fit the model (the message says which)."""
 
 
-def recorded_setups(session, n_poses: int, source: str) -> list[str] | None:
+def recorded_setups(session, poses) -> list[str] | None:
     """The setup name recorded with each of a session's poses, or None when it recorded
     none (an old log, or poses extracted from /joint_states without a session_start
-    that names a setup). ``session``: an OpenedSession; ``source``: 'captured' or
-    'extracted' (as :class:`~rvcal_ros.session.SessionPoses` says)."""
-    from .bag import EVENTS_TOPIC, POSES_TOPIC, iter_messages, read_captured_poses
-    from .cdr import CdrError, decode_joint_state_names, decode_string
-    if source == 'captured':
-        cap = read_captured_poses(session)
-        if cap is None or len(cap.indices) != n_poses:
-            return None
-        frames = []
-        for topic, _, _, _, data in iter_messages(session, [POSES_TOPIC]):
-            try:
-                frames.append(decode_joint_state_names(data)[1])
-            except CdrError:
-                frames.append('')
-        names = [frames[k] if k < len(frames) else '' for k in cap.indices]
-        return names if any(names) else None
+    that names a setup). ``session``: an OpenedSession; ``poses``: its
+    :class:`~rvcal_ros.session.SessionPoses` (captured ones carry their setups)."""
+    from .bag import EVENTS_TOPIC, iter_messages
+    from .cdr import CdrError, decode_string
+    n_poses = len(poses.q)
+    if poses.source == 'captured':
+        names = list(poses.setups or [])
+        return names if len(names) == n_poses and any(names) else None
     starts = []
     for topic, _, _, _, data in iter_messages(session, [EVENTS_TOPIC]):
         try:

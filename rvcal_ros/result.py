@@ -4,11 +4,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import yaml
 
 from .estimation.calibrate import CalibrationResult
 from .model import ANGLE_FIELDS, Model
 from .planning.plan import coverage
+from .yamlfile import dump_yaml
 
 CORRELATION_REPORT = 0.9
 
@@ -131,8 +131,8 @@ def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None, poses=No
 def result_yaml(res: CalibrationResult, q: np.ndarray | None = None, poses=None,
                 **kw) -> str:
     """The result file's YAML (keywords as :func:`result_to_dict`)."""
-    return yaml.safe_dump(result_to_dict(res, q, poses, **kw), sort_keys=False,
-                          default_flow_style=None, width=100)
+    return dump_yaml(result_to_dict(res, q, poses, **kw), sort_keys=False,
+                     default_flow_style=None, width=100)
 
 
 def format_table(res: CalibrationResult, truth: Model | None = None, poses=None,

@@ -35,6 +35,7 @@ class SessionPoses:
     skipped_poses: list = field(default_factory=list)   # (pose-list index, reason)
     damaged: list = field(default_factory=list)   # (file, byte offset, reason)
     dropped_holds: int = 0           # holds cut by a damaged chunk, not averaged
+    setups: list | None = None       # captured: the setup each row was captured in
 
     def __post_init__(self):
         if self.indices is None:
@@ -82,7 +83,8 @@ def load_poses(path, model: Model, topic: str | None = None,
             return SessionPoses(captured.positions, 'captured', '/rvcal/poses', counts,
                                 indices=list(captured.list_indices),
                                 skipped_poses=list(captured.skipped),
-                                damaged=list(captured.damaged))
+                                damaged=list(captured.damaged),
+                                setups=list(captured.setups))
     reader = JointReader(path, topic=topic, joints=model.joint_names)
     ex = StillExtractor(still, n_joints=len(model.joint_names))
     try:

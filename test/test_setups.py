@@ -62,7 +62,7 @@ def test_sessions_record_their_setup(sessions, cells):
     opened = open_session(paths['B'])
     poses = load_poses(opened, cells)
     assert poses.source == 'captured' and len(poses.q) == 30
-    assert recorded_setups(opened, 30, poses.source) == ['B'] * 30
+    assert recorded_setups(opened, poses) == ['B'] * 30
 
 
 def test_calibrate_sessions_in_any_order(sessions, tmp_path, capsys):

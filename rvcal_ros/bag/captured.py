@@ -37,6 +37,7 @@ class CapturedPoses(NamedTuple):
     skipped: list = []     # (pose-list position, reason) of each pose that cannot be used
     damaged: list = []     # (file, byte offset, reason) of damaged chunks met
     session: str | None = None  # the recorder session id its events name, if any
+    setups: list = []      # header.frame_id of each kept pose: the setup it was captured in
 
     @property
     def total(self) -> int:
@@ -49,6 +50,7 @@ class _Pose(NamedTuple):
     reason: str            # '' when usable
     stamp: int | None      # header stamp, ns
     log: int               # log time, ns
+    frame: str = ''        # header.frame_id: the setup of the capture
 
 
 def _pose(data, joints, log: int) -> tuple[_Pose, list | None, list]:
@@ -69,7 +71,7 @@ def _pose(data, joints, log: int) -> tuple[_Pose, list | None, list]:
     q = np.asarray(msg.position, dtype=np.float64)[[names.index(j) for j in joints]]
     if not np.isfinite(q).all():
         return _Pose(None, 'nan_or_inf', msg.stamp_ns, log), joints, names
-    return _Pose(q, '', msg.stamp_ns, log), joints, names
+    return _Pose(q, '', msg.stamp_ns, log, msg.frame_id), joints, names
 
 
 def read_captured_poses(path, joints=None) -> CapturedPoses | None:
@@ -124,7 +126,8 @@ def read_captured_poses(path, joints=None) -> CapturedPoses | None:
     return CapturedPoses(positions, [i for _, i in kept], joints,
                          np.array([poses[i].log for _, i in kept], dtype=np.float64) / 1e9,
                          [k for k, _ in kept], skipped, damaged,
-                         sessions[0] if sessions else None)
+                         sessions[0] if sessions else None,
+                         [poses[i].frame for _, i in kept])
 
 
 def _captures(book: PoseBook) -> list[dict]:

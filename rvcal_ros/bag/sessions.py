@@ -6,8 +6,8 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
-import yaml
 
+from ..yamlfile import load_yaml
 from .common import SessionError
 from .scan import McapScan, _OP_MESSAGE, gather_u16, gather_u64
 
@@ -21,7 +21,7 @@ def _bag_compression(path: Path) -> tuple[str, str]:
     if not path.is_dir() or not meta.is_file():
         return '', ''
     try:
-        info = yaml.safe_load(meta.read_text(encoding='utf-8'))['rosbag2_bagfile_information']
+        info = load_yaml(meta.read_text(encoding='utf-8'))['rosbag2_bagfile_information']
     except Exception:  # noqa: BLE001 - session_files says what is wrong with it
         return '', ''
     mode = str(info.get('compression_mode') or '').strip().lower()
@@ -61,7 +61,7 @@ def session_files(path) -> list[Path]:
     meta = path / 'metadata.yaml'
     if meta.is_file():
         try:
-            info = yaml.safe_load(meta.read_text(encoding='utf-8'))['rosbag2_bagfile_information']
+            info = load_yaml(meta.read_text(encoding='utf-8'))['rosbag2_bagfile_information']
             names = info.get('relative_file_paths') or [f['path'] for f in info['files']]
         except Exception as exc:
             raise SessionError(f'{meta}: not a rosbag2 metadata file ({exc})') from None

@@ -4,9 +4,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import yaml
-
 from ..msgdefs import schema_text, type_hash
+from ..yamlfile import dump_yaml
 from .common import LIBRARY, _INF_TIME, _QOS
 
 
@@ -22,7 +21,7 @@ def qos_profiles_yaml(qos: str = 'reliable_volatile', depth: int = 10) -> str:
                'lifespan': dict(_INF_TIME), 'liveliness': 'automatic',
                'liveliness_lease_duration': dict(_INF_TIME),
                'avoid_ros_namespace_conventions': False}
-    return yaml.safe_dump([profile], sort_keys=False, default_flow_style=False).strip()
+    return dump_yaml([profile], sort_keys=False, default_flow_style=False).strip()
 
 
 class _Topic:
@@ -61,7 +60,7 @@ def _bag_info(file_stats: list, topics: list) -> dict:
 
 
 def _dump_yaml(data) -> str:
-    return yaml.safe_dump(data, sort_keys=False, default_flow_style=False, width=1 << 16)
+    return dump_yaml(data, sort_keys=False, default_flow_style=False, width=1 << 16)
 
 
 def _write_metadata_yaml(folder: Path, info: dict) -> None:

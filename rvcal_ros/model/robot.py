@@ -22,7 +22,7 @@ import numpy as np
 import yaml
 
 from ..errors import RvcalError
-from ..yamlfile import read_yaml
+from ..yamlfile import dump_yaml, load_yaml, read_yaml
 from .conventions import M_TO_MM, ChainJoint, Step, chain_fields, steps_for
 from .layout import (DEG, DH_FIELDS, LENGTH, URDF_ORIGIN_FIELDS, XYZ, Layout, build_layout,
                      joint_params)
@@ -291,8 +291,8 @@ class Model:
         return out
 
     def to_yaml(self) -> str:
-        return yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None,
-                              width=100)
+        return dump_yaml(self.to_dict(), sort_keys=False, default_flow_style=None,
+                         width=100)
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(self.to_yaml())
@@ -343,7 +343,7 @@ def load_model(path: str | Path) -> Model:
 
 def model_from_yaml(text: str, source: str = '<yaml>') -> Model:
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError:
         raise ModelError(f'{source}: not valid YAML') from None
     return model_from_dict(data, source)

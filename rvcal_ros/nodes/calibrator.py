@@ -89,6 +89,7 @@ from ..planning import plan as planner
 from ..planning.reachable import sample_reachable
 from ..posebook import PoseBook, PoseList
 from ..result import result_to_dict
+from ..yamlfile import dump_yaml, load_yaml
 from .common import NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STATUS, ParameterError
 
 DEFAULT_TARGET_STD = 0.05          # deg or mm, per free parameter
@@ -118,7 +119,7 @@ def parse_target_std(value, free: list[str]) -> dict[str, float]:
         table = {'default': value}
     elif isinstance(value, str):
         try:
-            table = yaml.safe_load(value)
+            table = load_yaml(value)
         except yaml.YAMLError:
             raise ParameterError(f'target_std {value!r} is neither a number nor a '
                                  f'YAML/JSON map name: value') from None
@@ -669,8 +670,8 @@ class Calibrator(Node):
         if why:
             raise CalibrationError(f'{why} (rank {res.ident.rank}/{len(res.ident.free)}, '
                                    f'{len(q)} poses); nothing published')
-        text = yaml.safe_dump(session_result(res, q, poses), sort_keys=False,
-                              default_flow_style=None, width=100)
+        text = dump_yaml(session_result(res, q, poses), sort_keys=False,
+                         default_flow_style=None, width=100)
         try:        # the calibrated URDF: the template's chain origins, the ball frame
             urdf, urdf_note = calibrated_urdf(res, self.urdf_template), ''
         except RvcalError as e:

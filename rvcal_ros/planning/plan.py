@@ -29,7 +29,6 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
-import yaml
 
 from ..estimation.calibrate import cramer_rao_std
 from ..estimation.identifiability import analyse
@@ -37,6 +36,7 @@ from ..model.kinematics import forward
 from ..model import Model, ModelError
 from .reachable import Loop, feasible, sample_placements, sample_reachable
 from ..estimation.residual import pose_sigma, project_to_loop, residual
+from ..yamlfile import dump_yaml, load_yaml
 
 GAP_FRACTION = 0.10
 
@@ -439,7 +439,7 @@ def pose_set_to_yaml(model: Model, q: np.ndarray) -> str:
     """A YAML list of {joint name: angle in degrees} maps."""
     rows = [{jn: float(np.degrees(x)) for jn, x in zip(model.joint_names, qi)}
             for qi in np.atleast_2d(q)]
-    return yaml.safe_dump(rows, sort_keys=False, default_flow_style=True, width=200)
+    return dump_yaml(rows, sort_keys=False, default_flow_style=True, width=200)
 
 
 def write_pose_set(path: str | Path, model: Model, q: np.ndarray) -> None:
@@ -448,7 +448,7 @@ def write_pose_set(path: str | Path, model: Model, q: np.ndarray) -> None:
 
 def read_pose_set(path: str | Path, model: Model) -> np.ndarray:
     """Read a pose set written by :func:`write_pose_set` back to (N, J) radians."""
-    data = yaml.safe_load(Path(path).read_text())
+    data = load_yaml(Path(path).read_text())
     if not isinstance(data, list) or not all(isinstance(r, dict) for r in data):
         raise ModelError(f'{path}: a pose set must be a YAML list of joint: degrees maps')
     try:
@@ -461,13 +461,13 @@ def write_setup_poses(path: str | Path, model: Model, poses: dict) -> None:
     """{setup name: [{joint: deg}, ...]} for a plan of several setups."""
     data = {name: [{jn: float(np.degrees(x)) for jn, x in zip(model.joint_names, qi)}
                    for qi in np.atleast_2d(q)] for name, q in poses.items()}
-    Path(path).write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None,
-                                         width=200))
+    Path(path).write_text(dump_yaml(data, sort_keys=False, default_flow_style=None,
+                                    width=200))
 
 
 def read_setup_poses(path: str | Path, model: Model) -> dict[str, np.ndarray]:
     """Read :func:`write_setup_poses` back: {setup name: (K, J) rad}."""
-    data = yaml.safe_load(Path(path).read_text())
+    data = load_yaml(Path(path).read_text())
     if not isinstance(data, dict):
         raise ModelError(f'{path}: expected a mapping setup name -> list of poses')
     return {str(k): _poses_from(v, model, f'{path}: setup {k}') for k, v in data.items()}
