@@ -100,11 +100,13 @@ class Publisher:
             self.event({'event': 'session_start', 'recorder': '/rvcal/recorder',
                         'model': model.name, 'setup': ''})
 
-    def capture(self, q, names=None, positions=None):
+    def capture(self, q, names=None, positions=None, setup=''):
         """A pose (radians, model order) and its capture event; ``names``/``positions``
-        replace the message's content (to send a malformed one)."""
+        replace the message's content (to send a malformed one); ``setup`` goes into the
+        pose's frame_id and the event."""
         self.t += 1_000_000
         msg = _pose_msg(self.model, q) if q is not None else self.JointState()
+        msg.header.frame_id = setup
         if names is not None:
             msg.name = list(names)
         if positions is not None:
@@ -112,7 +114,7 @@ class Publisher:
         event = {'event': 'capture', 'index': self.n}
         if self.session is not None:
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.t, 10 ** 9)
-            event.update(stamp_ns=self.t, setup='', samples=100)
+            event.update(stamp_ns=self.t, setup=setup, samples=100)
         self.poses.publish(msg)
         self.event(event)
         self.n += 1
@@ -484,11 +486,11 @@ def _list_params(client, prefix):
 FAULTY = '''
 import rvcal_ros.nodes.calibrator as node
 real, calls = node.calibrate, []
-def calibrate(model, q, options=None):        # a bug on the first call only
+def calibrate(model, q, options=None, **kw):   # a bug on the first call only
     calls.append(1)
     if len(calls) == 1:
         raise ZeroDivisionError('injected fault')
-    return real(model, q, options)
+    return real(model, q, options, **kw)
 node.calibrate = calibrate
 raise SystemExit(node.main())
 '''
@@ -711,3 +713,56 @@ def test_model_from_robot_description_missing_is_one_line(tmp_path):
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and 'no URDF on /robot_description' in p.stderr, p.stderr
     assert 'Traceback' not in p.stderr
+
+
+def test_several_setups_accuracy_verdict_and_markers(tmp_path):
+    """Three placements in one live session: poses grouped by their setup (frame_id), a
+    setup not yet captured is left out rather than making the set degenerate, the result
+    carries the predicted distance accuracy and its verdict, the status is not ready while
+    the verdict misses target_accuracy, and /rvcal/markers shows every pivot, its sphere
+    and the captured ball centres."""
+    from std_msgs.msg import String
+    from visualization_msgs.msg import MarkerArray
+    from rvcal_ros.nodes.common import QOS_RESULT
+    cells = load_model(ROOT / 'config' / 'rv3aj_paper_cells.yaml')
+    sim = simulate_session(cells, 25, seed=2, rate_hz=20.0, hold_s=0.5)
+    q, S = sim.hold_means(), sim.hold_setup
+    proc = start_node(CAL, {'model_file': str(ROOT / 'config' / 'rv3aj_paper_cells.yaml'),
+                            'log_dir': str(tmp_path / 'results'), 'target_std': 10.0,
+                            'target_accuracy': 1e-4}, tmp_path, ros_env(tmp_path))
+    try:
+        with RosClient('cal_cells') as c:
+            status = _status(c)
+            results = c.collect(String, '/rvcal/calibration', QOS_RESULT)
+            marks = c.collect(MarkerArray, '/rvcal/markers', QOS_RESULT)
+            pub = Publisher(c, cells, session='cells1')
+            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
+            two = np.flatnonzero(S < 2)
+            for i in two:                                  # setups A and B only
+                pub.capture(q[i], setup=cells.setup_names[S[i]])
+            pub.capture(q[0], setup='Z')                   # a setup the model lacks
+            kv = _wait_status(c, status, lambda kv: kv['poses'] == str(len(two)), 30)
+            assert kv['setup_poses.A'] == '25' and kv['setup_poses.C'] == '0'
+            assert 'unknown_setup' in kv['skipped']
+            r = c.call_trigger('/rvcal/calibrate', 60)
+            assert r.success and 'setups without poses left out: C' in r.message, r.message
+            for i in np.flatnonzero(S == 2):
+                pub.capture(q[i], setup='C')
+            _wait_status(c, status, lambda kv: kv['poses'] == str(len(q)), 30)
+            r = c.call_trigger('/rvcal/calibrate', 60)
+            assert r.success and 'predicted distance error' in r.message, r.message
+            assert c.spin_until(lambda: len(results) >= 2, 10)
+            data = yaml.safe_load(results[-1].data)
+            assert data['accuracy']['distance_rms_mm'] > 0
+            assert data['verdict']['met'] is False and data['verdict']['target_mm'] == 1e-4
+            kv = _wait_status(c, status, lambda kv: 'verdict' in kv, 20)
+            assert kv['ready'] == 'false' and 'worse than the target' in kv['verdict']
+            ok = c.spin_until(lambda: bool(marks) and any(
+                m.ns == 'balls' for m in marks[-1].markers), 10)
+            assert ok
+            last = marks[-1].markers
+            assert {m.ns for m in last} >= {'pivots', 'bar_sphere', 'balls'}
+            assert sum(len(m.points) for m in last if m.ns == 'balls') == len(q)
+            assert all(m.header.frame_id == 'base_link' for m in last)
+    finally:
+        assert stop(proc) == 0, node_log(proc)[-2000:]

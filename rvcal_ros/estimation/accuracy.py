@@ -140,6 +140,22 @@ def linear_prediction(model: Model, q: np.ndarray, names: list[str], cov: np.nda
     return np.sqrt(np.maximum(var, 0.0)), ij
 
 
+def design_accuracy(model: Model, q: np.ndarray, names: list[str], setup=None) -> float:
+    """First-order predicted distance RMS (mm) over the pairs of a pose set at the
+    model's own noise (the Cramér-Rao covariance at the nominal): what the live status
+    shows before a calibration; 0 without poses."""
+    from .calibrate import _svd_tall
+    from .residual import weighted
+    if len(q) < 2 or not names:
+        return 0.0
+    sv, vt = _svd_tall(weighted(model, q, names, setup=setup)[1])
+    if not len(sv) or sv[-1] <= 1e-12 * sv[0]:
+        return math.inf
+    cov = (vt.T / sv ** 2) @ vt
+    sig, _ = linear_prediction(model, q[_spread_subset(len(q))], names, cov)
+    return _rms(sig)
+
+
 def covariance(res) -> np.ndarray:
     """Covariance (file units) of the estimated parameters of a CalibrationResult."""
     names = res.ident.estimated

@@ -78,11 +78,16 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker, MarkerArray
 
 from ..errors import RvcalError
 from ..estimation.calibrate import (ABSURD_STD, CalibrationError, CalibrationResult, calibrate,
                                     cramer_rao_std)
+from ..estimation.accuracy import DEFAULT_TARGET_MM, design_accuracy, predict_accuracy, verdict
 from ..estimation.identifiability import analyse
+from ..markers import base_frame as default_base_frame
+from ..markers import markers as marker_data
+from ..multisession import without_setups
 from ..model import Model, load_model
 from ..model.urdf import calibrated_urdf, model_from_urdf
 from ..planning import plan as planner
@@ -94,6 +99,7 @@ from .common import NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STATUS, ParameterErr
 
 DEFAULT_TARGET_STD = 0.05          # deg or mm, per free parameter
 MAX_TARGET_STD = 1000.0
+MAX_TARGET_ACCURACY = 1000.0       # mm
 MAX_MIN_POSES = 100000
 STATUS_NAME = 'rvcal calibrator'
 STATUS_PERIOD_S = 1.0              # republished this often
@@ -160,6 +166,16 @@ def resolve_targets(default, per_name: dict, free: list[str]) -> dict[str, float
 
 
 # ===================================================================== pure checks
+def setup_of(frame_id: str, setup_names: list[str]) -> tuple[int | None, str]:
+    """The setup index of a pose (its header.frame_id names the setup it was captured in),
+    or None and why. A single-placement model takes any frame_id."""
+    if len(setup_names) == 1:
+        return 0, ''
+    if frame_id in setup_names:
+        return setup_names.index(frame_id), ''
+    return None, (f'unknown_setup {frame_id!r}' if frame_id else 'no_setup')
+
+
 def pose_from_message(names, positions, joints) -> tuple[np.ndarray | None, str]:
     """Model joint angles (rad, model order) of a JointState, or None and why not.
 
@@ -221,22 +237,33 @@ def session_result(res: CalibrationResult, q: np.ndarray, poses: PoseList) -> di
 def status_values(model: Model, q: np.ndarray, estimated: list[str],
                   targets: dict[str, float], min_poses: int,
                   reachable: np.ndarray | None = None, plan=None,
-                  candidates=None) -> dict:
-    """The live picture as a dict (the status message is built from it)."""
+                  candidates=None, setup: np.ndarray | None = None,
+                  target_accuracy: float | None = None) -> dict:
+    """The live picture as a dict (the status message is built from it).
+
+    ``setup``: (N,) setup of each pose (None: one placement); ``target_accuracy`` (mm):
+    ready also needs the predicted distance error (first order, at the model's noise)
+    within it."""
     n = len(q)
+    S = np.zeros(n, dtype=int) if setup is None else np.asarray(setup, dtype=int)
     out = {'poses': n, 'min_poses': min_poses, 'ranges': {}, 'std': {}, 'ready': False,
-           'next_target': None, 'uncovered': None}
+           'next_target': None, 'uncovered': None, 'accuracy_mm': None,
+           'setup_poses': {name: int(np.sum(S == k))
+                           for k, name in enumerate(model.setup_names)}}
     for j, name in enumerate(model.joint_names):
         out['ranges'][name] = ((float(np.degrees(q[:, j].min())),
                                 float(np.degrees(q[:, j].max()))) if n else None)
     std = {}
     if n >= min_poses and estimated:
-        ident = analyse(model, q)
+        ident = analyse(model, q, setup=S)
         if ident.estimated == estimated:
-            std = cramer_rao_std(model, q, estimated)
+            std = cramer_rao_std(model, q, estimated, setup=S)
+            out['accuracy_mm'] = design_accuracy(model, q, estimated, S)
     out['std'] = {k: std.get(k) for k in model.free}
-    out['ready'] = bool(std) and all(std[k] < targets[k] for k in estimated)
-    if plan is not None:
+    out['ready'] = bool(std) and all(std[k] < targets[k] for k in estimated) and (
+        target_accuracy is None or (out['accuracy_mm'] is not None
+                                    and out['accuracy_mm'] <= target_accuracy))
+    if plan is not None and model.n_setups == 1:   # the planner's candidates: one setup
         out['next_target'], out['uncovered'] = _plan_values(model, q, reachable, plan,
                                                             candidates)
     return out
@@ -253,20 +280,44 @@ def _plan_values(model, q, reachable, plan, candidates):
 
 
 def status_message(model: Model, values: dict, held: list[str],
-                   targets: dict[str, float], poses: PoseList | None = None
+                   targets: dict[str, float], poses: PoseList | None = None,
+                   target_accuracy: float | None = None, last: dict | None = None
                    ) -> DiagnosticArray:
+    """``last``: the last calibration of this very pose list ({'accuracy_mm', 'method',
+    'met', 'line', 'advice'}): its verdict then decides ``ready``."""
     st = DiagnosticStatus(name=STATUS_NAME, hardware_id=model.name)
     n, ready = values['poses'], values['ready']
+    if last is not None:
+        ready = ready and bool(last['met'])
     st.level = DiagnosticStatus.OK if ready else DiagnosticStatus.WARN
     of = f' of session {poses.session}' if poses is not None and poses.session else ''
+    acc = values.get('accuracy_mm')
     if ready:
-        st.message = f'ready: {n} poses{of}, every predicted std below its target'
+        st.message = f'ready: {n} poses{of}, every predicted std below its target' + (
+            f', predicted distance error within {target_accuracy:g} mm'
+            if target_accuracy is not None else '')
     elif n < values['min_poses']:
         st.message = f'collecting: {n} poses{of}, at least {values["min_poses"]} needed'
+    elif last is not None and not last['met']:
+        st.message = f'calibrated, not ready: {n} poses{of}; {last["line"]}'
+    elif target_accuracy is not None and acc is not None and acc > target_accuracy:
+        st.message = (f'collecting: {n} poses{of}, predicted distance error {acc:.3g} mm '
+                      f'above the target {target_accuracy:g} mm')
     else:
         st.message = f'collecting: {n} poses{of}, predicted std not yet below target'
     kv = [('poses', str(n)), ('min_poses', str(values['min_poses'])),
           ('ready', 'true' if ready else 'false')]
+    if model.n_setups > 1:
+        kv += [(f'setup_poses.{k}', str(v)) for k, v in values['setup_poses'].items()]
+    if target_accuracy is not None:
+        kv.append(('target_accuracy_mm', f'{target_accuracy:g}'))
+    kv.append(('predicted_distance_mm', 'n/a' if acc is None else f'{acc:.4g} (first '
+               'order, nominal model)'))
+    if last is not None:
+        kv += [('calibrated_distance_mm', f'{last["accuracy_mm"]:.4g} ({last["method"]})'),
+               ('verdict', last['line'])]
+        if last.get('advice'):
+            kv.append(('advice', last['advice']))
     if poses is not None:
         if poses.skipped:
             st.message += f'; {len(poses.skipped)} skipped'
@@ -328,6 +379,26 @@ def result_path(log_dir: Path, robot: str, now_s: float | None = None) -> Path:
         path = log_dir / f'{stamp}_{robot}_result_{k}.yaml'
         k += 1
     return path
+
+
+def marker_message(d: dict, stamp) -> Marker:
+    """A visualization_msgs/Marker from :func:`rvcal_ros.markers.markers`' plain data."""
+    from builtin_interfaces.msg import Duration
+    from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
+    from std_msgs.msg import ColorRGBA, Header
+    m = Marker(header=Header(frame_id=d['header']['frame_id'], stamp=stamp), ns=d['ns'],
+               id=int(d['id']), type=int(d['type']), action=int(d['action']))
+    pose = d['pose']
+    m.pose = Pose(position=Point(**pose['position']), orientation=Quaternion(
+        **pose['orientation']))
+    m.scale = Vector3(**d['scale'])
+    m.color = ColorRGBA(**d['color'])
+    m.points = [Point(**pt) for pt in d.get('points', [])]
+    m.colors = [ColorRGBA(**c) for c in d.get('colors', [])]
+    m.text = d.get('text', '')
+    m.lifetime = Duration(sec=0, nanosec=0)
+    m.frame_locked = bool(d.get('frame_locked', False))
+    return m
 
 
 class Inputs(Node):
@@ -417,6 +488,18 @@ class Calibrator(Node):
         self._declare('min_poses', 0, 'poses before the std is predicted (0: number of '
                       'identifiable parameters + 1)', integer_range=[IntegerRange(
                           from_value=0, to_value=MAX_MIN_POSES, step=1)])
+        self.target_accuracy = float(self._declare(
+            'target_accuracy', DEFAULT_TARGET_MM, 'target predicted distance error [mm] '
+            '(1 sigma between two ball centres, RMS over the captured poses): status is '
+            'not ready until the calibration meets it', dynamic_typing=True,
+            floating_point_range=[FloatingPointRange(from_value=1e-6,
+                                                     to_value=MAX_TARGET_ACCURACY,
+                                                     step=0.0)]))
+        self.base_frame = self._declare('base_frame', default_base_frame(self.model),
+                                        'frame of /rvcal/markers: the model\'s base frame',
+                                        read_only=True)
+        if not isinstance(self.base_frame, str) or not self.base_frame:
+            raise ParameterError('parameter base_frame must be a frame name')
         self.targets = self._targets({})
         self.min_poses_param = self._min_poses({})
         self._own_set = threading.local()      # set while the node publishes a result
@@ -483,6 +566,15 @@ class Calibrator(Node):
             return SetParametersResult(successful=False, reason=(
                 'calibrated.* are outputs: read-only, set by the calibrator after each '
                 'calibration'))
+        if 'target_accuracy' in changes:
+            v = changes['target_accuracy']
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not \
+                    0 < v <= MAX_TARGET_ACCURACY:
+                return SetParametersResult(successful=False, reason=(
+                    f'target_accuracy must be a distance in (0, {MAX_TARGET_ACCURACY:g}] mm'))
+            with self.lock:
+                self.target_accuracy = float(v)
+            self._wake.set()
         if not any(k == 'min_poses' or k == 'target_std' or k.startswith('target_std.')
                    for k in changes):
             return SetParametersResult(successful=True)
@@ -511,11 +603,15 @@ class Calibrator(Node):
         self.candidates = planner.prepare_candidates(self.model, self.reachable)
 
         self.book = PoseBook()
+        self.setups: list[int] = []             # setup index of each pose message
+        self.last: tuple | None = None          # (pose ordinals, verdict dict)
         self.busy = threading.Lock()            # a calibration in progress
         self.bad_poses = 0
         self.status = None                      # (cache key, values, message)
         self.pub_result = self.create_publisher(String, 'calibration', QOS_RESULT)
         self.pub_urdf = self.create_publisher(String, 'robot_description', QOS_RESULT)
+        self.pub_markers = self.create_publisher(MarkerArray, 'markers', QOS_RESULT)
+        self.display = self.model               # the model markers draw (last calibrated)
         self.pub_status = self.create_publisher(DiagnosticArray, 'status', QOS_STATUS)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                                      QOS_STATUS)
@@ -547,12 +643,16 @@ class Calibrator(Node):
     # ----- inputs -------------------------------------------------------------------
     def _on_pose(self, msg: JointState) -> None:
         q, why = pose_from_message(msg.name, msg.position, self.model.joint_names)
+        k, why_setup = setup_of(msg.header.frame_id, self.model.setup_names)
+        if q is not None and k is None:
+            q, why = None, why_setup
         stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         if q is None:
             self.get_logger().warning(f'pose message skipped: {why} (joints '
                                       f'{list(msg.name)})', throttle_duration_sec=5.0)
         with self.lock:
             self.book.add_pose(q, stamp, why)
+            self.setups.append(k if k is not None else -1)
             self.bad_poses += q is None
         self._wake.set()
 
@@ -569,12 +669,14 @@ class Calibrator(Node):
             self.book.add_event(event)
         self._wake.set()
 
-    def current(self) -> tuple[PoseList, np.ndarray]:
-        """The current session's pose list and its usable poses (N, J) in radians."""
+    def current(self) -> tuple[PoseList, np.ndarray, np.ndarray]:
+        """The current session's pose list, its usable poses (N, J) in radians and the
+        setup index of each."""
         with self.lock:
             poses = self.book.snapshot()
             q = np.array([self.book.poses[k] for k in poses.ordinals], dtype=float)
-        return poses, q.reshape(-1, self.model.n_joints)
+            S = np.array([self.setups[k] for k in poses.ordinals], dtype=int)
+        return poses, q.reshape(-1, self.model.n_joints), S
 
     def poses(self) -> np.ndarray:
         return self.current()[1]
@@ -610,20 +712,38 @@ class Calibrator(Node):
         with self.lock:
             poses = self.book.snapshot()
             q = np.array([self.book.poses[k] for k in poses.ordinals], dtype=float)
+            S = np.array([self.setups[k] for k in poses.ordinals], dtype=int)
             counts = [('pose_messages', len(self.book.poses)),
                       ('event_messages', len(self.book.events)),
                       ('bad_pose_messages', self.bad_poses)]
             targets, min_poses = dict(self.targets), self.min_poses
+            target_acc, last, display = self.target_accuracy, self.last, self.display
         q = q.reshape(-1, self.model.n_joints)
-        key = (tuple(poses.ordinals), tuple(sorted(targets.items())), min_poses)
+        key = (tuple(poses.ordinals), tuple(sorted(targets.items())), min_poses, target_acc)
         if self.status is not None and self.status[0] == key:
             values = self.status[1]             # same poses: only the counts moved
         else:
             values = status_values(self.model, q, self.estimated, targets, min_poses,
-                                   self.reachable, self.plan, self.candidates)
-        msg = status_message(self.model, values, self.held, targets, poses)
+                                   self.reachable, self.plan, self.candidates, S,
+                                   target_acc)
+            self._publish_markers(display, q, S, values)
+        last = last[1] if last is not None and last[0] == tuple(poses.ordinals) else None
+        msg = status_message(self.model, values, self.held, targets, poses, target_acc,
+                             last)
         msg.status[0].values += [KeyValue(key=k, value=str(v)) for k, v in counts]
         self.status = (key, values, msg)
+
+    def _publish_markers(self, model: Model, q: np.ndarray, S: np.ndarray,
+                         values: dict) -> None:
+        """The live picture (latched): pivots, bar spheres, captured ball centres by
+        residual, the next target, in ``base_frame``."""
+        nxt = values.get('next_target')
+        data = marker_data(model, q, S, next_q=None if nxt is None else np.radians(nxt),
+                           next_setup=int(S[-1]) if len(S) else 0,
+                           frame_id=self.base_frame)
+        stamp = self.get_clock().now().to_msg()
+        self.pub_markers.publish(MarkerArray(markers=[marker_message(d, stamp)
+                                                      for d in data]))
 
     def _publish_status(self) -> None:
         with self._publishing:
@@ -658,31 +778,52 @@ class Calibrator(Node):
 
     def _calibrate(self) -> str:
         """Calibrate the current session; publish, set and write only a sound result."""
-        poses, q = self.current()
+        poses, q, S = self.current()
         if not len(q):
             where = f' in session {poses.session}' if poses.session else ''
             why = (f' ({len(poses.skipped)} skipped, e.g. pose {poses.skipped[0][0]}: '
                    f'{poses.skipped[0][1]})' if poses.skipped else '')
             raise CalibrationError(f'no poses captured{where}{why}')
-        res = calibrate(self.model, q)
+        model, S, missing = self._present_setups(S)
+        res = calibrate(model, q, setup=S if model.n_setups > 1 else None)
         why = std_refusal(res.std, self.units,
-                          {n: float(res.calibrated.get(n)) for n in self.model.free})
+                          {n: float(res.calibrated.get(n)) for n in model.free})
         if why:
             raise CalibrationError(f'{why} (rank {res.ident.rank}/{len(res.ident.free)}, '
                                    f'{len(q)} poses); nothing published')
-        text = dump_yaml(session_result(res, q, poses), sort_keys=False,
-                         default_flow_style=None, width=100)
+        with self.lock:
+            target = self.target_accuracy
+        acc = predict_accuracy(res)
+        judged = verdict(acc, target)
+        data = result_to_dict(res, q, poses=poses, accuracy=acc, verdict=judged)
+        if poses.session is not None:
+            data['session'] = poses.session
+        if missing:
+            data['setups_without_poses'] = list(missing)
+        text = dump_yaml(data, sort_keys=False, default_flow_style=None, width=100)
         try:        # the calibrated URDF: the template's chain origins, the ball frame
             urdf, urdf_note = calibrated_urdf(res, self.urdf_template), ''
         except RvcalError as e:
             urdf, urdf_note = None, f'; calibrated URDF not published: {e}'
             self.get_logger().warning(urdf_note[2:])
+        # the whole model with what was calibrated (a setup without poses keeps its nominal)
+        full = self.model.with_values({n: res.calibrated.get(n) for n in model.layout.names})
         if self._quit.is_set():
             raise CalibrationError('the calibrator is shutting down; nothing published')
         self.pub_result.publish(String(data=text))
         if urdf is not None:
             self.pub_urdf.publish(String(data=urdf))
-        self._set_calibrated(res.calibrated)
+        self._set_calibrated(full)
+        last = {'accuracy_mm': acc.distance_rms_mm, 'method': acc.method,
+                'met': judged.ok, 'line': judged.line, 'advice': None}
+        with self.lock:
+            self.last = (tuple(poses.ordinals), last)
+            self.display = full
+            self.status = None                  # redraw the markers with the calibration
+        self._wake.set()
+        if not judged.ok:
+            threading.Thread(target=self._advise, args=(res, last), daemon=True,
+                             name='calibrator advice').start()
         where = ''
         try:
             self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -696,7 +837,43 @@ class Calibrator(Node):
             self.get_logger().error(f'cannot write the result file: {e}')
         skipped = f', {len(poses.skipped)} skipped' if poses.skipped else ''
         session = f'; session {poses.session}' if poses.session else ''
-        return res.summary_line() + skipped + session + where + urdf_note
+        gone = (f'; setups without poses left out: {", ".join(missing)}' if missing else '')
+        return (res.summary_line() + skipped + session + gone + f'; {acc.summary()}; '
+                + judged.line + where + urdf_note)
+
+    def _present_setups(self, S: np.ndarray) -> tuple[Model, np.ndarray, list[str]]:
+        """The model of the setups that have poses (a setup still to be captured leaves
+        its pivot out, it does not make the calibration degenerate), and the poses'
+        setup indices in it."""
+        names = self.model.setup_names
+        missing = [n for k, n in enumerate(names) if not np.any(S == k)]
+        if not missing or len(names) == 1:
+            return self.model, S, []
+        sub = without_setups(self.model, missing)
+        remap = np.array([sub.setup_names.index(n) if n in sub.setup_names else -1
+                          for n in names])
+        return sub, remap[S], missing
+
+    def _advise(self, res, last: dict) -> None:
+        """What would help (another pose here, or where to move the pivot): 1-3 s of
+        planning, off the service thread; the status shows it when done."""
+        from ..planning.placements import advise_next
+        try:
+            used = np.asarray(res.used)
+            S = np.zeros(len(used), dtype=int) if res.setup is None else res.setup[used]
+            advice = advise_next(res.nominal, res.poses[used], S,
+                                 k=max(10, len(used) // max(len(set(S.tolist())), 1)),
+                                 rng=np.random.default_rng(0), sigma_scale=res.sigma_scale)
+            text = advice.text()
+        except RvcalError as e:
+            text = f'no advice: {e}'
+        except Exception:  # noqa: BLE001 - a bug in the planner: log it, keep serving
+            self.get_logger().error(f'advice failed:\n{traceback.format_exc()}')
+            return
+        with self.lock:
+            last['advice'] = text
+            self.status = None
+        self._wake.set()
 
     def _set_calibrated(self, calibrated: Model) -> None:
         """Declare (first time) or update every ``calibrated.<name>``, all at once."""
