@@ -174,6 +174,33 @@ class SessionWriter:
         if self.folder is not None:
             _write_metadata_yaml(self.folder, info)
 
+    def abandon(self, keep_bytes: int | None = None) -> None:
+        """Give the file up after a failed write (a full disk): nothing more reaches it.
+
+        ``keep_bytes`` (the size after the last successful ``flush``) truncates what a
+        failed write left half-written, so that the file ends on a complete record; it
+        stays unfinished, readable as a killed session is (``rvcal repair`` completes it).
+        Buffered bytes are dropped: the descriptor is pointed at /dev/null before the
+        stream is closed, so that no late flush can write them anywhere.
+        """
+        self.closed = True
+        if self._stream.closed:             # finished (or given up) already
+            return
+        fd = self._stream.fileno()
+        try:
+            if keep_bytes is not None:
+                os.ftruncate(fd, keep_bytes)
+        finally:
+            null = os.open(os.devnull, os.O_WRONLY)
+            try:
+                os.dup2(null, fd)
+            finally:
+                os.close(null)
+            try:
+                self._stream.close()
+            except OSError:
+                pass
+
     def __enter__(self):
         return self
 
