@@ -1,18 +1,21 @@
-"""What every rvcal node shares: QoS profiles, parameter declaration, the main loop."""
+"""What every rvcal node shares: QoS profiles, parameter declaration, diagnostics, the main
+loop."""
 from __future__ import annotations
 
+import math
 import sys
 import threading
-from typing import Any, Callable
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable
 
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import (ExternalShutdownException, MultiThreadedExecutor,
                               SingleThreadedExecutor)
-from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from ..errors import RvcalError
 
@@ -33,34 +36,214 @@ QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 QOS_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+# /diagnostics as diagnostic_updater publishes it (reliable, volatile): what the
+# diagnostic aggregator and rqt_robot_monitor subscribe to.
+QOS_DIAGNOSTICS = QOS_STATUS
+DIAGNOSTICS_TOPIC = '/diagnostics'
 
 NAMESPACE = 'rvcal'
 
 
-def declare(node: Node, name: str, default: Any, description: str,
-            check: Callable[[Any], bool] | None = None, why: str = '') -> Any:
-    """Declare a parameter with a description; validate its value (exit 2 when bad).
+class ParameterError(RvcalError):
+    pass
 
-    A float parameter also accepts an integer (``-p still_window_s:=1``).
+
+# ============================================================================ parameters
+@dataclass
+class Spec:
+    """A parameter: its default (which gives its type), description and limits.
+
+    ``check``/``why``: an extra test of the value and what it asks for (``why`` may be a
+    function of the value that says what is wrong with it). ``low``/``high``:
+    an inclusive range (published in the descriptor). ``read_only``: set at start only
+    (``-p``, ``--params-file``), refused at run time.
     """
-    is_float = isinstance(default, float)
+    name: str
+    default: Any
+    description: str
+    check: Callable[[Any], bool] | None = None
+    why: str | Callable[[Any], str] = ''
+    read_only: bool = False
+    low: float | None = None
+    high: float | None = None
+
+    @property
+    def is_float(self) -> bool:
+        return isinstance(self.default, float)
+
+    def descriptor(self) -> ParameterDescriptor:
+        d = ParameterDescriptor(description=self.description, read_only=self.read_only,
+                                dynamic_typing=self.is_float)
+        if self.low is not None or self.high is not None:
+            lo = -math.inf if self.low is None else self.low
+            hi = math.inf if self.high is None else self.high
+            if self.is_float:
+                d.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                             to_value=float(hi), step=0.0)]
+            else:
+                d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
+        limits = self.limits_text()
+        if limits:
+            d.additional_constraints = limits
+        return d
+
+    def limits_text(self) -> str:
+        if self.low is not None and self.high is not None:
+            return f'from {self.low:g} to {self.high:g}'
+        if self.low is not None:
+            return f'at least {self.low:g}'
+        if self.high is not None:
+            return f'at most {self.high:g}'
+        return self.why if isinstance(self.why, str) else ''
+
+    def validate(self, value: Any) -> tuple[Any, str]:
+        """(value converted to the parameter's type, '') or (None, why it is refused)."""
+        bad = f'parameter {self.name}={value!r} is invalid: '
+        if self.is_float:
+            # a float parameter also accepts an integer (``-p still_window_s:=1``)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                return None, bad + 'a number expected'
+            value = float(value)
+            if not math.isfinite(value):
+                return None, bad + 'a finite number expected'
+        elif isinstance(self.default, bool):
+            if not isinstance(value, bool):
+                return None, bad + 'true or false expected'
+        elif isinstance(self.default, int):
+            if isinstance(value, bool) or not isinstance(value, int):
+                return None, bad + 'an integer expected'
+        elif isinstance(self.default, str) and not isinstance(value, str):
+            return None, bad + 'a string expected'
+        if (self.low is not None and value < self.low) or \
+                (self.high is not None and value > self.high):
+            return None, bad + f'must be {self.limits_text()}'
+        if self.check is not None and not self.check(value):
+            why = self.why(value) if callable(self.why) else self.why
+            return None, bad + (why or self.description)
+        return value, ''
+
+
+def declare_spec(node: Node, spec: Spec) -> Any:
+    """Declare ``spec`` on ``node`` with its descriptor; its validated value (ParameterError
+    when bad, which ``run`` turns into one line and exit 2)."""
     try:
-        node.declare_parameter(name, default, ParameterDescriptor(
-            description=description, dynamic_typing=is_float))
+        node.declare_parameter(spec.name, spec.default, spec.descriptor())
     except InvalidParameterTypeException as exc:
-        raise ParameterError(f'parameter {name}: wrong type ({exc})') from None
-    value = node.get_parameter(name).value
-    if is_float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ParameterError(f'parameter {name}={value!r} is invalid: a number expected')
-        value = float(value)
-    if check is not None and not check(value):
-        raise ParameterError(f'parameter {name}={value!r} is invalid: {why or description}')
+        raise ParameterError(f'parameter {spec.name}: wrong type ({exc})') from None
+    except InvalidParameterValueException as exc:   # out of the descriptor's range
+        raise ParameterError(f'parameter {spec.name} is invalid: must be '
+                             f'{spec.limits_text()} ({exc})') from None
+    value, why = spec.validate(node.get_parameter(spec.name).value)
+    if why:
+        raise ParameterError(why)
     return value
 
 
-class ParameterError(RvcalError):
-    pass
+def declare(node: Node, name: str, default: Any, description: str,
+            check: Callable[[Any], bool] | None = None, why: str = '', *,
+            read_only: bool = False, low: float | None = None,
+            high: float | None = None) -> Any:
+    """Declare a parameter with a description; validate its value (exit 2 when bad).
+
+    A float parameter also accepts an integer (``-p still_window_s:=1``). ``read_only``
+    and the range ``low``..``high`` go into the descriptor (see :class:`Spec`).
+    """
+    return declare_spec(node, Spec(name, default, description, check, why, read_only,
+                                   low, high))
+
+
+# ============================================================================ diagnostics
+def diagnostic_status(name: str, level: bytes, message: str, values: dict,
+                      hardware_id: str = ''):
+    """A diagnostic_msgs/DiagnosticStatus; ``values`` are turned into strings."""
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+    return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
+                            values=[KeyValue(key=str(k), value=str(v))
+                                    for k, v in values.items()])
+
+
+class Diagnostics:
+    """Publishes a node's DiagnosticStatus entries on ``/diagnostics`` (absolute, as
+    diagnostic_updater does), stamped by the node clock, and optionally on the node's own
+    status topic too::
+
+        self.diagnostics = Diagnostics(self, also='status')
+        self.diagnostics.publish([diagnostic_status(...)])
+    """
+
+    def __init__(self, node: Node, also: str | None = None, topic: str = DIAGNOSTICS_TOPIC):
+        from diagnostic_msgs.msg import DiagnosticArray
+        self._type = DiagnosticArray
+        self.node = node
+        self.publishers = [node.create_publisher(DiagnosticArray, topic, QOS_DIAGNOSTICS)]
+        if also:
+            self.publishers.append(node.create_publisher(DiagnosticArray, also, QOS_STATUS))
+
+    def publish(self, statuses: Iterable) -> Any:
+        msg = self._type(status=list(statuses))
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        for pub in self.publishers:
+            pub.publish(msg)
+        return msg
+
+
+# ============================================================================ main loop
+class Spinner:
+    """An executor spinning one helper node in a thread of its own; ``stop()`` shuts it
+    down and joins the thread.
+
+    ``kind='events'``: rclpy's EventsExecutor (C++, rclpy.experimental in Jazzy), about a
+    quarter of the CPU of the SingleThreadedExecutor per message (bench/bench_recorder.py).
+    Its ``spin()`` busy-loops without delivering anything in rclpy 7.1.6 (measured), so it
+    is driven by ``spin_until_future_complete`` on a future that completes at ``stop()``.
+    ``kind='single'``: a SingleThreadedExecutor (also the fall-back when the
+    EventsExecutor is not there).
+    """
+
+    def __init__(self, node: Node, kind: str = 'single'):
+        from rclpy.task import Future
+        self.node = node
+        self.kind = kind
+        self.executor = None
+        if kind == 'events':
+            try:
+                from rclpy.experimental import EventsExecutor
+                self.executor = EventsExecutor(context=node.context)
+            except ImportError:
+                self.kind = 'single'
+        if self.executor is None:
+            self.executor = SingleThreadedExecutor(context=node.context)
+        self.executor.add_node(node)
+        self._stop = Future()
+        self.thread = threading.Thread(target=self._spin, daemon=True,
+                                       name=f'spin {node.get_name()}')
+
+    def start(self) -> 'Spinner':
+        self.thread.start()
+        return self
+
+    def _spin(self) -> None:
+        try:
+            if self.kind == 'events':
+                while self.node.context.ok() and not self._stop.done():
+                    self.executor.spin_until_future_complete(self._stop, timeout_sec=0.5)
+            else:
+                self.executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException, RCLError):
+            pass
+
+    def stop(self, timeout: float = 5.0) -> bool:
+        """Stop spinning and join the thread; False if it did not end in time."""
+        if not self._stop.done():
+            self._stop.set_result(True)
+        try:
+            self.executor.wake()
+            self.executor.shutdown(timeout_sec=timeout)
+        except (RCLError, RuntimeError):
+            pass
+        if self.thread.is_alive() and self.thread is not threading.current_thread():
+            self.thread.join(timeout)
+        return not self.thread.is_alive()
 
 
 def _spin_aside(node: Node) -> None:
@@ -73,34 +256,57 @@ def _spin_aside(node: Node) -> None:
         pass
 
 
+def _rcl_message(exc: Exception) -> str:
+    """The first clause of an rcl error (without its C source locations)."""
+    return str(exc).split(', at ')[0].strip()
+
+
 def run(node_factory: Callable[[], Node], args: list[str] | None = None,
-        threads: int = 2) -> int:
+        threads: int = 2, name: str | None = None) -> int:
     """rclpy main loop: clean shutdown on SIGINT/SIGTERM (node.close() in finally).
 
-    The node is spun by a MultiThreadedExecutor. Nodes in its optional ``side_nodes``
-    attribute each get a SingleThreadedExecutor in a thread of their own: the way to take
-    a kHz stream (rclpy's MultiThreadedExecutor costs ~1 ms of CPU per callback there).
+    The node is spun by a MultiThreadedExecutor of ``threads`` threads, or by a
+    SingleThreadedExecutor when ``threads`` is 1. Nodes in its optional ``side_nodes``
+    attribute each get an executor in a thread of their own (:class:`Spinner`, of the
+    kind the node's optional ``side_executor`` attribute names): the way to take a kHz
+    stream. At exit every executor is shut down and its thread joined before the node
+    is closed and destroyed. Unparsable ``--ros-args`` (rcl refuses them) and bad
+    parameters give one line on stderr and exit 2.
     """
-    rclpy.init(args=args if args is not None else sys.argv)
+    prog = name or 'rvcal'
+    try:
+        rclpy.init(args=args if args is not None else sys.argv)
+    except RCLError as exc:
+        print(f'{prog}: error: {_rcl_message(exc)}', file=sys.stderr)
+        return 2
     node = None
+    executor = None
+    spinners: list[Spinner] = []
+    code = 0
     try:
         node = node_factory()
+        kind = getattr(node, 'side_executor', 'single')
         for side in getattr(node, 'side_nodes', ()):
-            threading.Thread(target=_spin_aside, args=(side,), daemon=True,
-                             name=f'spin {side.get_name()}').start()
-        executor = MultiThreadedExecutor(num_threads=threads)
+            spinners.append(Spinner(side, kind).start())
+        executor = (SingleThreadedExecutor() if threads <= 1
+                    else MultiThreadedExecutor(num_threads=threads))
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RCLError:
+    except RCLError as exc:
         # a signal shut the context down while the executor built its wait set
         if rclpy.ok():
-            raise
+            print(f'{prog}: error: {_rcl_message(exc)}', file=sys.stderr)
+            code = 2 if node is None else 1
     except RvcalError as e:
-        print(f'{getattr(node, "get_name", lambda: "rvcal")()}: error: {e}', file=sys.stderr)
-        return 2
+        print(f'{getattr(node, "get_name", lambda: prog)()}: error: {e}', file=sys.stderr)
+        code = 2
     finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=5.0)
+        for spinner in spinners:
+            spinner.stop()
         if node is not None:
             close = getattr(node, 'close', None)
             if close is not None:
@@ -109,4 +315,4 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None,
                 side.destroy_node()
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return code
