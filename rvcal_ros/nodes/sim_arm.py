@@ -6,13 +6,14 @@ minimum-jerk moves between closed-loop poses and still holds. It publishes
 
 - ``/joint_states`` (sensor_msgs/JointState, rad, absolute like a robot driver; remap with
   ``-r /joint_states:=...``) at ``rate_hz`` on wall-clock time from a publishing thread (sample k at
-  t0 + k / rate_hz; a late thread skips samples rather than slowing the motion);
+  t0 + k / rate_hz; a late thread skips samples rather than slowing the motion), stamped
+  by the node clock (``use_sim_time`` puts the stamps on /clock's time base);
 - ``holding`` (std_msgs/Bool, latched) whenever the holding state changes, and
   ``hold_index`` (std_msgs/Int32, latched; -1 while moving).
 
 ``truth_out`` writes the true model YAML (what a calibration should find). With
 ``loop`` the arm moves back to the first hold and starts over; otherwise the last hold
-is held forever.
+is held forever. Every parameter is read-only: the session is planned at start.
 """
 from __future__ import annotations
 
@@ -39,17 +40,22 @@ QOS_STATE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 class SimArm(Node):
     def __init__(self):
         super().__init__('sim_arm', namespace=NAMESPACE)
+        ro = {'read_only': True}
         model_file = declare(self, 'model_file', '', 'path of the robot model YAML (required)',
-                             lambda v: bool(v) and Path(v).is_file(), 'an existing model file')
-        rate = declare(self, 'rate_hz', 250.0, 'JointState publish rate',
-                       lambda v: 0 < v <= 5000)
-        n_poses = declare(self, 'n_poses', 50, 'number of still holds', lambda v: v >= 1)
-        seed = declare(self, 'seed', 0, 'random seed of the true robot and the path')
-        hold_s = declare(self, 'hold_s', 2.0, 'seconds of each still hold', lambda v: v > 0)
-        speed = declare(self, 'speed_deg_s', 60.0, 'joint speed of the moves',
-                        lambda v: v > 0)
-        truth_out = declare(self, 'truth_out', '', "write the true model YAML here ('': no)")
-        self.loop = declare(self, 'loop', True, 'start over at the end of the session')
+                             lambda v: bool(v) and Path(v).is_file(), 'an existing model file',
+                             **ro)
+        rate = declare(self, 'rate_hz', 250.0, 'JointState publish rate (Hz)',
+                       lambda v: v > 0, 'a positive rate', high=5000.0, **ro)
+        n_poses = declare(self, 'n_poses', 50, 'number of still holds', low=1, high=100000,
+                          **ro)
+        seed = declare(self, 'seed', 0, 'random seed of the true robot and the path', **ro)
+        hold_s = declare(self, 'hold_s', 2.0, 'seconds of each still hold',
+                         lambda v: v > 0, 'a positive duration', high=3600.0, **ro)
+        speed = declare(self, 'speed_deg_s', 60.0, 'joint speed of the moves (deg/s)',
+                        lambda v: v > 0, 'a positive speed', high=3600.0, **ro)
+        truth_out = declare(self, 'truth_out', '', "write the true model YAML here ('': no)",
+                            **ro)
+        self.loop = declare(self, 'loop', True, 'start over at the end of the session', **ro)
 
         model = load_model(model_file)
         sim = simulate_session(model, int(n_poses), int(seed), rate_hz=float(rate),
@@ -84,7 +90,8 @@ class SimArm(Node):
             k = int((time.monotonic() - t0) * self.rate)
             i = k % n if self.loop else min(k, n - 1)
             try:
-                self.pub.publish(encode_joint_state(time.time_ns(), self.names, self.q[i]))
+                stamp = self.get_clock().now().nanoseconds
+                self.pub.publish(encode_joint_state(stamp, self.names, self.q[i]))
                 self.published += 1
                 hold = int(self.hold_of[i])
                 if hold != self.hold:
@@ -103,7 +110,7 @@ class SimArm(Node):
 
 
 def main(args=None) -> int:
-    return run(SimArm, args, threads=2)
+    return run(SimArm, args, threads=2, name='rvcal_sim_arm')
 
 
 if __name__ == '__main__':
