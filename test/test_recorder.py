@@ -1,12 +1,19 @@
 """Recorder node across processes: real services, topics and session logs.
 
-One recorder process serves the tests in order (they build on each other's state);
-the last tests stop it (SIGTERM), then kill and restart others on a second log folder.
+One recorder process serves the first tests in order (they build on each other's state);
+they stop it (SIGTERM), then kill and restart others on a second log folder. The tests
+after them (the issue "never publish a wrong calibration") each start their own recorder
+in a namespace of their own, fed on a JointState topic of their own.
 """
+import errno
 import hashlib
 import json
 import re
 import signal
+import subprocess
+import sys
+import threading
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -18,8 +25,9 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from rvcal_ros.bag import iter_messages, read_captured_poses, repair
-from rvcal_ros.nodes.common import QOS_LATCHED, QOS_STATUS
-from ros_helpers import MODEL, JointFeeder, RosClient, node_log, start_node, stop
+from rvcal_ros.nodes.common import QOS_LATCHED, QOS_STATUS, QOS_STREAM
+from ros_helpers import (MODEL, REPO, JointFeeder, RosClient, node_command, node_log,
+                         ros_env, start_node, stop)
 
 WINDOW = 0.3
 POSE = {'J1': 10.0, 'J2': 20.0, 'J3': 30.0, 'J4': -15.0, 'J5': 5.5}
@@ -80,6 +88,11 @@ def _receiving(rig, log_dir, not_in=None) -> bool:
 
 
 def events(rig):
+    """The pose-list events (capture, discard, reset); session_start events left out."""
+    return [e for e in all_events(rig) if e['event'] != 'session_start']
+
+
+def all_events(rig):
     return [json.loads(m.data) for m in rig.events]
 
 
@@ -103,7 +116,7 @@ def test_still_pose_is_captured_as_the_average(rig):
     assert np.allclose(got, list(POSE.values()), atol=5 * NOISE / np.sqrt(k)), got
     shown = dict(kv.split('=') for kv in m.group(1).split())
     assert np.allclose([float(shown[n]) for n in POSE], got, atol=6e-4)
-    assert rig.c.spin_until(lambda: len(rig.events) == 1)
+    assert rig.c.spin_until(lambda: len(events(rig)) == 1)
     ev = events(rig)[0]
     assert ev['event'] == 'capture' and ev['index'] == 0 and ev['samples'] == k
     assert ev['positions_deg']['J4'] == pytest.approx(got[3], abs=1e-5)
@@ -189,7 +202,8 @@ def test_discard_last_and_reset(rig):
 
 
 def test_late_subscriber_gets_every_pose_and_event(rig):
-    assert rig.c.spin_until(lambda: len(rig.events) == len(rig.poses) + 3)
+    # one event per pose, + discard, reset, discard, + a session_start per session (2)
+    assert rig.c.spin_until(lambda: len(rig.events) == len(rig.poses) + 3 + 2)
     with RosClient('late') as late:
         poses = late.collect(JointState, '/rvcal/poses', QOS_LATCHED)
         evs = late.collect(String, '/rvcal/events', QOS_LATCHED)
@@ -212,9 +226,10 @@ def test_sigterm_finishes_a_log_that_rosbags_opens(rig):
             for conn, _, raw in reader.messages(connections=conns):
                 msg = reader.deserialize(raw, conn.msgtype)
                 assert list(msg.name) == list(POSE)
-    # session 1: 2 + 50 captures, a discard, then the reset; session 2: 2 captures
-    assert counts[first]['/rvcal/poses'] == 52 and counts[first]['/rvcal/events'] == 54
-    assert counts[second]['/rvcal/poses'] == 2 and counts[second]['/rvcal/events'] == 3
+    # session 1: session_start, 2 + 50 captures, a discard, then the reset; session 2:
+    # session_start, 2 captures and a discard
+    assert counts[first]['/rvcal/poses'] == 52 and counts[first]['/rvcal/events'] == 55
+    assert counts[second]['/rvcal/poses'] == 2 and counts[second]['/rvcal/events'] == 4
     assert counts[first]['/joint_states'] > 500
     assert len(rig.poses) == 54
     assert read_captured_poses(second).positions.shape == (1, 5)
@@ -278,3 +293,710 @@ def test_settle_wait_sigkill_repair_and_restart(rig, tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
+
+
+# ============================================================================ helpers
+def start_recorder(tmp: Path, ns: str, name: str = 'rec', joints: str | None = None,
+                   **extra):
+    """A recorder in namespace ns, fed on ``joints`` (default ns/joint_states), logging
+    into tmp/<name>."""
+    p = params(extra.pop('log_dir', tmp / name), **extra)
+    ros_args = [] if ns == '/rvcal' else ['-r', f'__ns:={ns}']
+    ros_args += ['-r', f'/joint_states:={joints or ns + "/joint_states"}']
+    return start_node(RECORDER, p, tmp, name=name, ros_args=ros_args)
+
+
+class BytesFeeder:
+    """Publishes ``make(t)`` (raw JointState CDR bytes, t = seconds since start) at rate_hz
+    from a thread, while started."""
+
+    def __init__(self, c: RosClient, topic: str, make, rate_hz: float = 200.0):
+        self.pub = c.publisher(JointState, topic, QOS_STREAM)
+        self.make, self.rate = make, rate_hz
+        self.published = 0
+        self._run, self._quit = threading.Event(), threading.Event()
+        self._t0 = time.monotonic()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    def start(self):
+        self._run.set()
+
+    def stop(self):
+        self._run.clear()
+
+    def close(self):
+        self._quit.set()
+        self._run.set()
+        self._thread.join(2.0)
+
+    def _loop(self):
+        while True:
+            self._run.wait()
+            if self._quit.is_set():
+                return
+            try:
+                self.pub.publish(self.make(time.monotonic() - self._t0))
+            except Exception:  # noqa: BLE001 - the client context closed under us
+                return
+            self.published += 1
+            self._quit.wait(1.0 / self.rate)
+
+
+def pose_bytes(q_deg: dict, names=None, stamp_ns=None) -> bytes:
+    from rvcal_ros.cdr import encode_joint_state
+    names = list(q_deg) if names is None else names
+    return encode_joint_state(time.time_ns() if stamp_ns is None else stamp_ns, names,
+                              np.radians([q_deg[n] for n in names]))
+
+
+def statuses(got: list, name: str) -> list[dict]:
+    """Key/values of every status named ``name`` received (plus 'level' and 'message')."""
+    out = []
+    for m in list(got):
+        for st in m.status:
+            if st.name == name:
+                out.append({**{kv.key: kv.value for kv in st.values},
+                            'level': st.level, 'message': st.message})
+    return out
+
+
+def wait_receiving(c: RosClient, status: list, name: str, timeout: float = 15.0) -> bool:
+    """The recorder ``name`` reports JointStates received."""
+    return c.spin_until(lambda: any(int(v.get('messages_received', 0)) > 0
+                                    for v in statuses(status, name)), timeout)
+
+
+def parameters(c: RosClient, node: str):
+    from rclpy.parameter_client import AsyncParameterClient
+    client = AsyncParameterClient(c.node, node)
+    assert c.spin_until(client.services_are_ready, 15.0), f'no parameter services on {node}'
+    return client
+
+
+def done(c: RosClient, future, timeout: float = 10.0):
+    assert c.spin_until(future.done, timeout), 'no reply'
+    return future.result()
+
+
+def set_param(c: RosClient, client, name: str, value):
+    from rclpy.parameter import Parameter
+    return done(c, client.set_parameters([Parameter(name, value=value)])).results[0]
+
+
+def capture_until(c: RosClient, srv: str, pred, timeout: float = 15.0):
+    """Capture every 0.3 s until pred(reply); the last reply."""
+    deadline = time.monotonic() + timeout
+    while True:
+        r = c.call_trigger(srv)
+        if pred(r) or time.monotonic() > deadline:
+            return r
+        c.spin_for(0.3)
+
+
+def stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+
+# ============================================================================ stale data
+@pytest.mark.parametrize('timeout_s', [0.0, 1.5])
+def test_arm_silent_while_other_joint_states_go_on_is_stale(tmp_path, timeout_s):
+    """The arm's publisher stops while a gripper (then an empty JointState) keeps
+    /joint_states busy: the reply says the arm data is stale, how old, on which topic;
+    it neither captures the old pose nor says a joint moved."""
+    ns = f'/stale{int(timeout_s * 10)}'
+    topic = f'{ns}/joint_states'
+    proc = start_recorder(tmp_path, ns, still_timeout_s=timeout_s, stale_s=0.5)
+    try:
+        with RosClient('stale') as c:
+            status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
+            arm = JointFeeder(c, dict(POSE), noise_deg=NOISE, topic=topic)
+            other = BytesFeeder(c, topic, lambda t: pose_bytes({'gripper': 1.0}))
+            assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
+            arm.start()
+            other.start()
+            assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
+            c.spin_for(WINDOW + LAG)
+            r = c.call_trigger(f'{ns}/capture')
+            assert r.success, r.message
+            for what, moving in (('gripper', False), ('empty', True)):
+                if what == 'empty':
+                    other.make = lambda t: pose_bytes({}, names=[])
+                arm.q_deg = (lambda t: {**POSE, 'J1': 10.0 + 5.0 * (t % 10)}) if moving \
+                    else dict(POSE)
+                arm.start()
+                c.spin_for(WINDOW + LAG)
+                arm.stop()
+                c.spin_for(0.5 + 2 * LAG)
+                t0 = time.monotonic()
+                r = c.call_trigger(f'{ns}/capture', timeout=timeout_s + 10.0)
+                assert not r.success, f'{what}: {r.message}'
+                assert 'stale' in r.message and topic in r.message, f'{what}: {r.message}'
+                assert 'moved' not in r.message, r.message
+                m = re.search(r'arrived (\d+\.\d+) s ago', r.message)
+                assert m and float(m.group(1)) > 0.5, r.message
+                # refused as soon as asked: waiting cannot freshen data that stopped
+                assert time.monotonic() - t0 < 5.0
+            # the arm back: captures again
+            arm.q_deg = dict(POSE)
+            arm.start()
+            c.spin_for(WINDOW + LAG)
+            r = capture_until(c, f'{ns}/capture', lambda r: r.success, 10.0)
+            assert r.success and r.message.startswith('pose 1'), r.message
+            arm.close()
+            other.close()
+        assert stop(proc) == 0, node_log(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+# ============================================================================ disk full
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 16 MiB tmpfs (needs root to mount; skipped otherwise): ENOSPC from the kernel
+    on every write path of the recorder (chunk writes, flushes, fsync, the summary at
+    close, metadata.yaml, a new session folder), which RLIMIT_FSIZE (EFBIG, and on
+    Fast DDS's shared-memory files too) or an injected fault would not give."""
+    mnt = tmp_path / 'disk'
+    mnt.mkdir()
+    r = subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=16m', 'tmpfs', str(mnt)],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.skip(f'cannot mount a small tmpfs here: {r.stderr.strip()}')
+    yield mnt
+    if subprocess.run(['umount', str(mnt)], capture_output=True).returncode != 0:
+        subprocess.run(['umount', '-l', str(mnt)], capture_output=True)
+
+
+def fill(disk: Path) -> Path:
+    """Fill the disk to the last byte; returns the filler file."""
+    filler = disk / 'filler'
+    block = b'\xff' * 65536
+    with open(filler, 'wb', buffering=0) as f:
+        for size in (65536, 4096, 1):
+            try:
+                while True:
+                    f.write(block[:size])
+            except OSError as exc:
+                assert exc.errno == errno.ENOSPC, exc
+    return filler
+
+
+def _disk_rig(c, ns, proc, joints):
+    status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
+    feeder = JointFeeder(c, dict(POSE), noise_deg=NOISE, topic=joints)
+    assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
+    feeder.start()
+    assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
+    c.spin_for(WINDOW + LAG)
+    acked = []
+    for _ in range(2):
+        r = c.call_trigger(f'{ns}/capture')
+        assert r.success, r.message
+        acked.append(r.message)
+    return status, feeder, acked
+
+
+def _acked_angles(acked: list[str]) -> np.ndarray:
+    rows = []
+    for msg in acked:
+        shown = dict(kv.split('=') for kv in re.match(r'pose \d+ captured: (.*) deg',
+                                                      msg).group(1).split())
+        rows.append([float(shown[n]) for n in POSE])
+    return np.array(rows)
+
+
+def test_disk_full_refuses_captures_keeps_serving_and_keeps_what_was_acknowledged(
+        rig, tmp_path, small_disk):
+    """(In /rvcal, where the session readers look for poses: one recorder there at a
+    time.)"""
+    from rosbags.highlevel import AnyReader
+    if rig.proc.poll() is None:
+        stop(rig.proc)
+    ns, joints = '/rvcal', '/diskfull/joint_states'
+    log = small_disk / 'sessions'
+    proc = start_recorder(tmp_path, ns, joints=joints, log_dir=log)
+    try:
+        with RosClient('diskfull') as c:
+            status, feeder, acked = _disk_rig(c, ns, proc, joints)
+            filler = fill(small_disk)
+            # refused promptly and truthfully (the status flush or the capture itself
+            # meets the full disk first; the last page of the file may take one more)
+            t0 = time.monotonic()
+            r = capture_until(c, f'{ns}/capture',
+                              lambda r: not r.success or acked.append(r.message), 10.0)
+            assert not r.success and r.message.startswith('log disk full'), r.message
+            assert time.monotonic() - t0 < 10.0
+            assert proc.poll() is None, node_log(proc)
+            for _ in range(3):                           # and again: no hang, same reason
+                t = time.monotonic()
+                r = c.call_trigger(f'{ns}/capture', timeout=10.0)
+                assert not r.success and r.message.startswith('log disk full'), r.message
+                assert time.monotonic() - t < 5.0
+            r = c.call_trigger(f'{ns}/discard_last')
+            assert not r.success and 'log disk full' in r.message, r.message
+            assert c.spin_until(lambda: any(
+                v['log'].startswith('log disk full') and v['level'] == bytes([2])
+                for v in statuses(status, f'{ns}/recorder')), 10.0)
+            assert proc.poll() is None, node_log(proc)
+            feeder.close()
+        # a clean exit with a clear line, the disk still full
+        assert stop(proc) == 0, node_log(proc)
+        text = node_log(proc)
+        assert 'terminate called' not in text and 'Traceback' not in text, text[-3000:]
+        assert 'log disk full' in text and 'rvcal repair' in text, text[-3000:]
+        (folder,) = log.iterdir()
+        filler.unlink()
+        # what was acknowledged: read as a killed session is, then repaired
+        got = read_captured_poses(folder)
+        assert got.positions.shape == (len(acked), 5)
+        assert np.allclose(np.degrees(got.positions), _acked_angles(acked), atol=1e-3)
+        r = subprocess.run([sys.executable, '-m', 'rvcal_ros.cli', 'repair', str(folder)],
+                           cwd=str(REPO), env=ros_env(tmp_path), capture_output=True,
+                           text=True, timeout=60)
+        assert r.returncode == 0, r.stdout + r.stderr
+        with AnyReader([folder]) as reader:
+            n = {c_.topic: c_.msgcount for c_ in reader.connections}
+        assert n['/rvcal/poses'] == len(acked) and n[joints] > 50
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+
+
+def test_after_disk_full_a_reset_starts_a_new_session_once_there_is_space(
+        rig, tmp_path, small_disk):
+    if rig.proc.poll() is None:
+        stop(rig.proc)
+    ns, joints = '/rvcal', '/diskreset/joint_states'
+    log = small_disk / 'sessions'
+    proc = start_recorder(tmp_path, ns, joints=joints, log_dir=log)
+    try:
+        with RosClient('diskreset') as c:
+            status, feeder, acked = _disk_rig(c, ns, proc, joints)
+            filler = fill(small_disk)
+            r = capture_until(c, f'{ns}/capture',
+                              lambda r: not r.success or acked.append(r.message), 10.0)
+            assert r.message.startswith('log disk full'), r.message
+            r = c.call_trigger(f'{ns}/reset')             # still full: says so
+            assert not r.success and 'log disk full' in r.message, r.message
+            r = c.call_trigger(f'{ns}/capture')
+            assert not r.success and 'log disk full' in r.message, r.message
+            filler.unlink()
+            r = c.call_trigger(f'{ns}/reset')
+            assert r.success, r.message
+            c.spin_for(WINDOW + LAG)
+            r = c.call_trigger(f'{ns}/capture')
+            assert r.success and r.message.startswith('pose 0'), r.message
+            feeder.close()
+        assert stop(proc) == 0, node_log(proc)
+        first, second = sorted(log.iterdir())
+        assert read_captured_poses(first).positions.shape == (len(acked), 5)
+        assert (second / 'metadata.yaml').exists()
+        assert read_captured_poses(second).positions.shape == (1, 5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+
+
+# ============================================================================ duplicates
+def test_duplicate_joint_names_are_malformed(tmp_path):
+    ns = '/dup'
+    topic = f'{ns}/joint_states'
+    proc = start_recorder(tmp_path, ns)
+    try:
+        with RosClient('dup') as c:
+            status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
+            arm = JointFeeder(c, dict(POSE), noise_deg=NOISE, topic=topic)
+            names = list(POSE) + ['J1']
+            dup = BytesFeeder(c, topic, lambda t: _dup_bytes(names))
+            assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
+            arm.start()
+            assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
+            c.spin_for(WINDOW + LAG)
+            assert c.call_trigger(f'{ns}/capture').success
+            arm.stop()
+            dup.start()
+            c.spin_for(LAG)
+            r = c.call_trigger(f'{ns}/capture')
+            assert not r.success, r.message
+            assert 'J1' in r.message and 'more than once' in r.message, r.message
+            assert c.spin_until(lambda: any(int(v['malformed.duplicate_joint']) > 0
+                                            for v in statuses(status, f'{ns}/recorder')))
+            dup.stop()
+            arm.start()
+            c.spin_for(WINDOW + LAG)
+            r = capture_until(c, f'{ns}/capture', lambda r: r.success, 10.0)
+            assert r.success and r.message.startswith('pose 1'), r.message
+            arm.close()
+            dup.close()
+        assert stop(proc) == 0
+        assert node_log(proc).count('(duplicate_joint)') == 1      # logged once
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def _dup_bytes(names):
+    from rvcal_ros.cdr import encode_joint_state
+    values = [POSE[n] for n in names[:-1]] + [POSE['J1'] + 2.0]   # J1 twice, 2 deg apart
+    return encode_joint_state(time.time_ns(), names, np.radians(values))
+
+
+def test_a_second_recorder_is_noticed_by_both_and_captures_are_refused(tmp_path):
+    ns = '/two'
+    a = start_recorder(tmp_path, ns, name='rec_a')
+    b = None
+    try:
+        with RosClient('two') as c:
+            status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
+            feeder = JointFeeder(c, dict(POSE), noise_deg=NOISE, topic=f'{ns}/joint_states')
+            assert c.wait_for_service(f'{ns}/capture'), node_log(a)
+            feeder.start()
+            assert wait_receiving(c, status, f'{ns}/recorder'), node_log(a)
+            c.spin_for(WINDOW + LAG)
+            assert c.call_trigger(f'{ns}/capture').success
+            b = start_recorder(tmp_path, ns, name='rec_b')
+            r = capture_until(c, f'{ns}/capture', lambda r: not r.success, 20.0)
+            assert not r.success and 'another recorder' in r.message, r.message
+            assert f'{ns}/capture' in r.message
+            # both say so: in their logs and in their status
+            assert c.spin_until(lambda: all('another recorder answers' in node_log(p)
+                                            for p in (a, b)), 20.0), \
+                node_log(a)[-2000:] + node_log(b)[-2000:]
+
+            def both_report():
+                seen = {v['log_path'][:len(str(tmp_path / 'rec_a'))]
+                        for v in statuses(status[-10:], f'{ns}/recorder')
+                        if 'another recorder' in v['other_recorders']
+                        and v['level'] == bytes([2])}
+                return len(seen) == 2
+            assert c.spin_until(both_report, 20.0)
+            assert stop(b) == 0, node_log(b)
+            # (the captures made before the graph showed b are in both logs)
+            r = capture_until(c, f'{ns}/capture', lambda r: r.success, 20.0)
+            assert r.success, r.message
+            feeder.close()
+        assert stop(a) == 0, node_log(a)
+    finally:
+        for p in (a, b):
+            if p is not None and p.poll() is None:
+                p.kill()
+
+
+# ============================================================================ sessions
+def test_events_carry_the_session_and_captures_their_pose_stamp_and_setup(tmp_path):
+    ns = '/sess'
+    log = tmp_path / 'rec'
+    proc = start_recorder(tmp_path, ns)
+    try:
+        with RosClient('sess') as c:
+            evs = c.collect(String, f'{ns}/events', QOS_LATCHED)
+            poses = c.collect(JointState, f'{ns}/poses', QOS_LATCHED)
+            status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
+            feeder = JointFeeder(c, dict(POSE), noise_deg=NOISE, topic=f'{ns}/joint_states')
+            assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
+            assert c.spin_until(lambda: len(evs) == 1)
+            (first,) = log.iterdir()
+            start = json.loads(evs[0].data)
+            assert start['event'] == 'session_start' and start['session'] == first.name
+            assert start['recorder'] == f'{ns}/recorder' and start['model'] == 'rv3aj_paper'
+            assert start['setup'] == '' and isinstance(start['time_ns'], int)
+            feeder.start()
+            assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
+            c.spin_for(WINDOW + LAG)
+            t_before = time.time_ns()
+            assert c.call_trigger(f'{ns}/capture').success
+            assert c.call_trigger(f'{ns}/capture').success
+            assert c.call_trigger(f'{ns}/discard_last').success
+            assert c.spin_until(lambda: len(evs) == 4 and len(poses) == 2)
+            got = [json.loads(e.data) for e in evs]
+            assert [e['event'] for e in got] == ['session_start', 'capture', 'capture',
+                                                 'discard']
+            assert all(e['session'] == first.name for e in got)
+            for e, p in zip(got[1:3], poses):
+                assert e['stamp_ns'] == stamp_ns(p)          # the pose message's stamp
+                assert e['setup'] == p.header.frame_id == ''
+                # the newest sample of the window: the feeder's own stamps
+                assert t_before - 5 * 10**9 < e['stamp_ns'] < time.time_ns()
+            assert got[3]['index'] == 1
+            assert c.call_trigger(f'{ns}/reset').success
+            assert c.spin_until(lambda: len(evs) == 6)
+            reset, start2 = (json.loads(e.data) for e in evs[4:6])
+            second = max(log.iterdir())
+            assert reset == {**reset, 'event': 'reset', 'session': first.name}
+            assert start2['event'] == 'session_start' and start2['session'] == second.name
+            assert second.name != first.name
+            c.spin_for(WINDOW + LAG)
+            assert c.call_trigger(f'{ns}/capture').success
+            assert c.spin_until(lambda: len(evs) == 7)
+            ev = json.loads(evs[6].data)
+            assert ev['session'] == second.name and ev['index'] == 0
+            feeder.close()
+        assert stop(proc) == 0
+        # the session logs hold the same events, session_start first
+        for folder, kinds in ((first, ['session_start', 'capture', 'capture', 'discard',
+                                       'reset']),
+                              (second, ['session_start', 'capture'])):
+            logged = [json.loads(decode_string(d)) for t, *_, d in iter_messages(folder)
+                      if t == f'{ns}/events']
+            assert [e['event'] for e in logged] == kinds
+            assert {e['session'] for e in logged} == {folder.name}
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def decode_string(data):
+    from rvcal_ros.cdr import decode_string as dec
+    return dec(data)
+
+
+def test_setup_parameter_is_recorded_and_validated_at_run_time(tmp_path):
+    ns = '/setup'
+    proc = start_recorder(tmp_path, ns, setup='A')
+    try:
+        with RosClient('setup') as c:
+            evs = c.collect(String, f'{ns}/events', QOS_LATCHED)
+            poses = c.collect(JointState, f'{ns}/poses', QOS_LATCHED)
+            status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
+            feeder = JointFeeder(c, dict(POSE), noise_deg=NOISE, topic=f'{ns}/joint_states')
+            assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
+            feeder.start()
+            assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
+            c.spin_for(WINDOW + LAG)
+            r = c.call_trigger(f'{ns}/capture')
+            assert r.success and r.message.endswith('setup A'), r.message
+            client = parameters(c, f'{ns}/recorder')
+            res = set_param(c, client, 'setup', 'B_2')
+            assert res.successful, res.reason
+            r = c.call_trigger(f'{ns}/capture')
+            assert r.success and r.message.endswith('setup B_2'), r.message
+            for bad in ('B.2', 'has space', 'a/b'):
+                res = set_param(c, client, 'setup', bad)
+                assert not res.successful and 'setup' in res.reason, bad
+                assert 'no dots, spaces' in res.reason, res.reason
+            (value,) = done(c, client.get_parameters(['setup'])).values
+            assert value.string_value == 'B_2'
+            assert c.spin_until(lambda: len(poses) == 2 and len(evs) == 3)
+            assert [p.header.frame_id for p in poses] == ['A', 'B_2']
+            got = [json.loads(e.data) for e in evs]
+            assert got[0]['setup'] == 'A'                   # session_start
+            assert [e['setup'] for e in got[1:]] == ['A', 'B_2']
+            assert c.spin_until(lambda: statuses(status, f'{ns}/recorder')[-1]['setup']
+                                == 'B_2')
+            feeder.close()
+        assert stop(proc) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+# ============================================================================ burst
+def test_a_burst_of_waiting_captures_does_not_starve_the_other_services(tmp_path):
+    ns = '/burst'
+    timeout_s = 3.0
+    proc = start_recorder(tmp_path, ns, still_timeout_s=timeout_s, stale_s=2.0)
+    try:
+        with RosClient('burst') as c:
+            status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
+            # the arm never settles: every capture waits its still_timeout_s
+            feeder = JointFeeder(c, lambda t: {**POSE, 'J1': 10.0 + 5.0 * (t % 100)},
+                                 noise_deg=NOISE, topic=f'{ns}/joint_states')
+            assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
+            assert c.wait_for_service(f'{ns}/discard_last'), node_log(proc)
+            client = parameters(c, f'{ns}/recorder')
+            feeder.start()
+            assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
+            c.spin_for(WINDOW + LAG)
+            cap = c._clients[f'{ns}/capture']
+            t0 = time.monotonic()
+            futures = [cap.call_async(Trigger.Request()) for _ in range(200)]
+            c.spin_for(0.3)
+            t1 = time.monotonic()
+            dis = c._clients[f'{ns}/discard_last'].call_async(Trigger.Request())
+            r = done(c, dis, 10.0)
+            t_discard = time.monotonic() - t1
+            assert r.message == 'no pose to discard', r.message
+            pending = sum(not f.done() for f in futures)
+            t1 = time.monotonic()
+            (value,) = done(c, client.get_parameters(['still_tolerance_deg'])).values
+            assert value.double_value == pytest.approx(0.1)
+            res = set_param(c, client, 'stale_s', 2.5)
+            assert res.successful, res.reason
+            t_params = time.monotonic() - t1
+            # answered while the burst waits (generous limits: a loaded 2-core machine)
+            assert t_discard < 2.0 and t_params < 4.0, (t_discard, t_params)
+            assert pending > 150, pending
+            assert c.spin_until(lambda: all(f.done() for f in futures), timeout_s + 30.0), \
+                f'{sum(not f.done() for f in futures)} captures unanswered'
+            replies = [f.result() for f in futures]
+            assert not any(r.success for r in replies)
+            assert all(re.match(r'J1 moved \d+\.\d+ deg', r.message) for r in replies), \
+                {r.message for r in replies}
+            # each waited for the arm about its own still_timeout_s, not one after another
+            assert time.monotonic() - t0 < timeout_s + 20.0
+            feeder.close()
+        assert stop(proc) == 0, node_log(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+# ============================================================================ manners
+def _describe(c, client, names):
+    return dict(zip(names, done(c, client.describe_parameters(names)).descriptors))
+
+
+def test_parameters_have_descriptors_and_are_validated_at_run_time(tmp_path):
+    ns = '/params'
+    proc = start_recorder(tmp_path, ns)
+    try:
+        with RosClient('params') as c:
+            status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
+            feeder = JointFeeder(c, lambda t: {**POSE, 'J2': 20.0 + 0.2 * (t % 100)},
+                                 noise_deg=0.0, topic=f'{ns}/joint_states')
+            client = parameters(c, f'{ns}/recorder')
+            names = ['model_file', 'log_dir', 'ring_s', 'still_window_s',
+                     'still_tolerance_deg', 'still_timeout_s', 'stale_s']
+            d = _describe(c, client, names)
+            assert all(d[n].description for n in names)
+            assert [n for n in names if d[n].read_only] == ['model_file', 'log_dir', 'ring_s']
+            assert _describe(c, client, ['setup'])['setup'].description
+            for n in ('ring_s', 'still_window_s', 'still_tolerance_deg', 'still_timeout_s',
+                      'stale_s'):
+                (rng,) = d[n].floating_point_range
+                assert rng.from_value < rng.to_value
+            assert d['still_timeout_s'].floating_point_range[0].from_value == 0.0
+            res = set_param(c, client, 'model_file', MODEL)
+            assert not res.successful and 'read-only' in res.reason, res.reason
+            for name, value in (('stale_s', -1.0), ('still_window_s', 'abc'),
+                                ('still_window_s', 20.0), ('still_tolerance_deg', 0.0)):
+                res = set_param(c, client, name, value)
+                assert not res.successful and res.reason, (name, value)
+            res = set_param(c, client, 'still_tolerance_deg', 0.05)
+            assert res.successful, res.reason
+            res = set_param(c, client, 'still_window_s', 1)          # an integer is fine
+            assert res.successful, res.reason
+            assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
+            feeder.start()
+            assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
+            c.spin_for(1.0 + LAG)
+            r = c.call_trigger(f'{ns}/capture')        # 0.2 deg/s: 0.2 deg over 1 s
+            assert not r.success, r.message
+            assert re.match(r'J2 moved \d\.\d+ deg in the last 1 s \(tolerance 0.05\)',
+                            r.message), r.message
+            feeder.close()
+        assert stop(proc) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+@pytest.mark.parametrize('module', [RECORDER, 'rvcal_ros.nodes.sim_arm'])
+@pytest.mark.parametrize('bad', [['-p', 'foo'], ['-r', 'bad'],
+                                 ['--params-file', '/nonexistent/params.yaml']])
+def test_unparsable_ros_args_give_one_line_and_exit_2(tmp_path, module, bad):
+    cmd = node_command(module, {'model_file': MODEL}, bad)
+    p = subprocess.run(cmd, cwd=str(REPO), env=ros_env(tmp_path), capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2, p.stderr
+    assert 'Traceback' not in p.stderr, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ': error: ' in ln]
+    assert len(lines) == 1 and lines[0].startswith('rvcal_'), p.stderr
+
+
+def test_bad_setup_at_start_gives_one_line_and_exit_2(tmp_path):
+    cmd = node_command(RECORDER, params(tmp_path / 'log', setup='a.b'))
+    p = subprocess.run(cmd, cwd=str(REPO), env=ros_env(tmp_path), capture_output=True,
+                       text=True, timeout=30)
+    assert p.returncode == 2, p.stderr
+    assert 'Traceback' not in p.stderr and 'setup' in p.stderr, p.stderr
+
+
+def test_diagnostics_and_sim_time(tmp_path):
+    """Status on /diagnostics too; with use_sim_time the status and event times follow
+    /clock, and a pose's stamp follows the joint states' own time base."""
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+    ns = '/simtime'
+    sim_t0 = 1000 * 10**9                    # the simulation's clock starts at 1000 s
+    proc = start_node(RECORDER, {**params(tmp_path / 'rec'), 'use_sim_time': True},
+                      tmp_path, name='rec',
+                      ros_args=['-r', f'__ns:={ns}', '-r', f'/joint_states:={ns}/joint_states'])
+    try:
+        with RosClient('simtime') as c:
+            diag = c.collect(DiagnosticArray, '/diagnostics', QOS_STATUS)
+            evs = c.collect(String, f'{ns}/events', QOS_LATCHED)
+            poses = c.collect(JointState, f'{ns}/poses', QOS_LATCHED)
+            clock = c.publisher(Clock, '/clock', QOS_STATUS)
+            t_start = time.monotonic()
+
+            def sim_now():
+                return sim_t0 + int((time.monotonic() - t_start) * 1e9)
+
+            def tick():
+                while not stopped.is_set():
+                    s, ns_ = divmod(sim_now(), 10**9)
+                    try:
+                        clock.publish(Clock(clock=Time(sec=s, nanosec=ns_)))
+                    except Exception:  # noqa: BLE001 - the client closed
+                        return
+                    stopped.wait(0.01)
+            stopped = threading.Event()
+            threading.Thread(target=tick, daemon=True).start()
+            feeder = BytesFeeder(c, f'{ns}/joint_states',
+                                 lambda t: pose_bytes(POSE, stamp_ns=sim_now()))
+            assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
+            feeder.start()
+            assert c.spin_until(lambda: any(int(v.get('messages_received', 0)) > 0 for v in
+                                            statuses(diag, f'{ns}/recorder')), 15.0)
+            c.spin_for(WINDOW + LAG)
+            r = capture_until(c, f'{ns}/capture', lambda r: r.success, 10.0)
+            assert r.success, r.message
+            assert c.spin_until(lambda: len(poses) == 1 and len(evs) >= 2)
+            ev = json.loads(evs[-1].data)
+            assert ev['event'] == 'capture'
+            assert sim_t0 < ev['stamp_ns'] == stamp_ns(poses[0]) < sim_now()
+            assert sim_t0 < ev['time_ns'] < sim_now() + 10**9          # node clock
+            mine = [m for m in diag if any(s.name == f'{ns}/recorder' for s in m.status)]
+            assert mine and sim_t0 < stamp_ns(mine[-1]) < sim_now() + 10**9
+            stopped.set()
+            feeder.close()
+        assert stop(proc) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_sigterm_while_captures_wait_exits_cleanly(tmp_path):
+    """Captures parked (coroutines waiting for the arm) do not hold the exit up: the
+    executors are shut down and joined, the session finished."""
+    ns = '/term'
+    proc = start_recorder(tmp_path, ns, still_timeout_s=30.0, stale_s=5.0)
+    try:
+        with RosClient('term') as c:
+            status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
+            feeder = JointFeeder(c, lambda t: {**POSE, 'J1': 10.0 + 5.0 * (t % 100)},
+                                 topic=f'{ns}/joint_states')
+            assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
+            feeder.start()
+            assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
+            cap = c._clients[f'{ns}/capture']
+            futures = [cap.call_async(Trigger.Request()) for _ in range(20)]
+            c.spin_for(1.0)
+            assert not any(f.done() for f in futures)
+            t0 = time.monotonic()
+            assert stop(proc, timeout=10.0) == 0, node_log(proc)
+            assert time.monotonic() - t0 < 10.0
+            feeder.close()
+        text = node_log(proc)
+        assert 'terminate called' not in text and 'Traceback' not in text, text[-3000:]
+        assert 'session log finished' in text
+        (folder,) = (tmp_path / 'rec').iterdir()
+        assert (folder / 'metadata.yaml').exists()
+    finally:
+        if proc.poll() is None:
+            proc.kill()

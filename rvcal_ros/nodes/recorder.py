@@ -7,49 +7,83 @@ Node ``/rvcal/recorder`` (``Node('recorder', namespace='rvcal')``). Names:
   (-> ``/rvcal/calibration``, the calibrator's latched result, logged only);
 - offers services ``capture``, ``discard_last``, ``reset`` (std_srvs/Trigger) and
   publishes ``poses`` (JointState, rad, model joint order, reliable + transient_local),
-  ``events`` (String JSON, reliable + transient_local) and ``status``
-  (DiagnosticArray, 1 Hz). These are relative: ``-r __ns:=/cell2`` moves them to
-  ``/cell2/capture`` ... while ``/joint_states`` stays put.
+  ``events`` (String JSON, reliable + transient_local), ``status`` (DiagnosticArray,
+  1 Hz) and the same status on ``/diagnostics`` (what the diagnostic aggregator and
+  rqt_robot_monitor read). These are relative: ``-r __ns:=/cell2`` moves them to
+  ``/cell2/capture`` ... while ``/joint_states`` and ``/diagnostics`` stay put.
 
-Every received JointState is logged with its exact wire bytes (raw subscription) into
-``log_dir/<YYYYmmdd-HHMMSS>_<robot>/`` (a rosbag2 bag folder, never overwritten); the
-topics are recorded under their resolved names. A capture reply is sent only after its
-pose and event are flushed to disk (fsync). ``reset`` ends the session file and starts a
-new one. The JointState callback only decodes, maps by name into a fixed-size numpy ring
-and appends to the log: memory does not grow with session length.
+Sessions. Every received JointState is logged with its exact wire bytes (raw
+subscription) into ``log_dir/<YYYYmmdd-HHMMSS>_<robot>/`` (a rosbag2 bag folder, never
+overwritten); the topics are recorded under their resolved names. The folder name is the
+session id: every event carries it (``"session"``), a ``session_start`` event opens each
+session (at start and after ``reset``), and a capture event has the pose message's
+``header.stamp`` (``stamp_ns``: the newest sample of the still window, in the joint
+states' own time base) and ``header.frame_id`` (``setup``: the ``setup`` parameter, ''
+for a single placement). Event ``time_ns`` and status stamps follow the node clock
+(``use_sim_time``); the log's receive times are wall-clock, as rosbag2 records them.
 
-The JointState subscription belongs to a helper node in the same process,
-``/rvcal/recorder_stream``, spun by its own single-threaded executor: rclpy's
-MultiThreadedExecutor (which the services need, so that a capture can wait while samples
-keep arriving) costs about 1 ms of CPU per message and loses half of a 1 kHz stream.
+A capture reply is sent only after its pose and event are flushed to disk (fsync).
+When the log cannot be written (a full disk), the file is cut back to its last complete
+flush, so that it stays readable (``rvcal repair`` finishes it), and captures are refused
+with the reason ("log disk full: ...") until a ``reset`` starts a new session; the node
+keeps serving.
+
+Refusals. A capture is refused while the log is down; while another node answers the
+same ``capture`` service or publishes on the same ``events``/``poses`` topics (a second
+recorder: both notice it, and both say so in the log and the status); while malformed
+JointStates are fresh (a model joint missing or named twice, a NaN, names and positions
+of different lengths, undecodable bytes; each kind is counted and logged once); when the
+arm data is stale (freshness is judged from the last message carrying the model's
+joints: a gripper-only or empty JointState on the same topic does not refresh it); and
+while the arm moves (with ``still_timeout_s`` > 0 the capture waits for it to settle).
+
+Threads. The JointState subscription belongs to a helper node in the same process,
+``/rvcal/recorder_stream``, spun by an EventsExecutor in a thread of its own (a
+SingleThreadedExecutor with ``stream_executor:=single``): the callback compares the
+message's name block with the layouts already seen (bytes, no decoding), reads the
+positions at their known offset into a fixed-size ring and appends the bytes to the log;
+memory does not grow with session length. The services, parameters and timers run on a
+SingleThreadedExecutor. A capture that waits for the arm to settle is a coroutine: it
+parks a future that a watcher thread completes (woken by the stream at most every 10 ms,
+and at the capture's deadline), so no executor thread sleeps and no lock is held while
+it waits: discard_last, reset and the parameter services keep answering during a burst.
+
 Global remaps (``-r /joint_states:=...``, ``-r __ns:=...``) apply to both nodes; don't
 use ``-r __node:=`` (it would give both the same name).
 """
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
+import re
+import struct
 import sys
 import threading
 import time
+import traceback
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from diagnostic_msgs.msg import DiagnosticStatus
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ..bag import JOINT_STATE, STRING, SessionWriter
-from ..cdr import CdrError, decode_joint_state, encode_joint_state, encode_string
+from ..cdr import (CdrError, decode_joint_state, decode_joint_state_names,
+                   encode_joint_state, encode_string)
 from ..model import load_model
 from ..poses import window_motion
-from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STATUS,
-                     QOS_STREAM, ParameterError, declare, run)
+from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STREAM,
+                     Diagnostics, ParameterError, Spec, declare_spec, diagnostic_status, run)
 
 DEG = math.pi / 180.0
 MAX_RATE_HZ = 2000.0          # ring capacity = ring_s * this
@@ -57,7 +91,17 @@ MAX_RATE_HZ = 2000.0          # ring capacity = ring_s * this
 QOS_SERVICE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 MALFORMED_KINDS = ('undecodable', 'length_mismatch', 'nan', 'unknown_names_only',
-                   'missing_joint')
+                   'missing_joint', 'duplicate_joint')
+# kinds that refuse captures while fresh (a message naming no model joint, e.g. a
+# gripper's, is only logged)
+REFUSING_KINDS = ('missing_joint', 'duplicate_joint', 'nan', 'length_mismatch',
+                  'undecodable')
+SETUP_NAME = re.compile(r'[A-Za-z0-9_-]*')
+NOTIFY_NS = 10_000_000        # the stream wakes the settle watcher at most this often
+GRAPH_CACHE_S = 0.2           # graph answers reused this long by captures
+MAX_LAYOUTS = 8               # name layouts remembered (arm, gripper, ...)
+_STAMP = struct.Struct('<iI')
+_U32 = struct.Struct('<I')
 
 
 class Ring:
@@ -107,164 +151,455 @@ class Refusal(Exception):
         self.wait = wait
 
 
+# ============================================================================ layouts
+class Layout(NamedTuple):
+    """What the bytes of one JointState name layout say, learnt once per layout.
+
+    ``prefix``: the message bytes from offset 12 (after the header stamp) to the end of
+    the position count (frame_id, names, count): a message starting with them has the
+    same names and the positions at ``offset``. ``kind``/``why``: None, or the
+    malformed kind it is. ``index``: message position of each model joint.
+    """
+    prefix: bytes
+    kind: str | None
+    why: str
+    offset: int
+    end: int
+    n: int
+    index: np.ndarray
+
+
+def learn_layout(data: bytes, model_names: list[str]) -> Layout:
+    """The layout of one JointState (CdrError when its bytes are not one)."""
+    _, _, names, pos = decode_joint_state_names(data)
+    count_at = pos + (-(pos - 4) % 4)
+    if count_at + 4 > len(data):
+        raise CdrError(f'JointState: truncated at byte {count_at} (need 4 more)')
+    (m,) = _U32.unpack_from(data, count_at)
+    count_end = count_at + 4
+    offset = count_end + (-(count_end - 4) % 8) if m else count_end
+    decode_joint_state(data)                      # the rest must decode too
+    index = [names.index(j) if j in names else -1 for j in model_names]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    missing = [j for j, i in zip(model_names, index) if i < 0]
+    if twice:
+        kind, why = 'duplicate_joint', f'names {", ".join(twice)} more than once'
+    elif len(missing) == len(model_names):
+        kind, why = 'unknown_names_only', (f'no model joint among {list(names)}' if names
+                                           else 'no joint names at all')
+    elif missing:
+        kind, why = 'missing_joint', f'lacks model joint {", ".join(missing)}'
+    elif m != len(names):
+        kind, why = 'length_mismatch', f'{len(names)} names but {m} positions'
+    else:
+        kind, why = None, ''
+    return Layout(bytes(data[12:count_end]), kind, why, offset, offset + 8 * m, len(names),
+                  np.array(index, dtype=np.intp))
+
+
+def tail_fits(data: bytes, at: int) -> bool:
+    """Do the velocity and effort sequences after the positions (ending at ``at``) fit?"""
+    size = len(data)
+    for _ in (0, 1):
+        at += -(at - 4) % 4
+        if at + 4 > size:
+            return False
+        (n,) = _U32.unpack_from(data, at)
+        at += 4
+        if n:
+            at += -(at - 4) % 8 + 8 * n
+            if at > size:
+                return False
+    return True
+
+
+def _remove_unstarted(path: Path) -> None:
+    """Remove what a session that could not start left (it holds no message)."""
+    try:
+        if path.is_dir():
+            for f in path.iterdir():
+                f.unlink()
+            path.rmdir()
+        elif path.exists():
+            path.unlink()
+    except OSError:
+        pass
+
+
+def log_error_text(exc: OSError, doing: str = '') -> str:
+    """One line for a failed log write: 'log disk full: ...' for ENOSPC/EDQUOT."""
+    full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
+    what = exc.strerror or str(exc)
+    where = f' ({doing})' if doing else ''
+    return (f'log disk full: {what}{where}' if full
+            else f'log write failed: [Errno {exc.errno}] {what}{where}')
+
+
+def model_setup_names(model) -> list[str] | None:
+    """The placements a model lists, or None when it lists none (any valid name then).
+
+    Hook for multi-placement models (``setups:`` in the model file): once the model
+    carries them, the ``setup`` parameter must be one of their names.
+    """
+    setups = getattr(model, 'setups', None)
+    if not setups:
+        return None
+    names = []
+    for s in setups:
+        if isinstance(s, str):
+            name = s
+        elif isinstance(s, dict):
+            name = s.get('name')
+        else:
+            name = getattr(s, 'name', None)
+        if name:
+            names.append(str(name))
+    return names or None
+
+
+def setup_problem(model, name) -> str:
+    """Why ``name`` is not a valid setup for ``model`` ('' when it is)."""
+    if not isinstance(name, str) or not SETUP_NAME.fullmatch(name):
+        return ("a setup name has letters, digits, '_' and '-' only (no dots, spaces or "
+                "slashes), or is '' for a single placement")
+    names = model_setup_names(model)
+    if names is not None and name not in names:
+        return f'the model lists setups {", ".join(names)}; {name!r} is none of them'
+    return ''
+
+
+# ============================================================================ node
 class Recorder(Node):
     def __init__(self):
         super().__init__('recorder', namespace=NAMESPACE)
-        pos = lambda v: v > 0  # noqa: E731
-        model_file = declare(self, 'model_file', '', 'path of the robot model YAML (required)',
-                             lambda v: bool(v) and Path(v).is_file(), 'an existing model file')
-        self.log_dir = declare(self, 'log_dir', 'sessions', 'folder for session logs',
-                               lambda v: bool(v), 'a non-empty path')
-        self.window_s = declare(self, 'still_window_s', 0.5,
-                                'capture: seconds the arm must have been still', pos)
-        self.tol_deg = declare(self, 'still_tolerance_deg', 0.1,
-                               'capture: max peak-to-peak of every joint over the window',
-                               pos)
-        self.timeout_s = declare(self, 'still_timeout_s', 0.0,
-                                 'capture: seconds to wait for the arm to settle (0: refuse)',
-                                 lambda v: v >= 0)
-        self.stale_s = declare(self, 'stale_s', 0.5,
-                               'capture: refuse when the newest sample is older', pos)
-        ring_s = declare(self, 'ring_s', 10.0, 'seconds of samples kept in memory',
-                         lambda v: v > self.window_s, 'more than still_window_s')
+        self.specs: dict[str, Spec] = {}
+        model_file = self._declare(Spec(
+            'model_file', '', 'path of the robot model YAML (required)',
+            lambda v: bool(v) and Path(v).is_file(), 'an existing model file',
+            read_only=True))
+        self.log_dir = self._declare(Spec('log_dir', 'sessions', 'folder for session logs',
+                                          lambda v: bool(v), 'a non-empty path',
+                                          read_only=True))
+        self.window_s = self._declare(Spec(
+            'still_window_s', 0.5, 'capture: seconds the arm must have been still',
+            low=0.01, high=60.0))
+        self.tol_deg = self._declare(Spec(
+            'still_tolerance_deg', 0.1,
+            'capture: max peak-to-peak of every joint over the window', low=1e-6,
+            high=180.0))
+        self.timeout_s = self._declare(Spec(
+            'still_timeout_s', 0.0,
+            'capture: seconds to wait for the arm to settle (0: refuse at once)',
+            low=0.0, high=600.0))
+        self.stale_s = self._declare(Spec(
+            'stale_s', 0.5, 'capture: refuse when the last JointState carrying the model '
+            'joints is older (seconds)', low=0.01, high=3600.0))
+        ring_s = self._declare(Spec('ring_s', 10.0, 'seconds of samples kept in memory',
+                                    lambda v: v > self.window_s, 'more than still_window_s',
+                                    read_only=True, low=0.1, high=600.0))
+        self.side_executor = self._declare(Spec(
+            'stream_executor', 'events', 'executor of the JointState stream: events '
+            '(rclpy EventsExecutor) or single (SingleThreadedExecutor)',
+            lambda v: v in ('events', 'single'), 'events or single', read_only=True))
         self.model = load_model(model_file)
         self.model_yaml = Path(model_file).read_text(encoding='utf-8')
         self.names = list(self.model.joint_names)
+        self.setup = self._declare(Spec(
+            'setup', '', "placement of the pivot and bar for the next captures ('' for a "
+            'single placement); recorded with each capture (event, pose frame_id)',
+            lambda v: not setup_problem(self.model, v),
+            lambda v: setup_problem(self.model, v)))
+        self.ring_s = ring_s
         self.ring = Ring(max(int(ring_s * MAX_RATE_HZ), 100), len(self.names))
 
         self._lock = threading.Lock()          # ring, writer, counters (held briefly)
-        self._capture_lock = threading.Lock()  # serialises capture/discard/reset
-        self._layout: tuple | None = None      # (names tuple, index array or None, kind)
+        self._layouts: list[Layout] = []
         self.malformed = dict.fromkeys(MALFORMED_KINDS, 0)
-        self._bad_t = dict.fromkeys(MALFORMED_KINDS, 0)   # last time of each kind
+        self._bad_t = dict.fromkeys(MALFORMED_KINDS, 0)   # last time (monotonic ns)
         self._bad_why = dict.fromkeys(MALFORMED_KINDS, '')
-        self._last_msg_ns = 0
+        self._last_msg_ns = 0         # monotonic ns of the last JointState of any kind
+        self._last_arm_ns = 0         # ... of the last one carrying the model's joints
         self._last_stamp = 0
         self._received = 0
-        self._rate_mark = (time.monotonic(), 0)
-        self.rate_hz = 0.0
+        self._arm_received = 0
+        self._since_arm = 0           # other JointStates since the last arm sample
+        self._other_why = ''
+        self._unlogged = 0
+        self._stream_bug = False
+        self._rate_mark = (time.monotonic(), 0, 0)
+        self.rate_hz = self.arm_rate_hz = 0.0
         self.poses: list[np.ndarray] = []
         self.last_refusal = ''
         self.writer: SessionWriter | None = None
+        self.session = ''
+        self.session_path: Path | None = None
         self._sync_fd: int | None = None
+        self._good_size = 0
+        self._log_error = ''
+        self._rivals = ''
+        self._rivals_at = -math.inf
+        # captures waiting for the arm to settle: (deadline, future), watched by a thread
+        self._cond = threading.Condition()
+        self._waiters: list[tuple[float, Future]] = []
+        self._waiting = False
+        self._notify_at = 0
+        self._stopping = False
 
-        services = ReentrantCallbackGroup()
-        # the kHz stream: a helper node in this process with its own single-threaded
-        # executor (common.run spins side_nodes); the services must not wait behind it
+        # the kHz stream: a helper node in this process with its own executor
+        # (common.run spins side_nodes); the services must not wait behind it
         self.stream_node = Node('recorder_stream', namespace=NAMESPACE, context=self.context)
         self.side_nodes = [self.stream_node]
         self.sub = self.stream_node.create_subscription(
             JointState, '/joint_states', self._on_joint_state, QOS_STREAM, raw=True)
         self.cal_sub = self.create_subscription(String, 'calibration', self._on_calibration,
-                                                QOS_RESULT, raw=True,
-                                                callback_group=MutuallyExclusiveCallbackGroup())
+                                                QOS_RESULT, raw=True)
         self.pose_pub = self.create_publisher(JointState, 'poses', QOS_LATCHED)
         self.event_pub = self.create_publisher(String, 'events', QOS_LATCHED)
-        self.status_pub = self.create_publisher(DiagnosticArray, 'status', QOS_STATUS)
+        self.diagnostics = Diagnostics(self, also='status')
         self.topics = {'joint_states': self.sub.topic_name, 'poses': self.pose_pub.topic_name,
                        'events': self.event_pub.topic_name,
                        'calibration': self.cal_sub.topic_name}
-        self._open_session()
-        for name, cb in (('capture', self._srv_capture), ('discard_last', self._srv_discard),
-                         ('reset', self._srv_reset)):
-            self.create_service(Trigger, name, cb, qos_profile=QOS_SERVICE,
-                                callback_group=services)
-        self.create_timer(1.0, self._publish_status,
-                          callback_group=MutuallyExclusiveCallbackGroup())
+        try:
+            self._open_session()
+        except OSError as exc:
+            raise ParameterError(f'log_dir {self.log_dir!r}: cannot start a session: '
+                                 f'{exc}') from None
+        # a waiting capture holds its callback group until it answers: the captures get a
+        # reentrant one of their own, so that they neither wait behind each other nor keep
+        # discard_last, reset and the parameter services (the default group) waiting
+        captures = ReentrantCallbackGroup()
+        self._srvs = {}
+        for name, cb, group in (('capture', self._srv_capture, captures),
+                                ('discard_last', self._srv_discard, None),
+                                ('reset', self._srv_reset, None)):
+            self._srvs[name] = self.create_service(Trigger, name, cb, qos_profile=QOS_SERVICE,
+                                                   callback_group=group)
+        self.create_timer(1.0, self._publish_status)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
+        self._watcher = threading.Thread(target=self._watch, name='settle watcher',
+                                         daemon=True)
+        self._watcher.start()
         self.get_logger().info(
             f'recording {self.topics["joint_states"]} for {self.model.name} '
             f'({", ".join(self.names)}) into {self.session_path}; still: '
             f'{self.tol_deg:g} deg over {self.window_s:g} s, wait {self.timeout_s:g} s, '
-            f'stale {self.stale_s:g} s')
+            f'stale {self.stale_s:g} s' + (f'; setup {self.setup}' if self.setup else ''))
+
+    def _declare(self, spec: Spec):
+        self.specs[spec.name] = spec
+        return declare_spec(self, spec)
+
+    def _now_ns(self) -> int:
+        """Node clock (ROS time: follows /clock with use_sim_time)."""
+        return self.get_clock().now().nanoseconds
+
+    # ------------------------------------------------------------------ parameters
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        """Validate a run-time set (read-only ones rclpy refuses before this)."""
+        window = self.window_s
+        for p in params:
+            spec = self.specs.get(p.name)
+            if spec is None:
+                continue
+            value, why = spec.validate(p.value)
+            if why:
+                return SetParametersResult(successful=False, reason=why)
+            if p.name == 'still_window_s':
+                window = value
+        if window >= self.ring_s:
+            return SetParametersResult(successful=False, reason=(
+                f'parameter still_window_s={window:g} is invalid: must be less than ring_s '
+                f'({self.ring_s:g})'))
+        return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, params) -> None:
+        attrs = {'still_window_s': 'window_s', 'still_tolerance_deg': 'tol_deg',
+                 'still_timeout_s': 'timeout_s', 'stale_s': 'stale_s', 'setup': 'setup'}
+        for p in params:
+            if p.name in attrs:
+                value, _ = self.specs[p.name].validate(p.value)
+                setattr(self, attrs[p.name], value)
+                self.get_logger().info(f'{p.name} set to {value!r}')
+        with self._cond:
+            self._cond.notify()             # waiting captures: judge with the new values
 
     # ------------------------------------------------------------------ session log
     def _open_session(self) -> None:
+        """Start a new session file and announce it (OSError when it cannot start)."""
         path = session_folder(self.log_dir, self.model.name)
         try:
             writer = SessionWriter(path, metadata={'rvcal_model': {'yaml': self.model_yaml}})
-        except OSError as exc:
-            raise ParameterError(f'log_dir {self.log_dir!r}: cannot start a session: '
-                                 f'{exc}') from None
-        writer.add_topic(self.topics['joint_states'], JOINT_STATE, 'reliable_volatile',
-                         QOS_STREAM.depth)
-        writer.add_topic(self.topics['poses'], JOINT_STATE, 'reliable_transient_local',
-                         LATCHED_DEPTH)
-        writer.add_topic(self.topics['events'], STRING, 'reliable_transient_local',
-                         LATCHED_DEPTH)
-        writer.add_topic(self.topics['calibration'], STRING, 'reliable_transient_local', 1)
-        writer.flush(durable=True)
-        self.session_path = path
-        self.writer = writer
+        except OSError:
+            _remove_unstarted(path)
+            raise
+        try:
+            writer.add_topic(self.topics['joint_states'], JOINT_STATE, 'reliable_volatile',
+                             QOS_STREAM.depth)
+            writer.add_topic(self.topics['poses'], JOINT_STATE, 'reliable_transient_local',
+                             LATCHED_DEPTH)
+            writer.add_topic(self.topics['events'], STRING, 'reliable_transient_local',
+                             LATCHED_DEPTH)
+            writer.add_topic(self.topics['calibration'], STRING, 'reliable_transient_local',
+                             1)
+            writer.flush(durable=True)
+            sync_fd = os.open(writer.file, os.O_RDONLY)
+        except OSError:
+            writer.abandon(None)
+            _remove_unstarted(path)
+            raise
+        with self._lock:
+            self.writer = writer
+            self.session_path = path
+            self.session = path.name
+            # fsync through our own descriptor, outside the lock the stream callback takes
+            self._sync_fd = sync_fd
+            self._good_size = os.fstat(sync_fd).st_size
+            self._log_error = ''
+        try:
+            self._log_and_publish(None, self._event(
+                'session_start', recorder=self.get_fully_qualified_name(),
+                model=self.model.name, setup=self.setup))
+        except Refusal:
+            pass                                # logged by _fail_log; captures refused
+
+    def _fail_log(self, exc: OSError, doing: str) -> str:
+        """The log cannot be written: give the file up at its last complete flush.
+
+        Called with ``self._lock`` held. Returns the one-line reason.
+        """
+        why = log_error_text(exc, doing)
+        writer, self.writer = self.writer, None
+        if writer is None:
+            return self._log_error or why
+        self._log_error = why
+        try:
+            writer.abandon(self._good_size)
+        except OSError as e2:
+            why2 = f'{e2.strerror or e2}'
+            self.get_logger().error(f'cannot cut the session file back: {why2}')
         if self._sync_fd is not None:
             os.close(self._sync_fd)
-        # fsync through our own descriptor, outside the lock the JointState callback takes
-        self._sync_fd = os.open(writer.file, os.O_RDONLY)
+            self._sync_fd = None
+        self.get_logger().error(
+            f'{why}; {self.session_path} keeps everything up to the last flush (unfinished: '
+            '`rvcal repair` completes it); captures are refused until a reset starts a new '
+            'session')
+        return why
+
+    def _flush_locked(self, doing: str) -> None:
+        """Flush the writer into the OS (lock held); on failure give the log up."""
+        if self.writer is None:
+            return
+        try:
+            self.writer.flush()
+            self._good_size = os.fstat(self._sync_fd).st_size
+        except OSError as exc:
+            self._fail_log(exc, doing)
 
     def close(self) -> None:
-        """Finish the session file (called on shutdown)."""
+        """Finish the session file (called on shutdown, after the executors stopped)."""
+        with self._cond:
+            self._stopping = True
+            self._cond.notify_all()
+        self._watcher.join(2.0)
         with self._lock:
             writer, self.writer = self.writer, None
+            path = self.session_path
             if writer is not None:
-                writer.close()
+                try:
+                    writer.close()
+                except OSError as exc:
+                    why = log_error_text(exc, 'finishing the session file')
+                    try:
+                        writer.abandon(self._good_size)
+                    except OSError:
+                        pass
+                    print(f'[rvcal.recorder] session log NOT finished ({why}): {path} keeps '
+                          f'everything up to its last flush; run `rvcal repair {path}` once '
+                          'there is space', file=sys.stderr, flush=True)
+                else:
+                    print(f'[rvcal.recorder] session log finished: {path}',
+                          file=sys.stderr, flush=True)
+            elif self._log_error and path is not None:
+                print(f'[rvcal.recorder] session log NOT finished ({self._log_error}): '
+                      f'{path} keeps everything acknowledged; run `rvcal repair {path}` '
+                      'once there is space', file=sys.stderr, flush=True)
+            if self._sync_fd is not None:
                 os.close(self._sync_fd)
                 self._sync_fd = None
-                print(f'[rvcal.recorder] session log finished: {self.session_path}',
-                      file=sys.stderr, flush=True)
 
     # ------------------------------------------------------------------ hot path
     def _on_joint_state(self, data: bytes) -> None:
-        now = time.time_ns()
         try:
-            msg = decode_joint_state(data)
-        except CdrError as exc:
-            self._malformed('undecodable', now, str(exc))
-            stamp = now
-            q = None
-        else:
-            stamp = msg.stamp_ns or now
-            q = self._map(msg, now)
+            self._take(data)
+        except Exception:  # noqa: BLE001 - a bug: say it once, keep the stream alive
+            if not self._stream_bug:
+                self._stream_bug = True
+                self.get_logger().error('JointState callback failed (a bug; further ones '
+                                        f'silent):\n{traceback.format_exc()}')
+
+    def _take(self, data: bytes) -> None:
+        now = time.time_ns()
+        mono = time.monotonic_ns()
+        layout = None
+        for lay in self._layouts:
+            if data.startswith(lay.prefix, 12):
+                if tail_fits(data, lay.end):
+                    layout = lay
+                break
+        kind = why = None
+        if layout is None:
+            try:
+                layout = learn_layout(data, self.names)
+            except CdrError as exc:
+                kind, why = 'undecodable', str(exc)
+            else:
+                self._layouts = [layout] + self._layouts[:MAX_LAYOUTS - 1]
+        q = None
+        stamp = now
+        if layout is not None:
+            sec, nsec = _STAMP.unpack_from(data, 4)
+            stamp = sec * 1_000_000_000 + nsec or now
+            if layout.kind is None:
+                q = np.frombuffer(data, '<f8', layout.n, layout.offset)[layout.index]
+                if not np.isfinite(q).all():
+                    bad = [j for j, v in zip(self.names, q) if not np.isfinite(v)]
+                    kind, why, q = 'nan', f'non-finite position of {", ".join(bad)}', None
+            else:
+                kind, why = layout.kind, layout.why
+        if kind is not None:
+            self._malformed(kind, mono, why)
         with self._lock:
             if self.writer is not None:
-                self.writer.write(self.topics['joint_states'], data, now, stamp)
+                try:
+                    self.writer.write(self.topics['joint_states'], data, now, stamp)
+                except OSError as exc:
+                    self._fail_log(exc, 'logging a JointState')
+                    self._unlogged += 1
+            else:
+                self._unlogged += 1
             self._received += 1
-            self._last_msg_ns = now
+            self._last_msg_ns = mono
             if q is not None:
                 if stamp < self._last_stamp:   # time went back (driver restart, replay loop)
                     self.ring.size = 0
                 self._last_stamp = stamp
                 self.ring.push(stamp, q)
-
-    def _map(self, msg, now: int) -> np.ndarray | None:
-        """Model-joint positions of a decoded message, or None (counted as malformed)."""
-        layout = self._layout
-        if layout is None or layout[0] != msg.names:
-            index = [msg.names.index(j) if j in msg.names else -1 for j in self.names]
-            missing = [j for j, i in zip(self.names, index) if i < 0]
-            if len(missing) == len(self.names):
-                kind, why = 'unknown_names_only', f'no model joint among {list(msg.names)}'
-            elif missing:
-                kind, why = 'missing_joint', f'lacks model joint {", ".join(missing)}'
+                self._last_arm_ns = mono
+                self._arm_received += 1
+                self._since_arm = 0
             else:
-                kind, why = None, ''
-            layout = self._layout = (msg.names, np.array(index), kind, why)
-        _, index, kind, why = layout
-        if kind is not None:
-            self._malformed(kind, now, why)
-            return None
-        if len(msg.position) != len(msg.names):
-            self._malformed('length_mismatch', now, f'{len(msg.names)} names but '
-                            f'{len(msg.position)} positions')
-            return None
-        q = msg.position[index]
-        if not np.isfinite(q).all():
-            bad = [j for j, v in zip(self.names, q) if not np.isfinite(v)]
-            self._malformed('nan', now, f'non-finite position of {", ".join(bad)}')
-            return None
-        return q
+                self._since_arm += 1
+                self._other_why = why or ''
+        if self._waiting and mono >= self._notify_at:
+            self._notify_at = mono + NOTIFY_NS
+            with self._cond:
+                self._cond.notify()
 
-    def _malformed(self, kind: str, now: int, why: str) -> None:
+    def _malformed(self, kind: str, mono: int, why: str) -> None:
         self.malformed[kind] += 1
-        self._bad_t[kind] = now
+        self._bad_t[kind] = mono
         self._bad_why[kind] = why
         if self.malformed[kind] == 1:
             self.get_logger().warning(f'malformed JointState on {self.topics["joint_states"]}'
@@ -274,151 +609,326 @@ class Recorder(Node):
         now = time.time_ns()
         with self._lock:
             if self.writer is not None:
-                self.writer.write(self.topics['calibration'], data, now, now)
-                self.writer.flush()
+                try:
+                    self.writer.write(self.topics['calibration'], data, now, now)
+                except OSError as exc:
+                    self._fail_log(exc, 'logging a calibration')
+                self._flush_locked('logging a calibration')
+
+    # ------------------------------------------------------------------ graph
+    def _graph_check(self, force: bool = False) -> str:
+        """'' or what else on the graph answers our captures or publishes our topics."""
+        t = time.monotonic()
+        if not force and t - self._rivals_at < GRAPH_CACHE_S:
+            return self._rivals
+        me = self.get_fully_qualified_name()
+        parts = []
+        capture = self._srvs['capture'].service_name if hasattr(self, '_srvs') \
+            else None
+        if capture and self.count_services(capture) > 1:
+            servers = []
+            for name, ns in self.get_node_names_and_namespaces():
+                try:
+                    offered = self.get_service_names_and_types_by_node(name, ns)
+                except Exception:  # noqa: BLE001 - the node left meanwhile
+                    continue
+                if any(s == capture for s, _ in offered):
+                    servers.append(f'{ns.rstrip("/")}/{name}')
+            if me in servers:
+                servers.remove(me)
+            parts.append(f'another recorder answers {capture}'
+                         + (f' (node {", ".join(sorted(servers))})' if servers else ''))
+        for key in ('events', 'poses'):
+            topic = self.topics[key]
+            pubs = [f'{e.node_namespace.rstrip("/")}/{e.node_name}'
+                    for e in self.get_publishers_info_by_topic(topic)]
+            if len(pubs) > 1:
+                if me in pubs:
+                    pubs.remove(me)
+                parts.append(f'{len(pubs)} other publisher{"s" if len(pubs) > 1 else ""} on '
+                             f'{topic} ({", ".join(sorted(set(pubs)))})')
+        text = '; '.join(parts)
+        if text != self._rivals:
+            if text:
+                self.get_logger().error(f'{text}: captures are refused while it lasts (a pose '
+                                        'list split over two logs is a wrong calibration)')
+            else:
+                self.get_logger().info('no other recorder on the graph any more: captures '
+                                       'are accepted again')
+        self._rivals, self._rivals_at = text, t
+        return text
 
     # ------------------------------------------------------------------ capture
-    def _check(self) -> tuple[np.ndarray, int, int]:
-        """(mean positions rad, samples, time ns) of a still window, or raise Refusal."""
-        now = time.time_ns()
-        window_ns = int(self.window_s * 1e9)
+    def _check(self, graph: bool = True) -> tuple[np.ndarray, int, int]:
+        """(mean positions rad, samples, newest header stamp ns) of a still window, or
+        raise Refusal."""
+        if self.writer is None:
+            raise Refusal(self._log_error or 'the recorder is shutting down')
+        rivals = self._graph_check() if graph else self._rivals
+        if rivals:
+            raise Refusal(f'{rivals}: captures are refused while two recorders answer (stop '
+                          'one of them)')
+        window_s, stale_s, tol = self.window_s, self.stale_s, self.tol_deg
+        mono = time.monotonic_ns()
+        window_ns = int(window_s * 1e9)
         with self._lock:
             # the window is timed by the header stamps (immune to delivery jitter)
             newest = self._last_stamp
             t, q, oldest = self.ring.window(newest - window_ns)
-            last_msg, received = self._last_msg_ns, self._received
+            last_arm, received, arm = self._last_arm_ns, self._received, self._arm_received
+            since_arm, other_why = self._since_arm, self._other_why
             bad = {k: (self._bad_t[k], self._bad_why[k]) for k in MALFORMED_KINDS}
         topic = self.topics['joint_states']
         if received == 0:
             raise Refusal(f'no data yet: no JointState received on {topic}')
-        age = (now - last_msg) / 1e9
-        if age > self.stale_s:
-            raise Refusal(f'data is stale: last JointState on {topic} {age:.2f} s ago '
-                          f'(stale_s {self.stale_s:g})')
-        # messages naming none of the model joints (a gripper) are ignored here
-        for kind in ('missing_joint', 'nan', 'length_mismatch', 'undecodable'):
+        for kind in REFUSING_KINDS:
             t_bad, why = bad[kind]
-            if t_bad >= now - window_ns:
+            if t_bad and t_bad >= mono - window_ns:
                 raise Refusal(f'JointState on {topic} {why} (within the last '
-                              f'{self.window_s:g} s)')
-        if len(t) == 0 and bad['unknown_names_only'][0] >= now - window_ns:
-            raise Refusal(f'JointState on {topic} has {bad["unknown_names_only"][1]}')
+                              f'{window_s:g} s)')
+        others = (f'; {since_arm} other JointState{"s" if since_arm != 1 else ""} since'
+                  + (f' ({other_why})' if other_why else '')) if since_arm else ''
+        if arm == 0:
+            raise Refusal(f'no data yet: no JointState with the model joints '
+                          f'({", ".join(self.names)}) on {topic}{others}')
+        age = (mono - last_arm) / 1e9
+        if age > stale_s:
+            raise Refusal(f'arm data is stale: the last JointState with the model joints on '
+                          f'{topic} arrived {age:.2f} s ago (stale_s {stale_s:g}){others}')
         if len(t) == 0 or oldest > newest - window_ns:
             have = 0.0 if len(t) == 0 else (newest - oldest) / 1e9
-            raise Refusal(f'only {have:.2f} s of data, need {self.window_s:g} s', wait=True)
+            raise Refusal(f'only {have:.2f} s of data, need {window_s:g} s', wait=True)
         ptp = np.degrees(window_motion(q))          # the same test as offline extraction
         j = int(np.argmax(ptp))
-        if ptp[j] > self.tol_deg:
+        if ptp[j] > tol:
             raise Refusal(f'{self.names[j]} moved {ptp[j]:.2f} deg in the last '
-                          f'{self.window_s:g} s (tolerance {self.tol_deg:g})', wait=True)
-        return q.mean(axis=0), len(t), now
+                          f'{window_s:g} s (tolerance {tol:g})', wait=True)
+        return q.mean(axis=0), len(t), int(t[-1])
 
-    def _srv_capture(self, request, response):
-        with self._capture_lock:
-            deadline = time.monotonic() + self.timeout_s
-            while True:
-                try:
-                    mean, k, now = self._check()
-                    break
-                except Refusal as r:
-                    if r.wait and time.monotonic() < deadline:
-                        time.sleep(0.02)
-                        continue
-                    response.success, response.message = False, str(r)
-                    self.last_refusal = str(r)
-                    return response
-            index = len(self.poses)
-            deg = {n: round(float(v) / DEG, 6) for n, v in zip(self.names, mean)}
-            pose = encode_joint_state(now, self.names, mean)
-            event = encode_string(json.dumps({'event': 'capture', 'index': index,
-                                              'positions_deg': deg, 'samples': k,
-                                              'time_ns': now}))
+    async def _srv_capture(self, request, response):
+        try:
+            return await self._capture(response)
+        except Exception as exc:  # noqa: BLE001 - a bug: answer, log, keep serving
+            return self._bug(response, 'capture', exc)
+
+    async def _capture(self, response):
+        deadline = time.monotonic() + self.timeout_s
+        while True:
             try:
-                self._log_and_publish(now, pose, event)
-            except Exception as exc:  # noqa: BLE001 - the disk said no: nothing captured
-                response.success, response.message = False, f'log write failed: {exc}'
-                self.last_refusal = response.message
-                return response
-            self.poses.append(mean)
-            angles = ' '.join(f'{n}={v:.3f}' for n, v in deg.items())
-            response.success = True
-            response.message = f'pose {index} captured: {angles} deg ({k} samples)'
-            return response
+                mean, k, stamp = self._check()
+                break
+            except Refusal as r:
+                if r.wait and time.monotonic() < deadline:
+                    await self._settled(deadline)
+                    continue
+                return self._refuse(response, str(r))
+        index = len(self.poses)
+        setup = self.setup
+        deg = {n: round(float(v) / DEG, 6) for n, v in zip(self.names, mean)}
+        pose = encode_joint_state(stamp, self.names, mean, frame_id=setup)
+        event = self._event('capture', index=index, setup=setup, stamp_ns=stamp,
+                            positions_deg=deg, samples=k)
+        try:
+            self._log_and_publish(pose, event)
+        except Refusal as r:                   # the disk said no: nothing captured
+            return self._refuse(response, str(r))
+        self.poses.append(mean)
+        angles = ' '.join(f'{n}={v:.3f}' for n, v in deg.items())
+        response.success = True
+        response.message = (f'pose {index} captured: {angles} deg ({k} samples)'
+                            + (f', setup {setup}' if setup else ''))
+        return response
 
-    def _log_and_publish(self, now: int, pose: bytes | None, event: bytes) -> None:
-        """Write pose/event to the log, flush to disk (fsync), then publish them."""
+    async def _settled(self, deadline: float) -> None:
+        """Wait (without a thread) until the watcher says the arm may be judged again."""
+        future = Future(executor=self.executor)
+        with self._cond:
+            self._waiters.append((deadline, future))
+            self._waiting = True
+            self._cond.notify()
+        await future
+
+    def _watch(self) -> None:
+        """Thread: judge the arm for waiting captures; complete their futures when the
+        verdict no longer says wait, or at their deadline."""
+        while True:
+            with self._cond:
+                while not self._waiters and not self._stopping:
+                    self._cond.wait()
+                if self._stopping:
+                    return
+            try:
+                self._check(graph=False)
+                decided = True
+            except Refusal as r:
+                decided = not r.wait
+            except Exception:  # noqa: BLE001 - the capture itself will report it
+                decided = True
+            now = time.monotonic()
+            with self._cond:
+                done = [w for w in self._waiters if decided or w[0] <= now]
+                if done:
+                    self._waiters = [w for w in self._waiters
+                                     if not (decided or w[0] <= now)]
+                self._waiting = bool(self._waiters)
+            for _, future in done:
+                future.set_result(None)
+            if done and self.executor is not None:
+                self.executor.wake()
+            with self._cond:
+                if self._waiters and not self._stopping:
+                    nxt = min(w[0] for w in self._waiters)
+                    # woken by new samples (the stream), a new waiter, a parameter change
+                    self._cond.wait(timeout=max(0.0, min(nxt - time.monotonic(), 0.25)))
+
+    def _refuse(self, response, message: str):
+        response.success, response.message = False, message
+        self.last_refusal = message
+        return response
+
+    def _bug(self, response, what: str, exc: Exception):
+        self.get_logger().error(f'{what} failed (a bug):\n{traceback.format_exc()}')
+        return self._refuse(response, f'{what} failed: internal error {type(exc).__name__}: '
+                                      f'{exc}')
+
+    def _event(self, kind: str, **fields) -> bytes:
+        return encode_string(json.dumps({'event': kind, 'session': self.session, **fields,
+                                         'time_ns': self._now_ns()}))
+
+    def _log_and_publish(self, pose: bytes | None, event: bytes) -> None:
+        """Write pose/event to the log, flush to disk (fsync), then publish them.
+
+        Refusal (nothing published) when the log cannot take them.
+        """
+        now = time.time_ns()
         with self._lock:
             if self.writer is None:
-                raise RuntimeError('the recorder is shutting down')
-            if pose is not None:
-                self.writer.write(self.topics['poses'], pose, now, now)
-            self.writer.write(self.topics['events'], event, now, now)
-            self.writer.flush()                 # into the OS: survives a SIGKILL
+                raise Refusal(self._log_error or 'the recorder is shutting down')
+            try:
+                if pose is not None:
+                    self.writer.write(self.topics['poses'], pose, now, now)
+                self.writer.write(self.topics['events'], event, now, now)
+                self.writer.flush()             # into the OS: survives a SIGKILL
+            except OSError as exc:
+                raise Refusal(self._fail_log(exc, 'writing a capture')) from None
             fd = self._sync_fd
-        os.fsync(fd)                            # onto the disk: survives a power loss
+        try:
+            os.fsync(fd)                        # onto the disk: survives a power loss
+        except OSError as exc:
+            with self._lock:
+                if self._sync_fd == fd:
+                    raise Refusal(self._fail_log(exc, 'syncing a capture')) from None
+            raise Refusal(self._log_error or f'log write failed: {exc}') from None
+        with self._lock:
+            if self._sync_fd == fd:
+                self._good_size = os.fstat(fd).st_size
         if pose is not None:
             self.pose_pub.publish(pose)
         self.event_pub.publish(event)
 
     def _srv_discard(self, request, response):
-        with self._capture_lock:
+        try:
             if not self.poses:
-                response.success, response.message = False, 'no pose to discard'
-                return response
+                return self._refuse(response, 'no pose to discard')
             index = len(self.poses) - 1
-            now = time.time_ns()
-            self._log_and_publish(now, None, encode_string(
-                json.dumps({'event': 'discard', 'index': index, 'time_ns': now})))
+            try:
+                self._log_and_publish(None, self._event('discard', index=index))
+            except Refusal as r:
+                return self._refuse(response, f'pose {index} kept: {r}')
             self.poses.pop()
             response.success = True
             response.message = f'pose {index} discarded; {len(self.poses)} poses left'
             return response
+        except Exception as exc:  # noqa: BLE001 - a bug: answer, log, keep serving
+            return self._bug(response, 'discard_last', exc)
 
     def _srv_reset(self, request, response):
-        with self._capture_lock:
-            now = time.time_ns()
-            n = len(self.poses)
-            self._log_and_publish(now, None, encode_string(
-                json.dumps({'event': 'reset', 'time_ns': now})))
-            old = self.session_path
-            with self._lock:
-                self.writer.close()
-                self.writer = None
-                self._open_session()
-            self.poses.clear()
-            self.last_refusal = ''
-            response.success = True
-            response.message = (f'session reset: {n} poses dropped; {old} finished, '
-                                f'new session {self.session_path}')
-            return response
+        try:
+            return self._reset(response)
+        except Exception as exc:  # noqa: BLE001 - a bug: answer, log, keep serving
+            return self._bug(response, 'reset', exc)
+
+    def _reset(self, response):
+        n = len(self.poses)
+        old = self.session_path
+        event = self._event('reset')
+        with self._lock:
+            writer, self.writer = self.writer, None
+            if writer is not None:
+                try:
+                    writer.write(self.topics['events'], event, time.time_ns())
+                    writer.close()                  # finished, fsynced
+                except OSError as exc:
+                    self.writer = writer
+                    self._fail_log(exc, 'finishing the session at reset')
+            if self._sync_fd is not None:
+                os.close(self._sync_fd)
+                self._sync_fd = None
+        self.event_pub.publish(event)
+        self.poses.clear()
+        self.last_refusal = ''
+        try:
+            self._open_session()
+        except OSError as exc:
+            self._log_error = log_error_text(exc, f'starting a new session in {self.log_dir}')
+            self.get_logger().error(f'{self._log_error}; captures are refused until a reset '
+                                    'succeeds')
+            return self._refuse(response, f'session reset: {n} poses dropped; {old} '
+                                          f'finished, but no new session: {self._log_error}')
+        response.success = True
+        response.message = (f'session reset: {n} poses dropped; {old} finished, '
+                            f'new session {self.session_path}')
+        return response
 
     # ------------------------------------------------------------------ status
     def _publish_status(self) -> None:
-        t, received = time.monotonic(), self._received
-        t0, n0 = self._rate_mark
+        try:
+            self._status()
+        except Exception:  # noqa: BLE001 - a bug: log it, keep serving
+            self.get_logger().error(f'status failed (a bug):\n{traceback.format_exc()}')
+
+    def _status(self) -> None:
+        t, received, arm = time.monotonic(), self._received, self._arm_received
+        t0, n0, a0 = self._rate_mark
         self.rate_hz = (received - n0) / max(t - t0, 1e-9)
-        self._rate_mark = (t, received)
+        self.arm_rate_hz = (arm - a0) / max(t - t0, 1e-9)
+        self._rate_mark = (t, received, arm)
         with self._lock:
-            if self.writer is not None:
-                self.writer.flush()       # a killed session keeps all but the last second
+            # a killed session keeps all but the last second
+            self._flush_locked('flushing the session log')
+            last_arm, unlogged = self._last_arm_ns, self._unlogged
+        rivals = self._graph_check(force=True)
         n_bad = sum(self.malformed.values())
-        level = DiagnosticStatus.OK if self.rate_hz > 0 and not n_bad else DiagnosticStatus.WARN
-        values = {'sample_rate_hz': f'{self.rate_hz:.1f}', 'poses': str(len(self.poses)),
-                  'messages_received': str(received), 'last_refusal': self.last_refusal,
-                  'log_path': str(self.session_path),
+        age = (time.monotonic_ns() - last_arm) / 1e9 if arm else math.inf
+        problems = []
+        level = DiagnosticStatus.OK
+        if self.writer is None:
+            problems.append(self._log_error or 'no session log')
+            level = DiagnosticStatus.ERROR
+        if rivals:
+            problems.append(rivals)
+            level = DiagnosticStatus.ERROR
+        if level == DiagnosticStatus.OK and (self.arm_rate_hz <= 0 or n_bad):
+            level = DiagnosticStatus.WARN
+        values = {'sample_rate_hz': f'{self.rate_hz:.1f}',
+                  'arm_rate_hz': f'{self.arm_rate_hz:.1f}', 'poses': str(len(self.poses)),
+                  'messages_received': str(received), 'arm_messages': str(arm),
+                  'arm_data_age_s': f'{age:.2f}' if arm else 'none',
+                  'last_refusal': self.last_refusal,
+                  'log_path': str(self.session_path), 'session': self.session,
+                  'setup': self.setup, 'log': self._log_error or 'ok',
+                  'unlogged_messages': str(unlogged), 'other_recorders': rivals,
                   **{f'malformed.{k}': str(v) for k, v in self.malformed.items()}}
-        status = DiagnosticStatus(
-            level=level, name=self.get_fully_qualified_name(), hardware_id=self.model.name,
-            message=(f'{len(self.poses)} poses, {self.rate_hz:.0f} Hz'
-                     + (f', {n_bad} malformed' if n_bad else '')),
-            values=[KeyValue(key=k, value=v) for k, v in values.items()])
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.status_pub.publish(msg)
+        message = (f'{len(self.poses)} poses, {self.rate_hz:.0f} Hz'
+                   + (f', {n_bad} malformed' if n_bad else '')
+                   + (f', setup {self.setup}' if self.setup else '')
+                   + ''.join(f'; {p}' for p in problems))
+        self.diagnostics.publish([diagnostic_status(
+            self.get_fully_qualified_name(), level, message, values, self.model.name)])
 
 
 def main(args=None) -> int:
-    return run(Recorder, args, threads=4)
+    return run(Recorder, args, threads=1, name='rvcal_recorder')
 
 
 if __name__ == '__main__':
