@@ -92,3 +92,31 @@ def test_replay_bad_input_exits_2_with_one_line(session, tmp_path, args, words):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0], r.stderr
+
+
+def test_sigterm_during_a_long_gap_stops_the_replay_at_once(tmp_path):
+    """A session with a minute between two messages: SIGTERM does not wait it out."""
+    import signal
+    path = tmp_path / 'gap'
+    names = load_model(MODEL).joint_names
+    with SessionWriter(path) as w:
+        w.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+        for t in (T0, T0 + 60 * 10**9):
+            w.write('/joint_states', encode_joint_state(t, names, np.zeros(5)), t, t)
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'rvcal_ros.cli', 'replay', str(path), '--start-delay', '0'],
+        cwd=str(REPO), env=ros_env(tmp_path), stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stderr.readline()                # "replaying ... at 1x"
+        assert line.startswith('replaying'), line
+        time.sleep(2.0)                              # into the gap
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(20)
+        assert time.monotonic() - t0 < 10.0
+        assert proc.returncode == 0, proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)

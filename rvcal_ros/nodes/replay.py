@@ -5,12 +5,15 @@ recorded topic names, at their recorded log-time spacing divided by ``--rate``. 
 session topics of the recorder (``/rvcal/poses``, ``/rvcal/events``,
 ``/rvcal/calibration``) and any topic recorded transient_local are republished latched
 (reliable + transient_local, deep), the rest reliable + volatile. The replaying node is
-``/rvcal/replay``.
+``/rvcal/replay``. SIGINT and SIGTERM stop it at once, even in a long gap of the log, and
+let subscribers acknowledge what was sent.
 """
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
+import threading
 import time
 
 from ..errors import RvcalError
@@ -75,14 +78,23 @@ def replay(path, rate: float = 1.0, topics=None, loop: bool = False, *,
     latched = QoSProfile(depth=LATCHED_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
     own = context is None
+    previous_term = None
     if own:
         from rclpy.context import Context
         context = Context()
         rclpy.init(context=context)
     node = Node('replay', namespace=NAMESPACE, context=context)
+    # a context shut down elsewhere (a caller's signal handler) ends any wait at once
+    stopped = threading.Event()
+    context.on_shutdown(stopped.set)
     pubs = {t: node.create_publisher(message_class(ty), t,
                                      latched if t in LATCHED_TOPICS else QOS_STREAM)
             for t, (ty, _) in chosen.items()}
+    if own and threading.current_thread() is threading.main_thread():
+        # rclpy installs no signal handlers for a context of our own: SIGTERM would kill
+        # the process before the finally below lets subscribers acknowledge the tail;
+        # make it a KeyboardInterrupt, as SIGINT is
+        previous_term = signal.signal(signal.SIGTERM, signal.default_int_handler)
     sent = passes = 0
     first_log = last_log = None
     t_start = time.monotonic()
@@ -91,7 +103,7 @@ def replay(path, rate: float = 1.0, topics=None, loop: bool = False, *,
         deadline = time.monotonic() + start_delay_s
         while time.monotonic() < deadline and context.ok() and \
                 not all(p.get_subscription_count() for p in pubs.values()):
-            time.sleep(0.05)
+            stopped.wait(0.05)
         t_start = time.monotonic()
         while context.ok():
             t0_wall, t0_log = time.monotonic(), None
@@ -101,8 +113,8 @@ def replay(path, rate: float = 1.0, topics=None, loop: bool = False, *,
                     t0_log = log_ns
                     first_log = log_ns if first_log is None else first_log
                 delay = t0_wall + (log_ns - t0_log) / 1e9 / rate - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+                if delay > 0 and stopped.wait(delay):
+                    break
                 try:
                     pubs[topic].publish(data)
                 except RCLError:
@@ -129,6 +141,8 @@ def replay(path, rate: float = 1.0, topics=None, loop: bool = False, *,
         node.destroy_node()
         if own:
             context.try_shutdown()
+            if previous_term is not None:
+                signal.signal(signal.SIGTERM, previous_term)
     span = ((last_log or 0) - (first_log or 0)) / 1e9
     recorded_rate = (sent / passes if passes else sent) / span if span > 0 else 0.0
     return {'messages': sent, 'passes': passes, 'elapsed_s': elapsed,
