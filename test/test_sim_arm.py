@@ -79,6 +79,66 @@ def test_holds_are_announced_and_captured_by_the_recorder(rig):
     assert any(m.data is False for m in holding)
 
 
+def test_parameters_are_read_only_with_ranges(rig):
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    c = rig[0]
+    client = AsyncParameterClient(c.node, '/rvcal/sim_arm')
+    assert c.spin_until(client.services_are_ready, 15.0)
+    names = ['model_file', 'rate_hz', 'n_poses', 'seed', 'hold_s', 'speed_deg_s',
+             'truth_out', 'loop']
+    f = client.describe_parameters(names)
+    assert c.spin_until(f.done)
+    d = dict(zip(names, f.result().descriptors))
+    assert all(d[n].read_only and d[n].description for n in names)
+    assert d['rate_hz'].floating_point_range[0].to_value == 5000.0
+    assert d['n_poses'].integer_range[0].from_value == 1
+    f = client.set_parameters([Parameter('rate_hz', value=100.0)])
+    assert c.spin_until(f.done)
+    (res,) = f.result().results
+    assert not res.successful and 'read-only' in res.reason
+
+
+def test_joint_state_stamps_follow_the_node_clock(tmp_path):
+    """With use_sim_time the stamps are on /clock's time base (here 1000 s on)."""
+    import threading
+    import time
+
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+
+    from rvcal_ros.nodes.common import QOS_STATUS
+    ns = '/simclock'
+    sim = start_node('rvcal_ros.nodes.sim_arm',
+                     {'model_file': MODEL, 'rate_hz': 100.0, 'n_poses': 2,
+                      'use_sim_time': True}, tmp_path,
+                     ros_args=['-r', f'__ns:={ns}', '-r', f'/joint_states:={ns}/joint_states'])
+    try:
+        with RosClient('simclock') as c:
+            states = c.collect(JointState, f'{ns}/joint_states', QOS_STREAM, raw=True)
+            clock = c.publisher(Clock, '/clock', QOS_STATUS)
+            stopped = threading.Event()
+            t0 = time.monotonic()
+
+            def tick():
+                while not stopped.is_set():
+                    s, n = divmod(10**12 + int((time.monotonic() - t0) * 1e9), 10**9)
+                    try:
+                        clock.publish(Clock(clock=Time(sec=s, nanosec=n)))
+                    except Exception:  # noqa: BLE001 - the client closed
+                        return
+                    stopped.wait(0.01)
+            threading.Thread(target=tick, daemon=True).start()
+            assert c.spin_until(lambda: len(states) > 20, 20.0), node_log(sim)
+            stamps = [decode_joint_state(m).stamp_ns for m in states[-10:]]
+            stopped.set()
+        assert all(10**12 <= t < 10**12 + 120 * 10**9 for t in stamps), stamps
+        assert stop(sim) == 0, node_log(sim)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+
+
 def test_both_nodes_exit_cleanly_on_sigterm(rig):
     c, sim, rec, tmp, *_ = rig
     assert stop(sim) == 0, node_log(sim)
