@@ -271,9 +271,10 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None,
     kind the node's optional ``side_executor`` attribute names): the way to take a kHz
     stream. At exit every executor is shut down and its thread joined before the node
     is closed and destroyed. Unparsable ``--ros-args`` (rcl refuses them) and bad
-    parameters give one line on stderr and exit 2.
+    parameters give one line on stderr (``name: error: ...``; default ``rvcal_<class>``)
+    and exit 2.
     """
-    prog = name or 'rvcal'
+    prog = name or f'rvcal_{getattr(node_factory, "__name__", "node").lower()}'
     try:
         rclpy.init(args=args if args is not None else sys.argv)
     except RCLError as exc:
