@@ -659,7 +659,8 @@ def test_a_second_recorder_is_noticed_by_both_and_captures_are_refused(tmp_path)
             c.spin_for(WINDOW + LAG)
             assert c.call_trigger(f'{ns}/capture').success
             b = start_recorder(tmp_path, ns, name='rec_b')
-            r = capture_until(c, f'{ns}/capture', lambda r: not r.success, 20.0)
+            # (until b sees a, the first reply may be b's own 'no data yet')
+            r = capture_until(c, f'{ns}/capture', lambda r: 'another' in r.message, 20.0)
             assert not r.success and 'another recorder' in r.message, r.message
             assert f'{ns}/capture' in r.message
             # both say so: in their logs and in their status
