@@ -113,7 +113,12 @@ def one_round(args, trees: dict, tmp: Path) -> dict:
                                     str(args.seconds), '--rate', str(args.rate),
                                     '--subscribers', str(len(procs))],
                                    env=env, stdout=subprocess.PIPE, text=True)
-            c.spin_for(3.0)
+            # measure from the moment every recorder captures (data flowing everywhere)
+            deadline = time.monotonic() + 60.0
+            for v, p in procs.items():
+                while not c.call_trigger(f'{p.ns}/capture').success:
+                    assert time.monotonic() < deadline, f'{v}: no capture'
+                    c.spin_for(0.5)
             t0 = time.monotonic()
             stats0 = {v: proc_stats(p.pid) for v, p in procs.items()}
             while pub.poll() is None and time.monotonic() - t0 < args.seconds + 30:
@@ -157,7 +162,8 @@ def show(v: str, r: dict) -> str:
             f' | CPU {r["cpu_pct"]:.1f}% of a core, {r["us_per_msg"]:.0f} us/msg'
             f' | RSS {r["rss0"]:.0f} -> {r["rss1"]:.0f} MiB'
             f' | capture ms p50 {r["p50"]:.1f} p99 {r["p99"]:.1f} max {r["max"]:.1f}'
-            f' (n={r["n"]}, refused {len(r["refused"])})'
+            f' (n={r["n"]}, refused {len(r["refused"])}'
+            + (f': {sorted(set(r["refused"]))[:3]}' if r['refused'] else '') + ')'
             f' | lag ms p50 {r["lag50"]:.2f} p99 {r["lag99"]:.1f}')
 
 

@@ -39,10 +39,12 @@ while the arm moves (with ``still_timeout_s`` > 0 the capture waits for it to se
 
 Threads. The JointState subscription belongs to a helper node in the same process,
 ``/rvcal/recorder_stream``, spun by an EventsExecutor in a thread of its own (a
-SingleThreadedExecutor with ``stream_executor:=single``): the callback compares the
-message's name block with the layouts already seen (bytes, no decoding), reads the
-positions at their known offset into a fixed-size ring and appends the bytes to the log;
-memory does not grow with session length. The services, parameters and timers run on a
+SingleThreadedExecutor with ``stream_executor:=single``): the callback queues the bytes
+with their receive times, and every 100 messages or 20 ms the queue is taken in one go
+(anything that reads the ring takes it first): each message's name block is compared
+with the layouts already seen (bytes, no decoding), its positions are read at their
+known offset into a fixed-size ring and its bytes appended to the log; memory does not
+grow with session length. The services, parameters and timers run on a
 SingleThreadedExecutor. A capture that waits for the arm to settle is a coroutine: it
 parks a future that a watcher thread completes (woken by the stream at most every 10 ms,
 and at the capture's deadline), so no executor thread sleeps and no lock is held while
