@@ -884,16 +884,19 @@ class Recorder(Node):
         self._drain()
         with self._lock:
             writer, self.writer = self.writer, None
+            was_down = self._log_error
             if writer is not None:
                 try:
                     writer.write(self.topics['events'], event, time.time_ns())
                     writer.close()                  # finished, fsynced
                 except OSError as exc:
                     self.writer = writer
-                    self._fail_log(exc, 'finishing the session at reset')
+                    was_down = self._fail_log(exc, 'finishing the session at reset')
             if self._sync_fd is not None:
                 os.close(self._sync_fd)
                 self._sync_fd = None
+        ended = (f'{old} finished' if not was_down else
+                 f'{old} left unfinished ({was_down}; `rvcal repair` completes it)')
         self.event_pub.publish(event)
         self.poses.clear()
         self.last_refusal = ''
@@ -903,11 +906,14 @@ class Recorder(Node):
             self._log_error = log_error_text(exc, f'starting a new session in {self.log_dir}')
             self.get_logger().error(f'{self._log_error}; captures are refused until a reset '
                                     'succeeds')
-            return self._refuse(response, f'session reset: {n} poses dropped; {old} '
-                                          f'finished, but no new session: {self._log_error}')
+            return self._refuse(response, f'session reset: {n} poses dropped; {ended}; no new '
+                                          f'session: {self._log_error}')
+        if self.writer is None:                 # started, but its first event failed
+            return self._refuse(response, f'session reset: {n} poses dropped; {ended}; new '
+                                          f'session {self.session_path}: {self._log_error}')
         response.success = True
-        response.message = (f'session reset: {n} poses dropped; {old} finished, '
-                            f'new session {self.session_path}')
+        response.message = (f'session reset: {n} poses dropped; {ended}, new session '
+                            f'{self.session_path}')
         return response
 
     # ------------------------------------------------------------------ status
