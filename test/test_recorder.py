@@ -795,6 +795,18 @@ def test_setup_parameter_is_recorded_and_validated_at_run_time(tmp_path):
             proc.kill()
 
 
+def test_setup_must_be_one_the_model_names_once_it_names_some():
+    from rvcal_ros.nodes.recorder import setup_problem
+    single = SimpleNamespace(name='m')                          # no setups at all
+    unnamed = SimpleNamespace(setups=[SimpleNamespace(name='')])
+    cells = SimpleNamespace(setups=[SimpleNamespace(name='A'), {'name': 'B'}])
+    for model in (single, unnamed):
+        assert setup_problem(model, '') == setup_problem(model, 'C-3') == ''
+        assert 'no dots, spaces' in setup_problem(model, 'C.3')
+    assert setup_problem(cells, 'A') == setup_problem(cells, 'B') == ''
+    assert 'A, B' in setup_problem(cells, 'C') and 'A, B' in setup_problem(cells, '')
+
+
 # ============================================================================ burst
 def test_a_burst_of_waiting_captures_does_not_starve_the_other_services(tmp_path):
     ns = '/burst'

@@ -241,10 +241,12 @@ def log_error_text(exc: OSError, doing: str = '') -> str:
 
 
 def model_setup_names(model) -> list[str] | None:
-    """The placements a model lists, or None when it lists none (any valid name then).
+    """The placements a model names, or None when it names none (any valid name then).
 
-    Hook for multi-placement models (``setups:`` in the model file): once the model
-    carries them, the ``setup`` parameter must be one of their names.
+    Hook for multi-placement models (``setups:`` in the model file, ``model.setups``: a
+    list of names, of mappings or of objects with a ``name``): once the model carries
+    them, the ``setup`` parameter must be one of their names. A single placement (no
+    setups, or only an unnamed one) names none.
     """
     setups = getattr(model, 'setups', None)
     if not setups:
@@ -257,7 +259,7 @@ def model_setup_names(model) -> list[str] | None:
             name = s.get('name')
         else:
             name = getattr(s, 'name', None)
-        if name:
+        if name:                               # an unnamed one: the single placement
             names.append(str(name))
     return names or None
 
