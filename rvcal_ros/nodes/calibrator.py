@@ -95,7 +95,8 @@ from ..planning.reachable import sample_reachable
 from ..posebook import PoseBook, PoseList
 from ..result import result_to_dict
 from ..yamlfile import dump_yaml, load_yaml
-from .common import NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STATUS, ParameterError
+from .common import (NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STATUS, ParameterError,
+                     keep_awake)
 
 DEFAULT_TARGET_STD = 0.05          # deg or mm, per free parameter
 MAX_TARGET_STD = 1000.0
@@ -931,6 +932,7 @@ def main(args: list[str] | None = None) -> int:
                                    name='calibrator inputs')
         spinner.start()
         executor = MultiThreadedExecutor(num_threads=3)
+        keep_awake(node)
         executor.add_node(node)
         _spin(executor)
     except KeyboardInterrupt:

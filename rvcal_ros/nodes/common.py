@@ -261,6 +261,21 @@ def _rcl_message(exc: Exception) -> str:
     return str(exc).split(', at ')[0].strip()
 
 
+WAKE_PERIOD_S = 0.5
+
+
+def keep_awake(node: Node) -> None:
+    """A wall-clock (steady) timer that wakes the node's executor twice a second.
+
+    rclpy's executor can miss the wake-up of a signal (it wakes before the context is
+    shut down and waits again): a timer bounds that wait. The nodes' own timers run on
+    the node clock, which with ``use_sim_time`` stands still when /clock stops: then only
+    a steady timer still fires, and SIGTERM is still obeyed.
+    """
+    from rclpy.clock import Clock, ClockType
+    node.create_timer(WAKE_PERIOD_S, lambda: None, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
 def run(node_factory: Callable[[], Node], args: list[str] | None = None,
         threads: int = 2, name: str | None = None) -> int:
     """rclpy main loop: clean shutdown on SIGINT/SIGTERM (node.close() in finally).
@@ -291,6 +306,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None,
             spinners.append(Spinner(side, kind).start())
         executor = (SingleThreadedExecutor() if threads <= 1
                     else MultiThreadedExecutor(num_threads=threads))
+        keep_awake(node)
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
