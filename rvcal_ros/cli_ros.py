@@ -23,6 +23,8 @@ from .yamlfile import load_yaml
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_MODEL = 'config/rv3aj_paper.yaml'
 ROBOTS = {'paper': DEFAULT_MODEL, 'ur5e': 'config/ur5e.yaml'}
+CELLS_MODEL = 'config/rv3aj_paper_cells.yaml'   # the paper robot, 25 deg cups, 3 placements
+SETUP_POSES = 30                                # poses per placement with --setups
 RATE_HZ = 100.0             # sim arm JointState rate
 HOLD_S = 1.0                # sim arm hold length
 SPEED_DEG_S = 90.0          # sim arm joint speed
@@ -54,7 +56,13 @@ def register(subparsers) -> None:
                    help='example robot: paper (the paper\'s 5-axis arm, default) or ur5e '
                         '(a URDF arm: the demo ends by writing its calibrated URDF and '
                         'checking it with a URDF library\'s forward kinematics)')
-    p.add_argument('--poses', type=int, default=50, help='poses to capture (default: 50)')
+    p.add_argument('--poses', type=int, default=None,
+                   help='poses to capture (default: 50; with --setups, per placement: 30)')
+    p.add_argument('--setups', type=int, default=0, metavar='N',
+                   help=f'N placements of the pivot in one session (default model with 3: '
+                        f'{CELLS_MODEL}): the recorder\'s setup parameter is changed '
+                        f'between them; ends with the predicted accuracy of one placement '
+                        f'against all N, and the realised one against the simulated truth')
     p.add_argument('--out', default='demo_out', help='output folder (default: %(default)s)')
     p.add_argument('--seed', type=int, default=1, help='seed of the true robot and path')
     p.add_argument('--domain-id', type=int, default=None,
@@ -148,6 +156,8 @@ class _Client:
         n.create_subscription(JointState, '/joint_states', self._on_sample, QOS_STREAM,
                               raw=True)
         n.create_subscription(Int32, '/rvcal/hold_index', self._on_hold, latched1)
+        self.hold_setup = None
+        n.create_subscription(String, '/rvcal/hold_setup', self._on_hold_setup, latched1)
         n.create_subscription(String, '/rvcal/calibration', self._on_result, QOS_RESULT)
         n.create_subscription(DiagnosticArray, '/rvcal/status', self._on_status, QOS_STATUS)
         self.capture = n.create_client(Trigger, '/rvcal/capture')
@@ -160,6 +170,25 @@ class _Client:
 
     def _on_hold(self, msg) -> None:
         self.hold = (int(msg.data), time.time())
+
+    def _on_hold_setup(self, msg) -> None:
+        self.hold_setup = msg.data
+
+    def set_recorder_setup(self, name: str) -> None:
+        """Move the recorder to another placement: its ``setup`` parameter, at run time."""
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+        client = getattr(self, '_set_params', None) or self.node.create_client(
+            SetParameters, '/rvcal/recorder/set_parameters')
+        self._set_params = client
+        self.spin_until(client.service_is_ready, 20.0, 'the recorder\'s parameters')
+        req = SetParameters.Request(parameters=[Parameter(name='setup', value=ParameterValue(
+            type=ParameterType.PARAMETER_STRING, string_value=name))])
+        future = client.call_async(req)
+        self.spin_until(future.done, 10.0, 'the recorder to take the new setup')
+        res = future.result().results[0]
+        if not res.successful:
+            raise DemoFailure(f'the recorder refused setup {name!r}: {res.reason}')
 
     def _on_result(self, msg) -> None:
         self.result = msg.data
@@ -195,15 +224,33 @@ class _Client:
 
 
 # ===================================================================== the demo
-def _capture_holds(c: _Client, n_poses: int) -> None:
+def _capture_holds(c: _Client, n_poses: int, model=None, per_setup: int = 0) -> None:
+    """Capture ``n_poses`` holds; with a model of several setups ``n_poses`` per setup,
+    the sim arm playing ``per_setup`` holds of each in turn: the recorder's setup
+    parameter follows the arm's placement."""
     settle = STILL_WINDOW_S * 1.2 + 0.05        # s of joint states after the hold began
+    names = model.setup_names if model is not None and model.n_setups > 1 else []
+    counts = dict.fromkeys(names, 0)
+    current = names[0] if names else None
+    total = n_poses * max(len(names), 1)
     used = -1
     k = 0
-    while k < n_poses:
+    while k < total:
         c.spin_until(lambda: c.hold[0] >= 0 and c.hold[0] != used, HOLD_TIMEOUT_S,
                      f'hold {k + 1} of the simulated arm')
         hold, start = c.hold
         used = hold
+        if names:
+            setup = names[(hold // per_setup) % len(names)]   # the arm plays them in turn
+            if counts[setup] >= n_poses:
+                continue
+            if setup != current:
+                p = model.pivot_of(model.setup_index(setup))
+                print(f'placement {setup}: the pivot moved to ({p[0]:.0f}, {p[1]:.0f}, '
+                      f'{p[2]:.0f}) mm; the recorder\'s setup parameter := {setup}',
+                      flush=True)
+                c.set_recorder_setup(setup)
+                current = setup
         c.spin_until(lambda: c.stamp >= start + settle or c.hold[0] != hold,
                      HOLD_TIMEOUT_S, 'joint states during the hold')
         for attempt in range(CAPTURE_TRIES):
@@ -212,7 +259,9 @@ def _capture_holds(c: _Client, n_poses: int) -> None:
             r = c.call(c.capture, '/rvcal/capture', 15.0)
             if r.success:
                 k += 1
-                print(f'pose {k}/{n_poses}: {r.message}', flush=True)
+                if names:
+                    counts[current] += 1
+                print(f'pose {k}/{total}: {r.message}', flush=True)
                 if k % GUIDANCE_EVERY == 0:
                     c.spin_until(lambda: _status_poses(c.status) >= k, 10.0,
                                  f'the calibrator status with {k} poses')
@@ -245,11 +294,19 @@ def _guidance(status) -> str:
 
 
 def _offline_check(session: Path, model, result: dict) -> float:
+    """What ``rvcal calibrate SESSION`` gives, against the live result (file units)."""
+    from .bag import open_session
     from .estimation.calibrate import calibrate
-    from .session import load_poses
+    from .multisession import recorded_setups, setup_indices
     from .result import result_to_dict
-    poses = load_poses(session, model)
-    offline = result_to_dict(calibrate(model, poses.q))['parameters']   # same rounding
+    from .session import load_poses
+    opened = open_session(session)
+    poses = load_poses(opened, model)
+    setup = None
+    if model.n_setups > 1:
+        setup = setup_indices(model, recorded_setups(opened, poses) or [])
+    res = calibrate(model, poses.q, setup=setup)
+    offline = result_to_dict(res, accuracy=False)['parameters']   # same rounding
     return max(abs(offline[n]['calibrated'] - e['calibrated'])
                for n, e in result['parameters'].items())
 
@@ -272,10 +329,19 @@ def _find_model(path: Path) -> Path:
 def cmd_demo(args) -> int:
     from .model import load_model
     from .result import format_result
-    if args.poses < 1:
-        raise DemoError(f'--poses must be at least 1, got {args.poses}')
-    model_path = _find_model(Path(args.model or ROBOTS[getattr(args, 'robot', 'paper')]))
+    setups = getattr(args, 'setups', 0) or 0
+    poses = args.poses if args.poses is not None else (SETUP_POSES if setups else 50)
+    if poses < 1:
+        raise DemoError(f'--poses must be at least 1, got {poses}')
+    default = CELLS_MODEL if setups else ROBOTS[getattr(args, 'robot', 'paper')]
+    model_path = _find_model(Path(args.model or default))
     model = load_model(model_path)
+    if setups and model.n_setups != setups:
+        raise DemoError(f'--setups {setups}: model {model.name} has {model.n_setups} '
+                        f'setup{"s" if model.n_setups != 1 else ""} (the shipped example '
+                        f'{CELLS_MODEL} has 3; give --model with {setups})')
+    if not setups and model.n_setups > 1:
+        setups = model.n_setups
     domain = args.domain_id if args.domain_id is not None else 60 + os.getpid() % 40
     if not 0 <= domain <= 101:
         raise DemoError(f'--domain-id must be in 0..101, got {domain}')
@@ -291,22 +357,25 @@ def cmd_demo(args) -> int:
                       ROS_LOG_DIR=env['ROS_LOG_DIR'])
     t0 = time.monotonic()
     mp = str(model_path.resolve())
-    print(f'demo: {model.name}, {args.poses} poses, domain {domain}, output {out}',
-          flush=True)
+    print(f'demo: {model.name}, {poses} poses'
+          + (f' at each of {setups} placements' if setups else '')
+          + f', domain {domain}, output {out}', flush=True)
+    per_setup = poses + max(3, poses // 10)
+    rec = {'setup': model.setup_names[0]} if setups else {}
     procs = [
         _start('sim_arm', {'model_file': mp, 'rate_hz': RATE_HZ, 'seed': args.seed,
-                           'n_poses': args.poses + max(3, args.poses // 10),
+                           'n_poses': per_setup,
                            'hold_s': HOLD_S, 'speed_deg_s': SPEED_DEG_S_URDF
                            if model.convention == 'urdf' else SPEED_DEG_S,
                            'truth_out': str(truth_file)}, out, env),
         _start('recorder', {'model_file': mp, 'log_dir': str(sessions),
-                            'still_window_s': STILL_WINDOW_S}, out, env),
+                            'still_window_s': STILL_WINDOW_S, **rec}, out, env),
         _start('calibrator', {'model_file': mp, 'log_dir': str(out)}, out, env),
     ]
     client = None
     try:
         client = _Client(domain, procs)
-        _capture_holds(client, args.poses)
+        _capture_holds(client, poses, model, per_setup)
         r = client.call(client.calibrate, '/rvcal/calibrate', 120.0)
         if not r.success:
             raise DemoFailure(f'/rvcal/calibrate refused: {r.message}')
@@ -336,6 +405,8 @@ def cmd_demo(args) -> int:
     urdf_ok = True
     if model.convention == 'urdf':
         urdf_ok = _urdf_check(model, result, session, out, truth)
+    if setups and truth is not None:
+        _placements_check(model, session, truth)
     for p in problems:
         print(f'warning: {p}', file=sys.stderr)
     print(f'demo finished in {time.monotonic() - t0:.0f} s')
@@ -344,6 +415,47 @@ def cmd_demo(args) -> int:
               file=sys.stderr)
         return 1
     return 1 if problems or not urdf_ok else 0
+
+
+def _placements_check(model, session: Path, truth) -> None:
+    """One placement against all of them: the predicted distance error (the calibrator's
+    own prediction, over the ball positions of every placement) and the realised one
+    against the simulated truth."""
+    import numpy as np
+
+    from .bag import open_session
+    from .estimation.accuracy import predict_accuracy, realised_errors
+    from .estimation.calibrate import CalibrationError, calibrate
+    from .multisession import recorded_setups, setup_indices, without_setups
+    from .session import load_poses
+    opened = open_session(session)
+    poses = load_poses(opened, model)
+    S = setup_indices(model, recorded_setups(opened, poses))
+    q = poses.q
+    first = model.setup_names[0]
+    one = without_setups(model, model.setup_names[1:])
+    rows = []
+    for label, m, sel, setup in (
+            (f'one placement ({first}, {int(np.sum(S == 0))} poses)', one, S == 0, None),
+            (f'{model.n_setups} placements ({len(q)} poses)', model, np.ones(len(q), bool),
+             S)):
+        try:
+            res = calibrate(m, q[sel], setup=setup)
+        except CalibrationError as e:           # one placement may not see enough at all
+            rows.append((label, None, str(e), None))
+            continue
+        acc = predict_accuracy(res, q_eval=q, rng=np.random.default_rng(0))
+        real = realised_errors(res.calibrated, truth, q)
+        rows.append((label, acc.distance_rms_mm, acc.method,
+                     float(np.sqrt(np.mean(real ** 2)))))
+    print(f'\ndistance error between the ball centres of all {len(q)} captured poses '
+          f'(every placement), mm RMS:')
+    print(f'  {"calibrated from":<34}{"predicted":>10}  {"(method)":<12}{"realised":>9}')
+    for label, pred, how, real in rows:
+        if pred is None:
+            print(f'  {label:<34}  refused: {how}')
+        else:
+            print(f'  {label:<34}{pred:>10.3f}  {"(" + how + ")":<12}{real:>9.3f}')
 
 
 URDF_TOLERANCE_MM = 1e-6

@@ -2,6 +2,9 @@
 
 The texts are byte-exact copies of ``share/<pkg>/msg/<Type>.msg`` and the hashes come from
 the matching ``.json`` files (key ``type_hashes``), so bags can be written without ROS.
+Other types (visualization_msgs/MarkerArray, which the recorder logs) are read from the
+installed package's ``share/<pkg>/msg`` (found through ``AMENT_PREFIX_PATH``, or the
+Python prefix where the ros-jazzy wheels put them), the same files.
 ``schema_text`` builds the MCAP schema data the way rosbag2's
 LocalMessageDefinitionSource does: the root text, then for each dependency (as named in
 the .msg text, package-qualified when bare), depth first, sorted, each once:
@@ -135,17 +138,44 @@ def _full_name(name: str) -> str:
     return f'{parts[0]}/msg/{parts[1]}' if len(parts) == 2 else name
 
 
+def _installed(type_name: str) -> tuple[str, str] | None:
+    """(.msg text, RIHS01 hash) from an installed package's share folder, or None."""
+    import json
+    import os
+    import sys
+    from pathlib import Path
+    pkg, _, name = type_name.split('/')
+    prefixes = os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) + [sys.prefix]
+    for prefix in prefixes:
+        base = Path(prefix) / 'share' / pkg / 'msg' / name if prefix else None
+        if base is None or not base.with_suffix('.msg').is_file():
+            continue
+        text = base.with_suffix('.msg').read_text(encoding='utf-8')
+        try:
+            hashes = json.loads(base.with_suffix('.json').read_text(encoding='utf-8'))
+            digest = next(h['hash_string'] for h in hashes['type_hashes']
+                          if h['type_name'] == type_name)
+        except (OSError, ValueError, KeyError, StopIteration):
+            digest = ''
+        return text, digest
+    return None
+
+
 def msg_text(type_name: str) -> str:
-    """The .msg text of a known type ('pkg/msg/Type' or 'pkg/Type')."""
-    try:
-        return MSG_TEXTS[_full_name(type_name)]
-    except KeyError:
-        raise KeyError(f'no embedded message definition for {type_name!r}; '
-                       f'known: {", ".join(sorted(MSG_TEXTS))}') from None
+    """The .msg text of a type ('pkg/msg/Type' or 'pkg/Type'): embedded, else installed."""
+    full = _full_name(type_name)
+    if full not in MSG_TEXTS:
+        found = _installed(full)
+        if found is None:
+            raise KeyError(f'no message definition for {type_name!r}: not embedded '
+                           f'({", ".join(sorted(MSG_TEXTS))}) and not installed under '
+                           f'AMENT_PREFIX_PATH')
+        MSG_TEXTS[full], TYPE_HASHES[full] = found
+    return MSG_TEXTS[full]
 
 
 def type_hash(type_name: str) -> str:
-    """The RIHS01 type hash of a known type."""
+    """The RIHS01 type hash of a type (embedded, else from the installed .json)."""
     msg_text(type_name)
     return TYPE_HASHES[_full_name(type_name)]
 

@@ -67,3 +67,30 @@ def test_demo_ur5e_writes_and_checks_the_calibrated_urdf(tmp_path):
     assert m and float(m.group(2)) < 0.1 * float(m.group(1))
     urdf = out / 'ur5e_calibrated.urdf'
     assert urdf.exists() and '<ros2_control' in urdf.read_text()
+
+
+def test_demo_three_placements_changes_the_recorders_setup(tmp_path):
+    """rvcal demo --setups 3: one live session over three placements of the pivot, the
+    recorder's setup parameter changed between them at run time; the calibration groups
+    the poses by setup, and the demo ends with one placement against three."""
+    out = tmp_path / 'demo'
+    n = 10
+    cmd = [sys.executable, '-m', 'rvcal_ros.cli', 'demo', '--setups', '3', '--poses', str(n),
+           '--out', str(out), '--domain-id', str(DOMAIN_ID)]
+    p = subprocess.run(cmd, cwd=str(REPO), env=ros_env(out), capture_output=True,
+                       text=True, timeout=400)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    text = p.stdout
+    for setup in 'BC':
+        assert f"the recorder's setup parameter := {setup}" in text
+    assert f'pose {3 * n}/{3 * n}' in text and f'setups: A {n}/{n}, B {n}/{n}, C {n}/{n}' \
+        in text
+    assert 'every pivot rotated together with the J1 offset' in text
+    assert re.search(r'predicted distance error .* mm RMS', text)
+    assert 'one placement (A' in text
+    m = re.search(r'3 placements \(30 poses\)\s+(\S+)\s+\((\w+)\)\s+(\S+)', text)
+    assert m, text[-2000:]
+    predicted, realised = float(m.group(1)), float(m.group(3))
+    assert 0 < predicted and 0 < realised < 10 * predicted
+    m = re.search(r'max difference (\S+) from the live result', text)
+    assert m and float(m.group(1)) < 1e-5

@@ -1013,3 +1013,41 @@ def test_sigterm_while_captures_wait_exits_cleanly(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_calibrator_outputs_are_logged_for_playback(tmp_path):
+    """The calibrator's latched result, markers and calibrated URDF go into the session
+    log under their topics and types, so a Foxglove or RViz playback shows them; the
+    rosbags library reads the markers back."""
+    from rosbags.highlevel import AnyReader
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from rvcal_ros.bag import session_topics
+    from rvcal_ros.nodes.common import QOS_RESULT
+    ns = '/logged'
+    proc = start_node(RECORDER, params(tmp_path / 'rec'), tmp_path, name='rec',
+                      ros_args=['-r', f'__ns:={ns}'])
+    with RosClient('logged') as c:
+        assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
+        pubs = {k: c.publisher(t, f'{ns}/{k}', QOS_RESULT) for k, t in
+                (('markers', MarkerArray), ('calibration', String),
+                 ('robot_description', String))}
+        for pub in pubs.values():
+            assert c.wait_for_subscriber(pub)
+        m = Marker(ns='pivots', id=3, type=Marker.SPHERE)
+        m.header.frame_id = 'base_link'
+        m.pose.position.x = 0.417
+        pubs['markers'].publish(MarkerArray(markers=[m]))
+        pubs['calibration'].publish(String(data='rvcal_result: 1'))
+        pubs['robot_description'].publish(String(data='<robot name="r"/>'))
+        c.spin_for(1.0)
+    assert stop(proc) == 0, node_log(proc)
+    (session,) = (tmp_path / 'rec').iterdir()
+    topics = session_topics(session)
+    assert topics[f'{ns}/markers'] == ('visualization_msgs/msg/MarkerArray', 1)
+    assert topics[f'{ns}/calibration'][1] == topics[f'{ns}/robot_description'][1] == 1
+    with AnyReader([session]) as reader:
+        conns = [x for x in reader.connections if x.topic == f'{ns}/markers']
+        (_, _, raw), = list(reader.messages(connections=conns))
+        back = reader.deserialize(raw, conns[0].msgtype)
+    assert back.markers[0].ns == 'pivots' and back.markers[0].pose.position.x == 0.417

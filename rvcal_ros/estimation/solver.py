@@ -48,7 +48,7 @@ def _cost(r: np.ndarray, loss: str, f_scale: float) -> float:
 
 def levenberg_marquardt(fun: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
                         x0: np.ndarray, loss: str = 'linear', f_scale: float = 1.0,
-                        max_iter: int = 100, xtol: float = 1e-9, ftol: float = 1e-10,
+                        max_iter: int = 300, xtol: float = 1e-9, ftol: float = 1e-10,
                         gtol: float = 1e-8) -> SolveResult:
     """Minimise 0.5 sum rho((r/f_scale)^2) f_scale^2 from x0.
 

@@ -3,8 +3,9 @@
 Node ``/rvcal/recorder`` (``Node('recorder', namespace='rvcal')``). Names:
 
 - subscribes ``/joint_states`` (absolute, as robot drivers publish it; remap with
-  ``--ros-args -r /joint_states:=/my_arm/joint_states``) and ``calibration``
-  (-> ``/rvcal/calibration``, the calibrator's latched result, logged only);
+  ``--ros-args -r /joint_states:=/my_arm/joint_states``) and, logged only, the
+  calibrator's latched outputs ``calibration``, ``markers`` and ``robot_description``
+  (-> ``/rvcal/calibration`` ...: a playback shows them);
 - offers services ``capture``, ``discard_last``, ``reset`` (std_srvs/Trigger) and
   publishes ``poses`` (JointState, rad, model joint order, reliable + transient_local),
   ``events`` (String JSON, reliable + transient_local), ``status`` (DiagnosticArray,
@@ -56,6 +57,7 @@ use ``-r __node:=`` (it would give both the same name).
 from __future__ import annotations
 
 import errno
+import functools
 import json
 import math
 import os
@@ -79,6 +81,7 @@ from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 from ..bag import JOINT_STATE, STRING, SessionWriter
 from ..cdr import (CdrError, decode_joint_state, decode_joint_state_names,
@@ -88,6 +91,9 @@ from ..poses import window_motion
 from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STREAM,
                      Diagnostics, ParameterError, Spec, declare_spec, diagnostic_status, run)
 
+# the calibrator's latched outputs the session log keeps: topic key -> message type
+LOGGED_TYPES = {'calibration': STRING, 'markers': 'visualization_msgs/msg/MarkerArray',
+                'robot_description': STRING}
 DEG = math.pi / 180.0
 MAX_RATE_HZ = 2000.0          # ring capacity = ring_s * this
 # the default service queue (depth 10) drops requests of a burst while captures wait
@@ -360,14 +366,18 @@ class Recorder(Node):
         self.side_nodes = [self.stream_node]
         self.sub = self.stream_node.create_subscription(
             JointState, '/joint_states', self._on_joint_state, QOS_STREAM, raw=True)
-        self.cal_sub = self.create_subscription(String, 'calibration', self._on_calibration,
-                                                QOS_RESULT, raw=True)
+        # the calibrator's latched outputs, logged only (a playback shows them)
+        self.logged = {key: self.create_subscription(
+            cls, key, functools.partial(self._on_logged, key), QOS_RESULT, raw=True)
+            for key, cls in (('calibration', String), ('markers', MarkerArray),
+                             ('robot_description', String))}
+        self.cal_sub = self.logged['calibration']
         self.pose_pub = self.create_publisher(JointState, 'poses', QOS_LATCHED)
         self.event_pub = self.create_publisher(String, 'events', QOS_LATCHED)
         self.diagnostics = Diagnostics(self, also='status')
         self.topics = {'joint_states': self.sub.topic_name, 'poses': self.pose_pub.topic_name,
                        'events': self.event_pub.topic_name,
-                       'calibration': self.cal_sub.topic_name}
+                       **{k: sub.topic_name for k, sub in self.logged.items()}}
         self._joint_topic = self.topics['joint_states']
         try:
             self._open_session()
@@ -450,8 +460,8 @@ class Recorder(Node):
                              LATCHED_DEPTH)
             writer.add_topic(self.topics['events'], STRING, 'reliable_transient_local',
                              LATCHED_DEPTH)
-            writer.add_topic(self.topics['calibration'], STRING, 'reliable_transient_local',
-                             1)
+            for key, type_name in LOGGED_TYPES.items():
+                writer.add_topic(self.topics[key], type_name, 'reliable_transient_local', 1)
             writer.flush(durable=True)
             sync_fd = os.open(writer.file, os.O_RDONLY)
         except OSError:
@@ -635,15 +645,17 @@ class Recorder(Node):
             self.get_logger().warning(f'malformed JointState on {self.topics["joint_states"]}'
                                       f' ({kind}): {why}; counting further ones silently')
 
-    def _on_calibration(self, data: bytes) -> None:
+    def _on_logged(self, key: str, data: bytes) -> None:
+        """A latched output of the calibrator (result, markers, URDF): into the log."""
         now = time.time_ns()
+        what = f'logging {self.topics[key]}'
         with self._lock:
             if self.writer is not None:
                 try:
-                    self.writer.write(self.topics['calibration'], data, now, now)
+                    self.writer.write(self.topics[key], data, now, now)
                 except OSError as exc:
-                    self._fail_log(exc, 'logging a calibration')
-                self._flush_locked('logging a calibration')
+                    self._fail_log(exc, what)
+                self._flush_locked(what)
 
     # ------------------------------------------------------------------ graph
     def _graph_check(self, force: bool = False) -> str:

@@ -8,8 +8,11 @@ minimum-jerk moves between closed-loop poses and still holds. It publishes
   ``-r /joint_states:=...``) at ``rate_hz`` on wall-clock time from a publishing thread (sample k at
   t0 + k / rate_hz; a late thread skips samples rather than slowing the motion), stamped
   by the node clock (``use_sim_time`` puts the stamps on /clock's time base);
-- ``holding`` (std_msgs/Bool, latched) whenever the holding state changes, and
-  ``hold_index`` (std_msgs/Int32, latched; -1 while moving).
+- ``holding`` (std_msgs/Bool, latched) whenever the holding state changes,
+  ``hold_index`` (std_msgs/Int32, latched; -1 while moving) and ``hold_setup``
+  (std_msgs/String, latched: the setup -- placement of the pivot -- of the current hold,
+  or of the next one while moving; '' for a single-placement model). A model with
+  ``setups`` is played setup after setup, ``n_poses`` holds each.
 
 ``truth_out`` writes the true model YAML (what a calibration should find). With
 ``loop`` the arm moves back to the first hold and starts over; otherwise the last hold
@@ -26,7 +29,7 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Int32
+from std_msgs.msg import Bool, Int32, String
 
 from ..cdr import encode_joint_state
 from ..model import load_model
@@ -68,12 +71,21 @@ class SimArm(Node):
         self.q = sim.q
         self.rate = float(rate)
         self.hold_of = np.full(len(sim.q), -1, dtype=np.int32)
+        self.setup_of = np.zeros(len(sim.q), dtype=np.int32)      # this hold's or the next
+        hold_setup = sim.hold_setup
+        start = 0
         for h, (a, b) in enumerate(sim.holds):
             self.hold_of[a:b] = h
+            self.setup_of[start:b] = hold_setup[h]
+            start = b
+        self.setup_of[start:] = hold_setup[0] if self.loop else hold_setup[-1]
+        self.setup_names = list(model.setup_names)
         self.pub = self.create_publisher(JointState, '/joint_states', QOS_STREAM)
         self.holding_pub = self.create_publisher(Bool, 'holding', QOS_STATE)
         self.hold_pub = self.create_publisher(Int32, 'hold_index', QOS_STATE)
+        self.setup_pub = self.create_publisher(String, 'hold_setup', QOS_STATE)
         self.hold = None
+        self.setup = None
         self.published = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._publish_loop, name='sim_arm', daemon=True)
@@ -94,6 +106,10 @@ class SimArm(Node):
                 self.pub.publish(encode_joint_state(stamp, self.names, self.q[i]))
                 self.published += 1
                 hold = int(self.hold_of[i])
+                setup = self.setup_names[int(self.setup_of[i])]
+                if setup != self.setup:
+                    self.setup = setup
+                    self.setup_pub.publish(String(data=setup))
                 if hold != self.hold:
                     self.hold = hold
                     self.hold_pub.publish(Int32(data=hold))
