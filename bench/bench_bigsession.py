@@ -33,7 +33,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from rvcal_ros.bag import SessionWriter  # noqa: E402
-from rvcal_ros.cdr import encode_joint_state  # noqa: E402
+from rvcal_ros.bag.cdr import encode_joint_state  # noqa: E402
 from rvcal_ros.model import load_model  # noqa: E402
 from rvcal_ros.simulate import START_NS, simulate_session  # noqa: E402
 

@@ -18,7 +18,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from rvcal_ros.bag import SessionWriter, read_joint_states  # noqa: E402
-from rvcal_ros.cdr import encode_joint_state  # noqa: E402
+from rvcal_ros.bag.cdr import encode_joint_state  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / 'config' / 'ur_like_6axis.yaml'
@@ -92,7 +92,7 @@ def rvcal_calibrate_cli(path: Path) -> float:
 def rvcal_calibrate_inprocess(path: Path) -> float:
     from rvcal_ros.calibrate import calibrate
     from rvcal_ros.model import load_model
-    from rvcal_ros.session import load_poses
+    from rvcal_ros.poses.session import load_poses
     start = time.perf_counter()
     model = load_model(MODEL)
     calibrate(model, load_poses(path, model).q)

@@ -37,7 +37,7 @@ def publish(seconds: float, rate: float, subscribers: int) -> None:
     """Child mode: publish a still 6-joint arm with sensor noise; print the count."""
     from sensor_msgs.msg import JointState
 
-    from rvcal_ros.cdr import encode_joint_state
+    from rvcal_ros.bag.cdr import encode_joint_state
     from rvcal_ros.model import load_model
     from rvcal_ros.nodes.common import QOS_STREAM
     names = load_model(REPO / MODEL).joint_names
@@ -101,7 +101,7 @@ def start(variant: str, tree: Path, tmp: Path, env: dict) -> subprocess.Popen:
 
 def one_round(args, trees: dict, tmp: Path) -> dict:
     from rvcal_ros.bag import iter_messages
-    from rvcal_ros.cdr import decode_joint_state
+    from rvcal_ros.bag.cdr import decode_joint_state
     env = ros_env(tmp)
     procs = {v: start(v, trees[v], tmp, env) for v in args.variants}
     out = {v: {'lat': [], 'refused': []} for v in procs}

@@ -19,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
 from ros_helpers import REPO, RosClient, ros_env  # noqa: E402
 
 from rvcal_ros.bag import SessionWriter  # noqa: E402
-from rvcal_ros.cdr import encode_joint_state  # noqa: E402
+from rvcal_ros.bag.cdr import encode_joint_state  # noqa: E402
 
 T0 = 1_760_000_000 * 10**9
 

@@ -260,7 +260,7 @@ def write_session(sim: SimSession, model: Model, out, topic: str = '/joint_state
     import json
     from pathlib import Path
     from .bag import EVENTS_TOPIC, JOINT_STATE, POSES_TOPIC, STRING, SessionWriter
-    from .cdr import encode_joint_state, encode_string
+    from .bag.cdr import encode_joint_state, encode_string
     names = list(model.joint_names)
     session = session_id or Path(str(out)).name.removesuffix('.mcap')
     with SessionWriter(out, metadata={'rvcal_model': {'yaml': model.to_yaml()}}) as w:

@@ -229,7 +229,7 @@ class JointFeeder:
         self._thread.join(2.0)
 
     def _loop(self) -> None:
-        from rvcal_ros.cdr import encode_joint_state
+        from rvcal_ros.bag.cdr import encode_joint_state
         np = self._np
         k = 0
         while True:

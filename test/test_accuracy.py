@@ -9,10 +9,10 @@ import yaml
 from rvcal_ros.cli import main as cli_main
 from rvcal_ros.estimation import accuracy as AC
 from rvcal_ros.estimation.calibrate import calibrate
-from rvcal_ros.markers import SPHERE, SPHERE_LIST, markers
+from rvcal_ros.output.markers import SPHERE, SPHERE_LIST, markers
 from rvcal_ros.model import load_model, model_from_dict
 from rvcal_ros.planning.reachable import sample_reachable
-from rvcal_ros.result import format_table, result_to_dict
+from rvcal_ros.output.result import format_table, result_to_dict
 from rvcal_ros.simulate import perturb, simulate_session, write_session
 
 ROOT = Path(__file__).resolve().parents[1]

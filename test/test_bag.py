@@ -13,7 +13,7 @@ import yaml
 
 from rvcal_ros import bag
 from rvcal_ros.bag import SessionError, SessionWriter
-from rvcal_ros.cdr import decode_joint_state, encode_joint_state, encode_string
+from rvcal_ros.bag.cdr import decode_joint_state, encode_joint_state, encode_string
 from rvcal_ros.errors import RvcalError
 
 JS = 'sensor_msgs/msg/JointState'
@@ -285,7 +285,7 @@ def test_read_captured_poses(tmp_path):
 WRITER = textwrap.dedent('''
     import sys, time
     from rvcal_ros.bag import SessionWriter
-    from rvcal_ros.cdr import encode_joint_state
+    from rvcal_ros.bag.cdr import encode_joint_state
     w = SessionWriter(sys.argv[1], metadata={'rvcal_model': {'yaml': 'm'}})
     w.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
     for i in range(int(sys.argv[2])):
@@ -394,7 +394,7 @@ def test_loose_and_interleaved_records_as_the_mcap_reader_reads_them(tmp_path, c
     from mcap.reader import make_reader
     from mcap.writer import CompressionType, Writer
 
-    from rvcal_ros.msgdefs import schema_text
+    from rvcal_ros.bag.msgdefs import schema_text
     path = tmp_path / 'x.mcap'
     with open(path, 'wb') as f:
         w = Writer(f, use_chunking=chunking, compression=CompressionType.NONE, chunk_size=3000)

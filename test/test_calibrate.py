@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from rvcal_ros.estimation.calibrate import CalibrationError, Options, calibrate
-from rvcal_ros.result import result_to_dict, result_yaml
+from rvcal_ros.output.result import result_to_dict, result_yaml
 from rvcal_ros.simulate import perturb, simulate_session
 from rvcal_ros.planning.reachable import sample_reachable
 

@@ -4,9 +4,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rvcal_ros.cdr import (CdrError, decode_joint_state, decode_string, encode_joint_state,
-                           encode_string)
-from rvcal_ros import msgdefs
+from rvcal_ros.bag.cdr import (CdrError, decode_joint_state, decode_string, encode_joint_state,
+                                encode_string)
+from rvcal_ros.bag import msgdefs
 
 NAMES = ['J1', 'J22', 'J333']
 

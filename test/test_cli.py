@@ -73,7 +73,7 @@ def test_bad_inputs_exit_2_with_one_line(session, tmp_path):
     d['free'] = [f for f in d['free']]
     renamed.write_text(yaml.safe_dump(d))
     from rvcal_ros.bag import SessionWriter
-    from rvcal_ros.cdr import encode_string
+    from rvcal_ros.bag.cdr import encode_string
     nojs = tmp_path / 'nojs'
     with SessionWriter(nojs) as w:
         w.add_topic('/rvcal/events', 'std_msgs/msg/String')

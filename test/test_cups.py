@@ -184,7 +184,7 @@ def test_sim_arm_holds_stay_within_the_cups(tmp_path):
     joint angles are within the cups of the true robot (up to the encoder noise)."""
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Int32
-    from rvcal_ros.cdr import decode_joint_state
+    from rvcal_ros.bag.cdr import decode_joint_state
     from rvcal_ros.nodes.common import QOS_RESULT, QOS_STREAM
     from ros_helpers import RosClient, node_log, start_node, stop
     truth_file = tmp_path / 'truth.yaml'

@@ -43,7 +43,7 @@ def test_demo_end_to_end(tmp_path):
             msg = reader.deserialize(raw, conn.msgtype)
             assert list(msg.name) == ['J1', 'J2', 'J3', 'J4', 'J5']
     from rvcal_ros.model import load_model
-    from rvcal_ros.session import load_poses
+    from rvcal_ros.poses.session import load_poses
     poses = load_poses(session, load_model(REPO / 'config' / 'rv3aj_paper.yaml'))
     assert poses.source == 'captured' and len(poses.q) == N_POSES
     results = list(out.glob('*_rv3aj_paper_result.yaml'))

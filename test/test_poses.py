@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from rvcal_ros.errors import RvcalError
-from rvcal_ros.poses import StillParams, extract_poses
+from rvcal_ros.poses.extract import StillParams, extract_poses
 from rvcal_ros.simulate import simulate_session
 
 
@@ -36,7 +36,7 @@ def test_unsorted_input_and_bad_params():
 # ---------------------------------------------------------------- streaming extraction
 from hypothesis import given, settings, strategies as st  # noqa: E402
 
-from rvcal_ros.poses import StillExtractor, UnsortedStream  # noqa: E402
+from rvcal_ros.poses.extract import StillExtractor, UnsortedStream  # noqa: E402
 
 
 def _stream(seed, n_holds=12, rate=200.0, dup=0.0):

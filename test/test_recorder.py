@@ -344,7 +344,7 @@ class BytesFeeder:
 
 
 def pose_bytes(q_deg: dict, names=None, stamp_ns=None) -> bytes:
-    from rvcal_ros.cdr import encode_joint_state
+    from rvcal_ros.bag.cdr import encode_joint_state
     names = list(q_deg) if names is None else names
     return encode_joint_state(time.time_ns() if stamp_ns is None else stamp_ns, names,
                               np.radians([q_deg[n] for n in names]))
@@ -640,7 +640,7 @@ def test_duplicate_joint_names_are_malformed(tmp_path):
 
 
 def _dup_bytes(names):
-    from rvcal_ros.cdr import encode_joint_state
+    from rvcal_ros.bag.cdr import encode_joint_state
     values = [POSE[n] for n in names[:-1]] + [POSE['J1'] + 2.0]   # J1 twice, 2 deg apart
     return encode_joint_state(time.time_ns(), names, np.radians(values))
 
@@ -751,7 +751,7 @@ def test_events_carry_the_session_and_captures_their_pose_stamp_and_setup(tmp_pa
 
 
 def decode_string(data):
-    from rvcal_ros.cdr import decode_string as dec
+    from rvcal_ros.bag.cdr import decode_string as dec
     return dec(data)
 
 

@@ -10,7 +10,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from rvcal_ros.bag import SessionWriter, iter_messages
-from rvcal_ros.cdr import encode_joint_state, encode_string
+from rvcal_ros.bag.cdr import encode_joint_state, encode_string
 from rvcal_ros.model import load_model
 from rvcal_ros.nodes.common import QOS_LATCHED, QOS_STREAM
 from ros_helpers import MODEL, REPO, RosClient, ros_env

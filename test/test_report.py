@@ -7,7 +7,7 @@ import yaml
 from rvcal_ros.estimation.calibrate import calibrate
 from rvcal_ros.cli import main as cli_main
 from rvcal_ros.model import load_model
-from rvcal_ros.report import write_report
+from rvcal_ros.output.report import write_report
 from rvcal_ros.simulate import simulate_session
 
 ROOT = Path(__file__).resolve().parents[1]

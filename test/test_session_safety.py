@@ -15,8 +15,8 @@ from conftest import PAPER, ROOT
 from rvcal_ros import bag
 from rvcal_ros.bag import SessionError, SessionWriter
 from rvcal_ros.bag.scan import McapScan
-from rvcal_ros.cdr import encode_joint_state, encode_string
-from rvcal_ros.session import load_poses
+from rvcal_ros.bag.cdr import encode_joint_state, encode_string
+from rvcal_ros.poses.session import load_poses
 from rvcal_ros.simulate import simulate_session, write_session
 
 JS = 'sensor_msgs/msg/JointState'

@@ -10,9 +10,9 @@ from rvcal_ros.cli import main as cli_main
 from rvcal_ros.estimation.calibrate import calibrate
 from rvcal_ros.estimation.identifiability import analyse
 from rvcal_ros.model import ModelError, load_model, model_from_dict
-from rvcal_ros.multisession import SessionPart, SetupError, combine, recorded_setups
+from rvcal_ros.poses.setups import SessionPart, SetupError, combine, recorded_setups
 from rvcal_ros.planning.reachable import sample_reachable
-from rvcal_ros.session import load_poses
+from rvcal_ros.poses.session import load_poses
 from rvcal_ros.simulate import perturb, simulate_session, write_session
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,7 +8,7 @@ import pytest
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Int32
 
-from rvcal_ros.cdr import decode_joint_state
+from rvcal_ros.bag.cdr import decode_joint_state
 from rvcal_ros.model import load_model
 from rvcal_ros.nodes.common import QOS_RESULT, QOS_STREAM
 from ros_helpers import MODEL, RosClient, node_log, start_node, stop

@@ -258,7 +258,7 @@ def test_calibrated_urdf_from_a_published_result(tmp_path):
     from rvcal_ros.estimation.calibrate import calibrate
     from rvcal_ros.model.urdf import calibrated_urdf
     from rvcal_ros.planning.reachable import sample_reachable
-    from rvcal_ros.result import result_yaml
+    from rvcal_ros.output.result import result_yaml
     from rvcal_ros.simulate import perturb
     text = UR5E.read_text()
     m = model_from_urdf(text, 'base_link', 'tool0', (0, 0, 120), (500, -200, 80), 400,

@@ -1,6 +1,6 @@
 """Captured poses: /rvcal/poses minus what /rvcal/events undid.
 
-The pose list is the one :mod:`rvcal_ros.posebook` builds (the live calibrator's rule).
+The pose list is the one :mod:`rvcal_ros.poses.book` builds (the live calibrator's rule).
 A pose message that cannot be used (does not decode, lacks a requested joint, arrays of
 different lengths, NaN/inf) keeps its slot in the list, so every pose keeps the index
 the recorder gave it ("pose 5 captured"); it is skipped and reported with its reason.
@@ -21,8 +21,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..cdr import CdrError, decode_joint_state, decode_string
-from ..posebook import PoseBook
+from .cdr import CdrError, decode_joint_state, decode_string
+from ..poses.book import PoseBook
 from .common import EVENTS_TOPIC, POSES_TOPIC, SessionError
 from .sessions import _topic_types, iter_messages, open_session
 
@@ -77,7 +77,7 @@ def _pose(data, joints, log: int) -> tuple[_Pose, list | None, list]:
 def read_captured_poses(path, joints=None) -> CapturedPoses | None:
     """Poses of ``/rvcal/poses`` minus those undone on ``/rvcal/events``; None without poses.
 
-    Events (JSON) apply as :mod:`rvcal_ros.posebook` says: the same rule as the live
+    Events (JSON) apply as :mod:`rvcal_ros.poses.book` says: the same rule as the live
     calibrator's. ``joints`` None: the names of the first pose that decodes.
     """
     session = open_session(path)

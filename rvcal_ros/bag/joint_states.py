@@ -11,7 +11,7 @@ from typing import Iterator, NamedTuple
 
 import numpy as np
 
-from ..cdr import CdrError, decode_joint_state_names
+from .cdr import CdrError, decode_joint_state_names
 from .common import JOINT_STATE, POSES_TOPIC, SessionError
 from .scan import gather_u64, gather_u16, _OP_MESSAGE
 from .sessions import _scans, _topic_types

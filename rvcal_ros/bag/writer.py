@@ -4,7 +4,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from ..msgdefs import schema_text, type_hash
+from .msgdefs import schema_text, type_hash
 from ..yamlfile import dump_yaml
 from .common import LIBRARY, _INF_TIME, _QOS
 

@@ -4,7 +4,7 @@ A thin adapter over :func:`rvcal_ros.estimation.calibrate.calibrate`:
 
 - the pose list is built from ``poses`` (JointState, radians) and ``events`` (JSON
   session_start / capture / discard / reset), both latched, so a calibrator started late
-  still gets the whole session (rule: :mod:`rvcal_ros.posebook`). It follows the
+  still gets the whole session (rule: :mod:`rvcal_ros.poses.book`). It follows the
   recorder's current session (the newest ``session_start``): poses of older sessions (a
   recorder restarted or reset) are counted, not used. Pose index = position in the
   session's list. A pose message that cannot be used (NaN/inf, names and positions of
@@ -85,15 +85,15 @@ from ..estimation.calibrate import (ABSURD_STD, CalibrationError, CalibrationRes
                                     cramer_rao_std)
 from ..estimation.accuracy import DEFAULT_TARGET_MM, design_accuracy, predict_accuracy, verdict
 from ..estimation.identifiability import analyse
-from ..markers import base_frame as default_base_frame
-from ..markers import markers as marker_data
-from ..multisession import without_setups
+from ..output.markers import base_frame as default_base_frame
+from ..output.markers import markers as marker_data
+from ..poses.setups import without_setups
 from ..model import Model, load_model
 from ..model.urdf import calibrated_urdf, model_from_urdf
 from ..planning import plan as planner
 from ..planning.reachable import sample_reachable
-from ..posebook import PoseBook, PoseList
-from ..result import result_to_dict
+from ..poses.book import PoseBook, PoseList
+from ..output.result import result_to_dict
 from ..yamlfile import dump_yaml, load_yaml
 from .common import (NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STATUS, ParameterError,
                      keep_awake)
@@ -383,7 +383,7 @@ def result_path(log_dir: Path, robot: str, now_s: float | None = None) -> Path:
 
 
 def marker_message(d: dict, stamp) -> Marker:
-    """A visualization_msgs/Marker from :func:`rvcal_ros.markers.markers`' plain data."""
+    """A visualization_msgs/Marker from :func:`rvcal_ros.output.markers.markers`' plain data."""
     from builtin_interfaces.msg import Duration
     from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
     from std_msgs.msg import ColorRGBA, Header

@@ -11,7 +11,7 @@ from typing import Any, Callable, Iterable
 import rclpy
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import (ExternalShutdownException, MultiThreadedExecutor,
-                              SingleThreadedExecutor)
+                             SingleThreadedExecutor)
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy

@@ -84,10 +84,10 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from ..bag import JOINT_STATE, STRING, SessionWriter
-from ..cdr import (CdrError, decode_joint_state, decode_joint_state_names,
-                   encode_joint_state, encode_string)
+from ..bag.cdr import (CdrError, decode_joint_state, decode_joint_state_names,
+                       encode_joint_state, encode_string)
 from ..model import load_model
-from ..poses import window_motion
+from ..poses.extract import window_motion
 from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STREAM,
                      Diagnostics, ParameterError, Spec, declare_spec, diagnostic_status, run)
 

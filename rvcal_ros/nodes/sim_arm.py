@@ -31,7 +31,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Int32, String
 
-from ..cdr import encode_joint_state
+from ..bag.cdr import encode_joint_state
 from ..model import load_model
 from ..simulate import simulate_session
 from .common import NAMESPACE, QOS_STREAM, declare, run

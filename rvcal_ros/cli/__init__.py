@@ -13,15 +13,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .estimation.calibrate import CalibrationError, Options, calibrate
-from .errors import RvcalError
-from .model import load_model
+from ..estimation.calibrate import CalibrationError, Options, calibrate
+from ..errors import RvcalError
+from ..model import load_model
 
 EXIT_BAD_INPUT = 2
 EXIT_NOT_IDENTIFIABLE = 3
 # modules adding their own subcommands with register(subparsers)
-COMMAND_MODULES = ('rvcal_ros.cli_plan', 'rvcal_ros.cli_ros', 'rvcal_ros.nodes.replay',
-                   'rvcal_ros.cli_urdf')
+COMMAND_MODULES = ('rvcal_ros.cli.plan', 'rvcal_ros.cli.demo', 'rvcal_ros.nodes.replay',
+                   'rvcal_ros.cli.urdf')
 
 
 class UsageError(RvcalError):
@@ -43,15 +43,15 @@ def _still_args(p: argparse.ArgumentParser) -> None:
 
 
 def _still(args):
-    from .poses import StillParams
+    from ..poses.extract import StillParams
     return StillParams(args.still_window, args.still_tolerance, args.min_hold, args.trim)
 
 
 def _load_sessions(args, model):
     """Poses of every session, each with the setup it recorded, combined for the model."""
-    from .bag import open_session
-    from .multisession import SessionPart, combine, recorded_setups
-    from .session import load_poses
+    from ..bag import open_session
+    from ..poses.setups import SessionPart, combine, recorded_setups
+    from ..poses.session import load_poses
     parts, described = [], []
     for path in args.session:
         if not Path(path).exists():
@@ -87,16 +87,16 @@ def pose_list(loaded: list, combined):
 
 def _accuracy(args, res, model, combined):
     """Predicted distance accuracy and the verdict against --target-accuracy."""
-    from .estimation.accuracy import predict_accuracy, verdict
+    from ..estimation.accuracy import predict_accuracy, verdict
     workspace = None
     if args.workspace:
-        from .planning.plan import read_workspace
+        from ..planning.plan import read_workspace
         workspace = read_workspace(args.workspace, model)
     acc = predict_accuracy(res, q_eval=workspace, method=args.accuracy_method,
                            rng=np.random.default_rng(0))
     advice = None
     if acc.distance_rms_mm > args.target_accuracy and not args.no_advice:
-        from .planning.placements import advise_next
+        from ..planning.placements import advise_next
         try:
             advice = advise_next(res.nominal, res.poses[res.used], res.setup[res.used],
                                  k=max(10, len(res.used) // max(len(set(res.setup)), 1)),
@@ -108,7 +108,7 @@ def _accuracy(args, res, model, combined):
 
 
 def cmd_calibrate(args) -> int:
-    from .result import format_table, plot_residuals, result_yaml
+    from ..output.result import format_table, plot_residuals, result_yaml
     model = load_model(args.model)
     if not args.target_accuracy > 0:
         raise UsageError('--target-accuracy must be positive (mm)')
@@ -144,7 +144,7 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_simulate(args) -> int:
-    from .simulate import perturb, simulate_session, write_session
+    from ..simulate import perturb, simulate_session, write_session
     model = load_model(args.model)
     if args.poses < 1:
         raise UsageError('--poses must be at least 1')
@@ -181,7 +181,7 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_info(args) -> int:
-    from .bag import open_session, session_info
+    from ..bag import open_session, session_info
     session = open_session(args.session)
     info = session_info(session)
     for key, value in info.items():
@@ -196,14 +196,14 @@ def cmd_info(args) -> int:
         else:
             print(f'{key}: {value}')
     if args.model:
-        from .session import load_poses
+        from ..poses.session import load_poses
         model = load_model(args.model)
         print(load_poses(session, model, topic=args.topic, still=_still(args)).describe())
     return 0
 
 
 def cmd_repair(args) -> int:
-    from .bag import repair
+    from ..bag import repair
     out = repair(args.session, args.out)
     print(f'repaired session written to {out}')
     return 0

@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import RvcalError
-from .model import Model
+from ..errors import RvcalError
+from ..model import Model
 
 
 class SetupError(RvcalError):
@@ -31,9 +31,9 @@ def recorded_setups(session, poses) -> list[str] | None:
     """The setup name recorded with each of a session's poses, or None when it recorded
     none (an old log, or poses extracted from /joint_states without a session_start
     that names a setup). ``session``: an OpenedSession; ``poses``: its
-    :class:`~rvcal_ros.session.SessionPoses` (captured ones carry their setups)."""
-    from .bag import EVENTS_TOPIC, iter_messages
-    from .cdr import CdrError, decode_string
+    :class:`~rvcal_ros.poses.session.SessionPoses` (captured ones carry their setups)."""
+    from ..bag import EVENTS_TOPIC, iter_messages
+    from ..bag.cdr import CdrError, decode_string
     n_poses = len(poses.q)
     if poses.source == 'captured':
         names = list(poses.setups or [])
@@ -161,7 +161,7 @@ def combine(model: Model, parts: list[SessionPart], setups: list[str] | None = N
 def without_setups(model: Model, names: list[str]) -> Model:
     """`model` without these setups (and bars only they use): what the poses of the
     other setups can calibrate. Free and uncertainty entries of what is gone are dropped."""
-    from .model import model_from_dict
+    from ..model import model_from_dict
     gone = set(names)
     d = model.to_dict()
     d['setups'] = [s for s in d['setups'] if s['name'] not in gone]

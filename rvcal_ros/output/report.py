@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .model import ModelError
-from .yamlfile import read_yaml
+from ..model import ModelError
+from ..yamlfile import read_yaml
 
 DEFAULT_TARGET_DEG = 0.02        # std target for angle parameters when none is given
 DEFAULT_TARGET_MM = 0.05         # ... and for lengths
@@ -240,8 +240,8 @@ def write_report(result: dict | str | Path, out: str | Path, session_q=None,
     data = load_result(result) if not isinstance(result, dict) else result
     session_cov = None
     if session_q is not None and isinstance(data.get('model'), dict):
-        from .model import model_from_dict
-        from .planning.plan import coverage
+        from ..model import model_from_dict
+        from ..planning.plan import coverage
         session_cov = coverage(model_from_dict(data['model'], 'result model'), session_q)
     if targets is None:
         targets = data.get('target_std')

@@ -16,11 +16,11 @@ import sys
 import time
 from pathlib import Path
 
-from .cdr import decode_joint_state_names
-from .errors import RvcalError
-from .yamlfile import load_yaml
+from ..bag.cdr import decode_joint_state_names
+from ..errors import RvcalError
+from ..yamlfile import load_yaml
 
-PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_MODEL = 'config/rv3aj_paper.yaml'
 ROBOTS = {'paper': DEFAULT_MODEL, 'ur5e': 'config/ur5e.yaml'}
 CELLS_MODEL = 'config/rv3aj_paper_cells.yaml'   # the paper robot, 25 deg cups, 3 placements
@@ -136,8 +136,8 @@ class _Client:
         from std_msgs.msg import Int32, String
         from std_srvs.srv import Trigger
 
-        from .nodes.calibrator import STATUS_NAME
-        from .nodes.common import QOS_RESULT, QOS_STATUS, QOS_STREAM
+        from ..nodes.calibrator import STATUS_NAME
+        from ..nodes.common import QOS_RESULT, QOS_STATUS, QOS_STREAM
         self.status_name = STATUS_NAME
         self.procs = procs
         self.context = Context()
@@ -295,11 +295,11 @@ def _guidance(status) -> str:
 
 def _offline_check(session: Path, model, result: dict) -> float:
     """What ``rvcal calibrate SESSION`` gives, against the live result (file units)."""
-    from .bag import open_session
-    from .estimation.calibrate import calibrate
-    from .multisession import recorded_setups, setup_indices
-    from .result import result_to_dict
-    from .session import load_poses
+    from ..bag import open_session
+    from ..estimation.calibrate import calibrate
+    from ..poses.setups import recorded_setups, setup_indices
+    from ..output.result import result_to_dict
+    from ..poses.session import load_poses
     opened = open_session(session)
     poses = load_poses(opened, model)
     setup = None
@@ -327,8 +327,8 @@ def _find_model(path: Path) -> Path:
 
 
 def cmd_demo(args) -> int:
-    from .model import load_model
-    from .result import format_result
+    from ..model import load_model
+    from ..output.result import format_result
     setups = getattr(args, 'setups', 0) or 0
     poses = args.poses if args.poses is not None else (SETUP_POSES if setups else 50)
     if poses < 1:
@@ -423,11 +423,11 @@ def _placements_check(model, session: Path, truth) -> None:
     against the simulated truth."""
     import numpy as np
 
-    from .bag import open_session
-    from .estimation.accuracy import predict_accuracy, realised_errors
-    from .estimation.calibrate import CalibrationError, calibrate
-    from .multisession import recorded_setups, setup_indices, without_setups
-    from .session import load_poses
+    from ..bag import open_session
+    from ..estimation.accuracy import predict_accuracy, realised_errors
+    from ..estimation.calibrate import CalibrationError, calibrate
+    from ..poses.setups import recorded_setups, setup_indices, without_setups
+    from ..poses.session import load_poses
     opened = open_session(session)
     poses = load_poses(opened, model)
     S = setup_indices(model, recorded_setups(opened, poses))
@@ -467,10 +467,10 @@ def _urdf_check(model, result: dict, session: Path, out: Path, truth=None) -> bo
     calibrated model's ball centre at every captured pose."""
     import numpy as np
 
-    from .model import model_from_dict
-    from .model.kinematics import forward
-    from .model.urdf import DEFAULT_BALL_FRAME, export_urdf, template_path
-    from .session import load_poses
+    from ..model import model_from_dict
+    from ..model.kinematics import forward
+    from ..model.urdf import DEFAULT_BALL_FRAME, export_urdf, template_path
+    from ..poses.session import load_poses
     calibrated = model_from_dict(result['model'], 'published result')
     tpath = template_path(calibrated)
     text = export_urdf(calibrated, tpath.read_bytes(), template_source=str(tpath))

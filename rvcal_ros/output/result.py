@@ -5,10 +5,10 @@ import math
 
 import numpy as np
 
-from .estimation.calibrate import CalibrationResult
-from .model import ANGLE_FIELDS, Model
-from .planning.plan import coverage
-from .yamlfile import dump_yaml
+from ..estimation.calibrate import CalibrationResult
+from ..model import ANGLE_FIELDS, Model
+from ..planning.plan import coverage
+from ..yamlfile import dump_yaml
 
 CORRELATION_REPORT = 0.9
 
@@ -26,7 +26,7 @@ def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None, poses=No
                    target_accuracy: float | None = None) -> dict:
     """The result file's content.
 
-    ``poses`` (a :class:`rvcal_ros.session.SessionPoses`, optional): pose indices become
+    ``poses`` (a :class:`rvcal_ros.poses.session.SessionPoses`, optional): pose indices become
     positions in the session's pose list (rows of q are its usable poses), and the poses
     skipped before calibrating are listed with their reason; per-pose residuals are then
     per pose-list position, null for a skipped pose. ``accuracy``: an
@@ -113,7 +113,7 @@ def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None, poses=No
     if sessions:
         out['sessions'] = [dict(p) for p in sessions]
     if accuracy is None:
-        from .estimation.accuracy import predict_accuracy
+        from ..estimation.accuracy import predict_accuracy
         accuracy = predict_accuracy(res)
     if accuracy is not False:
         acc = accuracy.to_dict()
@@ -121,7 +121,7 @@ def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None, poses=No
             acc['per_pose_mm'] = [_f(x, 5) for x in accuracy.per_pose_mm]
         out['accuracy'] = acc
         if verdict is None and target_accuracy is not None:
-            from .estimation.accuracy import verdict as judge
+            from ..estimation.accuracy import verdict as judge
             verdict = judge(accuracy, target_accuracy)
     if verdict is not None:
         out['verdict'] = verdict.to_dict()

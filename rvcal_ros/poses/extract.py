@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import RvcalError
-from .model.kinematics import DEG
+from ..errors import RvcalError
+from ..model.kinematics import DEG
 
 
 @dataclass

@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import Model
-from .model.kinematics import forward
+from ..model import Model
+from ..model.kinematics import forward
 
 SPHERE, SPHERE_LIST, TEXT_VIEW_FACING = 2, 7, 9     # visualization_msgs/Marker types
 ADD = 0
@@ -82,14 +82,14 @@ def markers(model: Model, q: np.ndarray | None = None, setup: np.ndarray | None 
         out.append(_marker(frame, 'bar_sphere', k, SPHERE, D, 2 * L * MM,
                            _color(0.6, 0.6, 0.9, 0.12)))
     if q is not None and len(q):
-        from .estimation.residual import residual
+        from ..estimation.residual import residual
         q = np.atleast_2d(np.asarray(q, dtype=float))
         S = np.zeros(len(q), dtype=int) if setup is None else np.asarray(setup, dtype=int)
         E = forward(model, q, jacobians=False).E
         r = residual(model, q, jacobians=False, setup=S).r if residual_mm is None else \
             np.asarray(residual_mm, dtype=float)
         if residual_scale_mm is None:
-            from .estimation.residual import pose_sigma
+            from ..estimation.residual import pose_sigma
             sig = pose_sigma(model, residual(model, q, columns=(), setup=S).dr_dq)
             residual_scale_mm = 3.0 * float(np.median(sig))
         for k in range(model.n_setups):

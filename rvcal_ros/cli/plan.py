@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .model import ModelError, load_model
-from .yamlfile import read_yaml
+from ..model import ModelError, load_model
+from ..yamlfile import read_yaml
 
 
 class PlanInputError(ModelError):
@@ -100,14 +100,14 @@ def _std_table(p) -> str:
 
 
 def _plan_next(args, model, rng) -> int:
-    from .planning import plan
+    from ..planning import plan
     try:
-        from .session import load_poses
+        from ..poses.session import load_poses
     except ImportError:
-        raise PlanInputError('reading sessions needs rvcal_ros.session (not installed)') \
+        raise PlanInputError('reading sessions needs rvcal_ros.poses.session (not installed)') \
             from None
-    from .bag import open_session
-    from .multisession import SessionPart, combine, recorded_setups
+    from ..bag import open_session
+    from ..poses.setups import SessionPart, combine, recorded_setups
     opened = open_session(args.next)
     poses = load_poses(opened, model)
     captured = np.asarray(poses.q, dtype=float)
@@ -131,7 +131,7 @@ def _plan_next(args, model, rng) -> int:
 
 def _advice(args, model, combined, rng) -> None:
     """Another pose here, or move the pivot? By the predicted distance accuracy."""
-    from .planning import placements, plan
+    from ..planning import placements, plan
     region = parse_region(args.pivot_region) if args.pivot_region else None
     if args.pivots_file:
         region = load_holes(args.pivots_file)
@@ -154,7 +154,7 @@ def _say(text: str) -> None:
 
 
 def _bars_arg(args, model) -> dict | None:
-    from .planning import placements
+    from ..planning import placements
     if not args.bars:
         return None
     spec = parse_range(args.bars, '--bars')
@@ -166,8 +166,8 @@ def _bars_arg(args, model) -> dict | None:
 
 
 def _plan_setups(args, model, rng) -> int:
-    from .estimation.calibrate import cramer_rao_std
-    from .planning import placements, plan
+    from ..estimation.calibrate import cramer_rao_std
+    from ..planning import placements, plan
     if args.setups < 1:
         raise PlanInputError('--setups must be at least 1')
     if not args.out:
@@ -215,8 +215,8 @@ def _plan_setups(args, model, rng) -> int:
 
 
 def plan_handler(args) -> int:
-    from .planning import plan
-    from .report import write_coverage_plot
+    from ..planning import plan
+    from ..output.report import write_coverage_plot
     model = load_model(args.model)
     rng = np.random.default_rng(args.seed)
     if args.setups is not None:
@@ -232,7 +232,7 @@ def plan_handler(args) -> int:
             raise PlanInputError('--poses must be at least 1')
         if not args.out:
             raise PlanInputError('--poses N needs --out POSES.yaml')
-        from .planning import placements
+        from ..planning import placements
         workspace = plan.read_workspace(args.workspace, model) if args.workspace else None
         poses, pred, crit = placements.plan_poses(model, args.poses, rng,
                                                   n_candidate=args.candidates,
@@ -298,12 +298,12 @@ def _targets(text):
 
 
 def report_handler(args) -> int:
-    from .report import load_result, write_report
+    from ..output.report import load_result, write_report
     data = load_result(args.result)
     q = None
     if args.session:
-        from .model import model_from_dict
-        from .session import load_poses
+        from ..model import model_from_dict
+        from ..poses.session import load_poses
         q = np.asarray(load_poses(args.session, model_from_dict(data['model'])).q)
     if args.target_accuracy is not None and not args.target_accuracy > 0:
         raise PlanInputError('--target-accuracy must be positive (mm)')

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .bag import OpenedSession, SessionError, open_session, read_captured_poses, read_joint_states
-from .bag.joint_states import JointReader, damaged_note
-from .model import Model
-from .poses import StillExtractor, StillParams, UnsortedStream, extract_poses
+from ..bag import OpenedSession, SessionError, open_session, read_captured_poses, read_joint_states
+from ..bag.joint_states import JointReader, damaged_note
+from ..model import Model
+from .extract import StillExtractor, StillParams, UnsortedStream, extract_poses
 
 
 @dataclass

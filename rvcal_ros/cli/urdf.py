@@ -14,7 +14,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from .errors import RvcalError
+from ..errors import RvcalError
 
 TOPIC_TIMEOUT_S = 10.0
 
@@ -133,8 +133,8 @@ def write_atomic(path: str | Path, text: str) -> None:
 
 # ===================================================================== commands
 def cmd_import(args) -> int:
-    from .model import model_from_dict
-    from .model.urdf import model_dict_from_urdf, parse_urdf
+    from ..model import model_from_dict
+    from ..model.urdf import model_dict_from_urdf, parse_urdf
     data, where = _read_urdf(args)
     doc = parse_urdf(data, where)
     if args.save_urdf:
@@ -162,8 +162,8 @@ def cmd_import(args) -> int:
 
 def _load_result_model(path: str):
     """The calibrated model of a result file, or a model file as it is."""
-    from .model import ModelError, model_from_dict
-    from .yamlfile import read_yaml
+    from ..model import ModelError, model_from_dict
+    from ..yamlfile import read_yaml
     data = read_yaml(path, 'result file', ModelError)
     if isinstance(data, dict) and 'rvcal_result' in data:
         if not isinstance(data.get('model'), dict):
@@ -173,7 +173,7 @@ def _load_result_model(path: str):
 
 
 def cmd_export(args) -> int:
-    from .model.urdf import export_urdf, template_path
+    from ..model.urdf import export_urdf, template_path
     model = _load_result_model(args.result)
     if args.template:
         tpath = Path(args.template)

@@ -15,7 +15,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from .errors import RvcalError
+from ..errors import RvcalError
 
 ENCAPSULATION = b'\x00\x01\x00\x00'
 _U32 = struct.Struct('<I')

@@ -1,0 +1,14 @@
+"""Poses: what a calibration is computed from, and where they come from.
+
+    extract.py   still stretches of a joint-state stream averaged into poses (the same
+                 stillness test the recorder applies at capture)
+    book.py      the pose list of a session from pose messages and capture/discard/reset
+                 events (the live calibrator and the session reader share it)
+    session.py   the poses of a recorded session for a model: captured, or extracted
+    setups.py    several sessions and placements: the setup of every pose
+"""
+from .book import PoseBook, PoseList
+from .extract import ExtractedPoses, StillExtractor, StillParams, extract_poses, window_motion
+
+__all__ = ['ExtractedPoses', 'PoseBook', 'PoseList', 'StillExtractor', 'StillParams',
+           'extract_poses', 'window_motion']
