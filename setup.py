@@ -14,7 +14,7 @@ setup(
         ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.urdf')),
         ('share/' + package_name + '/launch', glob('launch/*.py')),
     ],
-    install_requires=['setuptools', 'numpy', 'scipy', 'pyyaml', 'mcap', 'lxml', 'urdfdom-py'],
+    install_requires=['setuptools', 'numpy', 'pyyaml', 'mcap', 'matplotlib', 'lxml', 'urdfdom-py'],
     zip_safe=True,
     maintainer='rvcal maintainers',
     maintainer_email='maintainers@rvcal.invalid',
