@@ -18,3 +18,17 @@
     # target_std: "{default: 0.05, J2.a: 0.02}", still works but is deprecated.
     # poses before the std is predicted; 0 = number of identifiable parameters + 1
     min_poses: 0
+    # predicted distance error between two ball centres (1 sigma, RMS over the captured
+    # poses, mm): the result's verdict and the status judge the calibration by it; the
+    # status is not ready until a calibration meets it
+    target_accuracy: 0.1
+    # frame of /rvcal/markers (read-only; default: the URDF base link, else base_link)
+    # base_frame: base_link
+    # Instead of model_file, a cell that runs robot_state_publisher can build the model
+    # from the latched /robot_description (read-only; model_file must then be ''):
+    #   urdf_base: base_link
+    #   urdf_tip: tool0
+    #   ball: [0.0, 0.0, 120.0]        # ball centre in the tip link frame, mm
+    #   pivot: [500.0, -200.0, 80.0]   # fixed ball in the base link frame, mm
+    #   bar_length: 400.0              # mm
+    #   robot_description_timeout_s: 30.0
