@@ -75,7 +75,7 @@ def write_big(path: Path, n_messages: int, seed: int = 0) -> tuple[int, int]:
             for k in range(b - a):
                 t = int(stamps[a + k])
                 write('/joint_states', b''.join((head, sb[k].tobytes(), nb[k].tobytes(), tail,
-                                                  qb[k].tobytes(), end)), t, t)
+                                                 qb[k].tobytes(), end)), t, t)
     return len(stamps), n_poses
 
 

@@ -73,7 +73,8 @@ def main() -> None:
         cells = [f'{p.coverage.min_deg[j]:.0f}..{p.coverage.max_deg[j]:.0f} '
                  f'({100 * p.coverage.fraction[j]:.0f}%)' for p in (best, paper_pl)]
         print(f'   {jn + " swept deg":22s} {cells[0]:>22s} {cells[1]:>22s}')
-    print(f'\n3. 10 x 10 x 5 search ({len(res)} placements): median {statistics.median(times):.2f} s '
+    print(f'\n3. 10 x 10 x 5 search ({len(res)} placements): '
+          f'median {statistics.median(times):.2f} s '
           f'of {", ".join(f"{t:.2f}" for t in times)}')
 
 

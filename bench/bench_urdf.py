@@ -26,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rvcal_ros.estimation.calibrate import (Options, _fit, calibrate,  # noqa: E402
-                                             cramer_rao_std)
+                                            cramer_rao_std)
 from rvcal_ros.estimation.identifiability import analyse  # noqa: E402
 from rvcal_ros.estimation.residual import pose_sigma, residual  # noqa: E402
 from rvcal_ros.model import load_model, model_from_dict  # noqa: E402

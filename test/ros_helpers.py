@@ -42,8 +42,8 @@ def ros_env(tmp: str | Path, **extra: str) -> dict:
     env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), RVCAL_TEST_DOMAIN_ID=str(DOMAIN_ID),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                ROS_LOG_DIR=str(log_dir), AMENT_PREFIX_PATH=str(VENV),
-               PYTHONPATH=os.pathsep.join([str(REPO)] + [p for p in
-                                           env.get('PYTHONPATH', '').split(os.pathsep) if p]),
+               PYTHONPATH=os.pathsep.join(
+                   [str(REPO)] + [p for p in env.get('PYTHONPATH', '').split(os.pathsep) if p]),
                PYTHONUNBUFFERED='1', PYTHONWARNINGS='ignore::DeprecationWarning')
     env.pop('ROS_LOCALHOST_ONLY', None)
     env.update(extra)

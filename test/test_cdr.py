@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rvcal_ros.bag.cdr import (CdrError, decode_joint_state, decode_string, encode_joint_state,
-                                encode_string)
+                               encode_string)
 from rvcal_ros.bag import msgdefs
 
 NAMES = ['J1', 'J22', 'J333']
@@ -68,9 +68,11 @@ finite = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
 @settings(max_examples=200, deadline=None)
 @given(stamp=st.integers(-2**31 * 10**9, 2**31 * 10**9 - 1),
-       names=st.lists(st.text(st.characters(blacklist_categories=('Cs',), blacklist_characters='\x00'), max_size=8),
+       names=st.lists(st.text(st.characters(blacklist_categories=('Cs',),
+                                            blacklist_characters='\x00'), max_size=8),
                       max_size=7),
-       frame=st.text(st.characters(blacklist_categories=('Cs',), blacklist_characters='\x00'), max_size=5),
+       frame=st.text(st.characters(blacklist_categories=('Cs',), blacklist_characters='\x00'),
+                     max_size=5),
        data=st.data())
 def test_round_trip_property(stamp, names, frame, data):
     n = len(names)

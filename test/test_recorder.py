@@ -247,7 +247,8 @@ def test_settle_wait_sigkill_repair_and_restart(rig, tmp_path):
     log = tmp_path / 'sessions'
     if rig.proc.poll() is None:          # run alone: one /rvcal/capture server at a time
         stop(rig.proc)
-    proc = start_node(RECORDER, params(log, still_timeout_s=3.0, stale_s=2.0), tmp_path, name='rec2')
+    proc = start_node(RECORDER, params(log, still_timeout_s=3.0, stale_s=2.0), tmp_path,
+                      name='rec2')
     c = rig.c
     try:
         assert c.wait_for_service('/rvcal/capture'), node_log(proc)
@@ -278,7 +279,8 @@ def test_settle_wait_sigkill_repair_and_restart(rig, tmp_path):
         assert n['/rvcal/poses'] == 3
         digest = _digest(folder)
         # restarted mid-session: a new session folder, the old one untouched
-        proc = start_node(RECORDER, params(log, still_timeout_s=3.0, stale_s=2.0), tmp_path, name='rec3')
+        proc = start_node(RECORDER, params(log, still_timeout_s=3.0, stale_s=2.0), tmp_path,
+                          name='rec3')
         assert c.spin_until(lambda: _receiving(rig, log, not_in=folder), 15.0), \
             node_log(proc)
         assert len(list(log.iterdir())) == 2

@@ -411,4 +411,4 @@ def test_reading_keeps_one_chunk_in_memory(tmp_path, paper_model):
         tracemalloc.stop()
     assert len(poses.q) == 100 and count == n and info['message_count'] == n
     assert max(peak_poses, peak_iter, peak_info) < raw / 4, (peak_poses, peak_iter,
-                                                              peak_info, raw)
+                                                             peak_info, raw)

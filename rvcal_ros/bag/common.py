@@ -21,5 +21,3 @@ _QOS = {  # name -> (reliability, durability)
 
 class SessionError(RvcalError):
     """A session path that cannot be read; the message is one line for the user."""
-
-

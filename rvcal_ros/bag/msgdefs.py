@@ -16,7 +16,8 @@ import re
 
 MSG_TEXTS = {
     'sensor_msgs/msg/JointState': (
-        '# This is a message that holds data to describe the state of a set of torque controlled joints.\n'
+        '# This is a message that holds data to describe the state of a set of torque controlled '
+        'joints.\n'
         '#\n'
         '# The state of each joint (revolute or prismatic) is defined by:\n'
         '#  * the position of the joint (rad or m),\n'
@@ -24,7 +25,8 @@ MSG_TEXTS = {
         '#  * the effort that is applied in the joint (Nm or N).\n'
         '#\n'
         '# Each joint is uniquely identified by its name\n'
-        '# The header specifies the time at which the joint states were recorded. All the joint states\n'
+        '# The header specifies the time at which the joint states were recorded. '
+        'All the joint states\n'
         '# in one message have to be recorded at the same time.\n'
         '#\n'
         '# This message consists of a multiple arrays, one for each part of the joint state.\n'
@@ -60,7 +62,8 @@ MSG_TEXTS = {
         '# The seconds component, valid over all int32 values.\n'
         'int32 sec\n'
         '\n'
-        '# The nanoseconds component, valid in the range [0, 1e9), to be added to the seconds component. \n'
+        '# The nanoseconds component, valid in the range [0, 1e9), '
+        'to be added to the seconds component. \n'
         '# e.g.\n'
         '# The time -1.7 seconds is represented as {sec: -2, nanosec: 3e8}\n'
         '# The time 1.7 seconds is represented as {sec: 1, nanosec: 7e8}\n'
@@ -70,7 +73,8 @@ MSG_TEXTS = {
         '# This was originally provided as an example message.\n'
         '# It is deprecated as of Foxy\n'
         '# It is recommended to create your own semantically meaningful message.\n'
-        '# However if you would like to continue using this please use the equivalent in example_msgs.\n'
+        '# However if you would like to continue using this please use the equivalent in '
+        'example_msgs.\n'
         '\n'
         'string data\n'
     ),

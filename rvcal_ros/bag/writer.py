@@ -86,7 +86,8 @@ class SessionWriter:
         if path.exists():
             raise FileExistsError(f'{path} already exists; a session is never overwritten')
         kinds = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
-                 None: CompressionType.NONE, 'none': CompressionType.NONE, '': CompressionType.NONE}
+                 None: CompressionType.NONE, 'none': CompressionType.NONE,
+                 '': CompressionType.NONE}
         if compression not in kinds:
             raise ValueError(f'compression must be zstd, lz4 or None, not {compression!r}')
         if path.suffix == '.mcap':

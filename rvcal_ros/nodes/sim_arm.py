@@ -5,9 +5,9 @@ ball-bar session of a true robot that differs from the model (``simulate_session
 minimum-jerk moves between closed-loop poses and still holds. It publishes
 
 - ``/joint_states`` (sensor_msgs/JointState, rad, absolute like a robot driver; remap with
-  ``-r /joint_states:=...``) at ``rate_hz`` on wall-clock time from a publishing thread (sample k at
-  t0 + k / rate_hz; a late thread skips samples rather than slowing the motion), stamped
-  by the node clock (``use_sim_time`` puts the stamps on /clock's time base);
+  ``-r /joint_states:=...``) at ``rate_hz`` on wall-clock time from a publishing thread
+  (sample k at t0 + k / rate_hz; a late thread skips samples rather than slowing the
+  motion), stamped by the node clock (``use_sim_time`` puts the stamps on /clock's time base);
 - ``holding`` (std_msgs/Bool, latched) whenever the holding state changes,
   ``hold_index`` (std_msgs/Int32, latched; -1 while moving) and ``hold_setup``
   (std_msgs/String, latched: the setup -- placement of the pivot -- of the current hold,

@@ -226,4 +226,3 @@ def plot_residuals(res: CalibrationResult, path: str, indices=None) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
-

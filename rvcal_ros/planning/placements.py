@@ -82,13 +82,13 @@ class DistanceCriterion:
         self.pairs = len(A)
 
 
-def _pinv_trace(I: np.ndarray, M: np.ndarray) -> float:
-    """trace(pinv(I)[:m, :m] M) for the leading m = len(M) parameters; inf when a null
-    direction of I moves a distance."""
+def _pinv_trace(info: np.ndarray, M: np.ndarray) -> float:
+    """trace(pinv(info)[:m, :m] M) for the leading m = len(M) parameters; inf when a null
+    direction of info moves a distance."""
     m = len(M)
-    d = np.sqrt(np.maximum(np.diag(I), 0.0))
+    d = np.sqrt(np.maximum(np.diag(info), 0.0))
     d = np.where(d > 0, d, 1.0)
-    Is = I / np.outer(d, d)
+    Is = info / np.outer(d, d)
     w, V = np.linalg.eigh(Is)
     keep = w > NULL_RTOL * max(w[-1], 1e-300)
     Ms = M / np.outer(d[:m], d[:m])
@@ -99,10 +99,10 @@ def _pinv_trace(I: np.ndarray, M: np.ndarray) -> float:
     return float(np.sum((Ms @ Vk) * Vk))
 
 
-def distance_rms(I: np.ndarray, M: np.ndarray) -> float:
-    """Predicted RMS distance error (mm) of information I (robot parameters first, in the
-    order of M) over M's workspace."""
-    t = _pinv_trace(I, M)
+def distance_rms(info: np.ndarray, M: np.ndarray) -> float:
+    """Predicted RMS distance error (mm) of the information matrix info (robot parameters
+    first, in the order of M) over M's workspace."""
+    t = _pinv_trace(info, M)
     return math.sqrt(max(t, 0.0)) if math.isfinite(t) else math.inf
 
 
@@ -155,14 +155,14 @@ def assemble(blocks: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> np.
     pr = blocks[0][0].shape[0]
     f = blocks[0][2].shape[0]
     n = pr + f * len(blocks)
-    I = np.zeros((n, n))
+    info = np.zeros((n, n))
     for k, (rr, rv, vv) in enumerate(blocks):
         a = pr + f * k
-        I[:pr, :pr] += rr
-        I[:pr, a:a + f] = rv
-        I[a:a + f, :pr] = rv.T
-        I[a:a + f, a:a + f] = vv
-    return I
+        info[:pr, :pr] += rr
+        info[:pr, a:a + f] = rv
+        info[a:a + f, :pr] = rv.T
+        info[a:a + f, a:a + f] = vv
+    return info
 
 
 def default_region(model: Model) -> tuple:
