@@ -1,4 +1,5 @@
-"""Session log: rosbag2-compatible MCAP (Jazzy layout), written and read without ROS.
+"""
+Session log: rosbag2-compatible MCAP (Jazzy layout), written and read without ROS.
 
 Writing goes through ``mcap.writer.Writer`` (:mod:`.writer`); reading parses the MCAP
 record stream itself (:mod:`.scan`: struct over the file and the decompressed chunks),

@@ -1,4 +1,5 @@
-"""Captured poses: /rvcal/poses minus what /rvcal/events undid.
+"""
+Captured poses: /rvcal/poses minus what /rvcal/events undid.
 
 The pose list is the one :mod:`rvcal_ros.poses.book` builds (the live calibrator's rule).
 A pose message that cannot be used (does not decode, lacks a requested joint, arrays of
@@ -54,7 +55,7 @@ class _Pose(NamedTuple):
 
 
 def _pose(data, joints, log: int) -> tuple[_Pose, list | None, list]:
-    """(the pose, the joints asked for, the names it has)."""
+    """Return (the pose, the joints asked for, the names it has)."""
     try:
         msg = decode_joint_state(data)
     except CdrError:
@@ -75,7 +76,8 @@ def _pose(data, joints, log: int) -> tuple[_Pose, list | None, list]:
 
 
 def read_captured_poses(path, joints=None) -> CapturedPoses | None:
-    """Poses of ``/rvcal/poses`` minus those undone on ``/rvcal/events``; None without poses.
+    """
+    Poses of ``/rvcal/poses`` minus those undone on ``/rvcal/events``; None without poses.
 
     Events (JSON) apply as :mod:`rvcal_ros.poses.book` says: the same rule as the live
     calibrator's. ``joints`` None: the names of the first pose that decodes.
@@ -135,7 +137,7 @@ def _captures(book: PoseBook) -> list[dict]:
 
 
 def _check_stamps(book: PoseBook, poses: list[_Pose]) -> None:
-    """The n-th capture takes the n-th pose message (posebook): with stamps, prove it."""
+    """Prove, with stamps, that the n-th capture takes the n-th pose message (posebook)."""
     for n, e in enumerate(_captures(book)):
         stamp = e.get('stamp_ns')
         if n >= len(poses) or not isinstance(stamp, int) or poses[n].stamp is None:
@@ -148,8 +150,11 @@ def _check_stamps(book: PoseBook, poses: list[_Pose]) -> None:
 
 
 def _check_damage(session, book: PoseBook, poses: list[_Pose], event_logs: list[int]) -> None:
-    """Refuse when a damaged chunk may have held pose or event records, unless the file
-    proves the pose list complete."""
+    """
+    Refuse when a damaged chunk may have held pose or event records.
+
+    A file that proves the pose list complete is not refused.
+    """
     suspect = []
     for scan in session:
         cids = {cid for cid, ch in scan.channels.items()
@@ -172,7 +177,8 @@ def _check_damage(session, book: PoseBook, poses: list[_Pose], event_logs: list[
 
 
 def _proof(session, book, poses, event_logs, suspect) -> str:
-    """'' when the surviving records prove the pose list complete, else why they do not.
+    """
+    '' when the surviving records prove the pose list complete, else why they do not.
 
     Proof one: every damaged file's statistics record counts as many pose and event
     messages as were read. Proof two: every capture event carries the stamp of its pose

@@ -1,4 +1,5 @@
-"""Exact little-endian CDR for sensor_msgs/msg/JointState and std_msgs/msg/String.
+"""
+Exact little-endian CDR for sensor_msgs/msg/JointState and std_msgs/msg/String.
 
 ROS-free (numpy and stdlib only). The bytes are what rclpy/rmw publish on the wire
 (XCDR1, encapsulation ``00 01 00 00``), with zero padding and no trailing junk, so the
@@ -154,7 +155,8 @@ class _In:
 
 
 def decode_joint_state_names(data) -> tuple[int, str, tuple, int]:
-    """(stamp_ns, frame_id, names, offset just after the last name) of a JointState.
+    """
+    (stamp_ns, frame_id, names, offset just after the last name) of a JointState.
 
     Equal bytes up to that offset mean an equal name layout: readers cache on them.
     """

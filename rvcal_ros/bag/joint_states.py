@@ -1,4 +1,5 @@
-"""JointState messages of one topic as arrays, fast and streaming.
+"""
+JointState messages of one topic as arrays, fast and streaming.
 
 Each chunk is handled whole with numpy: its record offsets (:func:`.scan.walk`), the
 name block of every message compared with the layouts already seen (names are decoded
@@ -55,8 +56,11 @@ def _choose_topic(types: dict, topic) -> str:
 
 
 def _align(rel, a: int):
-    """Offset rel (from the payload start) aligned as CDR does (from the byte after the
-    4-byte encapsulation header)."""
+    """
+    Align offset rel (from the payload start) as CDR does.
+
+    CDR aligns from the byte after the 4-byte encapsulation header.
+    """
     return rel + (-(rel - 4)) % a
 
 
@@ -76,12 +80,14 @@ _P0 = 31        # payload start in a message record: opcode, length, channel, se
 
 
 class _JointScanner:
-    """Turns the message records of one topic, a chunk at a time, into (t_ns, q).
+    """
+    Turns the message records of one topic, a chunk at a time, into (t_ns, q).
 
     Records of one length are handled together as rows of a byte matrix (a view of the
     chunk when they lie back to back, as a chunk of one topic does), so every field is a
     column: the name block compared with the layouts seen, the CDR tail checked, stamps
-    and positions read, all without a Python loop over messages."""
+    and positions read, all without a Python loop over messages.
+    """
 
     def __init__(self, joints):
         self.joints = joints
@@ -116,7 +122,7 @@ class _JointScanner:
             lay[hit] = lid
 
     def block(self, buf, offs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Times (ns) and requested positions of the valid messages at ``offs``, in order."""
+        """Return times (ns) and requested positions of the valid messages at ``offs`` in order."""
         u8 = np.frombuffer(buf, dtype=np.uint8)
         sizes = 9 + gather_u64(u8, offs + 1)
         groups = [(int(sizes[0]), None)] if bool((sizes == sizes[0]).all()) else \
@@ -199,8 +205,12 @@ class _JointScanner:
         return np.concatenate(ts)[order], np.concatenate(qs)[order], keep[order]
 
     def _tail_ok(self, rows, plen: int, L: _Layout) -> np.ndarray:
-        """Position array of n, then velocity and effort each of n or 0, inside the
-        payload (plen bytes): per row, as the CDR decoder would."""
+        """
+        Return which rows have a well-formed tail, checked per row as the CDR decoder would.
+
+        The tail: position array of n, then velocity and effort each of n or 0, inside the
+        payload (plen bytes).
+        """
         skipped, n, m_rows = self.skipped, L.n, len(rows)
         undec = np.zeros(m_rows, dtype=bool)
         bad_len = np.zeros(m_rows, dtype=bool)
@@ -232,9 +242,13 @@ class _JointScanner:
 
 
 class JointReader:
-    """Streams one JointState topic of a session: iterate for (t_ns, q, gap) per chunk,
-    in file order; ``gap`` is True when a damaged chunk that may have held the topic
-    came before. After the iteration: ``joint_names``, ``skipped``, ``damaged``."""
+    """
+    Stream one JointState topic of a session.
+
+    Iterate for (t_ns, q, gap) per chunk, in file order; ``gap`` is True when a damaged
+    chunk that may have held the topic came before. After the iteration: ``joint_names``,
+    ``skipped``, ``damaged``.
+    """
 
     def __init__(self, path, topic: str | None = None, joints=None):
         self.scans = _scans(path)
@@ -294,7 +308,8 @@ def damaged_note(damaged: list, limit: int = 3) -> str:
 
 
 def read_joint_states(path, topic: str | None = None, joints=None) -> JointStream:
-    """All JointState messages of one topic as arrays, in time order.
+    """
+    All JointState messages of one topic as arrays, in time order.
 
     ``joints`` None: the names of the first message. Messages that lack a requested
     joint, whose arrays disagree in length, that do not decode, or whose requested

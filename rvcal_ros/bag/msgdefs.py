@@ -1,4 +1,5 @@
-"""Embedded ros2msg definitions and RIHS01 type hashes (ROS 2 Jazzy, common_interfaces 5.3).
+r"""
+Embedded ros2msg definitions and RIHS01 type hashes (ROS 2 Jazzy, common_interfaces 5.3).
 
 The texts are byte-exact copies of ``share/<pkg>/msg/<Type>.msg`` and the hashes come from
 the matching ``.json`` files (key ``type_hashes``), so bags can be written without ROS.
@@ -166,7 +167,7 @@ def _installed(type_name: str) -> tuple[str, str] | None:
 
 
 def msg_text(type_name: str) -> str:
-    """The .msg text of a type ('pkg/msg/Type' or 'pkg/Type'): embedded, else installed."""
+    """Return the .msg text of a type ('pkg/msg/Type' or 'pkg/Type'): embedded, else installed."""
     full = _full_name(type_name)
     if full not in MSG_TEXTS:
         found = _installed(full)
@@ -179,7 +180,7 @@ def msg_text(type_name: str) -> str:
 
 
 def type_hash(type_name: str) -> str:
-    """The RIHS01 type hash of a type (embedded, else from the installed .json)."""
+    """Return the RIHS01 type hash of a type (embedded, else from the installed .json)."""
     msg_text(type_name)
     return TYPE_HASHES[_full_name(type_name)]
 
@@ -197,7 +198,7 @@ def dependencies(type_name: str) -> list[str]:
 
 
 def schema_text(type_name: str) -> str:
-    """The ros2msg schema data rosbag2 (Jazzy) stores for ``type_name``."""
+    """Return the ros2msg schema data rosbag2 (Jazzy) stores for ``type_name``."""
     seen: set[str] = set()
 
     def append(name: str) -> str:

@@ -44,7 +44,8 @@ def _rewrite(scans, out: Path) -> None:
 
 
 def repair(path, out=None) -> Path:
-    """Rewrite a session whose writer was killed into a complete one; returns its path.
+    """
+    Rewrite a session whose writer was killed into a complete one; returns its path.
 
     Every complete message is kept. Without ``out`` the session is rewritten in place
     after keeping a backup (``<file>.bak``, and ``metadata.yaml.bak`` for a folder).

@@ -1,4 +1,5 @@
-"""Reading MCAP records ourselves, streaming, chunk by chunk.
+"""
+Reading MCAP records ourselves, streaming, chunk by chunk.
 
 :class:`McapScan` walks a file's top-level records once when it is opened (schemas,
 channels, metadata, statistics, and where each chunk lies; chunk payloads are skipped
@@ -92,7 +93,11 @@ def _lz4(data, size: int) -> bytes:
 
 
 def decompress(kind: str, data, size: int) -> bytes:
-    """The ``size`` bytes of a compressed chunk (or message); BadBlock when they are not."""
+    """
+    Decompress a compressed chunk (or message) to its ``size`` bytes.
+
+    Raise BadBlock when they are not.
+    """
     if kind == '':
         out = bytes(data)
     elif kind in ('zstd', 'lz4'):
@@ -112,7 +117,8 @@ _AR9 = np.arange(9)
 
 
 def walk(buf, start: int, end: int) -> np.ndarray:
-    """Offsets of the records tiling ``buf[start:end]`` (BadBlock if they do not).
+    """
+    Offsets of the records tiling ``buf[start:end]`` (BadBlock if they do not).
 
     Records are walked one by one until the same 9-byte record header (opcode and
     length) repeats; from there runs of equal records are found with numpy, probing
@@ -183,6 +189,7 @@ class Channel(NamedTuple):
 
 class Block:
     """Where a chunk (or a run of top-level message records) lies in the file."""
+
     __slots__ = ('offset', 'data_pos', 'data_len', 'compression', 'size', 'crc',
                  'start_ns', 'end_ns', 'channels', 'chunk', 'order')
 
@@ -197,6 +204,7 @@ class Block:
 
 class Region(NamedTuple):
     """One readable block: its decompressed bytes and the offsets of its records."""
+
     block: Block
     buf: bytes
     offs: np.ndarray
@@ -204,8 +212,11 @@ class Region(NamedTuple):
 
 # ============================================================================ sources
 class _ZstdFile(io.RawIOBase):
-    """A ``.mcap.zstd`` file (rosbag2 file compression) read forward as a stream; a
-    backward seek starts decompressing again from the beginning."""
+    """
+    Read a ``.mcap.zstd`` file (rosbag2 file compression) forward as a stream.
+
+    A backward seek starts decompressing again from the beginning.
+    """
 
     def __init__(self, path: Path):
         import zstandard
@@ -267,7 +278,8 @@ def _open_source(path: Path, file_compression: str):
 
 # ============================================================================ scanning
 class McapScan:
-    """One MCAP file: its definitions read at once, its messages streamed on demand.
+    """
+    One MCAP file: its definitions read at once, its messages streamed on demand.
 
     ``complete`` is False for a file whose writer did not finish (no footer); such a
     file is read up to its last complete record. ``bad`` maps the byte offset of every
@@ -468,9 +480,12 @@ class McapScan:
     # -- streaming the blocks
     def regions(self, blocks=None, messages: bool = True,
                 include_bad: bool = False) -> Iterator[Region]:
-        """Each usable block, decompressed and walked, in file order (or ``blocks``'s).
+        """
+        Yield each usable block, decompressed and walked, in file order (or ``blocks``'s).
+
         A damaged block is recorded in :attr:`bad` and skipped (``include_bad``: yielded
-        as a Region whose buf and offs are None)."""
+        as a Region whose buf and offs are None).
+        """
         blocks = self.blocks if blocks is None else blocks
         if not blocks:
             return
@@ -486,7 +501,7 @@ class McapScan:
                 yield region
 
     def opened(self):
-        """The file opened for :meth:`read_block` (a context manager)."""
+        """Open the file for :meth:`read_block` (a context manager)."""
         return _open_source(self.path, self.file_compression)
 
     def read_block(self, f, b: Block, messages: bool = True) -> Region | None:
@@ -512,7 +527,7 @@ class McapScan:
         return Region(b, buf, offs)
 
     def _inflate_messages(self, buf: bytes, offs: np.ndarray):
-        """The block with each message payload decompressed (rosbag2 message compression)."""
+        """Return the block, each message payload decompressed (rosbag2 message compression)."""
         out = bytearray()
         new = []
         kind = self.message_compression

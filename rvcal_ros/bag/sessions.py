@@ -40,8 +40,12 @@ _ZSTD_MAGIC = b'\x28\xb5\x2f\xfd'
 
 
 def _file_compression(f: Path) -> str:
-    """'zstd' for a file that is one zstd stream (rosbag2 file compression, .mcap.zstd),
-    by its first bytes; else '' (the MCAP reader then checks its magic)."""
+    """
+    Return 'zstd' for a file that is one zstd stream, by its first bytes; else ''.
+
+    One zstd stream is rosbag2 file compression (.mcap.zstd); for '' the MCAP reader then
+    checks its magic.
+    """
     try:
         with open(f, 'rb') as fh:
             head = fh.read(4)
@@ -51,8 +55,12 @@ def _file_compression(f: Path) -> str:
 
 
 def session_files(path) -> list[Path]:
-    """The .mcap files of a session: a bag folder (metadata.yaml order, else sorted *.mcap)
-    or a single .mcap file (``.mcap.zstd``: a rosbag2 file-compressed one)."""
+    """
+    Return the .mcap files of a session.
+
+    A session is a bag folder (metadata.yaml order, else sorted *.mcap) or a single .mcap
+    file (``.mcap.zstd``: a rosbag2 file-compressed one).
+    """
     path = Path(path)
     if not path.exists():
         raise SessionError(f'{path}: no such file or folder')
@@ -78,9 +86,13 @@ def session_files(path) -> list[Path]:
 
 
 class OpenedSession(list):
-    """A session opened once: its McapScan per file (definitions and where the chunks
-    lie; messages are streamed from disk by each read). Every reader here takes one in
-    place of a path, so several reads of one session open and index its files once."""
+    """
+    A session opened once: its McapScan per file.
+
+    Each McapScan holds the definitions and where the chunks lie; messages are streamed
+    from disk by each read. Every reader here takes one in place of a path, so several
+    reads of one session open and index its files once.
+    """
 
     def __init__(self, path):
         self.path = Path(path)
@@ -140,7 +152,8 @@ def _block_rows(scan: McapScan, region, chans: dict, fi: int) -> list[tuple]:
 
 
 def iter_messages(path, topics=None) -> Iterator[tuple[str, str, int, int, bytes]]:
-    """(topic, type name, log time ns, publish time ns, CDR bytes) in log-time order.
+    """
+    (topic, type name, log time ns, publish time ns, CDR bytes) in log-time order.
 
     Streaming: blocks are read in the order of their first log time and merged, so
     memory is the blocks whose time ranges overlap (one, for a file written in order).
@@ -197,8 +210,11 @@ def iter_messages(path, topics=None) -> Iterator[tuple[str, str, int, int, bytes
 
 
 def session_topics(path) -> dict[str, tuple[str, int]]:
-    """topic -> (type name, message count); a finished file's statistics record when it
-    has one, else counted."""
+    """
+    Map each topic to (type name, message count).
+
+    From a finished file's statistics record when it has one, else counted.
+    """
     out: dict[str, list] = {}
     for scan in _scans(path):
         counts = scan.statistics if scan.complete and scan.statistics is not None \
@@ -220,8 +236,12 @@ def session_metadata(path) -> dict[str, dict]:
 
 
 def session_info(path) -> dict:
-    """Summary for ``rvcal info``: files, times, topics, completeness, metadata names,
-    damaged chunks (one streaming pass over the messages)."""
+    """
+    Summarise a session for ``rvcal info``.
+
+    Files, times, topics, completeness, metadata names, damaged chunks (one streaming
+    pass over the messages).
+    """
     scans = open_session(path)
     path = scans.path
     topics: dict[str, dict] = {}

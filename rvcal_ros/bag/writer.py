@@ -32,7 +32,11 @@ class _Topic:
 
 
 def _bag_info(file_stats: list, topics: list) -> dict:
-    """The rosbag2_bagfile_information body (version 9). file_stats: (name, t0, t1, n)."""
+    """
+    Return the rosbag2_bagfile_information body (version 9).
+
+    file_stats: (name, t0, t1, n).
+    """
     counted = [f for f in file_stats if f[3]]
     start = min((f[1] for f in counted), default=0)
     end = max((f[2] for f in counted), default=0)
@@ -70,7 +74,8 @@ def _write_metadata_yaml(folder: Path, info: dict) -> None:
 
 
 class SessionWriter:
-    """Write one session as rosbag2 does: a bag folder, or a single ``.mcap`` file.
+    """
+    Write one session as rosbag2 does: a bag folder, or a single ``.mcap`` file.
 
     ``path`` ending in ``.mcap`` is a single file; anything else is a bag folder holding
     ``<name>_0.mcap`` and (on close) ``metadata.yaml``. Existing paths are never touched.
@@ -78,8 +83,12 @@ class SessionWriter:
 
     def __init__(self, path, *, metadata: dict | None = None, compression: str | None = 'zstd',
                  chunk_size: int = 1 << 20, indexed: bool = True):
-        """``indexed`` False: no message indexes, statistics or summary offsets (as some
-        writers do; the readers must not need them)."""
+        """
+        Start writing a session at ``path``.
+
+        ``indexed`` False: no message indexes, statistics or summary offsets (as some
+        writers do; the readers must not need them).
+        """
         from mcap.writer import CompressionType, IndexType, Writer
 
         path = Path(path)
@@ -113,7 +122,7 @@ class SessionWriter:
 
     # -- set-up
     def add_metadata(self, name: str, data: dict) -> None:
-        """A user metadata record (e.g. 'rvcal_model': {'yaml': text}); on disk at once."""
+        """Write a user metadata record (e.g. 'rvcal_model': {'yaml': text}); on disk at once."""
         if name == 'rosbag2':
             raise ValueError("metadata name 'rosbag2' is reserved")
         self._mcap.add_metadata(name, {str(k): str(v) for k, v in data.items()})
@@ -158,8 +167,12 @@ class SessionWriter:
         self._t1 = log_time_ns if self._t1 is None else max(self._t1, log_time_ns)
 
     def flush(self, durable: bool = False) -> None:
-        """Close the open chunk; afterwards every written message survives a SIGKILL
-        (and, with ``durable``, a power loss: fsync)."""
+        """
+        Close the open chunk.
+
+        Afterwards every written message survives a SIGKILL (and, with ``durable``, a
+        power loss: fsync).
+        """
         self._mcap.flush()
         if durable:
             os.fsync(self._stream.fileno())
@@ -180,7 +193,8 @@ class SessionWriter:
             _write_metadata_yaml(self.folder, info)
 
     def abandon(self, keep_bytes: int | None = None) -> None:
-        """Give the file up after a failed write (a full disk): nothing more reaches it.
+        """
+        Give the file up after a failed write (a full disk): nothing more reaches it.
 
         ``keep_bytes`` (the size after the last successful ``flush``) truncates what a
         failed write left half-written, so that the file ends on a complete record; it
