@@ -1,4 +1,5 @@
-"""`rvcal`: the command line. Every subcommand calls the same core as the nodes.
+"""
+`rvcal`: the command line. Every subcommand calls the same core as the nodes.
 
 Bad input (a missing or malformed file, a session without joint states, too few poses:
 an :class:`~rvcal_ros.errors.RvcalError`) gives one line on stderr and exit 2, never a
@@ -68,9 +69,13 @@ def _load_sessions(args, model):
 
 
 def pose_list(loaded: list, combined):
-    """The pose list a result's indices refer to: the sessions' pose lists one after the
-    other, in the order given (one session: its own list). Each row calibrated (in the
-    combined setup order) gets its position there; skipped and damaged entries follow."""
+    """
+    Return the pose list a result's indices refer to.
+
+    The sessions' pose lists one after the other, in the order given (one session: its
+    own list). Each row calibrated (in the combined setup order) gets its position there;
+    skipped and damaged entries follow.
+    """
     from types import SimpleNamespace
     offsets = np.cumsum([0] + [p.total for p in loaded])
     rows = []                           # position of each usable pose, sessions in order

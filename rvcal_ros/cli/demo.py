@@ -1,4 +1,5 @@
-"""``rvcal demo``: the live pipeline end to end, with a simulated arm.
+"""
+``rvcal demo``: the live pipeline end to end, with a simulated arm.
 
 Three node processes, as on a robot (sim arm, recorder, calibrator), in an isolated DDS
 domain on loopback. The demo captures a pose through ``/rvcal/capture`` at each hold of
@@ -225,9 +226,13 @@ class _Client:
 
 # ===================================================================== the demo
 def _capture_holds(c: _Client, n_poses: int, model=None, per_setup: int = 0) -> None:
-    """Capture ``n_poses`` holds; with a model of several setups ``n_poses`` per setup,
-    the sim arm playing ``per_setup`` holds of each in turn: the recorder's setup
-    parameter follows the arm's placement."""
+    """
+    Capture ``n_poses`` holds.
+
+    With a model of several setups ``n_poses`` per setup, the sim arm playing
+    ``per_setup`` holds of each in turn: the recorder's setup parameter follows the arm's
+    placement.
+    """
     settle = STILL_WINDOW_S * 1.2 + 0.05        # s of joint states after the hold began
     names = model.setup_names if model is not None and model.n_setups > 1 else []
     counts = dict.fromkeys(names, 0)
@@ -281,7 +286,7 @@ def _status_poses(status) -> int:
 
 
 def _guidance(status) -> str:
-    """The calibrator's live picture in two lines: verdict, worst std, next target."""
+    """Return the calibrator's live picture in two lines: verdict, worst std, next target."""
     kv = {v.key: v.value for v in status.values}
     stds = {k[4:]: v for k, v in kv.items() if k.startswith('std.') and v[:1].isdigit()}
     worst = max(stds.items(), key=lambda kv_: float(kv_[1].split()[0])) if stds else None
@@ -294,7 +299,7 @@ def _guidance(status) -> str:
 
 
 def _offline_check(session: Path, model, result: dict) -> float:
-    """What ``rvcal calibrate SESSION`` gives, against the live result (file units)."""
+    """Return what ``rvcal calibrate SESSION`` gives, against the live result (file units)."""
     from ..bag import open_session
     from ..estimation.calibrate import calibrate
     from ..poses.setups import recorded_setups, setup_indices
@@ -312,8 +317,12 @@ def _offline_check(session: Path, model, result: dict) -> float:
 
 
 def _find_model(path: Path) -> Path:
-    """A model path as given, else relative to this checkout, else in the installed
-    package's share folder (a colcon install: share/rvcal_ros/config/...)."""
+    """
+    Find a model path: as given, else relative to this checkout, else installed.
+
+    Installed: in the installed package's share folder (a colcon install:
+    share/rvcal_ros/config/...).
+    """
     if path.exists() or path.is_absolute():
         return path
     if (PACKAGE_ROOT / path).exists():
@@ -418,9 +427,12 @@ def cmd_demo(args) -> int:
 
 
 def _placements_check(model, session: Path, truth) -> None:
-    """One placement against all of them: the predicted distance error (the calibrator's
-    own prediction, over the ball positions of every placement) and the realised one
-    against the simulated truth."""
+    """
+    Check one placement against all of them.
+
+    The predicted distance error (the calibrator's own prediction, over the ball
+    positions of every placement) and the realised one against the simulated truth.
+    """
     import numpy as np
 
     from ..bag import open_session
@@ -462,9 +474,12 @@ URDF_TOLERANCE_MM = 1e-6
 
 
 def _urdf_check(model, result: dict, session: Path, out: Path, truth=None) -> bool:
-    """Write the calibrated URDF from the published result and check it: the ball
-    frame's position computed by pytransform3d's URDF forward kinematics must equal the
-    calibrated model's ball centre at every captured pose."""
+    """
+    Write the calibrated URDF from the published result and check it.
+
+    The ball frame's position computed by pytransform3d's URDF forward kinematics must
+    equal the calibrated model's ball centre at every captured pose.
+    """
     import numpy as np
 
     from ..model import model_from_dict

@@ -1,6 +1,7 @@
-"""``rvcal import`` and ``rvcal export``: URDF in, calibrated URDF out.
+r"""
+``rvcal import`` and ``rvcal export``: URDF in, calibrated URDF out.
 
-    rvcal import robot.urdf --base base_link --tip tool0 --ball 0,0,120 \\
+    rvcal import robot.urdf --base base_link --tip tool0 --ball 0,0,120 \
                  --pivot 500,-200,80 --bar 400 --out ur5.yaml
     rvcal export result.yaml --out ur5_calibrated.urdf [--template robot.urdf]
 
@@ -64,8 +65,11 @@ def register(subparsers) -> None:
 
 # ===================================================================== reading
 def read_topic(topic: str, timeout: float) -> str:
-    """The latest message of a latched std_msgs/String topic (robot_state_publisher's
-    /robot_description is reliable + transient_local)."""
+    """
+    Return the latest message of a latched std_msgs/String topic.
+
+    (robot_state_publisher's /robot_description is reliable + transient_local.)
+    """
     import time
 
     import rclpy
@@ -161,7 +165,7 @@ def cmd_import(args) -> int:
 
 
 def _load_result_model(path: str):
-    """The calibrated model of a result file, or a model file as it is."""
+    """Return the calibrated model of a result file, or a model file as it is."""
     from ..model import ModelError, model_from_dict
     from ..yamlfile import read_yaml
     data = read_yaml(path, 'result file', ModelError)
