@@ -1,4 +1,5 @@
-"""Estimation: from closed-loop poses to calibrated parameters and their uncertainty.
+"""
+Estimation: from closed-loop poses to calibrated parameters and their uncertainty.
 
     residual.py         r = |E - D| - L per pose, its Jacobians, noise weights
     solver.py           Levenberg-Marquardt (robust losses), the paper's Gauss-Newton

@@ -1,4 +1,5 @@
-"""Predicted accuracy: how well the calibrated arm places the ball, as a user needs it.
+"""
+Predicted accuracy: how well the calibrated arm places the ball, as a user needs it.
 
 A ball-bar sees one distance per pose, so a small residual does not mean an accurate
 arm: errors of E tangential to the sphere are invisible to it. What the user needs is
@@ -141,9 +142,12 @@ def linear_prediction(model: Model, q: np.ndarray, names: list[str], cov: np.nda
 
 
 def design_accuracy(model: Model, q: np.ndarray, names: list[str], setup=None) -> float:
-    """First-order predicted distance RMS (mm) over the pairs of a pose set at the
-    model's own noise (the Cramér-Rao covariance at the nominal): what the live status
-    shows before a calibration; 0 without poses."""
+    """
+    Return the first-order predicted distance RMS (mm) over the pairs of a pose set.
+
+    At the model's own noise (the Cramér-Rao covariance at the nominal): what the live
+    status shows before a calibration; 0 without poses.
+    """
     from .calibrate import _svd_tall
     from .residual import weighted
     if len(q) < 2 or not names:
@@ -180,8 +184,11 @@ def prior_sigma(model: Model, names: list[str]) -> np.ndarray:
 
 
 def regularised_centre(res) -> Model:
-    """The calibration's cost plus a weak prior towards the nominal (see the module's
-    text), minimised from the fitted model."""
+    """
+    Minimise, from the fitted model, the calibration's cost plus a weak prior.
+
+    The prior pulls towards the nominal (see the module's text).
+    """
     from .solver import levenberg_marquardt
     nominal = res.nominal
     names = list(res.ident.estimated)
@@ -212,7 +219,8 @@ def regularised_centre(res) -> Model:
 def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto',
                      runs: int = BOOTSTRAP_RUNS, rng: np.random.Generator | None = None
                      ) -> Accuracy:
-    """Predicted distance accuracy of a calibration (a CalibrationResult).
+    """
+    Predicted distance accuracy of a calibration (a CalibrationResult).
 
     ``q_eval``: the poses whose pairwise distances count (the user's task poses, joint
     values in q units); None: the captured poses the calibration used.
@@ -259,10 +267,14 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
 def bootstrap_errors(res, q_eval: np.ndarray, runs: int = BOOTSTRAP_RUNS,
                      rng: np.random.Generator | None = None, centre: Model | None = None
                      ) -> tuple[np.ndarray, int]:
-    """(converged runs, pairs) distance errors of re-calibrations of sessions simulated
-    from `centre` (default: the fitted model): the captured poses moved onto its loop,
-    the measured noise added, calibrated from the nominal model with the same estimated
-    set, as :func:`~.calibrate.calibrate` fits. Also the count of re-fits that failed."""
+    """
+    Return (converged runs, pairs) distance errors of re-calibrations, and failed re-fits.
+
+    The re-calibrations are of sessions simulated from `centre` (default: the fitted
+    model): the captured poses moved onto its loop, the measured noise added, calibrated
+    from the nominal model with the same estimated set, as :func:`~.calibrate.calibrate`
+    fits. Also the count of re-fits that failed.
+    """
     from .calibrate import Options, _fit
     rng = np.random.default_rng(0) if rng is None else rng
     nominal = res.nominal
@@ -312,8 +324,11 @@ def _rms(x: np.ndarray) -> float:
 
 
 def realised_errors(calibrated: Model, truth: Model, q: np.ndarray) -> np.ndarray:
-    """Distance errors (mm) of the calibrated arm against the true one over pose pairs
-    (simulation only: what the prediction is judged against)."""
+    """
+    Return the distance errors (mm) of the calibrated arm against the true one over pose pairs.
+
+    Simulation only: what the prediction is judged against.
+    """
     Ec = forward(calibrated, q, jacobians=False).E
     Et = forward(truth, q, jacobians=False).E
     i, j = _pairs(len(q))
@@ -337,7 +352,8 @@ class Verdict:
 
 
 def verdict(acc: Accuracy, target_mm: float = DEFAULT_TARGET_MM, advice=None) -> Verdict:
-    """Is the predicted distance error within the target? If not, say what would help.
+    """
+    Is the predicted distance error within the target? If not, say what would help.
 
     ``advice``: a :class:`rvcal_ros.planning.placements.NextAdvice` (another pose here
     against another placement), or None.

@@ -1,4 +1,5 @@
-"""The calibration engine: poses in, calibrated model with its uncertainty out.
+"""
+The calibration engine: poses in, calibrated model with its uncertainty out.
 
     1. judge identifiability at the nominal model (consistent point) and hold what the
        data cannot see;
@@ -141,9 +142,11 @@ def _fit(model: Model, q: np.ndarray, names: list[str], x0: np.ndarray, opts: Op
 
 def calibrate(model: Model, q: np.ndarray, options: Options | None = None,
               setup=None) -> CalibrationResult:
-    """Calibrate `model`'s free parameters from closed-loop poses q (N, J) in radians
-    (metres for prismatic joints); ``setup``: (N,) the setup (placement) of each pose,
-    None for a single-placement model.
+    """
+    Calibrate `model`'s free parameters from closed-loop poses.
+
+    ``q``: (N, J) in radians (metres for prismatic joints); ``setup``: (N,) the setup
+    (placement) of each pose, None for a single-placement model.
 
     Refuses (CalibrationError, one line) rather than return a result it cannot vouch
     for: no poses, poses that reach a lower rank than the model reaches from a sound pose
@@ -238,7 +241,8 @@ def _check_plausible(model: Model, names: list[str], final: np.ndarray) -> None:
 
 def _reject_outliers(model: Model, q: np.ndarray, names: list[str], idx: np.ndarray,
                      x: np.ndarray, opts: Options, S: np.ndarray):
-    """Robust fit, then reject large studentised residuals and refit until stable.
+    """
+    Robust fit, then reject large studentised residuals and refit until stable.
 
     The robust loss's scale shrinks round by round (2.5 x the MAD scale of the current
     fit) so that an outlier absorbed by the plain fit is uncovered. Rejection uses
@@ -308,8 +312,12 @@ def _scale(rw: np.ndarray, n_params: int) -> float:
 
 
 def _uncertainty(model: Model, q: np.ndarray, names: list[str], setup=None):
-    """std (file units), correlation matrix, residual scale, leave-one-out RMS (mm) and
-    the condition number of the column-scaled weighted Jacobian."""
+    """
+    Return the uncertainty of a fit.
+
+    std (file units), correlation matrix, residual scale, leave-one-out RMS (mm) and
+    the condition number of the column-scaled weighted Jacobian.
+    """
     rw, J = weighted(model, q, names, setup=setup)
     s = _scale(rw, len(names))
     sv, vt = _svd_tall(J)

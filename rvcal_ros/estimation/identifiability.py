@@ -1,4 +1,5 @@
-"""Which free parameters the poses can determine, and what to hold so the rest can be.
+"""
+Which free parameters the poses can determine, and what to hold so the rest can be.
 
 Judged on the weighted, column-scaled Jacobian at a *consistent* point: the poses are
 first moved onto the model's sphere (see :func:`project_to_loop`). At an inconsistent
@@ -73,8 +74,11 @@ def scaled_jacobian(model: Model, q: np.ndarray, names: list[str],
 
 
 def pivot_order(A: np.ndarray) -> np.ndarray:
-    """Column order of QR with column pivoting (LAPACK geqp3's choice: at each step the
-    column with the largest norm orthogonal to those already taken).
+    """
+    Return the column order of QR with column pivoting.
+
+    LAPACK geqp3's choice: at each step the column with the largest norm orthogonal to
+    those already taken.
 
     Written with numpy (modified Gram-Schmidt, re-orthogonalised) rather than
     scipy.linalg.qr: importing scipy.linalg costs ~0.2 s, most of a small calibration.
@@ -119,10 +123,13 @@ def _hold_class(model: Model, name: str) -> int:
 
 
 def hold_order(model: Model, free: list[str], qr_order: np.ndarray) -> list[list[str]]:
-    """Candidates to hold, in groups tried one after the other: the parameters with a
-    prior 1-sigma (smallest first), then the rest in QR's order (most dependent first);
-    for a urdf chain the rest is split by class first (fixed-joint origins, moving-joint
-    origins, offsets, tool, pivot)."""
+    """
+    Return the candidates to hold, in groups tried one after the other.
+
+    The parameters with a prior 1-sigma (smallest first), then the rest in QR's order
+    (most dependent first); for a urdf chain the rest is split by class first
+    (fixed-joint origins, moving-joint origins, offsets, tool, pivot).
+    """
     prior = {k: model.prior(k) for k in free if model.prior(k) is not None}
     first = sorted(prior, key=lambda n: prior[n])
     rest = [free[i] for i in qr_order[::-1] if free[i] not in prior]
@@ -133,7 +140,8 @@ def hold_order(model: Model, free: list[str], qr_order: np.ndarray) -> list[list
 
 
 def _choose_held(null: np.ndarray, free: list[str], groups: list[list[str]]) -> list[int]:
-    """Rows of the (orthonormal) null basis to hold: one per null direction.
+    """
+    Rows of the (orthonormal) null basis to hold: one per null direction.
 
     A candidate is taken when the part of its null-space row outside the span of those
     already taken is at least ``tau``; within each group the threshold starts high and
@@ -162,7 +170,7 @@ def _choose_held(null: np.ndarray, free: list[str], groups: list[list[str]]) -> 
 
 
 def _joint_axis_in_parent(model: Model, joint: str) -> np.ndarray | None:
-    """A urdf joint's axis in its parent link's frame (origin rotation applied)."""
+    """Return a urdf joint's axis in its parent link's frame (origin rotation applied)."""
     cj = next((c for c in model.chain if c.name == joint), None)
     if cj is None or not cj.moves or model.convention != 'urdf':
         return None
@@ -175,7 +183,7 @@ def _joint_axis_in_parent(model: Model, joint: str) -> np.ndarray | None:
 
 
 def _along_own_axis(model: Model, p) -> bool:
-    """A urdf origin translation that runs along its own joint's axis."""
+    """Tell whether a urdf origin translation runs along its own joint's axis."""
     if p.field not in ('x', 'y', 'z'):
         return False
     a = _joint_axis_in_parent(model, p.owner)
@@ -183,9 +191,12 @@ def _along_own_axis(model: Model, p) -> bool:
 
 
 def _pivot_motion(model: Model, d: dict[str, float]) -> str:
-    """How a null direction moves the (first) pivot it touches, seen from joint 1's axis:
+    """
+    Tell how a null direction moves the (first) pivot it touches, seen from joint 1's axis.
+
     'azimuth' (about the axis), 'height' (along it), 'across' (a shift across it), or
-    'other'."""
+    'other'.
+    """
     from ..model.kinematics import forward
     setup = next(s for s in model.layout.setups
                  if any(model.layout.names[i] in d for i in s.pivot))
@@ -209,7 +220,7 @@ def _pivot_motion(model: Model, d: dict[str, float]) -> str:
 
 
 def _label(model: Model, d: dict[str, float]) -> str:
-    """A null direction in words, from what its parameters are (layout, not names)."""
+    """Name a null direction in words, from what its parameters are (layout, not names)."""
     lay = model.layout
     params = [lay.param(k) for k in d]
     groups = {p.group for p in params}
@@ -333,8 +344,12 @@ def _generic_key(model: Model, free, rtol: float) -> tuple:
 
 
 def _generic_poses(model: Model, n_free: int) -> tuple[np.ndarray, np.ndarray]:
-    """4 x (free + 10) configurations drawn uniformly over the joint ranges (fixed seed),
-    moved onto the loop; those that close it."""
+    """
+    Return the generic configurations that close the loop.
+
+    4 x (free + 10) configurations drawn uniformly over the joint ranges (fixed seed),
+    moved onto the loop; those that close it.
+    """
     lim = model.q_limits
     rng = np.random.default_rng(20240917)
     n = 4 * (n_free + 10) * model.n_setups
@@ -346,12 +361,14 @@ def _generic_poses(model: Model, n_free: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _generic_pivot_order(model: Model, free: list[str], rtol: float) -> np.ndarray:
-    """QR's column order of the free set on the sound pose set of :func:`generic_rank`.
+    """
+    Return QR's column order of the free set on the sound pose set of :func:`generic_rank`.
 
     The held set is chosen in this order (after the priors and, for urdf chains, the
     classes) rather than in the session's own, so that the same robot gets the same held
     set from every session whose poses see what a sound set sees (a session's QR order
-    among exactly equivalent parameters is a matter of its noise)."""
+    among exactly equivalent parameters is a matter of its noise).
+    """
     key = _generic_key(model, free, rtol)
     if key not in _GENERIC_ORDER:
         q, setup = _generic_poses(model, len(free))
@@ -363,9 +380,12 @@ def _generic_pivot_order(model: Model, free: list[str], rtol: float) -> np.ndarr
 
 
 def generic_rank(model: Model, rtol: float = DEFAULT_RTOL) -> int:
-    """Rank of the free set from a sound pose set: 4 x (free + 10) configurations drawn
-    uniformly over the joint ranges (fixed seed) and moved onto the loop. Cached per
-    model geometry and free set."""
+    """
+    Return the rank of the free set from a sound pose set.
+
+    The sound set: 4 x (free + 10) configurations drawn uniformly over the joint ranges
+    (fixed seed) and moved onto the loop. Cached per model geometry and free set.
+    """
     key = _generic_key(model, model.free, rtol)
     if key not in _GENERIC:
         q, setup = _generic_poses(model, len(model.free))

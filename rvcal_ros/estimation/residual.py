@@ -1,4 +1,5 @@
-"""The closed-loop constraint residual r_i(p) = |E(q_i; p) - D_s| - L_s and its Jacobians.
+"""
+The closed-loop constraint residual r_i(p) = |E(q_i; p) - D_s| - L_s and its Jacobians.
 
 Pose i belongs to setup s = setup[i] (a placement: its pivot D_s and bar L_s); a model
 with one placement has setup 0 for every pose. Columns of ``dr_dp`` follow the model's
@@ -36,8 +37,12 @@ def setup_index(model: Model, n: int, setup=None) -> np.ndarray:
 
 def residual(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
              jacobians: bool = True, columns=None, setup=None) -> Residual:
-    """``columns``: parameter indices whose dr_dp columns are needed (others are zero);
-    None for all. dr_dq is always complete. ``setup``: (N,) setup index of each pose."""
+    """
+    Compute the ball-bar residual of each pose and its Jacobians.
+
+    ``columns``: parameter indices whose dr_dp columns are needed (others are zero);
+    None for all. dr_dq is always complete. ``setup``: (N,) setup index of each pose.
+    """
     vec = model.vector if vector is None else np.asarray(vector, dtype=float)
     kin = forward(model, q, jacobians=jacobians, vector=vec)
     lay = model.layout
@@ -63,7 +68,8 @@ def residual(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
 
 
 def pose_sigma(model: Model, dr_dq: np.ndarray, noise_deg: float | None = None) -> np.ndarray:
-    """Residual standard deviation of each pose from joint noise (mm).
+    """
+    Residual standard deviation of each pose from joint noise (mm).
 
     ``noise_deg`` overrides the model's revolute-joint noise (prismatic: its noise_mm).
     """
@@ -84,7 +90,8 @@ def weighted(model: Model, q: np.ndarray, names: list[str], vector: np.ndarray |
 
 def project_to_loop(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
                     iters: int = 6, tol: float = 1e-10, setup=None) -> np.ndarray:
-    """Move each pose the least (in joint space) onto its setup's sphere |E - D| = L.
+    """
+    Move each pose the least (in joint space) onto its setup's sphere |E - D| = L.
 
     Gauss-Newton on the scalar constraint: q <- q - r g / |g|^2 with g = dr/dq. Used to
     judge identifiability at a consistent point and to close simulated loops.

@@ -1,4 +1,5 @@
-"""Nonlinear least squares for small dense problems with analytic Jacobians.
+"""
+Nonlinear least squares for small dense problems with analytic Jacobians.
 
 ``levenberg_marquardt`` (Marquardt scaling, Nielsen's damping update) with an optional
 robust loss applied by iteratively reweighting (the same rho functions as
@@ -27,7 +28,7 @@ class SolveResult:
 
 
 def rho(z: np.ndarray, loss: str) -> tuple[np.ndarray, np.ndarray]:
-    """rho(z) and rho'(z) for z = (r / f_scale)^2."""
+    """Return the loss rho and its derivative rho' at z = (r / f_scale)^2."""
     if loss == 'linear':
         return z, np.ones_like(z)
     if loss == 'huber':
@@ -50,7 +51,8 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray
                         x0: np.ndarray, loss: str = 'linear', f_scale: float = 1.0,
                         max_iter: int = 300, xtol: float = 1e-9, ftol: float = 1e-10,
                         gtol: float = 1e-8) -> SolveResult:
-    """Minimise 0.5 sum rho((r/f_scale)^2) f_scale^2 from x0.
+    """
+    Minimise 0.5 sum rho((r/f_scale)^2) f_scale^2 from x0.
 
     ``converged`` is True only at a point the iteration can vouch for: a step or cost
     change below tolerance, or a quadratic model that predicts no measurable reduction.
@@ -116,7 +118,7 @@ def levenberg_marquardt(fun: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray
 
 def gauss_newton(fun: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
                  x0: np.ndarray, max_iter: int = 50, xtol: float = 1e-10) -> SolveResult:
-    """The paper's iteration (eq. 6-12): dp = (C^T C)^-1 C^T dr, no damping."""
+    """Run the paper's iteration (eq. 6-12): dp = (C^T C)^-1 C^T dr, no damping."""
     x = np.asarray(x0, dtype=float).copy()
     for it in range(1, max_iter + 1):
         r, J = fun(x)
