@@ -1,5 +1,5 @@
-"""The robot model: parameter layout, conventions (dh, mdh, urdf), model files and the
-forward kinematics of the ball centre.
+"""
+The robot model: parameter layout, conventions, model files, ball-centre kinematics.
 
     layout.py       every calibratable quantity, named, with its unit kind and prior
     conventions.py  dh / mdh / urdf chains as lists of elementary motions

@@ -1,4 +1,5 @@
-"""Kinematic conventions as data: each writes a chain as a list of elementary motions.
+"""
+Kinematic conventions as data: each writes a chain as a list of elementary motions.
 
 A :class:`Step` is one rotation or translation along an axis of the current frame, by
 a parameter's value plus (for a joint's own motion) the joint variable. The forward
@@ -40,6 +41,7 @@ class Step:
 @dataclass(frozen=True)
 class ChainJoint:
     """A joint of the chain as the model file gives it (urdf keeps type and axis)."""
+
     name: str
     type: str = 'revolute'       # revolute | continuous | prismatic | fixed
     axis: tuple = (0.0, 0.0, 1.0)
@@ -78,7 +80,7 @@ def dh_steps(convention: str, layout: Layout, joints: list[ChainJoint]) -> list[
 
 
 def axis_step(kind: str, axis, **kw) -> Step:
-    """A step along a unit vector: a signed local axis when it is one, else general."""
+    """Make a step along a unit vector: a signed local axis when it is one, else general."""
     a = np.asarray(axis, dtype=float)
     a = a / np.linalg.norm(a)
     k = int(np.argmax(np.abs(a)))
@@ -105,7 +107,7 @@ def urdf_steps(layout: Layout, joints: list[ChainJoint]) -> list[Step]:
 
 
 def chain_fields(convention: str, cj: ChainJoint) -> tuple[str, ...]:
-    """The parameter fields of one chain joint, in storage order."""
+    """Return the parameter fields of one chain joint, in storage order."""
     if convention in _DH_ORDER:
         return DH_FIELDS
     return URDF_ORIGIN_FIELDS + ((cj.offset_field,) if cj.moves else ())

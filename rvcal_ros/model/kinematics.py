@@ -1,4 +1,5 @@
-"""Forward kinematics of the ball centre E, vectorised over poses, with analytic Jacobians.
+"""
+Forward kinematics of the ball centre E, vectorised over poses, with analytic Jacobians.
 
 One implementation for every convention: the model's chain is a list of elementary
 motions (:mod:`.conventions`), each a rotation or a translation along an axis of the
@@ -47,7 +48,8 @@ def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Kin:
-    """Result of one chain walk over N poses.
+    """
+    Result of one chain walk over N poses.
 
     ``records`` keeps, per elementary motion, (parameter column, 'R' or 'T', axis in the
     base frame (3, N), origin (3, N) or None, joint column or -1, q scale): all that the
@@ -55,6 +57,7 @@ class Kin:
     pose (the bar direction, for the residual) without forming the (N, 3, P) array;
     :meth:`jacobian` forms it (for propagating the covariance to ball positions).
     """
+
     E: np.ndarray                   # (N, 3) ball centre in the base frame, mm
     cols: tuple                     # three (3, N) columns of the last frame
     records: list
@@ -67,7 +70,8 @@ class Kin:
         return np.stack(self.cols, axis=1).transpose(2, 0, 1)
 
     def project(self, u: np.ndarray, columns=None) -> tuple[np.ndarray, np.ndarray]:
-        """u . dE/dp (N, P) per file unit and u . dE/dq (N, J) per unit of q.
+        """
+        Project the Jacobians on u: u . dE/dp (N, P) per file unit, u . dE/dq (N, J) per unit of q.
 
         ``columns``: the parameter columns wanted (others, and those of parameters E does
         not depend on -- pivots, bars -- are zero); None for all.
@@ -116,7 +120,8 @@ class Kin:
 
 def forward(model, q: np.ndarray, jacobians: bool = True,
             vector: np.ndarray | None = None) -> Kin:
-    """Ball centre E(q; p) for joint variables q (N, J): radians, metres for prismatic.
+    """
+    Ball centre E(q; p) for joint variables q (N, J): radians, metres for prismatic.
 
     ``vector`` overrides the model's parameter vector (same layout), which is how the
     solver evaluates trial points without building models. The frame is kept as three

@@ -1,4 +1,5 @@
-"""The parameter layout: every quantity a model can calibrate, named, in one vector.
+"""
+The parameter layout: every quantity a model can calibrate, named, in one vector.
 
 A :class:`Layout` is built once per model from its file and is what every module asks:
 the name of each entry, its unit kind (angle in degrees, length in millimetres), where
@@ -45,6 +46,7 @@ class LayoutError(RvcalError):
 @dataclass(frozen=True)
 class Param:
     """One entry of the parameter vector."""
+
     name: str            # as in files: 'J2.a', 'tool.z', 'B.pivot.x', 'bar.short'
     kind: str            # ANGLE (deg) or LENGTH (mm)
     group: str           # 'joint' | 'tool' | 'pivot' | 'bar'
@@ -64,6 +66,7 @@ class Param:
 @dataclass(frozen=True)
 class SetupSlots:
     """Where one placement's pivot and bar live in the vector."""
+
     name: str                    # '' for a single-placement model
     pivot: np.ndarray            # (3,) indices of x, y, z
     bar: int                     # index of its bar length
@@ -113,7 +116,7 @@ class Layout:
         return self.param(name).kind
 
     def prior(self, name: str, uncertainty: dict | None = None) -> float | None:
-        """The model's stated 1-sigma of `name`, else its default prior, else None."""
+        """Return the model's stated 1-sigma of `name`, else its default prior, else None."""
         if uncertainty and name in uncertainty:
             return float(uncertainty[name])
         return self.param(name).prior
@@ -142,7 +145,8 @@ def joint_params(joint: str, fields: Sequence[str]) -> list[Param]:
 
 def placement_params(setups: Sequence[tuple[str, str]], bar_names: Sequence[str]
                      ) -> tuple[list[Param], list[tuple[str, list[str], str]]]:
-    """Pivot and bar parameters of the placements.
+    """
+    Pivot and bar parameters of the placements.
 
     ``setups``: (setup name, bar name) pairs; a single placement is ``[('', '')]`` with
     ``bar_names == ['']`` and gives ``pivot.x|y|z`` and ``bar_length``.
@@ -163,7 +167,7 @@ def placement_params(setups: Sequence[tuple[str, str]], bar_names: Sequence[str]
 
 def build_layout(chain_params: list[Param], setups: Sequence[tuple[str, str]],
                  bar_names: Sequence[str]) -> Layout:
-    """chain parameters, then tool, then pivots and bars (the order files are written in)."""
+    """Lay out chain parameters, then tool, pivots and bars (the order files are written in)."""
     tool = [Param(f'tool.{c}', LENGTH, 'tool', 'tool', c) for c in XYZ]
     placement, slots = placement_params(setups, bar_names)
     params = list(chain_params) + tool + placement

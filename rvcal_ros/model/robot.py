@@ -1,4 +1,5 @@
-"""Robot model files: load, validate, save; the model as a named parameter vector.
+"""
+Robot model files: load, validate, save; the model as a named parameter vector.
 
 A model is the kinematic chain (standard DH, modified DH with optional Hayati beta, or
 a URDF chain of origins and axes), the tool point E (ball centre in the last frame), and
@@ -51,7 +52,8 @@ class ModelError(RvcalError):
 
 @dataclass
 class Cup:
-    """Angular limits of one ball joint (its cup): how far the bar may tilt from ``axis``.
+    """
+    Angular limits of one ball joint (its cup): how far the bar may tilt from ``axis``.
 
     ``axis`` is in the tool frame for the end ball (E) and in the base frame for the
     fixed ball (D); it points from the ball along the nominal bar direction. The cup's
@@ -63,6 +65,7 @@ class Cup:
     (tilt_x / a)^2 + (tilt_y / b)^2 <= 1 (a cone of half-angle a when a == b, which is
     what ``tilt_deg`` gives).
     """
+
     axis: np.ndarray | None = None          # None: no limit checked
     tilt_deg: float = DEFAULT_CUP_TILT_DEG  # a cone: both limits equal
     limits: tuple[float, float] | None = None   # (about x, about y) deg; None: tilt_deg
@@ -93,6 +96,7 @@ class Cup:
 @dataclass
 class Setup:
     """One placement: its name ('' alone), its bar's name ('' alone), its cups."""
+
     name: str
     bar: str
     cups: dict = field(default_factory=dict)
@@ -210,7 +214,7 @@ class Model:
 
     @property
     def pivot(self) -> np.ndarray:
-        """The pivot of the first (for most models the only) setup."""
+        """Return the pivot of the first (for most models the only) setup."""
         return self.pivot_of(0)
 
     @property
@@ -226,7 +230,7 @@ class Model:
         return [s.name for s in self.setups]
 
     def cups_of(self, setup: int = 0) -> dict[str, Cup]:
-        """The ball-joint limits of a setup: its own cups over the model's."""
+        """Return the ball-joint limits of a setup: its own cups over the model's."""
         return {**self.cups, **self.setups[setup].cups}
 
     def setup_index(self, name: str) -> int:
@@ -315,7 +319,7 @@ def _cups_dict(cups: dict) -> dict:
 
 
 def _clean(x: float) -> float:
-    """A float for YAML: plain Python float, rounded to 1e-9 so files stay readable."""
+    """Make a float for YAML: plain Python float, rounded to 1e-9 so files stay readable."""
     return float(round(float(x), 9))
 
 
@@ -478,7 +482,7 @@ def _urdf_joint(rd: _Reader, i: int, j: dict) -> tuple[ChainJoint, dict, list | 
 
 
 def _placements(rd: _Reader, data: dict):
-    """[(setup name, bar name, pivot xyz, cups)], {bar name: length}."""
+    """Read the placements: [(setup name, bar name, pivot xyz, cups)], {bar name: length}."""
     if 'setups' in data or 'bars' in data:
         for k in ('pivot', 'bar_length'):
             if k in data:

@@ -1,4 +1,5 @@
-"""URDF in, calibrated URDF out.
+"""
+URDF in, calibrated URDF out.
 
 Import: the chain of a URDF from a base link to a tip link becomes a ``convention: urdf``
 model (every joint on the chain, fixed ones included, in order; joints off the chain are
@@ -52,7 +53,7 @@ class UrdfError(ModelError):
 
 # ===================================================================== small geometry
 def rot_rpy(r: float, p: float, y: float) -> np.ndarray:
-    """URDF's rpy: fixed-axis X, then Y, then Z: R = Rz(y) Ry(p) Rx(r)."""
+    """Return the rotation of URDF's rpy: fixed-axis X, then Y, then Z: R = Rz(y) Ry(p) Rx(r)."""
     cr, sr, cp, sp, cy, sy = (math.cos(r), math.sin(r), math.cos(p), math.sin(p),
                               math.cos(y), math.sin(y))
     return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
@@ -61,10 +62,12 @@ def rot_rpy(r: float, p: float, y: float) -> np.ndarray:
 
 
 def rpy_of(R: np.ndarray) -> tuple[float, float, float]:
-    """rpy with rot_rpy(*rpy_of(R)) == R to 1e-15, also at and near pitch +-90 deg.
+    """
+    Return the rpy angles of a rotation R, also at and near pitch +-90 deg.
 
-    The closed form loses digits near the lock (roll and yaw come from atan2 of numbers
-    of the size cos(pitch)); two Gauss-Newton steps on the rotation error restore them.
+    rot_rpy(*rpy_of(R)) == R to 1e-15. The closed form loses digits near the lock (roll
+    and yaw come from atan2 of numbers of the size cos(pitch)); two Gauss-Newton steps on
+    the rotation error restore them.
     """
     cp = math.hypot(R[0, 0], R[1, 0])
     p = math.atan2(-R[2, 0], cp)
@@ -105,7 +108,7 @@ def transform(xyz, R) -> np.ndarray:
 
 
 def _num(x: float) -> str:
-    """A number for a URDF attribute: shortest repr after rounding to DIGITS decimals."""
+    """Format a number for a URDF attribute: shortest repr after rounding to DIGITS decimals."""
     v = round(float(x), DIGITS)
     if v == 0.0:
         return '0'
@@ -135,6 +138,7 @@ class UrdfJoint:
 @dataclass
 class UrdfDoc:
     """A parsed URDF: its XML tree (to edit) and its kinematic tree (to read)."""
+
     source: str
     tree: object            # lxml ElementTree
     name: str
@@ -223,7 +227,11 @@ def _nearest(name: str, names: list[str]) -> str:
 
 
 def chain_of(doc: UrdfDoc, base: str, tip: str) -> list[UrdfJoint]:
-    """The joints from base link to tip link, in order; refuses what rvcal cannot model."""
+    """
+    Return the joints from base link to tip link, in order.
+
+    Refuses what rvcal cannot model.
+    """
     for what, link in (('base', base), ('tip', tip)):
         if link not in doc.links:
             raise UrdfError(f'{doc.source}: {what} link {link!r} does not exist (nearest: '
@@ -286,7 +294,7 @@ def _parse_triple(value, what: str) -> list[float]:
 
 
 def joint_entry(j: UrdfJoint) -> dict:
-    """A model-file joint (mm, deg) from a URDF joint (m, rad)."""
+    """Make a model-file joint (mm, deg) from a URDF joint (m, rad)."""
     e = {'name': j.name, 'type': j.type,
          'xyz': [float(round(x * M_TO_MM, 9)) for x in j.xyz],
          'rpy': [float(round(math.degrees(x), 9)) for x in j.rpy]}
@@ -306,7 +314,7 @@ def joint_entry(j: UrdfJoint) -> dict:
 def model_dict_from_urdf(doc: UrdfDoc, base: str, tip: str, ball, pivot, bar: float,
                          name: str | None = None, source: str | None = None,
                          noise_deg: float | None = None) -> dict:
-    """The model-file dict of the chain base -> tip (see :func:`model_from_urdf`)."""
+    """Return the model-file dict of the chain base -> tip (see :func:`model_from_urdf`)."""
     chain = chain_of(doc, base, tip)
     b = _parse_triple(ball, '--ball')
     p = _parse_triple(pivot, '--pivot')
@@ -329,7 +337,8 @@ def model_dict_from_urdf(doc: UrdfDoc, base: str, tip: str, ball, pivot, bar: fl
 def model_from_urdf(text, base: str, tip: str, ball, pivot, bar: float,
                     name: str | None = None, source: str = '<urdf>',
                     noise_deg: float | None = None) -> Model:
-    """A ``convention: urdf`` model of the chain base -> tip of a URDF string.
+    """
+    Make a ``convention: urdf`` model of the chain base -> tip of a URDF string.
 
     ``ball``: ball centre E in the tip link's frame (mm), ``pivot``: ball centre D in the
     base link's frame (mm), ``bar``: centre-to-centre length (mm). ``free: auto``.
@@ -341,9 +350,12 @@ def model_from_urdf(text, base: str, tip: str, ball, pivot, bar: float,
 
 # ===================================================================== export
 def joint_origins(model: Model) -> list[tuple[str, np.ndarray]]:
-    """(joint name, 4x4 origin in metres) of each chain joint of a urdf model, with the
-    encoder offset folded in: origin . Rot(axis, theta_offset) for a revolute joint,
-    origin . Trans(axis * offset) for a prismatic one."""
+    """
+    Return (joint name, 4x4 origin in metres) of each chain joint of a urdf model.
+
+    With the encoder offset folded in: origin . Rot(axis, theta_offset) for a revolute
+    joint, origin . Trans(axis * offset) for a prismatic one.
+    """
     out = []
     for cj in model.chain:
         g = {f: model.get(f'{cj.name}.{f}') for f in ('x', 'y', 'z', 'roll', 'pitch', 'yaw')}
@@ -384,7 +396,11 @@ def _set_origin(joint_el, T: np.ndarray) -> None:
 
 
 def _template_chain(model: Model, doc: UrdfDoc) -> list[UrdfJoint]:
-    """The template's joints for the model's chain; refuses a template that differs."""
+    """
+    Return the template's joints for the model's chain.
+
+    Refuses a template that differs.
+    """
     missing = [cj.name for cj in model.chain if cj.name not in doc.joints]
     if missing:
         raise UrdfError(f'{doc.source}: the template has no joint {missing[0]!r} of model '
@@ -421,8 +437,11 @@ def _template_chain(model: Model, doc: UrdfDoc) -> list[UrdfJoint]:
 
 
 def _add_ball_frame(doc: UrdfDoc, tip: str, frame: str, ball_mm) -> None:
-    """A fixed joint ``<frame>_joint`` from the tip to link ``frame`` at the ball centre;
-    an existing one (a template that is an earlier export) is moved, not duplicated."""
+    """
+    Add a fixed joint ``<frame>_joint`` from the tip to link ``frame`` at the ball centre.
+
+    An existing one (a template that is an earlier export) is moved, not duplicated.
+    """
     from lxml import etree
     root = doc.root
     jname = f'{frame}_joint'
@@ -499,10 +518,14 @@ def _root_span(text: str) -> tuple[int, int]:
 
 
 def _serialise(doc: UrdfDoc, original: bytes) -> str:
-    """The edited tree as text. What lies outside the root's content (the XML
-    declaration, comments before the root, the root's own start tag with its namespace
-    declarations, anything after it) is copied from the template byte for byte; the
-    content is lxml's serialisation of the edited tree."""
+    """
+    Return the edited tree as text.
+
+    What lies outside the root's content (the XML declaration, comments before the root,
+    the root's own start tag with its namespace declarations, anything after it) is
+    copied from the template byte for byte; the content is lxml's serialisation of the
+    edited tree.
+    """
     from lxml import etree
     enc = doc.tree.docinfo.encoding or 'UTF-8'
     text = original.decode(enc)
@@ -520,7 +543,8 @@ def _serialise(doc: UrdfDoc, original: bytes) -> str:
 
 def export_urdf(model: Model, template=None, ball_frame: str | None = DEFAULT_BALL_FRAME,
                 template_source: str = '<template>') -> str:
-    """The calibrated URDF of `model` as a string.
+    """
+    Return the calibrated URDF of `model` as a string.
 
     With ``template`` (URDF text, str or bytes), the template with only the ``<origin>``
     of the chain's joints changed (offsets folded in) and, unless ``ball_frame`` is None,
@@ -554,10 +578,14 @@ def export_urdf(model: Model, template=None, ball_frame: str | None = DEFAULT_BA
 
 def calibrated_urdf(result, template=None, ball_frame: str | None = DEFAULT_BALL_FRAME,
                     template_source: str = '<template>') -> str:
-    """The calibrated URDF of a calibration: ``result`` is a CalibrationResult, a result
-    file's dict (what /rvcal/calibration carries, parsed) or a Model. ``template``: the
-    URDF text (for a node: what /robot_description carried); None for a urdf model reads
-    its ``urdf.source`` file, and gives a kinematic URDF for a dh/mdh one."""
+    """
+    Return the calibrated URDF of a calibration.
+
+    ``result`` is a CalibrationResult, a result file's dict (what /rvcal/calibration
+    carries, parsed) or a Model. ``template``: the URDF text (for a node: what
+    /robot_description carried); None for a urdf model reads its ``urdf.source`` file,
+    and gives a kinematic URDF for a dh/mdh one.
+    """
     if isinstance(result, Model):
         model = result
     elif isinstance(result, dict):
@@ -597,12 +625,16 @@ def _step_axis(st) -> np.ndarray:
 
 
 def kinematic_urdf(model: Model, ball_frame: str | None = DEFAULT_BALL_FRAME) -> str:
-    """A URDF of the model's kinematics only: ``base_link``, one link per joint frame
-    (``<joint>_link``), a fixed ``tool0`` at the end of the chain and the ball frame.
+    """
+    Return a URDF of the model's kinematics only.
+
+    ``base_link``, one link per joint frame (``<joint>_link``), a fixed ``tool0`` at the
+    end of the chain and the ball frame.
 
     Walks the model's elementary steps: the static ones accumulate into the next joint's
     origin; a joint's own motion becomes its axis, with its offset folded into the
-    origin. The joint frame is the frame in which the joint turns or slides."""
+    origin. The joint frame is the frame in which the joint turns or slides.
+    """
     from xml.sax.saxutils import quoteattr
     vec = model.vector
     M = np.eye(4)
@@ -666,7 +698,7 @@ def _xml_comment(s: str) -> str:
 
 
 def template_path(model: Model, relative_to: str | Path | None = None) -> Path | None:
-    """The model's urdf.source as a path (relative ones against `relative_to`'s folder)."""
+    """Return the model's urdf.source as a path (relative ones against `relative_to`'s folder)."""
     if not model.urdf or not model.urdf.get('source'):
         return None
     p = Path(model.urdf['source'])
