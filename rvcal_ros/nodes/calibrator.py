@@ -1,4 +1,5 @@
-"""Calibrator node /rvcal/calibrator: captured poses in, calibrated parameters out.
+"""
+Calibrator node /rvcal/calibrator: captured poses in, calibrated parameters out.
 
 A thin adapter over :func:`rvcal_ros.estimation.calibrate.calibrate`:
 
@@ -116,7 +117,8 @@ LISTED_SKIPPED = 10                # skipped poses named in the status
 
 # ===================================================================== parameters
 def parse_target_std(value, free: list[str]) -> dict[str, float]:
-    """One number for every free parameter, or a YAML/JSON map name -> value.
+    """
+    One number for every free parameter, or a YAML/JSON map name -> value.
 
     The map form (a string) is deprecated in favour of ``target_std.<name>`` doubles.
     """
@@ -168,8 +170,12 @@ def resolve_targets(default, per_name: dict, free: list[str]) -> dict[str, float
 
 # ===================================================================== pure checks
 def setup_of(frame_id: str, setup_names: list[str]) -> tuple[int | None, str]:
-    """The setup index of a pose (its header.frame_id names the setup it was captured in),
-    or None and why. A single-placement model takes any frame_id."""
+    """
+    Return the setup index of a pose, or None and why.
+
+    A pose's header.frame_id names the setup it was captured in. A single-placement model
+    takes any frame_id.
+    """
     if len(setup_names) == 1:
         return 0, ''
     if frame_id in setup_names:
@@ -178,7 +184,8 @@ def setup_of(frame_id: str, setup_names: list[str]) -> tuple[int | None, str]:
 
 
 def pose_from_message(names, positions, joints) -> tuple[np.ndarray | None, str]:
-    """Model joint angles (rad, model order) of a JointState, or None and why not.
+    """
+    Model joint angles (rad, model order) of a JointState, or None and why not.
 
     The reasons start with the kinds the session reader reports for the same faults
     (``length_mismatch``, ``missing_joint``, ``nan_or_inf``), then say which.
@@ -222,7 +229,8 @@ def std_refusal(std: dict[str, float], units: dict[str, str],
 
 
 def session_result(res: CalibrationResult, q: np.ndarray, poses: PoseList) -> dict:
-    """The result file's dict with pose indices as positions in the session's list.
+    """
+    Return the result file's dict with pose indices as positions in the session's list.
 
     ``q`` holds the usable poses (``poses.positions`` gives the list position of each);
     the skipped ones keep their index: ``poses.skipped`` lists them with the reason and
@@ -240,11 +248,13 @@ def status_values(model: Model, q: np.ndarray, estimated: list[str],
                   reachable: np.ndarray | None = None, plan=None,
                   candidates=None, setup: np.ndarray | None = None,
                   target_accuracy: float | None = None) -> dict:
-    """The live picture as a dict (the status message is built from it).
+    """
+    Return the live picture as a dict (the status message is built from it).
 
     ``setup``: (N,) setup of each pose (None: one placement); ``target_accuracy`` (mm):
     ready also needs the predicted distance error (first order, at the model's noise)
-    within it."""
+    within it.
+    """
     n = len(q)
     S = np.zeros(n, dtype=int) if setup is None else np.asarray(setup, dtype=int)
     out = {'poses': n, 'min_poses': min_poses, 'ranges': {}, 'std': {}, 'ready': False,
@@ -284,8 +294,12 @@ def status_message(model: Model, values: dict, held: list[str],
                    targets: dict[str, float], poses: PoseList | None = None,
                    target_accuracy: float | None = None, last: dict | None = None
                    ) -> DiagnosticArray:
-    """``last``: the last calibration of this very pose list ({'accuracy_mm', 'method',
-    'met', 'line', 'advice'}): its verdict then decides ``ready``."""
+    """
+    Build the status message (diagnostic_msgs/DiagnosticArray) from the live picture.
+
+    ``last``: the last calibration of this very pose list ({'accuracy_mm', 'method',
+    'met', 'line', 'advice'}): its verdict then decides ``ready``.
+    """
     st = DiagnosticStatus(name=STATUS_NAME, hardware_id=model.name)
     n, ready = values['poses'], values['ready']
     if last is not None:
@@ -371,8 +385,11 @@ def _ranges_text(ranges) -> str:
 
 # ===================================================================== node
 def result_path(log_dir: Path, robot: str, now_s: float | None = None) -> Path:
-    """``log_dir/<YYYYmmdd-HHMMSS>_<robot>_result.yaml`` (local time of ``now_s``),
-    ``_1``, ``_2`` ... appended when taken."""
+    """
+    Return ``log_dir/<YYYYmmdd-HHMMSS>_<robot>_result.yaml`` (local time of ``now_s``).
+
+    ``_1``, ``_2`` ... appended when taken.
+    """
     stamp = time.strftime('%Y%m%d-%H%M%S', time.localtime(now_s))
     path = log_dir / f'{stamp}_{robot}_result.yaml'
     k = 1
@@ -383,7 +400,11 @@ def result_path(log_dir: Path, robot: str, now_s: float | None = None) -> Path:
 
 
 def marker_message(d: dict, stamp) -> Marker:
-    """A visualization_msgs/Marker from :func:`rvcal_ros.output.markers.markers`' plain data."""
+    """
+    Make a visualization_msgs/Marker from plain data.
+
+    The data is what :func:`rvcal_ros.output.markers.markers` gives.
+    """
     from builtin_interfaces.msg import Duration
     from geometry_msgs.msg import Point, Pose, Quaternion, Vector3
     from std_msgs.msg import ColorRGBA, Header
@@ -507,8 +528,11 @@ class Calibrator(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _model_from_description(self, p: dict) -> tuple[Model, str]:
-        """The model of the latched /robot_description's chain (robot_state_publisher's
-        topic: remap ``-r /robot_description:=...``)."""
+        """
+        Return the model of the latched /robot_description's chain.
+
+        The topic is robot_state_publisher's: remap ``-r /robot_description:=...``.
+        """
         from rclpy.wait_for_message import wait_for_message
         for key in ('ball', 'pivot'):
             v = p[key]
@@ -671,8 +695,11 @@ class Calibrator(Node):
         self._wake.set()
 
     def current(self) -> tuple[PoseList, np.ndarray, np.ndarray]:
-        """The current session's pose list, its usable poses (N, J) in radians and the
-        setup index of each."""
+        """
+        Return the current session's pose list, its usable poses and their setups.
+
+        The usable poses (N, J) in radians and the setup index of each.
+        """
         with self.lock:
             poses = self.book.snapshot()
             q = np.array([self.book.poses[k] for k in poses.ordinals], dtype=float)
@@ -684,8 +711,12 @@ class Calibrator(Node):
 
     # ----- status -------------------------------------------------------------------
     def _status_loop(self) -> None:
-        """Compute and publish when the poses change, coalescing what arrives meanwhile:
-        a new computation at most every STATUS_GAP_FACTOR times the CPU the last took."""
+        """
+        Compute and publish the status when the poses change.
+
+        What arrives meanwhile is coalesced: a new computation at most every
+        STATUS_GAP_FACTOR times the CPU the last took.
+        """
         next_ok = 0.0
         while not self._quit.is_set():
             if not self._wake.wait(STATUS_PERIOD_S):
@@ -709,7 +740,7 @@ class Calibrator(Node):
             next_ok = time.monotonic() + max(STATUS_MIN_GAP_S, STATUS_GAP_FACTOR * cost)
 
     def _compute_status(self) -> None:
-        """The status message from one consistent snapshot of the book."""
+        """Compute the status message from one consistent snapshot of the book."""
         with self.lock:
             poses = self.book.snapshot()
             q = np.array([self.book.poses[k] for k in poses.ordinals], dtype=float)
@@ -736,8 +767,11 @@ class Calibrator(Node):
 
     def _publish_markers(self, model: Model, q: np.ndarray, S: np.ndarray,
                          values: dict) -> None:
-        """The live picture (latched): pivots, bar spheres, captured ball centres by
-        residual, the next target, in ``base_frame``."""
+        """
+        Publish the live picture (latched) in ``base_frame``.
+
+        Pivots, bar spheres, captured ball centres by residual, the next target.
+        """
         nxt = values.get('next_target')
         data = marker_data(model, q, S, next_q=None if nxt is None else np.radians(nxt),
                            next_setup=int(S[-1]) if len(S) else 0,
@@ -843,9 +877,12 @@ class Calibrator(Node):
                 + judged.line + where + urdf_note)
 
     def _present_setups(self, S: np.ndarray) -> tuple[Model, np.ndarray, list[str]]:
-        """The model of the setups that have poses (a setup still to be captured leaves
-        its pivot out, it does not make the calibration degenerate), and the poses'
-        setup indices in it."""
+        """
+        Return the model of the setups that have poses, and the poses' setup indices in it.
+
+        A setup still to be captured leaves its pivot out: it does not make the
+        calibration degenerate.
+        """
         names = self.model.setup_names
         missing = [n for k, n in enumerate(names) if not np.any(S == k)]
         if not missing or len(names) == 1:
@@ -856,8 +893,11 @@ class Calibrator(Node):
         return sub, remap[S], missing
 
     def _advise(self, res, last: dict) -> None:
-        """What would help (another pose here, or where to move the pivot): 1-3 s of
-        planning, off the service thread; the status shows it when done."""
+        """
+        Work out what would help (another pose here, or where to move the pivot).
+
+        1-3 s of planning, off the service thread; the status shows it when done.
+        """
         from ..planning.placements import advise_next
         try:
             used = np.asarray(res.used)
@@ -908,14 +948,17 @@ def _spin(executor) -> None:
 
 
 def main(args: list[str] | None = None) -> int:
-    """Spin the node (multi-threaded) and its inputs (single-threaded, own thread); on
-    SIGINT/SIGTERM shut both executors down, join the inputs' thread and the status
+    """
+    Spin the node (multi-threaded) and its inputs (single-threaded, own thread).
+
+    On SIGINT/SIGTERM shut both executors down, join the inputs' thread and the status
     thread, let a calibration in progress finish, then destroy the nodes.
 
     rclpy's executor can miss a signal's wake-up (it wakes before the context is shut
     down and waits again; seen here about once in six exits of a node without timers):
     the node's 1 s status timer bounds that wait, and ``shutdown()`` wakes the inputs'
-    executor."""
+    executor.
+    """
     try:
         rclpy.init(args=args if args is not None else sys.argv)
     except RCLError as e:          # unparsable --ros-args: one line, exit 2

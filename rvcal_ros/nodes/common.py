@@ -1,5 +1,4 @@
-"""What every rvcal node shares: QoS profiles, parameter declaration, diagnostics, the main
-loop."""
+"""What every rvcal node shares: QoS profiles, parameter declaration, diagnostics, main loop."""
 from __future__ import annotations
 
 import math
@@ -51,13 +50,15 @@ class ParameterError(RvcalError):
 # ============================================================================ parameters
 @dataclass
 class Spec:
-    """A parameter: its default (which gives its type), description and limits.
+    """
+    A parameter: its default (which gives its type), description and limits.
 
     ``check``/``why``: an extra test of the value and what it asks for (``why`` may be a
     function of the value that says what is wrong with it). ``low``/``high``:
     an inclusive range (published in the descriptor). ``read_only``: set at start only
     (``-p``, ``--params-file``), refused at run time.
     """
+
     name: str
     default: Any
     description: str
@@ -124,8 +125,11 @@ class Spec:
 
 
 def declare_spec(node: Node, spec: Spec) -> Any:
-    """Declare ``spec`` on ``node`` with its descriptor; its validated value (ParameterError
-    when bad, which ``run`` turns into one line and exit 2)."""
+    """
+    Declare ``spec`` on ``node`` with its descriptor; return its validated value.
+
+    A bad value raises ParameterError, which ``run`` turns into one line and exit 2.
+    """
     try:
         node.declare_parameter(spec.name, spec.default, spec.descriptor())
     except InvalidParameterTypeException as exc:
@@ -143,7 +147,8 @@ def declare(node: Node, name: str, default: Any, description: str,
             check: Callable[[Any], bool] | None = None, why: str = '', *,
             read_only: bool = False, low: float | None = None,
             high: float | None = None) -> Any:
-    """Declare a parameter with a description; validate its value (exit 2 when bad).
+    """
+    Declare a parameter with a description; validate its value (exit 2 when bad).
 
     A float parameter also accepts an integer (``-p still_window_s:=1``). ``read_only``
     and the range ``low``..``high`` go into the descriptor (see :class:`Spec`).
@@ -155,7 +160,7 @@ def declare(node: Node, name: str, default: Any, description: str,
 # ============================================================================ diagnostics
 def diagnostic_status(name: str, level: bytes, message: str, values: dict,
                       hardware_id: str = ''):
-    """A diagnostic_msgs/DiagnosticStatus; ``values`` are turned into strings."""
+    """Make a diagnostic_msgs/DiagnosticStatus; ``values`` are turned into strings."""
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
     return DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
                             values=[KeyValue(key=str(k), value=str(v))
@@ -163,9 +168,11 @@ def diagnostic_status(name: str, level: bytes, message: str, values: dict,
 
 
 class Diagnostics:
-    """Publishes a node's DiagnosticStatus entries on ``/diagnostics`` (absolute, as
-    diagnostic_updater does), stamped by the node clock, and optionally on the node's own
-    status topic too::
+    """
+    Publish a node's DiagnosticStatus entries on ``/diagnostics``.
+
+    ``/diagnostics`` is absolute, as diagnostic_updater does; the entries are stamped by
+    the node clock, and optionally published on the node's own status topic too::
 
         self.diagnostics = Diagnostics(self, also='status')
         self.diagnostics.publish([diagnostic_status(...)])
@@ -189,8 +196,10 @@ class Diagnostics:
 
 # ============================================================================ main loop
 class Spinner:
-    """An executor spinning one helper node in a thread of its own; ``stop()`` shuts it
-    down and joins the thread.
+    """
+    An executor spinning one helper node in a thread of its own.
+
+    ``stop()`` shuts it down and joins the thread.
 
     ``kind='events'``: rclpy's EventsExecutor (C++, rclpy.experimental in Jazzy), about a
     quarter of the CPU of the SingleThreadedExecutor per message (bench/bench_recorder.py).
@@ -257,7 +266,7 @@ def _spin_aside(node: Node) -> None:
 
 
 def _rcl_message(exc: Exception) -> str:
-    """The first clause of an rcl error (without its C source locations)."""
+    """Return the first clause of an rcl error (without its C source locations)."""
     return str(exc).split(', at ')[0].strip()
 
 
@@ -265,7 +274,8 @@ WAKE_PERIOD_S = 0.5
 
 
 def keep_awake(node: Node) -> None:
-    """A wall-clock (steady) timer that wakes the node's executor twice a second.
+    """
+    Add a wall-clock (steady) timer that wakes the node's executor twice a second.
 
     rclpy's executor can miss the wake-up of a signal (it wakes before the context is
     shut down and waits again): a timer bounds that wait. The nodes' own timers run on
@@ -278,7 +288,8 @@ def keep_awake(node: Node) -> None:
 
 def run(node_factory: Callable[[], Node], args: list[str] | None = None,
         threads: int = 2, name: str | None = None) -> int:
-    """rclpy main loop: clean shutdown on SIGINT/SIGTERM (node.close() in finally).
+    """
+    Run the rclpy main loop: clean shutdown on SIGINT/SIGTERM (node.close() in finally).
 
     The node is spun by a MultiThreadedExecutor of ``threads`` threads, or by a
     SingleThreadedExecutor when ``threads`` is 1. Nodes in its optional ``side_nodes``

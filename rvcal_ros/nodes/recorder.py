@@ -1,4 +1,5 @@
-"""Recorder node: captures still poses of a hand-guided arm and logs the session (MCAP).
+"""
+Recorder node: captures still poses of a hand-guided arm and logs the session (MCAP).
 
 Node ``/rvcal/recorder`` (``Node('recorder', namespace='rvcal')``). Names:
 
@@ -133,7 +134,7 @@ class Ring:
             self.size += 1
 
     def window(self, since_ns: int) -> tuple[np.ndarray, np.ndarray, int]:
-        """Samples with t >= since_ns (oldest first) and the oldest time held."""
+        """Return the samples with t >= since_ns (oldest first) and the oldest time held."""
         if self.size == 0:
             return self.t[:0], self.q[:0], 0
         order = (np.arange(self.size) + (self.next - self.size)) % len(self.t)
@@ -164,13 +165,15 @@ class Refusal(Exception):
 
 # ============================================================================ layouts
 class Layout(NamedTuple):
-    """What the bytes of one JointState name layout say, learnt once per layout.
+    """
+    What the bytes of one JointState name layout say, learnt once per layout.
 
     ``prefix``: the message bytes from offset 12 (after the header stamp) to the end of
     the position count (frame_id, names, count): a message starting with them has the
     same names and the positions at ``offset``. ``kind``/``why``: None, or the
     malformed kind it is. ``index``: message position of each model joint.
     """
+
     prefix: bytes
     kind: str | None
     why: str
@@ -181,7 +184,7 @@ class Layout(NamedTuple):
 
 
 def learn_layout(data: bytes, model_names: list[str]) -> Layout:
-    """The layout of one JointState (CdrError when its bytes are not one)."""
+    """Learn the layout of one JointState (CdrError when its bytes are not one)."""
     _, _, names, pos = decode_joint_state_names(data)
     count_at = pos + (-(pos - 4) % 4)
     if count_at + 4 > len(data):
@@ -209,7 +212,7 @@ def learn_layout(data: bytes, model_names: list[str]) -> Layout:
 
 
 def tail_fits(data: bytes, at: int) -> bool:
-    """Do the velocity and effort sequences after the positions (ending at ``at``) fit?"""
+    """Check that the velocity and effort sequences after the positions (ending at ``at``) fit."""
     size = len(data)
     for _ in (0, 1):
         at += -(at - 4) % 4
@@ -247,7 +250,8 @@ def log_error_text(exc: OSError, doing: str = '') -> str:
 
 
 def model_setup_names(model) -> list[str] | None:
-    """The placements a model names, or None when it names none (any valid name then).
+    """
+    Return the placements a model names, or None when it names none (any valid name then).
 
     Hook for multi-placement models (``setups:`` in the model file, ``model.setups``: a
     list of names, of mappings or of objects with a ``name``): once the model carries
@@ -484,7 +488,8 @@ class Recorder(Node):
             pass                                # logged by _fail_log; captures refused
 
     def _fail_log(self, exc: OSError, doing: str) -> str:
-        """The log cannot be written: give the file up at its last complete flush.
+        """
+        Give the file up at its last complete flush: the log cannot be written.
 
         Called with ``self._lock`` held. Returns the one-line reason.
         """
@@ -552,8 +557,11 @@ class Recorder(Node):
 
     # ------------------------------------------------------------------ hot path
     def _on_joint_state(self, data: bytes) -> None:
-        """Stream callback: queue the bytes with their receive times; every BATCH_N
-        messages or BATCH_NS the queue is taken in one go (see _drain)."""
+        """
+        Queue the bytes of a JointState with their receive times (stream callback).
+
+        Every BATCH_N messages or BATCH_NS the queue is taken in one go (see _drain).
+        """
         mono = time.monotonic_ns()
         pending = self._pending
         pending.append((data, time.time_ns(), mono))
@@ -566,8 +574,11 @@ class Recorder(Node):
                     self._cond.notify()
 
     def _drain(self) -> None:
-        """Log and take in every queued JointState (any thread; readers of the ring call
-        it first, so that they see every message received).
+        """
+        Log and take in every queued JointState.
+
+        Any thread; readers of the ring call it first, so that they see every message
+        received.
 
         Batches, because Python code run once a millisecond costs several times what
         the same code costs run over a batch (warm caches): measured in the recorder
@@ -646,7 +657,7 @@ class Recorder(Node):
                                       f' ({kind}): {why}; counting further ones silently')
 
     def _on_logged(self, key: str, data: bytes) -> None:
-        """A latched output of the calibrator (result, markers, URDF): into the log."""
+        """Log a latched output of the calibrator (result, markers, URDF)."""
         now = time.time_ns()
         what = f'logging {self.topics[key]}'
         with self._lock:
@@ -702,8 +713,11 @@ class Recorder(Node):
 
     # ------------------------------------------------------------------ capture
     def _check(self, graph: bool = True) -> tuple[np.ndarray, int, int]:
-        """(mean positions rad, samples, newest header stamp ns) of a still window, or
-        raise Refusal."""
+        """
+        Return (mean positions rad, samples, newest header stamp ns) of a still window.
+
+        Raise Refusal when there is none.
+        """
         if self.writer is None:
             raise Refusal(self._log_error or 'the recorder is shutting down')
         rivals = self._graph_check() if graph else self._rivals
@@ -792,8 +806,11 @@ class Recorder(Node):
         await future
 
     def _watch(self) -> None:
-        """Thread: judge the arm for waiting captures; complete their futures when the
-        verdict no longer says wait, or at their deadline."""
+        """
+        Judge the arm for waiting captures (a thread).
+
+        Complete their futures when the verdict no longer says wait, or at their deadline.
+        """
         while True:
             with self._cond:
                 while not self._waiters and not self._stopping:
@@ -839,7 +856,8 @@ class Recorder(Node):
                                          'time_ns': self._now_ns()}))
 
     def _log_and_publish(self, pose: bytes | None, event: bytes) -> None:
-        """Write pose/event to the log, flush to disk (fsync), then publish them.
+        """
+        Write pose/event to the log, flush to disk (fsync), then publish them.
 
         Refusal (nothing published) when the log cannot take them.
         """

@@ -1,4 +1,5 @@
-"""``rvcal replay SESSION``: republish a recorded session onto the ROS graph.
+"""
+``rvcal replay SESSION``: republish a recorded session onto the ROS graph.
 
 Messages go out as their recorded CDR bytes (``Publisher.publish(bytes)``), under their
 recorded topic names, at their recorded log-time spacing divided by ``--rate``. The
@@ -28,7 +29,7 @@ class ReplayError(RvcalError):
 
 
 def message_class(type_name: str):
-    """The rclpy message class of 'pkg/msg/Type'."""
+    """Return the rclpy message class of 'pkg/msg/Type'."""
     try:
         pkg, kind, name = type_name.split('/')
         return getattr(importlib.import_module(f'{pkg}.{kind}'), name)

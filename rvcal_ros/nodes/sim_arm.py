@@ -1,4 +1,5 @@
-"""Simulated arm: a stand-in robot for the demo and the tests.
+"""
+Simulated arm: a stand-in robot for the demo and the tests.
 
 Node ``/rvcal/sim_arm`` (``Node('sim_arm', namespace='rvcal')``) plays a hand-guided
 ball-bar session of a true robot that differs from the model (``simulate_session``):
