@@ -1,4 +1,5 @@
-"""What a calibration gives a person or another program.
+"""
+What a calibration gives a person or another program.
 
     result.py    the result file (YAML) and the paper's Table 3 summary
     report.py    the report figure (residuals, coverage, correlations, predicted error)

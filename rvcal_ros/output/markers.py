@@ -1,4 +1,5 @@
-"""The live picture of a calibration as plain data: what /rvcal/markers shows.
+"""
+The live picture of a calibration as plain data: what /rvcal/markers shows.
 
 :func:`markers` returns a list of dicts laid out as visualization_msgs/msg/Marker
 (``header.frame_id``, ``ns``, ``id``, ``type``, ``action``, ``pose``, ``scale``,
@@ -27,7 +28,7 @@ PIVOT_MM = 25.0
 
 
 def base_frame(model: Model) -> str:
-    """The model's base frame: the URDF base link of an imported chain, else base_link."""
+    """Return the model's base frame: the URDF base link of an imported chain, else base_link."""
     return (model.urdf or {}).get('base') or 'base_link'
 
 
@@ -63,7 +64,8 @@ def markers(model: Model, q: np.ndarray | None = None, setup: np.ndarray | None 
             residual_mm: np.ndarray | None = None, next_q: np.ndarray | None = None,
             next_setup: int = 0, residual_scale_mm: float | None = None,
             frame_id: str | None = None) -> list[dict]:
-    """Markers of the model's placements, the captured ball centres and the next target.
+    """
+    Markers of the model's placements, the captured ball centres and the next target.
 
     ``q``: captured poses (N, J) in q units, ``setup``: (N,) their setups, ``residual_mm``:
     (N,) their loop residuals (default: under ``model``); ``next_q``: a suggested pose

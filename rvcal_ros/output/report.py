@@ -1,4 +1,5 @@
-"""The calibration report figure (`rvcal report`) and the planner's coverage plot.
+"""
+The calibration report figure (`rvcal report`) and the planner's coverage plot.
 
 Panels: residuals before / after per pose (rejected poses marked), per-joint coverage
 against the limits, the correlation matrix, the std of each parameter against its target,

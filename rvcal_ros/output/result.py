@@ -14,7 +14,7 @@ CORRELATION_REPORT = 0.9
 
 
 def _f(x: float, digits: int = 6) -> float:
-    """A finite float rounded for the file; NaN never reaches a result."""
+    """Round a finite float for the file; NaN never reaches a result."""
     x = float(x)
     if not math.isfinite(x):
         raise ValueError('non-finite value in a calibration result')
@@ -24,7 +24,8 @@ def _f(x: float, digits: int = 6) -> float:
 def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None, poses=None,
                    accuracy=None, verdict=None, sessions: list[dict] | None = None,
                    target_accuracy: float | None = None) -> dict:
-    """The result file's content.
+    """
+    Return the result file's content.
 
     ``poses`` (a :class:`rvcal_ros.poses.session.SessionPoses`, optional): pose indices become
     positions in the session's pose list (rows of q are its usable poses), and the poses
@@ -130,21 +131,24 @@ def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None, poses=No
 
 def result_yaml(res: CalibrationResult, q: np.ndarray | None = None, poses=None,
                 **kw) -> str:
-    """The result file's YAML (keywords as :func:`result_to_dict`)."""
+    """Return the result file's YAML (keywords as :func:`result_to_dict`)."""
     return dump_yaml(result_to_dict(res, q, poses, **kw), sort_keys=False,
                      default_flow_style=None, width=100)
 
 
 def format_table(res: CalibrationResult, truth: Model | None = None, poses=None,
                  accuracy=None, verdict=None) -> str:
-    """The paper's Table 3 for a calibration (see :func:`format_result`); ``poses`` as in
-    :func:`result_to_dict`."""
+    """
+    Format the paper's Table 3 for a calibration (see :func:`format_result`).
+
+    ``poses`` as in :func:`result_to_dict`.
+    """
     return format_result(result_to_dict(res, poses=poses, accuracy=accuracy,
                                         verdict=verdict), truth)
 
 
 def accuracy_line(acc: dict) -> str:
-    """The summary's line for a result file's ``accuracy`` section."""
+    """Return the summary's line for a result file's ``accuracy`` section."""
     how = {'linear': 'first order', 'bootstrap': 'parametric bootstrap'}.get(
         acc.get('method'), str(acc.get('method')))
     if acc.get('method') == 'bootstrap' and 'linear_rms_mm' in acc:
@@ -157,8 +161,12 @@ def accuracy_line(acc: dict) -> str:
 
 
 def format_result(result: dict, truth: Model | None = None) -> str:
-    """Table 3 from a result file's dict: nominal, calibrated, change, std (and the truth
-    when known), then identifiability, poses and residuals."""
+    """
+    Format Table 3 from a result file's dict.
+
+    Nominal, calibrated, change, std (and the truth when known), then identifiability,
+    poses and residuals.
+    """
     head = f'{"parameter":<28}{"nominal":>11}{"calibrated":>12}{"change":>10}{"std":>9}'
     if truth is not None:
         head += f'{"true":>11}{"error":>9}'
@@ -204,8 +212,11 @@ def format_result(result: dict, truth: Model | None = None) -> str:
 
 
 def plot_residuals(res: CalibrationResult, path: str, indices=None) -> None:
-    """PNG of residuals before/after per pose, rejected poses marked; ``indices``: the
-    pose-list index of each pose calibrated (default 0..N-1)."""
+    """
+    Plot the residuals before/after per pose to a PNG, rejected poses marked.
+
+    ``indices``: the pose-list index of each pose calibrated (default 0..N-1).
+    """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
