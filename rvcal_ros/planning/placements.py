@@ -1,5 +1,7 @@
-"""Several placements: where to put the pivot (and which bar), and which poses to take
-at each, judged by the predicted distance accuracy over a workspace.
+"""
+Several placements: where to put the pivot (and which bar), and which poses at each.
+
+Both are judged by the predicted distance accuracy over a workspace.
 
 A ball-bar sees one distance per pose, so one placement leaves errors of E tangential to
 its sphere unseen; other placements (pivots at other positions and heights) see them.
@@ -59,7 +61,7 @@ def pivot_fields(model: Model) -> list[str]:
 
 
 def setup_names(n: int) -> list[str]:
-    """A, B, C, ... (then S27, S28, ...)."""
+    """Return n setup names: A, B, C, ... (then S27, S28, ...)."""
     letters = string.ascii_uppercase
     return [letters[k] if k < len(letters) else f'S{k + 1}' for k in range(n)]
 
@@ -83,8 +85,11 @@ class DistanceCriterion:
 
 
 def _pinv_trace(info: np.ndarray, M: np.ndarray) -> float:
-    """trace(pinv(info)[:m, :m] M) for the leading m = len(M) parameters; inf when a null
-    direction of info moves a distance."""
+    """
+    Return trace(pinv(info)[:m, :m] M) for the leading m = len(M) parameters.
+
+    inf when a null direction of info moves a distance.
+    """
     m = len(M)
     d = np.sqrt(np.maximum(np.diag(info), 0.0))
     d = np.where(d > 0, d, 1.0)
@@ -100,8 +105,11 @@ def _pinv_trace(info: np.ndarray, M: np.ndarray) -> float:
 
 
 def distance_rms(info: np.ndarray, M: np.ndarray) -> float:
-    """Predicted RMS distance error (mm) of the information matrix info (robot parameters
-    first, in the order of M) over M's workspace."""
+    """
+    Return the predicted RMS distance error (mm) of the information matrix info.
+
+    info: robot parameters first, in the order of M; the RMS is over M's workspace.
+    """
     t = _pinv_trace(info, M)
     return math.sqrt(max(t, 0.0)) if math.isfinite(t) else math.inf
 
@@ -124,7 +132,7 @@ class Candidate:
 
 
 def placement_model(model: Model, pivot, bar: float) -> Model:
-    """A single-placement view of `model` at (pivot, bar): what rows are computed on."""
+    """Return a single-placement view of `model` at (pivot, bar): what rows are computed on."""
     d = model.to_dict()
     for k in ('setups', 'bars'):
         d.pop(k, None)
@@ -166,15 +174,18 @@ def assemble(blocks: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> np.
 
 
 def default_region(model: Model) -> tuple:
-    """Around the model's (first) pivot: x and y +-150 mm (5 and 3 values), heights from
-    -150 to +150 mm (4 values)."""
+    """
+    Return the default grid of placements around the model's (first) pivot.
+
+    x and y +-150 mm (5 and 3 values), heights from -150 to +150 mm (4 values).
+    """
     px, py, pz = model.pivot_of(0)
     return ((px - 150.0, px + 150.0, 5), (py - 150.0, py + 150.0, 3),
             (pz - 150.0, pz + 150.0, 4))
 
 
 def model_bars(model: Model) -> dict[str, float]:
-    """The bars the model has, by name ('' for a single-placement model's bar)."""
+    """Return the bars the model has, by name ('' for a single-placement model's bar)."""
     out = {}
     for k, s in enumerate(model.setups):
         out.setdefault(s.bar, model.bar_of(k))
@@ -210,9 +221,12 @@ def _value(cands: list[Candidate], chosen: Sequence[int], k: int, M: np.ndarray)
 
 def choose_placements(cands: list[Candidate], n_setups: int, k: int, M: np.ndarray,
                       fixed: Sequence[tuple] = (), passes: int = 3) -> tuple[list[int], float]:
-    """Indices of n_setups candidates minimising the predicted distance RMS of k random
-    poses at each (greedy, then exchange). ``fixed``: information blocks of setups that
-    are already there (captured poses)."""
+    """
+    Choose n_setups candidates minimising the predicted distance RMS of k random poses at each.
+
+    Greedy, then exchange; returns their indices. ``fixed``: information blocks of setups
+    that are already there (captured poses).
+    """
     if len(cands) < n_setups:
         raise ModelError(f'only {len(cands)} candidate placements reach a closed loop under '
                          f'the cups; {n_setups} were asked for (widen the region)')
@@ -263,8 +277,11 @@ def choose_placements(cands: list[Candidate], n_setups: int, k: int, M: np.ndarr
 
 # ----- choosing poses ---------------------------------------------------------------------
 def _full_rows(cands: list[Candidate], chosen: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
-    """Rows of every chosen candidate's sample in the assembled parameter space, and the
-    setup (position in `chosen`) of each row."""
+    """
+    Return the rows of every chosen candidate's sample in the assembled parameter space.
+
+    And the setup (position in `chosen`) of each row.
+    """
     pr = cands[chosen[0]].R.shape[1]
     f = cands[chosen[0]].V.shape[1]
     rows, owner = [], []
@@ -280,8 +297,11 @@ def _full_rows(cands: list[Candidate], chosen: Sequence[int]) -> tuple[np.ndarra
 
 def i_optimal(A: np.ndarray, owner: np.ndarray, quota: Sequence[int], M: np.ndarray,
               I0: np.ndarray | None = None, passes: int = 4) -> np.ndarray:
-    """Row indices of A (quota[s] rows of each setup s) minimising trace(C M), C the
-    inverse of I0 + the chosen rows' information: greedy, then exchange within a setup.
+    """
+    Return row indices of A (quota[s] rows of each setup s) minimising trace(C M).
+
+    C is the inverse of I0 + the chosen rows' information: greedy, then exchange within a
+    setup.
 
     Columns are scaled to unit RMS and a small ridge keeps C finite while the design is
     still short of rank; the ridge is far below any row's information.
@@ -347,10 +367,13 @@ class SetupPlan:
 
 def with_setups(model: Model, placements: Sequence[tuple[str, np.ndarray, str, float]]
                 ) -> Model:
-    """`model` with its placements replaced by (setup name, pivot, bar name, bar length)
-    for each setup: the robot's free set and every setup's pivot fields the model frees;
-    the model's pivot uncertainty goes to the first setup (it fixes the gauge the same
-    way), a bar length's to each bar."""
+    """
+    Return `model` with its placements replaced by (setup name, pivot, bar name, bar length).
+
+    One tuple for each setup: the robot's free set and every setup's pivot fields the
+    model frees; the model's pivot uncertainty goes to the first setup (it fixes the gauge
+    the same way), a bar length's to each bar.
+    """
     d = model.to_dict()
     for k in ('pivot', 'bar_length', 'setups', 'bars'):
         d.pop(k, None)
@@ -395,7 +418,8 @@ def search_setups(model: Model, n_setups: int, n_poses: int = DEFAULT_POSES,
                   workspace: np.ndarray | None = None,
                   rng: np.random.Generator | None = None, n_candidate: int = CANDIDATE_POSES,
                   progress: Callable[[str], None] | None = None) -> SetupPlan:
-    """N placements and K poses at each minimising the predicted distance error.
+    """
+    N placements and K poses at each minimising the predicted distance error.
 
     region: pivot grid ((x0, x1, nx), (y...), (z...)) or an (P, 3) array (default
     :func:`default_region`); bars: {name: length} to choose from (default: the model's);
@@ -434,7 +458,7 @@ def search_setups(model: Model, n_setups: int, n_poses: int = DEFAULT_POSES,
 
 def plan_from(model: Model, cands: list[Candidate], crit: DistanceCriterion, n_setups: int,
               n_poses: int, source: str = 'reachable') -> SetupPlan:
-    """The plan from candidates already sampled and a criterion already formed."""
+    """Make the plan from candidates already sampled and a criterion already formed."""
     chosen, random_rms = choose_placements(cands, n_setups, n_poses, crit.M)
     A, owner = _full_rows(cands, chosen)
     pick = i_optimal(A, owner, [n_poses] * n_setups, crit.M)
@@ -460,8 +484,12 @@ def plan_from(model: Model, cands: list[Candidate], crit: DistanceCriterion, n_s
 def random_setups(model: Model, cands: list[Candidate], n_setups: int, n_poses: int,
                   M: np.ndarray, rng: np.random.Generator, optimal_poses: bool = False
                   ) -> float:
-    """Predicted distance RMS of n_setups placements drawn at random from the candidates,
-    with n_poses random poses at each (or I-optimal ones): the baseline a plan beats."""
+    """
+    Return the predicted distance RMS of n_setups placements drawn at random.
+
+    Drawn from the candidates, with n_poses random poses at each (or I-optimal ones): the
+    baseline a plan beats.
+    """
     chosen = list(rng.choice(len(cands), n_setups, replace=False))
     A, owner = _full_rows(cands, chosen)
     if optimal_poses:
@@ -512,8 +540,12 @@ def _fmt(x: float) -> str:
 
 def captured_blocks(model: Model, q: np.ndarray, setup: np.ndarray, sigma_scale: float = 1.0
                     ) -> tuple[list[tuple], list[int], list[np.ndarray]]:
-    """Information blocks of captured poses per setup of `model` (only setups with
-    poses), the setup indices, and each one's rows; ``sigma_scale`` scales the noise."""
+    """
+    Return the information blocks of captured poses per setup of `model`.
+
+    Only setups with poses; also the setup indices, and each one's rows. ``sigma_scale``
+    scales the noise.
+    """
     blocks, used, rows = [], [], []
     setup = np.zeros(len(q), dtype=int) if setup is None else np.asarray(setup, dtype=int)
     for k in range(model.n_setups):
@@ -535,9 +567,12 @@ def advise_next(model: Model, q: np.ndarray, setup: np.ndarray | None = None, k:
                 workspace: np.ndarray | None = None,
                 rng: np.random.Generator | None = None, sigma_scale: float = 1.0,
                 n_candidate: int = 120) -> NextAdvice:
-    """Would k more poses at the current placement(s) or k poses at a new placement lower
-    the predicted distance error more? Workspace: the task poses, else the captured poses
-    together with what the candidate placements reach."""
+    """
+    Advise k more poses at the current placement(s) or k poses at a new placement.
+
+    Whichever lowers the predicted distance error more. Workspace: the task poses, else
+    the captured poses together with what the candidate placements reach.
+    """
     rng = np.random.default_rng(0) if rng is None else rng
     q = np.atleast_2d(np.asarray(q, dtype=float))
     setup = np.zeros(len(q), dtype=int) if setup is None else np.asarray(setup, dtype=int)
@@ -626,8 +661,11 @@ def advise_next(model: Model, q: np.ndarray, setup: np.ndarray | None = None, k:
 # ----- poses for the model's own placements ---------------------------------------------
 def design_rms(model: Model, q: np.ndarray, setup: np.ndarray | None, crit: DistanceCriterion
                ) -> float:
-    """Predicted distance RMS (first order, model noise) of poses q of the model's setups
-    over the criterion's workspace."""
+    """
+    Return the predicted distance RMS (first order, model noise) of poses q.
+
+    Poses q of the model's setups, over the criterion's workspace.
+    """
     blocks = captured_blocks(model, q, setup)[0]
     return distance_rms(assemble(blocks), crit.M) if blocks else math.inf
 
@@ -635,9 +673,13 @@ def design_rms(model: Model, q: np.ndarray, setup: np.ndarray | None, crit: Dist
 def plan_poses(model: Model, k: int, rng: np.random.Generator, n_candidate: int = 1500,
                workspace: np.ndarray | None = None) -> tuple[dict[str, np.ndarray], float,
                                                              DistanceCriterion]:
-    """k poses at each of the model's own placements, minimising the predicted distance
-    error (I-optimal) over the workspace (default: what those placements reach).
-    Returns {setup name: (k, J) rad}, the predicted RMS and the criterion."""
+    """
+    Plan k poses at each of the model's own placements.
+
+    Minimising the predicted distance error (I-optimal) over the workspace (default: what
+    those placements reach). Returns {setup name: (k, J) rad}, the predicted RMS and the
+    criterion.
+    """
     piv = np.array([model.pivot_of(s) for s in range(model.n_setups)])
     bars = np.array([model.bar_of(s) for s in range(model.n_setups)])
     samples = sample_placements(model, piv, bars, n_candidate, rng)

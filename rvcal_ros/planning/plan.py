@@ -1,4 +1,5 @@
-"""Fixture planning and pose guidance (paper section 5, eq. 13).
+"""
+Fixture planning and pose guidance (paper section 5, eq. 13).
 
 * :func:`coverage` / :func:`sweep_objective`: how much of each joint's range a sample of
   the closed-loop reachable set sweeps, and the paper's objective
@@ -127,7 +128,7 @@ class SharedSample:
 
     def select(self, model: Model, pivot: np.ndarray, bar: float, k: int,
                shell_mm: float = 10.0) -> np.ndarray:
-        """Indices of up to k samples nearest to the sphere that satisfy the cup limits."""
+        """Return indices of up to k samples nearest to the sphere that satisfy the cup limits."""
         diff = self.E - pivot
         dist = np.sqrt(np.einsum('ni,ni->n', diff, diff))
         r = np.abs(dist - bar)
@@ -146,7 +147,7 @@ class SharedSample:
 
 
 def _grid(spec) -> np.ndarray:
-    """A (lo, hi, n) tuple or a sequence of values -> 1-D array."""
+    """Turn a (lo, hi, n) tuple or a sequence of values into a 1-D array."""
     if isinstance(spec, tuple) and len(spec) == 3:
         lo, hi, n = spec
         return np.linspace(lo, hi, int(n)) if int(n) > 1 else np.array([0.5 * (lo + hi)])
@@ -158,7 +159,8 @@ def default_bars() -> tuple:
 
 
 def default_pivot_region(model: Model) -> tuple:
-    """Around the model's pivot: x +-150 mm in 10 steps, y fixed, z -25..+175 mm in 5 steps.
+    """
+    Around the model's pivot: x +-150 mm in 10 steps, y fixed, z -25..+175 mm in 5 steps.
 
     The pivot's azimuth about J1 is nearly irrelevant (a rotation about J1's axis), so
     the 10 x 10 x 5 default search is 10 bars x 10 radial positions x 5 heights.
@@ -206,7 +208,8 @@ def search_placements(model: Model, bars=None, pivots=None, n_candidates: int = 
                       n_poses: int = 50, rng: np.random.Generator | None = None,
                       progress: Callable[[int, int], None] | None = None,
                       n_shared: int = 200_000, n: float = 2) -> list[Placement]:
-    """Rank (bar length, pivot) placements by eq. 13's T.
+    """
+    Rank (bar length, pivot) placements by eq. 13's T.
 
     bars: (lo, hi, count) or a list of lengths (default 200..450 mm, 10 lengths).
     pivots: (N, 3) array of positions, or a region ((x0, x1, nx), (y...), (z...)) where
@@ -259,6 +262,7 @@ def search_placements(model: Model, bars=None, pivots=None, n_candidates: int = 
 @dataclass
 class Candidates:
     """Candidate poses with their weighted, column-scaled information rows (reusable)."""
+
     q: np.ndarray                  # (C, J) rad
     names: list[str]               # identifiable free parameters
     scale: np.ndarray              # (P,) column scale
@@ -338,14 +342,15 @@ def _ridge(p: int) -> np.ndarray:
 
 
 def log_det(model: Model, q: np.ndarray, names: list[str], scale: np.ndarray) -> float:
-    """log det of the weighted, column-scaled information matrix of poses q."""
+    """Return the log det of the weighted, column-scaled information matrix of poses q."""
     A = _rows(model, q, names, scale)
     return float(np.linalg.slogdet(A.T @ A + _ridge(len(names)))[1])
 
 
 def d_optimal(model: Model, candidates_q, n: int, start: np.ndarray | None = None
               ) -> np.ndarray:
-    """Indices of n candidate poses maximising log det of the information matrix.
+    """
+    Return indices of n candidate poses maximising log det of the information matrix.
 
     candidates_q: (C, J) rad, or a :class:`Candidates`. start: poses already captured
     (rad), whose information is included and kept fixed.
@@ -363,7 +368,8 @@ def d_optimal(model: Model, candidates_q, n: int, start: np.ndarray | None = Non
 
 def next_targets(model: Model, captured_q: np.ndarray, k: int,
                  rng: np.random.Generator | None = None, candidates=None) -> np.ndarray:
-    """(k, J) configurations (rad) that, added to captured_q, most raise log det.
+    """
+    (k, J) configurations (rad) that, added to captured_q, most raise log det.
 
     candidates: a :class:`Candidates` (from :func:`prepare_candidates`, reuse it between
     calls: this is what keeps the call cheap), an (C, J) array, or None (2000 sampled).
@@ -384,7 +390,8 @@ def next_targets(model: Model, captured_q: np.ndarray, k: int,
 
 def uncovered_ranges(model: Model, captured_q: np.ndarray, reachable_q: np.ndarray,
                      bin_deg: float | None = None) -> list[list[list[float]]]:
-    """Per joint, the [lo, hi] deg intervals the reachable set reaches but no capture has.
+    """
+    Per joint, the [lo, hi] deg intervals the reachable set reaches but no capture has.
 
     The joint range is cut into bins (default 1/36 of the range); a bin is reachable when
     a reachable sample falls in it, covered when a captured pose falls in it or in a
@@ -436,7 +443,7 @@ def optimal_pose_set(model: Model, n: int, rng: np.random.Generator | None = Non
 
 
 def pose_set_to_yaml(model: Model, q: np.ndarray) -> str:
-    """A YAML list of {joint name: angle in degrees} maps."""
+    """Return a YAML list of {joint name: angle in degrees} maps."""
     rows = [{jn: float(np.degrees(x)) for jn, x in zip(model.joint_names, qi)}
             for qi in np.atleast_2d(q)]
     return dump_yaml(rows, sort_keys=False, default_flow_style=True, width=200)
@@ -458,7 +465,7 @@ def read_pose_set(path: str | Path, model: Model) -> np.ndarray:
 
 
 def write_setup_poses(path: str | Path, model: Model, poses: dict) -> None:
-    """{setup name: [{joint: deg}, ...]} for a plan of several setups."""
+    """Write {setup name: [{joint: deg}, ...]} for a plan of several setups."""
     data = {name: [{jn: float(np.degrees(x)) for jn, x in zip(model.joint_names, qi)}
                    for qi in np.atleast_2d(q)] for name, q in poses.items()}
     Path(path).write_text(dump_yaml(data, sort_keys=False, default_flow_style=None,
@@ -505,8 +512,11 @@ def _poses_from(rows, model: Model, where: str, check_limits: bool = False) -> n
 
 
 def read_workspace(path: str | Path, model: Model) -> np.ndarray:
-    """The user's task poses (a YAML list of {joint: deg}, or {poses: [...]}) in q units;
-    every pose must name exactly the model's joints, within their limits."""
+    """
+    Read the user's task poses (a YAML list of {joint: deg}, or {poses: [...]}) in q units.
+
+    Every pose must name exactly the model's joints, within their limits.
+    """
     from ..yamlfile import read_yaml
     data = read_yaml(Path(path), 'workspace file', ModelError)
     if isinstance(data, dict) and 'poses' in data:

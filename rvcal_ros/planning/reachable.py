@@ -1,4 +1,5 @@
-"""The closed-loop reachable set: joint configurations a model can take with the bar on.
+"""
+The closed-loop reachable set: joint configurations a model can take with the bar on.
 
 A configuration of a setup is reachable when the ball centre E lies on the setup's
 sphere |E - D| = L, every joint is within its limits, and the bar direction is within
@@ -48,8 +49,12 @@ GN_ITERS = 5               # Gauss-Newton iterations back onto the sphere per st
 
 # ----- cup geometry ---------------------------------------------------------------------------
 def cup_tilt_components(cup: Cup, b: np.ndarray) -> np.ndarray:
-    """(N, 2) tilt of unit bar directions b (N, 3, in the cup axis' frame) about the cup
-    frame's x and y axes (radians): the rotation vector taking the axis to b."""
+    """
+    Return the (N, 2) tilt of unit bar directions b about the cup frame's x and y axes.
+
+    b: (N, 3), in the cup axis' frame; the tilt in radians: the rotation vector taking
+    the axis to b.
+    """
     F = cup.frame()
     c = b @ F.T                                        # components along x, y, z
     s = np.hypot(c[:, 0], c[:, 1])
@@ -59,8 +64,11 @@ def cup_tilt_components(cup: Cup, b: np.ndarray) -> np.ndarray:
 
 
 def cup_usage(cup: Cup, b: np.ndarray) -> np.ndarray:
-    """(N,) how much of the cup's limit the bar directions b use: 1 on the limit
-    ellipse, 0 along the axis, above 1 outside."""
+    """
+    Return (N,) how much of the cup's limit the bar directions b use.
+
+    1 on the limit ellipse, 0 along the axis, above 1 outside.
+    """
     t = cup_tilt_components(cup, b)
     a = np.radians(np.asarray(cup.limits_deg, dtype=float))
     return np.sqrt((t[:, 0] / a[0]) ** 2 + (t[:, 1] / a[1]) ** 2)
@@ -68,9 +76,12 @@ def cup_usage(cup: Cup, b: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Loop:
-    """What a pose of one placement must satisfy: |E - D| = L, bar within the cups.
+    """
+    What a pose of one placement must satisfy: |E - D| = L, bar within the cups.
 
-    ``D`` and ``L`` may be per pose ((N, 3), (N,)): many placements walked at once."""
+    ``D`` and ``L`` may be per pose ((N, 3), (N,)): many placements walked at once.
+    """
+
     D: np.ndarray
     L: np.ndarray | float
     cups: dict
@@ -91,7 +102,7 @@ class Loop:
         return {k: cup_usage(self.cups[k], b) for k, b in self.bar_directions(E, R_end).items()}
 
     def bar_directions(self, E: np.ndarray, R_end: np.ndarray) -> dict[str, np.ndarray]:
-        """Unit bar direction at each cup, in the frame its axis is given in."""
+        """Return the unit bar direction at each cup, in the frame its axis is given in."""
         v = self.D - E                                 # from E towards D
         v = v / np.maximum(np.linalg.norm(v, axis=1), 1e-12)[:, None]
         out = {}
@@ -137,9 +148,11 @@ def _feasible(model: Model, q: np.ndarray, vec: np.ndarray, loop: Loop,
 
 def feasible(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
              tol_mm: float = TOL_MM, setup: int = 0, cup_slack: float = 0.0) -> np.ndarray:
-    """Boolean mask: pose closes the loop of `setup`, is within joint and cup limits.
+    """
+    Boolean mask: pose closes the loop of `setup`, is within joint and cup limits.
 
-    ``cup_slack``: the share of a cup's limit a pose may exceed it by (0: none)."""
+    ``cup_slack``: the share of a cup's limit a pose may exceed it by (0: none).
+    """
     q = np.atleast_2d(np.asarray(q, dtype=float))
     vec = model.vector if vector is None else vector
     return _feasible(model, q, vec, Loop.of(model, setup, vec), tol_mm, cup_slack)
@@ -155,8 +168,11 @@ def within_cups(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
 # ----- stage 1: seeds -----------------------------------------------------------------------
 def _constraint_values(model: Model, q: np.ndarray, vec: np.ndarray, loop: Loop,
                        target: float) -> np.ndarray:
-    """(N, 1 + cups): the closure residual (mm) and each cup's excess over `target`
-    (scaled to mm by the bar length: usage is a share of an angle)."""
+    """
+    Return (N, 1 + cups): the closure residual (mm) and each cup's excess over `target`.
+
+    The excess is scaled to mm by the bar length: usage is a share of an angle.
+    """
     kin = forward(model, q, jacobians=False, vector=vec)
     cols = [np.linalg.norm(kin.E - loop.D, axis=1) - loop.L]
     for u in loop.usages(kin.E, kin.R_end).values():
@@ -167,11 +183,14 @@ def _constraint_values(model: Model, q: np.ndarray, vec: np.ndarray, loop: Loop,
 def seed_feasible(model: Model, q0: np.ndarray, vector: np.ndarray | None = None,
                   setup: int = 0, iters: int = SEED_ITERS, loop: Loop | None = None
                   ) -> np.ndarray:
-    """Push configurations q0 (N, J) into the reachable set of `setup`: damped
-    least-norm Newton steps on the active constraints, joints clipped to their limits.
-    Returns the moved configurations (check them with :func:`feasible`: some do not
-    make it). Rows that are in the set stop moving; rows still far from it after a third
-    of the iterations are given up (they keep their last value)."""
+    """
+    Push configurations q0 (N, J) into the reachable set of `setup`.
+
+    Damped least-norm Newton steps on the active constraints, joints clipped to their
+    limits. Returns the moved configurations (check them with :func:`feasible`: some do
+    not make it). Rows that are in the set stop moving; rows still far from it after a
+    third of the iterations are given up (they keep their last value).
+    """
     vec = model.vector if vector is None else vector
     loop = Loop.of(model, setup, vec) if loop is None else loop
     lim = model.q_limits
@@ -220,9 +239,12 @@ def seed_feasible(model: Model, q0: np.ndarray, vector: np.ndarray | None = None
 # ----- stage 2: the walk -------------------------------------------------------------------
 def _close(model: Model, q: np.ndarray, vec: np.ndarray, loop: Loop, iters: int = GN_ITERS
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Gauss-Newton onto the sphere; returns q, dr/dq at the last iterate, and the mask
-    of poses that are reachable (closed, within joint and cup limits). Only poses not
-    yet closed are iterated."""
+    """
+    Move poses onto the sphere by Gauss-Newton.
+
+    Returns q, dr/dq at the last iterate, and the mask of poses that are reachable
+    (closed, within joint and cup limits). Only poses not yet closed are iterated.
+    """
     q = q.copy()
     n = len(q)
     g = np.zeros_like(q)
@@ -258,7 +280,8 @@ def _close(model: Model, q: np.ndarray, vec: np.ndarray, loop: Loop, iters: int 
 def walk(model: Model, q: np.ndarray, rng: np.random.Generator, steps: int = WALK_STEPS,
          vector: np.ndarray | None = None, setup: int = 0, step0: float = STEP0,
          record: bool = False, loop: Loop | None = None):
-    """Random walk of chains starting at reachable configurations q (N, J).
+    """
+    Random walk of chains starting at reachable configurations q (N, J).
 
     Returns the final configurations (and, with ``record``, the (steps + 1, N, J) path of
     every chain: consecutive states are joined by a small move inside the set).
@@ -306,7 +329,8 @@ def sample_reachable(model: Model, n: int, rng: np.random.Generator,
                      vector: np.ndarray | None = None, max_batches: int = 10,
                      batch: int = 4000, setup: int = 0, steps: int = WALK_STEPS
                      ) -> np.ndarray:
-    """n reachable configurations of `setup` (q units).
+    """
+    Sample n reachable configurations of `setup` (q units).
 
     Where the set is wide (no cups, loose cups), uniform draws moved onto the sphere by
     the least joint motion fill it quickly and are returned as they are (at most
@@ -357,9 +381,13 @@ def _newton_seeds(model: Model, n: int, rng: np.random.Generator, vec: np.ndarra
 def sample_placements(model: Model, pivots: np.ndarray, bars: np.ndarray, n: int,
                       rng: np.random.Generator, draws: int = 200, steps: int = WALK_STEPS,
                       vector: np.ndarray | None = None) -> list[np.ndarray]:
-    """n reachable configurations (q units) for each of many placements (pivot (P, 3),
-    bar (P,)) under the model's cups, all walked at once: one forward-kinematics pass per
-    iteration for every placement. A placement with no reachable pose gets (0, J)."""
+    """
+    Sample n reachable configurations (q units) for each of many placements.
+
+    Placements: pivot (P, 3), bar (P,), under the model's cups, all walked at once: one
+    forward-kinematics pass per iteration for every placement. A placement with no
+    reachable pose gets (0, J).
+    """
     vec = model.vector if vector is None else vector
     pivots = np.atleast_2d(np.asarray(pivots, dtype=float))
     bars = np.broadcast_to(np.asarray(bars, dtype=float), (len(pivots),))
@@ -396,9 +424,12 @@ def sample_placements(model: Model, pivots: np.ndarray, bars: np.ndarray, n: int
 
 def reachable_fraction(model: Model, rng: np.random.Generator, n: int = 2000,
                        setup: int = 0, vector: np.ndarray | None = None) -> float:
-    """Share of uniform joint-space draws that the least-motion projection onto the
-    sphere turns into reachable poses: how tight the cups are (the walk does not need
-    it to be large)."""
+    """
+    Return the share of uniform joint-space draws that become reachable poses.
+
+    Reachable once the least-motion projection onto the sphere has moved them: how tight
+    the cups are (the walk does not need it to be large).
+    """
     from ..estimation.residual import project_to_loop
     lim = model.q_limits
     q = rng.uniform(lim[:, 0], lim[:, 1], size=(n, model.n_joints))
