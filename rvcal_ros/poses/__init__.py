@@ -1,4 +1,5 @@
-"""Poses: what a calibration is computed from, and where they come from.
+"""
+Poses: what a calibration is computed from, and where they come from.
 
     extract.py   still stretches of a joint-state stream averaged into poses (the same
                  stillness test the recorder applies at capture)

@@ -1,4 +1,5 @@
-"""The session's pose list from pose messages and capture/discard/reset events.
+"""
+The session's pose list from pose messages and capture/discard/reset events.
 
 One rule for the live calibrator (messages on two topics, in whatever order DDS
 delivers them) and for a recorded session (messages in log order).
@@ -56,6 +57,7 @@ class _Session:
 @dataclass
 class PoseList:
     """The current pose list: what the calibrator and the session reader use."""
+
     session: str | None                   # None: session-less events (old logs)
     size: int                             # positions in the list (skipped ones too)
     ordinals: list                        # pose message ordinal of each usable pose
@@ -101,8 +103,12 @@ class PoseBook:
 
     # ----- input ------------------------------------------------------------------
     def add_pose(self, pose: Any, stamp_ns: int | None = None, reason: str = '') -> None:
-        """A pose message (None: one that could not be used, ``reason`` says why; it
-        keeps its slot). ``stamp_ns``: its header stamp, which ties it to its capture."""
+        """
+        Add a pose message; it keeps its slot.
+
+        None: one that could not be used, ``reason`` says why. ``stamp_ns``: its header
+        stamp, which ties it to its capture.
+        """
         k = len(self.poses)
         self.timeline.append(('pose', k))
         self.poses.append(pose)
@@ -167,7 +173,7 @@ class PoseBook:
         return max(self.sessions.values(), key=_Session.key)
 
     def snapshot(self) -> PoseList:
-        """The current list: usable poses, skipped positions, what was left aside."""
+        """Return the current list: usable poses, skipped positions, what was left aside."""
         cur = self.current_session()
         if cur is None:
             slots = self._by_events() if self._legacy_capture else self._by_arrival()

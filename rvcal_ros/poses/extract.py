@@ -1,4 +1,5 @@
-"""Poses from the still stretches of a joint-angle stream.
+"""
+Poses from the still stretches of a joint-angle stream.
 
 A sample is still when, over the window of ``window_s`` ending at it, every joint
 stayed within ``tolerance_deg`` peak to peak. A hold is a run of still samples lasting
@@ -97,8 +98,11 @@ def _covered(start: np.ndarray, still: np.ndarray, n: int, base: int = 0) -> np.
 
 
 def _window_range(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """max - min of q[lo[k]:hi[k]+1] per column, for every query k (sparse table, built
-    only up to the longest window asked for)."""
+    """
+    Return max - min of q[lo[k]:hi[k]+1] per column, for every query k.
+
+    A sparse table, built only up to the longest window asked for.
+    """
     out = np.empty((len(lo), q.shape[1]))
     if not len(lo):
         return out
@@ -124,8 +128,11 @@ class UnsortedStream(RvcalError):
 
 
 class StillExtractor:
-    """:func:`extract_poses` over a stream fed in blocks: memory is the last window of
-    samples and the tail of the open hold, whatever the stream's length.
+    """
+    :func:`extract_poses` over a stream fed in blocks.
+
+    Memory is the last window of samples and the tail of the open hold, whatever the
+    stream's length.
 
     ``feed(t, q)`` blocks in time order (non-decreasing ``t``, else UnsortedStream),
     ``gap()`` where samples were lost (a damaged chunk: the hold open there, and one that
@@ -194,7 +201,7 @@ class StillExtractor:
         self._reset_buffer()
 
     def gap(self) -> None:
-        """Samples were lost here."""
+        """Mark that samples were lost here."""
         self._flush_all()
         if self._open:
             self._open = False
@@ -267,8 +274,11 @@ class StillExtractor:
         self._pending = [ok, self._t0, t1, self._sum, self._cnt]
 
     def _take_pending(self, t, q, s: int, e: int) -> int:
-        """Samples right after a closed run at its end time (only with trim 0) are in
-        its average, as in the whole-array rule; the hold is done at a later sample."""
+        """
+        Put the samples right after a closed run at its end time in its average.
+
+        Only with trim 0, as in the whole-array rule; the hold is done at a later sample.
+        """
         t1 = self._pending[2]
         k = s + int(np.searchsorted(t[s:e], t1, side='right'))
         if k > s:

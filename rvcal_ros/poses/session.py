@@ -1,4 +1,5 @@
-"""The poses of a recorded session, for a model: captured ones, or extracted.
+"""
+The poses of a recorded session, for a model: captured ones, or extracted.
 
 Poses come from ``/rvcal/poses`` (minus discards on ``/rvcal/events``) when the session
 has that topic; otherwise they are extracted from the still stretches of a JointState

@@ -1,4 +1,5 @@
-"""Several sessions, several placements: which setup each captured pose belongs to.
+"""
+Several sessions, several placements: which setup each captured pose belongs to.
 
 A recorder records the setup of every capture (in the capture event's ``"setup"`` and in
 the pose message's ``header.frame_id``; '' for a single-placement model). A calibration
@@ -28,10 +29,13 @@ class SetupError(RvcalError):
 
 
 def recorded_setups(session, poses) -> list[str] | None:
-    """The setup name recorded with each of a session's poses, or None when it recorded
-    none (an old log, or poses extracted from /joint_states without a session_start
-    that names a setup). ``session``: an OpenedSession; ``poses``: its
-    :class:`~rvcal_ros.poses.session.SessionPoses` (captured ones carry their setups)."""
+    """
+    Return the setup name recorded with each of a session's poses, or None.
+
+    None when it recorded none (an old log, or poses extracted from /joint_states without
+    a session_start that names a setup). ``session``: an OpenedSession; ``poses``: its
+    :class:`~rvcal_ros.poses.session.SessionPoses` (captured ones carry their setups).
+    """
     from ..bag import EVENTS_TOPIC, iter_messages
     from ..bag.cdr import CdrError, decode_string
     n_poses = len(poses.q)
@@ -78,7 +82,7 @@ def _known(model: Model) -> str:
 
 
 def setup_indices(model: Model, names: list[str], where: str = '') -> np.ndarray:
-    """Setup index of each name; an unknown one is refused, naming it."""
+    """Return the setup index of each name; an unknown one is refused, naming it."""
     out = []
     for i, n in enumerate(names):
         if n not in model.setup_names:
@@ -90,9 +94,12 @@ def setup_indices(model: Model, names: list[str], where: str = '') -> np.ndarray
 
 def combine(model: Model, parts: list[SessionPart], setups: list[str] | None = None,
             allow_missing: bool = False) -> Combined:
-    """The poses of several sessions, each assigned its setup, in the model's setup
-    order. ``setups``: one name per session (the command line's ``--setups``), or None
-    for what each session recorded."""
+    """
+    Combine the poses of several sessions, each assigned its setup, in the model's setup order.
+
+    ``setups``: one name per session (the command line's ``--setups``), or None for what
+    each session recorded.
+    """
     single = model.n_setups == 1 and model.setup_names[0] == ''
     if setups is not None:
         if single:
@@ -159,8 +166,12 @@ def combine(model: Model, parts: list[SessionPart], setups: list[str] | None = N
 
 
 def without_setups(model: Model, names: list[str]) -> Model:
-    """`model` without these setups (and bars only they use): what the poses of the
-    other setups can calibrate. Free and uncertainty entries of what is gone are dropped."""
+    """
+    Return `model` without these setups (and bars only they use).
+
+    What the poses of the other setups can calibrate. Free and uncertainty entries of
+    what is gone are dropped.
+    """
     from ..model import model_from_dict
     gone = set(names)
     d = model.to_dict()
