@@ -1,4 +1,5 @@
-"""The one error class for bad input.
+"""
+The one error class for bad input.
 
 Every problem with what a user hands rvcal (a file, a session, a request, a parameter)
 raises a subclass of :class:`RvcalError` with a one-line message that names the

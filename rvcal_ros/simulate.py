@@ -1,5 +1,5 @@
-"""A simulated hand-guided ball-bar session of a robot whose true geometry differs from
-its model.
+"""
+A simulated hand-guided ball-bar session of a robot whose geometry differs from its model.
 
 The true robot closes the loop at every sample: holds are closed-loop poses drawn from
 the reachable set of the truth, moves are minimum-jerk joint paths between them, each
@@ -49,7 +49,7 @@ class SimSession:
         return np.zeros(len(self.holds), dtype=int) if self.setup is None else self.setup
 
     def hold_means(self) -> np.ndarray:
-        """What an ideal still-window capture gives: the mean of each hold."""
+        """Return what an ideal still-window capture gives: the mean of each hold."""
         return np.array([self.q[a:b].mean(axis=0) for a, b in self.holds])
 
 
@@ -60,7 +60,8 @@ def perturb(model: Model, rng: np.random.Generator, offset_deg: float = 0.5,
             length_mm: float = 1.0, poses: np.ndarray | None = None,
             origins: bool | None = None, origin_deg: float = ORIGIN_DEG,
             setup: np.ndarray | None = None) -> Model:
-    """A 'true' robot: the model's identifiable free parameters moved at random.
+    """
+    Make a 'true' robot: the model's identifiable free parameters moved at random.
 
     Parameters the data cannot separate (held by the identifiability analysis) keep
     their nominal value, so that a calibration can be compared with the truth one to one.
@@ -122,9 +123,12 @@ def _segment_ok(truth: Model, a: np.ndarray, b: np.ndarray, setup: int, n: int =
 
 def _waypoints(truth: Model, a: np.ndarray, b: np.ndarray, setup: int, depth: int = 4
                ) -> list[np.ndarray] | None:
-    """Reachable configurations between a and b such that the straight (projected) path
-    through them stays in the truth's reachable set (cups and joint limits included):
-    [a, ..., b]; None when none is found within ``depth`` halvings."""
+    """
+    Return reachable configurations [a, ..., b] whose straight path stays reachable.
+
+    The straight (projected) path through them stays in the truth's reachable set (cups
+    and joint limits included); None when none is found within ``depth`` halvings.
+    """
     if _segment_ok(truth, a, b, setup):
         return [a, b]
     if depth == 0:
@@ -158,8 +162,12 @@ def simulate_session(model: Model, n_poses: int = 50, seed: int = 0, *,
                      gross_mm: tuple[float, float] = (2.0, 4.0),
                      return_to_start: bool = False,
                      setups: list[int] | None = None) -> SimSession:
-    """``n_poses`` holds per setup in ``setups`` (setup indices of the model; default:
-    every setup in turn), poses drawn from the truth's reachable set of each."""
+    """
+    Simulate ``n_poses`` holds per setup in ``setups``.
+
+    ``setups``: setup indices of the model; default: every setup in turn. The poses are
+    drawn from the truth's reachable set of each.
+    """
     rng = np.random.default_rng(seed)
     if truth is None:
         truth = perturb(model, rng)
@@ -188,8 +196,11 @@ def simulate_session(model: Model, n_poses: int = 50, seed: int = 0, *,
     cupped = any(c.axis is not None for k in setups for c in truth.cups_of(k).values())
 
     def move(a: int, b: int) -> tuple[np.ndarray, np.ndarray, int]:
-        """Samples strictly between hold a and hold b (true, reported), on the truth's
-        loop when both are of one setup."""
+        """
+        Return the samples strictly between hold a and hold b (true, reported).
+
+        On the truth's loop when both are of one setup.
+        """
         dist = np.max(np.abs(poses[b] - poses[a])) / DEG
         n_move = max(int(np.ceil(max(dist / speed_deg_s, 1.0) * rate_hz)), 2)
         s = _min_jerk(np.linspace(0, 1, n_move + 1)[1:-1])[:, None]
@@ -242,7 +253,7 @@ def simulate_session(model: Model, n_poses: int = 50, seed: int = 0, *,
 
 
 def hold_captures(sim: SimSession) -> np.ndarray:
-    """What a recorder captures at each hold: the mean of its second half."""
+    """Return what a recorder captures at each hold: the mean of its second half."""
     out = []
     for a, b in sim.holds:
         out.append(sim.q[(a + b) // 2:b].mean(axis=0))
@@ -251,7 +262,8 @@ def hold_captures(sim: SimSession) -> np.ndarray:
 
 def write_session(sim: SimSession, model: Model, out, topic: str = '/joint_states',
                   captures: bool = False, session_id: str | None = None) -> None:
-    """Write the stream as a rosbag2-compatible MCAP (a bag folder, or a .mcap file).
+    """
+    Write the stream as a rosbag2-compatible MCAP (a bag folder, or a .mcap file).
 
     ``captures``: also write what the recorder writes at each hold (``/rvcal/poses`` with
     ``header.frame_id`` = the setup name, ``/rvcal/events`` with a ``session_start`` and a

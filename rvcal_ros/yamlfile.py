@@ -1,6 +1,9 @@
-"""Reading the YAML files users hand to rvcal, with one-line errors that name the file;
+"""
+Reading the YAML files users hand to rvcal, with one-line errors that name the file.
+
 YAML text in and out through libyaml when PyYAML has it (about ten times faster than the
-pure-Python loader: a model file and a bag's metadata.yaml were a tenth of a calibration)."""
+pure-Python loader: a model file and a bag's metadata.yaml were a tenth of a calibration).
+"""
 from __future__ import annotations
 
 from pathlib import Path
@@ -22,7 +25,7 @@ def dump_yaml(data, **kw) -> str:
 
 
 def read_yaml(path: str | Path, what: str, error: type[Exception] = ValueError):
-    """The parsed YAML of `path`; `what` names the file in errors ('model file', ...)."""
+    """Return the parsed YAML of `path`; `what` names the file in errors ('model file', ...)."""
     p = Path(path)
     if not p.exists():
         raise error(f'{what} not found: {p}')
