@@ -1,6 +1,8 @@
-"""Peak memory and wall time of `rvcal calibrate` (and info, and replay's read loop) on a
-big session: about 2 GB, 8-10 M six-joint JointState messages at 1 kHz, poses extracted
-from /joint_states (goal: under 300 MB RSS).
+"""
+Peak memory and wall time of `rvcal calibrate` (and info, and replay's read loop).
+
+On a big session: about 2 GB, 8-10 M six-joint JointState messages at 1 kHz, poses
+extracted from /joint_states (goal: under 300 MB RSS).
 
 The session is simulated once (the core simulator's holds and moves, at 1 kHz), its
 messages encoded from one CDR template (only the stamp and the positions change) and

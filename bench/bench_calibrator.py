@@ -1,4 +1,5 @@
-"""A calibrator that joins late: time to rebuild its pose list from latched messages.
+"""
+A calibrator that joins late: time to rebuild its pose list from latched messages.
 
 Run by hand: .venv/bin/python bench/bench_calibrator.py [--counts 100,500,2000]
 [--runs 3] [--baseline main]
@@ -36,7 +37,7 @@ SESSION = '20260101-000000_bench'
 
 
 def export(ref: str) -> Path:
-    """The tree of git revision ``ref`` in a temporary folder."""
+    """Export the tree of git revision ``ref`` into a temporary folder."""
     out = Path(tempfile.mkdtemp(prefix=f'bench_cal_{ref.replace("/", "_")}_'))
     archive = subprocess.run(['git', '-C', str(REPO), 'archive', ref], check=True,
                              capture_output=True).stdout
@@ -110,7 +111,7 @@ def measure(c: RosClient, pubs, n: int, src: Path, tmp: Path) -> tuple[float, fl
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--counts', default='100,500,2000')
     ap.add_argument('--runs', type=int, default=3)
     ap.add_argument('--baseline', default='main', help='git revision to compare with '

@@ -1,4 +1,5 @@
-"""Real cells: is the predicted distance accuracy honest, and do placements and plans help?
+"""
+Real cells: the honesty of the predicted distance accuracy, what placements and plans give.
 
     .venv/bin/python bench/bench_cells.py [--sessions 100] [--only honesty,volume,plan,poses]
 
@@ -63,7 +64,7 @@ def cells():
 
 
 def session(model, truth, per_setup: int, rng):
-    """Captured poses of every setup (truth's reachable set, encoder noise) and setups."""
+    """Return captured poses of every setup (truth's reachable set, encoder noise) and setups."""
     qs, S = [], []
     for k in range(model.n_setups):
         q = sample_reachable(truth, per_setup, rng, setup=k)
@@ -197,7 +198,7 @@ def planned_poses(draws: int = 20) -> None:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--sessions', type=int, default=100)
     ap.add_argument('--robots', type=int, default=20)
     ap.add_argument('--only', default='honesty,volume,plan,poses')

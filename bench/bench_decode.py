@@ -1,6 +1,8 @@
-"""Decode speed of JointState sessions: rvcal_ros.bag.read_joint_states vs rosbags; and
-`rvcal calibrate` of a plain /joint_states stream (poses extracted) against rosbags only
-decoding the same file (goal: calibrate at least 3x faster).
+"""
+Decode speed of JointState sessions: rvcal_ros.bag.read_joint_states vs rosbags.
+
+And `rvcal calibrate` of a plain /joint_states stream (poses extracted) against rosbags
+only decoding the same file (goal: calibrate at least 3x faster).
 
 Run by hand: .venv/bin/python bench/bench_decode.py [N_MESSAGES [N_CALIBRATE]]
 """
@@ -60,8 +62,11 @@ def rosbags_reader(path: Path) -> int:
 
 
 def write_calibration_session(folder: Path, n: int) -> Path:
-    """A simulated hand-guided session of the 6-axis model at 1 kHz, about n messages,
-    written as `rvcal simulate` writes it (zstd chunks)."""
+    """
+    Write a simulated hand-guided session of the 6-axis model at 1 kHz, about n messages.
+
+    Written as `rvcal simulate` writes it (zstd chunks).
+    """
     from rvcal_ros.model import load_model
     from rvcal_ros.simulate import simulate_session, write_session
     model = load_model(MODEL)

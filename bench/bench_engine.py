@@ -1,4 +1,5 @@
-"""Calibration engine benchmarks (run by hand: .venv/bin/python bench/bench_engine.py).
+"""
+Calibration engine benchmarks (run by hand: .venv/bin/python bench/bench_engine.py).
 
 1. Efficiency: over many simulated sessions (paper model, 50 poses, sigma 0.01 deg) the
    spread of every identifiable estimate against its Cramér-Rao bound, and the

@@ -1,4 +1,5 @@
-"""Planner benchmarks on the paper model (run by hand: .venv/bin/python bench/bench_plan.py).
+"""
+Planner benchmarks on the paper model (run by hand: .venv/bin/python bench/bench_plan.py).
 
 1. max predicted std of 20 D-optimal poses vs 50 uniformly random reachable poses
    (median over 20 random draws), and their ratio;

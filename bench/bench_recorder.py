@@ -1,5 +1,8 @@
-"""Recorder under a 1 kHz x 6-joint JointState stream from another process, side by side
-with a baseline recorder (by default the one on the ``main`` branch) in the same run.
+"""
+Recorder under a 1 kHz x 6-joint JointState stream from another process, beside a baseline.
+
+The baseline recorder (by default the one on the ``main`` branch) runs side by side in
+the same run.
 
 Run by hand (minutes; on a quiet machine):
 
@@ -74,7 +77,7 @@ def proc_stats(pid: int) -> tuple[float, float]:
 
 
 def export_baseline(ref: str, into: Path) -> Path:
-    """The tree of git ref ``ref`` (e.g. main) in ``into``."""
+    """Export the tree of git ref ``ref`` (e.g. main) into ``into``."""
     into.mkdir(parents=True)
     archive = subprocess.run(['git', '-C', str(REPO), 'archive', ref], check=True,
                              capture_output=True).stdout
@@ -168,7 +171,7 @@ def show(v: str, r: dict) -> str:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--seconds', type=float, default=120.0)
     ap.add_argument('--rounds', type=int, default=3)
     ap.add_argument('--rate', type=float, default=1000.0)

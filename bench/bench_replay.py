@@ -1,4 +1,5 @@
-"""Replay throughput: messages/s republished by `rvcal replay` vs the recorded rate.
+"""
+Replay throughput: messages/s republished by `rvcal replay` vs the recorded rate.
 
 Run by hand: .venv/bin/python bench/bench_replay.py [--seconds 60] [--rate-hz 1000]
 
@@ -57,7 +58,7 @@ def run(session: Path, tmp: Path, rate: float, n: int) -> tuple[float, float, in
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument('--seconds', type=float, default=60.0)
     ap.add_argument('--rate-hz', type=float, default=1000.0)
     args = ap.parse_args()

@@ -1,4 +1,5 @@
-"""URDF-scale benchmarks (run by hand: .venv/bin/python bench/bench_urdf.py).
+"""
+URDF-scale benchmarks (run by hand: .venv/bin/python bench/bench_urdf.py).
 
 1. Forward kinematics: a 6-joint URDF chain (config/ur5e.urdf, base_link_inertia ->
    wrist_3_link) against the same arm in standard DH (config/ur_like_6axis.yaml), with and

@@ -1,4 +1,5 @@
-"""Launch the rvcal nodes on a real ROS 2 Jazzy install (colcon workspace).
+"""
+Launch the rvcal nodes on a real ROS 2 Jazzy install (colcon workspace).
 
 UNTESTED HERE: the PyPI-wheel environment this package is developed in has no launch /
 launch_ros. Written against the Jazzy launch_ros API.
