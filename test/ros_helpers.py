@@ -1,4 +1,5 @@
-"""Shared helpers for cross-process ROS 2 tests: isolated env, node processes, a client.
+"""
+Shared helpers for cross-process ROS 2 tests: isolated env, node processes, a client.
 
 Every test process gets its own ROS_DOMAIN_ID (10 + pid % 90), discovery on localhost
 only, and ROS logs in a temporary folder. Synchronisation is by spinning an executor
@@ -166,7 +167,7 @@ class RosClient:
         return call_trigger(self.node, self.executor, name, timeout, self._clients)
 
     def call_many(self, name: str, n: int, timeout: float = 30.0) -> list:
-        """n concurrent Trigger calls (all sent before any reply); their responses."""
+        """Send n concurrent Trigger calls (all sent before any reply); return their responses."""
         from std_srvs.srv import Trigger
         assert self.wait_for_service(name)
         client = self._clients[name]
@@ -189,7 +190,8 @@ class RosClient:
 
 
 class JointFeeder:
-    """Publishes JointState (raw CDR) from a thread at ``rate_hz``; change it live.
+    """
+    Publishes JointState (raw CDR) from a thread at ``rate_hz``; change it live.
 
     ``q_deg`` (dict name -> deg, or a callable t -> dict), ``noise_deg`` per sample,
     ``names`` (defaults to q's keys), ``nan`` (names whose value is NaN). ``stop()``/

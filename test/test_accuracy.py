@@ -1,5 +1,8 @@
-"""Predicted distance accuracy: honest against simulated truths, gauge-free, in the result
-file, the summary and the verdict; the markers as plain data."""
+"""
+Predicted distance accuracy: honest against simulated truths, gauge-free, reported.
+
+Reported in the result file, the summary and the verdict; the markers as plain data.
+"""
 from pathlib import Path
 
 import numpy as np
@@ -31,9 +34,13 @@ def _realised(res, truth):
 
 
 def test_prediction_is_consistent_with_the_realised_error():
-    """One placement, 25 deg cups: per session the realised RMS distance error is within
-    a loose band of the prediction (it is one draw of a few-degree-of-freedom error), and
-    over the sessions the two agree (the tight figure is bench/bench_cells.py's)."""
+    """
+    One placement, 25 deg cups: the prediction agrees with the realised error.
+
+    Per session the realised RMS distance error is within a loose band of the prediction
+    (it is one draw of a few-degree-of-freedom error), and over the sessions the two
+    agree (the tight figure is bench/bench_cells.py's).
+    """
     model = load_model(CUPS)
     rng = np.random.default_rng(17)
     real, pred = [], []
@@ -50,9 +57,13 @@ def test_prediction_is_consistent_with_the_realised_error():
 
 
 def test_where_first_order_fails_the_bootstrap_is_used():
-    """A placement in front of the robot, 25 deg cups: the least-squares fit wanders
-    along the valleys of its cost far beyond its first-order std. The prediction says so
-    (bootstrap, several times the first-order figure) and is near the realised error."""
+    """
+    A placement in front of the robot, 25 deg cups: the bootstrap is used.
+
+    The least-squares fit wanders along the valleys of its cost far beyond its
+    first-order std. The prediction says so (bootstrap, several times the first-order
+    figure) and is near the realised error.
+    """
     model = load_model(CUPS).with_values({'pivot.x': 400.0, 'pivot.z': -150.0})
     rng = np.random.default_rng(23)
     real, pred, first = [], [], []
@@ -72,8 +83,11 @@ def test_where_first_order_fails_the_bootstrap_is_used():
 
 
 def test_prediction_is_gauge_free():
-    """Holding pivot.y or the J1 offset (the same null direction) changes the stds, not
-    the predicted distance error."""
+    """
+    Holding pivot.y or the J1 offset changes the stds, not the predicted distance error.
+
+    The two are the same null direction.
+    """
     model = load_model(PAPER)
     rng = np.random.default_rng(3)
     q = _session(model, perturb(model, rng), 40, rng)

@@ -39,8 +39,12 @@ def make_session(path, n=50, compression='zstd', chunk_size=1 << 20, **kw):
 
 
 def rosbags_read(path):
-    """Messages through rosbags (a bag folder), or, for a bare .mcap file which rosbags
-    0.10 does not open without metadata.yaml, through mcap's seeking reader + rosbags."""
+    """
+    Read the messages through rosbags (a bag folder).
+
+    A bare .mcap file, which rosbags 0.10 does not open without metadata.yaml, is read
+    through mcap's seeking reader + rosbags.
+    """
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
     store = get_typestore(Stores.ROS2_JAZZY)
@@ -374,8 +378,11 @@ from hypothesis import given, settings, strategies as st  # noqa: E402
 @given(st.lists(st.tuples(st.sampled_from([3, 4, 5, 5, 5, 7]), st.sampled_from([0, 1, 22, 40]),
                           st.integers(1, 300)), min_size=0, max_size=12))
 def test_walk_finds_every_record_as_a_plain_walk(runs):
-    """Runs of equal records (walked with numpy) mixed with odd ones: the same offsets as
-    a record-by-record walk, and a cut record is refused."""
+    """
+    Runs of equal records (walked with numpy) mixed with odd ones: offsets of a plain walk.
+
+    The same offsets as a record-by-record walk, and a cut record is refused.
+    """
     from rvcal_ros.bag.scan import BadBlock, walk
     buf = bytearray()
     expect = []

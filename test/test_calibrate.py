@@ -99,8 +99,11 @@ def test_result_file_has_no_nan_and_loads_as_model(paper_model, tmp_path):
 
 
 def test_degenerate_pose_sets_are_refused(paper_model):
-    """Twelve captures of one still pose reach rank 1 of the 10 the model identifies:
-    refused, whatever the pose count; so are zero poses."""
+    """
+    Twelve captures of one still pose are refused, whatever the pose count; so are zero poses.
+
+    The twelve reach rank 1 of the 10 the model identifies.
+    """
     q = sample_reachable(paper_model, 1, np.random.default_rng(3))
     same = np.repeat(q, 12, axis=0) + np.random.default_rng(0).normal(0, 1e-5, (12, 5))
     with pytest.raises(CalibrationError, match=r'degenerate pose set.*determine [0-9] of the 10'):
@@ -115,9 +118,13 @@ def test_degenerate_pose_sets_are_refused(paper_model):
 
 
 def test_a_parameter_the_fit_cannot_see_is_refused(paper_model):
-    """Poses within a few degrees of one configuration reach the full rank, but the fit
-    cannot determine the parameters: it drifts to a shrunken arm that fits every distance
-    (or, with other noise, to stds of 1e5 deg). Refused either way."""
+    """
+    Poses within a few degrees of one configuration are refused.
+
+    They reach the full rank, but the fit cannot determine the parameters: it drifts to
+    a shrunken arm that fits every distance (or, with other noise, to stds of 1e5 deg).
+    Refused either way.
+    """
     from rvcal_ros.estimation.residual import project_to_loop
     q = sample_reachable(paper_model, 1, np.random.default_rng(3))
     q = project_to_loop(paper_model, q + np.random.default_rng(0).normal(0, 0.03, (40, 5)))
@@ -127,8 +134,11 @@ def test_a_parameter_the_fit_cannot_see_is_refused(paper_model):
 
 
 def test_free_bar_without_uncertainty_is_the_scale_reference(paper_model):
-    """bar_length freed and no uncertainty map: the measured bar is held (not a pivot
-    coordinate), so lengths keep the bar's scale."""
+    """
+    bar_length freed and no uncertainty map: the measured bar is held.
+
+    The bar, not a pivot coordinate, is held, so lengths keep the bar's scale.
+    """
     m = paper_model.with_values({})
     m.free = m.free + ['bar_length']
     m.uncertainty = {}

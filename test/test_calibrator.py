@@ -80,7 +80,8 @@ def _pose_msg(model, q):
 
 
 class Publisher:
-    """Plays the recorder's part: latched poses and events.
+    """
+    Plays the recorder's part: latched poses and events.
 
     Without ``session``: the old protocol (capture events without session or stamp).
     With it: a session_start, then captures carrying the session and the stamp of their
@@ -101,9 +102,12 @@ class Publisher:
                         'model': model.name, 'setup': ''})
 
     def capture(self, q, names=None, positions=None, setup=''):
-        """A pose (radians, model order) and its capture event; ``names``/``positions``
-        replace the message's content (to send a malformed one); ``setup`` goes into the
-        pose's frame_id and the event."""
+        """
+        Publish a pose (radians, model order) and its capture event.
+
+        ``names``/``positions`` replace the message's content (to send a malformed one);
+        ``setup`` goes into the pose's frame_id and the event.
+        """
         self.t += 1_000_000
         msg = _pose_msg(self.model, q) if q is not None else self.JointState()
         msg.header.frame_id = setup
@@ -147,7 +151,7 @@ def _wait_status(client, got, pred, timeout=15.0):
 
 
 def _wait_counts(client, got, poses, events, timeout=15.0):
-    """The status once the calibrator has taken this many pose and event messages."""
+    """Wait for the status once the calibrator has taken this many pose and event messages."""
     return _wait_status(client, got, lambda kv: kv['pose_messages'] == str(poses)
                         and kv['event_messages'] == str(events), timeout)
 
@@ -266,8 +270,11 @@ def _results(client):
 
 
 def test_restarted_recorder_new_session_followed(tmp_path, model, poses):
-    """A recorder killed and started again: the calibrator follows the new session, whose
-    discard_last removes the new session's pose (not one of the old session's)."""
+    """
+    A recorder killed and started again: the calibrator follows the new session.
+
+    The new session's discard_last removes its own pose (not one of the old session's).
+    """
     proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(tmp_path)}, tmp_path,
                       ros_env(tmp_path))
     try:
@@ -310,8 +317,12 @@ def test_restarted_recorder_new_session_followed(tmp_path, model, poses):
 
 
 def test_late_start_newest_session_and_bad_pose_messages(tmp_path, model, poses):
-    """Joining late: a reset session and the new one latched; malformed pose messages of
-    the new session are skipped with their index and reason, in status and result."""
+    """
+    Joining late: a reset session and the new one latched.
+
+    Malformed pose messages of the new session are skipped with their index and reason,
+    in status and result.
+    """
     nan = poses[1].copy()
     nan[2] = float('nan')
     names = list(model.joint_names)
@@ -408,8 +419,11 @@ def _refused_and_nothing_changed(c, results, before, log_dir, files, r):
 
 
 def test_degenerate_pose_sets_refused(tmp_path, model, poses):
-    """Zero poses, and twelve captures of one still pose: refused with the reason, nothing
-    published, no calibrated.* changed, no result file."""
+    """
+    Zero poses, and twelve captures of one still pose: refused with the reason.
+
+    Nothing published, no calibrated.* changed, no result file.
+    """
     log_dir = tmp_path / 'results'
     proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(log_dir)}, tmp_path,
                       ros_env(tmp_path))
@@ -497,8 +511,11 @@ raise SystemExit(node.main())
 
 
 def test_bug_in_calibrate_answered_logged_and_serving(tmp_path, model, poses):
-    """An exception that is not bad input: 'internal error', traceback in the log, no
-    result; the node keeps serving (the next call succeeds)."""
+    """
+    An exception that is not bad input: 'internal error', traceback in the log, no result.
+
+    The node keeps serving (the next call succeeds).
+    """
     (tmp_path / 'faulty_calibrator.py').write_text(FAULTY)
     env = ros_env(tmp_path)
     env['PYTHONPATH'] = env['PYTHONPATH'] + ':' + str(tmp_path)
@@ -630,9 +647,12 @@ def test_parameters_declared_validated_and_outputs_read_only(tmp_path, model, po
 
 
 def test_late_join_of_a_long_session_is_not_quadratic(tmp_path, model):
-    """2,000 latched poses: the status reports them all within a generous limit from the
-    moment the calibrator's subscriptions match (~1 s here; 16 s when every message
-    replayed the event list and recomputed the status)."""
+    """
+    2,000 latched poses: the status reports them all within a generous limit.
+
+    From the moment the calibrator's subscriptions match (~1 s here; 16 s when every
+    message replayed the event list and recomputed the status).
+    """
     from rvcal_ros.planning.reachable import sample_reachable
     n = 2000
     q = sample_reachable(model, n, np.random.default_rng(11))
@@ -656,10 +676,14 @@ def test_late_join_of_a_long_session_is_not_quadratic(tmp_path, model):
 
 
 def test_model_from_robot_description_and_calibrated_urdf_latched(tmp_path):
-    """A cell that runs robot_state_publisher: the calibrator builds its model from the
-    latched /robot_description, and after calibrating latches the calibrated URDF on
-    /rvcal/robot_description; an independent subscriber parses it with the URDF library
-    and its forward kinematics (pytransform3d) equal the calibrated model's."""
+    """
+    A cell that runs robot_state_publisher: model from it, calibrated URDF latched.
+
+    The calibrator builds its model from the latched /robot_description, and after
+    calibrating latches the calibrated URDF on /rvcal/robot_description; an independent
+    subscriber parses it with the URDF library and its forward kinematics
+    (pytransform3d) equal the calibrated model's.
+    """
     from std_msgs.msg import String
 
     from rvcal_ros.model.kinematics import forward
@@ -716,11 +740,14 @@ def test_model_from_robot_description_missing_is_one_line(tmp_path):
 
 
 def test_several_setups_accuracy_verdict_and_markers(tmp_path):
-    """Three placements in one live session: poses grouped by their setup (frame_id), a
-    setup not yet captured is left out rather than making the set degenerate, the result
-    carries the predicted distance accuracy and its verdict, the status is not ready while
-    the verdict misses target_accuracy, and /rvcal/markers shows every pivot, its sphere
-    and the captured ball centres."""
+    """
+    Three placements in one live session: setups, accuracy, verdict and markers.
+
+    Poses grouped by their setup (frame_id), a setup not yet captured is left out rather
+    than making the set degenerate, the result carries the predicted distance accuracy
+    and its verdict, the status is not ready while the verdict misses target_accuracy,
+    and /rvcal/markers shows every pivot, its sphere and the captured ball centres.
+    """
     from std_msgs.msg import String
     from visualization_msgs.msg import MarkerArray
     from rvcal_ros.nodes.common import QOS_RESULT

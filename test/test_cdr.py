@@ -104,7 +104,7 @@ def test_rosbags_agrees_both_ways(vel, eff):
 
 
 def _padding_mask(data: bytes) -> np.ndarray:
-    """True at bytes that carry content; padding bytes (always 0 in ours) are False."""
+    """Return True at bytes that carry content; padding bytes (always 0 in ours) are False."""
     mask = np.ones(len(data), bool)
     msg = decode_joint_state(data)
     pos = 16 + len(msg.frame_id) + 1

@@ -103,8 +103,12 @@ def test_bad_inputs_exit_2_with_one_line(session, tmp_path):
 
 
 def test_calibrate_a_bag_written_by_rosbags(tmp_path, paper_model):
-    """An independent writer (the rosbags library): another topic, joints in another
-    order plus a gripper joint, a few NaN and mismatched messages."""
+    """
+    Calibrate a bag of an independent writer (the rosbags library).
+
+    Another topic, joints in another order plus a gripper joint, a few NaN and
+    mismatched messages.
+    """
     import numpy as np
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
@@ -151,8 +155,12 @@ def test_plan_next_and_report_on_a_session(session, tmp_path):
 
 
 def test_a_bug_is_not_reported_as_bad_input(session, monkeypatch):
-    """A programming error (here a numpy shape error inside the engine) escapes the
-    CLI's bad-input handler: traceback and exit 1, not 'error: ...' and exit 2."""
+    """
+    A programming error escapes the CLI's bad-input handler.
+
+    Here a numpy shape error inside the engine: traceback and exit 1, not 'error: ...'
+    and exit 2.
+    """
     import numpy as np
 
     from rvcal_ros import cli

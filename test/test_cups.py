@@ -1,5 +1,8 @@
-"""Ball-joint limits (cups): the file form, the geometry, and that nothing rvcal produces
-(simulate, plan, the sim arm) puts a pose outside a cup."""
+"""
+Ball-joint limits (cups): the file form, the geometry, and no pose outside a cup.
+
+Nothing rvcal produces (simulate, plan, the sim arm) puts a pose outside a cup.
+"""
 import math
 from pathlib import Path
 
@@ -103,8 +106,12 @@ def test_usage_is_an_ellipse_about_the_cup_frame_axes():
 
 
 def test_the_paper_placement_has_no_pose_within_25_deg_cups():
-    """The reason rv3aj_paper.yaml ships without cups: at its pivot, no configuration
-    closes the loop inside both 25 deg cups (the best uses 33 deg at the pivot)."""
+    """
+    The reason rv3aj_paper.yaml ships without cups.
+
+    At its pivot, no configuration closes the loop inside both 25 deg cups (the best
+    uses 33 deg at the pivot).
+    """
     d = load_model(CUPS).to_dict()
     d['pivot'] = {'x': 417.0, 'y': 0.0, 'z': 30.0}
     m = model_from_dict(d)
@@ -126,8 +133,11 @@ def test_sampler_fills_tight_cups_where_projected_draws_do_not(cups):
 
 
 def test_sampler_is_uniform_enough_where_it_can_be_checked():
-    """With loose cups the projected draws are the reference: the walk's joint ranges
-    and medians agree with them."""
+    """
+    With loose cups the walk agrees with the projected draws (the reference).
+
+    The walk's joint ranges and medians agree with them.
+    """
     d = load_model(PAPER).to_dict()
     d['cups'] = {'pivot': {'axis': [0, 0, 1], 'limits_deg': [70, 70]}}
     m = model_from_dict(d)
@@ -180,8 +190,12 @@ def test_plan_never_proposes_a_pose_outside_a_cup(cups, tmp_path):
 
 
 def test_sim_arm_holds_stay_within_the_cups(tmp_path):
-    """The sim arm node publishes the simulated session: at every hold the published
-    joint angles are within the cups of the true robot (up to the encoder noise)."""
+    """
+    The sim arm node's holds are within the cups of the true robot.
+
+    The node publishes the simulated session: at every hold the published joint angles
+    are within the cups (up to the encoder noise).
+    """
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Int32
     from rvcal_ros.bag.cdr import decode_joint_state

@@ -70,9 +70,12 @@ def test_demo_ur5e_writes_and_checks_the_calibrated_urdf(tmp_path):
 
 
 def test_demo_three_placements_changes_the_recorders_setup(tmp_path):
-    """rvcal demo --setups 3: one live session over three placements of the pivot, the
-    recorder's setup parameter changed between them at run time; the calibration groups
-    the poses by setup, and the demo ends with one placement against three."""
+    """
+    Run rvcal demo --setups 3: one live session over three placements of the pivot.
+
+    The recorder's setup parameter changed between them at run time; the calibration
+    groups the poses by setup, and the demo ends with one placement against three.
+    """
     out = tmp_path / 'demo'
     n = 10
     cmd = [sys.executable, '-m', 'rvcal_ros.cli', 'demo', '--setups', '3', '--poses', str(n),

@@ -47,7 +47,7 @@ def _start(book, session, t):
 
 
 def _capture(book, session, index, stamp, value=None, pose_first=True):
-    """A capture event and its pose message (header stamp == stamp_ns), either order."""
+    """Add a capture event and its pose message (header stamp == stamp_ns), either order."""
     event = {'event': 'capture', 'session': session, 'index': index, 'stamp_ns': stamp,
              'time_ns': stamp}
     pose = np.array([float(stamp if value is None else value), 0.0])

@@ -40,8 +40,11 @@ from rvcal_ros.poses.extract import StillExtractor, UnsortedStream  # noqa: E402
 
 
 def _stream(seed, n_holds=12, rate=200.0, dup=0.0):
-    """Holds (noise well under the tolerance) and moves, jittered timing; with ``dup``
-    that fraction of samples repeats the previous stamp."""
+    """
+    Make holds (noise well under the tolerance) and moves, jittered timing.
+
+    With ``dup`` that fraction of samples repeats the previous stamp.
+    """
     rng = np.random.default_rng(seed)
     ts, qs, t, q = [], [], 0.0, np.zeros(3)
     for _ in range(n_holds):
@@ -86,8 +89,12 @@ def _same(a, b):
        window=st.sampled_from([0.2, 0.5]), trim=st.sampled_from([0.0, 0.1, 0.2]),
        dup=st.sampled_from([0.0, 0.3]))
 def test_streamed_extraction_equals_whole_array(seed, data, window, trim, dup):
-    """Fed in blocks cut anywhere (single samples, empty blocks, repeated stamps at the
-    cut), the streaming extractor finds exactly the holds of the whole-array one."""
+    """
+    Fed in blocks cut anywhere, the streaming extractor finds the whole-array holds.
+
+    Blocks: single samples, empty blocks, repeated stamps at the cut; the holds are
+    exactly those of the whole-array extractor.
+    """
     t, q = _stream(seed, dup=dup)
     params = StillParams(window_s=window, min_hold_s=0.6, trim_s=trim)
     cuts = data.draw(st.lists(st.integers(0, len(t)), max_size=40))

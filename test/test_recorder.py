@@ -1,4 +1,5 @@
-"""Recorder node across processes: real services, topics and session logs.
+"""
+Recorder node across processes: real services, topics and session logs.
 
 One recorder process serves the first tests in order (they build on each other's state);
 they stop it (SIGTERM), then kill and restart others on a second log folder. The tests
@@ -76,8 +77,11 @@ def recorder_status(rig):
 
 
 def _receiving(rig, log_dir, not_in=None) -> bool:
-    """A recorder logging into log_dir (not into folder not_in) reports received
-    JointState messages."""
+    """
+    Tell whether a recorder logging into log_dir reports received JointState messages.
+
+    Not one logging into folder not_in.
+    """
     for m in recorder_status(rig):
         kv = {v.key: v.value for v in m.status[0].values}
         path = kv.get('log_path', '')
@@ -88,7 +92,7 @@ def _receiving(rig, log_dir, not_in=None) -> bool:
 
 
 def events(rig):
-    """The pose-list events (capture, discard, reset); session_start events left out."""
+    """Return the pose-list events: capture, discard, reset (session_start ones left out)."""
     return [e for e in all_events(rig) if e['event'] != 'session_start']
 
 
@@ -300,8 +304,11 @@ def test_settle_wait_sigkill_repair_and_restart(rig, tmp_path):
 # ============================================================================ helpers
 def start_recorder(tmp: Path, ns: str, name: str = 'rec', joints: str | None = None,
                    **extra):
-    """A recorder in namespace ns, fed on ``joints`` (default ns/joint_states), logging
-    into tmp/<name>."""
+    """
+    Start a recorder in namespace ns, fed on ``joints``, logging into tmp/<name>.
+
+    ``joints`` default: ns/joint_states.
+    """
     p = params(extra.pop('log_dir', tmp / name), **extra)
     ros_args = [] if ns == '/rvcal' else ['-r', f'__ns:={ns}']
     ros_args += ['-r', f'/joint_states:={joints or ns + "/joint_states"}']
@@ -309,8 +316,11 @@ def start_recorder(tmp: Path, ns: str, name: str = 'rec', joints: str | None = N
 
 
 class BytesFeeder:
-    """Publishes ``make(t)`` (raw JointState CDR bytes, t = seconds since start) at rate_hz
-    from a thread, while started."""
+    """
+    Publishes ``make(t)`` at rate_hz from a thread, while started.
+
+    ``make(t)``: raw JointState CDR bytes, t = seconds since start.
+    """
 
     def __init__(self, c: RosClient, topic: str, make, rate_hz: float = 200.0):
         self.pub = c.publisher(JointState, topic, QOS_STREAM)
@@ -364,7 +374,7 @@ def statuses(got: list, name: str) -> list[dict]:
 
 
 def wait_receiving(c: RosClient, status: list, name: str, timeout: float = 15.0) -> bool:
-    """The recorder ``name`` reports JointStates received."""
+    """Wait until the recorder ``name`` reports JointStates received."""
     return c.spin_until(lambda: any(int(v.get('messages_received', 0)) > 0
                                     for v in statuses(status, name)), timeout)
 
@@ -403,9 +413,13 @@ def stamp_ns(msg) -> int:
 # ============================================================================ stale data
 @pytest.mark.parametrize('timeout_s', [0.0, 1.5])
 def test_arm_silent_while_other_joint_states_go_on_is_stale(tmp_path, timeout_s):
-    """The arm's publisher stops while a gripper (then an empty JointState) keeps
-    /joint_states busy: the reply says the arm data is stale, how old, on which topic;
-    it neither captures the old pose nor says a joint moved."""
+    """
+    The arm's publisher stops while others keep /joint_states busy: stale.
+
+    A gripper (then an empty JointState) keeps /joint_states busy: the reply says the arm
+    data is stale, how old, on which topic; it neither captures the old pose nor says a
+    joint moved.
+    """
     ns = f'/stale{int(timeout_s * 10)}'
     topic = f'{ns}/joint_states'
     proc = start_recorder(tmp_path, ns, still_timeout_s=timeout_s, stale_s=0.5)
@@ -456,10 +470,14 @@ def test_arm_silent_while_other_joint_states_go_on_is_stale(tmp_path, timeout_s)
 # ============================================================================ disk full
 @pytest.fixture
 def small_disk(tmp_path):
-    """A 16 MiB tmpfs (needs root to mount; skipped otherwise): ENOSPC from the kernel
-    on every write path of the recorder (chunk writes, flushes, fsync, the summary at
-    close, metadata.yaml, a new session folder), which RLIMIT_FSIZE (EFBIG, and on
-    Fast DDS's shared-memory files too) or an injected fault would not give."""
+    """
+    Mount a 16 MiB tmpfs (needs root to mount; skipped otherwise).
+
+    ENOSPC from the kernel on every write path of the recorder (chunk writes, flushes,
+    fsync, the summary at close, metadata.yaml, a new session folder), which
+    RLIMIT_FSIZE (EFBIG, and on Fast DDS's shared-memory files too) or an injected fault
+    would not give.
+    """
     mnt = tmp_path / 'disk'
     mnt.mkdir()
     r = subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=16m', 'tmpfs', str(mnt)],
@@ -511,8 +529,12 @@ def _acked_angles(acked: list[str]) -> np.ndarray:
 
 def test_disk_full_refuses_captures_keeps_serving_and_keeps_what_was_acknowledged(
         rig, tmp_path, small_disk):
-    """(In /rvcal, where the session readers look for poses: one recorder there at a
-    time.)"""
+    """
+    Disk full: captures refused, the node serving, what was acknowledged kept.
+
+    (In /rvcal, where the session readers look for poses: one recorder there at a
+    time.)
+    """
     from rosbags.highlevel import AnyReader
     if rig.proc.poll() is None:
         stop(rig.proc)
@@ -932,8 +954,12 @@ def test_bad_setup_at_start_gives_one_line_and_exit_2(tmp_path):
 
 
 def test_diagnostics_and_sim_time(tmp_path):
-    """Status on /diagnostics too; with use_sim_time the status and event times follow
-    /clock, and a pose's stamp follows the joint states' own time base."""
+    """
+    Status on /diagnostics too; with use_sim_time the times follow /clock.
+
+    The status and event times follow /clock, and a pose's stamp follows the joint
+    states' own time base.
+    """
     from builtin_interfaces.msg import Time
     from rosgraph_msgs.msg import Clock
     ns = '/simtime'
@@ -987,8 +1013,11 @@ def test_diagnostics_and_sim_time(tmp_path):
 
 
 def test_sigterm_while_captures_wait_exits_cleanly(tmp_path):
-    """Captures parked (coroutines waiting for the arm) do not hold the exit up: the
-    executors are shut down and joined, the session finished."""
+    """
+    Captures parked (coroutines waiting for the arm) do not hold the exit up.
+
+    The executors are shut down and joined, the session finished.
+    """
     ns = '/term'
     proc = start_recorder(tmp_path, ns, still_timeout_s=30.0, stale_s=5.0)
     try:
@@ -1018,9 +1047,12 @@ def test_sigterm_while_captures_wait_exits_cleanly(tmp_path):
 
 
 def test_calibrator_outputs_are_logged_for_playback(tmp_path):
-    """The calibrator's latched result, markers and calibrated URDF go into the session
-    log under their topics and types, so a Foxglove or RViz playback shows them; the
-    rosbags library reads the markers back."""
+    """
+    The calibrator's latched result, markers and calibrated URDF go into the session log.
+
+    Under their topics and types, so a Foxglove or RViz playback shows them; the rosbags
+    library reads the markers back.
+    """
     from rosbags.highlevel import AnyReader
     from visualization_msgs.msg import Marker, MarkerArray
 

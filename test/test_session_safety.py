@@ -1,6 +1,10 @@
-"""Never calibrate a wrong pose list: unusable captured poses are skipped and keep their
-index, damaged chunks are skipped and named (and refuse a captured session they may
-have shifted), compressed bags of every rosbag2 kind are read."""
+"""
+Never calibrate a wrong pose list.
+
+Unusable captured poses are skipped and keep their index, damaged chunks are skipped
+and named (and refuse a captured session they may have shifted), compressed bags of
+every rosbag2 kind are read.
+"""
 import json
 import struct
 import subprocess
@@ -38,8 +42,12 @@ def _one_line_error(p):
 
 def captured_session(path, model, q, *, bad=None, events=True, stamps=True, session=SESSION,
                      js_per_hold=20, tail=0, **kw):
-    """A recorder-like session log: per pose a burst of /joint_states, then (each in a
-    chunk of its own, as the recorder flushes) the pose and its capture event."""
+    """
+    Write a recorder-like session log.
+
+    Per pose a burst of /joint_states, then (each in a chunk of its own, as the recorder
+    flushes) the pose and its capture event.
+    """
     bad = bad or {}
     names = model.joint_names
     with SessionWriter(path, **kw) as w:
@@ -86,7 +94,7 @@ def flip(path, pos):
 
 
 def chunk_of(path, topic, k=0):
-    """The k-th chunk holding messages of ``topic`` (by its message index)."""
+    """Return the k-th chunk holding messages of ``topic`` (by its message index)."""
     scan = McapScan(path)
     cid = next(c for c, ch in scan.channels.items() if ch.topic == topic)
     return [b for b in scan.blocks if b.chunk and cid in b.channels][k]
@@ -186,7 +194,7 @@ def test_a_capture_whose_pose_has_another_stamp_is_refused(tmp_path, paper_model
 
 # ---------------------------------------------------------------- 4: damaged chunks
 def _zstd_flip_that_decodes(path, block):
-    """A byte of the chunk whose flip still decompresses (to wrong bytes), if any."""
+    """Find a byte of the chunk whose flip still decompresses (to wrong bytes), if any."""
     import zstandard
     data = bytearray(path.read_bytes())
     good = zstandard.ZstdDecompressor().decompress(
@@ -271,9 +279,13 @@ def test_damaged_chunk_of_joint_states_only_leaves_captured_poses(tmp_path, pape
 
 
 def test_without_message_indexes_the_events_must_prove_the_list(tmp_path, paper_model):
-    """No message index and no statistics: a damaged chunk may have held anything. The
-    capture events (stamps, indices) prove the list when the chunk lies before the last
-    capture; a damaged chunk after it could have held a discard: refused."""
+    """
+    No message index and no statistics: the capture events must prove the list.
+
+    A damaged chunk may have held anything. The capture events (stamps, indices) prove
+    the list when the chunk lies before the last capture; a damaged chunk after it could
+    have held a discard: refused.
+    """
     q, _ = sim_poses(paper_model, 20)
     for where, ok in ((6, True), (-1, False)):
         path = captured_session(tmp_path / f'c{where}.mcap', paper_model, q,
@@ -329,9 +341,12 @@ def test_rosbag2_message_and_file_compression(tmp_path, paper_model, mode):
 
 
 def _rechunk(src, dst, frames, kind='zstd'):
-    """Copy an uncompressed-chunk MCAP, compressing each chunk as ``frames`` separate
-    frames (as a streaming compressor may write them); the copy ends after its chunks
-    (no summary: read as an unfinished file)."""
+    """
+    Copy an uncompressed-chunk MCAP, compressing each chunk as ``frames`` separate frames.
+
+    As a streaming compressor may write them; the copy ends after its chunks (no
+    summary: read as an unfinished file).
+    """
     import lz4.frame
     import zstandard
     data = src.read_bytes()
@@ -381,8 +396,11 @@ def test_chunks_of_several_frames(tmp_path, kind):
 
 # ---------------------------------------------------------------- 3: bounded memory
 def test_reading_keeps_one_chunk_in_memory(tmp_path, paper_model):
-    """A 300k-message session: reading it for poses, iterating it for replay and
-    counting it allocate a small fraction of its decompressed size."""
+    """
+    A 300k-message session: reading it allocates a small fraction of its decompressed size.
+
+    Reading it for poses, iterating it for replay and counting it.
+    """
     import tracemalloc
     names = paper_model.joint_names
     path = tmp_path / 'big.mcap'

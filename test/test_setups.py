@@ -117,8 +117,11 @@ def test_setup_bad_input(sessions, tmp_path, capsys):
 
 
 def test_old_sessions_without_a_setup(cells, tmp_path, capsys):
-    """A session that records no setup: calibrates a single-placement model as before;
-    for a model with setups it needs --setups."""
+    """
+    A session that records no setup calibrates a single-placement model as before.
+
+    For a model with setups it needs --setups.
+    """
     paper = load_model(PAPER)
     sim = simulate_session(paper, 20, seed=3, rate_hz=40, hold_s=1.5)
     write_session(sim, paper, tmp_path / 'old')
@@ -147,8 +150,12 @@ def test_model_bars_and_setups_bad_input():
 
 
 def test_the_two_new_null_directions_are_named(cells):
-    """Every pivot rotated together with the joint-1 offset; with the base height free,
-    every pivot height together with it."""
+    """
+    The two new null directions are named.
+
+    Every pivot rotated together with the joint-1 offset; with the base height free,
+    every pivot height together with it.
+    """
     d = cells.to_dict()
     d['free'] = d['free'] + ['J1.d']
     d['uncertainty'] = {'bar.main': 0.01}
@@ -202,8 +209,12 @@ def test_plan_and_calibrate_workspace_bad_input(tmp_path, capsys):
 
 
 def test_planned_poses_and_placements_beat_random_ones():
-    """The plan's criterion: I-optimal poses beat random ones at one placement, and the
-    planned placements beat random ones of the same region (predicted distance RMS)."""
+    """
+    The plan's criterion: I-optimal poses and planned placements beat random ones.
+
+    I-optimal poses beat random ones at one placement, and the planned placements beat
+    random ones of the same region (predicted distance RMS).
+    """
     from rvcal_ros.planning import placements as PL
     cups = load_model(ROOT / 'config' / 'rv3aj_paper_cups.yaml')
     rng = np.random.default_rng(12)

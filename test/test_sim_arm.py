@@ -1,4 +1,5 @@
-"""Simulated arm across processes, and the recorder capturing its holds (the demo path).
+"""
+Simulated arm across processes, and the recorder capturing its holds (the demo path).
 
 The recorder here is started from config/recorder.yaml (``--params-file``) with the
 log folder overridden on the command line.

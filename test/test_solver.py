@@ -42,8 +42,12 @@ def test_a_true_minimum_is_converged():
 
 
 def test_runaway_damping_with_a_wrong_jacobian_is_a_failure():
-    """No step lowers the cost (the Jacobian points the wrong way): the damping runs
-    away at a point that is not a minimum. That must not be called converged."""
+    """
+    No step lowers the cost (the Jacobian points the wrong way): not converged.
+
+    The damping runs away at a point that is not a minimum. That must not be called
+    converged.
+    """
     def wrong(x):
         r, J = _quadratic(x)
         return r, -J

@@ -1,5 +1,9 @@
-"""The three commands of a URDF user: rvcal import, calibrate, export; the refusals of
-bad input (exit 2, one line, nothing written); import from stdin and from a topic."""
+"""
+The three commands of a URDF user: rvcal import, calibrate, export.
+
+The refusals of bad input (exit 2, one line, nothing written); import from stdin and
+from a topic.
+"""
 import io
 import subprocess
 import sys

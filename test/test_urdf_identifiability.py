@@ -1,6 +1,9 @@
-"""free: auto at URDF scale: what a distance can see of a 6-axis URDF chain, what is
-held (uncertainty first, then fixed origins, origins, offsets, tool, pivot last), the
-null directions in words, and that they are null."""
+"""
+free: auto at URDF scale: what a distance can see of a 6-axis URDF chain.
+
+What is held (uncertainty first, then fixed origins, origins, offsets, tool, pivot
+last), the null directions in words, and that they are null.
+"""
 import numpy as np
 import pytest
 

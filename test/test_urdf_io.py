@@ -1,6 +1,10 @@
-"""URDF in, calibrated URDF out: import against pytransform3d's URDF forward kinematics,
-export (template edited in place, offsets folded in, ball frame), kinematic URDFs of
-dh/mdh models, and the refusals of bad input."""
+"""
+URDF in, calibrated URDF out.
+
+Import against pytransform3d's URDF forward kinematics, export (template edited in
+place, offsets folded in, ball frame), kinematic URDFs of dh/mdh models, and the
+refusals of bad input.
+"""
 import math
 
 import numpy as np
@@ -251,8 +255,12 @@ def test_a_template_whose_chain_differs_is_refused():
 
 
 def test_calibrated_urdf_from_a_published_result(tmp_path):
-    """What the calibrator node will publish on /rvcal/robot_description: the URDF of a
-    result file's dict, the template given as text (from /robot_description)."""
+    """
+    What the calibrator node will publish on /rvcal/robot_description.
+
+    The URDF of a result file's dict, the template given as text (from
+    /robot_description).
+    """
     import yaml
 
     from rvcal_ros.estimation.calibrate import calibrate

@@ -1,5 +1,8 @@
-"""convention: urdf chains: FK against an independent 4x4 implementation, analytic
-Jacobians against finite differences; several setups in one residual."""
+"""
+convention: urdf chains: FK against an independent 4x4 implementation.
+
+Analytic Jacobians against finite differences; several setups in one residual.
+"""
 import numpy as np
 from hypothesis import given, settings, strategies as st
 
@@ -49,7 +52,7 @@ def _axis_angle(a, t):
 
 
 def reference_E(model, q):
-    """The URDF joint semantics written out with 4x4 transforms, from the model file."""
+    """Return E by the URDF joint semantics written out in 4x4 transforms, from the model file."""
     d = model.to_dict()
     out = []
     for qi in q:

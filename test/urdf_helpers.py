@@ -21,8 +21,12 @@ def robot_xml(links, joints, name='toy', head=''):
 
 
 def toy_urdf(**overrides) -> str:
-    """A chain with a fixed joint in the middle, a y-axis joint, a tilted axis, a
-    prismatic joint, a continuous joint, and a branch (finger, camera) off the chain."""
+    """
+    Return a toy URDF chain.
+
+    A chain with a fixed joint in the middle, a y-axis joint, a tilted axis, a prismatic
+    joint, a continuous joint, and a branch (finger, camera) off the chain.
+    """
     j = {
         'j1': joint_xml('j1', 'revolute', 'base', 'l1', (0.01, -0.02, 0.12), (0, 0, 0.3),
                         (0, 0, 1)),
@@ -53,7 +57,7 @@ TOY_MOVING = ['j1', 'j2', 'slide', 'tilt', 'roll']
 
 def library_fk(urdf_text: str, base: str, tip: str, joint_values: dict,
                point_m=(0, 0, 0)) -> np.ndarray:
-    """A point of the tip frame in the base frame (m), by pytransform3d's URDF FK."""
+    """Return a point of the tip frame in the base frame (m), by pytransform3d's URDF FK."""
     from pytransform3d.urdf import UrdfTransformManager
     tm = UrdfTransformManager(check=False)
     tm.load_urdf(urdf_text)
