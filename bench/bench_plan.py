@@ -1,4 +1,5 @@
-"""Planner benchmarks on the paper model (run by hand: .venv/bin/python bench/bench_plan.py).
+"""
+Planner benchmarks on the paper model (run by hand: .venv/bin/python bench/bench_plan.py).
 
 1. max predicted std of 20 D-optimal poses vs 50 uniformly random reachable poses
    (median over 20 random draws), and their ratio;
@@ -73,7 +74,8 @@ def main() -> None:
         cells = [f'{p.coverage.min_deg[j]:.0f}..{p.coverage.max_deg[j]:.0f} '
                  f'({100 * p.coverage.fraction[j]:.0f}%)' for p in (best, paper_pl)]
         print(f'   {jn + " swept deg":22s} {cells[0]:>22s} {cells[1]:>22s}')
-    print(f'\n3. 10 x 10 x 5 search ({len(res)} placements): median {statistics.median(times):.2f} s '
+    print(f'\n3. 10 x 10 x 5 search ({len(res)} placements): '
+          f'median {statistics.median(times):.2f} s '
           f'of {", ".join(f"{t:.2f}" for t in times)}')
 
 

@@ -1,4 +1,5 @@
-"""URDF-scale benchmarks (run by hand: .venv/bin/python bench/bench_urdf.py).
+"""
+URDF-scale benchmarks (run by hand: .venv/bin/python bench/bench_urdf.py).
 
 1. Forward kinematics: a 6-joint URDF chain (config/ur5e.urdf, base_link_inertia ->
    wrist_3_link) against the same arm in standard DH (config/ur_like_6axis.yaml), with and
@@ -26,7 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rvcal_ros.estimation.calibrate import (Options, _fit, calibrate,  # noqa: E402
-                                             cramer_rao_std)
+                                            cramer_rao_std)
 from rvcal_ros.estimation.identifiability import analyse  # noqa: E402
 from rvcal_ros.estimation.residual import pose_sigma, residual  # noqa: E402
 from rvcal_ros.model import load_model, model_from_dict  # noqa: E402

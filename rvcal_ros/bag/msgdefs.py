@@ -1,4 +1,5 @@
-"""Embedded ros2msg definitions and RIHS01 type hashes (ROS 2 Jazzy, common_interfaces 5.3).
+r"""
+Embedded ros2msg definitions and RIHS01 type hashes (ROS 2 Jazzy, common_interfaces 5.3).
 
 The texts are byte-exact copies of ``share/<pkg>/msg/<Type>.msg`` and the hashes come from
 the matching ``.json`` files (key ``type_hashes``), so bags can be written without ROS.
@@ -16,7 +17,8 @@ import re
 
 MSG_TEXTS = {
     'sensor_msgs/msg/JointState': (
-        '# This is a message that holds data to describe the state of a set of torque controlled joints.\n'
+        '# This is a message that holds data to describe the state of a set of torque controlled '
+        'joints.\n'
         '#\n'
         '# The state of each joint (revolute or prismatic) is defined by:\n'
         '#  * the position of the joint (rad or m),\n'
@@ -24,7 +26,8 @@ MSG_TEXTS = {
         '#  * the effort that is applied in the joint (Nm or N).\n'
         '#\n'
         '# Each joint is uniquely identified by its name\n'
-        '# The header specifies the time at which the joint states were recorded. All the joint states\n'
+        '# The header specifies the time at which the joint states were recorded. '
+        'All the joint states\n'
         '# in one message have to be recorded at the same time.\n'
         '#\n'
         '# This message consists of a multiple arrays, one for each part of the joint state.\n'
@@ -60,7 +63,8 @@ MSG_TEXTS = {
         '# The seconds component, valid over all int32 values.\n'
         'int32 sec\n'
         '\n'
-        '# The nanoseconds component, valid in the range [0, 1e9), to be added to the seconds component. \n'
+        '# The nanoseconds component, valid in the range [0, 1e9), '
+        'to be added to the seconds component. \n'
         '# e.g.\n'
         '# The time -1.7 seconds is represented as {sec: -2, nanosec: 3e8}\n'
         '# The time 1.7 seconds is represented as {sec: 1, nanosec: 7e8}\n'
@@ -70,7 +74,8 @@ MSG_TEXTS = {
         '# This was originally provided as an example message.\n'
         '# It is deprecated as of Foxy\n'
         '# It is recommended to create your own semantically meaningful message.\n'
-        '# However if you would like to continue using this please use the equivalent in example_msgs.\n'
+        '# However if you would like to continue using this please use the equivalent in '
+        'example_msgs.\n'
         '\n'
         'string data\n'
     ),
@@ -162,7 +167,7 @@ def _installed(type_name: str) -> tuple[str, str] | None:
 
 
 def msg_text(type_name: str) -> str:
-    """The .msg text of a type ('pkg/msg/Type' or 'pkg/Type'): embedded, else installed."""
+    """Return the .msg text of a type ('pkg/msg/Type' or 'pkg/Type'): embedded, else installed."""
     full = _full_name(type_name)
     if full not in MSG_TEXTS:
         found = _installed(full)
@@ -175,7 +180,7 @@ def msg_text(type_name: str) -> str:
 
 
 def type_hash(type_name: str) -> str:
-    """The RIHS01 type hash of a type (embedded, else from the installed .json)."""
+    """Return the RIHS01 type hash of a type (embedded, else from the installed .json)."""
     msg_text(type_name)
     return TYPE_HASHES[_full_name(type_name)]
 
@@ -193,7 +198,7 @@ def dependencies(type_name: str) -> list[str]:
 
 
 def schema_text(type_name: str) -> str:
-    """The ros2msg schema data rosbag2 (Jazzy) stores for ``type_name``."""
+    """Return the ros2msg schema data rosbag2 (Jazzy) stores for ``type_name``."""
     seen: set[str] = set()
 
     def append(name: str) -> str:
