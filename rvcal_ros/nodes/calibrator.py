@@ -56,24 +56,19 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import threading
 import time
 import traceback
 from pathlib import Path
 
 import numpy as np
-import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import (InvalidParameterTypeException,
                               InvalidParameterValueException)
-from rclpy.executors import (ExternalShutdownException, MultiThreadedExecutor,
-                             SingleThreadedExecutor)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -96,8 +91,7 @@ from ..planning.reachable import sample_reachable
 from ..poses.book import PoseBook, PoseList
 from ..output.result import result_to_dict
 from ..yamlfile import dump_yaml, load_yaml
-from .common import (NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STATUS, ParameterError,
-                     keep_awake)
+from .common import NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STATUS, ParameterError, run
 
 DEFAULT_TARGET_STD = 0.05          # deg or mm, per free parameter
 MAX_TARGET_STD = 1000.0
@@ -648,6 +642,7 @@ class Calibrator(Node):
         self.create_timer(STATUS_PERIOD_S, self._on_timer,
                           callback_group=MutuallyExclusiveCallbackGroup())
         self.inputs = Inputs(self)
+        self.side_nodes = [self.inputs]         # common.run spins it on its own executor
         self.status_thread = threading.Thread(target=self._status_loop, daemon=True,
                                               name='calibrator status')
         self.status_thread.start()
@@ -937,64 +932,15 @@ class Calibrator(Node):
 
 
 # ===================================================================== main
-def _spin(executor) -> None:
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except RCLError:
-        if rclpy.ok():
-            raise
-
-
 def main(args: list[str] | None = None) -> int:
     """
     Spin the node (multi-threaded) and its inputs (single-threaded, own thread).
 
-    On SIGINT/SIGTERM shut both executors down, join the inputs' thread and the status
-    thread, let a calibration in progress finish, then destroy the nodes.
-
-    rclpy's executor can miss a signal's wake-up (it wakes before the context is shut
-    down and waits again; seen here about once in six exits of a node without timers):
-    the node's 1 s status timer bounds that wait, and ``shutdown()`` wakes the inputs'
-    executor.
+    :func:`rvcal_ros.nodes.common.run`: on SIGINT/SIGTERM both executors are shut down
+    and their threads joined, :meth:`Calibrator.close` stops the status thread and lets
+    a calibration in progress finish, then the nodes are destroyed.
     """
-    try:
-        rclpy.init(args=args if args is not None else sys.argv)
-    except RCLError as e:          # unparsable --ros-args: one line, exit 2
-        print(f'rvcal_calibrator: error: {str(e).split(", at ")[0]}', file=sys.stderr)
-        return 2
-    node = spinner = None
-    executor = side_executor = None
-    code = 0
-    try:
-        node = Calibrator()
-        side_executor = SingleThreadedExecutor()
-        side_executor.add_node(node.inputs)
-        spinner = threading.Thread(target=_spin, args=(side_executor,),
-                                   name='calibrator inputs')
-        spinner.start()
-        executor = MultiThreadedExecutor(num_threads=3)
-        keep_awake(node)
-        executor.add_node(node)
-        _spin(executor)
-    except KeyboardInterrupt:
-        pass
-    except RvcalError as e:
-        print(f'rvcal_calibrator: error: {e}', file=sys.stderr)
-        code = 2
-    finally:
-        for ex in (executor, side_executor):
-            if ex is not None:
-                ex.shutdown(timeout_sec=5.0)
-        if spinner is not None:
-            spinner.join(10.0)
-        if node is not None:
-            node.close()
-            node.inputs.destroy_node()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run(Calibrator, args, threads=3, name='rvcal_calibrator')
 
 
 if __name__ == '__main__':

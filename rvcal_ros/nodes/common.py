@@ -255,16 +255,6 @@ class Spinner:
         return not self.thread.is_alive()
 
 
-def _spin_aside(node: Node) -> None:
-    """Spin a helper node on its own single-threaded executor until shutdown."""
-    executor = SingleThreadedExecutor(context=node.context)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException, RCLError):
-        pass
-
-
 def _rcl_message(exc: Exception) -> str:
     """Return the first clause of an rcl error (without its C source locations)."""
     return str(exc).split(', at ')[0].strip()
