@@ -91,7 +91,7 @@ from ..planning.reachable import sample_reachable
 from ..poses.book import PoseBook, PoseList
 from ..output.result import result_to_dict
 from ..yamlfile import dump_yaml, load_yaml
-from .common import NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_STATUS, ParameterError, run
+from .common import NAMESPACE, QOS_LATCHED, QOS_RESULT, Diagnostics, ParameterError, run
 
 DEFAULT_TARGET_STD = 0.05          # deg or mm, per free parameter
 MAX_TARGET_STD = 1000.0
@@ -101,7 +101,6 @@ STATUS_NAME = 'rvcal calibrator'
 STATUS_PERIOD_S = 1.0              # republished this often
 STATUS_MIN_GAP_S = 0.02            # a new computation at most this often ...
 STATUS_GAP_FACTOR = 3.0            # ... and at most this many times its own cost
-DIAGNOSTICS_TOPIC = '/diagnostics'
 # An estimated 1-sigma above these says the fit does not determine the parameter at all
 # (the linearisation behind every figure is meaningless there): the engine's own limits
 # (it refuses such a fit too); checked again here before anything is published.
@@ -631,9 +630,7 @@ class Calibrator(Node):
         self.pub_urdf = self.create_publisher(String, 'robot_description', QOS_RESULT)
         self.pub_markers = self.create_publisher(MarkerArray, 'markers', QOS_RESULT)
         self.display = self.model               # the model markers draw (last calibrated)
-        self.pub_status = self.create_publisher(DiagnosticArray, 'status', QOS_STATUS)
-        self.pub_diagnostics = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
-                                                     QOS_STATUS)
+        self.diagnostics = Diagnostics(self, also='status')    # /diagnostics and status
         self.create_service(Trigger, 'calibrate', self._on_calibrate,
                             callback_group=MutuallyExclusiveCallbackGroup())
         self._publishing = threading.Lock()
@@ -777,10 +774,7 @@ class Calibrator(Node):
 
     def _publish_status(self) -> None:
         with self._publishing:
-            msg = self.status[2]
-            msg.header.stamp = self.get_clock().now().to_msg()
-            self.pub_status.publish(msg)
-            self.pub_diagnostics.publish(msg)
+            self.diagnostics.publish(self.status[2].status)
 
     def _on_timer(self) -> None:
         """Republish every STATUS_PERIOD_S (and wake the executor: see main)."""
