@@ -39,7 +39,9 @@ regularised centre it was within 15 %.
 with the first-order figure; when they agree within :data:`NONLINEARITY_LIMIT` the
 first-order figure is reported (it is exact in the linear regime and has no sampling
 noise), otherwise the bootstrap is completed to ``runs`` re-fits and reported. Which
-one was used, and the pilot's ratio, are in the result.
+one was used, and the pilot's ratio, are in the result. A well-conditioned calibration
+(condition number up to :data:`PILOT_CONDITION`, far below any cell where first order
+was seen to fail) skips the pilot: the result then gives the condition number instead.
 """
 from __future__ import annotations
 
@@ -55,6 +57,10 @@ from .residual import pose_sigma, project_to_loop, residual
 MAX_POSES = 200             # pairs are drawn from at most this many poses (spread subset)
 NONLINEARITY_LIMIT = 0.25   # |pilot bootstrap / first order - 1| beyond this: bootstrap
 PILOT_RUNS = 30
+# 'auto' trusts first order without the pilot below this condition number: the cells
+# where first order failed had 3,900-7,600, those where it held up to 1,800 (25 deg cups,
+# one placement); the paper's robot without cups has 11-30, a 6-axis arm 4-7
+PILOT_CONDITION = 100.0
 BOOTSTRAP_RUNS = 100
 MIN_CONVERGED = 0.8         # share of re-fits that must converge for a sound bootstrap
 METHODS = ('auto', 'linear', 'bootstrap')
@@ -78,6 +84,7 @@ class Accuracy:
     runs: int = 0                   # bootstrap re-fits made (pilot included)
     bootstrap_failures: int = 0     # re-fits that did not converge
     reliable: bool = True           # False: too many re-fits failed; a lower bound
+    condition_number: float | None = None   # set when it alone justified first order
 
     def to_dict(self) -> dict:
         out = {'distance_rms_mm': _r(self.distance_rms_mm), 'distance_p95_mm':
@@ -92,11 +99,15 @@ class Accuracy:
             out['bootstrap_failures'] = int(self.bootstrap_failures)
         if not self.reliable:
             out['reliable'] = False
+        if self.condition_number is not None:
+            out['condition_number'] = _r(self.condition_number, 3)
         return out
 
     def summary(self) -> str:
         if self.method == 'linear':
-            how = 'first order' + (f', checked by {self.runs} re-fits' if self.runs else '')
+            how = 'first order' + (f', checked by {self.runs} re-fits' if self.runs else
+                                   f', well conditioned ({self.condition_number:.3g})'
+                                   if self.condition_number is not None else '')
         else:
             how = (f'bootstrap of {self.runs - self.bootstrap_failures} re-fits; first order '
                    f'says {self.linear_rms_mm:.3g} mm, too optimistic here')
@@ -239,7 +250,9 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
     per_pair, chosen, nl = sig, 'linear', None
     made = failures = 0
     reliable = True
-    if method != 'linear' and len(sig):
+    cond = float(res.ident.condition_number)
+    well = method == 'auto' and math.isfinite(cond) and cond <= PILOT_CONDITION
+    if method != 'linear' and len(sig) and not well:
         centre = regularised_centre(res)
         pilot = runs if method == 'bootstrap' else min(PILOT_RUNS, runs)
         err, failures = bootstrap_errors(res, q, pilot, rng, centre)
@@ -261,7 +274,7 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
     per_pose = _per_pose(per_pair, i, j, len(q))
     return Accuracy(_rms(per_pair), float(np.percentile(per_pair, 95)) if len(per_pair)
                     else 0.0, len(q), len(per_pair), chosen, lin_rms, nl, source,
-                    per_pose, made, failures, reliable)
+                    per_pose, made, failures, reliable, cond if well else None)
 
 
 def bootstrap_errors(res, q_eval: np.ndarray, runs: int = BOOTSTRAP_RUNS,
