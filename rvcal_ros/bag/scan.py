@@ -543,15 +543,6 @@ class McapScan:
             out += payload
         return bytes(out), np.array(new, dtype=np.int64)
 
-    def iter_records(self, channel_ids=None) -> Iterator[tuple]:
-        """(channel id, log time, publish time, buffer, data start, data end), file order."""
-        for _, buf, offs, sel in self._message_offsets(channel_ids):
-            u8 = np.frombuffer(buf, dtype=np.uint8)
-            ends = offs + 9 + gather_u64(u8, offs + 1)
-            for o, e in zip(offs.tolist(), ends.tolist()):
-                cid, _, log, pub = _MSG_HEAD(buf, o + 9)
-                yield cid, log, pub, buf, o + 31, e
-
     def _message_offsets(self, channel_ids=None, blocks=None):
         for region in self.regions(blocks):
             buf, offs = region.buf, region.offs

@@ -121,13 +121,6 @@ class Layout:
             return float(uncertainty[name])
         return self.param(name).prior
 
-    def of_group(self, group: str) -> list[Param]:
-        return [p for p in self.params if p.group == group]
-
-    def joint_field(self, joint: str, field: str) -> int | None:
-        """Index of a joint's field, or None when the joint has no such field."""
-        return self._index.get(f'{joint}.{field}')
-
     def setup_index(self, name: str) -> int:
         for k, s in enumerate(self.setups):
             if s.name == name:

@@ -77,10 +77,6 @@ class Cup:
         return tuple(self.limits) if self.limits is not None else (self.tilt_deg,
                                                                    self.tilt_deg)
 
-    @property
-    def max_tilt_deg(self) -> float:
-        return float(max(self.limits_deg))
-
     def frame(self) -> np.ndarray:
         """(3, 3) rows x, y, z of the cup frame, in the frame ``axis`` is given in."""
         z = np.asarray(self.axis, dtype=float)
@@ -167,9 +163,6 @@ class Model:
         if name not in self.layout:
             raise ModelError(f'unknown parameter name {name!r}')
         return self.layout.index(name)
-
-    def free_indices(self) -> np.ndarray:
-        return self.layout.indices(self.free)
 
     def get(self, name: str) -> float:
         return float(self.vector[self.index(name)])

@@ -77,8 +77,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..errors import RvcalError
-from ..estimation.calibrate import (ABSURD_STD, CalibrationError, CalibrationResult, calibrate,
-                                    cramer_rao_std)
+from ..estimation.calibrate import ABSURD_STD, CalibrationError, calibrate, cramer_rao_std
 from ..estimation.accuracy import DEFAULT_TARGET_MM, design_accuracy, predict_accuracy, verdict
 from ..estimation.identifiability import analyse
 from ..output.markers import base_frame as default_base_frame
@@ -219,20 +218,6 @@ def std_refusal(std: dict[str, float], units: dict[str, str],
                     f'{unit}): the poses do not determine it; capture poses spread over '
                     f'the joint ranges')
     return None
-
-
-def session_result(res: CalibrationResult, q: np.ndarray, poses: PoseList) -> dict:
-    """
-    Return the result file's dict with pose indices as positions in the session's list.
-
-    ``q`` holds the usable poses (``poses.positions`` gives the list position of each);
-    the skipped ones keep their index: ``poses.skipped`` lists them with the reason and
-    the per-pose residuals hold ``null`` there (the offline reader's layout).
-    """
-    data = result_to_dict(res, q, poses=poses)
-    if poses.session is not None:
-        data['session'] = poses.session
-    return data
 
 
 # ===================================================================== status

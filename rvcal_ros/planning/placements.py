@@ -215,10 +215,6 @@ def candidates(model: Model, pivots: np.ndarray, bars: dict[str, float], n: int,
 
 
 # ----- choosing placements -------------------------------------------------------------------
-def _value(cands: list[Candidate], chosen: Sequence[int], k: int, M: np.ndarray) -> float:
-    return distance_rms(assemble([cands[c].info(k) for c in chosen]), M)
-
-
 def choose_placements(cands: list[Candidate], n_setups: int, k: int, M: np.ndarray,
                       fixed: Sequence[tuple] = (), passes: int = 3) -> tuple[list[int], float]:
     """

@@ -113,16 +113,6 @@ class Loop:
         return out
 
 
-def cup_tilts_deg(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
-                  setup: int = 0) -> dict[str, np.ndarray]:
-    """Angle (deg) between the bar and each cup's axis, per pose (poses of one setup)."""
-    vec = model.vector if vector is None else vector
-    kin = forward(model, np.atleast_2d(q), jacobians=False, vector=vec)
-    loop = Loop.of(model, setup, vec)
-    return {k: np.degrees(np.arccos(np.clip(b @ loop.cups[k].frame()[2], -1.0, 1.0)))
-            for k, b in loop.bar_directions(kin.E, kin.R_end).items()}
-
-
 def cup_usages(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
                setup: int = 0) -> dict[str, np.ndarray]:
     """Per cup of `setup`, (N,) the share of its limit each pose uses (<= 1: inside)."""
@@ -156,13 +146,6 @@ def feasible(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
     q = np.atleast_2d(np.asarray(q, dtype=float))
     vec = model.vector if vector is None else vector
     return _feasible(model, q, vec, Loop.of(model, setup, vec), tol_mm, cup_slack)
-
-
-def within_cups(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
-                setup: int = 0, slack: float = 0.0) -> np.ndarray:
-    """Boolean mask: the bar is within every cup of `setup` (loop closure not judged)."""
-    return np.all([u <= 1.0 + slack for u in cup_usages(model, q, vector, setup).values()]
-                  or [np.ones(len(np.atleast_2d(q)), dtype=bool)], axis=0)
 
 
 # ----- stage 1: seeds -----------------------------------------------------------------------
