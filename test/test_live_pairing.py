@@ -215,6 +215,57 @@ def test_verify_captures_of_a_fixed_ball_bar_are_kept_out_and_reported(tmp_path)
         assert stop(cal) == 0, node_log(cal)[-3000:]
 
 
+class LateFeed(Feed):
+    """A Feed whose events are held back until sent by hand."""
+
+    def __init__(self, *args, **kw):
+        self.held = []
+        super().__init__(*args, **kw)
+
+    def event(self, e):
+        self.held.append(e)
+
+
+def test_capture_events_that_come_after_their_poses_are_waited_for(tmp_path):
+    """
+    The poses are here, their capture events not yet: the calibration waits for them.
+
+    Without the wait, the poses have no session and no role; taken in arrival order,
+    the verify captures were fitted ("poses 16/16 used").
+    """
+    from std_srvs.srv import Trigger
+
+    from rvcal_ros.simulate import simulate_session
+    from ros_helpers import MODEL
+    model = load_model(MODEL)
+    q = simulate_session(model, 16, seed=4, rate_hz=20.0, hold_s=0.5).hold_means()
+    verify = (3, 9, 15)
+    cal = start_node('rvcal_ros.nodes.calibrator',
+                     {'model_file': MODEL, 'log_dir': str(tmp_path / 'results')}, tmp_path,
+                     name='cal')
+    try:
+        with RosClient('events_late') as c:
+            assert c.wait_for_service('/rvcal/calibrate', timeout=30.0), node_log(cal)
+            status = c.collect(DiagnosticArray, '/rvcal/status', QOS_STATUS)
+            feed = LateFeed(c, '20260101-000000_late', instrument=False)
+            for i in range(16):
+                feed.capture(q[i], None, role='verify' if i in verify else 'calibrate',
+                             measure=False)
+            assert c.spin_until(lambda: any(            # the poses, in arrival order
+                kv.key == 'poses' and kv.value == '16' for m in status[-1:]
+                for st in m.status for kv in st.values), 20.0)
+            future = c._clients['/rvcal/calibrate'].call_async(Trigger.Request())
+            for e in feed.held:         # session_start and the captures, only now
+                Feed.event(feed, e)
+            assert c.spin_until(future.done, 60.0)
+            r = future.result()
+            assert r.success, r.message
+            assert 'poses 13/13 used' in r.message and '; verify: 3 poses' in r.message
+            assert f'session {feed.session}' in r.message
+    finally:
+        assert stop(cal) == 0, node_log(cal)[-3000:]
+
+
 # ============================================================================ bad start
 @pytest.mark.parametrize('params, text', [
     ({'measurement_still_mm': 0.0}, 'measurement_still_mm'),

@@ -184,3 +184,22 @@ def test_sessions_are_ordered_by_the_wall_clock_when_events_carry_it():
     _capture(b, 'B', 0, 11 * 10**9)
     p = b.snapshot()
     assert p.session == 'B' and p.size == 1
+
+
+def test_unmatched_ordinals_name_the_poses_whose_capture_event_has_not_come():
+    b = PoseBook()
+    assert b.unmatched_ordinals() == []
+    for k, stamp in enumerate((10, 20, 20, 30)):        # a stamp twice: a clock went back
+        b.add_pose(np.array([float(k)]), stamp_ns=stamp)
+    b.add_pose(np.array([9.0]))                          # no stamp: never awaited
+    assert b.unmatched_ordinals() == [0, 1, 2, 3]        # before any event (arrival order)
+    assert b.snapshot().session is None and b.snapshot().size == 5
+    b.add_event({'event': 'session_start', 'session': 's', 'time_ns': 1})
+    b.add_event({'event': 'capture', 'session': 's', 'stamp_ns': 20})
+    assert b.unmatched_ordinals() == [0, 2, 3]           # the first pose with stamp 20
+    b.add_event({'event': 'capture', 'session': 's', 'stamp_ns': 20})
+    b.add_event({'event': 'capture', 'session': 's', 'stamp_ns': 40})   # its pose: later
+    assert b.unmatched_ordinals() == [0, 3]
+    b.add_pose(np.array([4.0]), stamp_ns=40)
+    assert b.unmatched_ordinals() == [0, 3]
+    assert b.snapshot().ordinals == [1, 2, 5]

@@ -61,7 +61,9 @@ pose message that has not arrived; a pose with two measurements of its stamp is 
 "verify"`` (any instrument, the fixed ball-bar included) are kept out of the fit and
 evaluated on it with nothing re-estimated (:func:`rvcal_ros.estimation.verify.held_out`):
 the reply, the status (``verify.*``) and the result's ``verify:`` section give their
-realised RMS next to the predicted one and the nominal robot's.
+realised RMS next to the predicted one and the nominal robot's. A capture's role (and
+its session) comes from its event on another topic: a calibration also waits, at most
+``POSE_WAIT_S``, for the event of each pose message received shortly before the call.
 
 Parameters: ``model_file`` and ``log_dir`` (read-only: read once at start); instead of a
 model file, ``urdf_base``, ``urdf_tip``, ``ball``, ``pivot``, ``bar_length`` build the
@@ -795,13 +797,32 @@ class Calibrator(Node):
         return key, poses, q, frames, target
 
     def _snapshot_received(self) -> tuple:
-        """Return a snapshot once every capture's pose message is here (POSE_WAIT_S at most)."""
-        deadline = time.monotonic() + POSE_WAIT_S
+        """
+        Return a snapshot once the pose messages and capture events agree (POSE_WAIT_S).
+
+        The two come on two topics, in whatever order DDS delivers them. Waited for: a
+        capture event whose pose message is not here, and the capture event of a pose
+        message received less than POSE_WAIT_S before the call (without its event a pose
+        has no session and no role: before a session's first event, the poses would be
+        taken in arrival order and verify captures fitted). A pose message that no event
+        names after that long is from a publisher without events (an old log replayed, a
+        hand-made stream): its poses are used in arrival order, as before.
+        """
+        called = time.monotonic()
+        deadline = called + POSE_WAIT_S
         while True:
             snap = self._snapshot()
-            if not any(why == NOT_RECEIVED for _, why in snap[1].skipped) \
-                    or time.monotonic() > deadline or self._quit.wait(0.05):
+            if not self._awaiting(snap[1], called - POSE_WAIT_S) \
+                    or time.monotonic() > deadline \
+                    or self._quit.wait(0.05):
                 return snap
+
+    def _awaiting(self, poses: PoseList, since: float) -> bool:
+        """Say whether a capture's pose, or the event of a pose got after ``since``, is missing."""
+        if any(why == NOT_RECEIVED for _, why in poses.skipped):
+            return True
+        with self.lock:
+            return any(self.pose_got[k] > since for k in self.book.unmatched_ordinals())
 
     def _run_calibration(self, snap: tuple) -> tuple[bool, str]:
         """Calibrate a snapshot: (success, the one-line answer); log it."""

@@ -140,6 +140,21 @@ class PoseBook:
         if event.get('event') == 'capture':
             self._legacy_capture = True
 
+    def unmatched_ordinals(self) -> list[int]:
+        """
+        Ordinals of the stamped pose messages that no capture event names (yet).
+
+        In either mode: the live calibrator waits for their events, which come on
+        another topic and may arrive after the pose (O(messages) when there are any,
+        O(1) when there are none).
+        """
+        if not self._unmatched:
+            return []
+        out: list[int] = []
+        for stamp, same in self._by_stamp.items():
+            out += same[self._capture_stamps.get(stamp, 0):]
+        return sorted(out)
+
     @property
     def ignored_events(self) -> int:
         """Session-less events, which do not count once any event carries a session."""
