@@ -844,8 +844,9 @@ def test_several_setups_accuracy_verdict_and_markers(tmp_path):
             for i in two:                                  # setups A and B only
                 pub.capture(q[i], setup=cells.setup_names[S[i]])
             pub.capture(q[0], setup='Z')                   # a setup the model lacks
-            kv = _wait_status(c, status, lambda kv: 'setup_problem' in kv, 30)
-            assert kv['poses'] == str(len(two))
+            # the events may come before their poses: wait for both
+            kv = _wait_status(c, status, lambda kv: 'setup_problem' in kv
+                              and kv['poses'] == str(len(two)), 30)
             assert kv['setup_poses.A'] == '25' and kv['setup_poses.C'] == '0'
             why = (f"setup 'Z' used by a capture in session cells1 (pose {len(two)}) is not "
                    "in model 'rv3aj_paper_cells'")
