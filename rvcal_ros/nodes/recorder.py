@@ -84,11 +84,8 @@ this node resolves (:func:`~rvcal_ros.nodes.common.helper_node`).
 """
 from __future__ import annotations
 
-import errno
 import functools
-import json
 import math
-import os
 import re
 import struct
 import sys
@@ -110,9 +107,9 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
-from ..bag import JOINT_STATE, STRING, SessionWriter
-from ..bag.cdr import (CdrError, decode_joint_state, decode_joint_state_names,
-                       encode_joint_state, encode_string)
+from ..bag import JOINT_STATE, STRING
+from ..bag.cdr import CdrError, decode_joint_state, decode_joint_state_names, encode_joint_state
+from ..bag.session_log import SessionLog, SessionLogDown
 from ..joint_check import REASONS as JOINT_STATE_REASONS, check_names, check_values
 from ..measurement import measurement_of
 from ..model import load_model
@@ -190,18 +187,6 @@ class Ring:
         return self.t[order], self.r[order], self.zero[order], self.q[order]
 
 
-def session_folder(log_dir: str | Path, robot: str, now: float | None = None) -> Path:
-    """``log_dir/<YYYYmmdd-HHMMSS>_<robot>``, with ``_2``, ``_3``... if it exists."""
-    stamp = time.strftime('%Y%m%d-%H%M%S', time.localtime(now))
-    safe = ''.join(c if c.isalnum() or c in '-_.' else '_' for c in robot) or 'robot'
-    base = Path(log_dir) / f'{stamp}_{safe}'
-    path, n = base, 1
-    while path.exists():
-        n += 1
-        path = base.with_name(f'{base.name}_{n}')
-    return path
-
-
 class Refusal(Exception):
     """A capture that cannot be made; ``wait`` when waiting may help (arm moving)."""
 
@@ -260,28 +245,6 @@ def tail_fits(data: bytes, at: int) -> bool:
             if at > size:
                 return False
     return True
-
-
-def _remove_unstarted(path: Path) -> None:
-    """Remove what a session that could not start left (it holds no message)."""
-    try:
-        if path.is_dir():
-            for f in path.iterdir():
-                f.unlink()
-            path.rmdir()
-        elif path.exists():
-            path.unlink()
-    except OSError:
-        pass
-
-
-def log_error_text(exc: OSError, doing: str = '') -> str:
-    """One line for a failed log write: 'log disk full: ...' for ENOSPC/EDQUOT."""
-    full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
-    what = exc.strerror or str(exc)
-    where = f' ({doing})' if doing else ''
-    return (f'log disk full: {what}{where}' if full
-            else f'log write failed: [Errno {exc.errno}] {what}{where}')
 
 
 def model_setup_names(model) -> list[str]:
@@ -386,7 +349,7 @@ class Recorder(Node):
         self.ring_s = ring_s
         self.ring = Ring(max(int(ring_s * MAX_RATE_HZ), 100), len(self.names))
 
-        self._lock = threading.Lock()          # ring, writer, counters (held briefly)
+        self._lock = threading.Lock()          # ring, counters (held briefly)
         self._layouts: list[Layout] = []
         self._pending: deque = deque()        # (bytes, wall ns, monotonic ns) not taken yet
         self._drain_at = 0
@@ -405,12 +368,6 @@ class Recorder(Node):
         self.rate_hz = self.arm_rate_hz = 0.0
         self.poses: list[np.ndarray] = []
         self.last_refusal = ''
-        self.writer: SessionWriter | None = None
-        self.session = ''
-        self.session_path: Path | None = None
-        self._sync_fd: int | None = None
-        self._good_size = 0
-        self._log_error = ''
         self._rivals = ''
         self._rivals_at = -math.inf
         # captures waiting for the arm to settle: (deadline, future), watched by a thread
@@ -446,6 +403,10 @@ class Recorder(Node):
                        'events': self.event_pub.topic_name,
                        **{k: sub.topic_name for k, sub in self.logged.items()}}
         self._joint_topic = self.topics['joint_states']
+        # the session log (bag/session_log.py): folder, writer, disk-full handling
+        self.log = SessionLog(self.log_dir, self.model.name, self._log_topics(),
+                              metadata={'rvcal_model': {'yaml': self.model_yaml}},
+                              report=self.get_logger().error)
         try:
             self._open_session()
         except OSError as exc:
@@ -516,81 +477,41 @@ class Recorder(Node):
             self._cond.notify()             # waiting captures: judge with the new values
 
     # ------------------------------------------------------------------ session log
+    @property
+    def session(self) -> str:
+        """Return the session id (the log folder's name) events carry."""
+        return self.log.session
+
+    @property
+    def session_path(self) -> Path | None:
+        """Return the current (or last) session folder."""
+        return self.log.path
+
+    def _log_topics(self) -> list[tuple[str, str, str, int]]:
+        """Return the topics of the session log: (name, type, QoS, depth), as recorded."""
+        t = self.topics
+        return [(t['joint_states'], JOINT_STATE, 'reliable_volatile', QOS_STREAM.depth),
+                (t['poses'], JOINT_STATE, 'reliable_transient_local', LATCHED_DEPTH),
+                (t['events'], STRING, 'reliable_transient_local', LATCHED_DEPTH),
+                *[(t[key], type_name, 'reliable_transient_local', 1)
+                  for key, type_name in LOGGED_TYPES.items()],
+                *(self.instrument.topics() if self.instrument is not None else ())]
+
     def _open_session(self) -> None:
         """Start a new session file and announce it (OSError when it cannot start)."""
-        path = session_folder(self.log_dir, self.model.name)
-        try:
-            writer = SessionWriter(path, metadata={'rvcal_model': {'yaml': self.model_yaml}})
-        except OSError:
-            _remove_unstarted(path)
-            raise
-        try:
-            writer.add_topic(self.topics['joint_states'], JOINT_STATE, 'reliable_volatile',
-                             QOS_STREAM.depth)
-            writer.add_topic(self.topics['poses'], JOINT_STATE, 'reliable_transient_local',
-                             LATCHED_DEPTH)
-            writer.add_topic(self.topics['events'], STRING, 'reliable_transient_local',
-                             LATCHED_DEPTH)
-            for key, type_name in LOGGED_TYPES.items():
-                writer.add_topic(self.topics[key], type_name, 'reliable_transient_local', 1)
-            for name, type_name, qos, depth in (self.instrument.topics() if self.instrument
-                                                else ()):
-                writer.add_topic(name, type_name, qos, depth)
-            writer.flush(durable=True)
-            sync_fd = os.open(writer.file, os.O_RDONLY)
-        except OSError:
-            writer.abandon(None)
-            _remove_unstarted(path)
-            raise
-        with self._lock:
-            self.writer = writer
-            self.session_path = path
-            self.session = path.name
-            # fsync through our own descriptor, outside the lock the stream callback takes
-            self._sync_fd = sync_fd
-            self._good_size = os.fstat(sync_fd).st_size
-            self._log_error = ''
+        self.log.open()
         try:
             self._log_and_publish(None, self._event(
                 'session_start', recorder=self.get_fully_qualified_name(),
                 model=self.model.name, setup=self.setup))
         except Refusal:
-            pass                                # logged by _fail_log; captures refused
+            pass                                # logged by the session log; captures refused
 
-    def _fail_log(self, exc: OSError, doing: str) -> str:
-        """
-        Give the file up at its last complete flush: the log cannot be written.
-
-        Called with ``self._lock`` held. Returns the one-line reason.
-        """
-        why = log_error_text(exc, doing)
-        writer, self.writer = self.writer, None
-        if writer is None:
-            return self._log_error or why
-        self._log_error = why
-        try:
-            writer.abandon(self._good_size)
-        except OSError as e2:
-            why2 = f'{e2.strerror or e2}'
-            self.get_logger().error(f'cannot cut the session file back: {why2}')
-        if self._sync_fd is not None:
-            os.close(self._sync_fd)
-            self._sync_fd = None
-        self.get_logger().error(
-            f'{why}; {self.session_path} keeps everything up to the last flush (unfinished: '
-            '`rvcal repair` completes it); captures are refused until a reset starts a new '
-            'session')
-        return why
-
-    def _flush_locked(self, doing: str) -> None:
-        """Flush the writer into the OS (lock held); on failure give the log up."""
-        if self.writer is None:
-            return
-        try:
-            self.writer.flush()
-            self._good_size = os.fstat(self._sync_fd).st_size
-        except OSError as exc:
-            self._fail_log(exc, doing)
+    def _drain_all(self) -> None:
+        """Take in (and log) every queued message: the stream's and the instrument's."""
+        self._drain()
+        if self.instrument is not None:
+            self.instrument.drain()
 
     def close(self) -> None:
         """Finish the session file (called on shutdown, after the executors stopped)."""
@@ -598,34 +519,11 @@ class Recorder(Node):
             self._stopping = True
             self._cond.notify_all()
         self._watcher.join(2.0)
-        self._drain()
-        if self.instrument is not None:
-            self.instrument.drain()
-        with self._lock:
-            writer, self.writer = self.writer, None
-            path = self.session_path
-            if writer is not None:
-                try:
-                    writer.close()
-                except OSError as exc:
-                    why = log_error_text(exc, 'finishing the session file')
-                    try:
-                        writer.abandon(self._good_size)
-                    except OSError:
-                        pass
-                    print(f'[rvcal.recorder] session log NOT finished ({why}): {path} keeps '
-                          f'everything up to its last flush; run `rvcal repair {path}` once '
-                          'there is space', file=sys.stderr, flush=True)
-                else:
-                    print(f'[rvcal.recorder] session log finished: {path}',
-                          file=sys.stderr, flush=True)
-            elif self._log_error and path is not None:
-                print(f'[rvcal.recorder] session log NOT finished ({self._log_error}): '
-                      f'{path} keeps everything acknowledged; run `rvcal repair {path}` '
-                      'once there is space', file=sys.stderr, flush=True)
-            if self._sync_fd is not None:
-                os.close(self._sync_fd)
-                self._sync_fd = None
+        self._drain_all()
+        line = self.log.close()
+        if line:
+            # the node's logger may be gone with the context: stderr
+            print(f'[rvcal.recorder] {line}', file=sys.stderr, flush=True)
 
     # ------------------------------------------------------------------ hot path
     def _on_joint_state(self, data: bytes) -> None:
@@ -701,15 +599,10 @@ class Recorder(Node):
                 kind, why = layout.kind, layout.why
         if kind is not None:
             self._malformed(kind, mono, why)
-        if self.writer is not None:
-            try:
-                # MCAP times are unsigned: a stamp before 1970 (sec < 0) is logged with
-                # its receive time (the bytes keep the stamp)
-                self.writer.write(self._joint_topic, data, now, stamp if stamp >= 0 else now)
-            except OSError as exc:
-                self._fail_log(exc, 'logging a JointState')
-                self._unlogged += 1
-        else:
+        # MCAP times are unsigned: a stamp before 1970 (sec < 0) is logged with its
+        # receive time (the bytes keep the stamp)
+        if not self.log.write(self._joint_topic, data, now, stamp if stamp >= 0 else now,
+                              'logging a JointState'):
             self._unlogged += 1
         self._received += 1
         self._last_msg_ns = mono
@@ -735,13 +628,8 @@ class Recorder(Node):
         """Log a latched output of the calibrator (result, markers, URDF)."""
         now = time.time_ns()
         what = f'logging {self.topics[key]}'
-        with self._lock:
-            if self.writer is not None:
-                try:
-                    self.writer.write(self.topics[key], data, now, now)
-                except OSError as exc:
-                    self._fail_log(exc, what)
-                self._flush_locked(what)
+        if self.log.write(self.topics[key], data, now, now, what):
+            self.log.flush(what)
 
     # ------------------------------------------------------------------ graph
     def _graph_check(self, force: bool = False) -> str:
@@ -795,8 +683,8 @@ class Recorder(Node):
 
         Raise Refusal when there is none.
         """
-        if self.writer is None:
-            raise Refusal(self._log_error or 'the recorder is shutting down')
+        if not self.log.up:
+            raise Refusal(self.log.error or 'the recorder is shutting down')
         rivals = self._graph_check() if graph else self._rivals
         if rivals:
             raise Refusal(f'{rivals}: captures are refused while two recorders answer (stop '
@@ -950,55 +838,30 @@ class Recorder(Node):
                                       f'{exc}')
 
     def _event(self, kind: str, **fields) -> bytes:
-        # time_ns: the node clock (follows /clock under use_sim_time, which may go back);
-        # wall_ns: the wall clock, which orders sessions (poses.book)
-        return encode_string(json.dumps({'event': kind, 'session': self.session, **fields,
-                                         'time_ns': self._now_ns(),
-                                         'wall_ns': time.time_ns()}))
+        # time_ns: the node clock (follows /clock under use_sim_time, which may go back)
+        return self.log.event(kind, self._now_ns(), **fields)
 
     def _log_instrument(self, topic: str, data: bytes, now: int, stamp: int) -> None:
         """Log one message of the instrument's stream (its bytes unchanged)."""
         with self._lock:
-            if self.writer is None:
-                self._unlogged += 1
-                return
-            try:
-                self.writer.write(topic, data, now, stamp)
-            except OSError as exc:
-                self._fail_log(exc, f'logging {topic}')
+            if not self.log.write(topic, data, now, stamp, f'logging {topic}'):
                 self._unlogged += 1
 
     def _log_and_publish(self, pose: bytes | None, event: bytes,
                          measurement: bytes | None = None) -> None:
         """
-        Write pose/measurement/event to the log, flush to disk (fsync), then publish them.
+        Write pose/measurement/event to the log, on the disk (fsync), then publish them.
 
         Refusal (nothing published) when the log cannot take them.
         """
-        now = time.time_ns()
-        with self._lock:
-            if self.writer is None:
-                raise Refusal(self._log_error or 'the recorder is shutting down')
-            try:
-                if pose is not None:
-                    self.writer.write(self.topics['poses'], pose, now, now)
-                if measurement is not None:
-                    self.writer.write(self.instrument.out_topic, measurement, now, now)
-                self.writer.write(self.topics['events'], event, now, now)
-                self.writer.flush()             # into the OS: survives a SIGKILL
-            except OSError as exc:
-                raise Refusal(self._fail_log(exc, 'writing a capture')) from None
-            fd = self._sync_fd
+        records = [(self.topics['poses'], pose)] if pose is not None else []
+        if measurement is not None:
+            records.append((self.instrument.out_topic, measurement))
+        records.append((self.topics['events'], event))
         try:
-            os.fsync(fd)                        # onto the disk: survives a power loss
-        except OSError as exc:
-            with self._lock:
-                if self._sync_fd == fd:
-                    raise Refusal(self._fail_log(exc, 'syncing a capture')) from None
-            raise Refusal(self._log_error or f'log write failed: {exc}') from None
-        with self._lock:
-            if self._sync_fd == fd:
-                self._good_size = os.fstat(fd).st_size
+            self.log.commit(records)
+        except SessionLogDown as exc:
+            raise Refusal(exc.error or 'the recorder is shutting down') from None
         if pose is not None:
             self.pose_pub.publish(pose)
         if measurement is not None:
@@ -1031,22 +894,8 @@ class Recorder(Node):
         n = len(self.poses)
         old = self.session_path
         event = self._event('reset')
-        self._drain()
-        if self.instrument is not None:
-            self.instrument.drain()
-        with self._lock:
-            writer, self.writer = self.writer, None
-            was_down = self._log_error
-            if writer is not None:
-                try:
-                    writer.write(self.topics['events'], event, time.time_ns())
-                    writer.close()                  # finished, fsynced
-                except OSError as exc:
-                    self.writer = writer
-                    was_down = self._fail_log(exc, 'finishing the session at reset')
-            if self._sync_fd is not None:
-                os.close(self._sync_fd)
-                self._sync_fd = None
+        self._drain_all()
+        was_down = self.log.end((self.topics['events'], event, time.time_ns()))
         ended = (f'{old} finished' if not was_down else
                  f'{old} left unfinished ({was_down}; `rvcal repair` completes it)')
         self.event_pub.publish(event)
@@ -1054,15 +903,14 @@ class Recorder(Node):
         self.last_refusal = ''
         try:
             self._open_session()
-        except OSError as exc:
-            self._log_error = log_error_text(exc, f'starting a new session in {self.log_dir}')
-            self.get_logger().error(f'{self._log_error}; captures are refused until a reset '
+        except OSError:
+            self.get_logger().error(f'{self.log.error}; captures are refused until a reset '
                                     'succeeds')
             return self._refuse(response, f'session reset: {n} poses dropped; {ended}; no new '
-                                          f'session: {self._log_error}')
-        if self.writer is None:                 # started, but its first event failed
+                                          f'session: {self.log.error}')
+        if not self.log.up:                     # started, but its first event failed
             return self._refuse(response, f'session reset: {n} poses dropped; {ended}; new '
-                                          f'session {self.session_path}: {self._log_error}')
+                                          f'session {self.session_path}: {self.log.error}')
         response.success = True
         response.message = (f'session reset: {n} poses dropped; {ended}, new session '
                             f'{self.session_path}')
@@ -1084,9 +932,8 @@ class Recorder(Node):
         self.rate_hz = (received - n0) / max(t - t0, 1e-9)
         self.arm_rate_hz = (arm - a0) / max(t - t0, 1e-9)
         self._rate_mark = (t, received, arm)
+        self.log.flush('flushing the session log')     # a killed session keeps all but 1 s
         with self._lock:
-            # a killed session keeps all but the last second
-            self._flush_locked('flushing the session log')
             last_arm, unlogged = self._last_arm_ns, self._unlogged
             st, sr, sz, _ = self.ring.samples(last_arm - STAMPS_SEEN_NS)
         stamps = describe_stamps(st, sr, sz, self.topics['joint_states'])
@@ -1095,8 +942,8 @@ class Recorder(Node):
         age = (time.monotonic_ns() - last_arm) / 1e9 if arm else math.inf
         problems = []
         level = DiagnosticStatus.OK
-        if self.writer is None:
-            problems.append(self._log_error or 'no session log')
+        if not self.log.up:
+            problems.append(self.log.error or 'no session log')
             level = DiagnosticStatus.ERROR
         if rivals:
             problems.append(rivals)
@@ -1115,7 +962,7 @@ class Recorder(Node):
                   'arm_data_age_s': f'{age:.2f}' if arm else 'none',
                   'last_refusal': self.last_refusal,
                   'log_path': str(self.session_path), 'session': self.session,
-                  'setup': self.setup, 'log': self._log_error or 'ok',
+                  'setup': self.setup, 'log': self.log.error or 'ok',
                   'unlogged_messages': str(unlogged), 'other_recorders': rivals,
                   'stamps': stamps or 'ok', 'role': self.role,
                   **(self.instrument.status() if self.instrument is not None else {}),
