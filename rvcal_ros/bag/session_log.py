@@ -310,12 +310,10 @@ class SessionLog:
         """
         Give the file up at its last complete flush: the log cannot be written.
 
-        Called with the lock held. Return the one-line reason.
+        Called with the lock held, the session open. Return the one-line reason.
         """
         why = log_error_text(exc, doing)
         writer, self._writer = self._writer, None
-        if writer is None:
-            return self.error or why
         self.error = why
         try:
             writer.abandon(self._good_size)
