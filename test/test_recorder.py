@@ -964,6 +964,16 @@ def test_setup_must_be_one_the_model_has():
     assert 'A, B' in setup_problem(cells, '')
 
 
+def test_a_parameter_set_is_validated_whole_before_any_of_it_applies():
+    from rvcal_ros.nodes.common import Spec, validate_parameters
+    specs = {s.name: s for s in (Spec('window', 0.5, 'w', low=0.0), Spec('on', True, 'o'))}
+    ok = [SimpleNamespace(name='window', value=2), SimpleNamespace(name='other', value='x')]
+    assert validate_parameters(specs, ok) == ({'window': 2.0}, '')
+    bad = [SimpleNamespace(name='window', value=1.0), SimpleNamespace(name='on', value=3)]
+    values, why = validate_parameters(specs, bad)
+    assert values == {} and why.startswith('parameter on=3 is invalid'), why
+
+
 # ============================================================================ burst
 def test_a_burst_of_waiting_captures_does_not_starve_the_other_services(tmp_path):
     ns = '/burst'

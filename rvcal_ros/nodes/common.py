@@ -171,6 +171,26 @@ def declare_spec(node: Node, spec: Spec) -> Any:
     return value
 
 
+def validate_parameters(specs: dict[str, Spec], params) -> tuple[dict[str, Any], str]:
+    """
+    Validate a run-time set of parameters (an on-set-parameters callback's list).
+
+    Return ({name: value converted to its type}, '') when every one with a spec in
+    ``specs`` is valid (the others are left out), else ({}, why the first bad one is
+    refused): nothing is applied until all of a set are.
+    """
+    values = {}
+    for p in params:
+        spec = specs.get(p.name)
+        if spec is None:
+            continue
+        value, why = spec.validate(p.value)
+        if why:
+            return {}, why
+        values[p.name] = value
+    return values, ''
+
+
 def declare(node: Node, name: str, default: Any, description: str,
             check: Callable[[Any], bool] | None = None, why: str | Callable[[Any], str] = '', *,
             read_only: bool = False, low: float | None = None,

@@ -116,7 +116,8 @@ from ..model import load_model
 from ..poses.window import WindowRefusal, describe_stamps, judge_window
 from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE,
                      QOS_STREAM, Diagnostics, ParameterError, Spec, declare_spec,
-                     diagnostic_status, helper_node, model_file_problem, run)
+                     diagnostic_status, helper_node, model_file_problem, run,
+                     validate_parameters)
 from .instrument import InstrumentInput, InstrumentRefusal, measurement_still_spec, role_spec
 
 # the calibrator's latched outputs the session log keeps: topic key -> message type
@@ -447,16 +448,10 @@ class Recorder(Node):
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
         """Validate a run-time set (read-only ones rclpy refuses before this)."""
-        window = self.window_s
-        for p in params:
-            spec = self.specs.get(p.name)
-            if spec is None:
-                continue
-            value, why = spec.validate(p.value)
-            if why:
-                return SetParametersResult(successful=False, reason=why)
-            if p.name == 'still_window_s':
-                window = value
+        values, why = validate_parameters(self.specs, params)
+        if why:
+            return SetParametersResult(successful=False, reason=why)
+        window = values.get('still_window_s', self.window_s)
         if window >= self.ring_s:
             return SetParametersResult(successful=False, reason=(
                 f'parameter still_window_s={window:g} is invalid: must be less than ring_s '

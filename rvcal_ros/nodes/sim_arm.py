@@ -57,7 +57,7 @@ from ..measurement import measurement_of
 from ..model import load_model
 from ..simulate import SimulationError, Unmodelled, parse_bent_link, simulate_session
 from .common import (NAMESPACE, QOS_STREAM, ParameterError, Spec, declare, declare_spec,
-                     model_file_problem, run)
+                     model_file_problem, run, validate_parameters)
 
 QOS_STATE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -232,17 +232,11 @@ class SimArm(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _on_set_parameters(self, params) -> SetParametersResult:
-        for p in params:
-            spec = self._specs.get(p.name)
-            if spec is None:
-                continue
-            value, why = spec.validate(p.value)
-            if why:
-                return SetParametersResult(successful=False, reason=why)
-            if p.name == 'measurement_publish':
-                self.measure_on = value
-            else:
-                self.jitter_mm = value
+        values, why = validate_parameters(self._specs, params)
+        if why:                     # none of the set applied
+            return SetParametersResult(successful=False, reason=why)
+        self.measure_on = values.get('measurement_publish', self.measure_on)
+        self.jitter_mm = values.get('measurement_jitter_mm', self.jitter_mm)
         return SetParametersResult(successful=True)
 
     def _publish_measurement(self, i: int, stamp: int) -> None:
