@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -117,15 +118,12 @@ def all_events(rig):
 def test_capture_before_any_data_is_refused(tmp_path):
     ns = '/fresh'
     proc = start_recorder(tmp_path, ns)
-    try:
+    with killed_at_end(proc):
         with RosClient('fresh') as c:
             assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
             r = c.call_trigger(f'{ns}/capture')
             assert not r.success and 'no data yet' in r.message, r.message
         assert stop(proc) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
 
 
 def test_still_pose_is_captured_as_the_average(rig):
@@ -326,7 +324,7 @@ def test_settle_wait_sigkill_repair_and_restart(rig, tmp_path):
     proc = start_node(RECORDER, params(log, still_timeout_s=3.0, stale_s=2.0), tmp_path,
                       name='rec2')
     c = rig.c
-    try:
+    with killed_at_end(proc):
         assert c.wait_for_service('/rvcal/capture'), node_log(proc)
         # this recorder receives the feeder's stream before the test asks anything
         feed_still(rig)
@@ -367,13 +365,20 @@ def test_settle_wait_sigkill_repair_and_restart(rig, tmp_path):
         assert _digest(folder) == digest
         newest = max(log.iterdir(), key=lambda p: p.name)
         assert newest != folder and read_captured_poses(newest).positions.shape == (1, 5)
+
+
+# ============================================================================ helpers
+@contextmanager
+def killed_at_end(proc: subprocess.Popen):
+    """Kill ``proc`` when the block leaves it running (a failed test): no node outlives it."""
+    try:
+        yield proc
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
 
 
-# ============================================================================ helpers
 def start_recorder(tmp: Path, ns: str, name: str = 'rec', joints: str | None = None,
                    **extra):
     """
@@ -495,7 +500,7 @@ def test_arm_silent_while_other_joint_states_go_on_is_stale(tmp_path, timeout_s)
     ns = f'/stale{int(timeout_s * 10)}'
     topic = f'{ns}/joint_states'
     proc = start_recorder(tmp_path, ns, still_timeout_s=timeout_s, stale_s=0.5)
-    try:
+    with killed_at_end(proc):
         with RosClient('stale') as c:
             status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
             arm = JointFeeder(c, dict(POSE), noise_deg=NOISE, topic=topic)
@@ -534,9 +539,6 @@ def test_arm_silent_while_other_joint_states_go_on_is_stale(tmp_path, timeout_s)
             arm.close()
             other.close()
         assert stop(proc) == 0, node_log(proc)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
 
 
 # ============================================================================ disk full
@@ -599,102 +601,95 @@ def _acked_angles(acked: list[str]) -> np.ndarray:
     return np.array(rows)
 
 
-def test_disk_full_refuses_captures_keeps_serving_and_keeps_what_was_acknowledged(
-        rig, tmp_path, small_disk):
+@contextmanager
+def _full_disk_recorder(rig, tmp_path, small_disk, name: str):
     """
-    Disk full: captures refused, the node serving, what was acknowledged kept.
+    Run a recorder logging on ``small_disk``: two captures, the disk filled, one refused.
 
-    (In /rvcal, where the session readers look for poses: one recorder there at a
-    time.)
+    Yields what the test needs (the client, the node, the first refusal and how long it
+    took, the captures acknowledged...) inside the client; the node is stopped (SIGTERM,
+    exit 0) after it. In /rvcal, where the session readers look for poses: one recorder
+    there at a time.
     """
-    from rosbags.highlevel import AnyReader
     if rig.proc.poll() is None:
         stop(rig.proc)
-    ns, joints = '/rvcal', '/diskfull/joint_states'
+    ns, joints = '/rvcal', f'/{name}/joint_states'
     log = small_disk / 'sessions'
     proc = start_recorder(tmp_path, ns, joints=joints, log_dir=log)
-    try:
-        with RosClient('diskfull') as c:
+    with killed_at_end(proc):
+        with RosClient(name) as c:
             status, feeder, acked = _disk_rig(c, ns, proc, joints)
             filler = fill(small_disk)
-            # refused promptly and truthfully (the status flush or the capture itself
-            # meets the full disk first; the last page of the file may take one more)
             t0 = time.monotonic()
             r = capture_until(c, f'{ns}/capture',
                               lambda r: not r.success or acked.append(r.message), 10.0)
-            assert not r.success and r.message.startswith('log disk full'), r.message
-            assert time.monotonic() - t0 < 10.0
-            assert proc.poll() is None, node_log(proc)
-            for _ in range(3):                           # and again: no hang, same reason
-                t = time.monotonic()
-                r = c.call_trigger(f'{ns}/capture', timeout=10.0)
-                assert not r.success and r.message.startswith('log disk full'), r.message
-                assert time.monotonic() - t < 5.0
-            r = c.call_trigger(f'{ns}/discard_last')
-            assert not r.success and 'log disk full' in r.message, r.message
-            assert c.spin_until(lambda: any(
-                v['log'].startswith('log disk full') and v['level'] == bytes([2])
-                for v in statuses(status, f'{ns}/recorder')), 10.0)
-            assert proc.poll() is None, node_log(proc)
+            yield SimpleNamespace(c=c, proc=proc, ns=ns, joints=joints, log=log,
+                                  status=status, feeder=feeder, acked=acked, filler=filler,
+                                  refusal=r, took=time.monotonic() - t0)
             feeder.close()
-        # a clean exit with a clear line, the disk still full
         assert stop(proc) == 0, node_log(proc)
-        text = node_log(proc)
-        assert 'terminate called' not in text and 'Traceback' not in text, text[-3000:]
-        assert 'log disk full' in text and 'rvcal repair' in text, text[-3000:]
-        (folder,) = log.iterdir()
-        filler.unlink()
-        # what was acknowledged: read as a killed session is, then repaired
-        got = read_captured_poses(folder)
-        assert got.positions.shape == (len(acked), 5)
-        assert np.allclose(np.degrees(got.positions), _acked_angles(acked), atol=1e-3)
-        r = subprocess.run([sys.executable, '-m', 'rvcal_ros.cli', 'repair', str(folder)],
-                           cwd=str(REPO), env=ros_env(tmp_path), capture_output=True,
-                           text=True, timeout=60)
-        assert r.returncode == 0, r.stdout + r.stderr
-        with AnyReader([folder]) as reader:
-            n = {c_.topic: c_.msgcount for c_ in reader.connections}
-        assert n['/rvcal/poses'] == len(acked) and n[joints] > 50
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(5)
+
+
+def test_disk_full_refuses_captures_keeps_serving_and_keeps_what_was_acknowledged(
+        rig, tmp_path, small_disk):
+    """Disk full: captures refused, the node serving, what was acknowledged kept."""
+    from rosbags.highlevel import AnyReader
+    with _full_disk_recorder(rig, tmp_path, small_disk, 'diskfull') as d:
+        c, ns, proc, r = d.c, d.ns, d.proc, d.refusal
+        # refused promptly and truthfully (the status flush or the capture itself
+        # meets the full disk first; the last page of the file may take one more)
+        assert not r.success and r.message.startswith('log disk full'), r.message
+        assert d.took < 10.0
+        assert proc.poll() is None, node_log(proc)
+        for _ in range(3):                           # and again: no hang, same reason
+            t = time.monotonic()
+            r = c.call_trigger(f'{ns}/capture', timeout=10.0)
+            assert not r.success and r.message.startswith('log disk full'), r.message
+            assert time.monotonic() - t < 5.0
+        r = c.call_trigger(f'{ns}/discard_last')
+        assert not r.success and 'log disk full' in r.message, r.message
+        assert c.spin_until(lambda: any(
+            v['log'].startswith('log disk full') and v['level'] == bytes([2])
+            for v in statuses(d.status, f'{ns}/recorder')), 10.0)
+        assert proc.poll() is None, node_log(proc)
+    # a clean exit with a clear line, the disk still full
+    text = node_log(d.proc)
+    assert 'terminate called' not in text and 'Traceback' not in text, text[-3000:]
+    assert 'log disk full' in text and 'rvcal repair' in text, text[-3000:]
+    (folder,) = d.log.iterdir()
+    d.filler.unlink()
+    # what was acknowledged: read as a killed session is, then repaired
+    got = read_captured_poses(folder)
+    assert got.positions.shape == (len(d.acked), 5)
+    assert np.allclose(np.degrees(got.positions), _acked_angles(d.acked), atol=1e-3)
+    r = subprocess.run([sys.executable, '-m', 'rvcal_ros.cli', 'repair', str(folder)],
+                       cwd=str(REPO), env=ros_env(tmp_path), capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+    with AnyReader([folder]) as reader:
+        n = {c_.topic: c_.msgcount for c_ in reader.connections}
+    assert n['/rvcal/poses'] == len(d.acked) and n[d.joints] > 50
 
 
 def test_after_disk_full_a_reset_starts_a_new_session_once_there_is_space(
         rig, tmp_path, small_disk):
-    if rig.proc.poll() is None:
-        stop(rig.proc)
-    ns, joints = '/rvcal', '/diskreset/joint_states'
-    log = small_disk / 'sessions'
-    proc = start_recorder(tmp_path, ns, joints=joints, log_dir=log)
-    try:
-        with RosClient('diskreset') as c:
-            status, feeder, acked = _disk_rig(c, ns, proc, joints)
-            filler = fill(small_disk)
-            r = capture_until(c, f'{ns}/capture',
-                              lambda r: not r.success or acked.append(r.message), 10.0)
-            assert r.message.startswith('log disk full'), r.message
-            r = c.call_trigger(f'{ns}/reset')             # still full: says so
-            assert not r.success and 'log disk full' in r.message, r.message
-            r = c.call_trigger(f'{ns}/capture')
-            assert not r.success and 'log disk full' in r.message, r.message
-            filler.unlink()
-            r = c.call_trigger(f'{ns}/reset')
-            assert r.success, r.message
-            c.spin_for(WINDOW + LAG)
-            r = c.call_trigger(f'{ns}/capture')
-            assert r.success and r.message.startswith('pose 0'), r.message
-            feeder.close()
-        assert stop(proc) == 0, node_log(proc)
-        first, second = sorted(log.iterdir())
-        assert read_captured_poses(first).positions.shape == (len(acked), 5)
-        assert (second / 'metadata.yaml').exists()
-        assert read_captured_poses(second).positions.shape == (1, 5)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(5)
+    with _full_disk_recorder(rig, tmp_path, small_disk, 'diskreset') as d:
+        c, ns = d.c, d.ns
+        assert d.refusal.message.startswith('log disk full'), d.refusal.message
+        r = c.call_trigger(f'{ns}/reset')             # still full: says so
+        assert not r.success and 'log disk full' in r.message, r.message
+        r = c.call_trigger(f'{ns}/capture')
+        assert not r.success and 'log disk full' in r.message, r.message
+        d.filler.unlink()
+        r = c.call_trigger(f'{ns}/reset')
+        assert r.success, r.message
+        c.spin_for(WINDOW + LAG)
+        r = c.call_trigger(f'{ns}/capture')
+        assert r.success and r.message.startswith('pose 0'), r.message
+    first, second = sorted(d.log.iterdir())
+    assert read_captured_poses(first).positions.shape == (len(d.acked), 5)
+    assert (second / 'metadata.yaml').exists()
+    assert read_captured_poses(second).positions.shape == (1, 5)
 
 
 # ============================================================================ duplicates
@@ -702,7 +697,7 @@ def test_duplicate_joint_names_are_malformed(tmp_path):
     ns = '/dup'
     topic = f'{ns}/joint_states'
     proc = start_recorder(tmp_path, ns)
-    try:
+    with killed_at_end(proc):
         with RosClient('dup') as c:
             status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
             arm = JointFeeder(c, dict(POSE), noise_deg=NOISE, topic=topic)
@@ -730,9 +725,6 @@ def test_duplicate_joint_names_are_malformed(tmp_path):
             dup.close()
         assert stop(proc) == 0
         assert node_log(proc).count('(duplicate_joint)') == 1      # logged once
-    finally:
-        if proc.poll() is None:
-            proc.kill()
 
 
 def _dup_bytes(names):
@@ -788,7 +780,7 @@ def test_events_carry_the_session_and_captures_their_pose_stamp_and_setup(tmp_pa
     ns = '/sess'
     log = tmp_path / 'rec'
     proc = start_recorder(tmp_path, ns)
-    try:
+    with killed_at_end(proc):
         with RosClient('sess') as c:
             evs = c.collect(String, f'{ns}/events', QOS_LATCHED)
             poses = c.collect(JointState, f'{ns}/poses', QOS_LATCHED)
@@ -841,9 +833,6 @@ def test_events_carry_the_session_and_captures_their_pose_stamp_and_setup(tmp_pa
                       if t == f'{ns}/events']
             assert [e['event'] for e in logged] == kinds
             assert {e['session'] for e in logged} == {folder.name}
-    finally:
-        if proc.poll() is None:
-            proc.kill()
 
 
 def decode_string(data):
@@ -862,7 +851,7 @@ def _cells_model(tmp_path) -> str:
 def test_setup_parameter_is_recorded_and_validated_at_run_time(tmp_path):
     ns = '/setup'
     proc = start_recorder(tmp_path, ns, setup='A', model_file=_cells_model(tmp_path))
-    try:
+    with killed_at_end(proc):
         with RosClient('setup') as c:
             evs = c.collect(String, f'{ns}/events', QOS_LATCHED)
             poses = c.collect(JointState, f'{ns}/poses', QOS_LATCHED)
@@ -901,9 +890,6 @@ def test_setup_parameter_is_recorded_and_validated_at_run_time(tmp_path):
                                 == 'B_2')
             feeder.close()
         assert stop(proc) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
 
 
 def test_a_setup_the_one_placement_model_lacks_is_refused(tmp_path):
@@ -916,7 +902,7 @@ def test_a_setup_the_one_placement_model_lacks_is_refused(tmp_path):
     """
     ns = '/onesetup'
     proc = start_recorder(tmp_path, ns, model_file=str(REPO / 'config' / 'rv3aj_paper.yaml'))
-    try:
+    with killed_at_end(proc):
         with RosClient('onesetup') as c:
             poses = c.collect(JointState, f'{ns}/poses', QOS_LATCHED)
             status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
@@ -938,9 +924,6 @@ def test_a_setup_the_one_placement_model_lacks_is_refused(tmp_path):
             assert poses[0].header.frame_id == ''
             feeder.close()
         assert stop(proc) == 0, node_log(proc)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
     cmd = node_command(RECORDER, params(tmp_path / 'log2', setup='B'))
     p = subprocess.run(cmd, cwd=str(REPO), env=ros_env(tmp_path), capture_output=True,
                        text=True, timeout=30)
@@ -979,7 +962,7 @@ def test_a_burst_of_waiting_captures_does_not_starve_the_other_services(tmp_path
     ns = '/burst'
     timeout_s = 3.0
     proc = start_recorder(tmp_path, ns, still_timeout_s=timeout_s, stale_s=2.0)
-    try:
+    with killed_at_end(proc):
         with RosClient('burst') as c:
             status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
             # the arm never settles: every capture waits its still_timeout_s
@@ -1020,9 +1003,6 @@ def test_a_burst_of_waiting_captures_does_not_starve_the_other_services(tmp_path
             assert time.monotonic() - t0 < timeout_s + 20.0
             feeder.close()
         assert stop(proc) == 0, node_log(proc)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
 
 
 # ============================================================================ manners
@@ -1033,7 +1013,7 @@ def _describe(c, client, names):
 def test_parameters_have_descriptors_and_are_validated_at_run_time(tmp_path):
     ns = '/params'
     proc = start_recorder(tmp_path, ns)
-    try:
+    with killed_at_end(proc):
         with RosClient('params') as c:
             status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
             feeder = JointFeeder(c, lambda t: {**POSE, 'J2': 20.0 + 0.2 * (t % 100)},
@@ -1071,9 +1051,6 @@ def test_parameters_have_descriptors_and_are_validated_at_run_time(tmp_path):
                             r.message), r.message
             feeder.close()
         assert stop(proc) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
 
 
 @pytest.mark.parametrize('module', [RECORDER, 'rvcal_ros.nodes.sim_arm'])
@@ -1111,7 +1088,7 @@ def test_diagnostics_and_sim_time(tmp_path):
     proc = start_node(RECORDER, {**params(tmp_path / 'rec'), 'use_sim_time': True},
                       tmp_path, name='rec',
                       ros_args=['-r', f'__ns:={ns}', '-r', f'/joint_states:={ns}/joint_states'])
-    try:
+    with killed_at_end(proc):
         with RosClient('simtime') as c:
             diag = c.collect(DiagnosticArray, '/diagnostics', QOS_STATUS)
             evs = c.collect(String, f'{ns}/events', QOS_LATCHED)
@@ -1151,9 +1128,6 @@ def test_diagnostics_and_sim_time(tmp_path):
             stopped.set()
             feeder.close()
         assert stop(proc) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
 
 
 def test_sigterm_while_captures_wait_exits_cleanly(tmp_path):
@@ -1164,7 +1138,7 @@ def test_sigterm_while_captures_wait_exits_cleanly(tmp_path):
     """
     ns = '/term'
     proc = start_recorder(tmp_path, ns, still_timeout_s=30.0, stale_s=5.0)
-    try:
+    with killed_at_end(proc):
         with RosClient('term') as c:
             status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
             feeder = JointFeeder(c, lambda t: {**POSE, 'J1': 10.0 + 5.0 * (t % 100)},
@@ -1185,9 +1159,6 @@ def test_sigterm_while_captures_wait_exits_cleanly(tmp_path):
         assert 'session log finished' in text
         (folder,) = (tmp_path / 'rec').iterdir()
         assert (folder / 'metadata.yaml').exists()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
 
 
 def test_calibrator_outputs_are_logged_for_playback(tmp_path):
@@ -1275,7 +1246,7 @@ def test_stamps_of_two_time_bases_never_capture_a_moving_arm(tmp_path, kind):
     ns = f'/bases_{kind}'
     topic = f'{ns}/joint_states'
     proc = start_recorder(tmp_path, ns)
-    try:
+    with killed_at_end(proc):
         with RosClient('bases') as c:
             status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
             feeders = _stamp_feeders(c, topic, kind, _moving_j1)
@@ -1313,9 +1284,6 @@ def test_stamps_of_two_time_bases_never_capture_a_moving_arm(tmp_path, kind):
             for f in feeders:
                 f.close()
         assert stop(proc) == 0, node_log(proc)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
 
 
 def test_stamps_running_backwards_are_named(tmp_path):
@@ -1328,7 +1296,7 @@ def test_stamps_running_backwards_are_named(tmp_path):
     ns = '/backwards'
     topic = f'{ns}/joint_states'
     proc = start_recorder(tmp_path, ns)
-    try:
+    with killed_at_end(proc):
         with RosClient('backwards') as c:
             status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
             t0 = time.time_ns()
@@ -1351,9 +1319,6 @@ def test_stamps_running_backwards_are_named(tmp_path):
             assert r.success and r.message.startswith('pose 0 captured'), r.message
             feeder.close()
         assert stop(proc) == 0, node_log(proc)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
 
 
 def test_a_negative_stamp_is_logged_and_damages_nothing(tmp_path):
@@ -1367,7 +1332,7 @@ def test_a_negative_stamp_is_logged_and_damages_nothing(tmp_path):
     ns = '/negative'
     topic = f'{ns}/joint_states'
     proc = start_recorder(tmp_path, ns)
-    try:
+    with killed_at_end(proc):
         with RosClient('negative') as c:
             status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
             feeder = BytesFeeder(c, topic, lambda t: pose_bytes(POSE))
@@ -1393,9 +1358,6 @@ def test_a_negative_stamp_is_logged_and_damages_nothing(tmp_path):
                   if top == topic]
         assert len(stamps) == published and -5 * 10**9 in stamps
         assert [top for top, *_ in iter_messages(session)].count(f'{ns}/poses') == 2
-    finally:
-        if proc.poll() is None:
-            proc.kill()
 
 
 def test_a_reset_while_a_capture_waits_refuses_that_capture(tmp_path):
@@ -1407,7 +1369,7 @@ def test_a_reset_while_a_capture_waits_refuses_that_capture(tmp_path):
     """
     ns = '/resetwait'
     proc = start_recorder(tmp_path, ns, still_timeout_s=10.0, stale_s=2.0)
-    try:
+    with killed_at_end(proc):
         with RosClient('resetwait') as c:
             status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
             poses = c.collect(JointState, f'{ns}/poses', QOS_LATCHED)
@@ -1433,9 +1395,6 @@ def test_a_reset_while_a_capture_waits_refuses_that_capture(tmp_path):
             assert len(poses) == 1
             feeder.close()
         assert stop(proc) == 0, node_log(proc)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
 
 
 def test_ring_samples_are_the_tail_by_receive_time_across_the_wrap():
@@ -1479,7 +1438,7 @@ def test_a_prismatic_joint_is_judged_and_logged_in_mm(tmp_path):
         return encode_joint_state(time.time_ns(), model.joint_names, q)
 
     proc = start_recorder(tmp_path, ns, model_file=str(model_file), still_tolerance_mm=0.1)
-    try:
+    with killed_at_end(proc):
         with RosClient('slide') as c:
             evs = c.collect(String, f'{ns}/events', QOS_LATCHED)
             status = c.collect(DiagnosticArray, f'{ns}/status', QOS_STATUS)
@@ -1506,6 +1465,3 @@ def test_a_prismatic_joint_is_judged_and_logged_in_mm(tmp_path):
             assert ev['positions_mm']['slide'] > 123.0
             assert ev['positions_deg']['tilt'] == pytest.approx(30.0, abs=1e-6)
             feeder.close()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
