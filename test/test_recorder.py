@@ -692,6 +692,38 @@ def test_after_disk_full_a_reset_starts_a_new_session_once_there_is_space(
     assert read_captured_poses(second).positions.shape == (1, 5)
 
 
+def test_a_session_folder_removed_under_the_recorder_refuses_captures_until_a_reset(tmp_path):
+    import shutil
+    ns, joints = '/gone', '/gone/joint_states'
+    log = tmp_path / 'rec'
+    proc = start_recorder(tmp_path, ns, joints=joints, log_dir=log)
+    with killed_at_end(proc):
+        with RosClient('gone') as c:
+            status, feeder, acked = _disk_rig(c, ns, proc, joints)
+            (folder,) = log.iterdir()
+            shutil.rmtree(folder)         # its file stays open: writes to it still "work"
+            # the status flush or the capture itself finds it gone: refused, never
+            # acknowledged into a file no longer on the disk
+            r = c.call_trigger(f'{ns}/capture')
+            assert not r.success and r.message.startswith('log write failed: [Errno 2] '
+                                                          'the session file'), r.message
+            assert 'was removed' in r.message and '\n' not in r.message, r.message
+            assert c.spin_until(lambda: any(
+                'was removed' in v['log'] and v['level'] == bytes([2])
+                for v in statuses(status, f'{ns}/recorder')), 10.0)
+            r = c.call_trigger(f'{ns}/reset')
+            assert r.success and 'left unfinished' in r.message, r.message
+            c.spin_for(WINDOW + LAG)
+            r = c.call_trigger(f'{ns}/capture')
+            assert r.success and r.message.startswith('pose 0'), r.message
+            feeder.close()
+        assert stop(proc) == 0, node_log(proc)
+    (second,) = log.iterdir()
+    assert second.name != folder.name
+    from rvcal_ros.bag import session_topics
+    assert session_topics(second)[f'{ns}/poses'][1] == 1
+
+
 # ============================================================================ duplicates
 def test_duplicate_joint_names_are_malformed(tmp_path):
     ns = '/dup'
