@@ -28,7 +28,10 @@ A capture reply is sent only after its pose and event are flushed to disk (fsync
 When the log cannot be written (a full disk), the file is cut back to its last complete
 flush, so that it stays readable (``rvcal repair`` finishes it), and captures are refused
 with the reason ("log disk full: ...") until a ``reset`` starts a new session; the node
-keeps serving.
+keeps serving. The same when the session folder is removed under it. The log itself
+(folder, writer, flushes, the failure and its one line, reset, close) is
+:class:`rvcal_ros.bag.session_log.SessionLog`, ROS-free and tested without DDS; this
+node subscribes, serves, publishes and reports.
 
 Refusals. A capture is refused while the log is down; while another node answers the
 same ``capture`` service or publishes on the same ``events``/``poses`` topics (a second
