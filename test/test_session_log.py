@@ -243,6 +243,25 @@ def test_a_full_disk_met_by_the_stream_refuses_the_next_capture(tmp_path, disk, 
     assert np.allclose(read_captured_poses(log.path).positions, Q[:1])
 
 
+def test_a_batch_of_the_stream_says_how_many_were_not_logged(tmp_path, disk, said):
+    log = new_log(tmp_path, said)
+    start(log)
+
+    def batch(n, t0):
+        return [(STREAM, encode_joint_state(t0 + k, JOINTS, Q[0]), t0 + k, t0 + k)
+                for k in range(n)]
+
+    assert log.write_all(batch(50, 1_700_000_000_000_000_000)) == 0
+    capture(log, 0, Q[0], STAMPS[0])
+    disk.free = 0
+    # a chunk fills and is written mid-batch: that message and the rest are not logged
+    lost = log.write_all(batch(20000, 1_700_000_001_000_000_000), 'logging a JointState')
+    assert 0 < lost < 20000
+    assert log.error == f'{FULL} (logging a JointState)' and len(said) == 1
+    assert log.write_all(batch(5, 1_700_000_002_000_000_000)) == 5
+    assert len(read_joint_states(log.path, STREAM, JOINTS).t) == 50
+
+
 def test_a_failed_periodic_flush_brings_the_log_down(tmp_path, disk, said):
     log = new_log(tmp_path, said)
     start(log)

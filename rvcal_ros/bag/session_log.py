@@ -247,6 +247,25 @@ class SessionLog:
                 self._fail(exc, doing)
                 return False
 
+    def write_all(self, records: list[tuple[str, bytes, int, int]], doing: str = '') -> int:
+        """
+        Log messages (topic, bytes, log time ns, publish time ns) in order, in one go.
+
+        Return how many are not logged (the log is down, or goes down on one of them:
+        that one and the rest).
+        """
+        with self._lock:
+            if self._writer is None:
+                return len(records)
+            write, k = self._writer.write, 0
+            try:
+                for topic, data, log_ns, pub_ns in records:
+                    write(topic, data, log_ns, pub_ns)
+                    k += 1
+            except OSError as exc:
+                self._fail(exc, doing)
+            return len(records) - k
+
     def flush(self, doing: str = 'flushing the session log') -> None:
         """Hand what is written to the OS (a SIGKILL keeps it); a failure brings the log down."""
         with self._lock:

@@ -356,6 +356,7 @@ class Recorder(Node):
         self._lock = threading.Lock()          # ring, counters (held briefly)
         self._layouts: list[Layout] = []
         self._pending: deque = deque()        # (bytes, wall ns, monotonic ns) not taken yet
+        self._logged: list = []               # the records of the batch being taken
         self._drain_at = 0
         self.malformed = dict.fromkeys(MALFORMED_KINDS, 0)
         self._bad_t = dict.fromkeys(MALFORMED_KINDS, 0)   # last time (monotonic ns)
@@ -553,7 +554,7 @@ class Recorder(Node):
         process at 1 kHz, 70 us per message one by one, 35 in batches of 10, 26 in
         batches of 50 (of which the MCAP write 22, 12 and 9 us).
         """
-        pending = self._pending
+        pending, logged = self._pending, self._logged
         with self._lock:
             try:
                 while pending:
@@ -563,9 +564,12 @@ class Recorder(Node):
                     self._stream_bug = True
                     self.get_logger().error('JointState handling failed (a bug; further '
                                             f'ones silent):\n{traceback.format_exc()}')
+            if logged:                  # the batch's records in one go, in arrival order
+                self._unlogged += self.log.write_all(logged, 'logging a JointState')
+                logged.clear()
 
     def _take(self, data: bytes, now: int, mono: int) -> None:
-        """One JointState (``self._lock`` held): log it, map it, push it into the ring."""
+        """One JointState (``self._lock`` held): queue its record, map it, push it to the ring."""
         layout = None
         for lay in self._layouts:
             if data.startswith(lay.prefix, 12):
@@ -597,11 +601,9 @@ class Recorder(Node):
                 kind, why = layout.kind, layout.why
         if kind is not None:
             self._malformed(kind, mono, why)
-        # MCAP times are unsigned: a stamp before 1970 (sec < 0) is logged with its
-        # receive time (the bytes keep the stamp)
-        if not self.log.write(self._joint_topic, data, now, stamp if stamp >= 0 else now,
-                              'logging a JointState'):
-            self._unlogged += 1
+        # logged at the end of the batch (_drain). MCAP times are unsigned: a stamp
+        # before 1970 (sec < 0) is logged with its receive time (the bytes keep the stamp)
+        self._logged.append((self._joint_topic, data, now, stamp if stamp >= 0 else now))
         self._received += 1
         self._last_msg_ns = mono
         if q is not None:
