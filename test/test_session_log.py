@@ -123,7 +123,7 @@ def stream(log: SessionLog, q, n=20, t0=1_700_000_000_000_000_000) -> bool:
 
 
 def capture(log: SessionLog, index: int, q, stamp: int) -> None:
-    """Commit a capture (its pose and event), as the recorder does before it answers."""
+    """Commit a pose and its capture event, as the recorder does before it answers."""
     log.commit([(POSES, encode_joint_state(stamp, JOINTS, q)),
                 (EVENTS, log.event('capture', 2, index=index, setup='', stamp_ns=stamp,
                                    samples=20, role='calibrate'))])
