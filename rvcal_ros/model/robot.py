@@ -708,6 +708,34 @@ def _measurement(rd: _Reader, data: dict):
     return spec, mtype, frame
 
 
+def _setup_list(rd: _Reader, setups_in, keys: set, what: str, read, hint: str = '') -> list:
+    """
+    Read a list of setups (ballbar placements or distance stations): [read(i, name, entry)].
+
+    Each entry must be a mapping of ``keys`` only (``hint`` follows the unknown-key
+    message) with a name of its own that is not reserved, and a pivot; ``read`` reads the
+    rest of an entry, in turn. ``what`` ends the message for a missing or empty list.
+    """
+    if not isinstance(setups_in, list) or not setups_in:
+        rd.fail(f'setups must be a non-empty list {what}')
+    out, seen = [], set()
+    for i, s in enumerate(setups_in):
+        if not isinstance(s, dict):
+            rd.fail(f'setups[{i}] must be a mapping')
+        bad = set(s) - keys
+        if bad:
+            rd.fail(f'unknown key setups[{i}].{sorted(bad)[0]}{hint}')
+        name = rd.name(s.get('name'), f'setups[{i}].name')
+        if name in seen or name in _RESERVED:
+            rd.fail(f'setup name {name!r} is ' + ('used twice' if name in seen
+                                                  else 'reserved'))
+        seen.add(name)
+        if 'pivot' not in s:
+            rd.fail(f'setup {name} has no pivot')
+        out.append(read(i, name, s))
+    return out
+
+
 def _stations(rd: _Reader, data: dict) -> list[tuple[str, list[float], float]]:
     """Read a distance instrument's stations: [(setup name, pivot xyz, length0)]."""
     for k in ('bar_length', 'bars', 'cups'):
@@ -719,27 +747,13 @@ def _stations(rd: _Reader, data: dict) -> list[tuple[str, list[float], float]]:
         for k in ('pivot', 'length0'):
             if k in data:
                 rd.fail(f'{k} cannot be given with setups (each station has its own)')
-        setups_in = data.get('setups')
-        if not isinstance(setups_in, list) or not setups_in:
-            rd.fail('setups must be a non-empty list of stations')
-        out, seen = [], set()
-        for i, s in enumerate(setups_in):
-            if not isinstance(s, dict):
-                rd.fail(f'setups[{i}] must be a mapping')
-            bad = set(s) - _STATION_KEYS
-            if bad:
-                rd.fail(f'unknown key setups[{i}].{sorted(bad)[0]} (a distance station takes '
-                        f'name, pivot, length0)')
-            name = rd.name(s.get('name'), f'setups[{i}].name')
-            if name in seen or name in _RESERVED:
-                rd.fail(f'setup name {name!r} is ' + ('used twice' if name in seen
-                                                      else 'reserved'))
-            seen.add(name)
-            if 'pivot' not in s:
-                rd.fail(f'setup {name} has no pivot')
-            out.append((name, rd.xyz(s['pivot'], f'{name}.pivot'),
-                        rd.num(s.get('length0', 0.0), f'{name}.length0')))
-        return out
+
+        def station(i: int, name: str, s: dict):
+            return (name, rd.xyz(s['pivot'], f'{name}.pivot'),
+                    rd.num(s.get('length0', 0.0), f'{name}.length0'))
+
+        return _setup_list(rd, data.get('setups'), _STATION_KEYS, 'of stations', station,
+                           ' (a distance station takes name, pivot, length0)')
     if 'pivot' not in data:
         rd.fail('missing key pivot (the station of the distance measurement)')
     return [('', rd.xyz(data['pivot'], 'pivot'), rd.num(data.get('length0', 0.0), 'length0'))]
@@ -835,29 +849,17 @@ def _placements(rd: _Reader, data: dict):
             if x <= 0:
                 rd.fail(f'bar.{b} must be positive')
             bars[b] = x
-        setups_in = data.get('setups')
-        if not isinstance(setups_in, list) or not setups_in:
-            rd.fail('setups must be a non-empty list when bars are given')
-        out, seen = [], set()
-        for i, s in enumerate(setups_in):
-            if not isinstance(s, dict):
-                rd.fail(f'setups[{i}] must be a mapping')
-            bad = set(s) - _SETUP_KEYS
-            if bad:
-                rd.fail(f'unknown key setups[{i}].{sorted(bad)[0]}')
-            name = rd.name(s.get('name'), f'setups[{i}].name')
-            if name in seen or name in _RESERVED:
-                rd.fail(f'setup name {name!r} is ' + ('used twice' if name in seen
-                                                      else 'reserved'))
-            seen.add(name)
-            if 'pivot' not in s:
-                rd.fail(f'setup {name} has no pivot')
+
+        def placement(i: int, name: str, s: dict):
             bar = s.get('bar')
             if bar not in bars:
                 rd.fail(f'setup {name}: bar {bar!r} is not in bars '
                         f'({", ".join(map(str, bars))})')
-            out.append((name, bar, rd.xyz(s['pivot'], f'{name}.pivot'),
-                        rd.cups(s.get('cups'), f'setups[{i}].cups')))
+            return (name, bar, rd.xyz(s['pivot'], f'{name}.pivot'),
+                    rd.cups(s.get('cups'), f'setups[{i}].cups'))
+
+        out = _setup_list(rd, data.get('setups'), _SETUP_KEYS, 'when bars are given',
+                          placement)
         unused = [b for b in bars if b not in {s[1] for s in out}]
         if unused:
             rd.fail(f'bar {unused[0]!r} is used by no setup')
