@@ -283,6 +283,31 @@ def test_distance_null_directions_station_and_length0():
                             'reading (length0): the readings barely change']
 
 
+def _stations_dict():
+    m = variant('paper', 'distance', stations=[('A', (400.0, 0.0, 30.0), 0.0),
+                                               ('B', (100.0, 350.0, 250.0), 1.5)])
+    return m.to_dict()
+
+
+@pytest.mark.parametrize('mutate, words', [
+    (lambda d: d.update(setups=[]), 'setups must be a non-empty list of stations'),
+    (lambda d: d['setups'][1].update(name='A'), "setup name 'A' is used twice"),
+    (lambda d: d['setups'][1].update(name='tool'), "setup name 'tool' is reserved"),
+    (lambda d: d['setups'][0].pop('pivot'), 'setup A has no pivot'),
+    (lambda d: d['setups'][0].update(bar='short'),
+     'unknown key setups[0].bar (a distance station takes name, pivot, length0)'),
+    (lambda d: d['setups'].append(3), 'setups[2] must be a mapping'),
+    (lambda d: d['setups'][1].update(length0='x'), 'B.length0'),
+])
+def test_bad_stations_name_the_problem(mutate, words):
+    d = _stations_dict()
+    assert model_from_dict(d, 'm').get('B.length0') == 1.5
+    mutate(d)
+    with pytest.raises(ModelError) as e:
+        model_from_dict(d, 'm.yaml')
+    assert words in str(e.value)
+
+
 def test_distance_stations_several_setups():
     stations = [('A', (400.0, 0.0, 30.0), 0.0), ('B', (100.0, 350.0, 250.0), 0.0),
                 ('C', (150.0, -300.0, -50.0), 0.0)]
