@@ -93,13 +93,19 @@ def test_compliance_jacobians_match_finite_differences(seed):
         v[i] -= 2 * h
         e0 = forward(m, q, jacobians=False, vector=v).E
         assert np.allclose((e1 - e0) / (2 * h), dp[:, :, i], atol=1e-5), m.layout.names[i]
+    kin = forward(m, q)
+    jp, jw = kin.joint_jacobian()
+    assert np.allclose(jp, dq, rtol=1e-12, atol=1e-12)
     for j in range(5):
         qq = q.copy()
         qq[:, j] += h
-        e1 = forward(m, qq, jacobians=False).E
+        f1 = forward(m, qq, jacobians=False)
         qq[:, j] -= 2 * h
-        e0 = forward(m, qq, jacobians=False).E
-        assert np.allclose((e1 - e0) / (2 * h), dq[:, :, j], atol=1e-4), j
+        f0 = forward(m, qq, jacobians=False)
+        assert np.allclose((f1.E - f0.E) / (2 * h), dq[:, :, j], atol=1e-4), j
+        W = (f1.R_end - f0.R_end) / (2 * h) @ kin.R_end.transpose(0, 2, 1)
+        dw = np.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], axis=1)
+        assert np.allclose(dw, jw[:, :, j], atol=1e-7), j
     pp, pq = forward(m, q).project(np.tile([[0.3, -0.2, 0.9]], (4, 1)))
     assert np.allclose(pp, np.einsum('k,nkp->np', [0.3, -0.2, 0.9], dp), atol=1e-9)
 

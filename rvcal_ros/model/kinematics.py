@@ -86,43 +86,56 @@ class Kin:
     def R_end(self) -> np.ndarray:
         return np.stack(self.cols, axis=1).transpose(2, 0, 1)
 
-    def project(self, u: np.ndarray, columns=None) -> tuple[np.ndarray, np.ndarray]:
+    def _sweep(self, columns, shape: tuple, lever, turn, shift, tool_col):
         """
-        Project the Jacobians on u: u . dE/dp (N, P) per file unit, u . dE/dq (N, J) per unit of q.
+        Accumulate the parameter and joint columns of every record: the loop of both Jacobians.
 
-        ``columns``: the parameter columns wanted (others, and those of parameters E does
-        not depend on -- pivots, bars -- are zero); None for all.
+        A rotation's column is ``turn(axis, lever(origin))`` (the lever computed once per
+        origin, which the rotations of one joint -- urdf: its rpy and its motion -- share),
+        a translation's ``shift(axis)``, tool.x, y, z's ``tool_col`` of the last frame's
+        columns; each of the given ``shape`` per pose. Returns dp (P, ..., N) per file unit
+        and dq (J, ..., N) per unit of q, the chain rule of compliance applied.
         """
         want = None if columns is None else set(int(c) for c in columns)
-        u = np.ascontiguousarray(np.asarray(u, dtype=float).T)
-        E = self.E.T
         n = len(self.E)
-        dp = np.zeros((self.n_params, n))
-        dq = np.zeros((self.n_joints, n))
-        # u . (axis x (E - o)) = axis . ((E - o) x u): (E - o) x u once per origin, which
-        # the rotations of one joint (urdf: its rpy and its motion) share
-        moments: dict = {}
+        dp = np.zeros((self.n_params,) + shape + (n,))
+        dq = np.zeros((self.n_joints,) + shape + (n,))
+        levers: dict = {}
         for col, kind, axis, org, qj, qs, mult in self.records:
             need_p = col >= 0 and (want is None or col in want)
             if not need_p and qj < 0:
                 continue
             if kind == ROTATION:
-                w = moments.get(id(org))
+                w = levers.get(id(org))
                 if w is None:
-                    w = moments[id(org)] = (_cross(E - org, u), org)
-                g = _dot(axis, w[0])
+                    w = levers[id(org)] = (lever(org), org)    # org kept: its id stays its own
+                g = turn(axis, w[0])
                 if need_p:
                     dp[col] = g * DEG if mult is None else g * mult
             else:
-                g = _dot(axis, u)
+                g = shift(axis)
                 if need_p:
                     dp[col] = g if mult is None else g * mult
             if qj >= 0:
                 dq[qj] += g * qs
         for k in range(3):
             if want is None or int(self.tool[k]) in want:
-                dp[self.tool[k]] = _dot(self.cols[k], u)
-        return dp.T, self._chain_q(dq).T
+                dp[self.tool[k]] = tool_col(self.cols[k])
+        return dp, self._chain_q(dq)
+
+    def project(self, u: np.ndarray, columns=None) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Project the Jacobians on u: u . dE/dp (N, P) per file unit, u . dE/dq (N, J) per unit of q.
+
+        ``columns``: the parameter columns wanted (others, and those of parameters E does
+        not depend on -- pivots, bars -- are zero); None for all. Without forming the
+        (N, 3, P) array: u . (axis x (E - o)) = axis . ((E - o) x u).
+        """
+        u = np.ascontiguousarray(np.asarray(u, dtype=float).T)
+        E = self.E.T
+        dp, dq = self._sweep(columns, (), lambda org: _cross(E - org, u), _dot,
+                             lambda axis: _dot(axis, u), lambda c: _dot(c, u))
+        return dp.T, dq.T
 
     def jacobians(self, columns=None) -> tuple[np.ndarray, np.ndarray]:
         """
@@ -132,33 +145,10 @@ class Kin:
         a rotation's column is axis x (E - o), a translation's its axis. ``columns`` as
         :meth:`project`.
         """
-        want = None if columns is None else set(int(c) for c in columns)
         E = self.E.T
-        n = len(self.E)
-        dp = np.zeros((self.n_params, 3, n))
-        dq = np.zeros((self.n_joints, 3, n))
-        levers: dict = {}
-        for col, kind, axis, org, qj, qs, mult in self.records:
-            need_p = col >= 0 and (want is None or col in want)
-            if not need_p and qj < 0:
-                continue
-            if kind == ROTATION:
-                w = levers.get(id(org))
-                if w is None:
-                    w = levers[id(org)] = (E - org, org)
-                g = _cross(axis, w[0])
-                if need_p:
-                    dp[col] = g * DEG if mult is None else g * mult
-            else:
-                g = axis
-                if need_p:
-                    dp[col] = g if mult is None else g * mult
-            if qj >= 0:
-                dq[qj] += g * qs
-        for k in range(3):
-            if want is None or int(self.tool[k]) in want:
-                dp[self.tool[k]] = self.cols[k]
-        return dp.transpose(2, 1, 0), self._chain_q(dq).transpose(2, 1, 0)
+        dp, dq = self._sweep(columns, (3,), lambda org: E - org, _cross,
+                             lambda axis: axis, lambda c: c)
+        return dp.transpose(2, 1, 0), dq.transpose(2, 1, 0)
 
     def jacobian(self, columns=None) -> np.ndarray:
         """dE/dp (N, 3, P) per file unit (columns not wanted are zero)."""
@@ -178,22 +168,12 @@ class Kin:
         joint's rotation about u through o moves E by u x (E - o) and turns the frame
         about u; a translation along u moves E by u and turns nothing.
         """
-        n = len(self.E)
-        jp = np.zeros((n, 3, self.n_joints))
-        jw = np.zeros((n, 3, self.n_joints))
-        E = self.E.T
-        for _, kind, axis, org, qj, qs, _ in self.records:
-            if qj < 0:
-                continue
-            if kind == ROTATION:
-                jp[:, :, qj] += (_cross(axis, E - org) * qs).T
-                jw[:, :, qj] += (axis * qs).T
-            else:
-                jp[:, :, qj] += (axis * qs).T
-        if self.dtheta_dq is not None:
-            jp = jp @ self.dtheta_dq
-            jw = jw @ self.dtheta_dq
-        return jp, jw
+        jp = self.jacobians(columns=())[1]
+        jw = np.zeros((self.n_joints, 3, len(self.E)))
+        for _, kind, axis, _, qj, qs, _ in self.records:
+            if qj >= 0 and kind == ROTATION:
+                jw[qj] += axis * qs
+        return jp, self._chain_q(jw).transpose(2, 1, 0)
 
 
 def forward(model, q: np.ndarray, jacobians: bool = True,
