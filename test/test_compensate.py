@@ -278,7 +278,15 @@ def test_csv_in_csv_out_with_a_tcp(tmp_path, capsys, result_file):
      '0,0,0,0,0\n', '.csv', ["no column 'wrist_3_joint'"]),
     ('shoulder_pan_joint,shoulder_lift_joint,elbow_joint,wrist_1_joint,wrist_2_joint,'
      'wrist_3_joint\n0,-1,1,0,1,0\n0,-1,one,0,1,0\n', '.csv',
-     ["line 3, column elbow_joint: 'one' is not a number"]),
+     ["line 3 (target 1), column 'elbow_joint': 'one' is not a finite number (rad)"]),
+    ('shoulder_pan_joint,shoulder_lift_joint,elbow_joint,wrist_1_joint,wrist_2_joint,'
+     'wrist_3_joint,name\n0,-1,1,0,1,0,"first\ntarget"\n0,-1,1,0,1,,second\n', '.csv',
+     ["line 4 (target 1), column 'wrist_3_joint': '' is not a finite number (rad)"]),
+    ('shoulder_pan_joint,shoulder_lift_joint,elbow_joint,wrist_1_joint,wrist_2_joint,'
+     'wrist_3_joint,elbow_joint\n0,-1,1,0,1,0,1\n', '.csv',
+     ["the header names column 'elbow_joint' twice"]),
+    ('shoulder_pan_joint,shoulder_lift_joint,elbow_joint,wrist_1_joint,wrist_2_joint,'
+     'wrist_3_joint\n', '.csv', ['no target (a header row only)']),
     ('shoulder_pan_joint,shoulder_lift_joint,elbow_joint,wrist_1_joint,wrist_2_joint,'
      'wrist_3_joint\n0,-1.5708,1.5708,0,0,0\n0.17,-1.05,1.40,-1.75,1.05,0.52\n', '.csv',
      ['2 of 2 targets cannot be compensated', 'target 0:', 'target 1:',

@@ -135,10 +135,13 @@ def test_values_somewhat_outside_limits_are_used_and_counted():
 
 @pytest.mark.parametrize('text, where', [
     ('J1,J2,J3,J4\n0,0,0,0\n', "model joint 'J5'"),
+    ('J1,J2,J3,J4,J_5,x,y,z\n0,0,0.1,0,0,1,1,1\n',
+     "no column 'J5' for model joint 'J5' (did you mean 'J_5'?)"),
     ('J1,J2,J3,J4,J5,x,y\n0,0,0.1,0,0,1,1\n', "point measurement column 'z'"),
     ('J1,J2,J3,J4,J5,x,y,z\n0,0,0.1,0,0,1,1,1\n0,0,abc,0,0,1,1,1\n',
-     "line 3 (pose 1), column 'J3': 'abc'"),
-    ('J1,J2,J3,J4,J5,x,y,z\n0,0,0.1,0,0,1,1,\n', "line 2 (pose 0), column 'z': ''"),
+     "line 3 (pose 1), column 'J3': 'abc' is not a finite number (rad)"),
+    ('J1,J2,J3,J4,J5,x,y,z\n0,0,0.1,0,0,1,1,\n', "line 2 (pose 0), column 'z': '' is not a "
+     "finite number (m)"),
     ('J1,J2,J3,J4,J5,x,y,z\n0,0,0.1,0,0,1,nan,1\n', "column 'y': 'nan'"),
     ('J1,J2,J3,J4,J5,x,y,z\n0,0,0.1,0,0,1,1,1\n0,0,45,0,0,1,1,1\n',
      "line 3 (pose 1), column 'J3': 45 rad is far outside"),

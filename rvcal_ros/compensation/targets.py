@@ -31,6 +31,7 @@ import numpy as np
 
 from ..model import Model
 from ..model.urdf import rpy_of
+from ..poses.table import read_columns
 from ..yamlfile import dump_yaml, read_yaml
 from .solve import Compensation, CompensationError
 
@@ -107,52 +108,18 @@ def _read_yaml(path: Path, model: Model) -> tuple[list[str], np.ndarray]:
 
 
 def _read_csv(path: Path, model: Model) -> tuple[list[str], np.ndarray, list[str]]:
+    """Read a CSV target file with the pose tables' reader (the same units and refusals)."""
     try:
         text = path.read_text(encoding='utf-8-sig')
     except UnicodeDecodeError:
-        raise CompensationError(f'target file {path} is not a text file') from None
-    reader = csv.reader(io.StringIO(text))
-    header = next(reader, None)
-    if not header:
-        raise CompensationError(f'{path}: empty, expected a header row naming the joints')
-    header = [h.strip() for h in header]
+        raise CompensationError(f'{path}: not a text (UTF-8) CSV file') from None
     joints = model.joint_names
-    for j in joints:
-        if j not in header:
-            near = next((h for h in header if h not in joints and h.strip() == j), None)
-            raise CompensationError(f'{path}: no column {j!r} (the model\'s joints: '
-                                    f'{", ".join(joints)})'
-                                    + (f'; column {near!r} has spaces' if near else
-                                       _near(j, [h for h in header if h not in joints])))
-    if len(set(header)) != len(header):
-        dup = next(h for h in header if header.count(h) > 1)
-        raise CompensationError(f'{path}: column {dup!r} appears twice')
-    col = {h: k for k, h in enumerate(header)}
-    ignored = [h for h in header if h not in joints and h != NAME_COLUMN]
-    names, rows = [], []
-    for line, cells in enumerate(reader, start=2):
-        if not cells or all(not c.strip() for c in cells):
-            continue
-        if len(cells) != len(header):
-            raise CompensationError(f'{path}: line {line} has {len(cells)} cells, the header '
-                                    f'{len(header)}')
-        row = []
-        for j in joints:
-            cell = cells[col[j]].strip()
-            try:
-                v = float(cell)
-            except ValueError:
-                v = math.nan
-            if not math.isfinite(v):
-                raise CompensationError(f'{path}: line {line}, column {j}: {cell!r} is not a '
-                                        f'number (rad; m for a prismatic joint)')
-            row.append(v)
-        names.append(cells[col[NAME_COLUMN]].strip() if NAME_COLUMN in col
-                     else str(len(names)))
-        rows.append(row)
-    if not rows:
-        raise CompensationError(f'{path}: no target rows under the header')
-    return names, np.array(rows), ignored
+    cols = read_columns(text, str(path), joints, [f'model joint {j!r}' for j in joints],
+                        ['m' if p else 'rad' for p in model.prismatic], optional=(NAME_COLUMN,),
+                        row='target', error=CompensationError)
+    labels = cols.optional[0]
+    names = labels if labels is not None else [str(i) for i in range(len(cols.data))]
+    return names, cols.data, cols.ignored
 
 
 def _r(x: float, digits: int = 9) -> float:

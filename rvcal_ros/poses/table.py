@@ -21,6 +21,7 @@ Measured values are converted to the model's units (mm) here, at the boundary.
 from __future__ import annotations
 
 import csv
+import difflib
 import io
 import math
 from dataclasses import dataclass, field
@@ -124,68 +125,103 @@ def parse_table(text: str, model: Model, columns: dict[str, str] | None = None,
             raise TableError(f'--columns: {name!r} is not a column of model {model.name!r} '
                              f'(its joints, {", ".join(vcols) + ", " if vcols else ""}'
                              f'{SETUP_COLUMN})')
+    kinds = [('model joint ' if n in model.joint_names else
+              f'{measurement_of(model).name} measurement column ') + repr(n) for n in wanted]
+    units = [('m' if model.prismatic[model.joint_names.index(n)] else 'rad')
+             if n in model.joint_names else 'm' for n in wanted]
+    cols = read_columns(text, source, [columns.get(n, n) for n in wanted], kinds, units,
+                        optional=(columns.get(SETUP_COLUMN, SETUP_COLUMN),),
+                        option=None if columns else '--columns')
+    data, lines = cols.data, cols.lines
+    setups = cols.optional[0]
+    ignored = cols.ignored
+    J = model.n_joints
+    q = data[:, :J]
+    beyond = _check_limits(model, q, [columns.get(n, n) for n in model.joint_names], source,
+                           lines)
+    values = data[:, J:] * M_TO_MM if vcols else None
+    if setups is not None and not any(setups):
+        setups = None
+    return Table(source, q, values, setups, ignored, beyond)
+
+
+@dataclass
+class Columns:
+    """The numeric columns of a CSV text, read by :func:`read_columns`."""
+
+    data: np.ndarray                     # (N, k) in the file's units, the order asked
+    optional: list                       # per optional column: its cells (N,) or None
+    ignored: list[str]                   # header columns not read
+    lines: list[int]                     # lines[1 + i]: the file line of row i
+
+
+def read_columns(text: str, source: str, names: list[str], kinds: list[str],
+                 units: list[str], optional=(), row: str = 'pose', option: str | None = None,
+                 error=TableError) -> Columns:
+    """
+    Read the numeric columns ``names`` (and the text columns ``optional``) of a CSV text.
+
+    One reader for pose tables and compensation targets (joint values in JointState
+    units, rad; m for a prismatic joint: ``units`` names each column's). A header row,
+    then one row per ``row`` (blank lines skipped, a quoted newline counted in the line
+    numbers). Refused in one line naming the place, as ``error``: no header, a header
+    naming a column twice, a column of ``names`` missing (``kinds`` says what it holds;
+    ``option`` names the command-line option that maps other names), a row with another
+    number of cells than the header, a cell that is not a finite number, no row.
+    """
     try:
         rows = list(csv.reader(io.StringIO(text)))
     except csv.Error as exc:
-        raise TableError(f'{source}: not a CSV file ({exc})') from None
+        raise error(f'{source}: not a CSV file ({exc})') from None
     rows = [r for r in rows if any(c.strip() for c in r)]      # blank lines
     if not rows:
-        raise TableError(f'{source}: empty (a header row naming the columns is expected)')
+        raise error(f'{source}: empty (a header row naming the columns is expected)')
     header = [c.strip() for c in rows[0]]
     seen = set()
     for c in header:
         if c in seen:
-            raise TableError(f'{source}: the header names column {c!r} twice')
+            raise error(f'{source}: the header names column {c!r} twice')
         seen.add(c)
     where = {c: i for i, c in enumerate(header)}
-
-    def column(name: str) -> str:
-        return columns.get(name, name)
-    missing = [column(n) for n in wanted if column(n) not in where]
+    missing = [k for k, n in enumerate(names) if n not in where]
     if missing:
-        what = [('model joint ' if n in model.joint_names else
-                 f'{measurement_of(model).name} measurement column ') + repr(column(n))
-                for n in wanted if column(n) in missing]
-        raise TableError(f'{source}: no column for {what[0]}'
-                         + (f' (nor {len(missing) - 1} more: '
-                            f'{", ".join(missing[1:])})' if len(missing) > 1 else '')
-                         + f'; the columns are {", ".join(header)}'
-                         + ('; --columns NAME=COLUMN maps other names' if not columns else ''))
-    used = {column(n) for n in wanted}
-    has_setup = column(SETUP_COLUMN) in where
-    if has_setup:
-        used.add(column(SETUP_COLUMN))
+        k = missing[0]
+        others = [c for c in header if c not in names]
+        near = difflib.get_close_matches(names[k], others, n=1, cutoff=0.5)
+        raise error(f'{source}: no column {names[k]!r} for {kinds[k]}'
+                    + (f' (nor {len(missing) - 1} more: '
+                       f'{", ".join(names[j] for j in missing[1:])})'
+                       if len(missing) > 1 else '')
+                    + (f' (did you mean {near[0]!r}?)' if near else '')
+                    + f'; the columns are {", ".join(header)}'
+                    + (f'; {option} NAME=COLUMN maps other names' if option else ''))
+    used = set(names) | {c for c in optional if c in where}
     ignored = [c for c in header if c not in used]
     body = rows[1:]
     if not body:
-        raise TableError(f'{source}: no pose (a header row only)')
-    data = np.empty((len(body), len(wanted)))
-    setups = [] if has_setup else None
+        raise error(f'{source}: no {row} (a header row only)')
+    data = np.empty((len(body), len(names)))
+    texts = [[] if c in where else None for c in optional]
     lines = _line_numbers(text, len(rows))
-    for i, row in enumerate(body):
+    for i, cells in enumerate(body):
         line = lines[i + 1]
-        if len(row) != len(header):
-            raise TableError(f'{source}: line {line} (pose {i}) has {len(row)} cells, the '
-                             f'header {len(header)}')
-        for j, name in enumerate(wanted):
-            cell = row[where[column(name)]].strip()
+        if len(cells) != len(header):
+            raise error(f'{source}: line {line} ({row} {i}) has {len(cells)} cells, the '
+                        f'header {len(header)}')
+        for j, name in enumerate(names):
+            cell = cells[where[name]].strip()
             try:
                 x = float(cell)
             except ValueError:
                 x = math.nan
             if not math.isfinite(x):
-                raise TableError(f'{source}: line {line} (pose {i}), column '
-                                 f'{column(name)!r}: {cell!r} is not a finite number')
+                raise error(f'{source}: line {line} ({row} {i}), column {name!r}: {cell!r} '
+                            f'is not a finite number ({units[j]})')
             data[i, j] = x
-        if has_setup:
-            setups.append(row[where[column(SETUP_COLUMN)]].strip())
-    J = model.n_joints
-    q = data[:, :J]
-    beyond = _check_limits(model, q, [column(n) for n in model.joint_names], source, lines)
-    values = data[:, J:] * M_TO_MM if vcols else None
-    if setups is not None and not any(setups):
-        setups = None
-    return Table(source, q, values, setups, ignored, beyond)
+        for c, out in zip(optional, texts):
+            if out is not None:
+                out.append(cells[where[c]].strip())
+    return Columns(data, texts, ignored, lines)
 
 
 def _line_numbers(text: str, n_rows: int) -> list[int]:
