@@ -17,15 +17,19 @@ from ..model.kinematics import forward
 from .base import Measurement, Rows, setup_index
 
 
-def sphere_rows(kin, vec: np.ndarray, pivots: np.ndarray, lengths: np.ndarray,
-                s: np.ndarray, extra: np.ndarray | None, jacobians: bool, columns) -> Rows:
+def sphere_rows(model, q, setup, vec: np.ndarray, lengths: np.ndarray, extra,
+                jacobians: bool, columns) -> Rows:
     """
-    Return the rows r = |E - D_s| - (L_s + extra) of a sphere constraint.
+    Return the rows r = |E - D_s| - (L_s + extra) of a sphere constraint, E at joints q.
 
-    ``pivots`` (S, 3) and ``lengths`` (S,) are layout indices of each setup's centre and
-    radius (a bar, or a station's length at zero reading); ``extra`` (N,) is added to
-    the radius (a distance reading) or None.
+    The one residual of a ball-bar and a distance instrument: D_s the pivot of each pose's
+    setup (``setup``, as :func:`~.base.setup_index` takes it), ``lengths`` (S,) the layout
+    indices of each setup's radius (a bar, or a station's length at zero reading);
+    ``extra`` (N,) is added to the radius (a distance reading) or None.
     """
+    kin = forward(model, q, jacobians=jacobians, vector=vec)
+    s = setup_index(model, len(kin.E), setup)
+    pivots = model.layout.pivots
     if len(pivots) == 1:
         D = vec[pivots[0]]
         L = vec[lengths[0]]
@@ -33,7 +37,7 @@ def sphere_rows(kin, vec: np.ndarray, pivots: np.ndarray, lengths: np.ndarray,
         D = vec[pivots][s]
         L = vec[lengths][s]
     if extra is not None:
-        L = L + extra
+        L = L + np.asarray(extra, dtype=float).reshape(len(s), 1)[:, 0]
     diff = kin.E - D
     dist = np.linalg.norm(diff, axis=1)
     r = dist - L
@@ -48,6 +52,19 @@ def sphere_rows(kin, vec: np.ndarray, pivots: np.ndarray, lengths: np.ndarray,
     return Rows(r[:, None], dr_dp[:, None, :], dr_dq[:, None, :], kin.E)
 
 
+def pivot_markers(model, frame, ns: str, rgb: tuple, unnamed: str) -> list[dict]:
+    """Return a sphere per setup's pivot (a ball-bar's or a station's) and its name."""
+    from ..output.markers import PIVOT_MM, MM, SPHERE, TEXT_VIEW_FACING, color, marker
+    out = []
+    for k, name in enumerate(model.setup_names):
+        D = model.pivot_of(k)
+        out.append(marker(frame, ns, k, SPHERE, D, PIVOT_MM * MM, color(*rgb)))
+        out.append(marker(frame, ns, 1000 + k, TEXT_VIEW_FACING,
+                          D + np.array([0.0, 0.0, 2 * PIVOT_MM]), 0.03, color(1, 1, 1),
+                          text=name or unnamed))
+    return out
+
+
 class BallBar(Measurement):
     """A fixed ball-bar: |E - D_s| = L_s at every pose (see the module's text)."""
 
@@ -59,10 +76,8 @@ class BallBar(Measurement):
     closed_loop = True
 
     def rows(self, model, q, setup, values, vector, jacobians=True, columns=None) -> Rows:
-        kin = forward(model, q, jacobians=jacobians, vector=vector)
-        lay = model.layout
-        s = setup_index(model, len(kin.E), setup)
-        return sphere_rows(kin, vector, lay.pivots, lay.bars, s, None, jacobians, columns)
+        return sphere_rows(model, q, setup, vector, model.layout.bars, None, jacobians,
+                           columns)
 
     def consistent(self, model, q, setup=None, values=None, vector=None):
         return project_to_loop(model, q, vector, setup=setup), None
@@ -86,19 +101,10 @@ class BallBar(Measurement):
 
     def markers(self, model, frame, q=None, setup=None, values=None) -> list[dict]:
         """Return a sphere per setup's pivot D (and its name), and its bar sphere."""
-        from ..output.markers import PIVOT_MM, MM, SPHERE, TEXT_VIEW_FACING, color, marker
-        out = []
-        for k, name in enumerate(model.setup_names):
-            D = model.pivot_of(k)
-            L = model.bar_of(k)
-            out.append(marker(frame, 'pivots', k, SPHERE, D, PIVOT_MM * MM,
-                              color(0.2, 0.4, 1)))
-            out.append(marker(frame, 'pivots', 1000 + k, TEXT_VIEW_FACING,
-                              D + np.array([0.0, 0.0, 2 * PIVOT_MM]), 0.03, color(1, 1, 1),
-                              text=name or 'pivot'))
-            out.append(marker(frame, 'bar_sphere', k, SPHERE, D, 2 * L * MM,
-                              color(0.6, 0.6, 0.9, 0.12)))
-        return out
+        from ..output.markers import MM, SPHERE, color, marker
+        return pivot_markers(model, frame, 'pivots', (0.2, 0.4, 1), 'pivot') + [
+            marker(frame, 'bar_sphere', k, SPHERE, model.pivot_of(k), 2 * model.bar_of(k) * MM,
+                   color(0.6, 0.6, 0.9, 0.12)) for k in range(len(model.setup_names))]
 
 
 def project_to_loop(model, q: np.ndarray, vector: np.ndarray | None = None,

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..model.kinematics import forward
-from .ballbar import sphere_rows
+from .ballbar import pivot_markers, sphere_rows
 from .base import Measurement, Rows, setup_index
 
 
@@ -32,22 +32,15 @@ class Distance(Measurement):
     needs_sigma = True
 
     def rows(self, model, q, setup, values, vector, jacobians=True, columns=None) -> Rows:
-        kin = forward(model, q, jacobians=jacobians, vector=vector)
-        lay = model.layout
-        s = setup_index(model, len(kin.E), setup)
-        m = None if values is None else np.asarray(values, dtype=float).reshape(len(s), 1)[:, 0]
-        out = sphere_rows(kin, vector, lay.pivots, lay.length0s, s, m, jacobians, columns)
+        out = sphere_rows(model, q, setup, vector, model.layout.length0s, values, jacobians,
+                          columns)
         if values is None:
             out.r = np.zeros_like(out.r)           # the model's own reading
         return out
 
     def predict(self, model, q, setup=None, vector=None):
         vec = model.vector if vector is None else vector
-        kin = forward(model, q, jacobians=False, vector=vec)
-        lay = model.layout
-        s = setup_index(model, len(kin.E), setup)
-        D = vec[lay.pivots][s]
-        return (np.linalg.norm(kin.E - D, axis=1) - vec[lay.length0s][s])[:, None]
+        return sphere_rows(model, q, setup, vec, model.layout.length0s, None, False, None).r
 
     def label(self, model, direction):
         params = [model.layout.param(k) for k in direction]
@@ -64,16 +57,8 @@ class Distance(Measurement):
 
     def markers(self, model, frame, q=None, setup=None, values=None) -> list[dict]:
         """Return a sphere per station (and its name), and each pose's measured range."""
-        from ..output.markers import (LINE_LIST, MM, PIVOT_MM, SPHERE, TEXT_VIEW_FACING,
-                                      color, marker, point_m)
-        out = []
-        for k, name in enumerate(model.setup_names):
-            D = model.pivot_of(k)
-            out.append(marker(frame, 'stations', k, SPHERE, D, PIVOT_MM * MM,
-                              color(0.2, 0.7, 1)))
-            out.append(marker(frame, 'stations', 1000 + k, TEXT_VIEW_FACING,
-                              D + np.array([0.0, 0.0, 2 * PIVOT_MM]), 0.03, color(1, 1, 1),
-                              text=name or 'station'))
+        from ..output.markers import LINE_LIST, MM, color, marker, point_m
+        out = pivot_markers(model, frame, 'stations', (0.2, 0.7, 1), 'station')
         if q is None or values is None or not len(q):
             return out
         s = setup_index(model, len(q), setup)
