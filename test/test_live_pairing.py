@@ -23,6 +23,30 @@ from test_live_instruments import HOLD_S, RATE, WINDOW, Rig, set_param
 
 
 # ============================================================================ pairing
+def _calibrator(tmp_path, model):
+    """Start the calibrator node on ``model``, its results under tmp_path/results."""
+    return start_node('rvcal_ros.nodes.calibrator',
+                      {'model_file': model, 'log_dir': str(tmp_path / 'results')}, tmp_path,
+                      name='cal')
+
+
+def _instrument_nodes(tmp_path, model, seed):
+    """Start the simulated arm with its instrument, the recorder and the calibrator."""
+    sim = start_node('rvcal_ros.nodes.sim_arm',
+                     {'model_file': model, 'rate_hz': RATE, 'n_poses': 40, 'hold_s': HOLD_S,
+                      'seed': seed, 'speed_deg_s': 120.0}, tmp_path)
+    rec = start_node('rvcal_ros.nodes.recorder',
+                     {'model_file': model, 'log_dir': str(tmp_path / 'rec'),
+                      'still_window_s': WINDOW, 'stale_s': 0.5}, tmp_path, name='rec')
+    return sim, rec, _calibrator(tmp_path, model)
+
+
+def _status_says(status, key, value) -> bool:
+    """Tell whether the latest calibrator status has ``key`` = ``value``."""
+    return any(kv.key == key and kv.value == str(value)
+               for m in status[-1:] for st in m.status for kv in st.values)
+
+
 class Feed:
     """Plays a recorder with an instrument: poses, capture events and measurements."""
 
@@ -65,9 +89,7 @@ def test_the_calibrator_pairs_poses_and_measurements_by_stamp(tmp_path):
     model = load_model(model_file)
     sim = simulate_session(model, 16, seed=11, rate_hz=20.0, hold_s=0.5)
     q, V = sim.hold_means(), sim.values
-    cal = start_node('rvcal_ros.nodes.calibrator',
-                     {'model_file': model_file, 'log_dir': str(tmp_path / 'results')},
-                     tmp_path, name='cal')
+    cal = _calibrator(tmp_path, model_file)
     try:
         with RosClient('pairing') as c:
             assert c.wait_for_service('/rvcal/calibrate', timeout=30.0), node_log(cal)
@@ -78,13 +100,9 @@ def test_the_calibrator_pairs_poses_and_measurements_by_stamp(tmp_path):
             # a pose whose measurement is late: waited for, then used
             late = feed.capture(q[14], V[14], measure=False)
 
-            def status_is(key, n):
-                return any(kv.key == key and kv.value == str(n)
-                           for m in status[-1:] for st in m.status for kv in st.values)
-
             def count(n):
-                return status_is('measurement_messages', n)
-            assert c.spin_until(lambda: count(14) and status_is('poses', 15), 20.0)
+                return _status_says(status, 'measurement_messages', n)
+            assert c.spin_until(lambda: count(14) and _status_says(status, 'poses', 15), 20.0)
             from std_srvs.srv import Trigger
             future = c._clients['/rvcal/calibrate'].call_async(Trigger.Request())
             c.spin_for(1.0)
@@ -97,7 +115,7 @@ def test_the_calibrator_pairs_poses_and_measurements_by_stamp(tmp_path):
             assert 'residual RMS' in r.message
             # a pose whose measurement never comes: refused as a pose that never came
             feed.capture(q[15], V[15], measure=False)
-            assert c.spin_until(lambda: count(15) and status_is('poses', 16), 20.0)
+            assert c.spin_until(lambda: count(15) and _status_says(status, 'poses', 16), 20.0)
             r = c.call_trigger('/rvcal/calibrate', 30.0)
             assert not r.success
             assert r.message.startswith('the measurement of pose 15 has not arrived on '
@@ -123,15 +141,7 @@ def test_the_calibrator_pairs_poses_and_measurements_by_stamp(tmp_path):
 def test_a_laser_tracer_session_through_the_services(tmp_path):
     """A distance instrument (Range) captured, paired and verified live, end to end."""
     model = instrument_model(tmp_path, 'distance', sigma_mm=0.05)
-    sim = start_node('rvcal_ros.nodes.sim_arm',
-                     {'model_file': model, 'rate_hz': RATE, 'n_poses': 40, 'hold_s': HOLD_S,
-                      'seed': 9, 'speed_deg_s': 120.0}, tmp_path)
-    rec = start_node('rvcal_ros.nodes.recorder',
-                     {'model_file': model, 'log_dir': str(tmp_path / 'rec'),
-                      'still_window_s': WINDOW, 'stale_s': 0.5}, tmp_path, name='rec')
-    cal = start_node('rvcal_ros.nodes.calibrator',
-                     {'model_file': model, 'log_dir': str(tmp_path / 'results')}, tmp_path,
-                     name='cal')
+    sim, rec, cal = _instrument_nodes(tmp_path, model, seed=9)
     try:
         with RosClient('tracer') as c:
             assert c.wait_for_service('/rvcal/capture', timeout=30.0), node_log(rec)
@@ -168,9 +178,7 @@ def test_verify_captures_of_a_fixed_ball_bar_are_kept_out_and_reported(tmp_path)
     model = load_model(MODEL)
     sim = simulate_session(model, 16, seed=4, rate_hz=20.0, hold_s=0.5)
     q = sim.hold_means()
-    cal = start_node('rvcal_ros.nodes.calibrator',
-                     {'model_file': MODEL, 'log_dir': str(tmp_path / 'results')}, tmp_path,
-                     name='cal')
+    cal = _calibrator(tmp_path, MODEL)
     try:
         with RosClient('ballbar_verify') as c:
             assert c.wait_for_service('/rvcal/calibrate', timeout=30.0), node_log(cal)
@@ -180,9 +188,7 @@ def test_verify_captures_of_a_fixed_ball_bar_are_kept_out_and_reported(tmp_path)
             for i in range(16):
                 feed.capture(q[i], None, role='verify' if i in (3, 9, 15) else 'calibrate',
                              measure=False)
-            assert c.spin_until(lambda: any(
-                kv.key == 'poses' and kv.value == '16' for m in status[-1:]
-                for st in m.status for kv in st.values), 20.0)
+            assert c.spin_until(lambda: _status_says(status, 'poses', 16), 20.0)
             r = c.call_trigger('/rvcal/calibrate', 60.0)
             assert r.success, r.message
             assert 'poses 13/13 used' in r.message and '; verify: 3 poses' in r.message
@@ -202,11 +208,8 @@ def test_verify_captures_of_a_fixed_ball_bar_are_kept_out_and_reported(tmp_path)
             feed2 = Feed(c, '20260101-000001_ballbar', instrument=False)
             for i in range(3):
                 feed2.capture(q[i], None, role='verify', measure=False)
-            assert c.spin_until(lambda: any(
-                kv.key == 'session' and kv.value == feed2.session for m in status[-1:]
-                for st in m.status for kv in st.values) and any(
-                kv.key == 'poses' and kv.value == '3' for m in status[-1:]
-                for st in m.status for kv in st.values), 20.0)
+            assert c.spin_until(lambda: _status_says(status, 'session', feed2.session)
+                                and _status_says(status, 'poses', 3), 20.0)
             r = c.call_trigger('/rvcal/calibrate', 60.0)
             assert not r.success
             assert r.message == ('no poses to calibrate from: all 3 usable captures are '
@@ -240,9 +243,7 @@ def test_capture_events_that_come_after_their_poses_are_waited_for(tmp_path):
     model = load_model(MODEL)
     q = simulate_session(model, 16, seed=4, rate_hz=20.0, hold_s=0.5).hold_means()
     verify = (3, 9, 15)
-    cal = start_node('rvcal_ros.nodes.calibrator',
-                     {'model_file': MODEL, 'log_dir': str(tmp_path / 'results')}, tmp_path,
-                     name='cal')
+    cal = _calibrator(tmp_path, MODEL)
     try:
         with RosClient('events_late') as c:
             assert c.wait_for_service('/rvcal/calibrate', timeout=30.0), node_log(cal)
@@ -251,9 +252,8 @@ def test_capture_events_that_come_after_their_poses_are_waited_for(tmp_path):
             for i in range(16):
                 feed.capture(q[i], None, role='verify' if i in verify else 'calibrate',
                              measure=False)
-            assert c.spin_until(lambda: any(            # the poses, in arrival order
-                kv.key == 'poses' and kv.value == '16' for m in status[-1:]
-                for st in m.status for kv in st.values), 20.0)
+            # the poses, in arrival order
+            assert c.spin_until(lambda: _status_says(status, 'poses', 16), 20.0)
             future = c._clients['/rvcal/calibrate'].call_async(Trigger.Request())
             for e in feed.held:         # session_start and the captures, only now
                 Feed.event(feed, e)
@@ -317,15 +317,7 @@ def test_a_tracker_session_calibrates_live_as_offline(tmp_path):
     """The calibration through the service equals ``rvcal calibrate`` on the session log."""
     from ros_helpers import calibrate_offline, result_of_reply
     model = instrument_model(tmp_path, 'point', sigma_mm=0.05)
-    sim = start_node('rvcal_ros.nodes.sim_arm',
-                     {'model_file': model, 'rate_hz': RATE, 'n_poses': 40, 'hold_s': HOLD_S,
-                      'seed': 13, 'speed_deg_s': 120.0}, tmp_path)
-    rec = start_node('rvcal_ros.nodes.recorder',
-                     {'model_file': model, 'log_dir': str(tmp_path / 'rec'),
-                      'still_window_s': WINDOW, 'stale_s': 0.5}, tmp_path, name='rec')
-    cal = start_node('rvcal_ros.nodes.calibrator',
-                     {'model_file': model, 'log_dir': str(tmp_path / 'results')}, tmp_path,
-                     name='cal')
+    sim, rec, cal = _instrument_nodes(tmp_path, model, seed=13)
     procs = [sim, rec, cal]
     try:
         with RosClient('parity') as c:
