@@ -22,9 +22,11 @@ from rvcal_ros.bag.cdr import (CdrError, decode_point_stamped, decode_range,
                                encode_point_stamped, encode_range)
 from rvcal_ros.bag.measurements import MEASUREMENTS_TOPIC, POINT_STAMPED, RANGE
 from rvcal_ros.cli import main
-from rvcal_ros.model import load_model, model_from_dict
+from rvcal_ros.model import load_model
 from rvcal_ros.poses.measured import average_over
 from rvcal_ros.poses.table import read_table
+
+from instrument_helpers import paper_variant
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / 'config' / 'rv3aj_paper.yaml'
@@ -97,25 +99,6 @@ def test_schemas_come_from_the_installed_share_folder():
 
 
 # ----- simulated sessions ------------------------------------------------------------------
-def _variant(kind: str):
-    m = load_model(PAPER)
-    robot = [n for n in m.free if m.layout.param(n).group in ('joint', 'tool')]
-    d = m.to_dict()
-    for k in ('pivot', 'bar_length', 'bars', 'setups', 'cups'):
-        d.pop(k, None)
-    d['uncertainty'] = {}
-    d['free'] = robot
-    if kind == 'point':
-        d['measurement'] = {'type': 'point', 'sigma_mm': 0.05, 'frame': 'auto',
-                            'topic': '/tracker/point'}
-    else:
-        d['measurement'] = {'type': 'distance', 'sigma_mm': 0.02}
-        d['pivot'] = {'x': 417.0, 'y': 0.0, 'z': 30.0}
-        d['length0'] = 250.0
-        d['free'] = robot + ['pivot.x', 'pivot.z']
-    return model_from_dict(d, f'paper_{kind}')
-
-
 @pytest.fixture(scope='module')
 def sessions(tmp_path_factory):
     """Per instrument: its model file, an extracted and a captured session, the truth."""
@@ -123,7 +106,7 @@ def sessions(tmp_path_factory):
     out = {}
     for kind in ('point', 'distance'):
         model = root / f'{kind}.yaml'
-        _variant(kind).save(model)
+        paper_variant(kind, '/tracker/point' if kind == 'point' else None).save(model)
         bag, cap, truth = root / f'{kind}_bag', root / f'{kind}_cap', root / f'{kind}_t.yaml'
         assert main(['simulate', '--model', str(model), '--out', str(bag), '--poses', '30',
                      '--seed', '5', '--truth-out', str(truth)]) == 0

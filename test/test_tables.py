@@ -18,32 +18,15 @@ import yaml
 from rvcal_ros.cli import main
 from rvcal_ros.estimation.accuracy import predicted_residuals
 from rvcal_ros.estimation.calibrate import calibrate
-from rvcal_ros.model import load_model, model_from_dict
+from rvcal_ros.model import load_model
 from rvcal_ros.poses.table import (LIMIT_SLACK, TableError, parse_columns, parse_table,
                                    read_table, table_text, write_table)
+
+from instrument_helpers import paper_variant
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / 'config' / 'rv3aj_paper.yaml'
 CELLS = ROOT / 'config' / 'rv3aj_paper_cells.yaml'
-
-
-def _variant(kind: str):
-    """Return the paper robot with a point or distance instrument (its own parameters free)."""
-    m = load_model(PAPER)
-    robot = [n for n in m.free if m.layout.param(n).group in ('joint', 'tool')]
-    d = m.to_dict()
-    for k in ('pivot', 'bar_length', 'bars', 'setups', 'cups'):
-        d.pop(k, None)
-    d['uncertainty'] = {}
-    d['free'] = robot
-    if kind == 'point':
-        d['measurement'] = {'type': 'point', 'sigma_mm': 0.05, 'frame': 'auto'}
-    else:
-        d['measurement'] = {'type': 'distance', 'sigma_mm': 0.02}
-        d['pivot'] = {'x': 417.0, 'y': 0.0, 'z': 30.0}
-        d['length0'] = 250.0
-        d['free'] = robot + ['pivot.x', 'pivot.z']
-    return model_from_dict(d, f'paper_{kind}')
 
 
 @pytest.fixture(scope='module')
@@ -53,7 +36,7 @@ def models(tmp_path_factory):
     out = {'ballbar': PAPER}
     for kind in ('point', 'distance'):
         path = root / f'{kind}.yaml'
-        _variant(kind).save(path)
+        paper_variant(kind).save(path)
         out[kind] = path
     return out
 
@@ -83,7 +66,7 @@ def _err_line(capsys) -> str:
 # ----- the table format --------------------------------------------------------------------
 @pytest.mark.parametrize('kind', ['ballbar', 'point', 'distance'])
 def test_round_trip_is_exact(kind, tmp_path):
-    model = load_model(PAPER) if kind == 'ballbar' else _variant(kind)
+    model = load_model(PAPER) if kind == 'ballbar' else paper_variant(kind)
     rng = np.random.default_rng(1)
     lim = model.q_limits
     q = lim[:, 0] + rng.random((7, model.n_joints)) * (lim[:, 1] - lim[:, 0])
@@ -104,7 +87,7 @@ def test_round_trip_is_exact(kind, tmp_path):
 
 
 def test_setup_column_and_columns_mapping():
-    model = _variant('point')
+    model = paper_variant('point')
     text = ('stamp,J5,J4,J3,J2,J1,px,py,pz,note\n'
             '1,0.1,0.2,0.3,0.4,0.5,1.0,2.0,3.0,a\n'
             '2,0.0,0.0,0.1,0.0,0.0,1.5,2.5,3.5,b\n')
@@ -152,7 +135,7 @@ def test_values_somewhat_outside_limits_are_used_and_counted():
 ])
 def test_bad_tables_name_the_problem(text, where):
     with pytest.raises(TableError) as exc:
-        parse_table(text, _variant('point'), source='t.csv')
+        parse_table(text, paper_variant('point'), source='t.csv')
     msg = str(exc.value)
     assert where in msg and msg.startswith('t.csv') and '\n' not in msg
 
@@ -162,7 +145,7 @@ def test_bad_columns_option():
         with pytest.raises(TableError, match=what):
             parse_columns(text)
     with pytest.raises(TableError, match="'w' is not a column of model"):
-        parse_table('J1\n0\n', _variant('point'), {'w': 'x'})
+        parse_table('J1\n0\n', paper_variant('point'), {'w': 'x'})
 
 
 # ----- rvcal calibrate, table and plan --next on tables ------------------------------------
@@ -216,23 +199,20 @@ def _run_bad(argv, capsys):
 def test_calibrate_refusals_one_line_nothing_written(models, tmp_path, capsys):
     out = tmp_path / 'r.yaml'
     point = str(models['point'])
-    cases = []
-    p = tmp_path / 'few.csv'
-    p.write_text('J1,J2,J3,J4,J5,x,y,z\n0,0,0.1,0,0,1,1,1\n0.1,0.2,0.3,0.1,0,1,1.1,1\n')
-    cases.append((p, 'needs at least 3 poses'))
-    p = tmp_path / 'nojoint.csv'
-    p.write_text('J1,J2,J3,J4,x,y,z\n0,0,0.1,0,1,1,1\n')
-    cases.append((p, "model joint 'J5'"))
-    p = tmp_path / 'nomeasure.csv'
-    p.write_text('J1,J2,J3,J4,J5\n0,0,0.1,0,0\n')
-    cases.append((p, "point measurement column 'x'"))
-    p = tmp_path / 'text.csv'
-    p.write_text('J1,J2,J3,J4,J5,x,y,z\n0,0,0.1,0,0,1,1,1\n0,0,0.1,zero,0,1,1,1\n')
-    cases.append((p, "line 3 (pose 1), column 'J4'"))
-    p = tmp_path / 'deg.csv'
-    p.write_text('J1,J2,J3,J4,J5,x,y,z\n0,0,0.1,0,0,1,1,1\n0,30,0.1,0,0,1,1,1\n')
-    cases.append((p, "line 3 (pose 1), column 'J2': 30 rad is far outside"))
-    for path, what in cases:
+    for name, text, what in [
+            ('few', 'J1,J2,J3,J4,J5,x,y,z\n0,0,0.1,0,0,1,1,1\n0.1,0.2,0.3,0.1,0,1,1.1,1\n',
+             'needs at least 3 poses'),
+            ('nojoint', 'J1,J2,J3,J4,x,y,z\n0,0,0.1,0,1,1,1\n',
+             "model joint 'J5'"),
+            ('nomeasure', 'J1,J2,J3,J4,J5\n0,0,0.1,0,0\n',
+             "point measurement column 'x'"),
+            ('text', 'J1,J2,J3,J4,J5,x,y,z\n0,0,0.1,0,0,1,1,1\n0,0,0.1,zero,0,1,1,1\n',
+             "line 3 (pose 1), column 'J4'"),
+            ('deg', 'J1,J2,J3,J4,J5,x,y,z\n0,0,0.1,0,0,1,1,1\n0,30,0.1,0,0,1,1,1\n',
+             "line 3 (pose 1), column 'J2': 30 rad is far outside"),
+    ]:
+        path = tmp_path / f'{name}.csv'
+        path.write_text(text)
         code, line = _run_bad(['calibrate', str(path), '--model', point, '--out', str(out)],
                               capsys)
         assert code == 2 and line.startswith('rvcal calibrate: error:') and what in line, line
