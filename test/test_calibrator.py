@@ -1,4 +1,5 @@
 """The calibrator node across processes: poses and events published by the test itself."""
+import contextlib
 import importlib.util
 import json
 import subprocess
@@ -94,11 +95,17 @@ class Publisher:
         self.session, self.model_file = session, model_file
         self.records: list = []                 # (topic, CDR bytes), in publishing order
         self.t = start_ns if start_ns is not None else time.time_ns()
+        self.client = client
         self.poses = client.publisher(JointState, '/rvcal/poses', QOS_LATCHED)
         self.events = client.publisher(String, '/rvcal/events', QOS_LATCHED)
         if session is not None:
             self.event({'event': 'session_start', 'recorder': '/rvcal/recorder',
                         'model': model.name, 'setup': ''})
+
+    def subscribed(self) -> bool:
+        """Wait until a subscriber (the calibrator) takes both the poses and the events."""
+        return (self.client.wait_for_subscriber(self.poses)
+                and self.client.wait_for_subscriber(self.events))
 
     def capture(self, q, names=None, positions=None, setup='', pose_later=False):
         """
@@ -153,6 +160,22 @@ class Publisher:
             w.write(topic, data, 10**18 + k)
         w.close()
         return folder
+
+
+@contextlib.contextmanager
+def _calibrator(tmp_path, client: str, log_dir, params=None, model_file=MODEL, **start):
+    """
+    Run the calibrator node (results in ``log_dir``) and a client: yield (process, client).
+
+    The node is stopped at the end, and must exit 0 (its log's tail otherwise).
+    """
+    proc = start_node(CAL, {'model_file': model_file, 'log_dir': str(log_dir),
+                            **(params or {})}, tmp_path, ros_env(tmp_path), **start)
+    try:
+        with RosClient(client) as c:
+            yield proc, c
+    finally:
+        assert stop(proc) == 0, node_log(proc)[-2000:]
 
 
 def _calibrate(c, pub, tmp_path, timeout=60, target_accuracy=0.1):
@@ -224,7 +247,7 @@ def test_live_session(tmp_path, model, poses):
             status = _status(c)
             results = c.collect(String, '/rvcal/calibration', QOS_RESULT)
             pub = Publisher(c, model)
-            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
+            assert pub.subscribed()
             for q in poses[:3]:
                 pub.capture(q)
             kv = _wait_status(c, status, lambda kv: kv['poses'] == '3')
@@ -311,45 +334,38 @@ def test_restarted_recorder_new_session_followed(tmp_path, model, poses):
 
     The new session's discard_last removes its own pose (not one of the old session's).
     """
-    proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(tmp_path)}, tmp_path,
-                      ros_env(tmp_path))
-    try:
-        with RosClient('cal_restart') as c:
-            status = _status(c)
-            results = _results(c)
-            with RosClient('old_recorder') as old:
-                pub = Publisher(old, model, session='20260101-100000_old')
-                assert old.wait_for_subscriber(pub.poses) \
-                    and old.wait_for_subscriber(pub.events)
-                for q in poses[:6]:
-                    pub.capture(q + 0.1)              # poses of another placement
-                kv = _wait_counts(c, status, poses=6, events=7)
-                assert kv['poses'] == '6', kv
-            # killed: its latched messages are gone with it; a new recorder starts
-            with RosClient('new_recorder') as new:
-                pub = Publisher(new, model, session='20260101-100500_new')
-                assert new.wait_for_subscriber(pub.poses) \
-                    and new.wait_for_subscriber(pub.events)
-                for q in poses:
-                    pub.capture(q)
-                pub.capture(poses[0] + 0.05)          # thrown away by discard_last
-                pub.discard(len(poses))
-                kv = _wait_counts(c, status, poses=6 + len(poses) + 1,
-                                  events=7 + 1 + len(poses) + 2)
-                assert kv['poses'] == str(len(poses)), kv      # not 6 + 25 - 1
-                assert kv['session'] == '20260101-100500_new', kv
-                assert kv['dropped_poses'] == '6' and kv['older_sessions'] == '1', kv
-                assert 'of session 20260101-100500_new' in status[-1].status[0].message
-                assert '6 poses of 1 older session not used' in status[-1].status[0].message
-                r = _calibrate(c, pub, tmp_path)
-                assert r.success, r.message
-                assert 'session 20260101-100500_new' in r.message
-                assert c.spin_until(lambda: bool(results), 10)
-                data, _ = _check_result(results[-1].data, model, poses)
-                assert data['session'] == '20260101-100500_new'
-                assert data['poses']['skipped'] == []
-    finally:
-        assert stop(proc) == 0, node_log(proc)[-2000:]
+    with _calibrator(tmp_path, 'cal_restart', tmp_path) as (proc, c):
+        status = _status(c)
+        results = _results(c)
+        with RosClient('old_recorder') as old:
+            pub = Publisher(old, model, session='20260101-100000_old')
+            assert pub.subscribed()
+            for q in poses[:6]:
+                pub.capture(q + 0.1)              # poses of another placement
+            kv = _wait_counts(c, status, poses=6, events=7)
+            assert kv['poses'] == '6', kv
+        # killed: its latched messages are gone with it; a new recorder starts
+        with RosClient('new_recorder') as new:
+            pub = Publisher(new, model, session='20260101-100500_new')
+            assert pub.subscribed()
+            for q in poses:
+                pub.capture(q)
+            pub.capture(poses[0] + 0.05)          # thrown away by discard_last
+            pub.discard(len(poses))
+            kv = _wait_counts(c, status, poses=6 + len(poses) + 1,
+                              events=7 + 1 + len(poses) + 2)
+            assert kv['poses'] == str(len(poses)), kv      # not 6 + 25 - 1
+            assert kv['session'] == '20260101-100500_new', kv
+            assert kv['dropped_poses'] == '6' and kv['older_sessions'] == '1', kv
+            assert 'of session 20260101-100500_new' in status[-1].status[0].message
+            assert '6 poses of 1 older session not used' in status[-1].status[0].message
+            r = _calibrate(c, pub, tmp_path)
+            assert r.success, r.message
+            assert 'session 20260101-100500_new' in r.message
+            assert c.spin_until(lambda: bool(results), 10)
+            data, _ = _check_result(results[-1].data, model, poses)
+            assert data['session'] == '20260101-100500_new'
+            assert data['poses']['skipped'] == []
 
 
 def test_late_start_newest_session_and_bad_pose_messages(tmp_path, model, poses):
@@ -448,68 +464,58 @@ def test_degenerate_pose_sets_refused(tmp_path, model, poses):
     Nothing published, no calibrated.* changed, no result file.
     """
     log_dir = tmp_path / 'results'
-    proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(log_dir)}, tmp_path,
-                      ros_env(tmp_path))
-    try:
-        with RosClient('cal_degenerate') as c:
-            status, results = _status(c), _results(c)
-            pub = Publisher(c, model, session='20260101-080000_good')
-            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
-            for q in poses:
-                pub.capture(q)
-            _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
-            assert _calibrate(c, pub, tmp_path).success
-            assert c.spin_until(lambda: bool(results), 10)
-            names = [f'calibrated.{n}' for n in model.free]
-            before = dict(zip(names, _get_params(c, names)))
-            files = sorted(log_dir.glob('*_result*.yaml'))
-            assert len(files) == 1
+    with _calibrator(tmp_path, 'cal_degenerate', log_dir) as (proc, c):
+        status, results = _status(c), _results(c)
+        pub = Publisher(c, model, session='20260101-080000_good')
+        assert pub.subscribed()
+        for q in poses:
+            pub.capture(q)
+        _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
+        assert _calibrate(c, pub, tmp_path).success
+        assert c.spin_until(lambda: bool(results), 10)
+        names = [f'calibrated.{n}' for n in model.free]
+        before = dict(zip(names, _get_params(c, names)))
+        files = sorted(log_dir.glob('*_result*.yaml'))
+        assert len(files) == 1
 
-            pub = Publisher(c, model, session='20260101-081000_empty')
-            kv = _wait_counts(c, status, poses=len(poses), events=len(poses) + 2)
-            assert kv['poses'] == '0', kv
-            r = _calibrate(c, pub, tmp_path)
-            assert r.message == ('no poses to calibrate from (none captured in session '
-                                 '20260101-081000_empty)'), r
-            _refused_and_nothing_changed(c, results, before, log_dir, files, r)
+        pub = Publisher(c, model, session='20260101-081000_empty')
+        kv = _wait_counts(c, status, poses=len(poses), events=len(poses) + 2)
+        assert kv['poses'] == '0', kv
+        r = _calibrate(c, pub, tmp_path)
+        assert r.message == ('no poses to calibrate from (none captured in session '
+                             '20260101-081000_empty)'), r
+        _refused_and_nothing_changed(c, results, before, log_dir, files, r)
 
-            # one still pose captured twelve times: each the mean of ~100 noisy samples
-            rng = np.random.default_rng(5)
-            sigma = np.radians(model.noise_deg) / 10
-            for _ in range(12):
-                pub.capture(poses[0] + rng.normal(0, sigma, model.n_joints))
-            _wait_status(c, status, lambda kv: kv['poses'] == '12')
-            r = _calibrate(c, pub, tmp_path)
-            # the engine's refusal: its rank check ('determine 4 of the 10') or its std
-            # guard ('do not determine'): either names the cause
-            assert 'determine' in r.message, r.message
-            assert 'Traceback' not in node_log(proc)
-            _refused_and_nothing_changed(c, results, before, log_dir, files, r)
-    finally:
-        assert stop(proc) == 0, node_log(proc)[-2000:]
+        # one still pose captured twelve times: each the mean of ~100 noisy samples
+        rng = np.random.default_rng(5)
+        sigma = np.radians(model.noise_deg) / 10
+        for _ in range(12):
+            pub.capture(poses[0] + rng.normal(0, sigma, model.n_joints))
+        _wait_status(c, status, lambda kv: kv['poses'] == '12')
+        r = _calibrate(c, pub, tmp_path)
+        # the engine's refusal: its rank check ('determine 4 of the 10') or its std
+        # guard ('do not determine'): either names the cause
+        assert 'determine' in r.message, r.message
+        assert 'Traceback' not in node_log(proc)
+        _refused_and_nothing_changed(c, results, before, log_dir, files, r)
 
 
 def test_twelve_identical_poses_refused(tmp_path, model, poses):
     """Twelve exact copies of one pose: today rank 1 of 11 'succeeds'; must be refused."""
     log_dir = tmp_path / 'results'
-    proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(log_dir)}, tmp_path,
-                      ros_env(tmp_path))
-    try:
-        with RosClient('cal_identical') as c:
-            status, results = _status(c), _results(c)
-            pub = Publisher(c, model, session='20260101-070000_still')
-            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
-            for _ in range(12):
-                pub.capture(poses[0])
-            _wait_status(c, status, lambda kv: kv['poses'] == '12')
-            r = _calibrate(c, pub, tmp_path)
-            assert not r.success, r.message
-            c.spin_for(0.5)
-            assert results == []
-            assert _list_params(c, 'calibrated') == []
-            assert list(log_dir.glob('*_result*.yaml')) == []
-    finally:
-        assert stop(proc) == 0, node_log(proc)[-2000:]
+    with _calibrator(tmp_path, 'cal_identical', log_dir) as (proc, c):
+        status, results = _status(c), _results(c)
+        pub = Publisher(c, model, session='20260101-070000_still')
+        assert pub.subscribed()
+        for _ in range(12):
+            pub.capture(poses[0])
+        _wait_status(c, status, lambda kv: kv['poses'] == '12')
+        r = _calibrate(c, pub, tmp_path)
+        assert not r.success, r.message
+        c.spin_for(0.5)
+        assert results == []
+        assert _list_params(c, 'calibrated') == []
+        assert list(log_dir.glob('*_result*.yaml')) == []
 
 
 def _list_params(client, prefix):
@@ -549,7 +555,7 @@ def test_bug_in_calibrate_answered_logged_and_serving(tmp_path, model, poses):
         with RosClient('cal_bug') as c:
             status, results = _status(c), _results(c)
             pub = Publisher(c, model, session='20260101-060000_bug')
-            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
+            assert pub.subscribed()
             for q in poses:
                 pub.capture(q)
             _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
@@ -609,65 +615,60 @@ def test_parameters_declared_validated_and_outputs_read_only(tmp_path, model, po
     params_file = tmp_path / 'calibrator.yaml'
     params_file.write_text('/rvcal/calibrator:\n  ros__parameters:\n'
                            '    target_std: 0.5\n    target_std.J2.a: 0.02\n')
-    proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(tmp_path),
-                            'target_std.J3.a': 0.03}, tmp_path, ros_env(tmp_path),
-                      ros_args=['--params-file', str(params_file)])
-    try:
-        with RosClient('cal_params') as c:
-            status = _status(c)
-            diagnostics = c.collect(DiagnosticArray, '/diagnostics', QOS_STATUS)
-            pub = Publisher(c, model, session='20260101-050000_params')
-            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
-            for q in poses:
-                pub.capture(q)
-            kv = _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
-            assert kv['std.J2.a'].endswith('(target 0.02)'), kv        # params file
-            assert kv['std.J3.a'].endswith('(target 0.03)'), kv        # -p target_std.J3.a
-            assert kv['std.J4.a'].endswith('(target 0.5)'), kv         # target_std
-            assert c.spin_until(lambda: any(s.name == 'rvcal calibrator'
-                                            and s.hardware_id == model.name
-                                            for m in diagnostics for s in m.status), 10)
+    with _calibrator(tmp_path, 'cal_params', tmp_path, {'target_std.J3.a': 0.03},
+                     ros_args=['--params-file', str(params_file)]) as (proc, c):
+        status = _status(c)
+        diagnostics = c.collect(DiagnosticArray, '/diagnostics', QOS_STATUS)
+        pub = Publisher(c, model, session='20260101-050000_params')
+        assert pub.subscribed()
+        for q in poses:
+            pub.capture(q)
+        kv = _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
+        assert kv['std.J2.a'].endswith('(target 0.02)'), kv        # params file
+        assert kv['std.J3.a'].endswith('(target 0.03)'), kv        # -p target_std.J3.a
+        assert kv['std.J4.a'].endswith('(target 0.5)'), kv         # target_std
+        assert c.spin_until(lambda: any(s.name == 'rvcal calibrator'
+                                        and s.hardware_id == model.name
+                                        for m in diagnostics for s in m.status), 10)
 
-            d = _describe(c, ['model_file', 'log_dir', 'target_std', 'target_std.J2.a',
-                              'min_poses'])
-            assert d['model_file'].read_only and d['log_dir'].read_only
-            assert d['model_file'].description and d['target_std.J2.a'].description
-            assert d['target_std'].floating_point_range[0].to_value > 0
-            assert d['min_poses'].integer_range[0].from_value == 0
-            ok, why = _set(c, 'model_file', '/other.yaml')
-            assert not ok and 'read-only' in why
-            assert not _set(c, 'log_dir', '/tmp')[0]
-            for name, value in [('target_std', -1.0), ('target_std', 0.0),
-                                ('target_std.J2.a', -0.1), ('min_poses', -1),
-                                ('target_std', '{J9.a: 1}'), ('target_std', True)]:
-                assert not _set(c, name, value)[0], (name, value)
+        d = _describe(c, ['model_file', 'log_dir', 'target_std', 'target_std.J2.a',
+                          'min_poses'])
+        assert d['model_file'].read_only and d['log_dir'].read_only
+        assert d['model_file'].description and d['target_std.J2.a'].description
+        assert d['target_std'].floating_point_range[0].to_value > 0
+        assert d['min_poses'].integer_range[0].from_value == 0
+        ok, why = _set(c, 'model_file', '/other.yaml')
+        assert not ok and 'read-only' in why
+        assert not _set(c, 'log_dir', '/tmp')[0]
+        for name, value in [('target_std', -1.0), ('target_std', 0.0),
+                            ('target_std.J2.a', -0.1), ('min_poses', -1),
+                            ('target_std', '{J9.a: 1}'), ('target_std', True)]:
+            assert not _set(c, name, value)[0], (name, value)
 
-            assert _set(c, 'target_std.J3.a', 0.04) == (True, '')
-            assert _set(c, 'min_poses', 30) == (True, '')
-            kv = _wait_status(c, status, lambda kv: kv['min_poses'] == '30')
-            assert 'at least 30 needed' in status[-1].status[0].message
-            assert _set(c, 'min_poses', 0) == (True, '')
-            kv = _wait_status(c, status, lambda kv: kv['min_poses'] == '11'
-                              and kv['std.J3.a'].endswith('(target 0.04)'))
-            # the map in a string: still accepted, with a deprecation warning
-            assert _set(c, 'target_std', '{default: 0.7, J4.a: 0.06}') == (True, '')
-            kv = _wait_status(c, status, lambda kv: kv['std.J4.a'].endswith('(target 0.06)'))
-            assert kv['std.J3.a'].endswith('(target 0.04)')
-            assert kv['std.tool.z'].endswith('(target 0.7)')
-            assert 'deprecated' in node_log(proc)
+        assert _set(c, 'target_std.J3.a', 0.04) == (True, '')
+        assert _set(c, 'min_poses', 30) == (True, '')
+        kv = _wait_status(c, status, lambda kv: kv['min_poses'] == '30')
+        assert 'at least 30 needed' in status[-1].status[0].message
+        assert _set(c, 'min_poses', 0) == (True, '')
+        kv = _wait_status(c, status, lambda kv: kv['min_poses'] == '11'
+                          and kv['std.J3.a'].endswith('(target 0.04)'))
+        # the map in a string: still accepted, with a deprecation warning
+        assert _set(c, 'target_std', '{default: 0.7, J4.a: 0.06}') == (True, '')
+        kv = _wait_status(c, status, lambda kv: kv['std.J4.a'].endswith('(target 0.06)'))
+        assert kv['std.J3.a'].endswith('(target 0.04)')
+        assert kv['std.tool.z'].endswith('(target 0.7)')
+        assert 'deprecated' in node_log(proc)
 
-            # calibrated.*: outputs. Not there before a calibration, read-only after it
-            assert not _set(c, 'calibrated.J2.a', 1.0)[0]
-            assert _calibrate(c, pub, tmp_path).success
-            value = _get_params(c, ['calibrated.J2.a'])[0]
-            ok, why = _set(c, 'calibrated.J2.a', value + 1.0)
-            assert not ok and 'read-only' in why
-            assert _get_params(c, ['calibrated.J2.a']) == [value]
-            assert 'read-only' in _describe(c, ['calibrated.J2.a'])[
-                'calibrated.J2.a'].description
-            assert _calibrate(c, pub, tmp_path).success   # the node still can
-    finally:
-        assert stop(proc) == 0, node_log(proc)[-2000:]
+        # calibrated.*: outputs. Not there before a calibration, read-only after it
+        assert not _set(c, 'calibrated.J2.a', 1.0)[0]
+        assert _calibrate(c, pub, tmp_path).success
+        value = _get_params(c, ['calibrated.J2.a'])[0]
+        ok, why = _set(c, 'calibrated.J2.a', value + 1.0)
+        assert not ok and 'read-only' in why
+        assert _get_params(c, ['calibrated.J2.a']) == [value]
+        assert 'read-only' in _describe(c, ['calibrated.J2.a'])[
+            'calibrated.J2.a'].description
+        assert _calibrate(c, pub, tmp_path).success   # the node still can
 
 
 def _book_calls(n: int, model) -> tuple[int, int]:
@@ -781,7 +782,7 @@ def test_model_from_robot_description_and_calibrated_urdf_latched(tmp_path):
             model_file = tmp_path / 'ur5e_nominal.yaml'     # the same model, for rvcal
             model_file.write_text(dump_yaml(nominal.to_dict()))
             pub = Publisher(c, nominal, session='s1', model_file=model_file)
-            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
+            assert pub.subscribed()
             for qi in q:
                 pub.capture(qi)
             status = _status(c)
@@ -829,55 +830,51 @@ def test_several_setups_accuracy_verdict_and_markers(tmp_path):
     cells = load_model(ROOT / 'config' / 'rv3aj_paper_cells.yaml')
     sim = simulate_session(cells, 25, seed=2, rate_hz=20.0, hold_s=0.5)
     q, S = sim.hold_means(), sim.hold_setup
-    proc = start_node(CAL, {'model_file': str(ROOT / 'config' / 'rv3aj_paper_cells.yaml'),
-                            'log_dir': str(tmp_path / 'results'), 'target_std': 10.0,
-                            'target_accuracy': 1e-4}, tmp_path, ros_env(tmp_path))
-    try:
-        with RosClient('cal_cells') as c:
-            status = _status(c)
-            results = c.collect(String, '/rvcal/calibration', QOS_RESULT)
-            marks = c.collect(MarkerArray, '/rvcal/markers', QOS_RESULT)
-            pub = Publisher(c, cells, session='cells1',
-                            model_file=ROOT / 'config' / 'rv3aj_paper_cells.yaml')
-            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
-            two = np.flatnonzero(S < 2)
-            for i in two:                                  # setups A and B only
-                pub.capture(q[i], setup=cells.setup_names[S[i]])
-            pub.capture(q[0], setup='Z')                   # a setup the model lacks
-            kv = _wait_status(c, status, lambda kv: 'setup_problem' in kv, 30)
-            assert kv['poses'] == str(len(two))
-            assert kv['setup_poses.A'] == '25' and kv['setup_poses.C'] == '0'
-            why = (f"setup 'Z' used by a capture in session cells1 (pose {len(two)}) is not "
-                   "in model 'rv3aj_paper_cells'")
-            assert kv['setup_problem'].startswith(why), kv
-            assert 'calibrate refuses' in status[-1].status[0].message
-            r = _calibrate(c, pub, tmp_path, target_accuracy=1e-4)     # as rvcal calibrate does
-            assert not r.success and r.message.startswith(why), r.message
-            pub.discard(len(two))
-            _wait_status(c, status, lambda kv: 'setup_problem' not in kv
-                         and kv['session_size'] == str(len(two)), 30)
-            r = _calibrate(c, pub, tmp_path, target_accuracy=1e-4)
-            assert r.success and 'setups without poses left out: C' in r.message, r.message
-            for i in np.flatnonzero(S == 2):
-                pub.capture(q[i], setup='C')
-            _wait_status(c, status, lambda kv: kv['poses'] == str(len(q)), 30)
-            r = _calibrate(c, pub, tmp_path, target_accuracy=1e-4)
-            assert r.success and 'predicted distance error' in r.message, r.message
-            assert c.spin_until(lambda: len(results) >= 2, 10)
-            data = yaml.safe_load(results[-1].data)
-            assert data['accuracy']['distance_rms_mm'] > 0
-            assert data['verdict']['met'] is False and data['verdict']['target_mm'] == 1e-4
-            kv = _wait_status(c, status, lambda kv: 'verdict' in kv, 20)
-            assert kv['ready'] == 'false' and 'worse than the target' in kv['verdict']
-            ok = c.spin_until(lambda: bool(marks) and any(
-                m.ns == 'balls' for m in marks[-1].markers), 10)
-            assert ok
-            last = marks[-1].markers
-            assert {m.ns for m in last} >= {'pivots', 'bar_sphere', 'balls'}
-            assert sum(len(m.points) for m in last if m.ns == 'balls') == len(q)
-            assert all(m.header.frame_id == 'base_link' for m in last)
-    finally:
-        assert stop(proc) == 0, node_log(proc)[-2000:]
+    with _calibrator(tmp_path, 'cal_cells', tmp_path / 'results',
+                     {'target_std': 10.0, 'target_accuracy': 1e-4},
+                     model_file=str(ROOT / 'config' / 'rv3aj_paper_cells.yaml')) as (proc, c):
+        status = _status(c)
+        results = c.collect(String, '/rvcal/calibration', QOS_RESULT)
+        marks = c.collect(MarkerArray, '/rvcal/markers', QOS_RESULT)
+        pub = Publisher(c, cells, session='cells1',
+                        model_file=ROOT / 'config' / 'rv3aj_paper_cells.yaml')
+        assert pub.subscribed()
+        two = np.flatnonzero(S < 2)
+        for i in two:                                  # setups A and B only
+            pub.capture(q[i], setup=cells.setup_names[S[i]])
+        pub.capture(q[0], setup='Z')                   # a setup the model lacks
+        kv = _wait_status(c, status, lambda kv: 'setup_problem' in kv, 30)
+        assert kv['poses'] == str(len(two))
+        assert kv['setup_poses.A'] == '25' and kv['setup_poses.C'] == '0'
+        why = (f"setup 'Z' used by a capture in session cells1 (pose {len(two)}) is not "
+               "in model 'rv3aj_paper_cells'")
+        assert kv['setup_problem'].startswith(why), kv
+        assert 'calibrate refuses' in status[-1].status[0].message
+        r = _calibrate(c, pub, tmp_path, target_accuracy=1e-4)     # as rvcal calibrate does
+        assert not r.success and r.message.startswith(why), r.message
+        pub.discard(len(two))
+        _wait_status(c, status, lambda kv: 'setup_problem' not in kv
+                     and kv['session_size'] == str(len(two)), 30)
+        r = _calibrate(c, pub, tmp_path, target_accuracy=1e-4)
+        assert r.success and 'setups without poses left out: C' in r.message, r.message
+        for i in np.flatnonzero(S == 2):
+            pub.capture(q[i], setup='C')
+        _wait_status(c, status, lambda kv: kv['poses'] == str(len(q)), 30)
+        r = _calibrate(c, pub, tmp_path, target_accuracy=1e-4)
+        assert r.success and 'predicted distance error' in r.message, r.message
+        assert c.spin_until(lambda: len(results) >= 2, 10)
+        data = yaml.safe_load(results[-1].data)
+        assert data['accuracy']['distance_rms_mm'] > 0
+        assert data['verdict']['met'] is False and data['verdict']['target_mm'] == 1e-4
+        kv = _wait_status(c, status, lambda kv: 'verdict' in kv, 20)
+        assert kv['ready'] == 'false' and 'worse than the target' in kv['verdict']
+        ok = c.spin_until(lambda: bool(marks) and any(
+            m.ns == 'balls' for m in marks[-1].markers), 10)
+        assert ok
+        last = marks[-1].markers
+        assert {m.ns for m in last} >= {'pivots', 'bar_sphere', 'balls'}
+        assert sum(len(m.points) for m in last if m.ns == 'balls') == len(q)
+        assert all(m.header.frame_id == 'base_link' for m in last)
 
 
 # ----- concurrency -------------------------------------------------------------------------
@@ -906,7 +903,7 @@ def test_a_burst_of_calibrate_calls_is_answered_and_the_node_stays_up(tmp_path, 
         with RosClient('cal_burst') as c:
             status = _status(c)
             pub = Publisher(c, model, session='20260101-030000_burst')
-            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
+            assert pub.subscribed()
             for row in q[:24]:
                 pub.capture(row)
             _wait_status(c, status, lambda kv: kv['poses'] == '24')
@@ -952,29 +949,24 @@ def test_result_file_is_named_by_the_wall_clock_under_sim_time(tmp_path, model, 
     from rosgraph_msgs.msg import Clock
     from rvcal_ros.nodes.common import QOS_STATUS
     log_dir = tmp_path / 'results'
-    proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(log_dir),
-                            'use_sim_time': True}, tmp_path, ros_env(tmp_path))
-    try:
-        with RosClient('cal_simtime') as c:
-            clock = c.publisher(Clock, '/clock', QOS_STATUS)
-            status = _status(c)
-            pub = Publisher(c, model, session='20260101-020000_sim')
-            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
-            assert c.wait_for_subscriber(clock)
-            for q in poses:
-                pub.capture(q)
-            for _ in range(5):
-                clock.publish(Clock(clock=Time(sec=10, nanosec=0)))
-                c.spin_for(0.1)
-            _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
-            day = time.strftime('%Y%m%d')
-            r = _calibrate(c, pub, tmp_path)
-            assert r.success, r.message
-            (path,) = log_dir.glob('*_result*.yaml')
-            assert path.name.startswith(day) or path.name.startswith(time.strftime('%Y%m%d')), \
-                path.name
-    finally:
-        assert stop(proc) == 0, node_log(proc)[-2000:]
+    with _calibrator(tmp_path, 'cal_simtime', log_dir, {'use_sim_time': True}) as (proc, c):
+        clock = c.publisher(Clock, '/clock', QOS_STATUS)
+        status = _status(c)
+        pub = Publisher(c, model, session='20260101-020000_sim')
+        assert pub.subscribed()
+        assert c.wait_for_subscriber(clock)
+        for q in poses:
+            pub.capture(q)
+        for _ in range(5):
+            clock.publish(Clock(clock=Time(sec=10, nanosec=0)))
+            c.spin_for(0.1)
+        _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
+        day = time.strftime('%Y%m%d')
+        r = _calibrate(c, pub, tmp_path)
+        assert r.success, r.message
+        (path,) = log_dir.glob('*_result*.yaml')
+        assert path.name.startswith(day) or path.name.startswith(time.strftime('%Y%m%d')), \
+            path.name
 
 
 def test_a_capture_whose_pose_has_not_arrived_is_waited_for_then_refused(tmp_path, model,
@@ -987,37 +979,32 @@ def test_a_capture_whose_pose_has_not_arrived_is_waited_for_then_refused(tmp_pat
     uses it); a pose message that never comes refuses the calibration.
     """
     from std_srvs.srv import Trigger
-    proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(tmp_path / 'results')},
-                      tmp_path, ros_env(tmp_path))
-    try:
-        with RosClient('cal_late_pose') as c:
-            status = _status(c)
-            pub = Publisher(c, model, session='20260101-010000_late')
-            assert c.wait_for_subscriber(pub.poses) and c.wait_for_subscriber(pub.events)
-            for q in poses[1:]:
-                pub.capture(q)
-            late = pub.capture(poses[0], pose_later=True)
-            _wait_status(c, status, lambda kv: kv['session_size'] == str(len(poses)))
-            assert c.wait_for_service('/rvcal/calibrate')
-            future = c._clients['/rvcal/calibrate'].call_async(Trigger.Request())
-            c.spin_for(1.0)
-            assert not future.done()
-            late()                                           # the pose, 1 s late
-            assert c.spin_until(future.done, 30)
-            r = future.result()
-            assert r.success and f'poses {len(poses)}/{len(poses)} used' in r.message, \
-                r.message
-            assert_offline_agrees(r, pub.write_log(tmp_path / 'log1'), MODEL, tmp_path,
-                                  session_id=pub.session)
-            pub.capture(poses[1] + 0.01, pose_later=True)    # its pose never comes
-            _wait_status(c, status, lambda kv: kv['session_size'] == str(len(poses) + 1))
-            t0 = time.monotonic()
-            r = c.call_trigger('/rvcal/calibrate', 30)
-            assert not r.success, r.message
-            assert r.message.startswith(f'the message of pose {len(poses)} has not arrived')
-            assert time.monotonic() - t0 > 2.0
-    finally:
-        assert stop(proc) == 0, node_log(proc)[-2000:]
+    with _calibrator(tmp_path, 'cal_late_pose', tmp_path / 'results') as (proc, c):
+        status = _status(c)
+        pub = Publisher(c, model, session='20260101-010000_late')
+        assert pub.subscribed()
+        for q in poses[1:]:
+            pub.capture(q)
+        late = pub.capture(poses[0], pose_later=True)
+        _wait_status(c, status, lambda kv: kv['session_size'] == str(len(poses)))
+        assert c.wait_for_service('/rvcal/calibrate')
+        future = c._clients['/rvcal/calibrate'].call_async(Trigger.Request())
+        c.spin_for(1.0)
+        assert not future.done()
+        late()                                           # the pose, 1 s late
+        assert c.spin_until(future.done, 30)
+        r = future.result()
+        assert r.success and f'poses {len(poses)}/{len(poses)} used' in r.message, \
+            r.message
+        assert_offline_agrees(r, pub.write_log(tmp_path / 'log1'), MODEL, tmp_path,
+                              session_id=pub.session)
+        pub.capture(poses[1] + 0.01, pose_later=True)    # its pose never comes
+        _wait_status(c, status, lambda kv: kv['session_size'] == str(len(poses) + 1))
+        t0 = time.monotonic()
+        r = c.call_trigger('/rvcal/calibrate', 30)
+        assert not r.success, r.message
+        assert r.message.startswith(f'the message of pose {len(poses)} has not arrived')
+        assert time.monotonic() - t0 > 2.0
 
 
 def test_two_calibrate_calls_and_a_reset_interleaved(tmp_path, model, poses):
@@ -1028,43 +1015,38 @@ def test_two_calibrate_calls_and_a_reset_interleaved(tmp_path, model, poses):
     shared the first's answer) the old session's, with its result file; a calibration of
     the new, empty session refuses; none of them mixes the two.
     """
-    proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(tmp_path / 'results')},
-                      tmp_path, ros_env(tmp_path))
-    try:
-        with RosClient('cal_interleave') as c:
-            status = _status(c)
-            old = Publisher(c, model, session='20260101-000100_old')
-            assert c.wait_for_subscriber(old.poses) and c.wait_for_subscriber(old.events)
-            for q in poses:
-                old.capture(q)
-            _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
-            futures = _calls(c, 2)
-            before_reset = len(old.records)
-            old.event({'event': 'reset'})
-            new = Publisher(c, model, session='20260101-000200_new')
-            _wait_status(c, status, lambda kv: kv['session'] == new.session)
-            futures += _calls(c, 1)
-            assert c.spin_until(lambda: all(f.done() for f in futures), 60)
-            first, second, third = (f.result() for f in futures)
-            # whether the reset reached the calibrator before a calibration took its
-            # snapshot is DDS's affair; what each answer says must hold for what it used
-            refusals = [f'no poses to calibrate from (none captured in session {p.session})'
-                        for p in (old, new)]
-            for r in (first, second):
-                if r.success:
-                    assert f'session {old.session}' in r.message, r.message
-                    assert f'poses {len(poses)}/{len(poses)} used' in r.message, r.message
-                    assert_offline_agrees(r, old.write_log(tmp_path / f'old{time.monotonic_ns()}',
-                                                           before_reset), MODEL, tmp_path,
-                                          session_id=old.session)
-                else:
-                    assert r.message.startswith(tuple(refusals)), r.message
-                    which = old if r.message.startswith(refusals[0]) else new
-                    assert_offline_agrees(r, which.write_log(tmp_path / f'r{time.monotonic_ns()}'),
-                                          MODEL, tmp_path, session_id=which.session)
-            assert not third.success and third.message.startswith(refusals[1]), third.message
-            assert_offline_agrees(third, new.write_log(tmp_path / 'new'), MODEL, tmp_path,
-                                  session_id=new.session)
-            assert proc.poll() is None
-    finally:
-        assert stop(proc) == 0, node_log(proc)[-2000:]
+    with _calibrator(tmp_path, 'cal_interleave', tmp_path / 'results') as (proc, c):
+        status = _status(c)
+        old = Publisher(c, model, session='20260101-000100_old')
+        assert old.subscribed()
+        for q in poses:
+            old.capture(q)
+        _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
+        futures = _calls(c, 2)
+        before_reset = len(old.records)
+        old.event({'event': 'reset'})
+        new = Publisher(c, model, session='20260101-000200_new')
+        _wait_status(c, status, lambda kv: kv['session'] == new.session)
+        futures += _calls(c, 1)
+        assert c.spin_until(lambda: all(f.done() for f in futures), 60)
+        first, second, third = (f.result() for f in futures)
+        # whether the reset reached the calibrator before a calibration took its
+        # snapshot is DDS's affair; what each answer says must hold for what it used
+        refusals = [f'no poses to calibrate from (none captured in session {p.session})'
+                    for p in (old, new)]
+        for r in (first, second):
+            if r.success:
+                assert f'session {old.session}' in r.message, r.message
+                assert f'poses {len(poses)}/{len(poses)} used' in r.message, r.message
+                assert_offline_agrees(r, old.write_log(tmp_path / f'old{time.monotonic_ns()}',
+                                                       before_reset), MODEL, tmp_path,
+                                      session_id=old.session)
+            else:
+                assert r.message.startswith(tuple(refusals)), r.message
+                which = old if r.message.startswith(refusals[0]) else new
+                assert_offline_agrees(r, which.write_log(tmp_path / f'r{time.monotonic_ns()}'),
+                                      MODEL, tmp_path, session_id=which.session)
+        assert not third.success and third.message.startswith(refusals[1]), third.message
+        assert_offline_agrees(third, new.write_log(tmp_path / 'new'), MODEL, tmp_path,
+                              session_id=new.session)
+        assert proc.poll() is None
