@@ -12,7 +12,11 @@ file may be cut at, are known from the script, so a reader of a damaged or cut c
 be checked against them independently of the reader.
 """
 import json
+import os
+import signal
 import struct
+import subprocess
+import sys
 
 import numpy as np
 
@@ -127,3 +131,14 @@ def kind_at(rmap, off: int) -> str:
         if a <= off < b:
             return kind
     return '?'
+
+
+def kill_when_ready(script: str, *args, cwd) -> None:
+    """Run ``python -c script args`` until it prints ``ready``, then SIGKILL it."""
+    proc = subprocess.Popen([sys.executable, '-c', script, *map(str, args)], cwd=cwd,
+                            stdout=subprocess.PIPE, env=dict(os.environ), text=True)
+    try:
+        assert proc.stdout.readline().strip() == 'ready'
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()

@@ -2,9 +2,6 @@
 import json
 import os
 import re
-import signal
-import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
@@ -16,6 +13,8 @@ from rvcal_ros import bag
 from rvcal_ros.bag import SessionError, SessionWriter
 from rvcal_ros.bag.cdr import decode_joint_state, encode_joint_state, encode_string
 from rvcal_ros.errors import RvcalError
+
+from session_helpers import kill_when_ready
 
 JS = 'sensor_msgs/msg/JointState'
 NAMES = ['J1', 'J2', 'J3', 'J4', 'J5', 'J6']
@@ -347,13 +346,7 @@ WRITER = textwrap.dedent('''
 
 
 def killed_session(path, n):
-    proc = subprocess.Popen([sys.executable, '-c', WRITER, str(path), str(n)], cwd=ROOT,
-                            stdout=subprocess.PIPE, env=dict(os.environ), text=True)
-    try:
-        assert proc.stdout.readline().strip() == 'ready'
-    finally:
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait()
+    kill_when_ready(WRITER, path, n, cwd=ROOT)
     return Path(path)
 
 

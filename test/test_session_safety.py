@@ -545,19 +545,11 @@ time.sleep(60)
 
 
 def test_a_killed_recorder_says_it_is_unfinished(tmp_path, paper_model):
-    import os
-    import signal
+    from session_helpers import kill_when_ready
     q, _ = sim_poses(paper_model, 12)
     np.save(tmp_path / 'q.npy', q)
     path = tmp_path / 'killed.mcap'
-    proc = subprocess.Popen([sys.executable, '-c', RECORDER, str(path), str(PAPER),
-                             str(ROOT / 'test'), str(tmp_path / 'q.npy')], cwd=ROOT,
-                            stdout=subprocess.PIPE, env=dict(os.environ), text=True)
-    try:
-        assert proc.stdout.readline().strip() == 'ready'
-    finally:
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait()
+    kill_when_ready(RECORDER, path, PAPER, ROOT / 'test', tmp_path / 'q.npy', cwd=ROOT)
     p = rvcal('calibrate', path, '--model', PAPER)
     assert p.returncode == 0, p.stderr
     assert ('11 poses captured from /rvcal/poses; session unfinished (no footer): 11 poses '
