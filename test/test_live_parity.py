@@ -93,6 +93,20 @@ def holds():
                                        hold_s=0.5).hold_means())
 
 
+def _feeding(c, joints, q_deg, rec, cal):
+    """
+    Collect the status, and feed ``joints`` at q_deg once both nodes serve: (status, feeder).
+
+    The feeder's JointStates carry 0.003 deg of noise.
+    """
+    status = c.collect(DiagnosticArray, f'{NS}/status', QOS_STATUS)
+    feeder = JointFeeder(c, q_deg, noise_deg=0.003, topic=joints)
+    assert c.wait_for_service(f'{NS}/capture'), node_log(rec)
+    assert c.wait_for_service(f'{NS}/calibrate'), node_log(cal)
+    feeder.start()
+    return status, feeder
+
+
 def _feed_and_capture(c, feeder, q_deg, names):
     feeder.q_deg = dict(zip(names, q_deg))
     c.spin_for(WINDOW + LAG)
@@ -120,12 +134,7 @@ def test_setup_b_on_the_one_placement_model_is_refused_and_live_equals_offline(
     cal = calibrator(tmp_path, joints)
     try:
         with RosClient('p12') as c:
-            status = c.collect(DiagnosticArray, f'{NS}/status', QOS_STATUS)
-            feeder = JointFeeder(c, dict(zip(names, holds[0])), noise_deg=0.003,
-                                 topic=joints)
-            assert c.wait_for_service(f'{NS}/capture'), node_log(rec)
-            assert c.wait_for_service(f'{NS}/calibrate'), node_log(cal)
-            feeder.start()
+            status, feeder = _feeding(c, joints, dict(zip(names, holds[0])), rec, cal)
             for k, q in enumerate(holds):
                 if k == 8:
                     cli = c.node.create_client(SetParameters, f'{NS}/recorder/set_parameters')
@@ -170,12 +179,7 @@ def test_a_capture_of_a_setup_the_calibrators_model_lacks_is_refused_as_offline(
     cal = calibrator(tmp_path, joints)
     try:
         with RosClient('p12b') as c:
-            status = c.collect(DiagnosticArray, f'{NS}/status', QOS_STATUS)
-            feeder = JointFeeder(c, dict(zip(names, holds[0])), noise_deg=0.003,
-                                 topic=joints)
-            assert c.wait_for_service(f'{NS}/capture'), node_log(rec)
-            assert c.wait_for_service(f'{NS}/calibrate'), node_log(cal)
-            feeder.start()
+            status, feeder = _feeding(c, joints, dict(zip(names, holds[0])), rec, cal)
             for q in holds[:12]:
                 r = _feed_and_capture(c, feeder, q, names)
                 assert r.message.endswith('setup B'), r.message
