@@ -28,18 +28,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
 from ros_helpers import REPO, RosClient, node_command, ros_env  # noqa: E402
 
+from benchlib import export  # noqa: E402
+
 MODEL = str(REPO / 'config' / 'rv3aj_paper.yaml')
 CAL = 'rvcal_ros.nodes.calibrator'
 TIMEOUT_S = 120.0
-
-
-def export(ref: str) -> Path:
-    """Export the tree of git revision ``ref`` into a temporary folder."""
-    out = Path(tempfile.mkdtemp(prefix=f'bench_burst_{ref.replace("/", "_")}_'))
-    archive = subprocess.run(['git', '-C', str(REPO), 'archive', ref], check=True,
-                             capture_output=True).stdout
-    subprocess.run(['tar', '-x', '-C', str(out)], input=archive, check=True)
-    return out
 
 
 def cpu_s(pid: int) -> float:
@@ -184,7 +177,7 @@ def main() -> int:
                          hold_s=0.5).hold_means()
     trees = {'this tree': REPO}
     if args.baseline:
-        trees = {f'baseline {args.baseline}': export(args.baseline), **trees}
+        trees = {f'baseline {args.baseline}': export(args.baseline, 'bench_burst_'), **trees}
     tmp = Path(tempfile.mkdtemp(prefix='bench_burst_'))
     got = {name: [] for name in trees}
     for run in range(args.runs):

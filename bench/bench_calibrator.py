@@ -31,18 +31,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'test'))
 from ros_helpers import REPO, RosClient, node_command, ros_env, stop  # noqa: E402
 
+from benchlib import export  # noqa: E402
+
 MODEL = str(REPO / 'config' / 'rv3aj_paper.yaml')
 CAL = 'rvcal_ros.nodes.calibrator'
 SESSION = '20260101-000000_bench'
-
-
-def export(ref: str) -> Path:
-    """Export the tree of git revision ``ref`` into a temporary folder."""
-    out = Path(tempfile.mkdtemp(prefix=f'bench_cal_{ref.replace("/", "_")}_'))
-    archive = subprocess.run(['git', '-C', str(REPO), 'archive', ref], check=True,
-                             capture_output=True).stdout
-    subprocess.run(['tar', '-x', '-C', str(out)], input=archive, check=True)
-    return out
 
 
 def publish_session(c: RosClient, model, q: np.ndarray):
@@ -122,7 +115,7 @@ def main() -> int:
     model = load_model(MODEL)
     trees = {'this tree': REPO}
     if args.baseline:
-        trees = {f'baseline {args.baseline}': export(args.baseline), **trees}
+        trees = {f'baseline {args.baseline}': export(args.baseline, 'bench_cal_'), **trees}
     tmp = Path(tempfile.mkdtemp(prefix='bench_calibrator_'))
     rng = np.random.default_rng(3)
     print(f'{"poses":>6} {"tree":<16} {"rebuild s (median)":>19} {"total s":>8}   runs')

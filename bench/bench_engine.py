@@ -16,7 +16,6 @@ import datetime
 import os
 import platform
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +28,8 @@ from rvcal_ros.model import load_model  # noqa: E402
 from rvcal_ros.estimation.residual import pose_sigma, residual  # noqa: E402
 from rvcal_ros.simulate import perturb, simulate_session  # noqa: E402
 from rvcal_ros.estimation.solver import levenberg_marquardt  # noqa: E402
+
+from benchlib import efficiency_figures, median_time, print_efficiency  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = load_model(ROOT / 'config' / 'rv3aj_paper.yaml')
@@ -46,16 +47,11 @@ def efficiency(n_sessions: int) -> None:
         stds.append([res.std[n] for n in names])
         crb = cramer_rao_std(truth, sim.true_poses, names)
         crbs.append([crb[n] for n in names])
-    errs, stds, crbs = map(np.array, (errs, stds, crbs))
-    spread = errs.std(axis=0, ddof=1)
+    errs = np.array(errs)
     # the CRB depends on the poses, which differ per session: compare with its RMS
-    crb = np.sqrt(np.mean(crbs ** 2, axis=0))
-    rep = np.median(stds, axis=0)
+    spread, crb, rep = efficiency_figures(errs, stds, crbs)
     print(f'\n1. efficiency over {n_sessions} sessions (50 poses, 0.01 deg)')
-    print(f'{"parameter":<18}{"spread":>10}{"CRB":>10}{"spread/CRB":>12}{"std/spread":>12}')
-    for i, n in enumerate(names):
-        print(f'{n:<18}{spread[i]:>10.4f}{crb[i]:>10.4f}{spread[i] / crb[i]:>12.3f}'
-              f'{rep[i] / spread[i]:>12.3f}')
+    print_efficiency(names, spread, crb, rep, 18)
     print(f'max spread/CRB {np.max(spread / crb):.3f} (goal <= 1.1); std/spread in '
           f'[{np.min(rep / spread):.3f}, {np.max(rep / spread):.3f}] (goal 0.8-1.25); '
           f'mean bias/spread max {np.max(np.abs(errs.mean(0)) / spread):.3f}')
@@ -82,21 +78,11 @@ def outliers(n_sessions: int) -> None:
           f'median {np.median(ratio):.3f}, max {np.max(ratio):.3f} (goal <= 1.2)')
 
 
-def _median_time(f, repeat: int) -> float:
-    f()
-    ts = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        f()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
-
-
 def speed() -> None:
     sim = simulate_session(PAPER, 50, seed=3, rate_hz=50, hold_s=1.0)
     q = sim.hold_means()
-    t_full = _median_time(lambda: calibrate(PAPER, q), 30)
-    t_plain = _median_time(lambda: calibrate(PAPER, q, Options(robust=False)), 30)
+    t_full = median_time(lambda: calibrate(PAPER, q), 30)
+    t_plain = median_time(lambda: calibrate(PAPER, q, Options(robust=False)), 30)
     print('\n3. speed (median)')
     print(f'50 poses x 11 params: {t_full * 1e3:.1f} ms with robust pass and outlier '
           f'check, {t_plain * 1e3:.1f} ms plain (solve + identifiability + std; goal 20 ms)')
@@ -105,8 +91,8 @@ def speed() -> None:
     from rvcal_ros.planning.reachable import sample_reachable
     qb = sample_reachable(truth, 20000, rng)
     qb += rng.normal(0, np.radians(SIX.noise_deg), qb.shape)
-    t_ours = _median_time(lambda: calibrate(SIX, qb, Options(robust=False)), 3)
-    t_rob = _median_time(lambda: calibrate(SIX, qb), 3)
+    t_ours = median_time(lambda: calibrate(SIX, qb, Options(robust=False)), 3)
+    t_rob = median_time(lambda: calibrate(SIX, qb), 3)
     idx = np.array([SIX.index(n) for n in SIX.free])
     sigma = pose_sigma(SIX, residual(SIX, qb).dr_dq)
 
@@ -126,11 +112,11 @@ def speed() -> None:
         return res.r / sigma, res.dr_dp[:, idx] / sigma[:, None]
 
     x0 = SIX.vector[idx]
-    t_lm = _median_time(lambda: levenberg_marquardt(fun_rj, x0), 3)
-    t_fd = _median_time(lambda: least_squares(fun_r, x0, jac='2-point', method='trf',
-                                              x_scale='jac'), 3)
-    t_an = _median_time(lambda: least_squares(fun_r, x0, jac=fun_j, method='trf',
-                                              x_scale='jac'), 3)
+    t_lm = median_time(lambda: levenberg_marquardt(fun_rj, x0), 3)
+    t_fd = median_time(lambda: least_squares(fun_r, x0, jac='2-point', method='trf',
+                                             x_scale='jac'), 3)
+    t_an = median_time(lambda: least_squares(fun_r, x0, jac=fun_j, method='trf',
+                                             x_scale='jac'), 3)
     x_fd = least_squares(fun_r, x0, jac='2-point', method='trf', x_scale='jac').x
     x_lm = levenberg_marquardt(fun_rj, x0).x
     print('20000 poses x 14 params (6-axis), same weighted problem, same start:')

@@ -36,6 +36,8 @@ from rvcal_ros.model import load_model, model_from_dict  # noqa: E402
 from rvcal_ros.poses.table import read_table, write_table  # noqa: E402
 from rvcal_ros.simulate import hold_captures, simulate_session  # noqa: E402
 
+from benchlib import median_times  # noqa: E402
+
 PAPER = ROOT / 'config' / 'rv3aj_paper.yaml'
 
 
@@ -90,16 +92,10 @@ def main_bench() -> int:
                   f'{np.median(ours) / np.median(base):.3f})')
         model = load_model(PAPER)
         q = hold_captures(simulate_session(model, 40, seed=3))
-        tc, tb = [], []
-        for _ in range(args.runs):
-            t0 = time.perf_counter()
-            calibrate(model, q)
-            tc.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            instrument_baseline(model, q)
-            tb.append(time.perf_counter() - t0)
-        print(f'in process, 40 poses: calibrate {np.median(tc) * 1e3:.1f} ms, '
-              f'instrument_baseline {np.median(tb) * 1e3:.1f} ms')
+        tc, tb = median_times(args.runs, lambda: calibrate(model, q),
+                              lambda: instrument_baseline(model, q))
+        print(f'in process, 40 poses: calibrate {tc * 1e3:.1f} ms, '
+              f'instrument_baseline {tb * 1e3:.1f} ms')
         point = _point_model()
         rng = np.random.default_rng(0)
         lim = point.q_limits
@@ -107,16 +103,10 @@ def main_bench() -> int:
         qq = lim[:, 0] + rng.random((n, point.n_joints)) * (lim[:, 1] - lim[:, 0])
         vv = rng.normal(0.0, 500.0, (n, 3))
         path = tmp / 'big.csv'
-        tw, tr = [], []
-        for _ in range(args.runs):
-            t0 = time.perf_counter()
-            write_table(path, point, qq, vv)
-            tw.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            read_table(path, point)
-            tr.append(time.perf_counter() - t0)
+        tw, tr = median_times(args.runs, lambda: write_table(path, point, qq, vv),
+                              lambda: read_table(path, point))
         print(f'pose table of {n} point poses ({path.stat().st_size / 1e6:.1f} MB): write '
-              f'{np.median(tw):.3f} s, read {np.median(tr):.3f} s')
+              f'{tw:.3f} s, read {tr:.3f} s')
         mfile, cal, val, res = (tmp / 'point.yaml', tmp / 'cal.csv', tmp / 'val.csv',
                                 tmp / 'pr.yaml')
         point.save(mfile)

@@ -38,6 +38,8 @@ from rvcal_ros.estimation.calibrate import calibrate, cramer_rao_std  # noqa: E4
 from rvcal_ros.model import load_model, model_from_dict  # noqa: E402
 from rvcal_ros.simulate import perturb, simulate_session  # noqa: E402
 
+from benchlib import efficiency_figures, export, print_efficiency  # noqa: E402
+
 CONFIG = ROOT / 'config'
 
 
@@ -117,18 +119,12 @@ def efficiency(label: str, model, n_poses: int, n_sessions: int) -> dict:
         acc = predict_accuracy(res, method='linear')
         real = realised_errors(res.calibrated, truth, q[res.used])
         ratios.append(float(np.sqrt(np.mean(real ** 2))) / acc.rms_mm)
-    errs, stds, crbs = map(np.array, (errs, stds, crbs))
-    spread = errs.std(axis=0, ddof=1)
-    crb = np.sqrt(np.mean(crbs ** 2, axis=0))
-    rep = np.median(stds, axis=0)
+    spread, crb, rep = efficiency_figures(errs, stds, crbs)
     print(f'\n{label}: {n_sessions} sessions x {n_poses} poses'
           f'{" per station" if model.n_setups > 1 else ""}, {len(names)} estimated, '
           f'held {", ".join(res.ident.held) or "none"}; calibrate median '
           f'{np.median(times) * 1e3:.1f} ms')
-    print(f'{"parameter":<24}{"spread":>10}{"CRB":>10}{"spread/CRB":>12}{"std/spread":>12}')
-    for i, n in enumerate(names):
-        print(f'{n:<24}{spread[i]:>10.4f}{crb[i]:>10.4f}{spread[i] / crb[i]:>12.3f}'
-              f'{rep[i] / spread[i]:>12.3f}')
+    print_efficiency(names, spread, crb, rep, 24)
     r = np.array(ratios)
     print(f'spread/CRB RMS over parameters {np.sqrt(np.mean((spread / crb) ** 2)):.3f} '
           f'(1-sigma sampling error of one ratio: {1 / np.sqrt(2 * (n_sessions - 1)):.3f})')
@@ -185,14 +181,6 @@ for line in sys.stdin:
 '''
 
 
-def _export(rev: str) -> Path:
-    where = Path(tempfile.mkdtemp(prefix='rvcal_baseline_'))
-    archive = subprocess.run(['git', '-C', str(ROOT), 'archive', rev], check=True,
-                             capture_output=True).stdout
-    subprocess.run(['tar', '-x', '-C', str(where)], input=archive, check=True)
-    return where
-
-
 class _Timer:
     """A process of one tree that times one engine case per request (interleaving)."""
 
@@ -222,7 +210,7 @@ def _process(tree: Path, session: Path, model: Path, out: Path) -> float:
 
 
 def speed(rev: str, rounds: int) -> None:
-    old = _export(rev)
+    old = export(rev, 'rvcal_baseline_')
     print(f'\nspeed: this tree against {rev} ({old}), interleaved run by run, {rounds} runs '
           f'each; CPU time of the process (wall clock in brackets)')
     timers = {'old': _Timer(old), 'new': _Timer(ROOT)}

@@ -36,6 +36,8 @@ from rvcal_ros.model.urdf import model_dict_from_urdf, parse_urdf  # noqa: E402
 from rvcal_ros.planning.reachable import sample_reachable  # noqa: E402
 from rvcal_ros.simulate import perturb, simulate_session  # noqa: E402
 
+from benchlib import efficiency_figures, median_time, print_efficiency  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 DH = load_model(ROOT / 'config' / 'ur_like_6axis.yaml')
 # the same numbers read as modified DH: another chain, the same 5 steps per joint
@@ -47,15 +49,6 @@ def ur_chain() -> object:
     d = model_dict_from_urdf(doc, 'base_link_inertia', 'wrist_3_link', (40, 0, 60),
                              (500, -200, 80), 400)
     return model_from_dict(d, 'ur48')
-
-
-def _median_time(fn, repeat: int) -> float:
-    ts = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
 
 
 def fk_speed(m, repeat: int) -> None:
@@ -75,7 +68,7 @@ def fk_speed(m, repeat: int) -> None:
                     fn = lambda model=model: forward(model, q).project(u)   # noqa: E731
                 else:
                     fn = lambda model=model: forward(model, q, jacobians=False)  # noqa: E731
-                row.append(_median_time(fn, r) * 1e3)
+                row.append(median_time(fn, r, warm=False) * 1e3)
         print(f'{n:>7}' + ''.join(f'{x:>10.3f}' if i != 3 else f'{x:>11.3f}'
                                   for i, x in enumerate(row)))
     print('   (parameters per joint: urdf 7, dh/mdh 5)')
@@ -120,14 +113,14 @@ def speed(m, repeat: int) -> None:
         q = q + rng.normal(0, np.radians(0.01), q.shape)
         calibrate(m, q)                      # warm the generic-rank cache
         r = repeat if n == 100 else max(3, repeat // 10)
-        t_cal = _median_time(lambda: calibrate(m, q), r)
-        t_an = _median_time(lambda: analyse(m, q), r)
+        t_cal = median_time(lambda: calibrate(m, q), r, warm=False)
+        t_an = median_time(lambda: analyse(m, q), r, warm=False)
         res = calibrate(m, q)
         names = res.ident.estimated
         idx = m.layout.indices(names)
-        t_fit = _median_time(lambda: _fit(m, q, names, m.vector[idx], Options()), r)
-        t_trf = _median_time(lambda: _scipy_fit(m, q, names, 'trf'), r)
-        t_lm = _median_time(lambda: _scipy_fit(m, q, names, 'lm'), r)
+        t_fit = median_time(lambda: _fit(m, q, names, m.vector[idx], Options()), r, warm=False)
+        t_trf = median_time(lambda: _scipy_fit(m, q, names, 'trf'), r, warm=False)
+        t_lm = median_time(lambda: _scipy_fit(m, q, names, 'lm'), r, warm=False)
         # the same problem: the plain (non-robust) fit on all poses
         plain = calibrate(m, q, options=Options(robust=False))
         x = _scipy_fit(m, q, names, 'trf').x
@@ -172,17 +165,11 @@ def monte_carlo(m, n_sessions: int) -> None:
             d_true = _pairs(forward(everywhere, qt, False).E)
             dist.append((np.sqrt(np.mean((_pairs(forward(m, qt, False).E) - d_true) ** 2)),
                          np.sqrt(np.mean((_pairs(forward(cal, qt, False).E) - d_true) ** 2))))
-    errs, stds, crbs = map(np.array, (errs, stds, crbs))
-    spread = errs.std(axis=0, ddof=1)
-    crb = np.sqrt(np.mean(crbs ** 2, axis=0))
-    rep = np.median(stds, axis=0)
+    spread, crb, rep = efficiency_figures(errs, stds, crbs)
     print(f'\n3. Monte-Carlo over {n_sessions} sessions (80 poses, 0.01 deg), '
           f'{len(names)} estimated of {len(m.free)} free '
           f'({time.perf_counter() - t0:.0f} s)')
-    print(f'{"parameter":<34}{"spread":>10}{"CRB":>10}{"spread/CRB":>12}{"std/spread":>12}')
-    for i, n in enumerate(names):
-        print(f'{n:<34}{spread[i]:>10.4f}{crb[i]:>10.4f}{spread[i] / crb[i]:>12.3f}'
-              f'{rep[i] / spread[i]:>12.3f}')
+    print_efficiency(names, spread, crb, rep, 34)
     print(f'sessions whose held set differed from the first one: {changed}')
     print(f'max spread/CRB {np.max(spread / crb):.3f} (goal <= 1.1); std/spread in '
           f'[{np.min(rep / spread):.3f}, {np.max(rep / spread):.3f}] (goal 0.8-1.25)')
