@@ -88,15 +88,21 @@ def test_layout_of_a_urdf_chain():
     assert m.prismatic.tolist() == [False, False, True, False, False]
 
 
+def _perturbed(seed: int, sd: float, n: int):
+    """Return the test chain, its vector moved by N(0, sd) and n poses within its joints."""
+    m = urdf_model()
+    rng = np.random.default_rng(seed)
+    v = m.vector + rng.normal(0, sd, m.vector.shape)
+    q = rng.uniform(-2, 2, (n, m.n_joints))
+    q[:, 2] = rng.uniform(-0.05, 0.25, n)                  # the prismatic joint, metres
+    return m, v, q
+
+
 @settings(max_examples=10, deadline=None)
 @given(seed=st.integers(0, 10**6))
 def test_urdf_fk_matches_an_independent_implementation(seed):
-    m = urdf_model()
-    rng = np.random.default_rng(seed)
-    v = m.vector + rng.normal(0, 2.0, m.vector.shape)
+    m, v, q = _perturbed(seed, 2.0, 6)
     m = m.with_vector(v)
-    q = rng.uniform(-2, 2, (6, m.n_joints))
-    q[:, 2] = rng.uniform(-0.05, 0.25, 6)                  # the prismatic joint, metres
     E = forward(m, q, jacobians=False).E
     assert np.allclose(E, reference_E(m, q), atol=1e-9)
 
@@ -104,11 +110,7 @@ def test_urdf_fk_matches_an_independent_implementation(seed):
 @settings(max_examples=10, deadline=None)
 @given(seed=st.integers(0, 10**6))
 def test_urdf_jacobians_match_finite_differences(seed):
-    m = urdf_model()
-    rng = np.random.default_rng(seed)
-    v = m.vector + rng.normal(0, 1.0, m.vector.shape)
-    q = rng.uniform(-2, 2, (5, m.n_joints))
-    q[:, 2] = rng.uniform(-0.05, 0.25, 5)
+    m, v, q = _perturbed(seed, 1.0, 5)
     res = residual(m, q, v)
     Jp = _fd(lambda x: residual(m, q, x, jacobians=False).r, v)
     assert np.allclose(res.dr_dp, Jp, atol=2e-5 * max(1, np.abs(Jp).max()))
