@@ -86,6 +86,20 @@ def stop_all(*procs):
             assert stop(p) == 0, node_log(p)[-3000:]
 
 
+def kill_left(*procs):
+    """Kill the node processes still running (a test that failed before stop_all)."""
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+
+
+def offline_agrees(reply, tmp):
+    """Check that rvcal calibrate of the recorder's session answers as ``reply``: its folder."""
+    session = session_of(tmp)
+    assert_offline_agrees(reply, session, MODEL, tmp, session_id=session.name)
+    return session
+
+
 @pytest.fixture(scope='module')
 def holds():
     model = load_model(MODEL)
@@ -153,15 +167,11 @@ def test_setup_b_on_the_one_placement_model_is_refused_and_live_equals_offline(
             assert r.success and 'poses 16/16 used' in r.message, r.message
             feeder.close()
         stop_all(rec, cal)
-        session = session_of(tmp_path)
+        session = offline_agrees(r, tmp_path)
         poses = [json.loads(e) for e in _events(session) if '"capture"' in e]
         assert len(poses) == 16 and {p['setup'] for p in poses} == {''}
-        assert_offline_agrees(r, session, MODEL, tmp_path,
-                              session_id=session.name)
     finally:
-        for p in (rec, cal):
-            if p.poll() is None:
-                p.kill()
+        kill_left(rec, cal)
 
 
 def test_a_capture_of_a_setup_the_calibrators_model_lacks_is_refused_as_offline(
@@ -193,13 +203,9 @@ def test_a_capture_of_a_setup_the_calibrators_model_lacks_is_refused_as_offline(
             feeder.close()
         stop_all(rec, cal)
         assert not list((tmp_path / 'results').glob('*.yaml'))
-        session = session_of(tmp_path)
-        assert_offline_agrees(r, session, MODEL, tmp_path,
-                              session_id=session.name)
+        offline_agrees(r, tmp_path)
     finally:
-        for p in (rec, cal):
-            if p.poll() is None:
-                p.kill()
+        kill_left(rec, cal)
 
 
 # ============================================================================ clock
@@ -286,9 +292,7 @@ def test_a_clock_that_goes_back_keeps_every_pose_and_the_newest_session(tmp_path
         got = read_captured_poses(snapshot)
         assert np.allclose(np.degrees(got.positions[:, 0]), [P[0][0], P[1][0]], atol=1e-6)
     finally:
-        for p in (rec, cal):
-            if p.poll() is None:
-                p.kill()
+        kill_left(rec, cal)
 
 
 # ============================================================================ helpers
