@@ -209,6 +209,13 @@ def _wait_status(client, got, pred, timeout=15.0):
     return _kv(got[-1])
 
 
+def _capture_all(client, got, pub, poses):
+    """Publish a capture of every pose; wait until the status counts them all: its values."""
+    for q in poses:
+        pub.capture(q)
+    return _wait_status(client, got, lambda kv: kv['poses'] == str(len(poses)))
+
+
 def _wait_counts(client, got, poses, events, timeout=15.0):
     """Wait for the status once the calibrator has taken this many pose and event messages."""
     return _wait_status(client, got, lambda kv: kv['pose_messages'] == str(poses)
@@ -468,9 +475,7 @@ def test_degenerate_pose_sets_refused(tmp_path, model, poses):
         status, results = _status(c), _results(c)
         pub = Publisher(c, model, session='20260101-080000_good')
         assert pub.subscribed()
-        for q in poses:
-            pub.capture(q)
-        _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
+        _capture_all(c, status, pub, poses)
         assert _calibrate(c, pub, tmp_path).success
         assert c.spin_until(lambda: bool(results), 10)
         names = [f'calibrated.{n}' for n in model.free]
@@ -556,9 +561,7 @@ def test_bug_in_calibrate_answered_logged_and_serving(tmp_path, model, poses):
             status, results = _status(c), _results(c)
             pub = Publisher(c, model, session='20260101-060000_bug')
             assert pub.subscribed()
-            for q in poses:
-                pub.capture(q)
-            _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
+            _capture_all(c, status, pub, poses)
             r = c.call_trigger('/rvcal/calibrate', 30)
             assert not r.success
             assert r.message == ('internal error: ZeroDivisionError: injected fault '
@@ -621,9 +624,7 @@ def test_parameters_declared_validated_and_outputs_read_only(tmp_path, model, po
         diagnostics = c.collect(DiagnosticArray, '/diagnostics', QOS_STATUS)
         pub = Publisher(c, model, session='20260101-050000_params')
         assert pub.subscribed()
-        for q in poses:
-            pub.capture(q)
-        kv = _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
+        kv = _capture_all(c, status, pub, poses)
         assert kv['std.J2.a'].endswith('(target 0.02)'), kv        # params file
         assert kv['std.J3.a'].endswith('(target 0.03)'), kv        # -p target_std.J3.a
         assert kv['std.J4.a'].endswith('(target 0.5)'), kv         # target_std
@@ -1019,9 +1020,7 @@ def test_two_calibrate_calls_and_a_reset_interleaved(tmp_path, model, poses):
         status = _status(c)
         old = Publisher(c, model, session='20260101-000100_old')
         assert old.subscribed()
-        for q in poses:
-            old.capture(q)
-        _wait_status(c, status, lambda kv: kv['poses'] == str(len(poses)))
+        _capture_all(c, status, old, poses)
         futures = _calls(c, 2)
         before_reset = len(old.records)
         old.event({'event': 'reset'})
