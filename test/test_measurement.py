@@ -308,6 +308,17 @@ def test_bad_stations_name_the_problem(mutate, words):
     assert words in str(e.value)
 
 
+def test_bar_and_length0_of_a_setup_or_a_refusal():
+    dist = model_from_dict(_stations_dict(), 'm')
+    bar = _base('paper')
+    assert dist.length0_of(1) == 1.5 and dist.length0_of(0) == 0.0
+    assert bar.bar_of(0) == bar.get('bar_length') > 0
+    with pytest.raises(ModelError, match="has no bar \\(its measurement is distance\\)"):
+        dist.bar_of(0)
+    with pytest.raises(ModelError, match="has no length0 \\(its measurement is ballbar\\)"):
+        bar.length0_of(0)
+
+
 def test_distance_stations_several_setups():
     stations = [('A', (400.0, 0.0, 30.0), 0.0), ('B', (100.0, 350.0, 250.0), 0.0),
                 ('C', (150.0, -300.0, -50.0), 0.0)]

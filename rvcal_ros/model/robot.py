@@ -328,20 +328,21 @@ class Model:
     def pivot_of(self, setup: int = 0) -> np.ndarray:
         return self.vector[self.layout.setups[setup].pivot]
 
-    def bar_of(self, setup: int = 0) -> float:
-        k = self.layout.setups[setup].bar
+    def _setup_value(self, setup: int, slot: str) -> float:
+        """Return a setup's ``bar`` or ``length0`` (mm); refuse a model whose setups lack it."""
+        k = getattr(self.layout.setups[setup], slot)
         if k < 0:
-            raise ModelError(f'model {self.name!r} has no bar (its measurement is '
+            raise ModelError(f'model {self.name!r} has no {slot} (its measurement is '
                              f'{self.measurement.type})')
         return float(self.vector[k])
 
+    def bar_of(self, setup: int = 0) -> float:
+        """Return a ball-bar setup's bar length (mm)."""
+        return self._setup_value(setup, 'bar')
+
     def length0_of(self, setup: int = 0) -> float:
         """Return a distance station's length at zero reading (mm)."""
-        k = self.layout.setups[setup].length0
-        if k < 0:
-            raise ModelError(f'model {self.name!r} has no length0 (its measurement is '
-                             f'{self.measurement.type})')
-        return float(self.vector[k])
+        return self._setup_value(setup, 'length0')
 
     @property
     def frame(self) -> np.ndarray:
