@@ -86,11 +86,39 @@ def stop_all(*procs):
             assert stop(p) == 0, node_log(p)[-3000:]
 
 
+def kill_left(*procs):
+    """Kill the node processes still running (a test that failed before stop_all)."""
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+
+
+def offline_agrees(reply, tmp):
+    """Check that rvcal calibrate of the recorder's session answers as ``reply``: its folder."""
+    session = session_of(tmp)
+    assert_offline_agrees(reply, session, MODEL, tmp, session_id=session.name)
+    return session
+
+
 @pytest.fixture(scope='module')
 def holds():
     model = load_model(MODEL)
     return np.degrees(simulate_session(model, 16, seed=4, rate_hz=20.0,
                                        hold_s=0.5).hold_means())
+
+
+def _feeding(c, joints, q_deg, rec, cal):
+    """
+    Collect the status, and feed ``joints`` at q_deg once both nodes serve: (status, feeder).
+
+    The feeder's JointStates carry 0.003 deg of noise.
+    """
+    status = c.collect(DiagnosticArray, f'{NS}/status', QOS_STATUS)
+    feeder = JointFeeder(c, q_deg, noise_deg=0.003, topic=joints)
+    assert c.wait_for_service(f'{NS}/capture'), node_log(rec)
+    assert c.wait_for_service(f'{NS}/calibrate'), node_log(cal)
+    feeder.start()
+    return status, feeder
 
 
 def _feed_and_capture(c, feeder, q_deg, names):
@@ -120,12 +148,7 @@ def test_setup_b_on_the_one_placement_model_is_refused_and_live_equals_offline(
     cal = calibrator(tmp_path, joints)
     try:
         with RosClient('p12') as c:
-            status = c.collect(DiagnosticArray, f'{NS}/status', QOS_STATUS)
-            feeder = JointFeeder(c, dict(zip(names, holds[0])), noise_deg=0.003,
-                                 topic=joints)
-            assert c.wait_for_service(f'{NS}/capture'), node_log(rec)
-            assert c.wait_for_service(f'{NS}/calibrate'), node_log(cal)
-            feeder.start()
+            status, feeder = _feeding(c, joints, dict(zip(names, holds[0])), rec, cal)
             for k, q in enumerate(holds):
                 if k == 8:
                     cli = c.node.create_client(SetParameters, f'{NS}/recorder/set_parameters')
@@ -144,15 +167,11 @@ def test_setup_b_on_the_one_placement_model_is_refused_and_live_equals_offline(
             assert r.success and 'poses 16/16 used' in r.message, r.message
             feeder.close()
         stop_all(rec, cal)
-        session = session_of(tmp_path)
+        session = offline_agrees(r, tmp_path)
         poses = [json.loads(e) for e in _events(session) if '"capture"' in e]
         assert len(poses) == 16 and {p['setup'] for p in poses} == {''}
-        assert_offline_agrees(r, session, MODEL, tmp_path,
-                              session_id=session.name)
     finally:
-        for p in (rec, cal):
-            if p.poll() is None:
-                p.kill()
+        kill_left(rec, cal)
 
 
 def test_a_capture_of_a_setup_the_calibrators_model_lacks_is_refused_as_offline(
@@ -170,12 +189,7 @@ def test_a_capture_of_a_setup_the_calibrators_model_lacks_is_refused_as_offline(
     cal = calibrator(tmp_path, joints)
     try:
         with RosClient('p12b') as c:
-            status = c.collect(DiagnosticArray, f'{NS}/status', QOS_STATUS)
-            feeder = JointFeeder(c, dict(zip(names, holds[0])), noise_deg=0.003,
-                                 topic=joints)
-            assert c.wait_for_service(f'{NS}/capture'), node_log(rec)
-            assert c.wait_for_service(f'{NS}/calibrate'), node_log(cal)
-            feeder.start()
+            status, feeder = _feeding(c, joints, dict(zip(names, holds[0])), rec, cal)
             for q in holds[:12]:
                 r = _feed_and_capture(c, feeder, q, names)
                 assert r.message.endswith('setup B'), r.message
@@ -189,13 +203,9 @@ def test_a_capture_of_a_setup_the_calibrators_model_lacks_is_refused_as_offline(
             feeder.close()
         stop_all(rec, cal)
         assert not list((tmp_path / 'results').glob('*.yaml'))
-        session = session_of(tmp_path)
-        assert_offline_agrees(r, session, MODEL, tmp_path,
-                              session_id=session.name)
+        offline_agrees(r, tmp_path)
     finally:
-        for p in (rec, cal):
-            if p.poll() is None:
-                p.kill()
+        kill_left(rec, cal)
 
 
 # ============================================================================ clock
@@ -282,9 +292,7 @@ def test_a_clock_that_goes_back_keeps_every_pose_and_the_newest_session(tmp_path
         got = read_captured_poses(snapshot)
         assert np.allclose(np.degrees(got.positions[:, 0]), [P[0][0], P[1][0]], atol=1e-6)
     finally:
-        for p in (rec, cal):
-            if p.poll() is None:
-                p.kill()
+        kill_left(rec, cal)
 
 
 # ============================================================================ helpers
