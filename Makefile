@@ -19,8 +19,13 @@ $(STAMP): requirements.txt constraints.txt setup.py package.xml
 demo: $(STAMP)
 	$(PY) -m rvcal_ros.cli demo --out demo_out
 
+# The tests run in TEST_WORKERS pytest-xdist processes, each in its own DDS domain
+# (test/conftest.py); most live ROS tests wait on discovery and streams, so two workers
+# overlap those waits with the CPU-bound tests. TEST_WORKERS=0: one process, as before.
+TEST_WORKERS ?= 2
+
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal
 
 bench: $(STAMP)
 	$(PY) bench/run_all.py

@@ -12,7 +12,30 @@ SIX = ROOT / 'config' / 'ur_like_6axis.yaml'
 PAPER_FREE_11 = ['J1.theta_offset', 'J2.theta_offset', 'J3.theta_offset', 'J4.theta_offset',
                  'J2.a', 'J3.a', 'J4.a', 'tool.z', 'pivot.x', 'pivot.y', 'pivot.z']
 
+
+def _worker_domain() -> None:
+    """
+    Give each pytest-xdist worker its own DDS domain: the run's base domain + its number.
+
+    The base is RVCAL_TEST_DOMAIN_ID when set, else one derived from the pid of the
+    pytest process that started the workers (the same for all of them), so ``-n 2`` on
+    base 93 runs its workers in 93 and 94. ros_helpers reads RVCAL_TEST_DOMAIN_ID when a
+    test module imports it, after this file. Without ``-n`` nothing changes here.
+    """
+    worker = os.environ.get('PYTEST_XDIST_WORKER', '')      # gw0, gw1, ...
+    if not worker or os.environ.get('RVCAL_TEST_WORKER') == worker:
+        return                          # not a worker, or this file imported again
+    base = int(os.environ.get('RVCAL_TEST_DOMAIN_ID', 10 + os.getppid() % 80))
+    domain = base + int(worker.removeprefix('gw'))
+    if not 0 <= domain <= 101:
+        raise pytest.UsageError(f'xdist worker {worker}: DDS domain {domain} (base {base}) '
+                                f'is outside 0..101; set a lower RVCAL_TEST_DOMAIN_ID')
+    os.environ.update(RVCAL_TEST_DOMAIN_ID=str(domain), ROS_DOMAIN_ID=str(domain),
+                      RVCAL_TEST_WORKER=worker)
+
+
 # Every test process gets its own DDS domain and stays on loopback.
+_worker_domain()
 os.environ.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
