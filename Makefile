@@ -20,12 +20,13 @@ demo: $(STAMP)
 	$(PY) -m rvcal_ros.cli demo --out demo_out
 
 # The tests run in TEST_WORKERS pytest-xdist processes, each in its own DDS domain
-# (test/conftest.py); most live ROS tests wait on discovery and streams, so two workers
-# overlap those waits with the CPU-bound tests. TEST_WORKERS=0: one process, as before.
+# (test/conftest.py): the live ROS tests, which mostly wait on discovery and the simulated
+# arm, in one of them one at a time (--dist loadgroup), the ROS-free tests beside them.
+# TEST_WORKERS=0: one process, as before.
 TEST_WORKERS ?= 2
 
 test: $(STAMP)
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 bench: $(STAMP)
 	$(PY) bench/run_all.py

@@ -39,6 +39,24 @@ _worker_domain()
 os.environ.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
+# The modules whose tests run ROS node processes and judge their streams in real time
+# (rates, still windows, stamps, the demos). With pytest-xdist and --dist loadgroup (as
+# `make test` runs) they all go to one worker and run one at a time, as without -n, while
+# the other worker takes the ROS-free tests: two of them at once on 2 cores starved the
+# 250 Hz simulated arm (152 msg/s seen) and a calibrator's burst of captures.
+LIVE_MODULES = {
+    'test_calibrator', 'test_compensator', 'test_cups', 'test_demo', 'test_launch',
+    'test_live_cli', 'test_live_instruments', 'test_live_pairing', 'test_live_parity',
+    'test_recorder', 'test_replay', 'test_sim_arm', 'test_urdf_cli',
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Put the live ROS tests in one xdist group (one worker; no effect without -n)."""
+    for item in items:
+        if item.path.stem in LIVE_MODULES:
+            item.add_marker(pytest.mark.xdist_group('ros'))
+
 
 @pytest.fixture(scope='session')
 def paper_model():
