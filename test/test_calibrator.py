@@ -844,7 +844,10 @@ def test_several_setups_accuracy_verdict_and_markers(tmp_path):
             for i in two:                                  # setups A and B only
                 pub.capture(q[i], setup=cells.setup_names[S[i]])
             pub.capture(q[0], setup='Z')                   # a setup the model lacks
-            kv = _wait_status(c, status, lambda kv: 'setup_problem' in kv, 30)
+            # the two topics arrive in any order: the events (Z's too) may all be in
+            # before the pose messages, and the status says setup_problem already then
+            kv = _wait_status(c, status, lambda kv: 'setup_problem' in kv
+                              and kv['pose_messages'] == str(len(two) + 1), 30)
             assert kv['poses'] == str(len(two))
             assert kv['setup_poses.A'] == '25' and kv['setup_poses.C'] == '0'
             why = (f"setup 'Z' used by a capture in session cells1 (pose {len(two)}) is not "
