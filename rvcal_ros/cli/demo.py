@@ -163,6 +163,7 @@ class _Client:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.samples = 0
+        self.captured = 0                       # captures the recorder acknowledged
         self.stamp = 0.0                        # stamp of the newest joint state (s)
         self.hold = (-1, 0.0)                   # (hold index, wall time it was seen)
         self.result: str | None = None
@@ -232,6 +233,18 @@ class _Client:
             if left <= 0:
                 raise DemoFailure(f'timed out after {timeout:g} s waiting for {what}')
             self.executor.spin_once(timeout_sec=min(left, 0.05))
+
+    def wait_for_calibrator(self, timeout: float = 10.0) -> None:
+        """
+        Wait until the calibrator's status counts every capture acknowledged so far.
+
+        A capture's pose and event reach the calibrator on their own topics, after the
+        recorder's reply: a calibrate call made at once could miss the last capture (or
+        its role, and fit a verify capture).
+        """
+        n = self.captured
+        self.spin_until(lambda: _status_poses(self.status) >= n, timeout,
+                        f'the calibrator status with {n} poses')
 
     def call(self, client, name: str, timeout: float):
         self.spin_until(client.service_is_ready, 20.0, f'service {name}')
@@ -309,12 +322,12 @@ def _capture_holds(c: _Client, n_poses: int, model=None, per_setup: int = 0,
             r = c.call(c.capture, '/rvcal/capture', 15.0)
             if r.success:
                 k += 1
+                c.captured += 1
                 if names:
                     counts[current] += 1
                 print(f'pose {first + k}/{first + total}: {r.message}', flush=True)
                 if k % GUIDANCE_EVERY == 0:
-                    c.spin_until(lambda: _status_poses(c.status) >= k, 10.0,
-                                 f'the calibrator status with {k} poses')
+                    c.wait_for_calibrator()
                     print(_guidance(c.status), flush=True)
                 break
             print(f'  capture refused ({r.message}); retrying', flush=True)
@@ -450,6 +463,7 @@ def cmd_demo(args) -> int:
                   'out of its fit and reports', flush=True)
             client.set_recorder_setup('verify', 'role')
             _capture_holds(client, verify, model, per_setup, first=poses, used=last)
+        client.wait_for_calibrator(30.0)
         r = client.call(client.calibrate, '/rvcal/calibrate', 120.0)
         if not r.success:
             raise DemoFailure(f'/rvcal/calibrate refused: {r.message}')
