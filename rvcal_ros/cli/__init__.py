@@ -260,7 +260,7 @@ def cmd_calibrate(args) -> int:
         return EXIT_NOT_IDENTIFIABLE
     # the nominal robot with the instrument fitted: what rvcal verify compares with
     base = instrument_baseline(combined.model, combined.q, setup=setup, values=values)
-    verified = _verify_captures(res, combined.model, loaded, base[0])
+    verified = _verify_captures(res, loaded, base[0])
     from ..yamlfile import dump_yaml
     if verified is not None:
         from ..estimation.verify import verify_line
@@ -278,7 +278,7 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
-def _verify_captures(res, model, loaded: list, baseline) -> dict | None:
+def _verify_captures(res, loaded: list, baseline) -> dict | None:
     """
     Figures of the sessions' ``role: verify`` captures (None: none), as the live calibrator.
 
@@ -293,12 +293,8 @@ def _verify_captures(res, model, loaded: list, baseline) -> dict | None:
     q = np.concatenate([v['q'] for v in parts])
     values = (None if any(v['values'] is None for v in parts)
               else np.concatenate([v['values'] for v in parts]))
-    known = None
-    if model.n_setups > 1:
-        names = [r for v in parts for r in (v['recorded'] or [None] * len(v['q']))]
-        known = [model.setup_names.index(n) if n in model.setup_names else None
-                 for n in names]
-    return verify_captures(res, q, known, values, baseline,
+    recorded = [r for v in parts for r in (v['recorded'] or [None] * len(v['q']))]
+    return verify_captures(res, q, recorded, values, baseline,
                            [i for v in parts for i in v['indices']])
 
 

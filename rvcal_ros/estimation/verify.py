@@ -52,15 +52,22 @@ def held_out(res, q: np.ndarray, setup=None, values=None, baseline=None) -> dict
     return figures(res.calibrated, q, setup, values, baseline, prediction=res)
 
 
-def verify_captures(res, q: np.ndarray, setup_index: list | None, values, baseline,
+def verify_captures(res, q: np.ndarray, recorded: list | None, values, baseline,
                     indices: list) -> dict:
     """
     Return the figures of ``role: verify`` captures, as the live and offline calibrations give.
 
-    ``setup_index`` the setup of each row (None: one setup; an entry None: a setup the
-    model lacks, left out and listed under ``skipped``), ``indices`` each row's position in
-    the pose list (``indices`` of the figures: those evaluated).
+    ``recorded`` the setup each row was captured in (its name, as the pose's frame_id or
+    the session log records it; None: not recorded), read against the calibrated model's
+    setups: a model of one placement takes any; with several, a row of a setup the model
+    lacks (or of none) is left out and listed under ``skipped``. ``indices`` each row's
+    position in the pose list (``indices`` of the figures: those evaluated).
     """
+    names = res.nominal.setup_names
+    setup_index = None
+    if res.nominal.n_setups > 1:
+        setup_index = [names.index(n) if n in names else None
+                       for n in (recorded or [None] * len(q))]
     q = np.atleast_2d(np.asarray(q, dtype=float))
     keep = np.ones(len(q), dtype=bool)
     setup = None

@@ -970,11 +970,9 @@ class Calibrator(Node):
         qv = part['q_verify']
         if not len(qv):
             return None
-        known = ([setup_of(f, model.setup_names)[0] for f in part['frames_verify']]
-                 if model.n_setups > 1 else None)
         base, _ = instrument_baseline(model, q, setup=S if model.n_setups > 1 else None,
                                       values=V)
-        return verify_captures(res, qv, known, part['values_verify'], base,
+        return verify_captures(res, qv, part['frames_verify'], part['values_verify'], base,
                                part['positions_verify'])
 
     def _advise(self, res, last: dict) -> None:
