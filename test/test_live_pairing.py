@@ -305,6 +305,8 @@ def test_demo_with_a_laser_tracker_ends_with_its_verify_captures(tmp_path):
     out = p.stdout
     assert 'pose 17/17: pose 16 captured' in out and out.count(', role verify') == 5
     assert 'poses 12/12 used' in out
+    # rvcal calibrate on its log (the measurements read back, verify captures kept out)
+    assert 'offline calibration of the session log: max difference' in out
     line = next(x for x in out.splitlines() if x.startswith('verify captures: 5 poses'))
     realised = float(line.split('realised ')[1].split()[0])
     nominal = float(line.split('nominal robot ')[1].split()[0])

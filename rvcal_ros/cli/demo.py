@@ -13,9 +13,8 @@ that log (what ``rvcal calibrate`` does) gives the same numbers.
 the model's pivot as its station) instead of a fixed ball-bar; the demo ends with
 ``VERIFY_POSES`` captures made with the recorder's ``role`` set to ``verify``, which the
 calibration keeps out of its fit and reports (realised next to predicted error). The
-offline check is not made for these yet (the offline reader of a session's
-measurements is separate work); the session log holds the instrument's stream and
-``/rvcal/measurements`` for it.
+offline check reads the session's measurements and keeps its verify captures out, as
+``rvcal calibrate`` does.
 """
 from __future__ import annotations
 
@@ -361,18 +360,21 @@ def _guidance(status) -> str:
 
 
 def _offline_check(session: Path, model, result: dict) -> float:
-    """Return what ``rvcal calibrate SESSION`` gives, against the live result (file units)."""
-    from ..bag import open_session
+    """
+    Return what ``rvcal calibrate SESSION`` gives, against the live result (file units).
+
+    The session read as ``rvcal calibrate`` reads it (:func:`rvcal_ros.cli.load_one`: the
+    captured poses, their measurements, the verify captures kept out).
+    """
+    from types import SimpleNamespace
+
+    from . import load_one
     from ..estimation.calibrate import calibrate
-    from ..poses.setups import recorded_setups, setup_indices
     from ..output.result import result_to_dict
-    from ..poses.session import load_poses
-    opened = open_session(session)
-    poses = load_poses(opened, model)
-    setup = None
-    if model.n_setups > 1:
-        setup = setup_indices(model, recorded_setups(opened, poses) or [])
-    res = calibrate(model, poses.q, setup=setup)
+    from ..poses.setups import setup_indices
+    poses, rec, _ = load_one(session, model, SimpleNamespace())
+    setup = setup_indices(model, rec or []) if model.n_setups > 1 else None
+    res = calibrate(model, poses.q, setup=setup, values=poses.values)
     offline = result_to_dict(res, accuracy=False)['parameters']   # same rounding
     return max(abs(offline[n]['calibrated'] - e['calibrated'])
                for n, e in result['parameters'].items())
@@ -487,18 +489,14 @@ def cmd_demo(args) -> int:
         raise DemoFailure(f'the recorder wrote no session folder into {sessions}')
     session = new[-1]
     print(f'session log: {session}')
-    if measure == 'ballbar':
-        diff = _offline_check(session, model, result)
-        print(f'offline calibration of the session log: max difference {diff:.2e} '
-              f'from the live result')
-    else:
-        diff = 0.0
+    diff = _offline_check(session, model, result)
+    print(f'offline calibration of the session log: max difference {diff:.2e} '
+          f'from the live result')
+    if measure != 'ballbar':
         ver = result.get('verify') or {}
         print(f'verify captures: {ver.get("poses", 0)} poses, realised '
               f'{ver.get("rms_mm")} mm RMS, predicted {ver.get("predicted_rms_mm")} mm, '
               f'nominal robot {ver.get("nominal_rms_mm")} mm')
-        print('offline check: not made for a measuring instrument yet (the offline reader '
-              'of its measurements is separate work)')
         if ver.get('poses') != verify:
             raise DemoFailure(f'the calibration reported {ver.get("poses")} verify poses, '
                               f'{verify} were captured')
