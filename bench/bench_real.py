@@ -52,7 +52,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from rvcal_ros.estimation.accuracy import predicted_residuals  # noqa: E402
-from rvcal_ros.estimation.calibrate import calibrate  # noqa: E402
+from rvcal_ros.estimation.calibrate import calibrate, geometry_fit  # noqa: E402
 from rvcal_ros.measurement import measurement_of  # noqa: E402
 from rvcal_ros.measurement.point import register  # noqa: E402
 from rvcal_ros.model import model_from_dict  # noqa: E402
@@ -117,6 +117,21 @@ def norm_rmse(e: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
 
 
+def exported(model, res, q, values, setup, held_out) -> tuple[float, float] | None:
+    """
+    Return the held-out figure of what rvcal export writes, before and now (None: no bend).
+
+    Before: the full fit's geometry with its compliances dropped (a URDF carries none);
+    now: the geometry-only calibration (:func:`geometry_fit`, fitted without the block).
+    """
+    cal = res.calibrated
+    if not cal.bends:
+        return None
+    geo, why = geometry_fit(model, res, q, setup=setup, values=values)
+    bare = cal.with_values({n: 0.0 for n in cal.compliance_names})
+    return held_out(bare), (held_out(geo.calibrated) if geo is not None else float('nan'))
+
+
 def point_rows(d: dict, comp: dict, joints: list[str], train, valid) -> list[dict]:
     qt, pt = train
     qv, pv = valid
@@ -148,6 +163,8 @@ def point_rows(d: dict, comp: dict, joints: list[str], train, valid) -> list[dic
                'rejected': [r.index for r in res.rejected], 'time': took,
                'selection': res.selection, 'compliance': {
                    n: (cal.get(n), res.std.get(n)) for n in cal.compliance_names}}
+        row['urdf'] = exported(model, res, qt, pt, None, lambda m: norm_rmse(
+            measurement_of(m).predict(m, qv) - pv))
         out.append(row)
         print(f'{label:<20} {row["estimated"]:>4} {row["train"]:>7.2f} {row["valid"]:>7.2f}  '
               + ' '.join(f'{x:.2f}' for x in row['axis'])
@@ -207,6 +224,8 @@ def distance_rows(d: dict, comp: dict, train, valid, frame) -> list[dict]:
                    'max': float(np.max(np.abs(rv))), 'pred': pred,
                    'chi2_dof': res.fit.chi2_dof, 'floor': res.fit.floor_mm, 'time': took,
                    'rejected': len(res.rejected), 'selection': res.selection}
+            row['urdf'] = exported(model, res, Qt, Mt, setup, lambda m: float(np.sqrt(np.mean(
+                (measurement_of(m).predict(m, Qv, sv)[:, 0] - Mv) ** 2))))
             out.append(row)
             print(f'{row["label"]:<36} {row["estimated"]:>4} {row["train"]:>7.2f} '
                   f'{valid_rms:>7.2f} {row["max"]:>6.2f} {pred:>7.2f} {pred / valid_rms:>6.2f} '
@@ -248,13 +267,24 @@ def main(argv=None) -> int:
             print(f'  {r["label"]}: compliance deg/(N m) '
                   + ', '.join(f'{n.split(".")[0]} {v:.3g}' + (f' +- {s:.2g}' if s else '')
                               for n, (v, s) in r['compliance'].items()))
+    urdf_lines(rows)
     print('\nFIGAROH (published, fitted on training; norm RMSE mm): '
           + '; '.join(f'{k} {a:.2f} / {b:.2f}' for k, (a, b) in FIGAROH.items()))
     print('\ndistance to fixed points of the mocap frame: RMS of the distance residuals mm')
     print(f'{"model":<36} {"est":>4} {"train":>7} {"valid":>7} {"max":>6} {"pred":>7} '
           f'{"p/v":>6} {"chi2/dof":>7} {"floor":>6} rej')
-    distance_rows(d, comp, train, valid, (R, T))
+    urdf_lines(distance_rows(d, comp, train, valid, (R, T)))
     return 0
+
+
+def urdf_lines(rows: list[dict]) -> None:
+    """Print the held-out figure of the exported URDF of each fit with compliance."""
+    for r in rows:
+        if r.get('urdf'):
+            before, now = r['urdf']
+            print(f'  {r["label"]}: exported URDF (no compliance) valid {now:.2f} mm, the '
+                  f'full fit\'s geometry alone {before:.2f} mm, the full model '
+                  f'{r["valid"]:.2f} mm')
 
 
 if __name__ == '__main__':

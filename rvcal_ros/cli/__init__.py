@@ -265,17 +265,49 @@ def cmd_calibrate(args) -> int:
     if verified is not None:
         from ..estimation.verify import verify_line
         print(verify_line(verified))
+    geometry = _geometry_only(args, res, combined, setup, values, opts, loaded, base[0])
+    if geometry is not None:
+        from ..output.result import geometry_line, result_to_dict
+        print(geometry_line(result_to_dict(res, accuracy=acc) | {'verify': verified or {}},
+                            geometry))
     if args.out:
         text = result_yaml(res, combined.q, listing, accuracy=acc, verdict=verdict,
                            sessions=combined.parts, baseline=base)
         if verified is not None:
             text += dump_yaml({'verify': verified})
+        if geometry is not None:
+            text += dump_yaml({'geometry_only': geometry}, sort_keys=False,
+                              default_flow_style=None, width=100)
         Path(args.out).write_text(text)
         print(f'result written to {args.out}', file=sys.stderr)
     if args.plot:
         plot_residuals(res, args.plot, listing.indices)
         print(f'plot written to {args.plot}', file=sys.stderr)
     return 0
+
+
+def _geometry_only(args, res, combined, setup, values, opts, loaded, baseline):
+    """
+    Return the result file's ``geometry_only`` section when the model bends (else None).
+
+    The geometry fitted without the compliance block on the same poses and options
+    (:func:`rvcal_ros.estimation.calibrate.geometry_fit`), its predicted accuracy as the
+    full model's, and its figures on the verify captures: what ``rvcal export`` writes.
+    """
+    from ..estimation.accuracy import predict_accuracy
+    from ..estimation.calibrate import geometry_fit
+    from ..output.result import geometry_section
+    geo, why = geometry_fit(combined.model, res, combined.q, opts, setup=setup, values=values)
+    if geo is None:
+        return geometry_section(None, why) if why else None
+    workspace = None
+    if args.workspace:
+        from ..planning.plan import read_workspace
+        workspace = read_workspace(args.workspace, geo.nominal)
+    acc = predict_accuracy(geo, q_eval=workspace, method=args.accuracy_method,
+                           rng=np.random.default_rng(0))
+    return geometry_section(geo, accuracy=acc,
+                            verified=_verify_captures(geo, loaded, baseline))
 
 
 def _verify_captures(res, loaded: list, baseline) -> dict | None:

@@ -68,6 +68,10 @@ def register(subparsers) -> None:
                         'compliance block: <joint>.compliance in deg/(N m), gravity -z of '
                         'the base link, the bodies below each joint lumped from the URDF\'s '
                         'inertials, off-chain links such as a gripper included)')
+    p.add_argument('--massless', metavar='LINK,...',
+                   help='--compliance: links with a shape but no <inertial> that weigh '
+                        'nothing indeed (otherwise such a link is refused: its mass would '
+                        'be taken as zero)')
     p.add_argument('--save-urdf', metavar='FILE',
                    help='keep the URDF read from stdin or --topic in FILE and record it as '
                         'the model\'s source (the template of rvcal export)')
@@ -202,6 +206,18 @@ def _check_measure_args(args) -> None:
         raise UrdfInputError('--length0 must be a finite number (mm)')
 
 
+def _massless_note(doc, base: str, tip: str, massless: list[str]) -> str:
+    """Return the import summary's words on the moving links taken as weightless."""
+    from ..model.urdf import chain_of, links_without_inertial
+    shaped, frames = links_without_inertial(doc, chain_of(doc, base, tip))
+    out = ''
+    if shaped:
+        out += f'; massless as --massless says: {", ".join(shaped)}'
+    if frames:
+        out += f'; massless frames (no inertial, no shape): {", ".join(frames)}'
+    return out
+
+
 def cmd_import(args) -> int:
     from ..model import model_from_dict
     from ..model.urdf import model_dict_from_urdf, parse_urdf
@@ -215,11 +231,14 @@ def cmd_import(args) -> int:
         source = str(Path(where).resolve())
     kind = args.measure
     _check_measure_args(args)
+    massless = [n.strip() for n in (args.massless or '').split(',') if n.strip()]
+    if args.massless is not None and not massless:
+        raise UrdfInputError('--massless needs link names (LINK,LINK,...)')
     d = model_dict_from_urdf(doc, args.base, args.tip, args.ball,
                              args.pivot if args.pivot is not None else '0,0,0',
                              args.bar if args.bar is not None else 1.0,
                              name=args.name, source=source, noise_deg=args.noise_deg,
-                             compliance=args.compliance)
+                             compliance=args.compliance, massless=massless)
     if kind != 'ballbar':
         d.pop('bar_length')
         d.pop('uncertainty')
@@ -250,23 +269,12 @@ def cmd_import(args) -> int:
           + f', {len(model.free)} free parameters (free: auto)'
           + (f'; compliance of {len(model.compliance.joints)} revolute joints under gravity, '
              f'{sum(model.compliance.mass > 0)} bodies from the URDF\'s inertials'
+             + _massless_note(doc, args.base, args.tip, massless)
              if model.compliance is not None else ''), file=sys.stderr)
     if source.startswith('topic:') or source == '<stdin>':
         print(f'note: the URDF came from {where}; rvcal export will need --template '
               f'(or import with --save-urdf FILE)', file=sys.stderr)
     return 0
-
-
-def _load_result_model(path: str):
-    """Return the calibrated model of a result file, or a model file as it is."""
-    from ..model import ModelError, model_from_dict
-    from ..yamlfile import read_yaml
-    data = read_yaml(path, 'result file', ModelError)
-    if isinstance(data, dict) and 'rvcal_result' in data:
-        if not isinstance(data.get('model'), dict):
-            raise UrdfInputError(f'{path}: a result file without its model')
-        data = data['model']
-    return model_from_dict(data, str(path))
 
 
 def cmd_export(args) -> int:
@@ -275,7 +283,7 @@ def cmd_export(args) -> int:
     if args.hash is not None:
         raise UrdfInputError('--hash belongs to --format ur-kinematics')
     from ..model.urdf import DEFAULT_BALL_FRAME, export_urdf, template_path
-    model = _load_result_model(args.result)
+    data, model, _, geometry = _export_models(args.result)
     if args.template:
         tpath = Path(args.template)
     else:
@@ -291,17 +299,39 @@ def cmd_export(args) -> int:
                                     'give --template FILE)'))
         template = tpath.read_bytes()
     frame = None if args.no_ball_frame else (args.ball_frame or DEFAULT_BALL_FRAME)
-    data = export_urdf(model, template, frame, template_source=str(tpath), as_bytes=True)
-    _write(args.out, data)
+    urdf = export_urdf(model, template, frame, template_source=str(tpath), as_bytes=True)
+    _write(args.out, urdf)
     if args.out != '-':
         what = f'template {tpath}' if template is not None else 'a kinematic URDF'
         print(f'{args.out}: calibrated URDF of {model.name} ({what}'
               + (f', ball frame {frame}' if frame else '') + ')', file=sys.stderr)
-    bent = [n for n in model.compliance_names if model.get(n) != 0.0]
-    if bent:
-        print(f'note: a URDF has no compliance: the {len(bent)} joint compliances under '
-              f'gravity ({", ".join(bent)}) stay in the result file only', file=sys.stderr)
+    _geometry_note(data, geometry, model)
     return 0
+
+
+def _export_models(path: str):
+    """Return (the file's dict, calibrated, nominal, geometry_only or None) to export."""
+    from ..model import ModelError
+    from ..output.result import exported_models
+    from ..yamlfile import read_yaml
+    data = read_yaml(path, 'result file', ModelError)
+    if isinstance(data, dict) and 'rvcal_result' in data and \
+            not isinstance(data.get('model'), dict):
+        raise UrdfInputError(f'{path}: a result file without its model')
+    return (data, *exported_models(data, str(path)))
+
+
+def _geometry_note(data, geometry, model, target: str = 'a URDF') -> None:
+    """Say what an export of a model that bends wrote, beside the full model's figures."""
+    from ..output.result import geometry_line
+    if geometry is not None:
+        print(f'note: {geometry_line(data, geometry, target)}', file=sys.stderr)
+        return
+    bent = model.bends
+    if bent:            # a model file (no fit): its geometry as it is
+        print(f'note: the exported file has no compliance: the {len(bent)} joint '
+              f'compliances under gravity of the model file ({", ".join(bent)}) are left '
+              'out', file=sys.stderr)
 
 
 def _write(out: str, data: bytes) -> None:
@@ -314,17 +344,13 @@ def _write(out: str, data: bytes) -> None:
 
 def _export_ur(args) -> int:
     """``--format ur-kinematics``: ur_description's kinematics_params file."""
-    from ..output.result import result_models
     from ..output.ur_kinematics import ur_kinematics, ur_kinematics_yaml
-    from ..yamlfile import read_yaml
     for flag, given in (('--template', args.template), ('--ball-frame', args.ball_frame),
                         ('--no-ball-frame', args.no_ball_frame)):
         if given:
             raise UrdfInputError(f'{flag} belongs to --format urdf (the ur-kinematics file '
                                  f'has no template and no ball frame)')
-    from ..model import ModelError
-    data = read_yaml(args.result, 'result file', ModelError)
-    calibrated, nominal = result_models(data, str(args.result))
+    data, calibrated, nominal, geometry = _export_models(args.result)
     kin = ur_kinematics(calibrated, nominal, args.hash)
     _write(args.out, ur_kinematics_yaml(kin, str(args.result)).encode('utf-8'))
     if args.out != '-':
@@ -333,4 +359,5 @@ def _export_ur(args) -> int:
               f'{", ".join(f"{x:.3f}" for x in kin.ball_mm)} mm', file=sys.stderr)
         for note in kin.notes:
             print(f'note: {note}', file=sys.stderr)
+    _geometry_note(data, geometry, calibrated, 'the ur-kinematics file')
     return 0

@@ -374,6 +374,28 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None,
                              estimator=est, outliers=outliers, selection=selection)
 
 
+def geometry_fit(model: Model, res: CalibrationResult, q: np.ndarray,
+                 options: Options | None = None, setup=None, values=None
+                 ) -> tuple[CalibrationResult | None, str]:
+    """
+    Return the geometry-only calibration beside ``res`` when its model bends, and why not.
+
+    A URDF (or ur_description's file) carries geometry only: a calibration whose model has
+    a compliance block (calibrated compliances not zero) fitted the geometry together
+    with the compliance, and that geometry alone does not stand (TIAGo against motion
+    capture: 2.4 mm held out with the compliances, 10.3 mm without them). What is handed
+    to the robot is then the geometry fitted without the block, on the same poses with
+    the same options: (that result, ''). (None, '') when the model does not bend; (None,
+    why) when the geometry-only fit is refused.
+    """
+    if not res.calibrated.bends:
+        return None, ''
+    try:
+        return calibrate(model.geometry_only(), q, options, setup=setup, values=values), ''
+    except CalibrationError as e:
+        return None, str(e)
+
+
 def effective_parameters(model: Model, q: np.ndarray, names: list[str], vector, setup,
                          values, est: Estimator) -> float:
     """Return the trace of the data's hat matrix: the parameters the data pay for."""

@@ -307,6 +307,29 @@ class Model:
         """Return the compliance parameters' names (none without ``compliance:``)."""
         return [p.name for p in self.layout if p.group == 'compliance']
 
+    @property
+    def bends(self) -> list[str]:
+        """Return the compliance parameters whose value is not zero (the model bends)."""
+        return [n for n in self.compliance_names if self.get(n) != 0.0]
+
+    def geometry_only(self) -> 'Model':
+        """
+        Return this model without its compliance block: what a URDF can carry.
+
+        The same geometry, instrument, free list (less the compliances) and priors; a
+        model without a compliance block is returned as it is.
+        """
+        if self.compliance is None:
+            return self
+        d = self.to_dict()
+        d.pop('compliance')
+        drop = set(self.compliance_names)
+        if isinstance(d.get('free'), list):
+            d['free'] = [n for n in d['free'] if n not in drop]
+        if d.get('uncertainty'):
+            d['uncertainty'] = {k: x for k, x in d['uncertainty'].items() if k not in drop}
+        return model_from_dict(d, f'{self.name} (geometry only)')
+
     def with_vector(self, vector: np.ndarray, name: str | None = None) -> 'Model':
         m = dataclasses.replace(self, vector=np.asarray(vector, dtype=float).copy(),
                                 free=list(self.free), uncertainty=dict(self.uncertainty))

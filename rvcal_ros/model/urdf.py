@@ -153,6 +153,7 @@ class UrdfDoc:
     parent_joint: dict[str, str]     # child link -> joint name
     warnings: list[str]
     inertials: dict = None           # link -> (mass kg, centre of mass xyz in m), if given
+    shaped: frozenset = frozenset()  # links with a <visual> or <collision>: bodies
 
     @property
     def root(self):
@@ -279,8 +280,10 @@ def parse_urdf(text, source: str = '<urdf>') -> UrdfDoc:
             raise UrdfError(f'{source}: link {ln.name!r}: inertial mass and origin must be '
                             f'finite (mass not negative)')
         inertials[ln.name] = (float(inert.mass), xyz)
+    shaped = frozenset(ln.name for ln in robot.links if getattr(ln, 'visuals', None)
+                       or getattr(ln, 'collisions', None))
     return UrdfDoc(source, tree, str(robot.name or ''), links, joints, parent_joint,
-                   warnings, inertials)
+                   warnings, inertials, shaped)
 
 
 def _nearest(name: str, names: list[str]) -> str:
@@ -377,12 +380,17 @@ def joint_entry(j: UrdfJoint) -> dict:
 
 def model_dict_from_urdf(doc: UrdfDoc, base: str, tip: str, ball, pivot, bar: float,
                          name: str | None = None, source: str | None = None,
-                         noise_deg: float | None = None, compliance: bool = False) -> dict:
+                         noise_deg: float | None = None, compliance: bool = False,
+                         massless=()) -> dict:
     """
     Return the model-file dict of the chain base -> tip (see :func:`model_from_urdf`).
 
     ``compliance``: add a ``compliance`` block (every revolute joint, gravity -z of the
-    base link, the bodies from the URDF's inertials: :func:`chain_bodies`).
+    base link, the bodies from the URDF's inertials: :func:`chain_bodies`). A link that
+    moves with the chain and has a shape (a ``<visual>`` or ``<collision>``) but no
+    ``<inertial>`` is refused unless named in ``massless``: taken as weightless, it
+    would make every compliance come out wrong. Links without inertial or shape (frames
+    such as flange, tool0) weigh nothing.
     """
     chain = chain_of(doc, base, tip)
     b = _parse_triple(ball, '--ball')
@@ -400,7 +408,21 @@ def model_dict_from_urdf(doc: UrdfDoc, base: str, tip: str, ball, pivot, bar: fl
          'free': 'auto', 'uncertainty': {'bar_length': 0.01}}
     if noise_deg is not None:
         d['noise_deg'] = float(noise_deg)
+    if massless and not compliance:
+        raise UrdfError('--massless belongs to --compliance')
+    unknown = [n for n in massless if n not in doc.links]
+    if unknown:
+        raise UrdfError(f'--massless: {doc.source} has no link {unknown[0]!r}')
     if compliance:
+        bodies_missing, _ = links_without_inertial(doc, chain)
+        left = [n for n in bodies_missing if n not in massless]
+        if left:
+            raise UrdfError(
+                f'{doc.source}: --compliance: link{"s" if len(left) > 1 else ""} '
+                f'{", ".join(left)} move{"" if len(left) > 1 else "s"} with the chain and '
+                f'{"have" if len(left) > 1 else "has"} a shape but no <inertial>: weighing '
+                'nothing, every compliance would come out wrong; add the inertials, or say '
+                f'they are massless: --massless {",".join(left)}')
         bodies = chain_bodies(doc, chain)
         if not bodies:
             raise UrdfError(f'{doc.source}: --compliance needs the links\' <inertial> masses, '
@@ -421,6 +443,31 @@ def model_from_urdf(text, base: str, tip: str, ball, pivot, bar: float,
     doc = parse_urdf(text, source)
     d = model_dict_from_urdf(doc, base, tip, ball, pivot, bar, name, source, noise_deg)
     return model_from_dict(d, source)
+
+
+def links_without_inertial(doc: UrdfDoc, chain: list[UrdfJoint]
+                           ) -> tuple[list[str], list[str]]:
+    """
+    Return the links that move with the chain's moving joints and have no ``<inertial>``.
+
+    (shaped, frames): those with a ``<visual>`` or ``<collision>`` (bodies whose mass is
+    missing) and those without (frames), in the order :func:`chain_bodies` meets them.
+    """
+    children: dict[str, list[UrdfJoint]] = {}
+    for j in doc.joints.values():
+        children.setdefault(j.parent, []).append(j)
+    moving = [j for j in chain if j.type != 'fixed']
+    stop = {j.name for j in moving}
+    inertials = doc.inertials or {}
+    seen: list[str] = []
+    for j in moving:
+        todo = [j.child]
+        while todo:
+            link = todo.pop()
+            if link not in inertials and link not in seen:
+                seen.append(link)
+            todo.extend(k.child for k in children.get(link, []) if k.name not in stop)
+    return ([n for n in seen if n in doc.shaped], [n for n in seen if n not in doc.shaped])
 
 
 def chain_bodies(doc: UrdfDoc, chain: list[UrdfJoint]) -> dict:

@@ -107,7 +107,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..errors import RvcalError
-from ..estimation.calibrate import CalibrationError, calibrate, instrument_baseline
+from ..estimation.calibrate import CalibrationError, calibrate, geometry_fit, instrument_baseline
 from ..estimation.verify import verify_captures, verify_line
 from ..joint_check import joint_values
 from ..measurement import measurement_of
@@ -121,7 +121,7 @@ from ..model.urdf import calibrated_urdf, model_from_urdf
 from ..planning import plan as planner
 from ..planning.reachable import sample_reachable
 from ..poses.book import NOT_RECEIVED, PoseBook, PoseList
-from ..output.result import result_to_dict
+from ..output.result import geometry_section, result_to_dict
 from ..output.status import status_text, status_values
 from ..yamlfile import dump_yaml, load_yaml
 from .common import (NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE, Diagnostics,
@@ -885,9 +885,19 @@ class Calibrator(Node):
             data['session'] = poses.session
         if missing:
             data['setups_without_poses'] = list(missing)
+        # a model that bends: the geometry fitted without the compliance block, what the
+        # calibrated URDF carries (as rvcal calibrate and rvcal export)
+        geo, why = geometry_fit(model, res, q, setup=S if model.n_setups > 1 else None,
+                                values=V)
+        if geo is not None or why:
+            data['geometry_only'] = geometry_section(
+                geo, why, accuracy=None if geo is None else predict_accuracy(geo))
         text = dump_yaml(data, sort_keys=False, default_flow_style=None, width=100)
         try:        # the calibrated URDF: the template's chain origins, the ball frame
-            urdf, urdf_note = calibrated_urdf(res, self.urdf_template), ''
+            if why:
+                raise RvcalError(f'the model bends and its geometry-only fit was refused: '
+                                 f'{why}')
+            urdf, urdf_note = calibrated_urdf(geo or res, self.urdf_template), ''
         except RvcalError as e:
             urdf, urdf_note = None, f'; calibrated URDF not published: {e}'
             self.get_logger().warning(urdf_note[2:])

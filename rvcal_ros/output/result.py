@@ -161,6 +161,67 @@ def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None, poses=No
     return out
 
 
+GEOMETRY_ABOUT = ('the geometry fitted without the compliance block, which a URDF and '
+                  'ur_description\'s file cannot carry: what rvcal export writes; the rest '
+                  '(the compliance under gravity) is the compensator\'s (rvcal compensate, '
+                  'the rvcal_compensator node) with the full model above')
+
+
+def geometry_section(res, why: str = '', accuracy=None, verified: dict | None = None) -> dict:
+    """
+    Return the result file's ``geometry_only`` section: a result of its own, or why not.
+
+    ``res`` the geometry-only calibration (:func:`rvcal_ros.estimation.calibrate.
+    geometry_fit`; None: refused, ``why`` says why); ``accuracy`` its predicted accuracy
+    (None: over its captured poses); ``verified`` its figures on the verify captures.
+    """
+    if res is None:
+        return {'about': GEOMETRY_ABOUT, 'refused': str(why)}
+    out = {'about': GEOMETRY_ABOUT, **result_to_dict(res, accuracy=accuracy)}
+    if verified is not None:
+        out['verify'] = verified
+    return out
+
+
+def accuracy_figure(acc: dict | None) -> float | None:
+    """Return a result's predicted RMS (of the point, or of the distance), or None."""
+    if not isinstance(acc, dict):
+        return None
+    for key in ('position_rms_mm', 'distance_rms_mm'):
+        if isinstance(acc.get(key), (int, float)):
+            return float(acc[key])
+    return None
+
+
+def geometry_line(full: dict, geo: dict, target: str = 'a URDF') -> str:
+    """
+    Return one line with the geometry-only calibration's figures beside the full model's.
+
+    ``full`` a result file's dict (a model with compliance), ``geo`` its ``geometry_only``.
+    """
+    if 'refused' in geo:
+        return f'geometry only (for rvcal export): refused: {geo["refused"]}'
+
+    def figs(d):
+        parts = []
+        acc = accuracy_figure(d.get('accuracy'))
+        if acc is not None:
+            parts.append(f'predicted {acc:.3g} mm')
+        loo = (d.get('residuals_mm') or {}).get('leave_one_out_rms')
+        if loo is not None:
+            parts.append(f'leave-one-out {loo:.3g} mm')
+        ver = d.get('verify') or {}
+        if ver.get('poses') and ver.get('rms_mm') is not None:
+            parts.append(f'verify captures {ver["rms_mm"]:.3g} mm')
+        return ', '.join(parts) or 'no figures'
+    joints = ((full.get('model') or {}).get('compliance') or {}).get('joints')
+    bent = ', '.join(j for j, c in joints.items() if c) if isinstance(joints, dict) else ''
+    return (f'geometry only (what rvcal export writes: {target} carries no compliance): '
+            f'{figs(geo)}; the full model with the compliance of {bent or "its joints"}: '
+            f'{figs(full)}; the rest: rvcal compensate / the rvcal_compensator node with '
+            'the result file')
+
+
 def result_yaml(res: CalibrationResult, q: np.ndarray | None = None, poses=None,
                 **kw) -> str:
     """Return the result file's YAML (keywords as :func:`result_to_dict`)."""
@@ -472,3 +533,32 @@ def result_models(data, source: str = '<result>') -> tuple[Model, Model]:
                              f'{value!r}')
         nominal[name] = float(value)
     return calibrated, calibrated.with_values(nominal, name=calibrated.name)
+
+
+def exported_models(data, source: str = '<result>') -> tuple[Model, Model, dict | None]:
+    """
+    Return (calibrated, nominal, geometry_only section or None): what an export writes.
+
+    A result whose model bends (calibrated compliances not zero) exports its
+    ``geometry_only`` calibration, the geometry fitted without the compliance block:
+    the full model's geometry was fitted together with the compliance and does not stand
+    alone. Refused (ModelError, one line) when the file has no such fit, or it was
+    refused. A model file, and a result that does not bend, export as they are.
+    """
+    from ..model import ModelError
+    calibrated, nominal = result_models(data, source)
+    bent = calibrated.bends
+    if not bent or 'rvcal_result' not in data:
+        return calibrated, nominal, None
+    geo = data.get('geometry_only')
+    what = (f'the calibrated model has a compliance block ({", ".join(bent)}) that the '
+            'exported file cannot carry')
+    if not isinstance(geo, dict):
+        raise ModelError(f'{source}: {what}, and the result file holds no geometry-only '
+                         'calibration (written by an older rvcal): run rvcal calibrate '
+                         'again to export it')
+    if 'refused' in geo:
+        raise ModelError(f'{source}: {what}, and the geometry-only calibration was '
+                         f'refused: {geo["refused"]}')
+    gc, gn = result_models(geo, f'{source} (geometry_only)')
+    return gc, gn, geo

@@ -55,6 +55,10 @@ class Verifier:
         self.kind = measurement_of(self.calibrated)
         self.baseline = self._baseline(data.get('baseline'))
         self.prediction = self._prediction(data)
+        # a model that bends: the geometry-only calibration rvcal export writes
+        geo = data.get('geometry_only')
+        self.geometry = (Verifier(geo, f'{source} (geometry_only)') if isinstance(geo, dict)
+                         and 'rvcal_result' in geo and self.calibrated.bends else None)
 
     def _baseline(self, section) -> Model | None:
         """Return the nominal robot with the instrument fitted, or None (not in the file)."""
@@ -147,6 +151,9 @@ class Verifier:
         except ValueError:
             raise VerifyError('a verification figure is not finite (the session\'s values '
                               'are out of range)') from None
+        if self.geometry is not None:
+            g = self.geometry.figures(name, q, setup, values)
+            out['geometry_only'] = {k: g[k] for k in ('rms_mm', 'max_mm', 'predicted_rms_mm')}
         return {'name': str(name), **out}
 
 
@@ -195,6 +202,14 @@ def format_verify(doc: dict) -> str:
         if s.get('rms_axis_mm'):
             line += '  (x, y, z: ' + ', '.join(f'{v:.4f}' for v in s['rms_axis_mm']) + ')'
         lines.append(line)
+    if any('geometry_only' in s for s in doc['sessions']):
+        lines.append('  the exported file (geometry only, fitted without the compliance block; '
+                     'the rest is the compensator\'s):')
+        for s in doc['sessions'] + [dict(doc['all'], name='all')]:
+            g = s.get('geometry_only') or {}
+            lines.append(f'  {s["name"]:<{width}} {s["poses"]:>5} {num(g.get("rms_mm"))} '
+                         f'{num(g.get("max_mm"))} {num(s["nominal_rms_mm"])} '
+                         f'{num(g.get("predicted_rms_mm"))}')
     what = ('distance between the predicted and the measured point' if
             doc['measurement'] == 'point' else 'residual of the instrument (distance)')
     lines.append(f'  rms: RMS over poses of the {what}; nominal: the robot as drawn with '
