@@ -64,6 +64,9 @@ ABSURD_STD = {'angle': 45.0, 'length': 1000.0}       # deg, mm
 # its nominal plus this: beyond, the fit found another (degenerate) geometry, such as a
 # shrunken arm that fits every distance, not the robot
 PLAUSIBLE_CHANGE = {'angle': 30.0, 'length': 50.0, 'length_fraction': 0.5}
+# an instrument parameter whose std is below this share of the plausible change is pinned
+# by the data: moving it far is no sign of a degenerate fit
+PINNED_FRACTION = 0.1
 # the groups of the layout that belong to the instrument, not the robot
 INSTRUMENT_GROUPS = ('pivot', 'bar', 'length0', 'frame')
 
@@ -351,10 +354,10 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None,
     if not sol.converged or not np.all(np.isfinite(final)):
         raise CalibrationError(f'the fit did not converge ({sol.message}); nothing '
                                f'calibrated')
-    _check_plausible(model, names, final)
     calibrated = model.with_vector(final, name=model.name)
     # identifiability and uncertainty at the solution, on the poses used
     std, corr, s, loo, cond = _uncertainty(calibrated, qu, names, Su, Vu, est)
+    _check_plausible(model, names, final, std)
     absurd = [k for k, v in std.items() if not np.isfinite(v) or
               v > ABSURD_STD['angle' if model.is_angle(k) else 'length']]
     if absurd:
@@ -447,14 +450,37 @@ def fit_with_noise(model: Model, q: np.ndarray, names: list[str], x0: np.ndarray
     return sol, est, nfit, its
 
 
-def _check_plausible(model: Model, names: list[str], final: np.ndarray) -> None:
-    """Refuse a solution that moved a parameter further than any calibration does."""
+def instrument_names(model: Model) -> list[str]:
+    """
+    Return the model's parameters that are the instrument's, not the robot's.
+
+    Its pivots, bars, lengths at zero reading and sensor frame; for a point or distance
+    instrument also the measured point on the tool (``tool.*``: a marker or reflector,
+    whose place on the tool is often known to nobody).
+    """
+    groups = INSTRUMENT_GROUPS + (('tool',) if model.measurement.type != 'ballbar' else ())
+    return [p.name for p in model.layout if p.group in groups]
+
+
+def _check_plausible(model: Model, names: list[str], final: np.ndarray,
+                     std: dict[str, float] | None = None) -> None:
+    """
+    Refuse a solution that moved a parameter further than any calibration does.
+
+    An instrument parameter (:func:`instrument_names`) the data pin down (its std below
+    :data:`PINNED_FRACTION` of the limit) is no geometry the fit found by mistake: where
+    the instrument stands, or where a marker sits on the tool, is anybody's guess.
+    """
+    std = std or {}
+    own = set(instrument_names(model))
     for k in names:
         nom, cal = model.get(k), float(final[model.index(k)])
         if model.is_angle(k):
             limit = PLAUSIBLE_CHANGE['angle']
         else:
             limit = PLAUSIBLE_CHANGE['length_fraction'] * abs(nom) + PLAUSIBLE_CHANGE['length']
+        if k in own and std.get(k, math.inf) < PINNED_FRACTION * limit:
+            continue
         if abs(cal - nom) > limit:
             unit = model.unit(k)
             raise CalibrationError(

@@ -24,6 +24,7 @@ from ..model.layout import FRAME_FIELDS
 from .base import Measurement, MeasurementError, Rows, rpy_matrix
 
 MIN_SPREAD_MM = 1e-3          # the poses' points must span a plane by at least this
+TOOL = ('tool.x', 'tool.y', 'tool.z')      # the measured point in the tip frame
 
 
 def _frame(vec: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
@@ -87,11 +88,21 @@ class Point(Measurement):
         return v
 
     def start(self, model, q, setup=None, values=None):
-        """Start the sensor frame from a registration of the points (``frame: auto``)."""
+        """
+        Start the sensor frame from a registration of the points (``frame: auto``).
+
+        With the measured point free (``tool.x|y|z``) and no ``uncertainty`` saying how
+        well it is known (a marker or reflector nobody measured: ``--ball 0,0,0``), the
+        point is started with the frame (:func:`register_with_point`).
+        """
         if not model.measurement.frame_auto or values is None:
             return model
-        E = forward(model, q, jacobians=False).E
-        R, t = register(E, np.asarray(values, dtype=float))
+        p = np.asarray(values, dtype=float)
+        if all(n in model.free and n not in model.uncertainty for n in TOOL):
+            tool, R, t = register_with_point(model, q, p)
+            model = model.with_values(dict(zip(TOOL, tool)))
+        else:
+            R, t = register(forward(model, q, jacobians=False).E, p)
         frame = dict(zip(FRAME_FIELDS, list(t) + list(rpy_of(R))))
         import dataclasses
         started = model.with_values({f'frame.{k}': v for k, v in frame.items()})
@@ -153,6 +164,31 @@ class Point(Measurement):
                        color=color(0.2, 0.7, 1), points=[point_m(p) for p in measured]),
                 marker(frame, 'measured', 1, LINE_LIST, scale_m=0.5 * MM,
                        color=color(1, 0.5, 0), points=lines)]
+
+
+def register_with_point(model, q: np.ndarray, p: np.ndarray, rounds: int = 200,
+                        tol_mm: float = 1e-6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Return the measured point in the tip frame (mm) and the frame (R, t) that fit it best.
+
+    Alternating the rigid registration of the model's points (:func:`register`) with
+    the linear least squares of the point given the frame (E = E0 + R_end tool), from
+    the model's own point, until the point moves less than ``tol_mm``.
+    """
+    tool = np.array([model.get(n) for n in TOOL])
+    for _ in range(rounds):
+        kin = forward(model.with_values(dict(zip(TOOL, tool))), q, jacobians=False)
+        R, t = register(kin.E, p)
+        E0 = kin.E - np.einsum('nij,j->ni', kin.R_end, tool)
+        A = np.einsum('ij,njk->nik', R, kin.R_end).reshape(-1, 3)
+        new = np.linalg.lstsq(A, (p - E0 @ R.T - t).reshape(-1), rcond=None)[0]
+        done = float(np.max(np.abs(new - tool))) < tol_mm
+        tool = new
+        if done:
+            break
+    R, t = register(forward(model.with_values(dict(zip(TOOL, tool))), q,
+                            jacobians=False).E, p)
+    return tool, R, t
 
 
 def register(E: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
