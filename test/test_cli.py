@@ -59,6 +59,19 @@ def test_strict_accepts_the_shipped_model_and_writes_nothing_when_it_exits_3(ses
     assert 'rotation about J1 axis' in p.stdout        # the summary says why
 
 
+def test_strict_accepts_free_auto_whose_holds_are_the_gauge(tmp_path):
+    model, S, out = tmp_path / 'ur.yaml', tmp_path / 'S.csv', tmp_path / 'r.yaml'
+    rvcal('import', ROOT / 'config' / 'ur5e.urdf', '--base', 'base_link', '--tip', 'tool0',
+          '--ball', '0,0,120', '--pivot', '500,-200,80', '--bar', '400', '--out', model,
+          check=0)
+    rvcal('simulate', '--model', model, '--out', S, '--poses', 40, check=0)
+    p = rvcal('calibrate', S, '--model', model, '--strict', '--out', out)
+    assert p.returncode == 0 and out.exists(), p.stderr
+    r = yaml.safe_load(out.read_text())
+    assert r['identifiability']['held']          # the gauge holds, not a refusal
+    assert 'act on: nothing' in p.stdout
+
+
 def test_single_mcap_and_info(session, tmp_path):
     f = tmp_path / 's.mcap'
     rvcal('simulate', '--model', PAPER, '--out', f, '--poses', 15, '--rate', 50, check=0)

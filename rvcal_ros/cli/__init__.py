@@ -218,6 +218,7 @@ def _accuracy(args, res, model, combined):
 
 
 def cmd_calibrate(args) -> int:
+    from ..estimation.identifiability import asked_not_identified
     from ..output.result import format_table, plot_residuals, result_yaml
     if not args.session:
         if args.model:
@@ -252,11 +253,12 @@ def cmd_calibrate(args) -> int:
     listing = pose_list(loaded, combined)
     print(format_table(res, truth, listing, accuracy=acc, verdict=verdict,
                        verbose=args.verbose))
-    if args.strict and not res.ident.identifiable:
+    asked = asked_not_identified(combined.model, res.ident) if args.strict else []
+    if asked:
         # a refusal: the summary above says why, and nothing is written
         print(f'rvcal calibrate: free set not identifiable (rank {res.ident.rank} of '
-              f'{len(res.ident.free)}; held {", ".join(res.ident.held)}); --strict: nothing '
-              'written', file=sys.stderr)
+              f'{len(res.ident.free)}; held {", ".join(asked)}, which the model\'s free '
+              'list asks to estimate); --strict: nothing written', file=sys.stderr)
         return EXIT_NOT_IDENTIFIABLE
     # the nominal robot with the instrument fitted: what rvcal verify compares with
     base = instrument_baseline(combined.model, combined.q, setup=setup, values=values)
@@ -598,7 +600,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument('--model', help='model YAML (mm, deg); required with SESSION')
     c.add_argument('--out', help='write the result YAML here')
     c.add_argument('--strict', action='store_true',
-                   help='exit 3, writing nothing, when the free set is not identifiable')
+                   help='exit 3, writing nothing, when a parameter the model\'s free list '
+                        'names is not identifiable (free: auto holds only the gauge: '
+                        'accepted)')
     c.add_argument('--plot', help='PNG of residuals before/after per pose')
     c.add_argument('--verbose', '-v', action='store_true',
                    help='list every parameter, every null direction as a combination and '

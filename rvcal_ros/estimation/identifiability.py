@@ -77,6 +77,20 @@ class Identifiability:
         return out
 
 
+def asked_not_identified(model: Model, ident: Identifiability) -> list[str]:
+    """
+    Return the held parameters the user asked to estimate (what ``--strict`` refuses).
+
+    An explicit ``free`` list asks for each of its parameters: every held one is refused.
+    ``free: auto`` asks for what the instrument can see: its holds are the gauge (one
+    parameter of each combination no pose set of that instrument sees, chosen by
+    :func:`analyse`), and what a cross-validated choice left out was the user's to
+    choose; so nothing (a session that sees less than a sound pose set is refused as
+    degenerate before).
+    """
+    return [] if model.free_auto else list(ident.held)
+
+
 def scaled_jacobian(model: Model, q: np.ndarray, names: list[str],
                     vector: np.ndarray | None = None, setup=None, values=None
                     ) -> tuple[np.ndarray, np.ndarray]:
