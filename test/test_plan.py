@@ -189,11 +189,11 @@ def test_plan_cli(path, tmp_path, capsys):
 @pytest.mark.parametrize('path', [PAPER, UR])
 def test_plan_cli_poses(path, tmp_path):
     out = tmp_path / 'poses.yaml'
-    assert cli_main(['plan', '--model', str(path), '--poses', '12', '--candidates', '1500',
+    assert cli_main(['plan', '--model', str(path), '--poses', '16', '--candidates', '1500',
                      '--out', str(out)]) == 0
     m = load_model(path)
     q = plan.read_pose_set(out, m)
-    assert q.shape == (12, m.n_joints)
+    assert q.shape == (16, m.n_joints)
     assert np.max(np.abs(residual(m, q, jacobians=False).r)) < 1e-6
 
 
@@ -205,3 +205,14 @@ def test_plan_cli_bad_input(tmp_path, capsys):
     assert cli_main(['plan', '--model', str(PAPER), '--pivots-file', str(holes)]) == 2
     err = capsys.readouterr().err
     assert 'Traceback' not in err and err.count('error') == 3
+
+
+def test_plan_poses_refuses_too_few_poses_to_leave_a_residual(tmp_path, capsys):
+    out = tmp_path / 'poses.yaml'
+    m = load_model(PAPER)           # 10 free, 10 identifiable: 11 poses at least
+    assert cli_main(['plan', '--model', str(PAPER), '--poses', '10', '--out', str(out)]) == 2
+    err = capsys.readouterr().err
+    assert 'at least 11' in err and 'inf' not in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+    assert cli_main(['plan', '--model', str(PAPER), '--poses', '11', '--out', str(out)]) == 0
+    assert plan.read_pose_set(out, m).shape == (11, m.n_joints)

@@ -621,6 +621,28 @@ def _plan_poses_any(model: Model, k: int, rng: np.random.Generator, n_candidate:
 # ----- poses for the model's own placements ---------------------------------------------
 
 
+def check_pose_count(model: Model, k: int) -> None:
+    """
+    Refuse (ModelError) k poses per placement too few to calibrate the model from.
+
+    As :func:`rvcal_ros.estimation.calibrate.calibrate` does: the rows must outnumber the
+    combinations the model identifies from a sound pose set, so that a residual is left
+    to judge the fit (a plan of fewer predicts an infinite error).
+    """
+    from ..estimation.identifiability import generic_rank
+    rows = measurement_of(model).k
+    setups = model.n_setups
+    expected = generic_rank(model)
+    if k * setups * rows > expected:
+        return
+    least = math.ceil(math.ceil((expected + 1) / rows) / setups)
+    better = math.ceil(math.ceil(3 * expected / rows) / setups)
+    per = ' per setup' if setups > 1 else ''
+    raise ModelError(f'--poses {k}{per} is too few for the {expected} parameter '
+                     f'combinations model {model.name!r} identifies: plan at least {least}'
+                     f'{per}, better {better}, so that a residual is left to judge the fit')
+
+
 def plan_poses(model: Model, k: int, rng: np.random.Generator, n_candidate: int = 1500,
                workspace: np.ndarray | None = None) -> tuple[dict[str, np.ndarray], float,
                                                              DistanceCriterion]:
@@ -633,6 +655,7 @@ def plan_poses(model: Model, k: int, rng: np.random.Generator, n_candidate: int 
     over the joint limits (no closed loop), each pose's rows one block, and the criterion
     is the instrument's accuracy quantity (:func:`_plan_poses_any`).
     """
+    check_pose_count(model, k)
     if measurement_of(model).name != 'ballbar':
         return _plan_poses_any(model, k, rng, n_candidate, workspace)
     piv = np.array([model.pivot_of(s) for s in range(model.n_setups)])
