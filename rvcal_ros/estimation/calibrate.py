@@ -399,6 +399,39 @@ def geometry_fit(model: Model, res: CalibrationResult, q: np.ndarray,
         return None, str(e)
 
 
+def truth_in_gauge(res: CalibrationResult, truth: Model) -> tuple[Model, int]:
+    """
+    Return a known truth moved into the fit's gauge, and how many gauge holds it took.
+
+    What the instrument cannot see (the null directions) the fit held at nominal, one
+    parameter of each; the truth has its own values there, and compared as it is, a
+    difference along such a direction (the pivot's azimuth against joint 1's zero) would
+    read as an error of the fit. So the truth's held parameters are set to the fit's,
+    and the parameters the fit estimated refitted to the truth's own noiseless
+    measurements on a sound pose set of the instrument: the same robot and instrument in
+    the fit's gauge (what every predicted instrument quantity shares). Parameters the
+    cross-validated choice left out keep the truth's values. (truth, 0) when nothing was
+    held or the refit fails.
+    """
+    gauge = [n for n in res.ident.held[:len(res.ident.null_directions)] if n in truth.layout]
+    names = [n for n in res.ident.estimated if n in truth.layout]
+    if not gauge or not names:
+        return truth, 0
+    moved = truth.with_values({n: res.calibrated.get(n) for n in gauge}, name=truth.name)
+    kind = measurement_of(truth)
+    q, setup, values = kind.generic_poses(truth, len(names) + len(gauge))
+    if not len(q):
+        return truth, 0
+    idx = moved.layout.indices(names)
+    sol, _ = fit(moved, q, names, moved.vector[idx].copy(), Options(robust=False),
+                 setup=setup if truth.n_setups > 1 else None, values=values)
+    if not sol.converged or not np.all(np.isfinite(sol.x)):
+        return truth, 0
+    v = moved.vector.copy()
+    v[idx] = sol.x
+    return moved.with_vector(v), len(gauge)
+
+
 def effective_parameters(model: Model, q: np.ndarray, names: list[str], vector, setup,
                          values, est: Estimator) -> float:
     """Return the trace of the data's hat matrix: the parameters the data pay for."""

@@ -238,10 +238,21 @@ def format_table(res: CalibrationResult, truth: Model | None = None, poses=None,
     """
     Format the summary of a calibration (see :func:`format_result`).
 
-    ``poses`` as in :func:`result_to_dict`.
+    ``poses`` as in :func:`result_to_dict`. A truth is compared in the fit's gauge
+    (:func:`rvcal_ros.estimation.calibrate.truth_in_gauge`), and the table says so.
     """
+    note = None
+    if truth is not None:
+        from ..estimation.calibrate import truth_in_gauge
+        truth, n = truth_in_gauge(res, truth)
+        if n:
+            note = (f'(true: the truth in the fit\'s gauge: its {n} held parameter'
+                    f'{"s" if n > 1 else ""} set to the fit\'s, the rest refitted to its own '
+                    'noiseless measurements on a sound pose set; a difference the '
+                    'instrument cannot see is no error)')
     return format_result(result_to_dict(res, poses=poses, accuracy=accuracy,
-                                        verdict=verdict), truth, verbose=verbose)
+                                        verdict=verdict), truth, verbose=verbose,
+                         truth_note=note)
 
 
 def _fit_sections(res: CalibrationResult) -> dict:
@@ -392,7 +403,8 @@ def _identifiability_lines(result: dict, verbose: bool) -> list[str]:
     return lines
 
 
-def format_result(result: dict, truth: Model | None = None, verbose: bool = False) -> str:
+def format_result(result: dict, truth: Model | None = None, verbose: bool = False,
+                  truth_note: str | None = None) -> str:
     """
     Format a result file's dict as the summary a technician reads.
 
@@ -469,6 +481,8 @@ def format_result(result: dict, truth: Model | None = None, verbose: bool = Fals
     if not show_held:
         lines.append(f'({len(held)} more free parameters held at nominal: not listed; '
                      '--verbose or the result file)')
+    if truth_note:
+        lines.append(truth_note)
     lines += [''] + _identifiability_lines(result, verbose)
     return '\n'.join(lines)
 
