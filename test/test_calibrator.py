@@ -805,6 +805,59 @@ def test_model_from_robot_description_and_calibrated_urdf_latched(tmp_path):
     assert np.abs(E_urdf - E_model).max() < 1e-8
 
 
+def test_a_model_that_bends_latches_its_geometry_only_urdf(tmp_path):
+    """
+    A model with compliance: the latched URDF is the geometry fitted without it.
+
+    The result carries ``geometry_only``, and the calibrated URDF's forward kinematics
+    (the URDF library's) equal that fit's, not the full model's geometry.
+    """
+    from std_msgs.msg import String
+
+    from rvcal_ros.model import model_from_dict
+    from rvcal_ros.model.kinematics import forward
+    from rvcal_ros.model.urdf import model_dict_from_urdf, parse_urdf
+    from rvcal_ros.nodes.common import QOS_RESULT
+    from rvcal_ros.simulate import Unmodelled
+    from rvcal_ros.yamlfile import dump_yaml
+    from urdf_helpers import library_fk_many
+    src = ROOT / 'config' / 'ur5e.urdf'
+    d = model_dict_from_urdf(parse_urdf(src.read_bytes(), str(src)), 'base_link', 'tool0',
+                             '0,0,120', '500,-200,80', 400.0, source=str(src),
+                             compliance=True)
+    nominal = model_from_dict(d, 'ur5e_compliance')
+    model_file = tmp_path / 'ur5e_compliance.yaml'
+    model_file.write_text(dump_yaml(nominal.to_dict()))
+    sim = simulate_session(nominal, 60, seed=3, rate_hz=20.0, hold_s=0.5,
+                           unmodelled=Unmodelled(compliance=0.005))
+    q = sim.hold_means()
+    with RosClient('cal_bend') as c:
+        urdfs = c.collect(String, '/rvcal/robot_description', QOS_RESULT)
+        results = c.collect(String, '/rvcal/calibration', QOS_RESULT)
+        proc = start_node(CAL, {'model_file': str(model_file),
+                                'log_dir': str(tmp_path / 'results')}, tmp_path,
+                          ros_env(tmp_path))
+        try:
+            pub = Publisher(c, nominal, session='s1', model_file=model_file)
+            assert pub.subscribed()
+            for qi in q:
+                pub.capture(qi)
+            status = _status(c)
+            _wait_status(c, status, lambda kv: kv['poses'] == str(len(q)), 30)
+            r = _calibrate(c, pub, tmp_path, 90)
+            assert r.success, r.message
+            assert c.spin_until(lambda: bool(urdfs) and bool(results), 10)
+        finally:
+            assert stop(proc) == 0, node_log(proc)[-2000:]
+    data = yaml.safe_load(results[-1].data)
+    assert 'compliance' not in data['geometry_only']['model']
+    geo = calibrate(nominal.geometry_only(), q)
+    E_geo = forward(geo.calibrated, q, jacobians=False).E / 1000.0
+    E_urdf = library_fk_many(urdfs[-1].data, 'base_link', 'rvcal_ball', nominal.joint_names,
+                             q, np.zeros(3))
+    assert np.abs(E_urdf - E_geo).max() < 1e-6
+
+
 def test_model_from_robot_description_missing_is_one_line(tmp_path):
     from ros_helpers import node_command
     params = {'urdf_base': 'base_link', 'urdf_tip': 'tool0', 'ball': [0.0, 0.0, 120.0],

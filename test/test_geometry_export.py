@@ -16,6 +16,7 @@ import yaml
 from rvcal_ros.cli import main
 from rvcal_ros.model import load_model
 from rvcal_ros.model.kinematics import forward
+from rvcal_ros.model.urdf import calibrated_urdf
 from rvcal_ros.output.result import result_models
 
 from conftest import ROOT
@@ -60,6 +61,8 @@ def test_export_of_a_bending_model_writes_the_geometry_only_fit(tmp_path, capsys
     assert rc == 0, err
     assert 'geometry only' in err and 'rvcal compensate' in err and 'predicted' in err
     assert err.count('predicted') == 2            # the geometry-only fit's and the full model's
+    # what the calibrator node publishes from its result: the same geometry-only URDF
+    assert calibrated_urdf(data, UR5E.read_text()) == urdf.read_text()
     # read the exported URDF back: its ball frame on the held-out poses
     back = tmp_path / 'back.yaml'
     gm = geo['model']

@@ -777,17 +777,24 @@ def calibrated_urdf(result, template=None, ball_frame: str | None = DEFAULT_BALL
     Return the calibrated URDF of a calibration.
 
     ``result`` is a CalibrationResult, a result file's dict (what /rvcal/calibration
-    carries, parsed) or a Model. ``template``: the URDF text (for a node: what
+    carries, parsed: of a model that bends, its ``geometry_only`` calibration) or a
+    Model. ``template``: the URDF text (for a node: what
     /robot_description carried); None for a urdf model reads its ``urdf.source`` file,
     and gives a kinematic URDF for a dh/mdh one.
     """
     if isinstance(result, Model):
         model = result
+    elif isinstance(result, dict) and 'rvcal_result' in result:
+        # a model that bends: its geometry-only calibration (rvcal export's choice)
+        from ..output.result import exported_models
+        model = exported_models(result, 'calibration result')[0]
     elif isinstance(result, dict):
-        data = result.get('model', result) if 'rvcal_result' in result else result
-        model = model_from_dict(data, 'calibration result')
+        model = model_from_dict(result, 'calibration result')
     else:
         model = result.calibrated
+        if model.bends:
+            raise UrdfError(f'model {model.name!r} bends (compliance {", ".join(model.bends)})'
+                            ': a URDF carries its geometry-only calibration (geometry_fit)')
     if template is None and model.convention == 'urdf':
         src = template_path(model)
         if src is None or not src.is_file():
