@@ -92,6 +92,20 @@ def test_export_of_a_bending_model_writes_the_geometry_only_fit(tmp_path, capsys
                      capsys)
     assert rc == 0, err
     assert 'geometry only' in err and 'ur-kinematics file carries no compliance' in err
+    # the rest: targets planned with the exported file, corrected for the compliance alone
+    targets, fixed = tmp_path / 'targets.yaml', tmp_path / 'fixed.yaml'
+    names = load_model(m).joint_names
+    targets.write_text(yaml.safe_dump([dict(zip(names, [10.0, -80.0, 70.0, -60.0, 80.0, 5.0])),
+                                       dict(zip(names, [-40.0, -60.0, 100.0, -90.0, 60.0,
+                                                        30.0]))]))
+    rc, _, err = run(['compensate', str(res), '--targets', str(targets), '--out', str(fixed),
+                      '--against', 'geometry-only'], capsys)
+    assert rc == 0, err
+    against_geo = float(re.search(r'error ([\d.]+) mm RMS', err).group(1))
+    rc, _, err = run(['compensate', str(res), '--targets', str(targets), '--out', str(fixed)],
+                     capsys)
+    assert rc == 0, err
+    assert against_geo < float(re.search(r'error ([\d.]+) mm RMS', err).group(1))
     # a result file without the geometry-only fit (an older rvcal's): refused, saying why
     del data['geometry_only']
     old = tmp_path / 'old.yaml'

@@ -47,6 +47,11 @@ def register(subparsers) -> None:
     c.add_argument('--max-correction-deg', type=float, default=MAX_CORRECTION_DEG,
                    help='refuse a target whose correction is larger, deg (mm for a prismatic '
                         'joint; default %(default)s)')
+    c.add_argument('--against', choices=('nominal', 'geometry-only'), default='nominal',
+                   help='what the targets were planned with: the nominal model (default; a '
+                        'controller with its own kinematics), or geometry-only: the '
+                        'exported URDF of a model with compliance (rvcal export), the '
+                        'compliance then the only correction')
     c.set_defaults(func=cmd_compensate)
 
 
@@ -67,6 +72,24 @@ def _rms(x) -> float:
     return float((x ** 2).mean() ** 0.5)
 
 
+def geometry_reference(data: dict, source: str):
+    """
+    Return the exported geometry-only calibration as the full model's layout (no bend).
+
+    What targets planned with ``rvcal export``'s file of a model with compliance assume:
+    the full calibrated model with the geometry-only fit's values and every compliance 0.
+    """
+    from ..output.result import exported_models, result_models
+    calibrated, _ = result_models(data, source)
+    geo, _, section = exported_models(data, source)
+    if section is None:
+        raise CompensationError(f'{source}: --against geometry-only is for a calibration '
+                                'with compliance (its geometry_only fit); this one has none')
+    values = {n: geo.get(n) for n in geo.layout.names if n in calibrated.layout}
+    values.update({n: 0.0 for n in calibrated.compliance_names})
+    return calibrated.with_values(values, name=f'{calibrated.name}_geometry_only')
+
+
 def cmd_compensate(args) -> int:
     from ..compensation import compensate
     from ..compensation.targets import corrected_text, file_kind, read_targets
@@ -80,6 +103,8 @@ def cmd_compensate(args) -> int:
         raise CompensationError(f'{args.result} is not a calibration result (rvcal '
                                 f'calibrate --out): a model file has nothing to compensate')
     calibrated, nominal = result_models(data, str(args.result))
+    if args.against == 'geometry-only':
+        nominal = geometry_reference(data, str(args.result))
     tcp = parse_tcp(args.tcp)
     names, q, ignored = read_targets(args.targets, calibrated)
     if ignored:

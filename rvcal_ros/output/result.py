@@ -163,8 +163,8 @@ def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None, poses=No
 
 GEOMETRY_ABOUT = ('the geometry fitted without the compliance block, which a URDF and '
                   'ur_description\'s file cannot carry: what rvcal export writes; the rest '
-                  '(the compliance under gravity) is the compensator\'s (rvcal compensate, '
-                  'the rvcal_compensator node) with the full model above')
+                  '(the compliance under gravity) is the compensator\'s: rvcal compensate '
+                  '--against geometry-only with the full model above')
 
 
 def geometry_section(res, why: str = '', accuracy=None, verified: dict | None = None) -> dict:
@@ -218,8 +218,8 @@ def geometry_line(full: dict, geo: dict, target: str = 'a URDF') -> str:
     bent = ', '.join(j for j, c in joints.items() if c) if isinstance(joints, dict) else ''
     return (f'geometry only (what rvcal export writes: {target} carries no compliance): '
             f'{figs(geo)}; the full model with the compliance of {bent or "its joints"}: '
-            f'{figs(full)}; the rest: rvcal compensate / the rvcal_compensator node with '
-            'the result file')
+            f'{figs(full)}; the rest: rvcal compensate RESULT --against geometry-only, for '
+            'targets planned with the exported file')
 
 
 def result_yaml(res: CalibrationResult, q: np.ndarray | None = None, poses=None,
