@@ -216,3 +216,11 @@ def test_plan_poses_refuses_too_few_poses_to_leave_a_residual(tmp_path, capsys):
     assert not out.exists()
     assert cli_main(['plan', '--model', str(PAPER), '--poses', '11', '--out', str(out)]) == 0
     assert plan.read_pose_set(out, m).shape == (11, m.n_joints)
+
+
+def test_plan_setups_refuses_too_few_poses_per_setup(tmp_path, capsys):
+    out = tmp_path / 'plan.yaml'
+    assert cli_main(['plan', '--model', str(PAPER), '--setups', '2', '--poses', '3',
+                     '--out', str(out)]) == 2
+    err = capsys.readouterr().err
+    assert 'per setup is too few' in err and 'inf mm' not in err and not out.exists()

@@ -187,6 +187,10 @@ def _plan_setups(args, model, rng) -> int:
     res = placements.search_setups(model, args.setups, k, region=region,
                                    bars=_bars_arg(args, model), workspace=workspace,
                                    rng=rng, progress=_say)
+    try:              # the placements' model: its rank, known now (nothing written)
+        placements.check_pose_count(res.model, k)
+    except ModelError as e:
+        raise PlanInputError(str(e)) from None
     names = list(res.poses)
     q_all = np.concatenate([res.poses[n] for n in names])
     S = np.concatenate([np.full(len(res.poses[n]), i) for i, n in enumerate(names)])
