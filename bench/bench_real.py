@@ -34,6 +34,12 @@ with three stations (every posture seen from each) and with one (the centroid); 
 stations' positions in the robot's base frame start from the registration-only fit and
 are estimated. Held-out: the RMS of the validation postures' distance residuals.
 
+Under each fit with compliance: what ``rvcal export`` writes, held out on the validation
+postures: the geometry-only calibration (:func:`rvcal_ros.estimation.calibrate.geometry_fit`,
+the geometry fitted without the compliance block, stored as the result's
+``geometry_only``), beside the full fit's geometry with its compliances dropped (what the
+export wrote before: a URDF carries no compliance) and the full model.
+
 The CSV files are read as ``rvcal calibrate`` reads them (the pose tables of
 :mod:`rvcal_ros.poses.table`, ``--columns x=x1,y=y1,z=z1``).
 """
