@@ -218,6 +218,7 @@ def _accuracy(args, res, model, combined):
 
 
 def cmd_calibrate(args) -> int:
+    from ..estimation.identifiability import asked_not_identified
     from ..output.result import format_table, plot_residuals, result_yaml
     if not args.session:
         if args.model:
@@ -252,11 +253,12 @@ def cmd_calibrate(args) -> int:
     listing = pose_list(loaded, combined)
     print(format_table(res, truth, listing, accuracy=acc, verdict=verdict,
                        verbose=args.verbose))
-    if args.strict and not res.ident.identifiable:
+    asked = asked_not_identified(combined.model, res.ident) if args.strict else []
+    if asked:
         # a refusal: the summary above says why, and nothing is written
         print(f'rvcal calibrate: free set not identifiable (rank {res.ident.rank} of '
-              f'{len(res.ident.free)}; held {", ".join(res.ident.held)}); --strict: nothing '
-              'written', file=sys.stderr)
+              f'{len(res.ident.free)}; held {", ".join(asked)}, which the model\'s free '
+              'list asks to estimate); --strict: nothing written', file=sys.stderr)
         return EXIT_NOT_IDENTIFIABLE
     # the nominal robot with the instrument fitted: what rvcal verify compares with
     base = instrument_baseline(combined.model, combined.q, setup=setup, values=values)
@@ -265,17 +267,49 @@ def cmd_calibrate(args) -> int:
     if verified is not None:
         from ..estimation.verify import verify_line
         print(verify_line(verified))
+    geometry = _geometry_only(args, res, combined, setup, values, opts, loaded, base[0])
+    if geometry is not None:
+        from ..output.result import geometry_line, result_to_dict
+        print(geometry_line(result_to_dict(res, accuracy=acc) | {'verify': verified or {}},
+                            geometry))
     if args.out:
         text = result_yaml(res, combined.q, listing, accuracy=acc, verdict=verdict,
                            sessions=combined.parts, baseline=base)
         if verified is not None:
             text += dump_yaml({'verify': verified})
+        if geometry is not None:
+            text += dump_yaml({'geometry_only': geometry}, sort_keys=False,
+                              default_flow_style=None, width=100)
         Path(args.out).write_text(text)
         print(f'result written to {args.out}', file=sys.stderr)
     if args.plot:
         plot_residuals(res, args.plot, listing.indices)
         print(f'plot written to {args.plot}', file=sys.stderr)
     return 0
+
+
+def _geometry_only(args, res, combined, setup, values, opts, loaded, baseline):
+    """
+    Return the result file's ``geometry_only`` section when the model bends (else None).
+
+    The geometry fitted without the compliance block on the same poses and options
+    (:func:`rvcal_ros.estimation.calibrate.geometry_fit`), its predicted accuracy as the
+    full model's, and its figures on the verify captures: what ``rvcal export`` writes.
+    """
+    from ..estimation.accuracy import predict_accuracy
+    from ..estimation.calibrate import geometry_fit
+    from ..output.result import geometry_section
+    geo, why = geometry_fit(combined.model, res, combined.q, opts, setup=setup, values=values)
+    if geo is None:
+        return geometry_section(None, why) if why else None
+    workspace = None
+    if args.workspace:
+        from ..planning.plan import read_workspace
+        workspace = read_workspace(args.workspace, geo.nominal)
+    acc = predict_accuracy(geo, q_eval=workspace, method=args.accuracy_method,
+                           rng=np.random.default_rng(0))
+    return geometry_section(geo, accuracy=acc,
+                            verified=_verify_captures(geo, loaded, baseline))
 
 
 def _verify_captures(res, loaded: list, baseline) -> dict | None:
@@ -566,7 +600,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument('--model', help='model YAML (mm, deg); required with SESSION')
     c.add_argument('--out', help='write the result YAML here')
     c.add_argument('--strict', action='store_true',
-                   help='exit 3, writing nothing, when the free set is not identifiable')
+                   help='exit 3, writing nothing, when a parameter the model\'s free list '
+                        'names is not identifiable (free: auto holds only the gauge: '
+                        'accepted)')
     c.add_argument('--plot', help='PNG of residuals before/after per pose')
     c.add_argument('--verbose', '-v', action='store_true',
                    help='list every parameter, every null direction as a combination and '

@@ -64,6 +64,9 @@ ABSURD_STD = {'angle': 45.0, 'length': 1000.0}       # deg, mm
 # its nominal plus this: beyond, the fit found another (degenerate) geometry, such as a
 # shrunken arm that fits every distance, not the robot
 PLAUSIBLE_CHANGE = {'angle': 30.0, 'length': 50.0, 'length_fraction': 0.5}
+# an instrument parameter whose std is below this share of the plausible change is pinned
+# by the data: moving it far is no sign of a degenerate fit
+PINNED_FRACTION = 0.1
 # the groups of the layout that belong to the instrument, not the robot
 INSTRUMENT_GROUPS = ('pivot', 'bar', 'length0', 'frame')
 
@@ -351,10 +354,10 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None,
     if not sol.converged or not np.all(np.isfinite(final)):
         raise CalibrationError(f'the fit did not converge ({sol.message}); nothing '
                                f'calibrated')
-    _check_plausible(model, names, final)
     calibrated = model.with_vector(final, name=model.name)
     # identifiability and uncertainty at the solution, on the poses used
     std, corr, s, loo, cond = _uncertainty(calibrated, qu, names, Su, Vu, est)
+    _check_plausible(model, names, final, std)
     absurd = [k for k, v in std.items() if not np.isfinite(v) or
               v > ABSURD_STD['angle' if model.is_angle(k) else 'length']]
     if absurd:
@@ -372,6 +375,61 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None,
                              loo, sigma_scale, iterations, sol.message, S, q, values=V,
                              rows_before=rows_before, rows_after=rows_after, fit=nfit,
                              estimator=est, outliers=outliers, selection=selection)
+
+
+def geometry_fit(model: Model, res: CalibrationResult, q: np.ndarray,
+                 options: Options | None = None, setup=None, values=None
+                 ) -> tuple[CalibrationResult | None, str]:
+    """
+    Return the geometry-only calibration beside ``res`` when its model bends, and why not.
+
+    A URDF (or ur_description's file) carries geometry only: a calibration whose model has
+    a compliance block (calibrated compliances not zero) fitted the geometry together
+    with the compliance, and that geometry alone does not stand (TIAGo against motion
+    capture: 2.4 mm held out with the compliances, 10.3 mm without them). What is handed
+    to the robot is then the geometry fitted without the block, on the same poses with
+    the same options: (that result, ''). (None, '') when the model does not bend; (None,
+    why) when the geometry-only fit is refused.
+    """
+    if not res.calibrated.bends:
+        return None, ''
+    try:
+        return calibrate(model.geometry_only(), q, options, setup=setup, values=values), ''
+    except CalibrationError as e:
+        return None, str(e)
+
+
+def truth_in_gauge(res: CalibrationResult, truth: Model) -> tuple[Model, int]:
+    """
+    Return a known truth moved into the fit's gauge, and how many gauge holds it took.
+
+    What the instrument cannot see (the null directions) the fit held at nominal, one
+    parameter of each; the truth has its own values there, and compared as it is, a
+    difference along such a direction (the pivot's azimuth against joint 1's zero) would
+    read as an error of the fit. So the truth's held parameters are set to the fit's,
+    and the parameters the fit estimated refitted to the truth's own noiseless
+    measurements on a sound pose set of the instrument: the same robot and instrument in
+    the fit's gauge (what every predicted instrument quantity shares). Parameters the
+    cross-validated choice left out keep the truth's values. (truth, 0) when nothing was
+    held or the refit fails.
+    """
+    gauge = [n for n in res.ident.held[:len(res.ident.null_directions)] if n in truth.layout]
+    names = [n for n in res.ident.estimated if n in truth.layout]
+    if not gauge or not names:
+        return truth, 0
+    moved = truth.with_values({n: res.calibrated.get(n) for n in gauge}, name=truth.name)
+    kind = measurement_of(truth)
+    q, setup, values = kind.generic_poses(truth, len(names) + len(gauge))
+    if not len(q):
+        return truth, 0
+    idx = moved.layout.indices(names)
+    sol, _ = fit(moved, q, names, moved.vector[idx].copy(), Options(robust=False),
+                 setup=setup if truth.n_setups > 1 else None, values=values)
+    if not sol.converged or not np.all(np.isfinite(sol.x)):
+        return truth, 0
+    v = moved.vector.copy()
+    v[idx] = sol.x
+    return moved.with_vector(v), len(gauge)
 
 
 def effective_parameters(model: Model, q: np.ndarray, names: list[str], vector, setup,
@@ -425,14 +483,37 @@ def fit_with_noise(model: Model, q: np.ndarray, names: list[str], x0: np.ndarray
     return sol, est, nfit, its
 
 
-def _check_plausible(model: Model, names: list[str], final: np.ndarray) -> None:
-    """Refuse a solution that moved a parameter further than any calibration does."""
+def instrument_names(model: Model) -> list[str]:
+    """
+    Return the model's parameters that are the instrument's, not the robot's.
+
+    Its pivots, bars, lengths at zero reading and sensor frame; for a point or distance
+    instrument also the measured point on the tool (``tool.*``: a marker or reflector,
+    whose place on the tool is often known to nobody).
+    """
+    groups = INSTRUMENT_GROUPS + (('tool',) if model.measurement.type != 'ballbar' else ())
+    return [p.name for p in model.layout if p.group in groups]
+
+
+def _check_plausible(model: Model, names: list[str], final: np.ndarray,
+                     std: dict[str, float] | None = None) -> None:
+    """
+    Refuse a solution that moved a parameter further than any calibration does.
+
+    An instrument parameter (:func:`instrument_names`) the data pin down (its std below
+    :data:`PINNED_FRACTION` of the limit) is no geometry the fit found by mistake: where
+    the instrument stands, or where a marker sits on the tool, is anybody's guess.
+    """
+    std = std or {}
+    own = set(instrument_names(model))
     for k in names:
         nom, cal = model.get(k), float(final[model.index(k)])
         if model.is_angle(k):
             limit = PLAUSIBLE_CHANGE['angle']
         else:
             limit = PLAUSIBLE_CHANGE['length_fraction'] * abs(nom) + PLAUSIBLE_CHANGE['length']
+        if k in own and std.get(k, math.inf) < PINNED_FRACTION * limit:
+            continue
         if abs(cal - nom) > limit:
             unit = model.unit(k)
             raise CalibrationError(
