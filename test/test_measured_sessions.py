@@ -334,3 +334,64 @@ def test_verify_bag_sessions_and_their_recorded_instrument(sessions, tmp_path, c
         code, err = _run(['verify', str(res), str(session), '--out', str(out)], capsys)
         assert code == 2 and len(err) == 1 and what in err[0], err
         assert not out.exists()
+
+
+def test_verify_captures_stay_out_when_a_capture_lacks_its_measurement(sessions, tmp_path,
+                                                                      capsys):
+    """A skipped capture must not shift the roles: the verify captures stay the same poses."""
+    from rvcal_ros.bag.cdr import decode_string, encode_string
+    model, _, cap, _ = sessions['point']
+    seen = []
+
+    def edit(topic, data):
+        if topic == MEASUREMENTS_TOPIC:
+            seen.append(1)
+            return [] if len(seen) == 4 else [(topic, data)]    # capture 3: none
+        if topic == '/rvcal/events':
+            event = json.loads(decode_string(data))
+            if event.get('event') == 'capture' and event.get('index') in (10, 20):
+                event['role'] = 'verify'
+                return [(topic, encode_string(json.dumps(event)))]
+        return [(topic, data)]
+    dst = tmp_path / 'edited'
+    _rewrite(cap, dst, edit)
+    out = tmp_path / 'r.yaml'
+    code, err = _run(['calibrate', str(dst), '--model', str(model), '--out', str(out)], capsys)
+    assert code == 0, err
+    res = yaml.safe_load(out.read_text())
+    assert res['verify']['indices'] == [10, 20]
+    assert res['poses']['used'] == 27
+
+
+def test_a_column_read_as_two_names_is_refused(sessions, tmp_path, capsys):
+    model, _, cap, _ = sessions['point']
+    table = tmp_path / 't.csv'
+    assert main(['table', str(cap), '--model', str(model), '--out', str(table)]) == 0
+    capsys.readouterr()
+    for columns in ('y=x', 'x=z,y=z'):
+        code, err = _run(['calibrate', str(table), '--model', str(model), '--columns',
+                          columns], capsys)
+        assert code == 2 and len(err) == 1, err
+        assert "column 'x'" in err[0] or "column 'z'" in err[0]
+        assert 'would be read as both' in err[0]
+
+
+def test_a_gross_disagreement_names_units_columns_or_frame_not_backlash(sessions, tmp_path,
+                                                                         capsys):
+    """A table whose y column holds x (what --columns y=x read): not backlash."""
+    import csv
+    model, _, cap, _ = sessions['point']
+    table = tmp_path / 't.csv'
+    assert main(['table', str(cap), '--model', str(model), '--out', str(table)]) == 0
+    rows = list(csv.reader(table.read_text().splitlines()))
+    x, y = rows[0].index('x'), rows[0].index('y')
+    with open(tmp_path / 'yx.csv', 'w', newline='') as f:
+        csv.writer(f).writerows([rows[0]] + [r[:y] + [r[x]] + r[y + 1:] for r in rows[1:]])
+    capsys.readouterr()
+    assert main(['calibrate', str(tmp_path / 'yx.csv'), '--model', str(model)]) == 0
+    out = capsys.readouterr().out
+    line = next(ln for ln in out.splitlines() if ln.startswith('unexplained by the noise'))
+    assert 'the fit and the data disagree grossly' in line and 'units' in line
+    assert 'not backlash, compliance or heat' in line
+    verdict = next(ln for ln in out.splitlines() if ln.startswith('verdict'))
+    assert 'disagree grossly' in verdict and 'look for its cause' not in verdict

@@ -80,3 +80,43 @@ def test_a_session_without_verify_captures_is_calibrated_as_before(tmp_path, cap
     assert main(['verify', str(out), str(path), '--verify-captures']) == 2
     assert 'has no verify capture' in capsys.readouterr().err
     assert np.isfinite(data['parameters'][name]['calibrated'])
+
+
+def test_a_pose_table_keeps_the_verify_role_and_gives_the_sessions_result(session, tmp_path,
+                                                                          capsys):
+    """rvcal table writes a role column; every reader of the table keeps verify out."""
+    model, q, path = session
+    table = tmp_path / 't.csv'
+    assert main(['table', str(path), '--model', MODEL, '--out', str(table)]) == 0
+    assert '3 verify captures' in capsys.readouterr().err
+    lines = table.read_text().splitlines()
+    assert lines[0].split(',')[-1] == 'role'
+    assert [i for i, line in enumerate(lines[1:]) if line.endswith(',verify')] == list(VERIFY)
+    bag, csv = tmp_path / 'bag.yaml', tmp_path / 'csv.yaml'
+    assert main(['calibrate', str(path), '--model', MODEL, '--out', str(bag)]) == 0
+    assert main(['calibrate', str(table), '--model', MODEL, '--out', str(csv)]) == 0
+    text = capsys.readouterr()
+    assert '3 verify captures (role verify) kept out of the fit' in text.err
+    a, b = yaml.safe_load(bag.read_text()), yaml.safe_load(csv.read_text())
+    assert a['parameters'] == b['parameters']
+    assert a['verify'] == b['verify'] and b['verify']['indices'] == list(VERIFY)
+    # the other readers of a table honour it too: info --model, plan --next
+    assert main(['info', str(table), '--model', MODEL]) == 0
+    assert '17 poses from table' in capsys.readouterr().out
+    # verify --verify-captures reads the table's verify rows alone
+    vout = tmp_path / 'v.yaml'
+    assert main(['verify', str(bag), str(table), '--verify-captures', '--out',
+                 str(vout)]) == 0
+    assert yaml.safe_load(vout.read_text())['all']['rms_mm'] == a['verify']['rms_mm']
+
+
+def test_a_table_role_other_than_calibrate_or_verify_is_refused(session, tmp_path, capsys):
+    model, q, path = session
+    table = tmp_path / 't.csv'
+    assert main(['table', str(path), '--model', MODEL, '--out', str(table)]) == 0
+    bad = tmp_path / 'bad.csv'
+    bad.write_text(table.read_text().replace(',verify\n', ',check\n', 1))
+    capsys.readouterr()
+    assert main(['calibrate', str(bad), '--model', MODEL]) == 2
+    err = capsys.readouterr().err
+    assert "'check' is not a role (calibrate or verify)" in err and 'line 5' in err

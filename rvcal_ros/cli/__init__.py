@@ -116,7 +116,8 @@ def load_one(path, model, args, split_verify: bool = True):
         for line in poses.notes:
             print(line, file=sys.stderr)
         st = Path(path).stat()
-        return poses, table.setups, [(st.st_dev, st.st_ino)]
+        rec = poses.split_verify(table.setups) if split_verify else table.setups
+        return poses, rec, [(st.st_dev, st.st_ino)]
     from ..bag import open_session
     from ..poses.session import load_poses
     from ..poses.setups import recorded_setups
@@ -532,8 +533,11 @@ def cmd_table(args) -> int:
     print(poses.describe(), file=sys.stderr)
     if not len(poses.q):
         raise UsageError(f'session {args.session} has no pose: nothing written')
-    write_table(out, model, poses.q, poses.values, rec)
-    print(f'{out}: {len(poses.q)} poses', file=sys.stderr)
+    write_table(out, model, poses.q, poses.values, rec, poses.roles)
+    n_verify = sum(r == 'verify' for r in poses.roles or [])
+    print(f'{out}: {len(poses.q)} poses'
+          + (f' ({n_verify} verify captures, role column verify: every reader keeps them '
+             'out of the fit)' if n_verify else ''), file=sys.stderr)
     return 0
 
 

@@ -642,9 +642,11 @@ def verdict(acc: Accuracy, target_mm: float = DEFAULT_TARGET_MM, advice=None) ->
     floor = acc.floor_mm
     data = None
     if floor >= target_mm:
+        from .estimator import GROSS_CAUSE, GROSS_FLOOR_MM
         line += (f': the part the noise model does not explain ({floor:.3g} mm) alone '
-                 f'exceeds the target; more poses cannot remove it: look for its cause '
-                 f'(backlash, compliance, heat) or model it')
+                 f'exceeds the target; more poses cannot remove it: '
+                 + (GROSS_CAUSE if floor >= GROSS_FLOOR_MM else
+                    'look for its cause (backlash, compliance, heat) or model it'))
         return Verdict(False, target_mm, pred, line, None, status, upper)
     if advice is not None and advice.pivot is not None and advice.move:
         p = advice.pivot

@@ -438,7 +438,10 @@ def _check_plausible(model: Model, names: list[str], final: np.ndarray) -> None:
             raise CalibrationError(
                 f'the poses do not determine the geometry: the fit moved {k} from '
                 f'{nom:g} to {cal:.4g} {unit} (more than a calibration can, {limit:g} '
-                f'{unit}); check the nominal model and capture poses that move every joint')
+                f'{unit}); check the nominal model and capture poses that move every joint'
+                + ('; or the measured values\' units, columns or frame are wrong (the '
+                   'instrument re-referenced, a column swapped)'
+                   if measurement_of(model).value_names else ''))
 
 
 def _reject_outliers(model: Model, q: np.ndarray, names: list[str], x: np.ndarray,

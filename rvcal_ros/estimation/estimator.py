@@ -22,7 +22,9 @@ than to be too optimistic, as the first makes every figure smaller):
   heat, that no parameter absorbs: an extra variance f^2 on every row, the f that solves
   sum_i e_i^T (C_i + f^2 I)^-1 e_i = dof (e_i a pose's rows in mm, C_i their noise
   covariance); the rows are then weighed by C_i + f^2 I and f is added to every
-  prediction (:mod:`.accuracy`);
+  prediction (:mod:`.accuracy`). An unexplained part of :data:`GROSS_FLOOR_MM` or more
+  is no arm's backlash or heat: the fit and the data disagree grossly (``gross``), and
+  the summary says to check the units, the columns and the instrument's frame;
 * below the 0.1 % point: the residuals are smaller than the noise model says
   (``pessimistic``: ``noise_deg`` or ``sigma_mm`` set too high); the noise model is
   scaled by sqrt(chi^2/dof).
@@ -48,6 +50,12 @@ from .stats import chi2_ppf, f_sf, normal_isf, t_normal_deviate, t_sf
 
 FIT_TAIL = 0.01              # chi^2/dof above its 99 % point: an unexplained part
 LOW_TAIL = 0.001             # below its 0.1 % point: the noise model is too pessimistic
+# an unexplained part this large (mm RMS per row) is not backlash, compliance or heat: the
+# data's units, columns or frame are wrong (a column read twice: 260 mm)
+GROSS_FLOOR_MM = 5.0
+GROSS_CAUSE = ('the fit and the data disagree grossly: check the units (m or mm, rad or '
+               'deg), the columns and the instrument\'s frame, not backlash, compliance or '
+               'heat')
 MIN_SCALE = 1e-3             # a noise model is never scaled below this (weights stay finite)
 CONSISTENT, UNEXPLAINED, PESSIMISTIC = 'consistent', 'unexplained', 'pessimistic'
 
@@ -130,6 +138,11 @@ class NoiseFit:
         return self.chi2 / self.dof if self.dof > 0 else math.inf
 
     @property
+    def gross(self) -> bool:
+        """Tell whether the unexplained part is too large to be the arm's (module text)."""
+        return self.regime == UNEXPLAINED and self.floor_mm >= GROSS_FLOOR_MM
+
+    @property
     def estimated(self) -> bool:
         """Tell whether the figures rest on a scale estimated from the residuals."""
         return self.regime != CONSISTENT
@@ -150,8 +163,9 @@ class NoiseFit:
                    f'{self.floor_mm:.3g} mm per axis to every predicted position')
             return (f'unexplained by the noise model: {self.floor_mm:.3g} mm RMS per '
                     f'{"row" if k == 1 else "axis"} (chi²/dof {self.chi2_dof:.3g}, '
-                    f'{self.dof:.0f} residual degrees of freedom): backlash, compliance or '
-                    f'heat; added to every prediction ({add})')
+                    f'{self.dof:.0f} residual degrees of freedom): '
+                    + (GROSS_CAUSE if self.gross else 'backlash, compliance or heat')
+                    + f'; added to every prediction ({add})')
         if self.regime == PESSIMISTIC:
             return (f'the residuals are smaller than the noise model says (chi²/dof '
                     f'{self.chi2_dof:.3g}, below its 0.1 % point {self.lower:.3g}): the noise '

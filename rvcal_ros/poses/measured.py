@@ -85,6 +85,7 @@ def _captured(session, poses, kind: str):
                    skipped_poses=sorted(skipped), skipped=counts,
                    setups=[poses.setups[i] for i in keep] if poses.setups else poses.setups,
                    stamps=[stamps[i] for i in keep],
+                   roles=[poses.roles[i] for i in keep] if poses.roles else poses.roles,
                    values=np.array(values, dtype=float).reshape(-1, k),
                    measurement_topic=MEASUREMENTS_TOPIC)
 

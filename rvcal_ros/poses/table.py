@@ -4,16 +4,19 @@ Pose tables: a session as a CSV file, one row per pose.
 A header row, then one row per pose. Columns named by the model's joints hold the joint
 values in JointState units (rad; m for a prismatic joint); a ``point`` instrument's
 measured point is ``x, y, z`` (m, in the sensor's frame), a ``distance`` instrument's
-reading ``distance`` (m); ``setup`` (optional) names each pose's setup. Other columns are
-ignored (and named once). ``columns`` maps the table's own names: ``{'x': 'x1'}`` reads
+reading ``distance`` (m); ``setup`` (optional) names each pose's setup, ``role``
+(optional: ``calibrate``, or ``verify`` for a capture the recorder made with role verify,
+kept out of the fit as in the session; empty: calibrate). Other columns are ignored (and
+named once). ``columns`` maps the table's own names: ``{'x': 'x1'}`` reads
 the model's ``x`` from the table's ``x1`` (the command line's ``--columns x=x1``).
 
 Joint values somewhat outside the model's limits are used and counted (real encoders pass
 the URDF's limits: a few TIAGo torso heights exceed 0.35 m); beyond
 :data:`LIMIT_SLACK` of a joint's range (a unit mix-up such as degrees in a radian column)
 the table is refused, naming the line and the column. Refused too, in one line: no
-header, a header naming a column twice, a model joint or a measurement column missing
-(named), a row with another number of cells than the header, a cell that is not a finite
+header, a header naming a column twice, one column mapped to two names (``--columns
+y=x``: the table's ``x`` read as both x and y), a model joint or a measurement column
+missing (named), a role other than calibrate or verify (line and cell), a row with another number of cells than the header, a cell that is not a finite
 number (line and column), no pose.
 
 Measured values are converted to the model's units (mm) here, at the boundary.
@@ -38,6 +41,8 @@ from ..model import Model
 LIMIT_SLACK = 0.10
 M_TO_MM = 1000.0
 SETUP_COLUMN = 'setup'
+ROLE_COLUMN = 'role'
+ROLES = ('calibrate', 'verify')
 # the table's column names of each instrument's values, in the order of kind.value_names
 VALUE_COLUMNS = {'ballbar': (), 'distance': ('distance',), 'point': ('x', 'y', 'z')}
 
@@ -84,6 +89,8 @@ class Table:
     q: np.ndarray                        # (N, J) rad / m, model joint order
     values: np.ndarray | None            # (N, k) mm, or None (a fixed ball-bar)
     setups: list[str] | None             # per pose, or None (no setup column)
+    roles: list[str] | None = None       # per pose (calibrate | verify), or None (no role
+    #                                      column)
     ignored: list[str] = field(default_factory=list)    # columns not read
     beyond: dict = field(default_factory=dict)   # joint -> (count, furthest value, q units)
 
@@ -119,21 +126,31 @@ def parse_table(text: str, model: Model, columns: dict[str, str] | None = None,
     columns = dict(columns or {})
     vcols = value_columns(model)
     wanted = list(model.joint_names) + list(vcols)
-    known = wanted + [SETUP_COLUMN]
+    known = wanted + [SETUP_COLUMN, ROLE_COLUMN]
     for name in columns:
         if name not in known:
             raise TableError(f'--columns: {name!r} is not a column of model {model.name!r} '
                              f'(its joints, {", ".join(vcols) + ", " if vcols else ""}'
-                             f'{SETUP_COLUMN})')
+                             f'{SETUP_COLUMN}, {ROLE_COLUMN})')
+    read_as: dict[str, str] = {}         # table column -> the model's name read from it
+    for name in known:
+        col = columns.get(name, name)
+        if col in read_as:
+            first = read_as[col]
+            raise TableError(f'--columns: the table\'s column {col!r} would be read as both '
+                             f'{first} and {name}: map each name to its own column')
+        read_as.setdefault(col, name)
     kinds = [('model joint ' if n in model.joint_names else
               f'{measurement_of(model).name} measurement column ') + repr(n) for n in wanted]
     units = [('m' if model.prismatic[model.joint_names.index(n)] else 'rad')
              if n in model.joint_names else 'm' for n in wanted]
     cols = read_columns(text, source, [columns.get(n, n) for n in wanted], kinds, units,
-                        optional=(columns.get(SETUP_COLUMN, SETUP_COLUMN),),
+                        optional=(columns.get(SETUP_COLUMN, SETUP_COLUMN),
+                                  columns.get(ROLE_COLUMN, ROLE_COLUMN)),
                         option=None if columns else '--columns')
     data, lines = cols.data, cols.lines
     setups = cols.optional[0]
+    roles = _roles(cols.optional[1], columns.get(ROLE_COLUMN, ROLE_COLUMN), source, lines)
     ignored = cols.ignored
     J = model.n_joints
     q = data[:, :J]
@@ -142,7 +159,21 @@ def parse_table(text: str, model: Model, columns: dict[str, str] | None = None,
     values = data[:, J:] * M_TO_MM if vcols else None
     if setups is not None and not any(setups):
         setups = None
-    return Table(source, q, values, setups, ignored, beyond)
+    return Table(source, q, values, setups, roles, ignored, beyond)
+
+
+def _roles(cells, column: str, source: str, lines: list[int]) -> list[str] | None:
+    """Return each pose's role (an empty cell: calibrate); refuse another word."""
+    if cells is None:
+        return None
+    out = []
+    for i, cell in enumerate(cells):
+        role = cell or 'calibrate'
+        if role not in ROLES:
+            raise TableError(f'{source}: line {lines[i + 1]} (pose {i}), column {column!r}: '
+                             f'{cell!r} is not a role (calibrate or verify)')
+        out.append(role)
+    return out
 
 
 @dataclass
@@ -263,12 +294,12 @@ def _check_limits(model: Model, q: np.ndarray, names: list[str], source: str,
 
 
 def table_text(model: Model, q: np.ndarray, values: np.ndarray | None = None,
-               setups: list[str] | None = None) -> str:
+               setups: list[str] | None = None, roles: list[str] | None = None) -> str:
     """
-    Return a pose table's text: joints (rad / m), measured values (m), setup.
+    Return a pose table's text: joints (rad / m), measured values (m), setup, role.
 
     ``values`` (N, k) in mm as the engine has them; a ``setup`` column when ``setups``
-    names any. Floats are written exactly (the shortest text that reads back the same).
+    names any; a ``role`` column when ``roles`` has a verify capture. Floats are written exactly (the shortest text that reads back the same).
     """
     q = np.asarray(q, dtype=float)
     vcols = value_columns(model)
@@ -279,6 +310,9 @@ def table_text(model: Model, q: np.ndarray, values: np.ndarray | None = None,
     with_setup = setups is not None and any(setups)
     if with_setup:
         header.append(SETUP_COLUMN)
+    with_role = roles is not None and 'verify' in roles
+    if with_role:
+        header.append(ROLE_COLUMN)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator='\n')
     w.writerow(header)
@@ -288,14 +322,16 @@ def table_text(model: Model, q: np.ndarray, values: np.ndarray | None = None,
             row += [repr(float(x) / M_TO_MM) for x in values[i]]
         if with_setup:
             row.append(setups[i])
+        if with_role:
+            row.append(roles[i])
         w.writerow(row)
     return buf.getvalue()
 
 
 def write_table(path, model: Model, q: np.ndarray, values: np.ndarray | None = None,
-                setups: list[str] | None = None) -> None:
+                setups: list[str] | None = None, roles: list[str] | None = None) -> None:
     """Write a pose table (see :func:`table_text`); nothing is written on a refusal."""
-    text = table_text(model, q, values, setups)
+    text = table_text(model, q, values, setups, roles)
     Path(path).write_text(text)
 
 
@@ -304,7 +340,9 @@ def table_poses(path, model: Model, columns: dict[str, str] | None = None):
     Return a table's poses as a session's (:class:`~rvcal_ros.poses.session.SessionPoses`).
 
     ``source`` is ``'table'``, ``values`` the measured values (mm), ``setups`` the setup
-    column (or None), ``notes`` the line on joint values outside the limits.
+    column (or None), ``roles`` the role column (or None: every pose calibrates; the
+    caller splits the verify rows off, as a session's), ``notes`` the line on joint values
+    outside the limits.
     """
     from .session import SessionPoses
     if not Path(path).is_file():
@@ -313,4 +351,4 @@ def table_poses(path, model: Model, columns: dict[str, str] | None = None):
     line = table.limits_line(model)
     return SessionPoses(table.q, 'table', str(path), {}, setups=table.setups,
                         values=table.values, notes=[line] if line else [],
-                        ignored=list(table.ignored)), table
+                        ignored=list(table.ignored), roles=table.roles), table
