@@ -347,9 +347,14 @@ def test_verify_several_sessions_pool_into_all(models, sims, tmp_path):
     result, out = tmp_path / 'r.yaml', tmp_path / 'v.yaml'
     assert main(['calibrate', str(cal), '--model', str(models['point']), '--out',
                  str(result)]) == 0
-    assert main(['verify', str(result), str(val), str(cal), '--out', str(out)]) == 0
+    # cal is the calibration's own table: refused, unless --allow-fitted (then counted)
+    assert main(['verify', str(result), str(val), str(cal), '--out', str(out)]) == 2
+    assert main(['verify', str(result), str(val), str(cal), '--allow-fitted', '--out',
+                 str(out)]) == 0
     doc = yaml.safe_load(out.read_text())
     a, b = doc['sessions']
+    assert 'fitted_poses' not in a and b['fitted_poses'] == 40
+    assert doc['all']['fitted_poses'] == 40
     assert doc['all']['poses'] == a['poses'] + b['poses'] == 65
     pooled = math.sqrt((a['rms_mm'] ** 2 * a['poses'] + b['rms_mm'] ** 2 * b['poses']) / 65)
     assert doc['all']['rms_mm'] == pytest.approx(pooled, abs=1e-4)

@@ -56,9 +56,18 @@ def test_offline_calibration_keeps_verify_captures_out_and_reports_them(session,
     doc = yaml.safe_load(vout.read_text())
     assert doc['all']['poses'] == 3
     assert doc['all']['rms_mm'] == pytest.approx(want['rms_mm'], abs=1e-4)
-    # without the flag: every pose of the session
-    assert main(['verify', str(out), str(path), '--out', str(tmp_path / 'all.yaml')]) == 0
-    assert yaml.safe_load((tmp_path / 'all.yaml').read_text())['all']['poses'] == len(q)
+    # without the flag: every pose of the session, 17 of them fitted: refused, unless
+    # --allow-fitted (then counted)
+    capsys.readouterr()
+    assert main(['verify', str(out), str(path), '--out', str(tmp_path / 'all.yaml')]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and 'is the one the calibration was fitted to' in err[-1]
+    assert '--allow-fitted' in err[-1] and not (tmp_path / 'all.yaml').exists()
+    assert main(['verify', str(out), str(path), '--allow-fitted', '--out',
+                 str(tmp_path / 'all.yaml')]) == 0
+    doc = yaml.safe_load((tmp_path / 'all.yaml').read_text())
+    assert doc['all']['poses'] == len(q) and doc['all']['fitted_poses'] == len(q) - 3
+    assert 'not a verification' in capsys.readouterr().err
 
 
 def test_a_session_without_verify_captures_is_calibrated_as_before(tmp_path, capsys):
@@ -120,3 +129,23 @@ def test_a_table_role_other_than_calibrate_or_verify_is_refused(session, tmp_pat
     assert main(['calibrate', str(bad), '--model', MODEL]) == 2
     err = capsys.readouterr().err
     assert "'check' is not a role (calibrate or verify)" in err and 'line 5' in err
+
+
+def test_verify_refuses_a_session_of_another_placement(tmp_path, capsys):
+    """Its recorded model has another pivot: the calibrated pivot is not the session's."""
+    from pathlib import Path
+    root = Path(MODEL).resolve().parents[1] / 'config'
+    paper, cups = root / 'rv3aj_paper.yaml', root / 'rv3aj_paper_cups.yaml'
+    cal, other, result = tmp_path / 'cal', tmp_path / 'other', tmp_path / 'r.yaml'
+    assert main(['simulate', '--model', str(paper), '--out', str(cal), '--poses', '30',
+                 '--seed', '2']) == 0
+    assert main(['simulate', '--model', str(cups), '--out', str(other), '--poses', '12',
+                 '--seed', '3']) == 0
+    assert main(['calibrate', str(cal), '--model', str(paper), '--out', str(result)]) == 0
+    capsys.readouterr()
+    out = tmp_path / 'v.yaml'
+    assert main(['verify', str(result), str(other), '--out', str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'recorded at another placement' in err[0], err
+    assert 'pivot.x 200 against 417 mm' in err[0] and 'not yet available' in err[0]
+    assert not out.exists()

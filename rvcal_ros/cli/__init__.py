@@ -146,7 +146,11 @@ def _load_sessions(args, model):
     setups = None
     if args.setups is not None:
         setups = [t.strip() for t in args.setups.split(',')]
-    return combine(model, parts, setups, args.allow_missing_setups), described
+    combined = combine(model, parts, setups, args.allow_missing_setups)
+    for info, part in zip(combined.parts, parts):     # the result knows its recordings
+        if part.session_id:
+            info['recorder_session'] = part.session_id
+    return combined, described
 
 
 def combined_values(loaded: list, combined, names: list[str]):
@@ -512,7 +516,15 @@ def cmd_verify(args) -> int:
         S = _session_setups(model, path, n, rec, given[k] if given else None)
         if not n:
             raise VerifyError(f'session {path} has no pose to verify')
-        sessions.append((str(path), q, S, values))
+        fitted = verifier.fitted_poses(str(path), q, poses.session_id, only,
+                                       args.allow_fitted)
+        if fitted:
+            print(f'{path}: {fitted} of {n} poses are the calibration\'s own (fitted), '
+                  'evaluated as --allow-fitted asks: not a verification', file=sys.stderr)
+        sessions.append((str(path), q, S, values, fitted))
+    if verifier.fitted is None:
+        print(f'{args.result} records no pose digests (written before they were): whether '
+              'these poses were fitted cannot be told', file=sys.stderr)
     doc = verify_document(verifier, sessions)
     print(format_verify(doc))
     if args.out:
@@ -682,6 +694,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument('--verify-captures', action='store_true',
                    help='only the captures made with the recorder\'s role verify (default: '
                    'every pose of each session)')
+    v.add_argument('--allow-fitted', action='store_true',
+                   help='evaluate poses the calibration was fitted to (its own session) '
+                        'instead of refusing: counted as fitted_poses, not a verification')
     _still_args(v)
     _table_args(v)
     v.set_defaults(func=cmd_verify)

@@ -1,6 +1,7 @@
 """The result file and the paper's Table 3 layout, from a CalibrationResult."""
 from __future__ import annotations
 
+import hashlib
 import math
 import re
 
@@ -12,6 +13,22 @@ from ..planning.plan import coverage
 from ..yamlfile import dump_yaml
 
 CORRELATION_REPORT = 0.9
+DIGEST_DECIMALS = 9        # joint values rounded to 1e-9 rad (m) before a pose is digested
+DIGEST_HEX = 12            # hex digits of a pose's digest kept
+
+
+def pose_digests(q) -> list[str]:
+    """
+    Return each pose's digest: the first DIGEST_HEX hex digits of the SHA-256 of its joints.
+
+    The joint values (rad, m) rounded to DIGEST_DECIMALS; the same pose read from a bag or
+    its pose table gives the same digest. What ``rvcal verify`` tells fitted poses by.
+    """
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    out = []
+    for row in np.round(q, DIGEST_DECIMALS) + 0.0:          # + 0.0: no negative zero
+        out.append(hashlib.sha256(row.astype('<f8').tobytes()).hexdigest()[:DIGEST_HEX])
+    return out
 
 
 def _f(x: float, digits: int = 6) -> float:
@@ -136,6 +153,8 @@ def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None, poses=No
                 out['poses'][key] = int(getattr(poses, key))
     if q is not None:
         out['coverage'] = coverage(res.nominal, q).to_dict()   # min_deg (_mm), max_deg, fraction
+        # the calibrated poses, by digest: rvcal verify refuses a session holding them
+        out['poses']['digests'] = pose_digests(q)
     if res.nominal.n_setups > 1 and res.setup is not None:
         S = np.asarray(res.setup)
         used = np.zeros(len(S), dtype=bool)

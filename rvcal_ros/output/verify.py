@@ -21,7 +21,12 @@ model gives every pose's rows against what the instrument measured:
 
 Refused in one line: a result file without its model, a session of another robot (a
 model joint missing, or a session log whose recorded model has other joints) or
-instrument (another measurement type's values or recorded model, none of its own).
+instrument (another measurement type's values or recorded model, none of its own); a
+session recorded at another placement (its recorded model's pivot, bar, station or
+length0 not the result's: re-registering a calibration to a new placement is not yet
+available); poses the calibration was fitted to (a pose whose digest the result's
+``poses.digests`` lists, or every pose of a recording the result names), unless the
+caller allows them (``rvcal verify --allow-fitted``: counted as ``fitted_poses``).
 """
 from __future__ import annotations
 
@@ -38,6 +43,12 @@ from ..model import Model
 from .result import result_models
 
 INSTRUMENT_GROUPS = ('pivot', 'bar', 'length0', 'frame')
+# a recorded placement differing from the result's by more than this is another one
+PLACEMENT_TOL = {'length': 1e-3, 'angle': 1e-4}       # mm, deg
+PLACEMENT_GROUPS = ('pivot', 'bar', 'length0')
+REREGISTER = ('re-registering a calibration to a new placement is not yet available '
+              '(issue "A second robot, as its URDF draws it"): verify on sessions of the '
+              'calibration\'s own placement')
 
 
 class VerifyError(RvcalError):
@@ -55,6 +66,13 @@ class Verifier:
         self.kind = measurement_of(self.calibrated)
         self.baseline = self._baseline(data.get('baseline'))
         self.prediction = self._prediction(data)
+        poses = data.get('poses') if isinstance(data.get('poses'), dict) else {}
+        digests = poses.get('digests')
+        # None: a result written before poses were digested (nothing can be told)
+        self.fitted = ({str(d) for d in digests} if isinstance(digests, list) else None)
+        recs = [data.get('session')] + [p.get('recorder_session') for p in
+                                        (data.get('sessions') or []) if isinstance(p, dict)]
+        self.recordings = {str(r) for r in recs if isinstance(r, str) and r}
 
     def _baseline(self, section) -> Model | None:
         """Return the nominal robot with the instrument fitted, or None (not in the file)."""
@@ -136,8 +154,66 @@ class Verifier:
         if theirs != ours:
             raise VerifyError(f'session {name} was recorded with a {theirs} instrument, the '
                               f'result is of a {ours} instrument ({self.source})')
+        moved = self.placement_difference(recorded)
+        if moved:
+            raise VerifyError(f'session {name} was recorded at another placement than the '
+                              f'calibration ({moved}): the calibrated pivot and bar are not '
+                              f'this session\'s; {REREGISTER}')
 
-    def figures(self, name: str, q: np.ndarray, setup=None, values=None) -> dict:
+    def placement_difference(self, recorded: Model) -> str:
+        """
+        Say how a recorded model's placement differs from the result's ('' when it does not).
+
+        The nominal pivot, bar length, station and length0 of every placement both models
+        name (the result's nominal: a calibration moves its own pivot, not the session's).
+        """
+        own = self.nominal
+        names = [n for n in own.layout.names
+                 if own.layout.param(n).group in PLACEMENT_GROUPS]
+        theirs = [n for n in recorded.layout.names
+                  if recorded.layout.param(n).group in PLACEMENT_GROUPS]
+        common = [n for n in names if n in theirs]
+        if names and theirs and not common:
+            return (f'its placements {", ".join(recorded.setup_names)} are not the result\'s '
+                    f'{", ".join(own.setup_names)}')
+        out = []
+        for n in common:
+            a, b = float(recorded.get(n)), float(own.get(n))
+            tol = PLACEMENT_TOL['angle' if own.is_angle(n) else 'length']
+            if abs(a - b) > tol:
+                out.append(f'{n} {a:g} against {b:g} {own.unit(n)}')
+        if not out:
+            return ''
+        more = f' and {len(out) - 3} more' if len(out) > 3 else ''
+        return 'its recorded model has ' + ', '.join(out[:3]) + more
+
+    def fitted_poses(self, name: str, q: np.ndarray, recording: str | None,
+                     only_verify: bool, allow: bool) -> int:
+        """
+        Return how many of poses ``q`` the calibration was fitted to; refuse any unless allowed.
+
+        A pose is fitted when its digest is in the result's ``poses.digests``; every pose
+        of a recording (``recording``: its recorder session id) the result names is, but
+        for its ``role: verify`` captures (``only_verify``: kept out of the fit).
+        """
+        from .result import pose_digests
+        fitted = self.fitted or set()
+        n = sum(d in fitted for d in pose_digests(q)) if len(q) else 0
+        same = bool(recording) and recording in self.recordings and not only_verify
+        if same and not n:          # extracted otherwise: every pose counts as fitted
+            n = len(q)
+        if n and not allow:
+            why = (f'recorder session {recording} is the one the calibration was fitted to'
+                   if same else f'{n} of its {len(q)} poses are poses the calibration was '
+                   'fitted to')
+            raise VerifyError(f'session {name}: {why} ({self.source}): a verification on '
+                              'them is no verification; give poses kept out of the fit '
+                              '(another session, or --verify-captures for its role verify '
+                              'captures), or --allow-fitted to evaluate them anyway')
+        return n
+
+    def figures(self, name: str, q: np.ndarray, setup=None, values=None,
+                fitted: int = 0) -> dict:
         """Return the figures of one session (see the module's text)."""
         q = np.asarray(q, dtype=float)
         if not len(q):
@@ -147,6 +223,8 @@ class Verifier:
         except ValueError:
             raise VerifyError('a verification figure is not finite (the session\'s values '
                               'are out of range)') from None
+        if fitted:
+            out['fitted_poses'] = int(fitted)
         return {'name': str(name), **out}
 
 
@@ -158,11 +236,12 @@ def _weights(model, dr_dq, scale, floor):
 def verify_document(verifier: Verifier, sessions: list[tuple[str, np.ndarray, object,
                                                              object]]) -> dict:
     """
-    Return VERIFY.yaml's content for sessions (name, q, setup, values).
+    Return VERIFY.yaml's content for sessions (name, q, setup, values[, fitted poses]).
 
     ``all``: the same figures over the poses of every session together.
     """
     per = [verifier.figures(*s) for s in sessions]
+    fitted = sum(s[4] for s in sessions if len(s) > 4)
     q = np.concatenate([s[1] for s in sessions])
     setups = [s[2] for s in sessions]
     setup = None if all(s is None for s in setups) else np.concatenate(
@@ -170,7 +249,7 @@ def verify_document(verifier: Verifier, sessions: list[tuple[str, np.ndarray, ob
          for s in sessions])
     vals = [s[3] for s in sessions]
     values = None if all(v is None for v in vals) else np.concatenate(vals)
-    total = verifier.figures('all', q, setup, values)
+    total = verifier.figures('all', q, setup, values, fitted)
     total.pop('name')
     return {'rvcal_verify': 1, 'result': verifier.source,
             'model': verifier.calibrated.name, 'measurement': verifier.kind.name,
@@ -194,6 +273,8 @@ def format_verify(doc: dict) -> str:
                 f'{num(s["predicted_rms_mm"])}')
         if s.get('rms_axis_mm'):
             line += '  (x, y, z: ' + ', '.join(f'{v:.4f}' for v in s['rms_axis_mm']) + ')'
+        if s.get('fitted_poses'):
+            line += f'  ({s["fitted_poses"]} of them fitted: not a verification)'
         lines.append(line)
     what = ('distance between the predicted and the measured point' if
             doc['measurement'] == 'point' else 'residual of the instrument (distance)')
