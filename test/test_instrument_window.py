@@ -4,8 +4,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rvcal_ros.poses.instrument import (InstrumentRefusal, judge_instrument, motion,
-                                        pair_by_stamp, wrong_type_problem)
+from rvcal_ros.poses.instrument import (InstrumentRefusal, frames_problem, judge_instrument,
+                                        motion, pair_by_stamp, wrong_type_problem)
 
 MS = 1_000_000
 W = 500 * MS
@@ -19,10 +19,10 @@ def stream(n, period=10 * MS, t0=T0, r0=10**9, k=3, value=(100.0, 200.0, 300.0))
     return t0 + i * period, r0 + i * period, np.zeros(n, dtype=bool), v
 
 
-def judge(t, r, zero, v, stamp=None, still=0.5, now=None, stale=500 * MS):
+def judge(t, r, zero, v, stamp=None, still=0.5, now=None, stale=500 * MS, **kw):
     stamp = int(t[-1]) if stamp is None else stamp
     now = int(r[-1]) if now is None else now
-    return judge_instrument(t, r, zero, v, stamp, W, still, now, stale, TOPIC)
+    return judge_instrument(t, r, zero, v, stamp, W, still, now, stale, TOPIC, **kw)
 
 
 def refused(reason, *args, **kw):
@@ -159,3 +159,31 @@ def test_pairing_by_stamp():
     # a late measurement pairs when it comes
     p = pair_by_stamp(poses, got, meas + [400], now=12.0, wait_s=2.0)
     assert (3, 5) in p.pairs and not p.missing
+
+
+def test_the_instruments_frame_is_kept_and_a_changed_one_refused():
+    t, r, z, v = stream(200)
+    frames = ['tracker'] * 200
+    w = judge(t, r, z, v, frames=frames)
+    assert w.frame_id == 'tracker'
+    assert judge(t, r, z, v, frames=frames, expect_frame='tracker').frame_id == 'tracker'
+    # re-referenced: the window in another frame than the session's captures so far
+    why = refused('frame', t, r, z, v, frames=['tracker_re'] * 200, expect_frame='tracker')
+    assert "now in frame_id 'tracker_re', this session's captures so far in 'tracker'" in why
+    with pytest.raises(InstrumentRefusal) as e:
+        judge(t, r, z, v, frames=['tracker_re'] * 200, expect_frame='tracker')
+    assert not e.value.wait                    # waiting does not bring the frame back
+    # changed inside the window (or two instruments interleaved): waiting may help
+    mixed = ['tracker'] * 180 + ['tracker_re'] * 20
+    why = refused('frame', t, r, z, v, frames=mixed)
+    assert "carry frame_id 'tracker' and 'tracker_re'" in why
+
+
+def test_frames_problem_names_interleaved_and_changed_frames():
+    assert frames_problem(['a'] * 5, '/t') == ''
+    assert frames_problem([], '/t') == ''
+    one = frames_problem(['a'] * 5 + ['b'] * 3, '/t', 'captures')
+    assert one.startswith("/t carries 2 frame_ids ('a' 5, 'b' 3 captures), changing at "
+                          'captures 5 (the instrument re-referenced?)'), one
+    two = frames_problem(['a', 'b'] * 10, '/t')
+    assert 'interleaved (19 changes' in two

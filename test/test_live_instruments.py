@@ -279,6 +279,27 @@ def test_verify_captures_carry_their_role(rig):
         set_param(rig.c, '/rvcal/recorder', 'role', 'test')
 
 
+def test_a_tracker_re_referenced_mid_session_is_refused_naming_its_frames(rig):
+    r = rig.capture_in_hold()
+    assert r.success, r.message
+    assert rig.captures()[-1]['measurement']['frame_id'] == 'tracker'
+    n = len(rig.captures())
+    set_param(rig.c, '/rvcal/sim_arm', 'measurement_frame', 'tracker_re')
+    try:
+        r = rig.capture_in_hold()
+    finally:
+        set_param(rig.c, '/rvcal/sim_arm', 'measurement_frame', 'tracker')
+    assert not r.success
+    assert r.message.startswith("instrument frame changed: the measurements on "
+                                "/tracker/point are now in frame_id 'tracker_re', this "
+                                "session's captures so far in 'tracker'"), r.message
+    assert 'start a new session' in r.message and '\n' not in r.message
+    r = rig.capture_in_hold()                      # back in the session's frame
+    assert r.success, r.message
+    rig.c.spin_for(0.5)
+    assert len(rig.captures()) == n + 1
+
+
 # ============================================================================ calibrator
 def test_the_calibrator_fits_the_measured_captures_and_reports_the_verify_ones(rig):
     while sum(e['role'] == 'calibrate' for e in rig.captures()) < 12:
@@ -357,4 +378,9 @@ def test_the_session_log_keeps_the_stream_and_the_captures(rig):
     # the raw stream as received: every message the recorder logged decodes
     stream = [deserialize_message(d, PointStamped)
               for _, _, _, _, d in iter_messages(session, [POINT_TOPIC])]
-    assert {m.header.frame_id for m in stream} == {'tracker'}
+    # the stream as received (re-referenced for a while), the captures in one frame: the
+    # log calibrates offline, each capture's frame kept in its event
+    assert {m.header.frame_id for m in stream} == {'tracker', 'tracker_re'}
+    assert {e['measurement']['frame_id'] for e in rig.captures()} == {'tracker'}
+    from rvcal_ros.cli import main
+    assert main(['calibrate', str(session), '--model', str(rig.model)]) == 0

@@ -337,7 +337,7 @@ def test_verify_bag_sessions_and_their_recorded_instrument(sessions, tmp_path, c
 
 
 def test_verify_captures_stay_out_when_a_capture_lacks_its_measurement(sessions, tmp_path,
-                                                                      capsys):
+                                                                       capsys):
     """A skipped capture must not shift the roles: the verify captures stay the same poses."""
     from rvcal_ros.bag.cdr import decode_string, encode_string
     model, _, cap, _ = sessions['point']
@@ -377,7 +377,7 @@ def test_a_column_read_as_two_names_is_refused(sessions, tmp_path, capsys):
 
 
 def test_a_gross_disagreement_names_units_columns_or_frame_not_backlash(sessions, tmp_path,
-                                                                         capsys):
+                                                                        capsys):
     """A table whose y column holds x (what --columns y=x read): not backlash."""
     import csv
     model, _, cap, _ = sessions['point']
@@ -395,3 +395,60 @@ def test_a_gross_disagreement_names_units_columns_or_frame_not_backlash(sessions
     assert 'not backlash, compliance or heat' in line
     verdict = next(ln for ln in out.splitlines() if ln.startswith('verdict'))
     assert 'disagree grossly' in verdict and 'look for its cause' not in verdict
+
+
+def test_two_frames_interleaved_on_one_topic_are_named(sessions, tmp_path, capsys):
+    """Two trackers on one topic (frames 200 mm apart): named, not 'instrument moved'."""
+    model, bag, _, _ = sessions['point']
+    seen = []
+
+    def edit(topic, data):
+        if topic != '/tracker/point':
+            return [(topic, data)]
+        seen.append(1)
+        msg = decode_point_stamped(data)
+        if len(seen) % 2:
+            return [(topic, data)]
+        p = np.array(msg.value) + np.array([0.2, 0.0, 0.0])
+        return [(topic, encode_point_stamped(msg.stamp_ns, p, 'tracker_b'))]
+    dst = tmp_path / 'two'
+    _rewrite(bag, dst, edit)
+    code, err = _run(['calibrate', str(dst), '--model', str(model)], capsys)
+    assert code == 2 and len(err) == 1, err
+    assert "/tracker/point carries 2 frame_ids ('' " in err[0]
+    assert "'tracker_b'" in err[0] and 'interleaved' in err[0]
+    assert 'moved' not in err[0]
+
+
+@pytest.mark.parametrize('where', ['events', 'stream'])
+def test_captures_in_a_frame_changed_mid_session_are_refused(where, sessions, tmp_path,
+                                                             capsys):
+    """A tracker re-referenced after capture 7: its captures from pose 8 are named."""
+    from rvcal_ros.bag.cdr import decode_string, encode_string
+    model, _, cap, _ = sessions['point']
+    stamps = []
+    for _, _, _, _, d in iter_messages(open_session(cap), ['/rvcal/events']):
+        e = json.loads(decode_string(d))
+        if e.get('event') == 'capture':
+            stamps.append(e['stamp_ns'])
+    change = stamps[8] - 500_000_000          # before capture 8's window
+
+    def edit(topic, data):
+        if where == 'events' and topic == '/rvcal/events':
+            e = json.loads(decode_string(data))
+            if e.get('event') == 'capture':
+                e.setdefault('measurement', {})['frame_id'] = (
+                    'tracker' if e['index'] < 8 else 'tracker_re')
+                return [(topic, encode_string(json.dumps(e)))]
+        if where == 'stream' and topic == '/tracker/point':
+            msg = decode_point_stamped(data)
+            if msg.stamp_ns >= change:
+                return [(topic, encode_point_stamped(msg.stamp_ns, msg.value, 'tracker_re'))]
+        return [(topic, data)]
+    dst = tmp_path / 'moved'
+    _rewrite(cap, dst, edit)
+    code, err = _run(['calibrate', str(dst), '--model', str(model)], capsys)
+    assert code == 2 and len(err) == 1, err
+    first = 'tracker' if where == 'events' else ''      # the simulated stream's: ''
+    assert f"2 frame_ids ({first!r} 8, 'tracker_re' 22 captures)" in err[0], err
+    assert "pose 8 the first in 'tracker_re'" in err[0] and 're-referencing' in err[0]

@@ -93,7 +93,7 @@ def test_a_session_without_verify_captures_is_calibrated_as_before(tmp_path, cap
 
 def test_a_pose_table_keeps_the_verify_role_and_gives_the_sessions_result(session, tmp_path,
                                                                           capsys):
-    """rvcal table writes a role column; every reader of the table keeps verify out."""
+    """A table of the session has a role column; every reader keeps its verify rows out."""
     model, q, path = session
     table = tmp_path / 't.csv'
     assert main(['table', str(path), '--model', MODEL, '--out', str(table)]) == 0

@@ -43,6 +43,7 @@ class CapturedPoses(NamedTuple):
     setups: list = []      # header.frame_id of each kept pose: the setup it was captured in
     stamps: list = []      # header.stamp (ns) of each kept pose: what its measurement carries
     roles: list = []       # the capture event's role of each kept pose (calibrate | verify)
+    instrument_frames: list = []  # the capture event's measurement.frame_id (None: none)
 
     @property
     def total(self) -> int:
@@ -134,13 +135,18 @@ def read_captured_poses(path, joints=None) -> CapturedPoses | None:
     # have none: calibrate), matched by stamp as the live calibrator matches it
     roles = {int(e['stamp_ns']): e.get('role', 'calibrate') for e in book.events
              if e.get('event') == 'capture' and isinstance(e.get('stamp_ns'), int)}
+    # the instrument's frame_id at each capture (recorders since it was recorded)
+    inst = {int(e['stamp_ns']): (e.get('measurement') or {}).get('frame_id')
+            for e in book.events if e.get('event') == 'capture' and
+            isinstance(e.get('stamp_ns'), int) and isinstance(e.get('measurement'), dict)}
     return CapturedPoses(positions, [i for _, i in kept], joints,
                          np.array([poses[i].log for _, i in kept], dtype=np.float64) / 1e9,
                          [k for k, _ in kept], skipped, damaged,
                          sessions[0] if sessions else None,
                          [poses[i].frame for _, i in kept],
                          [poses[i].stamp for _, i in kept],
-                         [roles.get(poses[i].stamp, 'calibrate') for _, i in kept])
+                         [roles.get(poses[i].stamp, 'calibrate') for _, i in kept],
+                         [inst.get(poses[i].stamp) for _, i in kept])
 
 
 def _in_log_order(session, topics) -> list[tuple]:

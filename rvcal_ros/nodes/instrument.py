@@ -14,10 +14,12 @@ recorder (:mod:`rvcal_ros.nodes.recorder`) makes one :class:`InstrumentInput`. I
   ``ring_s`` of samples (stamp, receive time, unstamped flag, value in mm) in memory;
 - at a capture, judges the samples over the pose's still window
   (:func:`rvcal_ros.poses.instrument.judge_instrument`: refused when missing, stale,
-  inconsistent stamps, a gap, too few samples, not still over ``measurement_still_mm``),
-  and makes the capture's ``/rvcal/measurements`` message: the same type as the input,
-  ``header.stamp`` the pose's, ``frame_id`` the setup, the mean in metres (a Range
-  keeps the other fields of the newest sample averaged);
+  inconsistent stamps, a gap, too few samples, the frame changed: two ``frame_id`` in
+  the window, or another than the session's captures so far; not still over
+  ``measurement_still_mm``), and makes the capture's ``/rvcal/measurements`` message:
+  the same type as the input, ``header.stamp`` the pose's, ``frame_id`` the setup, the
+  mean in metres (a Range keeps the other fields of the newest sample averaged); the
+  capture event keeps the instrument's own ``frame_id``;
 - watches the graph for a publisher of another type on the topic (a Vector3 where a
   PointStamped belongs): one line in the log when one appears, counted
   (``measurement.wrong_type`` in the status), and captures are refused while one is
@@ -89,6 +91,7 @@ class InstrumentInput:
         self._r: deque = deque(maxlen=MAX_SAMPLES)
         self._z: deque = deque(maxlen=MAX_SAMPLES)
         self._v: deque = deque(maxlen=MAX_SAMPLES)
+        self._f: deque = deque(maxlen=MAX_SAMPLES)       # header.frame_id of each
         self._last: deque = deque(maxlen=MAX_SAMPLES)    # the decoded messages
         self.received = 0
         self.bad = dict.fromkeys(BAD_KINDS, 0)
@@ -142,6 +145,7 @@ class InstrumentInput:
                 self._r.append(mono)
                 self._z.append(zero)
                 self._v.append(v * M_TO_MM)
+                self._f.append(msg.header.frame_id)
                 self._last.append(msg)
 
     def _value(self, msg) -> np.ndarray:
@@ -183,8 +187,14 @@ class InstrumentInput:
         return text
 
     # ------------------------------------------------------------------ capture
-    def judge(self, stamp_ns: int, window_ns: int, stale_ns: int) -> InstrumentWindow:
-        """Return the instrument over the pose's window; InstrumentRefusal when unusable."""
+    def judge(self, stamp_ns: int, window_ns: int, stale_ns: int,
+              expect_frame: str | None = None) -> InstrumentWindow:
+        """
+        Return the instrument over the pose's window; InstrumentRefusal when unusable.
+
+        ``expect_frame``: the instrument frame of the session's captures so far (None: no
+        capture yet); a window in another frame is refused.
+        """
         wrong = self.check_graph()
         if wrong:
             raise InstrumentRefusal(f'{wrong}: captures are refused while it publishes there',
@@ -215,8 +225,9 @@ class InstrumentInput:
             r = np.array(tail(self._r), dtype=np.int64)
             z = np.array(tail(self._z), dtype=bool)
             v = np.array(tail(self._v), dtype=float).reshape(len(t), self.k)
+            f = tail(self._f)
         return judge_instrument(t, r, z, v, stamp_ns, window_ns, self.still_mm(), mono,
-                                stale_ns, self.topic)
+                                stale_ns, self.topic, frames=f, expect_frame=expect_frame)
 
     def message(self, w: InstrumentWindow, stamp_ns: int, setup: str) -> bytes:
         """Return the serialized ``/rvcal/measurements`` message of a capture."""

@@ -58,12 +58,14 @@ distance}``, with a ``measurement.topic``), the recorder also subscribes that to
 every message of it and judges it over each capture's still window
 (:mod:`rvcal_ros.nodes.instrument`, :mod:`rvcal_ros.poses.instrument`; parameter
 ``measurement_still_mm``): a capture is refused when the instrument is missing, stale,
-its stamps are inconsistent, it leaves a gap, has too few samples or is not still, or
-when another node publishes a message of another type on its topic; an accepted one
-publishes its mean on ``measurements`` (the input's type, reliable + transient_local,
-``header.stamp`` the pose's, ``frame_id`` the setup), logged before the reply with the
-pose, and its capture event carries ``measurement`` (``values_mm``, ``samples``,
-``spread_mm``, ``drift_mm``, the two topics). Every capture event carries ``role``
+its stamps are inconsistent, it leaves a gap, has too few samples or is not still, its
+``frame_id`` changes in the window or differs from the session's first capture's (the
+instrument re-referenced: start a new session), or when another node publishes a
+message of another type on its topic; an accepted one publishes its mean on
+``measurements`` (the input's type, reliable + transient_local, ``header.stamp`` the
+pose's, ``frame_id`` the setup), logged before the reply with the pose, and its capture
+event carries ``measurement`` (``values_mm``, ``samples``, ``spread_mm``, ``drift_mm``,
+``frame_id`` the instrument's, the two topics). Every capture event carries ``role``
 (parameter ``role``, ``calibrate`` or ``verify``, settable at run time): verify captures
 are kept out of the calibration and evaluated on it.
 
@@ -401,6 +403,7 @@ class Recorder(Node):
         self.instrument = None if self.meas_still_mm is None else InstrumentInput(
             self, self.stream_node, self.model, lambda: self.meas_still_mm,
             self._log_instrument)
+        self._meas_frame = None     # (session, the instrument frame_id of its captures)
         self.pose_pub = self.create_publisher(JointState, 'poses', QOS_LATCHED)
         self.event_pub = self.create_publisher(String, 'events', QOS_LATCHED)
         self.diagnostics = Diagnostics(self, also='status')
@@ -727,10 +730,18 @@ class Recorder(Node):
         measured = None
         if self.instrument is not None:
             try:
-                measured = self.instrument.judge(w.stamp_ns, window_ns, int(stale_s * 1e9))
+                measured = self.instrument.judge(w.stamp_ns, window_ns, int(stale_s * 1e9),
+                                                 self._instrument_frame())
             except InstrumentRefusal as exc:
                 raise Refusal(str(exc), wait=exc.wait) from None
         return w.mean, w.samples, w.stamp_ns, measured
+
+    def _instrument_frame(self) -> str | None:
+        """Return the instrument frame of this session's captures (None: none held)."""
+        frame = self._meas_frame
+        if not self.poses or frame is None or frame[0] != self.session:
+            return None                   # the first capture (or all discarded) sets it
+        return frame[1]
 
     async def _srv_capture(self, request, response):
         try:
@@ -764,7 +775,7 @@ class Recorder(Node):
                 'topic': self.instrument.out_topic, 'stream': self.instrument.topic,
                 'values_mm': [round(float(x), 6) for x in measured.mean],
                 'samples': measured.samples, 'spread_mm': round(measured.spread_mm, 6),
-                'drift_mm': round(measured.drift_mm, 6)}}
+                'drift_mm': round(measured.drift_mm, 6), 'frame_id': measured.frame_id}}
             said = (', measured ' + ' '.join(f'{x:.3f}' for x in measured.mean) +
                     f' mm ({measured.samples} samples)')
         event = self._event('capture', index=index, setup=setup, stamp_ns=stamp,
@@ -774,6 +785,8 @@ class Recorder(Node):
             self._log_and_publish(pose, event, meas)
         except Refusal as r:                   # the disk said no: nothing captured
             return self._refuse(response, str(r))
+        if measured is not None and self._instrument_frame() is None:
+            self._meas_frame = (session, measured.frame_id)     # the session's frame
         self.poses.append(mean)
         response.success = True
         response.message = (f'pose {index} captured: {self.model.joints_text(mean)} '

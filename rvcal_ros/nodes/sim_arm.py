@@ -30,10 +30,11 @@ instrument publishes geometry_msgs/PointStamped (m) in the sensor frame of the t
 (``frame_id`` ``measurement_frame``), a ``distance`` one sensor_msgs/Range (``range``, m,
 from the station of the current setup), each the truth's value at the true pose of that
 sample plus N(0, ``measurement_noise_mm``) per component (default the model's
-``sigma_mm``), stamped by the node clock like the joint states. For the tests two of its
-parameters are settable at run time: ``measurement_publish`` (false: the instrument
-stops publishing) and ``measurement_jitter_mm`` (> 0: every sample is off by a uniform
-draw of up to that much per component, a shaking target). The instrument's QoS is
+``sigma_mm``), stamped by the node clock like the joint states. For the tests three of
+its parameters are settable at run time: ``measurement_publish`` (false: the instrument
+stops publishing), ``measurement_jitter_mm`` (> 0: every sample is off by a uniform
+draw of up to that much per component, a shaking target) and ``measurement_frame``
+(the ``frame_id`` it stamps: a tracker re-referenced mid-session). The instrument's QoS is
 reliable, volatile (the joint states'); a subscriber may be best effort.
 Every other parameter is read-only: the session is planned at start.
 """
@@ -195,7 +196,9 @@ class SimArm(Node):
                  'stops, as a tracker that lost its target)'),
             Spec('measurement_jitter_mm', 0.0, 'make the instrument jitter: each sample off '
                  'by a uniform draw of up to this much per component (mm)', low=0.0,
-                 high=1000.0))}
+                 high=1000.0),
+            Spec('measurement_frame', 'tracker' if kind.name == 'point' else 'station',
+                 "the instrument's frame_id (settable: a tracker re-referenced)"))}
         self._specs = specs
         self.measure_on = declare_spec(self, specs['measurement_publish'])
         self.jitter_mm = declare_spec(self, specs['measurement_jitter_mm'])
@@ -203,8 +206,7 @@ class SimArm(Node):
         topic = declare(self, 'measurement_topic', model.measurement.topic or 'instrument',
                         "the instrument's topic (default the model's measurement.topic)",
                         lambda v: bool(v), 'a topic name', **ro)
-        self.meas_frame = declare(self, 'measurement_frame', 'tracker' if kind.name ==
-                                  'point' else 'station', "the instrument's frame_id", **ro)
+        self.meas_frame = declare_spec(self, specs['measurement_frame'])
         noise = declare(self, 'measurement_noise_mm', float(model.measurement.sigma_mm),
                         'instrument noise of one sample, 1-sigma per component (mm)',
                         low=0.0, high=1000.0, **ro)
@@ -237,6 +239,7 @@ class SimArm(Node):
             return SetParametersResult(successful=False, reason=why)
         self.measure_on = values.get('measurement_publish', self.measure_on)
         self.jitter_mm = values.get('measurement_jitter_mm', self.jitter_mm)
+        self.meas_frame = values.get('measurement_frame', self.meas_frame)
         return SetParametersResult(successful=True)
 
     def _publish_measurement(self, i: int, stamp: int) -> None:

@@ -23,6 +23,11 @@ The capture is refused (:class:`InstrumentRefusal`, one line naming which) when
   window inside it, or between its last sample and the pose's stamp (the instrument
   stopped, or lags the joints);
 - *too few samples*: fewer than ``MIN_SAMPLES`` in the window;
+- *frame changed*: the samples in the window carry two ``header.frame_id`` (the
+  instrument re-referenced during it: waiting may help), or one other than the frame of
+  the session's captures so far (``expect_frame``: the instrument re-referenced, or
+  another instrument on the topic; its values are in another frame and cannot be fitted
+  with the others: start a new session);
 - *not still*: the samples move more than ``measurement_still_mm``, by either test:
   the RMS distance of the samples from their mean (jitter, a target that shakes), or
   the distance between the means of the window's first and second halves (a drift, a
@@ -71,6 +76,7 @@ class InstrumentWindow:
     drift_mm: float            # distance between the means of the two halves
     first_ns: int              # stamps of the first and the newest sample averaged
     last_ns: int
+    frame_id: str = ''         # the samples' header.frame_id: the instrument's frame
 
 
 def message_type(kind: str) -> str:
@@ -103,14 +109,17 @@ def motion(v: np.ndarray) -> tuple[float, float]:
 
 
 def judge_instrument(t, r, zero, v, stamp_ns: int, window_ns: int, still_mm: float,
-                     now_r_ns: int, stale_ns: int, topic: str) -> InstrumentWindow:
+                     now_r_ns: int, stale_ns: int, topic: str, frames=None,
+                     expect_frame: str | None = None) -> InstrumentWindow:
     """
     Return the instrument's mean over the window ending at ``stamp_ns``.
 
     ``t`` stamps (ns), ``r`` receive times (ns, monotonic), ``zero`` whether the message
     carried no stamp (its stamp then is its receive time on the stamps' base), ``v``
-    (n, k) values in mm, all in arrival order. ``now_r_ns``: the receive clock now (for
-    staleness). InstrumentRefusal when there is no usable window (module text).
+    (n, k) values in mm, ``frames`` (None: not judged) each one's ``header.frame_id``,
+    all in arrival order. ``now_r_ns``: the receive clock now (for staleness);
+    ``expect_frame``: the frame of the session's captures so far (None: the first).
+    InstrumentRefusal when there is no usable window (module text).
     """
     t = np.asarray(t, dtype=np.int64)
     r = np.asarray(r, dtype=np.int64)
@@ -172,6 +181,24 @@ def judge_instrument(t, r, zero, v, stamp_ns: int, window_ns: int, still_mm: flo
             f'only {k} measurement{"s" if k != 1 else ""} on {topic} in the last '
             f'{window_s:g} s (stamps), need {MIN_SAMPLES}: raise still_window_s or the '
             'instrument\'s rate', wait=True, reason='few')
+    frame = ''
+    if frames is not None:
+        fw = list(frames)[cut + lo:cut + hi]
+        seen = list(dict.fromkeys(fw))
+        if len(seen) > 1:
+            raise InstrumentRefusal(
+                f'instrument frame changed: the measurements on {topic} in the last '
+                f'{window_s:g} s carry frame_id {" and ".join(map(repr, seen[:3]))} (the '
+                'instrument re-referenced, or two instruments on one topic)', wait=True,
+                reason='frame')
+        frame = seen[0]
+        if expect_frame is not None and frame != expect_frame:
+            raise InstrumentRefusal(
+                f'instrument frame changed: the measurements on {topic} are now in frame_id '
+                f'{frame!r}, this session\'s captures so far in {expect_frame!r} (the '
+                'instrument re-referenced, or another one on the topic): values in another '
+                'frame cannot be fitted with them; nothing captured (start a new session, '
+                'rvcal reset, to capture in the new frame)', reason='frame')
     vw = v[cut + lo:cut + hi]
     spread, drift = motion(vw)
     if spread > still_mm or drift > still_mm:
@@ -181,7 +208,30 @@ def judge_instrument(t, r, zero, v, stamp_ns: int, window_ns: int, still_mm: flo
             f'instrument not still: the measurement on {topic} {what} over the last '
             f'{window_s:g} s (measurement_still_mm {still_mm:g})', wait=True,
             reason='moved')
-    return InstrumentWindow(vw.mean(axis=0), k, spread, drift, int(tr[lo]), int(tr[hi - 1]))
+    return InstrumentWindow(vw.mean(axis=0), k, spread, drift, int(tr[lo]), int(tr[hi - 1]),
+                            frame)
+
+
+def frames_problem(frames, topic: str, what: str = 'messages') -> str:
+    """
+    Say how a sequence of ``header.frame_id`` holds more than one frame ('' when it does not).
+
+    Two frames interleaved (two instruments on one topic, or one flipping) or a change
+    part-way (the instrument re-referenced), named with their counts and where.
+    """
+    frames = list(frames)
+    names = list(dict.fromkeys(frames))
+    if len(names) < 2:
+        return ''
+    counts = ', '.join(f'{n!r} {frames.count(n)}' for n in names[:3])
+    changes = [i for i in range(1, len(frames)) if frames[i] != frames[i - 1]]
+    if len(changes) >= len(names):
+        how = f'interleaved ({len(changes)} changes: two instruments on one topic?)'
+    else:
+        how = (f'changing at {what} ' + ', '.join(str(i) for i in changes[:3])
+               + ' (the instrument re-referenced?)')
+    return (f'{topic} carries {len(names)} frame_ids ({counts} {what}), {how}: values in '
+            'different frames cannot be fitted together')
 
 
 # ----------------------------------------------------------------------------- pairing

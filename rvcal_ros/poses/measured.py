@@ -13,6 +13,13 @@ A ``distance`` or ``point`` model needs, per pose, what the instrument read ther
   instrument has no message, or where it moved (the means of the span's first and second
   halves more than ``still_mm`` apart: white noise averages out of that test, a drift or
   a step does not), is not a pose: counted with its reason.
+
+Refused in one line: measurements in more than one instrument ``frame_id`` (the frame is
+kept with each measurement: a captured pose's is its capture event's, or, for older
+logs, the stream's at its stamp; an extracted pose's that of the stream's samples it
+averages): two frames interleaved on one topic (two instruments) or a change part-way
+(the instrument re-referenced), named with their counts; values in different frames
+cannot be fitted together.
 """
 from __future__ import annotations
 
@@ -24,6 +31,7 @@ from ..bag import SessionError
 from ..bag.measurements import MEASUREMENTS_TOPIC, read_measurements, stream_topic
 from ..measurement import measurement_of
 from ..model import Model
+from .instrument import frames_problem
 
 # an instrument's reading that moves more than this over a still window (mm) is not still:
 # the recorder's parameter measurement_still_mm, and rvcal's --measurement-still
@@ -49,7 +57,7 @@ def with_measurements(session, poses, model: Model, still_mm: float | None = Non
         return poses
     kind = measurement_of(model).name
     if poses.source == 'captured':
-        return _captured(session, poses, kind)
+        return _captured(session, poses, kind, topic or model.measurement.topic)
     still = DEFAULT_MEASUREMENT_STILL_MM if still_mm is None else float(still_mm)
     if not still > 0:
         raise SessionError(f'the measurement still tolerance must be positive, got {still}')
@@ -57,7 +65,7 @@ def with_measurements(session, poses, model: Model, still_mm: float | None = Non
     return _extracted(session, poses, kind, name, still)
 
 
-def _captured(session, poses, kind: str):
+def _captured(session, poses, kind: str, topic: str | None = None):
     from ..bag import session_topics
     if MEASUREMENTS_TOPIC not in session_topics(session):
         raise SessionError(f'{session}: captured poses of a {kind} instrument but no '
@@ -77,6 +85,7 @@ def _captured(session, poses, kind: str):
             skipped.append((index, NO_MEASUREMENT if not found else
                             f'{TWO_MEASUREMENTS} ({len(found)} for stamp {stamp})'))
     keep = np.asarray(keep, dtype=int)
+    _check_capture_frames(session, poses, keep, stamps, kind, topic)
     counts = dict(poses.skipped)
     for _, why in skipped[len(poses.skipped_poses):]:
         counts[why.split()[0]] = counts.get(why.split()[0], 0) + 1
@@ -88,6 +97,33 @@ def _captured(session, poses, kind: str):
                    roles=[poses.roles[i] for i in keep] if poses.roles else poses.roles,
                    values=np.array(values, dtype=float).reshape(-1, k),
                    measurement_topic=MEASUREMENTS_TOPIC)
+
+
+def _check_capture_frames(session, poses, keep, stamps, kind: str, topic) -> None:
+    """Refuse captures whose instrument frames differ (module text)."""
+    recorded = list(poses.instrument_frames or [None] * len(poses.q))
+    frames = [recorded[i] for i in keep]
+    if any(f is None for f in frames):        # older logs: the stream's frame at the stamp
+        try:
+            stream = read_measurements(session, stream_topic(session, kind, topic), kind)
+        except SessionError:                  # no stream (or no single one): not told
+            stream = None
+        if stream is not None and len(stream):
+            order = np.argsort(stream.stamps, kind='stable')
+            t_ns = stream.stamps[order]
+            for k, i in enumerate(keep):
+                if frames[k] is None and stamps[i] is not None:
+                    j = max(int(np.searchsorted(t_ns, int(stamps[i]), side='right')) - 1, 0)
+                    frames[k] = stream.frames[order[j]]
+    known = [f for f in frames if f is not None]
+    why = frames_problem(known, 'the captured measurements', 'captures')
+    if not why:
+        return
+    other, frame = next((poses.indices[i], f) for f, i in zip(frames, keep)
+                        if f is not None and f != known[0])
+    raise SessionError(f'{session}: {why} (pose {other} the first in {frame!r}); the '
+                       'instrument\'s frame changed during the session: calibrate the '
+                       'captures of one frame only (a new session after re-referencing)')
 
 
 def average_over(t_s: np.ndarray, values: np.ndarray, spans: np.ndarray, still_mm: float
@@ -130,6 +166,16 @@ def _extracted(session, poses, kind: str, topic: str, still_mm: float):
     spans = poses.spans if poses.spans is not None else np.zeros((0, 2))
     mean, why = average_over(t_s, vals, spans, still_mm)
     keep = np.array([i for i, w in enumerate(why) if not w], dtype=int)
+    if stream.frames and len(spans):          # the frames of the samples the poses average
+        frames = [stream.frames[k] for k in order]
+        lo = np.searchsorted(t_s, spans[:, 0], side='left')
+        hi = np.searchsorted(t_s, spans[:, 1], side='right')
+        used = [f for a, b in zip(lo, hi) for f in frames[a:b]]
+        problem = frames_problem(used, topic)
+        if problem:
+            raise SessionError(f'{session}: {problem} (over the still stretches): the '
+                               'measured values cannot be used (give one instrument\'s '
+                               'own topic, --topic-measure, or the samples of one frame)')
     counts: dict[str, int] = {}
     for w in why:
         if w:

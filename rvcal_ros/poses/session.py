@@ -65,6 +65,8 @@ class SessionPoses:
     measurement_topic: str = ''      # where the measured values came from
     roles: list | None = None        # captured: the capture's role per row (calibrate |
     #                                   verify); verify rows are split off by the caller
+    instrument_frames: list | None = None  # captured: the instrument's frame_id its
+    #                                   capture event recorded per row (None: not recorded)
     verify: dict | None = None       # the role: verify captures split off (q, values,
     #                                   recorded setups, pose-list indices): not fitted
 
@@ -183,7 +185,8 @@ def load_poses(path, model: Model, topic: str | None = None,
                                 damaged=list(captured.damaged),
                                 setups=list(captured.setups), unfinished=unfinished,
                                 session_id=captured.session, stamps=list(captured.stamps),
-                                roles=list(captured.roles))
+                                roles=list(captured.roles),
+                                instrument_frames=list(captured.instrument_frames))
     reader = JointReader(path, topic=topic, joints=model.joint_names)
     ex = StillExtractor(still, n_joints=len(model.joint_names), prismatic=model.prismatic)
     stream = None

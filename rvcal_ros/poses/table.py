@@ -16,8 +16,9 @@ the URDF's limits: a few TIAGo torso heights exceed 0.35 m); beyond
 the table is refused, naming the line and the column. Refused too, in one line: no
 header, a header naming a column twice, one column mapped to two names (``--columns
 y=x``: the table's ``x`` read as both x and y), a model joint or a measurement column
-missing (named), a role other than calibrate or verify (line and cell), a row with another number of cells than the header, a cell that is not a finite
-number (line and column), no pose.
+missing (named), a role other than calibrate or verify (line and cell), a row with
+another number of cells than the header, a cell that is not a finite number (line and
+column), no pose.
 
 Measured values are converted to the model's units (mm) here, at the boundary.
 """
@@ -299,7 +300,8 @@ def table_text(model: Model, q: np.ndarray, values: np.ndarray | None = None,
     Return a pose table's text: joints (rad / m), measured values (m), setup, role.
 
     ``values`` (N, k) in mm as the engine has them; a ``setup`` column when ``setups``
-    names any; a ``role`` column when ``roles`` has a verify capture. Floats are written exactly (the shortest text that reads back the same).
+    names any; a ``role`` column when ``roles`` has a verify capture. Floats are written
+    exactly (the shortest text that reads back the same).
     """
     q = np.asarray(q, dtype=float)
     vcols = value_columns(model)
