@@ -149,3 +149,27 @@ def test_verify_refuses_a_session_of_another_placement(tmp_path, capsys):
     assert len(err) == 1 and 'recorded at another placement' in err[0], err
     assert 'pivot.x 200 against 417 mm' in err[0] and 'not yet available' in err[0]
     assert not out.exists()
+
+
+def test_a_session_and_a_table_that_lost_its_roles_are_refused(session, tmp_path, capsys):
+    """Another session holding the verify captures (or part of the fit) would leak them."""
+    import csv
+    model, q, path = session
+    table = tmp_path / 't.csv'
+    assert main(['table', str(path), '--model', MODEL, '--out', str(table)]) == 0
+    rows = list(csv.reader(table.read_text().splitlines()))
+    assert rows[0][-1] == 'role'
+
+    def write(name, keep):
+        with open(tmp_path / name, 'w', newline='') as f:
+            csv.writer(f).writerows([rows[0][:-1]] + [r[:-1] for i, r in
+                                                      enumerate(rows[1:]) if keep(i)])
+        return str(tmp_path / name)
+    lost = write('lost.csv', lambda i: True)              # every row, no role column
+    verify_only = write('v.csv', lambda i: i in VERIFY)   # the verify rows, as calibrate
+    for other, what in ((lost, 'share 17 of their poses'),
+                        (verify_only, '3 verify captures (role verify) are also among')):
+        capsys.readouterr()
+        assert main(['calibrate', str(path), other, '--model', MODEL]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and what in err[0], err

@@ -237,6 +237,7 @@ def cmd_calibrate(args) -> int:
     if not args.target_accuracy > 0:
         raise UsageError('--target-accuracy must be positive (mm)')
     combined, loaded = _load_sessions(args, model)
+    _verify_not_fitted(loaded, combined)
     what = '; '.join(p.describe() for p in loaded)
     opts = Options(method=args.method, robust=not args.no_robust,
                    outlier_z=args.outlier_z, prior_scale=_prior_scale(args.prior_scale))
@@ -301,6 +302,21 @@ def _verify_captures(res, loaded: list, baseline) -> dict | None:
     recorded = [r for v in parts for r in (v['recorded'] or [None] * len(v['q']))]
     return verify_captures(res, q, recorded, values, baseline,
                            [i for v in parts for i in v['indices']])
+
+
+def _verify_not_fitted(loaded: list, combined) -> None:
+    """Refuse verify captures that another session given also fits (the same poses)."""
+    parts = [p.verify['q'] for p in loaded if p.verify is not None and len(p.verify['q'])]
+    if not parts:
+        return
+    fitted = {row.tobytes() for row in np.ascontiguousarray(combined.q, dtype=float)}
+    twice = sum(row.tobytes() in fitted
+                for row in np.ascontiguousarray(np.concatenate(parts), dtype=float))
+    if twice:          # another session (a table without its role column) fits them
+        raise UsageError(f'{twice} verify capture{"s" if twice != 1 else ""} (role verify) '
+                         f'{"are" if twice != 1 else "is"} also among the poses to fit (the '
+                         'same pose in another session given): they would be judged on a '
+                         'fit that used them; give each session once')
 
 
 def _prior_scale(text):

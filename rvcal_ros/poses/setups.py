@@ -211,6 +211,13 @@ def distinct_sessions(parts: list[SessionPart]) -> None:
             if len(part.q) and part.q.shape == other.q.shape and \
                     np.array_equal(part.q, other.q):
                 raise SetupError(f'{both} hold the same {len(part.q)} poses: they {twice}')
+            # some poses in both (a table of part of a session, one that lost its verify
+            # rows' role): those would count twice
+            mine = {row.tobytes() for row in np.ascontiguousarray(part.q, dtype=float)}
+            shared = sum(row.tobytes() in mine
+                         for row in np.ascontiguousarray(other.q, dtype=float))
+            if shared:
+                raise SetupError(f'{both} share {shared} of their poses: they {twice}')
 
 
 def _own_parameters(model: Model, k: int) -> list[str]:
