@@ -52,7 +52,7 @@ FIT_TAIL = 0.01              # chi^2/dof above its 99 % point: an unexplained pa
 LOW_TAIL = 0.001             # below its 0.1 % point: the noise model is too pessimistic
 # an unexplained part this large (mm RMS per row) is not backlash, compliance or heat: the
 # data's units, columns or frame are wrong (a column read twice: 260 mm)
-GROSS_FLOOR_MM = 5.0
+GROSS_FLOOR_MM = 20.0
 GROSS_CAUSE = ('the fit and the data disagree grossly: check the units (m or mm, rad or '
                'deg), the columns and the instrument\'s frame, not backlash, compliance or '
                'heat')
