@@ -116,7 +116,8 @@ def load_one(path, model, args, split_verify: bool = True):
         for line in poses.notes:
             print(line, file=sys.stderr)
         st = Path(path).stat()
-        return poses, table.setups, [(st.st_dev, st.st_ino)]
+        rec = poses.split_verify(table.setups) if split_verify else table.setups
+        return poses, rec, [(st.st_dev, st.st_ino)]
     from ..bag import open_session
     from ..poses.session import load_poses
     from ..poses.setups import recorded_setups
@@ -145,7 +146,11 @@ def _load_sessions(args, model):
     setups = None
     if args.setups is not None:
         setups = [t.strip() for t in args.setups.split(',')]
-    return combine(model, parts, setups, args.allow_missing_setups), described
+    combined = combine(model, parts, setups, args.allow_missing_setups)
+    for info, part in zip(combined.parts, parts):     # the result knows its recordings
+        if part.session_id:
+            info['recorder_session'] = part.session_id
+    return combined, described
 
 
 def combined_values(loaded: list, combined, names: list[str]):
@@ -233,6 +238,7 @@ def cmd_calibrate(args) -> int:
     if not args.target_accuracy > 0:
         raise UsageError('--target-accuracy must be positive (mm)')
     combined, loaded = _load_sessions(args, model)
+    _verify_not_fitted(loaded, combined)
     what = '; '.join(p.describe() for p in loaded)
     opts = Options(method=args.method, robust=not args.no_robust,
                    outlier_z=args.outlier_z, prior_scale=_prior_scale(args.prior_scale))
@@ -330,6 +336,21 @@ def _verify_captures(res, loaded: list, baseline) -> dict | None:
     recorded = [r for v in parts for r in (v['recorded'] or [None] * len(v['q']))]
     return verify_captures(res, q, recorded, values, baseline,
                            [i for v in parts for i in v['indices']])
+
+
+def _verify_not_fitted(loaded: list, combined) -> None:
+    """Refuse verify captures that another session given also fits (the same poses)."""
+    parts = [p.verify['q'] for p in loaded if p.verify is not None and len(p.verify['q'])]
+    if not parts:
+        return
+    fitted = {row.tobytes() for row in np.ascontiguousarray(combined.q, dtype=float)}
+    twice = sum(row.tobytes() in fitted
+                for row in np.ascontiguousarray(np.concatenate(parts), dtype=float))
+    if twice:          # another session (a table without its role column) fits them
+        raise UsageError(f'{twice} verify capture{"s" if twice != 1 else ""} (role verify) '
+                         f'{"are" if twice != 1 else "is"} also among the poses to fit (the '
+                         'same pose in another session given): they would be judged on a '
+                         'fit that used them; give each session once')
 
 
 def _prior_scale(text):
@@ -545,7 +566,15 @@ def cmd_verify(args) -> int:
         S = _session_setups(model, path, n, rec, given[k] if given else None)
         if not n:
             raise VerifyError(f'session {path} has no pose to verify')
-        sessions.append((str(path), q, S, values))
+        fitted = verifier.fitted_poses(str(path), q, poses.session_id, only,
+                                       args.allow_fitted)
+        if fitted:
+            print(f'{path}: {fitted} of {n} poses are the calibration\'s own (fitted), '
+                  'evaluated as --allow-fitted asks: not a verification', file=sys.stderr)
+        sessions.append((str(path), q, S, values, fitted))
+    if verifier.fitted is None:
+        print(f'{args.result} records no pose digests (written before they were): whether '
+              'these poses were fitted cannot be told', file=sys.stderr)
     doc = verify_document(verifier, sessions)
     print(format_verify(doc))
     if args.out:
@@ -566,8 +595,11 @@ def cmd_table(args) -> int:
     print(poses.describe(), file=sys.stderr)
     if not len(poses.q):
         raise UsageError(f'session {args.session} has no pose: nothing written')
-    write_table(out, model, poses.q, poses.values, rec)
-    print(f'{out}: {len(poses.q)} poses', file=sys.stderr)
+    write_table(out, model, poses.q, poses.values, rec, poses.roles)
+    n_verify = sum(r == 'verify' for r in poses.roles or [])
+    print(f'{out}: {len(poses.q)} poses'
+          + (f' ({n_verify} verify captures, role column verify: every reader keeps them '
+             'out of the fit)' if n_verify else ''), file=sys.stderr)
     return 0
 
 
@@ -714,6 +746,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument('--verify-captures', action='store_true',
                    help='only the captures made with the recorder\'s role verify (default: '
                    'every pose of each session)')
+    v.add_argument('--allow-fitted', action='store_true',
+                   help='evaluate poses the calibration was fitted to (its own session) '
+                        'instead of refusing: counted as fitted_poses, not a verification')
     _still_args(v)
     _table_args(v)
     v.set_defaults(func=cmd_verify)
