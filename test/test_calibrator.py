@@ -17,8 +17,8 @@ from rvcal_ros.nodes.common import ParameterError
 from rvcal_ros.simulate import simulate_session
 
 from conftest import ROOT
-from ros_helpers import (MODEL, RosClient, assert_offline_agrees, node_log, ros_env,
-                         start_node, stop)
+from ros_helpers import (MODEL, RosClient, assert_offline_agrees, calibrate_offline, node_log,
+                         ros_env, start_node, stop)
 
 CAL = 'rvcal_ros.nodes.calibrator'
 
@@ -1032,8 +1032,9 @@ def test_two_calibrate_calls_and_a_reset_interleaved(tmp_path, model, poses):
         first, second, third = (f.result() for f in futures)
         # whether the reset reached the calibrator before a calibration took its
         # snapshot is DDS's affair; what each answer says must hold for what it used
-        refusals = [f'no poses to calibrate from (none captured in session {p.session})'
-                    for p in (old, new)]
+        refusals = [f'no poses to calibrate from: session {old.session} was finished by a '
+                    f'reset with {len(poses)} poses',
+                    f'no poses to calibrate from (none captured in session {new.session})']
         for r in (first, second):
             if r.success:
                 assert f'session {old.session}' in r.message, r.message
@@ -1041,6 +1042,11 @@ def test_two_calibrate_calls_and_a_reset_interleaved(tmp_path, model, poses):
                 assert_offline_agrees(r, old.write_log(tmp_path / f'old{time.monotonic_ns()}',
                                                        before_reset), MODEL, tmp_path,
                                       session_id=old.session)
+            elif r.message.startswith(refusals[0]):
+                # the old session's log, reset and all, still calibrates its poses
+                rc, err, off = calibrate_offline(old.write_log(
+                    tmp_path / f'r{time.monotonic_ns()}'), MODEL, tmp_path)
+                assert rc == 0 and off['poses']['used'] == len(poses), err
             else:
                 assert r.message.startswith(tuple(refusals)), r.message
                 which = old if r.message.startswith(refusals[0]) else new

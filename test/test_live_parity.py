@@ -208,6 +208,45 @@ def test_a_capture_of_a_setup_the_calibrators_model_lacks_is_refused_as_offline(
         kill_left(rec, cal)
 
 
+# ============================================================================ reset
+def test_a_session_finished_by_reset_calibrates_offline_as_it_did_live(tmp_path, holds):
+    """
+    Capture, calibrate live, reset: ``rvcal calibrate OLD`` gives the live result.
+
+    (The recorder writes its reset event into the session it finishes, and the reader
+    applied it as "empty the list": 0 poses offline.) The reset reply names what the
+    finished session kept and the new one.
+    """
+    joints = '/rst/joint_states'
+    names = load_model(MODEL).joint_names
+    rec = recorder(tmp_path, joints)
+    cal = calibrator(tmp_path, joints)
+    try:
+        with RosClient('rst') as c:
+            status, feeder = _feeding(c, joints, dict(zip(names, holds[0])), rec, cal)
+            for q in holds[:13]:
+                _feed_and_capture(c, feeder, q, names)
+            assert c.call_trigger(f'{NS}/discard_last').success     # pose 12 discarded
+            cal_status(c, status, lambda v: v.get('poses') == '12')
+            r = c.call_trigger(f'{NS}/calibrate', 60)
+            assert r.success and 'poses 12/12 used' in r.message, r.message
+            (old,) = (tmp_path / 'rec').iterdir()
+            reset = c.call_trigger(f'{NS}/reset')
+            assert reset.success, reset.message
+            new = [f for f in (tmp_path / 'rec').iterdir() if f != old]
+            assert len(new) == 1
+            assert reset.message.startswith(f'session {old.name} finished with 12 poses; '
+                                            f'new session {new[0].name}'), reset.message
+            # live, nothing is left to calibrate in the new session
+            cal_status(c, status, lambda v: v.get('session') == new[0].name
+                       and v.get('poses') == '0')
+            feeder.close()
+        stop_all(rec, cal)
+        assert_offline_agrees(r, old, MODEL, tmp_path, session_id=old.name)
+    finally:
+        kill_left(rec, cal)
+
+
 # ============================================================================ clock
 def test_a_clock_that_goes_back_keeps_every_pose_and_the_newest_session(tmp_path):
     """

@@ -107,6 +107,40 @@ def test_reset_closes_the_session_until_the_next_starts():
     assert p.session == 'B' and p.size == 1 and p.dropped == 0   # the reset dropped them
 
 
+def test_a_recorded_session_ended_by_reset_keeps_the_list_it_finished_with():
+    """A session log ends with its reset: read as recorded, its list is what it held then."""
+    for recorded, want in ((True, [110.0, 112.0]), (False, [])):
+        b = PoseBook(recorded=recorded)
+        _start(b, 'A', 100)
+        for i in range(3):
+            _capture(b, 'A', i, 110 + i)
+        b.add_event({'event': 'discard', 'session': 'A', 'index': 1, 'time_ns': 115})
+        b.add_event({'event': 'reset', 'session': 'A', 'time_ns': 120})
+        p = b.snapshot()
+        assert p.session == 'A' and [b.poses[k][0] for k in p.ordinals] == want, recorded
+        assert p.size == len(want) and p.positions == list(range(len(want)))
+        assert p.finished == (None if recorded else 2)     # live: what the reset finished
+    # a session-less log (older recorders) ending with its reset: the same
+    for recorded, want in ((True, [0.0, 1.0]), (False, [])):
+        b = PoseBook(recorded=recorded)
+        for k in range(2):
+            b.add_pose(np.array([k, 0.0]))
+            b.add_event({'event': 'capture', 'index': k})
+        b.add_event({'event': 'reset'})
+        assert [q[0] for q in b.current()] == want, recorded
+        plain = PoseBook(recorded=recorded)            # no capture events
+        for k in range(2):
+            plain.add_pose(np.array([k, 0.0]))
+        plain.add_event({'event': 'reset'})
+        assert [q[0] for q in plain.current()] == want, recorded
+    # a reset with poses after it is a reset of the list, recorded or not
+    b = PoseBook(recorded=True)
+    b.add_pose(np.array([0.0, 0.0]))
+    b.add_event({'event': 'reset'})
+    b.add_pose(np.array([1.0, 0.0]))
+    assert [q[0] for q in b.current()] == [1.0]
+
+
 def test_session_skipped_and_missing_poses_keep_their_index():
     b = PoseBook()
     _start(b, 'S', 100)

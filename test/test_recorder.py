@@ -244,8 +244,13 @@ def test_discard_last_and_reset(rig):
     assert rig.c.spin_until(lambda: events(rig)[-1]['event'] == 'discard')
     assert events(rig)[-1]['index'] == last
     sessions = len(list(rig.log.iterdir()))
+    old = events(rig)[-1]['session']
+    kept = [e['event'] for e in events(rig) if e['session'] == old]
+    n = kept.count('capture') - kept.count('discard')
     r = rig.c.call_trigger('/rvcal/reset')
-    assert r.success and 'reset' in r.message, r.message
+    # the reply names what the finished session kept
+    assert r.success and r.message.startswith(
+        f'session {old} finished with {n} pose{"" if n == 1 else "s"}; new session '), r.message
     assert rig.c.spin_until(lambda: events(rig)[-1]['event'] == 'reset')
     assert len(list(rig.log.iterdir())) == sessions + 1
     r = capture(rig)

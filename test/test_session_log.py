@@ -322,13 +322,36 @@ def test_reset_finishes_the_session_and_starts_a_new_one(tmp_path, said):
     assert log.path != first and log.session == log.path.name
     capture(log, 0, Q[1], STAMPS[1])
     log.close()
-    assert np.allclose(read_captured_poses(first).positions, Q[:1])
+    np.testing.assert_array_equal(read_captured_poses(first).positions, Q[:1])
     got = read_captured_poses(log.path)
     assert got.session == log.path.name and np.allclose(got.positions, Q[1:2])
     with pytest.raises(RuntimeError):     # one session at a time
         log2 = new_log(tmp_path, said)
         log2.open()
         log2.open()
+
+
+def test_a_session_ended_by_reset_reads_back_with_the_poses_it_finished_with(tmp_path, said):
+    """
+    The reset event is the finished session's last record: it ends it, it does not empty it.
+
+    (The reader applied it as "empty the list": a session ended by reset read 0 poses.)
+    """
+    log = new_log(tmp_path, said)
+    start(log)
+    for k, q in enumerate(Q):
+        capture(log, k, q, STAMPS[k])
+    log.commit([(EVENTS, log.event('discard', 3, index=2))])     # discard_last: pose 2
+    first = log.path
+    assert log.end((EVENTS, log.event('reset', 4), time.time_ns())) == ''
+    assert [e['event'] for e in events(first)][-2:] == ['discard', 'reset']
+    start(log)                                  # the new session: nothing captured yet
+    log.close()
+    got = read_captured_poses(first)
+    assert got.session == first.name and got.total == 2 and got.list_indices == [0, 1]
+    np.testing.assert_array_equal(got.positions, Q[:2])
+    assert got.stamps == STAMPS[:2] and got.skipped == []
+    assert read_captured_poses(log.path).total == 0
 
 
 def test_after_a_full_disk_a_reset_starts_again_once_there_is_space(tmp_path, disk, said):

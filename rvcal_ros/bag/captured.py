@@ -84,7 +84,7 @@ def read_captured_poses(path, joints=None) -> CapturedPoses | None:
     types = topic_types(session)
     if POSES_TOPIC not in types:
         return None
-    book = PoseBook()
+    book = PoseBook(recorded=True)     # one file, one session: its ending reset keeps it
     poses: list[_Pose] = []
     event_logs: list[int] = []
     names_seen: set = set()
@@ -129,7 +129,7 @@ def read_captured_poses(path, joints=None) -> CapturedPoses | None:
     kept = [(k, i) for k, i in enumerate(order) if poses[i].q is not None]
     skipped = [(k, poses[i].reason) for k, i in enumerate(order) if poses[i].q is None]
     positions = np.array([poses[i].q for _, i in kept],
-                         dtype=np.float64).reshape(-1, len(joints))
+                         dtype=np.float64).reshape(len(kept), len(joints))
     # the recorder's role parameter at each capture (its event's "role"; older sessions
     # have none: calibrate), matched by stamp as the live calibrator matches it
     roles = {int(e['stamp_ns']): e.get('role', 'calibrate') for e in book.events

@@ -27,7 +27,8 @@ SERVICES = {
     'capture': ('capture', 30.0, 'capture the pose the arm holds now (the recorder refuses '
                 'while it moves)'),
     'discard': ('discard_last', 10.0, 'discard the last captured pose'),
-    'reset': ('reset', 10.0, 'start a new session: forget the captured poses'),
+    'reset': ('reset', 10.0, 'finish the session (its log keeps the captured poses) and '
+              'start a new one'),
     'calibrate': ('calibrate', 120.0, 'calibrate from the captured poses'),
 }
 

@@ -855,6 +855,12 @@ class Calibrator(Node):
                 'though its capture event has: '
                 'nothing calibrated (call again; rvcal calibrate on the session log has '
                 'every pose)')
+        if not len(q) and poses.finished is not None:     # a reset finished the session
+            raise CalibrationError(
+                f'no poses to calibrate from: session {poses.session} was finished by a reset '
+                f'with {poses.finished} pose{"" if poses.finished == 1 else "s"} (`rvcal '
+                'calibrate` of its session log calibrates them) and no new session has '
+                'started yet')
         if not len(q):              # the engine's words, as rvcal calibrate says it
             where = f' in session {poses.session}' if poses.session else ''
             why = (f'; {len(poses.skipped)} skipped, e.g. pose {poses.skipped[0][0]}: '

@@ -18,7 +18,10 @@ Sessions. Every received JointState is logged with its exact wire bytes (raw
 subscription) into ``log_dir/<YYYYmmdd-HHMMSS>_<robot>/`` (a rosbag2 bag folder, never
 overwritten); the topics are recorded under their resolved names. The folder name is the
 session id: every event carries it (``"session"``), a ``session_start`` event opens each
-session (at start and after ``reset``), and a capture event has the pose message's
+session (at start and after ``reset``; a ``reset`` event, with ``poses``, how many it
+finished with, is the last record of the session it finishes, which keeps them: the
+reply says "session S finished with N poses; new session T"), and a capture event has
+the pose message's
 ``header.stamp`` (``stamp_ns``: the newest sample of the still window, in the joint
 states' own time base) and ``header.frame_id`` (``setup``: the ``setup`` parameter, ''
 for a single placement). Event ``time_ns`` and status stamps follow the node clock
@@ -891,13 +894,18 @@ class Recorder(Node):
             return self._bug(response, 'reset', exc)
 
     def _reset(self, response):
+        # the finished session keeps its poses: its log reads back with them (rvcal
+        # calibrate OLD gives what the live calibrator gave); the reply names what was kept
         n = len(self.poses)
-        old = self.session_path
-        event = self._event('reset')
+        old, log_dir = self.session, self.log.log_dir
+        event = self._event('reset', poses=n)
         self._drain_all()
         was_down = self.log.end((self.topics['events'], event, time.time_ns()))
-        ended = (f'{old} finished' if not was_down else
-                 f'{old} left unfinished ({was_down}; `rvcal repair` completes it)')
+        kept = f'{n} pose{"" if n == 1 else "s"}'
+        ended = ('no session was open' if not old else
+                 f'session {old} finished with {kept}' if not was_down else
+                 f'session {old} left unfinished with {kept} ({was_down}; `rvcal repair` '
+                 'completes it)')
         self.event_pub.publish(event)
         self.poses.clear()
         self.last_refusal = ''
@@ -906,14 +914,12 @@ class Recorder(Node):
         except OSError:
             self.get_logger().error(f'{self.log.error}; captures are refused until a reset '
                                     'succeeds')
-            return self._refuse(response, f'session reset: {n} poses dropped; {ended}; no new '
-                                          f'session: {self.log.error}')
+            return self._refuse(response, f'{ended}; no new session: {self.log.error}')
         if not self.log.up:                     # started, but its first event failed
-            return self._refuse(response, f'session reset: {n} poses dropped; {ended}; new '
-                                          f'session {self.session_path}: {self.log.error}')
+            return self._refuse(response, f'{ended}; new session {self.session}: '
+                                          f'{self.log.error}')
         response.success = True
-        response.message = (f'session reset: {n} poses dropped; {ended}, new session '
-                            f'{self.session_path}')
+        response.message = f'{ended}; new session {self.session} (session folders in {log_dir})'
         return response
 
     # ------------------------------------------------------------------ status

@@ -123,6 +123,10 @@ def status_text(model: Model, values: dict, held: list[str],
     if poses is not None:
         if poses.skipped:
             message += f'; {len(poses.skipped)} skipped'
+        if poses.finished is not None:
+            message += (f'; session {poses.session} was finished by a reset with '
+                        f'{poses.finished} pose{"" if poses.finished == 1 else "s"} (in its '
+                        'session log)')
         if poses.dropped:
             message += (f'; {poses.dropped} poses of {poses.older_sessions} older '
                         f'session{"s" if poses.older_sessions > 1 else ""} not used')

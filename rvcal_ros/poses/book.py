@@ -8,7 +8,11 @@ Events with a ``"session"`` (the recorder's protocol, see the project's interfac
 
 * every session keeps its own list: ``capture`` appends a slot, ``discard`` with
   ``"index": i`` removes position i of that session's list (no index: the last one),
-  ``reset`` empties it (and closes the session);
+  ``reset`` closes the session. Live (the calibrator, ``PoseBook()``) a closed
+  session's list is empty: nothing is left to calibrate until the next session starts.
+  A recorded session (``PoseBook(recorded=True)``, one file per session, "start or
+  reset to stop") ends with the reset that closed it: its list is what it held then
+  (the recorder writes its reset event into the session it finishes);
 * a capture's pose is the pose message whose header stamp equals the event's
   ``stamp_ns``, whichever of the two arrives first; when several carry the same stamp
   (a clock that went back, e.g. a simulation restarted), the n-th capture event with
@@ -26,7 +30,9 @@ Events without a session (old logs, and only while no event carries one):
   taking the n-th pose message; poses whose capture event has not arrived yet are
   appended;
 * without any capture event, poses and discard/reset events apply in arrival order;
-* discard and reset as above, on the one list.
+* discard and reset as above, on the one list; in a recorded session a reset after
+  its last pose, capture and discard is the end of the file's session, not a reset of
+  it (the recorders of old logs wrote one too).
 
 Pose indices everywhere (capture replies, result files) are positions in this list; a
 pose message that could not be used (``add_pose(None, reason=...)``) keeps its position
@@ -53,7 +59,8 @@ class _Session:
     first_wall: int | None = None         # earliest wall_ns of any of its events
     # (stamp_ns or None, capture ordinal, n-th capture event with that stamp)
     slots: list = field(default_factory=list)
-    closed: bool = False
+    closed: bool = False                  # a reset ended it
+    finished: list = field(default_factory=list)   # its slots when the reset ended it
 
     def key(self) -> tuple:
         wall = self.start_wall if self.start_wall is not None else self.first_wall
@@ -76,6 +83,7 @@ class PoseList:
     older_sessions: int = 0
     unmatched: int = 0                    # stamped pose messages no capture names (yet)
     ignored_events: int = 0               # session-less events once sessions are in use
+    finished: int | None = None           # live, the session a reset finished: its size then
 
     # the names the session reader's pose lists use (a result's pose indices)
     @property
@@ -96,7 +104,15 @@ class PoseList:
 
 
 class PoseBook:
-    def __init__(self):
+    """
+    The pose list of pose messages and events, as the module says.
+
+    ``recorded``: the messages of one recorded session (a log file): the reset that ends
+    it keeps its list (the session finished with it). Live (default) a reset empties it.
+    """
+
+    def __init__(self, recorded: bool = False):
+        self.recorded = recorded
         self.poses: list[Any] = []                   # every pose message, in order
         self.reasons: list[str] = []                 # why a pose is None ('' if usable)
         self.stamps: list[int | None] = []
@@ -187,6 +203,8 @@ class PoseBook:
             s.slots.append((stamp, self._captures, nth))
             self._captures += 1
         elif kind == 'reset':
+            if not s.closed:
+                s.finished = list(s.slots)
             s.slots.clear()
             s.closed = True
         else:
@@ -211,10 +229,13 @@ class PoseBook:
         if cur is None:
             slots = self._by_events() if self._legacy_capture else self._by_arrival()
             return self._pose_list(None, slots, 0, 0)
-        slots = [self._resolve(*slot) for slot in cur.slots]
+        listed = cur.finished if self.recorded and cur.closed and not cur.slots else cur.slots
+        slots = [self._resolve(*slot) for slot in listed]
         older = [s for s in self.sessions.values() if s is not cur]
-        return self._pose_list(cur.name, slots, sum(len(s.slots) for s in older),
-                               len(older))
+        got = self._pose_list(cur.name, slots, sum(len(s.slots) for s in older), len(older))
+        if cur.closed and listed is cur.slots:
+            got.finished = len(cur.finished)
+        return got
 
     def _resolve(self, stamp: int | None, ordinal: int, nth: int) -> int | None:
         if stamp is not None:
@@ -243,24 +264,47 @@ class PoseBook:
     def _by_events(self) -> list[int]:
         current: list[int] = []
         taken = 0
-        for e in self.events:
+        end = self._end_resets(by_events=True)
+        for k, e in enumerate(self.events):
             if e.get('event') == 'capture':
                 if taken < len(self.poses):
                     current.append(taken)
                 taken += 1
-            else:
+            elif k < end:
                 _undo(current, e)
         current += range(taken, len(self.poses))
         return current
 
     def _by_arrival(self) -> list[int]:
         current: list[int] = []
+        end = self._end_resets(by_events=False)
         for kind, k in self.timeline:
             if kind == 'pose':
                 current.append(k)
-            else:
+            elif k < end:
                 _undo(current, self.events[k])
         return current
+
+    def _end_resets(self, by_events: bool) -> int:
+        """
+        Return the number of events before the resets that end a recorded session.
+
+        In a recorded session, the resets after its last capture and discard (and, read
+        by arrival, its last pose) end the file's session: they are not applied. Live,
+        or when something follows them: every event applies.
+        """
+        end = len(self.events)
+        if not self.recorded:
+            return end
+        while end and self.events[end - 1].get('event') == 'reset':
+            end -= 1
+        if end == len(self.events):
+            return end
+        if not by_events:
+            first = self.timeline.index(('event', end))
+            if any(kind == 'pose' for kind, _ in self.timeline[first:]):
+                return len(self.events)
+        return end
 
 
 def _int(x) -> int | None:
