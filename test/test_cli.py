@@ -317,3 +317,108 @@ def test_dropouts_between_holds_are_named(tmp_path, paper_model):
     first = sim.t[sim.holds[3][1] - 1]                   # the last sample before the first
     assert gaps[0]['at_s'] == pytest.approx(first, abs=1e-3)
     assert all(0.5 < g['length_s'] < 5 for g in gaps)
+
+
+def rvcal_closed_stdout(*args, cwd=ROOT):
+    """Run rvcal with stdout a pipe whose reader has gone (``| head`` after its lines)."""
+    import os
+    r, w = os.pipe()
+    os.close(r)                             # every write to w: EPIPE
+    try:
+        return subprocess.run([sys.executable, '-m', 'rvcal_ros.cli', *map(str, args)],
+                              cwd=cwd, stdout=w, stderr=subprocess.PIPE, text=True,
+                              timeout=300)
+    finally:
+        os.close(w)
+
+
+def test_a_closed_stdout_loses_no_file_and_is_not_an_error(session, tmp_path):
+    """
+    ``rvcal calibrate ... --out R.yaml | head -2`` exited 2 and wrote nothing.
+
+    Every command that writes files and prints: the files are written before the summary,
+    and a closed stdout ends quietly, exit 0, every file complete.
+    """
+    bag, t = session / 'bag', tmp_path
+    res, plot = t / 'R.yaml', t / 'R.png'
+    cases = [
+        (['calibrate', bag, '--model', PAPER, '--out', res, '--plot', plot], [res, plot]),
+        (['verify', res, bag, '--out', t / 'V.yaml'], [t / 'V.yaml']),
+        (['table', bag, '--model', PAPER, '--out', t / 'P.csv'], [t / 'P.csv']),
+        (['plan', '--model', PAPER, '--poses', 12, '--out', t / 'poses.yaml', '--plot',
+          t / 'cov.png'], [t / 'poses.yaml', t / 'cov.png']),
+        (['plan', '--model', PAPER, '--next', bag, '-k', 3, '--out', t / 'next.yaml'],
+         [t / 'next.yaml']),
+        (['export', res, '--out', t / 'cal.urdf'], [t / 'cal.urdf']),
+        (['report', res, bag, '--out', t / 'rep.png'], [t / 'rep.png']),
+        (['simulate', '--model', PAPER, '--out', t / 'sim', '--poses', 5, '--rate', 50,
+          '--truth-out', t / 'truth.yaml'], [t / 'sim', t / 'truth.yaml']),
+        (['info', bag, '--model', PAPER], []),
+        (['export', res, '--out', '-'], []),          # the URDF itself on stdout
+    ]
+    for args, files in cases:
+        p = rvcal_closed_stdout(*args)
+        assert p.returncode == 0, (args[0], p.stderr)
+        assert 'error' not in p.stderr.lower() and 'Traceback' not in p.stderr, p.stderr
+        for f in files:
+            assert f.exists(), (args[0], f)
+    r = yaml.safe_load(res.read_text())
+    assert r['rvcal_result'] == 1 and r['poses']['total'] == 30
+    assert plot.read_bytes()[:4] == b'\x89PNG'
+    assert yaml.safe_load((t / 'V.yaml').read_text())
+    assert (t / 'cal.urdf').read_text().rstrip().endswith('</robot>')
+
+
+def test_info_prints_lines_for_a_person(session):
+    """No Python dict or list reprs, no raw nanoseconds: times in ISO 8601 UTC and seconds."""
+    p = rvcal('info', session / 'bag', check=0)
+    assert '{' not in p.stdout and '[' not in p.stdout and '_ns' not in p.stdout, p.stdout
+    assert '  /joint_states: ' in p.stdout and ' messages (sensor_msgs/msg/JointState)' \
+        in p.stdout
+    assert 'complete: yes' in p.stdout and 'metadata: rvcal_model' in p.stdout
+    import re
+    assert re.search(r'^start: \d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z', p.stdout, re.M), p.stdout
+    assert re.search(r'^duration: \d+\.\d{3} s$', p.stdout, re.M), p.stdout
+
+
+def test_report_takes_several_sessions_as_calibrate_and_verify_do(
+        session, tmp_path, monkeypatch):
+    """``rvcal report R.yaml S1 S2``: the coverage panel shows the poses of both."""
+    import rvcal_ros.output.report as report
+    from rvcal_ros.cli import main
+    res = tmp_path / 'R.yaml'
+    rvcal('calibrate', session / 'bag', '--model', PAPER, '--out', res, check=0)
+    other = tmp_path / 'other.mcap'
+    rvcal('simulate', '--model', PAPER, '--out', other, '--poses', 12, '--rate', 50,
+          '--seed', 9, check=0)
+    seen = []
+    real = report.write_report
+
+    def spy(data, out, session_q=None, **kw):
+        seen.append(None if session_q is None else len(session_q))
+        return real(data, out, session_q=session_q, **kw)
+    monkeypatch.setattr(report, 'write_report', spy)
+    assert main(['report', str(res), str(session / 'bag'), str(other), '--out',
+                 str(tmp_path / 'rep.png')]) == 0
+    assert seen == [30 + 12]
+    assert (tmp_path / 'rep.png').read_bytes()[:4] == b'\x89PNG'
+
+
+def test_simulate_refuses_an_existing_session_naming_force_which_replaces_it(tmp_path):
+    """Rerunning the README's offline block stopped at "work/session exists": say how."""
+    out = tmp_path / 'session'
+    rvcal('simulate', '--model', PAPER, '--out', out, '--poses', 4, '--rate', 50, check=0)
+    before = sorted(f.name for f in out.iterdir())
+    p = rvcal('simulate', '--model', PAPER, '--out', out, '--poses', 4, '--rate', 50)
+    assert p.returncode == 2 and '--force' in _one_line_error(p), p.stderr
+    p = rvcal('simulate', '--model', PAPER, '--out', out, '--poses', 6, '--rate', 50,
+              '--force', check=0)
+    assert sorted(f.name for f in out.iterdir()) == before
+    p = rvcal('info', out, '--model', PAPER, check=0)
+    assert '6 poses extracted' in p.stdout, p.stdout
+    # not a session: refused, nothing removed
+    (tmp_path / 'notes').mkdir()
+    (tmp_path / 'notes' / 'thesis.tex').write_text('x')
+    p = rvcal('simulate', '--model', PAPER, '--out', tmp_path / 'notes', '--force')
+    assert 'sessions only' in _one_line_error(p)
+    assert (tmp_path / 'notes' / 'thesis.tex').read_text() == 'x'

@@ -16,12 +16,25 @@ def _run_demo(out: Path) -> subprocess.CompletedProcess:
                           text=True, timeout=150)
 
 
+def test_a_capture_line_numbers_poses_from_one_all_through():
+    from rvcal_ros.cli.demo import capture_line
+    line = capture_line('pose 3 captured: J1=1.000 deg (20 samples); warning: same as pose 2 '
+                        '(every joint ...)', 4, 50)
+    assert line == ('pose 4/50 captured: J1=1.000 deg (20 samples); warning: same as pose 3 '
+                    '(every joint ...)')
+
+
 def test_demo_end_to_end(tmp_path):
     out = tmp_path / 'demo'
     p = _run_demo(out)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     text = p.stdout
-    assert f'pose {N_POSES}/{N_POSES}' in text
+    assert f'pose {N_POSES}/{N_POSES} captured: ' in text
+    # numbered from 1 all through the line ("pose 1/12: pose 0 captured" mixed the two)
+    lines = [ln for ln in text.splitlines() if re.match(r'pose \d+/\d+ ', ln)]
+    assert len(lines) == N_POSES and lines[0].startswith(f'pose 1/{N_POSES} captured: J1='), \
+        lines[:2]
+    assert not any(re.search(r'pose 0\b', ln) for ln in lines), lines
     # the paper's Table 3 layout with the truth beside
     assert re.search(r'parameter\s+nominal\s+calibrated\s+change\s+std\s+true\s+error', text)
     assert re.search(r'J2\.a \[mm\]\s+115\.000\s+\d', text)

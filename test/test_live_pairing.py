@@ -303,7 +303,7 @@ def test_demo_with_a_laser_tracker_ends_with_its_verify_captures(tmp_path):
                        text=True, timeout=400)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-2000:]
     out = p.stdout
-    assert 'pose 17/17: pose 16 captured' in out and out.count(', role verify') == 5
+    assert 'pose 17/17 captured: ' in out and out.count(', role verify') == 5
     assert 'poses 12/12 used' in out
     # rvcal calibrate on its log (the measurements read back, verify captures kept out)
     assert 'offline calibration of the session log: max difference' in out

@@ -150,6 +150,33 @@ def test_still_pose_is_captured_as_the_average(rig):
     assert ev['positions_deg']['J4'] == pytest.approx(got[3], abs=1e-5)
 
 
+def test_the_same_hold_captured_twice_is_kept_with_a_warning(rig):
+    """
+    Two captures whose joints agree within the still tolerance: "same as pose k".
+
+    (The second said nothing.) A warning in the reply and the status; the pose is kept.
+    """
+    def repeated():
+        values = {kv.key: kv.value for kv in recorder_status(rig)[-1].status[0].values}
+        return values['repeated_poses'], recorder_status(rig)[-1].status[0].message
+
+    still(rig)
+    rig.feeder.q_deg = {**POSE, 'J1': POSE['J1'] + 5.0}         # a pose of its own
+    rig.c.spin_for(WINDOW + LAG)
+    r = capture(rig)
+    assert r.success and 'same as' not in r.message, r.message
+    i = int(r.message.split()[1])
+    r = capture(rig)                                             # the same hold again
+    assert r.success and r.message.startswith(f'pose {i + 1} captured'), r.message
+    assert f'; warning: same as pose {i} ' in r.message, r.message
+    want = f'pose {i + 1} same as pose {i}'
+    assert rig.c.spin_until(lambda: want in repeated()[0], 5.0), repeated()
+    assert f'warning: {want}' in repeated()[1] or want in repeated()[1], repeated()
+    assert rig.c.call_trigger('/rvcal/discard_last').success
+    assert rig.c.spin_until(lambda: want not in repeated()[0], 5.0), repeated()
+    still(rig)
+
+
 def test_capture_while_moving_is_refused_naming_the_joint(rig):
     still(rig)
     before = len(rig.poses)

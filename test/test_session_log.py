@@ -331,7 +331,8 @@ def test_reset_finishes_the_session_and_starts_a_new_one(tmp_path, said):
         log2.open()
 
 
-def test_a_session_ended_by_reset_reads_back_with_the_poses_it_finished_with(tmp_path, said):
+def test_a_session_ended_by_reset_reads_back_with_the_poses_it_finished_with(
+        tmp_path, said, capsys):
     """
     The reset event is the finished session's last record: it ends it, it does not empty it.
 
@@ -352,6 +353,9 @@ def test_a_session_ended_by_reset_reads_back_with_the_poses_it_finished_with(tmp
     np.testing.assert_array_equal(got.positions, Q[:2])
     assert got.stamps == STAMPS[:2] and got.skipped == []
     assert read_captured_poses(log.path).total == 0
+    from rvcal_ros.cli import main                 # rvcal info says how it ended
+    assert main(['info', str(first)]) == 0
+    assert f'recorder session: {first.name}; finished by a reset\n' in capsys.readouterr().out
 
 
 def test_after_a_full_disk_a_reset_starts_again_once_there_is_space(tmp_path, disk, said):

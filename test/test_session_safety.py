@@ -238,9 +238,7 @@ def test_a_flipped_byte_in_a_chunk_is_named_and_skipped(tmp_path, paper_model):
     p = rvcal('info', path)
     assert p.returncode == 0, p.stderr
     assert f'damaged_chunks: 1\n  {path} at byte {block.offset}: CRC mismatch' in p.stdout
-    n_js = int(p.stdout.split('/joint_states: ')[0] and
-               yaml.safe_load(p.stdout.split('topics:')[1].split('metadata:')[0])
-               ['/joint_states']['count'])
+    n_js = int(p.stdout.split('\n  /joint_states: ')[1].split()[0])
     assert 0 < len(sim.t) - n_js < 2000          # only that chunk's messages are missing
     p = rvcal('calibrate', path, '--model', PAPER)
     assert p.returncode == 0, p.stderr
@@ -483,7 +481,7 @@ def test_a_flipped_byte_in_the_summary_is_named_and_changes_nothing(
     np.testing.assert_array_equal(got.q, positions(listed))
     p = rvcal('info', path)
     assert f'damaged_chunks: 1\n  {path} at byte {start}: damaged summary' in p.stdout
-    assert "/rvcal/events: {'type': 'std_msgs/msg/String', 'count': 33}" in p.stdout
+    assert '/rvcal/events: 33 messages (std_msgs/msg/String)' in p.stdout
     # a writer without summary CRCs: the summary must agree with the data section
     data = bytearray(path.read_bytes())
     data[-12:-8] = bytes(4)                           # the footer's summary_crc: none

@@ -4,11 +4,17 @@
 Bad input (a missing or malformed file, a session without joint states, too few poses:
 an :class:`~rvcal_ros.errors.RvcalError`) gives one line on stderr and exit 2, never a
 traceback (``--debug`` shows it). Anything else is a bug: Python's traceback, exit 1.
+
+Output. A command writes its files before it prints its summary, and a reader that
+closes the pipe early (``rvcal calibrate ... --out R.yaml | head -2``) is not an error:
+what is left to print is dropped, the command goes on, writes every file and exits as
+it would have (:class:`QuietPipe`).
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from pathlib import Path
 
@@ -27,6 +33,74 @@ COMMAND_MODULES = ('rvcal_ros.cli.plan', 'rvcal_ros.cli.demo', 'rvcal_ros.nodes.
 
 class UsageError(RvcalError):
     pass
+
+
+class QuietPipe:
+    """
+    A text stream (stdout, stderr) that a closed reader silences instead of failing.
+
+    The first BrokenPipeError (EPIPE: ``| head`` read what it wanted and left) marks it
+    broken: that write and every later one are dropped, and the descriptor is pointed at
+    /dev/null so that the interpreter's own flush at exit says nothing either.
+    """
+
+    def __init__(self, stream):
+        self._stream = stream
+        self.broken = False
+
+    def write(self, text):
+        if not self.broken:
+            try:
+                return self._stream.write(text)
+            except BrokenPipeError:
+                self._broke()
+        return len(text)
+
+    def flush(self):
+        if not self.broken:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._broke()
+
+    @property
+    def buffer(self):
+        """Return the binary stream under it (``export --out -``), silenced the same way."""
+        return _QuietBuffer(self)
+
+    def _broke(self) -> None:
+        self.broken = True
+        try:
+            fd = self._stream.fileno()
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, fd)
+            os.close(null)
+        except (OSError, ValueError, AttributeError):
+            pass                    # not a file (a test's capture): nothing at exit
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+class _QuietBuffer:
+    """The binary buffer of a :class:`QuietPipe`: its writes end quietly on EPIPE too."""
+
+    def __init__(self, pipe: QuietPipe):
+        self._pipe = pipe
+
+    def write(self, data):
+        if not self._pipe.broken:
+            try:
+                return self._pipe._stream.buffer.write(data)
+            except BrokenPipeError:
+                self._pipe._broke()
+        return len(data)
+
+    def flush(self):
+        self._pipe.flush()
+
+    def __getattr__(self, name):
+        return getattr(self._pipe._stream.buffer, name)
 
 
 class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -250,10 +324,11 @@ def cmd_calibrate(args) -> int:
     acc, verdict = _accuracy(args, res, combined.model, combined)
     truth = load_model(args.true_model) if args.true_model else None
     listing = pose_list(loaded, combined)
-    print(format_table(res, truth, listing, accuracy=acc, verdict=verdict,
-                       verbose=args.verbose))
+    summary = format_table(res, truth, listing, accuracy=acc, verdict=verdict,
+                           verbose=args.verbose)
     if args.strict and not res.ident.identifiable:
-        # a refusal: the summary above says why, and nothing is written
+        # a refusal: the summary says why, and nothing is written
+        print(summary)
         print(f'rvcal calibrate: free set not identifiable (rank {res.ident.rank} of '
               f'{len(res.ident.free)}; held {", ".join(res.ident.held)}); --strict: nothing '
               'written', file=sys.stderr)
@@ -262,18 +337,22 @@ def cmd_calibrate(args) -> int:
     base = instrument_baseline(combined.model, combined.q, setup=setup, values=values)
     verified = _verify_captures(res, loaded, base[0])
     from ..yamlfile import dump_yaml
-    if verified is not None:
-        from ..estimation.verify import verify_line
-        print(verify_line(verified))
+    # the files first, then the summary: a reader that stops early loses no file
     if args.out:
         text = result_yaml(res, combined.q, listing, accuracy=acc, verdict=verdict,
                            sessions=combined.parts, baseline=base)
         if verified is not None:
             text += dump_yaml({'verify': verified})
         Path(args.out).write_text(text)
-        print(f'result written to {args.out}', file=sys.stderr)
     if args.plot:
         plot_residuals(res, args.plot, listing.indices)
+    print(summary)
+    if verified is not None:
+        from ..estimation.verify import verify_line
+        print(verify_line(verified))
+    if args.out:
+        print(f'result written to {args.out}', file=sys.stderr)
+    if args.plot:
         print(f'plot written to {args.plot}', file=sys.stderr)
     return 0
 
@@ -318,8 +397,11 @@ def cmd_simulate(args) -> int:
     if args.poses < 1:
         raise UsageError('--poses must be at least 1')
     out = Path(args.out)
-    if out.exists():
-        raise UsageError(f'{out} exists; rvcal never overwrites a session')
+    if out.exists() or out.is_symlink():
+        if not args.force:
+            raise UsageError(f'{out} exists; rvcal never overwrites a session (--force '
+                             'replaces it)')
+        _replaceable(out)
     setups = None
     if args.setup is not None:
         if args.setup not in model.setup_names or not args.setup:
@@ -347,6 +429,8 @@ def cmd_simulate(args) -> int:
     except SimulationError as exc:
         raise UsageError(str(exc)) from None
     captures = args.captures or model.n_setups > 1
+    if args.force and (out.exists() or out.is_symlink()):
+        _remove_session(out)    # --force: simulated, then the old one replaced
     if is_table(out):           # the captures (and measured values) as a pose table
         from ..simulate import hold_captures
         write_table(out, model, hold_captures(sim), sim.values,
@@ -369,6 +453,34 @@ def cmd_simulate(args) -> int:
           + (' (backlash is not in the truth file: it depends on the path)'
              if args.truth_out and un.backlash_deg else ''))
     return 0
+
+
+SESSION_FILES = ('.mcap', '.mcap.zstd', '.csv', '.yaml', '.bak')
+
+
+def _replaceable(out: Path) -> None:
+    """Refuse ``--force`` on what is not a session (a folder of other files, a symlink)."""
+    if out.is_symlink():
+        raise UsageError(f'{out} is a symbolic link: --force replaces sessions only')
+    if out.is_dir():
+        other = [f.name for f in out.iterdir()
+                 if not f.is_file() or not f.name.endswith(SESSION_FILES)]
+        if other:
+            raise UsageError(f'{out} holds {", ".join(sorted(other)[:3])}, not only a '
+                             'session\'s files: --force replaces sessions only (nothing '
+                             'removed)')
+    elif not out.name.endswith(SESSION_FILES):
+        raise UsageError(f'{out} is not a session file (.mcap, .csv): --force replaces '
+                         'sessions only (nothing removed)')
+
+
+def _remove_session(out: Path) -> None:
+    if out.is_dir():
+        for f in out.iterdir():
+            f.unlink()
+        out.rmdir()
+    else:
+        out.unlink()
 
 
 def _unmodelled(args, model):
@@ -427,6 +539,67 @@ def _measurement_lines(model, info: dict) -> list[str]:
     return lines
 
 
+def _utc(ns: int | None) -> str:
+    """Return a log time (ns since 1970) as ISO 8601 UTC to the millisecond."""
+    import datetime
+    if ns is None:
+        return 'none'
+    try:
+        t = datetime.datetime.fromtimestamp(ns / 1e9, datetime.timezone.utc)
+    except (OverflowError, OSError, ValueError):
+        return f'{ns / 1e9:.3f} s'
+    return t.strftime('%Y-%m-%dT%H:%M:%S.') + f'{t.microsecond // 1000:03d}Z'
+
+
+def info_lines(info: dict) -> list[str]:
+    """Return what :func:`~rvcal_ros.bag.session_info` found as lines for a person."""
+    lines = [f'path: {info["path"]}', 'files:'] + [f'  {f}' for f in info['files']]
+    lines += [f'complete: {"yes" if info["complete"] else "no"}',
+              f'start: {_utc(info["start_ns"])} (log time)',
+              f'end: {_utc(info["end_ns"])}',
+              f'duration: {info["duration_s"]:.3f} s',
+              f'messages: {info["message_count"]}', 'topics:']
+    lines += [f'  {t}: {v["count"]} message{"" if v["count"] == 1 else "s"} ({v["type"]})'
+              for t, v in info['topics'].items()] or ['  none']
+    lines.append(f'metadata: {", ".join(info["metadata"]) or "none"}')
+    if info.get('library'):
+        lines.append(f'written by: {info["library"]}')
+    for key in ('unfinished', 'damaged_chunks'):       # skipped by every reader
+        lines.append(f'{key}: {len(info[key])}')
+        lines += [f'  {v}' for v in info[key]]
+    return lines
+
+
+def _recorder_lines(session) -> list[str]:
+    """Return the recorder session a log holds and how it ended (reset, or not said)."""
+    import json
+    from ..bag.sessions import iter_messages, topic_types
+    from ..bag.cdr import CdrError, decode_string
+    from ..bag.common import EVENTS_TOPIC, SessionError
+    try:
+        if EVENTS_TOPIC not in topic_types(session):
+            return []
+        events = []
+        for *_, data in iter_messages(session, [EVENTS_TOPIC]):
+            try:
+                e = json.loads(decode_string(data))
+            except (CdrError, ValueError):
+                continue
+            if isinstance(e, dict):
+                events.append(e)
+    except SessionError:
+        return []                   # the lines above and the pose reader say what is wrong
+    names = list(dict.fromkeys(e['session'] for e in events
+                               if isinstance(e.get('session'), str)))
+    if not names:
+        return []
+    last = events[-1] if events else {}
+    n = last.get('poses')
+    kept = f' with {n} pose{"" if n == 1 else "s"}' if isinstance(n, int) else ''
+    ended = f'; finished by a reset{kept}' if last.get('event') == 'reset' else ''
+    return [f'recorder session: {", ".join(names)}{ended}']
+
+
 def cmd_info(args) -> int:
     from ..bag import open_session, session_info
     from ..poses.table import is_table
@@ -434,17 +607,8 @@ def cmd_info(args) -> int:
         return _info_table(args)
     session = open_session(args.session)
     info = session_info(session)
-    for key, value in info.items():
-        if isinstance(value, dict):
-            print(f'{key}:')
-            for k, v in value.items():
-                print(f'  {k}: {v}')
-        elif isinstance(value, list) and key in ('damaged_chunks', 'unfinished'):
-            print(f'{key}: {len(value)}')          # skipped by every reader
-            for v in value:
-                print(f'  {v}')
-        else:
-            print(f'{key}: {value}')
+    for line in info_lines(info) + _recorder_lines(session):
+        print(line)
     if args.model:
         model = load_model(args.model)
         for line in _measurement_lines(model, info):
@@ -513,10 +677,11 @@ def cmd_verify(args) -> int:
             raise VerifyError(f'session {path} has no pose to verify')
         sessions.append((str(path), q, S, values))
     doc = verify_document(verifier, sessions)
-    print(format_verify(doc))
-    if args.out:
+    if args.out:                  # the file first, then the figures
         Path(args.out).write_text(dump_yaml(doc, sort_keys=False, default_flow_style=None,
                                             width=100))
+    print(format_verify(doc))
+    if args.out:
         print(f'verification written to {args.out}', file=sys.stderr)
     return 0
 
@@ -618,7 +783,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument('--model', required=True, help='the nominal model YAML')
     s.add_argument('--out', required=True, help='bag folder (or a path ending in .mcap, or '
                                                 'in .csv: a pose table of the captures and '
-                                                'measured values); never overwritten')
+                                                'measured values); never overwritten '
+                                                'without --force')
+    s.add_argument('--force', action='store_true',
+                   help='replace --out when it is a session already (a bag folder, .mcap '
+                        'or .csv); without it an existing session is refused')
     s.add_argument('--poses', type=int, default=50, help='still holds (per setup)')
     s.add_argument('--seed', type=int, default=0, help='random seed (truth, path, noise)')
     s.add_argument('--truth-out', metavar='TRUTH.yaml',
@@ -717,6 +886,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    out, err = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = QuietPipe(out), QuietPipe(err)    # a closed pipe: no error
+    try:
+        code = _main(argv)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        return code
+    finally:
+        sys.stdout, sys.stderr = out, err
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, 'func', None):

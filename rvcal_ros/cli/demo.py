@@ -19,6 +19,7 @@ offline check reads the session's measurements and keeps its verify captures out
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -324,7 +325,7 @@ def _capture_holds(c: _Client, n_poses: int, model=None, per_setup: int = 0,
                 c.captured += 1
                 if names:
                     counts[current] += 1
-                print(f'pose {first + k}/{first + total}: {r.message}', flush=True)
+                print(capture_line(r.message, first + k, first + total), flush=True)
                 if k % GUIDANCE_EVERY == 0:
                     c.wait_for_calibrator()
                     print(_guidance(c.status), flush=True)
@@ -335,6 +336,19 @@ def _capture_holds(c: _Client, n_poses: int, model=None, per_setup: int = 0,
         else:
             print(f'  hold {hold} skipped', flush=True)
     return used
+
+
+def capture_line(message: str, n: int, total: int) -> str:
+    """
+    Return the demo's line for a capture: numbered from 1 for a person, all through.
+
+    The recorder's reply numbers poses from 0 ("pose 0 captured: ...", the pose list's
+    index, as the result file does); the line says "pose 1/50 captured: ...", and any
+    other pose it names ("same as pose 3") is numbered from 1 too.
+    """
+    rest = re.sub(r'^pose \d+ captured', '', message)
+    rest = re.sub(r'\bpose (\d+)\b', lambda m: f'pose {int(m.group(1)) + 1}', rest)
+    return f'pose {n}/{total} captured{rest}'
 
 
 def _status_poses(status) -> int:

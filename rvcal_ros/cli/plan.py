@@ -120,6 +120,8 @@ def _plan_next(args, model, rng) -> int:
     targets = plan.next_targets(model, captured, args.k, candidates=cand)
     units = model.joint_units
     unit = units[0] if len(set(units)) == 1 else 'deg; mm for a prismatic joint'
+    if args.out:                        # the file first, then what it holds
+        plan.write_pose_set(args.out, model, targets)
     print(f'{len(captured)} poses captured; next {len(targets)} targets ({unit}):')
     print('  ' + ' '.join(f'{j + (" mm" if u == "mm" and unit != "mm" else ""):>10}'
                           for j, u in zip(model.joint_names, units)))
@@ -129,8 +131,6 @@ def _plan_next(args, model, rng) -> int:
     for jn, iv in zip(model.joint_names, plan.uncovered_ranges(model, captured, cand.q)):
         print(f'  {jn}: ' + (', '.join(f'[{a:.0f}, {b:.0f}]' for a, b in iv) or 'none'))
     _advice(args, model, combined, rng)
-    if args.out:
-        plan.write_pose_set(args.out, model, targets)
     return 0
 
 
@@ -191,6 +191,9 @@ def _plan_setups(args, model, rng) -> int:
     q_all = np.concatenate([res.poses[n] for n in names])
     S = np.concatenate([np.full(len(res.poses[n]), i) for i, n in enumerate(names)])
     std = cramer_rao_std(res.model, q_all, setup=S)
+    res.model.save(args.out)            # the files first, then the table
+    if args.poses_out:
+        plan.write_setup_poses(args.poses_out, model, res.poses)
     head = (f'{"setup":>6} {"pivot x":>8} {"y":>7} {"z":>7} {"bar":>8} {"mm":>7} '
             f'{"poses":>5} {"T":>6}  ' + ' '.join(f'{j[:7]:>7}' for j in model.joint_names))
     print(head)
@@ -211,10 +214,8 @@ def _plan_setups(args, model, rng) -> int:
         worst = max(std, key=std.get)
         print(f'predicted max std {std[worst]:.4g} ({worst}); {res.candidates} candidate '
               f'placements reach a closed loop')
-    res.model.save(args.out)
     print(f'plan written to {args.out}')
     if args.poses_out:
-        plan.write_setup_poses(args.poses_out, model, res.poses)
         print(f'poses written to {args.poses_out}')
     return 0
 
@@ -250,6 +251,8 @@ def plan_handler(args) -> int:
         else:
             plan.write_pose_set(args.out, model, q)
         cov = plan.coverage(model, q)
+        if args.plot:
+            write_coverage_plot(args.plot, cov, f'{model.name}: coverage of {len(q)} poses')
         per = f' ({args.poses} per setup)' if model.n_setups > 1 else ''
         print(f'wrote {len(q)} poses to {args.out}{per}')
         ws = 'your workspace' if workspace is not None else 'what the placement reaches' \
@@ -263,8 +266,6 @@ def plan_handler(args) -> int:
         if std:
             print(f'predicted max std {max(std.values()):.4g}'
                   + (f', condition number {cond:.3g}' if np.isfinite(cond) else ''))
-        if args.plot:
-            write_coverage_plot(args.plot, cov, f'{model.name}: coverage of {len(q)} poses')
         return 0
     bars = parse_range(args.bars, '--bars') if args.bars else None
     if args.pivots_file:
@@ -276,18 +277,21 @@ def plan_handler(args) -> int:
     res = plan.search_placements(model, bars=bars, pivots=pivots,
                                  n_candidates=args.samples, n_poses=args.n_poses, rng=rng,
                                  progress=_progress)
-    print(_table(res, model.joint_names, args.top))
     best = res[0]
+    if best.T > 0:                      # the files first, then the tables
+        if args.out:
+            best.apply(model).save(args.out)
+        if args.plot:
+            write_coverage_plot(args.plot, best.coverage,
+                                f'{model.name}: bar {best.bar_length:.1f} mm, pivot '
+                                f'({best.pivot[0]:.0f}, {best.pivot[1]:.0f}, '
+                                f'{best.pivot[2]:.0f})')
+    print(_table(res, model.joint_names, args.top))
     if best.T <= 0:
         raise PlanInputError('no placement in the search has a reachable closed loop')
     print(_std_table(best))
     if args.out:
-        best.apply(model).save(args.out)
         print(f'best placement written to {args.out}')
-    if args.plot:
-        write_coverage_plot(args.plot, best.coverage,
-                            f'{model.name}: bar {best.bar_length:.1f} mm, pivot '
-                            f'({best.pivot[0]:.0f}, {best.pivot[1]:.0f}, {best.pivot[2]:.0f})')
     return 0
 
 
@@ -308,10 +312,13 @@ def report_handler(args) -> int:
     from ..output.report import load_result, write_report
     data = load_result(args.result)
     q = None
-    if args.session:
+    if args.session:                   # every session's poses, in the order given
         from ..model import model_from_dict
-        from ..poses.session import load_poses
-        q = np.asarray(load_poses(args.session, model_from_dict(data['model'])).q)
+        from . import load_one
+        model = model_from_dict(data['model'])
+        parts = [np.asarray(load_one(path, model, args, split_verify=False)[0].q,
+                            dtype=float).reshape(-1, model.n_joints) for path in args.session]
+        q = np.concatenate(parts)
     if args.target_accuracy is not None and not args.target_accuracy > 0:
         raise PlanInputError('--target-accuracy must be positive (mm)')
     out = write_report(data, args.out, session_q=q, targets=_targets(args.target_std),
@@ -380,7 +387,9 @@ def register(subparsers) -> None:
                                           'coverage, correlation matrix, std vs target and '
                                           'the predicted distance error per pose.')
     r.add_argument('result', help='RESULT.yaml written by rvcal calibrate')
-    r.add_argument('session', nargs='?', help='session, for the coverage panel')
+    r.add_argument('session', nargs='*', metavar='SESSION',
+                   help='sessions (bags, .mcap files or pose tables), for the coverage panel: '
+                        'their poses together, as calibrate and verify take several')
     r.add_argument('--out', required=True, help='output figure (.png or .pdf)')
     r.add_argument('--target-std', help='one value, or name=value,... (default 0.02 deg, '
                                         '0.05 mm)')

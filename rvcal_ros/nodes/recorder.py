@@ -119,6 +119,7 @@ from ..bag.session_log import SessionLog, SessionLogDown
 from ..joint_check import REASONS as JOINT_STATE_REASONS, check_names, check_values
 from ..measurement import measurement_of
 from ..model import load_model
+from ..poses.book import same_as
 from ..poses.window import WindowRefusal, describe_stamps, judge_window
 from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE,
                      QOS_STREAM, Diagnostics, ParameterError, Spec, declare_spec,
@@ -375,6 +376,8 @@ class Recorder(Node):
         self._rate_mark = (time.monotonic(), 0, 0)
         self.rate_hz = self.arm_rate_hz = 0.0
         self.poses: list[np.ndarray] = []
+        self.pose_setups: list[str] = []        # the setup of each
+        self.repeats: dict[int, int] = {}       # pose index -> the earlier pose it repeats
         self.last_refusal = ''
         self._rivals = ''
         self._rivals_at = -math.inf
@@ -777,12 +780,24 @@ class Recorder(Node):
             self._log_and_publish(pose, event, meas)
         except Refusal as r:                   # the disk said no: nothing captured
             return self._refuse(response, str(r))
+        # the same hold twice: the same joints at the same placement (another setup's
+        # pivot makes it another pose)
+        tol = self.model.joint_tolerance(self.tol_deg, self.tol_mm)
+        here = [i for i, s in enumerate(self.pose_setups) if s == setup]
+        same = same_as([self.poses[i] for i in here], mean, tol, self.model.q_to_file)
+        same = None if same is None else here[same]
         self.poses.append(mean)
+        self.pose_setups.append(setup)
+        warn = ''
+        if same is not None:                    # kept: a warning, not a refusal
+            self.repeats[index] = same
+            warn = (f'; warning: same as pose {same} (every joint within the still '
+                    'tolerance: the same hold captured twice? discard_last drops it)')
         response.success = True
         response.message = (f'pose {index} captured: {self.model.joints_text(mean)} '
                             f'({k} samples)' + said
                             + (f', setup {setup}' if setup else '')
-                            + (', role verify' if role == 'verify' else ''))
+                            + (', role verify' if role == 'verify' else '') + warn)
         return response
 
     async def _settled(self, deadline: float) -> None:
@@ -881,6 +896,8 @@ class Recorder(Node):
             except Refusal as r:
                 return self._refuse(response, f'pose {index} kept: {r}')
             self.poses.pop()
+            self.pose_setups.pop()
+            self.repeats.pop(index, None)
             response.success = True
             response.message = f'pose {index} discarded; {len(self.poses)} poses left'
             return response
@@ -908,6 +925,8 @@ class Recorder(Node):
                  'completes it)')
         self.event_pub.publish(event)
         self.poses.clear()
+        self.pose_setups.clear()
+        self.repeats.clear()
         self.last_refusal = ''
         try:
             self._open_session()
@@ -973,9 +992,12 @@ class Recorder(Node):
                   'stamps': stamps or 'ok', 'role': self.role,
                   **(self.instrument.status() if self.instrument is not None else {}),
                   **{f'malformed.{k}': str(v) for k, v in self.malformed.items()}}
+        repeats = '; '.join(f'pose {i} same as pose {k}' for i, k in self.repeats.items())
+        values['repeated_poses'] = repeats
         message = (f'{len(self.poses)} poses, {self.rate_hz:.0f} Hz'
                    + (f', {n_bad} malformed' if n_bad else '')
                    + (f', setup {self.setup}' if self.setup else '')
+                   + (f'; warning: {repeats}' if repeats else '')
                    + ''.join(f'; {p}' for p in problems))
         self.diagnostics.publish([diagnostic_status(
             self.get_fully_qualified_name(), level, message, values, self.model.name)])

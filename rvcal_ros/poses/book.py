@@ -46,6 +46,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 NOT_RECEIVED = 'not_received'              # a capture whose pose message is not here
 
 
@@ -305,6 +307,22 @@ class PoseBook:
             if any(kind == 'pose' for kind, _ in self.timeline[first:]):
                 return len(self.events)
         return end
+
+
+def same_as(listed, q, tolerance, to_file) -> int | None:
+    """
+    Return the position of the newest pose of ``listed`` that ``q`` repeats, else None.
+
+    Repeats: every joint within ``tolerance`` (file units: deg, mm for a prismatic
+    joint; the still tolerance) of it; ``to_file`` converts q units (rad, m) to those.
+    The same hold captured twice adds no information to a calibration but counts as
+    two poses: the recorder warns (and keeps both).
+    """
+    if not len(listed):
+        return None
+    d = np.abs(np.asarray(listed, dtype=float) - np.asarray(q, dtype=float)) * to_file
+    hits = np.flatnonzero(np.all(d <= tolerance, axis=1))
+    return int(hits[-1]) if len(hits) else None
 
 
 def _int(x) -> int | None:
