@@ -422,3 +422,38 @@ def test_simulate_refuses_an_existing_session_naming_force_which_replaces_it(tmp
     p = rvcal('simulate', '--model', PAPER, '--out', tmp_path / 'notes', '--force')
     assert 'sessions only' in _one_line_error(p)
     assert (tmp_path / 'notes' / 'thesis.tex').read_text() == 'x'
+
+
+def test_an_output_path_that_would_lose_data_is_refused_before_any_work(session, tmp_path):
+    """
+    ``--out S/metadata.yaml`` overwrote the session's metadata (the session unreadable).
+
+    A missing folder or a figure format matplotlib lacks failed only after the work (a
+    traceback for ``--plot r.txt``, the result file already written): refused first.
+    """
+    import shutil
+    bag = tmp_path / 'bag'
+    shutil.copytree(session / 'bag', bag)
+    meta = (bag / 'metadata.yaml').read_bytes()
+    res = tmp_path / 'R.yaml'
+    for args, words in (
+            (['--out', bag / 'metadata.yaml'], 'is a file of session'),
+            (['--out', PAPER], 'is the input'),
+            (['--out', tmp_path / 'nodir' / 'R.yaml'], 'no folder'),
+            (['--out', res, '--plot', tmp_path / 'r.txt'], 'a figure is written as'),
+            (['--out', tmp_path / 'R.png', '--plot', tmp_path / 'R.png'], 'name the same file'),
+            (['--out', tmp_path], 'is a folder')):
+        p = rvcal('calibrate', bag, '--model', PAPER, *args)
+        assert words in _one_line_error(p), (args, p.stderr)
+        assert 'poses' not in p.stderr, p.stderr          # refused before reading it
+    assert (bag / 'metadata.yaml').read_bytes() == meta and not res.exists()
+    rvcal('calibrate', bag, '--model', PAPER, '--out', res, check=0)
+    p = rvcal('verify', res, bag, '--out', bag / 'bag_0.mcap')
+    assert 'is a file of session' in _one_line_error(p)
+    p = rvcal('report', res, bag, '--out', tmp_path / 'rep.txt')
+    assert 'a figure is written as' in _one_line_error(p)
+    p = rvcal('table', bag, '--model', PAPER, '--out', bag / 'poses.csv')
+    assert 'is a file of session' in _one_line_error(p)
+    p = rvcal('export', res, '--out', res)
+    assert 'is the input' in _one_line_error(p)
+    assert sorted(f.name for f in bag.iterdir()) == ['bag_0.mcap', 'metadata.yaml']

@@ -159,6 +159,47 @@ def _table_args(p: argparse.ArgumentParser) -> None:
                         'table\'s COLUMN, e.g. x=x1,y=y1,z=z1')
 
 
+FIGURE_SUFFIXES = ('.png', '.pdf', '.svg')
+
+
+def check_outputs(outputs, inputs=(), figures=()) -> None:
+    """
+    Refuse output paths that would lose data or the result, before anything is computed.
+
+    ``outputs``: (flag, path) of the files a command will write (path None: not asked);
+    ``inputs``: the files and session folders it reads, which no output may overwrite (a
+    session's file, its metadata.yaml, the model); ``figures``: the flags whose file is
+    a figure (its suffix names the format). One line, exit 2, nothing written.
+    """
+    reads = []
+    for path in inputs:
+        if path is not None and str(path) != '-' and Path(path).exists():
+            reads.append(Path(path).resolve())
+    for flag, path in outputs:
+        if path is None or str(path) == '-':
+            continue
+        out = Path(path)
+        if out.is_dir():
+            raise UsageError(f'{flag} {out} is a folder: give a file name')
+        if not out.parent.is_dir():
+            raise UsageError(f'{flag} {out}: no folder {out.parent} to write it in (nothing '
+                             'computed)')
+        if flag in figures and out.suffix.lower() not in FIGURE_SUFFIXES:
+            raise UsageError(f'{flag} {out}: a figure is written as '
+                             f'{", ".join(FIGURE_SUFFIXES)} (named by its suffix)')
+        res = out.resolve()
+        for r in reads:
+            if res == r or r.is_dir() and r in res.parents:
+                what = 'a file of session' if r.is_dir() else 'the input'
+                raise UsageError(f'{flag} {out} is {what} {r}: it would be overwritten '
+                                 '(nothing computed, nothing written)')
+    named = [(f, Path(p).resolve()) for f, p in outputs if p is not None and str(p) != '-']
+    for i, (f, a) in enumerate(named):
+        for g, b in named[i + 1:]:
+            if a == b:
+                raise UsageError(f'{f} and {g} name the same file {a}: give two files')
+
+
 def _still(args):
     from ..poses.extract import StillParams
     return StillParams(args.still_window, args.still_tolerance, args.min_hold, args.trim,
@@ -302,6 +343,9 @@ def cmd_calibrate(args) -> int:
     if not args.model:
         raise UsageError('--model MODEL.yaml is required to calibrate sessions (without '
                          'SESSION: ask the running calibrator)')
+    check_outputs([('--out', args.out), ('--plot', args.plot)],
+                  [*args.session, args.model, args.true_model, args.workspace],
+                  figures=('--plot',))
     model = load_model(args.model)
     if not args.target_accuracy > 0:
         raise UsageError('--target-accuracy must be positive (mm)')
@@ -651,6 +695,7 @@ def cmd_verify(args) -> int:
     from ..output.verify import Verifier, VerifyError, format_verify, verify_document
     from ..poses.table import is_table
     from ..yamlfile import dump_yaml, read_yaml
+    check_outputs([('--out', args.out)], [args.result, *args.session])
     verifier = Verifier(read_yaml(args.result, 'result file', VerifyError), args.result)
     model = verifier.calibrated
     given = [t.strip() for t in args.setups.split(',')] if args.setups else None
@@ -693,6 +738,7 @@ def cmd_table(args) -> int:
     if out.exists() and Path(args.session).exists() and out.resolve() == \
             Path(args.session).resolve():
         raise UsageError(f'--out {out} is the session itself')
+    check_outputs([('--out', out)], [args.session, args.model])
     poses, rec, _ = load_one(args.session, model, args, split_verify=False)
     print(poses.describe(), file=sys.stderr)
     if not len(poses.q):

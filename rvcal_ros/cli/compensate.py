@@ -75,6 +75,8 @@ def cmd_compensate(args) -> int:
     from ..yamlfile import read_yaml
     from .urdf import write_atomic
     file_kind(args.out, '--out')                  # refused before any work
+    from . import check_outputs
+    check_outputs([('--out', args.out)], [args.result, args.targets])
     data = read_yaml(args.result, 'result file', ModelError)
     if not isinstance(data, dict) or 'rvcal_result' not in data:
         raise CompensationError(f'{args.result} is not a calibration result (rvcal '

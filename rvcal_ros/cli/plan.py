@@ -223,6 +223,11 @@ def _plan_setups(args, model, rng) -> int:
 def plan_handler(args) -> int:
     from ..planning import plan
     from ..output.report import write_coverage_plot
+    from . import check_outputs
+    check_outputs([('--out', args.out), ('--plot', args.plot),
+                   ('--poses-out', args.poses_out)],
+                  [args.model, args.next, args.workspace, args.pivots_file],
+                  figures=('--plot',))
     model = load_model(args.model)
     rng = np.random.default_rng(args.seed)
     if args.setups is not None:
@@ -310,6 +315,8 @@ def _targets(text):
 
 def report_handler(args) -> int:
     from ..output.report import load_result, write_report
+    from . import check_outputs
+    check_outputs([('--out', args.out)], [args.result, *args.session], figures=('--out',))
     data = load_result(args.result)
     q = None
     if args.session:                   # every session's poses, in the order given

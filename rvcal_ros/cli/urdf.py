@@ -205,6 +205,9 @@ def _check_measure_args(args) -> None:
 def cmd_import(args) -> int:
     from ..model import model_from_dict
     from ..model.urdf import model_dict_from_urdf, parse_urdf
+    from . import check_outputs             # never over the URDF it reads
+    check_outputs([('--out', args.out)], [args.urdf])
+    check_outputs([('--out', args.out), ('--save-urdf', args.save_urdf)])
     data, where = _read_urdf(args)
     doc = parse_urdf(data, where)
     if args.save_urdf:
@@ -283,6 +286,8 @@ def cmd_export(args) -> int:
         if tpath is not None and (str(tpath).startswith('topic:') or str(tpath) == '<stdin>'):
             raise UrdfInputError(f'the URDF of model {model.name!r} came from {tpath}: give '
                                  f'--template FILE')
+    from . import check_outputs            # never over the URDF it starts from
+    check_outputs([('--out', args.out)], [args.result, tpath])
     template = None
     if tpath is not None:
         if not tpath.is_file():
@@ -323,6 +328,8 @@ def _export_ur(args) -> int:
             raise UrdfInputError(f'{flag} belongs to --format urdf (the ur-kinematics file '
                                  f'has no template and no ball frame)')
     from ..model import ModelError
+    from . import check_outputs
+    check_outputs([('--out', args.out)], [args.result])
     data = read_yaml(args.result, 'result file', ModelError)
     calibrated, nominal = result_models(data, str(args.result))
     kin = ur_kinematics(calibrated, nominal, args.hash)
