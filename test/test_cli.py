@@ -457,3 +457,27 @@ def test_an_output_path_that_would_lose_data_is_refused_before_any_work(session,
     p = rvcal('export', res, '--out', res)
     assert 'is the input' in _one_line_error(p)
     assert sorted(f.name for f in bag.iterdir()) == ['bag_0.mcap', 'metadata.yaml']
+
+
+def test_a_result_that_cannot_be_written_whole_leaves_the_old_one(session, tmp_path):
+    """A full disk (a file size limit here) halfway: the old result file stays whole."""
+    import resource
+    import signal
+    res, ver = tmp_path / 'R.yaml', tmp_path / 'V.yaml'
+    rvcal('calibrate', session / 'bag', '--model', PAPER, '--out', res, check=0)
+    rvcal('verify', res, session / 'bag', '--out', ver, check=0)
+    old = {f: f.read_bytes() for f in (res, ver)}
+    for f, cmd in ((res, ['calibrate', session / 'bag', '--model', PAPER, '--out', res]),
+                   (ver, ['verify', res, session / 'bag', '--out', ver])):
+        size = len(old[f]) // 2
+
+        def limit():
+            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)       # EFBIG instead of a kill
+            resource.setrlimit(resource.RLIMIT_FSIZE, (size, size))
+        p = subprocess.run([sys.executable, '-m', 'rvcal_ros.cli', *map(str, cmd)], cwd=ROOT,
+                           capture_output=True, text=True, timeout=120, preexec_fn=limit)
+        assert p.returncode == 2 and 'Traceback' not in p.stderr, p.stderr
+        line = p.stderr.splitlines()[-1]
+        assert 'not written (File too large): the old file is kept' in line, p.stderr
+        assert f.read_bytes() == old[f]
+    assert sorted(f.name for f in tmp_path.iterdir()) == ['R.yaml', 'V.yaml']   # no temporary

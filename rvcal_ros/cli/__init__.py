@@ -387,7 +387,7 @@ def cmd_calibrate(args) -> int:
                            sessions=combined.parts, baseline=base)
         if verified is not None:
             text += dump_yaml({'verify': verified})
-        Path(args.out).write_text(text)
+        write_atomic(args.out, text)        # the whole file or the old one (a full disk)
     if args.plot:
         plot_residuals(res, args.plot, listing.indices)
     print(summary)
@@ -399,6 +399,17 @@ def cmd_calibrate(args) -> int:
     if args.plot:
         print(f'plot written to {args.plot}', file=sys.stderr)
     return 0
+
+
+def write_atomic(path, content) -> None:
+    """Write the whole file or leave the old one (:func:`rvcal_ros.cli.urdf.write_atomic`)."""
+    from .urdf import write_atomic as atomic
+    try:
+        atomic(path, content)
+    except OSError as exc:
+        raise UsageError(f'{path} not written ({exc.strerror or exc}): '
+                         + ('the old file is kept' if Path(path).exists() else
+                            'nothing written')) from None
 
 
 def _verify_captures(res, loaded: list, baseline) -> dict | None:
@@ -723,8 +734,8 @@ def cmd_verify(args) -> int:
         sessions.append((str(path), q, S, values))
     doc = verify_document(verifier, sessions)
     if args.out:                  # the file first, then the figures
-        Path(args.out).write_text(dump_yaml(doc, sort_keys=False, default_flow_style=None,
-                                            width=100))
+        write_atomic(args.out, dump_yaml(doc, sort_keys=False, default_flow_style=None,
+                                         width=100))
     print(format_verify(doc))
     if args.out:
         print(f'verification written to {args.out}', file=sys.stderr)
