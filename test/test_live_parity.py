@@ -9,6 +9,8 @@ parameters, or the same refusal).
 """
 import json
 import shutil
+import subprocess
+import sys
 import threading
 import time
 
@@ -243,6 +245,16 @@ def test_a_session_finished_by_reset_calibrates_offline_as_it_did_live(tmp_path,
             feeder.close()
         stop_all(rec, cal)
         assert_offline_agrees(r, old, MODEL, tmp_path, session_id=old.name)
+        # table and info --model read the same 12 poses (they read 0)
+        run = [sys.executable, '-m', 'rvcal_ros.cli']
+        p = subprocess.run(run + ['info', str(old), '--model', MODEL], capture_output=True,
+                           text=True, timeout=120)
+        assert p.returncode == 0 and '12 poses captured from /rvcal/poses' in p.stdout, p
+        assert f'recorder session: {old.name}; finished by a reset with 12 poses' in p.stdout
+        table = tmp_path / 'old.csv'
+        p = subprocess.run(run + ['table', str(old), '--model', MODEL, '--out', str(table)],
+                           capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0 and len(table.read_text().splitlines()) == 1 + 12, p.stderr
     finally:
         kill_left(rec, cal)
 
