@@ -9,6 +9,8 @@ parameters, or the same refusal).
 """
 import json
 import shutil
+import subprocess
+import sys
 import threading
 import time
 
@@ -204,6 +206,55 @@ def test_a_capture_of_a_setup_the_calibrators_model_lacks_is_refused_as_offline(
         stop_all(rec, cal)
         assert not list((tmp_path / 'results').glob('*.yaml'))
         offline_agrees(r, tmp_path)
+    finally:
+        kill_left(rec, cal)
+
+
+# ============================================================================ reset
+def test_a_session_finished_by_reset_calibrates_offline_as_it_did_live(tmp_path, holds):
+    """
+    Capture, calibrate live, reset: ``rvcal calibrate OLD`` gives the live result.
+
+    (The recorder writes its reset event into the session it finishes, and the reader
+    applied it as "empty the list": 0 poses offline.) The reset reply names what the
+    finished session kept and the new one.
+    """
+    joints = '/rst/joint_states'
+    names = load_model(MODEL).joint_names
+    rec = recorder(tmp_path, joints)
+    cal = calibrator(tmp_path, joints)
+    try:
+        with RosClient('rst') as c:
+            status, feeder = _feeding(c, joints, dict(zip(names, holds[0])), rec, cal)
+            for q in holds[:13]:
+                _feed_and_capture(c, feeder, q, names)
+            assert c.call_trigger(f'{NS}/discard_last').success     # pose 12 discarded
+            cal_status(c, status, lambda v: v.get('poses') == '12')
+            r = c.call_trigger(f'{NS}/calibrate', 60)
+            assert r.success and 'poses 12/12 used' in r.message, r.message
+            (old,) = (tmp_path / 'rec').iterdir()
+            reset = c.call_trigger(f'{NS}/reset')
+            assert reset.success, reset.message
+            new = [f for f in (tmp_path / 'rec').iterdir() if f != old]
+            assert len(new) == 1
+            assert reset.message.startswith(f'session {old.name} finished with 12 poses; '
+                                            f'new session {new[0].name}'), reset.message
+            # live, nothing is left to calibrate in the new session
+            cal_status(c, status, lambda v: v.get('session') == new[0].name
+                       and v.get('poses') == '0')
+            feeder.close()
+        stop_all(rec, cal)
+        assert_offline_agrees(r, old, MODEL, tmp_path, session_id=old.name)
+        # table and info --model read the same 12 poses (they read 0)
+        run = [sys.executable, '-m', 'rvcal_ros.cli']
+        p = subprocess.run(run + ['info', str(old), '--model', MODEL], capture_output=True,
+                           text=True, timeout=120)
+        assert p.returncode == 0 and '12 poses captured from /rvcal/poses' in p.stdout, p
+        assert f'recorder session: {old.name}; finished by a reset with 12 poses' in p.stdout
+        table = tmp_path / 'old.csv'
+        p = subprocess.run(run + ['table', str(old), '--model', MODEL, '--out', str(table)],
+                           capture_output=True, text=True, timeout=120)
+        assert p.returncode == 0 and len(table.read_text().splitlines()) == 1 + 12, p.stderr
     finally:
         kill_left(rec, cal)
 

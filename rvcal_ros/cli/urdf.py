@@ -221,6 +221,9 @@ def _massless_note(doc, base: str, tip: str, massless: list[str]) -> str:
 def cmd_import(args) -> int:
     from ..model import model_from_dict
     from ..model.urdf import model_dict_from_urdf, parse_urdf
+    from . import check_outputs             # never over the URDF it reads
+    check_outputs([('--out', args.out)], [args.urdf])
+    check_outputs([('--out', args.out), ('--save-urdf', args.save_urdf)])
     data, where = _read_urdf(args)
     doc = parse_urdf(data, where)
     if args.save_urdf:
@@ -291,6 +294,8 @@ def cmd_export(args) -> int:
         if tpath is not None and (str(tpath).startswith('topic:') or str(tpath) == '<stdin>'):
             raise UrdfInputError(f'the URDF of model {model.name!r} came from {tpath}: give '
                                  f'--template FILE')
+    from . import check_outputs            # never over the URDF it starts from
+    check_outputs([('--out', args.out)], [args.result, tpath])
     template = None
     if tpath is not None:
         if not tpath.is_file():
@@ -350,6 +355,8 @@ def _export_ur(args) -> int:
         if given:
             raise UrdfInputError(f'{flag} belongs to --format urdf (the ur-kinematics file '
                                  f'has no template and no ball frame)')
+    from . import check_outputs
+    check_outputs([('--out', args.out)], [args.result])
     data, calibrated, nominal, geometry = _export_models(args.result)
     kin = ur_kinematics(calibrated, nominal, args.hash)
     _write(args.out, ur_kinematics_yaml(kin, str(args.result)).encode('utf-8'))

@@ -18,7 +18,10 @@ Sessions. Every received JointState is logged with its exact wire bytes (raw
 subscription) into ``log_dir/<YYYYmmdd-HHMMSS>_<robot>/`` (a rosbag2 bag folder, never
 overwritten); the topics are recorded under their resolved names. The folder name is the
 session id: every event carries it (``"session"``), a ``session_start`` event opens each
-session (at start and after ``reset``), and a capture event has the pose message's
+session (at start and after ``reset``; a ``reset`` event, with ``poses``, how many it
+finished with, is the last record of the session it finishes, which keeps them: the
+reply says "session S finished with N poses; new session T"), and a capture event has
+the pose message's
 ``header.stamp`` (``stamp_ns``: the newest sample of the still window, in the joint
 states' own time base) and ``header.frame_id`` (``setup``: the ``setup`` parameter, ''
 for a single placement). Event ``time_ns`` and status stamps follow the node clock
@@ -118,6 +121,7 @@ from ..bag.session_log import SessionLog, SessionLogDown
 from ..joint_check import REASONS as JOINT_STATE_REASONS, check_names, check_values
 from ..measurement import measurement_of
 from ..model import load_model
+from ..poses.book import same_as
 from ..poses.window import WindowRefusal, describe_stamps, judge_window
 from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE,
                      QOS_STREAM, Diagnostics, ParameterError, Spec, declare_spec,
@@ -374,6 +378,8 @@ class Recorder(Node):
         self._rate_mark = (time.monotonic(), 0, 0)
         self.rate_hz = self.arm_rate_hz = 0.0
         self.poses: list[np.ndarray] = []
+        self.pose_setups: list[str] = []        # the setup of each
+        self.repeats: dict[int, int] = {}       # pose index -> the earlier pose it repeats
         self.last_refusal = ''
         self._rivals = ''
         self._rivals_at = -math.inf
@@ -787,12 +793,24 @@ class Recorder(Node):
             return self._refuse(response, str(r))
         if measured is not None and self._instrument_frame() is None:
             self._meas_frame = (session, measured.frame_id)     # the session's frame
+        # the same hold twice: the same joints at the same placement (another setup's
+        # pivot makes it another pose)
+        tol = self.model.joint_tolerance(self.tol_deg, self.tol_mm)
+        here = [i for i, s in enumerate(self.pose_setups) if s == setup]
+        same = same_as([self.poses[i] for i in here], mean, tol, self.model.q_to_file)
+        same = None if same is None else here[same]
         self.poses.append(mean)
+        self.pose_setups.append(setup)
+        warn = ''
+        if same is not None:                    # kept: a warning, not a refusal
+            self.repeats[index] = same
+            warn = (f'; warning: same as pose {same} (every joint within the still '
+                    'tolerance: the same hold captured twice? discard_last drops it)')
         response.success = True
         response.message = (f'pose {index} captured: {self.model.joints_text(mean)} '
                             f'({k} samples)' + said
                             + (f', setup {setup}' if setup else '')
-                            + (', role verify' if role == 'verify' else ''))
+                            + (', role verify' if role == 'verify' else '') + warn)
         return response
 
     async def _settled(self, deadline: float) -> None:
@@ -891,6 +909,8 @@ class Recorder(Node):
             except Refusal as r:
                 return self._refuse(response, f'pose {index} kept: {r}')
             self.poses.pop()
+            self.pose_setups.pop()
+            self.repeats.pop(index, None)
             response.success = True
             response.message = f'pose {index} discarded; {len(self.poses)} poses left'
             return response
@@ -904,29 +924,34 @@ class Recorder(Node):
             return self._bug(response, 'reset', exc)
 
     def _reset(self, response):
+        # the finished session keeps its poses: its log reads back with them (rvcal
+        # calibrate OLD gives what the live calibrator gave); the reply names what was kept
         n = len(self.poses)
-        old = self.session_path
-        event = self._event('reset')
+        old, log_dir = self.session, self.log.log_dir
+        event = self._event('reset', poses=n)
         self._drain_all()
         was_down = self.log.end((self.topics['events'], event, time.time_ns()))
-        ended = (f'{old} finished' if not was_down else
-                 f'{old} left unfinished ({was_down}; `rvcal repair` completes it)')
+        kept = f'{n} pose{"" if n == 1 else "s"}'
+        ended = ('no session was open' if not old else
+                 f'session {old} finished with {kept}' if not was_down else
+                 f'session {old} left unfinished with {kept} ({was_down}; `rvcal repair` '
+                 'completes it)')
         self.event_pub.publish(event)
         self.poses.clear()
+        self.pose_setups.clear()
+        self.repeats.clear()
         self.last_refusal = ''
         try:
             self._open_session()
         except OSError:
             self.get_logger().error(f'{self.log.error}; captures are refused until a reset '
                                     'succeeds')
-            return self._refuse(response, f'session reset: {n} poses dropped; {ended}; no new '
-                                          f'session: {self.log.error}')
+            return self._refuse(response, f'{ended}; no new session: {self.log.error}')
         if not self.log.up:                     # started, but its first event failed
-            return self._refuse(response, f'session reset: {n} poses dropped; {ended}; new '
-                                          f'session {self.session_path}: {self.log.error}')
+            return self._refuse(response, f'{ended}; new session {self.session}: '
+                                          f'{self.log.error}')
         response.success = True
-        response.message = (f'session reset: {n} poses dropped; {ended}, new session '
-                            f'{self.session_path}')
+        response.message = f'{ended}; new session {self.session} (session folders in {log_dir})'
         return response
 
     # ------------------------------------------------------------------ status
@@ -980,9 +1005,12 @@ class Recorder(Node):
                   'stamps': stamps or 'ok', 'role': self.role,
                   **(self.instrument.status() if self.instrument is not None else {}),
                   **{f'malformed.{k}': str(v) for k, v in self.malformed.items()}}
+        repeats = '; '.join(f'pose {i} same as pose {k}' for i, k in self.repeats.items())
+        values['repeated_poses'] = repeats
         message = (f'{len(self.poses)} poses, {self.rate_hz:.0f} Hz'
                    + (f', {n_bad} malformed' if n_bad else '')
                    + (f', setup {self.setup}' if self.setup else '')
+                   + (f'; warning: {repeats}' if repeats else '')
                    + ''.join(f'; {p}' for p in problems))
         self.diagnostics.publish([diagnostic_status(
             self.get_fully_qualified_name(), level, message, values, self.model.name)])
