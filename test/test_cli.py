@@ -356,7 +356,7 @@ def test_a_closed_stdout_loses_no_file_and_is_not_an_error(session, tmp_path):
     res, plot = t / 'R.yaml', t / 'R.png'
     cases = [
         (['calibrate', bag, '--model', PAPER, '--out', res, '--plot', plot], [res, plot]),
-        (['verify', res, bag, '--out', t / 'V.yaml'], [t / 'V.yaml']),
+        (['verify', res, bag, '--allow-fitted', '--out', t / 'V.yaml'], [t / 'V.yaml']),
         (['table', bag, '--model', PAPER, '--out', t / 'P.csv'], [t / 'P.csv']),
         (['plan', '--model', PAPER, '--poses', 12, '--out', t / 'poses.yaml', '--plot',
           t / 'cov.png'], [t / 'poses.yaml', t / 'cov.png']),
@@ -478,10 +478,10 @@ def test_a_result_that_cannot_be_written_whole_leaves_the_old_one(session, tmp_p
     import signal
     res, ver = tmp_path / 'R.yaml', tmp_path / 'V.yaml'
     rvcal('calibrate', session / 'bag', '--model', PAPER, '--out', res, check=0)
-    rvcal('verify', res, session / 'bag', '--out', ver, check=0)
+    rvcal('verify', res, session / 'bag', '--allow-fitted', '--out', ver, check=0)
     old = {f: f.read_bytes() for f in (res, ver)}
     for f, cmd in ((res, ['calibrate', session / 'bag', '--model', PAPER, '--out', res]),
-                   (ver, ['verify', res, session / 'bag', '--out', ver])):
+                   (ver, ['verify', res, session / 'bag', '--allow-fitted', '--out', ver])):
         size = len(old[f]) // 2
 
         def limit():
