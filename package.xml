@@ -19,8 +19,13 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>
+  <!-- launch/calibration.launch.py (ros2 launch; not on PyPI, so not in setup.py) -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <!-- the core and the CLI -->
   <exec_depend>python3-numpy</exec_depend>
+  <!-- scipy: the point instrument's frame fit (frame: auto) -->
+  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-zstandard</exec_depend>
@@ -37,7 +42,6 @@
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>python3-hypothesis</test_depend>
-  <test_depend>python3-scipy</test_depend>
   <test_depend>rosgraph_msgs</test_depend>
   <!-- pip only: rosbags==0.10.11 (an independent reader of the session logs) -->
 

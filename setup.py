@@ -14,7 +14,9 @@ setup(
         ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.urdf')),
         ('share/' + package_name + '/launch', glob('launch/*.py')),
     ],
-    install_requires=['setuptools', 'numpy', 'pyyaml', 'mcap', 'matplotlib', 'lxml', 'urdfdom-py'],
+    # what runs (test/test_dependencies.py reads the imports); ROS packages: package.xml
+    install_requires=['setuptools', 'numpy', 'scipy', 'pyyaml', 'mcap', 'zstandard', 'lz4',
+                      'matplotlib', 'lxml', 'urdfdom-py', 'pytransform3d'],
     zip_safe=True,
     maintainer='rvcal maintainers',
     maintainer_email='maintainers@rvcal.invalid',
