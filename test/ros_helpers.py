@@ -323,6 +323,9 @@ def assert_offline_agrees(reply, session, model_file, tmp, target_accuracy: floa
             assert live['identifiability'][key] == off['identifiability'][key], key
         assert live['accuracy']['distance_rms_mm'] == off['accuracy']['distance_rms_mm']
         assert live['residuals_mm'] == off['residuals_mm']
+        # one source of advice: the verdict (and what would help) in the same words
+        assert live.get('verdict') == off.get('verdict'), (live.get('verdict'),
+                                                           off.get('verdict'))
         return
     assert rc == 2, f'live refused: {reply.message}\noffline (exit {rc}): {err}'
     line = [ln for ln in err.splitlines() if ': error: ' in ln][-1].split(': error: ', 1)[1]

@@ -17,8 +17,8 @@ from rvcal_ros.nodes.common import ParameterError
 from rvcal_ros.simulate import simulate_session
 
 from conftest import ROOT
-from ros_helpers import (MODEL, RosClient, assert_offline_agrees, node_log, ros_env,
-                         start_node, stop)
+from ros_helpers import (MODEL, RosClient, assert_offline_agrees, node_log, result_of_reply,
+                         ros_env, start_node, stop)
 
 CAL = 'rvcal_ros.nodes.calibrator'
 
@@ -293,6 +293,31 @@ def test_live_session(tmp_path, model, poses):
         assert yaml.safe_load(files[0].read_text())['rvcal_result'] == 1
     finally:
         assert stop(proc) == 0, node_log(proc)[-2000:]
+
+
+def test_advice_is_one_and_the_same_in_reply_status_result_and_offline(tmp_path, model,
+                                                                        poses):
+    """
+    At 12 poses the verdict is not met: the reply, the status and rvcal calibrate agree.
+
+    (The reply used to say "other placements of the pivot ... (rvcal plan --setups N)"
+    while the status, a second later, said "10 more poses here: ... mm".)
+    """
+    with _calibrator(tmp_path, 'cal_advice', tmp_path / 'results',
+                     {'target_accuracy': 0.05}) as (proc, c):
+        status = _status(c)
+        pub = Publisher(c, model, session='s-advice')
+        assert pub.subscribed()
+        _capture_all(c, status, pub, poses[:12])
+        r = c.call_trigger('/rvcal/calibrate', 60)
+        assert r.success, r.message
+        line = result_of_reply(r.message)['verdict']['line']
+        assert line in r.message and 'rvcal plan --setups' not in line, r.message
+        assert 'more poses here' in line or 'add a placement' in line, line
+        kv = _wait_status(c, status, lambda kv: 'verdict' in kv)
+        assert kv['verdict'] == line and 'advice' not in kv, kv
+        folder = pub.write_log(tmp_path / 'log')
+        assert_offline_agrees(r, folder, MODEL, tmp_path, 0.05, session_id='s-advice')
 
 
 def test_late_start_gets_latched_poses(tmp_path, model, poses):

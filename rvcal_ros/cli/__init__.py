@@ -206,14 +206,8 @@ def _accuracy(args, res, model, combined):
                            rng=np.random.default_rng(0))
     advice = None
     if needs_advice(acc, args.target_accuracy) and not args.no_advice:
-        from ..planning.placements import advise_next
-        try:
-            advice = advise_next(res.nominal, res.poses[res.used], res.setup[res.used],
-                                 k=max(10, len(res.used) // max(len(set(res.setup)), 1)),
-                                 workspace=workspace, rng=np.random.default_rng(0),
-                                 sigma_scale=res.sigma_scale)
-        except RvcalError:
-            advice = None        # no other placement reachable: the verdict says so
+        from ..planning.placements import advice_for
+        advice = advice_for(res, workspace)     # the live calibrator's, the same words
     return acc, verdict(acc, args.target_accuracy, advice)
 
 

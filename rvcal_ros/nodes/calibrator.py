@@ -111,7 +111,7 @@ from ..estimation.calibrate import CalibrationError, calibrate, instrument_basel
 from ..estimation.verify import verify_captures, verify_line
 from ..joint_check import joint_values
 from ..measurement import measurement_of
-from ..estimation.accuracy import DEFAULT_TARGET_MM, predict_accuracy, verdict
+from ..estimation.accuracy import DEFAULT_TARGET_MM, needs_advice, predict_accuracy, verdict
 from ..estimation.identifiability import analyse
 from ..output.markers import base_frame as default_base_frame
 from ..output.markers import markers as marker_data
@@ -873,7 +873,10 @@ class Calibrator(Node):
         # (CalibrationError: 'the poses do not determine ...'), as rvcal calibrate does
         res = calibrate(model, q, setup=S if model.n_setups > 1 else None, values=V)
         acc = predict_accuracy(res)
-        judged = verdict(acc, target)
+        # the advice in the verdict, as rvcal calibrate gives it (one source, the same
+        # words in the reply, the result and the status): 1-3 s of planning
+        judged = verdict(acc, target, self._advice(res) if needs_advice(acc, target)
+                         else None)
         # result indices: positions in the session's pose list, as the session reader gives
         listing = SimpleNamespace(indices=[positions[k] for k in combined.order],
                                   total=poses.size, skipped_poses=skipped, damaged=[])
@@ -900,7 +903,7 @@ class Calibrator(Node):
             self.pub_urdf.publish(String(data=urdf))
         self._set_calibrated(full)
         last = {'accuracy_mm': acc.distance_rms_mm, 'method': acc.method,
-                'met': judged.ok, 'line': judged.line, 'advice': None,
+                'met': judged.ok, 'line': judged.line,
                 'verify': None if figures is None else {
                     k: v for k, v in figures.items() if k not in ('indices', 'skipped')}}
         with self.lock:
@@ -908,9 +911,6 @@ class Calibrator(Node):
             self.display = full
             self._drawn += 1                    # redraw the markers with the calibration
         self._wake.set()
-        if not judged.ok:
-            threading.Thread(target=self._advise, args=(res, last), daemon=True,
-                             name='calibrator advice').start()
         where = ''
         try:
             self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -975,29 +975,14 @@ class Calibrator(Node):
         return verify_captures(res, qv, part['frames_verify'], part['values_verify'], base,
                                part['positions_verify'])
 
-    def _advise(self, res, last: dict) -> None:
-        """
-        Work out what would help (another pose here, or where to move the pivot).
-
-        1-3 s of planning, off the service thread; the status shows it when done.
-        """
-        from ..planning.placements import advise_next
+    def _advice(self, res):
+        """Return what would help (planning/placements.py's advice_for), None if nothing."""
+        from ..planning.placements import advice_for
         try:
-            used = np.asarray(res.used)
-            S = np.zeros(len(used), dtype=int) if res.setup is None else res.setup[used]
-            advice = advise_next(res.nominal, res.poses[used], S,
-                                 k=max(10, len(used) // max(len(set(S.tolist())), 1)),
-                                 rng=np.random.default_rng(0), sigma_scale=res.sigma_scale)
-            text = advice.text()
-        except RvcalError as e:
-            text = f'no advice: {e}'
+            return advice_for(res)
         except Exception:  # noqa: BLE001 - a bug in the planner: log it, keep serving
             self.get_logger().error(f'advice failed:\n{traceback.format_exc()}')
-            return
-        with self.lock:
-            last['advice'] = text
-            self._drawn += 1
-        self._wake.set()
+            return None
 
     def _set_calibrated(self, calibrated: Model) -> None:
         """Declare (first time) or update every ``calibrated.<name>``, all at once."""

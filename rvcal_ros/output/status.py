@@ -86,8 +86,8 @@ def status_text(model: Model, values: dict, held: list[str],
     Say the live picture: ready or not, one line, and the key/value pairs.
 
     ``values``: :func:`status_values`. ``last``: the last calibration of this very pose
-    list ({'accuracy_mm', 'method', 'met', 'line', 'advice'}): its verdict then decides
-    ``ready``.
+    list ({'accuracy_mm', 'method', 'met', 'line'}; the verdict's line says what would
+    help): its verdict then decides ``ready``.
     """
     n, ready = values['poses'], values['ready']
     if last is not None:
@@ -118,8 +118,6 @@ def status_text(model: Model, values: dict, held: list[str],
     if last is not None:
         kv += [('calibrated_distance_mm', f'{last["accuracy_mm"]:.4g} ({last["method"]})'),
                ('verdict', last['line'])]
-        if last.get('advice'):
-            kv.append(('advice', last['advice']))
     if poses is not None:
         if poses.skipped:
             message += f'; {len(poses.skipped)} skipped'

@@ -42,6 +42,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from ..errors import RvcalError
 from ..estimation.residual import weighted
 from ..measurement import measurement_of
 from ..model import Model, ModelError, model_from_dict
@@ -521,6 +522,27 @@ def advise_next(model: Model, q: np.ndarray, setup: np.ndarray | None = None, k:
         return NextAdvice(now, here_v, best_v, k, c.pivot, c.bar, c.bar_name, targets,
                           move_targets, c.setup_name)
     return NextAdvice(now, here_v, math.inf, k, None, None, None, targets, move_targets)
+
+
+def advice_for(res, workspace: np.ndarray | None = None) -> NextAdvice | None:
+    """
+    Return the advice for a calibration result (:func:`advise_next`), or None (none found).
+
+    The one source of advice: ``rvcal calibrate`` and the live calibrator both pass it to
+    the verdict (:func:`rvcal_ros.estimation.accuracy.verdict`), so that the summary, the
+    reply, the result file and the status say the same. ``k``: as many more poses as
+    each placement has (at least 10).
+    """
+    used = np.asarray(res.used)
+    setup = (np.zeros(len(used), dtype=int) if res.setup is None
+             else np.asarray(res.setup, dtype=int)[used])
+    try:
+        return advise_next(res.nominal, res.poses[used], setup,
+                           k=max(10, len(used) // max(len(set(setup.tolist())), 1)),
+                           workspace=workspace, rng=np.random.default_rng(0),
+                           sigma_scale=res.sigma_scale)
+    except RvcalError:
+        return None          # no other placement reachable: the verdict says what helps
 
 
 def _ballbar_only(model: Model, what: str) -> None:
