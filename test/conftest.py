@@ -47,7 +47,7 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 LIVE_MODULES = {
     'test_calibrator', 'test_compensator', 'test_cups', 'test_demo', 'test_launch',
     'test_live_cli', 'test_live_instruments', 'test_live_pairing', 'test_live_parity',
-    'test_recorder', 'test_replay', 'test_sim_arm', 'test_urdf_cli',
+    'test_recorder', 'test_remaps', 'test_replay', 'test_sim_arm', 'test_urdf_cli',
 }
 
 

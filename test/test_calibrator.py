@@ -295,8 +295,8 @@ def test_live_session(tmp_path, model, poses):
         assert stop(proc) == 0, node_log(proc)[-2000:]
 
 
-def test_advice_is_one_and_the_same_in_reply_status_result_and_offline(tmp_path, model,
-                                                                        poses):
+def test_advice_is_one_and_the_same_in_reply_status_result_and_offline(
+        tmp_path, model, poses):
     """
     At 12 poses the verdict is not met: the reply, the status and rvcal calibrate agree.
 
@@ -318,6 +318,31 @@ def test_advice_is_one_and_the_same_in_reply_status_result_and_offline(tmp_path,
         assert kv['verdict'] == line and 'advice' not in kv, kv
         folder = pub.write_log(tmp_path / 'log')
         assert_offline_agrees(r, folder, MODEL, tmp_path, 0.05, session_id='s-advice')
+
+
+def test_a_poses_publisher_of_an_incompatible_qos_is_named_in_the_refusal(tmp_path):
+    """
+    A volatile publisher on /rvcal/poses never matches the latched subscription: said.
+
+    (The refusal said only "no poses to calibrate from (none captured)"; the QoS
+    mismatch was in the log alone.)
+    """
+    from sensor_msgs.msg import JointState
+    from rvcal_ros.nodes.common import QOS_STREAM
+    with _calibrator(tmp_path, 'cal_qos', tmp_path / 'results') as (proc, c):
+        assert c.wait_for_service('/rvcal/calibrate', timeout=30.0), node_log(proc)
+        r = c.call_trigger('/rvcal/calibrate', 60)
+        assert not r.success and 'no publisher on /rvcal/poses' in r.message, r.message
+        c.publisher(JointState, '/rvcal/poses', QOS_STREAM)       # volatile
+        deadline = time.monotonic() + 15.0
+        while 'cannot match' not in r.message and time.monotonic() < deadline:
+            c.spin_for(0.2)
+            r = c.call_trigger('/rvcal/calibrate', 60)
+        assert not r.success, r.message
+        assert ('1 publisher on /rvcal/poses, none usable: /cal_qos_' in r.message
+                and 'publishes with a QoS this subscription cannot match (reliable, '
+                'volatile offered, reliable, transient_local asked: Volatile publisher and '
+                'transient local subscription)' in r.message), r.message
 
 
 def test_late_start_gets_latched_poses(tmp_path, model, poses):

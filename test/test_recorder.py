@@ -23,6 +23,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.qos import ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -399,8 +400,9 @@ class BytesFeeder:
     ``make(t)``: raw JointState CDR bytes, t = seconds since start.
     """
 
-    def __init__(self, c: RosClient, topic: str, make, rate_hz: float = 200.0):
-        self.pub = c.publisher(JointState, topic, QOS_STREAM)
+    def __init__(self, c: RosClient, topic: str, make, rate_hz: float = 200.0,
+                 qos=QOS_STREAM):
+        self.pub = c.publisher(JointState, topic, qos)
         self.make, self.rate = make, rate_hz
         self.published = 0
         self._run, self._quit = threading.Event(), threading.Event()
@@ -1497,3 +1499,40 @@ def test_a_prismatic_joint_is_judged_and_logged_in_mm(tmp_path):
             assert ev['positions_mm']['slide'] > 123.0
             assert ev['positions_deg']['tilt'] == pytest.approx(30.0, abs=1e-6)
             feeder.close()
+
+
+def test_a_best_effort_driver_is_recorded_and_an_unusable_publisher_named(tmp_path):
+    """
+    A driver publishing sensor-data QoS (best effort) is captured from, as a reliable one.
+
+    (The recorder subscribed reliable: a best-effort publisher never matched, and the
+    capture said only "no data yet: no JointState received".) Before it, a publisher the
+    recorder cannot take (another type on the topic) is named in the refusal.
+    """
+    from rclpy.qos import qos_profile_sensor_data
+    ns = '/besteffort'
+    topic = f'{ns}/joint_states'
+    proc = start_recorder(tmp_path, ns)
+    with killed_at_end(proc):
+        with RosClient('besteffort') as c:
+            assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
+            wrong = c.publisher(String, topic, QOS_STREAM)
+            deadline = time.monotonic() + 15.0
+            while True:
+                r = c.call_trigger(f'{ns}/capture')
+                if 'std_msgs/msg/String' in r.message or time.monotonic() > deadline:
+                    break
+                c.spin_for(0.2)
+            assert not r.success and r.message.startswith(
+                f'no data yet: no JointState received on {topic} (1 publisher on {topic}, '
+                'none usable: /besteffort_'), r.message
+            assert 'publishes std_msgs/msg/String, not sensor_msgs/msg/JointState' in r.message
+            c.node.destroy_publisher(wrong)
+            feeder = BytesFeeder(c, topic, lambda t: pose_bytes(POSE),
+                                 qos=qos_profile_sensor_data)
+            assert feeder.pub.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+            feeder.start()
+            r = capture_until(c, f'{ns}/capture', lambda r: r.success, 20.0)
+            assert r.success and r.message.startswith('pose 0'), r.message
+            feeder.close()
+        assert stop(proc) == 0, node_log(proc)

@@ -218,7 +218,9 @@ def cmd_calibrate(args) -> int:
             raise UsageError('no SESSION given: give the sessions to calibrate offline, or '
                              'leave out --model to ask the running calibrator')
         from .live import run_client
-        return run_client('calibrate', args.service, args.timeout)
+        return run_client('calibrate', args.service, args.timeout, args.ros_args)
+    if args.ros_args:
+        raise UsageError('--ros-args is for the live calibrate (no SESSION)')
     if not args.model:
         raise UsageError('--model MODEL.yaml is required to calibrate sessions (without '
                          'SESSION: ask the running calibrator)')
@@ -601,7 +603,7 @@ def build_parser() -> argparse.ArgumentParser:
     _table_args(c)
     from .live import add_client_args
     add_client_args(c, 'calibrate', 'live (no SESSION): the running calibrator')
-    c.set_defaults(func=cmd_calibrate)
+    c.set_defaults(func=cmd_calibrate, ros_client=True)
 
     s = sub.add_parser('simulate', help='simulate a hand-guided session',
                        formatter_class=DefaultsHelpFormatter,
@@ -710,12 +712,31 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
+    """
+    Return (rvcal's arguments, the ROS arguments: ``--ros-args ...`` up to a ``--``).
+
+    The live clients take ROS arguments as a node does (``--ros-args -r __ns:=/cell2``).
+    """
+    if '--ros-args' not in argv:
+        return list(argv), []
+    i = argv.index('--ros-args')
+    j = argv.index('--', i) if '--' in argv[i:] else len(argv)
+    return argv[:i] + argv[j + 1:], argv[i:j]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv, ros_args = split_ros_args(list(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(argv)
     if not getattr(args, 'func', None):
         parser.print_help()
         return EXIT_BAD_INPUT
+    args.ros_args = ros_args
+    if ros_args and not getattr(args, 'ros_client', False):
+        parser.exit(EXIT_BAD_INPUT, f'rvcal {args.command}: error: --ros-args is for the '
+                                    'live commands (capture, discard, reset, calibrate, '
+                                    'param, status)\n')
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

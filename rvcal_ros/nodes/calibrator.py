@@ -125,7 +125,7 @@ from ..output.result import result_to_dict
 from ..output.status import status_text, status_values
 from ..yamlfile import dump_yaml, load_yaml
 from .common import (NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE, Diagnostics,
-                     ParameterError, helper_node, model_file_problem, run)
+                     ParameterError, helper_node, model_file_problem, publishers_note, run)
 from .instrument import MeasurementInbox
 
 DEFAULT_TARGET_STD = 0.05          # deg or mm, per free parameter
@@ -421,8 +421,9 @@ class Calibrator(Node):
         ok, msg = wait_for_message(String, self, topic, qos_profile=QOS_RESULT,
                                    time_to_wait=float(timeout))
         if not ok:
-            raise ParameterError(f'no URDF on {topic} within {float(timeout):g} s (is '
-                                 f'robot_state_publisher running?)')
+            seen = publishers_note(self, topic, 'std_msgs/msg/String', QOS_RESULT)
+            raise ParameterError(f'no URDF on {topic} within {float(timeout):g} s ('
+                                 + (seen or 'is robot_state_publisher running?') + ')')
         model = model_from_urdf(msg.data, p['urdf_base'], p['urdf_tip'],
                                 [float(x) for x in p['ball']], [float(x) for x in p['pivot']],
                                 float(bar), source=topic)
@@ -859,7 +860,11 @@ class Calibrator(Node):
             where = f' in session {poses.session}' if poses.session else ''
             why = (f'; {len(poses.skipped)} skipped, e.g. pose {poses.skipped[0][0]}: '
                    f'{poses.skipped[0][1]}' if poses.skipped else '')
-            raise CalibrationError(f'no poses to calibrate from (none captured{where}{why})')
+            topic = self.resolve_topic_name('poses')
+            seen = publishers_note(self, topic, 'sensor_msgs/msg/JointState', QOS_LATCHED)
+            seen = f'; {seen}' if seen else ''
+            raise CalibrationError(f'no poses to calibrate from (none captured{where}{why}'
+                                   f'{seen})')
         part = self._measured_part(poses, q, frames)
         q, frames, V, positions, skipped = part['q'], part['frames'], part['values'], \
             part['positions'], part['skipped']

@@ -34,6 +34,12 @@ QOS_RESULT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+# ... and subscribed best effort (as robot_state_publisher takes them, SensorDataQoS):
+# a best-effort subscription matches reliable and best-effort publishers alike, and a
+# driver publishing sensor-data QoS is common; the same deep queue
+QOS_STREAM_IN = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                           reliability=ReliabilityPolicy.BEST_EFFORT,
+                           durability=DurabilityPolicy.VOLATILE)
 # Services that take bursts: the default request queue (depth 10) drops the requests of a
 # burst beyond ten while the node works on one (captures waiting, a calibration running)
 QOS_SERVICE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
@@ -242,6 +248,59 @@ class Diagnostics:
         return msg
 
 
+# ============================================================================ matching
+def publishers_note(node: Node, topic: str, type_name: str, qos: QoSProfile,
+                    none_ok: bool = False) -> str:
+    """
+    Say why nothing arrives on ``topic``: no publisher, another type, an incompatible QoS.
+
+    Return '' when a publisher of ``type_name`` (``pkg/msg/Name``) with a QoS that
+    matches ``qos`` (the subscription's) is there: then it has just not sent yet, and
+    with ``none_ok`` when there is no publisher at all. A publisher DDS does not match is
+    otherwise only named in the log (rmw's "incompatible QoS" warning).
+    """
+    from rclpy.qos import QoSCompatibility, qos_check_compatible
+    try:
+        infos = node.get_publishers_info_by_topic(topic)
+    except Exception:                     # noqa: BLE001 - the graph is not there (shutdown)
+        return ''
+    if not infos:
+        return '' if none_ok else f'no publisher on {topic}'
+    who = (lambda i: f'{i.node_namespace.rstrip("/")}/{i.node_name}' if i.node_name
+           else 'a publisher')
+    wrong = [i for i in infos if i.topic_type != type_name]
+    right = [i for i in infos if i.topic_type == type_name]
+    bad = []
+    for i in right:
+        compat, why = qos_check_compatible(i.qos_profile, qos)
+        if compat == QoSCompatibility.ERROR:
+            bad.append((i, why))
+    if len(bad) < len(right):
+        return ''
+    parts = [f'{who(i)} publishes {i.topic_type}, not {type_name}' for i in wrong[:2]]
+    parts += [f'{who(i)} publishes with a QoS this subscription cannot match '
+              f'({_qos_text(i.qos_profile)} offered, {_qos_text(qos)} asked: '
+              f'{_reason(why)})' for i, why in bad[:2]]
+    return f'{len(infos)} publisher{"s" if len(infos) > 1 else ""} on {topic}, none ' \
+        f'usable: ' + '; '.join(parts)
+
+
+def _reason(why) -> str:
+    """Return rclpy's compatibility reason without its level and trailing ';'."""
+    text = ' '.join(str(why).split())
+    for level in ('ERROR:', 'WARNING:'):
+        text = text.removeprefix(level).strip()
+    return text.rstrip(';').strip()
+
+
+def _qos_text(qos: QoSProfile) -> str:
+    rel = {ReliabilityPolicy.RELIABLE: 'reliable',
+           ReliabilityPolicy.BEST_EFFORT: 'best effort'}.get(qos.reliability, 'any')
+    dur = {DurabilityPolicy.TRANSIENT_LOCAL: 'transient_local',
+           DurabilityPolicy.VOLATILE: 'volatile'}.get(qos.durability, 'any')
+    return f'{rel}, {dur}'
+
+
 # ============================================================================ helper nodes
 def helper_node(owner: Node, suffix: str) -> Node:
     """
@@ -259,6 +318,90 @@ def helper_node(owner: Node, suffix: str) -> Node:
     return Node(f'{owner.get_name()}_{suffix}', namespace=owner.get_namespace(),
                 context=owner.context, use_global_arguments=False,
                 start_parameter_services=False)
+
+
+# ============================================================================ remaps
+def ros_args_remaps(args: list[str]) -> list[tuple[int, str]]:
+    """Return (index in ``args``, rule) of every ``-r``/``--remap`` rule of ``--ros-args``."""
+    found, inside = [], False
+    for i, a in enumerate(args):
+        if a == '--ros-args':
+            inside = True
+        elif a == '--':
+            inside = False
+        elif inside and a in ('-r', '--remap') and i + 1 < len(args):
+            found.append((i + 1, args[i + 1]))
+    return found
+
+
+def _split_rule(rule: str) -> tuple[str, str, str]:
+    """Return (node prefix or '', from, to) of a remap rule ``[node:]from:=to``."""
+    lhs, _, to = rule.partition(':=')
+    prefix, colon, name = lhs.rpartition(':')
+    return (prefix, name, to) if colon else ('', lhs, to)
+
+
+def undo_shell_tilde(args: list[str], private_names: Iterable[str]) -> tuple[list[str], list]:
+    """
+    Give back the ``~`` a shell expanded in a remap of one of the node's private names.
+
+    An unquoted ``-r ~/trajectory_out:=/ctrl/joint_trajectory`` reaches the node as ``-r
+    /home/me/trajectory_out:=...`` (bash expands a word's leading ``~``), a rule that
+    matches nothing, so the remap would silently do nothing. A rule whose left side is
+    ``$HOME/<one of private_names>`` is taken as the ``~/<name>`` it was written as.
+    Return (the arguments, [(as received, as taken)]).
+    """
+    home = os.path.expanduser('~').rstrip('/')
+    private = set(private_names)
+    if not home or not private:
+        return list(args), []
+    out, fixed = list(args), []
+    for i, rule in ros_args_remaps(out):
+        prefix, name, to = _split_rule(rule)
+        if name.startswith(home + '/') and name[len(home) + 1:] in private:
+            out[i] = (f'{prefix}:' if prefix else '') + f'~/{name[len(home) + 1:]}:={to}'
+            fixed.append((rule, out[i]))
+    return out, fixed
+
+
+def node_names(node: Node) -> set[str]:
+    """Return the resolved names of the node's (and its helper nodes') topics and services."""
+    names = set()
+    for n in [node, *getattr(node, 'side_nodes', ())]:
+        names.update(e.topic_name for e in (*n.publishers, *n.subscriptions))
+        names.update(e.srv_name for e in n.services)
+    return names
+
+
+def unmatched_remaps(node: Node, args: list[str]) -> list[str]:
+    """
+    Return a warning for each remap rule of ``args`` that renamed none of the node's names.
+
+    A rule applies when its node prefix (if any) is this node's name; it took effect when
+    the name it maps to is one of the node's resolved names. One that did not names what
+    its left side expands to and the node's names of the same last part (``joint_states``
+    in the namespace ``/rvcal`` is ``/rvcal/joint_states``, not ``/joint_states``).
+    """
+    names = node_names(node)
+    warnings = []
+    for _, rule in ros_args_remaps(args):
+        prefix, name, to = _split_rule(rule)
+        if prefix and prefix != node.get_name() or name.startswith('__'):
+            continue
+        try:
+            src = node.resolve_topic_name(name, only_expand=True)
+            dst = node.resolve_topic_name(to, only_expand=True)
+        except Exception:                 # noqa: BLE001 - rcl refused it at init already
+            continue
+        if dst in names:
+            continue
+        base = src.rsplit('/', 1)[-1]
+        near = sorted(n for n in names if n.rsplit('/', 1)[-1] == base)
+        warnings.append(
+            f'the remap {rule!r} renames nothing: {name} is {src} for this node, which has '
+            f'no such topic or service' + (f' (it has {", ".join(near)}: write -r '
+                                           f'{near[0]}:={to})' if near else ''))
+    return warnings
 
 
 # ============================================================================ main loop
@@ -358,8 +501,10 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None,
     and exit 2.
     """
     prog = name or f'rvcal_{getattr(node_factory, "__name__", "node").lower()}'
+    args, tilde = undo_shell_tilde(list(args if args is not None else sys.argv),
+                                   getattr(node_factory, 'PRIVATE_NAMES', ()))
     try:
-        rclpy.init(args=args if args is not None else sys.argv)
+        rclpy.init(args=args)
     except RCLError as exc:
         print(f'{prog}: error: {_rcl_message(exc)}', file=sys.stderr)
         return 2
@@ -369,6 +514,11 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None,
     code = 0
     try:
         node = node_factory()
+        for got, taken in tilde:
+            node.get_logger().warning(f'the remap {got!r} is taken as {taken!r} (the shell '
+                                      f'expanded its ~: quote the rule)')
+        for warning in unmatched_remaps(node, args):
+            node.get_logger().warning(warning)
         kind = getattr(node, 'side_executor', 'single')
         for side in getattr(node, 'side_nodes', ()):
             spinners.append(Spinner(side, kind).start())

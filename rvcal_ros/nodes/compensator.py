@@ -28,9 +28,11 @@ Parameters (read-only, set at start): ``tcp`` ('' for the calibration's ball cen
 [x, y, z] mm in the tip frame), ``position_only``, ``tolerance_mm``, ``tolerance_deg``,
 ``max_correction_deg``, ``max_rate_gain``.
 
-Run: ``rvcal_compensator --ros-args -r __ns:=/rvcal -r ~/trajectory_out:=/scaled_joint_
-trajectory_controller/joint_trajectory -p tcp:=[0.0,0.0,150.0]`` (the namespace is
-``rvcal`` by default).
+Run: ``rvcal_compensator --ros-args -r '~/trajectory_out:=/scaled_joint_trajectory_
+controller/joint_trajectory' -p 'tcp:=[0.0,0.0,150.0]'`` (the namespace is ``rvcal`` by
+default). Quoted: a shell makes an unquoted ``~/`` the home folder; a rule of the
+trajectories' names so expanded is taken back as ``~/...`` (:data:`PRIVATE_NAMES`, in
+:func:`rvcal_ros.nodes.common.run`), and any rule that renames nothing is warned about.
 """
 from __future__ import annotations
 
@@ -50,7 +52,7 @@ from ..errors import RvcalError
 from ..output.result import result_models
 from ..yamlfile import load_yaml
 from .common import (NAMESPACE, QOS_RESULT, Diagnostics, ParameterError, declare,
-                     diagnostic_status, run)
+                     diagnostic_status, publishers_note, run)
 
 QOS_TRAJECTORY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                             reliability=ReliabilityPolicy.RELIABLE,
@@ -127,6 +129,9 @@ def corrected_message(msg, cols, path) -> JointTrajectory:
 
 
 class Compensator(Node):
+    # its private names (``~/...``): a remap of them that a shell expanded is given back
+    PRIVATE_NAMES = ('trajectory_in', 'trajectory_out')
+
     def __init__(self):
         super().__init__('compensator', namespace=NAMESPACE)
         ro = {'read_only': True}
@@ -256,11 +261,19 @@ class Compensator(Node):
                        'no calibration yet: trajectories will be withheld')
         else:
             level, message = OK, 'calibration received, waiting for a trajectory'
+        if self.models is None and not self.calibration_error:
+            # a publisher DDS does not match (a volatile one) would otherwise go unsaid
+            seen = publishers_note(self, self.resolve_topic_name('calibration'),
+                                   'std_msgs/msg/String', QOS_RESULT, none_ok=True)
+            message += f' ({seen})' if seen else ''
+        inputs = publishers_note(self, self.resolve_topic_name('~/trajectory_in'),
+                                 'trajectory_msgs/msg/JointTrajectory', QOS_TRAJECTORY,
+                                 none_ok=True)
         cal = self.models[0].name if self.models else 'none'
         values = {'calibration': cal, 'calibration_error': self.calibration_error or '-',
                   'tcp': 'ball centre' if self.tcp is None else ','.join(map(str, self.tcp)),
                   'orientation': 'no' if self.position_only else 'yes', **self.counts,
-                  'last_trajectory': self.last or '-'}
+                  'last_trajectory': self.last or '-', 'trajectory_in': inputs or 'ok'}
         self.diagnostics.publish([diagnostic_status(self.get_fully_qualified_name(), level,
                                                     message, values, cal)])
 

@@ -4,7 +4,9 @@ Recorder node: captures still poses of a hand-guided arm and logs the session (M
 Node ``/rvcal/recorder`` (``Node('recorder', namespace='rvcal')``). Names:
 
 - subscribes ``/joint_states`` (absolute, as robot drivers publish it; remap with
-  ``--ros-args -r /joint_states:=/my_arm/joint_states``) and, logged only, the
+  ``--ros-args -r /joint_states:=/my_arm/joint_states``; best effort, so that reliable
+  and sensor-data publishers alike are taken; a capture with nothing received says
+  why, from the graph: no publisher, another type, an incompatible QoS) and, logged only, the
   calibrator's latched outputs ``calibration``, ``markers`` and ``robot_description``
   (-> ``/rvcal/calibration`` ...: a playback shows them);
 - offers services ``capture``, ``discard_last``, ``reset`` (std_srvs/Trigger) and
@@ -118,9 +120,9 @@ from ..measurement import measurement_of
 from ..model import load_model
 from ..poses.window import WindowRefusal, describe_stamps, judge_window
 from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE,
-                     QOS_STREAM, Diagnostics, ParameterError, Spec, declare_spec,
-                     diagnostic_status, helper_node, model_file_problem, run,
-                     validate_parameters)
+                     QOS_STREAM, QOS_STREAM_IN, Diagnostics, ParameterError, Spec,
+                     declare_spec, diagnostic_status, helper_node, model_file_problem,
+                     publishers_note, run, validate_parameters)
 from .instrument import InstrumentInput, InstrumentRefusal, measurement_still_spec, role_spec
 
 # the calibrator's latched outputs the session log keeps: topic key -> message type
@@ -390,7 +392,7 @@ class Recorder(Node):
         self.side_nodes = [self.stream_node]
         self.sub = self.stream_node.create_subscription(
             JointState, self.resolve_topic_name('/joint_states'), self._on_joint_state,
-            QOS_STREAM, raw=True)
+            QOS_STREAM_IN, raw=True)
         # the calibrator's latched outputs, logged only (a playback shows them)
         self.logged = {key: self.create_subscription(
             cls, key, functools.partial(self._on_logged, key), QOS_RESULT, raw=True)
@@ -702,7 +704,9 @@ class Recorder(Node):
             bad = {k: (self._bad_t[k], self._bad_why[k]) for k in MALFORMED_KINDS}
         topic = self.topics['joint_states']
         if received == 0:
-            raise Refusal(f'no data yet: no JointState received on {topic}')
+            why = publishers_note(self, topic, JOINT_STATE, QOS_STREAM_IN)
+            raise Refusal(f'no data yet: no JointState received on {topic}'
+                          + (f' ({why})' if why else ''))
         for kind in REFUSING_KINDS:
             t_bad, why = bad[kind]
             if t_bad and t_bad >= mono - window_ns:
