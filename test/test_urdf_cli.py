@@ -188,3 +188,26 @@ def test_import_from_a_latched_topic(tmp_path):
     assert empty.returncode == 2
     assert 'no URDF arrived on /nobody_publishes within 1 s' in empty.stderr
     assert not (tmp_path / 'n.yaml').exists()
+
+
+def test_import_names_a_robot_description_publisher_it_cannot_match(tmp_path):
+    """A volatile /robot_description publisher: the refusal says so (it said only "none")."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from ros_helpers import RosClient, ros_env
+    cmd = [sys.executable, '-m', 'rvcal_ros.cli', 'import', '--topic', '/volatile_urdf',
+           *IMPORT, '--out', str(tmp_path / 'm.yaml'), '--timeout', '5']
+    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+    with RosClient('volatile_urdf') as c:
+        c.publisher(String, '/volatile_urdf', qos)
+        proc = subprocess.Popen(cmd, env=ros_env(tmp_path), stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        assert c.spin_until(lambda: proc.poll() is not None, 60.0)
+    err = proc.stderr.read()
+    assert proc.returncode == 2, err
+    assert 'no URDF arrived on /volatile_urdf within 5 s' in err, err
+    assert 'publishes with a QoS this subscription cannot match (reliable, volatile ' \
+        'offered, reliable, transient_local asked' in err, err
+    assert not (tmp_path / 'm.yaml').exists()

@@ -119,6 +119,7 @@ def read_topic(topic: str, timeout: float) -> str:
     ctx = Context()
     rclpy.init(context=ctx)
     got: list[str] = []
+    seen = ''
     try:
         node = Node(f'rvcal_import_{os.getpid()}', context=ctx)
         ex = SingleThreadedExecutor(context=ctx)
@@ -129,6 +130,10 @@ def read_topic(topic: str, timeout: float) -> str:
         deadline = time.monotonic() + timeout
         while not got and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=min(0.1, max(deadline - time.monotonic(), 0.0)))
+        # a publisher seen but not matched (a volatile one): say so in the refusal
+        from ..nodes.common import publishers_note
+        seen = '' if got else publishers_note(node, node.resolve_topic_name(topic),
+                                              'std_msgs/msg/String', qos)
         ex.shutdown(timeout_sec=1.0)
         node.destroy_node()
     finally:
@@ -136,7 +141,8 @@ def read_topic(topic: str, timeout: float) -> str:
     if not got:
         raise UrdfInputError(
             f'no URDF arrived on {topic} within {timeout:g} s (ROS_DOMAIN_ID '
-            f'{os.environ.get("ROS_DOMAIN_ID", "0")}; is robot_state_publisher running?)')
+            f'{os.environ.get("ROS_DOMAIN_ID", "0")}; '
+            + (seen or 'is robot_state_publisher running?') + ')')
     return got[-1]
 
 
