@@ -13,6 +13,7 @@ import re
 import shlex
 import signal
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -20,6 +21,11 @@ import pytest
 from ros_helpers import MODEL, REPO, VENV, RosClient, ros_env
 
 TIMEOUT = 25.0
+
+
+def rvcal(tmp, *args):
+    return subprocess.run([sys.executable, '-m', 'rvcal_ros.cli', *args], cwd=str(tmp),
+                          env=ros_env(tmp), capture_output=True, text=True, timeout=60)
 
 
 def documented(page: str, start: str) -> str:
@@ -182,3 +188,38 @@ def test_recorder_calibrator_and_sim_arm_remap_as_documented(tmp_path, shell):
             'write -r /joint_states:=/arm/js' in line, line
         rest = ''.join(shell.log(k) for k in (k_readme, k_ns, k_own, k_cal, k_sim))
         assert 'renames nothing' not in rest, rest
+
+
+def test_the_instrument_topics_remap_as_the_others(tmp_path, shell):
+    """A tracker model: its topic remapped by full name, /NS/measurements with __ns."""
+    from instrument_helpers import POINT_TOPIC, instrument_model
+    model = shlex.quote(instrument_model(tmp_path, 'point'))
+    logs = shlex.quote(str(tmp_path / 'logs'))
+    with RosClient('remap_instrument') as c:
+        k_rec = shell.start(f'rvcal_recorder --ros-args -p model_file:={model} '
+                            f'-p log_dir:={logs} -r __ns:=/cell5 '
+                            f'-r {POINT_TOPIC}:=/laser/point')
+        k_cal = shell.start(f'rvcal_calibrator --ros-args -p model_file:={model} '
+                            f'-p log_dir:={logs} -r __ns:=/cell5')
+        k_sim = shell.start(f'rvcal_sim_arm --ros-args -p model_file:={model} '
+                            '-r __ns:=/cell5 -r /joint_states:=/cell5/joint_states '
+                            f'-r {POINT_TOPIC}:=/laser/point')
+        wait_names(c, shell, k_rec, '/cell5/recorder_stream', sub=['/laser/point'])
+        wait_names(c, shell, k_rec, '/cell5/recorder', pub=['/cell5/measurements'])
+        wait_names(c, shell, k_cal, '/cell5/calibrator_inputs',
+                   sub=['/cell5/measurements', '/cell5/poses'])
+        wait_names(c, shell, k_sim, '/cell5/sim_arm',
+                   pub=['/laser/point', '/cell5/joint_states'])
+        logs_text = ''.join(shell.log(k) for k in (k_rec, k_cal, k_sim))
+        assert 'renames nothing' not in logs_text, logs_text
+        # rvcal param reaches the simulated arm and the instrument's parameters too
+        into = ['--ros-args', '-r', '__ns:=/cell5']
+        got = rvcal(tmp_path, 'param', 'get', 'sim_arm', 'measurement_rate_hz', *into)
+        assert got.returncode == 0 and float(got.stdout) == 100.0, got.stderr
+        got = rvcal(tmp_path, 'param', 'set', 'sim_arm', 'measurement_publish', 'false',
+                    *into)
+        assert got.returncode == 0, got.stderr
+        assert got.stdout.strip() == '/cell5/sim_arm: measurement_publish = false'
+        got = rvcal(tmp_path, 'param', 'set', 'recorder', 'measurement_still_mm', '0',
+                    *into)
+        assert got.returncode == 3 and 'measurement_still_mm' in got.stderr, got.stderr
