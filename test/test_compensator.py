@@ -162,3 +162,37 @@ def test_bad_parameters_exit_2_in_one_line(tmp_path, param, words):
     assert proc.returncode == 2, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if 'error' in ln]
     assert len(lines) == 1 and words in lines[0], proc.stderr
+
+
+def test_publishers_it_cannot_match_are_named_in_its_status(tmp_path):
+    """
+    A volatile calibration and a best-effort trajectory publisher: both said in the status.
+
+    (Neither ever matched, and the status said only "no calibration yet".)
+    """
+    from rclpy.qos import qos_profile_sensor_data
+    proc = start_node(NODE, {}, tmp_path, ros_args=['-r', '__ns:=/qos'])
+    try:
+        with RosClient('compensator_qos') as c:
+            diag = c.collect(DiagnosticArray, '/diagnostics', QOS_STATUS)
+            c.publisher(String, '/qos/calibration', QOS_TRAJECTORY)          # volatile
+            c.publisher(JointTrajectory, '/qos/compensator/trajectory_in',
+                        qos_profile_sensor_data)                              # best effort
+
+            def said():
+                mine = [s for m in diag for s in m.status if s.name == '/qos/compensator']
+                if not mine:
+                    return False
+                kv = {v.key: v.value for v in mine[-1].values}
+                return ('cannot match' in mine[-1].message
+                        and 'cannot match' in kv.get('trajectory_in', ''))
+            assert c.spin_until(said, TIMEOUT), (node_log(proc), diag[-1:] and diag[-1])
+            st = [s for m in diag for s in m.status if s.name == '/qos/compensator'][-1]
+            assert st.message.startswith('no calibration yet') and \
+                'transient_local asked: Volatile publisher and transient local ' \
+                'subscription' in st.message, st.message
+            kv = {v.key: v.value for v in st.values}
+            assert 'best effort, volatile offered, reliable, volatile asked' in \
+                kv['trajectory_in'], kv
+    finally:
+        assert stop(proc) == 0, node_log(proc)[-2000:]
