@@ -18,6 +18,7 @@ from rvcal_ros.simulate import simulate_session
 
 from conftest import ROOT
 from ros_helpers import (MODEL, RosClient, assert_offline_agrees, calibrate_offline, node_log,
+                         result_of_reply,
                          ros_env, start_node, stop)
 
 CAL = 'rvcal_ros.nodes.calibrator'
@@ -293,6 +294,56 @@ def test_live_session(tmp_path, model, poses):
         assert yaml.safe_load(files[0].read_text())['rvcal_result'] == 1
     finally:
         assert stop(proc) == 0, node_log(proc)[-2000:]
+
+
+def test_advice_is_one_and_the_same_in_reply_status_result_and_offline(
+        tmp_path, model, poses):
+    """
+    At 12 poses the verdict is not met: the reply, the status and rvcal calibrate agree.
+
+    (The reply used to say "other placements of the pivot ... (rvcal plan --setups N)"
+    while the status, a second later, said "10 more poses here: ... mm".)
+    """
+    with _calibrator(tmp_path, 'cal_advice', tmp_path / 'results',
+                     {'target_accuracy': 0.05}) as (proc, c):
+        status = _status(c)
+        pub = Publisher(c, model, session='s-advice')
+        assert pub.subscribed()
+        _capture_all(c, status, pub, poses[:12])
+        r = c.call_trigger('/rvcal/calibrate', 60)
+        assert r.success, r.message
+        line = result_of_reply(r.message)['verdict']['line']
+        assert line in r.message and 'rvcal plan --setups' not in line, r.message
+        assert 'more poses here' in line or 'add a placement' in line, line
+        kv = _wait_status(c, status, lambda kv: 'verdict' in kv)
+        assert kv['verdict'] == line and 'advice' not in kv, kv
+        folder = pub.write_log(tmp_path / 'log')
+        assert_offline_agrees(r, folder, MODEL, tmp_path, 0.05, session_id='s-advice')
+
+
+def test_a_poses_publisher_of_an_incompatible_qos_is_named_in_the_refusal(tmp_path):
+    """
+    A volatile publisher on /rvcal/poses never matches the latched subscription: said.
+
+    (The refusal said only "no poses to calibrate from (none captured)"; the QoS
+    mismatch was in the log alone.)
+    """
+    from sensor_msgs.msg import JointState
+    from rvcal_ros.nodes.common import QOS_STREAM
+    with _calibrator(tmp_path, 'cal_qos', tmp_path / 'results') as (proc, c):
+        assert c.wait_for_service('/rvcal/calibrate', timeout=30.0), node_log(proc)
+        r = c.call_trigger('/rvcal/calibrate', 60)
+        assert not r.success and 'no publisher on /rvcal/poses' in r.message, r.message
+        c.publisher(JointState, '/rvcal/poses', QOS_STREAM)       # volatile
+        deadline = time.monotonic() + 15.0
+        while 'cannot match' not in r.message and time.monotonic() < deadline:
+            c.spin_for(0.2)
+            r = c.call_trigger('/rvcal/calibrate', 60)
+        assert not r.success, r.message
+        assert ('1 publisher on /rvcal/poses, none usable: /cal_qos_' in r.message
+                and 'publishes with a QoS this subscription cannot match (reliable, '
+                'volatile offered, reliable, transient_local asked: Volatile publisher and '
+                'transient local subscription)' in r.message), r.message
 
 
 def test_late_start_gets_latched_poses(tmp_path, model, poses):
