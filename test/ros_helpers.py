@@ -101,6 +101,22 @@ def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 10.
     return proc.returncode
 
 
+def wait_until(predicate: Callable[[], bool], timeout: float = 10.0,
+               period: float = 0.05) -> bool:
+    """Poll a condition without ROS (a file written, a log line, a process gone) until true."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(period)
+    return True
+
+
+def log_says(proc: subprocess.Popen, text: str, timeout: float = 20.0) -> bool:
+    """Wait until a node's log holds ``text`` (its output reaches the file when written)."""
+    return wait_until(lambda: text in node_log(proc), timeout)
+
+
 def spin_until(executor, predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
     deadline = time.monotonic() + timeout
     while not predicate():

@@ -12,7 +12,7 @@ from std_msgs.msg import Bool, Int32
 from rvcal_ros.bag.cdr import decode_joint_state
 from rvcal_ros.model import load_model
 from rvcal_ros.nodes.common import QOS_RESULT, QOS_STREAM
-from ros_helpers import MODEL, RosClient, node_log, start_node, stop
+from ros_helpers import MODEL, REPO, RosClient, log_says, node_log, start_node, stop
 
 RATE = 250.0
 
@@ -44,9 +44,8 @@ def rig(tmp_path_factory):
 def test_publishes_model_joints_at_the_rate(rig):
     c, sim, rec, tmp, truth, states, holding, hold_index = rig
     n0 = len(states)
-    c.spin_for(2.0)
-    rate = (len(states) - n0) / 2.0
-    assert 0.7 * RATE < rate < 1.2 * RATE, rate
+    # the stream keeps coming; its rate is measured in bench/bench_sim_arm.py, not here
+    assert c.spin_until(lambda: len(states) >= n0 + int(RATE), 30.0), (len(states) - n0)
     msg = decode_joint_state(states[-1])
     assert list(msg.names) == load_model(MODEL).joint_names
     assert np.all(np.isfinite(msg.position))
@@ -159,8 +158,8 @@ def test_unmodelled_errors_are_parameters_and_in_the_truth(tmp_path):
         with RosClient() as c:
             states = c.collect(JointState, '/joint_states', QOS_STREAM, raw=True)
             assert c.spin_until(lambda: len(states) > 5, 20.0), node_log(sim)
-        assert 'backlash 0.05 deg, compliance 0.002 deg/(N m), bent link 0.03 deg' in \
-            node_log(sim)
+        said = 'backlash 0.05 deg, compliance 0.002 deg/(N m), bent link 0.03 deg'
+        assert log_says(sim, said), node_log(sim)
         t = load_model(truth)
         assert t.get('J2.compliance') == 0.002 and abs(t.get('J3.beta') - 0.03) < 1e-9
     finally:
@@ -181,3 +180,37 @@ def test_bad_unmodelled_parameters_exit_2(tmp_path, params, text):
                        text=True, timeout=60)
     assert p.returncode == 2, p.stderr
     assert text in p.stderr and 'Traceback' not in p.stderr
+
+
+def test_a_hold_reads_the_measured_value_of_the_offline_simulation(tmp_path):
+    """
+    At a hold the instrument reads the hold's measured value (its noise drawn once).
+
+    As ``rvcal simulate`` writes it: a capture averages its window's samples, and that
+    must not average the model's ``sigma_mm`` away (the live point demo's calibration
+    said "is noise_deg or sigma_mm set too high?" of the shipped model when it did).
+    """
+    from geometry_msgs.msg import PointStamped
+
+    from rvcal_ros.simulate import Unmodelled, parse_bent_link, simulate_session
+    point = str(REPO / 'config' / 'rv3aj_paper_point.yaml')
+    deg, named = parse_bent_link('')
+    sim = simulate_session(load_model(point), 3, 5, rate_hz=100.0, hold_s=1.0,
+                           speed_deg_s=60.0, return_to_start=True,
+                           unmodelled=Unmodelled(0.0, 0.0, deg, named))
+    want = np.asarray(sim.values) / 1000.0                     # m, per hold
+    proc = start_node('rvcal_ros.nodes.sim_arm',
+                      {'model_file': point, 'rate_hz': 100.0, 'n_poses': 3, 'seed': 5,
+                       'hold_s': 1.0, 'speed_deg_s': 60.0, 'measurement_noise_mm': 0.0},
+                      tmp_path)
+    try:
+        with RosClient() as c:
+            got = c.collect(PointStamped, '/tracker/point', QOS_STREAM)
+
+            def seen(h):
+                return any(np.allclose([m.point.x, m.point.y, m.point.z], want[h],
+                                       rtol=0, atol=1e-9) for m in got)
+            assert c.spin_until(lambda: seen(0) and seen(1), 40.0), \
+                (len(got), node_log(proc)[-2000:])
+    finally:
+        assert stop(proc) == 0

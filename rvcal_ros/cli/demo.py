@@ -259,7 +259,8 @@ def instrument_variant(model, kind: str):
 
     The robot (joints, tool) as it is, its free robot parameters kept; ``point``: no
     pivot or bar, the sensor frame estimated (``frame: auto``); ``distance``: the pivot
-    as the one station (free as before), an absolute reading (length0 0, held).
+    as the one station (free as before), an absolute reading (length0 0, held). For the
+    paper's robot these are config/rv3aj_paper_point.yaml and rv3aj_paper_distance.yaml.
     """
     from ..model.robot import model_from_dict
     d = model.to_dict()
@@ -275,6 +276,9 @@ def instrument_variant(model, kind: str):
         d.pop('pivot', None)
         d['measurement']['frame'] = 'auto'
         station = []
+        # the estimated frame's rotation takes up a rotation about the first axis (the
+        # base z): its offset stays nominal, so the set is identifiable as it stands
+        robot = [n for n in robot if n != f'{model.joint_names[0]}.theta_offset']
     else:
         station = [n for n in model.free if n.startswith('pivot.')]
     d['free'] = 'auto' if model.free_auto else robot + station

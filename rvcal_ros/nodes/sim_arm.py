@@ -30,7 +30,10 @@ instrument publishes geometry_msgs/PointStamped (m) in the sensor frame of the t
 (``frame_id`` ``measurement_frame``), a ``distance`` one sensor_msgs/Range (``range``, m,
 from the station of the current setup), each the truth's value at the true pose of that
 sample plus N(0, ``measurement_noise_mm``) per component (default the model's
-``sigma_mm``), stamped by the node clock like the joint states. For the tests two of its
+``sigma_mm``); at a hold the value is the hold's measured one (the truth's plus the
+model's ``sigma_mm`` once per hold, as ``rvcal simulate`` writes it), so that a capture,
+which averages the samples of its window, carries the noise the model says. Samples are
+stamped by the node clock like the joint states. For the tests two of its
 parameters are settable at run time: ``measurement_publish`` (false: the instrument
 stops publishing) and ``measurement_jitter_mm`` (> 0: every sample is off by a uniform
 draw of up to that much per component, a shaking target). The instrument's QoS is
@@ -225,6 +228,11 @@ class SimArm(Node):
         setups[start:] = hold_setup[0]
         setups = np.where(on >= 0, on, setups)
         self.meas_values = kind.predict(sim.truth, sim.true_q, setups)       # (S, k) mm
+        # a hold reads the hold's measured value (its noise drawn once, sigma_mm), as
+        # offline (simulate.instrument_stream): averaging a window of samples must not
+        # average the model's noise away
+        for h, (a, b) in enumerate(sim.holds):
+            self.meas_values[a:b] = sim.values[h]
         self.meas_noise = float(noise)
         self._meas_rng = np.random.default_rng(seed + 104729)
         self.meas_pub = self.create_publisher(

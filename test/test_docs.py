@@ -1,0 +1,246 @@
+"""
+Every command block of docs/*.md, run page by page as a reader would type it.
+
+A command block is a fenced block (```sh or unlabelled) or an indented one whose first
+command is one of rvcal's (``rvcal``, ``rvcal_<node>``), ``ros2``, ``make`` or ``mkdir``;
+a YAML, Python or CSV block, or the code layout in method.md, is not. The blocks are
+found anew on every run, so a block a page gains is run too. A block is left out only
+when the line just before it (blank lines aside) says why::
+
+    <!-- docs-test: skip: REASON -->
+
+Each page runs in a fresh folder holding a copy of ``config/`` and the example files the
+pages name for a reader's own (made with rvcal itself, once): ``robot.urdf`` (the example
+UR5e), ``SESSION`` (a simulated session of it), ``result.yaml`` and ``RESULT.yaml`` (its
+calibration), ``program.yaml`` (planned joint targets). Read as in a synopsis,
+``[--...]`` parts are optional and left out, and ``SESSION...`` is one session. A line
+ending in ``&``, or starting a node (``rvcal_recorder`` ...), starts a background process;
+after the block's commands each of them must still run and show on the ROS graph, then
+it is stopped (SIGTERM) and must exit 0. ``ros2 param set`` runs through a stand-in
+(the ros2 CLI is not on PyPI); ``ros2 launch`` is not (test_launch.py covers the file).
+"""
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ros_helpers import REPO, RosClient, ros_env
+
+SKIP = re.compile(r'<!--\s*docs-test:\s*skip:\s*(.+?)\s*-->')
+COMMAND = re.compile(r'(rvcal(_\w+)?|ros2|make|mkdir)$')
+NODES = re.compile(r'rvcal_(recorder|calibrator|sim_arm|compensator|replay)$')
+PAGES = sorted((REPO / 'docs').glob('*.md'))
+
+ROS2_STANDIN = '''#!{python}
+"""The part of the ros2 CLI the docs use: ros2 param set NODE NAME VALUE."""
+import sys
+import yaml
+import rclpy
+from rclpy.parameter import Parameter
+from rcl_interfaces.srv import SetParameters
+args = sys.argv[1:]
+if args[:2] != ['param', 'set'] or len(args) != 5:
+    sys.exit('ros2 stand-in: only "ros2 param set NODE NAME VALUE"')
+node_name, name, text = args[2:]
+rclpy.init()
+node = rclpy.create_node('ros2_param_standin')
+client = node.create_client(SetParameters, node_name + '/set_parameters')
+if not client.wait_for_service(timeout_sec=15.0):
+    sys.exit('Parameter service for ' + node_name + ' not found')
+value = yaml.safe_load(text)
+req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+future = client.call_async(req)
+rclpy.spin_until_future_complete(node, future, timeout_sec=15.0)
+res = future.result().results[0] if future.done() else None
+if res is None or not res.successful:
+    sys.exit('Setting parameter failed: ' + (res.reason if res else 'no reply'))
+print('Set parameter successful')
+'''
+
+
+def command_blocks(text: str) -> list[tuple[int, str | None, list[str]]]:
+    """Return (line number, skip reason or None, commands) of every command block."""
+    lines = text.splitlines()
+    found, i = [], 0
+    while i < len(lines):
+        raw, body, start = lines[i], None, i
+        fence = re.match(r'```\s*([a-z]*)\s*$', raw)
+        if fence:
+            j = i + 1
+            while j < len(lines) and not lines[j].startswith('```'):
+                j += 1
+            if fence.group(1) in ('', 'sh', 'bash', 'shell', 'console'):
+                body = lines[i + 1:j]
+            i = j + 1
+        elif raw.startswith('    ') and raw.strip() and (i == 0 or not lines[i - 1].strip()):
+            j = i
+            while j < len(lines) and (lines[j].startswith('    ') or not lines[j].strip()):
+                j += 1
+            body = [x[4:] for x in lines[i:j]]
+            i = j
+        else:
+            i += 1
+            continue
+        commands = join_lines(body or [])
+        if not commands or not COMMAND.match(commands[0].split()[0]):
+            continue
+        k = start - 1
+        while k >= 0 and not lines[k].strip():
+            k -= 1
+        skip = SKIP.search(lines[k]) if k >= 0 else None
+        found.append((start + 1, skip.group(1) if skip else None, commands))
+    return found
+
+
+def join_lines(body: list[str]) -> list[str]:
+    """Return the block's commands: continuations joined, comments and [...] parts dropped."""
+    commands, line = [], ''
+    for raw in body:
+        part = raw.split('#', 1)[0].rstrip() if not raw.lstrip().startswith('#') else ''
+        if part.endswith('\\'):
+            line += part[:-1] + ' '
+            continue
+        line += part
+        if line.strip():
+            commands.append(line)
+        line = ''
+    if line.strip():
+        commands.append(line)
+    out = []
+    for cmd in commands:
+        while True:                         # optional parts, nested ones too
+            shorter = re.sub(r'\[--[^\[\]]*\]', '', cmd)
+            if shorter == cmd:
+                break
+            cmd = shorter
+        cmd = ' '.join(cmd.replace('SESSION...', 'SESSION').split())
+        if cmd:
+            out.append(cmd)
+    return out
+
+
+def test_blocks_are_found_joined_and_skipped_only_with_a_reason():
+    text = ('x\n\n    rvcal a --b \\\n        c   # note\n    rvcal d [--e F] -p x:=[1,2]\n\n'
+            '```yaml\nrvcal: 1\n```\n\n    rvcal_ros/model/   the layout\n\n'
+            '<!-- docs-test: skip: needs a UR controller -->\n\n```sh\nros2 launch x y\n'
+            '```\n```\nrvcal e SESSION...\n```\n')
+    assert command_blocks(text) == [(3, None, ['rvcal a --b c', 'rvcal d -p x:=[1,2]']),
+                                    (15, 'needs a UR controller', ['ros2 launch x y']),
+                                    (18, None, ['rvcal e SESSION'])]
+
+
+@pytest.fixture(scope='module')
+def examples(tmp_path_factory):
+    """A folder with config/ and the example files the pages name, made with rvcal."""
+    home = tmp_path_factory.mktemp('doc_examples')
+    shutil.copytree(REPO / 'config', home / 'config')
+    env = _env(home.parent)
+    shutil.copy(home / 'config' / 'ur5e.urdf', home / 'robot.urdf')
+    (home / 'work').mkdir()          # as the README's first command makes it
+    for cmd in ('rvcal import config/ur5e.urdf --base base_link --tip tool0 --ball 0,0,120 '
+                '--pivot 500,-200,80 --bar 400 --out ur.yaml',
+                'rvcal simulate --model ur.yaml --out SESSION --poses 40',
+                'rvcal calibrate SESSION --model ur.yaml --out result.yaml',
+                'rvcal plan --model ur.yaml --poses 5 --out program.yaml'):
+        p = subprocess.run(cmd, shell=True, cwd=str(home), env=env, capture_output=True,
+                           text=True, timeout=300)
+        assert p.returncode == 0, f'{cmd}\n{p.stderr[-2000:]}'
+    shutil.copy(home / 'result.yaml', home / 'RESULT.yaml')
+    return home
+
+
+def _env(tmp: Path) -> dict:
+    env = ros_env(tmp)
+    bin_dir = tmp / 'standin_bin'
+    bin_dir.mkdir(exist_ok=True)
+    ros2 = bin_dir / 'ros2'
+    ros2.write_text(ROS2_STANDIN.format(python=sys.executable))
+    ros2.chmod(0o755)
+    env['PATH'] = os.pathsep.join([str(Path(sys.executable).parent), str(bin_dir),
+                                   env.get('PATH', '')])
+    return env
+
+
+def _on_graph(c: RosClient, name: str) -> bool:
+    return any(n.endswith(name) for n, _ in c.node.get_node_names_and_namespaces())
+
+
+def _runnable(page: Path) -> list:
+    return [(n, cmds) for n, skip, cmds in command_blocks(page.read_text(encoding='utf-8'))
+            if skip is None]
+
+
+WITH_BLOCKS = [p for p in PAGES if _runnable(p)]
+
+
+def test_the_pages_hold_command_blocks_to_run():
+    assert {'handover', 'real-cells', 'ros-interface', 'urdf'} <= {p.stem for p in WITH_BLOCKS}
+
+
+def test_the_point_and_distance_models_ship_as_the_demo_measures():
+    """config/rv3aj_paper_{point,distance}.yaml: what rvcal demo --measure runs."""
+    import numpy as np
+
+    from rvcal_ros.cli.demo import instrument_variant
+    from rvcal_ros.model import load_model
+    paper = load_model(REPO / 'config' / 'rv3aj_paper.yaml')
+    for kind in ('point', 'distance'):
+        shipped = load_model(REPO / 'config' / f'rv3aj_paper_{kind}.yaml')
+        demo = instrument_variant(paper, kind)
+        assert shipped.free == demo.free, kind
+        assert shipped.layout.names == demo.layout.names, kind
+        assert np.allclose(shipped.vector, demo.vector), kind
+        assert shipped.measurement == demo.measurement, kind
+
+
+@pytest.mark.parametrize('page', WITH_BLOCKS, ids=[p.stem for p in WITH_BLOCKS])
+def test_the_command_blocks_of_the_page_run_in_order(page, examples, tmp_path):
+    run = _runnable(page)
+    home = tmp_path / 'reader'
+    shutil.copytree(examples, home)
+    env = _env(tmp_path)
+    for line_no, commands in run:
+        where = f'{page.name}:{line_no}'
+        background = []
+        try:
+            for cmd in commands:
+                node = NODES.match(cmd.split()[0])
+                if cmd.endswith('&') or node:
+                    log = open(tmp_path / f'bg_{len(background)}.log', 'wb')
+                    proc = subprocess.Popen('exec ' + cmd.rstrip('&'), shell=True, cwd=str(home),
+                                            env=env, stdout=log, stderr=subprocess.STDOUT,
+                                            start_new_session=True)
+                    log.close()
+                    background.append((cmd, proc, log.name))
+                    continue
+                assert not cmd.startswith('ros2 launch'), \
+                    f'{where}: {cmd}: no ros2 launch here; mark the block docs-test: skip'
+                p = subprocess.run(cmd, shell=True, cwd=str(home), env=env,
+                                   capture_output=True, text=True, timeout=600)
+                assert p.returncode == 0, \
+                    f'{where}: {cmd}\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}'
+            if background:
+                with RosClient('docs_test') as c:
+                    for cmd, proc, log in background:
+                        name = cmd.split()[0].removeprefix('rvcal_')
+                        up = c.spin_until(lambda: proc.poll() is not None or
+                                          _on_graph(c, name), 30.0)
+                        assert up and proc.poll() is None, \
+                            f'{where}: {cmd} is not running\n{Path(log).read_text()[-2000:]}'
+        finally:
+            codes = []
+            for cmd, proc, log in background:
+                if proc.poll() is None:
+                    os.killpg(proc.pid, signal.SIGTERM)
+                try:
+                    codes.append((cmd, proc.wait(20), log))
+                except subprocess.TimeoutExpired:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    codes.append((cmd, proc.wait(5), log))
+        for cmd, code, log in codes:
+            assert code == 0, f'{where}: {cmd} exited {code}\n{Path(log).read_text()[-2000:]}'
