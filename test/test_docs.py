@@ -16,7 +16,9 @@ calibration), ``program.yaml`` (planned joint targets). Read as in a synopsis,
 ``[--...]`` parts are optional and left out, and ``SESSION...`` is one session. A line
 ending in ``&``, or starting a node (``rvcal_recorder`` ...), starts a background process;
 after the block's commands each of them must still run and show on the ROS graph, then
-it is stopped (SIGTERM) and must exit 0. ``ros2 param set`` runs through a stand-in
+it is stopped (SIGTERM) and must exit 0. A calibration whose verdict is not ``ok``
+(``NOT MET``, ``NOT PROVEN``) is one the page says beforehand (within the 12 lines
+before the block). ``ros2 param set`` runs through a stand-in
 (the ros2 CLI is not on PyPI); ``ros2 launch`` is not (test_launch.py covers the file).
 """
 import os
@@ -144,7 +146,7 @@ def examples(tmp_path_factory):
     (home / 'work').mkdir()          # as the README's first command makes it
     for cmd in ('rvcal import config/ur5e.urdf --base base_link --tip tool0 --ball 0,0,120 '
                 '--pivot 500,-200,80 --bar 400 --out ur.yaml',
-                'rvcal simulate --model ur.yaml --out SESSION --poses 40',
+                'rvcal simulate --model ur.yaml --out SESSION --poses 80',
                 'rvcal calibrate SESSION --model ur.yaml --out result.yaml',
                 'rvcal plan --model ur.yaml --poses 5 --out program.yaml'):
         p = subprocess.run(cmd, shell=True, cwd=str(home), env=env, capture_output=True,
@@ -204,8 +206,10 @@ def test_the_command_blocks_of_the_page_run_in_order(page, examples, tmp_path):
     home = tmp_path / 'reader'
     shutil.copytree(examples, home)
     env = _env(tmp_path)
+    lines = page.read_text(encoding='utf-8').splitlines()
     for line_no, commands in run:
         where = f'{page.name}:{line_no}'
+        intro = '\n'.join(lines[max(line_no - 13, 0):line_no - 1])
         background = []
         try:
             for cmd in commands:
@@ -224,6 +228,8 @@ def test_the_command_blocks_of_the_page_run_in_order(page, examples, tmp_path):
                                    capture_output=True, text=True, timeout=600)
                 assert p.returncode == 0, \
                     f'{where}: {cmd}\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}'
+                for v in re.findall(r'^verdict \(([^)]*)\)', p.stdout + p.stderr, flags=re.M):
+                    assert v == 'ok' or v in intro, f'{where}: {cmd}: verdict ({v}) unannounced'
             if background:
                 with RosClient('docs_test') as c:
                     for cmd, proc, log in background:

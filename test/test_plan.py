@@ -1,5 +1,4 @@
 """Fixture planning, D-optimal pose choice, next-pose guidance and `rvcal plan`."""
-import time
 from pathlib import Path
 
 import numpy as np
@@ -82,13 +81,12 @@ def test_d_optimal_beats_random(paper, paper_cands):
     assert best > max(rand)
 
 
-def test_next_targets_reduce_max_std_and_are_cheap(paper, paper_cands):
+def test_next_targets_reduce_max_std(paper, paper_cands):
+    # its time (a live status calls it per pose) is bench/bench_plan.py's, not a test's
     rng = np.random.default_rng(7)
     captured = sample_reachable(paper, 15, rng)
     names = paper_cands.names
-    t0 = time.perf_counter()
     nxt = plan.next_targets(paper, captured, 5, candidates=paper_cands)
-    assert time.perf_counter() - t0 < 2.0     # generous: a live status calls it per pose
     assert nxt.shape == (5, paper.n_joints)
 
     def max_std(q):
@@ -103,9 +101,7 @@ def test_next_targets_reduce_max_std_and_are_cheap(paper, paper_cands):
 
 def test_uncovered_ranges(paper, paper_cands):
     cap = paper_cands.q[:50]
-    t0 = time.perf_counter()
     gaps = plan.uncovered_ranges(paper, cap, paper_cands.q)
-    assert time.perf_counter() - t0 < 2.0     # generous: a live status calls it per pose
     assert len(gaps) == paper.n_joints
     # with nothing captured, everything reachable is uncovered
     none = plan.uncovered_ranges(paper, np.zeros((0, paper.n_joints)), paper_cands.q)

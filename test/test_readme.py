@@ -5,7 +5,8 @@ Every fenced block that follows a ``<!-- readme-test: offline -->`` line is run 
 line (a trailing backslash continues a line, comments are dropped) with the shell, in a
 temporary folder that holds a copy of ``config/`` as a clone would, and with the venv's
 ``rvcal`` first on PATH. Each command must exit 0, write only under ``work/``, and the
-files the README names must be there afterwards.
+files the README names must be there afterwards. A calibration whose verdict is not
+``ok`` (``NOT MET``, ``NOT PROVEN``) is one the text before its block announces.
 """
 import os
 import re
@@ -37,6 +38,16 @@ def readme_commands(text: str) -> list[str]:
     return commands
 
 
+def readme_intros(text: str) -> list[str]:
+    """Return, per marked block, the text between the block before it and its mark."""
+    parts = text.split(MARK)
+    return [re.split(r'```\s*\n', before)[-1] for before in parts[:-1]]
+
+
+def verdicts(output: str) -> list[str]:
+    return re.findall(r'^verdict \(([^)]*)\)', output, flags=re.M)
+
+
 def test_the_marked_blocks_are_found_and_joined():
     text = (f'x\n{MARK}\n```sh\nrvcal a --b \\\n    c   # note\n# only a comment\n'
             f'rvcal d\n```\n```sh\nnot marked\n```\n{MARK}\n```\nrvcal e\n```\n')
@@ -44,7 +55,8 @@ def test_the_marked_blocks_are_found_and_joined():
 
 
 def test_the_readme_offline_commands_run_in_order_in_a_fresh_folder(tmp_path):
-    commands = readme_commands((REPO / 'README.md').read_text(encoding='utf-8'))
+    readme = (REPO / 'README.md').read_text(encoding='utf-8')
+    commands = readme_commands(readme)
     assert commands[0] == 'mkdir -p work' and len(commands) > 10
     home = tmp_path / 'clone'
     shutil.copytree(REPO / 'config', home / 'config')
@@ -63,6 +75,13 @@ def test_the_readme_offline_commands_run_in_order_in_a_fresh_folder(tmp_path):
                  'rv3aj_calibrated.urdf', 'best.yaml', 'poses.yaml', 'cells.yaml',
                  'cells_result.yaml', 'ur5.yaml', 'ur5_result.yaml', 'ur5_calibrated.urdf'):
         assert (work / name).exists(), name
+    # a verdict that is not ok is one the README says beforehand
+    blocks = re.findall(re.escape(MARK) + r'\s*```[a-z]*\n(.*?)```', readme, flags=re.S)
+    for intro, block in zip(readme_intros(readme), blocks):
+        said = [v for cmd in readme_commands(f'{MARK}\n```\n{block}```\n')
+                for v in verdicts(outputs[cmd])]
+        for v in said:
+            assert v == 'ok' or v in intro, f'verdict ({v}) not announced before:\n{block}'
     repair = next(out for cmd, out in outputs.items() if cmd.startswith('rvcal repair'))
     assert 'complete, nothing to repair' in repair
     assert not list((work / 'session').glob('*.bak'))

@@ -80,7 +80,7 @@ def feed_still(rig, seconds=WINDOW + LAG):
     """Feed the still pose for ``seconds``, whatever recorder listens."""
     rig.feeder.q_deg, rig.feeder.names, rig.feeder.nan = dict(POSE), None, set()
     rig.feeder.start()
-    rig.c.spin_for(seconds)          # let a full still window of samples arrive
+    delivered(rig.c, rig.feeder, seconds)     # a full still window of samples sent
 
 
 def capture(rig):
@@ -154,7 +154,7 @@ def test_capture_while_moving_is_refused_naming_the_joint(rig):
     still(rig)
     before = len(rig.poses)
     rig.feeder.q_deg = lambda t: {**POSE, 'J2': 20.0 + 3.0 * (t % 10)}   # 3 deg/s
-    rig.c.spin_for(WINDOW + LAG)
+    delivered(rig.c, rig.feeder, WINDOW + LAG)
     r = capture(rig)
     assert not r.success
     m = re.match(rf'J2 moved (\d+\.\d+) deg in the last {WINDOW:g} s \(tolerance 0.1 deg\)',
@@ -163,6 +163,30 @@ def test_capture_while_moving_is_refused_naming_the_joint(rig):
     assert 0.5 < float(m.group(1)) < 1.3
     still(rig)
     assert len(rig.poses) == before           # nothing published for the refusal
+
+
+def _malformed_count(rig, kind: str) -> int:
+    """Return the most malformed messages of ``kind`` the rig's recorder has reported."""
+    return max([int({kv.key: kv.value for kv in m.status[0].values}.get(f'malformed.{kind}', 0))
+                for m in recorder_status(rig)] + [0])
+
+
+def wait_stale(c: RosClient, values, stale_s: float = 0.5, timeout: float = 10.0) -> bool:
+    """
+    Wait for a status, newer than the call, saying the arm data is older than stale_s.
+
+    ``values()``: the key/values of the recorder's statuses received so far, in order.
+    """
+    n0 = len(values())
+
+    def stale() -> bool:
+        return any(v.get('arm_data_age_s', 'none') != 'none' and
+                   float(v['arm_data_age_s']) > stale_s for v in values()[n0:])
+    return c.spin_until(stale, timeout)
+
+
+def _rig_values(rig) -> list[dict]:
+    return [{kv.key: kv.value for kv in m.status[0].values} for m in recorder_status(rig)]
 
 
 def _malformed(rig, kind: str) -> bool:
@@ -176,8 +200,9 @@ def _malformed(rig, kind: str) -> bool:
 
 def test_joint_state_lacking_a_model_joint_is_refused(rig):
     still(rig)
+    n0 = _malformed_count(rig, 'missing_joint')
     rig.feeder.names = ['J1', 'J2', 'J3', 'J4', 'gripper']
-    rig.c.spin_for(LAG)
+    assert rig.c.spin_until(lambda: _malformed_count(rig, 'missing_joint') > n0, 10.0)
     r = capture(rig)
     assert not r.success and 'J5' in r.message and 'lacks' in r.message, r.message
     assert rig.c.spin_until(lambda: _malformed(rig, 'missing_joint'), 5.0)
@@ -186,8 +211,9 @@ def test_joint_state_lacking_a_model_joint_is_refused(rig):
 
 def test_nan_messages_are_counted_not_fatal(rig):
     still(rig)
+    n0 = _malformed_count(rig, 'nan_or_inf')
     rig.feeder.nan = {'J3'}
-    rig.c.spin_for(LAG)
+    assert rig.c.spin_until(lambda: _malformed_count(rig, 'nan_or_inf') > n0, 10.0)
     r = capture(rig)
     assert not r.success and 'non-finite' in r.message and 'J3' in r.message, r.message
     still(rig)
@@ -211,7 +237,7 @@ def test_nan_messages_are_counted_not_fatal(rig):
 def test_stale_data_is_refused(rig):
     still(rig)
     rig.feeder.stop()
-    rig.c.spin_for(0.5 + LAG)
+    assert wait_stale(rig.c, lambda: _rig_values(rig))
     r = capture(rig)
     assert not r.success and 'stale' in r.message, r.message
     still(rig)
@@ -331,7 +357,7 @@ def test_settle_wait_sigkill_repair_and_restart(rig, tmp_path):
         assert c.spin_until(lambda: _receiving(rig, log), 15.0), node_log(proc)
         # moving when asked: the capture waits until the arm settles
         rig.feeder.q_deg = lambda t: {**POSE, 'J1': 10.0 + 5.0 * (t % 10)}
-        c.spin_for(0.5)
+        delivered(c, rig.feeder, 0.5)
         future = c._clients['/rvcal/capture'].call_async(Trigger.Request())
         c.spin_for(0.5)
         assert not future.done(), future.result().message
@@ -358,8 +384,7 @@ def test_settle_wait_sigkill_repair_and_restart(rig, tmp_path):
         assert c.spin_until(lambda: _receiving(rig, log, not_in=folder), 15.0), \
             node_log(proc)
         assert len(list(log.iterdir())) == 2
-        c.spin_for(WINDOW + LAG)
-        r = c.call_trigger('/rvcal/capture', timeout=15.0)
+        r = capture_until(c, '/rvcal/capture', lambda r: r.success)
         assert r.success and r.message.startswith('pose 0'), r.message
         assert stop(proc) == 0, node_log(proc)
         assert _digest(folder) == digest
@@ -473,8 +498,28 @@ def set_param(c: RosClient, client, name: str, value):
     return done(c, client.set_parameters([Parameter(name, value=value)])).results[0]
 
 
+def delivered(c: RosClient, feeder, seconds: float, timeout: float = 30.0) -> None:
+    """
+    Wait until ``seconds`` of a feeder's stream (at its rate) have come back to this process.
+
+    What a sleep of ``seconds`` stood in for: the stream went on that long, counted by a
+    subscriber of the feeder's topic here, however long a loaded machine takes for it.
+    """
+    topic = feeder.pub.topic_name
+    echo = c.__dict__.setdefault('_echo', {})
+    if topic not in echo:
+        got: list = []
+        sub = c.node.create_subscription(JointState, topic, got.append, QOS_STREAM, raw=True)
+        echo[topic] = got
+        assert c.spin_until(lambda: sub.get_publisher_count() > 0, 15.0), f'no {topic}'
+    got = echo[topic]
+    n = len(got) + int(np.ceil(seconds * feeder.rate))
+    assert c.spin_until(lambda: len(got) >= n, timeout + seconds), \
+        f'{topic}: {n - len(got)} of {int(np.ceil(seconds * feeder.rate))} samples missing'
+
+
 def capture_until(c: RosClient, srv: str, pred, timeout: float = 15.0):
-    """Capture every 0.3 s until pred(reply); the last reply."""
+    """Capture every 0.3 s until pred(reply) (a poll with a deadline); the last reply."""
     deadline = time.monotonic() + timeout
     while True:
         r = c.call_trigger(srv)
@@ -509,8 +554,7 @@ def test_arm_silent_while_other_joint_states_go_on_is_stale(tmp_path, timeout_s)
             arm.start()
             other.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            c.spin_for(WINDOW + LAG)
-            r = c.call_trigger(f'{ns}/capture')
+            r = capture_until(c, f'{ns}/capture', lambda r: r.success)
             assert r.success, r.message
             for what, moving in (('gripper', False), ('empty', True)):
                 if what == 'empty':
@@ -518,9 +562,9 @@ def test_arm_silent_while_other_joint_states_go_on_is_stale(tmp_path, timeout_s)
                 arm.q_deg = (lambda t: {**POSE, 'J1': 10.0 + 5.0 * (t % 10)}) if moving \
                     else dict(POSE)
                 arm.start()
-                c.spin_for(WINDOW + LAG)
+                delivered(c, arm, WINDOW + LAG)
                 arm.stop()
-                c.spin_for(0.5 + 2 * LAG)
+                assert wait_stale(c, lambda: statuses(status, f'{ns}/recorder'))
                 t0 = time.monotonic()
                 r = c.call_trigger(f'{ns}/capture', timeout=timeout_s + 10.0)
                 assert not r.success, f'{what}: {r.message}'
@@ -533,7 +577,6 @@ def test_arm_silent_while_other_joint_states_go_on_is_stale(tmp_path, timeout_s)
             # the arm back: captures again
             arm.q_deg = dict(POSE)
             arm.start()
-            c.spin_for(WINDOW + LAG)
             r = capture_until(c, f'{ns}/capture', lambda r: r.success, 10.0)
             assert r.success and r.message.startswith('pose 1'), r.message
             arm.close()
@@ -583,10 +626,9 @@ def _disk_rig(c, ns, proc, joints):
     assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
     feeder.start()
     assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-    c.spin_for(WINDOW + LAG)
     acked = []
     for _ in range(2):
-        r = c.call_trigger(f'{ns}/capture')
+        r = capture_until(c, f'{ns}/capture', lambda r: r.success)
         assert r.success, r.message
         acked.append(r.message)
     return status, feeder, acked
@@ -683,8 +725,7 @@ def test_after_disk_full_a_reset_starts_a_new_session_once_there_is_space(
         d.filler.unlink()
         r = c.call_trigger(f'{ns}/reset')
         assert r.success, r.message
-        c.spin_for(WINDOW + LAG)
-        r = c.call_trigger(f'{ns}/capture')
+        r = capture_until(c, f'{ns}/capture', lambda r: r.success)
         assert r.success and r.message.startswith('pose 0'), r.message
     first, second = sorted(d.log.iterdir())
     assert read_captured_poses(first).positions.shape == (len(d.acked), 5)
@@ -713,8 +754,7 @@ def test_a_session_folder_removed_under_the_recorder_refuses_captures_until_a_re
                 for v in statuses(status, f'{ns}/recorder')), 10.0)
             r = c.call_trigger(f'{ns}/reset')
             assert r.success and 'left unfinished' in r.message, r.message
-            c.spin_for(WINDOW + LAG)
-            r = c.call_trigger(f'{ns}/capture')
+            r = capture_until(c, f'{ns}/capture', lambda r: r.success)
             assert r.success and r.message.startswith('pose 0'), r.message
             feeder.close()
         assert stop(proc) == 0, node_log(proc)
@@ -738,11 +778,11 @@ def test_duplicate_joint_names_are_malformed(tmp_path):
             assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
             arm.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            c.spin_for(WINDOW + LAG)
-            assert c.call_trigger(f'{ns}/capture').success
+            assert capture_until(c, f'{ns}/capture', lambda r: r.success).success
             arm.stop()
             dup.start()
-            c.spin_for(LAG)
+            assert c.spin_until(lambda: any(int(v['malformed.duplicate_joint']) > 0
+                                            for v in statuses(status, f'{ns}/recorder')))
             r = c.call_trigger(f'{ns}/capture')
             assert not r.success, r.message
             assert 'J1' in r.message and 'more than once' in r.message, r.message
@@ -750,7 +790,6 @@ def test_duplicate_joint_names_are_malformed(tmp_path):
                                             for v in statuses(status, f'{ns}/recorder')))
             dup.stop()
             arm.start()
-            c.spin_for(WINDOW + LAG)
             r = capture_until(c, f'{ns}/capture', lambda r: r.success, 10.0)
             assert r.success and r.message.startswith('pose 1'), r.message
             arm.close()
@@ -776,8 +815,7 @@ def test_a_second_recorder_is_noticed_by_both_and_captures_are_refused(tmp_path)
             assert c.wait_for_service(f'{ns}/capture'), node_log(a)
             feeder.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(a)
-            c.spin_for(WINDOW + LAG)
-            assert c.call_trigger(f'{ns}/capture').success
+            assert capture_until(c, f'{ns}/capture', lambda r: r.success).success
             b = start_recorder(tmp_path, ns, name='rec_b')
             # (until b sees a, the first reply may be b's own 'no data yet')
             r = capture_until(c, f'{ns}/capture', lambda r: 'another' in r.message, 20.0)
@@ -827,9 +865,8 @@ def test_events_carry_the_session_and_captures_their_pose_stamp_and_setup(tmp_pa
             assert start['setup'] == '' and isinstance(start['time_ns'], int)
             feeder.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            c.spin_for(WINDOW + LAG)
             t_before = time.time_ns()
-            assert c.call_trigger(f'{ns}/capture').success
+            assert capture_until(c, f'{ns}/capture', lambda r: r.success).success
             assert c.call_trigger(f'{ns}/capture').success
             assert c.call_trigger(f'{ns}/discard_last').success
             assert c.spin_until(lambda: len(evs) == 4 and len(poses) == 2)
@@ -850,8 +887,7 @@ def test_events_carry_the_session_and_captures_their_pose_stamp_and_setup(tmp_pa
             assert reset == {**reset, 'event': 'reset', 'session': first.name}
             assert start2['event'] == 'session_start' and start2['session'] == second.name
             assert second.name != first.name
-            c.spin_for(WINDOW + LAG)
-            assert c.call_trigger(f'{ns}/capture').success
+            assert capture_until(c, f'{ns}/capture', lambda r: r.success).success
             assert c.spin_until(lambda: len(evs) == 7)
             ev = json.loads(evs[6].data)
             assert ev['session'] == second.name and ev['index'] == 0
@@ -892,8 +928,7 @@ def test_setup_parameter_is_recorded_and_validated_at_run_time(tmp_path):
             assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
             feeder.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            c.spin_for(WINDOW + LAG)
-            r = c.call_trigger(f'{ns}/capture')
+            r = capture_until(c, f'{ns}/capture', lambda r: r.success)
             assert r.success and r.message.endswith('setup A'), r.message
             client = parameters(c, f'{ns}/recorder')
             res = set_param(c, client, 'setup', 'B_2')
@@ -949,7 +984,6 @@ def test_a_setup_the_one_placement_model_lacks_is_refused(tmp_path):
                     in res.reason), res.reason
             d = _describe(c, client, ['setup'])['setup']
             assert d.additional_constraints == "'' only: the model has one unnamed placement"
-            c.spin_for(WINDOW + LAG)
             r = capture_until(c, f'{ns}/capture', lambda r: r.success, 10.0)
             assert r.success and not r.message.endswith('setup B'), r.message
             assert c.spin_until(lambda: len(poses) == 1)
@@ -1005,34 +1039,29 @@ def test_a_burst_of_waiting_captures_does_not_starve_the_other_services(tmp_path
             client = parameters(c, f'{ns}/recorder')
             feeder.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            c.spin_for(WINDOW + LAG)
-            cap = c._clients[f'{ns}/capture']
-            t0 = time.monotonic()
+            cap = c._clients[f'{ns}/capture']      # each waits its still_timeout_s
             futures = [cap.call_async(Trigger.Request()) for _ in range(200)]
             c.spin_for(0.3)
-            t1 = time.monotonic()
             dis = c._clients[f'{ns}/discard_last'].call_async(Trigger.Request())
             r = done(c, dis, 10.0)
-            t_discard = time.monotonic() - t1
             assert r.message == 'no pose to discard', r.message
             pending = sum(not f.done() for f in futures)
-            t1 = time.monotonic()
             (value,) = done(c, client.get_parameters(['still_tolerance_deg'])).values
             assert value.double_value == pytest.approx(0.1)
             res = set_param(c, client, 'stale_s', 2.5)
             assert res.successful, res.reason
-            t_params = time.monotonic() - t1
-            # answered while the burst waits (generous limits: a loaded 2-core machine)
-            assert t_discard < 2.0 and t_params < 4.0, (t_discard, t_params)
+            # answered while the burst waits: most captures are still waiting (each for its
+            # still_timeout_s), not answered before the other services were
             assert pending > 150, pending
+            assert any(not f.done() for f in futures), 'the parameters waited for the burst'
             assert c.spin_until(lambda: all(f.done() for f in futures), timeout_s + 30.0), \
                 f'{sum(not f.done() for f in futures)} captures unanswered'
             replies = [f.result() for f in futures]
             assert not any(r.success for r in replies)
             assert all(re.match(r'J1 moved \d+\.\d+ deg', r.message) for r in replies), \
                 {r.message for r in replies}
-            # each waited for the arm about its own still_timeout_s, not one after another
-            assert time.monotonic() - t0 < timeout_s + 20.0
+            # each waited for the arm its own still_timeout_s, not one after another: the
+            # spin_until above gives them timeout_s + 30 s in all (200 in turn: 600 s)
             feeder.close()
         assert stop(proc) == 0, node_log(proc)
 
@@ -1076,7 +1105,7 @@ def test_parameters_have_descriptors_and_are_validated_at_run_time(tmp_path):
             assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
             feeder.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            c.spin_for(1.0 + LAG)
+            delivered(c, feeder, 1.0 + LAG)
             r = c.call_trigger(f'{ns}/capture')        # 0.2 deg/s: 0.2 deg over 1 s
             assert not r.success, r.message
             assert re.match(r'J2 moved \d\.\d+ deg in the last 1 s \(tolerance 0.05 deg\)',
@@ -1147,7 +1176,6 @@ def test_diagnostics_and_sim_time(tmp_path):
             feeder.start()
             assert c.spin_until(lambda: any(int(v.get('messages_received', 0)) > 0 for v in
                                             statuses(diag, f'{ns}/recorder')), 15.0)
-            c.spin_for(WINDOW + LAG)
             r = capture_until(c, f'{ns}/capture', lambda r: r.success, 10.0)
             assert r.success, r.message
             assert c.spin_until(lambda: len(poses) == 1 and len(evs) >= 2)
@@ -1286,7 +1314,7 @@ def test_stamps_of_two_time_bases_never_capture_a_moving_arm(tmp_path, kind):
             for f in feeders:
                 f.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            c.spin_for(WINDOW + LAG)
+            delivered(c, feeders[0], WINDOW + LAG)
             replies = []
             for _ in range(6):
                 replies.append(c.call_trigger(f'{ns}/capture'))
@@ -1301,13 +1329,12 @@ def test_stamps_of_two_time_bases_never_capture_a_moving_arm(tmp_path, kind):
                 for v in statuses(status, f'{ns}/recorder')[-2:]), 5.0)
             for f in feeders:                        # the arm still: refused all the same
                 f.make = (lambda t, f=f, old=f.make: old(0.0))
-            c.spin_for(WINDOW + LAG)
+            delivered(c, feeders[0], WINDOW + LAG)
             r = c.call_trigger(f'{ns}/capture')
             assert not r.success and 'timed by the stamps' in r.message, r.message
             for f in feeders[1:]:                    # one time base again: captured
                 f.close()
             feeders[0].make = lambda t: pose_bytes(POSE)
-            c.spin_for(WINDOW + LAG)
             r = capture_until(c, f'{ns}/capture', lambda r: r.success, 10.0)
             assert r.success and r.message.startswith('pose 0 captured'), r.message
             k = int(re.search(r'\((\d+) samples\)', r.message).group(1))
@@ -1337,7 +1364,7 @@ def test_stamps_running_backwards_are_named(tmp_path):
             assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
             feeder.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            c.spin_for(WINDOW + LAG)
+            delivered(c, feeder, WINDOW + LAG)
             for _ in range(3):
                 r = c.call_trigger(f'{ns}/capture')
                 assert not r.success, r.message
@@ -1346,7 +1373,6 @@ def test_stamps_running_backwards_are_named(tmp_path):
                 assert 'only 0.00 s' not in r.message
                 c.spin_for(0.2)
             feeder.make = lambda t: pose_bytes(POSE, stamp_ns=0)     # unstamped
-            c.spin_for(WINDOW + LAG)
             r = capture_until(c, f'{ns}/capture', lambda r: r.success, 10.0)
             assert r.success and r.message.startswith('pose 0 captured'), r.message
             feeder.close()
@@ -1371,11 +1397,9 @@ def test_a_negative_stamp_is_logged_and_damages_nothing(tmp_path):
             assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
             feeder.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            c.spin_for(WINDOW + LAG)
-            assert c.call_trigger(f'{ns}/capture').success
+            assert capture_until(c, f'{ns}/capture', lambda r: r.success).success
             bad = c.publisher(JointState, topic, QOS_STREAM)
             bad.publish(pose_bytes(POSE, stamp_ns=-5 * 10**9))
-            c.spin_for(WINDOW + LAG)
             r = capture_until(c, f'{ns}/capture', lambda r: r.success, 10.0)
             assert r.success and r.message.startswith('pose 1'), r.message
             feeder.close()
@@ -1478,14 +1502,13 @@ def test_a_prismatic_joint_is_judged_and_logged_in_mm(tmp_path):
             assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
             feeder.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            c.spin_for(WINDOW + LAG)
+            delivered(c, feeder, WINDOW + LAG)
             r = c.call_trigger(f'{ns}/capture')
             assert not r.success, r.message
             m = re.match(rf'slide moved (\d+\.\d+) mm in the last {WINDOW:g} s '
                          r'\(tolerance 0\.1 mm\)$', r.message)
             assert m and 0.4 < float(m.group(1)) < 0.8, r.message
             creep['on'] = False
-            c.spin_for(WINDOW + LAG)
             r = capture_until(c, f'{ns}/capture', lambda r: r.success)
             assert r.success, r.message
             assert re.search(r'slide=123\.4\d\dmm .*tilt=30\.000deg', r.message), r.message
