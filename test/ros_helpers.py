@@ -205,6 +205,45 @@ class RosClient:
         return self.spin_until(lambda: publisher.get_subscription_count() > 0, timeout)
 
 
+def delivered(c: 'RosClient', feeder, seconds: float, timeout: float = 30.0) -> None:
+    """
+    Wait until ``seconds`` of a feeder's stream (at its rate) have come back to this process.
+
+    What a sleep of ``seconds`` stood in for: the stream went on that long, counted by a
+    subscriber of the feeder's topic here, however long a loaded machine takes for it.
+    """
+    import numpy as np
+    from sensor_msgs.msg import JointState
+
+    from rvcal_ros.nodes.common import QOS_STREAM
+    topic = feeder.pub.topic_name
+    echo = c.__dict__.setdefault('_echo', {})
+    if topic not in echo:
+        got: list = []
+        sub = c.node.create_subscription(JointState, topic, got.append, QOS_STREAM,
+                                         raw=True)
+        echo[topic] = got
+        assert c.spin_until(lambda: sub.get_publisher_count() > 0, 15.0), f'no {topic}'
+    got = echo[topic]
+    n = len(got) + int(np.ceil(seconds * feeder.rate))
+    assert c.spin_until(lambda: len(got) >= n, timeout + seconds), \
+        f'{topic}: {n - len(got)} of {int(np.ceil(seconds * feeder.rate))} samples missing'
+
+
+def wait_stale(c: 'RosClient', values, stale_s: float = 0.5, timeout: float = 10.0) -> bool:
+    """
+    Wait for a status, newer than the call, saying the arm data is older than stale_s.
+
+    ``values()``: the key/values of the recorder's statuses received so far, in order.
+    """
+    n0 = len(values())
+
+    def stale() -> bool:
+        return any(v.get('arm_data_age_s', 'none') != 'none' and
+                   float(v['arm_data_age_s']) > stale_s for v in values()[n0:])
+    return c.spin_until(stale, timeout)
+
+
 class JointFeeder:
     """
     Publishes JointState (raw CDR) from a thread at ``rate_hz``; change it live.

@@ -138,7 +138,7 @@ def test_blocks_are_found_joined_and_skipped_only_with_a_reason():
 
 @pytest.fixture(scope='module')
 def examples(tmp_path_factory):
-    """A folder with config/ and the example files the pages name, made with rvcal."""
+    """Make a folder with config/ and the example files the pages name (with rvcal)."""
     home = tmp_path_factory.mktemp('doc_examples')
     shutil.copytree(REPO / 'config', home / 'config')
     env = _env(home.parent)

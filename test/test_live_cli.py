@@ -8,8 +8,11 @@ import subprocess
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
+
+from rvcal_ros.nodes.common import QOS_STATUS
 from ros_helpers import (MODEL, REPO, JointFeeder, RosClient, node_log, ros_env,
-                         start_node, stop)
+                         start_node, stop, wait_stale)
 
 STILL = {'J1': 10.0, 'J2': 40.0, 'J3': 60.0, 'J4': -20.0, 'J5': 30.0}
 
@@ -37,6 +40,7 @@ def test_capture_discard_reset_calibrate_from_the_command_line(tmp_path):
                      {'model_file': MODEL, 'log_dir': str(tmp_path / 'results')}, tmp_path)
     try:
         with RosClient('live_cli') as c:
+            status = c.collect(DiagnosticArray, '/rvcal/status', QOS_STATUS)
             feeder = JointFeeder(c, STILL)
             feeder.start()
             assert c.wait_for_service('/rvcal/capture') and \
@@ -57,7 +61,8 @@ def test_capture_discard_reset_calibrate_from_the_command_line(tmp_path):
             assert p.returncode == 0, p.stderr
             # the arm data goes stale: the recorder refuses, exit 3
             feeder.stop()
-            c.spin_for(1.0)                      # older than stale_s (0.5 s)
+            assert wait_stale(c, lambda: [{kv.key: kv.value for kv in s.values} for m in status
+                                          for s in m.status if s.name == '/rvcal/recorder'])
             p = rvcal(tmp_path, 'capture')
             assert p.returncode == 3 and 'refused' in _one_line(p.stderr), p.stderr
             feeder.close()

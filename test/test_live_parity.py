@@ -22,8 +22,8 @@ from rvcal_ros.model import load_model
 from rvcal_ros.nodes.common import QOS_LATCHED, QOS_STATUS, QOS_STREAM
 from rvcal_ros.simulate import simulate_session
 
-from ros_helpers import (MODEL, REPO, JointFeeder, RosClient, assert_offline_agrees, node_log,
-                         start_node, stop)
+from ros_helpers import (MODEL, REPO, JointFeeder, RosClient, assert_offline_agrees, delivered,
+                         node_log, start_node, stop)
 
 WINDOW = 0.3
 LAG = 0.5
@@ -123,7 +123,7 @@ def _feeding(c, joints, q_deg, rec, cal):
 
 def _feed_and_capture(c, feeder, q_deg, names):
     feeder.q_deg = dict(zip(names, q_deg))
-    c.spin_for(WINDOW + LAG)
+    delivered(c, feeder, WINDOW + LAG)         # a window of the new pose sent
     r = capture(c)
     assert r.success, r.message
     return r

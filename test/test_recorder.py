@@ -29,8 +29,8 @@ from std_srvs.srv import Trigger
 
 from rvcal_ros.bag import iter_messages, read_captured_poses, repair
 from rvcal_ros.nodes.common import QOS_LATCHED, QOS_STATUS, QOS_STREAM
-from ros_helpers import (MODEL, REPO, JointFeeder, RosClient, node_command, node_log,
-                         ros_env, start_node, stop)
+from ros_helpers import (MODEL, REPO, JointFeeder, RosClient, delivered, node_command,
+                         node_log, ros_env, start_node, stop, wait_stale)
 
 WINDOW = 0.3
 POSE = {'J1': 10.0, 'J2': 20.0, 'J3': 30.0, 'J4': -15.0, 'J5': 5.5}
@@ -169,20 +169,6 @@ def _malformed_count(rig, kind: str) -> int:
     """Return the most malformed messages of ``kind`` the rig's recorder has reported."""
     return max([int({kv.key: kv.value for kv in m.status[0].values}.get(f'malformed.{kind}', 0))
                 for m in recorder_status(rig)] + [0])
-
-
-def wait_stale(c: RosClient, values, stale_s: float = 0.5, timeout: float = 10.0) -> bool:
-    """
-    Wait for a status, newer than the call, saying the arm data is older than stale_s.
-
-    ``values()``: the key/values of the recorder's statuses received so far, in order.
-    """
-    n0 = len(values())
-
-    def stale() -> bool:
-        return any(v.get('arm_data_age_s', 'none') != 'none' and
-                   float(v['arm_data_age_s']) > stale_s for v in values()[n0:])
-    return c.spin_until(stale, timeout)
 
 
 def _rig_values(rig) -> list[dict]:
@@ -496,26 +482,6 @@ def done(c: RosClient, future, timeout: float = 10.0):
 def set_param(c: RosClient, client, name: str, value):
     from rclpy.parameter import Parameter
     return done(c, client.set_parameters([Parameter(name, value=value)])).results[0]
-
-
-def delivered(c: RosClient, feeder, seconds: float, timeout: float = 30.0) -> None:
-    """
-    Wait until ``seconds`` of a feeder's stream (at its rate) have come back to this process.
-
-    What a sleep of ``seconds`` stood in for: the stream went on that long, counted by a
-    subscriber of the feeder's topic here, however long a loaded machine takes for it.
-    """
-    topic = feeder.pub.topic_name
-    echo = c.__dict__.setdefault('_echo', {})
-    if topic not in echo:
-        got: list = []
-        sub = c.node.create_subscription(JointState, topic, got.append, QOS_STREAM, raw=True)
-        echo[topic] = got
-        assert c.spin_until(lambda: sub.get_publisher_count() > 0, 15.0), f'no {topic}'
-    got = echo[topic]
-    n = len(got) + int(np.ceil(seconds * feeder.rate))
-    assert c.spin_until(lambda: len(got) >= n, timeout + seconds), \
-        f'{topic}: {n - len(got)} of {int(np.ceil(seconds * feeder.rate))} samples missing'
 
 
 def capture_until(c: RosClient, srv: str, pred, timeout: float = 15.0):
