@@ -296,3 +296,15 @@ def test_a_joint_without_origin_gets_one():
     q = _q(cal, np.random.default_rng(1), 6)
     ref = library_fk_many(out, 'base', 'tool0', TOY_MOVING, q, np.array(BALL) / 1000)
     assert np.abs(forward(cal, q, jacobians=False).E / 1000 - ref).max() < 1e-9
+
+
+def test_an_out_file_in_a_missing_folder_is_named_as_asked(tmp_path, capsys):
+    """`rvcal import --out nodir/x.yaml`: the error names nodir/x.yaml, not a temp file."""
+    from rvcal_ros.cli import main
+    out = tmp_path / 'nodir' / 'ur.yaml'
+    rc = main(['import', str(ROOT / 'config' / 'ur5e.urdf'), '--base', 'base_link', '--tip',
+               'tool0', '--ball', '0,0,120', '--pivot', '500,-200,80', '--bar', '400',
+               '--out', str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.strip() == f'rvcal import: error: No such file or directory: {out}'
+    assert not out.parent.exists()

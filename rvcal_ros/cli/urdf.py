@@ -11,6 +11,7 @@ output file is created, and the file is written whole (a temporary file renamed)
 """
 from __future__ import annotations
 
+import errno
 import math
 import os
 import sys
@@ -164,6 +165,9 @@ def write_atomic(path: str | Path, content: str | bytes) -> None:
     """
     path = Path(path)
     data = content.encode('utf-8') if isinstance(content, str) else bytes(content)
+    if not (path.parent if str(path.parent) else Path('.')).is_dir():
+        # the path asked for, as every other --out says, not the temporary file's name
+        raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), str(path))
     fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', dir=path.parent if
                                str(path.parent) else '.')
     try:
