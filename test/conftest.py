@@ -45,7 +45,7 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 # the other worker takes the ROS-free tests: two of them at once on 2 cores starved the
 # 250 Hz simulated arm (152 msg/s seen) and a calibrator's burst of captures.
 LIVE_MODULES = {
-    'test_calibrator', 'test_compensator', 'test_cups', 'test_demo', 'test_docs', 'test_launch',
+    'test_calibrator', 'test_compensator', 'test_cups', 'test_demo', 'test_launch',
     'test_live_cli', 'test_live_instruments', 'test_live_pairing', 'test_live_parity',
     'test_recorder', 'test_replay', 'test_sim_arm', 'test_urdf_cli',
 }

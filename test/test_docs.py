@@ -180,6 +180,17 @@ def _runnable(page: Path) -> list:
 WITH_BLOCKS = [p for p in PAGES if _runnable(p)]
 
 
+def _starts_nodes(page: Path) -> bool:
+    return any(cmd.endswith('&') or NODES.match(cmd.split()[0])
+               for _, cmds in _runnable(page) for cmd in cmds)
+
+
+# a page that starts nodes runs with the live ROS tests (one worker, conftest.LIVE_MODULES);
+# the others beside them
+PARAMS = [pytest.param(p, id=p.stem, marks=[pytest.mark.xdist_group('ros')]
+                       if _starts_nodes(p) else []) for p in WITH_BLOCKS]
+
+
 def test_the_pages_hold_command_blocks_to_run():
     assert {'handover', 'real-cells', 'ros-interface', 'urdf'} <= {p.stem for p in WITH_BLOCKS}
 
@@ -200,7 +211,7 @@ def test_the_point_and_distance_models_ship_as_the_demo_measures():
         assert shipped.measurement == demo.measurement, kind
 
 
-@pytest.mark.parametrize('page', WITH_BLOCKS, ids=[p.stem for p in WITH_BLOCKS])
+@pytest.mark.parametrize('page', PARAMS)
 def test_the_command_blocks_of_the_page_run_in_order(page, examples, tmp_path):
     run = _runnable(page)
     home = tmp_path / 'reader'
