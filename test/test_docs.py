@@ -12,7 +12,7 @@ when the line just before it (blank lines aside) says why::
 Each page runs in a fresh folder holding a copy of ``config/`` and the example files the
 pages name for a reader's own (made with rvcal itself, once): ``robot.urdf`` (the example
 UR5e), ``SESSION`` (a simulated session of it), ``result.yaml`` and ``RESULT.yaml`` (its
-calibration), ``program.yaml`` (planned joint targets). Read as in a synopsis,
+calibration), ``program.yaml`` (a controller's joint targets, three). Read as in a synopsis,
 ``[--...]`` parts are optional and left out, and ``SESSION...`` is one session. A line
 ending in ``&``, or starting a node (``rvcal_recorder`` ...), starts a background process;
 after the block's commands each of them must still run and show on the ROS graph, then
@@ -62,6 +62,18 @@ res = future.result().results[0] if future.done() else None
 if res is None or not res.successful:
     sys.exit('Setting parameter failed: ' + (res.reason if res else 'no reply'))
 print('Set parameter successful')
+'''
+
+
+# a controller's program: joint targets (deg) planned with the nominal model, away from
+# the UR5e's singularities
+PROGRAM = '''\
+- {name: pick, shoulder_pan_joint: 0.0, shoulder_lift_joint: -90.0, elbow_joint: 90.0,
+   wrist_1_joint: -90.0, wrist_2_joint: 60.0, wrist_3_joint: 0.0}
+- {name: place, shoulder_pan_joint: 45.0, shoulder_lift_joint: -70.0, elbow_joint: 80.0,
+   wrist_1_joint: -100.0, wrist_2_joint: 60.0, wrist_3_joint: 30.0}
+- {name: home, shoulder_pan_joint: -30.0, shoulder_lift_joint: -110.0, elbow_joint: 100.0,
+   wrist_1_joint: -80.0, wrist_2_joint: 70.0, wrist_3_joint: -20.0}
 '''
 
 
@@ -147,12 +159,12 @@ def examples(tmp_path_factory):
     for cmd in ('rvcal import config/ur5e.urdf --base base_link --tip tool0 --ball 0,0,120 '
                 '--pivot 500,-200,80 --bar 400 --out ur.yaml',
                 'rvcal simulate --model ur.yaml --out SESSION --poses 80',
-                'rvcal calibrate SESSION --model ur.yaml --out result.yaml',
-                'rvcal plan --model ur.yaml --poses 5 --out program.yaml'):
+                'rvcal calibrate SESSION --model ur.yaml --out result.yaml'):
         p = subprocess.run(cmd, shell=True, cwd=str(home), env=env, capture_output=True,
                            text=True, timeout=300)
         assert p.returncode == 0, f'{cmd}\n{p.stderr[-2000:]}'
     shutil.copy(home / 'result.yaml', home / 'RESULT.yaml')
+    (home / 'program.yaml').write_text(PROGRAM)
     return home
 
 
