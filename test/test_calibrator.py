@@ -311,7 +311,7 @@ def test_late_start_gets_latched_poses(tmp_path, model, poses):
         pub.event({'event': 'discard', 'index': 5})
         for q in poses[5:]:
             pub.capture(q)
-        c.spin_for(0.2)
+        # latched (transient_local): the calibrator started now reads them all
         proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(tmp_path)}, tmp_path,
                           ros_env(tmp_path))
         try:
@@ -404,7 +404,7 @@ def test_late_start_newest_session_and_bad_pose_messages(tmp_path, model, poses)
                 pub.capture(None, names=bad[i][0], positions=bad[i][1])
             else:
                 pub.capture(next(good))
-        c.spin_for(0.2)
+        # latched (transient_local): the calibrator started now reads them all
         proc = start_node(CAL, {'model_file': MODEL, 'log_dir': str(tmp_path)}, tmp_path,
                           ros_env(tmp_path))
         try:
