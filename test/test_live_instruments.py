@@ -135,6 +135,7 @@ class Rig:
         self.events = c.collect(String, '/rvcal/events', QOS_LATCHED)
         self.status = c.collect(DiagnosticArray, '/rvcal/status', QOS_STATUS)
         self.results = c.collect(String, '/rvcal/calibration', QOS_RESULT)
+        self.states = c.collect(JointState, '/joint_states', QOS_STREAM, raw=True)
 
     def in_hold(self, settle: float = WINDOW + 0.4) -> int:
         """Wait for the start of the next hold, then for a still window inside it."""
@@ -142,7 +143,10 @@ class Rig:
         assert c.spin_until(lambda: self.hold, 30.0), node_log(self.sim)[-2000:]
         h = self.hold[-1].data
         assert c.spin_until(lambda: self.hold[-1].data not in (h, -1), 30.0)
-        c.spin_for(settle)
+        # settle s of the hold's joint states (at the arm's rate) received, not slept
+        n = len(self.states) + int(np.ceil(settle * RATE))
+        assert c.spin_until(lambda: len(self.states) >= n, 30.0 + settle), \
+            node_log(self.sim)[-2000:]
         return self.hold[-1].data
 
     def capture(self):
