@@ -3,7 +3,11 @@ Shared helpers for cross-process ROS 2 tests: isolated env, node processes, a cl
 
 Every test process gets its own ROS_DOMAIN_ID (10 + pid % 90), discovery on localhost
 only, and ROS logs in a temporary folder. Synchronisation is by spinning an executor
-until a future or a predicate is done, with timeouts (discovery can take 2-3 s).
+until a future or a predicate is done, with timeouts (discovery can take 2-3 s), never
+by a fixed sleep: ``spin_until`` (a ROS condition), ``wait_until`` / ``log_says`` (a file,
+a node's log), ``delivered`` (so many seconds of a feeder's stream received here),
+``wait_stale`` (a recorder's status saying its arm data is stale). ``spin_for`` is for a
+check that nothing happens for a while, and for the pause of a poll.
 
     env = ros_env(tmp_path)
     proc = start_node('rvcal_ros.nodes.recorder', {'model_file': MODEL}, tmp_path, env)
@@ -168,7 +172,7 @@ class RosClient:
         return spin_until(self.executor, predicate, timeout)
 
     def spin_for(self, seconds: float) -> None:
-        """Keep callbacks flowing for a while (for streams, not for synchronisation)."""
+        """Keep callbacks flowing for a while (nothing-happens checks, polls; not waits)."""
         spin_until(self.executor, lambda: False, seconds)
 
     def wait_for_service(self, name: str, srv_type=None, timeout: float = 15.0) -> bool:
