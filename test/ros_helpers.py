@@ -3,7 +3,11 @@ Shared helpers for cross-process ROS 2 tests: isolated env, node processes, a cl
 
 Every test process gets its own ROS_DOMAIN_ID (10 + pid % 90), discovery on localhost
 only, and ROS logs in a temporary folder. Synchronisation is by spinning an executor
-until a future or a predicate is done, with timeouts (discovery can take 2-3 s).
+until a future or a predicate is done, with timeouts (discovery can take 2-3 s), never
+by a fixed sleep: ``spin_until`` (a ROS condition), ``wait_until`` / ``log_says`` (a file,
+a node's log), ``delivered`` (so many seconds of a feeder's stream received here),
+``wait_stale`` (a recorder's status saying its arm data is stale). ``spin_for`` is for a
+check that nothing happens for a while, and for the pause of a poll.
 
     env = ros_env(tmp_path)
     proc = start_node('rvcal_ros.nodes.recorder', {'model_file': MODEL}, tmp_path, env)
@@ -101,6 +105,22 @@ def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 10.
     return proc.returncode
 
 
+def wait_until(predicate: Callable[[], bool], timeout: float = 10.0,
+               period: float = 0.05) -> bool:
+    """Poll a condition without ROS (a file written, a log line, a process gone) until true."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(period)
+    return True
+
+
+def log_says(proc: subprocess.Popen, text: str, timeout: float = 20.0) -> bool:
+    """Wait until a node's log holds ``text`` (its output reaches the file when written)."""
+    return wait_until(lambda: text in node_log(proc), timeout)
+
+
 def spin_until(executor, predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
     deadline = time.monotonic() + timeout
     while not predicate():
@@ -152,7 +172,7 @@ class RosClient:
         return spin_until(self.executor, predicate, timeout)
 
     def spin_for(self, seconds: float) -> None:
-        """Keep callbacks flowing for a while (for streams, not for synchronisation)."""
+        """Keep callbacks flowing for a while (nothing-happens checks, polls; not waits)."""
         spin_until(self.executor, lambda: False, seconds)
 
     def wait_for_service(self, name: str, srv_type=None, timeout: float = 15.0) -> bool:
@@ -187,6 +207,45 @@ class RosClient:
 
     def wait_for_subscriber(self, publisher, timeout: float = 15.0) -> bool:
         return self.spin_until(lambda: publisher.get_subscription_count() > 0, timeout)
+
+
+def delivered(c: 'RosClient', feeder, seconds: float, timeout: float = 30.0) -> None:
+    """
+    Wait until ``seconds`` of a feeder's stream (at its rate) have come back to this process.
+
+    What a sleep of ``seconds`` stood in for: the stream went on that long, counted by a
+    subscriber of the feeder's topic here, however long a loaded machine takes for it.
+    """
+    import numpy as np
+    from sensor_msgs.msg import JointState
+
+    from rvcal_ros.nodes.common import QOS_STREAM
+    topic = feeder.pub.topic_name
+    echo = c.__dict__.setdefault('_echo', {})
+    if topic not in echo:
+        got: list = []
+        sub = c.node.create_subscription(JointState, topic, got.append, QOS_STREAM,
+                                         raw=True)
+        echo[topic] = got
+        assert c.spin_until(lambda: sub.get_publisher_count() > 0, 15.0), f'no {topic}'
+    got = echo[topic]
+    n = len(got) + int(np.ceil(seconds * feeder.rate))
+    assert c.spin_until(lambda: len(got) >= n, timeout + seconds), \
+        f'{topic}: {n - len(got)} of {int(np.ceil(seconds * feeder.rate))} samples missing'
+
+
+def wait_stale(c: 'RosClient', values, stale_s: float = 0.5, timeout: float = 10.0) -> bool:
+    """
+    Wait for a status, newer than the call, saying the arm data is older than stale_s.
+
+    ``values()``: the key/values of the recorder's statuses received so far, in order.
+    """
+    n0 = len(values())
+
+    def stale() -> bool:
+        return any(v.get('arm_data_age_s', 'none') != 'none' and
+                   float(v['arm_data_age_s']) > stale_s for v in values()[n0:])
+    return c.spin_until(stale, timeout)
 
 
 class JointFeeder:
