@@ -18,8 +18,8 @@ ending in ``&``, or starting a node (``rvcal_recorder`` ...), starts a backgroun
 after the block's commands each of them must still run and show on the ROS graph, then
 it is stopped (SIGTERM) and must exit 0. A calibration whose verdict is not ``ok``
 (``NOT MET``, ``NOT PROVEN``) is one the page says beforehand (within the 12 lines
-before the block). ``ros2 param set`` runs through a stand-in
-(the ros2 CLI is not on PyPI); ``ros2 launch`` is not (test_launch.py covers the file).
+before the block). The ros2 CLI is not on PyPI: the docs' blocks use ``rvcal param`` and
+``rvcal status``; a ``ros2 launch`` block is skipped (test_launch.py covers the file).
 """
 import os
 import re
@@ -37,33 +37,6 @@ SKIP = re.compile(r'<!--\s*docs-test:\s*skip:\s*(.+?)\s*-->')
 COMMAND = re.compile(r'(rvcal(_\w+)?|ros2|make|mkdir)$')
 NODES = re.compile(r'rvcal_(recorder|calibrator|sim_arm|compensator|replay)$')
 PAGES = sorted((REPO / 'docs').glob('*.md'))
-
-ROS2_STANDIN = '''#!{python}
-"""The part of the ros2 CLI the docs use: ros2 param set NODE NAME VALUE."""
-import sys
-import yaml
-import rclpy
-from rclpy.parameter import Parameter
-from rcl_interfaces.srv import SetParameters
-args = sys.argv[1:]
-if args[:2] != ['param', 'set'] or len(args) != 5:
-    sys.exit('ros2 stand-in: only "ros2 param set NODE NAME VALUE"')
-node_name, name, text = args[2:]
-rclpy.init()
-node = rclpy.create_node('ros2_param_standin')
-client = node.create_client(SetParameters, node_name + '/set_parameters')
-if not client.wait_for_service(timeout_sec=15.0):
-    sys.exit('Parameter service for ' + node_name + ' not found')
-value = yaml.safe_load(text)
-req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
-future = client.call_async(req)
-rclpy.spin_until_future_complete(node, future, timeout_sec=15.0)
-res = future.result().results[0] if future.done() else None
-if res is None or not res.successful:
-    sys.exit('Setting parameter failed: ' + (res.reason if res else 'no reply'))
-print('Set parameter successful')
-'''
-
 
 # a controller's program: joint targets (deg) planned with the nominal model, away from
 # the UR5e's singularities
@@ -170,13 +143,7 @@ def examples(tmp_path_factory):
 
 def _env(tmp: Path) -> dict:
     env = ros_env(tmp)
-    bin_dir = tmp / 'standin_bin'
-    bin_dir.mkdir(exist_ok=True)
-    ros2 = bin_dir / 'ros2'
-    ros2.write_text(ROS2_STANDIN.format(python=sys.executable))
-    ros2.chmod(0o755)
-    env['PATH'] = os.pathsep.join([str(Path(sys.executable).parent), str(bin_dir),
-                                   env.get('PATH', '')])
+    env['PATH'] = os.pathsep.join([str(Path(sys.executable).parent), env.get('PATH', '')])
     return env
 
 
