@@ -11,8 +11,8 @@ when the line just before it (blank lines aside) says why::
 
 Each page runs in a fresh folder holding a copy of ``config/`` and the example files the
 pages name for a reader's own (made with rvcal itself, once): ``robot.urdf`` (the example
-UR5e), ``SESSION`` (a simulated session of it), ``result.yaml`` and ``RESULT.yaml`` (its
-calibration), ``program.yaml`` (a controller's joint targets, three). Read as in a synopsis,
+UR5e), ``SESSION`` (a simulated session of it), ``result.yaml`` and ``RESULT.yaml`` (a
+calibration of the same arm from another session, so that SESSION is held out), ``program.yaml`` (a controller's joint targets, three). Read as in a synopsis,
 ``[--...]`` parts are optional and left out, and ``SESSION...`` is one session. A line
 ending in ``&``, or starting a node (``rvcal_recorder`` ...), starts a background process;
 after the block's commands each of them must still run and show on the ROS graph, then
@@ -131,8 +131,12 @@ def examples(tmp_path_factory):
     (home / 'work').mkdir()          # as the README's first command makes it
     for cmd in ('rvcal import config/ur5e.urdf --base base_link --tip tool0 --ball 0,0,120 '
                 '--pivot 500,-200,80 --bar 400 --out ur.yaml',
-                'rvcal simulate --model ur.yaml --out SESSION --poses 80',
-                'rvcal calibrate SESSION --model ur.yaml --out result.yaml'):
+                'rvcal simulate --model ur.yaml --out SESSION --poses 80 --truth-out truth.yaml',
+                # the result: another day's poses of the same arm, so that SESSION is
+                # held out for the pages' `rvcal verify RESULT.yaml SESSION`
+                'rvcal simulate --model ur.yaml --out train --poses 80 --seed 5 '
+                '--true-model truth.yaml',
+                'rvcal calibrate train --model ur.yaml --out result.yaml'):
         p = subprocess.run(cmd, shell=True, cwd=str(home), env=env, capture_output=True,
                            text=True, timeout=300)
         assert p.returncode == 0, f'{cmd}\n{p.stderr[-2000:]}'

@@ -317,8 +317,10 @@ def test_simulate_flags_write_the_unmodelled_truth(tmp_path):
     assert parse_bent_link('J3.beta=0.1,J2.beta=-0.2') == want
 
 
+# x without subnormals: at x = 5e-324 scipy's betainc(0.5, 0.25, x) is 2 % off the series'
+# first term x^a / (a B(a, b)) = 8.477e-163, which the in-house one gives
 @settings(max_examples=60, deadline=None)
-@given(st.floats(0.2, 300.0), st.floats(0.2, 300.0), st.floats(0.0, 1.0),
+@given(st.floats(0.2, 300.0), st.floats(0.2, 300.0), st.floats(0.0, 1.0, allow_subnormal=False),
        st.floats(0.001, 0.999), st.floats(0.0, 40.0))
 def test_the_distribution_functions_agree_with_scipy(a, b, x, p, t):
     """The in-house tails and quantiles (scipy.special's import costs 0.3-0.45 s) match it."""

@@ -306,5 +306,6 @@ def test_an_out_file_in_a_missing_folder_is_named_as_asked(tmp_path, capsys):
                'tool0', '--ball', '0,0,120', '--pivot', '500,-200,80', '--bar', '400',
                '--out', str(out)])
     err = capsys.readouterr().err
-    assert rc == 2 and err.strip() == f'rvcal import: error: No such file or directory: {out}'
+    assert rc == 2 and err.strip() == (f'rvcal import: error: --out {out}: no folder '
+                                       f'{out.parent} to write it in (nothing computed)')
     assert not out.parent.exists()
