@@ -1,5 +1,7 @@
 """Shared fixtures: the example models, and DDS isolation for any test that uses ROS."""
+import inspect
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -39,22 +41,67 @@ _worker_domain()
 os.environ.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
-# The modules whose tests run ROS node processes and judge their streams in real time
-# (rates, still windows, stamps, the demos). With pytest-xdist and --dist loadgroup (as
-# `make test` runs) they all go to one worker and run one at a time, as without -n, while
-# the other worker takes the ROS-free tests: two of them at once on 2 cores starved the
-# 250 Hz simulated arm (152 msg/s seen) and a calibrator's burst of captures.
-LIVE_MODULES = {
-    'test_calibrator', 'test_compensator', 'test_cups', 'test_demo', 'test_launch',
-    'test_live_cli', 'test_live_instruments', 'test_live_pairing', 'test_live_parity',
-    'test_recorder', 'test_remaps', 'test_replay', 'test_sim_arm', 'test_urdf_cli',
-}
+# Tests that run ROS node processes and judge their streams in real time (rates, still
+# windows, stamps, the demos) carry the ``live`` marker (pytest.ini): ``pytestmark =
+# pytest.mark.live`` in their module, or on the test. With pytest-xdist and --dist
+# loadgroup (as `make test` runs) they all go to one worker and run one at a time, as
+# without -n, while the other worker takes the ROS-free tests: two of them at once on 2
+# cores starved the 250 Hz simulated arm (152 msg/s seen) and a calibrator's burst of
+# captures. A test that starts nodes without the marker fails at collection.
+STARTS_NODES = re.compile(
+    r"\bstart_node\(|\bRosClient\(|\brclpy\.init\(|^\s*import rclpy\s*$"
+    r"|^\s*from rclpy\.(node|context|executors) import"
+    r"|['\"]rvcal_ros\.nodes\.\w+['\"]|-m rvcal_ros\.nodes\.", re.M)
+
+
+def starts_nodes(source: str) -> bool:
+    """Tell whether test code starts ROS nodes or a client (ros_helpers, rclpy, node -m)."""
+    return bool(STARTS_NODES.search(source))
+
+
+def _source(obj) -> str:
+    try:
+        return inspect.getsource(obj)
+    except (OSError, TypeError):
+        return ''
+
+
+def unmarked_live(items) -> list:
+    """
+    Return 'module::test' of the tests that start nodes without the ``live`` marker.
+
+    A test whose own code starts nodes needs the marker; so does a module whose helpers
+    do (outside any test), unless one of its tests carries it (it marks the ones that
+    use them, per test or module).
+    """
+    bad, modules, tests = [], {}, {}
+    for item in items:
+        path, fn = getattr(item, 'path', None), getattr(item, 'function', None)
+        if path is None or path.suffix != '.py' or fn is None:
+            continue
+        live = item.get_closest_marker('live') is not None
+        modules[path] = modules.get(path, False) or live
+        # one parametrised test: marked for the parameters that start nodes (test_docs)
+        key = (path, fn.__qualname__)
+        tests[key] = (tests.get(key, (False,))[0] or live, fn, item.name)
+    for (path, _), (live, fn, name) in tests.items():
+        if not live and starts_nodes(_source(fn)):
+            bad.append(f'{path.name}::{name.split("[")[0]}')
+    for path, live in modules.items():
+        if not live and starts_nodes(path.read_text()):
+            bad.append(f'{path.name} (its helpers)')
+    return sorted(set(bad))
 
 
 def pytest_collection_modifyitems(config, items):
-    """Put the live ROS tests in one xdist group (one worker; no effect without -n)."""
+    """Put the ``live`` tests in one xdist group (one worker); refuse unmarked live tests."""
+    bad = unmarked_live(items)
+    if bad:
+        raise pytest.UsageError(
+            'these tests start ROS nodes without the live marker (add `pytestmark = '
+            'pytest.mark.live` to the module, see docs/testing.md): ' + ', '.join(bad))
     for item in items:
-        if item.path.stem in LIVE_MODULES:
+        if item.get_closest_marker('live') is not None:
             item.add_marker(pytest.mark.xdist_group('ros'))
 
 

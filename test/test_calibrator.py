@@ -21,6 +21,9 @@ from ros_helpers import (MODEL, RosClient, assert_offline_agrees, calibrate_offl
                          result_of_reply,
                          ros_env, start_node, stop)
 
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
+
 CAL = 'rvcal_ros.nodes.calibrator'
 
 

@@ -24,6 +24,9 @@ from rvcal_ros.output.result import result_models
 from conftest import SIX
 from ros_helpers import REPO, RosClient, node_command, node_log, ros_env, start_node, stop
 
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
+
 NODE = 'rvcal_ros.nodes.compensator'
 NAME = '/rvcal/compensator'
 TIMEOUT = 20.0

@@ -17,6 +17,9 @@ from rvcal_ros.planning.reachable import (cup_tilt_components, cup_usage, cup_us
                                           feasible, reachable_fraction, sample_reachable)
 from rvcal_ros.simulate import simulate_session
 
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / 'config' / 'rv3aj_paper.yaml'
 CUPS = ROOT / 'config' / 'rv3aj_paper_cups.yaml'

@@ -4,7 +4,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from ros_helpers import DOMAIN_ID, REPO, ros_env
+
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
 
 N_POSES = 12
 

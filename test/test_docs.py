@@ -164,9 +164,9 @@ def _starts_nodes(page: Path) -> bool:
                for _, cmds in _runnable(page) for cmd in cmds)
 
 
-# a page that starts nodes runs with the live ROS tests (one worker, conftest.LIVE_MODULES);
-# the others beside them
-PARAMS = [pytest.param(p, id=p.stem, marks=[pytest.mark.xdist_group('ros')]
+# a page that starts nodes is a live test (one worker, one at a time: conftest.py);
+# the others run beside them
+PARAMS = [pytest.param(p, id=p.stem, marks=[pytest.mark.live]
                        if _starts_nodes(p) else []) for p in WITH_BLOCKS]
 
 

@@ -22,9 +22,13 @@ import types
 from importlib.util import module_from_spec, spec_from_file_location
 from pathlib import Path
 
+import pytest
 import yaml
 
 from ros_helpers import REPO, RosClient, node_log, ros_env, stop
+
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
 
 LAUNCH_FILE = REPO / 'launch' / 'calibration.launch.py'
 BIN = Path(sys.executable).parent            # console scripts (colcon: lib/rvcal_ros/)

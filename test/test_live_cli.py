@@ -10,10 +10,14 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+import pytest
 
 from rvcal_ros.nodes.common import QOS_STATUS
 from ros_helpers import (MODEL, REPO, JointFeeder, RosClient, node_log, ros_env,
                          start_node, stop, wait_stale)
+
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
 
 STILL = {'J1': 10.0, 'J2': 40.0, 'J3': 60.0, 'J4': -20.0, 'J5': 30.0}
 

@@ -28,6 +28,9 @@ from rvcal_ros.nodes.common import QOS_LATCHED, QOS_RESULT, QOS_STATUS, QOS_STRE
 from instrument_helpers import DISTANCE_TOPIC, POINT_TOPIC, instrument_model
 from ros_helpers import RosClient, node_log, start_node, stop
 
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
+
 RATE = 100.0
 HOLD_S = 2.0
 

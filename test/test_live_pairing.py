@@ -21,6 +21,9 @@ from instrument_helpers import instrument_model
 from ros_helpers import RosClient, node_log, start_node, stop
 from test_live_instruments import HOLD_S, RATE, WINDOW, Rig, set_param
 
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
+
 
 # ============================================================================ pairing
 def _calibrator(tmp_path, model):

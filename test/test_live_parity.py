@@ -27,6 +27,9 @@ from rvcal_ros.simulate import simulate_session
 from ros_helpers import (MODEL, REPO, JointFeeder, RosClient, assert_offline_agrees, delivered,
                          node_log, start_node, stop)
 
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
+
 WINDOW = 0.3
 LAG = 0.5
 CELLS = str(REPO / 'config' / 'rv3aj_paper_cells.yaml')

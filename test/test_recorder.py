@@ -33,6 +33,9 @@ from rvcal_ros.nodes.common import QOS_LATCHED, QOS_STATUS, QOS_STREAM
 from ros_helpers import (MODEL, REPO, JointFeeder, RosClient, delivered, node_command,
                          node_log, ros_env, start_node, stop, wait_stale)
 
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
+
 WINDOW = 0.3
 POSE = {'J1': 10.0, 'J2': 20.0, 'J3': 30.0, 'J4': -15.0, 'J5': 5.5}
 NOISE = 0.01

@@ -20,6 +20,9 @@ import pytest
 
 from ros_helpers import MODEL, REPO, VENV, RosClient, ros_env
 
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
+
 TIMEOUT = 25.0
 
 

@@ -15,6 +15,9 @@ from rvcal_ros.model import load_model
 from rvcal_ros.nodes.common import QOS_LATCHED, QOS_STREAM
 from ros_helpers import MODEL, REPO, RosClient, ros_env
 
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
+
 T0 = 1_760_000_000 * 10**9
 
 

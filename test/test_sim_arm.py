@@ -14,6 +14,9 @@ from rvcal_ros.model import load_model
 from rvcal_ros.nodes.common import QOS_RESULT, QOS_STREAM
 from ros_helpers import MODEL, REPO, RosClient, log_says, node_log, start_node, stop
 
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
+
 RATE = 250.0
 
 

@@ -20,6 +20,9 @@ from rvcal_ros.planning.reachable import sample_reachable
 from conftest import PAPER, ROOT
 from urdf_helpers import joint_xml, library_fk_many, toy_urdf
 
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
+
 UR5E = ROOT / 'config' / 'ur5e.urdf'
 IMPORT = ['--base', 'base_link', '--tip', 'tool0', '--ball', '0,0,120', '--pivot',
           '500,-200,80', '--bar', '400']
