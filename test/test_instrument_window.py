@@ -131,8 +131,33 @@ def test_white_noise_below_the_tolerance_is_still_and_averaged(sigma, seed):
     v = v + np.random.default_rng(seed).normal(0, sigma, v.shape)
     w = judge(t, r, z, v)
     assert np.linalg.norm(w.mean - [100, 200, 300]) <= 6 * sigma / np.sqrt(w.samples) + 1e-9
-    s, d = motion(v[-w.samples:])
-    assert (s, d) == pytest.approx((w.spread_mm, w.drift_mm))
+    s, d = _spread_and_drift(v[-w.samples:])
+    assert (w.spread_mm, w.drift_mm) == pytest.approx((s, d), rel=1e-9, abs=1e-12)
+
+
+def _spread_and_drift(v):
+    """Return (spread, drift) by the module text's words, sample by sample in plain Python."""
+    rows = [list(map(float, row)) for row in np.atleast_2d(v)]
+    n, k = len(rows), len(rows[0])
+    mean = [sum(r[i] for r in rows) / n for i in range(k)]
+    spread = (sum(sum((r[i] - mean[i]) ** 2 for i in range(k)) for r in rows) / n) ** 0.5
+    first, second = rows[:n // 2], rows[n // 2:]
+    gap = [sum(r[i] for r in first) / len(first) - sum(r[i] for r in second) / len(second)
+           for i in range(k)]
+    return spread, sum(g * g for g in gap) ** 0.5
+
+
+def test_spread_and_drift_of_a_step_and_of_a_shake():
+    """The two numbers of 'not still', on samples whose answer is known by hand."""
+    step = np.array([[0.0, 0.0, 0.0]] * 50 + [[0.3, 0.4, 0.0]] * 50)   # a 0.5 mm step
+    assert motion(step) == pytest.approx((0.25, 0.5))
+    shake = np.array([[1.0], [-1.0]] * 50)                            # +-1 mm, no drift
+    assert motion(shake) == pytest.approx((1.0, 0.0))
+    assert motion(shake + 512.0) == pytest.approx((1.0, 0.0))
+    rng = np.random.default_rng(7)
+    for n in (3, 10, 51):                                 # odd lengths: halves n//2, rest
+        v = rng.normal(0, 1, (n, 3)).cumsum(axis=0)
+        assert motion(v) == pytest.approx(_spread_and_drift(v), rel=1e-12)
 
 
 def test_wrong_type_named():
