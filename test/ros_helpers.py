@@ -160,6 +160,7 @@ class RosClient:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._clients: dict = {}
+        self.echoes: dict = {}          # topic -> messages received, for ``delivered``
         return self
 
     def __exit__(self, *exc) -> None:
@@ -186,12 +187,24 @@ class RosClient:
     def call_trigger(self, name: str, timeout: float = 10.0):
         return call_trigger(self.node, self.executor, name, timeout, self._clients)
 
+    def call_async(self, name: str, n: int | None = None, request=None):
+        """
+        Send a call (n: so many, all before any reply) to service ``name``; its future(s).
+
+        The service must be ready (``wait_for_service``); the request defaults to a
+        Trigger's. The caller spins (``spin_until(future.done)``) for the reply.
+        """
+        from std_srvs.srv import Trigger
+        client = self._clients.get(name)
+        assert client is not None and client.service_is_ready(), \
+            f'{name}: call wait_for_service first'
+        futures = [client.call_async(request or Trigger.Request()) for _ in range(n or 1)]
+        return futures[0] if n is None else futures
+
     def call_many(self, name: str, n: int, timeout: float = 30.0) -> list:
         """Send n concurrent Trigger calls (all sent before any reply); return their responses."""
-        from std_srvs.srv import Trigger
         assert self.wait_for_service(name)
-        client = self._clients[name]
-        futures = [client.call_async(Trigger.Request()) for _ in range(n)]
+        futures = self.call_async(name, n)
         assert self.spin_until(lambda: all(f.done() for f in futures), timeout), \
             f'{name}: {sum(not f.done() for f in futures)} of {n} calls unanswered'
         return [f.result() for f in futures]
@@ -221,7 +234,7 @@ def delivered(c: 'RosClient', feeder, seconds: float, timeout: float = 30.0) -> 
 
     from rvcal_ros.nodes.common import QOS_STREAM
     topic = feeder.pub.topic_name
-    echo = c.__dict__.setdefault('_echo', {})
+    echo = c.echoes
     if topic not in echo:
         got: list = []
         sub = c.node.create_subscription(JointState, topic, got.append, QOS_STREAM,

@@ -989,10 +989,8 @@ def test_several_setups_accuracy_verdict_and_markers(tmp_path):
 # ----- concurrency -------------------------------------------------------------------------
 def _calls(client, n):
     """Send n calibrate calls at once (all before any reply); their futures."""
-    from std_srvs.srv import Trigger
     assert client.wait_for_service('/rvcal/calibrate')
-    cli = client._clients['/rvcal/calibrate']
-    return [cli.call_async(Trigger.Request()) for _ in range(n)]
+    return client.call_async('/rvcal/calibrate', n)
 
 
 def test_a_burst_of_calibrate_calls_is_answered_and_the_node_stays_up(tmp_path, model):
@@ -1087,7 +1085,6 @@ def test_a_capture_whose_pose_has_not_arrived_is_waited_for_then_refused(tmp_pat
     without that pose, listed as skipped 'not_received', where rvcal calibrate on the log
     uses it); a pose message that never comes refuses the calibration.
     """
-    from std_srvs.srv import Trigger
     with _calibrator(tmp_path, 'cal_late_pose', tmp_path / 'results') as (proc, c):
         status = _status(c)
         pub = Publisher(c, model, session='20260101-010000_late')
@@ -1097,7 +1094,7 @@ def test_a_capture_whose_pose_has_not_arrived_is_waited_for_then_refused(tmp_pat
         late = pub.capture(poses[0], pose_later=True)
         _wait_status(c, status, lambda kv: kv['session_size'] == str(len(poses)))
         assert c.wait_for_service('/rvcal/calibrate')
-        future = c._clients['/rvcal/calibrate'].call_async(Trigger.Request())
+        future = c.call_async('/rvcal/calibrate')
         c.spin_for(1.0)
         assert not future.done()
         late()                                           # the pose, 1 s late

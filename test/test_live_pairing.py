@@ -106,8 +106,7 @@ def test_the_calibrator_pairs_poses_and_measurements_by_stamp(tmp_path):
             def count(n):
                 return _status_says(status, 'measurement_messages', n)
             assert c.spin_until(lambda: count(14) and _status_says(status, 'poses', 15), 20.0)
-            from std_srvs.srv import Trigger
-            future = c._clients['/rvcal/calibrate'].call_async(Trigger.Request())
+            future = c.call_async('/rvcal/calibrate')
             c.spin_for(1.0)
             assert not future.done()
             feed.measurement(late, V[14])
@@ -239,8 +238,6 @@ def test_capture_events_that_come_after_their_poses_are_waited_for(tmp_path):
     Without the wait, the poses have no session and no role; taken in arrival order,
     the verify captures were fitted ("poses 16/16 used").
     """
-    from std_srvs.srv import Trigger
-
     from rvcal_ros.simulate import simulate_session
     from ros_helpers import MODEL
     model = load_model(MODEL)
@@ -257,7 +254,7 @@ def test_capture_events_that_come_after_their_poses_are_waited_for(tmp_path):
                              measure=False)
             # the poses, in arrival order
             assert c.spin_until(lambda: _status_says(status, 'poses', 16), 20.0)
-            future = c._clients['/rvcal/calibrate'].call_async(Trigger.Request())
+            future = c.call_async('/rvcal/calibrate')
             for e in feed.held:         # session_start and the captures, only now
                 Feed.event(feed, e)
             assert c.spin_until(future.done, 60.0)

@@ -26,7 +26,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
-from std_srvs.srv import Trigger
 
 from rvcal_ros.bag import iter_messages, read_captured_poses, repair
 from rvcal_ros.nodes.common import QOS_LATCHED, QOS_STATUS, QOS_STREAM
@@ -380,7 +379,7 @@ def test_settle_wait_sigkill_repair_and_restart(rig, tmp_path):
         # moving when asked: the capture waits until the arm settles
         rig.feeder.q_deg = lambda t: {**POSE, 'J1': 10.0 + 5.0 * (t % 10)}
         delivered(c, rig.feeder, 0.5)
-        future = c._clients['/rvcal/capture'].call_async(Trigger.Request())
+        future = c.call_async('/rvcal/capture')
         c.spin_for(0.5)
         assert not future.done(), future.result().message
         rig.feeder.q_deg = dict(POSE)
@@ -1040,10 +1039,9 @@ def test_a_burst_of_waiting_captures_does_not_starve_the_other_services(tmp_path
             client = parameters(c, f'{ns}/recorder')
             feeder.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            cap = c._clients[f'{ns}/capture']      # each waits its still_timeout_s
-            futures = [cap.call_async(Trigger.Request()) for _ in range(200)]
+            futures = c.call_async(f'{ns}/capture', 200)    # each waits its still_timeout_s
             c.spin_for(0.3)
-            dis = c._clients[f'{ns}/discard_last'].call_async(Trigger.Request())
+            dis = c.call_async(f'{ns}/discard_last')
             r = done(c, dis, 10.0)
             assert r.message == 'no pose to discard', r.message
             pending = sum(not f.done() for f in futures)
@@ -1207,8 +1205,7 @@ def test_sigterm_while_captures_wait_exits_cleanly(tmp_path):
             assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
             feeder.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            cap = c._clients[f'{ns}/capture']
-            futures = [cap.call_async(Trigger.Request()) for _ in range(20)]
+            futures = c.call_async(f'{ns}/capture', 20)
             c.spin_for(1.0)
             assert not any(f.done() for f in futures)
             assert stop(proc, timeout=10.0) == 0, node_log(proc)    # in 10 s, or it raises
@@ -1434,7 +1431,7 @@ def test_a_reset_while_a_capture_waits_refuses_that_capture(tmp_path):
             assert c.wait_for_service(f'{ns}/reset'), node_log(proc)
             feeder.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            waiting = c._clients[f'{ns}/capture'].call_async(Trigger.Request())
+            waiting = c.call_async(f'{ns}/capture')
             c.spin_for(0.5)
             assert not waiting.done()
             r = c.call_trigger(f'{ns}/reset')
