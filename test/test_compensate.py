@@ -3,7 +3,8 @@ Compensation of joint targets planned with the nominal model (core and ``rvcal c
 
 The joint Jacobians of the one forward kinematics against finite differences; the
 corrected joints put the calibrated arm's tool point (and, with six joints, its tip
-frame) where the nominal model puts the target; limits, singularities and bad files are
+frame) where the nominal model puts the target, judged by the test's own kinematics
+(fk_helpers: numpy and scipy's Rotation, not the product's forward or rotation vector); limits, singularities and bad files are
 refused with one line that names the target.
 """
 import csv
@@ -13,15 +14,16 @@ import numpy as np
 import pytest
 import yaml
 from hypothesis import given, settings, strategies as st
+from scipy.spatial.transform import Rotation
 
 from rvcal_ros.cli import main
 from rvcal_ros.compensation import CompensationError, compensate
-from rvcal_ros.compensation.solve import _rotvec
 from rvcal_ros.model import load_model
 from rvcal_ros.model.kinematics import forward
-from rvcal_ros.model.urdf import model_from_urdf, rot_rpy
+from rvcal_ros.model.urdf import model_from_urdf
 
 from conftest import PAPER, SIX
+from fk_helpers import angle_deg, chain
 from urdf_helpers import toy_urdf
 
 # a 6-axis target well away from singularities, and one at the wrist singularity
@@ -70,8 +72,12 @@ def test_joint_jacobians_match_finite_differences(seed, which):
 
 
 # ===================================================================== the core
-def _angle_deg(Ra, Rb):
-    return np.degrees(np.linalg.norm(_rotvec(Ra @ Rb.transpose(0, 2, 1)), axis=1))
+def _fk(model, q, tcp=None):
+    """Return (points, frames) by the test's own kinematics (fk_helpers), not forward()."""
+    d = model.to_dict()
+    if tcp is not None:
+        d['tool'] = dict(zip('xyz', map(float, tcp)))
+    return chain(d, q)
 
 
 def test_six_joints_meet_position_and_orientation():
@@ -81,19 +87,19 @@ def test_six_joints_meet_position_and_orientation():
     c = compensate(cal, nominal, q_t)
     ok = c.ok
     assert ok[0] and ok.sum() >= 20, c.why
-    target = forward(nominal, q_t[ok], jacobians=False)
-    got = forward(cal, c.q[ok], jacobians=False)
-    assert np.abs(got.E - target.E).max() < 1e-6                          # mm
-    assert _angle_deg(got.R_end, target.R_end).max() < 1e-6
+    target_E, target_R = _fk(nominal, q_t[ok])
+    got_E, got_R = _fk(cal, c.q[ok])
+    assert np.abs(got_E - target_E).max() < 1e-6                          # mm
+    assert angle_deg(got_R, target_R).max() < 1e-6
     assert c.orientation and np.all(c.error_mm[ok] < 1e-6)
     # the uncompensated error is what the calibration changed, and it was real
-    before = forward(cal, q_t[ok], jacobians=False).E
-    assert np.allclose(c.nominal_error_mm[ok], np.linalg.norm(before - target.E, axis=1))
+    before = _fk(cal, q_t[ok])[0]
+    assert np.allclose(c.nominal_error_mm[ok], np.linalg.norm(before - target_E, axis=1))
     assert c.nominal_error_mm[ok].min() > 0.1
     # the Cartesian target for a controller's own IK is the nominal FK of the corrected
-    cart = forward(nominal, c.q[ok], jacobians=False)
-    assert np.allclose(c.cartesian_mm[ok], cart.E)
-    assert np.allclose(c.cartesian_R[ok], cart.R_end)
+    cart_E, cart_R = _fk(nominal, c.q[ok])
+    assert np.allclose(c.cartesian_mm[ok], cart_E)
+    assert np.allclose(c.cartesian_R[ok], cart_R)
     assert np.all(c.q >= nominal.q_limits[:, 0]) and np.all(c.q <= nominal.q_limits[:, 1])
 
 
@@ -113,10 +119,12 @@ def test_five_joints_meet_the_position_and_improve_the_orientation():
     ok = c.ok
     assert ok.sum() >= 30, c.why
     assert c.error_mm[ok].max() < 1e-6
+    assert np.abs(_fk(cal, c.q[ok])[0] - _fk(nominal, q_t[ok])[0]).max() < 1e-6
+    assert np.allclose(c.target_R[ok], _fk(nominal, q_t[ok])[1])
     # the orientation the met position allows can be further from the target's than the
     # planned joints' was (five joints cannot reach every orientation at a point), but
     # matching it as far as they can beats the planned joints and the position alone
-    before = _angle_deg(forward(cal, q_t[ok], jacobians=False).R_end, c.target_R[ok])
+    before = angle_deg(_fk(cal, q_t[ok])[1], c.target_R[ok])
     plain = compensate(cal, nominal, q_t, orientation=False)
     assert plain.error_mm[plain.ok].max() < 1e-6
     after = np.median(c.orientation_error_deg[ok])
@@ -132,10 +140,8 @@ def test_a_tcp_and_a_prismatic_joint():
     c = compensate(cal, nominal, q_t, tcp=tcp, orientation=False)
     ok = c.ok
     assert ok.sum() >= 15, c.why
-    vec_n, vec_c = nominal.vector.copy(), cal.vector.copy()
-    vec_n[nominal.layout.tool] = vec_c[cal.layout.tool] = tcp
-    want = forward(nominal, q_t[ok], jacobians=False, vector=vec_n).E
-    got = forward(cal, c.q[ok], jacobians=False, vector=vec_c).E
+    want = _fk(nominal, q_t[ok], tcp=tcp)[0]
+    got = _fk(cal, c.q[ok], tcp=tcp)[0]
     assert np.abs(got - want).max() < 1e-6
 
 
@@ -226,14 +232,16 @@ def test_yaml_in_yaml_out(tmp_path, capsys, result_file):
     assert data['rvcal_compensation'] == 1 and data['orientation'] == 'matched'
     assert [t['name'] for t in data['targets']] == [f'p{i}' for i in range(6)]
     q_c = np.radians([[t['corrected'][j] for j in cal.joint_names] for t in data['targets']])
-    want = forward(nominal, q_t, jacobians=False)
-    got = forward(cal, q_c, jacobians=False)
-    assert np.abs(got.E - want.E).max() < 1e-5            # the file keeps 1e-9 deg
+    want_E, want_R = _fk(nominal, q_t)
+    got_E, got_R = _fk(cal, q_c)
+    assert np.abs(got_E - want_E).max() < 1e-5            # the file keeps 1e-9 deg
+    assert angle_deg(got_R, want_R).max() < 1e-6
     cart = np.array([[t['cartesian'][c] for c in 'xyz'] for t in data['targets']])
-    assert np.abs(cart - forward(nominal, q_c, jacobians=False).E).max() < 1e-5
+    assert np.abs(cart - _fk(nominal, q_c)[0]).max() < 1e-5
     t0 = data['targets'][0]['cartesian']
-    R = rot_rpy(*np.radians([t0['roll'], t0['pitch'], t0['yaw']]))
-    assert np.abs(R - forward(nominal, q_c[:1], jacobians=False).R_end[0]).max() < 1e-8
+    # URDF's rpy: fixed axes X, Y, Z (scipy's lower-case 'xyz')
+    R = Rotation.from_euler('xyz', [t0['roll'], t0['pitch'], t0['yaw']], degrees=True)
+    assert np.abs(R.as_matrix() - _fk(nominal, q_c[:1])[1][0]).max() < 1e-8
     assert data['summary']['compensated_error_mm']['max'] < 1e-6
 
 
@@ -256,13 +264,10 @@ def test_csv_in_csv_out_with_a_tcp(tmp_path, capsys, result_file):
     rows = list(csv.DictReader(out.open()))
     assert [r['name'] for r in rows] == [f'pick{i}' for i in range(4)]
     q_c = np.array([[float(r[j]) for j in cal.joint_names] for r in rows])
-    vec_n, vec_c = nominal.vector.copy(), cal.vector.copy()
-    vec_n[nominal.layout.tool] = vec_c[cal.layout.tool] = (0, 0, 150)
-    want = forward(nominal, q_t, jacobians=False, vector=vec_n).E
-    assert np.abs(forward(cal, q_c, jacobians=False, vector=vec_c).E - want).max() < 1e-6
+    want = _fk(nominal, q_t, tcp=(0, 0, 150))[0]
+    assert np.abs(_fk(cal, q_c, tcp=(0, 0, 150))[0] - want).max() < 1e-6
     xyz = np.array([[float(r[c]) for c in 'xyz'] for r in rows])       # metres
-    assert np.abs(xyz * 1000 - forward(nominal, q_c, jacobians=False, vector=vec_n).E).max() \
-        < 1e-6
+    assert np.abs(xyz * 1000 - _fk(nominal, q_c, tcp=(0, 0, 150))[0]).max() < 1e-6
 
 
 @pytest.mark.parametrize('content, suffix, words', [
