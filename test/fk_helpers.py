@@ -91,3 +91,38 @@ def angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     """Return the angle (deg) of the rotation between each pair of frames (N, 3, 3)."""
     rel = Rotation.from_matrix(Ra) * Rotation.from_matrix(Rb).inv()
     return np.degrees(rel.magnitude())
+
+
+def _from_dict(model: dict):
+    """Return a parameter reader (name -> value) of a model dict's instrument parameters."""
+    def get(name: str) -> float:
+        head, _, field = name.rpartition('.')
+        if head == 'frame':
+            return model['measurement']['frame'][field]
+        if head == 'pivot':
+            return model['pivot'][field]
+        return model.get(name, 0.0)
+    return get
+
+
+def instrument_errors(model: dict, q: np.ndarray, values, get=None) -> np.ndarray:
+    """
+    Return each pose's error (N, k) mm: the instrument's prediction minus its reading.
+
+    point: the tool point in the instrument's frame (R = Rz(yaw) Ry(pitch) Rx(roll),
+    then + x, y, z) minus the reading; distance: its distance from the pivot minus
+    (length0 + the reading); ball-bar: the distance minus bar_length. ``get``: name ->
+    value of frame.*, pivot.*, length0, bar_length (default: read from ``model``; a
+    product model's ``Model.get``, where its dict says 'auto').
+    """
+    get = get or _from_dict(model)
+    E = tool_point(model, q)
+    kind = (model.get('measurement') or {}).get('type', 'ballbar')
+    if kind == 'point':
+        R = Rotation.from_euler('xyz', [get(f'frame.{c}') for c in ('roll', 'pitch', 'yaw')],
+                                degrees=True)
+        return R.apply(E) + np.array([get(f'frame.{c}') for c in 'xyz']) - values
+    L = np.linalg.norm(E - np.array([get(f'pivot.{c}') for c in 'xyz']), axis=1)
+    if kind == 'distance':
+        return (L - (get('length0') + np.asarray(values)[:, 0]))[:, None]
+    return (L - get('bar_length'))[:, None]

@@ -22,6 +22,7 @@ from rvcal_ros.model import load_model
 from rvcal_ros.poses.table import (LIMIT_SLACK, TableError, parse_columns, parse_table,
                                    read_table, table_text, write_table)
 
+from fk_helpers import instrument_errors
 from instrument_helpers import paper_variant
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -178,8 +179,19 @@ def test_calibrate_a_table_of_each_instrument(kind, models, sims, tmp_path, caps
     assert main(['calibrate', str(cal), '--model', str(models[kind]), '--out', str(out)]) == 0
     assert '40 poses from table' in capsys.readouterr().err
     res = yaml.safe_load(out.read_text())
-    assert res['model']['measurement']['type'] == kind if kind != 'ballbar' else True
+    assert (res['model'].get('measurement') or {}).get('type', 'ballbar') == kind
     assert res['poses']['used'] >= 38
+    # the residuals it reports, from the result file's numbers with the test's own numpy
+    table = read_table(cal, load_model(models[kind]))
+    rejected = {int(r) if not isinstance(r, dict) else int(r['pose'])
+                for r in res['poses']['rejected']}
+    used = [i for i in range(len(table.q)) if i not in rejected]
+    assert len(used) == res['poses']['used']
+    e = np.linalg.norm(_independent_rows(res['model'], table.q[used], table.values[used]
+                                         if table.values is not None else None), axis=1)
+    assert res['residuals_mm']['after_rms'] == pytest.approx(np.sqrt(np.mean(e ** 2)),
+                                                             abs=2e-5)
+    assert res['residuals_mm']['after_max'] == pytest.approx(e.max(), abs=2e-5)
     truth = load_model(truth_file)
     robot = [n for n, e in res['parameters'].items() if e['status'] == 'estimated'
              and load_model(models[kind]).layout.param(n).group == 'joint']
@@ -239,30 +251,6 @@ def test_ignored_columns_named_once(models, sims, tmp_path, capsys):
 
 
 # ----- rvcal verify ---------------------------------------------------------------------------
-def _rot(axis: int, deg: float) -> np.ndarray:
-    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    R = np.eye(3)
-    R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
-    return R
-
-
-def _mdh_point(model: dict, q: np.ndarray) -> np.ndarray:
-    """Return the tool point (N, 3) of an mdh model dict: plain numpy, one pose at a time."""
-    out = []
-    tool = np.array([model['tool'][c] for c in 'xyz'])
-    for row in q:
-        R, p = np.eye(3), np.zeros(3)
-        for j, qj in zip(model['joints'], row):
-            # Rx(alpha) Ry(beta) Tx(a) Rz(theta) Tz(d)
-            R = R @ _rot(0, j['alpha']) @ _rot(1, j.get('beta', 0.0))
-            p = p + R @ np.array([j['a'], 0.0, 0.0])
-            R = R @ _rot(2, math.degrees(qj) + j['theta_offset'])
-            p = p + R @ np.array([0.0, 0.0, j['d']])
-        out.append(p + R @ tool)
-    return np.array(out)
-
-
 def _nominal_dict(res: dict) -> dict:
     """Return the result's model dict with every free parameter back at nominal."""
     d = yaml.safe_load(yaml.safe_dump(res['model']))
@@ -284,18 +272,8 @@ def _nominal_dict(res: dict) -> dict:
 
 
 def _independent_rows(d: dict, q: np.ndarray, values) -> np.ndarray:
-    """Return each pose's error (N, k) in mm, from the model dict alone."""
-    E = _mdh_point(d, q)
-    kind = (d.get('measurement') or {}).get('type', 'ballbar')
-    if kind == 'point':
-        f = d['measurement']['frame']
-        R = _rot(2, f['yaw']) @ _rot(1, f['pitch']) @ _rot(0, f['roll'])
-        return E @ R.T + np.array([f['x'], f['y'], f['z']]) - values
-    D = np.array([d['pivot'][c] for c in 'xyz'])
-    L = np.linalg.norm(E - D, axis=1)
-    if kind == 'distance':
-        return (L - (d.get('length0', 0.0) + values[:, 0]))[:, None]
-    return (L - d['bar_length'])[:, None]
+    """Return each pose's error (N, k) in mm, from the model dict alone (fk_helpers)."""
+    return instrument_errors(d, q, values)
 
 
 @pytest.mark.parametrize('kind', ['point', 'distance', 'ballbar'])

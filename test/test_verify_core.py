@@ -4,10 +4,10 @@ import pytest
 
 from rvcal_ros.estimation.calibrate import calibrate, instrument_baseline
 from rvcal_ros.estimation.verify import held_out, verify_line
-from rvcal_ros.measurement import measurement_of
 from rvcal_ros.model import load_model
 from rvcal_ros.simulate import simulate_session
 
+from fk_helpers import instrument_errors
 from instrument_helpers import instrument_model
 
 
@@ -21,11 +21,11 @@ def test_held_out_figures_equal_an_independent_computation(tmp_path, kind):
     res = calibrate(model, q[fit], values=V[fit])
     base, _ = instrument_baseline(model, q[fit], values=V[fit])
     got = held_out(res, q[ver], values=V[ver], baseline=base)
-    # independently: what the calibrated and the nominal instrument predict, minus the
-    # readings, per pose (a distance: minus the reading; a point: the vector)
-    inst = measurement_of(model)
-    err = inst.predict(res.calibrated, q[ver]) - V[ver]
-    nerr = inst.predict(base, q[ver]) - V[ver]
+    # independently (fk_helpers: the test's own kinematics and instrument, not the
+    # product's predict): the calibrated and the nominal instrument's errors per pose
+    # (a distance: minus the reading; a point: the vector)
+    err = instrument_errors(res.calibrated.to_dict(), q[ver], V[ver], res.calibrated.get)
+    nerr = instrument_errors(base.to_dict(), q[ver], V[ver], base.get)
     norm = np.linalg.norm(err, axis=1)
     assert got['poses'] == 10
     assert got['rms_mm'] == pytest.approx(np.sqrt(np.mean(norm ** 2)), abs=1e-5)
