@@ -81,7 +81,7 @@ def recorder_session(path, model, q, *, discards=(7, 19), js_per_hold=15, chunk_
             listed.pop()
             flush()
         if k == len(q) // 2 and attachment:
-            w._mcap.add_attachment(t, t, 'cell.jpg', 'image/jpeg', bytes(range(256)) * 2)
+            w.add_attachment(t, t, 'cell.jpg', 'image/jpeg', bytes(range(256)) * 2)
             checkpoints.append((path.stat().st_size, list(listed)))
     t += 1_000_000
     w.write('/rvcal/calibration', encode_string('rvcal_result: 1\n'), t, t)

@@ -29,7 +29,7 @@ def _session(model, truth, n, rng):
 
 
 def _realised(res, truth):
-    qe = res.poses[res.used][AC._spread_subset(len(res.used))]
+    qe = res.poses[res.used]                   # every pose the calibration used
     return float(np.sqrt(np.mean(AC.realised_errors(res.calibrated, truth, qe) ** 2)))
 
 

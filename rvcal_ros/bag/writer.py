@@ -129,6 +129,11 @@ class SessionWriter:
         self._meta_names.add(name)
         self._stream.flush()
 
+    def add_attachment(self, log_time: int, create_time: int, name: str, media_type: str,
+                       data: bytes) -> None:
+        """Write an MCAP attachment record (a file kept with the session, e.g. a photo)."""
+        self._mcap.add_attachment(log_time, create_time, name, media_type, data)
+
     def add_topic(self, name: str, type_name: str, qos: str = 'reliable_volatile',
                   depth: int = 10) -> int:
         """Register a topic (idempotent for the same type); returns its channel id."""
