@@ -155,7 +155,7 @@ def plan_vs_random(draws: int = 20) -> None:
     t0 = time.perf_counter()
     cands = PL.candidates(model, PL.pivot_grid(region), PL.model_bars(model),
                           PL.CANDIDATE_POSES, rng)
-    crit = PL.DistanceCriterion(model, PL._workspace(cands, PL.WORKSPACE_POSES, rng))
+    crit = PL.DistanceCriterion(model, PL.workspace_sample(cands, PL.WORKSPACE_POSES, rng))
     res = PL.plan_from(model, cands, crit, 3, 30)
     t_plan = time.perf_counter() - t0
     rand = [PL.random_setups(model, cands, 3, 30, crit.M, rng) for _ in range(draws)]
@@ -180,7 +180,7 @@ def planned_poses(draws: int = 20) -> None:
     rng = np.random.default_rng(5)
     cand = PL.candidates(model, model.pivot[None], PL.model_bars(model), 600, rng)[0]
     crit = PL.DistanceCriterion(model, cand.q)
-    A, owner = PL._full_rows([cand], [0])
+    A, owner = PL.full_rows([cand], [0])
     pick = PL.i_optimal(A, owner, [20], crit.M)
     planned = PL.distance_rms(A[pick].T @ A[pick], crit.M)
     rand = []

@@ -26,8 +26,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rvcal_ros.estimation.calibrate import (Options, _fit, calibrate,  # noqa: E402
-                                            cramer_rao_std)
+from rvcal_ros.estimation.calibrate import (Options, calibrate,  # noqa: E402
+                                            cramer_rao_std, fit)
 from rvcal_ros.estimation.identifiability import analyse  # noqa: E402
 from rvcal_ros.estimation.residual import pose_sigma, residual  # noqa: E402
 from rvcal_ros.model import load_model, model_from_dict  # noqa: E402
@@ -118,7 +118,7 @@ def speed(m, repeat: int) -> None:
         res = calibrate(m, q)
         names = res.ident.estimated
         idx = m.layout.indices(names)
-        t_fit = median_time(lambda: _fit(m, q, names, m.vector[idx], Options()), r, warm=False)
+        t_fit = median_time(lambda: fit(m, q, names, m.vector[idx], Options()), r, warm=False)
         t_trf = median_time(lambda: _scipy_fit(m, q, names, 'trf'), r, warm=False)
         t_lm = median_time(lambda: _scipy_fit(m, q, names, 'lm'), r, warm=False)
         # the same problem: the plain (non-robust) fit on all poses

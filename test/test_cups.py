@@ -146,8 +146,8 @@ def test_sampler_is_uniform_enough_where_it_can_be_checked():
     m = model_from_dict(d)
     rng = np.random.default_rng(4)
     ref = sample_reachable(m, 1500, rng)                   # projected draws (wide set)
-    from rvcal_ros.planning.reachable import Loop, _newton_seeds, walk
-    seeds = _newton_seeds(m, 1500, rng, m.vector, Loop.of(m))[:1500]
+    from rvcal_ros.planning.reachable import Loop, newton_seeds, walk
+    seeds = newton_seeds(m, 1500, rng, m.vector, Loop.of(m))[:1500]
     walked = walk(m, seeds, rng)
     assert feasible(m, walked).all()
     for j in range(m.n_joints):

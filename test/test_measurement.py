@@ -406,9 +406,10 @@ def test_model_files_refuse_bad_measurements_in_one_line():
 
 
 def test_every_shipped_model_is_a_ballbar_and_saves_as_before():
+    """A model file that names no instrument is a ball-bar's (the point and distance ones do)."""
     for f in sorted(CONFIG.glob('*.yaml')):
         data = yaml.safe_load(f.read_text())
-        if not isinstance(data, dict) or 'rvcal_model' not in data:
+        if not isinstance(data, dict) or 'rvcal_model' not in data or 'measurement' in data:
             continue
         m = load_model(f)
         assert m.measurement.type == 'ballbar' and not m.measurement.explicit
@@ -440,8 +441,8 @@ def test_block_choice_equals_row_choice_for_one_row():
     rng = np.random.default_rng(6)
     A = rng.normal(size=(300, 8))
     M0 = 1e-3 * np.eye(8)
-    rows_ = plan._greedy_exchange(A, 12, M0)
-    blocks = plan._greedy_exchange(A[:, None, :], 12, M0)
+    rows_ = plan.greedy_exchange(A, 12, M0)
+    blocks = plan.greedy_exchange(A[:, None, :], 12, M0)
     assert sorted(rows_.tolist()) == sorted(blocks.tolist())
 
 

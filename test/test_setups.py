@@ -221,7 +221,7 @@ def test_planned_poses_and_placements_beat_random_ones():
     rng = np.random.default_rng(12)
     cand = PL.candidates(cups, cups.pivot[None], PL.model_bars(cups), 300, rng)[0]
     crit = PL.DistanceCriterion(cups, cand.q)
-    A, owner = PL._full_rows([cand], [0])
+    A, owner = PL.full_rows([cand], [0])
 
     def rms(rows):
         return PL.distance_rms(rows.T @ rows, crit.M)
@@ -230,7 +230,7 @@ def test_planned_poses_and_placements_beat_random_ones():
     assert best < min(rand)
     region = ((150.0, 450.0, 3), (-150.0, 150.0, 2), (-250.0, -100.0, 2))
     cands = PL.candidates(cups, PL.pivot_grid(region), PL.model_bars(cups), 80, rng)
-    crit = PL.DistanceCriterion(cups, PL._workspace(cands, 120, rng))
+    crit = PL.DistanceCriterion(cups, PL.workspace_sample(cands, 120, rng))
     planned = PL.plan_from(cups, cands, crit, 2, 10)
     rand = [PL.random_setups(cups, cands, 2, 10, crit.M, rng) for _ in range(10)]
     assert planned.predicted_rms_mm < np.median(rand)

@@ -4,7 +4,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.optimize import least_squares
 
-from rvcal_ros.estimation.calibrate import _fit, Options
+from rvcal_ros.estimation.calibrate import fit, Options
 from rvcal_ros.estimation.identifiability import analyse
 from rvcal_ros.simulate import simulate_session
 from rvcal_ros.estimation.solver import levenberg_marquardt
@@ -18,7 +18,7 @@ def test_lm_matches_scipy_minpack_with_the_same_jacobian(seed, which, paper_mode
     q = simulate_session(m, 40, seed=seed, rate_hz=50, hold_s=1.0).hold_means()
     names = analyse(m, q).estimated
     x0 = np.array([m.get(k) for k in names])
-    sol, fun = _fit(m, q, names, x0, Options())
+    sol, fun = fit(m, q, names, x0, Options())
     ref = least_squares(lambda x: fun(x)[0], x0, jac=lambda x: fun(x)[1], method='lm',
                         xtol=1e-14, ftol=1e-14, gtol=1e-14)
     assert sol.converged and ref.success

@@ -218,9 +218,6 @@ def fit(model: Model, q: np.ndarray, names: list[str], x0: np.ndarray, opts: Opt
     return sol, fun
 
 
-_fit = fit          # the name tests and benchmarks know
-
-
 def _noise_weights(model: Model, dr_dq: np.ndarray):
     from .residual import Weights
     return Weights(model, dr_dq)

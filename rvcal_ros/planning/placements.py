@@ -164,7 +164,7 @@ def choose_placements(cands: list[Candidate], n_setups: int, k: int, M: np.ndarr
 
 
 # ----- choosing poses ---------------------------------------------------------------------
-def _full_rows(cands: list[Candidate], chosen: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+def full_rows(cands: list[Candidate], chosen: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
     """
     Return the rows of every chosen candidate's sample in the assembled parameter space.
 
@@ -290,7 +290,8 @@ def with_setups(model: Model, placements: Sequence[tuple[str, np.ndarray, str, f
     return model_from_dict(d, f'{model.name} plan')
 
 
-def _workspace(cands: list[Candidate], n: int, rng: np.random.Generator) -> np.ndarray:
+def workspace_sample(cands: list[Candidate], n: int, rng: np.random.Generator) -> np.ndarray:
+    """Return n configurations drawn evenly from the candidates' samples (a workspace)."""
     per = max(int(math.ceil(n / max(len(cands), 1))), 2)
     q = np.concatenate([c.q[rng.permutation(len(c.q))[:per]] for c in cands])
     return q[rng.permutation(len(q))[:n]]
@@ -332,7 +333,7 @@ def search_setups(model: Model, n_setups: int, n_poses: int = DEFAULT_POSES,
         raise ModelError('no candidate placement reaches a closed loop under the cups '
                          '(check the region, the bars and the cups)')
     if workspace is None:
-        q_ws, source = _workspace(cands, WORKSPACE_POSES, rng), 'reachable'
+        q_ws, source = workspace_sample(cands, WORKSPACE_POSES, rng), 'reachable'
     else:
         q_ws, source = np.atleast_2d(workspace), 'user'
     crit = DistanceCriterion(model, q_ws)
@@ -344,7 +345,7 @@ def plan_from(model: Model, cands: list[Candidate], crit: DistanceCriterion, n_s
               n_poses: int, source: str = 'reachable') -> SetupPlan:
     """Make the plan from candidates already sampled and a criterion already formed."""
     chosen, random_rms = choose_placements(cands, n_setups, n_poses, crit.M)
-    A, owner = _full_rows(cands, chosen)
+    A, owner = full_rows(cands, chosen)
     pick = i_optimal(A, owner, [n_poses] * n_setups, crit.M)
     names = setup_names(n_setups)
     poses = {}
@@ -375,7 +376,7 @@ def random_setups(model: Model, cands: list[Candidate], n_setups: int, n_poses: 
     baseline a plan beats.
     """
     chosen = list(rng.choice(len(cands), n_setups, replace=False))
-    A, owner = _full_rows(cands, chosen)
+    A, owner = full_rows(cands, chosen)
     if optimal_poses:
         pick = i_optimal(A, owner, [n_poses] * n_setups, M)
     else:
@@ -472,7 +473,7 @@ def advise_next(model: Model, q: np.ndarray, setup: np.ndarray | None = None, k:
     if workspace is None:
         pool = [c.q for c in here]
         if cands:
-            pool.append(_workspace(cands, WORKSPACE_POSES // 2, rng))
+            pool.append(workspace_sample(cands, WORKSPACE_POSES // 2, rng))
         q_ws = np.concatenate([q] + pool)
     else:
         q_ws = np.atleast_2d(workspace)
@@ -691,10 +692,10 @@ def plan_poses(model: Model, k: int, rng: np.random.Generator, n_candidate: int 
                              f'closed-loop poses under the cups; asked for {k}')
         cands.append(candidate_rows(model, Candidate(piv[s].copy(), float(bars[s]),
                                                      model.setups[s].bar, qs)))
-    q_ws = _workspace(cands, WORKSPACE_POSES, rng) if workspace is None else workspace
+    q_ws = workspace_sample(cands, WORKSPACE_POSES, rng) if workspace is None else workspace
     crit = DistanceCriterion(model, q_ws)
     chosen = list(range(len(cands)))
-    A, owner = _full_rows(cands, chosen)
+    A, owner = full_rows(cands, chosen)
     pick = i_optimal(A, owner, [k] * len(cands), crit.M)
     rows = A[pick]
     offset = np.cumsum([0] + [len(c.q) for c in cands])

@@ -397,7 +397,7 @@ def _exchange_blocks(A: np.ndarray, chosen: list[int], Minv: np.ndarray,
     return np.array(chosen, dtype=int)
 
 
-def _greedy_exchange(A: np.ndarray, n: int, M0: np.ndarray, passes: int = 10) -> np.ndarray:
+def greedy_exchange(A: np.ndarray, n: int, M0: np.ndarray, passes: int = 10) -> np.ndarray:
     """Pick n rows of A maximising log det(M0 + sum a a^T): greedy, then Fedorov exchange."""
     chosen, Minv = _greedy(A, n, np.linalg.inv(M0))
     if A.ndim == 3:
@@ -451,7 +451,7 @@ def d_optimal(model: Model, candidates_q, n: int, start: np.ndarray | None = Non
         S = _rows(model, np.atleast_2d(start), cand.names, cand.scale)
         S = S.reshape(-1, S.shape[-1])
         M0 = M0 + S.T @ S
-    return _greedy_exchange(cand.rows, n, M0)
+    return greedy_exchange(cand.rows, n, M0)
 
 
 def next_targets(model: Model, captured_q: np.ndarray, k: int,

@@ -345,7 +345,7 @@ def sample_reachable(model: Model, n: int, rng: np.random.Generator,
             return np.concatenate(found)[:n]
         if count * max_batches < n * (b + 1):       # too slow at this rate: walk
             break
-    seeds = np.concatenate(found + [_newton_seeds(model, n - count, rng, vec, loop)])
+    seeds = np.concatenate(found + [newton_seeds(model, n - count, rng, vec, loop)])
     if len(seeds) == 0:
         raise _no_pose_error(model, setup)
     start = seeds[rng.permutation(len(seeds))] if len(seeds) >= n else \
@@ -353,8 +353,9 @@ def sample_reachable(model: Model, n: int, rng: np.random.Generator,
     return walk(model, start[:n], rng, steps, vec, loop=loop)
 
 
-def _newton_seeds(model: Model, n: int, rng: np.random.Generator, vec: np.ndarray,
-                  loop: Loop, batch: int = 1000, max_batches: int = 8) -> np.ndarray:
+def newton_seeds(model: Model, n: int, rng: np.random.Generator, vec: np.ndarray,
+                 loop: Loop, batch: int = 1000, max_batches: int = 8) -> np.ndarray:
+    """Return up to about n feasible configurations: uniform draws Newton-moved onto the loop."""
     lim = model.q_limits
     found: list[np.ndarray] = []
     count = 0
