@@ -4,8 +4,8 @@ Compensation of joint targets planned with the nominal model (core and ``rvcal c
 The joint Jacobians of the one forward kinematics against finite differences; the
 corrected joints put the calibrated arm's tool point (and, with six joints, its tip
 frame) where the nominal model puts the target, judged by the test's own kinematics
-(fk_helpers: numpy and scipy's Rotation, not the product's forward or rotation vector); limits, singularities and bad files are
-refused with one line that names the target.
+(fk_helpers: numpy and scipy's Rotation, not the product's forward or rotation vector);
+limits, singularities and bad files are refused with one line that names the target.
 """
 import csv
 import math
