@@ -17,6 +17,9 @@ from rvcal_ros.planning.reachable import (cup_tilt_components, cup_usage, cup_us
                                           feasible, reachable_fraction, sample_reachable)
 from rvcal_ros.simulate import simulate_session
 
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / 'config' / 'rv3aj_paper.yaml'
 CUPS = ROOT / 'config' / 'rv3aj_paper_cups.yaml'
@@ -143,8 +146,8 @@ def test_sampler_is_uniform_enough_where_it_can_be_checked():
     m = model_from_dict(d)
     rng = np.random.default_rng(4)
     ref = sample_reachable(m, 1500, rng)                   # projected draws (wide set)
-    from rvcal_ros.planning.reachable import Loop, _newton_seeds, walk
-    seeds = _newton_seeds(m, 1500, rng, m.vector, Loop.of(m))[:1500]
+    from rvcal_ros.planning.reachable import Loop, newton_seeds, walk
+    seeds = newton_seeds(m, 1500, rng, m.vector, Loop.of(m))[:1500]
     walked = walk(m, seeds, rng)
     assert feasible(m, walked).all()
     for j in range(m.n_joints):
