@@ -130,6 +130,10 @@ def test_capture_before_any_data_is_refused(tmp_path):
 
 
 def test_still_pose_is_captured_as_the_average(rig):
+    # a reliable driver is subscribed reliable: a busy recorder drops none of its samples
+    assert [i.qos_profile.reliability for i in
+            rig.c.node.get_subscriptions_info_by_topic('/joint_states')] == \
+        [ReliabilityPolicy.RELIABLE]
     still(rig)
     before = len(rig.poses)
     r = capture(rig)
@@ -1537,7 +1541,8 @@ def test_a_best_effort_driver_is_recorded_and_an_unusable_publisher_named(tmp_pa
             deadline = time.monotonic() + 15.0
             while True:
                 r = c.call_trigger(f'{ns}/capture')
-                if 'std_msgs/msg/String' in r.message or time.monotonic() > deadline:
+                # the publishing node's name reaches the graph a little after the topic
+                if 'none usable: /besteffort_' in r.message or time.monotonic() > deadline:
                     break
                 c.spin_for(0.2)
             assert not r.success and r.message.startswith(
@@ -1551,5 +1556,11 @@ def test_a_best_effort_driver_is_recorded_and_an_unusable_publisher_named(tmp_pa
             feeder.start()
             r = capture_until(c, f'{ns}/capture', lambda r: r.success, 20.0)
             assert r.success and r.message.startswith('pose 0'), r.message
+            # subscribed best effort now; reliable before, while every publisher was
+            assert 'subscribed best effort (a publisher offers only best effort)' in \
+                node_log(proc), node_log(proc)
+            assert [i.qos_profile.reliability for i in
+                    c.node.get_subscriptions_info_by_topic(topic)] == \
+                [ReliabilityPolicy.BEST_EFFORT]
             feeder.close()
         assert stop(proc) == 0, node_log(proc)

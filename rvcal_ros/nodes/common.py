@@ -34,9 +34,11 @@ QOS_RESULT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
-# ... and subscribed best effort (as robot_state_publisher takes them, SensorDataQoS):
-# a best-effort subscription matches reliable and best-effort publishers alike, and a
-# driver publishing sensor-data QoS is common; the same deep queue
+# ... subscribed reliable, and best effort (as robot_state_publisher takes them,
+# SensorDataQoS) once a publisher offers only best effort, which a reliable subscription
+# never matches; a driver publishing sensor-data QoS is common (MatchedSubscription).
+# Not best effort always: under load a best-effort reader drops a reliable driver's
+# samples (11 of 192 in a test on a loaded machine); the same deep queue
 QOS_STREAM_IN = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                            reliability=ReliabilityPolicy.BEST_EFFORT,
                            durability=DurabilityPolicy.VOLATILE)
@@ -266,8 +268,9 @@ def publishers_note(node: Node, topic: str, type_name: str, qos: QoSProfile,
         return ''
     if not infos:
         return '' if none_ok else f'no publisher on {topic}'
-    who = (lambda i: f'{i.node_namespace.rstrip("/")}/{i.node_name}' if i.node_name
-           else 'a publisher')
+    # a node's name comes a little after its publisher on the graph: 'a publisher' until
+    who = (lambda i: f'{i.node_namespace.rstrip("/")}/{i.node_name}' if i.node_name and
+           i.node_name != '_NODE_NAME_UNKNOWN_' else 'a publisher')
     wrong = [i for i in infos if i.topic_type != type_name]
     right = [i for i in infos if i.topic_type == type_name]
     bad = []
@@ -283,6 +286,54 @@ def publishers_note(node: Node, topic: str, type_name: str, qos: QoSProfile,
               f'{_reason(why)})' for i, why in bad[:2]]
     return f'{len(infos)} publisher{"s" if len(infos) > 1 else ""} on {topic}, none ' \
         f'usable: ' + '; '.join(parts)
+
+
+class MatchedSubscription:
+    """
+    A subscription whose reliability follows its publishers' (rosbag2's adaptive QoS).
+
+    Reliable while every publisher on the topic offers reliable (no sample of a reliable
+    driver is dropped by a busy subscriber), best effort as soon as one offers only best
+    effort (a driver with sensor-data QoS), which a reliable subscription would never
+    match. :meth:`follow` (called from a timer) re-subscribes when the publishers change;
+    ``say`` is told every switch in one line.
+    """
+
+    def __init__(self, node: Node, msg_type, topic: str, callback, reliable: QoSProfile,
+                 best_effort: QoSProfile, say: Callable[[str], None], **kwargs):
+        self.node, self.msg_type, self.callback, self.kwargs = node, msg_type, callback, kwargs
+        self.profiles = {True: reliable, False: best_effort}
+        self.say = say
+        self.reliable = self._wanted(topic, default=True)
+        self.sub = node.create_subscription(msg_type, topic, callback,
+                                            self.profiles[self.reliable], **kwargs)
+        self.topic_name = self.sub.topic_name
+
+    @property
+    def qos(self) -> QoSProfile:
+        return self.profiles[self.reliable]
+
+    def _wanted(self, topic: str, default: bool) -> bool:
+        try:
+            infos = self.node.get_publishers_info_by_topic(topic)
+        except Exception:                 # noqa: BLE001 - the graph is not there (shutdown)
+            return default
+        if not infos:
+            return default
+        return all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+
+    def follow(self) -> None:
+        """Re-subscribe with the reliability the topic's publishers now need, if changed."""
+        want = self._wanted(self.topic_name, self.reliable)
+        if want == self.reliable:
+            return
+        self.node.destroy_subscription(self.sub)
+        self.reliable = want
+        self.sub = self.node.create_subscription(self.msg_type, self.topic_name,
+                                                 self.callback, self.qos, **self.kwargs)
+        self.say(f'{self.topic_name}: subscribed '
+                 + ('reliable (every publisher offers reliable)' if want else
+                    'best effort (a publisher offers only best effort)'))
 
 
 def _reason(why) -> str:

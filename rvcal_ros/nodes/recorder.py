@@ -4,8 +4,9 @@ Recorder node: captures still poses of a hand-guided arm and logs the session (M
 Node ``/rvcal/recorder`` (``Node('recorder', namespace='rvcal')``). Names:
 
 - subscribes ``/joint_states`` (absolute, as robot drivers publish it; remap with
-  ``--ros-args -r /joint_states:=/my_arm/joint_states``; best effort, so that reliable
-  and sensor-data publishers alike are taken; a capture with nothing received says
+  ``--ros-args -r /joint_states:=/my_arm/joint_states``; reliable while every publisher
+  offers reliable, best effort once one offers only best effort (a sensor-data driver),
+  as rosbag2 adapts its QoS; a capture with nothing received says
   why, from the graph: no publisher, another type, an incompatible QoS) and, logged only, the
   calibrator's latched outputs ``calibration``, ``markers`` and ``robot_description``
   (-> ``/rvcal/calibration`` ...: a playback shows them);
@@ -126,7 +127,7 @@ from ..model import load_model
 from ..poses.book import same_as
 from ..poses.window import WindowRefusal, describe_stamps, judge_window
 from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE,
-                     QOS_STREAM, QOS_STREAM_IN, Diagnostics, ParameterError, Spec,
+                     QOS_STREAM, QOS_STREAM_IN, MatchedSubscription, Diagnostics, ParameterError, Spec,
                      declare_spec, diagnostic_status, helper_node, model_file_problem,
                      publishers_note, run, validate_parameters)
 from .instrument import InstrumentInput, InstrumentRefusal, measurement_still_spec, role_spec
@@ -398,9 +399,9 @@ class Recorder(Node):
         # this node resolves the topic, remaps included
         self.stream_node = helper_node(self, 'stream')
         self.side_nodes = [self.stream_node]
-        self.sub = self.stream_node.create_subscription(
-            JointState, self.resolve_topic_name('/joint_states'), self._on_joint_state,
-            QOS_STREAM_IN, raw=True)
+        self.stream = MatchedSubscription(
+            self.stream_node, JointState, self.resolve_topic_name('/joint_states'),
+            self._on_joint_state, QOS_STREAM, QOS_STREAM_IN, self.get_logger().info, raw=True)
         # the calibrator's latched outputs, logged only (a playback shows them)
         self.logged = {key: self.create_subscription(
             cls, key, functools.partial(self._on_logged, key), QOS_RESULT, raw=True)
@@ -415,7 +416,7 @@ class Recorder(Node):
         self.pose_pub = self.create_publisher(JointState, 'poses', QOS_LATCHED)
         self.event_pub = self.create_publisher(String, 'events', QOS_LATCHED)
         self.diagnostics = Diagnostics(self, also='status')
-        self.topics = {'joint_states': self.sub.topic_name, 'poses': self.pose_pub.topic_name,
+        self.topics = {'joint_states': self.stream.topic_name, 'poses': self.pose_pub.topic_name,
                        'events': self.event_pub.topic_name,
                        **{k: sub.topic_name for k, sub in self.logged.items()}}
         self._joint_topic = self.topics['joint_states']
@@ -968,6 +969,7 @@ class Recorder(Node):
                 self.get_logger().error(f'status failed (a bug):\n{traceback.format_exc()}')
 
     def _status(self) -> None:
+        self.stream.follow()            # a best-effort driver appeared, or went
         self._drain()
         t, received, arm = time.monotonic(), self._received, self._arm_received
         t0, n0, a0 = self._rate_mark
