@@ -12,7 +12,8 @@ when the line just before it (blank lines aside) says why::
 Each page runs in a fresh folder holding a copy of ``config/`` and the example files the
 pages name for a reader's own (made with rvcal itself, once): ``robot.urdf`` (the example
 UR5e), ``SESSION`` (a simulated session of it), ``result.yaml`` and ``RESULT.yaml`` (a
-calibration of the same arm from another session, so that SESSION is held out), ``program.yaml`` (a controller's joint targets, three). Read as in a synopsis,
+calibration of the same arm from another session, so that SESSION is held out),
+``program.yaml`` (a controller's joint targets, three). Read as in a synopsis,
 ``[--...]`` parts are optional and left out, and ``SESSION...`` is one session. A line
 ending in ``&``, or starting a node (``rvcal_recorder`` ...), starts a background process;
 after the block's commands each of them must still run and show on the ROS graph, then

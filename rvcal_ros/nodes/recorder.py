@@ -127,7 +127,8 @@ from ..model import load_model
 from ..poses.book import same_as
 from ..poses.window import WindowRefusal, describe_stamps, judge_window
 from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE,
-                     QOS_STREAM, QOS_STREAM_IN, MatchedSubscription, Diagnostics, ParameterError, Spec,
+                     QOS_STREAM, QOS_STREAM_IN, Diagnostics, MatchedSubscription,
+                     ParameterError, Spec,
                      declare_spec, diagnostic_status, helper_node, model_file_problem,
                      publishers_note, run, validate_parameters)
 from .instrument import InstrumentInput, InstrumentRefusal, measurement_still_spec, role_spec
