@@ -193,17 +193,17 @@ def test_a_bug_is_not_reported_as_bad_input(session, monkeypatch):
     """
     import numpy as np
 
-    from rvcal_ros import cli
+    from rvcal_ros import cli, pipeline
 
     def broken(*args, **kwargs):
         return np.zeros((2, 3)) @ np.zeros((4, 5))
 
-    monkeypatch.setattr(cli, 'calibrate', broken)
+    monkeypatch.setattr(pipeline, 'calibrate', broken)     # the engine the CLI calls
     with pytest.raises(ValueError, match='mismatch'):
         cli.main(['calibrate', str(session / 'bag'), '--model', str(PAPER)])
     # and as a process: Python's traceback, exit 1
-    code = ('import sys, numpy as np; from rvcal_ros import cli; '
-            'cli.calibrate = lambda *a, **k: np.zeros((2, 3)) @ np.zeros((4, 5)); '
+    code = ('import sys, numpy as np; from rvcal_ros import cli, pipeline; '
+            'pipeline.calibrate = lambda *a, **k: np.zeros((2, 3)) @ np.zeros((4, 5)); '
             f'sys.exit(cli.main(["calibrate", {str(session / "bag")!r}, "--model", '
             f'{str(PAPER)!r}]))')
     p = subprocess.run([sys.executable, '-c', code], cwd=ROOT, capture_output=True,

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..estimation.calibrate import CalibrationError, Options, calibrate, instrument_baseline
+from ..estimation.calibrate import CalibrationError
 from ..errors import RvcalError
 from ..model import load_model
 
@@ -206,134 +206,30 @@ def _still(args):
                        args.max_gap, args.still_tolerance_mm)
 
 
-def _columns(args) -> dict:
-    from ..poses.table import parse_columns
-    return parse_columns(getattr(args, 'columns', None))
+def _reading(args):
+    """The session reading of ``args`` (:class:`rvcal_ros.pipeline.SessionReading`)."""
+    from ..pipeline import SessionReading
+    return SessionReading(_still(args) if hasattr(args, 'still_window') else None,
+                          getattr(args, 'topic', None), getattr(args, 'topic_measure', None),
+                          getattr(args, 'measurement_still', None),
+                          getattr(args, 'columns', None))
 
 
 def load_one(path, model, args, split_verify: bool = True):
-    """
-    Return (SessionPoses, setups recorded per pose or None, files) of one session argument.
-
-    A bag folder or .mcap file (captured or extracted poses), or a pose table (.csv:
-    joints, measured values, setups; its ignored columns and the joint values outside the
-    model's limits are each said once on stderr). ``split_verify``: the captures made with
-    the recorder's ``role: verify`` are moved to ``poses.verify`` (not fitted), as the
-    live calibrator keeps them out.
-    """
-    from ..poses.table import is_table, table_poses
-    if not Path(path).exists():
-        raise UsageError(f'session not found: {path}')
-    if is_table(path):
-        poses, table = table_poses(path, model, _columns(args))
-        if table.ignored:
-            print(f'{path}: columns not read: {", ".join(table.ignored)}', file=sys.stderr)
-        for line in poses.notes:
-            print(line, file=sys.stderr)
-        st = Path(path).stat()
-        rec = poses.split_verify(table.setups) if split_verify else table.setups
-        return poses, rec, [(st.st_dev, st.st_ino)]
-    from ..bag import open_session
-    from ..poses.session import load_poses
-    from ..poses.setups import recorded_setups
-    from ..poses.measured import with_measurements
-    opened = open_session(path)
-    still = _still(args) if hasattr(args, 'still_window') else None
-    poses = load_poses(opened, model, topic=getattr(args, 'topic', None), still=still)
-    poses = with_measurements(opened, poses, model, getattr(args, 'measurement_still', None),
-                              getattr(args, 'topic_measure', None))
-    rec = recorded_setups(opened, poses)
-    if split_verify:
-        rec = poses.split_verify(rec)
-    files = [(st.st_dev, st.st_ino) for st in (s.path.stat() for s in opened)]
-    return poses, rec, files
+    """Return (SessionPoses, setups recorded, files): :func:`rvcal_ros.pipeline.load_session`."""
+    from ..pipeline import load_session
+    s = load_session(path, model, _reading(args), split_verify, say=_say)
+    return s.poses, s.recorded, s.files
 
 
-def _load_sessions(args, model):
-    """Poses of every session, each with the setup it recorded, combined for the model."""
-    from ..poses.setups import SessionPart, combine
-    parts, described = [], []
-    for path in args.session:
-        poses, rec, files = load_one(path, model, args)
-        parts.append(SessionPart(str(path), poses.q, rec, poses.describe(),
-                                 session_id=poses.session_id, files=files))
-        described.append(poses)
-    setups = None
-    if args.setups is not None:
-        setups = [t.strip() for t in args.setups.split(',')]
-    combined = combine(model, parts, setups, args.allow_missing_setups)
-    for info, part in zip(combined.parts, parts):     # the result knows its recordings
-        if part.session_id:
-            info['recorder_session'] = part.session_id
-    return combined, described
-
-
-def combined_values(loaded: list, combined, names: list[str]):
-    """
-    Return the measured values (N, k) mm of the combined poses, or None (none measured).
-
-    Refused in one line: some sessions with measured values and some without.
-    """
-    have = [p.values is not None for p in loaded]
-    if not any(have):
-        return None
-    if not all(have):
-        name = names[have.index(False)]
-        raise UsageError(f'session {name} has no measured values, the others have: give '
-                         'sessions of one instrument')
-    return np.concatenate([p.values for p in loaded])[combined.order]
-
-
-def pose_list(loaded: list, combined):
-    """
-    Return the pose list a result's indices refer to.
-
-    The sessions' pose lists one after the other, in the order given (one session: its
-    own list). Each row calibrated (in the combined setup order) gets its position there;
-    skipped and damaged entries follow.
-    """
-    from types import SimpleNamespace
-    offsets = np.cumsum([0] + [p.total for p in loaded])
-    rows = []                           # position of each usable pose, sessions in order
-    for k, p in enumerate(loaded):
-        rows += [int(offsets[k] + i) for i in p.indices]
-    for part, off in zip(combined.parts, offsets):
-        part['first_index'] = int(off)
-    names = [part['session'] for part in combined.parts]
-    return SimpleNamespace(
-        indices=[rows[c] for c in combined.order], total=int(offsets[-1]),
-        skipped_poses=sorted([(int(offsets[k] + i), why) for k, p in enumerate(loaded)
-                              for i, why in p.skipped_poses]
-                             + [(rows[c], why) for c, why in combined.left_out]),
-        damaged=[d for p in loaded for d in p.damaged],
-        unfinished=[{'session': name, 'file': f, 'poses': int(p.total), 'bytes': int(done),
-                     'data_complete': bool(whole)}
-                    for name, p in zip(names, loaded) for f, done, _, whole in p.unfinished],
-        gaps=[{'session': name, 'at_s': round(float(a), 3), 'length_s': round(float(b - a), 3)}
-              for name, p in zip(names, loaded) for a, b in p.gaps],
-        moving=sum(p.moving for p in loaded),
-        shortened=sum(p.shortened for p in loaded))
-
-
-def _accuracy(args, res, model, combined):
-    """Predicted distance accuracy and the verdict against --target-accuracy."""
-    from ..estimation.accuracy import needs_advice, predict_accuracy, verdict
-    workspace = None
-    if args.workspace:
-        from ..planning.plan import read_workspace
-        workspace = read_workspace(args.workspace, model)
-    acc = predict_accuracy(res, q_eval=workspace, method=args.accuracy_method,
-                           rng=np.random.default_rng(0))
-    advice = None
-    if needs_advice(acc, args.target_accuracy) and not args.no_advice:
-        from ..planning.placements import advice_for
-        advice = advice_for(res, workspace)     # the live calibrator's, the same words
-    return acc, verdict(acc, args.target_accuracy, advice)
+def _say(line: str) -> None:
+    print(line, file=sys.stderr)
 
 
 def cmd_calibrate(args) -> int:
     from ..estimation.identifiability import asked_not_identified
-    from ..output.result import format_table, plot_residuals, result_yaml
+    from ..output.result import format_table, plot_residuals
+    from ..pipeline import CalibrationOptions, calibrate_session, load_sessions
     if not args.session:
         if args.model:
             raise UsageError('no SESSION given: give the sessions to calibrate offline, or '
@@ -351,29 +247,26 @@ def cmd_calibrate(args) -> int:
     model = load_model(args.model)
     if not args.target_accuracy > 0:
         raise UsageError('--target-accuracy must be positive (mm)')
-    combined, loaded = _load_sessions(args, model)
-    _verify_not_fitted(loaded, combined)
-    what = '; '.join(p.describe() for p in loaded)
-    opts = Options(method=args.method, robust=not args.no_robust,
-                   outlier_z=args.outlier_z, prior_scale=_prior_scale(args.prior_scale))
-    values = combined_values(loaded, combined, args.session)
-    setup = combined.setup if combined.model.n_setups > 1 else None
+    setups = None if args.setups is None else [t.strip() for t in args.setups.split(',')]
+    poses, model = load_sessions(args.session, model, _reading(args), setups,
+                                 args.allow_missing_setups, say=_say)
+    options = CalibrationOptions(
+        args.method, not args.no_robust, args.outlier_z, _prior_scale(args.prior_scale),
+        args.target_accuracy, args.accuracy_method, args.workspace, not args.no_advice)
     try:
-        res = calibrate(combined.model, combined.q, opts, setup=setup, values=values)
+        report = calibrate_session(poses, model, options)
     except CalibrationError as exc:        # one line: the problem and where the poses came from
-        raise CalibrationError(f'{exc} ({what})') from None
-    print(what, file=sys.stderr)
-    if combined.missing:
-        print(f'setups without poses, left out: {", ".join(combined.missing)}',
-              file=sys.stderr)
-    for why in dict.fromkeys(why for _, why in combined.left_out):
+        raise CalibrationError(f'{exc} ({poses.described})') from None
+    print(poses.described, file=sys.stderr)
+    if poses.missing:
+        print(f'setups without poses, left out: {", ".join(poses.missing)}', file=sys.stderr)
+    for why in dict.fromkeys(why for _, why in poses.left_out):
         print(f'{why}: left out', file=sys.stderr)
-    acc, verdict = _accuracy(args, res, combined.model, combined)
+    res = report.fit
     truth = load_model(args.true_model) if args.true_model else None
-    listing = pose_list(loaded, combined)
-    summary = format_table(res, truth, listing, accuracy=acc, verdict=verdict,
-                           verbose=args.verbose)
-    asked = asked_not_identified(combined.model, res.ident) if args.strict else []
+    summary = format_table(res, truth, poses.listing, accuracy=report.accuracy,
+                           verdict=report.verdict, verbose=args.verbose)
+    asked = asked_not_identified(model, res.ident) if args.strict else []
     if asked:
         # a refusal: the summary says why, and nothing is written
         print(summary)
@@ -381,60 +274,24 @@ def cmd_calibrate(args) -> int:
               f'{len(res.ident.free)}; held {", ".join(asked)}, which the model\'s free '
               'list asks to estimate); --strict: nothing written', file=sys.stderr)
         return EXIT_NOT_IDENTIFIABLE
-    # the nominal robot with the instrument fitted: what rvcal verify compares with
-    base = instrument_baseline(combined.model, combined.q, setup=setup, values=values)
-    verified = _verify_captures(res, loaded, base[0])
-    from ..yamlfile import dump_yaml
-    geometry = _geometry_only(args, res, combined, setup, values, opts, loaded, base[0])
     # the files first, then the summary: a reader that stops early loses no file
     if args.out:
-        text = result_yaml(res, combined.q, listing, accuracy=acc, verdict=verdict,
-                           sessions=combined.parts, baseline=base)
-        if verified is not None:
-            text += dump_yaml({'verify': verified})
-        if geometry is not None:
-            text += dump_yaml({'geometry_only': geometry}, sort_keys=False,
-                              default_flow_style=None, width=100)
-        write_atomic(args.out, text)        # the whole file or the old one (a full disk)
+        write_atomic(args.out, report.result_yaml())    # the whole file or the old one
     if args.plot:
-        plot_residuals(res, args.plot, listing.indices)
+        plot_residuals(res, args.plot, poses.listing.indices)
     print(summary)
-    if verified is not None:
+    if report.verify is not None:
         from ..estimation.verify import verify_line
-        print(verify_line(verified))
-    if geometry is not None:
+        print(verify_line(report.verify))
+    if report.geometry is not None:
         from ..output.result import geometry_line, result_to_dict
-        print(geometry_line(result_to_dict(res, accuracy=acc) | {'verify': verified or {}},
-                            geometry))
+        print(geometry_line(result_to_dict(res, accuracy=report.accuracy)
+                            | {'verify': report.verify or {}}, report.geometry))
     if args.out:
         print(f'result written to {args.out}', file=sys.stderr)
     if args.plot:
         print(f'plot written to {args.plot}', file=sys.stderr)
     return 0
-
-
-def _geometry_only(args, res, combined, setup, values, opts, loaded, baseline):
-    """
-    Return the result file's ``geometry_only`` section when the model bends (else None).
-
-    The geometry fitted without the compliance block on the same poses and options
-    (:func:`rvcal_ros.estimation.calibrate.geometry_fit`), its predicted accuracy as the
-    full model's, and its figures on the verify captures: what ``rvcal export`` writes.
-    """
-    from ..estimation.accuracy import predict_accuracy
-    from ..estimation.calibrate import geometry_fit
-    from ..output.result import geometry_section
-    geo, why = geometry_fit(combined.model, res, combined.q, opts, setup=setup, values=values)
-    if geo is None:
-        return geometry_section(None, why) if why else None
-    workspace = None
-    if args.workspace:
-        from ..planning.plan import read_workspace
-        workspace = read_workspace(args.workspace, geo.nominal)
-    acc = predict_accuracy(geo, q_eval=workspace, method=args.accuracy_method,
-                           rng=np.random.default_rng(0))
-    return geometry_section(geo, accuracy=acc,
-                            verified=_verify_captures(geo, loaded, baseline))
 
 
 def write_atomic(path, content) -> None:
@@ -446,41 +303,6 @@ def write_atomic(path, content) -> None:
         raise UsageError(f'{path} not written ({exc.strerror or exc}): '
                          + ('the old file is kept' if Path(path).exists() else
                             'nothing written')) from None
-
-
-def _verify_captures(res, loaded: list, baseline) -> dict | None:
-    """
-    Figures of the sessions' ``role: verify`` captures (None: none), as the live calibrator.
-
-    Nothing re-estimated (:func:`rvcal_ros.estimation.verify.held_out`); ``indices``
-    their pose-list positions in each session, ``skipped`` those of a setup the model
-    lacks.
-    """
-    from ..estimation.verify import verify_captures
-    parts = [p.verify for p in loaded if p.verify is not None and len(p.verify['q'])]
-    if not parts:
-        return None
-    q = np.concatenate([v['q'] for v in parts])
-    values = (None if any(v['values'] is None for v in parts)
-              else np.concatenate([v['values'] for v in parts]))
-    recorded = [r for v in parts for r in (v['recorded'] or [None] * len(v['q']))]
-    return verify_captures(res, q, recorded, values, baseline,
-                           [i for v in parts for i in v['indices']])
-
-
-def _verify_not_fitted(loaded: list, combined) -> None:
-    """Refuse verify captures that another session given also fits (the same poses)."""
-    parts = [p.verify['q'] for p in loaded if p.verify is not None and len(p.verify['q'])]
-    if not parts:
-        return
-    fitted = {row.tobytes() for row in np.ascontiguousarray(combined.q, dtype=float)}
-    twice = sum(row.tobytes() in fitted
-                for row in np.ascontiguousarray(np.concatenate(parts), dtype=float))
-    if twice:          # another session (a table without its role column) fits them
-        raise UsageError(f'{twice} verify capture{"s" if twice != 1 else ""} (role verify) '
-                         f'{"are" if twice != 1 else "is"} also among the poses to fit (the '
-                         'same pose in another session given): they would be judged on a '
-                         'fit that used them; give each session once')
 
 
 def _prior_scale(text):

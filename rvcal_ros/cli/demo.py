@@ -381,19 +381,14 @@ def _offline_check(session: Path, model, result: dict) -> float:
     """
     Return what ``rvcal calibrate SESSION`` gives, against the live result (file units).
 
-    The session read as ``rvcal calibrate`` reads it (:func:`rvcal_ros.cli.load_one`: the
-    captured poses, their measurements, the verify captures kept out).
+    The session read and calibrated as ``rvcal calibrate`` does (:mod:`rvcal_ros.pipeline`:
+    the captured poses, their measurements, the verify captures kept out).
     """
-    from types import SimpleNamespace
-
-    from . import load_one
-    from ..estimation.calibrate import calibrate
     from ..output.result import result_to_dict
-    from ..poses.setups import setup_indices
-    poses, rec, _ = load_one(session, model, SimpleNamespace())
-    setup = setup_indices(model, rec or []) if model.n_setups > 1 else None
-    res = calibrate(model, poses.q, setup=setup, values=poses.values)
-    offline = result_to_dict(res, accuracy=False)['parameters']   # same rounding
+    from ..pipeline import CalibrationOptions, calibrate_session, load_sessions
+    poses, model = load_sessions([session], model)
+    report = calibrate_session(poses, model, CalibrationOptions(advice=False))
+    offline = result_to_dict(report.fit, accuracy=False)['parameters']   # same rounding
     return max(abs(offline[n]['calibrated'] - e['calibrated'])
                for n, e in result['parameters'].items())
 

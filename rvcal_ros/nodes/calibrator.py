@@ -88,7 +88,6 @@ import threading
 import time
 import traceback
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import yaml
@@ -107,11 +106,11 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..errors import RvcalError
-from ..estimation.calibrate import CalibrationError, calibrate, geometry_fit, instrument_baseline
-from ..estimation.verify import verify_captures, verify_line
+from ..estimation.calibrate import CalibrationError
+from ..estimation.verify import verify_line
 from ..joint_check import joint_values
 from ..measurement import measurement_of
-from ..estimation.accuracy import DEFAULT_TARGET_MM, needs_advice, predict_accuracy, verdict
+from ..estimation.accuracy import DEFAULT_TARGET_MM
 from ..estimation.identifiability import analyse
 from ..output.markers import base_frame as default_base_frame
 from ..output.markers import markers as marker_data
@@ -119,11 +118,12 @@ from ..poses.setups import SessionPart, SetupError, combine
 from ..model import Model, load_model
 from ..model.urdf import calibrated_urdf, model_from_urdf
 from ..planning import plan as planner
+from ..pipeline import CalibrationOptions, CalibrationPoses, PoseListing, VerifyPoses, \
+    calibrate_session
 from ..planning.reachable import sample_reachable
 from ..poses.book import NOT_RECEIVED, PoseBook, PoseList
-from ..output.result import geometry_section, result_to_dict
 from ..output.status import status_text, status_values
-from ..yamlfile import dump_yaml, load_yaml
+from ..yamlfile import load_yaml
 from .common import (NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE, Diagnostics,
                      ParameterError, helper_node, model_file_problem, publishers_note, run)
 from .instrument import MeasurementInbox
@@ -878,35 +878,23 @@ class Calibrator(Node):
             raise CalibrationError(f'no poses to calibrate from: all {len(part["q_verify"])} '
                                    'usable captures are verify captures (role verify)')
         combined = live_setups(self.model, poses.session, q, frames)
-        model, q, S, missing = combined.model, combined.q, combined.setup, combined.missing
-        V = None if V is None else V[combined.order]
-        # calibrate refuses a non-finite estimate and a non-finite or absurd std itself
-        # (CalibrationError: 'the poses do not determine ...'), as rvcal calibrate does
-        res = calibrate(model, q, setup=S if model.n_setups > 1 else None, values=V)
-        acc = predict_accuracy(res)
-        # the advice in the verdict, as rvcal calibrate gives it (one source, the same
-        # words in the reply, the result and the status): 1-3 s of planning
-        judged = verdict(acc, target, self._advice(res) if needs_advice(acc, target)
-                         else None)
+        verify = None if not len(part['q_verify']) else VerifyPoses(
+            part['q_verify'], part['frames_verify'], part['values_verify'],
+            part['positions_verify'])
         # result indices: positions in the session's pose list, as the session reader gives
-        listing = SimpleNamespace(indices=[positions[k] for k in combined.order],
-                                  total=poses.size, skipped_poses=skipped, damaged=[])
-        data = result_to_dict(res, q, poses=listing, accuracy=acc, verdict=judged)
-        figures = self._verify(res, model, q, S, V, part)
-        if figures is not None:
-            data['verify'] = figures
-        if poses.session is not None:
-            data['session'] = poses.session
-        if missing:
-            data['setups_without_poses'] = list(missing)
-        # a model that bends: the geometry fitted without the compliance block, what the
-        # calibrated URDF carries (as rvcal calibrate and rvcal export)
-        geo, why = geometry_fit(model, res, q, setup=S if model.n_setups > 1 else None,
-                                values=V)
-        if geo is not None or why:
-            data['geometry_only'] = geometry_section(
-                geo, why, accuracy=None if geo is None else predict_accuracy(geo))
-        text = dump_yaml(data, sort_keys=False, default_flow_style=None, width=100)
+        live = CalibrationPoses(
+            combined.q, combined.setup, None if V is None else V[combined.order],
+            PoseListing([positions[k] for k in combined.order], poses.size, skipped),
+            verify, session=poses.session, missing=list(combined.missing))
+        # calibrate refuses a non-finite estimate and a non-finite or absurd std itself
+        # (CalibrationError: 'the poses do not determine ...'), as rvcal calibrate does;
+        # the advice in the verdict as rvcal calibrate gives it: 1-3 s of planning
+        report = calibrate_session(live, combined.model, CalibrationOptions(
+            target_accuracy=target, baseline=False), on_advice_error=self._advice_failed)
+        res, acc, judged, figures = report.fit, report.accuracy, report.verdict, report.verify
+        model, missing, geo, why = combined.model, combined.missing, report.geometry_fit, \
+            report.geometry_refused
+        text = report.result_yaml()
         try:        # the calibrated URDF: the template's chain origins, the ball frame
             if why:
                 raise RvcalError(f'the model bends and its geometry-only fit was refused: '
@@ -986,24 +974,9 @@ class Calibrator(Node):
                 'positions_verify': pick(positions, ver),
                 'values_verify': None if V is None else V[ver]}
 
-    def _verify(self, res, model: Model, q: np.ndarray, S, V, part: dict) -> dict | None:
-        """Return the verify captures' figures (estimation/verify.py), or None (none)."""
-        qv = part['q_verify']
-        if not len(qv):
-            return None
-        base, _ = instrument_baseline(model, q, setup=S if model.n_setups > 1 else None,
-                                      values=V)
-        return verify_captures(res, qv, part['frames_verify'], part['values_verify'], base,
-                               part['positions_verify'])
-
-    def _advice(self, res):
-        """Return what would help (planning/placements.py's advice_for), None if nothing."""
-        from ..planning.placements import advice_for
-        try:
-            return advice_for(res)
-        except Exception:  # noqa: BLE001 - a bug in the planner: log it, keep serving
-            self.get_logger().error(f'advice failed:\n{traceback.format_exc()}')
-            return None
+    def _advice_failed(self) -> None:
+        """A bug in the planner (planning/placements.py): log it, keep serving."""
+        self.get_logger().error(f'advice failed:\n{traceback.format_exc()}')
 
     def _set_calibrated(self, calibrated: Model) -> None:
         """Declare (first time) or update every ``calibrated.<name>``, all at once."""

@@ -1,0 +1,351 @@
+"""
+One calibration: poses in, a :class:`CalibrationReport` out, for ``rvcal calibrate``, the
+live calibrator and ``rvcal demo`` alike.
+
+Above estimation and output (it composes them), below the CLI and the nodes (they map
+their arguments or parameters to :class:`CalibrationOptions` and their poses to
+:class:`CalibrationPoses`, then render the report). :func:`calibrate_session` fits, predicts
+the accuracy, judges it (with the planner's advice when it misses), fits the nominal robot
+with the instrument (the baseline ``rvcal verify`` compares with), judges the ``role:
+verify`` captures and, for a model that bends, fits the geometry alone. Live and offline
+results then agree by construction. :func:`load_sessions` reads session logs and pose
+tables into :class:`CalibrationPoses` as ``rvcal calibrate`` does.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .errors import RvcalError
+from .estimation.accuracy import DEFAULT_TARGET_MM, Accuracy, Verdict, needs_advice, \
+    predict_accuracy, verdict
+from .estimation.calibrate import DEFAULT_OUTLIER_Z, CalibrationResult, Options, calibrate, \
+    geometry_fit, instrument_baseline
+from .model import Model
+from .yamlfile import dump_yaml
+
+
+# ===================================================================== what goes in
+@dataclass
+class CalibrationOptions:
+    """How to calibrate and judge (``rvcal calibrate``'s options, the node's parameters)."""
+
+    method: str = 'lm'                  # lm | gn
+    robust: bool = True
+    outlier_z: float = DEFAULT_OUTLIER_Z
+    prior_scale: float | str | None = None
+    target_accuracy: float = DEFAULT_TARGET_MM      # mm
+    accuracy_method: str = 'auto'       # auto | linear | bootstrap
+    workspace: str | Path | None = None  # the task poses' file (None: the captured poses)
+    advice: bool = True                 # what would help when the target is missed
+    baseline: bool = True               # the nominal robot's fit in the result
+
+    def fit(self) -> Options:
+        """Return the estimator's options."""
+        return Options(method=self.method, robust=self.robust, outlier_z=self.outlier_z,
+                       prior_scale=self.prior_scale)
+
+
+@dataclass
+class PoseListing:
+    """What a result's pose indices refer to: the pose list(s) the poses came from."""
+
+    indices: list[int]                  # pose-list position of each row calibrated
+    total: int
+    skipped_poses: list = field(default_factory=list)   # (position, why)
+    damaged: list = field(default_factory=list)
+    unfinished: list = field(default_factory=list)
+    gaps: list = field(default_factory=list)
+    moving: int = 0
+    shortened: int = 0
+
+
+@dataclass
+class VerifyPoses:
+    """The ``role: verify`` captures: judged on the fit, never fitted."""
+
+    q: np.ndarray
+    recorded: list                      # the setup each recorded (None: not recorded)
+    values: np.ndarray | None
+    indices: list[int]                  # their pose-list positions
+
+
+@dataclass
+class CalibrationPoses:
+    """The poses to calibrate from, grouped by setup, and where they came from."""
+
+    q: np.ndarray                       # (N, J), in setup order
+    setup: np.ndarray | None            # (N,) setup index (None: one placement)
+    values: np.ndarray | None           # (N, k) mm measured (None: a ball-bar)
+    listing: PoseListing
+    verify: VerifyPoses | None = None
+    sessions: list[dict] | None = None  # session logs: what each gave (None: live)
+    session: str | None = None          # the live session's id
+    missing: list[str] = field(default_factory=list)    # setups without poses
+    left_out: list = field(default_factory=list)        # (row, why) of setups left out
+    described: str = ''                 # one line: where the poses came from
+
+
+# ===================================================================== what comes out
+@dataclass
+class CalibrationReport:
+    """A calibration with its figures; :meth:`result_yaml` is the result file."""
+
+    poses: CalibrationPoses
+    fit: CalibrationResult
+    accuracy: Accuracy
+    verdict: Verdict
+    baseline: tuple | None              # instrument_baseline's (model, rows)
+    verify: dict | None                 # the verify captures' figures (None: none)
+    geometry_fit: CalibrationResult | None      # a model that bends: its geometry alone
+    geometry_refused: str = ''          # why the geometry-only fit was refused
+    geometry: dict | None = None        # the result's geometry_only section
+    with_baseline: bool = True
+
+    def result(self) -> dict:
+        """Return the result file's content, keys in file order."""
+        from .output.result import result_to_dict
+        p = self.poses
+        out = result_to_dict(self.fit, p.q, poses=p.listing, accuracy=self.accuracy,
+                             verdict=self.verdict, sessions=p.sessions,
+                             baseline=self.baseline if self.with_baseline else None)
+        if self.verify is not None:
+            out['verify'] = self.verify
+        if p.session is not None:
+            out['session'] = p.session
+        if p.missing and p.sessions is None:
+            out['setups_without_poses'] = list(p.missing)
+        if self.geometry is not None:
+            out['geometry_only'] = self.geometry
+        return out
+
+    def result_yaml(self) -> str:
+        """
+        Return the result file's YAML, laid out as each writer always has.
+
+        The live calibrator's one document; ``rvcal calibrate``'s (session logs) the
+        result, then its ``verify`` and ``geometry_only`` sections each its own.
+        """
+        data = self.result()
+        kw = {'sort_keys': False, 'default_flow_style': None, 'width': 100}
+        if self.poses.sessions is None:
+            return dump_yaml(data, **kw)
+        tail = [(k, data.pop(k)) for k in ('verify', 'geometry_only') if k in data]
+        return dump_yaml(data, **kw) + ''.join(
+            dump_yaml({k: v}, **kw) if k == 'geometry_only' else dump_yaml({k: v})
+            for k, v in tail)
+
+
+# ===================================================================== the use case
+def calibrate_session(poses: CalibrationPoses, model: Model, options: CalibrationOptions,
+                      on_advice_error: Callable[[], None] | None = None
+                      ) -> CalibrationReport:
+    """
+    Calibrate ``model`` (the model of the setups with poses) from ``poses``; judge it.
+
+    :class:`~rvcal_ros.estimation.calibrate.CalibrationError`: the poses do not
+    determine the fit. ``on_advice_error``: a planner that fails is told there (a
+    server keeps serving: the verdict has no advice); None: it raises.
+    """
+    setup = poses.setup if model.n_setups > 1 else None
+    opts = options.fit()
+    res = calibrate(model, poses.q, opts, setup=setup, values=poses.values)
+    workspace = _workspace(options, model)
+    acc = _accuracy(res, workspace, options)
+    advice = None
+    if options.advice and needs_advice(acc, options.target_accuracy):
+        from .planning.placements import advice_for
+        try:
+            advice = advice_for(res, workspace)
+        except Exception:  # noqa: BLE001 - a bug in the planner: the caller logs it
+            if on_advice_error is None:
+                raise
+            on_advice_error()
+    judged = verdict(acc, options.target_accuracy, advice)
+    base = None
+    if options.baseline or poses.verify is not None:
+        base = instrument_baseline(model, poses.q, setup=setup, values=poses.values)
+    verified = _verify(res, poses.verify, base)
+    geo, why = geometry_fit(model, res, poses.q, opts, setup=setup, values=poses.values)
+    geometry = None
+    if geo is not None or why:
+        from .output.result import geometry_section
+        geometry = geometry_section(None, why) if geo is None else geometry_section(
+            geo, accuracy=_accuracy(geo, _workspace(options, geo.nominal), options),
+            verified=_verify(geo, poses.verify, base))
+    return CalibrationReport(poses, res, acc, judged, base, verified, geo, why, geometry,
+                             options.baseline)
+
+
+def _workspace(options: CalibrationOptions, model: Model):
+    if not options.workspace:
+        return None
+    from .planning.plan import read_workspace
+    return read_workspace(options.workspace, model)
+
+
+def _accuracy(res, workspace, options: CalibrationOptions) -> Accuracy:
+    return predict_accuracy(res, q_eval=workspace, method=options.accuracy_method,
+                            rng=np.random.default_rng(0))
+
+
+def _verify(res, verify: VerifyPoses | None, baseline) -> dict | None:
+    """The verify captures' figures on a fit (nothing re-estimated), None: none."""
+    if verify is None:
+        return None
+    from .estimation.verify import verify_captures
+    return verify_captures(res, verify.q, verify.recorded, verify.values, baseline[0],
+                           verify.indices)
+
+
+# ===================================================================== session logs
+@dataclass
+class LoadedSession:
+    """One session log or pose table, read for a model."""
+
+    poses: object                       # rvcal_ros.poses.session.SessionPoses
+    recorded: list[str] | None          # the setup each pose recorded
+    files: list                         # (st_dev, st_ino) of each of its files
+
+
+@dataclass
+class SessionReading:
+    """How a session is read (``rvcal calibrate``'s pose-extraction options)."""
+
+    still: object = None                # rvcal_ros.poses.extract.StillParams (None: default)
+    topic: str | None = None
+    topic_measure: str | None = None
+    measurement_still: float | None = None
+    columns: str | None = None          # a pose table's column names
+
+
+def load_session(path, model: Model, reading: SessionReading | None = None,
+                 split_verify: bool = True, say: Callable[[str], None] | None = None
+                 ) -> LoadedSession:
+    """
+    Read one session: a bag folder or .mcap file (captured or extracted poses), or a pose table.
+
+    A pose table (.csv: joints, measured values, setups): its ignored columns and the
+    joint values outside the model's limits are each said once (``say``; None: not said).
+    ``split_verify``: the captures made with the recorder's ``role: verify`` are moved
+    to ``poses.verify`` (not fitted), as the live calibrator keeps them out.
+    """
+    from .poses.table import is_table, parse_columns, table_poses
+    r = reading or SessionReading()
+    say = say or (lambda line: None)
+    if not Path(path).exists():
+        raise RvcalError(f'session not found: {path}')
+    if is_table(path):
+        poses, table = table_poses(path, model, parse_columns(r.columns))
+        if table.ignored:
+            say(f'{path}: columns not read: {", ".join(table.ignored)}')
+        for line in poses.notes:
+            say(line)
+        st = Path(path).stat()
+        rec = poses.split_verify(table.setups) if split_verify else table.setups
+        return LoadedSession(poses, rec, [(st.st_dev, st.st_ino)])
+    from .bag import open_session
+    from .poses.measured import with_measurements
+    from .poses.session import load_poses
+    from .poses.setups import recorded_setups
+    opened = open_session(path)
+    poses = load_poses(opened, model, topic=r.topic, still=r.still)
+    poses = with_measurements(opened, poses, model, r.measurement_still, r.topic_measure)
+    rec = recorded_setups(opened, poses)
+    if split_verify:
+        rec = poses.split_verify(rec)
+    return LoadedSession(poses, rec,
+                         [(st.st_dev, st.st_ino) for st in (s.path.stat() for s in opened)])
+
+
+def load_sessions(paths: list, model: Model, reading: SessionReading | None = None,
+                  setups: list[str] | None = None, allow_missing: bool = False,
+                  say: Callable[[str], None] | None = None) -> tuple[CalibrationPoses, Model]:
+    """
+    Read the sessions and combine them for the model: (their poses, the model to fit).
+
+    Each session's poses with the setups it recorded; the model without setups lacking
+    poses (``allow_missing``).
+
+    Refused in one line: verify captures that another session also fits, and sessions
+    of which some measured values and some did not.
+    """
+    from .poses.setups import SessionPart, combine
+    loaded = [load_session(path, model, reading, say=say) for path in paths]
+    combined = combine(model, [
+        SessionPart(str(path), s.poses.q, s.recorded, s.poses.describe(),
+                    session_id=s.poses.session_id, files=s.files)
+        for path, s in zip(paths, loaded)], setups, allow_missing)
+    for info, s in zip(combined.parts, loaded):     # the result knows its recordings
+        if s.poses.session_id:
+            info['recorder_session'] = s.poses.session_id
+    described = [s.poses for s in loaded]
+    verify = _verify_poses(described, combined.q)
+    return CalibrationPoses(
+        q=combined.q, setup=combined.setup, values=_values(described, combined, paths),
+        listing=_listing(described, combined), verify=verify, sessions=combined.parts,
+        missing=list(combined.missing), left_out=list(combined.left_out),
+        described='; '.join(p.describe() for p in described)), combined.model
+
+
+def _values(loaded: list, combined, names: list):
+    """The measured values (N, k) mm of the combined poses, or None (none measured)."""
+    have = [p.values is not None for p in loaded]
+    if not any(have):
+        return None
+    if not all(have):
+        raise RvcalError(f'session {names[have.index(False)]} has no measured values, the '
+                         'others have: give sessions of one instrument')
+    return np.concatenate([p.values for p in loaded])[combined.order]
+
+
+def _listing(loaded: list, combined) -> PoseListing:
+    """
+    The sessions' pose lists one after the other, in the order given (one session: its own).
+
+    Each row calibrated (in the combined setup order) gets its position there; skipped
+    and damaged entries follow.
+    """
+    offsets = np.cumsum([0] + [p.total for p in loaded])
+    rows = []                           # position of each usable pose, sessions in order
+    for k, p in enumerate(loaded):
+        rows += [int(offsets[k] + i) for i in p.indices]
+    for part, off in zip(combined.parts, offsets):
+        part['first_index'] = int(off)
+    names = [part['session'] for part in combined.parts]
+    return PoseListing(
+        indices=[rows[c] for c in combined.order], total=int(offsets[-1]),
+        skipped_poses=sorted([(int(offsets[k] + i), why) for k, p in enumerate(loaded)
+                              for i, why in p.skipped_poses]
+                             + [(rows[c], why) for c, why in combined.left_out]),
+        damaged=[d for p in loaded for d in p.damaged],
+        unfinished=[{'session': name, 'file': f, 'poses': int(p.total), 'bytes': int(done),
+                     'data_complete': bool(whole)}
+                    for name, p in zip(names, loaded) for f, done, _, whole in p.unfinished],
+        gaps=[{'session': name, 'at_s': round(float(a), 3), 'length_s': round(float(b - a), 3)}
+              for name, p in zip(names, loaded) for a, b in p.gaps],
+        moving=sum(p.moving for p in loaded),
+        shortened=sum(p.shortened for p in loaded))
+
+
+def _verify_poses(loaded: list, fitted_q: np.ndarray) -> VerifyPoses | None:
+    """The sessions' verify captures; refused when another session given fits them."""
+    parts = [p.verify for p in loaded if p.verify is not None and len(p.verify['q'])]
+    if not parts:
+        return None
+    q = np.concatenate([v['q'] for v in parts])
+    fitted = {row.tobytes() for row in np.ascontiguousarray(fitted_q, dtype=float)}
+    twice = sum(row.tobytes() in fitted for row in np.ascontiguousarray(q, dtype=float))
+    if twice:          # another session (a table without its role column) fits them
+        raise RvcalError(f'{twice} verify capture{"s" if twice != 1 else ""} (role verify) '
+                         f'{"are" if twice != 1 else "is"} also among the poses to fit (the '
+                         'same pose in another session given): they would be judged on a '
+                         'fit that used them; give each session once')
+    return VerifyPoses(
+        q, [r for v in parts for r in (v['recorded'] or [None] * len(v['q']))],
+        None if any(v['values'] is None for v in parts)
+        else np.concatenate([v['values'] for v in parts]),
+        [i for v in parts for i in v['indices']])
