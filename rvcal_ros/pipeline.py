@@ -1,15 +1,10 @@
 """
-One calibration: poses in, a :class:`CalibrationReport` out, for ``rvcal calibrate``, the
-live calibrator and ``rvcal demo`` alike.
+One calibration for ``rvcal calibrate``, the live calibrator and ``rvcal demo`` alike.
 
-Above estimation and output (it composes them), below the CLI and the nodes (they map
-their arguments or parameters to :class:`CalibrationOptions` and their poses to
-:class:`CalibrationPoses`, then render the report). :func:`calibrate_session` fits, predicts
-the accuracy, judges it (with the planner's advice when it misses), fits the nominal robot
-with the instrument (the baseline ``rvcal verify`` compares with), judges the ``role:
-verify`` captures and, for a model that bends, fits the geometry alone. Live and offline
-results then agree by construction. :func:`load_sessions` reads session logs and pose
-tables into :class:`CalibrationPoses` as ``rvcal calibrate`` does.
+Above estimation and output, below the CLI and the nodes: they map their arguments or
+parameters to :class:`CalibrationOptions`, their poses to :class:`CalibrationPoses`
+(:func:`load_sessions`, :func:`live_poses`), call :func:`calibrate_session` and render
+its :class:`CalibrationReport`. Live and offline results agree by construction.
 """
 from __future__ import annotations
 
@@ -103,7 +98,7 @@ class CalibrationReport:
     geometry_fit: CalibrationResult | None      # a model that bends: its geometry alone
     geometry_refused: str = ''          # why the geometry-only fit was refused
     geometry: dict | None = None        # the result's geometry_only section
-    with_baseline: bool = True
+    options: CalibrationOptions = field(default_factory=CalibrationOptions)
 
     def result(self) -> dict:
         """Return the result file's content, keys in file order."""
@@ -111,7 +106,7 @@ class CalibrationReport:
         p = self.poses
         out = result_to_dict(self.fit, p.q, poses=p.listing, accuracy=self.accuracy,
                              verdict=self.verdict, sessions=p.sessions,
-                             baseline=self.baseline if self.with_baseline else None)
+                             baseline=self.baseline if self.options.baseline else None)
         if self.verify is not None:
             out['verify'] = self.verify
         if p.session is not None:
@@ -122,13 +117,21 @@ class CalibrationReport:
             out['geometry_only'] = self.geometry
         return out
 
-    def result_yaml(self) -> str:
-        """
-        Return the result file's YAML, laid out as each writer always has.
+    def summary(self, truth: Model | None = None, verbose: bool = False) -> list[str]:
+        """Return what ``rvcal calibrate`` prints: its table, the verify, geometry-only lines."""
+        from .estimation.verify import verify_line
+        from .output.result import format_table, geometry_line, result_to_dict
+        lines = [format_table(self.fit, truth, self.poses.listing, accuracy=self.accuracy,
+                              verdict=self.verdict, verbose=verbose)]
+        if self.verify is not None:
+            lines.append(verify_line(self.verify))
+        if self.geometry is not None:
+            lines.append(geometry_line(result_to_dict(self.fit, accuracy=self.accuracy)
+                                       | {'verify': self.verify or {}}, self.geometry))
+        return lines
 
-        The live calibrator's one document; ``rvcal calibrate``'s (session logs) the
-        result, then its ``verify`` and ``geometry_only`` sections each its own.
-        """
+    def result_yaml(self) -> str:
+        """Return the result file: the live one document; offline, its sections' own."""
         data = self.result()
         kw = {'sort_keys': False, 'default_flow_style': None, 'width': 100}
         if self.poses.sessions is None:
@@ -144,11 +147,13 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
                       on_advice_error: Callable[[], None] | None = None
                       ) -> CalibrationReport:
     """
-    Calibrate ``model`` (the model of the setups with poses) from ``poses``; judge it.
+    Calibrate ``model`` (the setups with poses) from ``poses``, judge it, and report.
 
-    :class:`~rvcal_ros.estimation.calibrate.CalibrationError`: the poses do not
-    determine the fit. ``on_advice_error``: a planner that fails is told there (a
-    server keeps serving: the verdict has no advice); None: it raises.
+    The fit, its predicted accuracy and verdict (with the planner's advice when it
+    misses), the nominal robot's fit (the baseline ``rvcal verify`` compares with), the
+    ``role: verify`` captures' figures and, for a model that bends, the geometry alone.
+    CalibrationError: the poses do not determine the fit. ``on_advice_error``: told of
+    a planner that fails (a server keeps serving, without advice); None: it raises.
     """
     setup = poses.setup if model.n_setups > 1 else None
     opts = options.fit()
@@ -177,7 +182,7 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
             geo, accuracy=_accuracy(geo, _workspace(options, geo.nominal), options),
             verified=_verify(geo, poses.verify, base))
     return CalibrationReport(poses, res, acc, judged, base, verified, geo, why, geometry,
-                             options.baseline)
+                             options)
 
 
 def _workspace(options: CalibrationOptions, model: Model):
@@ -199,6 +204,39 @@ def _verify(res, verify: VerifyPoses | None, baseline) -> dict | None:
     from .estimation.verify import verify_captures
     return verify_captures(res, verify.q, verify.recorded, verify.values, baseline[0],
                            verify.indices)
+
+
+# ===================================================================== the live pose list
+def live_setups(model: Model, session: str | None, q: np.ndarray, frames: list[str]):
+    """
+    Assign each usable pose its setup as ``rvcal calibrate`` does for the session's log.
+
+    :func:`rvcal_ros.poses.setups.combine` on one session whose recorded setups are the
+    poses' ``header.frame_id`` (none recorded when all are ''), setups without poses
+    left out (``--allow-missing-setups``): the same poses in the same order, the same
+    refusals (SetupError), e.g. a setup the model lacks.
+    """
+    from .poses.setups import SessionPart, combine
+    recorded = list(frames) if any(frames) else None
+    return combine(model, [SessionPart(session or 'the live session', q, recorded)], None,
+                   allow_missing=True)
+
+
+def live_poses(model: Model, session: str | None, q: np.ndarray, frames: list[str],
+               positions: list[int], total: int, skipped: list, values=None,
+               verify: VerifyPoses | None = None) -> tuple[CalibrationPoses, Model]:
+    """
+    Return the live calibrator's poses to fit (and the model to fit) from its pose list.
+
+    ``q`` the usable poses to fit, ``frames`` their ``header.frame_id``, ``positions``
+    their positions in the session's pose list of ``total``, ``skipped`` its (position,
+    why); grouped by setup as :func:`live_setups`.
+    """
+    combined = live_setups(model, session, q, frames)
+    return CalibrationPoses(
+        combined.q, combined.setup, None if values is None else values[combined.order],
+        PoseListing([positions[k] for k in combined.order], total, skipped), verify,
+        session=session, missing=list(combined.missing)), combined.model
 
 
 # ===================================================================== session logs

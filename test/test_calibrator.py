@@ -585,13 +585,14 @@ def _list_params(client, prefix):
 
 FAULTY = '''
 import rvcal_ros.nodes.calibrator as node
-real, calls = node.calibrate, []
+import rvcal_ros.pipeline as core         # the one calibration the node calls
+real, calls = core.calibrate, []
 def calibrate(model, q, options=None, **kw):   # a bug on the first call only
     calls.append(1)
     if len(calls) == 1:
         raise ZeroDivisionError('injected fault')
     return real(model, q, options, **kw)
-node.calibrate = calibrate
+core.calibrate = calibrate
 raise SystemExit(node.main())
 '''
 

@@ -228,7 +228,7 @@ def _say(line: str) -> None:
 
 def cmd_calibrate(args) -> int:
     from ..estimation.identifiability import asked_not_identified
-    from ..output.result import format_table, plot_residuals
+    from ..output.result import plot_residuals
     from ..pipeline import CalibrationOptions, calibrate_session, load_sessions
     if not args.session:
         if args.model:
@@ -263,13 +263,12 @@ def cmd_calibrate(args) -> int:
     for why in dict.fromkeys(why for _, why in poses.left_out):
         print(f'{why}: left out', file=sys.stderr)
     res = report.fit
-    truth = load_model(args.true_model) if args.true_model else None
-    summary = format_table(res, truth, poses.listing, accuracy=report.accuracy,
-                           verdict=report.verdict, verbose=args.verbose)
+    lines = report.summary(load_model(args.true_model) if args.true_model else None,
+                           args.verbose)
     asked = asked_not_identified(model, res.ident) if args.strict else []
     if asked:
         # a refusal: the summary says why, and nothing is written
-        print(summary)
+        print(lines[0])
         print(f'rvcal calibrate: free set not identifiable (rank {res.ident.rank} of '
               f'{len(res.ident.free)}; held {", ".join(asked)}, which the model\'s free '
               'list asks to estimate); --strict: nothing written', file=sys.stderr)
@@ -279,14 +278,7 @@ def cmd_calibrate(args) -> int:
         write_atomic(args.out, report.result_yaml())    # the whole file or the old one
     if args.plot:
         plot_residuals(res, args.plot, poses.listing.indices)
-    print(summary)
-    if report.verify is not None:
-        from ..estimation.verify import verify_line
-        print(verify_line(report.verify))
-    if report.geometry is not None:
-        from ..output.result import geometry_line, result_to_dict
-        print(geometry_line(result_to_dict(res, accuracy=report.accuracy)
-                            | {'verify': report.verify or {}}, report.geometry))
+    print('\n'.join(lines))
     if args.out:
         print(f'result written to {args.out}', file=sys.stderr)
     if args.plot:

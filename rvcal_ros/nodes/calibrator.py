@@ -114,12 +114,12 @@ from ..estimation.accuracy import DEFAULT_TARGET_MM
 from ..estimation.identifiability import analyse
 from ..output.markers import base_frame as default_base_frame
 from ..output.markers import markers as marker_data
-from ..poses.setups import SessionPart, SetupError, combine
+from ..poses.setups import SetupError
 from ..model import Model, load_model
 from ..model.urdf import calibrated_urdf, model_from_urdf
 from ..planning import plan as planner
-from ..pipeline import CalibrationOptions, CalibrationPoses, PoseListing, VerifyPoses, \
-    calibrate_session
+from ..pipeline import CalibrationOptions, VerifyPoses, calibrate_session, live_poses, \
+    live_setups
 from ..planning.reachable import sample_reachable
 from ..poses.book import NOT_RECEIVED, PoseBook, PoseList
 from ..output.status import status_text, status_values
@@ -207,20 +207,6 @@ def setup_of(frame_id: str, setup_names: list[str]) -> tuple[int | None, str]:
     if frame_id in setup_names:
         return setup_names.index(frame_id), ''
     return None, (f'unknown_setup {frame_id!r}' if frame_id else 'no_setup')
-
-
-def live_setups(model: Model, session: str | None, q: np.ndarray, frames: list[str]):
-    """
-    Assign each usable pose its setup as ``rvcal calibrate`` does for the session's log.
-
-    :func:`rvcal_ros.poses.setups.combine` on one session whose recorded setups are the
-    poses' ``header.frame_id`` (none recorded when all are ''), setups without poses
-    left out (``--allow-missing-setups``): the same poses in the same order, the same
-    refusals (SetupError), e.g. a setup the model lacks.
-    """
-    recorded = list(frames) if any(frames) else None
-    return combine(model, [SessionPart(session or 'the live session', q, recorded)], None,
-                   allow_missing=True)
 
 
 def pose_from_message(names, positions, joints) -> tuple[np.ndarray | None, str]:
@@ -875,25 +861,18 @@ class Calibrator(Node):
         q, frames, V, positions, skipped = part['q'], part['frames'], part['values'], \
             part['positions'], part['skipped']
         if not len(q):
-            raise CalibrationError(f'no poses to calibrate from: all {len(part["q_verify"])} '
+            raise CalibrationError(f'no poses to calibrate from: all {len(part["verify"].q)} '
                                    'usable captures are verify captures (role verify)')
-        combined = live_setups(self.model, poses.session, q, frames)
-        verify = None if not len(part['q_verify']) else VerifyPoses(
-            part['q_verify'], part['frames_verify'], part['values_verify'],
-            part['positions_verify'])
         # result indices: positions in the session's pose list, as the session reader gives
-        live = CalibrationPoses(
-            combined.q, combined.setup, None if V is None else V[combined.order],
-            PoseListing([positions[k] for k in combined.order], poses.size, skipped),
-            verify, session=poses.session, missing=list(combined.missing))
+        live, model = live_poses(self.model, poses.session, q, frames, positions, poses.size,
+                                 skipped, V, part['verify'])
         # calibrate refuses a non-finite estimate and a non-finite or absurd std itself
         # (CalibrationError: 'the poses do not determine ...'), as rvcal calibrate does;
         # the advice in the verdict as rvcal calibrate gives it: 1-3 s of planning
-        report = calibrate_session(live, combined.model, CalibrationOptions(
+        report = calibrate_session(live, model, CalibrationOptions(
             target_accuracy=target, baseline=False), on_advice_error=self._advice_failed)
         res, acc, judged, figures = report.fit, report.accuracy, report.verdict, report.verify
-        model, missing, geo, why = combined.model, combined.missing, report.geometry_fit, \
-            report.geometry_refused
+        missing, geo, why = live.missing, report.geometry_fit, report.geometry_refused
         text = report.result_yaml()
         try:        # the calibrated URDF: the template's chain origins, the ball frame
             if why:
@@ -970,9 +949,9 @@ class Calibrator(Node):
         pick = (lambda a, m: [x for x, k in zip(a, m) if k])
         return {'q': q[fit], 'frames': pick(frames, fit), 'positions': pick(positions, fit),
                 'values': None if V is None else V[fit], 'skipped': skipped,
-                'q_verify': q[ver], 'frames_verify': pick(frames, ver),
-                'positions_verify': pick(positions, ver),
-                'values_verify': None if V is None else V[ver]}
+                'verify': None if not ver.any() else VerifyPoses(
+                    q[ver], pick(frames, ver), None if V is None else V[ver],
+                    pick(positions, ver))}
 
     def _advice_failed(self) -> None:
         """A bug in the planner (planning/placements.py): log it, keep serving."""
