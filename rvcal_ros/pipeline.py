@@ -198,7 +198,7 @@ def _accuracy(res, workspace, options: CalibrationOptions) -> Accuracy:
 
 
 def _verify(res, verify: VerifyPoses | None, baseline) -> dict | None:
-    """The verify captures' figures on a fit (nothing re-estimated), None: none."""
+    """Return the verify captures' figures on a fit (nothing re-estimated), None: none."""
     if verify is None:
         return None
     from .estimation.verify import verify_captures
@@ -330,7 +330,7 @@ def load_sessions(paths: list, model: Model, reading: SessionReading | None = No
 
 
 def _values(loaded: list, combined, names: list):
-    """The measured values (N, k) mm of the combined poses, or None (none measured)."""
+    """Return the measured values (N, k) mm of the combined poses, or None (none measured)."""
     have = [p.values is not None for p in loaded]
     if not any(have):
         return None
@@ -342,10 +342,11 @@ def _values(loaded: list, combined, names: list):
 
 def _listing(loaded: list, combined) -> PoseListing:
     """
-    The sessions' pose lists one after the other, in the order given (one session: its own).
+    Return the pose list a result's indices refer to.
 
-    Each row calibrated (in the combined setup order) gets its position there; skipped
-    and damaged entries follow.
+    The sessions' pose lists one after the other, in the order given (one session: its
+    own). Each row calibrated (in the combined setup order) gets its position there;
+    skipped and damaged entries follow.
     """
     offsets = np.cumsum([0] + [p.total for p in loaded])
     rows = []                           # position of each usable pose, sessions in order
@@ -370,7 +371,7 @@ def _listing(loaded: list, combined) -> PoseListing:
 
 
 def _verify_poses(loaded: list, fitted_q: np.ndarray) -> VerifyPoses | None:
-    """The sessions' verify captures; refused when another session given fits them."""
+    """Return the sessions' verify captures; refused when another session given fits them."""
     parts = [p.verify for p in loaded if p.verify is not None and len(p.verify['q'])]
     if not parts:
         return None

@@ -31,13 +31,13 @@ def session(tmp_path_factory):
 
 
 def _offline(model, path) -> CalibrationReport:
-    """What rvcal calibrate SESSION --allow-missing-setups computes."""
+    """Compute what rvcal calibrate SESSION --allow-missing-setups does."""
     poses, fitted = load_sessions([path], model, allow_missing=True)
     return calibrate_session(poses, fitted, CalibrationOptions())
 
 
 def _live(model, path) -> CalibrationReport:
-    """What the live calibrator computes from the same poses (its pose list's terms)."""
+    """Compute what the live calibrator does with the same poses (its pose list's terms)."""
     s = load_session(path, model)
     fit = s.poses.q
     v = s.poses.verify

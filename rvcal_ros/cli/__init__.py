@@ -207,7 +207,7 @@ def _still(args):
 
 
 def _reading(args):
-    """The session reading of ``args`` (:class:`rvcal_ros.pipeline.SessionReading`)."""
+    """Return the session reading of ``args`` (:class:`rvcal_ros.pipeline.SessionReading`)."""
     from ..pipeline import SessionReading
     return SessionReading(_still(args) if hasattr(args, 'still_window') else None,
                           getattr(args, 'topic', None), getattr(args, 'topic_measure', None),

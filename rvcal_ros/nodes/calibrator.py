@@ -1,7 +1,8 @@
 """
 Calibrator node /rvcal/calibrator: captured poses in, calibrated parameters out.
 
-A thin adapter over :func:`rvcal_ros.estimation.calibrate.calibrate`:
+A thin adapter over :func:`rvcal_ros.pipeline.calibrate_session`, the calibration ``rvcal
+calibrate`` runs (the same fit, accuracy, verdict, verify figures and result):
 
 - the pose list is built from ``poses`` (JointState, radians) and ``events`` (JSON
   session_start / capture / discard / reset), both latched, so a calibrator started late
@@ -28,10 +29,10 @@ A thin adapter over :func:`rvcal_ros.estimation.calibrate.calibrate`:
   call came"); otherwise one new calibration answers every call that waited. Each
   calibration works on one snapshot of the pose list (a reset or capture meanwhile does
   not change it). The poses are grouped by setup exactly as ``rvcal calibrate
-  --allow-missing-setups`` groups the session's log (:func:`live_setups`: a setup still
-  to be captured is left out), and refused the same way: a capture of a setup the model
-  lacks (or, with several placements, of none) refuses the calibration with the session
-  reader's words, and the status says so (``setup_problem``). A refusal (bad or
+  --allow-missing-setups`` groups the session's log (:func:`rvcal_ros.pipeline.live_setups`:
+  a setup still to be captured is left out), and refused the same way: a capture of a
+  setup the model lacks (or, with several placements, of none) refuses the calibration
+  with the session reader's words, and the status says so (``setup_problem``). A refusal (bad or
   degenerate poses, an estimate whose std is non-finite or absurd:
   :class:`~rvcal_ros.errors.RvcalError`, in the engine's words) answers success false
   with the reason and changes nothing. On success it publishes the result file's YAML on
@@ -832,7 +833,8 @@ class Calibrator(Node):
         Calibrate a pose list; publish, set and write only a sound result.
 
         Poses are grouped by setup and refused exactly as ``rvcal calibrate
-        --allow-missing-setups`` does for the session's log (:func:`live_setups`).
+        --allow-missing-setups`` does for the session's log
+        (:func:`rvcal_ros.pipeline.live_poses`), and calibrated as it calibrates them.
         """
         late = [i for i, why in poses.skipped if why == NOT_RECEIVED]
         if late:                    # the session log has them: not a pose list to skip from
@@ -954,7 +956,7 @@ class Calibrator(Node):
                     pick(positions, ver))}
 
     def _advice_failed(self) -> None:
-        """A bug in the planner (planning/placements.py): log it, keep serving."""
+        """Log a bug in the planner (planning/placements.py); the node keeps serving."""
         self.get_logger().error(f'advice failed:\n{traceback.format_exc()}')
 
     def _set_calibrated(self, calibrated: Model) -> None:
