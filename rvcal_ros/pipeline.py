@@ -179,7 +179,7 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
     if geo is not None or why:
         from .output.result import geometry_section
         geometry = geometry_section(None, why) if geo is None else geometry_section(
-            geo, accuracy=_accuracy(geo, _workspace(options, geo.nominal), options),
+            geo, accuracy=_accuracy(geo, workspace, options),
             verified=_verify(geo, poses.verify, base))
     return CalibrationReport(poses, res, acc, judged, base, verified, geo, why, geometry,
                              options)

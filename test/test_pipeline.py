@@ -75,3 +75,25 @@ def test_the_report_is_the_result_file_rvcal_calibrate_writes(session, tmp_path,
     assert yaml.safe_load(report.result_yaml()) == report.result()
     live = _live(model, path)       # the live one: one YAML document, the same content
     assert yaml.safe_load(live.result_yaml()) == live.result()
+
+
+def test_a_bending_model_s_geometry_only_fit_is_judged_on_the_verify_captures_live_too(
+        tmp_path, capsys):
+    """The live result's geometry_only carries the verify figures, as rvcal calibrate's."""
+    from conftest import ROOT
+    m, table = tmp_path / 'ur.yaml', tmp_path / 'S.csv'
+    assert main(['import', str(ROOT / 'config' / 'ur5e.urdf'), '--base', 'base_link',
+                 '--tip', 'tool0', '--ball', '0,0,120', '--pivot', '500,-200,80', '--bar',
+                 '400', '--compliance', '--out', str(m)]) == 0
+    assert main(['simulate', '--model', str(m), '--out', str(table), '--poses', '40',
+                 '--compliance', '0.005', '--truth-out', str(tmp_path / 't.yaml')]) == 0
+    capsys.readouterr()
+    lines = table.read_text().splitlines()
+    roles = [f'{ln},{"verify" if k % 7 == 6 else "calibrate"}'
+             for k, ln in enumerate(lines[1:])]
+    table.write_text('\n'.join([lines[0] + ',role', *roles]) + '\n')
+    model = load_model(m)
+    off, live = _offline(model, table), _live(model, table)
+    a, b = off.result()['geometry_only'], live.result()['geometry_only']
+    assert a['verify']['poses'] == len(lines[1:]) // 7 and a['verify'] == b['verify']
+    assert a == b
