@@ -1,7 +1,8 @@
 """
 Calibrator node /rvcal/calibrator: captured poses in, calibrated parameters out.
 
-A thin adapter over :func:`rvcal_ros.estimation.calibrate.calibrate`:
+A thin adapter over :func:`rvcal_ros.pipeline.calibrate_session`, the calibration ``rvcal
+calibrate`` runs (the same fit, accuracy, verdict, verify figures and result):
 
 - the pose list is built from ``poses`` (JointState, radians) and ``events`` (JSON
   session_start / capture / discard / reset), both latched, so a calibrator started late
@@ -28,10 +29,10 @@ A thin adapter over :func:`rvcal_ros.estimation.calibrate.calibrate`:
   call came"); otherwise one new calibration answers every call that waited. Each
   calibration works on one snapshot of the pose list (a reset or capture meanwhile does
   not change it). The poses are grouped by setup exactly as ``rvcal calibrate
-  --allow-missing-setups`` groups the session's log (:func:`live_setups`: a setup still
-  to be captured is left out), and refused the same way: a capture of a setup the model
-  lacks (or, with several placements, of none) refuses the calibration with the session
-  reader's words, and the status says so (``setup_problem``). A refusal (bad or
+  --allow-missing-setups`` groups the session's log (:func:`rvcal_ros.pipeline.live_setups`:
+  a setup still to be captured is left out), and refused the same way: a capture of a
+  setup the model lacks (or, with several placements, of none) refuses the calibration
+  with the session reader's words, and the status says so (``setup_problem``). A refusal (bad or
   degenerate poses, an estimate whose std is non-finite or absurd:
   :class:`~rvcal_ros.errors.RvcalError`, in the engine's words) answers success false
   with the reason and changes nothing. On success it publishes the result file's YAML on
@@ -88,7 +89,6 @@ import threading
 import time
 import traceback
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import yaml
@@ -107,23 +107,24 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..errors import RvcalError
-from ..estimation.calibrate import CalibrationError, calibrate, geometry_fit, instrument_baseline
-from ..estimation.verify import verify_captures, verify_line
+from ..estimation.calibrate import CalibrationError
+from ..estimation.verify import verify_line
 from ..joint_check import joint_values
 from ..measurement import measurement_of
-from ..estimation.accuracy import DEFAULT_TARGET_MM, needs_advice, predict_accuracy, verdict
+from ..estimation.accuracy import DEFAULT_TARGET_MM
 from ..estimation.identifiability import analyse
 from ..output.markers import base_frame as default_base_frame
 from ..output.markers import markers as marker_data
-from ..poses.setups import SessionPart, SetupError, combine
+from ..poses.setups import SetupError
 from ..model import Model, load_model
 from ..model.urdf import calibrated_urdf, model_from_urdf
 from ..planning import plan as planner
+from ..pipeline import CalibrationOptions, VerifyPoses, calibrate_session, live_poses, \
+    live_setups
 from ..planning.reachable import sample_reachable
 from ..poses.book import NOT_RECEIVED, PoseBook, PoseList
-from ..output.result import geometry_section, result_to_dict
 from ..output.status import status_text, status_values
-from ..yamlfile import dump_yaml, load_yaml
+from ..yamlfile import load_yaml
 from .common import (NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE, Diagnostics,
                      ParameterError, helper_node, model_file_problem, publishers_note, run)
 from .instrument import MeasurementInbox
@@ -207,20 +208,6 @@ def setup_of(frame_id: str, setup_names: list[str]) -> tuple[int | None, str]:
     if frame_id in setup_names:
         return setup_names.index(frame_id), ''
     return None, (f'unknown_setup {frame_id!r}' if frame_id else 'no_setup')
-
-
-def live_setups(model: Model, session: str | None, q: np.ndarray, frames: list[str]):
-    """
-    Assign each usable pose its setup as ``rvcal calibrate`` does for the session's log.
-
-    :func:`rvcal_ros.poses.setups.combine` on one session whose recorded setups are the
-    poses' ``header.frame_id`` (none recorded when all are ''), setups without poses
-    left out (``--allow-missing-setups``): the same poses in the same order, the same
-    refusals (SetupError), e.g. a setup the model lacks.
-    """
-    recorded = list(frames) if any(frames) else None
-    return combine(model, [SessionPart(session or 'the live session', q, recorded)], None,
-                   allow_missing=True)
 
 
 def pose_from_message(names, positions, joints) -> tuple[np.ndarray | None, str]:
@@ -846,7 +833,8 @@ class Calibrator(Node):
         Calibrate a pose list; publish, set and write only a sound result.
 
         Poses are grouped by setup and refused exactly as ``rvcal calibrate
-        --allow-missing-setups`` does for the session's log (:func:`live_setups`).
+        --allow-missing-setups`` does for the session's log
+        (:func:`rvcal_ros.pipeline.live_poses`), and calibrated as it calibrates them.
         """
         late = [i for i, why in poses.skipped if why == NOT_RECEIVED]
         if late:                    # the session log has them: not a pose list to skip from
@@ -875,38 +863,19 @@ class Calibrator(Node):
         q, frames, V, positions, skipped = part['q'], part['frames'], part['values'], \
             part['positions'], part['skipped']
         if not len(q):
-            raise CalibrationError(f'no poses to calibrate from: all {len(part["q_verify"])} '
+            raise CalibrationError(f'no poses to calibrate from: all {len(part["verify"].q)} '
                                    'usable captures are verify captures (role verify)')
-        combined = live_setups(self.model, poses.session, q, frames)
-        model, q, S, missing = combined.model, combined.q, combined.setup, combined.missing
-        V = None if V is None else V[combined.order]
-        # calibrate refuses a non-finite estimate and a non-finite or absurd std itself
-        # (CalibrationError: 'the poses do not determine ...'), as rvcal calibrate does
-        res = calibrate(model, q, setup=S if model.n_setups > 1 else None, values=V)
-        acc = predict_accuracy(res)
-        # the advice in the verdict, as rvcal calibrate gives it (one source, the same
-        # words in the reply, the result and the status): 1-3 s of planning
-        judged = verdict(acc, target, self._advice(res) if needs_advice(acc, target)
-                         else None)
         # result indices: positions in the session's pose list, as the session reader gives
-        listing = SimpleNamespace(indices=[positions[k] for k in combined.order],
-                                  total=poses.size, skipped_poses=skipped, damaged=[])
-        data = result_to_dict(res, q, poses=listing, accuracy=acc, verdict=judged)
-        figures = self._verify(res, model, q, S, V, part)
-        if figures is not None:
-            data['verify'] = figures
-        if poses.session is not None:
-            data['session'] = poses.session
-        if missing:
-            data['setups_without_poses'] = list(missing)
-        # a model that bends: the geometry fitted without the compliance block, what the
-        # calibrated URDF carries (as rvcal calibrate and rvcal export)
-        geo, why = geometry_fit(model, res, q, setup=S if model.n_setups > 1 else None,
-                                values=V)
-        if geo is not None or why:
-            data['geometry_only'] = geometry_section(
-                geo, why, accuracy=None if geo is None else predict_accuracy(geo))
-        text = dump_yaml(data, sort_keys=False, default_flow_style=None, width=100)
+        live, model = live_poses(self.model, poses.session, q, frames, positions, poses.size,
+                                 skipped, V, part['verify'])
+        # calibrate refuses a non-finite estimate and a non-finite or absurd std itself
+        # (CalibrationError: 'the poses do not determine ...'), as rvcal calibrate does;
+        # the advice in the verdict as rvcal calibrate gives it: 1-3 s of planning
+        report = calibrate_session(live, model, CalibrationOptions(
+            target_accuracy=target, baseline=False), on_advice_error=self._advice_failed)
+        res, acc, judged, figures = report.fit, report.accuracy, report.verdict, report.verify
+        missing, geo, why = live.missing, report.geometry_fit, report.geometry_refused
+        text = report.result_yaml()
         try:        # the calibrated URDF: the template's chain origins, the ball frame
             if why:
                 raise RvcalError(f'the model bends and its geometry-only fit was refused: '
@@ -982,28 +951,13 @@ class Calibrator(Node):
         pick = (lambda a, m: [x for x, k in zip(a, m) if k])
         return {'q': q[fit], 'frames': pick(frames, fit), 'positions': pick(positions, fit),
                 'values': None if V is None else V[fit], 'skipped': skipped,
-                'q_verify': q[ver], 'frames_verify': pick(frames, ver),
-                'positions_verify': pick(positions, ver),
-                'values_verify': None if V is None else V[ver]}
+                'verify': None if not ver.any() else VerifyPoses(
+                    q[ver], pick(frames, ver), None if V is None else V[ver],
+                    pick(positions, ver))}
 
-    def _verify(self, res, model: Model, q: np.ndarray, S, V, part: dict) -> dict | None:
-        """Return the verify captures' figures (estimation/verify.py), or None (none)."""
-        qv = part['q_verify']
-        if not len(qv):
-            return None
-        base, _ = instrument_baseline(model, q, setup=S if model.n_setups > 1 else None,
-                                      values=V)
-        return verify_captures(res, qv, part['frames_verify'], part['values_verify'], base,
-                               part['positions_verify'])
-
-    def _advice(self, res):
-        """Return what would help (planning/placements.py's advice_for), None if nothing."""
-        from ..planning.placements import advice_for
-        try:
-            return advice_for(res)
-        except Exception:  # noqa: BLE001 - a bug in the planner: log it, keep serving
-            self.get_logger().error(f'advice failed:\n{traceback.format_exc()}')
-            return None
+    def _advice_failed(self) -> None:
+        """Log a bug in the planner (planning/placements.py); the node keeps serving."""
+        self.get_logger().error(f'advice failed:\n{traceback.format_exc()}')
 
     def _set_calibrated(self, calibrated: Model) -> None:
         """Declare (first time) or update every ``calibrated.<name>``, all at once."""
