@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from rvcal_ros.nodes.recorder import TAIL_NS, Ring  # noqa: E402
+from rvcal_ros.poses.capture import TAIL_NS, Ring  # noqa: E402
 from rvcal_ros.poses.window import judge_window  # noqa: E402
 
 WINDOW_NS = 500_000_000

@@ -58,7 +58,8 @@ def _session(tmp_path):
 def test_readers_recorder_and_calibrator_agree(tmp_path):
     pytest.importorskip('rclpy')
     from rvcal_ros.nodes.calibrator import pose_from_message
-    from rvcal_ros.nodes.recorder import MALFORMED_KINDS, learn_layout
+    from rvcal_ros.bag.joint_states import learn_layout
+    from rvcal_ros.poses.capture import MALFORMED_KINDS
     path = _session(tmp_path)
     captured = bag.read_captured_poses(path, joints=JOINTS)
     skipped = dict(captured.skipped)

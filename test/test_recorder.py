@@ -997,7 +997,7 @@ def test_a_setup_the_one_placement_model_lacks_is_refused(tmp_path):
 
 
 def test_setup_must_be_one_the_model_has():
-    from rvcal_ros.nodes.recorder import setup_problem
+    from rvcal_ros.poses.setups import setup_problem
     single = SimpleNamespace(name='m')                          # no setups at all
     unnamed = SimpleNamespace(name='m', setups=[SimpleNamespace(name='')])
     cells = SimpleNamespace(name='c', setups=[SimpleNamespace(name='A'), {'name': 'B'}])
@@ -1451,7 +1451,7 @@ def test_a_reset_while_a_capture_waits_refuses_that_capture(tmp_path):
 
 def test_ring_samples_are_the_tail_by_receive_time_across_the_wrap():
     """Ring.samples: the samples received since a time, oldest first, wherever the ring wrapped."""
-    from rvcal_ros.nodes.recorder import Ring
+    from rvcal_ros.poses.capture import Ring
     rng = np.random.default_rng(1)
     for n in (0, 3, 7, 8, 9, 20, 31):
         ring = Ring(8, 2)

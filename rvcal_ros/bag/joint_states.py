@@ -8,11 +8,12 @@ positions gathered. Memory is one chunk plus what the caller keeps.
 """
 from __future__ import annotations
 
+import struct
 from typing import Iterator, NamedTuple
 
 import numpy as np
 
-from .cdr import CdrError, decode_joint_state_names
+from .cdr import CdrError, decode_joint_state, decode_joint_state_names
 from ..joint_check import REASONS, check_names, usable_rows
 from .common import JOINT_STATE, POSES_TOPIC, SessionError, missing_joints_note
 from .scan import NOTHING_LOST, gather_u64, gather_u16, OP_MESSAGE
@@ -64,6 +65,75 @@ def _align(rel, a: int):
     CDR aligns from the byte after the 4-byte encapsulation header.
     """
     return rel + (-(rel - 4)) % a
+
+
+class MessageLayout(NamedTuple):
+    """
+    What the bytes of one JointState name layout say, learnt once per layout.
+
+    The per-message side of the layout table (the live recorder's), beside the chunk-wise
+    :class:`_JointScanner`: the same name check, the same CDR alignment. ``prefix``: the
+    message bytes from offset 12 (after the header stamp) to the end of the position
+    count (frame_id, names, count): a message starting with them has the same names and
+    the positions at ``offset``. ``kind``/``why``: None, or the malformed kind it is.
+    ``index``: message position of each model joint.
+    """
+
+    prefix: bytes
+    kind: str | None
+    why: str
+    offset: int
+    end: int
+    n: int
+    index: np.ndarray
+
+
+_U32 = struct.Struct('<I')
+
+
+def learn_layout(data: bytes, model_names: list[str]) -> MessageLayout:
+    """Learn the layout of one JointState (CdrError when its bytes are not one)."""
+    _, _, names, pos = decode_joint_state_names(data)
+    count_at = _align(pos, 4)
+    if count_at + 4 > len(data):
+        raise CdrError(f'JointState: truncated at byte {count_at} (need 4 more)')
+    (m,) = _U32.unpack_from(data, count_at)
+    count_end = count_at + 4
+    offset = _align(count_end, 8) if m else count_end
+    decode_joint_state(data)                      # the rest must decode too
+    check = check_names(names, model_names, m)    # the calibrator's and readers' rule
+    index = check.columns if check.columns is not None else [-1] * len(model_names)
+    return MessageLayout(bytes(data[12:count_end]), check.kind, check.why, offset,
+                         offset + 8 * m, len(names), np.array(index, dtype=np.intp))
+
+
+def tail_fits(data: bytes, at: int) -> bool:
+    """Check that the velocity and effort sequences after the positions (ending at ``at``) fit."""
+    size = len(data)
+    for _ in (0, 1):
+        at = _align(at, 4)
+        if at + 4 > size:
+            return False
+        (n,) = _U32.unpack_from(data, at)
+        at += 4
+        if n:
+            at = _align(at, 8) + 8 * n
+            if at > size:
+                return False
+    return True
+
+
+def match_layout(data: bytes, layouts: list[MessageLayout]) -> MessageLayout | None:
+    """
+    Return the layout of ``layouts`` whose name block ``data`` starts with (None: none).
+
+    Bytes only, no decoding; None too when its name block matches but the tail does not
+    fit (the message is then learnt, and refused, as new).
+    """
+    for lay in layouts:
+        if data.startswith(lay.prefix, 12):
+            return lay if tail_fits(data, lay.end) else None
+    return None
 
 
 def _col_u32(rows: np.ndarray, a: int) -> np.ndarray:

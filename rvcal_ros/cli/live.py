@@ -63,7 +63,7 @@ def client_node(ros_args=()):
     """
     try:
         import rclpy
-        from rclpy._rclpy_pybind11 import RCLError
+        from ..nodes.common import RCLError
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node

@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 import rclpy
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import (ExternalShutdownException, MultiThreadedExecutor,
                              SingleThreadedExecutor)
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -19,6 +18,21 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from ..errors import RvcalError
+
+
+def _rcl_error() -> type:
+    """
+    Return the exception rcl's failures raise (``rclpy.init`` on bad --ros-args, ...).
+
+    rclpy has no public name for it (Jazzy: only ``rclpy._rclpy_pybind11.RCLError``,
+    which rclpy itself reaches through its implementation singleton): the one place it
+    is looked up, so that a rename costs one line.
+    """
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+    return rclpy_implementation.RCLError
+
+
+RCLError = _rcl_error()
 
 # Captures, events and results: reliable + transient_local, deep enough for a session,
 # so a node started late still gets every pose and the last result.
@@ -283,6 +297,30 @@ def publishers_note(node: Node, topic: str, type_name: str, qos: QoSProfile,
               f'{_reason(why)})' for i, why in bad[:2]]
     return f'{len(infos)} publisher{"s" if len(infos) > 1 else ""} on {topic}, none ' \
         f'usable: ' + '; '.join(parts)
+
+
+def service_servers(node: Node, service: str) -> tuple[int, list[str]]:
+    """
+    Return how many answer ``service`` and, when more than one, the nodes offering it.
+
+    The nodes by fully qualified name (one that leaves meanwhile is skipped).
+    """
+    count = node.count_services(service)
+    servers = []
+    for name, ns in (node.get_node_names_and_namespaces() if count > 1 else ()):
+        try:
+            offered = node.get_service_names_and_types_by_node(name, ns)
+        except Exception:  # noqa: BLE001 - the node left meanwhile
+            continue
+        if any(s == service for s, _ in offered):
+            servers.append(f'{ns.rstrip("/")}/{name}')
+    return count, servers
+
+
+def topic_publishers(node: Node, topic: str) -> list[str]:
+    """Return the fully qualified names of the nodes publishing ``topic`` (one per publisher)."""
+    return [f'{e.node_namespace.rstrip("/")}/{e.node_name}'
+            for e in node.get_publishers_info_by_topic(topic)]
 
 
 def _reason(why) -> str:

@@ -103,11 +103,10 @@ def replay(path, rate: float = 1.0, topics=None, loop: bool = False, *,
            start_delay_s: float = 2.0, progress=None, context=None) -> dict:
     """Republish ``path``; returns counts and rates. Stops on Ctrl-C / SIGTERM."""
     import rclpy
-    from rclpy._rclpy_pybind11 import RCLError
     from rclpy.duration import Duration
     from rclpy.node import Node
 
-    from .common import NAMESPACE
+    from .common import NAMESPACE, RCLError
 
     if not rate > 0:
         raise ReplayError(f'--rate must be > 0, not {rate:g}')

@@ -50,7 +50,6 @@ from pathlib import Path
 import numpy as np
 from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, Range
@@ -60,8 +59,8 @@ from ..bag.cdr import encode_joint_state
 from ..measurement import measurement_of
 from ..model import load_model
 from ..simulate import SimulationError, Unmodelled, parse_bent_link, simulate_session
-from .common import (NAMESPACE, QOS_STREAM, ParameterError, Spec, declare, declare_spec,
-                     model_file_problem, run, validate_parameters)
+from .common import (NAMESPACE, QOS_STREAM, ParameterError, RCLError, Spec, declare,
+                     declare_spec, model_file_problem, run, validate_parameters)
 
 QOS_STATE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -185,3 +185,54 @@ def _ranges_text(ranges) -> str:
     except (TypeError, ValueError):
         return str(ranges)
     return ', '.join(parts) or 'none'
+
+
+# ============================================================================ recorder
+OK, WARN, ERROR = 0, 1, 2          # diagnostic_msgs/DiagnosticStatus levels
+
+
+def recorder_status(*, poses: int, rate_hz: float, arm_rate_hz: float, received: int,
+                    arm: int, age_s: float, last_refusal: str, log_path, session: str,
+                    setup: str, log_up: bool, log_error: str, unlogged: int, rivals: str,
+                    stamps: str, role: str, instrument: dict | None, wrong_type: str,
+                    malformed: dict, repeats: str) -> tuple[int, str, dict]:
+    """
+    Return the recorder's status: (level, message, key/value texts).
+
+    ``age_s`` of the last arm sample (unused without one); ``stamps`` '' or what the
+    stamps did lately; ``instrument`` its status entries (None: a fixed bar);
+    ``wrong_type`` '' or the instrument topic's publisher of another type.
+    """
+    problems = []
+    level = OK
+    if not log_up:
+        problems.append(log_error or 'no session log')
+        level = ERROR
+    if rivals:
+        problems.append(rivals)
+        level = ERROR
+    if stamps:
+        problems.append(stamps)
+    if wrong_type:
+        problems.append(wrong_type)
+    n_bad = sum(malformed.values())
+    if level == OK and (arm_rate_hz <= 0 or n_bad or stamps or wrong_type):
+        level = WARN
+    values = {'sample_rate_hz': f'{rate_hz:.1f}',
+              'arm_rate_hz': f'{arm_rate_hz:.1f}', 'poses': str(poses),
+              'messages_received': str(received), 'arm_messages': str(arm),
+              'arm_data_age_s': f'{age_s:.2f}' if arm else 'none',
+              'last_refusal': last_refusal,
+              'log_path': str(log_path), 'session': session,
+              'setup': setup, 'log': log_error or 'ok',
+              'unlogged_messages': str(unlogged), 'other_recorders': rivals,
+              'stamps': stamps or 'ok', 'role': role,
+              **(instrument or {}),
+              **{f'malformed.{k}': str(v) for k, v in malformed.items()}}
+    values['repeated_poses'] = repeats
+    message = (f'{poses} poses, {rate_hz:.0f} Hz'
+               + (f', {n_bad} malformed' if n_bad else '')
+               + (f', setup {setup}' if setup else '')
+               + (f'; warning: {repeats}' if repeats else '')
+               + ''.join(f'; {p}' for p in problems))
+    return level, message, values

@@ -20,6 +20,7 @@ of its poses twice.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -302,3 +303,55 @@ def without_setups(model: Model, names: list[str]) -> Model:
     if d.get('uncertainty'):
         d['uncertainty'] = {k: v for k, v in d['uncertainty'].items() if keep(k)}
     return model_from_dict(d, f'{model.name} without {", ".join(names)}')
+
+
+# ============================================================================ live
+# the recorder's ``setup`` parameter: one of the model's placements
+SETUP_NAME = re.compile(r'[A-Za-z0-9_-]*')
+
+
+def model_setup_names(model) -> list[str]:
+    """
+    Return the names of the placements a model has ('' alone for one unnamed placement).
+
+    ``model.setups``: a list of names, of mappings or of objects with a ``name``; a model
+    without any has one unnamed placement (``pivot`` and ``bar_length``).
+    """
+    names = []
+    for s in getattr(model, 'setups', None) or ():
+        if isinstance(s, str):
+            name = s
+        elif isinstance(s, dict):
+            name = s.get('name')
+        else:
+            name = getattr(s, 'name', None)
+        names.append(str(name or ''))
+    return names or ['']
+
+
+def setup_problem(model, name) -> str:
+    """
+    Say why ``name`` is not a valid setup for ``model`` ('' when it is).
+
+    The setup a capture is recorded with must be one of the model's, as the session
+    reader requires (a model with one placement takes '' only).
+    """
+    if not isinstance(name, str) or not SETUP_NAME.fullmatch(name):
+        return ("a setup name has letters, digits, '_' and '-' only (no dots, spaces or "
+                "slashes), or is '' for a single placement")
+    names = model_setup_names(model)
+    if name in names:
+        return ''
+    which = repr(getattr(model, 'name', None) or 'the model')
+    if names == ['']:
+        return f'setup {name!r} is not in model {which} (it has one unnamed placement)'
+    return (f'setup {name!r} is not in model {which} (setups: '
+            f'{", ".join(n for n in names if n)})')
+
+
+def setup_constraints(model) -> str:
+    """Return what the ``setup`` parameter takes, for its descriptor."""
+    names = model_setup_names(model)
+    if names == ['']:
+        return "'' only: the model has one unnamed placement"
+    return f'one of the model\'s setups: {", ".join(n for n in names if n)}'

@@ -1,0 +1,172 @@
+"""The recorder's capture core (rvcal_ros.poses.capture, output.status), without ROS."""
+import numpy as np
+import pytest
+
+from rvcal_ros.bag.cdr import encode_joint_state
+from rvcal_ros.bag.joint_states import learn_layout, match_layout, tail_fits
+from rvcal_ros.output.status import ERROR, OK, WARN, recorder_status
+from rvcal_ros.poses.capture import (BATCH_N, CaptureBook, JointIntake, Refusal,
+                                     capture_reply, rivals_text)
+
+MS = 1_000_000
+NAMES = ['J1', 'J2']
+TOPIC = '/joint_states'
+TOL = np.array([0.1, 0.1])           # deg
+TO_DEG = 180.0 / np.pi
+
+
+class Log:
+    """A stand-in session log: keeps the records it is given."""
+
+    def __init__(self, refuse=False):
+        self.records, self.refuse = [], refuse
+
+    def write_all(self, records):
+        if self.refuse:
+            return len(records)
+        self.records.extend(records)
+        return 0
+
+
+def intake(log=None, capacity=1000):
+    warned, bugs = [], []
+    log = log or Log()
+    got = JointIntake(NAMES, capacity, TOPIC, log.write_all, warned.append,
+                      lambda: bugs.append(1))
+    return got, log, warned, bugs
+
+
+def feed(it, n, q=(0.1, 0.2), t0=10**18, r0=10**9, period=5 * MS, names=NAMES, **kw):
+    for k in range(n):
+        data = encode_joint_state(t0 + k * period, names, q, **kw)
+        it.queue(data, t0 + k * period, r0 + k * period)
+    it.drain()
+    return r0 + (n - 1) * period
+
+
+def window(it, mono, stale_s=0.5):
+    return it.window(mono, 0.5, stale_s, TOL, ['deg', 'deg'], TO_DEG, lambda: 'no publisher')
+
+
+def test_a_still_stream_gives_its_window_and_every_message_is_logged():
+    it, log, warned, bugs = intake()
+    last = feed(it, 300)
+    w = window(it, last)
+    assert w.samples == 101 and w.mean == pytest.approx([0.1, 0.2])
+    assert len(log.records) == 300 and log.records[0][0] == TOPIC
+    assert it.received == it.arm_received == 300 and not warned and not bugs
+
+
+def test_a_batch_is_taken_every_batch_n_messages():
+    it, log, _, _ = intake()
+    data = encode_joint_state(1, NAMES, [0.0, 0.0])
+    due = [it.queue(data, 1, 10**12 + k) for k in range(2 * BATCH_N)]
+    # the first message is taken at once (no batch yet), then every BATCH_N
+    assert due.count(True) == 2 and due[0] and len(log.records) == BATCH_N + 1
+
+
+def test_no_data_yet_says_what_the_graph_says():
+    it, _, _, _ = intake()
+    with pytest.raises(Refusal, match=r'^no data yet: no JointState received on '
+                                      r'/joint_states \(no publisher\)$'):
+        window(it, 10**9)
+
+
+def test_stale_and_other_messages_are_said():
+    it, _, _, _ = intake()
+    last = feed(it, 200)
+    feed(it, 3, q=(0.5,), names=['gripper'], r0=last + MS)
+    with pytest.raises(Refusal, match=r'arm data is stale: .* arrived 1\.00 s ago '
+                                      r'\(stale_s 0\.5\); 3 other JointStates since'):
+        window(it, last + 1000 * MS)
+    assert it.malformed['unknown_names_only'] == 3
+
+
+def test_a_fresh_malformed_message_refuses_and_is_warned_once():
+    it, _, warned, _ = intake()
+    last = feed(it, 200)
+    feed(it, 2, q=(np.nan, 0.0), r0=last + MS)
+    with pytest.raises(Refusal, match=r'^JointState on /joint_states .*within the last 0\.5 s'):
+        window(it, last + 2 * MS)
+    assert it.malformed['nan_or_inf'] == 2 and len(warned) == 1 and 'nan_or_inf' in warned[0]
+
+
+def test_undecodable_bytes_are_logged_counted_not_ringed():
+    it, log, _, _ = intake()
+    it.queue(b'\x00\x01\x00\x00garbage', 1, 1)
+    it.drain()
+    assert it.malformed['undecodable'] == 1 and it.arm_received == 0
+    assert len(log.records) == 1 and it.ring.size == 0
+
+
+def test_records_the_log_refuses_are_counted():
+    it, _, _, _ = intake(Log(refuse=True))
+    feed(it, 5)
+    assert it.unlogged == 5
+
+
+def test_a_moving_arm_says_wait():
+    it, _, _, _ = intake()
+    last = feed(it, 200)
+    feed(it, 20, q=(0.3, 0.2), t0=10**18 + 200 * 5 * MS, r0=last + 5 * MS)
+    with pytest.raises(Refusal) as e:
+        window(it, last + 100 * MS)
+    assert e.value.wait and 'J1 moved' in str(e.value)
+
+
+def test_one_layout_decoder_learns_matches_and_checks_the_tail():
+    data = encode_joint_state(5, ['x', 'J2', 'J1'], [1.0, 2.0, 3.0], velocity=[0.0] * 3)
+    lay = learn_layout(data, NAMES)
+    assert lay.kind is None and list(lay.index) == [2, 1] and lay.n == 3
+    q = np.frombuffer(data, '<f8', lay.n, lay.offset)[lay.index]
+    assert list(q) == [3.0, 2.0] and tail_fits(data, lay.end)
+    other = encode_joint_state(9, ['x', 'J2', 'J1'], [4.0, 5.0, 6.0])
+    assert match_layout(other, [lay]) is lay
+    assert match_layout(other[:-4], [lay]) is None                  # its tail cut
+    assert match_layout(encode_joint_state(9, NAMES, [0, 0]), [lay]) is None
+
+
+def test_the_book_keeps_setups_repeats_and_the_instrument_frame():
+    book = CaptureBook()
+    q = np.array([0.1, 0.2])
+    assert book.add(q, 'A', TOL, TO_DEG) == ''
+    assert book.add(q, 'B', TOL, TO_DEG) == ''                  # another placement
+    assert 'same as pose 0' in book.add(q + 1e-5, 'A', TOL, TO_DEG)
+    assert book.repeats == {2: 0} and book.repeats_text() == 'pose 2 same as pose 0'
+    assert book.instrument_frame('s1') is None
+    book.frame = ('s1', 'tracker')
+    assert book.instrument_frame('s1') == 'tracker' and book.instrument_frame('s2') is None
+    book.discard()
+    assert len(book) == 2 and book.repeats == {}
+    book.clear()
+    assert len(book) == 0 and book.instrument_frame('s1') is None
+
+
+def test_the_capture_reply():
+    assert capture_reply('J1 1.000 deg', 3, 101, '', 'A', 'verify', '') == \
+        'pose 3 captured: J1 1.000 deg (101 samples), setup A, role verify'
+
+
+def test_rivals_name_the_other_nodes_not_this_one():
+    me = '/rvcal/recorder'
+    assert rivals_text(me, '/rvcal/capture', 1, [], {'/rvcal/events': [me]}) == ''
+    text = rivals_text(me, '/rvcal/capture', 2, [me, '/x/rec'],
+                       {'/rvcal/events': [me, '/x/rec'], '/rvcal/poses': [me]})
+    assert text == ('another recorder answers /rvcal/capture (node /x/rec); 1 other '
+                    'publisher on /rvcal/events (/x/rec)')
+
+
+def test_the_status_levels_and_keys():
+    base = dict(poses=2, rate_hz=100.0, arm_rate_hz=100.0, received=5, arm=5, age_s=0.01,
+                last_refusal='', log_path='/tmp/s', session='s', setup='', log_up=True,
+                log_error='', unlogged=0, rivals='', stamps='', role='calibrate',
+                instrument=None, wrong_type='', malformed={'nan_or_inf': 0}, repeats='')
+    level, message, values = recorder_status(**base)
+    assert level == OK and message == '2 poses, 100 Hz'
+    assert values['arm_data_age_s'] == '0.01' and values['malformed.nan_or_inf'] == '0'
+    assert list(values)[-1] == 'repeated_poses'
+    level, message, _ = recorder_status(**{**base, 'malformed': {'nan_or_inf': 1}})
+    assert level == WARN and message == '2 poses, 100 Hz, 1 malformed'
+    level, message, values = recorder_status(**{**base, 'log_up': False, 'log_error': 'full',
+                                                'arm': 0})
+    assert level == ERROR and message.endswith('; full') and values['arm_data_age_s'] == 'none'
