@@ -1,4 +1,6 @@
 """The recorder's capture core (rvcal_ros.poses.capture, output.status), without ROS."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -13,6 +15,7 @@ NAMES = ['J1', 'J2']
 TOPIC = '/joint_states'
 TOL = np.array([0.1, 0.1])           # deg
 TO_DEG = 180.0 / np.pi
+PAPER = Path(__file__).resolve().parents[1] / 'config' / 'rv3aj_paper.yaml'
 
 
 class Log:
@@ -170,3 +173,59 @@ def test_the_status_levels_and_keys():
     level, message, values = recorder_status(**{**base, 'log_up': False, 'log_error': 'full',
                                                 'arm': 0})
     assert level == ERROR and message.endswith('; full') and values['arm_data_age_s'] == 'none'
+
+
+# ============================================================================ session
+def live_session(tmp_path):
+    import json
+
+    from rvcal_ros.bag import JOINT_STATE, STRING
+    from rvcal_ros.bag.cdr import decode_string
+    from rvcal_ros.bag.session_log import SessionLog
+    from rvcal_ros.model import load_model
+    from rvcal_ros.poses.capture import LiveSession
+    model = load_model(PAPER)
+    topics = {'poses': '/rvcal/poses', 'events': '/rvcal/events'}
+    log = SessionLog(tmp_path, model.name, [
+        ('/rvcal/poses', JOINT_STATE, 'reliable_transient_local', 10),
+        ('/rvcal/events', STRING, 'reliable_transient_local', 10)])
+    published = []
+    rec = LiveSession(log, model, topics, lambda key, data: published.append(
+        (key, json.loads(decode_string(data)) if key == 'events' else data)), lambda: 7)
+    rec.open('/rvcal/recorder', '')
+    return rec, model, published
+
+
+def still(model, q):
+    from rvcal_ros.poses.window import StillWindow
+    return StillWindow(np.asarray(q, dtype=float), 101, 10**18, 5 * 10**8)
+
+
+def test_a_session_captures_discards_and_resets_as_the_replies_say(tmp_path):
+    rec, model, published = live_session(tmp_path)
+    assert [p[1]['event'] for p in published] == ['session_start']
+    first = rec.session
+    q = np.radians(np.arange(1, len(model.joint_names) + 1, dtype=float))
+    tol = model.joint_tolerance(0.1, 0.1)
+    reply = rec.capture(still(model, q), None, '', 'calibrate', tol)
+    assert reply.startswith('pose 0 captured: ') and reply.endswith('(101 samples)')
+    assert [k for k, _ in published] == ['events', 'poses', 'events']
+    event = published[-1][1]
+    assert event['event'] == 'capture' and event['index'] == 0 and event['time_ns'] == 7
+    assert 'same as pose 0' in rec.capture(still(model, q), None, '', 'verify', tol)
+    assert rec.discard() == 'pose 1 discarded; 1 poses left'
+    reply = rec.reset(lambda: None, '/rvcal/recorder', '')
+    assert reply.startswith(f'session {first} finished with 1 pose; new session ')
+    assert len(rec.book) == 0 and rec.session != first
+    with pytest.raises(Refusal, match='^no pose to discard$'):
+        rec.discard()
+
+
+def test_a_session_whose_log_is_down_refuses_and_publishes_nothing(tmp_path):
+    rec, model, published = live_session(tmp_path)
+    rec.log.close()
+    n = len(published)
+    with pytest.raises(Refusal):
+        rec.capture(still(model, np.zeros(len(model.joint_names))), None, '', 'calibrate',
+                    model.joint_tolerance(0.1, 0.1))
+    assert len(published) == n and len(rec.book) == 0
