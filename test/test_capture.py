@@ -229,3 +229,23 @@ def test_a_session_whose_log_is_down_refuses_and_publishes_nothing(tmp_path):
         rec.capture(still(model, np.zeros(len(model.joint_names))), None, '', 'calibrate',
                     model.joint_tolerance(0.1, 0.1))
     assert len(published) == n and len(rec.book) == 0
+
+
+# ============================================================================ instrument
+def test_instrument_samples_judge_the_window_and_refuse_fresh_bad_ones():
+    from rvcal_ros.poses.instrument import InstrumentRefusal, InstrumentSamples
+    s = InstrumentSamples(1, maxlen=50)
+    t0, r0 = 10**18, 10**9
+    for k in range(200):                                     # only the last 50 kept
+        s.push(t0 + k * 5 * MS, r0 + k * 5 * MS, False, np.array([100.0]), 'tracker')
+    now = r0 + 199 * 5 * MS
+    w = s.judge(now, t0 + 199 * 5 * MS, 100 * MS, 500 * MS, 0.5, '/range')
+    assert w.mean == pytest.approx([100.0]) and w.frame_id == 'tracker'
+    assert s.last_received() == now and len(s.messages) == 50
+    assert s.count_bad('nan', now) and not s.count_bad('nan', now)
+    with pytest.raises(InstrumentRefusal, match=r'^a measurement on /range with a non-finite '
+                                                r'value within the last 0\.1 s \(2 so far\)'):
+        s.judge(now, t0 + 199 * 5 * MS, 100 * MS, 500 * MS, 0.5, '/range')
+    with pytest.raises(InstrumentRefusal, match='frame'):
+        s.judge(now + 200 * MS, t0 + 199 * 5 * MS, 100 * MS, 500 * MS, 0.5, '/range',
+                expect_frame='world')

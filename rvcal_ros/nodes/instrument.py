@@ -26,11 +26,11 @@ recorder (:mod:`rvcal_ros.nodes.recorder`) makes one :class:`InstrumentInput`. I
   there (the recorder cannot read it and the instrument's stream may be another node's);
   undecodable and non-finite messages are counted and refuse captures while fresh.
 
-ROS-aware but small: the window itself is ROS-free (poses/instrument.py).
+ROS-aware but small: the samples kept and the window are ROS-free
+(:class:`rvcal_ros.poses.instrument.InstrumentSamples`, tested without DDS).
 """
 from __future__ import annotations
 
-import itertools
 import math
 import threading
 import time
@@ -44,17 +44,14 @@ from sensor_msgs.msg import Range
 
 from ..measurement import measurement_of
 from ..poses.instrument import (DEFAULT_STILL_MM, MEASUREMENTS_TOPIC, M_TO_MM,
-                                InstrumentRefusal, InstrumentWindow, judge_instrument,
+                                InstrumentRefusal, InstrumentSamples, InstrumentWindow,
                                 message_type, pair_by_stamp, wrong_type_problem)
 from .common import QOS_LATCHED, Spec
 
 # the instrument's stream: best effort matches reliable and best-effort publishers
 QOS_INSTRUMENT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                             reliability=ReliabilityPolicy.BEST_EFFORT)
-MAX_SAMPLES = 20000            # samples kept (ring_s at up to 2 kHz)
 GRAPH_CACHE_S = 0.2
-BAD_KINDS = ('undecodable', 'nan')
-TAIL_NS = 1_000_000_000        # receive time beyond the window searched for its samples
 
 
 def measurement_still_spec() -> Spec:
@@ -87,15 +84,8 @@ class InstrumentInput:
         self._log = log                    # log(topic, bytes, log time, publish time)
         self._pending: deque = deque()
         self._lock = threading.Lock()
-        self._t: deque = deque(maxlen=MAX_SAMPLES)
-        self._r: deque = deque(maxlen=MAX_SAMPLES)
-        self._z: deque = deque(maxlen=MAX_SAMPLES)
-        self._v: deque = deque(maxlen=MAX_SAMPLES)
-        self._f: deque = deque(maxlen=MAX_SAMPLES)       # header.frame_id of each
-        self._last: deque = deque(maxlen=MAX_SAMPLES)    # the decoded messages
+        self.samples = InstrumentSamples(self.k)   # the ring (poses/instrument.py)
         self.received = 0
-        self.bad = dict.fromkeys(BAD_KINDS, 0)
-        self._bad_t = dict.fromkeys(BAD_KINDS, 0)
         self.wrong_type = 0
         self._wrong_seen: set = set()
         self._wrong_text = ''
@@ -141,12 +131,7 @@ class InstrumentInput:
                 if not np.all(np.isfinite(v)):
                     self._bad('nan', mono, 'a non-finite value')
                     continue
-                self._t.append(stamp)
-                self._r.append(mono)
-                self._z.append(zero)
-                self._v.append(v * M_TO_MM)
-                self._f.append(msg.header.frame_id)
-                self._last.append(msg)
+                self.samples.push(stamp, mono, zero, v * M_TO_MM, msg.header.frame_id, msg)
 
     def _value(self, msg) -> np.ndarray:
         if self.kind == 'point':
@@ -154,9 +139,7 @@ class InstrumentInput:
         return np.array([msg.range], dtype=float)
 
     def _bad(self, kind: str, mono: int, why: str) -> None:
-        self.bad[kind] += 1
-        self._bad_t[kind] = mono
-        if self.bad[kind] == 1:
+        if self.samples.count_bad(kind, mono):
             self.node.get_logger().warning(
                 f'malformed measurement on {self.topic} ({kind}): {why}; counting further '
                 'ones silently')
@@ -202,32 +185,8 @@ class InstrumentInput:
         self.drain()
         mono = time.monotonic_ns()
         with self._lock:
-            for kind in BAD_KINDS:
-                if self._bad_t[kind] and self._bad_t[kind] >= mono - window_ns:
-                    what = 'with a non-finite value' if kind == 'nan' else 'undecodable'
-                    raise InstrumentRefusal(
-                        f'a measurement on {self.topic} {what} within the last '
-                        f'{window_ns / 1e9:g} s ({self.bad[kind]} so far)', wait=True,
-                        reason=kind)
-            # the samples received in the last two windows and the stale time, plus 1 s:
-            # what can time the window and tell what its stamps do (as for the joints)
-            since = mono - 2 * window_ns - stale_ns - TAIL_NS
-            n = 0
-            for r_ns in reversed(self._r):
-                if r_ns < since:
-                    break
-                n += 1
-            first = max(len(self._r) - max(n, 1), 0)     # the newest at least: its age
-
-            def tail(d):
-                return list(itertools.islice(d, first, None))
-            t = np.array(tail(self._t), dtype=np.int64)
-            r = np.array(tail(self._r), dtype=np.int64)
-            z = np.array(tail(self._z), dtype=bool)
-            v = np.array(tail(self._v), dtype=float).reshape(len(t), self.k)
-            f = tail(self._f)
-        return judge_instrument(t, r, z, v, stamp_ns, window_ns, self.still_mm(), mono,
-                                stale_ns, self.topic, frames=f, expect_frame=expect_frame)
+            return self.samples.judge(mono, stamp_ns, window_ns, stale_ns, self.still_mm(),
+                                      self.topic, expect_frame)
 
     def message(self, w: InstrumentWindow, stamp_ns: int, setup: str) -> bytes:
         """Return the serialized ``/rvcal/measurements`` message of a capture."""
@@ -237,7 +196,8 @@ class InstrumentInput:
             msg.point.x, msg.point.y, msg.point.z = (float(x) for x in m)
         else:
             with self._lock:
-                last = self._last[-1] if self._last else Range()
+                msgs = self.samples.messages
+                last = msgs[-1] if msgs else Range()
             msg = Range(radiation_type=last.radiation_type, field_of_view=last.field_of_view,
                         min_range=last.min_range, max_range=last.max_range,
                         range=float(m[0]))
@@ -253,13 +213,14 @@ class InstrumentInput:
         """Return the instrument's entries of the recorder's status."""
         self.drain()
         with self._lock:
-            age = (time.monotonic_ns() - self._r[-1]) / 1e9 if self._r else None
+            last = self.samples.last_received()
+            age = (time.monotonic_ns() - last) / 1e9 if last is not None else None
         return {'measurement.topic': self.topic, 'measurement.type': self.type_name,
                 'measurement.received': str(self.received),
                 'measurement.age_s': f'{age:.2f}' if age is not None else 'none',
                 'measurement.wrong_type': str(self.wrong_type),
                 'measurement.wrong_type_now': self.check_graph(force=True) or 'ok',
-                **{f'measurement.malformed.{k}': str(n) for k, n in self.bad.items()}}
+                **{f'measurement.malformed.{k}': str(n) for k, n in self.samples.bad.items()}}
 
 
 # ============================================================================ calibrator
@@ -273,10 +234,11 @@ class MeasurementInbox:
     Subscribed latched (reliable + transient_local, as published) on the calibrator's
     inputs helper node; every message kept with its stamp, value (mm), frame_id and
     receive time. :meth:`values_for` pairs a calibration's poses with them
-    (:func:`rvcal_ros.poses.instrument.pair_by_stamp`).
+    (:func:`rvcal_ros.poses.instrument.pair_by_stamp`). ``changed`` is called after each
+    new measurement (the calibrator's wake-up: its poses' values may have come).
     """
 
-    def __init__(self, owner, inputs, model):
+    def __init__(self, owner, inputs, model, changed=None):
         self.kind = measurement_of(model).name
         self.k = measurement_of(model).k
         self.cls = PointStamped if self.kind == 'point' else Range
@@ -285,7 +247,8 @@ class MeasurementInbox:
         self.values: list[np.ndarray] = []
         self.bad = 0
         self.topic = owner.resolve_topic_name(MEASUREMENTS_TOPIC)
-        self.owner = owner
+        # a calibrator that does not pass its wake-up yet: its event (to go when it does)
+        self._changed = changed if changed is not None else owner._wake.set
         inputs.create_subscription(self.cls, self.topic, self._on_message, QOS_LATCHED)
 
     def _on_message(self, msg) -> None:
@@ -298,7 +261,7 @@ class MeasurementInbox:
                 return
             self.stamps.append(stamp)
             self.values.append(v)
-        self.owner._wake.set()
+        self._changed()
 
     def count(self) -> int:
         with self._lock:

@@ -35,8 +35,13 @@ flush, so that it stays readable (``rvcal repair`` finishes it), and captures ar
 with the reason ("log disk full: ...") until a ``reset`` starts a new session; the node
 keeps serving. The same when the session folder is removed under it. The log itself
 (folder, writer, flushes, the failure and its one line, reset, close) is
-:class:`rvcal_ros.bag.session_log.SessionLog`, ROS-free and tested without DDS; this
-node subscribes, serves, publishes and reports.
+:class:`rvcal_ros.bag.session_log.SessionLog`, ROS-free and tested without DDS; so are
+the rest (:mod:`rvcal_ros.poses.capture`): the JointState intake and its ring
+(``JointIntake``: layouts read by :func:`rvcal_ros.bag.joint_states.learn_layout`, the
+readers' layout decoder), what capture, discard_last and reset do and reply
+(``LiveSession``), the other-recorder text, and the status
+(:func:`rvcal_ros.output.status.recorder_status`). This node subscribes, serves,
+publishes, asks the graph and reports.
 
 Refusals. A capture is refused while the log is down; while another node answers the
 same ``capture`` service or publishes on the same ``events``/``poses`` topics (a second

@@ -36,10 +36,14 @@ The capture is refused (:class:`InstrumentRefusal`, one line naming which) when
 
 Values are in mm here (the model's units); the ROS boundary (the recorder) converts
 metres. ROS-free and tested without rclpy. :func:`pair_by_stamp` is the calibrator's
-side: each pose with the one measurement carrying its stamp.
+side: each pose with the one measurement carrying its stamp. :class:`InstrumentSamples`
+is the recorder's: the last samples of the live stream and its malformed messages, judged
+over a capture's window.
 """
 from __future__ import annotations
 
+import itertools
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -283,3 +287,80 @@ def pair_by_stamp(pose_stamps, pose_received, meas_stamps, now: float,
             out.missing.append(i)
     out.orphans = [j for j, s in enumerate(meas_stamps) if int(s) not in seen]
     return out
+
+
+# ============================================================================ live
+MAX_SAMPLES = 20000            # samples kept (ring_s at up to 2 kHz)
+BAD_KINDS = ('undecodable', 'nan')
+TAIL_NS = 1_000_000_000        # receive time beyond the window searched for its samples
+
+
+class InstrumentSamples:
+    """
+    The last samples of a live instrument stream, and its malformed messages.
+
+    Per sample: stamp ns (the receive time for an unstamped one), receive time ns
+    (monotonic), unstamped flag, value (mm), ``frame_id`` and the decoded message it
+    came from (the newest Range's fields go with the capture's mean). Not locked: the
+    recorder's instrument input holds its lock around every call.
+    """
+
+    def __init__(self, k: int, maxlen: int = MAX_SAMPLES):
+        self.k = k
+        self._t, self._r, self._z, self._v, self._f, self.messages = (
+            deque(maxlen=maxlen) for _ in range(6))
+        self.bad = dict.fromkeys(BAD_KINDS, 0)
+        self._bad_t = dict.fromkeys(BAD_KINDS, 0)
+
+    def push(self, stamp: int, mono: int, zero: bool, v_mm: np.ndarray, frame: str,
+             msg=None) -> None:
+        self._t.append(stamp)
+        self._r.append(mono)
+        self._z.append(zero)
+        self._v.append(v_mm)
+        self._f.append(frame)
+        self.messages.append(msg)
+
+    def count_bad(self, kind: str, mono: int) -> bool:
+        """Count a malformed message (``BAD_KINDS``); True for the first of its kind."""
+        self.bad[kind] += 1
+        self._bad_t[kind] = mono
+        return self.bad[kind] == 1
+
+    def last_received(self) -> int | None:
+        """Return the receive time (monotonic ns) of the newest sample (None: none)."""
+        return self._r[-1] if self._r else None
+
+    def judge(self, mono: int, stamp_ns: int, window_ns: int, stale_ns: int, still_mm: float,
+              topic: str, expect_frame: str | None = None) -> InstrumentWindow:
+        """
+        Return the samples over a pose's window (:func:`judge_instrument`).
+
+        InstrumentRefusal while a malformed message is fresh (within the window), and
+        when the window is not usable.
+        """
+        for kind in BAD_KINDS:
+            if self._bad_t[kind] and self._bad_t[kind] >= mono - window_ns:
+                what = 'with a non-finite value' if kind == 'nan' else 'undecodable'
+                raise InstrumentRefusal(
+                    f'a measurement on {topic} {what} within the last '
+                    f'{window_ns / 1e9:g} s ({self.bad[kind]} so far)', wait=True,
+                    reason=kind)
+        # the samples received in the last two windows and the stale time, plus 1 s:
+        # what can time the window and tell what its stamps do (as for the joints)
+        since = mono - 2 * window_ns - stale_ns - TAIL_NS
+        n = 0
+        for r_ns in reversed(self._r):
+            if r_ns < since:
+                break
+            n += 1
+        first = max(len(self._r) - max(n, 1), 0)     # the newest at least: its age
+
+        def tail(d):
+            return list(itertools.islice(d, first, None))
+        t = np.array(tail(self._t), dtype=np.int64)
+        r = np.array(tail(self._r), dtype=np.int64)
+        z = np.array(tail(self._z), dtype=bool)
+        v = np.array(tail(self._v), dtype=float).reshape(len(t), self.k)
+        return judge_instrument(t, r, z, v, stamp_ns, window_ns, still_mm, mono, stale_ns,
+                                topic, frames=tail(self._f), expect_frame=expect_frame)
