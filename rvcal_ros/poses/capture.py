@@ -236,7 +236,7 @@ class JointIntake:
                        'further ones silently')
 
     def rates(self, t: float) -> tuple[float, float]:
-        """Return the message rates (all, arm) since the last call (Hz; ``t`` monotonic s)."""
+        """Return the message rates since the last call: all, arm (Hz; ``t`` monotonic s)."""
         received, arm = self.received, self.arm_received
         t0, n0, a0 = self._rate_mark
         self._rate_mark = (t, received, arm)
