@@ -275,7 +275,7 @@ def marker_message(d: dict, stamp) -> Marker:
     return m
 
 
-def inputs_node(owner: 'Calibrator') -> Node:
+def inputs_node(owner: Node, on_pose, on_event) -> Node:
     """
     Return the calibrator's subscriptions, a helper node for an executor of their own.
 
@@ -283,9 +283,9 @@ def inputs_node(owner: 'Calibrator') -> Node:
     give it the owner's name); the owner resolves the topics, its remaps included.
     """
     node = helper_node(owner, 'inputs')
-    node.create_subscription(JointState, owner.resolve_topic_name('poses'), owner._on_pose,
+    node.create_subscription(JointState, owner.resolve_topic_name('poses'), on_pose,
                              QOS_LATCHED)
-    node.create_subscription(String, owner.resolve_topic_name('events'), owner._on_event,
+    node.create_subscription(String, owner.resolve_topic_name('events'), on_event,
                              QOS_LATCHED)
     return node
 
@@ -516,9 +516,9 @@ class Calibrator(Node):
         self._publish_status()
         self.create_timer(STATUS_PERIOD_S, self._on_timer,
                           callback_group=MutuallyExclusiveCallbackGroup())
-        self.inputs = inputs_node(self)
+        self.inputs = inputs_node(self, self._on_pose, self._on_event)
         # an instrument that measures: /rvcal/measurements, paired by stamp (instrument.py)
-        self.inbox = (MeasurementInbox(self, self.inputs, self.model)
+        self.inbox = (MeasurementInbox(self, self.inputs, self.model, self._wake.set)
                       if measurement_of(self.model).value_names else None)
         self.side_nodes = [self.inputs]         # common.run spins it on its own executor
         self.status_thread = threading.Thread(target=self._status_loop, daemon=True,

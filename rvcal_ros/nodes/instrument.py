@@ -238,7 +238,7 @@ class MeasurementInbox:
     new measurement (the calibrator's wake-up: its poses' values may have come).
     """
 
-    def __init__(self, owner, inputs, model, changed=None):
+    def __init__(self, owner, inputs, model, changed):
         self.kind = measurement_of(model).name
         self.k = measurement_of(model).k
         self.cls = PointStamped if self.kind == 'point' else Range
@@ -247,8 +247,7 @@ class MeasurementInbox:
         self.values: list[np.ndarray] = []
         self.bad = 0
         self.topic = owner.resolve_topic_name(MEASUREMENTS_TOPIC)
-        # a calibrator that does not pass its wake-up yet: its event (to go when it does)
-        self._changed = changed if changed is not None else owner._wake.set
+        self._changed = changed             # the owner's wake-up
         inputs.create_subscription(self.cls, self.topic, self._on_message, QOS_LATCHED)
 
     def _on_message(self, msg) -> None:
