@@ -50,6 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import SimulationError
 from .estimation.identifiability import analyse
 from .measurement import measurement_of
 from .model.kinematics import DEG
@@ -86,10 +87,6 @@ class SimSession:
 
 ORIGIN_DEG = 0.1            # 1-sigma of a urdf truth's origin rotations (roll, pitch, yaw)
 POINT_MASS_KG = 2.0         # a simulated link without a mass model: a point mass per joint
-
-
-class SimulationError(ValueError):
-    """An unmodelled error that cannot be simulated on this model (the message says why)."""
 
 
 @dataclass(frozen=True)

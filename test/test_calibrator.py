@@ -13,7 +13,7 @@ from rvcal_ros.estimation.calibrate import calibrate
 from rvcal_ros.model import load_model
 from rvcal_ros.nodes.calibrator import parse_target_std
 from rvcal_ros.output.status import status_values
-from rvcal_ros.nodes.common import ParameterError
+from rvcal_ros.errors import ParameterError
 from rvcal_ros.simulate import simulate_session
 
 from conftest import ROOT
@@ -733,7 +733,7 @@ def _book_calls(n: int, model) -> tuple[int, int]:
     """
     import sys
 
-    from rvcal_ros.poses.book import PoseBook
+    from rvcal_ros.bag.book import PoseBook
     book_file = sys.modules[PoseBook.__module__].__file__
     count = [0]
 

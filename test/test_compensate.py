@@ -16,10 +16,10 @@ from hypothesis import given, settings, strategies as st
 
 from rvcal_ros.cli import main
 from rvcal_ros.compensation import CompensationError, compensate
-from rvcal_ros.compensation.solve import _rotvec
 from rvcal_ros.model import load_model
 from rvcal_ros.model.kinematics import forward
-from rvcal_ros.model.urdf import model_from_urdf, rot_rpy
+from rvcal_ros.geometry import matrix_to_rotvec, rpy_rad_to_matrix
+from rvcal_ros.model.urdf import model_from_urdf
 
 from conftest import PAPER, SIX
 from urdf_helpers import toy_urdf
@@ -71,7 +71,7 @@ def test_joint_jacobians_match_finite_differences(seed, which):
 
 # ===================================================================== the core
 def _angle_deg(Ra, Rb):
-    return np.degrees(np.linalg.norm(_rotvec(Ra @ Rb.transpose(0, 2, 1)), axis=1))
+    return np.degrees(np.linalg.norm(matrix_to_rotvec(Ra @ Rb.transpose(0, 2, 1)), axis=1))
 
 
 def test_six_joints_meet_position_and_orientation():
@@ -232,7 +232,7 @@ def test_yaml_in_yaml_out(tmp_path, capsys, result_file):
     cart = np.array([[t['cartesian'][c] for c in 'xyz'] for t in data['targets']])
     assert np.abs(cart - forward(nominal, q_c, jacobians=False).E).max() < 1e-5
     t0 = data['targets'][0]['cartesian']
-    R = rot_rpy(*np.radians([t0['roll'], t0['pitch'], t0['yaw']]))
+    R = rpy_rad_to_matrix(*np.radians([t0['roll'], t0['pitch'], t0['yaw']]))
     assert np.abs(R - forward(nominal, q_c[:1], jacobians=False).R_end[0]).max() < 1e-8
     assert data['summary']['compensated_error_mm']['max'] < 1e-6
 

@@ -12,7 +12,7 @@ import pytest
 from rvcal_ros.cli import main as cli_main
 from rvcal_ros.estimation.residual import residual
 from rvcal_ros.model import Cup, ModelError, load_model, model_from_dict
-from rvcal_ros.planning import plan
+from rvcal_ros.planning import plan, posefiles
 from rvcal_ros.planning.reachable import (cup_tilt_components, cup_usage, cup_usages,
                                           feasible, reachable_fraction, sample_reachable)
 from rvcal_ros.simulate import simulate_session
@@ -184,7 +184,7 @@ def test_plan_never_proposes_a_pose_outside_a_cup(cups, tmp_path):
                      '--pivot-region', '150:350:3,0,-200:-100:2', '--out', str(out),
                      '--poses-out', str(poses)]) == 0
     planned = load_model(out)
-    for name, qs in plan.read_setup_poses(poses, planned).items():
+    for name, qs in posefiles.read_setup_poses(poses, planned).items():
         k = planned.setup_index(name)
         assert len(qs) == 8 and feasible(planned, qs, tol_mm=1e-5, setup=k).all()
 

@@ -16,7 +16,7 @@ import yaml
 from rvcal_ros.cli import main
 from rvcal_ros.model import load_model
 from rvcal_ros.model.kinematics import forward
-from rvcal_ros.model.urdf import calibrated_urdf
+from rvcal_ros.output.result import calibrated_urdf
 from rvcal_ros.output.result import result_models
 
 from conftest import ROOT

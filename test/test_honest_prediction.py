@@ -326,7 +326,7 @@ def test_the_distribution_functions_agree_with_scipy(a, b, x, p, t):
 
     from rvcal_ros.estimation import stats as S
     e = sp.betainc(a, b, x)
-    assert S.betainc(a, b, x) == pytest.approx(e, rel=1e-9, abs=1e-280)
+    assert S._betainc_xy(a, b, x, 1.0 - x) == pytest.approx(e, rel=1e-9, abs=1e-280)
     assert S.betainc_array(a, b, np.array([x]))[0] == pytest.approx(e, rel=1e-9, abs=1e-280)
     assert S.gammainc(a, 2 * b * x) == pytest.approx(sp.gammainc(a, 2 * b * x), abs=1e-12)
     assert S.chi2_ppf(p, a) == pytest.approx(sp.chdtri(a, 1 - p), rel=1e-9)

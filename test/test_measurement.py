@@ -16,8 +16,8 @@ from rvcal_ros.estimation.accuracy import predict_accuracy, realised_errors
 from rvcal_ros.estimation.calibrate import CalibrationError, calibrate, instrument_baseline
 from rvcal_ros.estimation.identifiability import analyse
 from rvcal_ros.estimation.residual import Weights, pose_sigma, rows
-from rvcal_ros.measurement import TYPES, measurement_of, register, rpy_of
-from rvcal_ros.measurement.base import rpy_matrix
+from rvcal_ros.geometry import matrix_to_rpy_deg, rpy_deg_to_matrix
+from rvcal_ros.measurement import TYPES, measurement_of, register
 from rvcal_ros.model import ModelError, load_model, model_from_dict, model_from_yaml
 from rvcal_ros.output.markers import markers
 from rvcal_ros.output.result import format_table, result_to_dict, result_yaml
@@ -133,11 +133,11 @@ def test_registration_recovers_a_known_transform():
     rng = np.random.default_rng(3)
     E = rng.uniform(-400, 400, size=(30, 3))
     rpy = (37.0, -21.0, 128.0)
-    R, t = rpy_matrix(*rpy), np.array([812.0, -240.0, 95.0])
+    R, t = rpy_deg_to_matrix(*rpy), np.array([812.0, -240.0, 95.0])
     p = E @ R.T + t
     R_est, t_est = register(E, p)
     assert np.allclose(R_est, R, atol=1e-12) and np.allclose(t_est, t, atol=1e-9)
-    assert np.allclose(rpy_of(R_est), rpy, atol=1e-9)
+    assert np.allclose(matrix_to_rpy_deg(R_est), rpy, atol=1e-9)
     # with noise: within the first-order error of a least-squares fit of N points
     sigma, errs, rot = 0.2, [], []
     for k in range(200):

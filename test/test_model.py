@@ -26,7 +26,7 @@ def test_round_trip_through_yaml(paper_model, six_model, tmp_path):
         p = tmp_path / f'{m.name}.yaml'
         m.save(p)
         back = load_model(p)
-        assert back.param_names() == m.param_names()
+        assert back.layout.names == m.layout.names
         assert (back.vector == m.vector).all() and back.free == m.free
     assert load_model(SIX).convention == 'dh'
 
@@ -83,8 +83,8 @@ def test_setups_and_bars_are_parameters():
     assert list(m.pivot_of(1)) == [150, 300, 250] and m.bar_of(0) == 307.9
     assert 'pivot.x' not in m.layout and 'bar_length' not in m.layout
     back = model_from_dict(m.to_dict(), 'again')
-    assert back.param_names() == m.param_names() and back.free == m.free
-    assert model_from_dict(base(), 'm').param_names()[-4:] == \
+    assert back.layout.names == m.layout.names and back.free == m.free
+    assert list(model_from_dict(base(), 'm').layout.names)[-4:] == \
         ['pivot.x', 'pivot.y', 'pivot.z', 'bar_length']     # one placement as before
 
 

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rvcal_ros.planning import plan
+from rvcal_ros.planning import plan, posefiles
 from rvcal_ros.cli import main as cli_main
 from rvcal_ros.model.kinematics import DEG
 from rvcal_ros.model import ModelError, load_model
@@ -121,8 +121,8 @@ def test_optimal_pose_set_closes_loop(paper, tmp_path):
     assert np.max(np.abs(residual(paper, q, jacobians=False).r)) < 1e-6
     lim = paper.limits_deg * DEG
     assert np.all((q >= lim[:, 0]) & (q <= lim[:, 1]))
-    plan.write_pose_set(tmp_path / 'p.yaml', paper, q)
-    back = plan.read_pose_set(tmp_path / 'p.yaml', paper)
+    posefiles.write_pose_set(tmp_path / 'p.yaml', paper, q)
+    back = posefiles.read_pose_set(tmp_path / 'p.yaml', paper)
     assert np.max(np.abs(residual(paper, back, jacobians=False).r)) < 1e-6
 
 
@@ -188,7 +188,7 @@ def test_plan_cli_poses(path, tmp_path):
     assert cli_main(['plan', '--model', str(path), '--poses', '16', '--candidates', '1500',
                      '--out', str(out)]) == 0
     m = load_model(path)
-    q = plan.read_pose_set(out, m)
+    q = posefiles.read_pose_set(out, m)
     assert q.shape == (16, m.n_joints)
     assert np.max(np.abs(residual(m, q, jacobians=False).r)) < 1e-6
 
@@ -211,7 +211,7 @@ def test_plan_poses_refuses_too_few_poses_to_leave_a_residual(tmp_path, capsys):
     assert 'at least 11' in err and 'inf' not in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
     assert cli_main(['plan', '--model', str(PAPER), '--poses', '11', '--out', str(out)]) == 0
-    assert plan.read_pose_set(out, m).shape == (11, m.n_joints)
+    assert posefiles.read_pose_set(out, m).shape == (11, m.n_joints)
 
 
 def test_plan_setups_refuses_too_few_poses_per_setup(tmp_path, capsys):

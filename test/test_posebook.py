@@ -1,7 +1,7 @@
 """The pose-list rule shared by the calibrator node and the session reader."""
 import numpy as np
 
-from rvcal_ros.poses.book import PoseBook
+from rvcal_ros.bag.book import PoseBook
 
 
 def test_pose_book_events_and_arrival_order():

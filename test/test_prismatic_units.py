@@ -13,7 +13,7 @@ import yaml
 from rvcal_ros.estimation.calibrate import CalibrationError, calibrate
 from rvcal_ros.model import ModelError
 from rvcal_ros.output.status import next_target_entry, status_text, status_values
-from rvcal_ros.planning import plan
+from rvcal_ros.planning import plan, posefiles
 from rvcal_ros.poses.extract import StillExtractor, StillnessProbe, StillParams, extract_poses
 from rvcal_ros.poses.window import WindowRefusal, judge_window
 
@@ -72,29 +72,29 @@ def test_uncovered_ranges_of_a_prismatic_joint_are_in_mm(toy):
 def test_pose_files_carry_mm_for_a_prismatic_joint(toy, tmp_path):
     q = _poses(toy, 3, slide=(0.0, 0.2))
     path = tmp_path / 'poses.yaml'
-    plan.write_pose_set(path, toy, q)
+    posefiles.write_pose_set(path, toy, q)
     rows = yaml.safe_load(path.read_text())
     assert [r['slide'] for r in rows] == pytest.approx([0.0, 100.0, 200.0])
     assert rows[0]['base_yaw'] == pytest.approx(10.0)
-    assert plan.read_pose_set(path, toy) == pytest.approx(q)
-    plan.write_setup_poses(tmp_path / 'setups.yaml', toy, {'A': q})
+    assert posefiles.read_pose_set(path, toy) == pytest.approx(q)
+    posefiles.write_setup_poses(tmp_path / 'setups.yaml', toy, {'A': q})
     assert yaml.safe_load((tmp_path / 'setups.yaml').read_text())['A'][2]['slide'] == \
         pytest.approx(200.0)
-    assert plan.read_setup_poses(tmp_path / 'setups.yaml', toy)['A'] == pytest.approx(q)
+    assert posefiles.read_setup_poses(tmp_path / 'setups.yaml', toy)['A'] == pytest.approx(q)
 
 
 def test_a_workspace_is_checked_against_the_limits_in_mm(toy, tmp_path):
     ok = {'base_yaw': 0.0, 'shoulder': 10.0, 'slide': 240.0, 'tilt': 0.0, 'roll': 0.0}
     path = tmp_path / 'ws.yaml'
     path.write_text(yaml.safe_dump([ok, {**ok, 'slide': -40.0}]))
-    assert plan.read_workspace(path, toy)[:, SLIDE] == pytest.approx([0.24, -0.04])
+    assert posefiles.read_workspace(path, toy)[:, SLIDE] == pytest.approx([0.24, -0.04])
     path.write_text(yaml.safe_dump([ok, {**ok, 'slide': 300.0}]))
     with pytest.raises(ModelError, match=r'pose 1 slide = 300 mm is outside its limits '
                                          r'\[-50, 250\]'):
-        plan.read_workspace(path, toy)
+        posefiles.read_workspace(path, toy)
     path.write_text(yaml.safe_dump([ok, {**ok, 'slide': 'far'}]))
     with pytest.raises(ModelError, match=r'slide must be a number \(mm\)'):
-        plan.read_workspace(path, toy)
+        posefiles.read_workspace(path, toy)
 
 
 def _stream(model, seconds=1.0, hz=200.0, move=None):

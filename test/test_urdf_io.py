@@ -14,8 +14,9 @@ from lxml import etree
 
 from rvcal_ros.model import load_model
 from rvcal_ros.model.kinematics import forward
-from rvcal_ros.model.urdf import (UrdfError, export_urdf, model_from_urdf, parse_urdf,
-                                  rot_rpy, rpy_of)
+from rvcal_ros.geometry import matrix_to_rpy_rad, rpy_rad_to_matrix
+from rvcal_ros.model.urdf import export_urdf, model_from_urdf, parse_urdf
+from rvcal_ros.errors import UrdfError
 
 from conftest import PAPER, ROOT, SIX
 from urdf_helpers import TOY_MOVING, joint_xml, library_fk_many, toy_urdf
@@ -211,8 +212,8 @@ def test_dh_models_export_a_kinematic_urdf(path):
                    st.sampled_from([math.pi / 2, -math.pi / 2, math.pi / 2 - 1e-9,
                                     -math.pi / 2 + 1e-7])))
 def test_rpy_round_trip_also_at_the_lock(r, p, y):
-    R = rot_rpy(r, p, y)
-    assert np.abs(rot_rpy(*rpy_of(R)) - R).max() < 1e-12
+    R = rpy_rad_to_matrix(r, p, y)
+    assert np.abs(rpy_rad_to_matrix(*matrix_to_rpy_rad(R)) - R).max() < 1e-12
 
 
 # ===================================================================== bad input (core)
@@ -264,7 +265,7 @@ def test_calibrated_urdf_from_a_published_result(tmp_path):
     import yaml
 
     from rvcal_ros.estimation.calibrate import calibrate
-    from rvcal_ros.model.urdf import calibrated_urdf
+    from rvcal_ros.output.result import calibrated_urdf
     from rvcal_ros.planning.reachable import sample_reachable
     from rvcal_ros.output.result import result_yaml
     from rvcal_ros.simulate import perturb

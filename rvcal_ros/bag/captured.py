@@ -1,7 +1,7 @@
 """
 Captured poses: /rvcal/poses minus what /rvcal/events undid.
 
-The pose list is the one :mod:`rvcal_ros.poses.book` builds (the live calibrator's rule).
+The pose list is the one :mod:`rvcal_ros.bag.book` builds (the live calibrator's rule).
 A pose message that cannot be used (does not decode, lacks a requested joint, names a
 joint twice, arrays of different lengths, NaN/inf) keeps its slot in the list, so every
 pose keeps the index the recorder gave it ("pose 5 captured"); it is skipped and
@@ -23,10 +23,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .cdr import CdrError, decode_joint_state, decode_string
-from ..poses.book import PoseBook
+from .cdr import decode_joint_state, decode_string
+from ..errors import CdrError, SessionError
+from .book import PoseBook
 from ..joint_check import joint_values
-from .common import EVENTS_TOPIC, POSES_TOPIC, SessionError, missing_joints_note
+from .common import EVENTS_TOPIC, POSES_TOPIC, missing_joints_note
 from .sessions import topic_types, iter_messages, open_session
 
 

@@ -7,7 +7,7 @@ instrument).
 
 ROS-free (numpy and stdlib only). The bytes are what rclpy/rmw publish on the wire
 (XCDR1, encapsulation ``00 01 00 00``), with zero padding and no trailing junk, so the
-``rosbags`` library accepts them (``serialize_message`` appends junk; see the notes).
+``rosbags`` library accepts them (rclpy's ``serialize_message`` appends junk).
 
 Layout rules: alignment is relative to the byte after the 4-byte encapsulation header;
 uint32/int32 (lengths, counts) align to 4, float64 array data to 8 (no alignment when
@@ -20,15 +20,11 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from ..errors import RvcalError
+from ..errors import CdrError
 
 ENCAPSULATION = b'\x00\x01\x00\x00'
 _U32 = struct.Struct('<I')
 _STAMP = struct.Struct('<iI')
-
-
-class CdrError(RvcalError):
-    """Bytes that are not a valid CDR message of the expected type."""
 
 
 class MeasurementMsg(NamedTuple):

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 from .. import __version__
-from ..errors import RvcalError
 
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -17,10 +16,6 @@ QOS_PROFILES = {  # name -> (reliability, durability)
     'reliable_transient_local': ('reliable', 'transient_local'),
     'best_effort': ('best_effort', 'volatile'),
 }
-
-
-class SessionError(RvcalError):
-    """A session path that cannot be read; the message is one line for the user."""
 
 
 def near_miss(name: str, seen) -> str:

@@ -12,9 +12,10 @@ from typing import Iterator, NamedTuple
 
 import numpy as np
 
-from .cdr import CdrError, decode_joint_state_names
+from .cdr import decode_joint_state_names
+from ..errors import CdrError, SessionError
 from ..joint_check import REASONS, check_names, usable_rows
-from .common import JOINT_STATE, POSES_TOPIC, SessionError, missing_joints_note
+from .common import JOINT_STATE, POSES_TOPIC, missing_joints_note
 from .scan import NOTHING_LOST, gather_u64, gather_u16, OP_MESSAGE
 from .sessions import session_scans, topic_types
 

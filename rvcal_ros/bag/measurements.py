@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cdr import CdrError, decode_point_stamped, decode_range
-from .common import SessionError
+from .cdr import decode_point_stamped, decode_range
+from ..errors import CdrError, SessionError
 from .sessions import iter_messages, session_topics
 
 MEASUREMENTS_TOPIC = '/rvcal/measurements'

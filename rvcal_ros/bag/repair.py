@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from .common import SessionError
+from ..errors import SessionError
 from .joint_states import damaged_note
 from .scan import NOTHING_LOST, McapScan
 from .sessions import session_scans, iter_messages

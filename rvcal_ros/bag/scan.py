@@ -38,7 +38,8 @@ from typing import Iterator, NamedTuple
 
 import numpy as np
 
-from .common import MAGIC, SessionError
+from .common import MAGIC
+from ..errors import SessionError
 
 
 # ============================================================================ records

@@ -8,7 +8,7 @@ from typing import Iterator
 import numpy as np
 
 from ..yamlfile import load_yaml
-from .common import SessionError
+from ..errors import SessionError
 from .qos import offered_profiles
 from .scan import McapScan, OP_MESSAGE, gather_u16, gather_u64
 

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..estimation.calibrate import CalibrationError, Options, calibrate, instrument_baseline
-from ..errors import RvcalError
+from ..estimation.calibrate import Options, calibrate, instrument_baseline
+from ..errors import CalibrationError, RvcalError, UsageError
 from ..model import load_model
 
 EXIT_BAD_INPUT = 2
@@ -29,10 +29,6 @@ EXIT_NOT_IDENTIFIABLE = 3
 # modules adding their own subcommands with register(subparsers)
 COMMAND_MODULES = ('rvcal_ros.cli.plan', 'rvcal_ros.cli.demo', 'rvcal_ros.nodes.replay',
                    'rvcal_ros.cli.urdf', 'rvcal_ros.cli.compensate', 'rvcal_ros.cli.live')
-
-
-class UsageError(RvcalError):
-    pass
 
 
 class QuietPipe:
@@ -320,7 +316,7 @@ def _accuracy(args, res, model, combined):
     from ..estimation.accuracy import needs_advice, predict_accuracy, verdict
     workspace = None
     if args.workspace:
-        from ..planning.plan import read_workspace
+        from ..planning.posefiles import read_workspace
         workspace = read_workspace(args.workspace, model)
     acc = predict_accuracy(res, q_eval=workspace, method=args.accuracy_method,
                            rng=np.random.default_rng(0))
@@ -429,7 +425,7 @@ def _geometry_only(args, res, combined, setup, values, opts, loaded, baseline):
         return geometry_section(None, why) if why else None
     workspace = None
     if args.workspace:
-        from ..planning.plan import read_workspace
+        from ..planning.posefiles import read_workspace
         workspace = read_workspace(args.workspace, geo.nominal)
     acc = predict_accuracy(geo, q_eval=workspace, method=args.accuracy_method,
                            rng=np.random.default_rng(0))
@@ -498,7 +494,8 @@ def _prior_scale(text):
 
 def cmd_simulate(args) -> int:
     from ..poses.table import is_table, write_table
-    from ..simulate import SimulationError, perturb, simulate_session, write_session
+    from ..simulate import perturb, simulate_session, write_session
+    from ..errors import SimulationError
     model = load_model(args.model)
     if args.poses < 1:
         raise UsageError('--poses must be at least 1')
@@ -591,7 +588,8 @@ def _remove_session(out: Path) -> None:
 
 def _unmodelled(args, model):
     """Return the unmodelled errors the simulate flags ask for (refused in one line)."""
-    from ..simulate import SimulationError, Unmodelled, parse_bent_link
+    from ..simulate import Unmodelled, parse_bent_link
+    from ..errors import SimulationError
     for flag, v in (('--backlash-deg', args.backlash_deg), ('--compliance', args.compliance)):
         if not (v >= 0 and np.isfinite(v)):
             raise UsageError(f'{flag} must be a finite number >= 0, got {v:g}')
@@ -680,8 +678,10 @@ def _recorder_lines(session) -> list[str]:
     """Return the recorder session a log holds and how it ended (reset, or not said)."""
     import json
     from ..bag.sessions import iter_messages, topic_types
-    from ..bag.cdr import CdrError, decode_string
-    from ..bag.common import EVENTS_TOPIC, SessionError
+    from ..bag.cdr import decode_string
+    from ..errors import CdrError
+    from ..bag.common import EVENTS_TOPIC
+    from ..errors import SessionError
     try:
         if EVENTS_TOPIC not in topic_types(session):
             return []
@@ -745,7 +745,8 @@ def _session_setups(model, name, n, rec, given=None):
 def _recorded_model(path):
     """Return the model a session log recorded in its metadata, or None (none, unreadable)."""
     from ..bag import session_metadata
-    from ..model import ModelError, model_from_yaml
+    from ..model import model_from_yaml
+    from ..errors import ModelError
     entry = session_metadata(path).get('rvcal_model') or {}
     try:
         return model_from_yaml(entry['yaml'], f'{path} (recorded model)')
@@ -754,7 +755,8 @@ def _recorded_model(path):
 
 
 def cmd_verify(args) -> int:
-    from ..output.verify import Verifier, VerifyError, format_verify, verify_document
+    from ..output.verify import Verifier, format_verify, verify_document
+    from ..errors import VerifyError
     from ..poses.table import is_table
     from ..yamlfile import dump_yaml, read_yaml
     check_outputs([('--out', args.out)], [args.result, *args.session])

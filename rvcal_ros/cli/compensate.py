@@ -13,8 +13,8 @@ from __future__ import annotations
 import math
 import sys
 
-from ..compensation.solve import (MAX_CORRECTION_DEG, TOLERANCE_DEG, TOLERANCE_MM,
-                                  CompensationError)
+from ..compensation.solve import MAX_CORRECTION_DEG, TOLERANCE_DEG, TOLERANCE_MM
+from ..errors import CompensationError
 
 
 def register(subparsers) -> None:
@@ -93,7 +93,7 @@ def geometry_reference(data: dict, source: str):
 def cmd_compensate(args) -> int:
     from ..compensation import compensate
     from ..compensation.targets import corrected_text, file_kind, read_targets
-    from ..model import ModelError
+    from ..errors import ModelError
     from ..output.result import result_models
     from ..yamlfile import read_yaml
     from .urdf import write_atomic

@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 from ..bag.cdr import decode_joint_state_names
-from ..errors import RvcalError
+from ..errors import UsageError
 from ..yamlfile import load_yaml
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]
@@ -47,10 +47,6 @@ GUIDANCE_EVERY = 10         # print the calibrator's live guidance every N poses
 VERIFY_POSES = 5            # --measure: captures made with role verify at the end
 INSTRUMENT_SIGMA_MM = 0.05  # --measure: the simulated instrument's noise
 INSTRUMENT_TOPICS = {'point': '/tracker/point', 'distance': '/tracer/range'}
-
-
-class DemoError(RvcalError):
-    """Bad demo arguments (the CLI prints one line, exit 2)."""
 
 
 class DemoFailure(RuntimeError):
@@ -423,29 +419,29 @@ def cmd_demo(args) -> int:
     setups = getattr(args, 'setups', 0) or 0
     poses = args.poses if args.poses is not None else (SETUP_POSES if setups else 50)
     if poses < 1:
-        raise DemoError(f'--poses must be at least 1, got {poses}')
+        raise UsageError(f'--poses must be at least 1, got {poses}')
     default = CELLS_MODEL if setups else ROBOTS[getattr(args, 'robot', 'paper')]
     model_path = _find_model(Path(args.model or default))
     model = load_model(model_path)
     measure = getattr(args, 'measure', 'ballbar') or 'ballbar'
     if measure != 'ballbar':
         if setups or model.n_setups > 1:
-            raise DemoError(f'--measure {measure} takes a model of one placement (not '
-                            '--setups)')
+            raise UsageError(f'--measure {measure} takes a model of one placement (not '
+                             '--setups)')
         model_path = Path(args.out).resolve() / f'model_{measure}.yaml'
         model_path.parent.mkdir(parents=True, exist_ok=True)
         model = instrument_variant(model, measure)
         model_path.write_text(model.to_yaml(), encoding='utf-8')
         model = load_model(model_path)
     if setups and model.n_setups != setups:
-        raise DemoError(f'--setups {setups}: model {model.name} has {model.n_setups} '
-                        f'setup{"s" if model.n_setups != 1 else ""} (the shipped example '
-                        f'{CELLS_MODEL} has 3; give --model with {setups})')
+        raise UsageError(f'--setups {setups}: model {model.name} has {model.n_setups} '
+                         f'setup{"s" if model.n_setups != 1 else ""} (the shipped example '
+                         f'{CELLS_MODEL} has 3; give --model with {setups})')
     if not setups and model.n_setups > 1:
         setups = model.n_setups
     domain = args.domain_id if args.domain_id is not None else 60 + os.getpid() % 40
     if not 0 <= domain <= 101:
-        raise DemoError(f'--domain-id must be in 0..101, got {domain}')
+        raise UsageError(f'--domain-id must be in 0..101, got {domain}')
     out = Path(args.out).resolve()
     for sub in ('logs', 'ros_log', 'sessions'):
         (out / sub).mkdir(parents=True, exist_ok=True)
@@ -544,7 +540,8 @@ def _placements_check(model, session: Path, truth) -> None:
 
     from ..bag import open_session
     from ..estimation.accuracy import predict_accuracy, realised_errors
-    from ..estimation.calibrate import CalibrationError, calibrate
+    from ..estimation.calibrate import calibrate
+    from ..errors import CalibrationError
     from ..poses.setups import recorded_setups, setup_indices, without_setups
     from ..poses.session import load_poses
     opened = open_session(session)

@@ -26,7 +26,7 @@ import os
 import sys
 import time
 
-from ..errors import RvcalError
+from ..errors import UsageError
 
 EXIT_REFUSED = 3
 EXIT_NO_ANSWER = 4
@@ -45,10 +45,6 @@ LEVELS = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
 STATUS_PERIOD_S = 1.1   # the nodes publish their status every second
 
 
-class LiveError(RvcalError):
-    """The live clients cannot run (no rclpy, bad --ros-args): one line, exit 2."""
-
-
 class NoAnswer(Exception):
     """No node answered in time (exit 4); the message says what was looked for."""
 
@@ -59,7 +55,7 @@ def client_node(ros_args=()):
     Yield (node, executor): a client node in a context of its own, in the rvcal namespace.
 
     ``ros_args``: ``['--ros-args', ...]`` as given on the command line (remaps, ``__ns``);
-    rcl refuses a malformed one (LiveError, exit 2).
+    rcl refuses a malformed one (UsageError, exit 2).
     """
     try:
         import rclpy
@@ -68,12 +64,12 @@ def client_node(ros_args=()):
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
     except ImportError as exc:
-        raise LiveError(f'the live clients need ROS 2 (rclpy, std_srvs): {exc}') from None
+        raise UsageError(f'the live clients need ROS 2 (rclpy, std_srvs): {exc}') from None
     context = Context()
     try:
         rclpy.init(args=['rvcal', *ros_args], context=context)
     except RCLError as exc:
-        raise LiveError(f'--ros-args: {str(exc).split(", at ")[0]}') from None
+        raise UsageError(f'--ros-args: {str(exc).split(", at ")[0]}') from None
     node = executor = None
     try:
         node = Node(f'rvcal_cli_{os.getpid()}', namespace=NAMESPACE, context=context,
@@ -142,7 +138,7 @@ def call_trigger(service: str | None, timeout: float, ros_args=(),
 def run_client(command: str, service: str | None, timeout: float, ros_args=()) -> int:
     """Call ``service`` for ``rvcal <command>``; print one line; return the exit code."""
     if not timeout > 0:
-        raise LiveError('--timeout must be positive (seconds)')
+        raise UsageError('--timeout must be positive (seconds)')
     ok, message = call_trigger(service, timeout, ros_args, default=SERVICES[command][0])
     if ok is None:
         print(f'rvcal {command}: error: {message}', file=sys.stderr)
@@ -232,11 +228,11 @@ def param(action: str, node_name: str, name: str, value: str | None, timeout: fl
 
 def cmd_param(args) -> int:
     if not args.timeout > 0:
-        raise LiveError('--timeout must be positive (seconds)')
+        raise UsageError('--timeout must be positive (seconds)')
     if args.action == 'set' and args.value is None:
-        raise LiveError('param set needs a VALUE: rvcal param set NODE NAME VALUE')
+        raise UsageError('param set needs a VALUE: rvcal param set NODE NAME VALUE')
     if args.action == 'get' and args.value is not None:
-        raise LiveError(f'param get takes no VALUE (got {args.value!r})')
+        raise UsageError(f'param get takes no VALUE (got {args.value!r})')
     code, line = param(args.action, args.node, args.name, args.value, args.timeout,
                        args.ros_args)
     if code == 0:
@@ -309,7 +305,7 @@ def status(topic: str, follow: bool, timeout: float, ros_args=(), out=None) -> t
 
 def cmd_status(args) -> int:
     if not args.timeout > 0:
-        raise LiveError('--timeout must be positive (seconds)')
+        raise UsageError('--timeout must be positive (seconds)')
     try:
         code, line = status(args.topic, args.follow, args.timeout, args.ros_args)
     except KeyboardInterrupt:

@@ -6,13 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import ModelError, PlanInputError
 from ..measurement import measurement_of
-from ..model import ModelError, load_model
+from ..model import load_model
+from ..planning import posefiles
 from ..yamlfile import read_yaml
-
-
-class PlanInputError(ModelError):
-    """Bad command-line input for plan / report (exit 2)."""
 
 
 # ----- argument parsing helpers -------------------------------------------------------------
@@ -121,7 +119,7 @@ def _plan_next(args, model, rng) -> int:
     units = model.joint_units
     unit = units[0] if len(set(units)) == 1 else 'deg; mm for a prismatic joint'
     if args.out:                        # the file first, then what it holds
-        plan.write_pose_set(args.out, model, targets)
+        posefiles.write_pose_set(args.out, model, targets)
     print(f'{len(captured)} poses captured; next {len(targets)} targets ({unit}):')
     print('  ' + ' '.join(f'{j + (" mm" if u == "mm" and unit != "mm" else ""):>10}'
                           for j, u in zip(model.joint_names, units)))
@@ -136,11 +134,11 @@ def _plan_next(args, model, rng) -> int:
 
 def _advice(args, model, combined, rng) -> None:
     """Another pose here, or move the pivot? By the predicted distance accuracy."""
-    from ..planning import placements, plan
+    from ..planning import placements
     region = parse_region(args.pivot_region) if args.pivot_region else None
     if args.pivots_file:
         region = load_holes(args.pivots_file)
-    workspace = plan.read_workspace(args.workspace, model) if args.workspace else None
+    workspace = posefiles.read_workspace(args.workspace, model) if args.workspace else None
     used = [model.setup_names.index(n) for n in combined.model.setup_names]
     S = np.array([used[k] for k in combined.setup], dtype=int)
     try:
@@ -183,7 +181,7 @@ def _plan_setups(args, model, rng) -> int:
     region = parse_region(args.pivot_region) if args.pivot_region else None
     if args.pivots_file:
         region = load_holes(args.pivots_file)
-    workspace = plan.read_workspace(args.workspace, model) if args.workspace else None
+    workspace = posefiles.read_workspace(args.workspace, model) if args.workspace else None
     res = placements.search_setups(model, args.setups, k, region=region,
                                    bars=_bars_arg(args, model), workspace=workspace,
                                    rng=rng, progress=_say)
@@ -197,7 +195,7 @@ def _plan_setups(args, model, rng) -> int:
     std = cramer_rao_std(res.model, q_all, setup=S)
     res.model.save(args.out)            # the files first, then the table
     if args.poses_out:
-        plan.write_setup_poses(args.poses_out, model, res.poses)
+        posefiles.write_setup_poses(args.poses_out, model, res.poses)
     head = (f'{"setup":>6} {"pivot x":>8} {"y":>7} {"z":>7} {"bar":>8} {"mm":>7} '
             f'{"poses":>5} {"T":>6}  ' + ' '.join(f'{j[:7]:>7}' for j in model.joint_names))
     print(head)
@@ -248,7 +246,7 @@ def plan_handler(args) -> int:
         if not args.out:
             raise PlanInputError('--poses N needs --out POSES.yaml')
         from ..planning import placements
-        workspace = plan.read_workspace(args.workspace, model) if args.workspace else None
+        workspace = posefiles.read_workspace(args.workspace, model) if args.workspace else None
         poses, pred, crit = placements.plan_poses(model, args.poses, rng,
                                                   n_candidate=args.candidates,
                                                   workspace=workspace)
@@ -256,9 +254,9 @@ def plan_handler(args) -> int:
         q = np.concatenate([poses[n] for n in names])
         S = np.concatenate([np.full(len(poses[n]), k) for k, n in enumerate(names)])
         if model.n_setups > 1:
-            plan.write_setup_poses(args.out, model, poses)
+            posefiles.write_setup_poses(args.out, model, poses)
         else:
-            plan.write_pose_set(args.out, model, q)
+            posefiles.write_pose_set(args.out, model, q)
         cov = plan.coverage(model, q)
         if args.plot:
             write_coverage_plot(args.plot, cov, f'{model.name}: coverage of {len(q)} poses')

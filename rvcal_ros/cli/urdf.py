@@ -18,13 +18,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-from ..errors import RvcalError
+from ..errors import UsageError
 
 TOPIC_TIMEOUT_S = 10.0
-
-
-class UrdfInputError(RvcalError):
-    """An import/export argument that cannot be used."""
 
 
 def register(subparsers) -> None:
@@ -120,7 +116,7 @@ def read_topic(topic: str, timeout: float) -> str:
     from std_msgs.msg import String
 
     if not timeout > 0:
-        raise UrdfInputError(f'--timeout must be positive, got {timeout:g}')
+        raise UsageError(f'--timeout must be positive, got {timeout:g}')
     ctx = Context()
     rclpy.init(context=ctx)
     got: list[str] = []
@@ -144,7 +140,7 @@ def read_topic(topic: str, timeout: float) -> str:
     finally:
         ctx.try_shutdown()
     if not got:
-        raise UrdfInputError(
+        raise UsageError(
             f'no URDF arrived on {topic} within {timeout:g} s (ROS_DOMAIN_ID '
             f'{os.environ.get("ROS_DOMAIN_ID", "0")}; '
             + (seen or 'is robot_state_publisher running?') + ')')
@@ -153,17 +149,17 @@ def read_topic(topic: str, timeout: float) -> str:
 
 def _read_urdf(args) -> tuple[bytes, str]:
     if args.topic and args.urdf:
-        raise UrdfInputError('give a URDF file or --topic, not both')
+        raise UsageError('give a URDF file or --topic, not both')
     if args.topic:
         return read_topic(args.topic, args.timeout).encode('utf-8'), f'topic:{args.topic}'
     if not args.urdf:
-        raise UrdfInputError("give a URDF file, '-' for stdin, or --topic /robot_description")
+        raise UsageError("give a URDF file, '-' for stdin, or --topic /robot_description")
     if args.urdf == '-':
         return sys.stdin.buffer.read(), '<stdin>'
     p = Path(args.urdf)
     if not p.is_file():
-        raise UrdfInputError(f'URDF file not found: {p}' if not p.exists() else
-                             f'{p} is not a file')
+        raise UsageError(f'URDF file not found: {p}' if not p.exists() else
+                         f'{p} is not a file')
     return p.read_bytes(), str(p)
 
 
@@ -206,14 +202,14 @@ def _check_measure_args(args) -> None:
              'point': ('--sigma-mm', '--topic-measure')}[kind]
     for flag in need:
         if given[flag] is None:
-            raise UrdfInputError(f'--measure {kind} needs {flag}')
+            raise UsageError(f'--measure {kind} needs {flag}')
     for flag, v in given.items():
         if v is not None and flag not in takes:
-            raise UrdfInputError(f'--measure {kind} does not take {flag}')
+            raise UsageError(f'--measure {kind} does not take {flag}')
     if args.sigma_mm is not None and not (args.sigma_mm > 0 and math.isfinite(args.sigma_mm)):
-        raise UrdfInputError(f'--sigma-mm must be a positive number (mm), got {args.sigma_mm}')
+        raise UsageError(f'--sigma-mm must be a positive number (mm), got {args.sigma_mm}')
     if args.length0 is not None and not math.isfinite(args.length0):
-        raise UrdfInputError('--length0 must be a finite number (mm)')
+        raise UsageError('--length0 must be a finite number (mm)')
 
 
 def _massless_note(doc, base: str, tip: str, massless: list[str]) -> str:
@@ -246,7 +242,7 @@ def cmd_import(args) -> int:
     _check_measure_args(args)
     massless = [n.strip() for n in (args.massless or '').split(',') if n.strip()]
     if args.massless is not None and not massless:
-        raise UrdfInputError('--massless needs link names (LINK,LINK,...)')
+        raise UsageError('--massless needs link names (LINK,LINK,...)')
     d = model_dict_from_urdf(doc, args.base, args.tip, args.ball,
                              args.pivot if args.pivot is not None else '0,0,0',
                              args.bar if args.bar is not None else 1.0,
@@ -294,7 +290,7 @@ def cmd_export(args) -> int:
     if args.format == 'ur-kinematics':
         return _export_ur(args)
     if args.hash is not None:
-        raise UrdfInputError('--hash belongs to --format ur-kinematics')
+        raise UsageError('--hash belongs to --format ur-kinematics')
     from ..model.urdf import DEFAULT_BALL_FRAME, export_urdf, template_path
     data, model, _, geometry = _export_models(args.result)
     if args.template:
@@ -302,16 +298,16 @@ def cmd_export(args) -> int:
     else:
         tpath = template_path(model, args.result)
         if tpath is not None and (str(tpath).startswith('topic:') or str(tpath) == '<stdin>'):
-            raise UrdfInputError(f'the URDF of model {model.name!r} came from {tpath}: give '
-                                 f'--template FILE')
+            raise UsageError(f'the URDF of model {model.name!r} came from {tpath}: give '
+                             f'--template FILE')
     from . import check_outputs            # never over the URDF it starts from
     check_outputs([('--out', args.out)], [args.result, tpath])
     template = None
     if tpath is not None:
         if not tpath.is_file():
-            raise UrdfInputError(f'template URDF not found: {tpath}'
-                                 + ('' if args.template else ' (the model\'s urdf.source; '
-                                    'give --template FILE)'))
+            raise UsageError(f'template URDF not found: {tpath}'
+                             + ('' if args.template else ' (the model\'s urdf.source; '
+                                'give --template FILE)'))
         template = tpath.read_bytes()
     frame = None if args.no_ball_frame else (args.ball_frame or DEFAULT_BALL_FRAME)
     urdf = export_urdf(model, template, frame, template_source=str(tpath), as_bytes=True)
@@ -326,13 +322,13 @@ def cmd_export(args) -> int:
 
 def _export_models(path: str):
     """Return (the file's dict, calibrated, nominal, geometry_only or None) to export."""
-    from ..model import ModelError
+    from ..errors import ModelError
     from ..output.result import exported_models
     from ..yamlfile import read_yaml
     data = read_yaml(path, 'result file', ModelError)
     if isinstance(data, dict) and 'rvcal_result' in data and \
             not isinstance(data.get('model'), dict):
-        raise UrdfInputError(f'{path}: a result file without its model')
+        raise UsageError(f'{path}: a result file without its model')
     return (data, *exported_models(data, str(path)))
 
 
@@ -363,8 +359,8 @@ def _export_ur(args) -> int:
     for flag, given in (('--template', args.template), ('--ball-frame', args.ball_frame),
                         ('--no-ball-frame', args.no_ball_frame)):
         if given:
-            raise UrdfInputError(f'{flag} belongs to --format urdf (the ur-kinematics file '
-                                 f'has no template and no ball frame)')
+            raise UsageError(f'{flag} belongs to --format urdf (the ur-kinematics file '
+                             f'has no template and no ball frame)')
     from . import check_outputs
     check_outputs([('--out', args.out)], [args.result])
     data, calibrated, nominal, geometry = _export_models(args.result)

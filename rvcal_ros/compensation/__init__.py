@@ -7,6 +7,7 @@ Compensation: the calibration used by a controller that keeps its nominal kinema
 ``rvcal compensate`` (cli/compensate.py) and the ``rvcal_compensator`` node
 (nodes/compensator.py) are thin adapters of :func:`compensate`.
 """
-from .solve import Compensation, CompensationError, compensate
+from .solve import Compensation, compensate
+from ..errors import CompensationError
 
 __all__ = ['Compensation', 'CompensationError', 'compensate']

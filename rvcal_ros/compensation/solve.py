@@ -29,7 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import RvcalError
+from ..errors import CompensationError
+from ..geometry import matrix_to_rotvec
 from ..model import Model
 from ..model.kinematics import forward
 
@@ -50,10 +51,6 @@ DONE_MM = 1e-10                # iterations stop when every error is below these
 DONE_RAD = 1e-13
 LIMIT_EPS = 1e-12              # q units: a joint this close to a limit is at it
 SINGULAR_CONDITION = 100.0     # a task Jacobian worse conditioned is named near a singularity
-
-
-class CompensationError(RvcalError):
-    """Targets that cannot be compensated, or models that do not belong together."""
 
 
 @dataclass
@@ -90,23 +87,12 @@ class Compensation:
                 f'tolerance: {first}{more}')
 
 
-def _rotvec(R: np.ndarray) -> np.ndarray:
-    """Return the rotation vectors (N, 3) of rotations (N, 3, 3) (angles below pi)."""
-    w = 0.5 * np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0],
-                        R[:, 1, 0] - R[:, 0, 1]], axis=1)
-    s = np.linalg.norm(w, axis=1)
-    c = np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
-    angle = np.arctan2(s, c)
-    scale = np.where(s > 1e-300, angle / np.where(s > 1e-300, s, 1.0), 1.0)
-    return w * scale[:, None]
-
-
 def _residual(p_t, R_t, kin, w: float) -> np.ndarray:
     """Return the task error (N, 3 or 6): position (mm), then w x orientation (rad; w 0: none)."""
     e_p = p_t - kin.E
     if not w:
         return e_p
-    e_o = _rotvec(R_t @ kin.R_end.transpose(0, 2, 1))
+    e_o = matrix_to_rotvec(R_t @ kin.R_end.transpose(0, 2, 1))
     return np.concatenate([e_p, w * e_o], axis=1)
 
 
@@ -297,7 +283,8 @@ def compensate(calibrated: Model, nominal: Model, q_target, tcp=None,
     w = ORIENTATION_WEIGHT if orient else 0.0
     final = forward(calibrated, q, jacobians=False, vector=vec_c)
     err = np.linalg.norm(p_t - final.E, axis=1)
-    err_o = np.degrees(np.linalg.norm(_rotvec(R_t @ final.R_end.transpose(0, 2, 1)), axis=1))
+    err_o = np.degrees(np.linalg.norm(matrix_to_rotvec(R_t @ final.R_end.transpose(0, 2, 1)),
+                                      axis=1))
     before = forward(calibrated, q_safe, jacobians=False, vector=vec_c)
     nominal_err = np.linalg.norm(p_t - before.E, axis=1)
     check_orientation = orient and nj >= 6

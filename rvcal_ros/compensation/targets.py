@@ -29,11 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..geometry import matrix_to_rpy_rad
 from ..model import Model
-from ..model.urdf import rpy_of
 from ..poses.table import read_columns
 from ..yamlfile import dump_yaml, read_yaml
-from .solve import Compensation, CompensationError
+from .solve import Compensation
+from ..errors import CompensationError
 
 YAML_SUFFIXES = ('.yaml', '.yml')
 NAME_COLUMN = 'name'
@@ -132,7 +133,7 @@ def corrected_yaml(model: Model, comp: Compensation, names, source: str = '',
     to_file = model.q_to_file
     targets = []
     for i, name in enumerate(names):
-        rpy = np.degrees(rpy_of(comp.cartesian_R[i]))
+        rpy = np.degrees(matrix_to_rpy_rad(comp.cartesian_R[i]))
         targets.append({
             'name': name,
             'joints': {j: _r(v) for j, v in zip(model.joint_names, comp.q_target[i] * to_file)},
@@ -158,7 +159,7 @@ def corrected_csv(model: Model, comp: Compensation, names) -> str:
     w.writerow([NAME_COLUMN, *model.joint_names, 'x', 'y', 'z', 'roll', 'pitch', 'yaw',
                 'nominal_error_mm', 'error_mm', 'orientation_error_deg'])
     for i, name in enumerate(names):
-        rpy = rpy_of(comp.cartesian_R[i])
+        rpy = matrix_to_rpy_rad(comp.cartesian_R[i])
         w.writerow([name, *(repr(float(v)) for v in comp.q[i]),
                     *(repr(float(v) / 1000.0) for v in comp.cartesian_mm[i]),
                     *(repr(float(v)) for v in rpy),

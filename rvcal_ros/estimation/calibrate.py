@@ -40,8 +40,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import RvcalError
-from ..measurement import MeasurementError, measurement_of
+from ..errors import CalibrationError, MeasurementError
+from ..measurement import measurement_of
 from ..model import Model
 from .estimator import Estimator, NoiseFit, estimator_for, f_to_z, noise_fit, t_to_z
 from .identifiability import Identifiability, analyse, generic_rank
@@ -69,10 +69,6 @@ PLAUSIBLE_CHANGE = {'angle': 30.0, 'length': 50.0, 'length_fraction': 0.5}
 PINNED_FRACTION = 0.1
 # the groups of the layout that belong to the instrument, not the robot
 INSTRUMENT_GROUPS = ('pivot', 'bar', 'length0', 'frame')
-
-
-class CalibrationError(RvcalError):
-    """The poses cannot be calibrated (too few, nothing identifiable, bad values)."""
 
 
 @dataclass
@@ -122,10 +118,6 @@ class CalibrationResult:
     selection: dict | None = None       # the cross-validated choice, when made
     # residual_before / residual_after: per pose, the row itself (one row per pose) or
     # the norm of its rows (a point: the distance from the measured point)
-
-    @property
-    def rows_per_pose(self) -> int:
-        return measurement_of(self.nominal).k
 
     @property
     def rms_before(self) -> float:

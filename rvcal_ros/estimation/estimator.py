@@ -79,11 +79,6 @@ class Estimator:
         """Return the whitening of rows with joint Jacobians ``dr_dq`` under this estimator."""
         return Weights(model, dr_dq, scale=self.scale, floor_mm=self.floor_mm)
 
-    def prior_rows(self, x: np.ndarray) -> np.ndarray:
-        """Return the prior rows (x - centre) / sigma of the parameters that have a prior."""
-        m = np.isfinite(self.prior_sigma)
-        return (np.asarray(x)[m] - self.centre[m]) / self.prior_sigma[m]
-
     def prior_jacobian(self) -> np.ndarray:
         """Return the prior rows' Jacobian (priors, P)."""
         m = np.flatnonzero(np.isfinite(self.prior_sigma))

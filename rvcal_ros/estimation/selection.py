@@ -111,7 +111,7 @@ def select(model, q: np.ndarray, used: np.ndarray, names: list[str], S: np.ndarr
         c.cv_rms_mm = math.sqrt(total / count) if count and math.isfinite(total) else math.inf
     fitted = [c for c in cands if c.x0 is not None]
     if not fitted:
-        from .calibrate import CalibrationError
+        from ..errors import CalibrationError
         raise CalibrationError('no candidate of the model selection could be fitted (every '
                                'fit failed to converge); nothing calibrated')
     if len(cands) == 1:

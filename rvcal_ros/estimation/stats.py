@@ -49,11 +49,6 @@ def _betacf(a: float, b: float, x: float) -> float:
     return h
 
 
-def betainc(a: float, b: float, x: float) -> float:
-    """Return the regularised incomplete beta function I_x(a, b) (a scalar)."""
-    return _betainc_xy(a, b, x, 1.0 - x)
-
-
 def _betainc_xy(a: float, b: float, x: float, y: float) -> float:
     """Return I_x(a, b) given x and y = 1 - x (each as precise as the caller has it)."""
     if x <= 0.0:

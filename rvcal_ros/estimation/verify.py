@@ -4,8 +4,8 @@ A calibration judged on poses it did not use: realised error next to the predict
 The live calibrator keeps the captures a recorder made with ``role: verify`` out of the
 fit and evaluates the calibration on them with :func:`held_out`: nothing re-estimated,
 the calibrated model's rows against what the instrument measured at those poses. The
-figures and their keys are those of ``rvcal verify`` (INTERFACES.md, "Verification on
-poses not used to calibrate"): ``poses``, ``rms_mm`` (RMS over poses of the norm of each
+figures and their keys are those of ``rvcal verify`` (docs/measurements.md, "Verification on
+held-out poses"): ``poses``, ``rms_mm`` (RMS over poses of the norm of each
 pose's rows: a point's distance between the predicted and the measured point, a
 ball-bar's or distance's residual), ``rms_axis_mm`` (a point's RMS per axis of the
 sensor frame, else None), ``max_mm``, ``nominal_rms_mm`` (the same RMS for the nominal

@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..model import INSTRUMENT_KEYS
 from ..model.kinematics import forward
 from .base import Measurement, Rows, setup_index
+from .markers import MM, PIVOT_MM, SPHERE, TEXT_VIEW_FACING, color, marker
 
 
 def sphere_rows(model, q, setup, vec: np.ndarray, lengths: np.ndarray, extra,
@@ -54,7 +56,6 @@ def sphere_rows(model, q, setup, vec: np.ndarray, lengths: np.ndarray, extra,
 
 def pivot_markers(model, frame, ns: str, rgb: tuple, unnamed: str) -> list[dict]:
     """Return a sphere per setup's pivot (a ball-bar's or a station's) and its name."""
-    from ..output.markers import PIVOT_MM, MM, SPHERE, TEXT_VIEW_FACING, color, marker
     out = []
     for k, name in enumerate(model.setup_names):
         D = model.pivot_of(k)
@@ -71,8 +72,7 @@ class BallBar(Measurement):
     name = 'ballbar'
     k = 1
     value_names = ()
-    model_keys = frozenset({'type', 'sigma_mm'})
-    slots = 'bars'
+    model_keys, slots, needs_sigma = INSTRUMENT_KEYS['ballbar']   # what its model file takes
     closed_loop = True
 
     def rows(self, model, q, setup, values, vector, jacobians=True, columns=None) -> Rows:
@@ -101,7 +101,6 @@ class BallBar(Measurement):
 
     def markers(self, model, frame, q=None, setup=None, values=None) -> list[dict]:
         """Return a sphere per setup's pivot D (and its name), and its bar sphere."""
-        from ..output.markers import MM, SPHERE, color, marker
         return pivot_markers(model, frame, 'pivots', (0.2, 0.4, 1), 'pivot') + [
             marker(frame, 'bar_sphere', k, SPHERE, model.pivot_of(k), 2 * model.bar_of(k) * MM,
                    color(0.6, 0.6, 0.9, 0.12)) for k in range(len(model.setup_names))]

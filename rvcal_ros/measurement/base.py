@@ -33,12 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import RvcalError
+from ..errors import MeasurementError
 from ..model.kinematics import forward
-
-
-class MeasurementError(RvcalError):
-    """Measured values that do not fit the model's instrument (the message says why)."""
 
 
 @dataclass
@@ -59,15 +55,6 @@ def setup_index(model, n: int, setup=None) -> np.ndarray:
     if len(s) != n:
         raise ValueError(f'{len(s)} setup indices for {n} poses')
     return s
-
-
-def rpy_matrix(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
-    """Return R = Rz(yaw) Ry(pitch) Rx(roll) (URDF's fixed-axis rpy), angles in degrees."""
-    r, p, y = np.radians([roll_deg, pitch_deg, yaw_deg])
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
 
 
 def pair_distance_rows(model, q: np.ndarray, idx: np.ndarray,
@@ -214,10 +201,6 @@ class Measurement:
         E = forward(model, q, jacobians=False, vector=vector).E
         i, j = np.triu_indices(len(q), 1)
         return np.linalg.norm(E[i] - E[j], axis=1)[:, None]
-
-    def accuracy_keys(self) -> tuple[str, str]:
-        """Return the result file's keys of the predicted RMS and p95."""
-        return f'{self.quantity}_rms_mm', f'{self.quantity}_p95_mm'
 
     # ----- identifiability -------------------------------------------------------------
     def label(self, model, direction: dict[str, float]) -> str | None:

@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..model import INSTRUMENT_KEYS
 from ..model.kinematics import forward
 from .ballbar import pivot_markers, sphere_rows
 from .base import Measurement, Rows, setup_index
+from .markers import LINE_LIST, MM, color, marker, point_m
 
 
 class Distance(Measurement):
@@ -27,9 +29,7 @@ class Distance(Measurement):
     name = 'distance'
     k = 1
     value_names = ('distance',)
-    model_keys = frozenset({'type', 'topic', 'sigma_mm', 'relative'})
-    slots = 'stations'
-    needs_sigma = True
+    model_keys, slots, needs_sigma = INSTRUMENT_KEYS['distance']   # what its model file takes
 
     def rows(self, model, q, setup, values, vector, jacobians=True, columns=None) -> Rows:
         out = sphere_rows(model, q, setup, vector, model.layout.length0s, values, jacobians,
@@ -57,7 +57,6 @@ class Distance(Measurement):
 
     def markers(self, model, frame, q=None, setup=None, values=None) -> list[dict]:
         """Return a sphere per station (and its name), and each pose's measured range."""
-        from ..output.markers import LINE_LIST, MM, color, marker, point_m
         out = pivot_markers(model, frame, 'stations', (0.2, 0.7, 1), 'station')
         if q is None or values is None or not len(q):
             return out

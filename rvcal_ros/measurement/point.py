@@ -19,9 +19,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..geometry import matrix_to_rpy_deg, rpy_deg_to_matrix
+from ..model import INSTRUMENT_KEYS
 from ..model.kinematics import DEG, forward
 from ..model.layout import FRAME_FIELDS
-from .base import Measurement, MeasurementError, Rows, rpy_matrix
+from .base import Measurement, Rows
+from ..errors import MeasurementError
+from .markers import BALL_MM, LINE_LIST, MM, SPHERE_LIST, color, marker, point_m
 
 MIN_SPREAD_MM = 1e-3          # the poses' points must span a plane by at least this
 TOOL = ('tool.x', 'tool.y', 'tool.z')      # the measured point in the tip frame
@@ -30,9 +34,9 @@ TOOL = ('tool.x', 'tool.y', 'tool.z')      # the measured point in the tip frame
 def _frame(vec: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
     """Return R, t and the three rotation axes (roll, pitch, yaw) in the sensor frame."""
     x, y, z, roll, pitch, yaw = vec[idx]
-    R = rpy_matrix(roll, pitch, yaw)
-    Rz = rpy_matrix(0.0, 0.0, yaw)
-    Rzy = rpy_matrix(0.0, pitch, yaw)
+    R = rpy_deg_to_matrix(roll, pitch, yaw)
+    Rz = rpy_deg_to_matrix(0.0, 0.0, yaw)
+    Rzy = rpy_deg_to_matrix(0.0, pitch, yaw)
     axes = (Rzy[:, 0], Rz[:, 1], np.array([0.0, 0.0, 1.0]))
     return R, np.array([x, y, z]), axes
 
@@ -43,9 +47,7 @@ class Point(Measurement):
     name = 'point'
     k = 3
     value_names = ('x', 'y', 'z')
-    model_keys = frozenset({'type', 'topic', 'sigma_mm', 'frame'})
-    slots = 'frame'
-    needs_sigma = True
+    model_keys, slots, needs_sigma = INSTRUMENT_KEYS['point']   # what its model file takes
     quantity = 'position'
     pairs = False
     min_poses = 3
@@ -103,7 +105,7 @@ class Point(Measurement):
             model = model.with_values(dict(zip(TOOL, tool)))
         else:
             R, t = register(forward(model, q, jacobians=False).E, p)
-        frame = dict(zip(FRAME_FIELDS, list(t) + list(rpy_of(R))))
+        frame = dict(zip(FRAME_FIELDS, list(t) + list(matrix_to_rpy_deg(R))))
         import dataclasses
         started = model.with_values({f'frame.{k}': v for k, v in frame.items()})
         started.measurement = dataclasses.replace(model.measurement, frame_auto=False)
@@ -151,7 +153,6 @@ class Point(Measurement):
 
     def markers(self, model, frame, q=None, setup=None, values=None) -> list[dict]:
         """Return the measured points (in the base frame) and a line to each predicted one."""
-        from ..output.markers import BALL_MM, LINE_LIST, MM, SPHERE_LIST, color, marker, point_m
         if q is None or values is None or not len(q):
             return []
         R, t, _ = _frame(model.vector, model.layout.frame)
@@ -213,10 +214,3 @@ def register(E: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     rot, _ = Rotation.align_vectors(p - cp, E - ce)
     R = rot.as_matrix()
     return R, cp - R @ ce
-
-
-def rpy_of(R: np.ndarray) -> tuple[float, float, float]:
-    """Return (roll, pitch, yaw) in degrees of R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    from scipy.spatial.transform import Rotation
-    yaw, pitch, roll = Rotation.from_matrix(R).as_euler('ZYX', degrees=True)
-    return float(roll), float(pitch), float(yaw)

@@ -37,7 +37,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from ..errors import RvcalError
+from ..errors import LayoutError
 
 ANGLE, LENGTH, COMPLIANCE = 'angle', 'length', 'compliance'
 DEG = math.pi / 180.0
@@ -61,10 +61,6 @@ URDF_TOOL_MAP_PRIOR_MM = 50.0
 # rarely above 0.1 rad/(N m); the TIAGo's wrist, whose free play it takes up, ~0.035
 COMPLIANCE_MAP_PRIOR = 5.0
 UNITS = {ANGLE: 'deg', LENGTH: 'mm', COMPLIANCE: 'deg/Nm'}
-
-
-class LayoutError(RvcalError):
-    """A parameter name the layout does not have (the message names it)."""
 
 
 @dataclass(frozen=True)

@@ -21,11 +21,12 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import yaml
 
-from ..errors import RvcalError
+from ..errors import ModelError
 from ..yamlfile import dump_yaml, load_yaml, read_yaml
 from .conventions import M_TO_MM, ChainJoint, Step, chain_fields, steps_for
 from .layout import (DEG, DH_FIELDS, FRAME_FIELDS, LENGTH, URDF_MAP_PRIOR, URDF_ORIGIN_FIELDS,
@@ -52,10 +53,6 @@ DEFAULT_CUP_TILT_DEG = 25.0        # paper: +-25 deg about two axes of each ball
 DEFAULT_NOISE_DEG = 0.01
 DEFAULT_NOISE_MM = 0.01            # prismatic joints
 FREE_AUTO = 'auto'
-
-
-class ModelError(RvcalError):
-    """A model file or model dictionary that cannot be used; the message names the key."""
 
 
 @dataclass
@@ -128,6 +125,23 @@ class MeasurementSpec:
         if self.type == 'point':
             out['frame'] = FREE_AUTO if self.frame_auto or frame is None else frame
         return out
+
+
+class InstrumentKeys(NamedTuple):
+    """What the ``measurement:`` mapping of one instrument type takes in a model file."""
+
+    model_keys: frozenset      # keys its mapping takes
+    slots: str                 # its own layout slots: bars | stations | frame
+    needs_sigma: bool          # the file must give measurement.sigma_mm > 0
+
+
+# one entry per module of rvcal_ros.measurement (its type takes these from here)
+INSTRUMENT_KEYS: dict[str, InstrumentKeys] = {
+    'ballbar': InstrumentKeys(frozenset({'type', 'sigma_mm'}), 'bars', False),
+    'distance': InstrumentKeys(frozenset({'type', 'topic', 'sigma_mm', 'relative'}),
+                               'stations', True),
+    'point': InstrumentKeys(frozenset({'type', 'topic', 'sigma_mm', 'frame'}), 'frame', True),
+}
 
 
 @dataclass(frozen=True, eq=False)
@@ -273,9 +287,6 @@ class Model:
         return np.where(self.prismatic, self.noise_mm / M_TO_MM, self.noise_deg * DEG)
 
     # ----- parameter naming -------------------------------------------------------------
-    def param_names(self) -> list[str]:
-        return list(self.layout.names)
-
     def index(self, name: str) -> int:
         if name not in self.layout:
             raise ModelError(f'unknown parameter name {name!r}')
@@ -678,21 +689,20 @@ def _urdf_joint(rd: _Reader, i: int, j: dict) -> tuple[ChainJoint, dict, list | 
 
 def _measurement(rd: _Reader, data: dict):
     """
-    Read ``measurement:``: its spec, the instrument type's class and a point's frame values.
+    Read ``measurement:``: its spec, the instrument type's keys and a point's frame values.
 
     The type decides which keys it takes (``model_keys``) and which slots of the layout
     it has (bars, stations or a frame).
     """
-    from ..measurement import TYPES         # here: the types import the model package
     m = data.get('measurement')
     if m is None:
-        return MeasurementSpec(), TYPES['ballbar'], None
+        return MeasurementSpec(), INSTRUMENT_KEYS['ballbar'], None
     if not isinstance(m, dict):
-        rd.fail('measurement must be a mapping (type: ' + ' | '.join(TYPES) + ', ...)')
+        rd.fail('measurement must be a mapping (type: ' + ' | '.join(INSTRUMENT_KEYS) + ', ...)')
     kind = m.get('type', 'ballbar')
-    if kind not in TYPES:
-        rd.fail(f'measurement.type must be one of {", ".join(TYPES)}, got {kind!r}')
-    mtype = TYPES[kind]
+    if kind not in INSTRUMENT_KEYS:
+        rd.fail(f'measurement.type must be one of {", ".join(INSTRUMENT_KEYS)}, got {kind!r}')
+    mtype = INSTRUMENT_KEYS[kind]
     bad = set(m) - set(mtype.model_keys)
     if bad:
         rd.fail(f'unknown key measurement.{sorted(bad)[0]} (a {kind} measurement takes '

@@ -42,8 +42,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import UrdfError
+from ..geometry import matrix_to_rpy_rad, rpy_rad_to_matrix
 from .conventions import ROTATION
-from .robot import Model, ModelError, model_from_dict
+from .robot import Model, model_from_dict
 
 DEFAULT_BALL_FRAME = 'rvcal_ball'
 SUPPORTED = ('revolute', 'continuous', 'prismatic', 'fixed')
@@ -53,52 +55,7 @@ SAME_POS_M = 1e-11                # an origin this close to the template's is le
 SAME_ROT_RAD = 1e-11
 
 
-class UrdfError(ModelError):
-    """A URDF, a chain or an export request that cannot be used (one line)."""
-
-
 # ===================================================================== small geometry
-def rot_rpy(r: float, p: float, y: float) -> np.ndarray:
-    """Return the rotation of URDF's rpy: fixed-axis X, then Y, then Z: R = Rz(y) Ry(p) Rx(r)."""
-    cr, sr, cp, sp, cy, sy = (math.cos(r), math.sin(r), math.cos(p), math.sin(p),
-                              math.cos(y), math.sin(y))
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
-
-
-def rpy_of(R: np.ndarray) -> tuple[float, float, float]:
-    """
-    Return the rpy angles of a rotation R, also at and near pitch +-90 deg.
-
-    rot_rpy(*rpy_of(R)) == R to 1e-15. The closed form loses digits near the lock (roll
-    and yaw come from atan2 of numbers of the size cos(pitch)); two Gauss-Newton steps on
-    the rotation error restore them.
-    """
-    cp = math.hypot(R[0, 0], R[1, 0])
-    p = math.atan2(-R[2, 0], cp)
-    if cp > 1e-3:
-        rpy = np.array([math.atan2(R[2, 1], R[2, 2]), p, math.atan2(R[1, 0], R[0, 0])])
-    else:
-        # near the lock roll is known to ~1e-16 / cos(pitch), but only roll -+ yaw shows
-        # in R; take roll (0 at the lock) and solve R01, R11 for yaw given roll and pitch
-        r = math.atan2(R[2, 1], R[2, 2]) if cp > 1e-12 else 0.0
-        sp, cr, sr = math.sin(p), math.cos(r), math.sin(r)
-        sy, cy = np.linalg.solve([[-cr, sp * sr], [sp * sr, cr]], [R[0, 1], R[1, 1]])
-        rpy = np.array([r, p, math.atan2(sy, cy)])
-    for _ in range(2):
-        C = rot_rpy(*rpy)
-        E = R @ C.T                                    # remaining rotation, world frame
-        w = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
-        if np.max(np.abs(w)) < 1e-17:
-            break
-        Rz = rot_rpy(0.0, 0.0, rpy[2])
-        Rzy = Rz @ rot_rpy(0.0, rpy[1], 0.0)
-        J = np.column_stack((Rzy[:, 0], Rz[:, 1], [0.0, 0.0, 1.0]))   # d w / d(r, p, y)
-        rpy = rpy + np.linalg.lstsq(J, w, rcond=1e-12)[0]
-    return float(rpy[0]), float(rpy[1]), float(rpy[2])
-
-
 def rot_axis(axis, angle: float) -> np.ndarray:
     a = np.asarray(axis, dtype=float)
     a = a / np.linalg.norm(a)
@@ -499,7 +456,7 @@ def chain_bodies(doc: UrdfDoc, chain: list[UrdfJoint]) -> dict:
             for k in children.get(link, []):
                 if k.name in stop:
                     continue                 # the next moving joint of the chain
-                todo.append((k.child, T @ transform(np.array(k.xyz), rot_rpy(*k.rpy))))
+                todo.append((k.child, T @ transform(np.array(k.xyz), rpy_rad_to_matrix(*k.rpy))))
         if total > 0:
             com = moment / total * M_TO_MM
             out[j.name] = {'mass': float(round(total, 9)),
@@ -519,7 +476,7 @@ def joint_origins(model: Model) -> list[tuple[str, np.ndarray]]:
     for cj in model.chain:
         g = {f: model.get(f'{cj.name}.{f}') for f in ('x', 'y', 'z', 'roll', 'pitch', 'yaw')}
         T = transform(np.array([g['x'], g['y'], g['z']]) / M_TO_MM,
-                      rot_rpy(*np.radians([g['roll'], g['pitch'], g['yaw']])))
+                      rpy_rad_to_matrix(*np.radians([g['roll'], g['pitch'], g['yaw']])))
         if cj.moves:
             off = model.get(f'{cj.name}.{cj.offset_field}')
             if cj.prismatic:
@@ -604,8 +561,8 @@ class _Patch:
         values = {}
         if np.max(np.abs(xyz - np.asarray(j.xyz))) >= SAME_POS_M:
             values['xyz'] = _vec_text(xyz)
-        if np.max(np.abs(R - rot_rpy(*j.rpy))) >= SAME_ROT_RAD:
-            values['rpy'] = _vec_text(rpy_of(R))
+        if np.max(np.abs(R - rpy_rad_to_matrix(*j.rpy))) >= SAME_ROT_RAD:
+            values['rpy'] = _vec_text(matrix_to_rpy_rad(R))
         if not values:
             return
         origin = _origin_tag(j.element)
@@ -617,7 +574,7 @@ class _Patch:
         tag = self.tags[j.element]
         qt = next((a.quote for a in tag.attrs.values()), '"')      # the joint's quotes
         new = (f'<{self.prefix}origin xyz={qt}{_vec_text(xyz)}{qt} '
-               f'rpy={qt}{_vec_text(rpy_of(R))}{qt}/>')
+               f'rpy={qt}{_vec_text(matrix_to_rpy_rad(R))}{qt}/>')
         kids = self._child_elements(j.element)
         if kids:
             at = self.tags[kids[0]].start
@@ -710,7 +667,7 @@ def _check_export(out: bytes, source: str, wanted: dict, n_joints: int) -> None:
     for name, T in wanted.items():
         j = doc.joints.get(name)
         if j is None or not (np.max(np.abs(np.asarray(j.xyz) - T[:3, 3])) < 1e-10 and
-                             np.max(np.abs(rot_rpy(*j.rpy) - T[:3, :3])) < 1e-10):
+                             np.max(np.abs(rpy_rad_to_matrix(*j.rpy) - T[:3, :3])) < 1e-10):
             raise UrdfError(f'{source}: joint {name!r} of the export does not read back as '
                             f'the calibrated origin: not written')
 
@@ -769,39 +726,6 @@ def export_urdf(model: Model, template=None, ball_frame: str | None = DEFAULT_BA
     if patch.edits:
         _check_export(raw, template_source, wanted, n_joints)
     return raw if as_bytes else out
-
-
-def calibrated_urdf(result, template=None, ball_frame: str | None = DEFAULT_BALL_FRAME,
-                    template_source: str = '<template>') -> str:
-    """
-    Return the calibrated URDF of a calibration.
-
-    ``result`` is a CalibrationResult, a result file's dict (what /rvcal/calibration
-    carries, parsed: of a model that bends, its ``geometry_only`` calibration) or a
-    Model. ``template``: the URDF text (for a node: what
-    /robot_description carried); None for a urdf model reads its ``urdf.source`` file,
-    and gives a kinematic URDF for a dh/mdh one.
-    """
-    if isinstance(result, Model):
-        model = result
-    elif isinstance(result, dict) and 'rvcal_result' in result:
-        # a model that bends: its geometry-only calibration (rvcal export's choice)
-        from ..output.result import exported_models
-        model = exported_models(result, 'calibration result')[0]
-    elif isinstance(result, dict):
-        model = model_from_dict(result, 'calibration result')
-    else:
-        model = result.calibrated
-        if model.bends:
-            raise UrdfError(f'model {model.name!r} bends (compliance {", ".join(model.bends)})'
-                            ': a URDF carries its geometry-only calibration (geometry_fit)')
-    if template is None and model.convention == 'urdf':
-        src = template_path(model)
-        if src is None or not src.is_file():
-            raise UrdfError(f'model {model.name!r}: its URDF ({src}) is not a file: give '
-                            f'the template')
-        template, template_source = src.read_bytes(), str(src)
-    return export_urdf(model, template, ball_frame, template_source)
 
 
 def _check_frame_name(name: str) -> None:
@@ -867,7 +791,8 @@ def kinematic_urdf(model: Model, ball_frame: str | None = DEFAULT_BALL_FRAME) ->
         joints_xml.append(
             f'  <joint name={quoteattr(name)} type="{kind}">\n'
             f'    <parent link={quoteattr(parent)}/>\n    <child link={quoteattr(child)}/>\n'
-            f'    <origin xyz="{_vec_text(T[:3, 3])}" rpy="{_vec_text(rpy_of(T[:3, :3]))}"/>\n'
+            f'    <origin xyz="{_vec_text(T[:3, 3])}" '
+            f'rpy="{_vec_text(matrix_to_rpy_rad(T[:3, :3]))}"/>\n'
             f'    <axis xyz="{_vec_text(axis)}"/>{lim}\n  </joint>')
         links.append(child)
         parent = child
@@ -875,7 +800,8 @@ def kinematic_urdf(model: Model, ball_frame: str | None = DEFAULT_BALL_FRAME) ->
     joints_xml.append(
         f'  <joint name="tool0_joint" type="fixed">\n    <parent link={quoteattr(parent)}/>\n'
         f'    <child link="tool0"/>\n'
-        f'    <origin xyz="{_vec_text(M[:3, 3])}" rpy="{_vec_text(rpy_of(M[:3, :3]))}"/>\n'
+        f'    <origin xyz="{_vec_text(M[:3, 3])}" '
+        f'rpy="{_vec_text(matrix_to_rpy_rad(M[:3, :3]))}"/>\n'
         f'  </joint>')
     links.append('tool0')
     if ball_frame is not None:

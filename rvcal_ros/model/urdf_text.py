@@ -21,14 +21,10 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
-from ..errors import RvcalError
+from ..errors import TextError
 
 _NAME = re.compile(r'[^\s/>=<]+')
 _SPACE = ' \t\r\n'
-
-
-class TextError(RvcalError):
-    """The template's text and its parsed XML disagree (one line)."""
 
 
 @dataclass

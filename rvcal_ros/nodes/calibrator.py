@@ -1,84 +1,9 @@
 """
 Calibrator node /rvcal/calibrator: captured poses in, calibrated parameters out.
 
-A thin adapter over :func:`rvcal_ros.estimation.calibrate.calibrate`:
-
-- the pose list is built from ``poses`` (JointState, radians) and ``events`` (JSON
-  session_start / capture / discard / reset), both latched, so a calibrator started late
-  still gets the whole session (rule: :mod:`rvcal_ros.poses.book`). It follows the
-  recorder's current session (the newest ``session_start``): poses of older sessions (a
-  recorder restarted or reset) are counted, not used. Pose index = position in the
-  session's list. A pose message that cannot be used (NaN/inf, names and positions of
-  different length, a model joint missing, a joint named twice: :func:`pose_from_message`)
-  keeps its index and is skipped, counted and reported;
-- the two subscriptions belong to a helper node in the same process,
-  ``/rvcal/calibrator_inputs``, spun by its own single-threaded executor: a late join
-  replays the whole session at once, and rclpy's multi-threaded executor takes ~0.29 ms
-  of CPU per message against ~0.07 ms (measured here). rclpy's experimental
-  EventsExecutor is faster again (~0.02 ms) but, in the Jazzy rclpy pinned here, kills
-  the process when a callback raises with one node (ros2/rclpy#1718). The helper
-  ignores the global --ros-args (launch_ros's ``-r __node:=NAME`` would give it the main
-  node's name): it is ``/<ns>/<name>_inputs`` and this node resolves its topics, so
-  every remap of ``poses``/``events``, global or ``calibrator:`` only, applies;
-- ``calibrate`` (Trigger): every call is answered. The calls are queued (never
-  answered "busy"): each is a coroutine that waits, holding no executor thread, for a
-  thread of its own that runs one calibration at a time. A call that came while a
-  calibration ran gets that calibration's answer when the pose list is still the one it
-  used (the reply says so: "the answer of the calibration that was running when this
-  call came"); otherwise one new calibration answers every call that waited. Each
-  calibration works on one snapshot of the pose list (a reset or capture meanwhile does
-  not change it). The poses are grouped by setup exactly as ``rvcal calibrate
-  --allow-missing-setups`` groups the session's log (:func:`live_setups`: a setup still
-  to be captured is left out), and refused the same way: a capture of a setup the model
-  lacks (or, with several placements, of none) refuses the calibration with the session
-  reader's words, and the status says so (``setup_problem``). A refusal (bad or
-  degenerate poses, an estimate whose std is non-finite or absurd:
-  :class:`~rvcal_ros.errors.RvcalError`, in the engine's words) answers success false
-  with the reason and changes nothing. On success it publishes the result file's YAML on
-  ``calibration`` and the calibrated URDF on ``robot_description`` (both latched; the
-  URDF is the template's with only the chain's origins changed and the ball frame added,
-  or a kinematic URDF for a dh/mdh model), sets the ``calibrated.<name>`` parameters and writes
-  ``<YYYYmmdd-HHMMSS>_<robot>_result.yaml`` (wall clock) into ``log_dir``. Any other
-  exception is a bug: "internal error: ... (see the log)", the traceback is logged, the
-  node keeps serving;
-- ``status`` and ``/diagnostics`` (DiagnosticArray): session, poses, skipped poses, poses
-  of older sessions left aside, coverage, predicted std of every free parameter
-  (Cramér-Rao at the nominal model), ``ready`` once each is below its target, and the
-  planner's next target and the joint ranges still uncovered (:mod:`rvcal_ros.planning.plan`).
-  Computed in a thread of its own when the poses change, coalescing: a new computation
-  at most every three times the CPU the last one took (a burst of messages costs a few
-  computations, not one per message); republished every second. The status is replaced
-  whole, never emptied: the timer, the status thread and a calibration asking for a
-  redraw may touch it at once, and a timer never lets an exception stop the executor.
-
-Instruments and verify captures. For a model whose instrument measures (``point``,
-``distance``) the calibrator also subscribes ``measurements`` (latched, the recorder's
-type: :class:`~rvcal_ros.nodes.instrument.MeasurementInbox`) and pairs each pose with
-the measurement of its ``header.stamp`` (:func:`rvcal_ros.poses.instrument.pair_by_stamp`):
-a pose waits ``MEASUREMENT_WAIT_S`` for it, then the calibration is refused as for a
-pose message that has not arrived; a pose with two measurements of its stamp is skipped
-(``two_measurements``, the session reader's word). Captures whose event says ``"role":
-"verify"`` (any instrument, the fixed ball-bar included) are kept out of the fit and
-evaluated on it with nothing re-estimated (:func:`rvcal_ros.estimation.verify.held_out`):
-the reply, the status (``verify.*``) and the result's ``verify:`` section give their
-realised RMS next to the predicted one and the nominal robot's. A capture's role (and
-its session) comes from its event on another topic: a calibration also waits, at most
-``POSE_WAIT_S``, for the event of each pose message received shortly before the call.
-
-Parameters: ``model_file`` and ``log_dir`` (read-only: read once at start); instead of a
-model file, ``urdf_base``, ``urdf_tip``, ``ball``, ``pivot``, ``bar_length`` build the
-model from the latched ``/robot_description`` (as robot_state_publisher publishes it,
-waited for ``robot_description_timeout_s``), which is then the calibrated URDF's template;
-``target_std`` (double, deg or mm) and ``target_std.<free parameter>`` (double, 0: use
-``target_std``), ``min_poses`` (int, 0: identifiable + 1), all changeable at run time;
-``calibrated.<name>`` (outputs: declared at the first calibration, updated by each;
-others cannot set them: rclpy refuses a ``read_only`` parameter to its own node as
-well, so an on-set callback rejects every change that does not come from the node's own
-publishing thread).
-
-Run: ``rvcal_calibrator --ros-args -p model_file:=config/rv3aj_paper.yaml``, or in a cell
-that runs robot_state_publisher ``rvcal_calibrator --ros-args -p urdf_base:=base_link -p
-urdf_tip:=tool0 -p ball:=[0.0,0.0,120.0] -p pivot:=[500.0,-200.0,80.0] -p bar_length:=400.0``.
+A thin adapter over :func:`rvcal_ros.estimation.calibrate.calibrate`. Its names, topics,
+services and parameters are in docs/ros-interface.md; how it works (the pose list, the
+queued calls, status, instruments and verify captures, parameters) in docs/nodes.md.
 """
 from __future__ import annotations
 
@@ -106,8 +31,8 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from ..errors import RvcalError
-from ..estimation.calibrate import CalibrationError, calibrate, geometry_fit, instrument_baseline
+from ..errors import CalibrationError, ParameterError, RvcalError, SetupError
+from ..estimation.calibrate import calibrate, geometry_fit, instrument_baseline
 from ..estimation.verify import verify_captures, verify_line
 from ..joint_check import joint_values
 from ..measurement import measurement_of
@@ -115,17 +40,18 @@ from ..estimation.accuracy import DEFAULT_TARGET_MM, needs_advice, predict_accur
 from ..estimation.identifiability import analyse
 from ..output.markers import base_frame as default_base_frame
 from ..output.markers import markers as marker_data
-from ..poses.setups import SessionPart, SetupError, combine
+from ..poses.setups import SessionPart, combine
 from ..model import Model, load_model
-from ..model.urdf import calibrated_urdf, model_from_urdf
+from ..model.urdf import model_from_urdf
+from ..output.result import calibrated_urdf
 from ..planning import plan as planner
 from ..planning.reachable import sample_reachable
-from ..poses.book import NOT_RECEIVED, PoseBook, PoseList
+from ..bag.book import NOT_RECEIVED, PoseBook, PoseList
 from ..output.result import geometry_section, result_to_dict
 from ..output.status import status_text, status_values
 from ..yamlfile import dump_yaml, load_yaml
-from .common import (NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE, Diagnostics,
-                     ParameterError, helper_node, model_file_problem, publishers_note, run)
+from .common import (NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE, Diagnostics, helper_node,
+                     model_file_problem, publishers_note, run)
 from .instrument import MeasurementInbox
 
 DEFAULT_TARGET_STD = 0.05          # deg or mm, per free parameter

@@ -18,7 +18,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
-from ..errors import RvcalError
+from ..errors import ParameterError, RvcalError
 
 # Captures, events and results: reliable + transient_local, deep enough for a session,
 # so a node started late still gets every pose and the last result.
@@ -54,10 +54,6 @@ QOS_DIAGNOSTICS = QOS_STATUS
 DIAGNOSTICS_TOPIC = '/diagnostics'
 
 NAMESPACE = 'rvcal'
-
-
-class ParameterError(RvcalError):
-    pass
 
 
 # ============================================================================ parameters

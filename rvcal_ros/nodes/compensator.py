@@ -48,21 +48,17 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..compensation.solve import (MAX_CORRECTION_DEG, MAX_RATE_GAIN, TOLERANCE_DEG,
                                   TOLERANCE_MM, compensate_path)
-from ..errors import RvcalError
+from ..errors import CompensationError, ParameterError, RvcalError
 from ..output.result import result_models
 from ..yamlfile import load_yaml
-from .common import (NAMESPACE, QOS_RESULT, Diagnostics, ParameterError, declare,
-                     diagnostic_status, publishers_note, run)
+from .common import (NAMESPACE, QOS_RESULT, Diagnostics, declare, diagnostic_status,
+                     publishers_note, run)
 
 QOS_TRAJECTORY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                             reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.VOLATILE)
 STATUS_PERIOD_S = 1.0
 OK, WARN, ERROR = b'\x00', b'\x01', b'\x02'
-
-
-class TrajectoryError(RvcalError):
-    """A trajectory that cannot be compensated (one line, said on /diagnostics)."""
 
 
 def trajectory_arrays(msg, joint_names: list[str]):
@@ -75,13 +71,13 @@ def trajectory_arrays(msg, joint_names: list[str]):
     names = list(msg.joint_names)
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
-        raise TrajectoryError(f'joint {dup!r} is named twice')
+        raise CompensationError(f'joint {dup!r} is named twice')
     missing = [j for j in joint_names if j not in names]
     if missing:
         near = next((n for n in names if n.strip() == missing[0]), None)
-        raise TrajectoryError(f'model joint {missing[0]!r} is not in the trajectory '
-                              f'(joints: {", ".join(names) or "none"})'
-                              + (f'; {near!r} has spaces' if near is not None else ''))
+        raise CompensationError(f'model joint {missing[0]!r} is not in the trajectory '
+                                f'(joints: {", ".join(names) or "none"})'
+                                + (f'; {near!r} has spaces' if near is not None else ''))
     cols = [names.index(j) for j in joint_names]
     rows = {'positions': [], 'velocities': [], 'accelerations': []}
     for i, p in enumerate(msg.points):
@@ -91,12 +87,12 @@ def trajectory_arrays(msg, joint_names: list[str]):
                 out.append(None)
                 continue
             if len(values) != len(names):
-                raise TrajectoryError(f'point {i}: {len(values)} {field} for {len(names)} '
-                                      f'joints')
+                raise CompensationError(f'point {i}: {len(values)} {field} for {len(names)} '
+                                        f'joints')
             picked = [values[c] for c in cols]
             if not all(math.isfinite(v) for v in picked):
-                raise TrajectoryError(f'point {i}: a {field[:-1]} of a model joint is not '
-                                      f'finite')
+                raise CompensationError(f'point {i}: a {field[:-1]} of a model joint is not '
+                                        f'finite')
             out.append(picked)
 
     def stacked(field):
@@ -104,7 +100,7 @@ def trajectory_arrays(msg, joint_names: list[str]):
         if all(v is None for v in vals):
             return None
         if any(v is None for v in vals):
-            raise TrajectoryError(f'some points have {field} and others not')
+            raise CompensationError(f'some points have {field} and others not')
         return np.array(vals, dtype=float)
     return cols, np.array(rows['positions'], dtype=float), stacked('velocities'), \
         stacked('accelerations')
@@ -220,7 +216,7 @@ class Compensator(Node):
                 self._done(OK, 'an empty trajectory (stop) passed on as it came')
                 return
             if self.models is None:
-                raise TrajectoryError(
+                raise CompensationError(
                     f'the latest calibration on {self.resolve_topic_name("calibration")} '
                     f'cannot be used ({self.calibration_error})' if self.calibration_error
                     else f'no calibration on {self.resolve_topic_name("calibration")} yet')
@@ -230,7 +226,7 @@ class Compensator(Node):
                                    orientation=not self.position_only,
                                    max_rate_gain=self.max_rate_gain, **self.options)
             if path.comp.failed:
-                raise TrajectoryError(path.comp.refusal(what='point'))
+                raise CompensationError(path.comp.refusal(what='point'))
             self.pub.publish(corrected_message(msg, cols, path))
             worst = float(np.max(path.comp.error_mm))
             before = float(np.max(path.comp.nominal_error_mm))

@@ -43,9 +43,9 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Range
 
 from ..measurement import measurement_of
-from ..poses.instrument import (DEFAULT_STILL_MM, MEASUREMENTS_TOPIC, M_TO_MM,
-                                InstrumentRefusal, InstrumentWindow, judge_instrument,
-                                message_type, pair_by_stamp, wrong_type_problem)
+from ..poses.instrument import (DEFAULT_STILL_MM, MEASUREMENTS_TOPIC, M_TO_MM, InstrumentWindow,
+                                judge_instrument, message_type, pair_by_stamp, wrong_type_problem)
+from ..errors import InstrumentRefusal
 from .common import QOS_LATCHED, Spec
 
 # the instrument's stream: best effort matches reliable and best-effort publishers
@@ -315,7 +315,7 @@ class MeasurementInbox:
         or more measurements of its stamp is a duplicate (its row NaN: the caller skips
         it, as the session reader does).
         """
-        from ..estimation.calibrate import CalibrationError
+        from ..errors import CalibrationError
         while True:
             with self._lock:
                 ms, mv = list(self.stamps), list(self.values)

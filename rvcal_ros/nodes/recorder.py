@@ -1,96 +1,9 @@
 """
 Recorder node: captures still poses of a hand-guided arm and logs the session (MCAP).
 
-Node ``/rvcal/recorder`` (``Node('recorder', namespace='rvcal')``). Names:
-
-- subscribes ``/joint_states`` (absolute, as robot drivers publish it; remap with
-  ``--ros-args -r /joint_states:=/my_arm/joint_states``; best effort, so that reliable
-  and sensor-data publishers alike are taken; a capture with nothing received says
-  why, from the graph: no publisher, another type, an incompatible QoS) and, logged only, the
-  calibrator's latched outputs ``calibration``, ``markers`` and ``robot_description``
-  (-> ``/rvcal/calibration`` ...: a playback shows them);
-- offers services ``capture``, ``discard_last``, ``reset`` (std_srvs/Trigger) and
-  publishes ``poses`` (JointState, rad, model joint order, reliable + transient_local),
-  ``events`` (String JSON, reliable + transient_local), ``status`` (DiagnosticArray,
-  1 Hz) and the same status on ``/diagnostics`` (what the diagnostic aggregator and
-  rqt_robot_monitor read). These are relative: ``-r __ns:=/cell2`` moves them to
-  ``/cell2/capture`` ... while ``/joint_states`` and ``/diagnostics`` stay put.
-
-Sessions. Every received JointState is logged with its exact wire bytes (raw
-subscription) into ``log_dir/<YYYYmmdd-HHMMSS>_<robot>/`` (a rosbag2 bag folder, never
-overwritten); the topics are recorded under their resolved names. The folder name is the
-session id: every event carries it (``"session"``), a ``session_start`` event opens each
-session (at start and after ``reset``; a ``reset`` event, with ``poses``, how many it
-finished with, is the last record of the session it finishes, which keeps them: the
-reply says "session S finished with N poses; new session T"), and a capture event has
-the pose message's
-``header.stamp`` (``stamp_ns``: the newest sample of the still window, in the joint
-states' own time base) and ``header.frame_id`` (``setup``: the ``setup`` parameter, ''
-for a single placement). Event ``time_ns`` and status stamps follow the node clock
-(``use_sim_time``); the log's receive times are wall-clock, as rosbag2 records them.
-
-A capture reply is sent only after its pose and event are flushed to disk (fsync).
-When the log cannot be written (a full disk), the file is cut back to its last complete
-flush, so that it stays readable (``rvcal repair`` finishes it), and captures are refused
-with the reason ("log disk full: ...") until a ``reset`` starts a new session; the node
-keeps serving. The same when the session folder is removed under it. The log itself
-(folder, writer, flushes, the failure and its one line, reset, close) is
-:class:`rvcal_ros.bag.session_log.SessionLog`, ROS-free and tested without DDS; this
-node subscribes, serves, publishes and reports.
-
-Refusals. A capture is refused while the log is down; while another node answers the
-same ``capture`` service or publishes on the same ``events``/``poses`` topics (a second
-recorder: both notice it, and both say so in the log and the status); while malformed
-JointStates are fresh (a model joint missing or named twice, a NaN, names and positions
-of different lengths, undecodable bytes; each kind is counted and logged once); when the
-arm data is stale (freshness is judged from the last message carrying the model's
-joints: a gripper-only or empty JointState on the same topic does not refresh it); and
-while the arm moves (with ``still_timeout_s`` > 0 the capture waits for it to settle).
-
-The still window. A capture averages the samples of the last ``still_window_s``, timed by
-the JointStates' header stamps (:mod:`rvcal_ros.poses.window`): the window must lie in a
-run of stamps that go forward (none stamped before the previous one, none jumping ahead
-of the receive time, stamped and unstamped ones not mixed), without a gap of more than
-half the window, with at least 3 samples. Otherwise the capture is refused and the reply
-says why, naming what the stamps do (run backwards, jump back and forth between two
-time bases, went back once or jumped ahead: how far, how long ago). The window is never
-timed by receive time instead, as the pose carries its stamp. A message stamped zero is
-timed by its receive time (it carries no time of its own). A stamp before 1970 is
-logged with its receive time as MCAP publish time (its bytes unchanged).
-
-The instrument. For a model whose instrument measures (``measurement: {type: point |
-distance}``, with a ``measurement.topic``), the recorder also subscribes that topic, logs
-every message of it and judges it over each capture's still window
-(:mod:`rvcal_ros.nodes.instrument`, :mod:`rvcal_ros.poses.instrument`; parameter
-``measurement_still_mm``): a capture is refused when the instrument is missing, stale,
-its stamps are inconsistent, it leaves a gap, has too few samples or is not still, its
-``frame_id`` changes in the window or differs from the session's first capture's (the
-instrument re-referenced: start a new session), or when another node publishes a
-message of another type on its topic; an accepted one publishes its mean on
-``measurements`` (the input's type, reliable + transient_local, ``header.stamp`` the
-pose's, ``frame_id`` the setup), logged before the reply with the pose, and its capture
-event carries ``measurement`` (``values_mm``, ``samples``, ``spread_mm``, ``drift_mm``,
-``frame_id`` the instrument's, the two topics). Every capture event carries ``role``
-(parameter ``role``, ``calibrate`` or ``verify``, settable at run time): verify captures
-are kept out of the calibration and evaluated on it.
-
-Threads. The JointState subscription belongs to a helper node in the same process,
-``/rvcal/recorder_stream``, spun by an EventsExecutor in a thread of its own (a
-SingleThreadedExecutor with ``stream_executor:=single``): the callback queues the bytes
-with their receive times, and every 100 messages or 20 ms the queue is taken in one go
-(anything that reads the ring takes it first): each message's name block is compared
-with the layouts already seen (bytes, no decoding), its positions are read at their
-known offset into a fixed-size ring and its bytes appended to the log; memory does not
-grow with session length. The services, parameters and timers run on a
-SingleThreadedExecutor. A capture that waits for the arm to settle is a coroutine: it
-parks a future that a watcher thread completes (woken by the stream at most every 10 ms,
-and at the capture's deadline), so no executor thread sleeps and no lock is held while
-it waits: discard_last, reset and the parameter services keep answering during a burst.
-
-Names under launch_ros: ``-r __node:=NAME -r __ns:=/NS`` (what ``Node(name=...,
-namespace=...)`` passes) name this node and its helper ``/NS/NAME_stream``; remaps of
-``/joint_states`` (global or ``recorder:`` ones) apply to the helper's subscription, which
-this node resolves (:func:`~rvcal_ros.nodes.common.helper_node`).
+Node ``/rvcal/recorder``. Its names, topics, services and parameters are in
+docs/ros-interface.md; how it works (sessions, the log, refusals, the still window, the
+instrument, threads, names under launch_ros) in docs/nodes.md.
 """
 from __future__ import annotations
 
@@ -118,18 +31,18 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from ..bag import JOINT_STATE, STRING
-from ..bag.cdr import CdrError, decode_joint_state, decode_joint_state_names, encode_joint_state
+from ..bag.cdr import decode_joint_state, decode_joint_state_names, encode_joint_state
+from ..errors import CdrError, InstrumentRefusal, ParameterError, WindowRefusal
 from ..bag.session_log import SessionLog, SessionLogDown
 from ..joint_check import REASONS as JOINT_STATE_REASONS, check_names, check_values
 from ..measurement import measurement_of
 from ..model import load_model
-from ..poses.book import same_as
-from ..poses.window import WindowRefusal, describe_stamps, judge_window
-from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE,
-                     QOS_STREAM, QOS_STREAM_IN, Diagnostics, ParameterError, Spec,
-                     declare_spec, diagnostic_status, helper_node, model_file_problem,
-                     publishers_note, run, validate_parameters)
-from .instrument import InstrumentInput, InstrumentRefusal, measurement_still_spec, role_spec
+from ..bag.book import same_as
+from ..poses.window import describe_stamps, judge_window
+from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE, QOS_STREAM,
+                     QOS_STREAM_IN, Diagnostics, Spec, declare_spec, diagnostic_status,
+                     helper_node, model_file_problem, publishers_note, run, validate_parameters)
+from .instrument import InstrumentInput, measurement_still_spec, role_spec
 
 # the calibrator's latched outputs the session log keeps: topic key -> message type
 LOGGED_TYPES = {'calibration': STRING, 'markers': 'visualization_msgs/msg/MarkerArray',

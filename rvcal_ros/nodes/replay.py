@@ -21,7 +21,7 @@ import sys
 import threading
 import time
 
-from ..errors import RvcalError
+from ..errors import RvcalError, UsageError
 from ..bag import iter_messages, open_session, session_qos, session_topics
 from ..bag.qos import replay_profile
 
@@ -31,37 +31,33 @@ LATCHED_TOPICS = ('/rvcal/poses', '/rvcal/events', '/rvcal/calibration', '/rvcal
 ACK_TIMEOUT_S = 5.0
 
 
-class ReplayError(RvcalError):
-    """Bad replay input (the CLI prints it on one line and exits 2)."""
-
-
 def message_class(type_name: str):
     """Return the rclpy message class of 'pkg/msg/Type'."""
     try:
         pkg, kind, name = type_name.split('/')
         return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
     except (ValueError, ImportError, AttributeError):
-        raise ReplayError(f'cannot republish type {type_name!r}: no such message '
-                          'package installed') from None
+        raise UsageError(f'cannot republish type {type_name!r}: no such message '
+                         'package installed') from None
 
 
 def _open(path):
     try:
         return open_session(path)
     except (OSError, RvcalError) as exc:
-        raise ReplayError(str(exc).splitlines()[0]) from None
+        raise UsageError(str(exc).splitlines()[0]) from None
 
 
 def _plan(path, topics):
     try:
         recorded = session_topics(path)          # name -> (type, count)
     except (OSError, RvcalError) as exc:
-        raise ReplayError(str(exc).splitlines()[0]) from None
+        raise UsageError(str(exc).splitlines()[0]) from None
     chosen = list(recorded) if not topics else list(topics)
     missing = [t for t in chosen if t not in recorded]
     if missing:
-        raise ReplayError(f'{path}: no topic {", ".join(missing)} '
-                          f'(recorded: {", ".join(recorded) or "none"})')
+        raise UsageError(f'{path}: no topic {", ".join(missing)} '
+                         f'(recorded: {", ".join(recorded) or "none"})')
     return {t: recorded[t] for t in chosen}          # topic -> (type, count)
 
 
@@ -110,7 +106,7 @@ def replay(path, rate: float = 1.0, topics=None, loop: bool = False, *,
     from .common import NAMESPACE
 
     if not rate > 0:
-        raise ReplayError(f'--rate must be > 0, not {rate:g}')
+        raise UsageError(f'--rate must be > 0, not {rate:g}')
     path = _open(path)                        # read once, also across --loop passes
     chosen = _plan(path, topics)
     out = progress if progress is not None else sys.stderr

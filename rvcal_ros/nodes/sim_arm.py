@@ -59,9 +59,10 @@ from std_msgs.msg import Bool, Int32, String
 from ..bag.cdr import encode_joint_state
 from ..measurement import measurement_of
 from ..model import load_model
-from ..simulate import SimulationError, Unmodelled, parse_bent_link, simulate_session
-from .common import (NAMESPACE, QOS_STREAM, ParameterError, Spec, declare, declare_spec,
-                     model_file_problem, run, validate_parameters)
+from ..simulate import Unmodelled, parse_bent_link, simulate_session
+from ..errors import ParameterError, SimulationError
+from .common import (NAMESPACE, QOS_STREAM, Spec, declare, declare_spec, model_file_problem, run,
+                     validate_parameters)
 
 QOS_STATE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)

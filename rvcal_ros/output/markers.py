@@ -6,7 +6,8 @@ The live picture of a calibration as plain data: what /rvcal/markers shows.
 ``color``, ``points``, ``colors``, ``text``), in metres (REP 103) in the model's base
 frame, so that a node turns it into a MarkerArray field by field and a session log can
 store it as JSON. The instrument draws itself (its measurement type's ``markers``,
-:mod:`rvcal_ros.measurement`); namespaces:
+:mod:`rvcal_ros.measurement`, with the primitives of :mod:`rvcal_ros.measurement.markers`);
+namespaces:
 
 * ``pivots``: a ball-bar's sphere per setup's pivot D (and a text label with the setup's
   name); ``bar_sphere``: the sphere |E - D| = L of each setup, translucent;
@@ -22,14 +23,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..estimation.residual import Weights, rows
+from ..measurement import measurement_of
+from ..measurement.markers import (BALL_MM, MM, SPHERE, SPHERE_LIST, TEXT_VIEW_FACING, color,
+                                   marker, point_m)
 from ..model import Model
 from ..model.kinematics import forward
-
-SPHERE, LINE_LIST, SPHERE_LIST, TEXT_VIEW_FACING = 2, 5, 7, 9   # visualization_msgs/Marker
-ADD = 0
-MM = 1e-3                                           # file units (mm) -> metres
-BALL_MM = 12.0                                      # drawn ball diameter
-PIVOT_MM = 25.0
 
 
 def base_frame(model: Model) -> str:
@@ -37,36 +36,10 @@ def base_frame(model: Model) -> str:
     return (model.urdf or {}).get('base') or 'base_link'
 
 
-def point_m(p) -> dict:
-    """Return a geometry_msgs/Point-shaped dict in metres of a point in mm."""
-    return {'x': float(p[0]) * MM, 'y': float(p[1]) * MM, 'z': float(p[2]) * MM}
-
-
-def color(r: float, g: float, b: float, a: float = 1.0) -> dict:
-    """Return a std_msgs/ColorRGBA-shaped dict."""
-    return {'r': float(r), 'g': float(g), 'b': float(b), 'a': float(a)}
-
-
 def residual_color(r_mm: float, scale_mm: float) -> dict:
     """Green at 0, yellow at scale, red at 2 x scale and beyond."""
     t = min(abs(float(r_mm)) / max(scale_mm, 1e-12), 2.0) / 2.0
     return color(min(2.0 * t, 1.0), min(2.0 * (1.0 - t), 1.0), 0.0)
-
-
-def marker(frame: str, ns: str, mid: int, kind: int, position=(0.0, 0.0, 0.0),
-           scale_m: float = 0.01, color: dict | None = None, **extra) -> dict:
-    """Return one Marker-shaped dict (position in mm; scale in m)."""
-    m = {'header': {'frame_id': frame}, 'ns': ns, 'id': int(mid), 'type': kind,
-         'action': ADD,
-         'pose': {'position': point_m(position) if kind != SPHERE_LIST else
-                  {'x': 0.0, 'y': 0.0, 'z': 0.0},
-                  'orientation': {'x': 0.0, 'y': 0.0, 'z': 0.0, 'w': 1.0}},
-         'scale': {'x': scale_m, 'y': scale_m, 'z': scale_m},
-         'color': color or {'r': 1.0, 'g': 1.0, 'b': 1.0, 'a': 1.0}, 'points': [],
-         'colors': [], 'text': '',
-         'frame_locked': False}
-    m.update(extra)
-    return m
 
 
 def markers(model: Model, q: np.ndarray | None = None, setup: np.ndarray | None = None,
@@ -83,14 +56,12 @@ def markers(model: Model, q: np.ndarray | None = None, setup: np.ndarray | None 
     ``next_setup``; ``residual_scale_mm``: the residual drawn yellow (default: 3 x the
     model's expected residual spread, from its noise).
     """
-    from ..measurement import measurement_of
     frame = frame_id or base_frame(model)
     kind = measurement_of(model)
     if q is not None and len(q):
         q = np.atleast_2d(np.asarray(q, dtype=float))
     out: list[dict] = kind.markers(model, frame, q, setup, values)
     if q is not None and len(q):
-        from ..estimation.residual import Weights, rows
         S = np.zeros(len(q), dtype=int) if setup is None else np.asarray(setup, dtype=int)
         E = forward(model, q, jacobians=False).E
         if residual_mm is None:

@@ -15,15 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..model import ModelError
+from ..errors import ModelError
 from ..yamlfile import read_yaml
 
 DEFAULT_TARGET_DEG = 0.02        # std target for angle parameters when none is given
 DEFAULT_TARGET_MM = 0.05         # ... and for lengths
-
-
-class ReportError(ModelError):
-    """A result file that cannot be reported."""
 
 
 def _plt():
@@ -35,9 +31,9 @@ def _plt():
 
 def load_result(path: str | Path) -> dict:
     p = Path(path)
-    data = read_yaml(p, 'result file', ReportError)
+    data = read_yaml(p, 'result file', ModelError)
     if not isinstance(data, dict) or 'rvcal_result' not in data:
-        raise ReportError(f'{p} is not an rvcal result file (no rvcal_result key)')
+        raise ModelError(f'{p} is not an rvcal result file (no rvcal_result key)')
     return data
 
 

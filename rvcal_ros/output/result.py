@@ -8,7 +8,9 @@ import re
 import numpy as np
 
 from ..estimation.calibrate import CalibrationResult
-from ..model import ANGLE_FIELDS, Model
+from ..model import ANGLE_FIELDS, Model, model_from_dict
+from ..errors import ModelError, UrdfError
+from ..model.urdf import DEFAULT_BALL_FRAME, export_urdf, template_path
 from ..planning.plan import coverage
 from ..yamlfile import dump_yaml
 
@@ -542,7 +544,6 @@ def result_models(data, source: str = '<result>') -> tuple[Model, Model]:
     free parameter set back to its ``parameters.<name>.nominal`` (held and fixed
     parameters are the same in both). A model file is its own nominal.
     """
-    from ..model import ModelError, model_from_dict
     if not isinstance(data, dict):
         raise ModelError(f'{source}: not a result or model file (a YAML mapping expected)')
     if 'rvcal_result' not in data:
@@ -578,7 +579,6 @@ def exported_models(data, source: str = '<result>') -> tuple[Model, Model, dict 
     alone. Refused (ModelError, one line) when the file has no such fit, or it was
     refused. A model file, and a result that does not bend, export as they are.
     """
-    from ..model import ModelError
     calibrated, nominal = result_models(data, source)
     bent = calibrated.bends
     if not bent or 'rvcal_result' not in data:
@@ -595,3 +595,35 @@ def exported_models(data, source: str = '<result>') -> tuple[Model, Model, dict 
                          f'refused: {geo["refused"]}')
     gc, gn = result_models(geo, f'{source} (geometry_only)')
     return gc, gn, geo
+
+
+def calibrated_urdf(result, template=None, ball_frame: str | None = DEFAULT_BALL_FRAME,
+                    template_source: str = '<template>') -> str:
+    """
+    Return the calibrated URDF of a calibration.
+
+    ``result`` is a CalibrationResult, a result file's dict (what /rvcal/calibration
+    carries, parsed: of a model that bends, its ``geometry_only`` calibration) or a
+    Model. ``template``: the URDF text (for a node: what
+    /robot_description carried); None for a urdf model reads its ``urdf.source`` file,
+    and gives a kinematic URDF for a dh/mdh one.
+    """
+    if isinstance(result, Model):
+        model = result
+    elif isinstance(result, dict) and 'rvcal_result' in result:
+        # a model that bends: its geometry-only calibration (rvcal export's choice)
+        model = exported_models(result, 'calibration result')[0]
+    elif isinstance(result, dict):
+        model = model_from_dict(result, 'calibration result')
+    else:
+        model = result.calibrated
+        if model.bends:
+            raise UrdfError(f'model {model.name!r} bends (compliance {", ".join(model.bends)})'
+                            ': a URDF carries its geometry-only calibration (geometry_fit)')
+    if template is None and model.convention == 'urdf':
+        src = template_path(model)
+        if src is None or not src.is_file():
+            raise UrdfError(f'model {model.name!r}: its URDF ({src}) is not a file: give '
+                            f'the template')
+        template, template_source = src.read_bytes(), str(src)
+    return export_urdf(model, template, ball_frame, template_source)

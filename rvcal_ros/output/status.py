@@ -17,7 +17,7 @@ from ..estimation.accuracy import design_accuracy
 from ..estimation.calibrate import cramer_rao_std
 from ..estimation.identifiability import analyse
 from ..model import Model
-from ..poses.book import PoseList
+from ..bag.book import PoseList
 
 LISTED_SKIPPED = 10                # skipped poses named in the status
 

@@ -47,9 +47,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..model import Model, ModelError
+from ..errors import UrKinematicsError
+from ..model import Model
 from ..model.kinematics import forward
-from ..model.urdf import joint_origins, rot_rpy, rpy_of, transform
+from ..geometry import matrix_to_rpy_rad_near, rpy_rad_to_matrix
+from ..model.urdf import joint_origins, transform
 from ..yamlfile import dump_yaml, load_yaml
 
 # (URDF joint of ur_macro.xacro, key of the kinematics file), chain order
@@ -71,10 +73,6 @@ CHECK_MM = 1e-6               # the file's forward kinematics against the model'
 DIGITS = 12                   # decimals written: 1e-12 m, 1e-12 rad (as rvcal's URDFs)
 
 
-class UrKinematicsError(ModelError):
-    """A result that is not a calibration of ur_description's chain (names the joint)."""
-
-
 @dataclass
 class UrKinematics:
     """What the file says and what a user must know about it."""
@@ -92,7 +90,7 @@ class UrKinematics:
 
 
 def _rot_z(a: float) -> np.ndarray:
-    return transform(np.zeros(3), rot_rpy(0.0, 0.0, a))
+    return transform(np.zeros(3), rpy_rad_to_matrix(0.0, 0.0, a))
 
 
 def _chain_product(origins: dict, names) -> np.ndarray:
@@ -100,27 +98,6 @@ def _chain_product(origins: dict, names) -> np.ndarray:
     for n in names:
         T = T @ origins[n]
     return T
-
-
-def _wrap_near(a: float, ref: float) -> float:
-    return a + 2.0 * math.pi * round((ref - a) / (2.0 * math.pi))
-
-
-def _rpy_near(R: np.ndarray, ref) -> tuple[float, float, float]:
-    """
-    Return the rpy of R nearest to ``ref`` (rad), of the two sets every rotation has.
-
-    (r, p, y) and (r + pi, pi - p, y + pi) give the same R; the one nearest the nominal
-    origin's rpy reads like it (wrist_3's 1.5708 3.1416 3.1416, not -1.5708 0 0).
-    """
-    r, p, y = rpy_of(R)
-    best = None
-    for cand in ((r, p, y), (r + math.pi, math.pi - p, y + math.pi)):
-        c = tuple(_wrap_near(a, b) for a, b in zip(cand, ref))
-        d = sum((a - b) ** 2 for a, b in zip(c, ref))
-        if best is None or d < best[0] - 1e-12:
-            best = (d, c)
-    return best[1]
 
 
 def _structure(model: Model) -> tuple[str, list, list, list]:
@@ -196,7 +173,7 @@ def ur_kinematics(model: Model, nominal: Model | None = None,
     cal_o = dict(joint_origins(model))
     nom_o = dict(joint_origins(nominal))
     mount_names = [j.name for j in mount]
-    base = transform(np.zeros(3), rot_rpy(*BASE_RPY))
+    base = transform(np.zeros(3), rpy_rad_to_matrix(*BASE_RPY))
     origins = [cal_o[cj.name] for cj in six]
     origins[0] = (np.linalg.inv(base) @ np.linalg.inv(_chain_product(nom_o, mount_names))
                   @ _chain_product(cal_o, mount_names) @ cal_o[prefix + BASE_JOINT] @ origins[0])
@@ -206,7 +183,7 @@ def ur_kinematics(model: Model, nominal: Model | None = None,
     A0 = np.eye(4)
     for n in post_names:
         short = n[len(prefix):]
-        A0 = A0 @ (transform(np.zeros(3), rot_rpy(*TIP_RPY[short])) if short in TIP_RPY
+        A0 = A0 @ (transform(np.zeros(3), rpy_rad_to_matrix(*TIP_RPY[short])) if short in TIP_RPY
                    else nom_o[n])
     D = A_cal @ np.linalg.inv(A0)
     mount_nom = _chain_product(nom_o, mount_names)
@@ -217,7 +194,7 @@ def ur_kinematics(model: Model, nominal: Model | None = None,
              and np.max(np.abs(D[:3, 3])) < EXACT_M)
     if not exact:
         gamma = math.atan2(D[1, 0], D[0, 0])
-        about_z = (np.max(np.abs(D[:3, :3] - rot_rpy(0.0, 0.0, gamma))) < EXACT_RAD
+        about_z = (np.max(np.abs(D[:3, :3] - rpy_rad_to_matrix(0.0, 0.0, gamma))) < EXACT_RAD
                    and np.max(np.abs(D[:2, 3])) < EXACT_M)
         if about_z:
             origins[5] = origins[5] @ D
@@ -237,7 +214,7 @@ def ur_kinematics(model: Model, nominal: Model | None = None,
     kin = {}
     for (_, key), T, cj in zip(UR_JOINTS, origins, six):
         ref = [math.radians(nominal.get(f'{cj.name}.{f}')) for f in ('roll', 'pitch', 'yaw')]
-        values = (*T[:3, 3], *_rpy_near(T[:3, :3], ref))
+        values = (*T[:3, 3], *matrix_to_rpy_rad_near(T[:3, :3], ref))
         kin[key] = dict(zip(FIELDS, (float(round(v, DIGITS)) + 0.0 for v in values)))
     if hash_text is None:
         digest = hashlib.sha256(repr(sorted((k, tuple(v.values())) for k, v in kin.items()))
@@ -263,8 +240,9 @@ def described_ball(k: UrKinematics, q: np.ndarray) -> np.ndarray:
     """
     q = np.atleast_2d(q)
     out = np.empty((len(q), 3))
-    start = k.mount @ transform(np.zeros(3), rot_rpy(*BASE_RPY))
-    steps = [transform([e['x'], e['y'], e['z']], rot_rpy(e['roll'], e['pitch'], e['yaw']))
+    start = k.mount @ transform(np.zeros(3), rpy_rad_to_matrix(*BASE_RPY))
+    steps = [transform([e['x'], e['y'], e['z']],
+                       rpy_rad_to_matrix(e['roll'], e['pitch'], e['yaw']))
              for e in (k.kinematics[key] for _, key in UR_JOINTS)]
     ball = np.append(k.ball_mm / 1000.0, 1.0)
     for i, row in enumerate(q):

@@ -35,7 +35,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..errors import RvcalError
+from ..errors import VerifyError
 from ..estimation.estimator import NoiseFit
 from ..estimation.verify import figures
 from ..measurement import measurement_of
@@ -49,10 +49,6 @@ PLACEMENT_GROUPS = ('pivot', 'bar', 'length0')
 REREGISTER = ('re-registering a calibration to a new placement is not yet available '
               '(issue "A second robot, as its URDF draws it"): verify on sessions of the '
               'calibration\'s own placement')
-
-
-class VerifyError(RvcalError):
-    """A result or a session that cannot be verified (the message says why)."""
 
 
 class Verifier:

@@ -20,7 +20,8 @@ import numpy as np
 from ..estimation.accuracy import distance_rows
 from ..estimation.residual import pose_sigma, residual
 from ..measurement import measurement_of
-from ..model import Model, ModelError, model_from_dict
+from ..model import Model, model_from_dict
+from ..errors import ModelError
 
 CANDIDATE_POSES = 160             # reachable sample per candidate placement
 WORKSPACE_POSES = 240             # default workspace: this many poses over the candidates

@@ -42,14 +42,13 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ..errors import RvcalError
+from ..errors import ModelError, RvcalError
 from ..estimation.residual import weighted
 from ..measurement import measurement_of
-from ..model import Model, ModelError, model_from_dict
-from .criteria import (CANDIDATE_POSES, NULL_RTOL, WORKSPACE_POSES, Candidate,  # noqa: F401
-                       DistanceCriterion, QuantityCriterion, assemble, candidate_rows,
-                       captured_blocks, design_rms, distance_rms, pivot_fields,
-                       placement_model, robot_names)
+from ..model import Model, model_from_dict
+from .criteria import (CANDIDATE_POSES, WORKSPACE_POSES, Candidate, DistanceCriterion,
+                       QuantityCriterion, assemble, candidate_rows, captured_blocks,
+                       distance_rms, pivot_fields, robot_names)
 from .grid import pivot_grid
 from .reachable import sample_placements, sample_reachable
 

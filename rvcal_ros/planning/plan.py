@@ -40,11 +40,10 @@ from ..estimation.calibrate import cramer_rao_std
 from ..estimation.identifiability import analyse
 from ..measurement import measurement_of
 from ..model.kinematics import forward
-from ..model import Model, ModelError
+from ..model import Model
+from ..errors import ModelError
 from .criteria import DistanceCriterion, design_rms
 from .grid import grid_values, pivot_grid
-from .posefiles import (pose_set_to_yaml, read_pose_set, read_setup_poses,  # noqa: F401
-                        read_workspace, write_pose_set, write_setup_poses)
 from .reachable import Loop, feasible, sample_placements, sample_reachable
 from ..estimation.residual import Weights, pose_sigma, project_to_loop, residual, rows
 

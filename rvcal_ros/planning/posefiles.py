@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..model import Model, ModelError
+from ..model import Model
+from ..errors import ModelError
 from ..yamlfile import dump_yaml, load_yaml
 
 

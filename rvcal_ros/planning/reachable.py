@@ -41,7 +41,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..measurement import measurement_of
-from ..model import Cup, Model, ModelError
+from ..model import Cup, Model
+from ..errors import ModelError
 from ..model.kinematics import forward
 
 TOL_MM = 1e-6              # loop closure a reachable pose has

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import RvcalError
+from ..errors import RvcalError, UnsortedStream
 from ..model.conventions import M_TO_MM
 from ..model.kinematics import DEG
 
@@ -251,10 +251,6 @@ def _window_range(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
 
 
 # ============================================================================ streaming
-class UnsortedStream(RvcalError):
-    """Samples fed out of time order (the caller falls back to the whole-array path)."""
-
-
 class StillExtractor:
     """
     :func:`extract_poses` over a stream fed in blocks.

@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import RvcalError
+from ..errors import InstrumentRefusal
 from .window import GAP_FRACTION, MIN_SAMPLES, duration, inconsistent_steps
 
 RANGE = 'sensor_msgs/msg/Range'
@@ -55,15 +55,6 @@ MEASUREMENTS_TOPIC = 'measurements'     # relative: /rvcal/measurements by defau
 M_TO_MM = 1000.0
 DEFAULT_STILL_MM = 0.5          # measurement_still_mm, as the offline reader's default
 ROLES = ('calibrate', 'verify')
-
-
-class InstrumentRefusal(RvcalError):
-    """No usable instrument window; ``wait``: waiting may help (data coming in)."""
-
-    def __init__(self, message: str, wait: bool = False, reason: str = ''):
-        super().__init__(message)
-        self.wait = wait
-        self.reason = reason      # missing | stale | stamps | gap | few | moved
 
 
 @dataclass

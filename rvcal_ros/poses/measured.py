@@ -27,7 +27,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..bag import SessionError
+from ..errors import SessionError
 from ..bag.measurements import MEASUREMENTS_TOPIC, read_measurements, stream_topic
 from ..measurement import measurement_of
 from ..model import Model

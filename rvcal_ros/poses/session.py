@@ -27,11 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..bag import OpenedSession, SessionError, open_session, read_captured_poses, read_joint_states
+from ..bag import OpenedSession, open_session, read_captured_poses, read_joint_states
+from ..errors import SessionError, UnsortedStream
 from ..bag.captured import recorded_session
 from ..bag.joint_states import JointReader, damaged_note
 from ..model import Model
-from .extract import StillExtractor, StillnessProbe, StillParams, UnsortedStream, extract_poses
+from .extract import StillExtractor, StillnessProbe, StillParams, extract_poses
 
 
 @dataclass

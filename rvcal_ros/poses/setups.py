@@ -24,12 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import RvcalError
+from ..errors import SetupError
 from ..model import Model
-
-
-class SetupError(RvcalError):
-    """Poses and setups that do not fit the model (the message says which)."""
 
 
 def recorded_setups(session, poses) -> list[str] | None:
@@ -41,7 +37,8 @@ def recorded_setups(session, poses) -> list[str] | None:
     :class:`~rvcal_ros.poses.session.SessionPoses` (captured ones carry their setups).
     """
     from ..bag import EVENTS_TOPIC, iter_messages
-    from ..bag.cdr import CdrError, decode_string
+    from ..bag.cdr import decode_string
+    from ..errors import CdrError
     n_poses = len(poses.q)
     if poses.source == 'captured':
         names = list(poses.setups or [])

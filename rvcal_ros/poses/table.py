@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import RvcalError
+from ..errors import TableError
 from ..measurement import measurement_of
 from ..model import Model
 
@@ -46,10 +46,6 @@ ROLE_COLUMN = 'role'
 ROLES = ('calibrate', 'verify')
 # the table's column names of each instrument's values, in the order of kind.value_names
 VALUE_COLUMNS = {'ballbar': (), 'distance': ('distance',), 'point': ('x', 'y', 'z')}
-
-
-class TableError(RvcalError):
-    """A pose table that cannot be read for the model (the message says where)."""
 
 
 def is_table(path) -> bool:

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import RvcalError
+from ..errors import WindowRefusal
 from .extract import window_motion
 
 # A stamp may run ahead of its receive time by this much more than the least lag before
@@ -48,14 +48,6 @@ JUMP_SLACK_NS = 250_000_000
 GAP_FRACTION = 0.5              # the longest gap in a window, as a fraction of it
 MIN_SAMPLES = 3                 # samples a window must hold
 RECENT_NS = 1_000_000_000       # at least this much receive time describes the stamps
-
-
-class WindowRefusal(RvcalError):
-    """No still window; ``wait``: waiting may help (the arm moving, data coming in)."""
-
-    def __init__(self, message: str, wait: bool = False):
-        super().__init__(message)
-        self.wait = wait
 
 
 @dataclass

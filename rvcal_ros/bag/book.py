@@ -4,7 +4,7 @@ The session's pose list from pose messages and capture/discard/reset events.
 One rule for the live calibrator (messages on two topics, in whatever order DDS
 delivers them) and for a recorded session (messages in log order).
 
-Events with a ``"session"`` (the recorder's protocol, see the project's interfaces):
+Events with a ``"session"`` (the recorder's protocol, docs/ros-interface.md):
 
 * every session keeps its own list: ``capture`` appends a slot, ``discard`` with
   ``"index": i`` removes position i of that session's list (no index: the last one),

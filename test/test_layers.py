@@ -1,0 +1,125 @@
+"""
+The package's layers hold: no import cycle among rvcal_ros's first-level packages.
+
+Every import counts, those deferred into a function body too (an import moved inside a
+function hides a cycle, it does not break it). A first-level package may import only
+the packages of a lower layer.
+"""
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1] / 'rvcal_ros'
+
+# lowest first; a package imports only packages of lower layers (none of its own layer)
+LAYERS = [
+    {'errors', 'geometry', 'yamlfile', 'joint_check'},
+    {'bag'},
+    {'model'},
+    {'measurement'},
+    {'estimation'},
+    {'poses', 'planning'},
+    {'output'},
+    {'compensation', 'simulate'},
+    {'nodes'},
+    {'cli'},
+]
+
+
+def _first_level(dotted: str) -> str | None:
+    parts = dotted.split('.')
+    return parts[1] if parts[0] == 'rvcal_ros' and len(parts) > 1 else None
+
+
+def import_edges(root: Path = ROOT) -> dict[str, set[str]]:
+    """Return {package: {packages it imports}} over every import of every file."""
+    edges: dict[str, set[str]] = {}
+    for f in sorted(root.rglob('*.py')):
+        rel = f.relative_to(root.parent).with_suffix('')
+        mod = list(rel.parts)
+        package = mod[:-1]                 # what a relative import's first dot names
+        src = mod[1] if len(mod) > 1 else None
+        if src is None or src == '__init__':
+            continue
+        for node in ast.walk(ast.parse(f.read_text())):
+            targets = []
+            if isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = package[:len(package) - (node.level - 1)]
+                    targets.append('.'.join(base + ([node.module] if node.module else [])))
+                else:
+                    targets.append(node.module or '')
+            elif isinstance(node, ast.Import):
+                targets += [a.name for a in node.names]
+            for t in targets:
+                dst = _first_level(t)
+                if dst is not None and dst != src:
+                    edges.setdefault(src, set()).add(dst)
+    return edges
+
+
+def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
+    """Return the strongly connected components of more than one package (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(edges.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(edges):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_cycle_finder_sees_a_deferred_import(tmp_path):
+    pkg = tmp_path / 'rvcal_ros'
+    for name, body in (('a', 'from ..b import x\n'),
+                       ('b', 'def f():\n    from ..a.m import y\n')):
+        (pkg / name).mkdir(parents=True)
+        (pkg / name / '__init__.py').write_text(body)
+    (pkg / 'a' / 'm.py').write_text('y = 1\n')
+    assert cycles(import_edges(pkg)) == [['a', 'b']]
+
+
+def test_no_package_cycles():
+    assert cycles(import_edges()) == []
+
+
+def test_every_import_goes_down_the_layers():
+    rank = {p: i for i, layer in enumerate(LAYERS) for p in layer}
+    packages = {p.stem if p.is_file() else p.name for p in ROOT.iterdir()
+                if (p.suffix == '.py' and p.name != '__init__.py')
+                or (p.is_dir() and (p / '__init__.py').is_file())}
+    assert packages == set(rank), 'a first-level package without a layer'
+    wrong = sorted(f'{a} -> {b}' for a, bs in import_edges().items() for b in bs
+                   if rank[b] >= rank[a])
+    assert wrong == []
+
+
+def test_the_model_file_keys_are_the_measurement_types():
+    from rvcal_ros.measurement import TYPES
+    from rvcal_ros.model import INSTRUMENT_KEYS
+    assert list(TYPES) == list(INSTRUMENT_KEYS)
+    for name, t in TYPES.items():
+        assert (t.model_keys, t.slots, t.needs_sigma) == tuple(INSTRUMENT_KEYS[name])
