@@ -123,3 +123,55 @@ def test_the_model_file_keys_are_the_measurement_types():
     assert list(TYPES) == list(INSTRUMENT_KEYS)
     for name, t in TYPES.items():
         assert (t.model_keys, t.slots, t.needs_sigma) == tuple(INSTRUMENT_KEYS[name])
+
+
+def test_every_bad_input_class_is_in_the_errors_module():
+    """One module holds the tree; a module of its own never defines an RvcalError."""
+    found = []
+    for f in sorted(ROOT.rglob('*.py')):
+        if f == ROOT / 'errors.py':
+            continue
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ClassDef):
+                bases = {getattr(b, 'id', getattr(b, 'attr', '')) for b in node.bases}
+                if any(b.endswith('Error') or b in ('Exception', 'RvcalError') for b in bases) \
+                        and not _private_signal(node):
+                    found.append(f'{f.relative_to(ROOT)}: {node.name}')
+    assert found == []
+
+
+# signals between two functions of one module, not bad input: they stay with the module
+PRIVATE_SIGNALS = {'SessionLogDown', 'BadBlock', '_Cut', 'Refusal', 'DemoFailure', 'NoAnswer'}
+
+
+def _private_signal(node) -> bool:
+    return node.name in PRIVATE_SIGNALS and all(
+        getattr(b, 'id', '') == 'Exception' or getattr(b, 'id', '') == 'RuntimeError'
+        for b in node.bases)
+
+
+def test_the_errors_tree_is_bad_input_throughout():
+    import inspect
+
+    from rvcal_ros import errors
+    classes = [c for _, c in inspect.getmembers(errors, inspect.isclass)
+               if c.__module__ == errors.__name__]
+    assert all(issubclass(c, errors.RvcalError) for c in classes)
+    assert not issubclass(errors.SimulationError, ValueError)    # the rule, kept
+    assert len(classes) <= 21
+
+
+def test_one_rpy_in_two_units():
+    import math
+
+    import numpy as np
+
+    from rvcal_ros import geometry as G
+    rng = np.random.default_rng(3)
+    for rpy_deg in rng.uniform([-180, -89, -180], [180, 89, 180], size=(50, 3)):
+        R = G.rpy_deg_to_matrix(*rpy_deg)
+        assert np.array_equal(R, G.rpy_rad_to_matrix(*(math.radians(a) for a in rpy_deg)))
+        assert np.allclose(G.matrix_to_rpy_deg(R), rpy_deg, atol=1e-9)
+        assert np.allclose(np.degrees(G.matrix_to_rpy_rad(R)), rpy_deg, atol=1e-9)
+        v = G.matrix_to_rotvec(R[None])[0]
+        assert math.isclose(np.linalg.norm(v), math.acos((np.trace(R) - 1) / 2), abs_tol=1e-7)
