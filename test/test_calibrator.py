@@ -727,7 +727,7 @@ def _book_calls(n: int, model) -> tuple[int, int]:
     """
     Count the calls the pose book makes taking n poses and their events, then its list.
 
-    Every function of rvcal_ros.poses.book is counted (sys.setprofile), in process: the
+    Every function of rvcal_ros.bag.book is counted (sys.setprofile), in process: the
     work per message the calibrator does before any status is computed, and the work of
     one snapshot (what one status computation starts from).
     """

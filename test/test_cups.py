@@ -13,9 +13,11 @@ from rvcal_ros.cli import main as cli_main
 from rvcal_ros.estimation.residual import residual
 from rvcal_ros.model import Cup, ModelError, load_model, model_from_dict
 from rvcal_ros.planning import plan, posefiles
-from rvcal_ros.planning.reachable import (cup_tilt_components, cup_usage, cup_usages,
-                                          feasible, reachable_fraction, sample_reachable)
+from rvcal_ros.planning.reachable import (cup_tilt_components, cup_usage, feasible,
+                                          sample_reachable)
 from rvcal_ros.simulate import simulate_session
+
+from plan_helpers import cup_usages, reachable_fraction
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / 'config' / 'rv3aj_paper.yaml'

@@ -26,6 +26,8 @@ from rvcal_ros.planning.placements import advise_next
 from rvcal_ros.planning.reachable import sample_reachable
 from rvcal_ros.simulate import simulate_session
 
+from plan_helpers import log_det
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / 'config'
 BASES = {'paper': 'rv3aj_paper.yaml', 'six': 'ur_like_6axis.yaml', 'ur5e': 'ur5e.yaml',
@@ -452,8 +454,8 @@ def test_planning_and_guidance_with_three_rows_per_pose():
     assert cand.rows.shape[1] == 3
     chosen = cand.q[plan.d_optimal(m, cand, 15)]
     random = cand.q[rng.choice(len(cand.q), 15, replace=False)]
-    assert (plan.log_det(m, chosen, cand.names, cand.scale)
-            > plan.log_det(m, random, cand.names, cand.scale) + 1.0)
+    assert (log_det(m, chosen, cand.names, cand.scale)
+            > log_det(m, random, cand.names, cand.scale) + 1.0)
     nxt = plan.next_targets(m, chosen[:5], 2, candidates=cand)
     assert nxt.shape == (2, m.n_joints)
     adv = advise_next(m, chosen, k=10, rng=np.random.default_rng(0))

@@ -13,6 +13,8 @@ from rvcal_ros.model import ModelError, load_model
 from rvcal_ros.planning.reachable import sample_reachable
 from rvcal_ros.estimation.residual import residual
 
+from plan_helpers import log_det
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / 'config' / 'rv3aj_paper.yaml'
 UR = ROOT / 'config' / 'ur_like_6axis.yaml'
@@ -74,10 +76,10 @@ def test_d_optimal_beats_random(paper, paper_cands):
     idx = plan.d_optimal(paper, paper_cands, n)
     assert len(set(idx.tolist())) == n
     names, scale = paper_cands.names, paper_cands.scale
-    best = plan.log_det(paper, paper_cands.q[idx], names, scale)
+    best = log_det(paper, paper_cands.q[idx], names, scale)
     rng = np.random.default_rng(5)
-    rand = [plan.log_det(paper, paper_cands.q[rng.choice(len(paper_cands.q), n, False)],
-                         names, scale) for _ in range(30)]
+    rand = [log_det(paper, paper_cands.q[rng.choice(len(paper_cands.q), n, False)],
+                    names, scale) for _ in range(30)]
     assert best > max(rand)
 
 

@@ -426,13 +426,6 @@ def _ridge(p: int) -> np.ndarray:
     return 1e-6 * np.eye(p)
 
 
-def log_det(model: Model, q: np.ndarray, names: list[str], scale: np.ndarray) -> float:
-    """Return the log det of the weighted, column-scaled information matrix of poses q."""
-    A = _rows(model, q, names, scale)
-    A = A.reshape(-1, A.shape[-1])
-    return float(np.linalg.slogdet(A.T @ A + _ridge(len(names)))[1])
-
-
 def d_optimal(model: Model, candidates_q, n: int, start: np.ndarray | None = None
               ) -> np.ndarray:
     """

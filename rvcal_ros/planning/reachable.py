@@ -119,14 +119,6 @@ class Loop:
         return out
 
 
-def cup_usages(model: Model, q: np.ndarray, vector: np.ndarray | None = None,
-               setup: int = 0) -> dict[str, np.ndarray]:
-    """Per cup of `setup`, (N,) the share of its limit each pose uses (<= 1: inside)."""
-    vec = model.vector if vector is None else vector
-    kin = forward(model, np.atleast_2d(q), jacobians=False, vector=vec)
-    return Loop.of(model, setup, vec).usages(kin.E, kin.R_end)
-
-
 def _within_limits(model: Model, q: np.ndarray) -> np.ndarray:
     lim = model.q_limits
     return np.all((q >= lim[:, 0]) & (q <= lim[:, 1]), axis=1)
@@ -413,20 +405,3 @@ def sample_placements(model: Model, pivots: np.ndarray, bars: np.ndarray, n: int
     for k in range(P):
         out[k] = walked[start_owner == k]
     return out
-
-
-def reachable_fraction(model: Model, rng: np.random.Generator, n: int = 2000,
-                       setup: int = 0, vector: np.ndarray | None = None) -> float:
-    """
-    Return the share of uniform joint-space draws that become reachable poses.
-
-    Reachable once the least-motion projection onto the sphere has moved them: how tight
-    the cups are (the walk does not need it to be large).
-    """
-    from ..estimation.residual import project_to_loop
-    if not measurement_of(model).closed_loop:
-        return 1.0
-    lim = model.q_limits
-    q = rng.uniform(lim[:, 0], lim[:, 1], size=(n, model.n_joints))
-    q = project_to_loop(model, q, vector, iters=12, setup=np.full(n, setup))
-    return float(np.mean(feasible(model, q, vector, setup=setup)))

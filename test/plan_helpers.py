@@ -1,0 +1,37 @@
+"""Measures of a plan the tests judge the planner by (the planner needs none of them)."""
+import numpy as np
+
+from rvcal_ros.estimation.residual import project_to_loop
+from rvcal_ros.measurement import measurement_of
+from rvcal_ros.model.kinematics import forward
+from rvcal_ros.planning import plan
+from rvcal_ros.planning.reachable import Loop, feasible
+
+
+def log_det(model, q, names, scale) -> float:
+    """Return the log det of the weighted, column-scaled information matrix of poses q."""
+    A = plan._rows(model, q, names, scale)
+    A = A.reshape(-1, A.shape[-1])
+    return float(np.linalg.slogdet(A.T @ A + plan._ridge(len(names)))[1])
+
+
+def cup_usages(model, q, vector=None, setup: int = 0) -> dict:
+    """Per cup of `setup`, (N,) the share of its limit each pose uses (<= 1: inside)."""
+    vec = model.vector if vector is None else vector
+    kin = forward(model, np.atleast_2d(q), jacobians=False, vector=vec)
+    return Loop.of(model, setup, vec).usages(kin.E, kin.R_end)
+
+
+def reachable_fraction(model, rng, n: int = 2000, setup: int = 0, vector=None) -> float:
+    """
+    Return the share of uniform joint-space draws that become reachable poses.
+
+    Reachable once the least-motion projection onto the sphere has moved them: how tight
+    the cups are (the walk does not need it to be large).
+    """
+    if not measurement_of(model).closed_loop:
+        return 1.0
+    lim = model.q_limits
+    q = rng.uniform(lim[:, 0], lim[:, 1], size=(n, model.n_joints))
+    q = project_to_loop(model, q, vector, iters=12, setup=np.full(n, setup))
+    return float(np.mean(feasible(model, q, vector, setup=setup)))
