@@ -92,6 +92,34 @@ def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
+def module_edges(root: Path = ROOT) -> dict[str, set[str]]:
+    """Return {module: {modules of the package it imports}}, deferred imports included."""
+    mods = {}
+    for f in root.rglob('*.py'):
+        parts = list(f.relative_to(root.parent).with_suffix('').parts)
+        mods['.'.join(parts[:-1] if parts[-1] == '__init__' else parts)] = f
+    edges: dict[str, set[str]] = {}
+    for m, f in mods.items():
+        package = m.split('.') if f.name == '__init__.py' else m.split('.')[:-1]
+        for node in ast.walk(ast.parse(f.read_text())):
+            targets = []
+            if isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = package[:len(package) - (node.level - 1)]
+                    t = '.'.join(base + ([node.module] if node.module else []))
+                else:
+                    t = node.module or ''
+                targets += [t] + [f'{t}.{a.name}' for a in node.names]
+            elif isinstance(node, ast.Import):
+                targets += [a.name for a in node.names]
+            for t in targets:
+                # a package's __init__ gathering its own modules is not a cycle
+                if t in mods and t != m and not (f.name == '__init__.py'
+                                                 and t.startswith(m + '.')):
+                    edges.setdefault(m, set()).add(t)
+    return edges
+
+
 def test_the_cycle_finder_sees_a_deferred_import(tmp_path):
     pkg = tmp_path / 'rvcal_ros'
     for name, body in (('a', 'from ..b import x\n'),
@@ -104,6 +132,11 @@ def test_the_cycle_finder_sees_a_deferred_import(tmp_path):
 
 def test_no_package_cycles():
     assert cycles(import_edges()) == []
+
+
+def test_no_module_cycles():
+    """Within a package too: no two modules that import each other, however deferred."""
+    assert cycles(module_edges()) == []
 
 
 def test_every_import_goes_down_the_layers():

@@ -46,6 +46,7 @@ from ..model import Model
 from .estimator import Estimator, NoiseFit, estimator_for, f_to_z, noise_fit, t_to_z
 from .identifiability import Identifiability, analyse, generic_rank
 from .residual import rows, setup_index
+from .selection import select
 from .solver import gauss_newton, levenberg_marquardt
 
 DEFAULT_OUTLIER_Z = 4.5
@@ -322,8 +323,7 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None,
     first = sol if sol is not None and sol.converged else None   # the plain fit of `used`
     if auto:
         first = None
-        from .selection import select
-        chosen, selection = select(model, q, used, names, S, V, opts)
+        chosen, selection = select(model, q, used, names, S, V, opts, fit, fit_with_noise)
         est, x0c = chosen.est, chosen.x0
         if set(chosen.names) != set(names):          # compliance left out by the choice
             ident.held = ident.held + [m for m in names if m not in chosen.names]

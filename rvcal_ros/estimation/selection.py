@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import CalibrationError
 from .estimator import Estimator, estimator_for
 from .residual import rows
 
@@ -65,14 +66,15 @@ def _rms_norm(r: np.ndarray) -> float:
 
 
 def select(model, q: np.ndarray, used: np.ndarray, names: list[str], S: np.ndarray, V,
-           opts) -> tuple[Candidate, dict]:
+           opts, fit, fit_with_noise) -> tuple[Candidate, dict]:
     """
     Choose what to estimate from the poses ``used`` by cross-validation.
 
-    Returns the chosen candidate (its names, estimator and fit on every used pose) and
-    the result's ``selection`` record.
+    ``fit`` and ``fit_with_noise`` are the calibration's own fits
+    (:func:`rvcal_ros.estimation.calibrate.fit`, ``fit_with_noise``: the calibration
+    calls this module, so it hands them in). Returns the chosen candidate (its names,
+    estimator and fit on every used pose) and the result's ``selection`` record.
     """
-    from .calibrate import fit, fit_with_noise
     used = np.asarray(used, dtype=int)
     K = max(int(opts.folds), 2)
     fold = used % K
@@ -111,7 +113,6 @@ def select(model, q: np.ndarray, used: np.ndarray, names: list[str], S: np.ndarr
         c.cv_rms_mm = math.sqrt(total / count) if count and math.isfinite(total) else math.inf
     fitted = [c for c in cands if c.x0 is not None]
     if not fitted:
-        from ..errors import CalibrationError
         raise CalibrationError('no candidate of the model selection could be fitted (every '
                                'fit failed to converge); nothing calibrated')
     if len(cands) == 1:

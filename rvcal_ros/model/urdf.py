@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import UrdfError
+from ..errors import TextError, UrdfError
 from ..geometry import matrix_to_rpy_rad, rpy_rad_to_matrix
 from .conventions import ROTATION
 from .robot import Model, model_from_dict
@@ -545,7 +545,7 @@ class _Patch:
         self.elements = [el for el in doc.root.iter() if isinstance(el.tag, str)]
         try:
             self.tags = urdf_text.locate(self.scan, self.elements)
-        except urdf_text.TextError as e:
+        except TextError as e:
             raise UrdfError(f'{doc.source}: {e}') from None
         self.nl = urdf_text.line_ending(text)
         root_tag = self.tags[doc.root]
@@ -629,7 +629,7 @@ class _Patch:
     def result(self) -> str:
         try:
             return self.t.apply(self.text, self.edits)
-        except self.t.TextError as e:
+        except TextError as e:
             raise UrdfError(f'{self.doc.source}: {e}') from None
 
 
