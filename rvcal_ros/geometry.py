@@ -1,5 +1,5 @@
 """
-Rotations, one module: roll-pitch-yaw and rotation vectors, the unit in every name.
+Rotations, one module: roll-pitch-yaw, axis-angle, rotation vectors; the unit in every name.
 
 rpy is URDF's: fixed axes X, then Y, then Z, R = Rz(yaw) Ry(pitch) Rx(roll). A model
 file gives angles in degrees (a point instrument's sensor frame), a URDF in radians.
@@ -30,6 +30,22 @@ def rpy_rad_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
 def rpy_deg_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Return R = Rz(yaw) Ry(pitch) Rx(roll), angles in degrees."""
     return rpy_rad_to_matrix(math.radians(roll), math.radians(pitch), math.radians(yaw))
+
+
+def axis_angle_rad_to_matrix(axis, angle: float) -> np.ndarray:
+    """Return the rotation by ``angle`` (rad) about ``axis`` (any length; Rodrigues)."""
+    a = np.asarray(axis, dtype=float)
+    a = a / np.linalg.norm(a)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * (K @ K)
+
+
+def transform(xyz, R) -> np.ndarray:
+    """Return the 4x4 homogeneous transform of a translation xyz and a rotation R."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = xyz
+    return T
 
 
 def matrix_to_rpy_rad(R: np.ndarray) -> tuple[float, float, float]:

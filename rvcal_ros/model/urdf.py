@@ -43,7 +43,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import TextError, UrdfError
-from ..geometry import matrix_to_rpy_rad, rpy_rad_to_matrix
+from ..geometry import (axis_angle_rad_to_matrix, matrix_to_rpy_rad, rpy_rad_to_matrix,
+                        transform)
 from .conventions import ROTATION
 from .robot import Model, model_from_dict
 
@@ -53,21 +54,6 @@ M_TO_MM = 1000.0
 DIGITS = 12                       # decimals written: 1e-12 m, 1e-12 rad
 SAME_POS_M = 1e-11                # an origin this close to the template's is left as is
 SAME_ROT_RAD = 1e-11
-
-
-# ===================================================================== small geometry
-def rot_axis(axis, angle: float) -> np.ndarray:
-    a = np.asarray(axis, dtype=float)
-    a = a / np.linalg.norm(a)
-    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * (K @ K)
-
-
-def transform(xyz, R) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = xyz
-    return T
 
 
 def _num(x: float) -> str:
@@ -482,7 +468,7 @@ def joint_origins(model: Model) -> list[tuple[str, np.ndarray]]:
             if cj.prismatic:
                 M = transform(np.asarray(cj.axis) * off / M_TO_MM, np.eye(3))
             else:
-                M = transform(np.zeros(3), rot_axis(cj.axis, math.radians(off)))
+                M = transform(np.zeros(3), axis_angle_rad_to_matrix(cj.axis, math.radians(off)))
             T = T @ M
         out.append((cj.name, T))
     return out
@@ -738,7 +724,7 @@ def _check_frame_name(name: str) -> None:
 def _step_matrix(kind: str, axis: np.ndarray, value: float) -> np.ndarray:
     """4x4 of one elementary step: value in rad (rotation) or m (translation)."""
     if kind == ROTATION:
-        return transform(np.zeros(3), rot_axis(axis, value))
+        return transform(np.zeros(3), axis_angle_rad_to_matrix(axis, value))
     return transform(axis * value, np.eye(3))
 
 

@@ -50,8 +50,8 @@ import numpy as np
 from ..errors import UrKinematicsError
 from ..model import Model
 from ..model.kinematics import forward
-from ..geometry import matrix_to_rpy_rad_near, rpy_rad_to_matrix
-from ..model.urdf import joint_origins, transform
+from ..geometry import matrix_to_rpy_rad_near, rpy_rad_to_matrix, transform
+from ..model.urdf import joint_origins
 from ..yamlfile import dump_yaml, load_yaml
 
 # (URDF joint of ur_macro.xacro, key of the kinematics file), chain order
