@@ -1,18 +1,23 @@
 """Measures of a plan the tests judge the planner by (the planner needs none of them)."""
 import numpy as np
 
-from rvcal_ros.estimation.residual import project_to_loop
+from rvcal_ros.estimation.residual import Weights, project_to_loop, rows
 from rvcal_ros.measurement import measurement_of
 from rvcal_ros.model.kinematics import forward
-from rvcal_ros.planning import plan
 from rvcal_ros.planning.reachable import Loop, feasible
 
 
 def log_det(model, q, names, scale) -> float:
-    """Return the log det of the weighted, column-scaled information matrix of poses q."""
-    A = plan._rows(model, q, names, scale)
-    A = A.reshape(-1, A.shape[-1])
-    return float(np.linalg.slogdet(A.T @ A + plan._ridge(len(names)))[1])
+    """
+    Return the log det of the weighted, column-scaled information matrix of poses q.
+
+    What the D-optimal planner maximises, computed here from the rows and their noise
+    weights (plus the planner's ridge of 1e-6 on the diagonal).
+    """
+    idx = model.layout.indices(names)
+    res = rows(model, q)
+    A = Weights(model, res.dr_dq).J(res.dr_dp[:, :, idx]).reshape(-1, len(idx)) / scale
+    return float(np.linalg.slogdet(A.T @ A + 1e-6 * np.eye(len(idx)))[1])
 
 
 def cup_usages(model, q, vector=None, setup: int = 0) -> dict:

@@ -26,12 +26,14 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
-from std_srvs.srv import Trigger
 
 from rvcal_ros.bag import iter_messages, read_captured_poses, repair
 from rvcal_ros.nodes.common import QOS_LATCHED, QOS_STATUS, QOS_STREAM
 from ros_helpers import (MODEL, REPO, JointFeeder, RosClient, delivered, node_command,
                          node_log, ros_env, start_node, stop, wait_stale)
+
+# starts node processes: one worker, one at a time (docs/testing.md)
+pytestmark = pytest.mark.live
 
 WINDOW = 0.3
 POSE = {'J1': 10.0, 'J2': 20.0, 'J3': 30.0, 'J4': -15.0, 'J5': 5.5}
@@ -128,6 +130,10 @@ def test_capture_before_any_data_is_refused(tmp_path):
 
 
 def test_still_pose_is_captured_as_the_average(rig):
+    # a reliable driver is subscribed reliable: a busy recorder drops none of its samples
+    assert [i.qos_profile.reliability for i in
+            rig.c.node.get_subscriptions_info_by_topic('/joint_states')] == \
+        [ReliabilityPolicy.RELIABLE]
     still(rig)
     before = len(rig.poses)
     r = capture(rig)
@@ -377,7 +383,7 @@ def test_settle_wait_sigkill_repair_and_restart(rig, tmp_path):
         # moving when asked: the capture waits until the arm settles
         rig.feeder.q_deg = lambda t: {**POSE, 'J1': 10.0 + 5.0 * (t % 10)}
         delivered(c, rig.feeder, 0.5)
-        future = c._clients['/rvcal/capture'].call_async(Trigger.Request())
+        future = c.call_async('/rvcal/capture')
         c.spin_for(0.5)
         assert not future.done(), future.result().message
         rig.feeder.q_deg = dict(POSE)
@@ -1037,10 +1043,9 @@ def test_a_burst_of_waiting_captures_does_not_starve_the_other_services(tmp_path
             client = parameters(c, f'{ns}/recorder')
             feeder.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            cap = c._clients[f'{ns}/capture']      # each waits its still_timeout_s
-            futures = [cap.call_async(Trigger.Request()) for _ in range(200)]
+            futures = c.call_async(f'{ns}/capture', 200)    # each waits its still_timeout_s
             c.spin_for(0.3)
-            dis = c._clients[f'{ns}/discard_last'].call_async(Trigger.Request())
+            dis = c.call_async(f'{ns}/discard_last')
             r = done(c, dis, 10.0)
             assert r.message == 'no pose to discard', r.message
             pending = sum(not f.done() for f in futures)
@@ -1204,8 +1209,7 @@ def test_sigterm_while_captures_wait_exits_cleanly(tmp_path):
             assert c.wait_for_service(f'{ns}/capture'), node_log(proc)
             feeder.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            cap = c._clients[f'{ns}/capture']
-            futures = [cap.call_async(Trigger.Request()) for _ in range(20)]
+            futures = c.call_async(f'{ns}/capture', 20)
             c.spin_for(1.0)
             assert not any(f.done() for f in futures)
             assert stop(proc, timeout=10.0) == 0, node_log(proc)    # in 10 s, or it raises
@@ -1431,7 +1435,7 @@ def test_a_reset_while_a_capture_waits_refuses_that_capture(tmp_path):
             assert c.wait_for_service(f'{ns}/reset'), node_log(proc)
             feeder.start()
             assert wait_receiving(c, status, f'{ns}/recorder'), node_log(proc)
-            waiting = c._clients[f'{ns}/capture'].call_async(Trigger.Request())
+            waiting = c.call_async(f'{ns}/capture')
             c.spin_for(0.5)
             assert not waiting.done()
             r = c.call_trigger(f'{ns}/reset')
@@ -1537,7 +1541,8 @@ def test_a_best_effort_driver_is_recorded_and_an_unusable_publisher_named(tmp_pa
             deadline = time.monotonic() + 15.0
             while True:
                 r = c.call_trigger(f'{ns}/capture')
-                if 'std_msgs/msg/String' in r.message or time.monotonic() > deadline:
+                # the publishing node's name reaches the graph a little after the topic
+                if 'none usable: /besteffort_' in r.message or time.monotonic() > deadline:
                     break
                 c.spin_for(0.2)
             assert not r.success and r.message.startswith(
@@ -1551,5 +1556,11 @@ def test_a_best_effort_driver_is_recorded_and_an_unusable_publisher_named(tmp_pa
             feeder.start()
             r = capture_until(c, f'{ns}/capture', lambda r: r.success, 20.0)
             assert r.success and r.message.startswith('pose 0'), r.message
+            # subscribed best effort now; reliable before, while every publisher was
+            assert 'subscribed best effort (a publisher offers only best effort)' in \
+                node_log(proc), node_log(proc)
+            assert [i.qos_profile.reliability for i in
+                    c.node.get_subscriptions_info_by_topic(topic)] == \
+                [ReliabilityPolicy.BEST_EFFORT]
             feeder.close()
         assert stop(proc) == 0, node_log(proc)

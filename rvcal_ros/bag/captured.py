@@ -79,7 +79,7 @@ def read_captured_poses(path, joints=None) -> CapturedPoses | None:
     """
     Poses of ``/rvcal/poses`` minus those undone on ``/rvcal/events``; None without poses.
 
-    Events (JSON) apply as :mod:`rvcal_ros.poses.book` says: the same rule as the live
+    Events (JSON) apply as :mod:`rvcal_ros.bag.book` says: the same rule as the live
     calibrator's. ``joints`` None: the names of the first pose that decodes.
     """
     session = open_session(path)
