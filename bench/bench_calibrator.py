@@ -111,7 +111,7 @@ def main() -> int:
                     '("" for none)')
     args, _ = ap.parse_known_args()
     from rvcal_ros.model import load_model
-    from rvcal_ros.reachable import sample_reachable
+    from rvcal_ros.planning.reachable import sample_reachable
     model = load_model(MODEL)
     trees = {'this tree': REPO}
     if args.baseline:

@@ -188,7 +188,7 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
 def _workspace(options: CalibrationOptions, model: Model):
     if not options.workspace:
         return None
-    from .planning.plan import read_workspace
+    from .planning.posefiles import read_workspace
     return read_workspace(options.workspace, model)
 
 

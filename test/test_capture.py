@@ -7,7 +7,8 @@ import pytest
 from rvcal_ros.bag.cdr import encode_joint_state
 from rvcal_ros.bag.joint_states import learn_layout, match_layout, tail_fits
 from rvcal_ros.output.status import ERROR, OK, WARN, recorder_status
-from rvcal_ros.poses.capture import (BATCH_N, CaptureBook, JointIntake, Refusal,
+from rvcal_ros.errors import CaptureRefusal as Refusal
+from rvcal_ros.poses.capture import (BATCH_N, CaptureBook, JointIntake,
                                      capture_reply, rivals_text)
 
 MS = 1_000_000

@@ -127,7 +127,7 @@ class SessionLog:
         Return an event of this session as std_msgs/String bytes (JSON).
 
         ``time_ns``: the caller's clock (the node clock, which follows /clock and may go
-        back); ``wall_ns``, the wall clock, orders sessions (poses.book).
+        back); ``wall_ns``, the wall clock, orders sessions (bag.book).
         """
         return encode_string(json.dumps({'event': kind, 'session': self.session, **fields,
                                          'time_ns': time_ns, 'wall_ns': time.time_ns()}))

@@ -40,12 +40,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import RvcalError
-from ..measurement import MeasurementError, measurement_of
+from ..errors import CalibrationError, MeasurementError
+from ..measurement import measurement_of
 from ..model import Model
 from .estimator import Estimator, NoiseFit, estimator_for, f_to_z, noise_fit, t_to_z
 from .identifiability import Identifiability, analyse, generic_rank
 from .residual import rows, setup_index
+from .selection import select
 from .solver import gauss_newton, levenberg_marquardt
 
 DEFAULT_OUTLIER_Z = 4.5
@@ -69,10 +70,6 @@ PLAUSIBLE_CHANGE = {'angle': 30.0, 'length': 50.0, 'length_fraction': 0.5}
 PINNED_FRACTION = 0.1
 # the groups of the layout that belong to the instrument, not the robot
 INSTRUMENT_GROUPS = ('pivot', 'bar', 'length0', 'frame')
-
-
-class CalibrationError(RvcalError):
-    """The poses cannot be calibrated (too few, nothing identifiable, bad values)."""
 
 
 @dataclass
@@ -122,10 +119,6 @@ class CalibrationResult:
     selection: dict | None = None       # the cross-validated choice, when made
     # residual_before / residual_after: per pose, the row itself (one row per pose) or
     # the norm of its rows (a point: the distance from the measured point)
-
-    @property
-    def rows_per_pose(self) -> int:
-        return measurement_of(self.nominal).k
 
     @property
     def rms_before(self) -> float:
@@ -327,8 +320,7 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None,
     first = sol if sol is not None and sol.converged else None   # the plain fit of `used`
     if auto:
         first = None
-        from .selection import select
-        chosen, selection = select(model, q, used, names, S, V, opts)
+        chosen, selection = select(model, q, used, names, S, V, opts, fit, fit_with_noise)
         est, x0c = chosen.est, chosen.x0
         if set(chosen.names) != set(names):          # compliance left out by the choice
             ident.held = ident.held + [m for m in names if m not in chosen.names]

@@ -17,7 +17,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
-from ..errors import RvcalError
+from ..errors import ParameterError, RvcalError
 
 
 def _rcl_error() -> type:
@@ -70,10 +70,6 @@ QOS_DIAGNOSTICS = QOS_STATUS
 DIAGNOSTICS_TOPIC = '/diagnostics'
 
 NAMESPACE = 'rvcal'
-
-
-class ParameterError(RvcalError):
-    pass
 
 
 # ============================================================================ parameters

@@ -44,8 +44,9 @@ from sensor_msgs.msg import Range
 
 from ..measurement import measurement_of
 from ..poses.instrument import (DEFAULT_STILL_MM, MEASUREMENTS_TOPIC, M_TO_MM,
-                                InstrumentRefusal, InstrumentSamples, InstrumentWindow,
+                                InstrumentSamples, InstrumentWindow,
                                 message_type, pair_by_stamp, wrong_type_problem)
+from ..errors import InstrumentRefusal
 from .common import QOS_LATCHED, Spec
 
 # the instrument's stream: best effort matches reliable and best-effort publishers
@@ -277,7 +278,7 @@ class MeasurementInbox:
         or more measurements of its stamp is a duplicate (its row NaN: the caller skips
         it, as the session reader does).
         """
-        from ..estimation.calibrate import CalibrationError
+        from ..errors import CalibrationError
         while True:
             with self._lock:
                 ms, mv = list(self.stamps), list(self.values)

@@ -40,11 +40,10 @@ from ..estimation.calibrate import cramer_rao_std
 from ..estimation.identifiability import analyse
 from ..measurement import measurement_of
 from ..model.kinematics import forward
-from ..model import Model, ModelError
+from ..model import Model
+from ..errors import ModelError
 from .criteria import DistanceCriterion, design_rms
 from .grid import grid_values, pivot_grid
-from .posefiles import (pose_set_to_yaml, read_pose_set, read_setup_poses,  # noqa: F401
-                        read_workspace, write_pose_set, write_setup_poses)
 from .reachable import Loop, feasible, sample_placements, sample_reachable
 from ..estimation.residual import Weights, pose_sigma, project_to_loop, residual, rows
 
@@ -425,13 +424,6 @@ def greedy_exchange(A: np.ndarray, n: int, M0: np.ndarray, passes: int = 10) -> 
 
 def _ridge(p: int) -> np.ndarray:
     return 1e-6 * np.eye(p)
-
-
-def log_det(model: Model, q: np.ndarray, names: list[str], scale: np.ndarray) -> float:
-    """Return the log det of the weighted, column-scaled information matrix of poses q."""
-    A = _rows(model, q, names, scale)
-    A = A.reshape(-1, A.shape[-1])
-    return float(np.linalg.slogdet(A.T @ A + _ridge(len(names)))[1])
 
 
 def d_optimal(model: Model, candidates_q, n: int, start: np.ndarray | None = None

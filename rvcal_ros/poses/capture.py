@@ -34,9 +34,9 @@ import numpy as np
 from ..bag.cdr import CdrError, encode_joint_state
 from ..bag.joint_states import MessageLayout, learn_layout, match_layout
 from ..bag.session_log import SessionLogDown
-from ..errors import RvcalError
+from ..errors import CaptureRefusal as Refusal    # the capture's refusal
 from ..joint_check import REASONS as JOINT_STATE_REASONS, check_values
-from .book import same_as
+from ..bag.book import same_as
 from .window import StillWindow, WindowRefusal, judge_window
 
 MAX_RATE_HZ = 2000.0          # ring capacity = ring_s * this
@@ -49,14 +49,6 @@ BATCH_NS = 20_000_000         # ... or after this long
 TAIL_NS = 1_000_000_000     # receive time beyond two windows searched for a window's samples
 MAX_LAYOUTS = 8               # name layouts remembered (arm, gripper, ...)
 _STAMP = struct.Struct('<iI')
-
-
-class Refusal(RvcalError):
-    """A capture that cannot be made; ``wait`` when waiting may help (arm moving)."""
-
-    def __init__(self, message: str, wait: bool = False):
-        super().__init__(message)
-        self.wait = wait
 
 
 class Ring:
