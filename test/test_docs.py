@@ -33,6 +33,7 @@ from pathlib import Path
 import pytest
 
 from ros_helpers import REPO, RosClient, ros_env
+from test_readme import shell_commands
 
 SKIP = re.compile(r'<!--\s*docs-test:\s*skip:\s*(.+?)\s*-->')
 COMMAND = re.compile(r'(rvcal(_\w+)?|ros2|make|mkdir)$')
@@ -87,20 +88,8 @@ def command_blocks(text: str) -> list[tuple[int, str | None, list[str]]]:
 
 def join_lines(body: list[str]) -> list[str]:
     """Return the block's commands: continuations joined, comments and [...] parts dropped."""
-    commands, line = [], ''
-    for raw in body:
-        part = raw.split('#', 1)[0].rstrip() if not raw.lstrip().startswith('#') else ''
-        if part.endswith('\\'):
-            line += part[:-1] + ' '
-            continue
-        line += part
-        if line.strip():
-            commands.append(line)
-        line = ''
-    if line.strip():
-        commands.append(line)
     out = []
-    for cmd in commands:
+    for cmd in shell_commands(body):
         while True:                         # optional parts, nested ones too
             shorter = re.sub(r'\[--[^\[\]]*\]', '', cmd)
             if shorter == cmd:

@@ -13,23 +13,14 @@ import re
 import numpy as np
 import yaml
 
-from rvcal_ros.cli import main
 from rvcal_ros.model import load_model
 from rvcal_ros.model.kinematics import forward
 from rvcal_ros.output.result import calibrated_urdf
 from rvcal_ros.output.result import result_models
 
-from conftest import ROOT
+from urdf_helpers import IMPORT, UR5E, run_cli
 
-UR5E = ROOT / 'config' / 'ur5e.urdf'
-IMPORT = ['--base', 'base_link', '--tip', 'tool0', '--ball', '0,0,120', '--pivot',
-          '500,-200,80', '--bar', '400']
-
-
-def run(argv, capsys):
-    rc = main(argv)
-    out, err = capsys.readouterr()
-    return rc, out, err
+run = run_cli
 
 
 def _bar_rms(model, q, pivot, bar):

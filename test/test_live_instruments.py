@@ -386,8 +386,11 @@ def test_the_session_log_keeps_the_stream_and_the_captures(rig):
     stream = [deserialize_message(d, PointStamped)
               for _, _, _, _, d in iter_messages(session, [POINT_TOPIC])]
     # the stream as received (re-referenced for a while), the captures in one frame: the
-    # log calibrates offline, each capture's frame kept in its event
+    # offline reader takes the log (no "two frames" refusal), each capture's frame kept in
+    # its event; a table of it, through the reader calibrate uses (too few poses to fit)
     assert {m.header.frame_id for m in stream} == {'tracker', 'tracker_re'}
     assert {e['measurement']['frame_id'] for e in rig.captures()} == {'tracker'}
     from rvcal_ros.cli import main
-    assert main(['calibrate', str(session), '--model', str(rig.model)]) == 0
+    table = rig.tmp / 'captures.csv'
+    assert main(['table', str(session), '--model', str(rig.model), '--out', str(table)]) == 0
+    assert len(table.read_text().splitlines()) == 1 + n

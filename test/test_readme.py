@@ -24,17 +24,23 @@ def readme_commands(text: str) -> list[str]:
     """Return the commands of the marked blocks, in order, continuations joined."""
     blocks = re.findall(re.escape(MARK) + r'\s*```[a-z]*\n(.*?)```', text, flags=re.S)
     assert blocks, f'no block marked {MARK} in the README'
+    return [' '.join(c.split()) for block in blocks for c in shell_commands(block.splitlines())]
+
+
+def shell_commands(lines: list[str]) -> list[str]:
+    """Return the commands of a block's lines: comments dropped, continuations joined."""
     commands, line = [], ''
-    for block in blocks:
-        for raw in block.splitlines():
-            part = raw.split('#', 1)[0].rstrip() if not raw.lstrip().startswith('#') else ''
-            if part.endswith('\\'):
-                line += part[:-1] + ' '
-                continue
-            line += part
-            if line.strip():
-                commands.append(' '.join(line.split()))
-            line = ''
+    for raw in lines:
+        part = raw.split('#', 1)[0].rstrip() if not raw.lstrip().startswith('#') else ''
+        if part.endswith('\\'):
+            line += part[:-1] + ' '
+            continue
+        line += part
+        if line.strip():
+            commands.append(line)
+        line = ''
+    if line.strip():
+        commands.append(line)
     return commands
 
 

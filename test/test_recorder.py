@@ -1404,6 +1404,10 @@ def test_a_negative_stamp_is_logged_and_damages_nothing(tmp_path):
             assert r.success and r.message.startswith('pose 1'), r.message
             feeder.close()
             published = feeder.published + 1
+            # every message received before the stop (a message in flight is not logged)
+            assert c.spin_until(lambda: any(int(v.get('messages_received', 0)) >= published
+                                            for v in statuses(status, f'{ns}/recorder')),
+                                15.0), node_log(proc)
         assert stop(proc) == 0, node_log(proc)
         assert 'a bug' not in node_log(proc), node_log(proc)[-3000:]
         (session,) = (tmp_path / 'rec').iterdir()

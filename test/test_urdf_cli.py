@@ -12,26 +12,17 @@ import numpy as np
 import pytest
 import yaml
 
-from rvcal_ros.cli import main
 from rvcal_ros.model import load_model
 from rvcal_ros.model.kinematics import forward
 from rvcal_ros.planning.reachable import sample_reachable
 
 from conftest import PAPER, ROOT
-from urdf_helpers import joint_xml, library_fk_many, toy_urdf
+from urdf_helpers import IMPORT, UR5E, joint_xml, library_fk_many, run_cli, toy_urdf
 
 # starts node processes: one worker, one at a time (docs/testing.md)
 pytestmark = pytest.mark.live
 
-UR5E = ROOT / 'config' / 'ur5e.urdf'
-IMPORT = ['--base', 'base_link', '--tip', 'tool0', '--ball', '0,0,120', '--pivot',
-          '500,-200,80', '--bar', '400']
-
-
-def run(argv, capsys):
-    rc = main(argv)
-    out, err = capsys.readouterr()
-    return rc, out, err
+run = run_cli
 
 
 def _pair_distances(E):

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from conftest import ROOT
+
 
 def joint_xml(name, kind, parent, child, xyz=(0, 0, 0), rpy=(0, 0, 0), axis=None,
               limits=(-3.0, 3.0), extra=''):
@@ -78,3 +80,17 @@ def library_fk_many(urdf_text: str, base: str, tip: str, names, q, point_m=(0, 0
         T = tm.get_transform(tip, base)
         out.append(T[:3, :3] @ np.asarray(point_m, dtype=float) + T[:3, 3])
     return np.array(out)
+
+
+# the example UR5e and its import arguments (a ball-bar placement), as the CLI tests use them
+UR5E = ROOT / 'config' / 'ur5e.urdf'
+IMPORT = ['--base', 'base_link', '--tip', 'tool0', '--ball', '0,0,120', '--pivot',
+          '500,-200,80', '--bar', '400']
+
+
+def run_cli(argv, capsys):
+    """Return rvcal's exit code, stdout and stderr for ``argv`` (in this process)."""
+    from rvcal_ros.cli import main
+    rc = main(argv)
+    out, err = capsys.readouterr()
+    return rc, out, err
