@@ -331,8 +331,8 @@ def test_verify_several_sessions_pool_into_all(models, sims, tmp_path):
                  str(out)]) == 0
     doc = yaml.safe_load(out.read_text())
     a, b = doc['sessions']
-    assert 'fitted_poses' not in a and b['fitted_poses'] == 40
-    assert doc['all']['fitted_poses'] == 40
+    assert 'fitted_poses' not in a and b['fitted_poses'] == 40 and b['fitted'] is True
+    assert doc['all']['fitted_poses'] == 40 and doc['all']['fitted'] is True
     assert doc['all']['poses'] == a['poses'] + b['poses'] == 65
     pooled = math.sqrt((a['rms_mm'] ** 2 * a['poses'] + b['rms_mm'] ** 2 * b['poses']) / 65)
     assert doc['all']['rms_mm'] == pytest.approx(pooled, abs=1e-4)
