@@ -287,12 +287,8 @@ def status(topic: str, follow: bool, timeout: float, ros_args=(), out=None) -> t
         if not _spin_until(executor, lambda: bool(first), time.monotonic() + timeout):
             return EXIT_NO_ANSWER, (f'no status on {name} within {timeout:g} s (is a node '
                                     f'running, with ROS_DOMAIN_ID={_domain()}?)')
-        from rclpy.executors import ExternalShutdownException
-        try:
-            while follow:               # until Ctrl-C (cmd_status: exit 0)
-                executor.spin_once(timeout_sec=0.5)
-        except ExternalShutdownException:
-            return 0, ''
+        if follow:
+            return _follow(executor)
         # every node publishes its status once a second: a period after the first, each
         # publisher has been heard (a busy node, one still being discovered: 5 s at most)
         _spin_until(executor, lambda: time.monotonic() > first[0] + STATUS_PERIOD_S
@@ -301,6 +297,30 @@ def status(topic: str, follow: bool, timeout: float, ros_args=(), out=None) -> t
         print('\n\n'.join('\n'.join(status_lines(newest[k])) for k in sorted(newest)),
               file=out, flush=True)
         return 0, ''
+
+
+def _follow(executor) -> tuple[int, str]:
+    """
+    Spin until Ctrl-C (SIGINT) or SIGTERM; return (0, '').
+
+    The signal only sets a flag, seen within the spin's 0.2 s. With rclpy's own handler
+    (a shutdown of the context, or a KeyboardInterrupt wherever the main thread was), a
+    client on a loaded machine once still ran 15 s after Ctrl-C.
+    """
+    import signal
+    from rclpy.executors import ExternalShutdownException
+    stop: list[int] = []
+    old = {sig: signal.signal(sig, lambda number, frame: stop.append(number))
+           for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while not stop:
+            executor.spin_once(timeout_sec=0.2)
+    except ExternalShutdownException:
+        pass
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    return 0, ''
 
 
 def cmd_status(args) -> int:
