@@ -8,17 +8,20 @@ its :class:`CalibrationReport`. Live and offline results agree by construction.
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-from .errors import RvcalError
+from .bag.book import NOT_RECEIVED
+from .errors import CalibrationError, RvcalError, SetupError
 from .estimation.accuracy import DEFAULT_TARGET_MM, Accuracy, Verdict, needs_advice, \
     predict_accuracy, verdict
 from .estimation.calibrate import DEFAULT_OUTLIER_Z, CalibrationResult, Options, calibrate, \
     geometry_fit, instrument_baseline
+from .estimation.verify import verify_line
 from .model import Model
 from .yamlfile import dump_yaml
 
@@ -237,6 +240,184 @@ def live_poses(model: Model, session: str | None, q: np.ndarray, frames: list[st
         combined.q, combined.setup, None if values is None else values[combined.order],
         PoseListing([positions[k] for k in combined.order], total, skipped), verify,
         session=session, missing=list(combined.missing)), combined.model
+
+
+def setup_of(frame_id: str, setup_names: list[str]) -> tuple[int | None, str]:
+    """
+    Return the setup index of a pose, or None and why.
+
+    A pose's header.frame_id names the setup it was captured in. A single-placement model
+    takes any frame_id.
+    """
+    if len(setup_names) == 1:
+        return 0, ''
+    if frame_id in setup_names:
+        return setup_names.index(frame_id), ''
+    return None, (f'unknown_setup {frame_id!r}' if frame_id else 'no_setup')
+
+
+def live_setups_of(model: Model, session: str | None, q: np.ndarray, frames: list[str]
+                   ) -> tuple[np.ndarray, np.ndarray, str]:
+    """
+    Return (poses, their setup indices, '') as a calibration groups them.
+
+    In list order; or, when the calibration would refuse them (a setup the model
+    lacks, a pose without one), the poses of known setups and why it refuses.
+    """
+    if not len(q):
+        return q, np.zeros(0, dtype=int), ''
+    try:
+        combined = live_setups(model, session, q, frames)
+    except SetupError as e:
+        known = [setup_of(f, model.setup_names)[0] for f in frames]
+        keep = np.array([k is not None for k in known], dtype=bool)
+        S = np.array([k for k in known if k is not None], dtype=int)
+        return q[keep] if len(q) else q, S, str(e)
+    # the model's setup indices, back in list order
+    S = np.empty(len(q), dtype=int)
+    names = combined.model.setup_names
+    S[combined.order] = [model.setup_names.index(names[k]) for k in combined.setup]
+    return q, S, ''
+
+
+def live_parts(q: np.ndarray, frames: list[str], positions: list[int], skipped: list,
+               stamps: list[int], roles: dict, values=None, twice=()) -> dict:
+    """
+    Split the usable poses of a pose list into the poses to fit and the verify ones.
+
+    Each pose's role is its capture event's (``roles``: stamp_ns -> role, default
+    calibrate); ``values`` the measured values of each (None: the instrument measures
+    nothing), ``twice`` the poses with two measurements: skipped, as the session reader
+    skips them.
+    """
+    skipped = list(skipped)
+    keep = np.ones(len(q), dtype=bool)
+    for i in twice:
+        keep[i] = False
+        skipped.append((positions[i], f'two_measurements (for stamp {stamps[i]})'))
+    skipped.sort()
+    verify = np.array([roles.get(int(s), 'calibrate') == 'verify' for s in stamps],
+                      dtype=bool).reshape(len(q))
+    fit, ver = keep & ~verify, keep & verify
+    pick = (lambda a, m: [x for x, k in zip(a, m) if k])
+    return {'q': q[fit], 'frames': pick(frames, fit), 'positions': pick(positions, fit),
+            'values': None if values is None else values[fit], 'skipped': skipped,
+            'verify': None if not ver.any() else VerifyPoses(
+                q[ver], pick(frames, ver), None if values is None else values[ver],
+                pick(positions, ver))}
+
+
+def check_live_poses(poses, n_usable: int, wait_s: float, seen: Callable[[], str]) -> None:
+    """
+    Refuse (CalibrationError) a live pose list there is nothing to calibrate from.
+
+    A capture whose pose message has not arrived in ``wait_s``, a session a reset
+    finished, no usable pose (``seen()``: who publishes the poses, or '').
+    """
+    late = [i for i, why in poses.skipped if why == NOT_RECEIVED]
+    if late:                    # the session log has them: not a pose list to skip from
+        more = f' (and {len(late) - 1} more)' if len(late) > 1 else ''
+        raise CalibrationError(
+            f'the message of pose {late[0]}{more} has not arrived in {wait_s:g} s, '
+            'though its capture event has: '
+            'nothing calibrated (call again; rvcal calibrate on the session log has '
+            'every pose)')
+    if not n_usable and poses.finished is not None:     # a reset finished the session
+        raise CalibrationError(
+            f'no poses to calibrate from: session {poses.session} was finished by a reset '
+            f'with {poses.finished} pose{"" if poses.finished == 1 else "s"} (`rvcal '
+            'calibrate` of its session log calibrates them) and no new session has '
+            'started yet')
+    if not n_usable:            # the engine's words, as rvcal calibrate says it
+        where = f' in session {poses.session}' if poses.session else ''
+        why = (f'; {len(poses.skipped)} skipped, e.g. pose {poses.skipped[0][0]}: '
+               f'{poses.skipped[0][1]}' if poses.skipped else '')
+        note = seen()
+        note = f'; {note}' if note else ''
+        raise CalibrationError(f'no poses to calibrate from (none captured{where}{why}'
+                               f'{note})')
+
+
+def live_verdict(report: CalibrationReport) -> dict:
+    """Return the last calibration as the live status says it (status_text's ``last``)."""
+    acc, judged, figures = report.accuracy, report.verdict, report.verify
+    return {'accuracy_mm': acc.distance_rms_mm, 'method': acc.method,
+            'met': judged.ok, 'line': judged.line,
+            'verify': None if figures is None else {
+                k: v for k, v in figures.items() if k not in ('indices', 'skipped')}}
+
+
+def live_answer(report: CalibrationReport, skipped: list, session: str | None,
+                where: str, urdf_note: str) -> str:
+    """Return the live calibrator's one-line answer to a calibration that succeeded."""
+    res, acc, figures = report.fit, report.accuracy, report.verify
+    missing = report.poses.missing
+    verified = f'; {verify_line(figures)}' if figures is not None else ''
+    skipped = f', {len(skipped)} skipped' if skipped else ''
+    session = f'; session {session}' if session else ''
+    gone = (f'; setups without poses left out: {", ".join(missing)}' if missing else '')
+    return (res.summary_line() + skipped + session + gone + f'; {acc.summary()}; '
+            + report.verdict.line + verified + where + urdf_note)
+
+
+class CallQueue:
+    """
+    The calibrate calls waiting for the calibration thread (futures), and who shares.
+
+    Calls are queued, never refused as busy. A call that came while a calibration ran
+    gets that calibration's answer if the pose list (its key) is still the one it used
+    (the reply says so); every other waiting call is answered by one new calibration.
+    """
+
+    SHARED = ('; (the answer of the calibration that was running when this call came: '
+              'the same poses)')
+
+    def __init__(self):
+        self.cond = threading.Condition()
+        self.requests: list = []            # (seq, future)
+        self.seq = 0
+        self.closed = False
+        self.last = None        # (pose-list key, answer, calls before it, calls until done)
+
+    def put(self, future) -> None:
+        """Queue a call."""
+        with self.cond:
+            self.seq += 1
+            self.requests.append((self.seq, future))
+            self.cond.notify()
+
+    def close(self) -> None:
+        """Wake the thread waiting in :meth:`take`: it is told to stop."""
+        with self.cond:
+            self.closed = True
+            self.cond.notify_all()
+
+    def take(self) -> tuple[list, bool]:
+        """Wait for calls; return them all and whether the queue is closed."""
+        with self.cond:
+            while not self.requests and not self.closed:
+                self.cond.wait()
+            batch, self.requests = self.requests, []
+            return batch, self.closed
+
+    def shared(self, batch: list, key) -> tuple[list, tuple | None, list]:
+        """Split a batch: the calls the last answer answers, that answer, the others."""
+        last = self.last
+        if last is None or last[0] != key:
+            return [], None, batch
+        during = [(n, f) for n, f in batch if last[2] < n <= last[3]]
+        ok, text = last[1]
+        return during, (ok, text + self.SHARED), [
+            (n, f) for n, f in batch if not last[2] < n <= last[3]]
+
+    def run(self, key, calibrate: Callable[[], tuple]) -> tuple:
+        """Run ``calibrate()`` for a pose list's key; remember its answer."""
+        with self.cond:
+            before = self.seq
+        answer = calibrate()
+        with self.cond:
+            self.last = (key, answer, before, self.seq)
+        return answer
 
 
 # ===================================================================== session logs

@@ -9,14 +9,12 @@ and verify captures, parameters) in docs/nodes.md.
 from __future__ import annotations
 
 import json
-import math
 import threading
 import time
 import traceback
 from pathlib import Path
 
 import numpy as np
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -31,8 +29,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker, MarkerArray
 
-from ..errors import CalibrationError, ParameterError, RvcalError, SetupError
-from ..estimation.verify import verify_line
+from ..errors import CalibrationError, ParameterError, RvcalError
 from ..joint_check import joint_values
 from ..measurement import measurement_of
 from ..estimation.accuracy import DEFAULT_TARGET_MM
@@ -43,20 +40,20 @@ from ..model import Model, load_model
 from ..model.urdf import model_from_urdf
 from ..output.result import calibrated_urdf
 from ..planning import plan as planner
-from ..pipeline import CalibrationOptions, VerifyPoses, calibrate_session, live_poses, \
-    live_setups
+from ..pipeline import CalibrationOptions, CallQueue, calibrate_session, check_live_poses, \
+    live_answer, live_parts, live_poses, live_setups_of, live_verdict
 from ..planning.reachable import sample_reachable
-from ..bag.book import NOT_RECEIVED, PoseBook, PoseList
-from ..output.status import status_text, status_values
-from ..yamlfile import load_yaml
+from ..bag.book import PoseList
+from ..output.status import StatusText, calibrator_status, status_values
+from ..poses.live_book import LiveBook, snapshot_key
+from ..poses.live_params import (DEFAULT_TARGET_STD, MAX_MIN_POSES, MAX_TARGET_ACCURACY,
+                                 MAX_TARGET_STD, check_min_poses, check_target_accuracy,
+                                 check_target_names, check_urdf_inputs, resolve_targets)
+from ..poses.live_params import parse_target_std  # noqa: F401 - tests import it from here
 from .common import (NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE, Diagnostics,
                      helper_node, model_file_problem, publishers_note, run)
 from .instrument import MeasurementInbox
 
-DEFAULT_TARGET_STD = 0.05          # deg or mm, per free parameter
-MAX_TARGET_STD = 1000.0
-MAX_TARGET_ACCURACY = 1000.0       # mm
-MAX_MIN_POSES = 100000
 STATUS_NAME = 'rvcal calibrator'
 STATUS_PERIOD_S = 1.0              # republished this often
 STATUS_MIN_GAP_S = 0.02            # a new computation at most this often ...
@@ -66,74 +63,7 @@ STATUS_GAP_FACTOR = 3.0            # ... and at most this many times its own cos
 POSE_WAIT_S = 3.0
 
 
-# ===================================================================== parameters
-def parse_target_std(value, free: list[str]) -> dict[str, float]:
-    """
-    One number for every free parameter, or a YAML/JSON map name -> value.
-
-    The map form (a string) is deprecated in favour of ``target_std.<name>`` doubles.
-    """
-    if isinstance(value, bool):
-        raise ParameterError('target_std must be a number or a map name: value')
-    if isinstance(value, (int, float)):
-        table = {'default': value}
-    elif isinstance(value, str):
-        try:
-            table = load_yaml(value)
-        except yaml.YAMLError:
-            raise ParameterError(f'target_std {value!r} is neither a number nor a '
-                                 f'YAML/JSON map name: value') from None
-        if isinstance(table, (int, float)) and not isinstance(table, bool):
-            table = {'default': table}
-        if not isinstance(table, dict):
-            raise ParameterError(f'target_std {value!r} must be a number or a map '
-                                 f'name: value')
-    else:
-        raise ParameterError(f'target_std must be a number or a map name: value, '
-                             f'got {value!r}')
-    unknown = [k for k in table if k != 'default' and k not in free]
-    if unknown:
-        raise ParameterError(f'target_std names {unknown[0]!r}, which is not a free '
-                             f'parameter of the model')
-    for k, v in table.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)) \
-                or not math.isfinite(v) or v <= 0 or v > MAX_TARGET_STD:
-            raise ParameterError(f'target_std for {k} must be a positive number '
-                                 f'(at most {MAX_TARGET_STD:g}), got {v!r}')
-    default = float(table.get('default', DEFAULT_TARGET_STD))
-    return {n: float(table.get(n, default)) for n in free}
-
-
-def resolve_targets(default, per_name: dict, free: list[str]) -> dict[str, float]:
-    """Targets from ``target_std`` and the ``target_std.<name>`` values (0: the default)."""
-    targets = parse_target_std(default, free)
-    for name, v in per_name.items():
-        if name not in free:
-            raise ParameterError(f'target_std.{name}: {name} is not a free parameter')
-        if isinstance(v, bool) or not isinstance(v, (int, float)) \
-                or not math.isfinite(v) or v < 0 or v > MAX_TARGET_STD:
-            raise ParameterError(f'target_std.{name} must be a number in [0, '
-                                 f'{MAX_TARGET_STD:g}] (0: use target_std), got {v!r}')
-        if v > 0:
-            targets[name] = float(v)
-    return targets
-
-
 # ===================================================================== pure checks
-def setup_of(frame_id: str, setup_names: list[str]) -> tuple[int | None, str]:
-    """
-    Return the setup index of a pose, or None and why.
-
-    A pose's header.frame_id names the setup it was captured in. A single-placement model
-    takes any frame_id.
-    """
-    if len(setup_names) == 1:
-        return 0, ''
-    if frame_id in setup_names:
-        return setup_names.index(frame_id), ''
-    return None, (f'unknown_setup {frame_id!r}' if frame_id else 'no_setup')
-
-
 def pose_from_message(names, positions, joints) -> tuple[np.ndarray | None, str]:
     """
     Model joint angles (rad, model order) of a JointState, or None and why not.
@@ -147,12 +77,8 @@ def pose_from_message(names, positions, joints) -> tuple[np.ndarray | None, str]
 
 
 # ===================================================================== status
-def status_message(model: Model, values: dict, held: list[str],
-                   targets: dict[str, float], poses: PoseList | None = None,
-                   target_accuracy: float | None = None, last: dict | None = None
-                   ) -> DiagnosticArray:
-    """Build the status message (diagnostic_msgs/DiagnosticArray): :func:`status_text`."""
-    said = status_text(model, values, held, targets, poses, target_accuracy, last)
+def status_message(model: Model, said: StatusText) -> DiagnosticArray:
+    """Build the status message (diagnostic_msgs/DiagnosticArray) of what is said."""
     st = DiagnosticStatus(name=STATUS_NAME, hardware_id=model.name, message=said.message,
                           level=DiagnosticStatus.OK if said.ready else DiagnosticStatus.WARN)
     st.values = [KeyValue(key=k, value=v) for k, v in said.values]
@@ -217,7 +143,7 @@ def inputs_node(owner: Node, on_pose, on_event) -> Node:
 class Calibrator(Node):
     def __init__(self):
         super().__init__('calibrator', namespace=NAMESPACE)
-        self.lock = threading.Lock()            # book, targets (held briefly)
+        self.lock = threading.Lock()            # targets, last calibration (held briefly)
         self._wake = threading.Event()          # the poses (or targets) changed
         self._quit = threading.Event()
         self.estimated: list[str] = []
@@ -286,11 +212,7 @@ class Calibrator(Node):
                           dynamic_typing=True, floating_point_range=[FloatingPointRange(
                               from_value=0.0, to_value=MAX_TARGET_STD, step=0.0)])
         overrides = getattr(self, '_parameter_overrides', {})   # rclpy keeps them here
-        typo = [k for k in overrides if k.startswith('target_std.')
-                and k[len('target_std.'):] not in self.model.free]
-        if typo:
-            raise ParameterError(f'parameter {typo[0]}: {typo[0][len("target_std."):]} is '
-                                 f'not a free parameter of model {self.model.name}')
+        check_target_names(overrides, self.model.free, self.model.name)
         self._declare('min_poses', 0, 'poses before the std is predicted (0: number of '
                       'identifiable parameters + 1)', integer_range=[IntegerRange(
                           from_value=0, to_value=MAX_MIN_POSES, step=1)])
@@ -318,16 +240,8 @@ class Calibrator(Node):
         The topic is robot_state_publisher's: remap ``-r /robot_description:=...``.
         """
         from rclpy.wait_for_message import wait_for_message
-        for key in ('ball', 'pivot'):
-            v = p[key]
-            if not isinstance(v, (list, tuple)) or len(v) != 3 or not all(
-                    isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
-                raise ParameterError(f'parameter {key} must be three numbers [x, y, z] in '
-                                     f'mm, got {v!r}')
+        check_urdf_inputs(p)
         bar, timeout = p['bar_length'], p['robot_description_timeout_s']
-        if isinstance(bar, bool) or not isinstance(bar, (int, float)) or not bar > 0:
-            raise ParameterError(f'parameter bar_length must be a positive length in mm, '
-                                 f'got {bar!r}')
         topic = self.resolve_topic_name('/robot_description')
         ok, msg = wait_for_message(String, self, topic, qos_profile=QOS_RESULT,
                                    time_to_wait=float(timeout))
@@ -362,11 +276,7 @@ class Calibrator(Node):
         return targets
 
     def _min_poses(self, changes: dict) -> int:
-        v = self._values(changes)['min_poses']
-        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_MIN_POSES:
-            raise ParameterError(f'min_poses must be an integer in [0, {MAX_MIN_POSES}], '
-                                 f'got {v!r}')
-        return v
+        return check_min_poses(self._values(changes)['min_poses'])
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         """Validate run-time changes; ``calibrated.*`` only from the node itself."""
@@ -377,13 +287,12 @@ class Calibrator(Node):
                 'calibrated.* are outputs: read-only, set by the calibrator after each '
                 'calibration'))
         if 'target_accuracy' in changes:
-            v = changes['target_accuracy']
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not \
-                    0 < v <= MAX_TARGET_ACCURACY:
-                return SetParametersResult(successful=False, reason=(
-                    f'target_accuracy must be a distance in (0, {MAX_TARGET_ACCURACY:g}] mm'))
+            try:
+                v = check_target_accuracy(changes['target_accuracy'])
+            except ParameterError as e:
+                return SetParametersResult(successful=False, reason=str(e))
             with self.lock:
-                self.target_accuracy = float(v)
+                self.target_accuracy = v
             self._wake.set()
         if not any(k == 'min_poses' or k == 'target_std' or k.startswith('target_std.')
                    for k in changes):
@@ -412,20 +321,14 @@ class Calibrator(Node):
         # candidates sampled once: keeps next_targets a millisecond call
         self.candidates = planner.prepare_candidates(self.model, self.reachable)
 
-        self.book = PoseBook()
-        self.frames: list[str] = []             # header.frame_id (setup) of each pose message
-        self.pose_got: list[float] = []         # monotonic receive time of each
+        self.live = LiveBook(self.model.n_joints)   # the pose messages and capture events
         self.inbox = None                       # the measurements (below), if any
         self.last: tuple | None = None          # (pose ordinals, verdict dict)
-        self.bad_poses = 0
         # (cache key, values, message): always a complete one, replaced whole (the timer
         # and the status thread read it while a calibration asks for a redraw)
         self.status: tuple | None = None
         self._drawn = 0                         # bumped when the markers must be redrawn
-        # calibrate calls: (seq, future) waiting for the calibration thread
-        self._cal_cond = threading.Condition()
-        self._cal_requests: list[tuple[int, Future]] = []
-        self._cal_seq = 0
+        self.calls = CallQueue()                # calibrate calls for the calibration thread
         self.pub_result = self.create_publisher(String, 'calibration', QOS_RESULT)
         self.pub_urdf = self.create_publisher(String, 'robot_description', QOS_RESULT)
         self.pub_markers = self.create_publisher(MarkerArray, 'markers', QOS_RESULT)
@@ -461,8 +364,7 @@ class Calibrator(Node):
         """Stop the status thread; let a calibration in progress finish."""
         self._quit.set()
         self._wake.set()
-        with self._cal_cond:
-            self._cal_cond.notify_all()
+        self.calls.close()
         self.status_thread.join(10.0)
         self.cal_thread.join(60.0)
 
@@ -474,11 +376,7 @@ class Calibrator(Node):
         if q is None:
             self.get_logger().warning(f'pose message skipped: {why} (joints '
                                       f'{list(msg.name)})', throttle_duration_sec=5.0)
-        with self.lock:
-            self.book.add_pose(q, stamp, why)
-            self.frames.append(msg.header.frame_id)
-            self.pose_got.append(time.monotonic())
-            self.bad_poses += q is None
+        self.live.add_pose(q, stamp, why, msg.header.frame_id)
         self._wake.set()
 
     def _on_event(self, msg: String) -> None:
@@ -490,48 +388,11 @@ class Calibrator(Node):
             self.get_logger().warning(f'event ignored (not a JSON object): {msg.data!r}',
                                       throttle_duration_sec=5.0)
             return
-        with self.lock:
-            self.book.add_event(event)
+        self.live.add_event(event)
         self._wake.set()
 
-    def current(self) -> tuple[PoseList, np.ndarray, list[str]]:
-        """
-        Return the current session's pose list, its usable poses and their setups.
-
-        The usable poses (N, J) in radians, in list order, and the setup each was
-        captured in (``header.frame_id``).
-        """
-        with self.lock:
-            poses = self.book.snapshot()
-            q = np.array([self.book.poses[k] for k in poses.ordinals], dtype=float)
-            frames = [self.frames[k] for k in poses.ordinals]
-        return poses, q.reshape(-1, self.model.n_joints), frames
-
     def poses(self) -> np.ndarray:
-        return self.current()[1]
-
-    def _setups_of(self, poses: PoseList, q: np.ndarray, frames: list[str]
-                   ) -> tuple[np.ndarray, np.ndarray, str]:
-        """
-        Return (poses, their setup indices, '') as a calibration groups them.
-
-        In list order; or, when the calibration would refuse them (a setup the model
-        lacks, a pose without one), the poses of known setups and why it refuses.
-        """
-        if not len(q):
-            return q, np.zeros(0, dtype=int), ''
-        try:
-            combined = live_setups(self.model, poses.session, q, frames)
-        except SetupError as e:
-            known = [setup_of(f, self.model.setup_names)[0] for f in frames]
-            keep = np.array([k is not None for k in known], dtype=bool)
-            S = np.array([k for k in known if k is not None], dtype=int)
-            return q[keep] if len(q) else q, S, str(e)
-        # the model's setup indices, back in list order
-        S = np.empty(len(q), dtype=int)
-        names = combined.model.setup_names
-        S[combined.order] = [self.model.setup_names.index(names[k]) for k in combined.setup]
-        return q, S, ''
+        return self.live.current()[1]
 
     # ----- status -------------------------------------------------------------------
     def _status_loop(self) -> None:
@@ -565,24 +426,18 @@ class Calibrator(Node):
 
     def _compute_status(self) -> None:
         """Compute the status message from one consistent snapshot of the book."""
+        poses, q, frames, counts = self.live.current_counted()
         with self.lock:
-            poses = self.book.snapshot()
-            q = np.array([self.book.poses[k] for k in poses.ordinals], dtype=float)
-            frames = [self.frames[k] for k in poses.ordinals]
-            counts = [('pose_messages', len(self.book.poses)),
-                      ('event_messages', len(self.book.events)),
-                      ('bad_pose_messages', self.bad_poses)]
             targets, min_poses = dict(self.targets), self.min_poses
             target_acc, last, display = self.target_accuracy, self.last, self.display
             drawn = self._drawn
-        q = q.reshape(-1, self.model.n_joints)
         key = (tuple(poses.ordinals), tuple(frames), tuple(sorted(targets.items())),
                min_poses, target_acc, drawn)
         status = self.status                    # read once: replaced whole, never None'd
         if status is not None and status[0] == key:
             values, refusal = status[1]         # same poses: only the counts moved
         else:
-            q, S, refusal = self._setups_of(poses, q, frames)
+            q, S, refusal = live_setups_of(self.model, poses.session, q, frames)
             values = status_values(self.model, q, self.estimated, targets, min_poses,
                                    self.reachable, self.plan, self.candidates, S,
                                    target_acc)
@@ -590,21 +445,10 @@ class Calibrator(Node):
                 values['ready'] = False
             self._publish_markers(display, q, S, values)
         last = last[1] if last is not None and last[0] == tuple(poses.ordinals) else None
-        msg = status_message(self.model, values, self.held, targets, poses, target_acc,
-                             last)
-        if refusal:
-            msg.status[0].message += f'; calibrate refuses: {refusal}'
-            msg.status[0].values.append(KeyValue(key='setup_problem', value=refusal))
-        msg.status[0].values += [KeyValue(key=k, value=str(v)) for k, v in counts]
-        if last is not None and last.get('verify') is not None:
-            figures = last['verify']
-            msg.status[0].message += f'; {verify_line(figures)}'
-            msg.status[0].values += [KeyValue(key=f'verify.{k}', value=str(v))
-                                     for k, v in figures.items()]
-        if self.inbox is not None:
-            msg.status[0].values.append(KeyValue(key='measurement_messages',
-                                                 value=str(self.inbox.count())))
-        self.status = (key, (values, refusal), msg)
+        said = calibrator_status(self.model, values, self.held, targets, poses, target_acc,
+                                 last, refusal, counts,
+                                 None if self.inbox is None else self.inbox.count())
+        self.status = (key, (values, refusal), status_message(self.model, said))
 
     def _publish_markers(self, model: Model, q: np.ndarray, S: np.ndarray,
                          values: dict) -> None:
@@ -647,10 +491,7 @@ class Calibrator(Node):
         """
         try:
             future = Future(executor=self.executor)
-            with self._cal_cond:
-                self._cal_seq += 1
-                self._cal_requests.append((self._cal_seq, future))
-                self._cal_cond.notify()
+            self.calls.put(future)
             response.success, response.message = await future
         except Exception as e:  # noqa: BLE001 - a bug: answer, log, keep serving
             response.success = False
@@ -660,32 +501,17 @@ class Calibrator(Node):
 
     def _calibration_loop(self) -> None:
         """Run the calibrations the calls ask for, one at a time (a thread)."""
-        last = None             # (pose-list key, answer, calls before it, calls until done)
         while True:
-            with self._cal_cond:
-                while not self._cal_requests and not self._quit.is_set():
-                    self._cal_cond.wait()
-                batch, self._cal_requests = self._cal_requests, []
-                if self._quit.is_set():
-                    break
+            batch, closed = self.calls.take()
+            if closed or self._quit.is_set():
+                break
             try:
                 snap = self._snapshot_received()
-                if last is not None and last[0] == snap[0]:
-                    # asked while the last calibration ran, and nothing changed since
-                    during = [(n, f) for n, f in batch if last[2] < n <= last[3]]
-                    ok, text = last[1]
-                    note = ('; (the answer of the calibration that was running when this '
-                            'call came: the same poses)')
-                    self._answer(during, (ok, text + note))
-                    batch = [(n, f) for n, f in batch if not last[2] < n <= last[3]]
-                    if not batch:
-                        continue
-                with self._cal_cond:
-                    before = self._cal_seq
-                answer = self._run_calibration(snap)
-                with self._cal_cond:
-                    last = (snap[0], answer, before, self._cal_seq)
-                self._answer(batch, answer)
+                during, answer, batch = self.calls.shared(batch, snap[0])
+                self._answer(during, answer)
+                if batch:
+                    self._answer(batch, self.calls.run(
+                        snap[0], lambda: self._run_calibration(snap)))
             except Exception as e:  # noqa: BLE001 - a bug: answer, log, keep serving
                 self.get_logger().error(f'calibrate failed (a bug):\n{traceback.format_exc()}')
                 self._answer(batch, (False, f'internal error: {type(e).__name__}: {e} (see '
@@ -700,41 +526,28 @@ class Calibrator(Node):
             self.executor.wake()            # the waiting coroutines resume
 
     def _snapshot(self) -> tuple:
-        """Return (key, pose list, usable poses, their setups) of the current session."""
-        poses, q, frames = self.current()
+        """Return (key, pose list, usable poses, their setups, target) of the session."""
+        poses, q, frames = self.live.current()
         with self.lock:
             target = self.target_accuracy
-        key = (poses.session, poses.size, tuple(poses.ordinals), tuple(poses.positions),
-               tuple(poses.skipped), tuple(frames), target)
-        return key, poses, q, frames, target
+        return snapshot_key(poses, frames, target), poses, q, frames, target
 
     def _snapshot_received(self) -> tuple:
         """
         Return a snapshot once the pose messages and capture events agree (POSE_WAIT_S).
 
-        The two come on two topics, in whatever order DDS delivers them. Waited for: a
-        capture event whose pose message is not here, and the capture event of a pose
-        message received less than POSE_WAIT_S before the call (without its event a pose
-        has no session and no role: before a session's first event, the poses would be
-        taken in arrival order and verify captures fitted). A pose message that no event
-        names after that long is from a publisher without events (an old log replayed, a
-        hand-made stream): its poses are used in arrival order, as before.
+        :meth:`rvcal_ros.poses.live_book.LiveBook.awaiting` says what is waited for (a
+        pose message no event names after that long is from a publisher without events:
+        its poses are used in arrival order).
         """
         called = time.monotonic()
         deadline = called + POSE_WAIT_S
         while True:
             snap = self._snapshot()
-            if not self._awaiting(snap[1], called - POSE_WAIT_S) \
+            if not self.live.awaiting(snap[1], called - POSE_WAIT_S) \
                     or time.monotonic() > deadline \
                     or self._quit.wait(0.05):
                 return snap
-
-    def _awaiting(self, poses: PoseList, since: float) -> bool:
-        """Say whether a capture's pose, or the event of a pose got after ``since``, is missing."""
-        if any(why == NOT_RECEIVED for _, why in poses.skipped):
-            return True
-        with self.lock:
-            return any(self.pose_got[k] > since for k in self.book.unmatched_ordinals())
 
     def _run_calibration(self, snap: tuple) -> tuple[bool, str]:
         """Calibrate a snapshot: (success, the one-line answer); log it."""
@@ -760,29 +573,9 @@ class Calibrator(Node):
         --allow-missing-setups`` does for the session's log
         (:func:`rvcal_ros.pipeline.live_poses`), and calibrated as it calibrates them.
         """
-        late = [i for i, why in poses.skipped if why == NOT_RECEIVED]
-        if late:                    # the session log has them: not a pose list to skip from
-            more = f' (and {len(late) - 1} more)' if len(late) > 1 else ''
-            raise CalibrationError(
-                f'the message of pose {late[0]}{more} has not arrived in {POSE_WAIT_S:g} s, '
-                'though its capture event has: '
-                'nothing calibrated (call again; rvcal calibrate on the session log has '
-                'every pose)')
-        if not len(q) and poses.finished is not None:     # a reset finished the session
-            raise CalibrationError(
-                f'no poses to calibrate from: session {poses.session} was finished by a reset '
-                f'with {poses.finished} pose{"" if poses.finished == 1 else "s"} (`rvcal '
-                'calibrate` of its session log calibrates them) and no new session has '
-                'started yet')
-        if not len(q):              # the engine's words, as rvcal calibrate says it
-            where = f' in session {poses.session}' if poses.session else ''
-            why = (f'; {len(poses.skipped)} skipped, e.g. pose {poses.skipped[0][0]}: '
-                   f'{poses.skipped[0][1]}' if poses.skipped else '')
-            topic = self.resolve_topic_name('poses')
-            seen = publishers_note(self, topic, 'sensor_msgs/msg/JointState', QOS_LATCHED)
-            seen = f'; {seen}' if seen else ''
-            raise CalibrationError(f'no poses to calibrate from (none captured{where}{why}'
-                                   f'{seen})')
+        check_live_poses(poses, len(q), POSE_WAIT_S, lambda: publishers_note(
+            self, self.resolve_topic_name('poses'), 'sensor_msgs/msg/JointState',
+            QOS_LATCHED))
         part = self._measured_part(poses, q, frames)
         q, frames, V, positions, skipped = part['q'], part['frames'], part['values'], \
             part['positions'], part['skipped']
@@ -797,8 +590,7 @@ class Calibrator(Node):
         # the advice in the verdict as rvcal calibrate gives it: 1-3 s of planning
         report = calibrate_session(live, model, CalibrationOptions(
             target_accuracy=target, baseline=False), on_advice_error=self._advice_failed)
-        res, acc, judged, figures = report.fit, report.accuracy, report.verdict, report.verify
-        missing, geo, why = live.missing, report.geometry_fit, report.geometry_refused
+        res, geo, why = report.fit, report.geometry_fit, report.geometry_refused
         text = report.result_yaml()
         try:        # the calibrated URDF: the template's chain origins, the ball frame
             if why:
@@ -816,12 +608,8 @@ class Calibrator(Node):
         if urdf is not None:
             self.pub_urdf.publish(String(data=urdf))
         self._set_calibrated(full)
-        last = {'accuracy_mm': acc.distance_rms_mm, 'method': acc.method,
-                'met': judged.ok, 'line': judged.line,
-                'verify': None if figures is None else {
-                    k: v for k, v in figures.items() if k not in ('indices', 'skipped')}}
         with self.lock:
-            self.last = (tuple(poses.ordinals), last)
+            self.last = (tuple(poses.ordinals), live_verdict(report))
             self.display = full
             self._drawn += 1                    # redraw the markers with the calibration
         self._wake.set()
@@ -837,47 +625,22 @@ class Calibrator(Node):
         except OSError as e:
             where = f'; result NOT written: {e}'
             self.get_logger().error(f'cannot write the result file: {e}')
-        verified = f'; {verify_line(figures)}' if figures is not None else ''
-        skipped = f', {len(skipped)} skipped' if skipped else ''
-        session = f'; session {poses.session}' if poses.session else ''
-        gone = (f'; setups without poses left out: {", ".join(missing)}' if missing else '')
-        return (res.summary_line() + skipped + session + gone + f'; {acc.summary()}; '
-                + judged.line + verified + where + urdf_note)
+        return live_answer(report, skipped, poses.session, where, urdf_note)
 
     def _measured_part(self, poses: PoseList, q: np.ndarray, frames: list[str]) -> dict:
         """
-        Split a pose list into the poses to fit and the ``role: verify`` ones.
+        Split a pose list into the poses to fit and the ``role: verify`` ones (live_parts).
 
-        Each usable pose's role is its capture event's (``role``, default calibrate);
-        with an instrument that measures, each gets its measured values from
+        With an instrument that measures, each gets its measured values from
         ``/rvcal/measurements`` by stamp (a pose waits for its measurement, then the
-        calibration is refused; a pose with two is skipped, as the session reader does).
+        calibration is refused).
         """
-        with self.lock:
-            stamps = [self.book.stamps[k] for k in poses.ordinals]
-            got = [self.pose_got[k] for k in poses.ordinals]
-            roles = {int(e['stamp_ns']): e.get('role', 'calibrate') for e in self.book.events
-                     if e.get('event') == 'capture' and e.get('session') == poses.session
-                     and isinstance(e.get('stamp_ns'), int)}
+        stamps, got, roles = self.live.received(poses)
         positions = list(poses.positions)
-        skipped = list(poses.skipped)
-        keep = np.ones(len(q), dtype=bool)
-        V = None
+        V, twice = None, ()
         if self.inbox is not None:
-            V, dup = self.inbox.values_for(stamps, got, positions, self._quit)
-            for i in dup:
-                keep[i] = False
-                skipped.append((positions[i], f'two_measurements (for stamp {stamps[i]})'))
-            skipped.sort()
-        verify = np.array([roles.get(int(s), 'calibrate') == 'verify' for s in stamps],
-                          dtype=bool).reshape(len(q))
-        fit, ver = keep & ~verify, keep & verify
-        pick = (lambda a, m: [x for x, k in zip(a, m) if k])
-        return {'q': q[fit], 'frames': pick(frames, fit), 'positions': pick(positions, fit),
-                'values': None if V is None else V[fit], 'skipped': skipped,
-                'verify': None if not ver.any() else VerifyPoses(
-                    q[ver], pick(frames, ver), None if V is None else V[ver],
-                    pick(positions, ver))}
+            V, twice = self.inbox.values_for(stamps, got, positions, self._quit)
+        return live_parts(q, frames, positions, poses.skipped, stamps, roles, V, twice)
 
     def _advice_failed(self) -> None:
         """Log a bug in the planner (planning/placements.py); the node keeps serving."""

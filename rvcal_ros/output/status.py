@@ -16,6 +16,7 @@ import numpy as np
 from ..estimation.accuracy import design_accuracy
 from ..estimation.calibrate import cramer_rao_std
 from ..estimation.identifiability import analyse
+from ..estimation.verify import verify_line
 from ..model import Model
 from ..bag.book import PoseList
 
@@ -236,3 +237,29 @@ def recorder_status(*, poses: int, rate_hz: float, arm_rate_hz: float, received:
                + (f'; warning: {repeats}' if repeats else '')
                + ''.join(f'; {p}' for p in problems))
     return level, message, values
+
+
+def calibrator_status(model: Model, values: dict, held: list[str], targets: dict[str, float],
+                      poses: PoseList | None, target_accuracy: float | None,
+                      last: dict | None, refusal: str, counts: list,
+                      measurements: int | None = None) -> StatusText:
+    """
+    Say the live calibrator's status: :func:`status_text` and what the node adds.
+
+    ``refusal``: why a calibration would refuse the poses' setups (''), ``counts`` the
+    (key, number) of messages received, ``measurements`` the measurement messages (None:
+    the instrument measures nothing); ``last``'s verify figures, if any, are said too.
+    """
+    said = status_text(model, values, held, targets, poses, target_accuracy, last)
+    message, pairs = said.message, list(said.values)
+    if refusal:
+        message += f'; calibrate refuses: {refusal}'
+        pairs.append(('setup_problem', refusal))
+    pairs += [(k, str(v)) for k, v in counts]
+    if last is not None and last.get('verify') is not None:
+        figures = last['verify']
+        message += f'; {verify_line(figures)}'
+        pairs += [(f'verify.{k}', str(v)) for k, v in figures.items()]
+    if measurements is not None:
+        pairs.append(('measurement_messages', str(measurements)))
+    return StatusText(said.ready, message, pairs)
