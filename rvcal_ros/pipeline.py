@@ -9,6 +9,7 @@ its :class:`CalibrationReport`. Live and offline results agree by construction.
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -358,6 +359,79 @@ def live_answer(report: CalibrationReport, skipped: list, session: str | None,
     gone = (f'; setups without poses left out: {", ".join(missing)}' if missing else '')
     return (res.summary_line() + skipped + session + gone + f'; {acc.summary()}; '
             + report.verdict.line + verified + where + urdf_note)
+
+
+@dataclass
+class LiveCalibration:
+    """A live calibration and what the calibrator publishes of it."""
+
+    report: CalibrationReport
+    text: str                           # the result file
+    urdf: str | None                    # the calibrated URDF (None: not published)
+    urdf_note: str                      # '' or '; calibrated URDF not published: why'
+    calibrated: Model                   # the whole model with what was calibrated
+    skipped: list                       # the pose list's (position, why)
+
+
+def calibrate_live(model: Model, session: str | None, size: int, part: dict, target: float,
+                   urdf_template: str | None = None,
+                   on_advice_error: Callable[[], None] | None = None) -> LiveCalibration:
+    """
+    Calibrate the live calibrator's poses (:func:`live_parts`) as ``rvcal calibrate`` does.
+
+    Grouped by setup and refused exactly as ``rvcal calibrate --allow-missing-setups``
+    does for the session's log (:func:`live_poses`), of the pose list of ``size``.
+    """
+    from .output.result import calibrated_urdf
+    q, frames, V, positions, skipped = part['q'], part['frames'], part['values'], \
+        part['positions'], part['skipped']
+    if not len(q):
+        raise CalibrationError(f'no poses to calibrate from: all {len(part["verify"].q)} '
+                               'usable captures are verify captures (role verify)')
+    # result indices: positions in the session's pose list, as the session reader gives
+    live, fitted = live_poses(model, session, q, frames, positions, size, skipped, V,
+                              part['verify'])
+    # calibrate refuses a non-finite estimate and a non-finite or absurd std itself
+    # (CalibrationError: 'the poses do not determine ...'), as rvcal calibrate does;
+    # the advice in the verdict as rvcal calibrate gives it: 1-3 s of planning
+    report = calibrate_session(live, fitted, CalibrationOptions(
+        target_accuracy=target, baseline=False), on_advice_error=on_advice_error)
+    res, geo, why = report.fit, report.geometry_fit, report.geometry_refused
+    text = report.result_yaml()
+    try:        # the calibrated URDF: the template's chain origins, the ball frame
+        if why:
+            raise RvcalError(f'the model bends and its geometry-only fit was refused: '
+                             f'{why}')
+        urdf, urdf_note = calibrated_urdf(geo or res, urdf_template), ''
+    except RvcalError as e:
+        urdf, urdf_note = None, f'; calibrated URDF not published: {e}'
+    # the whole model with what was calibrated (a setup without poses keeps its nominal)
+    full = model.with_values({n: res.calibrated.get(n) for n in fitted.layout.names})
+    return LiveCalibration(report, text, urdf, urdf_note, full, skipped)
+
+
+def result_path(log_dir: Path, robot: str, now_s: float | None = None) -> Path:
+    """
+    Return ``log_dir/<YYYYmmdd-HHMMSS>_<robot>_result.yaml`` (local time of ``now_s``).
+
+    ``_1``, ``_2`` ... appended when taken.
+    """
+    stamp = time.strftime('%Y%m%d-%H%M%S', time.localtime(now_s))
+    path = log_dir / f'{stamp}_{robot}_result.yaml'
+    k = 1
+    while path.exists():
+        path = log_dir / f'{stamp}_{robot}_result_{k}.yaml'
+        k += 1
+    return path
+
+
+def write_result(log_dir: Path, robot: str, text: str, now_s: float) -> Path:
+    """Write a result file into ``log_dir`` (made if need be), never over one; its path."""
+    log_dir.mkdir(parents=True, exist_ok=True)
+    path = result_path(log_dir, robot, now_s)
+    with open(path, 'x') as f:
+        f.write(text)
+    return path
 
 
 class CallQueue:

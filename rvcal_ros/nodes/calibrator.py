@@ -38,10 +38,9 @@ from ..output.markers import base_frame as default_base_frame
 from ..output.markers import markers as marker_data
 from ..model import Model, load_model
 from ..model.urdf import model_from_urdf
-from ..output.result import calibrated_urdf
 from ..planning import plan as planner
-from ..pipeline import CalibrationOptions, CallQueue, calibrate_session, check_live_poses, \
-    live_answer, live_parts, live_poses, live_setups_of, live_verdict
+from ..pipeline import CallQueue, calibrate_live, check_live_poses, live_answer, \
+    live_parts, live_setups_of, live_verdict, write_result
 from ..planning.reachable import sample_reachable
 from ..bag.book import PoseList
 from ..output.status import StatusText, calibrator_status, status_values
@@ -86,21 +85,6 @@ def status_message(model: Model, said: StatusText) -> DiagnosticArray:
 
 
 # ===================================================================== node
-def result_path(log_dir: Path, robot: str, now_s: float | None = None) -> Path:
-    """
-    Return ``log_dir/<YYYYmmdd-HHMMSS>_<robot>_result.yaml`` (local time of ``now_s``).
-
-    ``_1``, ``_2`` ... appended when taken.
-    """
-    stamp = time.strftime('%Y%m%d-%H%M%S', time.localtime(now_s))
-    path = log_dir / f'{stamp}_{robot}_result.yaml'
-    k = 1
-    while path.exists():
-        path = log_dir / f'{stamp}_{robot}_result_{k}.yaml'
-        k += 1
-    return path
-
-
 def marker_message(d: dict, stamp) -> Marker:
     """
     Make a visualization_msgs/Marker from plain data.
@@ -140,6 +124,145 @@ def inputs_node(owner: Node, on_pose, on_event) -> Node:
     return node
 
 
+# ===================================================================== parameters
+def _declare(node: Node, name: str, default, description: str, **descriptor):
+    """Declare one parameter (ParameterError if its value is invalid); its value."""
+    try:
+        node.declare_parameter(name, default, ParameterDescriptor(
+            description=description, **descriptor))
+    except InvalidParameterValueException as e:
+        why = str(e.args[0] if e.args else e).split('Reason: ', 1)[-1]
+        why = why.removesuffix(f': {name}')
+        raise ParameterError(f'parameter {name} is invalid: {why}') from None
+    except InvalidParameterTypeException as e:
+        raise ParameterError(f'parameter {name}: wrong type ({e})') from None
+    return node.get_parameter(name).value
+
+
+def declare_parameters(node: Node) -> None:
+    """
+    Declare the calibrator's parameters (validated) and set what they give the node.
+
+    ``model``, ``urdf_template``, ``log_dir``, ``units``, ``target_accuracy``,
+    ``base_frame``, ``targets``, ``min_poses_param``.
+    """
+    model_file = _declare(node, 'model_file', '', 'path of the robot model YAML '
+                          '(read at start); empty: build the model from the '
+                          'latched /robot_description (urdf_base, urdf_tip, ball, '
+                          'pivot, bar_length)', read_only=True)
+    urdf = {k: _declare(node, k, default, text, read_only=True, dynamic_typing=True)
+            for k, default, text in (
+                ('urdf_base', '', 'base link of the chain in /robot_description'),
+                ('urdf_tip', '', 'tip link of the chain in /robot_description'),
+                ('ball', [0.0, 0.0, 0.0], 'ball centre E in the tip link frame [mm]'),
+                ('pivot', [0.0, 0.0, 0.0], 'ball centre D in the base link frame [mm]'),
+                ('bar_length', 0.0, 'bar length centre to centre [mm]'),
+                ('robot_description_timeout_s', 30.0,
+                 'seconds to wait for /robot_description at start'))}
+    node.urdf_template = None      # the URDF the calibrated one is written into
+    if isinstance(model_file, str) and model_file:
+        if model_file_problem(model_file):
+            raise ParameterError(f'parameter model_file={model_file!r} is invalid: '
+                                 f'{model_file_problem(model_file)}')
+        node.model = load_model(model_file)
+    elif urdf['urdf_base'] and urdf['urdf_tip']:
+        node.model, node.urdf_template = model_from_description(node, urdf)
+    else:
+        raise ParameterError('model_file is required (-p model_file:=MODEL.yaml), or '
+                             'urdf_base and urdf_tip to build the model from '
+                             '/robot_description')
+    if not node.model.free:
+        raise ParameterError(f'model {node.model.name} frees no parameter')
+    log_dir = _declare(node, 'log_dir', 'sessions', 'folder the result YAML files are '
+                       'written into (read at start)', read_only=True)
+    if not isinstance(log_dir, str) or not log_dir or Path(log_dir).is_file():
+        raise ParameterError(f'parameter log_dir={log_dir!r} is invalid: a folder path')
+    node.log_dir = Path(log_dir)
+    node.units = {n: 'deg' if node.model.is_angle(n) else 'mm' for n in node.model.free}
+    _declare(node, 'target_std', DEFAULT_TARGET_STD,
+             'target 1-sigma (deg or mm) of every free parameter without a '
+             'target_std.<name> of its own; status says ready once every '
+             'predicted std is below its target',
+             dynamic_typing=True, floating_point_range=[FloatingPointRange(
+                 from_value=1e-9, to_value=MAX_TARGET_STD, step=0.0)])
+    for name in node.model.free:
+        _declare(node, f'target_std.{name}', 0.0,
+                 f'target 1-sigma of {name} [{node.units[name]}] (0: target_std)',
+                 dynamic_typing=True, floating_point_range=[FloatingPointRange(
+                     from_value=0.0, to_value=MAX_TARGET_STD, step=0.0)])
+    overrides = getattr(node, '_parameter_overrides', {})   # rclpy keeps them here
+    check_target_names(overrides, node.model.free, node.model.name)
+    _declare(node, 'min_poses', 0, 'poses before the std is predicted (0: number of '
+             'identifiable parameters + 1)', integer_range=[IntegerRange(
+                 from_value=0, to_value=MAX_MIN_POSES, step=1)])
+    node.target_accuracy = float(_declare(
+        node, 'target_accuracy', DEFAULT_TARGET_MM, 'target predicted distance error [mm] '
+        '(1 sigma between two ball centres, RMS over the captured poses): status is '
+        'not ready until the calibration meets it', dynamic_typing=True,
+        floating_point_range=[FloatingPointRange(from_value=1e-6,
+                                                 to_value=MAX_TARGET_ACCURACY,
+                                                 step=0.0)]))
+    node.base_frame = _declare(node, 'base_frame', default_base_frame(node.model),
+                               'frame of /rvcal/markers: the model\'s base frame',
+                               read_only=True)
+    if not isinstance(node.base_frame, str) or not node.base_frame:
+        raise ParameterError('parameter base_frame must be a frame name')
+    node.targets = targets_of(node, {})
+    node.min_poses_param = min_poses_of(node, {})
+
+
+def model_from_description(node: Node, p: dict) -> tuple[Model, str]:
+    """
+    Return the model of the latched /robot_description's chain.
+
+    The topic is robot_state_publisher's: remap ``-r /robot_description:=...``.
+    """
+    from rclpy.wait_for_message import wait_for_message
+    check_urdf_inputs(p)
+    bar, timeout = p['bar_length'], p['robot_description_timeout_s']
+    topic = node.resolve_topic_name('/robot_description')
+    ok, msg = wait_for_message(String, node, topic, qos_profile=QOS_RESULT,
+                               time_to_wait=float(timeout))
+    if not ok:
+        seen = publishers_note(node, topic, 'std_msgs/msg/String', QOS_RESULT)
+        raise ParameterError(f'no URDF on {topic} within {float(timeout):g} s ('
+                             + (seen or 'is robot_state_publisher running?') + ')')
+    model = model_from_urdf(msg.data, p['urdf_base'], p['urdf_tip'],
+                            [float(x) for x in p['ball']], [float(x) for x in p['pivot']],
+                            float(bar), source=topic)
+    node.get_logger().info(f'model {model.name} built from {topic}: chain '
+                           f'{p["urdf_base"]} -> {p["urdf_tip"]}, '
+                           f'{len(model.free)} free parameters')
+    return model, msg.data
+
+
+def _values(node: Node, changes: dict) -> dict:
+    """Return the target and min_poses values, ``changes`` applied."""
+    keys = ['target_std', 'min_poses'] + [f'target_std.{n}' for n in node.model.free]
+    out = {k: node.get_parameter(k).value for k in keys}
+    out.update(changes)
+    return out
+
+
+def targets_of(node: Node, changes: dict) -> dict[str, float]:
+    """Return the targets the parameters give, ``changes`` applied."""
+    v = _values(node, changes)
+    default = v['target_std']
+    per_name = {n: v[f'target_std.{n}'] for n in node.model.free}
+    targets = resolve_targets(default, per_name, node.model.free)
+    if isinstance(default, str):
+        node.get_logger().warning(
+            'target_std as a YAML map in a string is deprecated and will be dropped: '
+            'give target_std one number and each parameter its own double, e.g. '
+            '-p target_std.J2.a:=0.02')
+    return targets
+
+
+def min_poses_of(node: Node, changes: dict) -> int:
+    """Return the min_poses the parameters give, ``changes`` applied."""
+    return check_min_poses(_values(node, changes)['min_poses'])
+
+
 class Calibrator(Node):
     def __init__(self):
         super().__init__('calibrator', namespace=NAMESPACE)
@@ -148,135 +271,12 @@ class Calibrator(Node):
         self._quit = threading.Event()
         self.estimated: list[str] = []
         try:
-            self._declare_parameters()
+            declare_parameters(self)
         except InvalidParameterTypeException as e:
             raise ParameterError(str(e).split(':')[0]) from None
-        self._setup()
-
-    # ----- parameters ---------------------------------------------------------------
-    def _declare(self, name: str, default, description: str, **descriptor):
-        try:
-            self.declare_parameter(name, default, ParameterDescriptor(
-                description=description, **descriptor))
-        except InvalidParameterValueException as e:
-            why = str(e.args[0] if e.args else e).split('Reason: ', 1)[-1]
-            why = why.removesuffix(f': {name}')
-            raise ParameterError(f'parameter {name} is invalid: {why}') from None
-        except InvalidParameterTypeException as e:
-            raise ParameterError(f'parameter {name}: wrong type ({e})') from None
-        return self.get_parameter(name).value
-
-    def _declare_parameters(self) -> None:
-        model_file = self._declare('model_file', '', 'path of the robot model YAML '
-                                   '(read at start); empty: build the model from the '
-                                   'latched /robot_description (urdf_base, urdf_tip, ball, '
-                                   'pivot, bar_length)', read_only=True)
-        urdf = {k: self._declare(k, default, text, read_only=True, dynamic_typing=True)
-                for k, default, text in (
-                    ('urdf_base', '', 'base link of the chain in /robot_description'),
-                    ('urdf_tip', '', 'tip link of the chain in /robot_description'),
-                    ('ball', [0.0, 0.0, 0.0], 'ball centre E in the tip link frame [mm]'),
-                    ('pivot', [0.0, 0.0, 0.0], 'ball centre D in the base link frame [mm]'),
-                    ('bar_length', 0.0, 'bar length centre to centre [mm]'),
-                    ('robot_description_timeout_s', 30.0,
-                     'seconds to wait for /robot_description at start'))}
-        self.urdf_template = None      # the URDF the calibrated one is written into
-        if isinstance(model_file, str) and model_file:
-            if model_file_problem(model_file):
-                raise ParameterError(f'parameter model_file={model_file!r} is invalid: '
-                                     f'{model_file_problem(model_file)}')
-            self.model = load_model(model_file)
-        elif urdf['urdf_base'] and urdf['urdf_tip']:
-            self.model, self.urdf_template = self._model_from_description(urdf)
-        else:
-            raise ParameterError('model_file is required (-p model_file:=MODEL.yaml), or '
-                                 'urdf_base and urdf_tip to build the model from '
-                                 '/robot_description')
-        if not self.model.free:
-            raise ParameterError(f'model {self.model.name} frees no parameter')
-        log_dir = self._declare('log_dir', 'sessions', 'folder the result YAML files are '
-                                'written into (read at start)', read_only=True)
-        if not isinstance(log_dir, str) or not log_dir or Path(log_dir).is_file():
-            raise ParameterError(f'parameter log_dir={log_dir!r} is invalid: a folder path')
-        self.log_dir = Path(log_dir)
-        self.units = {n: 'deg' if self.model.is_angle(n) else 'mm' for n in self.model.free}
-        self._declare('target_std', DEFAULT_TARGET_STD,
-                      'target 1-sigma (deg or mm) of every free parameter without a '
-                      'target_std.<name> of its own; status says ready once every '
-                      'predicted std is below its target',
-                      dynamic_typing=True, floating_point_range=[FloatingPointRange(
-                          from_value=1e-9, to_value=MAX_TARGET_STD, step=0.0)])
-        for name in self.model.free:
-            self._declare(f'target_std.{name}', 0.0,
-                          f'target 1-sigma of {name} [{self.units[name]}] (0: target_std)',
-                          dynamic_typing=True, floating_point_range=[FloatingPointRange(
-                              from_value=0.0, to_value=MAX_TARGET_STD, step=0.0)])
-        overrides = getattr(self, '_parameter_overrides', {})   # rclpy keeps them here
-        check_target_names(overrides, self.model.free, self.model.name)
-        self._declare('min_poses', 0, 'poses before the std is predicted (0: number of '
-                      'identifiable parameters + 1)', integer_range=[IntegerRange(
-                          from_value=0, to_value=MAX_MIN_POSES, step=1)])
-        self.target_accuracy = float(self._declare(
-            'target_accuracy', DEFAULT_TARGET_MM, 'target predicted distance error [mm] '
-            '(1 sigma between two ball centres, RMS over the captured poses): status is '
-            'not ready until the calibration meets it', dynamic_typing=True,
-            floating_point_range=[FloatingPointRange(from_value=1e-6,
-                                                     to_value=MAX_TARGET_ACCURACY,
-                                                     step=0.0)]))
-        self.base_frame = self._declare('base_frame', default_base_frame(self.model),
-                                        'frame of /rvcal/markers: the model\'s base frame',
-                                        read_only=True)
-        if not isinstance(self.base_frame, str) or not self.base_frame:
-            raise ParameterError('parameter base_frame must be a frame name')
-        self.targets = self._targets({})
-        self.min_poses_param = self._min_poses({})
         self._own_set = threading.local()      # set while the node publishes a result
         self.add_on_set_parameters_callback(self._on_set_parameters)
-
-    def _model_from_description(self, p: dict) -> tuple[Model, str]:
-        """
-        Return the model of the latched /robot_description's chain.
-
-        The topic is robot_state_publisher's: remap ``-r /robot_description:=...``.
-        """
-        from rclpy.wait_for_message import wait_for_message
-        check_urdf_inputs(p)
-        bar, timeout = p['bar_length'], p['robot_description_timeout_s']
-        topic = self.resolve_topic_name('/robot_description')
-        ok, msg = wait_for_message(String, self, topic, qos_profile=QOS_RESULT,
-                                   time_to_wait=float(timeout))
-        if not ok:
-            seen = publishers_note(self, topic, 'std_msgs/msg/String', QOS_RESULT)
-            raise ParameterError(f'no URDF on {topic} within {float(timeout):g} s ('
-                                 + (seen or 'is robot_state_publisher running?') + ')')
-        model = model_from_urdf(msg.data, p['urdf_base'], p['urdf_tip'],
-                                [float(x) for x in p['ball']], [float(x) for x in p['pivot']],
-                                float(bar), source=topic)
-        self.get_logger().info(f'model {model.name} built from {topic}: chain '
-                               f'{p["urdf_base"]} -> {p["urdf_tip"]}, '
-                               f'{len(model.free)} free parameters')
-        return model, msg.data
-
-    def _values(self, changes: dict) -> dict:
-        keys = ['target_std', 'min_poses'] + [f'target_std.{n}' for n in self.model.free]
-        out = {k: self.get_parameter(k).value for k in keys}
-        out.update(changes)
-        return out
-
-    def _targets(self, changes: dict) -> dict[str, float]:
-        v = self._values(changes)
-        default = v['target_std']
-        per_name = {n: v[f'target_std.{n}'] for n in self.model.free}
-        targets = resolve_targets(default, per_name, self.model.free)
-        if isinstance(default, str):
-            self.get_logger().warning(
-                'target_std as a YAML map in a string is deprecated and will be dropped: '
-                'give target_std one number and each parameter its own double, e.g. '
-                '-p target_std.J2.a:=0.02')
-        return targets
-
-    def _min_poses(self, changes: dict) -> int:
-        return check_min_poses(self._values(changes)['min_poses'])
+        self._setup()
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         """Validate run-time changes; ``calibrated.*`` only from the node itself."""
@@ -298,8 +298,8 @@ class Calibrator(Node):
                    for k in changes):
             return SetParametersResult(successful=True)
         try:
-            targets = self._targets(changes)
-            min_poses = self._min_poses(changes)
+            targets = targets_of(self, changes)
+            min_poses = min_poses_of(self, changes)
         except ParameterError as e:
             return SetParametersResult(successful=False, reason=str(e))
         with self.lock:
@@ -569,63 +569,38 @@ class Calibrator(Node):
         """
         Calibrate a pose list; publish, set and write only a sound result.
 
-        Poses are grouped by setup and refused exactly as ``rvcal calibrate
-        --allow-missing-setups`` does for the session's log
-        (:func:`rvcal_ros.pipeline.live_poses`), and calibrated as it calibrates them.
+        :func:`rvcal_ros.pipeline.calibrate_live`: as ``rvcal calibrate
+        --allow-missing-setups`` calibrates the session's log.
         """
         check_live_poses(poses, len(q), POSE_WAIT_S, lambda: publishers_note(
             self, self.resolve_topic_name('poses'), 'sensor_msgs/msg/JointState',
             QOS_LATCHED))
-        part = self._measured_part(poses, q, frames)
-        q, frames, V, positions, skipped = part['q'], part['frames'], part['values'], \
-            part['positions'], part['skipped']
-        if not len(q):
-            raise CalibrationError(f'no poses to calibrate from: all {len(part["verify"].q)} '
-                                   'usable captures are verify captures (role verify)')
-        # result indices: positions in the session's pose list, as the session reader gives
-        live, model = live_poses(self.model, poses.session, q, frames, positions, poses.size,
-                                 skipped, V, part['verify'])
-        # calibrate refuses a non-finite estimate and a non-finite or absurd std itself
-        # (CalibrationError: 'the poses do not determine ...'), as rvcal calibrate does;
-        # the advice in the verdict as rvcal calibrate gives it: 1-3 s of planning
-        report = calibrate_session(live, model, CalibrationOptions(
-            target_accuracy=target, baseline=False), on_advice_error=self._advice_failed)
-        res, geo, why = report.fit, report.geometry_fit, report.geometry_refused
-        text = report.result_yaml()
-        try:        # the calibrated URDF: the template's chain origins, the ball frame
-            if why:
-                raise RvcalError(f'the model bends and its geometry-only fit was refused: '
-                                 f'{why}')
-            urdf, urdf_note = calibrated_urdf(geo or res, self.urdf_template), ''
-        except RvcalError as e:
-            urdf, urdf_note = None, f'; calibrated URDF not published: {e}'
-            self.get_logger().warning(urdf_note[2:])
-        # the whole model with what was calibrated (a setup without poses keeps its nominal)
-        full = self.model.with_values({n: res.calibrated.get(n) for n in model.layout.names})
+        done = calibrate_live(self.model, poses.session, poses.size,
+                              self._measured_part(poses, q, frames), target,
+                              self.urdf_template, self._advice_failed)
+        if done.urdf_note:
+            self.get_logger().warning(done.urdf_note[2:])
         if self._quit.is_set():
             raise CalibrationError('the calibrator is shutting down; nothing published')
-        self.pub_result.publish(String(data=text))
-        if urdf is not None:
-            self.pub_urdf.publish(String(data=urdf))
-        self._set_calibrated(full)
+        self.pub_result.publish(String(data=done.text))
+        if done.urdf is not None:
+            self.pub_urdf.publish(String(data=done.urdf))
+        self._set_calibrated(done.calibrated)
         with self.lock:
-            self.last = (tuple(poses.ordinals), live_verdict(report))
-            self.display = full
+            self.last = (tuple(poses.ordinals), live_verdict(done.report))
+            self.display = done.calibrated
             self._drawn += 1                    # redraw the markers with the calibration
         self._wake.set()
-        where = ''
         try:
-            self.log_dir.mkdir(parents=True, exist_ok=True)
             # the wall clock, as the session folders: the node clock follows /clock
             # under use_sim_time (a result of 1970 after a simulation's 10 s)
-            path = result_path(self.log_dir, self.model.name, time.time())
-            with open(path, 'x') as f:
-                f.write(text)
+            path = write_result(self.log_dir, self.model.name, done.text, time.time())
             where = f'; result {path}'
         except OSError as e:
             where = f'; result NOT written: {e}'
             self.get_logger().error(f'cannot write the result file: {e}')
-        return live_answer(report, skipped, poses.session, where, urdf_note)
+        return live_answer(done.report, done.skipped, poses.session, where,
+                           done.urdf_note)
 
     def _measured_part(self, poses: PoseList, q: np.ndarray, frames: list[str]) -> dict:
         """
