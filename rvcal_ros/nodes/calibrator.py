@@ -109,6 +109,20 @@ def marker_message(d: dict, stamp) -> Marker:
     return m
 
 
+def markers_array(model: Model, q: np.ndarray, S: np.ndarray, values: dict, frame_id: str,
+                  stamp) -> MarkerArray:
+    """
+    Return the live picture in ``frame_id``: pivots, bar spheres, ball centres, next target.
+
+    The captured ball centres coloured by residual; ``values`` the status values (its
+    ``next_target``).
+    """
+    nxt = values.get('next_target')
+    data = marker_data(model, q, S, next_q=None if nxt is None else model.q_from_file(nxt),
+                       next_setup=int(S[-1]) if len(S) else 0, frame_id=frame_id)
+    return MarkerArray(markers=[marker_message(d, stamp) for d in data])
+
+
 def inputs_node(owner: Node, on_pose, on_event) -> Node:
     """
     Return the calibrator's subscriptions, a helper node for an executor of their own.
@@ -263,6 +277,100 @@ def min_poses_of(node: Node, changes: dict) -> int:
     return check_min_poses(_values(node, changes)['min_poses'])
 
 
+class CalibrateCalls:
+    """
+    The calibrate service's calls, queued and calibrated one at a time by a thread.
+
+    Calls are queued, never refused as busy: one that comes while a calibration runs
+    waits for it. If the pose list is then still the one that calibration used, the
+    call gets its answer (the reply says so); otherwise one new calibration answers
+    every call that waited (:class:`rvcal_ros.pipeline.CallQueue`). ``calibrate(snap)``
+    gives (success, the one-line answer) of a snapshot (:meth:`snapshot`).
+    """
+
+    def __init__(self, node: Node, live: LiveBook, target, calibrate, quit_event):
+        self.node, self.live, self.target, self.calibrate = node, live, target, calibrate
+        self.quit = quit_event
+        self.calls = CallQueue()
+        self.thread = threading.Thread(target=self._loop, daemon=True,
+                                       name='calibrator calibrations')
+
+    def start(self) -> None:
+        """Start the calibration thread."""
+        self.thread.start()
+
+    def stop(self) -> None:
+        """Tell the thread to answer the waiting calls (shutting down) and end."""
+        self.calls.close()
+
+    def join(self, timeout: float) -> None:
+        """Wait for the thread (a calibration in progress finishes)."""
+        self.thread.join(timeout)
+
+    async def on_calibrate(self, request, response):
+        """Queue the call for the calibration thread and answer with what it says."""
+        try:
+            future = Future(executor=self.node.executor)
+            self.calls.put(future)
+            response.success, response.message = await future
+        except Exception as e:  # noqa: BLE001 - a bug: answer, log, keep serving
+            response.success = False
+            response.message = f'internal error: {type(e).__name__}: {e} (see the log)'
+            self.node.get_logger().error(
+                f'calibrate failed (a bug):\n{traceback.format_exc()}')
+        return response
+
+    def _loop(self) -> None:
+        """Run the calibrations the calls ask for, one at a time (a thread)."""
+        while True:
+            batch, closed = self.calls.take()
+            if closed or self.quit.is_set():
+                break
+            try:
+                snap = self._snapshot_received()
+                during, answer, batch = self.calls.shared(batch, snap[0])
+                self._answer(during, answer)
+                if batch:
+                    self._answer(batch, self.calls.run(snap[0], lambda: self.calibrate(snap)))
+            except Exception as e:  # noqa: BLE001 - a bug: answer, log, keep serving
+                self.node.get_logger().error(
+                    f'calibrate failed (a bug):\n{traceback.format_exc()}')
+                self._answer(batch, (False, f'internal error: {type(e).__name__}: {e} (see '
+                                            'the log)'))
+        self._answer(batch, (False, 'the calibrator is shutting down; nothing calibrated'))
+
+    def _answer(self, calls: list, answer: tuple[bool, str]) -> None:
+        for _, future in calls:
+            if not future.done():
+                future.set_result(answer)
+        executor = self.node.executor
+        if calls and executor is not None:
+            executor.wake()                 # the waiting coroutines resume
+
+    def snapshot(self) -> tuple:
+        """Return (key, pose list, usable poses, their setups, target) of the session."""
+        poses, q, frames = self.live.current()
+        target = self.target()
+        return snapshot_key(poses, frames, target), poses, q, frames, target
+
+    def _snapshot_received(self) -> tuple:
+        """
+        Return a snapshot once the pose messages and capture events agree (POSE_WAIT_S).
+
+        :meth:`rvcal_ros.poses.live_book.LiveBook.awaiting` says what is waited for (a
+        pose message no event names after that long is from a publisher without events:
+        its poses are used in arrival order).
+        """
+        called = time.monotonic()
+        deadline = called + POSE_WAIT_S
+        while True:
+            snap = self.snapshot()
+            if not self.live.awaiting(snap[1], called - POSE_WAIT_S) \
+                    or time.monotonic() > deadline \
+                    or self.quit.wait(0.05):
+                return snap
+
+
 class Calibrator(Node):
     def __init__(self):
         super().__init__('calibrator', namespace=NAMESPACE)
@@ -328,7 +436,8 @@ class Calibrator(Node):
         # and the status thread read it while a calibration asks for a redraw)
         self.status: tuple | None = None
         self._drawn = 0                         # bumped when the markers must be redrawn
-        self.calls = CallQueue()                # calibrate calls for the calibration thread
+        self.calls = CalibrateCalls(self, self.live, self._target, self._run_calibration,
+                                    self._quit)
         self.pub_result = self.create_publisher(String, 'calibration', QOS_RESULT)
         self.pub_urdf = self.create_publisher(String, 'robot_description', QOS_RESULT)
         self.pub_markers = self.create_publisher(MarkerArray, 'markers', QOS_RESULT)
@@ -336,8 +445,8 @@ class Calibrator(Node):
         self.diagnostics = Diagnostics(self, also='status')    # /diagnostics and status
         # a coroutine per call, answered by the calibration thread: no executor thread is
         # held while a call waits, so the status and parameters keep answering
-        self.create_service(Trigger, 'calibrate', self._on_calibrate, qos_profile=QOS_SERVICE,
-                            callback_group=ReentrantCallbackGroup())
+        self.create_service(Trigger, 'calibrate', self.calls.on_calibrate,
+                            qos_profile=QOS_SERVICE, callback_group=ReentrantCallbackGroup())
         self._publishing = threading.Lock()
         self._compute_status()
         self._publish_status()
@@ -351,9 +460,7 @@ class Calibrator(Node):
         self.status_thread = threading.Thread(target=self._status_loop, daemon=True,
                                               name='calibrator status')
         self.status_thread.start()
-        self.cal_thread = threading.Thread(target=self._calibration_loop, daemon=True,
-                                           name='calibrator calibrations')
-        self.cal_thread.start()
+        self.calls.start()
         self.get_logger().info(
             f'model {self.model.name}: {len(self.estimated)} identifiable of '
             f'{len(self.model.free)} free'
@@ -364,9 +471,9 @@ class Calibrator(Node):
         """Stop the status thread; let a calibration in progress finish."""
         self._quit.set()
         self._wake.set()
-        self.calls.close()
+        self.calls.stop()
         self.status_thread.join(10.0)
-        self.cal_thread.join(60.0)
+        self.calls.join(60.0)
 
     # ----- inputs -------------------------------------------------------------------
     def _on_pose(self, msg: JointState) -> None:
@@ -390,9 +497,6 @@ class Calibrator(Node):
             return
         self.live.add_event(event)
         self._wake.set()
-
-    def poses(self) -> np.ndarray:
-        return self.live.current()[1]
 
     # ----- status -------------------------------------------------------------------
     def _status_loop(self) -> None:
@@ -452,18 +556,9 @@ class Calibrator(Node):
 
     def _publish_markers(self, model: Model, q: np.ndarray, S: np.ndarray,
                          values: dict) -> None:
-        """
-        Publish the live picture (latched) in ``base_frame``.
-
-        Pivots, bar spheres, captured ball centres by residual, the next target.
-        """
-        nxt = values.get('next_target')
-        data = marker_data(model, q, S, next_q=None if nxt is None else model.q_from_file(nxt),
-                           next_setup=int(S[-1]) if len(S) else 0,
-                           frame_id=self.base_frame)
-        stamp = self.get_clock().now().to_msg()
-        self.pub_markers.publish(MarkerArray(markers=[marker_message(d, stamp)
-                                                      for d in data]))
+        """Publish the live picture (latched) in ``base_frame``: :func:`markers_array`."""
+        self.pub_markers.publish(markers_array(model, q, S, values, self.base_frame,
+                                               self.get_clock().now().to_msg()))
 
     def _publish_status(self) -> None:
         status = self.status
@@ -480,74 +575,9 @@ class Calibrator(Node):
                                         throttle_duration_sec=10.0)
 
     # ----- calibrate ----------------------------------------------------------------
-    async def _on_calibrate(self, request, response):
-        """
-        Queue the call for the calibration thread and answer with what it says.
-
-        Calls are queued, never refused as busy: one that comes while a calibration runs
-        waits for it. If the pose list is then still the one that calibration used, the
-        call gets its answer (the reply says so); otherwise one new calibration answers
-        every call that waited.
-        """
-        try:
-            future = Future(executor=self.executor)
-            self.calls.put(future)
-            response.success, response.message = await future
-        except Exception as e:  # noqa: BLE001 - a bug: answer, log, keep serving
-            response.success = False
-            response.message = f'internal error: {type(e).__name__}: {e} (see the log)'
-            self.get_logger().error(f'calibrate failed (a bug):\n{traceback.format_exc()}')
-        return response
-
-    def _calibration_loop(self) -> None:
-        """Run the calibrations the calls ask for, one at a time (a thread)."""
-        while True:
-            batch, closed = self.calls.take()
-            if closed or self._quit.is_set():
-                break
-            try:
-                snap = self._snapshot_received()
-                during, answer, batch = self.calls.shared(batch, snap[0])
-                self._answer(during, answer)
-                if batch:
-                    self._answer(batch, self.calls.run(
-                        snap[0], lambda: self._run_calibration(snap)))
-            except Exception as e:  # noqa: BLE001 - a bug: answer, log, keep serving
-                self.get_logger().error(f'calibrate failed (a bug):\n{traceback.format_exc()}')
-                self._answer(batch, (False, f'internal error: {type(e).__name__}: {e} (see '
-                                            'the log)'))
-        self._answer(batch, (False, 'the calibrator is shutting down; nothing calibrated'))
-
-    def _answer(self, calls: list, answer: tuple[bool, str]) -> None:
-        for _, future in calls:
-            if not future.done():
-                future.set_result(answer)
-        if calls and self.executor is not None:
-            self.executor.wake()            # the waiting coroutines resume
-
-    def _snapshot(self) -> tuple:
-        """Return (key, pose list, usable poses, their setups, target) of the session."""
-        poses, q, frames = self.live.current()
+    def _target(self) -> float:
         with self.lock:
-            target = self.target_accuracy
-        return snapshot_key(poses, frames, target), poses, q, frames, target
-
-    def _snapshot_received(self) -> tuple:
-        """
-        Return a snapshot once the pose messages and capture events agree (POSE_WAIT_S).
-
-        :meth:`rvcal_ros.poses.live_book.LiveBook.awaiting` says what is waited for (a
-        pose message no event names after that long is from a publisher without events:
-        its poses are used in arrival order).
-        """
-        called = time.monotonic()
-        deadline = called + POSE_WAIT_S
-        while True:
-            snap = self._snapshot()
-            if not self.live.awaiting(snap[1], called - POSE_WAIT_S) \
-                    or time.monotonic() > deadline \
-                    or self._quit.wait(0.05):
-                return snap
+            return self.target_accuracy
 
     def _run_calibration(self, snap: tuple) -> tuple[bool, str]:
         """Calibrate a snapshot: (success, the one-line answer); log it."""
