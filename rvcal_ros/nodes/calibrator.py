@@ -535,8 +535,10 @@ class Calibrator(Node):
             targets, min_poses = dict(self.targets), self.min_poses
             target_acc, last, display = self.target_accuracy, self.last, self.display
             drawn = self._drawn
-        key = (tuple(poses.ordinals), tuple(frames), tuple(sorted(targets.items())),
-               min_poses, target_acc, drawn)
+        # the session too: the events that name it may come after the poses, and the
+        # setup problem's words name it
+        key = (poses.session, tuple(poses.ordinals), tuple(frames),
+               tuple(sorted(targets.items())), min_poses, target_acc, drawn)
         status = self.status                    # read once: replaced whole, never None'd
         if status is not None and status[0] == key:
             values, refusal = status[1]         # same poses: only the counts moved
