@@ -213,11 +213,11 @@ def _wait_status(client, got, pred, timeout=15.0):
     return _kv(got[-1])
 
 
-def _capture_all(client, got, pub, poses):
+def _capture_all(client, got, pub, poses, timeout=15.0):
     """Publish a capture of every pose; wait until the status counts them all: its values."""
     for q in poses:
         pub.capture(q)
-    return _wait_status(client, got, lambda kv: kv['poses'] == str(len(poses)))
+    return _wait_status(client, got, lambda kv: kv['poses'] == str(len(poses)), timeout)
 
 
 def _wait_counts(client, got, poses, events, timeout=15.0):
@@ -839,10 +839,7 @@ def test_model_from_robot_description_and_calibrated_urdf_latched(tmp_path):
             model_file.write_text(dump_yaml(nominal.to_dict()))
             pub = Publisher(c, nominal, session='s1', model_file=model_file)
             assert pub.subscribed()
-            for qi in q:
-                pub.capture(qi)
-            status = _status(c)
-            _wait_status(c, status, lambda kv: kv['poses'] == str(len(q)), 30)
+            _capture_all(c, _status(c), pub, q, 30)
             r = _calibrate(c, pub, tmp_path, 60)
             assert r.success, r.message
             assert c.spin_until(lambda: bool(urdfs), 10)
@@ -895,10 +892,7 @@ def test_a_model_that_bends_latches_its_geometry_only_urdf(tmp_path):
         try:
             pub = Publisher(c, nominal, session='s1', model_file=model_file)
             assert pub.subscribed()
-            for qi in q:
-                pub.capture(qi)
-            status = _status(c)
-            _wait_status(c, status, lambda kv: kv['poses'] == str(len(q)), 30)
+            _capture_all(c, _status(c), pub, q, 30)
             r = _calibrate(c, pub, tmp_path, 90)
             assert r.success, r.message
             assert c.spin_until(lambda: bool(urdfs) and bool(results), 10)
