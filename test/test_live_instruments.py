@@ -235,6 +235,9 @@ def test_a_jittering_tracker_is_refused_as_not_still(rig):
 
 
 def test_a_tracker_that_stops_publishing_is_refused(rig):
+    # the recorder has heard the tracker (else it is "missing", not stale)
+    assert rig.c.spin_until(lambda: int(rig.recorder_status().get('measurement.received', 0))
+                            > 0, 30.0), rig.recorder_status()
     set_param(rig.c, '/rvcal/sim_arm', 'measurement_publish', False)
     try:
         rig.in_hold(settle=0.8)                    # the last sample 0.8 s old: stale

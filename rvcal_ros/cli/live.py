@@ -260,7 +260,7 @@ def status(topic: str, follow: bool, timeout: float, ros_args=(), out=None) -> t
     The status is a DiagnosticArray on ``topic``.
 
     Without ``follow``: the newest status of every node publishing on the topic (each
-    publishes once a second), once all have been heard, a second after the first at the
+    publishes once a second), once all have been heard, two seconds after the first at the
     least and five at most; with it: every message as it comes, until Ctrl-C.
     """
     from diagnostic_msgs.msg import DiagnosticArray
@@ -291,7 +291,8 @@ def status(topic: str, follow: bool, timeout: float, ros_args=(), out=None) -> t
             return _follow(executor)
         # every node publishes its status once a second: a period after the first, each
         # publisher has been heard (a busy node, one still being discovered: 5 s at most)
-        _spin_until(executor, lambda: time.monotonic() > first[0] + STATUS_PERIOD_S
+        # (two periods: a publisher still being discovered is not counted yet)
+        _spin_until(executor, lambda: time.monotonic() > first[0] + 2 * STATUS_PERIOD_S
                     and len(newest) >= node.count_publishers(name),
                     first[0] + 5.0)
         print('\n\n'.join('\n'.join(status_lines(newest[k])) for k in sorted(newest)),
