@@ -22,6 +22,7 @@ from .estimation.accuracy import DEFAULT_TARGET_MM, Accuracy, Verdict, needs_adv
     predict_accuracy, verdict
 from .estimation.calibrate import DEFAULT_OUTLIER_Z, CalibrationResult, Options, calibrate, \
     geometry_fit, instrument_baseline
+from .estimation.crossval import CrossValidation, cross_validate, widen
 from .estimation.verify import verify_line
 from .model import Model
 from .yamlfile import dump_yaml
@@ -103,6 +104,7 @@ class CalibrationReport:
     geometry_refused: str = ''          # why the geometry-only fit was refused
     geometry: dict | None = None        # the result's geometry_only section
     options: CalibrationOptions = field(default_factory=CalibrationOptions)
+    crossval: CrossValidation | None = None     # the k-fold held-out error (None: too few)
 
     def result(self) -> dict:
         """Return the result file's content, keys in file order."""
@@ -111,6 +113,8 @@ class CalibrationReport:
         out = result_to_dict(self.fit, p.q, poses=p.listing, accuracy=self.accuracy,
                              verdict=self.verdict, sessions=p.sessions,
                              baseline=self.baseline if self.options.baseline else None)
+        if self.crossval is not None:
+            out['cross_validation'] = self.crossval.to_dict()
         if self.verify is not None:
             out['verify'] = self.verify
         if p.session is not None:
@@ -127,6 +131,8 @@ class CalibrationReport:
         from .output.result import format_table, geometry_line, result_to_dict
         lines = [format_table(self.fit, truth, self.poses.listing, accuracy=self.accuracy,
                               verdict=self.verdict, verbose=verbose)]
+        if self.crossval is not None:
+            lines.append(self.crossval.line())
         if self.verify is not None:
             lines.append(verify_line(self.verify))
         if self.geometry is not None:
@@ -164,6 +170,9 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
     res = calibrate(model, poses.q, opts, setup=setup, values=poses.values)
     workspace = _workspace(options, model)
     acc = _accuracy(res, workspace, options)
+    # the held-out evidence of the folds; beyond the forecast's spread it widens it
+    cv = cross_validate(res)
+    acc = widen(acc, cv, res.calibrated)
     advice = None
     if options.advice and needs_advice(acc, options.target_accuracy):
         from .planning.placements import advice_for
@@ -186,7 +195,7 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
             geo, accuracy=_accuracy(geo, workspace, options),
             verified=_verify(geo, poses.verify, base))
     return CalibrationReport(poses, res, acc, judged, base, verified, geo, why, geometry,
-                             options)
+                             options, crossval=cv)
 
 
 def _workspace(options: CalibrationOptions, model: Model):

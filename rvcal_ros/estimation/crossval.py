@@ -1,0 +1,205 @@
+"""
+A cross-validated accuracy beside the first-order one: k-fold, in the instrument's quantity.
+
+The first-order prediction is the model's forecast of itself; the poses the fit did not
+see are evidence. The calibration's used poses are split into ``folds`` folds, pose i in
+fold i mod folds (fixed: the same data give the same figure on every machine, and the
+same folds as the model selection of :mod:`.selection`). Each fold is predicted by the
+fit on the others, warm-started from the full fit with its Jacobian reused: the
+held-out whitened rows of fold f are
+
+    e_f = (I - H_ff)^-1 r_f
+
+with r_f the full fit's whitened rows of the fold and H_ff the fold's block of the hat
+matrix of the full fit's whitened Jacobian (the MAP priors' rows stay in every training
+set). That is one Gauss-Newton step from the full fit on the other folds, exact for a
+linear model; the nonlinearity of a calibration (sub-millimetre corrections) moves it
+far below the noise. One SVD of the Jacobian the calibration has already formed, and a
+small solve per fold: no refit.
+
+The figure is the instrument's own quantity on the held-out poses: the RMS over poses of
+the norm of their predicted rows (a ball-bar: the bar-length error; a point: the position
+error; a distance: the distance error), in mm. Beside it, the first-order prediction of
+those same held-out rows (:func:`rvcal_ros.estimation.accuracy.predicted_residuals`:
+the parameters' uncertainty, the noise model, the floor) and the spread of the
+cross-validated mean square that the prediction allows: under the prediction, pose i's
+squared norm has mean p_i^2 and variance 2 p_i^4 / k (k rows, Gaussian), so the mean
+square over n poses is about chi^2(nu) / nu times its expectation with
+nu = 2 (sum p_i^2)^2 / sum(2 p_i^4 / k). The cross-validated figure *exceeds* the
+prediction when its mean square is above the one-sided 99 % point of that (the goodness of fit's floor test is at 99 % too).
+
+When it exceeds, the predicted accuracy is widened (:func:`widen`, a separate step after
+the prediction): the excess mean square per pose (cross-validated minus predicted) is
+an error the model does not explain and that held-out poses show; it is added on every
+row, as the goodness of fit's floor is (per row excess / k, carried to the quantity as
+the floor is: sqrt(2 d) for a quantity over pairs, sqrt(d) per pose).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..measurement import measurement_of
+from .stats import chi2_ppf
+
+DEFAULT_FOLDS = 10
+CONFIDENCE = 0.99
+
+
+@dataclass
+class CrossValidation:
+    """The k-fold cross-validated error of a calibration and how it compares."""
+
+    folds: int
+    poses: int                          # held-out poses (every used pose once)
+    quantity: str                       # what the rows measure (the instrument's)
+    rms_mm: float                       # RMS over poses of the norm of the held-out rows
+    predicted_mm: float                 # first-order prediction of that RMS
+    bound_mm: float                     # the prediction's one-sided 99 % point for it
+    per_pose_mm: np.ndarray             # (n,) held-out norm of each used pose's rows
+    index: np.ndarray                   # (n,) the pose (row index) of each
+    widened: bool = False               # the predicted accuracy was widened by it
+    excess_mm: float = 0.0              # per row, the unexplained part the folds show
+    why: str = ''
+
+    @property
+    def ratio(self) -> float:
+        """Return cross-validated over predicted (1: as forecast)."""
+        return self.rms_mm / self.predicted_mm if self.predicted_mm > 0 else math.inf
+
+    @property
+    def exceeds(self) -> bool:
+        """Return whether the held-out error is above the prediction beyond its spread."""
+        return self.rms_mm > self.bound_mm
+
+    def to_dict(self) -> dict:
+        """Return the result file's ``cross_validation`` section."""
+        return {'folds': int(self.folds), 'fold_of_pose': f'pose index mod {self.folds}',
+                'method': 'warm-started from the full fit, its Jacobian reused '
+                          '(one Gauss-Newton step per fold)',
+                'poses': int(self.poses), 'quantity': self.quantity,
+                'rms_mm': _r(self.rms_mm), 'predicted_mm': _r(self.predicted_mm),
+                'bound_mm': _r(self.bound_mm), 'confidence': CONFIDENCE,
+                'ratio': _r(self.ratio, 4), 'exceeds': bool(self.exceeds),
+                'widened': bool(self.widened), 'excess_mm': _r(self.excess_mm),
+                'why': self.why}
+
+    def line(self) -> str:
+        """Return the summary's one line."""
+        out = (f'cross-validation ({self.folds} folds, {self.poses} held-out poses): '
+               f'{self.quantity} residual {self.rms_mm:.3g} mm RMS held out, first order '
+               f'predicts {self.predicted_mm:.3g} mm (99 % point {self.bound_mm:.3g} mm, '
+               f'ratio {self.ratio:.2f})')
+        if self.widened:
+            out += f'; prediction widened: {self.why}'
+        return out
+
+
+def _r(x: float, digits: int = 5) -> float | None:
+    return float(round(float(x), digits)) if math.isfinite(x) else None
+
+
+def fold_of(index: np.ndarray, folds: int) -> np.ndarray:
+    """Return the fold of each pose (row index): index mod folds."""
+    return np.asarray(index, dtype=int) % max(int(folds), 2)
+
+
+def held_out_rows(model, q: np.ndarray, names: list[str], setup, values, est,
+                  fold: np.ndarray, vector: np.ndarray | None = None) -> np.ndarray:
+    """
+    Return each pose's rows (N, k) in mm as predicted by the fit without its fold.
+
+    ``vector``: the full fit (default the model's); one Gauss-Newton step from it on the
+    other folds, its Jacobian reused (see the module's text).
+    """
+    from .calibrate import _projection, design
+    k = measurement_of(model).k
+    rw, J = design(model, q, names, vector, setup, values, est)
+    proj, _, _ = _projection(J, est)
+    e = np.empty_like(rw)
+    for f in np.unique(fold):
+        poses = np.flatnonzero(fold == f)
+        rr = (poses[:, None] * k + np.arange(k)).reshape(-1)
+        P = proj[rr]
+        H = P @ P.T
+        try:
+            e[rr] = np.linalg.solve(np.eye(len(rr)) - H, rw[rr])
+        except np.linalg.LinAlgError:
+            e[rr] = np.linalg.lstsq(np.eye(len(rr)) - H, rw[rr], rcond=None)[0]
+    from .residual import Weights, rows
+    dr_dq = rows(model, q, vector, columns=(), setup=setup, values=values).dr_dq
+    w = est.weights(model, dr_dq) if est is not None else Weights(model, dr_dq)
+    return w.unwhiten(e)
+
+
+def cross_validate(res, folds: int = DEFAULT_FOLDS) -> CrossValidation | None:
+    """
+    Return the k-fold cross-validated error of a calibration, or None (too few poses).
+
+    ``res``: a :class:`~.calibrate.CalibrationResult`; its used poses, estimator and
+    estimated parameters, nothing refitted.
+    """
+    from .accuracy import predicted_residuals
+    used = np.asarray(res.used, dtype=int)
+    K = max(int(folds), 2)
+    if len(used) < 2 * K and len(used) >= 4:
+        K = max(len(used) // 2, 2)
+    if len(used) < 4:
+        return None
+    model = res.calibrated
+    names = list(res.ident.estimated)
+    S = None if res.setup is None else np.asarray(res.setup)[used]
+    V = None if res.values is None else np.asarray(res.values)[used]
+    q = np.asarray(res.poses)[used]
+    fold = fold_of(used, K)
+    e = held_out_rows(model, q, names, S, V, res.estimator, fold)
+    per = np.linalg.norm(e, axis=1)
+    k = e.shape[1]
+    p = np.asarray(predicted_residuals(res, q, setup=S), dtype=float)
+    m = float(np.mean(p ** 2))
+    var = float(np.sum(2.0 * p ** 4 / k)) / len(p) ** 2
+    nu = 2.0 * m * m / var if var > 0 else math.inf
+    bound2 = m * chi2_ppf(CONFIDENCE, nu) / nu if math.isfinite(nu) else m
+    cv = float(np.sqrt(np.mean(per ** 2)))
+    if not np.all(np.isfinite(per)):
+        return None
+    kind = measurement_of(model)
+    quantity = 'bar length' if kind.name == 'ballbar' else kind.quantity
+    return CrossValidation(K, len(used), quantity, cv, math.sqrt(m), math.sqrt(bound2),
+                           per, used)
+
+
+def widen(acc, cv: CrossValidation | None, model=None):
+    """
+    Return the predicted accuracy widened by the cross-validated excess, and ``cv`` noted.
+
+    Unchanged (the same object) when there is no cross-validation or it does not exceed
+    the prediction beyond its spread. Otherwise a copy of ``acc`` whose every element
+    carries the excess in quadrature (see the module's text); ``cv.widened``, ``why`` and
+    ``excess_mm`` say what was done.
+    """
+    if cv is None or not cv.exceeds or acc is None:
+        return acc
+    k = 1
+    pairs, d = True, 1
+    if model is not None:
+        kind = measurement_of(model)
+        k, pairs = kind.k, kind.pairs
+        d = 1 if pairs else kind.k
+    excess2 = max(cv.rms_mm ** 2 - cv.predicted_mm ** 2, 0.0) / k       # per row, mm^2
+    el = math.sqrt((2.0 * d if pairs else d) * excess2)
+    per = np.sqrt(np.asarray(acc.per_pose_mm, dtype=float) ** 2 + el ** 2)
+    rms = math.sqrt(acc.rms_mm ** 2 + el ** 2)
+    p95 = math.sqrt(acc.p95_mm ** 2 + el ** 2)
+    grow = rms / acc.rms_mm if acc.rms_mm > 0 else 1.0
+    cv.widened = True
+    cv.excess_mm = math.sqrt(excess2)
+    cv.why = (f'held out, the residuals are {cv.ratio:.2f} times the first-order '
+              f'prediction (above its 99 % point {cv.bound_mm:.3g} mm): '
+              f'{cv.excess_mm:.3g} mm per row that the model does not explain is added '
+              f'to every element ({acc.rms_mm:.3g} -> {rms:.3g} mm RMS)')
+    return dataclasses.replace(acc, rms_mm=rms, p95_mm=p95, per_pose_mm=per,
+                               upper_mm=acc.upper_mm * grow)

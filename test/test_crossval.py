@@ -1,0 +1,84 @@
+"""The k-fold cross-validated accuracy beside the first-order one (issue 20, item 5)."""
+import numpy as np
+import pytest
+
+from rvcal_ros.estimation.calibrate import Options, calibrate, fit
+from rvcal_ros.estimation.crossval import cross_validate, fold_of
+from rvcal_ros.estimation.residual import rows
+from rvcal_ros.model import load_model
+from rvcal_ros.pipeline import CalibrationOptions, CalibrationPoses, PoseListing, \
+    calibrate_session
+from rvcal_ros.simulate import Unmodelled, simulate_session
+
+POINT = 'config/rv3aj_paper_point.yaml'
+BALLBAR = 'config/rv3aj_paper.yaml'
+
+
+def _session(cfg, n=40, seed=0, un=None):
+    m = load_model(cfg)
+    sim = simulate_session(m, n, seed=seed, rate_hz=20, hold_s=0.5, unmodelled=un)
+    return m, sim.hold_means(), sim.values
+
+
+def _report(m, q, values, **kw):
+    poses = CalibrationPoses(q, None, values, PoseListing(list(range(len(q))), len(q)))
+    return calibrate_session(poses, m, CalibrationOptions(advice=False, **kw))
+
+
+@pytest.mark.parametrize('cfg', [POINT, BALLBAR])
+def test_the_folds_are_the_refits_warm_started(cfg):
+    """One Gauss-Newton step per fold from the full fit: the refits' held-out rows."""
+    m, q, values = _session(cfg, seed=3)
+    res = calibrate(m, q, values=values)
+    cv = cross_validate(res)
+    assert cv.folds == 10 and cv.poses == len(res.used)
+    names = res.ident.estimated
+    idx = res.calibrated.layout.indices(names)
+    fold = fold_of(res.used, cv.folds)
+    total = 0.0
+    for f in range(cv.folds):
+        tr, te = res.used[fold != f], res.used[fold == f]
+        sol, _ = fit(res.calibrated, q[tr], names, res.calibrated.vector[idx], Options(),
+                     values=None if values is None else values[tr], est=res.estimator)
+        v = res.calibrated.vector.copy()
+        v[idx] = sol.x
+        total += float(np.sum(rows(res.calibrated, q[te], v, jacobians=False,
+                                   values=None if values is None else values[te]).r ** 2))
+    # within 1 % (the ball-bar's sphere is not linear; a point instrument: 1e-4)
+    assert cv.rms_mm == pytest.approx(np.sqrt(total / len(res.used)), rel=1e-2)
+    again = cross_validate(calibrate(m, q, values=values))
+    assert again.rms_mm == cv.rms_mm                    # deterministic folds
+
+
+def test_clean_session_is_not_widened_and_reports_both_figures():
+    m, q, values = _session(BALLBAR, n=50, seed=2)
+    rep = _report(m, q, values)
+    cv = rep.crossval
+    assert not cv.exceeds and not cv.widened
+    assert 0.7 < cv.ratio < 1.25
+    d = rep.result()['cross_validation']
+    assert d['rms_mm'] == pytest.approx(cv.rms_mm, abs=1e-5) and d['widened'] is False
+    assert d['quantity'] == 'bar length' and d['folds'] == 10
+    assert any(line.startswith('cross-validation (10 folds, 50 held-out poses)')
+               for line in rep.summary())
+    # the ball-bar's calibrated values are the calibration's own
+    res = calibrate(m, q)
+    assert np.array_equal(rep.fit.calibrated.vector, res.calibrated.vector)
+
+
+def test_held_out_error_beyond_the_forecast_widens_the_prediction():
+    """Compliance the model lacks: the folds show more than the forecast; it is widened."""
+    m, q, values = _session(POINT, seed=4, un=Unmodelled(compliance=0.001))
+    plain = calibrate_session(CalibrationPoses(q, None, values, PoseListing(
+        list(range(len(q))), len(q))), m, CalibrationOptions(advice=False))
+    cv = plain.crossval
+    assert cv.exceeds and cv.widened and cv.ratio > 1.1
+    from rvcal_ros.pipeline import _accuracy
+    first = _accuracy(plain.fit, None, CalibrationOptions())
+    assert plain.accuracy.rms_mm > first.rms_mm * 1.05
+    assert plain.accuracy.upper_mm > first.upper_mm
+    d = plain.result()['cross_validation']
+    assert d['widened'] is True and d['excess_mm'] > 0 and 'does not explain' in d['why']
+    assert plain.result()['accuracy']['position_rms_mm'] == pytest.approx(
+        plain.accuracy.rms_mm, abs=1e-5)
+    assert any('prediction widened' in line for line in plain.summary())
