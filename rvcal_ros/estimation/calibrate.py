@@ -45,6 +45,7 @@ from ..measurement import measurement_of
 from ..model import Model
 from .estimator import Estimator, NoiseFit, estimator_for, f_to_z, noise_fit, t_to_z
 from .identifiability import Identifiability, analyse, generic_rank
+from .misfit import judge as judge_rejections
 from .residual import rows, setup_index
 from .selection import select
 from .solver import gauss_newton, levenberg_marquardt
@@ -314,6 +315,14 @@ def calibrate(model: Model, q: np.ndarray, options: Options | None = None,
         x, used, its, sol, outliers = _reject_outliers(model, q, names, x, opts, S, V, est,
                                                        outliers)
         iterations += its
+        if len(used) < n:       # misfit is not an outlier: groups kept, the rest by CV
+            def refit(members, x0):
+                return fit(model, q[members], names, x0, opts, setup=S[members],
+                           values=None if V is None else V[members], est=est)[0]
+            x, kept, outliers = judge_rejections(model, q, names, x, used, opts, S, V, est,
+                                                 refit, outliers)
+            if not np.array_equal(kept, used):
+                used, sol = kept, None
     qu, Su = q[used], S[used]
     Vu = None if V is None else V[used]
     selection = None

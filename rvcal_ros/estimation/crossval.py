@@ -26,7 +26,8 @@ cross-validated mean square that the prediction allows: under the prediction, po
 squared norm has mean p_i^2 and variance 2 p_i^4 / k (k rows, Gaussian), so the mean
 square over n poses is about chi^2(nu) / nu times its expectation with
 nu = 2 (sum p_i^2)^2 / sum(2 p_i^4 / k). The cross-validated figure *exceeds* the
-prediction when its mean square is above the one-sided 99 % point of that (the goodness of fit's floor test is at 99 % too).
+prediction when its mean square is above the one-sided 99 % point of that (the
+goodness of fit's floor test is at 99 % too).
 
 When it exceeds, the predicted accuracy is widened (:func:`widen`, a separate step after
 the prediction): the excess mean square per pose (cross-validated minus predicted) is

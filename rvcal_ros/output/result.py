@@ -122,7 +122,7 @@ def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None, poses=No
         },
         'noise': {'sigma_scale': _f(res.sigma_scale, 4),
                   'noise_deg': _f(res.nominal.noise_deg, 6), **_instrument_noise(res)},
-        **_fit_sections(res),
+        **_fit_sections(res, idx),
         'correlation': {'names': list(est),
                         'matrix': [[_f(x, 4) for x in row] for row in res.correlation]},
         'solver': {'iterations': int(res.iterations), 'message': res.message},
@@ -276,7 +276,7 @@ def format_table(res: CalibrationResult, truth: Model | None = None, poses=None,
                          truth_note=note)
 
 
-def _fit_sections(res: CalibrationResult) -> dict:
+def _fit_sections(res: CalibrationResult, idx=None) -> dict:
     """Return the goodness of fit, the estimator and the outlier test for the result."""
     out = {}
     if res.fit is not None:
@@ -290,6 +290,12 @@ def _fit_sections(res: CalibrationResult) -> dict:
         out['selection'] = res.selection
     if res.outliers:
         o = dict(res.outliers)
+        if o.get('misfit') and idx is not None:         # pose-list indices, as rejected
+            o['misfit'] = [dict(g, poses=[idx[i] for i in g['poses']]) for g in o['misfit']]
+        if isinstance(o.get('cross_validation'), dict) and idx is not None and \
+                'isolated' in o['cross_validation']:
+            o['cross_validation'] = dict(o['cross_validation'], isolated=[
+                idx[i] for i in o['cross_validation']['isolated']])
         out['outlier_test'] = {k: (o[k] if not isinstance(o[k], float) else _f(o[k], 4))
                                for k in o}
     return out
@@ -464,6 +470,11 @@ def format_result(result: dict, truth: Model | None = None, verbose: bool = Fals
     test = result.get('outlier_test')
     if isinstance(test, dict) and not test.get('active') and test.get('why'):
         lines.append(f'outlier test off: {test["why"]}')
+    if isinstance(test, dict):
+        from ..estimation.misfit import decision_line, misfit_line
+        lines += [misfit_line(g) for g in test.get('misfit') or []]
+        if decision_line(test):
+            lines.append(decision_line(test))
     rejections = result.get('rejections') or [{'index': i} for i in poses['rejected']]
     rej = ', '.join(f'{r["index"]}' + (f' ({r["residual_mm"]:+.2f} mm)'
                                        if 'residual_mm' in r else '') for r in rejections)

@@ -1,0 +1,233 @@
+"""
+Misfit is not an outlier: what the outlier test flags, judged before anything is rejected.
+
+The outlier test (:func:`.calibrate._reject_outliers`) flags the poses whose studentised
+residual is gross. A gross error (a bar that slipped, a marker hidden) strikes one pose
+here and there; a *group* of flagged poses, consecutive captures or nearby
+configurations, is the model failing somewhere in its joint space (a link that bends
+more at the top of a column, a compliance the model lacks): rejecting it hides the
+misfit, makes the summary's fit look better than the arm is and the arm worse where the
+group was (a column robot: 11 poses at the three highest column runs rejected at +11 to
++16 mm, the held-out error rose from 2.92 to 3.22 mm). So:
+
+1. the flagged poses are grouped: two are linked when they are captures at most
+   :data:`GAP` apart in one setup, or when their configurations (each joint scaled by its
+   range) are nearer than :data:`NEAR` times the median nearest-neighbour distance of all
+   poses; a group of at least :data:`MIN_GROUP` is **systematic misfit**: kept in the
+   fit and named (its poses, its residuals, the region of joint space it sits in);
+2. the isolated rest is rejected only when the **held-out error of the folds improves**:
+   the k-fold cross-validated RMS (:mod:`.crossval`, pose index mod folds) over the
+   poses no test doubts, once with the isolated poses in the fit and once without (the
+   misfit groups in neither: where the model does not fit, the question whether a pose
+   harms the fit drowns in the misfit); a tie keeps them;
+3. both figures are reported (the outlier test's ``cross_validation``), and, beside
+   them, the same two for rejecting every flagged pose (what the test alone did before),
+   scored on the unflagged poses and on every pose (a rejected pose is predicted by the
+   fit without it: held out already).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..measurement import measurement_of
+from .crossval import DEFAULT_FOLDS, fold_of, held_out_rows
+
+GAP = 2             # captures at most this far apart (in one setup) are consecutive
+NEAR = 1.0          # times the median nearest-neighbour distance: nearby configurations
+MIN_GROUP = 3       # flagged poses that make a group: systematic misfit
+
+
+def groups(model, q: np.ndarray, setup: np.ndarray, flagged: np.ndarray) -> list[np.ndarray]:
+    """Return the linked flagged poses, at least MIN_GROUP of them: each a sorted index array."""
+    flagged = np.sort(np.asarray(flagged, dtype=int))
+    if len(flagged) < MIN_GROUP:
+        return []
+    lim = np.asarray(model.q_limits, dtype=float)
+    w = np.maximum(lim[:, 1] - lim[:, 0], 1e-9)
+    X = q / w
+    if len(X) > 1:
+        d2 = np.sum((X[:, None, :] - X[None, :, :]) ** 2, axis=2)
+        np.fill_diagonal(d2, np.inf)
+        near = NEAR * float(np.sqrt(np.median(d2.min(axis=1))))
+    else:
+        near = 0.0
+    parent = list(range(len(flagged)))
+
+    def root(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+    for a in range(len(flagged)):
+        for b in range(a + 1, len(flagged)):
+            i, j = flagged[a], flagged[b]
+            linked = (abs(int(j) - int(i)) <= GAP and setup[i] == setup[j]) or \
+                float(np.linalg.norm(X[i] - X[j])) <= near
+            if linked:
+                parent[root(a)] = root(b)
+    comps: dict[int, list[int]] = {}
+    for a in range(len(flagged)):
+        comps.setdefault(root(a), []).append(int(flagged[a]))
+    return [np.array(sorted(c)) for c in comps.values() if len(c) >= MIN_GROUP]
+
+
+def region(model, q: np.ndarray, group: np.ndarray, setup: np.ndarray | None = None) -> str:
+    """Return where in joint space a group sits: the joint that sets it apart most."""
+    qf = np.asarray(model.q_file(q), dtype=float)
+    rest = np.setdiff1d(np.arange(len(q)), group)
+    best, share = None, 1.0
+    for j in range(qf.shape[1]):
+        lo, hi = float(qf[group, j].min()), float(qf[group, j].max())
+        s = float(np.mean((qf[:, j] >= lo) & (qf[:, j] <= hi)))
+        if s < share - 1e-12:
+            best, share = j, s
+    out = []
+    if best is not None and share < 0.5 and len(rest):
+        name, unit = model.joint_names[best], model.joint_units[best]
+        lo, hi = float(qf[group, best].min()), float(qf[group, best].max())
+        if lo > float(qf[rest, best].max()) or hi >= float(qf[rest, best].max()):
+            out.append(f'{name} above {lo:.4g} {unit}')
+        elif hi < float(qf[rest, best].min()) or lo <= float(qf[rest, best].min()):
+            out.append(f'{name} below {hi:.4g} {unit}')
+        else:
+            out.append(f'{name} {lo:.4g} to {hi:.4g} {unit}')
+    if setup is not None and model.n_setups > 1 and len(set(setup[group].tolist())) == 1:
+        out.append(f'setup {model.setup_names[int(setup[group[0]])]}')
+    return ', '.join(out) or 'no one region of joint space'
+
+
+def ranges(indices) -> str:
+    """Return sorted indices as runs: 199–203, 234–237, 255."""
+    idx = sorted(int(i) for i in indices)
+    runs, start = [], None
+    for a, b in zip(idx, idx[1:] + [None]):
+        start = a if start is None else start
+        if b is None or b != a + 1:
+            runs.append(f'{start}' if start == a else f'{start}–{a}')
+            start = None
+    return ', '.join(runs)
+
+
+def misfit_line(group: dict) -> str:
+    """Return the summary's line for one group of the result's ``misfit``."""
+    lo, hi = group['residual_mm']
+    signed = group.get('signed', True)
+    size = (f'{lo:+.3g} to {hi:+.3g} mm' if signed else f'{lo:.3g} to {hi:.3g} mm')
+    return (f'systematic misfit, kept (not outliers): poses {ranges(group["poses"])}: '
+            f'{size}, {group["region"]}: the model lacks something there')
+
+
+def cv_rms(model, q, names, S, V, est, vector, index, scored: np.ndarray,
+           folds: int = DEFAULT_FOLDS) -> float:
+    """Return the k-fold held-out RMS (mm, norm of each pose's rows) over ``scored`` poses."""
+    e = held_out_rows(model, q, names, S, V, est, fold_of(index, folds), vector)
+    per = np.linalg.norm(e, axis=1)[scored]
+    return float(np.sqrt(np.mean(per ** 2))) if len(per) else math.nan
+
+
+def judge(model, q: np.ndarray, names: list[str], x: np.ndarray, used: np.ndarray, opts,
+          S: np.ndarray, V, est, refit, info: dict):
+    """
+    Keep the flagged groups (misfit), reject the isolated rest only when CV improves.
+
+    ``x``: the fit on ``used`` (the outlier test's inliers); ``refit(rows, x0)`` fits
+    the poses ``rows`` from x0 and returns the solver's result. Returns (x, used, info:
+    the outlier test's record with ``misfit`` and ``cross_validation``).
+    """
+    n = len(q)
+    flagged = np.setdiff1d(np.arange(n), used)
+    if not len(flagged):
+        return x, used, info
+    k = measurement_of(model).k
+    idx = model.layout.indices(names)
+    from .residual import rows
+
+    def vec(xx):
+        v = model.vector.copy()
+        v[idx] = xx
+        return v
+
+    def score(members, xx, scored):
+        sub = np.asarray(members, dtype=int)
+        pos = np.searchsorted(sub, scored)
+        return cv_rms(model, q[sub], names, S[sub], None if V is None else V[sub], est,
+                      vec(xx), sub, pos, opts.folds)
+
+    def fitted(members, x0):
+        sol = refit(np.asarray(members, dtype=int), x0)
+        return sol.x if sol.converged and np.all(np.isfinite(sol.x)) else None
+
+    r = rows(model, q, vec(x), jacobians=False, setup=S, values=V).r
+    per = r[:, 0] if k == 1 else np.linalg.norm(r, axis=1)
+    grps = groups(model, q, S, flagged)
+    misfit = np.array(sorted(int(i) for g in grps for i in g), dtype=int)
+    isolated = np.setdiff1d(flagged, misfit)
+    base = np.union1d(used, misfit)
+    x_all = fitted(np.arange(n), x)
+    info = dict(info)
+    info['misfit'] = [{'poses': [int(i) for i in g],
+                       'residual_mm': [round(float(per[g].min()), 4),
+                                       round(float(per[g].max()), 4)],
+                       'signed': k == 1, 'region': region(model, q, g, S)} for g in grps]
+    cv = {'folds': int(opts.folds), 'scored_on': 'the poses the outlier test did not flag',
+          'score': 'RMS over those poses of the norm of their held-out rows (mm)'}
+    if x_all is not None:       # what rejecting every flagged pose did, both ways
+        rej_used = score(used, x, used)
+        cv['rejecting_every_flagged_mm'] = round(rej_used, 5)
+        cv['keeping_every_flagged_mm'] = round(score(np.arange(n), x_all, used), 5)
+        # on every pose: a rejected pose is held out of that fit already
+        every = np.arange(n)
+        rej_all = math.sqrt((rej_used ** 2 * len(used) + float(np.sum(
+            np.linalg.norm(r[flagged], axis=1) ** 2))) / n)
+        cv['every_pose_rejecting_mm'] = round(rej_all, 5)
+        cv['every_pose_keeping_mm'] = round(score(every, x_all, every), 5)
+    x_base = x if not len(misfit) else fitted(base, x)
+    if x_base is None:          # the fit with the misfit kept failed: the test's answer
+        cv['decision'] = 'the fit keeping the misfit did not converge: flagged poses rejected'
+        info['misfit'] = []
+        info['cross_validation'] = cv
+        return x, used, info
+    chosen_x, chosen = x_base, base
+    if len(isolated):
+        # judged where the model fits (the misfit out of both): does an isolated pose
+        # harm the prediction of the poses no test doubts?
+        with_iso = np.union1d(used, isolated)
+        x_iso = x_all if len(with_iso) == n else fitted(with_iso, x)
+        rej = score(used, x, used)
+        keep = score(with_iso, x_iso, used) if x_iso is not None else math.inf
+        cv['isolated'] = [int(i) for i in isolated]
+        cv['rejecting_isolated_mm'] = round(rej, 5)
+        cv['keeping_isolated_mm'] = round(keep, 5) if math.isfinite(keep) else None
+        if rej < keep:
+            cv['decision'] = (f'{len(isolated)} isolated gross error'
+                              f'{"s" if len(isolated) != 1 else ""} rejected: held out '
+                              f'{keep:.4g} -> {rej:.4g} mm')
+        else:
+            chosen = np.union1d(base, isolated)
+            chosen_x = x_all if len(chosen) == n else fitted(chosen, x_base)
+            chosen_x = x_base if chosen_x is None else chosen_x
+            cv['decision'] = (f'{len(isolated)} isolated flagged pose'
+                              f'{"s" if len(isolated) != 1 else ""} kept: rejecting '
+                              f'{"them" if len(isolated) != 1 else "it"} does not improve '
+                              f'the held-out error ({keep:.4g} -> {rej:.4g} mm)')
+    else:
+        cv['decision'] = 'nothing isolated to reject'
+    info['cross_validation'] = cv
+    return chosen_x, chosen, info
+
+
+def decision_line(test: dict) -> str:
+    """Return the summary's line of the rejection's cross-validated decision, or ''."""
+    cv = test.get('cross_validation') if isinstance(test, dict) else None
+    if not isinstance(cv, dict):
+        return ''
+    out = f'outlier decision ({cv.get("folds")}-fold cross-validation): {cv.get("decision")}'
+    a, b = cv.get('keeping_every_flagged_mm'), cv.get('rejecting_every_flagged_mm')
+    if a is not None and b is not None:
+        out += (f'; held out on the unflagged poses: every flagged pose kept {a:.4g} mm, '
+                f'all rejected {b:.4g} mm; on every pose: kept '
+                f'{cv["every_pose_keeping_mm"]:.4g} mm, rejected '
+                f'{cv["every_pose_rejecting_mm"]:.4g} mm')
+    return out
