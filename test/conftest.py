@@ -38,6 +38,11 @@ def _worker_domain() -> None:
 
 # Every test process gets its own DDS domain and stays on loopback.
 _worker_domain()
+# the planner's reachable samples are cached on disk (rvcal_ros/planning/cache.py): the
+# tests' own, never the user's ~/.cache (every test computes them at least once)
+if 'RVCAL_CACHE_DIR' not in os.environ:
+    import tempfile
+    os.environ['RVCAL_CACHE_DIR'] = tempfile.mkdtemp(prefix='rvcal-test-cache-')
 os.environ.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 90))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 

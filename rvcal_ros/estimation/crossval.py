@@ -20,12 +20,19 @@ small solve per fold: no refit.
 The figure is the instrument's own quantity on the held-out poses: the RMS over poses of
 the norm of their predicted rows (a ball-bar: the bar-length error; a point: the position
 error; a distance: the distance error), in mm. Beside it, the first-order prediction of
-those same held-out rows (:func:`rvcal_ros.estimation.accuracy.predicted_residuals`:
-the parameters' uncertainty, the noise model, the floor) and the spread of the
-cross-validated mean square that the prediction allows: under the prediction, pose i's
-squared norm has mean p_i^2 and variance 2 p_i^4 / k (k rows, Gaussian), so the mean
-square over n poses is about chi^2(nu) / nu times its expectation with
-nu = 2 (sum p_i^2)^2 / sum(2 p_i^4 / k). The cross-validated figure *exceeds* the
+those same held-out rows: under the estimator's weights (the noise model, with the
+scale and floor the goodness of fit found) the fold's whitened held-out rows have
+covariance (I - H_ff)^-1 (the leverage of a pose left out with its fold, not of one
+added to the fit), carried back to mm, widened as the predicted accuracy is when the
+scale was estimated and the spread of the
+cross-validated mean square that the prediction allows: every held-out row is a linear
+function of the noise, e = B eps (B's fold rows (I - H_ff)^-1 (I - H)_f), so in mm
+(G = L B, L the unwhitening) the sum of squares has mean tr(G G^T) and variance
+2 ||G G^T||_F^2 (the held-out poses are correlated through the shared fits: as
+independent, the spread came out too small on a UR5e's 40 poses), and the mean square
+over n poses is taken as chi^2(nu) / nu times its expectation with nu = 2 mean^2 / var
+(above :data:`FULL_COVARIANCE_ROWS` rows: the poses as independent, pose i's squared
+norm with variance 2 p_i^4 / k). The cross-validated figure *exceeds* the
 prediction when its mean square is above the one-sided 99 % point of that (the
 goodness of fit's floor test is at 99 % too).
 
@@ -47,6 +54,7 @@ from ..measurement import measurement_of
 from .stats import chi2_ppf
 
 DEFAULT_FOLDS = 10
+FULL_COVARIANCE_ROWS = 1500     # up to this many rows the spread from the full covariance
 CONFIDENCE = 0.99
 
 
@@ -109,30 +117,57 @@ def fold_of(index: np.ndarray, folds: int) -> np.ndarray:
 
 
 def held_out_rows(model, q: np.ndarray, names: list[str], setup, values, est,
-                  fold: np.ndarray, vector: np.ndarray | None = None) -> np.ndarray:
+                  fold: np.ndarray, vector: np.ndarray | None = None,
+                  predicted: list | None = None) -> np.ndarray:
     """
     Return each pose's rows (N, k) in mm as predicted by the fit without its fold.
 
     ``vector``: the full fit (default the model's); one Gauss-Newton step from it on the
-    other folds, its Jacobian reused (see the module's text).
+    other folds, its Jacobian reused (see the module's text). ``predicted``: a list to
+    which the first-order expected squared norm (mm^2, (N,)) of each pose's held-out rows
+    is appended: under the estimator's weights the fold's whitened rows have covariance
+    (I - H_ff)^-1, carried back to mm.
     """
     from .calibrate import _projection, design
+    from .residual import Weights, rows
     k = measurement_of(model).k
     rw, J = design(model, q, names, vector, setup, values, est)
     proj, _, _ = _projection(J, est)
     e = np.empty_like(rw)
+    cov = np.zeros((len(q), k, k))
     for f in np.unique(fold):
         poses = np.flatnonzero(fold == f)
         rr = (poses[:, None] * k + np.arange(k)).reshape(-1)
         P = proj[rr]
-        H = P @ P.T
+        A = np.eye(len(rr)) - P @ P.T
         try:
-            e[rr] = np.linalg.solve(np.eye(len(rr)) - H, rw[rr])
+            inv = np.linalg.inv(A)
         except np.linalg.LinAlgError:
-            e[rr] = np.linalg.lstsq(np.eye(len(rr)) - H, rw[rr], rcond=None)[0]
-    from .residual import Weights, rows
+            inv = np.linalg.pinv(A)
+        e[rr] = inv @ rw[rr]
+        blocks = inv.reshape(len(poses), k, len(poses), k)
+        cov[poses] = blocks[np.arange(len(poses)), :, np.arange(len(poses)), :]
     dr_dq = rows(model, q, vector, columns=(), setup=setup, values=values).dr_dq
     w = est.weights(model, dr_dq) if est is not None else Weights(model, dr_dq)
+    if predicted is not None:
+        L = w.sigma[:, None, None] if w.Linv is None else np.linalg.inv(w.Linv)
+        expect = np.einsum('nij,njk,nik->n', L, cov, L)
+        spread = math.nan
+        m = len(rw)
+        if m <= FULL_COVARIANCE_ROWS:
+            # every held-out row is a linear function of the noise: e = B eps, with
+            # B's fold rows (I - H_ff)^-1 (I - H)_f; in mm G = L B, covariance G G^T
+            M = np.eye(m) - proj @ proj.T
+            B = np.empty((m, m))
+            for f in np.unique(fold):
+                poses = np.flatnonzero(fold == f)
+                rr = (poses[:, None] * k + np.arange(k)).reshape(-1)
+                B[rr] = np.linalg.lstsq(np.eye(len(rr)) - proj[rr] @ proj[rr].T, M[rr],
+                                        rcond=None)[0]
+            G = np.einsum('nij,njm->nim', L, B.reshape(len(q), k, m)).reshape(m, m)
+            C = G @ G.T
+            spread = 2.0 * float(np.sum(C * C))       # variance of the sum of squares
+        predicted.append((expect, spread))
     return w.unwhiten(e)
 
 
@@ -143,7 +178,7 @@ def cross_validate(res, folds: int = DEFAULT_FOLDS) -> CrossValidation | None:
     ``res``: a :class:`~.calibrate.CalibrationResult`; its used poses, estimator and
     estimated parameters, nothing refitted.
     """
-    from .accuracy import predicted_residuals
+    from .accuracy import MIN_WIDEN_DOF
     used = np.asarray(res.used, dtype=int)
     K = max(int(folds), 2)
     if len(used) < 2 * K and len(used) >= 4:
@@ -156,12 +191,22 @@ def cross_validate(res, folds: int = DEFAULT_FOLDS) -> CrossValidation | None:
     V = None if res.values is None else np.asarray(res.values)[used]
     q = np.asarray(res.poses)[used]
     fold = fold_of(used, K)
-    e = held_out_rows(model, q, names, S, V, res.estimator, fold)
+    expect: list = []
+    e = held_out_rows(model, q, names, S, V, res.estimator, fold, predicted=expect)
     per = np.linalg.norm(e, axis=1)
     k = e.shape[1]
-    p = np.asarray(predicted_residuals(res, q, setup=S), dtype=float)
-    m = float(np.mean(p ** 2))
-    var = float(np.sum(2.0 * p ** 4 / k)) / len(p) ** 2
+    p2, spread = expect[0]
+    p2 = np.maximum(p2, 0.0)
+    grow = 1.0
+    fitq = res.fit
+    if fitq is not None and fitq.estimated and fitq.dof > MIN_WIDEN_DOF:
+        grow = fitq.dof / (fitq.dof - 2.0)      # the scale estimated: Student t, as accuracy
+    p2 = p2 * grow
+    m = float(np.mean(p2))
+    if math.isfinite(spread):
+        var = spread * grow ** 2 / len(p2) ** 2
+    else:           # too many rows for the full covariance: the poses as independent
+        var = float(np.sum(2.0 * p2 ** 2 / k)) / len(p2) ** 2
     nu = 2.0 * m * m / var if var > 0 else math.inf
     bound2 = m * chi2_ppf(CONFIDENCE, nu) / nu if math.isfinite(nu) else m
     cv = float(np.sqrt(np.mean(per ** 2)))

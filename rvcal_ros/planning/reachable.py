@@ -372,11 +372,23 @@ def sample_placements(model: Model, pivots: np.ndarray, bars: np.ndarray, n: int
 
     Placements: pivot (P, 3), bar (P,), under the model's cups, all walked at once: one
     forward-kinematics pass per iteration for every placement. A placement with no
-    reachable pose gets (0, J).
+    reachable pose gets (0, J). Computed once per model, placements, sizes and generator
+    state (:mod:`.cache`: the same samples and generator state after, from memory or disk).
     """
+    from .cache import cached, key
     vec = model.vector if vector is None else vector
     pivots = np.atleast_2d(np.asarray(pivots, dtype=float))
     bars = np.broadcast_to(np.asarray(bars, dtype=float), (len(pivots),))
+    name = key('sample_placements', model, rng, pivots, bars, vec, n=int(n),
+               draws=int(draws), steps=int(steps))
+    return cached(name, rng, lambda: _sample_placements(model, pivots, bars, n, rng, draws,
+                                                        steps, vec))
+
+
+def _sample_placements(model: Model, pivots: np.ndarray, bars: np.ndarray, n: int,
+                       rng: np.random.Generator, draws: int, steps: int,
+                       vec: np.ndarray) -> list[np.ndarray]:
+    """Sample the placements (:func:`sample_placements` without its cache)."""
     cups = Loop.of(model, 0, vec).cups
     P, nj = len(pivots), model.n_joints
     lim = model.q_limits
