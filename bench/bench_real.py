@@ -21,6 +21,12 @@ with nothing re-estimated: norm RMSE of the marker (mm), per axis, max, and the 
 held-out RMSE (:func:`rvcal_ros.estimation.accuracy.predicted_residuals`: the parameters'
 uncertainty, the noise model and the floor the goodness of fit found).
 
+Columns ``cv``, ``pred*``, ``p*/v``: the 10-fold cross-validated residual on the training
+postures (:mod:`rvcal_ros.estimation.crossval`) and the prediction widened by it as
+``rvcal calibrate`` widens its predicted accuracy (only where the folds exceed the
+forecast's 99 % point). ``automatic choice`` is what ``rvcal import`` gives by default
+(the compliance block from the URDF's inertials, ``prior_scale: auto``).
+
 Rows: registration only (frame and marker: the nominal baseline), joint offsets, MAP
 geometry (``free: auto``, the layout's default priors: origins 1 mm / 0.5 deg, encoder
 zeros 5 deg / 10 mm, the marker 50 mm), MAP + compliance (one compliance per revolute
@@ -59,6 +65,7 @@ sys.path.insert(0, str(ROOT))
 
 from rvcal_ros.estimation.accuracy import predicted_residuals  # noqa: E402
 from rvcal_ros.estimation.calibrate import calibrate, geometry_fit  # noqa: E402
+from rvcal_ros.estimation.crossval import cross_validate  # noqa: E402
 from rvcal_ros.measurement import measurement_of  # noqa: E402
 from rvcal_ros.measurement.point import register  # noqa: E402
 from rvcal_ros.model import model_from_dict  # noqa: E402
@@ -138,6 +145,20 @@ def exported(model, res, q, values, setup, held_out) -> tuple[float, float] | No
     return held_out(bare), (held_out(geo.calibrated) if geo is not None else float('nan'))
 
 
+def _crossval(res, pred: float):
+    """
+    Return the 10-fold cross-validation of a fit and the held-out prediction it widens.
+
+    As ``rvcal calibrate`` widens its predicted accuracy (:func:`rvcal_ros.estimation.
+    crossval.widen`): beyond the forecast's 99 % point the excess mean square per pose
+    the folds show is added to the predicted held-out residual.
+    """
+    cv = cross_validate(res)
+    if not cv.exceeds:
+        return cv, pred
+    return cv, float(np.sqrt(pred ** 2 + max(cv.rms_mm ** 2 - cv.predicted_mm ** 2, 0.0)))
+
+
 def point_rows(d: dict, comp: dict, joints: list[str], train, valid) -> list[dict]:
     qt, pt = train
     qv, pv = valid
@@ -161,7 +182,9 @@ def point_rows(d: dict, comp: dict, joints: list[str], train, valid) -> list[dic
         et = kind.predict(cal, qt) - pt
         ev = kind.predict(cal, qv) - pv
         pred = float(np.sqrt(np.mean(predicted_residuals(res, qv) ** 2)))
-        row = {'label': label, 'estimated': len(res.ident.estimated),
+        cv, pred_cv = _crossval(res, pred)
+        row = {'label': label, 'cv': cv.rms_mm, 'pred_cv': pred_cv,
+               'estimated': len(res.ident.estimated),
                'held': len(res.ident.held), 'train': norm_rmse(et[res.used]),
                'valid': norm_rmse(ev), 'axis': np.sqrt(np.mean(ev ** 2, axis=0)),
                'max': float(np.max(np.linalg.norm(ev, axis=1))), 'pred': pred,
@@ -175,7 +198,8 @@ def point_rows(d: dict, comp: dict, joints: list[str], train, valid) -> list[dic
         print(f'{label:<20} {row["estimated"]:>4} {row["train"]:>7.2f} {row["valid"]:>7.2f}  '
               + ' '.join(f'{x:.2f}' for x in row['axis'])
               + f'  {row["max"]:>6.2f} {pred:>7.2f} {pred / row["valid"]:>6.2f}'
-              f' {row["chi2_dof"]:>7.1f} {row["floor"]:>6.2f}  {row["rejected"]}  {took:.1f} s',
+              f' {row["chi2_dof"]:>7.1f} {row["floor"]:>6.2f}  {cv.rms_mm:>6.2f} '
+              f'{pred_cv:>6.2f} {pred_cv / row["valid"]:>5.2f}  {row["rejected"]}  {took:.1f} s',
               flush=True)
     return out
 
@@ -262,7 +286,8 @@ def main(argv=None) -> int:
           f'{len(train[0])} training, {len(valid[0])} validation postures')
     print('\npoint (BL marker): norm RMSE mm; predicted = predicted held-out RMSE')
     print(f'{"model":<20} {"est":>4} {"train":>7} {"valid":>7}  {"x y z (valid)":<14}  '
-          f'{"max":>6} {"pred":>7} {"p/v":>6} {"chi2/dof":>7} {"floor":>6}  rejected')
+          f'{"max":>6} {"pred":>7} {"p/v":>6} {"chi2/dof":>7} {"floor":>6}  {"cv":>6} '
+          f'{"pred*":>6} {"p*/v":>5}  rejected')
     rows = point_rows(d, comp, model.joint_names, train, valid)
     for r in rows:
         if r['selection'] and r['selection'].get('candidates'):

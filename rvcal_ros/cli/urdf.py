@@ -11,6 +11,7 @@ output file is created, and the file is written whole (a temporary file renamed)
 """
 from __future__ import annotations
 
+import argparse
 import errno
 import math
 import os
@@ -18,7 +19,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from ..errors import UsageError
+from ..errors import UrdfError, UsageError
 
 TOPIC_TIMEOUT_S = 10.0
 
@@ -60,11 +61,18 @@ def register(subparsers) -> None:
                         'calibrated')
     p.add_argument('--name', help='model name (default: the robot name of the URDF)')
     p.add_argument('--noise-deg', type=float, help='1-sigma joint noise of a captured pose')
-    p.add_argument('--compliance', action='store_true',
-                   help='also model each revolute joint\'s compliance under gravity (a '
+    p.add_argument('--compliance', action=argparse.BooleanOptionalAction, default=None,
+                   help='model each revolute joint\'s compliance under gravity (a '
                         'compliance block: <joint>.compliance in deg/(N m), gravity -z of '
                         'the base link, the bodies below each joint lumped from the URDF\'s '
-                        'inertials, off-chain links such as a gripper included)')
+                        'inertials, off-chain links such as a gripper included). Default: '
+                        'modelled when the URDF\'s inertials allow it, and whether to '
+                        'estimate it chosen by cross-validation (prior_scale: auto); '
+                        '--no-compliance: a geometry-only model')
+    p.add_argument('--prior-scale', metavar='S|auto',
+                   help='the model\'s prior_scale (default auto: the MAP priors\' scale, and '
+                        'whether to estimate the compliance, chosen by 10-fold '
+                        'cross-validation on the poses)')
     p.add_argument('--massless', metavar='LINK,...',
                    help='--compliance: links with a shape but no <inertial> that weigh '
                         'nothing indeed (otherwise such a link is refused: its mass would '
@@ -224,6 +232,19 @@ def _massless_note(doc, base: str, tip: str, massless: list[str]) -> str:
     return out
 
 
+def _import_prior_scale(text) -> float | str:
+    """Return an imported model's prior_scale: 'auto' (the default) or a positive number."""
+    if text is None or str(text).strip().lower() == 'auto':
+        return 'auto'
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise UsageError(f'--prior-scale must be a positive number or auto, got {text!r}')
+    return v
+
+
 def cmd_import(args) -> int:
     from ..model import model_from_dict
     from ..model.urdf import model_dict_from_urdf, parse_urdf
@@ -243,11 +264,26 @@ def cmd_import(args) -> int:
     massless = [n.strip() for n in (args.massless or '').split(',') if n.strip()]
     if args.massless is not None and not massless:
         raise UsageError('--massless needs link names (LINK,LINK,...)')
-    d = model_dict_from_urdf(doc, args.base, args.tip, args.ball,
-                             args.pivot if args.pivot is not None else '0,0,0',
-                             args.bar if args.bar is not None else 1.0,
-                             name=args.name, source=source, noise_deg=args.noise_deg,
-                             compliance=args.compliance, massless=massless)
+
+    def chain_dict(compliance: bool) -> dict:
+        return model_dict_from_urdf(doc, args.base, args.tip, args.ball,
+                                    args.pivot if args.pivot is not None else '0,0,0',
+                                    args.bar if args.bar is not None else 1.0,
+                                    name=args.name, source=source, noise_deg=args.noise_deg,
+                                    compliance=compliance, massless=massless)
+    no_compliance = ''
+    if args.compliance is None:     # the default: modelled when the inertials allow it
+        try:
+            d = chain_dict(True)
+        except UrdfError as e:
+            d = chain_dict(False)
+            no_compliance = str(e).replace('--compliance: ', '').replace(
+                '--compliance needs', 'compliance needs')
+    else:
+        d = chain_dict(bool(args.compliance))
+    # the default model is chosen on held-out evidence: the prior scale, and whether the
+    # compliance is estimated, by cross-validation (docs/real-robots.md)
+    d['prior_scale'] = _import_prior_scale(args.prior_scale)
     if kind != 'ballbar':
         d.pop('bar_length')
         d.pop('uncertainty')
@@ -280,6 +316,9 @@ def cmd_import(args) -> int:
              f'{sum(model.compliance.mass > 0)} bodies from the URDF\'s inertials'
              + _massless_note(doc, args.base, args.tip, massless)
              if model.compliance is not None else ''), file=sys.stderr)
+    if no_compliance:
+        print(f'note: no compliance block (a geometry-only model): {no_compliance}',
+              file=sys.stderr)
     if source.startswith('topic:') or source == '<stdin>':
         print(f'note: the URDF came from {where}; rvcal export will need --template '
               f'(or import with --save-urdf FILE)', file=sys.stderr)
