@@ -9,6 +9,13 @@ Output. A command writes its files before it prints its summary, and a reader th
 closes the pipe early (``rvcal calibrate ... --out R.yaml | head -2``) is not an error:
 what is left to print is dropped, the command goes on, writes every file and exits as
 it would have (:class:`QuietPipe`).
+
+Threads. The linear algebra is small and dense (hundreds of rows, tens of columns): a
+BLAS thread pool gains nothing there and, on a machine that is busy, loses a lot (a
+UR5e calibration with its advice, 1.3-1.6 s on one thread against 4.8-5.4 s on the
+default pool beside other jobs). So the command runs the BLAS on one thread unless the
+environment says otherwise (``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS``,
+``MKL_NUM_THREADS`` set before ``rvcal`` starts are kept).
 """
 from __future__ import annotations
 
@@ -18,7 +25,11 @@ import os
 import sys
 from pathlib import Path
 
-import numpy as np
+if 'numpy' not in sys.modules:          # only before numpy loads its BLAS
+    for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
+        os.environ.setdefault(_var, '1')
+
+import numpy as np  # noqa: E402
 
 from ..errors import CalibrationError, RvcalError, UsageError
 from ..model import load_model
