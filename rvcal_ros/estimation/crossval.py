@@ -54,7 +54,7 @@ from ..measurement import measurement_of
 from .stats import chi2_ppf
 
 DEFAULT_FOLDS = 10
-FULL_COVARIANCE_ROWS = 1500     # up to this many rows the spread from the full covariance
+FULL_COVARIANCE_ROWS = 900      # up to this many rows the spread from the full covariance
 CONFIDENCE = 0.99
 
 

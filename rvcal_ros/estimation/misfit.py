@@ -47,12 +47,7 @@ def groups(model, q: np.ndarray, setup: np.ndarray, flagged: np.ndarray) -> list
     lim = np.asarray(model.q_limits, dtype=float)
     w = np.maximum(lim[:, 1] - lim[:, 0], 1e-9)
     X = q / w
-    if len(X) > 1:
-        d2 = np.sum((X[:, None, :] - X[None, :, :]) ** 2, axis=2)
-        np.fill_diagonal(d2, np.inf)
-        near = NEAR * float(np.sqrt(np.median(d2.min(axis=1))))
-    else:
-        near = 0.0
+    near = NEAR * float(np.sqrt(np.median(_nearest2(X)))) if len(X) > 1 else 0.0
     parent = list(range(len(flagged)))
 
     def root(a):
@@ -71,6 +66,17 @@ def groups(model, q: np.ndarray, setup: np.ndarray, flagged: np.ndarray) -> list
     for a in range(len(flagged)):
         comps.setdefault(root(a), []).append(int(flagged[a]))
     return [np.array(sorted(c)) for c in comps.values() if len(c) >= MIN_GROUP]
+
+
+def _nearest2(X: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """Return each row's squared distance to its nearest other row (in chunks of rows)."""
+    sq = np.sum(X * X, axis=1)
+    out = np.empty(len(X))
+    for a in range(0, len(X), chunk):
+        d2 = sq[a:a + chunk, None] + sq[None, :] - 2.0 * X[a:a + chunk] @ X.T
+        d2[np.arange(len(d2)), np.arange(a, a + len(d2))] = np.inf
+        out[a:a + chunk] = np.maximum(d2.min(axis=1), 0.0)
+    return out
 
 
 def region(model, q: np.ndarray, group: np.ndarray, setup: np.ndarray | None = None) -> str:
