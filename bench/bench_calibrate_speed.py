@@ -5,7 +5,8 @@ Run by hand: .venv/bin/python bench/bench_calibrate_speed.py [--rounds 5] [--bas
 
 Issue 20's speed goal: with the cross-validation and the placement advice included, a
 UR5e calibration (40 poses, ``config/ur5e.yaml``) within 2 s and the paper's robot (50
-poses, ``config/rv3aj_paper.yaml``) within 0.8 s, whole process. Both sessions are
+poses, ``config/rv3aj_paper.yaml``) within 0.8 s, whole process; and the paper's robot
+from 15 poses, whose verdict misses the target and so plans the advice. The sessions are
 simulated (``rvcal simulate``, seed 1) into a temporary folder; the baseline is
 ``git archive``d from ``--baseline-rev``. Runs alternate (baseline, this tree with its
 reachable-sample cache cold: a fresh ``RVCAL_CACHE_DIR``, this tree with it warm: the
@@ -29,7 +30,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / 'config'
 CASES = (('UR5e, 40 poses', 'ur5e.yaml', 40, 2.0),
-         ('paper robot, 50 poses', 'rv3aj_paper.yaml', 50, 0.8))
+         ('paper robot, 50 poses', 'rv3aj_paper.yaml', 50, 0.8),
+         ('paper, 15 poses, advice', 'rv3aj_paper.yaml', 15, 0.8))
 
 
 def export(rev: str) -> Path:
@@ -74,18 +76,18 @@ def main() -> None:
           f'{"goal":>8}  advice')
     for label, cfg, n, goal in CASES:
         model = CONFIG / cfg
-        session = tmp / f'{cfg}.mcap'
+        session = tmp / f'{cfg}_{n}.mcap'
         subprocess.run([sys.executable, '-m', 'rvcal_ros.cli', 'simulate', '--model',
                         str(model), '--out', str(session), '--poses', str(n), '--seed', '1'],
                        check=True, capture_output=True, cwd=str(ROOT))
-        warm = str(tmp / f'cache_{cfg}')
+        warm = str(tmp / f'cache_{cfg}_{n}')
         run(ROOT, session, model, tmp / 'prime.yaml', warm)       # prime the warm cache
         got = {'old': [], 'cold': [], 'warm': []}
         lines = {'old': set(), 'cold': set(), 'warm': set()}
         for r in range(a.rounds):
             for side in ('old', 'cold', 'warm'):
                 tree = old if side == 'old' else ROOT
-                cache = {'old': None, 'cold': str(tmp / f'cold_{cfg}_{r}'),
+                cache = {'old': None, 'cold': str(tmp / f'cold_{cfg}_{n}_{r}'),
                          'warm': warm}[side]
                 w, c, line = run(tree, session, model, tmp / f'{side}.yaml', cache)
                 got[side].append((w, c))
