@@ -247,6 +247,7 @@ def distance_rows(d: dict, comp: dict, train, valid, frame) -> list[dict]:
             rv = kind.predict(cal, Qv, sv)[:, 0] - Mv
             rt = kind.predict(cal, Qt, setup)[:, 0] - Mt
             pred = float(np.sqrt(np.mean(predicted_residuals(res, Qv, sv) ** 2)))
+            cv, pred_cv = _crossval(res, pred)
             valid_rms = float(np.sqrt(np.mean(rv ** 2)))
             row = {'label': f'{len(stations)} station{"s" if len(stations) > 1 else ""}, '
                             f'{label}', 'estimated': len(res.ident.estimated),
@@ -260,6 +261,7 @@ def distance_rows(d: dict, comp: dict, train, valid, frame) -> list[dict]:
             print(f'{row["label"]:<36} {row["estimated"]:>4} {row["train"]:>7.2f} '
                   f'{valid_rms:>7.2f} {row["max"]:>6.2f} {pred:>7.2f} {pred / valid_rms:>6.2f} '
                   f'{row["chi2_dof"]:>7.1f} {row["floor"]:>6.2f} {row["rejected"]:>3}  '
+                  f'{cv.rms_mm:>6.2f} {pred_cv:>6.2f} {pred_cv / valid_rms:>5.2f}  '
                   f'{took:.1f} s', flush=True)
     return out
 
@@ -303,7 +305,7 @@ def main(argv=None) -> int:
           + '; '.join(f'{k} {a:.2f} / {b:.2f}' for k, (a, b) in FIGAROH.items()))
     print('\ndistance to fixed points of the mocap frame: RMS of the distance residuals mm')
     print(f'{"model":<36} {"est":>4} {"train":>7} {"valid":>7} {"max":>6} {"pred":>7} '
-          f'{"p/v":>6} {"chi2/dof":>7} {"floor":>6} rej')
+          f'{"p/v":>6} {"chi2/dof":>7} {"floor":>6} rej  {"cv":>6} {"pred*":>6} {"p*/v":>5}')
     urdf_lines(distance_rows(d, comp, train, valid, (R, T)))
     return 0
 
