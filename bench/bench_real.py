@@ -1,7 +1,23 @@
 """
-Real data: the TIAGo arm against motion capture, fitted on one day, judged on another.
+Real data: the TIAGo arm against motion capture, and an arm on a lifting column.
 
-Run by hand: .venv/bin/python bench/bench_real.py PATH     (PATH: the tiago_mocap folder)
+Run by hand: .venv/bin/python bench/bench_real.py PATH...    (PATH: the tiago_mocap folder
+and/or the hilti_column folder; each is recognised by its files)
+
+**The column robot** (the ``hilti_column`` folder: ``flat.yaml`` and ``trailblazer.urdf``
+of Hilti-Research/construction_robot_stationing_datasets, CC BY-NC-SA 3.0; J. Kindle et
+al., IEEE RA-L 10(1), 2025; read at run time, never copied, nothing derived written): the
+URDF imported as drawn, ``base_link`` -> ``tool_link`` (the two column stages are
+``<mimic>`` joints of the measured ``column_prismatic_joint``, which is off the chain), a
+``point`` instrument (the prism, nominally (1.018, -100.910, 335.656) mm in ``tool_link``,
+sigma 0.75 mm per axis, the total station's datasheet) with ``frame: auto``. The README's
+split: trained on the column heights 1.98, 3.22 and 3.87 m, judged on 2.72 and 3.67 m with
+nothing re-estimated. Rows: registration only (frame and prism), + joint offsets, per-joint
+origins (``free: auto`` without priors: the identifiable set), MAP (every joint parameter,
+1 mm / 0.2 deg priors); each with the default robust fit and with ``robust`` off
+(``--no-robust``).
+
+**TIAGo**: fitted on one day, judged on another.
 
 The data and the URDF are read from PATH at run time and never copied: the posture files
 are the FIGAROH project's examples (Apache-2.0, CNRS and Toward SAS; data by Thanh Nguyen
@@ -240,14 +256,144 @@ def distance_rows(d: dict, comp: dict, train, valid, frame) -> list[dict]:
     return out
 
 
+HILTI_URDF, HILTI_DATA = 'trailblazer.urdf', 'flat.yaml'
+HILTI_BASE, HILTI_TIP = 'base_link', 'tool_link'
+HILTI_PRISM = (1.018, -100.910, 335.656)        # mm in tool_link (the URDF's prism_calib)
+HILTI_SIGMA_MM = 0.75
+HILTI_TRAIN, HILTI_JUDGE = (1.98, 3.22, 3.87), (2.72, 3.67)
+# the README's independent reference fit (norm RMSE mm): (estimated, train, held out)
+HILTI_REFERENCE = {'registration only': (9, 9.42, 8.41), '+ joint offsets': (14, 7.84, 6.87),
+                   'per-joint origins': (29, 3.84, 2.91), 'MAP 1 mm / 0.2 deg': (51, 3.85, 2.92)}
+HILTI_ATTRIBUTION = ('data: Hilti-Research/construction_robot_stationing_datasets (CC BY-NC-SA '
+                     '3.0), Kindle et al., IEEE RA-L 10(1):288-295, 2025')
+
+
+def hilti_read(path: Path, joint_names: list[str]):
+    """
+    Return {column height: (q (N, J) in rad and m, prism (N, 3) in mm)} of flat.yaml.
+
+    Every solution space and both roles (stationing and evaluation measurements).
+    """
+    import yaml
+    loader = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+    data = yaml.load((path / HILTI_DATA).read_text(), Loader=loader)
+    names = list(data['joint_names'])
+    if sorted(names) != sorted(joint_names):
+        raise SystemExit(f'bench_real: {path / HILTI_DATA} joints {names} are not the '
+                         f'model\'s {joint_names}')
+    order = [names.index(n) for n in joint_names]
+    out = {}
+    for h, col in data['column_heights'].items():
+        q, p = [], []
+        for space in col['solution_spaces'].values():
+            for role in ('stationing_measurements', 'evaluation_measurements'):
+                for r in space.get(role) or ():
+                    q.append(np.asarray(r['joint_states'], dtype=float)[order])
+                    p.append(np.asarray(r['prism_position'], dtype=float) * 1000.0)
+        out[round(float(h), 2)] = (np.array(q), np.array(p))
+    return out
+
+
+def hilti_dict(path: Path) -> dict:
+    """Return the column robot's point model, its URDF imported as drawn."""
+    src = path / HILTI_URDF
+    doc = parse_urdf(src.read_bytes(), str(src))
+    d = model_dict_from_urdf(doc, HILTI_BASE, HILTI_TIP, ','.join(map(str, HILTI_PRISM)),
+                             '0,0,0', 1.0, name='trailblazer')
+    for k in ('pivot', 'bar_length', 'uncertainty'):
+        d.pop(k)
+    d['measurement'] = {'type': 'point', 'sigma_mm': HILTI_SIGMA_MM, 'frame': 'auto'}
+    return d
+
+
+def hilti_cases(model) -> list[tuple]:
+    """Return the model rows: (label, free, prior scale, uncertainty)."""
+    from rvcal_ros.model.layout import LENGTH
+    tool = ['tool.x', 'tool.y', 'tool.z']
+    offsets = [f'{j.name}.{j.offset_field}' for j in model.moving]
+    joint = [p.name for p in model.layout if p.group == 'joint']
+    unc = {n: (1.0 if model.layout.kind_of(n) == LENGTH else 0.2) for n in joint}
+    return [('registration only', tool, 1.0, {}), ('+ joint offsets', tool + offsets, 1.0, {}),
+            ('per-joint origins', 'auto', 1e6, {}), ('MAP 1 mm / 0.2 deg', 'auto', 1.0, unc)]
+
+
+def hilti_rows(path: Path) -> list[dict]:
+    """Fit and judge the column robot on the README's split (see the module's text)."""
+    from rvcal_ros.estimation.calibrate import Options
+    d = hilti_dict(path)
+    model = model_from_dict(d, 'trailblazer')
+    sets = hilti_read(path, model.joint_names)
+    qt = np.concatenate([sets[h][0] for h in HILTI_TRAIN])
+    pt = np.concatenate([sets[h][1] for h in HILTI_TRAIN])
+    qv = np.concatenate([sets[h][0] for h in HILTI_JUDGE])
+    pv = np.concatenate([sets[h][1] for h in HILTI_JUDGE])
+    n_mimic = sum(cj.mimic is not None for cj in model.chain)
+    print(f'\ncolumn robot ({HILTI_ATTRIBUTION}; read from {path})')
+    print(f'{HILTI_URDF} as drawn: {model.n_joints} measured joints, {n_mimic} mimic, '
+          f'{len(model.free)} parameters; train {len(qt)} poses (column '
+          f'{"/".join(map(str, HILTI_TRAIN))} m), judged {len(qv)} (column '
+          f'{"/".join(map(str, HILTI_JUDGE))} m), nothing re-estimated')
+    print(f'{"model":<22} {"fit":<9} {"est":>4} {"train":>7} {"held":>7}  {"x y z (held)":<14}  '
+          f'{"max":>6} {"pred":>7} {"p/r":>6} {"chi2/dof":>8} {"floor":>6} {"rej":>4} time')
+    out = []
+    for label, free, scale, unc in hilti_cases(model):
+        m = model_from_dict(dict(d, free=free, prior_scale=scale, uncertainty=unc),
+                            'trailblazer')
+        for robust in (True, False):
+            t0 = time.perf_counter()
+            res = calibrate(m, qt, Options(robust=robust), values=pt)
+            took = time.perf_counter() - t0
+            cal = res.calibrated
+            kind = measurement_of(cal)
+            et = kind.predict(cal, qt) - pt
+            ev = kind.predict(cal, qv) - pv
+            pred = float(np.sqrt(np.mean(predicted_residuals(res, qv) ** 2)))
+            row = {'label': label, 'robust': robust, 'estimated': len(res.ident.estimated),
+                   'train': norm_rmse(et[res.used]), 'valid': norm_rmse(ev),
+                   'axis': np.sqrt(np.mean(ev ** 2, axis=0)),
+                   'max': float(np.max(np.linalg.norm(ev, axis=1))), 'pred': pred,
+                   'chi2_dof': res.fit.chi2_dof, 'floor': res.fit.floor_mm,
+                   'rejected': len(res.rejected), 'time': took}
+            out.append(row)
+            print(f'{label:<22} {"robust" if robust else "no-robust":<9} '
+                  f'{row["estimated"]:>4} {row["train"]:>7.2f} {row["valid"]:>7.2f}  '
+                  + ' '.join(f'{x:.2f}' for x in row['axis'])
+                  + f'  {row["max"]:>6.2f} {pred:>7.2f} {pred / row["valid"]:>6.2f}'
+                  f' {row["chi2_dof"]:>8.1f} {row["floor"]:>6.2f} {row["rejected"]:>4} '
+                  f'{took:.1f} s', flush=True)
+    print('reference (README, independent numpy/scipy fit; estimated, train, held out mm): '
+          + '; '.join(f'{k} {a} {b:.2f} / {c:.2f}' for k, (a, b, c) in HILTI_REFERENCE.items()))
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    ap.add_argument('path', type=Path, help='the tiago_mocap folder (posture files, URDF)')
+    ap.add_argument('path', type=Path, nargs='+',
+                    help='the tiago_mocap folder (posture files, URDF) and/or the '
+                         'hilti_column folder (flat.yaml, trailblazer.urdf)')
     args = ap.parse_args(argv)
-    for f in (TRAIN, VALID, URDF):
-        if not (args.path / f).is_file():
-            print(f'bench_real: {args.path / f} not found', file=sys.stderr)
-            return 2
+    for path in args.path:
+        if (path / HILTI_DATA).is_file() or (path / HILTI_URDF).is_file():
+            for f in (HILTI_DATA, HILTI_URDF):
+                if not (path / f).is_file():
+                    print(f'bench_real: {path / f} not found', file=sys.stderr)
+                    return 2
+        else:
+            for f in (TRAIN, VALID, URDF):
+                if not (path / f).is_file():
+                    print(f'bench_real: {path / f} not found', file=sys.stderr)
+                    return 2
+    for path in args.path:
+        if (path / HILTI_DATA).is_file():
+            hilti_rows(path)
+        else:
+            tiago(path)
+    return 0
+
+
+def tiago(path: Path) -> None:
+    """Run the TIAGo rows (see the module's text)."""
+    args = argparse.Namespace(path=path)
     print(f'{platform.machine()}, {datetime.date.today()}; data: FIGAROH project examples '
           f'(Apache-2.0), by Thanh Nguyen et al.; URDF: PAL Robotics (CC BY-NC-ND), read from '
           f'{args.path}')
@@ -280,7 +426,6 @@ def main(argv=None) -> int:
     print(f'{"model":<36} {"est":>4} {"train":>7} {"valid":>7} {"max":>6} {"pred":>7} '
           f'{"p/v":>6} {"chi2/dof":>7} {"floor":>6} rej')
     urdf_lines(distance_rows(d, comp, train, valid, (R, T)))
-    return 0
 
 
 def urdf_lines(rows: list[dict]) -> None:

@@ -110,7 +110,7 @@ def test_bad_setups_name_the_problem(mutate, words):
 
 
 @pytest.mark.parametrize('joint, words', [
-    ({'name': 'j', 'type': 'floating'}, 'floating, planar and mimic joints are not supported'),
+    ({'name': 'j', 'type': 'floating'}, 'floating and planar joints are not supported'),
     ({'name': 'j', 'type': 'revolute', 'axis': [0, 0, 0]}, 'j.axis must not be zero'),
     ({'name': 'j', 'type': 'revolute', 'xyz': [1, 2]}, 'j.xyz must be a list of three'),
     ({'name': 'j', 'type': 'fixed', 'axis': [0, 0, 1]}, 'fixed joint: it takes no axis'),

@@ -114,7 +114,7 @@ def test_import_refuses_bad_input(tmp_path, capsys, case):
     expect = {
         'not_xml': 'line 2', 'no_base': "nearest: base_link", 'not_below': 'is not below',
         'floating': 'floating: unsupported', 'planar': 'planar: unsupported',
-        'mimic': 'mimic joints are unsupported', 'zero_axis': 'zero axis',
+        'mimic': "mimics 'j9', which does not exist", 'zero_axis': 'zero axis',
         'ball': '--ball must be three numbers', 'bar': '--bar must be a positive'}[case]
     if case == 'not_xml':
         urdf = _bad(tmp_path, 'r.urdf', '<robot name="r">\n<link name="a">\n</robot>\n')
@@ -126,7 +126,7 @@ def test_import_refuses_bad_input(tmp_path, capsys, case):
         j = {'floating': joint_xml('j2', 'floating', 'l1b', 'l2'),
              'planar': joint_xml('j2', 'planar', 'l1b', 'l2', axis=(0, 0, 1)),
              'mimic': joint_xml('j2', 'revolute', 'l1b', 'l2', axis=(0, 1, 0),
-                                extra='<mimic joint="j1" multiplier="2"/>'),
+                                extra='<mimic joint="j9" multiplier="2"/>'),
              'zero_axis': joint_xml('j2', 'revolute', 'l1b', 'l2', axis=(0, 0, 0))}[case]
         urdf = _bad(tmp_path, 'r.urdf', toy_urdf(j2=j))
         args[1] = 'base'

@@ -229,8 +229,8 @@ def test_rpy_round_trip_also_at_the_lock(r, p, y):
     (toy_urdf(j2=joint_xml('j2', 'planar', 'l1b', 'l2', axis=(0, 0, 1))), 'base', 'tool0',
      ['planar: unsupported']),
     (toy_urdf(tilt=joint_xml('tilt', 'revolute', 'l3', 'l4', axis=(0, 0, 1),
-                             extra='<mimic joint="j2"/>')), 'base', 'tool0',
-     ["'tilt'", 'mimic']),
+                             extra='<mimic joint="nope"/>')), 'base', 'tool0',
+     ["'tilt'", "mimics 'nope', which does not exist"]),
     (toy_urdf(tilt=joint_xml('tilt', 'revolute', 'l3', 'l4', axis=(0, 0, 0))), 'base',
      'tool0', ["'tilt' has a zero axis"]),
 ])

@@ -37,19 +37,43 @@ class Step:
     joint: int = -1              # joint variable (column of q) driving it, or -1
     q_scale: float = 1.0         # q units -> step units (rad: 1, m -> mm: 1000)
     end_of: int = -1             # moving joint whose steps end here (its link's frame), or -1
+    const: float = 0.0           # a mimic's nominal offset, added to the value (deg or mm)
+    src_param: int = -1          # a mimic's source joint's offset parameter, or -1 ...
+    src_scale: float = 0.0       # ... and what one unit of it adds here (its multiplier)
+    owner: str = ''              # a joint motion's chain joint (a mimic's own name)
 
 
 @dataclass(frozen=True)
 class ChainJoint:
-    """A joint of the chain as the model file gives it (urdf keeps type and axis)."""
+    """
+    A joint of the chain as the model file gives it (urdf keeps type and axis).
+
+    ``mimic``: (source joint, multiplier, offset) of a URDF ``<mimic>`` joint, which moves
+    by multiplier * q_source + offset (the multiplier as in URDF, per SI unit of the
+    source; the offset in this joint's file unit, mm or deg) and is not measured itself.
+    ``off_chain``: a measured joint that is not on the chain but drives mimic joints on
+    it (a lifting column's actuator): no origin, only its encoder zero and its limits.
+    """
 
     name: str
     type: str = 'revolute'       # revolute | continuous | prismatic | fixed
     axis: tuple = (0.0, 0.0, 1.0)
+    mimic: tuple | None = None
+    off_chain: bool = False
 
     @property
     def moves(self) -> bool:
         return self.type != 'fixed'
+
+    @property
+    def measured(self) -> bool:
+        """Tell whether the joint is a joint variable (in JointState): moving, no mimic."""
+        return self.moves and self.mimic is None
+
+    @property
+    def file_per_si(self) -> float:
+        """File units (mm, deg) per SI unit (m, rad) of this joint's variable."""
+        return M_TO_MM if self.prismatic else 180.0 / np.pi
 
     @property
     def prismatic(self) -> bool:
@@ -78,6 +102,7 @@ def dh_steps(convention: str, layout: Layout, joints: list[ChainJoint]) -> list[
         for k, (field, kind, ax) in enumerate(_DH_ORDER[convention]):
             steps.append(Step(kind, ax, param=layout.index(f'{cj.name}.{field}'),
                               joint=j if field == 'theta_offset' else -1,
+                              owner=cj.name if field == 'theta_offset' else '',
                               end_of=j if k == last else -1))
     return steps
 
@@ -93,19 +118,41 @@ def axis_step(kind: str, axis, **kw) -> Step:
 
 
 def urdf_steps(layout: Layout, joints: list[ChainJoint]) -> list[Step]:
+    """
+    Write a urdf chain as steps: each joint's origin, then its motion along its axis.
+
+    A mimic joint's motion is driven by its source's column of q, scaled by the
+    multiplier, plus the mimic's nominal offset; the source's own encoder offset adds
+    through the multiplier too (``src_param``). An off-chain joint has no steps.
+    """
     steps = []
-    q = 0
+    measured = [cj for cj in joints if cj.measured]
+    column = {cj.name: q for q, cj in enumerate(measured)}
+    by_name = {cj.name: cj for cj in joints}
     for cj in joints:
+        if cj.off_chain:
+            continue
         idx = {f: layout.index(f'{cj.name}.{f}') for f in URDF_ORIGIN_FIELDS}
         steps += [Step(TRANSLATION, 0, param=idx['x']), Step(TRANSLATION, 1, param=idx['y']),
                   Step(TRANSLATION, 2, param=idx['z']), Step(ROTATION, 2, param=idx['yaw']),
                   Step(ROTATION, 1, param=idx['pitch']), Step(ROTATION, 0, param=idx['roll'])]
-        if cj.moves:
-            kind = TRANSLATION if cj.prismatic else ROTATION
-            steps.append(axis_step(kind, cj.axis, param=layout.index(
-                f'{cj.name}.{cj.offset_field}'), joint=q,
-                q_scale=M_TO_MM if cj.prismatic else 1.0, end_of=q))
-            q += 1
+        if not cj.moves:
+            continue
+        kind = TRANSLATION if cj.prismatic else ROTATION
+        own = layout.index(f'{cj.name}.{cj.offset_field}')
+        si_to_step = M_TO_MM if cj.prismatic else 1.0
+        if cj.mimic is None:
+            steps.append(axis_step(kind, cj.axis, param=own, joint=column[cj.name],
+                                   q_scale=si_to_step, end_of=column[cj.name],
+                                   owner=cj.name))
+            continue
+        src, mult, off = cj.mimic
+        scj = by_name[src]
+        steps.append(axis_step(kind, cj.axis, param=own, joint=column[src],
+                               q_scale=mult * si_to_step, const=float(off),
+                               src_param=layout.index(f'{src}.{scj.offset_field}'),
+                               src_scale=mult * cj.file_per_si / scj.file_per_si,
+                               owner=cj.name))
     return steps
 
 
@@ -113,6 +160,8 @@ def chain_fields(convention: str, cj: ChainJoint) -> tuple[str, ...]:
     """Return the parameter fields of one chain joint, in storage order."""
     if convention in _DH_ORDER:
         return DH_FIELDS
+    if cj.off_chain:
+        return (cj.offset_field,)
     return URDF_ORIGIN_FIELDS + ((cj.offset_field,) if cj.moves else ())
 
 

@@ -15,6 +15,11 @@ for the joint variables q). Angles inside are radians, lengths millimetres; para
 Jacobian columns are per file unit (per degree for angles, per millimetre for lengths),
 joint columns per unit of q (radian, or metre for a prismatic joint).
 
+**Mimic joints** (URDF ``<mimic>``): a mimic's motion is a step driven by its source's
+column of q times the multiplier, plus its nominal offset; its source's encoder offset
+adds through the multiplier too, so that offset's column sums over every segment it
+drives (and the joint column of q sums its own motion, if on the chain, and theirs).
+
 **Compliance under gravity** (a model with ``compliance:``): before the chain walk each
 revolute joint's angle becomes theta_j + c_j tau_j(q), tau_j the gravity torque about its
 axis of every body below it (:func:`gravity_torques`, from one walk of the same chain at
@@ -110,12 +115,12 @@ class Kin:
                 if w is None:
                     w = levers[id(org)] = (lever(org), org)    # org kept: its id stays its own
                 g = turn(axis, w[0])
-                if need_p:
-                    dp[col] = g * DEG if mult is None else g * mult
+                if need_p:               # += : a source's offset drives every mimic
+                    dp[col] += g * DEG if mult is None else g * mult
             else:
                 g = shift(axis)
                 if need_p:
-                    dp[col] = g if mult is None else g * mult
+                    dp[col] += g if mult is None else g * mult
             if qj >= 0:
                 dq[qj] += g * qs
         for k in range(3):
@@ -227,6 +232,8 @@ def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=Non
     links: dict = {}
     for st in model.steps:
         val = vec[st.param] if st.param >= 0 else 0.0
+        if st.src_param >= 0:                   # a mimic: its nominal offset, its source's
+            val = val + st.const + vec[st.src_param] * st.src_scale
         if st.axis >= 0:
             axis = cols[st.axis] if st.sign > 0 else -cols[st.axis]
         else:
@@ -237,6 +244,9 @@ def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=Non
         if st.kind == ROTATION:
             if jacobians:
                 records.append((st.param, ROTATION, axis, o, st.joint, st.q_scale, None))
+                if st.src_param >= 0:
+                    records.append((st.src_param, ROTATION, axis, o, -1, 1.0,
+                                    st.src_scale * DEG))
                 if compliance is not None and st.joint >= 0 and compliance[0][st.joint] >= 0:
                     records.append((int(compliance[0][st.joint]), ROTATION, axis, o, -1,
                                     1.0, compliance[1][st.joint]))
@@ -273,6 +283,8 @@ def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=Non
         else:
             if jacobians:
                 records.append((st.param, 'T', axis, None, st.joint, st.q_scale, None))
+                if st.src_param >= 0:
+                    records.append((st.src_param, 'T', axis, None, -1, 1.0, st.src_scale))
             if st.joint >= 0:
                 o = o + (qt[st.joint] * st.q_scale + val) * axis
             elif val != 0.0:

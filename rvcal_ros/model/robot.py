@@ -40,7 +40,9 @@ _TOP_KEYS = {'rvcal_model', 'name', 'convention', 'joints', 'tool', 'pivot', 'ba
              'free', 'uncertainty', 'noise_deg', 'noise_mm', 'cups', 'description', 'urdf',
              'setups', 'bars', 'measurement', 'length0', 'compliance', 'prior_scale'}
 _DH_JOINT_KEYS = {'name', 'limits', *DH_FIELDS}
-_URDF_JOINT_KEYS = {'name', 'type', 'xyz', 'rpy', 'axis', 'theta_offset', 'offset', 'limits'}
+_URDF_JOINT_KEYS = {'name', 'type', 'xyz', 'rpy', 'axis', 'theta_offset', 'offset', 'limits',
+                    'mimic', 'off_chain'}
+_MIMIC_KEYS = {'joint', 'multiplier', 'offset'}
 _SETUP_KEYS = {'name', 'pivot', 'bar', 'cups'}
 _STATION_KEYS = {'name', 'pivot', 'length0'}
 _CUP_KEYS = {'axis', 'tilt_deg', 'limits_deg', 'ref'}
@@ -208,15 +210,16 @@ class Model:
     # ----- the moving joints (what a JointState carries) --------------------------------
     @property
     def moving(self) -> list[ChainJoint]:
-        return [j for j in self.chain if j.moves]
+        """Return the measured joints (mimic joints follow them; off-chain sources too)."""
+        return [j for j in self.chain if j.measured]
 
     @property
     def joint_names(self) -> list[str]:
-        return [j.name for j in self.chain if j.moves]
+        return [j.name for j in self.chain if j.measured]
 
     @property
     def n_joints(self) -> int:
-        return sum(j.moves for j in self.chain)
+        return sum(j.measured for j in self.chain)
 
     @property
     def prismatic(self) -> np.ndarray:
@@ -421,19 +424,27 @@ class Model:
         limits = iter(self.limits)
         for cj in self.chain:
             entry: dict = {'name': cj.name}
-            if self.convention == 'urdf':
+            if self.convention == 'urdf' and cj.off_chain:
+                entry['type'] = cj.type
+                entry['off_chain'] = True
+                entry[cj.offset_field] = v[f'{cj.name}.{cj.offset_field}']
+            elif self.convention == 'urdf':
                 entry['type'] = cj.type
                 entry['xyz'] = [v[f'{cj.name}.{c}'] for c in XYZ]
                 entry['rpy'] = [v[f'{cj.name}.{c}'] for c in ('roll', 'pitch', 'yaw')]
                 if cj.moves:
                     entry['axis'] = [_clean(x) for x in cj.axis]
                     entry[cj.offset_field] = v[f'{cj.name}.{cj.offset_field}']
+                if cj.mimic is not None:
+                    # nominal and exact: the relation as the URDF draws it
+                    entry['mimic'] = {'joint': cj.mimic[0], 'multiplier': float(cj.mimic[1]),
+                                      'offset': float(cj.mimic[2])}
             else:
                 for f in DH_FIELDS:
                     if f == 'beta' and v[f'{cj.name}.beta'] == 0.0:
                         continue
                     entry[f] = v[f'{cj.name}.{f}']
-            if cj.moves:
+            if cj.measured:
                 entry['limits'] = [_clean(x) for x in next(limits)]
             joints.append(entry)
         out = {'rvcal_model': 1, 'name': self.name, 'convention': self.convention}
@@ -663,7 +674,16 @@ def _urdf_joint(rd: _Reader, i: int, j: dict) -> tuple[ChainJoint, dict, list | 
     kind = j.get('type', 'revolute')
     if kind not in URDF_JOINT_TYPES:
         rd.fail(f'{jn}.type must be one of {", ".join(URDF_JOINT_TYPES)}, got {kind!r} '
-                f'(floating, planar and mimic joints are not supported on the chain)')
+                f'(floating and planar joints are not supported on the chain)')
+    if j.get('off_chain', False) is not False:
+        return _off_chain_joint(rd, jn, kind, j)
+    mimic = None
+    if 'mimic' in j:
+        if kind == 'fixed':
+            rd.fail(f'{jn} is a fixed joint: it takes no mimic')
+        mimic = _mimic(rd, jn, j['mimic'])
+        if 'limits' in j:
+            rd.fail(f'{jn} mimics {mimic[0]!r}: its limits are its source\'s, it takes none')
     xyz = rd.triple(j.get('xyz', [0, 0, 0]), f'{jn}.xyz')
     rpy = rd.triple(j.get('rpy', [0, 0, 0]), f'{jn}.rpy')
     values = dict(zip(URDF_ORIGIN_FIELDS, xyz + rpy))
@@ -676,15 +696,73 @@ def _urdf_joint(rd: _Reader, i: int, j: dict) -> tuple[ChainJoint, dict, list | 
     if not np.linalg.norm(axis) > 1e-12:
         rd.fail(f'{jn}.axis must not be zero')
     axis = axis / np.linalg.norm(axis)
-    cj = ChainJoint(jn, kind, tuple(float(x) for x in axis))
+    cj = ChainJoint(jn, kind, tuple(float(x) for x in axis), mimic)
     wrong = 'theta_offset' if cj.prismatic else 'offset'
     if wrong in j:
         rd.fail(f'{jn} is {kind}: its encoder zero is {cj.offset_field}, not {wrong}')
     values[cj.offset_field] = rd.num(j.get(cj.offset_field, 0.0), f'{jn}.{cj.offset_field}')
+    if mimic is not None:
+        return cj, values, None
     default = [-360.0, 360.0] if kind == 'continuous' else [-180.0, 180.0]
     if cj.prismatic and j.get('limits') is None:
         rd.fail(f'{jn}.limits is required for a prismatic joint ([min, max] in mm)')
     return cj, values, rd.limits(j.get('limits'), f'{jn}.limits', default)
+
+
+def _mimic(rd: _Reader, jn: str, m) -> tuple:
+    """Read a joint's ``mimic: {joint, multiplier, offset}`` (offset in its file unit)."""
+    if not isinstance(m, dict) or set(m) - _MIMIC_KEYS or 'joint' not in m:
+        rd.fail(f'{jn}.mimic must be a mapping joint: SOURCE, multiplier: M, offset: O '
+                f'(O in mm or deg, this joint\'s unit)')
+    src = rd.name(m['joint'], f'{jn}.mimic.joint')
+    mult = rd.num(m.get('multiplier', 1.0), f'{jn}.mimic.multiplier')
+    if mult == 0.0:
+        rd.fail(f'{jn}.mimic.multiplier must not be zero (the joint would not move)')
+    return src, mult, rd.num(m.get('offset', 0.0), f'{jn}.mimic.offset')
+
+
+def _off_chain_joint(rd: _Reader, jn: str, kind: str, j: dict):
+    """Read a measured joint off the chain that drives mimic joints on it."""
+    if j['off_chain'] is not True:
+        rd.fail(f'{jn}.off_chain must be true or left out')
+    if kind == 'fixed':
+        rd.fail(f'{jn} is off the chain and fixed: only a moving joint drives mimic joints')
+    bad = set(j) & {'xyz', 'rpy', 'mimic'}
+    if bad:
+        rd.fail(f'{jn} is off the chain: it takes no {sorted(bad)[0]} (its origin is not '
+                f'on the chain; the mimic joints it drives carry the geometry)')
+    cj = ChainJoint(jn, kind, (1.0, 0.0, 0.0), None, True)
+    wrong = 'theta_offset' if cj.prismatic else 'offset'
+    if wrong in j:
+        rd.fail(f'{jn} is {kind}: its encoder zero is {cj.offset_field}, not {wrong}')
+    values = {cj.offset_field: rd.num(j.get(cj.offset_field, 0.0), f'{jn}.{cj.offset_field}')}
+    if cj.prismatic and j.get('limits') is None:
+        rd.fail(f'{jn}.limits is required for a prismatic joint ([min, max] in mm)')
+    default = [-360.0, 360.0] if kind == 'continuous' else [-180.0, 180.0]
+    return cj, values, rd.limits(j.get('limits'), f'{jn}.limits', default)
+
+
+def _check_mimics(rd: _Reader, chain: list[ChainJoint]) -> None:
+    """Refuse a mimic whose source is not a measured joint, an unused off-chain joint."""
+    by_name = {cj.name: cj for cj in chain}
+    used = set()
+    for cj in chain:
+        if cj.mimic is None:
+            continue
+        src = by_name.get(cj.mimic[0])
+        if src is None:
+            rd.fail(f'{cj.name} mimics {cj.mimic[0]!r}, which is not in joints (a source '
+                    f'off the chain is listed with off_chain: true)')
+        if not src.measured:
+            rd.fail(f'{cj.name} mimics {src.name!r}, which is '
+                    + ('fixed' if not src.moves else 'a mimic itself')
+                    + ': the source must be a measured joint')
+        used.add(src.name)
+    for cj in chain:
+        if cj.off_chain and cj.name not in used:
+            rd.fail(f'{cj.name} is off the chain but no joint mimics it')
+    if all(cj.off_chain or not cj.moves for cj in chain):
+        rd.fail('the chain has no moving joint')
 
 
 def _measurement(rd: _Reader, data: dict):
@@ -938,6 +1016,8 @@ def model_from_dict(data, source: str = '<model>') -> Model:
             limits.append(lim)
     if not limits:
         rd.fail('the chain has no moving joint')
+    if conv == 'urdf':
+        _check_mimics(rd, chain)
     urdf = data.get('urdf')
     if urdf is not None:
         if conv != 'urdf':
@@ -972,6 +1052,8 @@ def model_from_dict(data, source: str = '<model>') -> Model:
         chain_params += joint_params(cj.name, chain_fields(conv, cj), urdf_priors)
     comp = None
     if 'compliance' in data:
+        if any(cj.mimic is not None for cj in chain):
+            rd.fail('compliance: is not supported on a chain with mimic joints')
         comp = _compliance(rd, data, chain)
         values.update({f'{j}.compliance': x for j, x in comp[1].items()})
     layout = build_layout(chain_params, [(n, b) for n, b, _, _ in placements], list(bars),

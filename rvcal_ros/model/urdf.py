@@ -82,6 +82,8 @@ class UrdfJoint:
     limits: tuple | None    # (lower, upper) in q units, None when absent
     mimic: str | None
     element: object         # the lxml <joint> element
+    mimic_multiplier: float = 1.0       # <mimic multiplier> (URDF's default 1)
+    mimic_offset: float = 0.0           # <mimic offset>, m or rad (default 0)
 
 
 @dataclass
@@ -204,11 +206,18 @@ def parse_urdf(text, source: str = '<urdf>') -> UrdfDoc:
         if j.limit is not None and j.limit.lower is not None and j.limit.upper is not None:
             lim = (float(j.limit.lower), float(j.limit.upper))
         mimic = j.mimic.joint if j.mimic is not None else None
+        mult, moff = 1.0, 0.0
+        if j.mimic is not None:
+            mult = float(j.mimic.multiplier) if j.mimic.multiplier is not None else 1.0
+            moff = float(j.mimic.offset) if j.mimic.offset is not None else 0.0
+            if not (mimic and math.isfinite(mult) and math.isfinite(moff)):
+                raise UrdfError(f'{source}: joint {j.name!r}: <mimic> needs a joint and '
+                                f'finite multiplier and offset')
         if j.child in parent_joint:
             raise UrdfError(f'{source}: link {j.child!r} is the child of two joints '
                             f'({parent_joint[j.child]!r} and {j.name!r})')
         joints[j.name] = UrdfJoint(j.name, str(j.type), j.parent, j.child, xyz, rpy, axis,
-                                   lim, mimic, elements.get(j.name))
+                                   lim, mimic, elements.get(j.name), mult, moff)
         parent_joint[j.child] = j.name
     inertials = {}
     for ln in robot.links:
@@ -269,13 +278,14 @@ def chain_of(doc: UrdfDoc, base: str, tip: str) -> list[UrdfJoint]:
                             f'unsupported (the chain may have revolute, continuous, '
                             f'prismatic and fixed joints)')
         if j.mimic is not None:
-            raise UrdfError(f'{doc.source}: joint {j.name!r} on the chain mimics '
-                            f'{j.mimic!r}: mimic joints are unsupported on the chain')
+            _check_mimic(doc, j)
         if j.type != 'fixed':
             moving += 1
             if not np.linalg.norm(j.axis) > 1e-12:
                 raise UrdfError(f'{doc.source}: joint {j.name!r} has a zero axis '
                                 f'({_vec_text(j.axis)})')
+            if j.mimic is not None:
+                continue                  # its limits are its source's
             if j.type != 'continuous' and j.limits is None:
                 raise UrdfError(f'{doc.source}: joint {j.name!r} is {j.type} but has no '
                                 f'<limit lower=... upper=...> (the URDF spec requires it)')
@@ -286,6 +296,49 @@ def chain_of(doc: UrdfDoc, base: str, tip: str) -> list[UrdfJoint]:
         raise UrdfError(f'{doc.source}: the chain from {base!r} to {tip!r} has no moving '
                         f'joint')
     return path
+
+
+def _check_mimic(doc: UrdfDoc, j: UrdfJoint) -> None:
+    """Refuse a chain joint's mimic whose source is missing, fixed, or a mimic itself."""
+    src = doc.joints.get(j.mimic)
+    if j.type == 'fixed':
+        raise UrdfError(f'{doc.source}: joint {j.name!r} is fixed but mimics {j.mimic!r}')
+    if src is None:
+        raise UrdfError(f'{doc.source}: joint {j.name!r} mimics {j.mimic!r}, which does '
+                        f'not exist (nearest: {_nearest(j.mimic, list(doc.joints))})')
+    if src.type not in ('revolute', 'continuous', 'prismatic'):
+        raise UrdfError(f'{doc.source}: joint {j.name!r} mimics {src.name!r}, which is '
+                        f'{src.type}: the source must be a revolute, continuous or '
+                        f'prismatic joint')
+    if src.mimic is not None:
+        raise UrdfError(f'{doc.source}: joint {j.name!r} mimics {src.name!r}, which mimics '
+                        f'{src.mimic!r} itself: chained mimics are unsupported')
+    if not np.linalg.norm(src.axis) > 1e-12:
+        raise UrdfError(f'{doc.source}: joint {src.name!r} has a zero axis')
+    if src.type != 'continuous' and src.limits is None:
+        raise UrdfError(f'{doc.source}: joint {src.name!r} (the source of mimic '
+                        f'{j.name!r}) is {src.type} but has no <limit lower=... upper=...>')
+
+
+def chain_entries(chain: list[UrdfJoint], doc: UrdfDoc) -> list[dict]:
+    """
+    Return the model-file joints of a chain: each joint's entry, in order.
+
+    A mimic's source that is not on the chain (a column's actuator driving its stages)
+    is a measured joint all the same: an ``off_chain`` entry before the first joint it
+    drives.
+    """
+    on = {j.name for j in chain}
+    out, listed = [], set()
+    for j in chain:
+        if j.mimic is not None and j.mimic not in on and j.mimic not in listed:
+            src = doc.joints[j.mimic]
+            e = joint_entry(src)
+            out.append({'name': e['name'], 'type': e['type'], 'off_chain': True,
+                        **{k: e[k] for k in ('offset', 'theta_offset', 'limits') if k in e}})
+            listed.add(j.mimic)
+        out.append(joint_entry(j, doc.joints.get(j.mimic) if j.mimic else None))
+    return out
 
 
 # ===================================================================== import
@@ -303,14 +356,25 @@ def _parse_triple(value, what: str) -> list[float]:
     return vals
 
 
-def joint_entry(j: UrdfJoint) -> dict:
-    """Make a model-file joint (mm, deg) from a URDF joint (m, rad)."""
+def joint_entry(j: UrdfJoint, source: UrdfJoint | None = None) -> dict:
+    """
+    Make a model-file joint (mm, deg) from a URDF joint (m, rad).
+
+    A mimic (``source`` its source joint) keeps its relation: the multiplier as URDF
+    gives it, the offset in this joint's file unit; it has no limits of its own.
+    """
     e = {'name': j.name, 'type': j.type,
          'xyz': [float(round(x * M_TO_MM, 9)) for x in j.xyz],
          'rpy': [float(round(math.degrees(x), 9)) for x in j.rpy]}
     if j.type == 'fixed':
         return e
     e['axis'] = [float(x) for x in j.axis]
+    if j.mimic is not None:
+        e['offset' if j.type == 'prismatic' else 'theta_offset'] = 0.0
+        off = j.mimic_offset * (M_TO_MM if j.type == 'prismatic' else 180.0 / math.pi)
+        e['mimic'] = {'joint': j.mimic, 'multiplier': float(j.mimic_multiplier),
+                      'offset': float(round(off, 9))}
+        return e
     if j.type == 'prismatic':
         e['offset'] = 0.0
         e['limits'] = [float(round(x * M_TO_MM, 9)) for x in j.limits]
@@ -346,7 +410,7 @@ def model_dict_from_urdf(doc: UrdfDoc, base: str, tip: str, ball, pivot, bar: fl
         raise UrdfError(f'--bar must be a positive length (mm), got {bar!r}')
     d = {'rvcal_model': 1, 'name': name or doc.name or 'robot', 'convention': 'urdf',
          'urdf': {'source': source or doc.source, 'base': base, 'tip': tip},
-         'joints': [joint_entry(j) for j in chain],
+         'joints': chain_entries(chain, doc),
          'tool': dict(zip('xyz', b)), 'pivot': dict(zip('xyz', p)), 'bar_length': bar,
          'free': 'auto', 'uncertainty': {'bar_length': 0.01}}
     if noise_deg is not None:
@@ -356,6 +420,9 @@ def model_dict_from_urdf(doc: UrdfDoc, base: str, tip: str, ball, pivot, bar: fl
     unknown = [n for n in massless if n not in doc.links]
     if unknown:
         raise UrdfError(f'--massless: {doc.source} has no link {unknown[0]!r}')
+    if compliance and any(j.mimic is not None for j in chain):
+        raise UrdfError(f'{doc.source}: --compliance is not supported on a chain with '
+                        f'mimic joints')
     if compliance:
         bodies_missing, _ = links_without_inertial(doc, chain)
         left = [n for n in bodies_missing if n not in massless]
@@ -460,11 +527,13 @@ def joint_origins(model: Model) -> list[tuple[str, np.ndarray]]:
     """
     out = []
     for cj in model.chain:
+        if cj.off_chain:
+            continue                # its offset is folded into the mimics it drives
         g = {f: model.get(f'{cj.name}.{f}') for f in ('x', 'y', 'z', 'roll', 'pitch', 'yaw')}
         T = transform(np.array([g['x'], g['y'], g['z']]) / M_TO_MM,
                       rpy_rad_to_matrix(*np.radians([g['roll'], g['pitch'], g['yaw']])))
         if cj.moves:
-            off = model.get(f'{cj.name}.{cj.offset_field}')
+            off = model.get(f'{cj.name}.{cj.offset_field}') + mimic_source_offset(model, cj)
             if cj.prismatic:
                 M = transform(np.asarray(cj.axis) * off / M_TO_MM, np.eye(3))
             else:
@@ -474,6 +543,25 @@ def joint_origins(model: Model) -> list[tuple[str, np.ndarray]]:
     return out
 
 
+def mimic_source_offset(model: Model, cj) -> float:
+    """
+    Return what a mimic joint's source's encoder offset adds to it (its file unit), or 0.
+
+    multiplier x the source's offset, in this joint's unit: the mimic relation is kept
+    nominal on export, so the calibrated source offset goes into the mimic's origin.
+    """
+    if cj.mimic is None:
+        return 0.0
+    src = next(c for c in model.chain if c.name == cj.mimic[0])
+    return (cj.mimic[1] * cj.file_per_si / src.file_per_si
+            * model.get(f'{src.name}.{src.offset_field}'))
+
+
+def _on_chain(model: Model) -> list:
+    """Return the model's chain joints that are on the URDF chain (not off-chain sources)."""
+    return [cj for cj in model.chain if not cj.off_chain]
+
+
 def _template_chain(model: Model, doc: UrdfDoc) -> list[UrdfJoint]:
     """
     Return the template's joints for the model's chain.
@@ -481,6 +569,7 @@ def _template_chain(model: Model, doc: UrdfDoc) -> list[UrdfJoint]:
     Refuses a template that differs.
     """
     missing = [cj.name for cj in model.chain if cj.name not in doc.joints]
+    on_chain = _on_chain(model)
     if missing:
         raise UrdfError(f'{doc.source}: the template has no joint {missing[0]!r} of model '
                         f'{model.name!r}' + (f' (nor {len(missing) - 1} more)'
@@ -489,18 +578,23 @@ def _template_chain(model: Model, doc: UrdfDoc) -> list[UrdfJoint]:
     if model.urdf and model.urdf.get('base') and model.urdf.get('tip'):
         base, tip = model.urdf['base'], model.urdf['tip']
     else:
-        base = doc.joints[model.chain[0].name].parent
-        tip = doc.joints[model.chain[-1].name].child
+        base = doc.joints[on_chain[0].name].parent
+        tip = doc.joints[on_chain[-1].name].child
     try:
         chain = chain_of(doc, base, tip)
     except UrdfError as e:
         raise UrdfError(f'the template\'s chain differs from the model\'s: {e}') from None
     names = [j.name for j in chain]
-    if names != [cj.name for cj in model.chain]:
+    if names != [cj.name for cj in on_chain]:
         raise UrdfError(f'{doc.source}: the template\'s chain {base} -> {tip} differs '
                         f'from model {model.name!r}: template joints {names}, model '
-                        f'{[cj.name for cj in model.chain]}')
-    for j, cj in zip(chain, model.chain):
+                        f'{[cj.name for cj in on_chain]}')
+    for j, cj in zip(chain, on_chain):
+        if (j.mimic or None) != (cj.mimic[0] if cj.mimic else None) or (
+                cj.mimic and (abs(j.mimic_multiplier - cj.mimic[1]) > 1e-12 or abs(
+                    j.mimic_offset * cj.file_per_si - cj.mimic[2]) > 1e-6)):
+            raise UrdfError(f'{doc.source}: joint {j.name!r} has another <mimic> in the '
+                            f'template than in model {model.name!r}')
         if j.element is None:
             raise UrdfError(f'{doc.source}: joint {j.name!r} is not a child of <robot>')
         if j.type != cj.type:
@@ -753,9 +847,31 @@ def kinematic_urdf(model: Model, ball_frame: str | None = DEFAULT_BALL_FRAME) ->
     joints_xml = []
     parent = 'base_link'
     links = ['base_link']
-    limits = iter(model.limits)
-    moving = {cj.name: cj for cj in model.moving}
+    limits = dict(zip(model.joint_names, model.limits))
+    by_name = {cj.name: cj for cj in model.chain}
     names = iter(model.joint_names)
+
+    def joint_xml(name, kind, parent, child, T, axis, lim, mimic=''):
+        return (f'  <joint name={quoteattr(name)} type="{kind}">\n'
+                f'    <parent link={quoteattr(parent)}/>\n    <child link={quoteattr(child)}/>\n'
+                f'    <origin xyz="{_vec_text(T[:3, 3])}" '
+                f'rpy="{_vec_text(matrix_to_rpy_rad(T[:3, :3]))}"/>\n'
+                f'    <axis xyz="{_vec_text(axis)}"/>{lim}{mimic}\n  </joint>')
+
+    def limit_xml(name, kind):
+        if kind == 'continuous' or name not in limits:
+            return ''
+        lo, hi = limits[name]
+        s = 1.0 / M_TO_MM if kind == 'prismatic' else math.pi / 180.0
+        return (f'\n    <limit lower="{_num(lo * s)}" upper="{_num(hi * s)}" effort="0" '
+                f'velocity="0"/>')
+
+    for cj in model.chain:
+        if cj.off_chain:        # a mimic's source off the chain: a joint of its own
+            links.append(f'{cj.name}_link')
+            joints_xml.append(joint_xml(cj.name, cj.type, 'base_link', f'{cj.name}_link',
+                                        np.eye(4), np.array([1.0, 0.0, 0.0]),
+                                        limit_xml(cj.name, cj.type)))
     for st in model.steps:
         axis = _step_axis(st)
         val = vec[st.param] if st.param >= 0 else 0.0
@@ -763,23 +879,20 @@ def kinematic_urdf(model: Model, ball_frame: str | None = DEFAULT_BALL_FRAME) ->
         if st.joint < 0:
             M = M @ _step_matrix(st.kind, axis, val * scale)
             continue
-        name = next(names)
-        cj = moving[name]
+        name = st.owner or next(names)
+        cj = by_name[name]
+        mimic = ''
+        if cj.mimic is not None:
+            val = val + vec[st.src_param] * st.src_scale       # the source's offset
+            mimic = (f'\n    <mimic joint={quoteattr(cj.mimic[0])} '
+                     f'multiplier="{float(cj.mimic[1])!r}" '          # exact: nominal
+                     f'offset="{float(cj.mimic[2] / cj.file_per_si)!r}"/>')
         T = M @ _step_matrix(st.kind, axis, val * scale)       # offset folded in
-        lo, hi = next(limits)
         child = f'{name}_link'
         kind = 'prismatic' if st.kind != ROTATION else (
             'continuous' if cj.type == 'continuous' else 'revolute')
-        s = 1.0 / M_TO_MM if kind == 'prismatic' else math.pi / 180.0
-        lim = ('' if kind == 'continuous' else
-               f'\n    <limit lower="{_num(lo * s)}" upper="{_num(hi * s)}" effort="0" '
-               f'velocity="0"/>')
-        joints_xml.append(
-            f'  <joint name={quoteattr(name)} type="{kind}">\n'
-            f'    <parent link={quoteattr(parent)}/>\n    <child link={quoteattr(child)}/>\n'
-            f'    <origin xyz="{_vec_text(T[:3, 3])}" '
-            f'rpy="{_vec_text(matrix_to_rpy_rad(T[:3, :3]))}"/>\n'
-            f'    <axis xyz="{_vec_text(axis)}"/>{lim}\n  </joint>')
+        joints_xml.append(joint_xml(name, kind, parent, child, T, axis,
+                                    limit_xml(name, kind), mimic))
         links.append(child)
         parent = child
         M = np.eye(4)
