@@ -317,6 +317,38 @@ def hilti_cases(model) -> list[tuple]:
             ('per-joint origins', 'auto', 1e6, {}), ('MAP 1 mm / 0.2 deg', 'auto', 1.0, unc)]
 
 
+def hilti_export_check(path: Path, cal, q: np.ndarray) -> float:
+    """
+    Return how far the exported URDF's prism is from the fitted model's (max, mm).
+
+    ``rvcal export``'s text of the calibrated chain (written in memory, never to the
+    project), read by an independent library (pytransform3d), the mimic joints set from
+    the export's own ``<mimic>`` tags.
+    """
+    from lxml import etree
+    from pytransform3d.urdf import UrdfTransformManager
+    from rvcal_ros.model.urdf import export_urdf
+    out = export_urdf(cal, (path / HILTI_URDF).read_bytes(), ball_frame=None,
+                      template_source=str(path / HILTI_URDF), as_bytes=True)
+    tags = {j.get('name'): (j.find('mimic').get('joint'), float(j.find('mimic').get(
+        'multiplier', 1)), float(j.find('mimic').get('offset', 0)))
+        for j in etree.fromstring(out).iter('joint') if j.find('mimic') is not None}
+    tm = UrdfTransformManager(check=False)
+    tm.load_urdf(out.decode())
+    E = forward(cal, q, jacobians=False).E
+    worst = 0.0
+    for row, e in zip(q, E):
+        vals = dict(zip(cal.joint_names, row))
+        for name, (src, m, o) in tags.items():
+            vals[name] = m * vals[src] + o
+        for name, v in vals.items():
+            tm.set_joint(name, float(v))
+        T = tm.get_transform(HILTI_TIP, HILTI_BASE)
+        p = (T[:3, :3] @ (cal.tool / 1000.0) + T[:3, 3]) * 1000.0
+        worst = max(worst, float(np.max(np.abs(p - e))))
+    return worst
+
+
 def hilti_rows(path: Path) -> list[dict]:
     """Fit and judge the column robot on the README's split (see the module's text)."""
     from rvcal_ros.estimation.calibrate import Options
@@ -354,6 +386,7 @@ def hilti_rows(path: Path) -> list[dict]:
                    'max': float(np.max(np.linalg.norm(ev, axis=1))), 'pred': pred,
                    'chi2_dof': res.fit.chi2_dof, 'floor': res.fit.floor_mm,
                    'rejected': len(res.rejected), 'time': took}
+            row['export_mm'] = hilti_export_check(path, cal, qv)
             out.append(row)
             print(f'{label:<22} {"robust" if robust else "no-robust":<9} '
                   f'{row["estimated"]:>4} {row["train"]:>7.2f} {row["valid"]:>7.2f}  '
@@ -361,6 +394,8 @@ def hilti_rows(path: Path) -> list[dict]:
                   + f'  {row["max"]:>6.2f} {pred:>7.2f} {pred / row["valid"]:>6.2f}'
                   f' {row["chi2_dof"]:>8.1f} {row["floor"]:>6.2f} {row["rejected"]:>4} '
                   f'{took:.1f} s', flush=True)
+    print(f'exported URDF (the template\'s text, mimic tags kept) read by pytransform3d, '
+          f'against the fitted model: max {max(r["export_mm"] for r in out):.1e} mm')
     print('reference (README, independent numpy/scipy fit; estimated, train, held out mm): '
           + '; '.join(f'{k} {a} {b:.2f} / {c:.2f}' for k, (a, b, c) in HILTI_REFERENCE.items()))
     return out

@@ -273,8 +273,11 @@ def cmd_import(args) -> int:
     if kind != 'ballbar' and args.sigma_mm is None:
         print(f'{out}: measurement.sigma_mm is {DEFAULT_SIGMA_MM} mm, the default: set your '
               'instrument\'s (--sigma-mm, or edit the file)', file=sys.stderr)
+    mimics = [j for j in model.chain if j.mimic is not None]
     print(f'{out}: {model.name}, chain {args.base} -> {args.tip}: {model.n_joints} moving '
           f'joints' + (f' and {n_fixed} fixed' if n_fixed else '')
+          + (f' ({len(mimics)} mimic joint{"s" if len(mimics) > 1 else ""} driven by '
+             f'{", ".join(dict.fromkeys(j.mimic[0] for j in mimics))})' if mimics else '')
           + f', {len(model.free)} free parameters (free: auto)'
           + (f'; compliance of {len(model.compliance.joints)} revolute joints under gravity, '
              f'{sum(model.compliance.mass > 0)} bodies from the URDF\'s inertials'
