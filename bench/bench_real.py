@@ -14,8 +14,12 @@ sigma 0.75 mm per axis, the total station's datasheet) with ``frame: auto``. The
 split: trained on the column heights 1.98, 3.22 and 3.87 m, judged on 2.72 and 3.67 m with
 nothing re-estimated. Rows: registration only (frame and prism), + joint offsets, per-joint
 origins (``free: auto`` without priors: the identifiable set), MAP (every joint parameter,
-1 mm / 0.2 deg priors); each with the default robust fit and with ``robust`` off
-(``--no-robust``).
+1 mm / 0.2 deg priors), each of the last two with the column's bending under its load
+(``column_bending:``, one parameter), and the automatic choice (``prior_scale: auto``:
+the prior scale and whether to estimate the bending, by 10-fold cross-validation on the
+training poses); each with the default robust fit and with ``robust`` off
+(``--no-robust``). Under each fit with bending: the held-out figure of what ``rvcal
+export`` writes (a URDF carries no bending: the geometry-only fit).
 
 **TIAGo**: fitted on one day, judged on another.
 
@@ -261,6 +265,9 @@ HILTI_BASE, HILTI_TIP = 'base_link', 'tool_link'
 HILTI_PRISM = (1.018, -100.910, 335.656)        # mm in tool_link (the URDF's prism_calib)
 HILTI_SIGMA_MM = 0.75
 HILTI_TRAIN, HILTI_JUDGE = (1.98, 3.22, 3.87), (2.72, 3.67)
+# the column bends under the arm: its measured joint, the joint at its top (the bend acts
+# from that joint's parent link, the column's tip, on)
+HILTI_BENDING = {'joint': 'column_prismatic_joint', 'at': 'column_tip_to_tip_mount'}
 # the README's independent reference fit (norm RMSE mm): (estimated, train, held out)
 HILTI_REFERENCE = {'registration only': (9, 9.42, 8.41), '+ joint offsets': (14, 7.84, 6.87),
                    'per-joint origins': (29, 3.84, 2.91), 'MAP 1 mm / 0.2 deg': (51, 3.85, 2.92)}
@@ -314,7 +321,9 @@ def hilti_cases(model) -> list[tuple]:
     joint = [p.name for p in model.layout if p.group == 'joint']
     unc = {n: (1.0 if model.layout.kind_of(n) == LENGTH else 0.2) for n in joint}
     return [('registration only', tool, 1.0, {}), ('+ joint offsets', tool + offsets, 1.0, {}),
-            ('per-joint origins', 'auto', 1e6, {}), ('MAP 1 mm / 0.2 deg', 'auto', 1.0, unc)]
+            ('per-joint origins', 'auto', 1e6, {}), ('MAP 1 mm / 0.2 deg', 'auto', 1.0, unc),
+            ('origins + bending', 'auto', 1e6, {}), ('MAP + bending', 'auto', 1.0, unc),
+            ('automatic choice', 'auto', 'auto', unc)]
 
 
 def hilti_export_check(path: Path, cal, q: np.ndarray) -> float:
@@ -369,8 +378,10 @@ def hilti_rows(path: Path) -> list[dict]:
           f'{"max":>6} {"pred":>7} {"p/r":>6} {"chi2/dof":>8} {"floor":>6} {"rej":>4} time')
     out = []
     for label, free, scale, unc in hilti_cases(model):
-        m = model_from_dict(dict(d, free=free, prior_scale=scale, uncertainty=unc),
-                            'trailblazer')
+        dd = dict(d, free=free, prior_scale=scale, uncertainty=unc)
+        if 'bending' in label or scale == 'auto':
+            dd['column_bending'] = dict(HILTI_BENDING)
+        m = model_from_dict(dd, 'trailblazer')
         for robust in (True, False):
             t0 = time.perf_counter()
             res = calibrate(m, qt, Options(robust=robust), values=pt)
@@ -386,7 +397,13 @@ def hilti_rows(path: Path) -> list[dict]:
                    'max': float(np.max(np.linalg.norm(ev, axis=1))), 'pred': pred,
                    'chi2_dof': res.fit.chi2_dof, 'floor': res.fit.floor_mm,
                    'rejected': len(res.rejected), 'time': took}
-            row['export_mm'] = hilti_export_check(path, cal, qv)
+            row['export_mm'] = (hilti_export_check(path, cal, qv) if cal.bending is None
+                                else None)
+            row['urdf'] = exported(m, res, qt, pt, None, lambda mm: norm_rmse(
+                measurement_of(mm).predict(mm, qv) - pv)) if cal.bending is not None else None
+            row['bending'] = (cal.get(cal.bending.param), res.std.get(cal.bending.param)) \
+                if cal.bending is not None else None
+            row['selection'] = res.selection
             out.append(row)
             print(f'{label:<22} {"robust" if robust else "no-robust":<9} '
                   f'{row["estimated"]:>4} {row["train"]:>7.2f} {row["valid"]:>7.2f}  '
@@ -394,8 +411,19 @@ def hilti_rows(path: Path) -> list[dict]:
                   + f'  {row["max"]:>6.2f} {pred:>7.2f} {pred / row["valid"]:>6.2f}'
                   f' {row["chi2_dof"]:>8.1f} {row["floor"]:>6.2f} {row["rejected"]:>4} '
                   f'{took:.1f} s', flush=True)
+    for r in out:
+        if r['bending'] is not None:
+            v, sd = r['bending']
+            print(f'  {r["label"]} ({"robust" if r["robust"] else "no-robust"}): column bending '
+                  f'{v:.4g}' + (f' +- {sd:.2g}' if sd else '') + ' deg/m^2'
+                  + (f'; chose {r["selection"]["chosen"]}' if r['selection'] and
+                     r['selection'].get('chosen') else ''))
+            if r['urdf']:
+                print(f'    exported URDF (no bending: the geometry-only fit) held out '
+                      f'{r["urdf"][1]:.2f} mm, the fit\'s geometry alone {r["urdf"][0]:.2f} mm')
+    checked = [r['export_mm'] for r in out if r['export_mm'] is not None]
     print(f'exported URDF (the template\'s text, mimic tags kept) read by pytransform3d, '
-          f'against the fitted model: max {max(r["export_mm"] for r in out):.1e} mm')
+          f'against the fitted model (rows without bending): max {max(checked):.1e} mm')
     print('reference (README, independent numpy/scipy fit; estimated, train, held out mm): '
           + '; '.join(f'{k} {a} {b:.2f} / {c:.2f}' for k, (a, b, c) in HILTI_REFERENCE.items()))
     return out

@@ -65,6 +65,11 @@ def register(subparsers) -> None:
                         'compliance block: <joint>.compliance in deg/(N m), gravity -z of '
                         'the base link, the bodies below each joint lumped from the URDF\'s '
                         'inertials, off-chain links such as a gripper included)')
+    p.add_argument('--column-bending', metavar='JOINT,AT',
+                   help='also model the bending of a lifting column under the arm it '
+                        'carries (a column_bending block: <JOINT>.bending in deg/m^2; JOINT '
+                        'the column\'s measured prismatic joint, AT the chain joint at its '
+                        'top: the tilt grows with the column\'s length and the arm\'s reach)')
     p.add_argument('--massless', metavar='LINK,...',
                    help='--compliance: links with a shape but no <inertial> that weigh '
                         'nothing indeed (otherwise such a link is refused: its mass would '
@@ -264,6 +269,12 @@ def cmd_import(args) -> int:
             if args.length0 is not None:
                 d['length0'] = float(args.length0)
         d['measurement'] = spec
+    if args.column_bending is not None:
+        parts = [x.strip() for x in args.column_bending.split(',')]
+        if len(parts) != 2 or not all(parts):
+            raise UsageError('--column-bending takes JOINT,AT: the column\'s prismatic joint '
+                             'and the chain joint at its top')
+        d['column_bending'] = {'joint': parts[0], 'at': parts[1], 'value': 0.0}
     model = model_from_dict(d, where)        # validates what the file will say
     out = Path(args.out)
     if args.save_urdf:

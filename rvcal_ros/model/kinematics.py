@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .conventions import ROTATION
+from .conventions import M_TO_MM, ROTATION
 
 DEG = math.pi / 180.0
 _PAIRS = ((1, 2), (2, 0), (0, 1))          # the two frame axes a rotation about k mixes
@@ -80,6 +80,8 @@ class Kin:
     tool: np.ndarray                # (3,) parameter indices of tool.x, y, z
     dtheta_dq: np.ndarray | None = None     # (N, J, J) effective angles per q (compliance)
     torques: np.ndarray | None = None       # (N, J) gravity torques, N m (compliance)
+    bend_dq: np.ndarray | None = None       # (N, 3, J) dE/dq through a column's bend
+    bend_dw: np.ndarray | None = None       # (N, 3, J) its tilt per q, rad
 
     def _chain_q(self, dq: np.ndarray) -> np.ndarray:
         """Apply d(theta_eff)/dq to joint columns (J, ..., N) per effective angle."""
@@ -140,6 +142,8 @@ class Kin:
         E = self.E.T
         dp, dq = self._sweep(columns, (), lambda org: _cross(E - org, u), _dot,
                              lambda axis: _dot(axis, u), lambda c: _dot(c, u))
+        if self.bend_dq is not None:
+            return dp.T, dq.T + np.einsum('nkj,kn->nj', self.bend_dq, u)
         return dp.T, dq.T
 
     def jacobians(self, columns=None) -> tuple[np.ndarray, np.ndarray]:
@@ -153,6 +157,8 @@ class Kin:
         E = self.E.T
         dp, dq = self._sweep(columns, (3,), lambda org: E - org, _cross,
                              lambda axis: axis, lambda c: c)
+        if self.bend_dq is not None:
+            return dp.transpose(2, 1, 0), dq.transpose(2, 1, 0) + self.bend_dq
         return dp.transpose(2, 1, 0), dq.transpose(2, 1, 0)
 
     def jacobian(self, columns=None) -> np.ndarray:
@@ -178,7 +184,8 @@ class Kin:
         for _, kind, axis, _, qj, qs, _ in self.records:
             if qj >= 0 and kind == ROTATION:
                 jw[qj] += axis * qs
-        return jp, self._chain_q(jw).transpose(2, 1, 0)
+        jw = self._chain_q(jw).transpose(2, 1, 0)
+        return jp, (jw if self.bend_dw is None else jw + self.bend_dw)
 
 
 def forward(model, q: np.ndarray, jacobians: bool = True,
@@ -197,6 +204,8 @@ def forward(model, q: np.ndarray, jacobians: bool = True,
     if nj != model.n_joints:
         raise ValueError(f'expected {model.n_joints} joint values per pose, got {nj}')
     vec = model.vector if vector is None else vector
+    if getattr(model, 'bending', None) is not None:
+        return _bent(model, q, jacobians, vec)
     comp = getattr(model, 'compliance', None)
     if comp is None or not comp.joints:
         return _walk(model, q, jacobians, vec)[0]
@@ -212,8 +221,70 @@ def forward(model, q: np.ndarray, jacobians: bool = True,
     return kin
 
 
+def _bent(model, q: np.ndarray, jacobians: bool, vec: np.ndarray) -> Kin:
+    """
+    Walk a chain whose column bends under its load (``column_bending:``, see BendingSpec).
+
+    From a walk at the spec's reference geometry: the lever r (m) of the measured point
+    from the column's top, the tilt per unit of b, g = L (r x g^), and the top's shift,
+    (L / 2) g x a, both taken into the top's own frame, so that the bend depends on q
+    alone and moves with the chain above it. The walk then turns and shifts the frame at
+    the top by b times those. Jacobians: b's column is a rotation about g through the top
+    plus the shift per b (exact); the joint columns gain d theta / dq x (E - top) + d shift
+    / dq (``bend_dq``; to first order in the tilt, a few milliradians).
+    """
+    spec = model.bending
+    col = model.layout.index(spec.param)
+    beta = vec[col] * DEG                                       # rad / m^2
+    jc = model.joint_names.index(spec.joint)
+    mark: dict = {}
+    ref, _ = _walk(model, q, jacobians, spec.ref, mark=(spec.step, mark))
+    top, R = mark['o'], mark['cols']
+    r = (ref.E.T - top) * 1e-3                                  # (3, N) m
+    down = np.asarray(spec.gravity, dtype=float) / np.linalg.norm(spec.gravity)
+    g3 = np.broadcast_to(down[:, None], r.shape)
+    a = -g3                                                     # the column's axis
+    L = q[:, jc] + spec.length0 * 1e-3                          # (N,) m
+    rg = _cross(r, g3)
+    g = L * rg                                                  # tilt per unit of b
+    half = 0.5 * L * M_TO_MM
+    sh = half * _cross(g, a)                                    # shift per unit, mm
+
+    def local(v):
+        return np.array([_dot(R[k], v) for k in range(3)])
+
+    gl, sl = local(g), local(sh)
+    kin, links = _walk(model, q, jacobians, vec, bend=(spec.step, (col, beta, gl, sl)))
+    if not jacobians:
+        return kin
+    dE = ref.jacobians(columns=())[1]                           # (N, 3, J) mm
+    tk = Kin(top.T, tuple(R), ref.records[:mark['n']], ref.n_params, ref.n_joints, ref.tool)
+    dtop, wtop = tk.joint_jacobian()                            # the top's motion per q
+    dr = (dE - dtop) * 1e-3                                     # (N, 3, J) m
+    n, nj = q.shape
+    cur = links['top_cols']
+    lever = kin.E.T - links['top']                              # (3, N) mm, bent
+    extra = np.empty((n, 3, nj))
+    dw = np.empty((n, 3, nj))
+    for j in range(nj):
+        dg = L * _cross(dr[:, :, j].T, g3)                      # d g / dq_j, world
+        ds = half * _cross(dg, a)
+        if j == jc:
+            dg = dg + rg
+            ds = ds + half * _cross(rg, a) + 0.5 * M_TO_MM * _cross(g, a)
+        w = wtop[:, :, j].T                                     # the top frame's turn
+        dgl = local(dg - _cross(w, g))
+        dsl = local(ds - _cross(w, sh))
+        dth = beta * (dgl[0] * cur[0] + dgl[1] * cur[1] + dgl[2] * cur[2])
+        dsh = beta * (dsl[0] * cur[0] + dsl[1] * cur[1] + dsl[2] * cur[2])
+        extra[:, :, j] = (_cross(dth, lever) + dsh).T
+        dw[:, :, j] = dth.T
+    kin.bend_dq, kin.bend_dw = extra, dw
+    return kin
+
+
 def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=None,
-          frames: bool = False):
+          frames: bool = False, mark=None, bend=None):
     """
     Walk the chain once at joint variables q: the Kin and, with ``frames``, the links.
 
@@ -221,6 +292,11 @@ def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=Non
     adds a record per compliant joint: its own motion's column, scaled by the torque.
     ``frames``: also return, per moving joint, its motion's axis and origin and the
     frame (origin, three columns) at the end of its steps, all (3, N) in the base frame.
+    ``mark``: (step index, dict) keeps the frame there (``o``, ``cols``) and how many
+    records precede it (``n``). ``bend``: (step index, (column, b in rad/m^2, tilt and
+    shift per unit of b in the frame's own axes, (3, N))) turns and shifts the frame there
+    (a column's bend) and records b's columns; the frame after it is returned as the
+    links' ``top`` and ``top_cols``.
     """
     n = len(q)
     cols = [np.zeros((3, n)) for _ in range(3)]
@@ -230,7 +306,14 @@ def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=Non
     qt = np.ascontiguousarray(q.T)
     records = []
     links: dict = {}
-    for st in model.steps:
+    at_mark = mark[0] if mark is not None else -1
+    at_bend = bend[0] if bend is not None else -1
+    for si, st in enumerate(model.steps):
+        if si == at_mark:
+            mark[1].update(o=o, cols=list(cols), n=len(records))
+        if si == at_bend:
+            o, cols = _bend_frame(o, cols, records, jacobians, *bend[1])
+            links['top'], links['top_cols'] = o, list(cols)
         val = vec[st.param] if st.param >= 0 else 0.0
         if st.src_param >= 0:                   # a mimic: its nominal offset, its source's
             val = val + st.const + vec[st.src_param] * st.src_scale
@@ -294,6 +377,29 @@ def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=Non
     tool = model.layout.tool
     E = o + vec[tool[0]] * cols[0] + vec[tool[1]] * cols[1] + vec[tool[2]] * cols[2]
     return Kin(E.T, tuple(cols), records, len(vec), q.shape[1], tool), links
+
+
+def _bend_frame(o, cols, records, jacobians, col, beta, gl, sl):
+    """
+    Turn the frame (o, cols) by beta gl and shift it by beta sl, both in its own axes.
+
+    With ``jacobians``, record the bend parameter's columns (file unit deg/m^2): a
+    rotation about g (gl in the base frame) through the shifted origin and a translation
+    along s, each per radian of the parameter.
+    """
+    per_theta = gl[0] * cols[0] + gl[1] * cols[1] + gl[2] * cols[2]
+    per_shift = sl[0] * cols[0] + sl[1] * cols[1] + sl[2] * cols[2]
+    theta = beta * per_theta
+    o = o + beta * per_shift
+    ang = np.sqrt(_dot(theta, theta))
+    safe = np.where(ang > 0.0, ang, 1.0)
+    w = theta / safe
+    c, s = np.cos(ang), np.sin(ang)
+    cols = [c * ck + s * _cross(w, ck) + (1.0 - c) * _dot(w, ck) * w for ck in cols]
+    if jacobians:
+        records.append((col, ROTATION, per_theta, o, -1, 1.0, DEG))
+        records.append((col, 'T', per_shift, None, -1, 1.0, DEG))
+    return o, cols
 
 
 def gravity_torques(model, q: np.ndarray, derivatives: bool = True

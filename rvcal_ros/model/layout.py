@@ -40,6 +40,7 @@ import numpy as np
 from ..errors import LayoutError
 
 ANGLE, LENGTH, COMPLIANCE = 'angle', 'length', 'compliance'
+BENDING = 'bending'         # a column's bending: deg of tilt per (m of length x m of reach)
 DEG = math.pi / 180.0
 
 # fields of a joint by convention, in the order they are stored
@@ -60,7 +61,7 @@ URDF_TOOL_MAP_PRIOR_MM = 50.0
 # default MAP prior of a joint's compliance under gravity (deg/(N m)): an arm joint's is
 # rarely above 0.1 rad/(N m); the TIAGo's wrist, whose free play it takes up, ~0.035
 COMPLIANCE_MAP_PRIOR = 5.0
-UNITS = {ANGLE: 'deg', LENGTH: 'mm', COMPLIANCE: 'deg/Nm'}
+UNITS = {ANGLE: 'deg', LENGTH: 'mm', COMPLIANCE: 'deg/Nm', BENDING: 'deg/m2'}
 
 
 @dataclass(frozen=True)
@@ -121,7 +122,7 @@ class Layout:
                               if 'frame.x' in self._index else [], dtype=int)
         # compliance slots, by joint name
         self.compliance = {p.owner: i for i, p in enumerate(self.params)
-                           if p.group == 'compliance'}
+                           if p.group == 'compliance' and p.kind == COMPLIANCE}
 
     def __len__(self) -> int:
         return len(self.params)

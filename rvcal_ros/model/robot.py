@@ -29,7 +29,8 @@ import yaml
 from ..errors import ModelError
 from ..yamlfile import dump_yaml, load_yaml, read_yaml
 from .conventions import M_TO_MM, ChainJoint, Step, chain_fields, steps_for
-from .layout import (DEG, DH_FIELDS, FRAME_FIELDS, LENGTH, URDF_MAP_PRIOR, URDF_ORIGIN_FIELDS,
+from .layout import (BENDING, DEG, DH_FIELDS, FRAME_FIELDS, LENGTH, URDF_MAP_PRIOR,
+                     URDF_ORIGIN_FIELDS, Param,
                      URDF_TOOL_MAP_PRIOR_MM, XYZ, Layout, build_layout, compliance_params,
                      joint_params)
 
@@ -38,7 +39,9 @@ CONVENTIONS = ('dh', 'mdh', 'urdf')
 URDF_JOINT_TYPES = ('revolute', 'continuous', 'prismatic', 'fixed')
 _TOP_KEYS = {'rvcal_model', 'name', 'convention', 'joints', 'tool', 'pivot', 'bar_length',
              'free', 'uncertainty', 'noise_deg', 'noise_mm', 'cups', 'description', 'urdf',
-             'setups', 'bars', 'measurement', 'length0', 'compliance', 'prior_scale'}
+             'setups', 'bars', 'measurement', 'length0', 'compliance', 'prior_scale',
+             'column_bending'}
+_BENDING_KEYS = {'joint', 'at', 'length0', 'gravity', 'value'}
 _DH_JOINT_KEYS = {'name', 'limits', *DH_FIELDS}
 _URDF_JOINT_KEYS = {'name', 'type', 'xyz', 'rpy', 'axis', 'theta_offset', 'offset', 'limits',
                     'mimic', 'off_chain'}
@@ -176,6 +179,38 @@ class ComplianceSpec:
                 + self.com.tobytes() + self.ref.tobytes())
 
 
+@dataclass(frozen=True, eq=False)
+class BendingSpec:
+    """
+    Bending of a prismatic column under the moment of what it carries: ``column_bending:``.
+
+    The column (the measured prismatic ``joint``, vertical: along -``gravity``) is a
+    cantilever of length L = q + ``length0`` (m) loaded at its top, the frame at the start
+    of chain joint ``at``, by the weight of what it carries at a horizontal reach r (m,
+    the measured point's lever from the top, at the ``ref`` geometry so that the bend
+    depends on q alone). The top tilts by theta = b L (r x g^) (rad; b the parameter
+    ``<joint>.bending`` in deg/m^2, the weight over the flexural rigidity) and shifts by
+    (L / 2) theta x a, a the column's axis: a beam's end under an end moment. Everything
+    above the top turns with it.
+    """
+
+    joint: str                    # the column's measured prismatic joint
+    at: str                       # the chain joint at the column's top
+    length0: float                # mm: the column's length at q = 0
+    gravity: np.ndarray           # (3,) m/s^2 in the base frame
+    ref: np.ndarray               # layout vector the lever is computed at
+    step: int                     # index of the first step of `at` (where the bend acts)
+
+    @property
+    def param(self) -> str:
+        return f'{self.joint}.bending'
+
+    def key(self) -> bytes:
+        """Return bytes that identify the spec (for caches)."""
+        return (f'{self.joint}|{self.at}|{self.length0!r}'.encode() + self.gravity.tobytes()
+                + self.ref.tobytes())
+
+
 @dataclass
 class Setup:
     """One placement: its name ('' alone), its bar's name ('' alone), its cups."""
@@ -206,6 +241,7 @@ class Model:
     measurement: MeasurementSpec = field(default_factory=MeasurementSpec)
     compliance: ComplianceSpec | None = None    # joint compliance under gravity, or None
     prior_scale: float | str = 1.0          # MAP priors' scale, or 'auto' (cross-validated)
+    bending: BendingSpec | None = None      # a column's bending under its load, or None
 
     # ----- the moving joints (what a JointState carries) --------------------------------
     @property
@@ -333,10 +369,11 @@ class Model:
         The same geometry, instrument, free list (less the compliances) and priors; a
         model without a compliance block is returned as it is.
         """
-        if self.compliance is None:
+        if self.compliance is None and self.bending is None:
             return self
         d = self.to_dict()
-        d.pop('compliance')
+        d.pop('compliance', None)
+        d.pop('column_bending', None)
         drop = set(self.compliance_names)
         if isinstance(d.get('free'), list):
             d['free'] = [n for n in d['free'] if n not in drop]
@@ -484,6 +521,11 @@ class Model:
                 out['setups'].append(entry)
         if self.compliance is not None:
             out['compliance'] = _compliance_dict(self, v)
+        if self.bending is not None:
+            b = self.bending
+            out['column_bending'] = {'joint': b.joint, 'at': b.at, 'length0': _clean(b.length0),
+                                     'gravity': [_clean(x) for x in b.gravity],
+                                     'value': v[b.param]}
         out['free'] = FREE_AUTO if self.free_auto else list(self.free)
         if self.prior_scale != 1.0:
             out['prior_scale'] = (self.prior_scale if isinstance(self.prior_scale, str)
@@ -1050,6 +1092,9 @@ def model_from_dict(data, source: str = '<model>') -> Model:
     urdf_priors = URDF_MAP_PRIOR if conv == 'urdf' else None
     for cj in chain:
         chain_params += joint_params(cj.name, chain_fields(conv, cj), urdf_priors)
+    bend = _bending(rd, data, chain, conv) if 'column_bending' in data else None
+    if bend is not None and 'compliance' in data:
+        rd.fail('column_bending and compliance cannot be modelled together (yet): choose one')
     comp = None
     if 'compliance' in data:
         if any(cj.mimic is not None for cj in chain):
@@ -1059,7 +1104,11 @@ def model_from_dict(data, source: str = '<model>') -> Model:
     layout = build_layout(chain_params, [(n, b) for n, b, _, _ in placements], list(bars),
                           slots=mtype.slots,
                           tool_map_prior=URDF_TOOL_MAP_PRIOR_MM if conv == 'urdf' else None,
-                          compliance=compliance_params(comp[0]) if comp else ())
+                          compliance=(compliance_params(comp[0]) if comp else
+                                      [Param(f'{bend[0]}.bending', BENDING, 'compliance',
+                                             bend[0], 'bending')] if bend else ()))
+    if bend is not None:
+        values[f'{bend[0]}.bending'] = bend[4]
     vector = np.array([values[n] for n in layout.names], dtype=float)
     compliance = None
     if comp is not None:
@@ -1108,6 +1157,10 @@ def model_from_dict(data, source: str = '<model>') -> Model:
             rd.fail('prior_scale must be a positive number (it multiplies every MAP prior '
                     '1-sigma) or auto (chosen by cross-validation)')
     steps = steps_for(conv, layout, chain)
+    bending = None
+    if bend is not None:
+        bending = BendingSpec(bend[0], bend[1], bend[2], bend[3], vector.copy(),
+                              _first_step(chain, bend[1]))
     return Model(name=name, convention=conv, chain=chain, layout=layout, steps=steps,
                  vector=vector, limits=np.array(limits, dtype=float), free=list(free),
                  uncertainty=uncertainty, noise_deg=noise, noise_mm=noise_mm,
@@ -1115,4 +1168,47 @@ def model_from_dict(data, source: str = '<model>') -> Model:
                  setups=[Setup(n, b, c) for n, b, _, c in placements],
                  description=str(data.get('description', '')), urdf=urdf,
                  free_auto=free_auto, measurement=spec, compliance=compliance,
-                 prior_scale=prior_scale)
+                 prior_scale=prior_scale, bending=bending)
+
+
+def _first_step(chain: list[ChainJoint], at: str) -> int:
+    """Return the index of the first step of urdf chain joint ``at`` (its origin's)."""
+    k = 0
+    for cj in chain:
+        if cj.name == at:
+            return k
+        if not cj.off_chain:
+            k += 6 + cj.moves
+    raise ValueError(at)
+
+
+def _bending(rd: _Reader, data: dict, chain: list[ChainJoint], conv: str):
+    """Read ``column_bending:``: (joint, at, length0 mm, gravity, value deg/m^2)."""
+    b = data['column_bending']
+    if conv != 'urdf':
+        rd.fail('column_bending belongs to a convention: urdf model')
+    if not isinstance(b, dict) or set(b) - _BENDING_KEYS:
+        rd.fail('column_bending must be a mapping joint: COLUMN (its measured prismatic '
+                'joint), at: JOINT (the chain joint at its top), length0 (mm), gravity '
+                '[x, y, z], value (deg/m^2)')
+    by = {cj.name: cj for cj in chain}
+    j = by.get(b.get('joint'))
+    if j is None or not j.measured or not j.prismatic:
+        rd.fail(f'column_bending.joint must be a measured prismatic joint of the chain, got '
+                f'{b.get("joint")!r}')
+    at = by.get(b.get('at'))
+    if at is None or at.off_chain:
+        rd.fail(f'column_bending.at must be a joint on the chain (the column\'s top is its '
+                f'parent link), got {b.get("at")!r}')
+    later = [cj.name for cj in chain[chain.index(at):]]
+    drives = [cj.name for cj in chain if cj.name == j.name and not cj.off_chain] + [
+        cj.name for cj in chain if cj.mimic is not None and cj.mimic[0] == j.name]
+    if any(n in later for n in drives):
+        rd.fail(f'column_bending.at {at.name!r} must come after the column '
+                f'{j.name!r} (and every stage it drives) on the chain')
+    grav = np.array(rd.triple(b.get('gravity', list(DEFAULT_GRAVITY)),
+                              'column_bending.gravity'))
+    if not np.linalg.norm(grav) > 1e-9:
+        rd.fail('column_bending.gravity must not be zero')
+    return (j.name, at.name, rd.num(b.get('length0', 0.0), 'column_bending.length0'), grav,
+            rd.num(b.get('value', 0.0), 'column_bending.value'))

@@ -482,7 +482,8 @@ def format_result(result: dict, truth: Model | None = None, verbose: bool = Fals
 
     def label(name):
         field = name.rsplit(".", 1)[-1]
-        unit = 'deg/Nm' if field == 'compliance' else 'deg' if field in ANGLE_FIELDS else 'mm'
+        unit = ('deg/Nm' if field == 'compliance' else 'deg/m2' if field == 'bending' else
+                'deg' if field in ANGLE_FIELDS else 'mm')
         return f'{name} [{unit}]'
     w = max([28] + [len(label(n)) + 2 for n, _ in rows])
     head = f'{"parameter":<{w}}{"nominal":>11}{"calibrated":>12}{"change":>10}{"std":>9}'
