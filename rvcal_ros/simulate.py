@@ -384,6 +384,9 @@ def simulate_session(model: Model, n_poses: int = 50, seed: int = 0, *,
     sig_s = (model.noise_deg if sample_noise_deg is None else sample_noise_deg) * DEG
     n_avg = max(int(hold_s * rate_hz * 0.5), 1)
     sig_h = np.sqrt(max((model.noise_deg * DEG) ** 2 - sig_s ** 2 / n_avg, 0.0))
+    # per joint in its own unit: a prismatic joint's (a column's) noise is noise_mm, in m
+    unit = model.q_sigma / (model.noise_deg * DEG)
+    sig_s, sig_h = sig_s * unit, sig_h * unit
     gross = np.sort(rng.choice(total, size=n_gross, replace=False)) if n_gross else \
         np.zeros(0, dtype=int)
     # a slipped bar: that hold sits off the sphere by 2-4 mm; moves blend into it

@@ -213,3 +213,13 @@ def test_bad_mimics_in_a_model_file_are_refused():
     lone = [j for j in d['joints'] if 'mimic' not in j]
     with pytest.raises(ModelError, match='off the chain but no joint mimics it'):
         model_from_dict(dict(d, joints=lone))
+
+
+def test_a_simulated_column_is_noisy_in_its_own_unit():
+    model, _ = point_model(column_urdf(2))
+    sim = simulate_session(model, n_poses=5, seed=1)
+    spread = [np.std(sim.q[a:b], axis=0) for a, b in sim.holds]
+    col = model.joint_names.index('lift')
+    # noise_mm (0.01 mm) in metres, not noise_deg (0.01 deg = 1.7e-4 rad) read as metres
+    assert np.median([s[col] for s in spread]) < 2e-5
+    assert np.median([s[1] for s in spread]) > 5e-5
