@@ -86,6 +86,8 @@ sys.path.insert(0, str(ROOT))
 from rvcal_ros.estimation.accuracy import predicted_residuals  # noqa: E402
 from rvcal_ros.estimation.calibrate import calibrate, geometry_fit  # noqa: E402
 from rvcal_ros.estimation.crossval import cross_validate  # noqa: E402
+from rvcal_ros.estimation.misfit import (  # noqa: E402
+    decision_line, misfit_line, together_line)
 from rvcal_ros.measurement import measurement_of  # noqa: E402
 from rvcal_ros.measurement.point import register  # noqa: E402
 from rvcal_ros.model import model_from_dict  # noqa: E402
@@ -437,6 +439,13 @@ def hilti_rows(path: Path) -> list[dict]:
                   + f'  {row["max"]:>6.2f} {pred:>7.2f} {pred / row["valid"]:>6.2f}'
                   f' {row["chi2_dof"]:>8.1f} {row["floor"]:>6.2f} {row["rejected"]:>4} '
                   f'{took:.1f} s', flush=True)
+            if robust:          # what the outlier test flagged: misfit kept, or rejected
+                for g in res.outliers.get('misfit') or []:
+                    print(f'    {misfit_line(g)}')
+                if together_line(res.outliers):
+                    print(f'    {together_line(res.outliers)}')
+                if decision_line(res.outliers):
+                    print(f'    {decision_line(res.outliers)}')
     for r in out:
         if r['bending'] is not None:
             v, sd = r['bending']

@@ -72,3 +72,22 @@ def test_isolated_gross_errors_are_still_rejected_beside_a_misfit_group():
 def test_ranges_are_runs():
     assert ranges([199, 200, 201, 202, 203, 234, 235, 236, 237, 255, 256, 300]) == \
         '199–203, 234–237, 255–256, 300'
+
+
+def test_a_pair_whose_rows_point_the_same_way_is_misfit_too():
+    """Three runs at the top of a sweep, one of two captures: all named, nothing rejected."""
+    m, q, V, bent = _bent_at_the_top(3)
+    res = calibrate(m, q, values=V)
+    from rvcal_ros.estimation.misfit import groups
+    from rvcal_ros.estimation.residual import rows
+    r = rows(res.calibrated, q, jacobians=False, values=V).r
+    S = np.zeros(len(q), dtype=int)
+    far = np.array([10, 40])                 # linked by nothing: two captures apart
+    pair = np.array([20, 21])
+    same = r.copy()
+    same[21] = 2.0 * same[20]
+    got = groups(m, q, S, np.concatenate([pair, far]), same)
+    assert [g.tolist() for g in got] == [[20, 21]]
+    opposite = r.copy()
+    opposite[21] = -same[20]
+    assert groups(m, q, S, pair, opposite) == []

@@ -13,8 +13,9 @@ group was (a column robot: 11 poses at the three highest column runs rejected at
 1. the flagged poses are grouped: two are linked when they are captures at most
    :data:`GAP` apart in one setup, or when their configurations (each joint scaled by its
    range) are nearer than :data:`NEAR` times the median nearest-neighbour distance of all
-   poses; a group of at least :data:`MIN_GROUP` is **systematic misfit**: kept in the
-   fit and named (its poses, its residuals, the region of joint space it sits in);
+   poses; a group of at least :data:`MIN_GROUP` (or, several rows per pose, a linked pair
+   whose rows point the same way) is **systematic misfit**: kept in the fit and named
+   (its poses, its residuals, the region of joint space it sits in);
 2. the isolated rest is rejected only when the **held-out error of the folds improves**:
    the k-fold cross-validated RMS (:mod:`.crossval`, pose index mod folds) over the
    poses no test doubts, once with the isolated poses in the fit and once without (the
@@ -37,12 +38,20 @@ from .crossval import DEFAULT_FOLDS, fold_of, held_out_rows
 GAP = 2             # captures at most this far apart (in one setup) are consecutive
 NEAR = 1.0          # times the median nearest-neighbour distance: nearby configurations
 MIN_GROUP = 3       # flagged poses that make a group: systematic misfit
+SAME_WAY = 0.8      # or two whose rows (several per pose) point the same way
 
 
-def groups(model, q: np.ndarray, setup: np.ndarray, flagged: np.ndarray) -> list[np.ndarray]:
-    """Return the linked flagged poses, at least MIN_GROUP of them: each a sorted index array."""
+def groups(model, q: np.ndarray, setup: np.ndarray, flagged: np.ndarray,
+           r: np.ndarray | None = None) -> list[np.ndarray]:
+    """
+    Return the linked flagged poses, at least MIN_GROUP of them: each a sorted index array.
+
+    ``r`` (N, k) the rows: with several rows per pose, a linked pair whose rows point the
+    same way (cosine above :data:`SAME_WAY`) is a group too: two gross errors of a
+    3-D instrument seldom agree in direction, a misfit's neighbours do.
+    """
     flagged = np.sort(np.asarray(flagged, dtype=int))
-    if len(flagged) < MIN_GROUP:
+    if len(flagged) < 2:
         return []
     lim = np.asarray(model.q_limits, dtype=float)
     w = np.maximum(lim[:, 1] - lim[:, 0], 1e-9)
@@ -65,7 +74,15 @@ def groups(model, q: np.ndarray, setup: np.ndarray, flagged: np.ndarray) -> list
     comps: dict[int, list[int]] = {}
     for a in range(len(flagged)):
         comps.setdefault(root(a), []).append(int(flagged[a]))
-    return [np.array(sorted(c)) for c in comps.values() if len(c) >= MIN_GROUP]
+
+    def same_way(c):
+        if r is None or r.shape[1] < 2 or len(c) != 2:
+            return False
+        a, b = r[c[0]], r[c[1]]
+        den = float(np.linalg.norm(a) * np.linalg.norm(b))
+        return den > 0 and float(a @ b) / den > SAME_WAY
+    return [np.array(sorted(c)) for c in comps.values()
+            if len(c) >= MIN_GROUP or same_way(sorted(c))]
 
 
 def _nearest2(X: np.ndarray, chunk: int = 256) -> np.ndarray:
@@ -80,25 +97,34 @@ def _nearest2(X: np.ndarray, chunk: int = 256) -> np.ndarray:
 
 
 def region(model, q: np.ndarray, group: np.ndarray, setup: np.ndarray | None = None) -> str:
-    """Return where in joint space a group sits: the joint that sets it apart most."""
+    """
+    Return where in joint space a group sits: the joints that set it apart.
+
+    The joint whose end of the range the group holds ("column above 3.87 m": fewer poses
+    at or above its least value there than anywhere else, and fewer than half) and the
+    joint whose range it fills least (its span holding under half the poses).
+    """
     qf = np.asarray(model.q_file(q), dtype=float)
-    rest = np.setdiff1d(np.arange(len(q)), group)
-    best, share = None, 1.0
+    if len(group) == len(q):
+        return 'no one region of joint space'
+    end, narrow = (None, 0.5, ''), (None, 0.5)
     for j in range(qf.shape[1]):
         lo, hi = float(qf[group, j].min()), float(qf[group, j].max())
-        s = float(np.mean((qf[:, j] >= lo) & (qf[:, j] <= hi)))
-        if s < share - 1e-12:
-            best, share = j, s
+        above = float(np.mean(qf[:, j] >= lo - 1e-9))      # the poses at or above its least
+        below = float(np.mean(qf[:, j] <= hi + 1e-9))
+        for share, text in ((above, f'above {lo:.4g}'), (below, f'below {hi:.4g}')):
+            if share < end[1] - 1e-12:
+                end = (j, share, text)
+        span = float(np.mean((qf[:, j] >= lo - 1e-9) & (qf[:, j] <= hi + 1e-9)))
+        if span < narrow[1] - 1e-12:
+            narrow = (j, span)
     out = []
-    if best is not None and share < 0.5 and len(rest):
-        name, unit = model.joint_names[best], model.joint_units[best]
-        lo, hi = float(qf[group, best].min()), float(qf[group, best].max())
-        if lo > float(qf[rest, best].max()) or hi >= float(qf[rest, best].max()):
-            out.append(f'{name} above {lo:.4g} {unit}')
-        elif hi < float(qf[rest, best].min()) or lo <= float(qf[rest, best].min()):
-            out.append(f'{name} below {hi:.4g} {unit}')
-        else:
-            out.append(f'{name} {lo:.4g} to {hi:.4g} {unit}')
+    if end[0] is not None:
+        out.append(f'{model.joint_names[end[0]]} {end[2]} {model.joint_units[end[0]]}')
+    j = narrow[0]
+    if j is not None and j != end[0]:
+        lo, hi = float(qf[group, j].min()), float(qf[group, j].max())
+        out.append(f'{model.joint_names[j]} {lo:.4g} to {hi:.4g} {model.joint_units[j]}')
     if setup is not None and model.n_setups > 1 and len(set(setup[group].tolist())) == 1:
         out.append(f'setup {model.setup_names[int(setup[group[0]])]}')
     return ', '.join(out) or 'no one region of joint space'
@@ -167,7 +193,7 @@ def judge(model, q: np.ndarray, names: list[str], x: np.ndarray, used: np.ndarra
 
     r = rows(model, q, vec(x), jacobians=False, setup=S, values=V).r
     per = r[:, 0] if k == 1 else np.linalg.norm(r, axis=1)
-    grps = groups(model, q, S, flagged)
+    grps = groups(model, q, S, flagged, r)
     misfit = np.array(sorted(int(i) for g in grps for i in g), dtype=int)
     isolated = np.setdiff1d(flagged, misfit)
     base = np.union1d(used, misfit)
@@ -177,6 +203,9 @@ def judge(model, q: np.ndarray, names: list[str], x: np.ndarray, used: np.ndarra
                        'residual_mm': [round(float(per[g].min()), 4),
                                        round(float(per[g].max()), 4)],
                        'signed': k == 1, 'region': region(model, q, g, S)} for g in grps]
+    if len(grps) > 1:           # the groups together: where all of them sit
+        info['misfit_together'] = {'poses': [int(i) for i in misfit],
+                                   'region': region(model, q, misfit, S)}
     cv = {'folds': int(opts.folds), 'scored_on': 'the poses the outlier test did not flag',
           'score': 'RMS over those poses of the norm of their held-out rows (mm)'}
     if x_all is not None:       # what rejecting every flagged pose did, both ways
@@ -222,6 +251,14 @@ def judge(model, q: np.ndarray, names: list[str], x: np.ndarray, used: np.ndarra
         cv['decision'] = 'nothing isolated to reject'
     info['cross_validation'] = cv
     return chosen_x, chosen, info
+
+
+def together_line(test: dict) -> str:
+    """Return the summary's line for several misfit groups taken together, or ''."""
+    t = test.get('misfit_together') if isinstance(test, dict) else None
+    if not isinstance(t, dict):
+        return ''
+    return f'the misfit together ({len(t["poses"])} poses): {t["region"]}'
 
 
 def decision_line(test: dict) -> str:

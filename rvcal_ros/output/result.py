@@ -292,6 +292,9 @@ def _fit_sections(res: CalibrationResult, idx=None) -> dict:
         o = dict(res.outliers)
         if o.get('misfit') and idx is not None:         # pose-list indices, as rejected
             o['misfit'] = [dict(g, poses=[idx[i] for i in g['poses']]) for g in o['misfit']]
+        if o.get('misfit_together') and idx is not None:
+            o['misfit_together'] = dict(o['misfit_together'], poses=[
+                idx[i] for i in o['misfit_together']['poses']])
         if isinstance(o.get('cross_validation'), dict) and idx is not None and \
                 'isolated' in o['cross_validation']:
             o['cross_validation'] = dict(o['cross_validation'], isolated=[
@@ -471,8 +474,10 @@ def format_result(result: dict, truth: Model | None = None, verbose: bool = Fals
     if isinstance(test, dict) and not test.get('active') and test.get('why'):
         lines.append(f'outlier test off: {test["why"]}')
     if isinstance(test, dict):
-        from ..estimation.misfit import decision_line, misfit_line
+        from ..estimation.misfit import decision_line, misfit_line, together_line
         lines += [misfit_line(g) for g in test.get('misfit') or []]
+        if together_line(test):
+            lines.append(together_line(test))
         if decision_line(test):
             lines.append(decision_line(test))
     rejections = result.get('rejections') or [{'index': i} for i in poses['rejected']]
