@@ -41,6 +41,12 @@ with nothing re-estimated: norm RMSE of the marker (mm), per axis, max, and the 
 held-out RMSE (:func:`rvcal_ros.estimation.accuracy.predicted_residuals`: the parameters'
 uncertainty, the noise model and the floor the goodness of fit found).
 
+Columns ``cv``, ``pred*``, ``p*/v``: the 10-fold cross-validated residual on the training
+postures (:mod:`rvcal_ros.estimation.crossval`) and the prediction widened by it as
+``rvcal calibrate`` widens its predicted accuracy (only where the folds exceed the
+forecast's 99 % point). ``automatic choice`` is what ``rvcal import`` gives by default
+(the compliance block from the URDF's inertials, ``prior_scale: auto``).
+
 Rows: registration only (frame and marker: the nominal baseline), joint offsets, MAP
 geometry (``free: auto``, the layout's default priors: origins 1 mm / 0.5 deg, encoder
 zeros 5 deg / 10 mm, the marker 50 mm), MAP + compliance (one compliance per revolute
@@ -79,6 +85,9 @@ sys.path.insert(0, str(ROOT))
 
 from rvcal_ros.estimation.accuracy import predicted_residuals  # noqa: E402
 from rvcal_ros.estimation.calibrate import calibrate, geometry_fit  # noqa: E402
+from rvcal_ros.estimation.crossval import cross_validate  # noqa: E402
+from rvcal_ros.estimation.misfit import (  # noqa: E402
+    decision_line, misfit_line, together_line)
 from rvcal_ros.measurement import measurement_of  # noqa: E402
 from rvcal_ros.measurement.point import register  # noqa: E402
 from rvcal_ros.model import model_from_dict  # noqa: E402
@@ -158,6 +167,20 @@ def exported(model, res, q, values, setup, held_out) -> tuple[float, float] | No
     return held_out(bare), (held_out(geo.calibrated) if geo is not None else float('nan'))
 
 
+def _crossval(res, pred: float):
+    """
+    Return the 10-fold cross-validation of a fit and the held-out prediction it widens.
+
+    As ``rvcal calibrate`` widens its predicted accuracy (:func:`rvcal_ros.estimation.
+    crossval.widen`): beyond the forecast's 99 % point the excess mean square per pose
+    the folds show is added to the predicted held-out residual.
+    """
+    cv = cross_validate(res)
+    if not cv.exceeds:
+        return cv, pred
+    return cv, float(np.sqrt(pred ** 2 + max(cv.rms_mm ** 2 - cv.predicted_mm ** 2, 0.0)))
+
+
 def point_rows(d: dict, comp: dict, joints: list[str], train, valid) -> list[dict]:
     qt, pt = train
     qv, pv = valid
@@ -181,7 +204,9 @@ def point_rows(d: dict, comp: dict, joints: list[str], train, valid) -> list[dic
         et = kind.predict(cal, qt) - pt
         ev = kind.predict(cal, qv) - pv
         pred = float(np.sqrt(np.mean(predicted_residuals(res, qv) ** 2)))
-        row = {'label': label, 'estimated': len(res.ident.estimated),
+        cv, pred_cv = _crossval(res, pred)
+        row = {'label': label, 'cv': cv.rms_mm, 'pred_cv': pred_cv,
+               'estimated': len(res.ident.estimated),
                'held': len(res.ident.held), 'train': norm_rmse(et[res.used]),
                'valid': norm_rmse(ev), 'axis': np.sqrt(np.mean(ev ** 2, axis=0)),
                'max': float(np.max(np.linalg.norm(ev, axis=1))), 'pred': pred,
@@ -195,7 +220,8 @@ def point_rows(d: dict, comp: dict, joints: list[str], train, valid) -> list[dic
         print(f'{label:<20} {row["estimated"]:>4} {row["train"]:>7.2f} {row["valid"]:>7.2f}  '
               + ' '.join(f'{x:.2f}' for x in row['axis'])
               + f'  {row["max"]:>6.2f} {pred:>7.2f} {pred / row["valid"]:>6.2f}'
-              f' {row["chi2_dof"]:>7.1f} {row["floor"]:>6.2f}  {row["rejected"]}  {took:.1f} s',
+              f' {row["chi2_dof"]:>7.1f} {row["floor"]:>6.2f}  {cv.rms_mm:>6.2f} '
+              f'{pred_cv:>6.2f} {pred_cv / row["valid"]:>5.2f}  {row["rejected"]}  {took:.1f} s',
               flush=True)
     return out
 
@@ -243,6 +269,7 @@ def distance_rows(d: dict, comp: dict, train, valid, frame) -> list[dict]:
             rv = kind.predict(cal, Qv, sv)[:, 0] - Mv
             rt = kind.predict(cal, Qt, setup)[:, 0] - Mt
             pred = float(np.sqrt(np.mean(predicted_residuals(res, Qv, sv) ** 2)))
+            cv, pred_cv = _crossval(res, pred)
             valid_rms = float(np.sqrt(np.mean(rv ** 2)))
             row = {'label': f'{len(stations)} station{"s" if len(stations) > 1 else ""}, '
                             f'{label}', 'estimated': len(res.ident.estimated),
@@ -256,6 +283,7 @@ def distance_rows(d: dict, comp: dict, train, valid, frame) -> list[dict]:
             print(f'{row["label"]:<36} {row["estimated"]:>4} {row["train"]:>7.2f} '
                   f'{valid_rms:>7.2f} {row["max"]:>6.2f} {pred:>7.2f} {pred / valid_rms:>6.2f} '
                   f'{row["chi2_dof"]:>7.1f} {row["floor"]:>6.2f} {row["rejected"]:>3}  '
+                  f'{cv.rms_mm:>6.2f} {pred_cv:>6.2f} {pred_cv / valid_rms:>5.2f}  '
                   f'{took:.1f} s', flush=True)
     return out
 
@@ -411,6 +439,13 @@ def hilti_rows(path: Path) -> list[dict]:
                   + f'  {row["max"]:>6.2f} {pred:>7.2f} {pred / row["valid"]:>6.2f}'
                   f' {row["chi2_dof"]:>8.1f} {row["floor"]:>6.2f} {row["rejected"]:>4} '
                   f'{took:.1f} s', flush=True)
+            if robust:          # what the outlier test flagged: misfit kept, or rejected
+                for g in res.outliers.get('misfit') or []:
+                    print(f'    {misfit_line(g)}')
+                if together_line(res.outliers):
+                    print(f'    {together_line(res.outliers)}')
+                if decision_line(res.outliers):
+                    print(f'    {decision_line(res.outliers)}')
     for r in out:
         if r['bending'] is not None:
             v, sd = r['bending']
@@ -471,7 +506,8 @@ def tiago(path: Path) -> None:
           f'{len(train[0])} training, {len(valid[0])} validation postures')
     print('\npoint (BL marker): norm RMSE mm; predicted = predicted held-out RMSE')
     print(f'{"model":<20} {"est":>4} {"train":>7} {"valid":>7}  {"x y z (valid)":<14}  '
-          f'{"max":>6} {"pred":>7} {"p/v":>6} {"chi2/dof":>7} {"floor":>6}  rejected')
+          f'{"max":>6} {"pred":>7} {"p/v":>6} {"chi2/dof":>7} {"floor":>6}  {"cv":>6} '
+          f'{"pred*":>6} {"p*/v":>5}  rejected')
     rows = point_rows(d, comp, model.joint_names, train, valid)
     for r in rows:
         if r['selection'] and r['selection'].get('candidates'):
@@ -487,7 +523,7 @@ def tiago(path: Path) -> None:
           + '; '.join(f'{k} {a:.2f} / {b:.2f}' for k, (a, b) in FIGAROH.items()))
     print('\ndistance to fixed points of the mocap frame: RMS of the distance residuals mm')
     print(f'{"model":<36} {"est":>4} {"train":>7} {"valid":>7} {"max":>6} {"pred":>7} '
-          f'{"p/v":>6} {"chi2/dof":>7} {"floor":>6} rej')
+          f'{"p/v":>6} {"chi2/dof":>7} {"floor":>6} rej  {"cv":>6} {"pred*":>6} {"p*/v":>5}')
     urdf_lines(distance_rows(d, comp, train, valid, (R, T)))
 
 
