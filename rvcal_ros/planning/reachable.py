@@ -36,6 +36,8 @@ joint limits, sampled uniformly.
 """
 from __future__ import annotations
 
+import ctypes
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,6 +53,32 @@ SEED_MARGIN = 0.08         # seeds aim this far (fraction of the limit) inside e
 WALK_STEPS = 40            # random-walk steps per chain
 STEP0 = 0.05               # initial step, fraction of each joint's range
 GN_ITERS = 5               # Gauss-Newton iterations back onto the sphere per step
+KEEP_FREED_BYTES = 256 << 20   # freed heap the sampler's process keeps for reuse
+_kept = False
+
+
+def keep_freed_memory() -> None:
+    """
+    Let the C heap keep freed memory for reuse (glibc only; elsewhere nothing).
+
+    Every chain walk allocates some tens of (3, N) arrays, kept until the walk ends, and
+    frees them together; glibc's default gives the heap's top back to the system as soon
+    as 128 kB of it are free, so the next walk faults every page in again: on a UR5e's
+    candidate placements that was a quarter of the sampling's time (system time, more
+    under load). Raising the trim threshold (and holding arrays up to 32 MB on the heap)
+    keeps the pages; what is computed is the same, bit for bit. Once per process.
+    """
+    global _kept
+    if _kept or not sys.platform.startswith('linux'):
+        return
+    _kept = True
+    try:
+        libc = ctypes.CDLL(None)
+        if hasattr(libc, 'mallopt'):
+            libc.mallopt(-1, KEEP_FREED_BYTES)      # M_TRIM_THRESHOLD
+            libc.mallopt(-3, 32 << 20)              # M_MMAP_THRESHOLD
+    except (OSError, AttributeError):               # not glibc: its default stays
+        pass
 
 
 # ----- cup geometry ---------------------------------------------------------------------------
@@ -324,6 +352,7 @@ def sample_reachable(model: Model, n: int, rng: np.random.Generator,
     lim = model.q_limits
     if not measurement_of(model).closed_loop:      # any configuration is measured
         return rng.uniform(lim[:, 0], lim[:, 1], size=(n, model.n_joints))
+    keep_freed_memory()
     vec = model.vector if vector is None else vector
     loop = Loop.of(model, setup, vec)
     found: list[np.ndarray] = []
@@ -389,6 +418,7 @@ def _sample_placements(model: Model, pivots: np.ndarray, bars: np.ndarray, n: in
                        rng: np.random.Generator, draws: int, steps: int,
                        vec: np.ndarray) -> list[np.ndarray]:
     """Sample the placements (:func:`sample_placements` without its cache)."""
+    keep_freed_memory()
     cups = Loop.of(model, 0, vec).cups
     P, nj = len(pivots), model.n_joints
     lim = model.q_limits
