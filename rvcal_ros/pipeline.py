@@ -350,11 +350,16 @@ def check_live_poses(poses, n_usable: int, wait_s: float, seen: Callable[[], str
 
 def live_verdict(report: CalibrationReport) -> dict:
     """Return the last calibration as the live status says it (status_text's ``last``)."""
-    acc, judged, figures = report.accuracy, report.verdict, report.verify
+    acc, judged, figures, cv = report.accuracy, report.verdict, report.verify, \
+        report.crossval
     return {'accuracy_mm': acc.distance_rms_mm, 'method': acc.method,
             'met': judged.ok, 'line': judged.line,
             'verify': None if figures is None else {
-                k: v for k, v in figures.items() if k not in ('indices', 'skipped')}}
+                k: v for k, v in figures.items() if k not in ('indices', 'skipped')},
+            'cross_validation': None if cv is None else {
+                k: v for k, v in cv.to_dict().items()
+                if k in ('folds', 'poses', 'quantity', 'rms_mm', 'predicted_mm',
+                         'bound_mm', 'ratio', 'widened', 'why')}}
 
 
 def live_answer(report: CalibrationReport, skipped: list, session: str | None,

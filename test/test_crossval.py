@@ -82,3 +82,42 @@ def test_held_out_error_beyond_the_forecast_widens_the_prediction():
     assert plain.result()['accuracy']['position_rms_mm'] == pytest.approx(
         plain.accuracy.rms_mm, abs=1e-5)
     assert any('prediction widened' in line for line in plain.summary())
+
+
+def _said(m, rep):
+    from rvcal_ros.output.status import calibrator_status, status_values
+    from rvcal_ros.pipeline import live_verdict
+    targets = {n: 0.05 for n in m.free}
+    values = status_values(m, rep.poses.q, rep.fit.ident.estimated, targets, 5)
+    return calibrator_status(m, values, [], targets, None, 0.1, live_verdict(rep), '', [])
+
+
+def test_the_live_status_says_the_held_out_error_beside_the_prediction():
+    """The calibrator's status (and so ``rvcal status``) carries the cross-validation."""
+    m, q, values = _session(BALLBAR, n=50, seed=2)
+    rep = _report(m, q, values)
+    cv = rep.crossval
+    said = _said(m, rep)
+    d = dict(said.values)
+    assert d['cross_validated_mm'].startswith(f'{cv.rms_mm:.4g} (bar length residual held '
+                                              'out, 10 folds over 50 poses)')
+    assert d['cross_validated_predicted_mm'].startswith(f'{cv.predicted_mm:.4g} (first order')
+    assert d['prediction_widened'] == 'no'
+    assert 'widened' not in d['calibrated_distance_mm']
+    keys = [k for k, _ in said.values]
+    assert keys.index('calibrated_distance_mm') < keys.index('cross_validated_mm')
+    assert (f'; cross-validated bar length residual {cv.rms_mm:.4g} mm held out (first '
+            f'order {cv.predicted_mm:.4g} mm)') in said.message
+    assert 'prediction widened' not in said.message
+
+
+def test_the_live_status_says_when_the_prediction_was_widened():
+    m, q, values = _session(POINT, seed=4, un=Unmodelled(compliance=0.001))
+    rep = _report(m, q, values)
+    assert rep.crossval.widened
+    said = _said(m, rep)
+    d = dict(said.values)
+    assert d['prediction_widened'] == f'yes: {rep.crossval.why}'
+    assert d['calibrated_distance_mm'].endswith(', widened by the cross-validation)')
+    assert 'mm held out (first order' in said.message
+    assert said.message.endswith(', prediction widened')

@@ -88,7 +88,9 @@ def status_text(model: Model, values: dict, held: list[str],
 
     ``values``: :func:`status_values`. ``last``: the last calibration of this very pose
     list ({'accuracy_mm', 'method', 'met', 'line'}; the verdict's line says what would
-    help): its verdict then decides ``ready``.
+    help; optionally 'cross_validation', the result's section of that name): its verdict
+    then decides ``ready``, and the cross-validated held-out error is said beside the
+    predicted accuracy, with whether it widened the prediction.
     """
     n, ready = values['poses'], values['ready']
     if last is not None:
@@ -108,6 +110,9 @@ def status_text(model: Model, values: dict, held: list[str],
                    f'above the target {target_accuracy:g} mm')
     else:
         message = f'collecting: {n} poses{of}, predicted std not yet below target'
+    cv = None if last is None else last.get('cross_validation')
+    if cv is not None:
+        message += '; ' + cross_validation_phrase(cv)
     kv = [('poses', str(n)), ('min_poses', str(values['min_poses'])),
           ('ready', 'true' if ready else 'false')]
     if model.n_setups > 1:
@@ -117,8 +122,12 @@ def status_text(model: Model, values: dict, held: list[str],
     kv.append(('predicted_distance_mm', 'n/a' if acc is None else f'{acc:.4g} (first '
                'order, nominal model)'))
     if last is not None:
-        kv += [('calibrated_distance_mm', f'{last["accuracy_mm"]:.4g} ({last["method"]})'),
-               ('verdict', last['line'])]
+        widened = ', widened by the cross-validation' if cv and cv.get('widened') else ''
+        kv += [('calibrated_distance_mm',
+                f'{last["accuracy_mm"]:.4g} ({last["method"]}{widened})')]
+        if cv is not None:
+            kv += cross_validation_entries(cv)
+        kv.append(('verdict', last['line']))
     if poses is not None:
         if poses.skipped:
             message += f'; {len(poses.skipped)} skipped'
@@ -157,6 +166,33 @@ def status_text(model: Model, values: dict, held: list[str],
         for j, ranges in _as_dict(model, values['uncovered']).items():
             kv.append((f'uncovered_{joint_unit.get(j, "deg")}.{j}', _ranges_text(ranges)))
     return StatusText(bool(ready), message, kv)
+
+
+def _mm(x) -> str:
+    return 'n/a' if x is None else f'{float(x):.4g}'
+
+
+def cross_validation_phrase(cv: dict) -> str:
+    """
+    Say the cross-validation in the status line (``cv``: the result's section).
+
+    The held-out figure beside the first-order one, and whether it widened the prediction.
+    """
+    out = (f'cross-validated {cv.get("quantity", "")} residual {_mm(cv.get("rms_mm"))} mm '
+           f'held out (first order {_mm(cv.get("predicted_mm"))} mm)')
+    return out + (', prediction widened' if cv.get('widened') else '')
+
+
+def cross_validation_entries(cv: dict) -> list[tuple[str, str]]:
+    """Return the status key/value pairs of the cross-validation (the result's section)."""
+    return [('cross_validated_mm',
+             f'{_mm(cv.get("rms_mm"))} ({cv.get("quantity", "")} residual held out, '
+             f'{cv.get("folds")} folds over {cv.get("poses")} poses)'),
+            ('cross_validated_predicted_mm',
+             f'{_mm(cv.get("predicted_mm"))} (first order; 99 % point '
+             f'{_mm(cv.get("bound_mm"))}, ratio {_mm(cv.get("ratio"))})'),
+            ('prediction_widened',
+             f'yes: {cv.get("why", "")}' if cv.get('widened') else 'no')]
 
 
 def next_target_entry(model: Model, target) -> tuple[str, str]:
