@@ -320,6 +320,11 @@ def test_advice_is_one_and_the_same_in_reply_status_result_and_offline(
         assert 'more poses here' in line or 'add a placement' in line, line
         kv = _wait_status(c, status, lambda kv: 'verdict' in kv)
         assert kv['verdict'] == line and 'advice' not in kv, kv
+        # the held-out evidence beside the prediction, as the result file has it
+        cv = result_of_reply(r.message)['cross_validation']
+        assert kv['cross_validated_mm'].startswith(f'{cv["rms_mm"]:.4g} (bar length'), kv
+        assert kv['prediction_widened'] == ('no' if not cv['widened'] else
+                                            f'yes: {cv["why"]}'), kv
         folder = pub.write_log(tmp_path / 'log')
         assert_offline_agrees(r, folder, MODEL, tmp_path, 0.05, session_id='s-advice')
 
