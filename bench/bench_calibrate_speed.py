@@ -11,7 +11,8 @@ simulated (``rvcal simulate``, seed 1) into a temporary folder; the baseline is
 ``git archive``d from ``--baseline-rev``. Runs alternate (baseline, this tree with its
 reachable-sample cache cold: a fresh ``RVCAL_CACHE_DIR``, this tree with it warm: the
 cache of a previous run of the same model), so that a load on the machine hits all
-alike. Printed: medians of wall clock and of CPU time (user + sys of the process), and
+alike; the baseline runs with a fresh ``RVCAL_CACHE_DIR`` too (a baseline that has the
+cache would otherwise read the user's, warm). Printed: medians of wall clock and of CPU time (user + sys of the process), and
 whether the verdict line (the advice in it) is the same as the baseline's.
 """
 from __future__ import annotations
@@ -87,8 +88,8 @@ def main() -> None:
         for r in range(a.rounds):
             for side in ('old', 'cold', 'warm'):
                 tree = old if side == 'old' else ROOT
-                cache = {'old': None, 'cold': str(tmp / f'cold_{cfg}_{n}_{r}'),
-                         'warm': warm}[side]
+                cache = {'old': str(tmp / f'old_{cfg}_{n}_{r}'),     # cold too
+                         'cold': str(tmp / f'cold_{cfg}_{n}_{r}'), 'warm': warm}[side]
                 w, c, line = run(tree, session, model, tmp / f'{side}.yaml', cache)
                 got[side].append((w, c))
                 lines[side].add(line)
