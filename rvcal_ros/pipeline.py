@@ -513,6 +513,7 @@ class SessionReading:
     topic_measure: str | None = None
     measurement_still: float | None = None
     columns: str | None = None          # a pose table's column names
+    any_role: bool = False              # a table's role words beyond calibrate and verify
 
 
 def load_session(path, model: Model, reading: SessionReading | None = None,
@@ -532,7 +533,7 @@ def load_session(path, model: Model, reading: SessionReading | None = None,
     if not Path(path).exists():
         raise RvcalError(f'session not found: {path}')
     if is_table(path):
-        poses, table = table_poses(path, model, parse_columns(r.columns))
+        poses, table = table_poses(path, model, parse_columns(r.columns), r.any_role)
         if table.ignored:
             say(f'{path}: columns not read: {", ".join(table.ignored)}')
         for line in poses.notes:

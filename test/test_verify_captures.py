@@ -147,7 +147,7 @@ def test_verify_refuses_a_session_of_another_placement(tmp_path, capsys):
     assert main(['verify', str(result), str(other), '--out', str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and 'recorded at another placement' in err[0], err
-    assert 'pivot.x 200 against 417 mm' in err[0] and 'not yet available' in err[0]
+    assert 'pivot.x 200 against 417 mm' in err[0] and '--register N' in err[0]
     assert not out.exists()
 
 

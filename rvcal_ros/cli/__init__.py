@@ -579,11 +579,18 @@ def cmd_verify(args) -> int:
     if given is not None and len(given) != len(args.session):
         raise UsageError(f'--setups gives {len(given)} names for {len(args.session)} '
                          'sessions (one setup per session, in order)')
+    register = _register_spec(args)
     sessions = []
     for k, path in enumerate(args.session):
+        recorded = None
         if Path(path).exists() and not is_table(path):
-            verifier.check_recorded(str(path), _recorded_model(path))
+            recorded = _recorded_model(path)
+            verifier.check_recorded(str(path), recorded, register is not None)
         only = getattr(args, 'verify_captures', False)
+        if register is not None:
+            sessions.append(_registered_session(verifier, path, args, register, recorded,
+                                                given[k] if given else None))
+            continue
         poses, rec, _ = load_one(path, model, args, split_verify=only)
         verifier.check(str(path), poses)
         print(poses.describe(), file=sys.stderr)
@@ -606,7 +613,12 @@ def cmd_verify(args) -> int:
     if verifier.fitted is None:
         print(f'{args.result} records no pose digests (written before they were): whether '
               'these poses were fitted cannot be told', file=sys.stderr)
-    doc = verify_document(verifier, sessions)
+    if register is not None:
+        from ..output.verify import registered_document
+        doc = registered_document(verifier, [s[0] for s in sessions],
+                                  [s[1] for s in sessions])
+    else:
+        doc = verify_document(verifier, sessions)
     if args.out:                  # the file first, then the figures
         write_atomic(args.out, dump_yaml(doc, sort_keys=False, default_flow_style=None,
                                          width=100))
@@ -614,6 +626,60 @@ def cmd_verify(args) -> int:
     if args.out:
         print(f'verification written to {args.out}', file=sys.stderr)
     return 0
+
+
+def _register_spec(args):
+    """Return ``--register``'s (N, COLUMN, VALUE), or None; refuse what it does not take."""
+    from ..output.verify import parse_register
+    spec = getattr(args, 'register', None)
+    per = getattr(args, 'register_per', None)
+    if spec is None:
+        if per:
+            raise UsageError('--register-per COLUMN needs --register N|COLUMN=VALUE (the '
+                             'poses each registration is made on)')
+        return None
+    if getattr(args, 'verify_captures', False):
+        raise UsageError('--register judges the poses it does not name: --verify-captures '
+                         'is not taken with it (name the registering poses instead)')
+    return parse_register(spec)
+
+
+def _registered_session(verifier, path, args, spec, recorded, given):
+    """Return (Registered, fitted poses) of one session judged after a re-registration."""
+    from ..output.verify import Registered, register_groups
+    from ..pipeline import load_session
+    from ..poses.table import column_cells, is_table
+    reading = _reading(args)
+    reading.any_role = True              # role=stationing names the registering rows
+    s = load_session(path, verifier.calibrated, reading, False, say=_say)
+    poses, rec = s.poses, s.recorded
+    verifier.check(str(path), poses)
+    print(poses.describe(), file=sys.stderr)
+    n = len(poses.q)
+    if not n:
+        raise UsageError(f'session {path} has no pose to verify')
+    table = is_table(path)
+
+    def cells(column):
+        if table:
+            return column_cells(path, column)
+        if column == 'setup':
+            return None if rec is None else [c or '' for c in rec]
+        if column == 'role':
+            return None if poses.roles is None else list(poses.roles)
+        raise UsageError(f'session {path} is a recorded session: its poses are named by '
+                         f'setup or role, not {column!r} (a pose table names any column)')
+    groups = register_groups(str(path), n, spec, cells, args.register_per)
+    S = _session_setups(verifier.calibrated, path, n, rec, given)
+    judged = np.concatenate([g[2] for g in groups])
+    fitted = verifier.fitted_poses(str(path), poses.q[np.sort(judged)], poses.session_id,
+                                   False, args.allow_fitted)
+    part = Registered(verifier, str(path), poses.q, S, poses.values, groups,
+                      args.register_per, recorded)
+    print(f'{path}: the instrument registered on {part.n_reg} poses'
+          + (f' ({len(groups)} {args.register_per} values)' if args.register_per else '')
+          + f', {len(part.judged)} judged', file=sys.stderr)
+    return part, fitted
 
 
 def cmd_table(args) -> int:
@@ -783,6 +849,15 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument('--verify-captures', action='store_true',
                    help='only the captures made with the recorder\'s role verify (default: '
                    'every pose of each session)')
+    v.add_argument('--register', metavar='N|COLUMN=VALUE',
+                   help='re-fit only the instrument\'s own parameters (point: the sensor '
+                        'frame; ball-bar: the pivot; distance: the stations) on the first N '
+                        'poses of each session, or on the rows whose COLUMN has VALUE '
+                        '(e.g. role=stationing), then judge the other poses: a moved '
+                        'tracker, pivot or station')
+    v.add_argument('--register-per', metavar='COLUMN',
+                   help='with --register: one registration per value of COLUMN (e.g. '
+                        'station), each judging its own poses')
     v.add_argument('--allow-fitted', action='store_true',
                    help='evaluate poses the calibration was fitted to (its own session) '
                         'instead of refusing: counted as fitted_poses, not a verification')

@@ -35,7 +35,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..errors import VerifyError
+from ..errors import RvcalError, VerifyError
 from ..estimation.estimator import NoiseFit
 from ..estimation.verify import figures
 from ..measurement import measurement_of
@@ -46,9 +46,8 @@ INSTRUMENT_GROUPS = ('pivot', 'bar', 'length0', 'frame')
 # a recorded placement differing from the result's by more than this is another one
 PLACEMENT_TOL = {'length': 1e-3, 'angle': 1e-4}       # mm, deg
 PLACEMENT_GROUPS = ('pivot', 'bar', 'length0')
-REREGISTER = ('re-registering a calibration to a new placement is not yet available '
-              '(issue "A second robot, as its URDF draws it"): verify on sessions of the '
-              'calibration\'s own placement')
+REREGISTER = ('give --register N (or COLUMN=VALUE) to re-fit the instrument on those poses '
+              'and judge the others')
 
 
 class Verifier:
@@ -141,8 +140,14 @@ class Verifier:
             raise VerifyError(f'session {name} has no measured values of the result\'s '
                               f'{own} instrument ({self.source})')
 
-    def check_recorded(self, name: str, recorded: Model | None) -> None:
-        """Refuse a session whose recorded model (its log's metadata) is another robot's."""
+    def check_recorded(self, name: str, recorded: Model | None,
+                       register: bool = False) -> None:
+        """
+        Refuse a session whose recorded model (its log's metadata) is another robot's.
+
+        And one recorded at another placement or with another sensor frame, unless the
+        instrument is re-registered (``register``).
+        """
         if recorded is None:
             return
         own = self.calibrated
@@ -155,10 +160,35 @@ class Verifier:
             raise VerifyError(f'session {name} was recorded with a {theirs} instrument, the '
                               f'result is of a {ours} instrument ({self.source})')
         moved = self.placement_difference(recorded)
-        if moved:
+        if moved and not register:
             raise VerifyError(f'session {name} was recorded at another placement than the '
                               f'calibration ({moved}): the calibrated pivot and bar are not '
                               f'this session\'s; {REREGISTER}')
+        frame = self.frame_difference(recorded)
+        if frame and not register:
+            raise VerifyError(f'session {name} was recorded with another sensor frame than '
+                              f'the calibration ({frame}): the calibrated frame is not this '
+                              f'session\'s; {REREGISTER}')
+
+    def frame_difference(self, recorded: Model) -> str:
+        """
+        Say how a recorded model's sensor frame differs from the result's ('' when it does not).
+
+        Only when both state one (a ``frame: auto`` says nothing about where it is).
+        """
+        own = self.nominal
+        if not len(own.layout.frame) or not len(recorded.layout.frame) or \
+                getattr(own.measurement, 'frame_auto', False) or \
+                getattr(recorded.measurement, 'frame_auto', False):
+            return ''
+        out = []
+        for n in (own.layout.names[i] for i in own.layout.frame):
+            a, b = float(recorded.get(n)), float(own.get(n))
+            tol = PLACEMENT_TOL['angle' if own.is_angle(n) else 'length']
+            if abs(a - b) > tol:
+                out.append(f'{n} {a:g} against {b:g} {own.unit(n)}')
+        return ('its recorded model has ' + ', '.join(out[:3]) +
+                (f' and {len(out) - 3} more' if len(out) > 3 else '')) if out else ''
 
     def placement_difference(self, recorded: Model) -> str:
         """
@@ -264,8 +294,10 @@ def format_verify(doc: dict) -> str:
     """Return the human summary of a verification: one line per session and for all."""
     head = ('session', 'poses', 'rms mm', 'max mm', 'nominal', 'predicted')
     width = max([len(head[0])] + [len(s['name']) for s in doc['sessions']])
+    reg = doc['all'].get('registered')
     lines = [f'verification of {doc["result"]} ({doc["measurement"]}; calibrated model, '
-             'nothing re-estimated):',
+             + ('nothing re-estimated):' if not reg else
+                'only the instrument re-registered, on other poses of each session):'),
              f'  {head[0]:<{width}} {head[1]:>5} {head[2]:>9} {head[3]:>9} {head[4]:>9} '
              f'{head[5]:>9}']
 
@@ -279,6 +311,8 @@ def format_verify(doc: dict) -> str:
             line += '  (x, y, z: ' + ', '.join(f'{v:.4f}' for v in s['rms_axis_mm']) + ')'
         if s.get('fitted_poses'):
             line += f'  ({s["fitted_poses"]} of them fitted: not a verification)'
+        if s.get('registered'):
+            line += _registered_note(s['registered'])
         lines.append(line)
     if any('geometry_only' in s for s in doc['sessions']):
         lines.append('  the exported file (geometry only, fitted without the compliance block; '
@@ -290,7 +324,204 @@ def format_verify(doc: dict) -> str:
                          f'{num(g.get("predicted_rms_mm"))}')
     what = ('distance between the predicted and the measured point' if
             doc['measurement'] == 'point' else 'residual of the instrument (distance)')
+    if reg:
+        lines.append('  poses: the judged ones; the instrument re-registered on the others '
+                     '(nominal: the robot as drawn, registered on the same poses; predicted: '
+                     'with the registration\'s own uncertainty)')
     lines.append(f'  rms: RMS over poses of the {what}; nominal: the robot as drawn with '
                  'the instrument fitted on the calibration\'s poses; predicted: what the '
                  'calibration predicts for these poses')
     return '\n'.join(lines)
+
+
+def _registered_note(reg: dict) -> str:
+    """Return a summary line's note on its registration."""
+    per = f', per {reg["per"]}' if reg.get('per') else ''
+    return (f'  (registered on {reg["poses"]} poses{per}: {reg["rms_mm"]:.4f} mm rms '
+            'left there)')
+
+
+# ----- re-registration: the instrument re-fitted on some poses, the rest judged -----------
+def parse_register(text: str) -> tuple[int | None, str | None, str | None]:
+    """
+    Read ``--register N|COLUMN=VALUE``: (N, None, None) or (None, COLUMN, VALUE).
+
+    Refused (VerifyError): not a positive count nor COLUMN=VALUE.
+    """
+    text = str(text).strip()
+    if '=' in text:
+        col, _, val = text.partition('=')
+        if not col.strip() or not val.strip():
+            raise VerifyError(f'--register {text!r}: give N (the first N poses) or '
+                              'COLUMN=VALUE (the rows whose COLUMN has VALUE)')
+        return None, col.strip(), val.strip()
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n <= 0:
+        raise VerifyError(f'--register {text!r}: give N (the first N poses, N > 0) or '
+                          'COLUMN=VALUE (the rows whose COLUMN has VALUE)')
+    return n, None, None
+
+
+def register_groups(name: str, n: int, spec: tuple, cells, per: str | None = None
+                    ) -> list[tuple[str | None, np.ndarray, np.ndarray]]:
+    """
+    Return, per registration, (the --register-per value or None, registering, judged) indices.
+
+    ``spec`` from :func:`parse_register`; ``cells(column)`` the session's text cells of a
+    column, one per pose (None: the session has no such column). Refused: a column
+    missing, a value no row has, a group without registering poses, none left to judge.
+    """
+    count, column, value = spec
+
+    def column_of(col, option):
+        got = cells(col)
+        if got is None:
+            raise VerifyError(f'session {name}: {option} names column {col!r}, which the '
+                              'session does not have')
+        return [str(c).strip() for c in got]
+    keys = column_of(per, '--register-per') if per else [None] * n
+    order = list(dict.fromkeys(keys))
+    chosen = None
+    if column is not None:
+        chosen = np.array([c == value for c in column_of(column, '--register')], dtype=bool)
+        if not chosen.any():
+            raise VerifyError(f'session {name}: no row has {column} {value!r} (--register '
+                              f'{column}={value})')
+    out = []
+    for key in order:
+        mine = np.flatnonzero(np.array([k == key for k in keys], dtype=bool))
+        reg = mine[chosen[mine]] if chosen is not None else mine[:count]
+        judged = np.setdiff1d(mine, reg)
+        where = f' of {per} {key!r}' if per else ''
+        if not len(reg):
+            raise VerifyError(f'session {name}: no registering pose{where} (--register '
+                              f'{column}={value})')
+        out.append((key, reg, judged))
+    if not sum(len(g[2]) for g in out):
+        raise VerifyError(f'session {name}: every pose registers the instrument, none is '
+                          'left to judge (--register names fewer poses)')
+    return out
+
+
+class Registered:
+    """A session judged after re-registering the instrument: per-pose rows and figures."""
+
+    def __init__(self, verifier: Verifier, name: str, q, setup, values, groups,
+                 per: str | None = None, start: Model | None = None):
+        from ..estimation.register import register, registered_prediction
+        from ..estimation.residual import rows
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        S = np.zeros(len(q), dtype=int) if setup is None else np.asarray(setup, dtype=int)
+        one = setup is None
+        pred = verifier.prediction
+        weights = pred.estimator.weights if pred is not None else None
+        r, rb, p, reg_rows, judged, n_reg = [], [], [], [], [], 0
+        self.groups = {}
+        for key, ri, ji in groups:
+            where = f' (session {name}' + (f', {per} {key}' if per else '') + ')'
+            sr, sj = (None, None) if one else (S[ri], S[ji])
+            vr = None if values is None else values[ri]
+            vj = None if values is None else values[ji]
+            try:
+                reg = register(verifier.calibrated, q[ri], sr, vr, weights, start)
+                if not one and not set(S[ji].tolist()) <= set(S[ri].tolist()):
+                    raise ValueError('a judged pose is of a setup no registering pose is of')
+                base = (register(verifier.baseline, q[ri], sr, vr, weights, start)
+                        if verifier.baseline is not None else None)
+            except (ValueError, np.linalg.LinAlgError) as exc:
+                raise VerifyError(f'cannot register {len(ri)} poses{where}: {exc}') from None
+            except RvcalError as exc:
+                raise VerifyError(f'cannot register {len(ri)} poses{where}: {exc}') from None
+            n_reg += len(ri)
+            reg_rows.append(rows(reg.model, q[ri], jacobians=False, setup=sr, values=vr).r)
+            self.groups[key] = {'poses': int(len(ri)), 'judged': int(len(ji)),
+                                'rms_mm': _round(reg.rms_mm),
+                                'parameters': {n: _round(reg.model.get(n))
+                                               for n in reg.names}}
+            if not len(ji):
+                continue
+            judged.append(ji)
+            r.append(rows(reg.model, q[ji], jacobians=False, setup=sj, values=vj).r)
+            if base is not None:
+                rb.append(rows(base.model, q[ji], jacobians=False, setup=sj, values=vj).r)
+            if pred is not None:
+                p.append(registered_prediction(pred, reg, q[ri], sr, q[ji], sj))
+        self.r = np.concatenate(r)
+        self.rb = np.concatenate(rb) if rb else None
+        self.pred = np.concatenate(p) if p else None
+        self.reg_r = np.concatenate(reg_rows)
+        self.judged = np.concatenate(judged)
+        self.n_reg, self.per, self.name = n_reg, per, str(name)
+
+    def registered(self) -> dict:
+        """Return VERIFY.yaml's ``registered`` of this session."""
+        out = {'poses': int(self.n_reg), 'per': self.per,
+               'rms_mm': _round(_rms_norm(self.reg_r))}
+        if self.per:
+            out['groups'] = {str(k): v for k, v in self.groups.items()}
+        else:
+            out['parameters'] = next(iter(self.groups.values()))['parameters']
+        return out
+
+
+def _rms_norm(r: np.ndarray) -> float:
+    return float(math.sqrt(float(np.mean(np.sum(np.square(r), axis=1))))) if len(r) else 0.0
+
+
+def _round(x: float) -> float:
+    x = float(x)
+    if not math.isfinite(x):
+        raise VerifyError('a verification figure is not finite (the session\'s values are '
+                          'out of range)')
+    return round(x, 5)
+
+
+def _registered_figures(parts: list[Registered]) -> dict:
+    """Return the verification figures over the judged poses of registered sessions."""
+    r = np.concatenate([p.r for p in parts])
+    norms = np.linalg.norm(r, axis=1)
+    rb = [p.rb for p in parts]
+    pred = [p.pred for p in parts]
+    return {'poses': int(len(r)), 'rms_mm': _round(_rms_norm(r)),
+            'rms_axis_mm': ([_round(x) for x in np.sqrt(np.mean(r ** 2, axis=0))]
+                            if r.shape[1] > 1 else None),
+            'max_mm': _round(float(norms.max())),
+            'nominal_rms_mm': (None if any(x is None for x in rb) else
+                               _round(_rms_norm(np.concatenate(rb)))),
+            'predicted_rms_mm': (None if any(x is None for x in pred) else
+                                 _round(float(math.sqrt(float(np.mean(np.square(
+                                     np.concatenate(pred)))))))),
+            'registered': {'poses': int(sum(p.n_reg for p in parts)),
+                           'per': parts[0].per,
+                           'rms_mm': _round(_rms_norm(np.concatenate([p.reg_r
+                                                                      for p in parts])))}}
+
+
+def registered_document(verifier: Verifier, parts: list[Registered],
+                        fitted: list[int] | None = None) -> dict:
+    """
+    Return VERIFY.yaml's content for sessions judged after a re-registration.
+
+    Per session (and ``all``) the figures of the judged poses (``poses`` counts them) and
+    ``registered: {poses, per, rms_mm}``: the registering poses, the ``--register-per``
+    column (null: one registration per session) and the RMS their rows kept after it;
+    ``parameters`` (or per group under ``groups``) the re-fitted instrument's values.
+    """
+    per = []
+    for k, part in enumerate(parts):
+        out = _registered_figures([part])
+        out['registered'] = part.registered()
+        if fitted and fitted[k]:
+            out['fitted'] = True
+            out['fitted_poses'] = int(fitted[k])
+        per.append({'name': part.name, **out})
+    total = _registered_figures(parts)
+    if fitted and sum(fitted):
+        total['fitted'] = True
+        total['fitted_poses'] = int(sum(fitted))
+    return {'rvcal_verify': 1, 'result': verifier.source,
+            'model': verifier.calibrated.name, 'measurement': verifier.kind.name,
+            'sessions': per, 'all': total}

@@ -107,19 +107,25 @@ class Table:
                 f'limits, used: {", ".join(parts)}')
 
 
-def read_table(path, model: Model, columns: dict[str, str] | None = None) -> Table:
-    """Read a pose table for ``model`` (see the module's text)."""
+def read_table(path, model: Model, columns: dict[str, str] | None = None,
+               any_role: bool = False) -> Table:
+    """Read a pose table for ``model`` (see the module's text; ``any_role``: as parse_table)."""
     path = Path(path)
     try:
         text = path.read_text(encoding='utf-8-sig')
     except UnicodeDecodeError:
         raise TableError(f'{path}: not a text (UTF-8) CSV file') from None
-    return parse_table(text, model, columns, str(path))
+    return parse_table(text, model, columns, str(path), any_role)
 
 
 def parse_table(text: str, model: Model, columns: dict[str, str] | None = None,
-                source: str = '<table>') -> Table:
-    """Read a pose table's text for ``model`` (see the module's text)."""
+                source: str = '<table>', any_role: bool = False) -> Table:
+    """
+    Read a pose table's text for ``model`` (see the module's text).
+
+    ``any_role``: a role word other than calibrate or verify is kept (``rvcal verify
+    --register role=stationing`` names rows by it) instead of refused.
+    """
     columns = dict(columns or {})
     vcols = value_columns(model)
     wanted = list(model.joint_names) + list(vcols)
@@ -147,7 +153,8 @@ def parse_table(text: str, model: Model, columns: dict[str, str] | None = None,
                         option=None if columns else '--columns')
     data, lines = cols.data, cols.lines
     setups = cols.optional[0]
-    roles = _roles(cols.optional[1], columns.get(ROLE_COLUMN, ROLE_COLUMN), source, lines)
+    roles = _roles(cols.optional[1], columns.get(ROLE_COLUMN, ROLE_COLUMN), source, lines,
+                   any_role)
     ignored = cols.ignored
     J = model.n_joints
     q = data[:, :J]
@@ -159,14 +166,15 @@ def parse_table(text: str, model: Model, columns: dict[str, str] | None = None,
     return Table(source, q, values, setups, roles, ignored, beyond)
 
 
-def _roles(cells, column: str, source: str, lines: list[int]) -> list[str] | None:
+def _roles(cells, column: str, source: str, lines: list[int],
+           any_role: bool = False) -> list[str] | None:
     """Return each pose's role (an empty cell: calibrate); refuse another word."""
     if cells is None:
         return None
     out = []
     for i, cell in enumerate(cells):
         role = cell or 'calibrate'
-        if role not in ROLES:
+        if role not in ROLES and not any_role:
             raise TableError(f'{source}: line {lines[i + 1]} (pose {i}), column {column!r}: '
                              f'{cell!r} is not a role (calibrate or verify)')
         out.append(role)
@@ -333,7 +341,8 @@ def write_table(path, model: Model, q: np.ndarray, values: np.ndarray | None = N
     Path(path).write_text(text)
 
 
-def table_poses(path, model: Model, columns: dict[str, str] | None = None):
+def table_poses(path, model: Model, columns: dict[str, str] | None = None,
+                any_role: bool = False):
     """
     Return a table's poses as a session's (:class:`~rvcal_ros.poses.session.SessionPoses`).
 
@@ -345,8 +354,14 @@ def table_poses(path, model: Model, columns: dict[str, str] | None = None):
     from .session import SessionPoses
     if not Path(path).is_file():
         raise TableError(f'pose table not found: {path}')
-    table = read_table(path, model, columns)
+    table = read_table(path, model, columns, any_role)
     line = table.limits_line(model)
     return SessionPoses(table.q, 'table', str(path), {}, setups=table.setups,
                         values=table.values, notes=[line] if line else [],
                         ignored=list(table.ignored), roles=table.roles), table
+
+
+def column_cells(path, column: str) -> list[str] | None:
+    """Return the text cells of a table's column, one per pose (None: no such column)."""
+    text = Path(path).read_text(encoding='utf-8-sig')
+    return read_columns(text, str(path), [], [], [], optional=(column,)).optional[0]

@@ -1,0 +1,222 @@
+"""
+Re-registration of a moved instrument: its own parameters re-fitted, the robot kept.
+
+A calibration made with the instrument at one place is judged with the instrument (or the
+robot) somewhere else: a laser tracker re-stationed, a ball-bar's pivot moved, a distance
+instrument's station set up anew. Only the instrument's own parameters are re-fitted, on
+the poses named for it (the registering poses), every robot parameter kept at its
+calibrated value:
+
+* ``point``: the sensor frame ``frame.x|y|z|roll|pitch|yaw`` (started from a closed-form
+  rigid registration of the model's points onto the measured ones);
+* ``ballbar``: the pivot ``pivot.x|y|z`` (``<setup>.pivot.*``) of the setups the
+  registering poses are of (the bar length kept: it is the bar's, not the placement's);
+* ``distance``: each such station's pivot, and its ``length0`` when the calibration
+  freed it (a relative instrument re-mounted).
+
+The fit is the weighted least squares of the calibration's noise model (its scale and
+unexplained floor) on the registering poses; its covariance is the registration's own
+uncertainty. :func:`registered_prediction` carries it, first order, into the prediction
+for the judged poses together with the calibration's robot parameters' uncertainty (the
+registration depends on them: a robot parameter's error moves the re-fitted instrument
+too). Refused (ValueError, one line): fewer registering rows than parameters, or poses
+that do not determine them (points on one line for a frame, a rank-deficient fit).
+
+ROS-free.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..measurement import measurement_of
+from .residual import Weights, rows
+
+# the smallest singular value of the whitened Jacobian, relative to its largest, below
+# which the registering poses do not determine the instrument's parameters
+RANK_TOL = 1e-7
+
+
+@dataclass
+class Registration:
+    """The instrument re-fitted on registering poses."""
+
+    model: object              # the calibrated model with the instrument re-fitted
+    names: list                # the re-fitted parameters
+    covariance: np.ndarray     # (m, m) file units: the registration's own uncertainty
+    poses: int                 # registering poses
+    rms_mm: float              # RMS over them of each pose's rows' norm after the fit
+
+
+def instrument_names(model, setup=None) -> list[str]:
+    """Return the parameters a registration re-fits for poses of setups ``setup`` (N,)."""
+    kind = measurement_of(model)
+    lay = model.layout
+    if kind.name == 'point':
+        return [lay.names[i] for i in lay.frame]
+    used = sorted(set(np.zeros(1, dtype=int) if setup is None else
+                      np.asarray(setup, dtype=int).reshape(-1).tolist()))
+    out = []
+    for s in used:
+        out += [lay.names[i] for i in lay.pivots[s]]
+        if kind.name == 'distance':
+            k = lay.names[lay.length0s[s]]
+            if k in model.free:
+                out.append(k)
+    return list(dict.fromkeys(out))
+
+
+def _weights(model, dr_dq, weights):
+    return weights(model, dr_dq) if weights is not None else Weights(model, dr_dq)
+
+
+def _starts(model, q, setup, values, names) -> list[np.ndarray]:
+    """Return starting vectors for the fit: the model's own, and a closed-form one."""
+    from ..geometry import matrix_to_rpy_deg
+    from ..model.kinematics import forward
+    kind = measurement_of(model)
+    vec = np.array(model.vector, dtype=float)
+    out = [vec]
+    E = forward(model, q, jacobians=False).E
+    if kind.name == 'point':
+        from ..measurement.point import register
+        R, t = register(E, np.asarray(values, dtype=float))    # refuses a line of points
+        v = vec.copy()
+        v[model.layout.frame] = list(t) + list(matrix_to_rpy_deg(R))
+        return [v]
+    lay = model.layout
+    s = np.zeros(len(q), dtype=int) if setup is None else np.asarray(setup, dtype=int)
+    v = vec.copy()
+    for k in sorted(set(s.tolist())):
+        m = s == k
+        if m.sum() < 4:
+            continue
+        # |E - D|^2 = rho^2, linear in D and |D|^2 - rho^2 with rho known per pose
+        rho = vec[lay.bars[k]] if kind.name == 'ballbar' else (
+            vec[lay.length0s[k]] + np.asarray(values, dtype=float).reshape(-1)[m])
+        rho = np.broadcast_to(rho, (int(m.sum()),))
+        A = np.column_stack([2.0 * E[m], -np.ones(int(m.sum()))])
+        b = np.sum(E[m] ** 2, axis=1) - rho ** 2
+        sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+        sv = np.linalg.svd(A, compute_uv=False)
+        if sv[-1] > 1e-9 * sv[0] and np.all(np.isfinite(sol)):
+            v[lay.pivots[k]] = sol[:3]
+    out.append(v)
+    return out
+
+
+def register(model, q: np.ndarray, setup=None, values=None, weights=None,
+             start=None) -> Registration:
+    """
+    Re-fit the instrument's own parameters of ``model`` on poses ``q`` (see the module).
+
+    ``weights(model, dr_dq)`` the calibration's whitening (None: the model's noise
+    model); ``start`` a model whose instrument values are tried as a start too (a
+    session's recorded placement). ValueError when the poses do not determine them.
+    """
+    from scipy.optimize import least_squares
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    kind = measurement_of(model)
+    names = instrument_names(model, setup)
+    idx = model.layout.indices(names)
+    what = _what(kind.name)
+    n_rows = len(q) * kind.k
+    if n_rows < len(names) or len(q) < 3:
+        raise ValueError(f'{len(q)} registering pose{"s" if len(q) != 1 else ""} cannot '
+                         f'determine {what} ({len(names)} parameters: '
+                         f'{", ".join(names)}; at least {max(3, -(-len(names) // kind.k))} '
+                         'poses)')
+    starts = _starts(model, q, setup, values, names)
+    if start is not None:
+        v = np.array(model.vector, dtype=float)
+        for n in names:
+            if n in start.layout:
+                v[model.layout.index(n)] = start.get(n)
+        starts.append(v)
+    w = _weights(model, rows(model, q, setup=setup, values=values).dr_dq, weights)
+
+    def fun(x, base):
+        vec = base.copy()
+        vec[idx] = x
+        return w.r(rows(model, q, vector=vec, jacobians=False, setup=setup,
+                        values=values).r)
+
+    def jac(x, base):
+        vec = base.copy()
+        vec[idx] = x
+        r = rows(model, q, vector=vec, columns=idx, setup=setup, values=values)
+        return w.J(r.dr_dp[:, :, idx])
+    best = None
+    for base in starts:
+        sol = least_squares(fun, base[idx], jac=jac, args=(base,), method='lm',
+                            xtol=1e-12, ftol=1e-12)
+        if best is None or sol.cost < best[0].cost:
+            best = (sol, base)
+    sol, base = best
+    vec = base.copy()
+    vec[idx] = sol.x
+    Jw = jac(sol.x, base)
+    sv = np.linalg.svd(Jw, compute_uv=False)
+    if not np.all(np.isfinite(sol.x)) or sv[-1] <= RANK_TOL * max(sv[0], 1e-300):
+        raise ValueError(f'the {len(q)} registering poses do not determine {what} (move '
+                         'the robot through poses that spread the measured point in '
+                         'space)')
+    cov = np.linalg.inv(Jw.T @ Jw)
+    fitted = model.with_values(dict(zip(names, (float(x) for x in sol.x))),
+                               name=model.name)
+    if kind.name == 'point' and getattr(fitted.measurement, 'frame_auto', False):
+        import dataclasses
+        fitted.measurement = dataclasses.replace(fitted.measurement, frame_auto=False)
+    r = rows(fitted, q, jacobians=False, setup=setup, values=values).r
+    rms = math.sqrt(float(np.mean(np.sum(r ** 2, axis=1))))
+    return Registration(fitted, names, cov, int(len(q)), rms)
+
+
+def _what(kind: str) -> str:
+    return {'point': 'the sensor frame', 'ballbar': 'the pivot',
+            'distance': 'the station'}.get(kind, 'the instrument')
+
+
+def registered_prediction(prediction, reg: Registration, q_reg: np.ndarray, setup_reg,
+                          q: np.ndarray, setup=None, robot_names=None) -> np.ndarray:
+    """
+    Return the predicted 1-sigma (mm) of each judged pose's rows after a registration.
+
+    As :func:`rvcal_ros.estimation.accuracy.predicted_residuals`, with the instrument
+    re-fitted on ``q_reg``: the judged rows move with the calibration's robot parameters
+    (``robot_names``: the estimated ones that are not the instrument's) both directly and
+    through the registration they shift (dphi/dtheta = -(Jphi' W Jphi)^-1 Jphi' W
+    Jtheta), and with the registration's own noise (its covariance); plus the noise model
+    and the unexplained floor, widened as the calibration's prediction is.
+    """
+    from .accuracy import MIN_WIDEN_DOF, covariance
+    model = reg.model
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    q_reg = np.atleast_2d(np.asarray(q_reg, dtype=float))
+    est_names = list(prediction.ident.estimated)
+    theta = [n for n in (robot_names if robot_names is not None else est_names)
+             if n in est_names and n not in reg.names]
+    it = [est_names.index(n) for n in theta]
+    C = covariance(prediction)[np.ix_(it, it)] if theta else np.zeros((0, 0))
+    ti, pi = model.layout.indices(theta), model.layout.indices(reg.names)
+    cols = np.concatenate([ti, pi]).astype(int)
+    est = prediction.estimator
+    wfun = est.weights if est is not None else None
+    rr = rows(model, q_reg, columns=cols, setup=setup_reg)
+    wr = _weights(model, rr.dr_dq, wfun)
+    Jt, Jp = wr.J(rr.dr_dp[:, :, ti]), wr.J(rr.dr_dp[:, :, pi])
+    K = -np.linalg.lstsq(Jp, Jt, rcond=None)[0]               # (m, T): dphi / dtheta
+    r = rows(model, q, columns=cols, setup=setup)
+    At, Ap = r.dr_dp[:, :, ti], r.dr_dp[:, :, pi]
+    g = At + np.einsum('nkm,mt->nkt', Ap, K)
+    par = (np.einsum('nkp,pq,nkq->n', g, C, g)
+           + np.einsum('nkp,pq,nkq->n', Ap, reg.covariance, Ap))
+    w = _weights(model, r.dr_dq, wfun)
+    noise = np.trace(w.noise_variances(), axis1=1, axis2=2)
+    out = np.sqrt(np.maximum(par + noise, 0.0))
+    fitq = getattr(prediction, 'fit', None)
+    if fitq is not None and fitq.estimated and fitq.dof > MIN_WIDEN_DOF:
+        out = out * math.sqrt(fitq.dof / (fitq.dof - 2.0))
+    return out
