@@ -22,11 +22,17 @@ model gives every pose's rows against what the instrument measured:
 Refused in one line: a result file without its model, a session of another robot (a
 model joint missing, or a session log whose recorded model has other joints) or
 instrument (another measurement type's values or recorded model, none of its own); a
-session recorded at another placement (its recorded model's pivot, bar, station or
-length0 not the result's: re-registering a calibration to a new placement is not yet
-available); poses the calibration was fitted to (a pose whose digest the result's
+session recorded at another placement or sensor frame (its recorded model's pivot, bar,
+station, length0 or stated frame not the result's) unless the instrument is re-registered;
+poses the calibration was fitted to (a pose whose digest the result's
 ``poses.digests`` lists, or every pose of a recording the result names), unless the
 caller allows them (``rvcal verify --allow-fitted``: counted as ``fitted_poses``).
+
+Re-registration (``rvcal verify --register``, :class:`Registered`): only the instrument's
+own parameters re-fitted on some poses of a session
+(:func:`rvcal_ros.estimation.register.register`), the others judged with that model and
+a prediction that carries the registration's uncertainty; ``registered: {poses, per,
+rms_mm}`` says how many poses registered (``poses`` of the figures: how many were judged).
 """
 from __future__ import annotations
 
