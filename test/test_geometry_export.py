@@ -77,6 +77,13 @@ def test_export_of_a_bending_model_writes_the_geometry_only_fit(tmp_path, capsys
     assert 'the exported file (geometry only' in out
     ver = yaml.safe_load(v.read_text())
     assert abs(ver['all']['geometry_only']['rms_mm'] - exported) < 1e-3
+    # re-registered (the pivot re-fitted on 8 poses): the exported geometry judged alike
+    rc, out, err = run(['verify', str(res), str(H), '--register', '8', '--out', str(v)],
+                       capsys)
+    assert rc == 0, err
+    reg = yaml.safe_load(v.read_text())['all']
+    assert reg['poses'] == 22 and reg['registered']['poses'] == 8
+    assert reg['geometry_only']['rms_mm'] > 0 and 'the exported file (geometry only' in out
     # the ur-kinematics file: written (the geometry-only fit), and said so
     kin = tmp_path / 'kin.yaml'
     rc, _, err = run(['export', str(res), '--format', 'ur-kinematics', '--out', str(kin)],

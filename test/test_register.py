@@ -7,6 +7,7 @@ the named poses, the others are judged with nothing else re-estimated.
 """
 import csv
 
+import numpy as np
 import pytest
 import yaml
 
@@ -250,3 +251,38 @@ def test_distance_stations_registered_per_station(tmp_path, capsys):
     # without re-registering, the calibrated station is 290 mm from either
     assert main(['verify', str(result), str(table), '--out', str(out)]) == 0
     assert _read(out)['all']['rms_mm'] > 50.0
+
+
+def test_the_registered_prediction_is_the_size_realised():
+    """
+    Over sessions of a moved tracker, registered on 5 poses: realised RMS as predicted.
+
+    The core alone (estimation/register.py): the first-order prediction with the
+    registration's own uncertainty against the realised error of 11 judged poses each,
+    over 10 sessions; the prediction without it (the calibration's frame) is too small.
+    """
+    from rvcal_ros.estimation.accuracy import predicted_residuals
+    from rvcal_ros.estimation.calibrate import calibrate
+    from rvcal_ros.estimation.register import register, registered_prediction
+    from rvcal_ros.estimation.residual import rows
+    from rvcal_ros.simulate import simulate_session
+    from instrument_helpers import paper_variant
+    model = paper_variant('point')
+    sim = simulate_session(model, 40, seed=1, rate_hz=20.0, hold_s=0.5)
+    res = calibrate(model, sim.hold_means(), values=sim.values)
+    moved = sim.truth.with_values({'frame.x': sim.truth.get('frame.x') + 200.0,
+                                   'frame.yaw': sim.truth.get('frame.yaw') + 10.0})
+    real, pred, plain = [], [], []
+    for seed in range(10):
+        s = simulate_session(model, 16, seed=100 + seed, truth=moved, rate_hz=20.0,
+                             hold_s=0.5)
+        q, V = s.hold_means(), s.values
+        reg = register(res.calibrated, q[:5], None, V[:5], res.estimator.weights)
+        assert abs(reg.model.get('frame.x') - moved.get('frame.x')) < 5.0
+        r = rows(reg.model, q[5:], jacobians=False, values=V[5:]).r
+        real += list(np.sum(r ** 2, axis=1))
+        pred += list(registered_prediction(res, reg, q[:5], None, q[5:]) ** 2)
+        plain += list(predicted_residuals(res, q[5:]) ** 2)
+    ratio = np.sqrt(np.mean(real) / np.mean(pred))
+    assert 0.75 < ratio < 1.33, ratio
+    assert np.sqrt(np.mean(real) / np.mean(plain)) > 1.2 * ratio

@@ -461,6 +461,9 @@ class Registered:
         self.reg_r = np.concatenate(reg_rows)
         self.judged = np.concatenate(judged)
         self.n_reg, self.per, self.name = n_reg, per, str(name)
+        # a model that bends: the exported geometry-only calibration, registered alike
+        self.geometry = (Registered(verifier.geometry, name, q, setup, values, groups, per,
+                                    start) if verifier.geometry is not None else None)
 
     def registered(self) -> dict:
         """Return VERIFY.yaml's ``registered`` of this session."""
@@ -517,14 +520,22 @@ def registered_document(verifier: Verifier, parts: list[Registered],
     ``parameters`` (or per group under ``groups``) the re-fitted instrument's values.
     """
     per = []
+    keys = ('rms_mm', 'max_mm', 'predicted_rms_mm')
+    geometry = all(p.geometry is not None for p in parts)
     for k, part in enumerate(parts):
         out = _registered_figures([part])
         out['registered'] = part.registered()
+        if geometry:
+            g = _registered_figures([part.geometry])
+            out['geometry_only'] = {n: g[n] for n in keys}
         if fitted and fitted[k]:
             out['fitted'] = True
             out['fitted_poses'] = int(fitted[k])
         per.append({'name': part.name, **out})
     total = _registered_figures(parts)
+    if geometry:
+        g = _registered_figures([p.geometry for p in parts])
+        total['geometry_only'] = {n: g[n] for n in keys}
     if fitted and sum(fitted):
         total['fitted'] = True
         total['fitted_poses'] = int(sum(fitted))
