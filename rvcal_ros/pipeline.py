@@ -70,6 +70,8 @@ class VerifyPoses:
     recorded: list                      # the setup each recorded (None: not recorded)
     values: np.ndarray | None
     indices: list[int]                  # their pose-list positions
+    roles: list | None = None           # each one's role: verify, or register (the first
+    #                                     captures of a new station: registering it)
 
 
 @dataclass
@@ -207,7 +209,7 @@ def _verify(res, verify: VerifyPoses | None, baseline) -> dict | None:
         return None
     from .estimation.verify import verify_captures
     return verify_captures(res, verify.q, verify.recorded, verify.values, baseline[0],
-                           verify.indices)
+                           verify.indices, verify.roles)
 
 
 # ===================================================================== the live pose list
@@ -281,6 +283,9 @@ def live_setups_of(model: Model, session: str | None, q: np.ndarray, frames: lis
     return q, S, ''
 
 
+HELD_OUT = ('verify', 'register')     # roles kept out of the fit
+
+
 def live_parts(q: np.ndarray, frames: list[str], positions: list[int], skipped: list,
                stamps: list[int], roles: dict, values=None, twice=()) -> dict:
     """
@@ -297,7 +302,7 @@ def live_parts(q: np.ndarray, frames: list[str], positions: list[int], skipped: 
         keep[i] = False
         skipped.append((positions[i], f'two_measurements (for stamp {stamps[i]})'))
     skipped.sort()
-    verify = np.array([roles.get(int(s), 'calibrate') == 'verify' for s in stamps],
+    verify = np.array([roles.get(int(s), 'calibrate') in HELD_OUT for s in stamps],
                       dtype=bool).reshape(len(q))
     fit, ver = keep & ~verify, keep & verify
     pick = (lambda a, m: [x for x, k in zip(a, m) if k])
@@ -305,7 +310,8 @@ def live_parts(q: np.ndarray, frames: list[str], positions: list[int], skipped: 
             'values': None if values is None else values[fit], 'skipped': skipped,
             'verify': None if not ver.any() else VerifyPoses(
                 q[ver], pick(frames, ver), None if values is None else values[ver],
-                pick(positions, ver))}
+                pick(positions, ver),
+                pick([roles.get(int(s), 'calibrate') for s in stamps], ver))}
 
 
 def check_live_poses(poses, n_usable: int, wait_s: float, seen: Callable[[], str]) -> None:
@@ -643,4 +649,5 @@ def _verify_poses(loaded: list, fitted_q: np.ndarray) -> VerifyPoses | None:
         q, [r for v in parts for r in (v['recorded'] or [None] * len(v['q']))],
         None if any(v['values'] is None for v in parts)
         else np.concatenate([v['values'] for v in parts]),
-        [i for v in parts for i in v['indices']])
+        [i for v in parts for i in v['indices']],
+        [r for v in parts for r in (v.get('roles') or ['verify'] * len(v['q']))])

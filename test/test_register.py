@@ -286,3 +286,39 @@ def test_the_registered_prediction_is_the_size_realised():
     ratio = np.sqrt(np.mean(real) / np.mean(pred))
     assert 0.75 < ratio < 1.33, ratio
     assert np.sqrt(np.mean(real) / np.mean(plain)) > 1.2 * ratio
+
+
+def test_a_new_station_of_the_recorder_and_its_figures():
+    """The recorder's new station (poses/setups.py) and the figures verify_captures gives."""
+    from rvcal_ros.estimation.calibrate import calibrate
+    from rvcal_ros.estimation.verify import verify_captures, verify_line
+    from rvcal_ros.model import load_model
+    from rvcal_ros.poses.setups import station_problem, station_role, station_text
+    from rvcal_ros.simulate import simulate_session
+    from instrument_helpers import paper_variant
+    model = paper_variant('point')
+    ballbar = load_model(MODEL)
+    assert station_problem(model, 'B2') == '' and station_problem(model, 'B.2') != ''
+    assert 'is not in model' in station_problem(ballbar, 'B2')    # a setup of a model
+    taken = ['', '', 'B2']
+    assert station_role(model, taken, '', 'calibrate', 4) == 'calibrate'
+    assert station_role(model, taken, 'B2', 'calibrate', 4) == 'register'
+    assert station_role(model, taken + ['B2'] * 3, 'B2', 'calibrate', 4) == 'verify'
+    assert 'registering, 1 of 4' in station_text(model, taken, 'B2', 4)
+    assert 'registered on its first 4' in station_text(model, taken + ['B2'] * 3, 'B2', 4)
+    sim = simulate_session(model, 30, seed=1, rate_hz=20.0, hold_s=0.5)
+    res = calibrate(model, sim.hold_means(), values=sim.values)
+    moved = sim.truth.with_values({'frame.x': sim.truth.get('frame.x') + 200.0})
+    s = simulate_session(model, 7, seed=9, truth=moved, rate_hz=20.0, hold_s=0.5)
+    q, V = s.hold_means(), s.values
+    roles = ['register'] * 4 + ['verify'] * 3
+    got = verify_captures(res, q, ['B2'] * 7, V, None, list(range(7)), roles)
+    st = got['stations']['B2']
+    assert got['poses'] == 0 and st['registered'] == 4 and st['poses'] == 3
+    assert st['rms_mm'] < 1.0 and st['predicted_rms_mm'] > 0
+    assert 'station B2: registered on 4 captures' in verify_line(got)
+    # two registering captures: not registered yet, said
+    few = verify_captures(res, q[:3], ['B2'] * 3, V[:3], None, [0, 1, 2],
+                          ['register'] * 2 + ['verify'])
+    assert few['stations']['B2']['registration_rms_mm'] is None
+    assert 'station B2: registering, 2 captures' in verify_line(few)

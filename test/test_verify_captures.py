@@ -128,7 +128,7 @@ def test_a_table_role_other_than_calibrate_or_verify_is_refused(session, tmp_pat
     capsys.readouterr()
     assert main(['calibrate', str(bad), '--model', MODEL]) == 2
     err = capsys.readouterr().err
-    assert "'check' is not a role (calibrate or verify)" in err and 'line 5' in err
+    assert "'check' is not a role (calibrate, verify or register)" in err and 'line 5' in err
 
 
 def test_verify_refuses_a_session_of_another_placement(tmp_path, capsys):

@@ -53,7 +53,7 @@ def held_out(res, q: np.ndarray, setup=None, values=None, baseline=None) -> dict
 
 
 def verify_captures(res, q: np.ndarray, recorded: list | None, values, baseline,
-                    indices: list) -> dict:
+                    indices: list, roles: list | None = None) -> dict:
     """
     Return the figures of ``role: verify`` captures, as the live and offline calibrations give.
 
@@ -62,7 +62,27 @@ def verify_captures(res, q: np.ndarray, recorded: list | None, values, baseline,
     setups: a model of one placement takes any; with several, a row of a setup the model
     lacks (or of none) is left out and listed under ``skipped``. ``indices`` each row's
     position in the pose list (``indices`` of the figures: those evaluated).
+
+    ``roles`` each row's role: a setup with ``register`` captures (a new station the
+    recorder named) is judged apart (:func:`station_figures`): its instrument re-fitted
+    on those, its verify captures judged after; its figures under ``stations``.
     """
+    roles = list(roles) if roles is not None else ['verify'] * len(q)
+    new = {r for r, role in zip(recorded or [None] * len(q), roles) if role == REGISTER}
+    if new:
+        rec = list(recorded)
+        mine = np.array([r in new for r in rec], dtype=bool)
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        out = verify_captures(res, q[~mine], [r for r, m in zip(rec, mine) if not m],
+                              None if values is None else np.asarray(values)[~mine],
+                              baseline, [i for i, m in zip(indices, mine) if not m])
+        out['stations'] = {
+            str(name): station_figures(
+                res, q[sel], None if values is None else np.asarray(values)[sel],
+                [roles[i] for i in np.flatnonzero(sel)], baseline)
+            for name in sorted(new)
+            for sel in [np.array([r == name for r in rec], dtype=bool)]}
+        return out
     names = res.nominal.setup_names
     setup_index = None
     if res.nominal.n_setups > 1:
@@ -81,6 +101,60 @@ def verify_captures(res, q: np.ndarray, recorded: list | None, values, baseline,
     if not keep.all():
         out['skipped'] = [i for i, k in zip(indices, keep) if not k]
     return out
+
+
+REGISTER = 'register'        # the role of a new station's first captures (the recorder's)
+
+
+def station_figures(res, q: np.ndarray, values, roles: list, baseline=None) -> dict:
+    """
+    Return a new station's figures: registered on its ``register`` rows, judged on the rest.
+
+    Only the instrument's own parameters re-fitted
+    (:func:`rvcal_ros.estimation.register.register`), in the model's first setup;
+    ``registered`` the registering captures, ``registration_rms_mm`` what their rows keep
+    after it (None: too few to register yet, ``why`` says what it needs), then the
+    verify figures of the judged ones (``poses``: how many), the prediction with the
+    registration's own uncertainty.
+    """
+    from .register import register, registered_prediction
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    reg = np.array([r == REGISTER for r in roles], dtype=bool)
+    one = res.calibrated.n_setups == 1
+    S = None if one else np.zeros(len(q), dtype=int)
+    sub = (lambda a, m: None if a is None else a[m])
+    out = {'registered': int(reg.sum()), 'registration_rms_mm': None,
+           **{'poses': int((~reg).sum()), **dict.fromkeys(KEYS[1:])}}
+    w = res.estimator.weights if getattr(res, 'estimator', None) is not None else None
+    try:
+        fit = register(res.calibrated, q[reg], sub(S, reg), sub(values, reg), w)
+        base = (register(baseline, q[reg], sub(S, reg), sub(values, reg), w)
+                if baseline is not None else None)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        out['why'] = str(exc)
+        return out
+    out['registration_rms_mm'] = _round(fit.rms_mm)
+    if (~reg).any():
+        got = figures(fit.model, q[~reg], sub(S, ~reg), sub(values, ~reg),
+                      None if base is None else base.model)
+        got['predicted_rms_mm'] = _round(_rms(registered_prediction(
+            res, fit, q[reg], sub(S, reg), q[~reg], sub(S, ~reg))))
+        out.update(got)
+    return out
+
+
+def station_line(name: str, f: dict) -> str:
+    """Return one new station's part of the verify line (the status, the reply)."""
+    n = f['registered']
+    if f.get('registration_rms_mm') is None:
+        return (f'station {name}: registering, {n} capture{"s" if n != 1 else ""} '
+                f'({f.get("why", "too few")})')
+    line = (f'station {name}: registered on {n} captures ({f["registration_rms_mm"]:.4f} mm '
+            'RMS left)')
+    if f['poses']:
+        line += (f', {f["poses"]} judged: realised {f["rms_mm"]:.4f} mm RMS, predicted '
+                 f'{f["predicted_rms_mm"]:.4f} mm')
+    return line
 
 
 def figures(calibrated, q: np.ndarray, setup=None, values=None, baseline=None,
@@ -113,12 +187,15 @@ def figures(calibrated, q: np.ndarray, setup=None, values=None, baseline=None,
 
 def verify_line(figures: dict) -> str:
     """Return the one-line summary of verify figures (the status, the service's reply)."""
+    stations = figures.get('stations') or {}
+    tail = ''.join(f'; {station_line(k, v)}' for k, v in stations.items())
     n = figures['poses']
     if not n:
-        return 'verify: no verify captures'
+        return ('verify: no verify captures' if not stations else
+                'verify: no verify captures at the calibrated placement') + tail
     line = (f'verify: {n} pose{"s" if n != 1 else ""} kept out of the fit, realised '
             f'{figures["rms_mm"]:.4f} mm RMS (max {figures["max_mm"]:.4f}), predicted '
             f'{figures["predicted_rms_mm"]:.4f} mm')
     if figures.get('nominal_rms_mm') is not None:
         line += f', nominal robot {figures["nominal_rms_mm"]:.4f} mm'
-    return line
+    return line + tail

@@ -33,7 +33,8 @@ from ..measurement import measurement_of
 from ..model import load_model
 from ..output.status import recorder_status
 from ..poses.capture import MAX_RATE_HZ, JointIntake, LiveSession, rivals_text
-from ..poses.setups import setup_constraints, setup_problem
+from ..poses.setups import (DEFAULT_REGISTER_CAPTURES, setup_constraints, station_problem,
+                            station_role, station_text)
 from ..poses.window import describe_stamps
 from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE,
                      QOS_STREAM, QOS_STREAM_IN, Diagnostics, MatchedSubscription, Spec,
@@ -168,11 +169,24 @@ def log_topics(t: dict, instrument) -> list[tuple[str, str, str, int]]:
 
 
 def setup_spec(model) -> Spec:
-    """Return the recorder's ``setup`` parameter: one of the model's placements."""
+    """Return the recorder's ``setup`` parameter: one of the model's placements (or a station)."""
+    new = bool(measurement_of(model).value_names)
     return Spec('setup', '', "placement of the pivot and bar for the next captures ('' for a "
-                'single placement); recorded with each capture (event, pose frame_id)',
-                lambda v: not setup_problem(model, v), lambda v: setup_problem(model, v),
-                constraints=setup_constraints(model))
+                'single placement); recorded with each capture (event, pose frame_id)'
+                + ('; a name the model does not list is a new station of the instrument '
+                   '(moved since calibration): its first register_captures captures '
+                   're-register it (role register), the next are judged (role verify)'
+                   if new else ''),
+                lambda v: not station_problem(model, v), lambda v: station_problem(model, v),
+                constraints=setup_constraints(model) + (', or a new station' if new else ''))
+
+
+def register_spec() -> Spec:
+    """Return the recorder's ``register_captures`` parameter."""
+    return Spec('register_captures', DEFAULT_REGISTER_CAPTURES,
+                'captures at a new station (a setup the model does not list) that '
+                're-register the instrument there before the next are judged', low=3,
+                high=100)
 
 
 def start_line(node) -> str:
@@ -188,6 +202,7 @@ def start_line(node) -> str:
 RUN_TIME = {'still_window_s': 'window_s', 'still_tolerance_deg': 'tol_deg',
             'still_tolerance_mm': 'tol_mm', 'still_timeout_s': 'timeout_s',
             'stale_s': 'stale_s', 'setup': 'setup', 'role': 'role',
+            'register_captures': 'n_register',
             'measurement_still_mm': 'meas_still_mm'}
 
 
@@ -206,6 +221,7 @@ class Recorder(Node):
         self.names = list(self.model.joint_names)
         self.setup = self._declare(setup_spec(self.model))
         self.role = self._declare(role_spec())
+        self.n_register = self._declare(register_spec())
         self.meas_still_mm = (self._declare(measurement_still_spec())
                               if measurement_of(self.model).value_names else None)
         if self.meas_still_mm is not None and not self.model.measurement.topic:
@@ -423,11 +439,17 @@ class Recorder(Node):
                                           'again)')
         tol = self.model.joint_tolerance(self.tol_deg, self.tol_mm)
         try:
-            response.message = self.rec.capture(w, measured, self.setup, self.role, tol)
+            role = station_role(self.model, self.rec.book.setups, self.setup, self.role,
+                                self.n_register)
+            response.message = self.rec.capture(w, measured, self.setup, role, tol)
+            station = station_text(self.model, self.rec.book.setups, self.setup,
+                                   self.n_register)
+            if station:
+                response.message += f'; {station}'
+            response.success = True
+            return response
         except Refusal as r:                   # the disk said no: nothing captured
             return self._refuse(response, str(r))
-        response.success = True
-        return response
 
     def _refuse(self, response, message: str):
         response.success, response.message = False, message
@@ -486,7 +508,9 @@ class Recorder(Node):
             log_error=self.log.error, unlogged=unlogged,
             rivals=rivals, stamps=stamps, role=self.role, wrong_type=wrong,
             instrument=self.instrument.status() if self.instrument is not None else None,
-            malformed=intake.malformed, repeats=self.rec.book.repeats_text())
+            malformed=intake.malformed, repeats=self.rec.book.repeats_text(),
+            station=station_text(self.model, self.rec.book.setups, self.setup,
+                                 self.n_register))
         self.diagnostics.publish([diagnostic_status(
             self.get_fully_qualified_name(), LEVELS[level], message, values,
             self.model.name)])

@@ -201,7 +201,12 @@ class SimArm(Node):
                  'by a uniform draw of up to this much per component (mm)', low=0.0,
                  high=1000.0),
             Spec('measurement_frame', 'tracker' if kind.name == 'point' else 'station',
-                 "the instrument's frame_id (settable: a tracker re-referenced)"))}
+                 "the instrument's frame_id (settable: a tracker re-referenced)"),
+            *((Spec('tracker_moved_x_mm', 0.0, 'move the simulated tracker: its readings '
+                    'shifted by this much along its x (mm)', low=-1e5, high=1e5),
+               Spec('tracker_moved_yaw_deg', 0.0, 'move the simulated tracker: its readings '
+                    'turned by this much about its z (deg)', low=-180.0, high=180.0))
+              if kind.name == 'point' else ()))}
         self._specs = specs
         self.measure_on = declare_spec(self, specs['measurement_publish'])
         self.jitter_mm = declare_spec(self, specs['measurement_jitter_mm'])
@@ -210,6 +215,9 @@ class SimArm(Node):
                         "the instrument's topic (default the model's measurement.topic)",
                         lambda v: bool(v), 'a topic name', **ro)
         self.meas_frame = declare_spec(self, specs['measurement_frame'])
+        self.moved = ([declare_spec(self, specs['tracker_moved_x_mm']),
+                       declare_spec(self, specs['tracker_moved_yaw_deg'])]
+                      if kind.name == 'point' else [0.0, 0.0])
         noise = declare(self, 'measurement_noise_mm', float(model.measurement.sigma_mm),
                         'instrument noise of one sample, 1-sigma per component (mm)',
                         low=0.0, high=1000.0, **ro)
@@ -248,6 +256,8 @@ class SimArm(Node):
         self.measure_on = values.get('measurement_publish', self.measure_on)
         self.jitter_mm = values.get('measurement_jitter_mm', self.jitter_mm)
         self.meas_frame = values.get('measurement_frame', self.meas_frame)
+        self.moved = [values.get('tracker_moved_x_mm', self.moved[0]),
+                      values.get('tracker_moved_yaw_deg', self.moved[1])]
         return SetParametersResult(successful=True)
 
     def _publish_measurement(self, i: int, stamp: int) -> None:
@@ -256,6 +266,9 @@ class SimArm(Node):
         v = self.meas_values[i] + self._meas_rng.normal(0.0, self.meas_noise, k)
         if self.jitter_mm > 0:
             v = v + self._meas_rng.uniform(-self.jitter_mm, self.jitter_mm, len(v))
+        if self.moved[0] or self.moved[1]:           # the tracker moved: p' = Rz p + x
+            c, s = np.cos(np.radians(self.moved[1])), np.sin(np.radians(self.moved[1]))
+            v = np.array([c * v[0] - s * v[1] + self.moved[0], s * v[0] + c * v[1], v[2]])
         v = v / 1000.0
         if self.kind == 'point':
             msg = PointStamped()

@@ -196,13 +196,15 @@ def recorder_status(*, poses: int, rate_hz: float, arm_rate_hz: float, received:
                     arm: int, age_s: float, last_refusal: str, log_path, session: str,
                     setup: str, log_up: bool, log_error: str, unlogged: int, rivals: str,
                     stamps: str, role: str, instrument: dict | None, wrong_type: str,
-                    malformed: dict, repeats: str) -> tuple[int, str, dict]:
+                    malformed: dict, repeats: str, station: str = ''
+                    ) -> tuple[int, str, dict]:
     """
     Return the recorder's status: (level, message, key/value texts).
 
     ``age_s`` of the last arm sample (unused without one); ``stamps`` '' or what the
     stamps did lately; ``instrument`` its status entries (None: a fixed bar);
-    ``wrong_type`` '' or the instrument topic's publisher of another type.
+    ``wrong_type`` '' or the instrument topic's publisher of another type; ``station``
+    '' or where the registration of a new station stands.
     """
     problems = []
     level = OK
@@ -227,13 +229,14 @@ def recorder_status(*, poses: int, rate_hz: float, arm_rate_hz: float, received:
               'log_path': str(log_path), 'session': session,
               'setup': setup, 'log': log_error or 'ok',
               'unlogged_messages': str(unlogged), 'other_recorders': rivals,
-              'stamps': stamps or 'ok', 'role': role,
+              'stamps': stamps or 'ok', 'role': role, 'station': station,
               **(instrument or {}),
               **{f'malformed.{k}': str(v) for k, v in malformed.items()}}
     values['repeated_poses'] = repeats
     message = (f'{poses} poses, {rate_hz:.0f} Hz'
                + (f', {n_bad} malformed' if n_bad else '')
                + (f', setup {setup}' if setup else '')
+               + (f'; {station}' if station else '')
                + (f'; warning: {repeats}' if repeats else '')
                + ''.join(f'; {p}' for p in problems))
     return level, message, values
@@ -259,7 +262,10 @@ def calibrator_status(model: Model, values: dict, held: list[str], targets: dict
     if last is not None and last.get('verify') is not None:
         figures = last['verify']
         message += f'; {verify_line(figures)}'
-        pairs += [(f'verify.{k}', str(v)) for k, v in figures.items()]
+        pairs += [(f'verify.{k}', str(v)) for k, v in figures.items() if k != 'stations']
+        pairs += [(f'verify.station.{name}.{k}', str(v))
+                  for name, f in (figures.get('stations') or {}).items()
+                  for k, v in f.items()]
     if measurements is not None:
         pairs.append(('measurement_messages', str(measurements)))
     return StatusText(said.ready, message, pairs)

@@ -362,7 +362,7 @@ def capture_reply(joints_text: str, index: int, samples: int, said: str, setup: 
     """Return the reply to an accepted capture."""
     return (f'pose {index} captured: {joints_text} ({samples} samples)' + said
             + (f', setup {setup}' if setup else '')
-            + (', role verify' if role == 'verify' else '') + warn)
+            + (f', role {role}' if role in ('verify', 'register') else '') + warn)
 
 
 # ============================================================================ graph

@@ -89,16 +89,18 @@ class SessionPoses:
         The verify rows go to :attr:`verify` with their values, setups and pose-list
         indices. Nothing happens without verify captures.
         """
-        if not self.roles or 'verify' not in self.roles:
+        held = ('verify', 'register')         # register: a new station's first captures
+        if not self.roles or not set(held) & set(self.roles):
             return recorded
-        ver = np.array([r == 'verify' for r in self.roles], dtype=bool)
+        ver = np.array([r in held for r in self.roles], dtype=bool)
         keep = ~ver
 
         def pick(a, m):
             return None if a is None else [x for x, k in zip(a, m) if k]
         self.verify = {'q': self.q[ver],
                        'values': None if self.values is None else self.values[ver],
-                       'recorded': pick(recorded, ver), 'indices': pick(self.indices, ver)}
+                       'recorded': pick(recorded, ver), 'indices': pick(self.indices, ver),
+                       'roles': pick(self.roles, ver)}
         self.q = self.q[keep]
         if self.values is not None:
             self.values = self.values[keep]

@@ -352,3 +352,50 @@ def setup_constraints(model) -> str:
     if names == ['']:
         return "'' only: the model has one unnamed placement"
     return f'one of the model\'s setups: {", ".join(n for n in names if n)}'
+
+
+# ----- a new station: the instrument moved after calibration, registered live ------------
+DEFAULT_REGISTER_CAPTURES = 4       # a tracker re-stationed on four points
+
+
+def is_new_station(model, name) -> bool:
+    """
+    Tell whether setup ``name`` is a new station of the model's instrument.
+
+    A name the model does not list, for an instrument that measures (a ``point``
+    tracker, a ``distance`` station: its readings register it there); a fixed ball-bar's
+    other placement is a setup of a model with setups.
+    """
+    from ..measurement import measurement_of
+    return (isinstance(name, str) and bool(name) and SETUP_NAME.fullmatch(name) is not None
+            and name not in model_setup_names(model)
+            and bool(measurement_of(model).value_names))
+
+
+def station_problem(model, name) -> str:
+    """Say why ``name`` is neither a setup of the model nor a new station ('' when it is)."""
+    return '' if is_new_station(model, name) else setup_problem(model, name)
+
+
+def station_role(model, taken: list[str], setup: str, role: str, n_register: int) -> str:
+    """
+    Return the role of the next capture at ``setup`` (``taken``: the setup of each kept).
+
+    At a new station its first ``n_register`` captures register the instrument there
+    (role ``register``), the next are judged (``verify``); elsewhere ``role``.
+    """
+    if not is_new_station(model, setup):
+        return role
+    return 'register' if taken.count(setup) < n_register else 'verify'
+
+
+def station_text(model, taken: list[str], setup: str, n_register: int) -> str:
+    """Say where the registration of a new station stands ('' at a setup of the model)."""
+    if not is_new_station(model, setup):
+        return ''
+    k = min(taken.count(setup), n_register)
+    if k < n_register:
+        return (f'new station {setup}: registering, {k} of {n_register} captures (the '
+                'instrument is re-fitted on them)')
+    return (f'new station {setup}: registered on its first {n_register} captures; the next '
+            'are judged (role verify)')

@@ -16,7 +16,8 @@ the URDF's limits: a few TIAGo torso heights exceed 0.35 m); beyond
 the table is refused, naming the line and the column. Refused too, in one line: no
 header, a header naming a column twice, one column mapped to two names (``--columns
 y=x``: the table's ``x`` read as both x and y), a model joint or a measurement column
-missing (named), a role other than calibrate or verify (line and cell), a row with
+missing (named), a role other than calibrate, verify or register (the first captures
+of a new station, kept out of the fit too) (line and cell), a row with
 another number of cells than the header, a cell that is not a finite number (line and
 column), no pose.
 
@@ -43,7 +44,7 @@ LIMIT_SLACK = 0.10
 M_TO_MM = 1000.0
 SETUP_COLUMN = 'setup'
 ROLE_COLUMN = 'role'
-ROLES = ('calibrate', 'verify')
+ROLES = ('calibrate', 'verify', 'register')
 # the table's column names of each instrument's values, in the order of kind.value_names
 VALUE_COLUMNS = {'ballbar': (), 'distance': ('distance',), 'point': ('x', 'y', 'z')}
 
@@ -176,7 +177,7 @@ def _roles(cells, column: str, source: str, lines: list[int],
         role = cell or 'calibrate'
         if role not in ROLES and not any_role:
             raise TableError(f'{source}: line {lines[i + 1]} (pose {i}), column {column!r}: '
-                             f'{cell!r} is not a role (calibrate or verify)')
+                             f'{cell!r} is not a role (calibrate, verify or register)')
         out.append(role)
     return out
 
@@ -316,7 +317,7 @@ def table_text(model: Model, q: np.ndarray, values: np.ndarray | None = None,
     with_setup = setups is not None and any(setups)
     if with_setup:
         header.append(SETUP_COLUMN)
-    with_role = roles is not None and 'verify' in roles
+    with_role = roles is not None and bool({'verify', 'register'} & set(roles))
     if with_role:
         header.append(ROLE_COLUMN)
     buf = io.StringIO()
