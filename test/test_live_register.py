@@ -94,3 +94,7 @@ def test_a_new_station_registers_on_its_first_captures(tmp_path, capsys):
     for k in ('registered', 'poses', 'registration_rms_mm', 'rms_mm', 'predicted_rms_mm'):
         assert off[k] == pytest.approx(st[k], abs=1e-4), k
     assert np.isfinite(off['rms_mm'])
+    # verify --verify-captures leaves the station's captures to its registration
+    assert main(['verify', str(out), str(log), '--verify-captures']) == 2
+    err = capsys.readouterr().err
+    assert 'new station B2 (7: registered live' in err and 'no pose to verify' in err

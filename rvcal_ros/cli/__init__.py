@@ -600,6 +600,8 @@ def cmd_verify(args) -> int:
                 raise VerifyError(f'session {path} has no verify capture (role verify): '
                                   'leave out --verify-captures to verify on all its poses')
             q, values, rec = poses.verify['q'], poses.verify['values'], poses.verify['recorded']
+            q, values, rec = _without_new_stations(path, q, values, rec,
+                                                   poses.verify.get('roles'))
         n = len(q)
         S = _session_setups(model, path, n, rec, given[k] if given else None)
         if not n:
@@ -626,6 +628,25 @@ def cmd_verify(args) -> int:
     if args.out:
         print(f'verification written to {args.out}', file=sys.stderr)
     return 0
+
+
+def _without_new_stations(path, q, values, rec, roles):
+    """
+    Return a session's verify captures but those of a new station (said on stderr).
+
+    A station the recorder registered live (its role register captures) is judged on
+    its own registration: ``rvcal calibrate`` of the session gives its figures.
+    """
+    if not roles or 'register' not in roles or rec is None:
+        return q, values, rec
+    new = {r for r, role in zip(rec, roles) if role == 'register'}
+    keep = np.array([r not in new for r in rec], dtype=bool)
+    print(f'{path}: the captures of new station{"s" if len(new) > 1 else ""} '
+          f'{", ".join(sorted(new))} ({int((~keep).sum())}: registered live on their role '
+          'register ones) are left out: rvcal calibrate of the session judges them as the '
+          'calibrator did', file=sys.stderr)
+    kept = [r for r, k in zip(rec, keep) if k]
+    return q[keep], None if values is None else values[keep], kept
 
 
 def _register_spec(args):

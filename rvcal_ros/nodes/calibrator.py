@@ -45,6 +45,7 @@ from ..planning.reachable import sample_reachable
 from ..bag.book import PoseList
 from ..output.status import StatusText, calibrator_status, status_values
 from ..poses.live_book import LiveBook, snapshot_key
+from ..poses.setups import is_new_station
 from ..poses.live_params import (DEFAULT_TARGET_STD, MAX_MIN_POSES, MAX_TARGET_ACCURACY,
                                  MAX_TARGET_STD, check_min_poses, check_target_accuracy,
                                  check_target_names, check_urdf_inputs, resolve_targets)
@@ -543,6 +544,12 @@ class Calibrator(Node):
         if status is not None and status[0] == key:
             values, refusal = status[1]         # same poses: only the counts moved
         else:
+            # a new station's captures (the recorder's register and verify ones there)
+            # are not the fit's: its setup is no refusal
+            keep = [not is_new_station(self.model, f) for f in frames]
+            if not all(keep):
+                q, frames = q[np.array(keep, dtype=bool)], [f for f, k in zip(frames, keep)
+                                                            if k]
             q, S, refusal = live_setups_of(self.model, poses.session, q, frames)
             values = status_values(self.model, q, self.estimated, targets, min_poses,
                                    self.reachable, self.plan, self.candidates, S,
