@@ -71,6 +71,8 @@ class VerifyPoses:
     recorded: list                      # the setup each recorded (None: not recorded)
     values: np.ndarray | None
     indices: list[int]                  # their pose-list positions
+    roles: list | None = None           # each one's role: verify, or register (the first
+    #                                     captures of a new station: registering it)
 
 
 @dataclass
@@ -216,7 +218,7 @@ def _verify(res, verify: VerifyPoses | None, baseline) -> dict | None:
         return None
     from .estimation.verify import verify_captures
     return verify_captures(res, verify.q, verify.recorded, verify.values, baseline[0],
-                           verify.indices)
+                           verify.indices, verify.roles)
 
 
 # ===================================================================== the live pose list
@@ -290,6 +292,9 @@ def live_setups_of(model: Model, session: str | None, q: np.ndarray, frames: lis
     return q, S, ''
 
 
+HELD_OUT = ('verify', 'register')     # roles kept out of the fit
+
+
 def live_parts(q: np.ndarray, frames: list[str], positions: list[int], skipped: list,
                stamps: list[int], roles: dict, values=None, twice=()) -> dict:
     """
@@ -306,7 +311,7 @@ def live_parts(q: np.ndarray, frames: list[str], positions: list[int], skipped: 
         keep[i] = False
         skipped.append((positions[i], f'two_measurements (for stamp {stamps[i]})'))
     skipped.sort()
-    verify = np.array([roles.get(int(s), 'calibrate') == 'verify' for s in stamps],
+    verify = np.array([roles.get(int(s), 'calibrate') in HELD_OUT for s in stamps],
                       dtype=bool).reshape(len(q))
     fit, ver = keep & ~verify, keep & verify
     pick = (lambda a, m: [x for x, k in zip(a, m) if k])
@@ -314,7 +319,8 @@ def live_parts(q: np.ndarray, frames: list[str], positions: list[int], skipped: 
             'values': None if values is None else values[fit], 'skipped': skipped,
             'verify': None if not ver.any() else VerifyPoses(
                 q[ver], pick(frames, ver), None if values is None else values[ver],
-                pick(positions, ver))}
+                pick(positions, ver),
+                pick([roles.get(int(s), 'calibrate') for s in stamps], ver))}
 
 
 def check_live_poses(poses, n_usable: int, wait_s: float, seen: Callable[[], str]) -> None:
@@ -522,6 +528,7 @@ class SessionReading:
     topic_measure: str | None = None
     measurement_still: float | None = None
     columns: str | None = None          # a pose table's column names
+    any_role: bool = False              # a table's role words beyond calibrate and verify
 
 
 def load_session(path, model: Model, reading: SessionReading | None = None,
@@ -541,7 +548,7 @@ def load_session(path, model: Model, reading: SessionReading | None = None,
     if not Path(path).exists():
         raise RvcalError(f'session not found: {path}')
     if is_table(path):
-        poses, table = table_poses(path, model, parse_columns(r.columns))
+        poses, table = table_poses(path, model, parse_columns(r.columns), r.any_role)
         if table.ignored:
             say(f'{path}: columns not read: {", ".join(table.ignored)}')
         for line in poses.notes:
@@ -651,4 +658,5 @@ def _verify_poses(loaded: list, fitted_q: np.ndarray) -> VerifyPoses | None:
         q, [r for v in parts for r in (v['recorded'] or [None] * len(v['q']))],
         None if any(v['values'] is None for v in parts)
         else np.concatenate([v['values'] for v in parts]),
-        [i for v in parts for i in v['indices']])
+        [i for v in parts for i in v['indices']],
+        [r for v in parts for r in (v.get('roles') or ['verify'] * len(v['q']))])
