@@ -79,6 +79,7 @@ from ..measurement import measurement_of
 from ..measurement.base import pair_distance_rows
 from ..model import Model
 from .residual import Weights, project_to_loop, rows
+from .stats import MIN_WIDEN_DOF
 
 MAX_POSES = 200             # pairs are drawn from at most this many poses (spread subset)
 NONLINEARITY_LIMIT = 0.25   # |pilot bootstrap / first order - 1| beyond this: bootstrap
@@ -95,7 +96,6 @@ METHODS = ('auto', 'linear', 'bootstrap')
 DEFAULT_PRIOR = {'angle': 1.0, 'length': 2.0, 'pivot': 10.0}
 DEFAULT_TARGET_MM = 0.1
 VERDICT_CONFIDENCE = 0.95   # one-sided confidence of the upper bound a verdict judges
-MIN_WIDEN_DOF = 2.0         # at or below this many scale degrees of freedom: withheld
 
 
 @dataclass
@@ -259,7 +259,7 @@ def design_accuracy(model: Model, q: np.ndarray, names: list[str], setup=None) -
     At the model's own noise (the Cramér-Rao covariance at the nominal): what the live
     status shows before a calibration; 0 without poses (a distance: fewer than two).
     """
-    from .calibrate import svd_tall
+    from .design import svd_tall
     from .residual import weighted
     if len(q) < 2 or not names:
         return 0.0

@@ -45,6 +45,7 @@ from ..measurement import measurement_of
 from ..model import Model
 from .estimator import Estimator, NoiseFit, estimator_for, f_to_z, noise_fit, t_to_z
 from .identifiability import Identifiability, analyse, generic_rank
+from .design import design, noise_weights, projection, svd_tall
 from .misfit import judge as judge_rejections
 from .residual import rows, setup_index
 from .selection import select
@@ -141,14 +142,6 @@ class CalibrationResult:
                 + (f', held {",".join(self.ident.held)}' if self.ident.held else ''))
 
 
-def svd_tall(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Singular values and right vectors of a tall matrix, through its R factor."""
-    if J.shape[0] > 2 * J.shape[1]:
-        J = np.linalg.qr(J, mode='r')
-    _, sv, vt = np.linalg.svd(J, full_matrices=False)
-    return sv, vt
-
-
 def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if len(x) else 0.0
 
@@ -187,7 +180,7 @@ def fit(model: Model, q: np.ndarray, names: list[str], x0: np.ndarray, opts: Opt
     idx = model.layout.indices(names)
     base = model.vector.copy()
     dr_dq = rows(model, q, base, columns=(), setup=setup, values=values).dr_dq
-    w = est.weights(model, dr_dq) if est is not None else _noise_weights(model, dr_dq)
+    w = est.weights(model, dr_dq) if est is not None else noise_weights(model, dr_dq)
     prior = est is not None and est.has_priors
     if prior:
         pj = est.prior_jacobian()
@@ -210,39 +203,6 @@ def fit(model: Model, q: np.ndarray, names: list[str], x0: np.ndarray, opts: Opt
     else:
         raise CalibrationError(f'unknown method {opts.method!r} (lm or gn)')
     return sol, fun
-
-
-def _noise_weights(model: Model, dr_dq: np.ndarray):
-    from .residual import Weights
-    return Weights(model, dr_dq)
-
-
-def design(model: Model, q: np.ndarray, names: list[str], vector: np.ndarray | None = None,
-           setup=None, values=None, est: Estimator | None = None
-           ) -> tuple[np.ndarray, np.ndarray]:
-    """
-    Return whitened rows (N k,) and their Jacobian (N k, P) under an estimator.
-
-    The weights at the joint Jacobians of ``vector`` (default the model's); ``est``
-    None: the noise model.
-    """
-    idx = model.layout.indices(names)
-    res = rows(model, q, vector, columns=idx, setup=setup, values=values)
-    w = est.weights(model, res.dr_dq) if est is not None else _noise_weights(model, res.dr_dq)
-    return w.r(res.r), w.J(res.dr_dp[:, :, idx])
-
-
-def _projection(J: np.ndarray, est: Estimator | None, use: np.ndarray | None = None):
-    """
-    Return J (A^T A)^-1/2 for the data rows (the hat matrix is its outer product), and A's SVD.
-
-    A: the data rows ``use`` (default all) with the estimator's prior rows below them.
-    """
-    Ju = J if use is None else J[use]
-    A = est.augment(Ju) if est is not None else Ju
-    sv, vt = svd_tall(A)
-    keep = sv > 1e-12 * sv[0] if len(sv) else np.zeros(0, dtype=bool)
-    return J @ (vt[keep].T / sv[keep]), sv, vt
 
 
 def calibrate(model: Model, q: np.ndarray, options: Options | None = None,
@@ -436,7 +396,7 @@ def effective_parameters(model: Model, q: np.ndarray, names: list[str], vector, 
     if not est.has_priors:
         return float(len(names))            # the estimated set is identifiable
     _, J = design(model, q, names, vector, setup, values, est)
-    proj, _, _ = _projection(J, est)
+    proj, _, _ = projection(J, est)
     return float(np.sum(proj ** 2))
 
 
@@ -612,7 +572,7 @@ def _studentised(model: Model, q: np.ndarray, vector: np.ndarray, names: list[st
     k = measurement_of(model).k
     rw, J = design(model, q, names, vector, setup, values, est)
     urows = _pose_rows(used, k)
-    proj, _, _ = _projection(J, est, urows)
+    proj, _, _ = projection(J, est, urows)
     inside = np.zeros(len(q), dtype=bool)
     inside[used] = True
     dof = max(len(urows) - float(np.sum(proj[urows] ** 2)), 1e-9)
@@ -672,7 +632,7 @@ def _uncertainty(model: Model, q: np.ndarray, names: list[str], setup=None, valu
     without priors, scaled by the residual variance (for callers outside a calibration).
     """
     rw, J = design(model, q, names, setup=setup, values=values, est=est)
-    proj, sv, vt = _projection(J, est)
+    proj, sv, vt = projection(J, est)
     p_eff = float(np.sum(proj ** 2))
     s = _scale(rw, p_eff)
     scaled = svd_tall(J / np.linalg.norm(J, axis=0))[0]
@@ -694,7 +654,7 @@ def _uncertainty(model: Model, q: np.ndarray, names: list[str], setup=None, valu
         Vinv = (U / np.maximum(1.0 - w, 1e-6)[:, None, :]) @ U.transpose(0, 2, 1)
         e_loo = np.einsum('nij,nj->ni', Vinv, e).reshape(-1)
         dr_dq = rows(model, q, columns=(), setup=setup, values=values).dr_dq
-        wts = est.weights(model, dr_dq) if est is not None else _noise_weights(model, dr_dq)
+        wts = est.weights(model, dr_dq) if est is not None else noise_weights(model, dr_dq)
         loo = np.linalg.norm(wts.unwhiten(e_loo), axis=1)
     return ({k: float(v) for k, v in zip(names, std_v)}, corr, s, _rms(loo), cond)
 

@@ -51,7 +51,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..measurement import measurement_of
-from .stats import chi2_ppf
+from .design import design, projection
+from .residual import Weights, rows
+from .stats import MIN_WIDEN_DOF, chi2_ppf
 
 DEFAULT_FOLDS = 10
 FULL_COVARIANCE_ROWS = 900      # up to this many rows the spread from the full covariance
@@ -128,11 +130,9 @@ def held_out_rows(model, q: np.ndarray, names: list[str], setup, values, est,
     is appended: under the estimator's weights the fold's whitened rows have covariance
     (I - H_ff)^-1, carried back to mm.
     """
-    from .calibrate import _projection, design
-    from .residual import Weights, rows
     k = measurement_of(model).k
     rw, J = design(model, q, names, vector, setup, values, est)
-    proj, _, _ = _projection(J, est)
+    proj, _, _ = projection(J, est)
     e = np.empty_like(rw)
     cov = np.zeros((len(q), k, k))
     for f in np.unique(fold):
@@ -178,7 +178,6 @@ def cross_validate(res, folds: int = DEFAULT_FOLDS) -> CrossValidation | None:
     ``res``: a :class:`~.calibrate.CalibrationResult`; its used poses, estimator and
     estimated parameters, nothing refitted.
     """
-    from .accuracy import MIN_WIDEN_DOF
     used = np.asarray(res.used, dtype=int)
     K = max(int(folds), 2)
     if len(used) < 2 * K and len(used) >= 4:

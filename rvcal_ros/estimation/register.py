@@ -191,7 +191,8 @@ def registered_prediction(prediction, reg: Registration, q_reg: np.ndarray, setu
     Jtheta), and with the registration's own noise (its covariance); plus the noise model
     and the unexplained floor, widened as the calibration's prediction is.
     """
-    from .accuracy import MIN_WIDEN_DOF, covariance
+    from .accuracy import covariance
+    from .stats import MIN_WIDEN_DOF
     model = reg.model
     q = np.atleast_2d(np.asarray(q, dtype=float))
     q_reg = np.atleast_2d(np.asarray(q_reg, dtype=float))

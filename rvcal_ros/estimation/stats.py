@@ -20,6 +20,7 @@ import numpy as np
 _EPS = 1e-15
 _TINY = 1e-300
 _MAXIT = 400
+MIN_WIDEN_DOF = 2.0     # at or below this many scale degrees of freedom: widening withheld
 SCALAR_BELOW = 16      # at most this many elements: the pure-Python path
 
 
