@@ -173,11 +173,12 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
             if on_advice_error is None:
                 raise
             on_advice_error()
-    judged = verdict(acc, options.target_accuracy, advice)
     base = None
     if options.baseline or poses.verify is not None:
         base = instrument_baseline(model, poses.q, setup=setup, values=poses.values)
     verified = _verify(res, poses.verify, base)
+    judged = judge(res, acc, options.target_accuracy, advice, verified,
+                   None if poses.verify is None else poses.verify.recorded)
     geo, why = geometry_fit(model, res, poses.q, opts, setup=setup, values=poses.values)
     geometry = None
     if geo is not None or why:
@@ -187,6 +188,28 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
             verified=_verify(geo, poses.verify, base))
     return CalibrationReport(poses, res, acc, judged, base, verified, geo, why, geometry,
                              options)
+
+
+def judge(res, acc: Accuracy, target_mm: float, advice=None, figures: dict | None = None,
+          recorded: list | None = None, sees_all: bool | None = None) -> Verdict:
+    """
+    Return the verdict on a calibration: its held-out evidence first, else its forecast.
+
+    The one verdict of ``rvcal calibrate``, the live calibrator and ``rvcal verify``
+    (:func:`rvcal_ros.estimation.accuracy.verdict`): ``figures`` the verify figures of
+    poses kept out of the fit (None: none), ``recorded`` the setup each was captured at.
+    A single ball-bar placement says what it cannot see; verify poses at that same
+    placement can refute its forecast but not prove it (``sees_all``: None, so decided).
+    """
+    from .estimation.accuracy import blind_spots
+    from .estimation.verify import evidence
+    blind = blind_spots(res)
+    setups = sorted({r for r in (recorded or []) if r}) or (
+        [res.nominal.setup_names[0]] if res.nominal.setup_names[0] else [])
+    if sees_all is None:
+        sees_all = blind is None
+    ev = None if figures is None else evidence(figures, acc.quantity, setups, sees_all)
+    return verdict(acc, target_mm, advice, ev, blind)
 
 
 def _workspace(options: CalibrationOptions, model: Model):
@@ -343,7 +366,8 @@ def live_verdict(report: CalibrationReport) -> dict:
     """Return the last calibration as the live status says it (status_text's ``last``)."""
     acc, judged, figures = report.accuracy, report.verdict, report.verify
     return {'accuracy_mm': acc.distance_rms_mm, 'method': acc.method,
-            'met': judged.ok, 'line': judged.line,
+            'met': judged.ok, 'status': judged.status, 'claims': judged.claims,
+            'verified': judged.evidence is not None, 'line': judged.line,
             'verify': None if figures is None else {
                 k: v for k, v in figures.items() if k not in ('indices', 'skipped')}}
 

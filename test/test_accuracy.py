@@ -113,7 +113,9 @@ def test_workspace_poses_and_the_verdict():
     assert acc.source == 'workspace' and acc.poses == 12 and acc.pairs == 66
     assert len(acc.per_pose_mm) == 12
     good = AC.verdict(acc, 10 * acc.distance_rms_mm)
-    assert good.ok and 'meets the target' in good.line
+    # a forecast alone is at best predicted (only held-out evidence gives met)
+    assert good.status == 'predicted' and not good.ok and 'meets the target' in good.line
+    assert good.line.startswith('predicted to meet, not verified')
     bad = AC.verdict(acc, 0.5 * acc.distance_rms_mm)
     assert not bad.ok and 'worse than the target' in bad.line and 'plan --setups' in bad.line
     with pytest.raises(ValueError):
@@ -136,12 +138,12 @@ def test_result_file_summary_and_cli(tmp_path, capsys):
     assert cli_main(['calibrate', str(tmp_path / 's'), '--model', str(PAPER), '--out',
                      str(out), '--target-accuracy', '0.001']) == 0
     text = capsys.readouterr().out
-    assert 'verdict (NOT MET)' in text and ('add a placement' in text or 'more poses' in text)
+    assert 'verdict: not met' in text and ('add a placement' in text or 'more poses' in text)
     saved = yaml.safe_load(out.read_text())
     assert saved['verdict']['target_mm'] == 0.001 and 'advice' in saved['verdict']
     assert cli_main(['calibrate', str(tmp_path / 's'), '--model', str(PAPER),
                      '--target-accuracy', '100']) == 0
-    assert 'verdict (ok)' in capsys.readouterr().out
+    assert 'verdict: predicted to meet, not verified' in capsys.readouterr().out
     assert cli_main(['calibrate', str(tmp_path / 's'), '--model', str(PAPER),
                      '--target-accuracy', '-1']) == 2
     ws = tmp_path / 'w.yaml'

@@ -213,23 +213,23 @@ def test_an_estimated_scale_is_widened_by_student_t_and_bounded():
     assert acc.rms_mm == pytest.approx(base * acc.widen_factor, rel=1e-3)
     assert acc.upper_mm > acc.rms_mm
     v = AC.verdict(acc, acc.rms_mm * 1.01)
-    assert not v.ok and v.status == 'not proven' and 'upper bound' in v.line
-    assert AC.verdict(acc, acc.upper_mm * 1.01).ok
+    assert not v.ok and v.status == 'not_proven' and 'upper bound' in v.line
+    assert AC.verdict(acc, acc.upper_mm * 1.01).status == 'predicted'
 
 
 def test_too_few_degrees_of_freedom_withhold_the_verdict():
     acc = AC.Accuracy(0.02, 0.03, 12, 66, 'linear', 0.02, None, widening='withheld',
                       scale_dof=1.5, upper_mm=1e6)
     v = AC.verdict(acc, 0.1)
-    assert not v.ok and v.status == 'not proven' and 'too few to bound' in v.line
-    assert v.upper_mm is None and v.to_dict()['status'] == 'not proven'
+    assert not v.ok and v.status == 'not_proven' and 'too few to bound' in v.line
+    assert v.upper_mm is None and v.to_dict()['status'] == 'not_proven'
 
 
 def test_a_floor_above_the_target_says_more_poses_cannot_help():
     acc = AC.Accuracy(0.5, 0.6, 50, 1225, 'linear', 0.05, None, floor_mm=0.45,
                       widening='student_t', scale_dof=40.0, upper_mm=0.6)
     v = AC.verdict(acc, 0.1)
-    assert v.status == 'not met' and 'more poses cannot remove it' in v.line
+    assert v.status == 'not_met' and 'more poses cannot remove it' in v.line
 
 
 def test_paper_robot_15_poses_no_ok_above_the_target():
@@ -242,7 +242,7 @@ def test_paper_robot_15_poses_no_ok_above_the_target():
         v = AC.verdict(acc, TARGET)
         real = float(np.sqrt(np.mean(AC.realised_errors(
             res.calibrated, sim.truth, sim.true_poses[res.used]) ** 2)))
-        assert not (v.ok and real > TARGET), (seed, acc.rms_mm, real)
+        assert not (v.claims and real > TARGET), (seed, acc.rms_mm, real)
         assert res.rejected == []
 
 
@@ -267,8 +267,8 @@ def test_ur5e_40_poses_seed_2_is_not_ok():
     acc = AC.predict_accuracy(res, rng=np.random.default_rng(0))
     v = AC.verdict(acc, TARGET)
     real = _realised(res, sim, sim.true_poses[res.used], sim.true_poses[res.used])
-    assert not (v.ok and real > TARGET)
-    assert acc.upper_mm >= real or not v.ok
+    assert not (v.claims and real > TARGET)
+    assert acc.upper_mm >= real or not v.claims
 
 
 def test_predicted_residuals_of_held_out_poses():

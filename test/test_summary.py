@@ -25,7 +25,7 @@ def test_the_summary_leads_with_residual_accuracy_and_verdict(ur5e_result):
     lines = format_result(ur5e_result).splitlines()
     assert lines[0].startswith('residual RMS:')
     assert lines[1].startswith('predicted distance error')
-    assert lines[2].startswith('verdict (')
+    assert lines[2].startswith('verdict: ')     # line 3 says it in words
     assert lines[3].startswith('poses: 40 of 40 used')
 
 

@@ -222,15 +222,44 @@ def _say(line: str) -> None:
 
 
 def cmd_calibrate(args) -> int:
-    from ..estimation.identifiability import asked_not_identified
-    from ..output.result import plot_residuals
-    from ..pipeline import CalibrationOptions, calibrate_session, load_sessions
+    from ..pipeline import calibrate_session, load_sessions
     if not args.session:
+        from .live import run_client
+        _offline_args(args, live=True)
+        return run_client('calibrate', args.service, args.timeout, args.ros_args)
+    model = _offline_args(args)
+    setups = None if args.setups is None else [t.strip() for t in args.setups.split(',')]
+    poses, model = load_sessions(args.session, model, _reading(args), setups,
+                                 args.allow_missing_setups, say=_say)
+    try:
+        report = calibrate_session(poses, model, _calibration_options(args))
+    except CalibrationError as exc:        # one line: the problem and where the poses came from
+        raise CalibrationError(f'{exc} ({poses.described})') from None
+    _say_poses(poses)
+    lines = report.summary(load_model(args.true_model) if args.true_model else None,
+                           args.verbose)
+    if _strict_refusal(args, model, report.fit, lines):
+        return EXIT_NOT_IDENTIFIABLE
+    # the files first, then the summary: a reader that stops early loses no file
+    if args.out:
+        write_atomic(args.out, report.result_yaml())    # the whole file or the old one
+    if args.plot:
+        from ..output.result import plot_residuals
+        plot_residuals(report.fit, args.plot, poses.listing.indices)
+    print('\n'.join(lines))
+    for flag, path in (('result', args.out), ('plot', args.plot)):
+        if path:
+            print(f'{flag} written to {path}', file=sys.stderr)
+    return 0
+
+
+def _offline_args(args, live: bool = False):
+    """Refuse what ``rvcal calibrate``'s arguments cannot mean; offline: the model."""
+    if live:
         if args.model:
             raise UsageError('no SESSION given: give the sessions to calibrate offline, or '
                              'leave out --model to ask the running calibrator')
-        from .live import run_client
-        return run_client('calibrate', args.service, args.timeout, args.ros_args)
+        return None
     if args.ros_args:
         raise UsageError('--ros-args is for the live calibrate (no SESSION)')
     if not args.model:
@@ -242,43 +271,36 @@ def cmd_calibrate(args) -> int:
     model = load_model(args.model)
     if not args.target_accuracy > 0:
         raise UsageError('--target-accuracy must be positive (mm)')
-    setups = None if args.setups is None else [t.strip() for t in args.setups.split(',')]
-    poses, model = load_sessions(args.session, model, _reading(args), setups,
-                                 args.allow_missing_setups, say=_say)
-    options = CalibrationOptions(
+    return model
+
+
+def _calibration_options(args):
+    """Return ``rvcal calibrate``'s options as the pipeline takes them."""
+    from ..pipeline import CalibrationOptions
+    return CalibrationOptions(
         args.method, not args.no_robust, args.outlier_z, _prior_scale(args.prior_scale),
         args.target_accuracy, args.accuracy_method, args.workspace, not args.no_advice)
-    try:
-        report = calibrate_session(poses, model, options)
-    except CalibrationError as exc:        # one line: the problem and where the poses came from
-        raise CalibrationError(f'{exc} ({poses.described})') from None
+
+
+def _say_poses(poses) -> None:
+    """Say on stderr where the poses came from and which setups were left out."""
     print(poses.described, file=sys.stderr)
     if poses.missing:
         print(f'setups without poses, left out: {", ".join(poses.missing)}', file=sys.stderr)
     for why in dict.fromkeys(why for _, why in poses.left_out):
         print(f'{why}: left out', file=sys.stderr)
-    res = report.fit
-    lines = report.summary(load_model(args.true_model) if args.true_model else None,
-                           args.verbose)
+
+
+def _strict_refusal(args, model, res, lines: list[str]) -> bool:
+    """With --strict, refuse a free set the model asks for that is not identifiable."""
+    from ..estimation.identifiability import asked_not_identified
     asked = asked_not_identified(model, res.ident) if args.strict else []
-    if asked:
-        # a refusal: the summary says why, and nothing is written
+    if asked:           # a refusal: the summary says why, and nothing is written
         print(lines[0])
         print(f'rvcal calibrate: free set not identifiable (rank {res.ident.rank} of '
               f'{len(res.ident.free)}; held {", ".join(asked)}, which the model\'s free '
               'list asks to estimate); --strict: nothing written', file=sys.stderr)
-        return EXIT_NOT_IDENTIFIABLE
-    # the files first, then the summary: a reader that stops early loses no file
-    if args.out:
-        write_atomic(args.out, report.result_yaml())    # the whole file or the old one
-    if args.plot:
-        plot_residuals(res, args.plot, poses.listing.indices)
-    print('\n'.join(lines))
-    if args.out:
-        print(f'result written to {args.out}', file=sys.stderr)
-    if args.plot:
-        print(f'plot written to {args.plot}', file=sys.stderr)
-    return 0
+    return bool(asked)
 
 
 def write_atomic(path, content) -> None:

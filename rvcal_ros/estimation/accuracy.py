@@ -49,10 +49,14 @@ one was used, and the pilot's ratio, are in the result. A well-conditioned calib
 (condition number up to :data:`PILOT_CONDITION`, far below any cell where first order
 was seen to fail) skips the pilot: the result then gives the condition number instead.
 
-**What calibration cannot remove.** When the noise model does not explain the residuals
-(the calibration's goodness of fit, :mod:`.estimator`), an unexplained 1-sigma f per row
-remains in every pose; it is added, in quadrature, to every predicted element: sqrt(2) f
-to a distance between two poses, f per axis (sqrt(3) f in the norm) to a point.
+**What calibration cannot remove.** The part of the residuals the noise model does not
+explain (the calibration's goodness of fit, :mod:`.estimator`), an unexplained 1-sigma f
+per row, remains in every pose; it is added, in quadrature, to every predicted element:
+sqrt(2) f to a distance between two poses, f per axis (sqrt(3) f in the norm) to a
+point. Whatever chi^2 says: the prediction carries f's point estimate (0 only when chi^2
+<= dof), the upper bound the largest f the residuals allow (its one-sided 95 % bound,
+``floor_upper_mm``): the bound is the larger of the one below with the point estimate
+and the one with that f (chi^2 of the realised error, the scale then taken as bounded).
 
 **A prediction's own uncertainty.** When the scale of the noise is estimated from the
 residuals (a floor, or a noise model scaled down) it rests on dof residual degrees of
@@ -122,6 +126,7 @@ class Accuracy:
     realised_dof: float = math.inf  # effective degrees of freedom of the realised error
     upper_mm: float = 0.0           # one-sided upper bound at `confidence`
     confidence: float = VERDICT_CONFIDENCE
+    floor_upper_mm: float = 0.0     # the floor's own 95 % bound per element (in `upper_mm`)
 
     @property
     def distance_rms_mm(self) -> float:
@@ -149,6 +154,7 @@ class Accuracy:
             out['condition_number'] = _r(self.condition_number, 3)
         out['parameters_rms_mm'] = _r(self.parameters_rms_mm)
         out['floor_mm'] = _r(self.floor_mm)
+        out['floor_upper_mm'] = _r(self.floor_upper_mm)
         out['widening'] = self.widening
         out['widen_factor'] = _r(self.widen_factor, 4)
         out['scale_dof'] = None if self.scale_dof is None else _r(self.scale_dof, 3)
@@ -157,6 +163,22 @@ class Accuracy:
         out['upper_mm'] = _r(self.upper_mm)
         out['confidence'] = self.confidence
         return out
+
+    @classmethod
+    def from_dict(cls, d: dict) -> 'Accuracy':
+        """Return the forecast a result file's ``accuracy`` section holds (for a verdict)."""
+        quantity = 'position' if 'position_rms_mm' in d else 'distance'
+        rms = float(d[f'{quantity}_rms_mm'])
+        upper = d.get('upper_mm')
+        return cls(rms, float(d.get(f'{quantity}_p95_mm') or rms), int(d.get('poses') or 0),
+                   int(d.get('pairs') or 0), str(d.get('method') or 'linear'),
+                   float(d.get('linear_rms_mm') or rms), None,
+                   reliable=d.get('reliable', True) is not False, quantity=quantity,
+                   floor_mm=float(d.get('floor_mm') or 0.0),
+                   widening=str(d.get('widening') or 'none'),
+                   scale_dof=d.get('scale_dof'),
+                   upper_mm=float(upper) if upper is not None else rms * 1e6,
+                   floor_upper_mm=float(d.get('floor_upper_mm') or 0.0))
 
     def summary(self) -> str:
         if self.method == 'linear':
@@ -179,6 +201,8 @@ class Accuracy:
         out = ''
         if self.floor_mm > 0:
             out += f'; with {self.floor_mm:.3g} mm unexplained by the noise model'
+        if self.floor_upper_mm > self.floor_mm:
+            out += f' (up to {self.floor_upper_mm:.3g} mm in the bound)'
         if self.widening == 'student_t':
             out += (f'; widened x{self.widen_factor:.3g} by Student t: the scale is '
                     f'estimated from {self.scale_dof:.0f} residual degrees of freedom')
@@ -397,16 +421,15 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
         nu = effective_dof(model, q, names, cov, S, A=arows[0]) if len(sig) else math.inf
         boot_dof = math.inf
     fitq = getattr(res, 'fit', None)
-    f = float(fitq.floor_mm) if fitq is not None else 0.0
+    f = float(getattr(fitq, 'floor_point_mm', 0.0) or fitq.floor_mm) if fitq is not None \
+        else 0.0
+    f_up = max(float(getattr(fitq, 'floor_upper_mm', 0.0)), f) if fitq is not None else 0.0
     d = 1 if kind.pairs else kind.k
-    floor_el = math.sqrt(2.0 * d if kind.pairs else d) * f
+    per_el = math.sqrt(2.0 * d if kind.pairs else d)
+    floor_el = per_el * f
     base = np.sqrt(per_pair ** 2 + floor_el ** 2)
     par_rms, base_rms = _rms(per_pair), _rms(base)
-    share = par_rms ** 2 / base_rms ** 2 if base_rms > 0 else 1.0
-    # Satterthwaite: the parameters' part with nu, the floor's with one draw per pose
-    spread = (share ** 2 / nu if math.isfinite(nu) else 0.0) + (1.0 - share) ** 2 / max(
-        len(q), 1)
-    nu_r = 1.0 / spread if spread > 0 else math.inf
+    nu_r = _realised_dof(par_rms, base_rms, nu, len(q))
     scale_dof = (float(fitq.dof) if fitq is not None and fitq.estimated else math.inf)
     den = 1.0 / (1.0 / scale_dof + 1.0 / boot_dof) if (
         math.isfinite(scale_dof) or math.isfinite(boot_dof)) else math.inf
@@ -417,6 +440,11 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
         else:
             widening = 'withheld'
     upper = base_rms * _f_bound(nu_r, den, VERDICT_CONFIDENCE)
+    # the floor at the largest value the residuals allow (its own 95 % bound): the bound
+    # on one calibration's error with it, never below the bound with its point estimate
+    top_rms = math.hypot(par_rms, per_el * f_up)
+    upper = max(upper, top_rms * _f_bound(_realised_dof(par_rms, top_rms, nu, len(q)),
+                                          boot_dof, VERDICT_CONFIDENCE))
     out_el = base * factor
     per_pose = out_el if ij is None else _per_pose(out_el, ij[0], ij[1], len(q))
     return Accuracy(_rms(out_el), float(np.percentile(out_el, 95)) if len(out_el)
@@ -424,7 +452,21 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
                     per_pose, made, failures, reliable, cond if well else None,
                     kind.quantity, par_rms, floor_el, widening, factor,
                     scale_dof if math.isfinite(scale_dof) else None, nu_r,
-                    upper if math.isfinite(upper) else base_rms * 1e6, VERDICT_CONFIDENCE)
+                    upper if math.isfinite(upper) else base_rms * 1e6, VERDICT_CONFIDENCE,
+                    per_el * f_up)
+
+
+def _realised_dof(par_rms: float, total_rms: float, nu: float, poses: int) -> float:
+    """
+    Return the realised RMS error's effective degrees of freedom (Satterthwaite).
+
+    The parameters' part (``par_rms`` of ``total_rms``) with ``nu``, the floor's with one
+    draw per pose.
+    """
+    share = par_rms ** 2 / total_rms ** 2 if total_rms > 0 else 1.0
+    spread = (share ** 2 / nu if math.isfinite(nu) else 0.0) + (1.0 - share) ** 2 / max(
+        poses, 1)
+    return 1.0 / spread if spread > 0 else math.inf
 
 
 def _f_bound(nu: float, den: float, confidence: float) -> float:
@@ -572,73 +614,154 @@ def realised_errors(calibrated: Model, truth: Model, q: np.ndarray,
 
 
 # ----- the verdict ------------------------------------------------------------------------
-MET, NOT_MET, NOT_PROVEN = 'met', 'not met', 'not proven'
+# statuses (INTERFACES.md, fourth round): only verified evidence gives MET
+MET, PREDICTED, NOT_MET, NOT_PROVEN = 'met', 'predicted', 'not_met', 'not_proven'
+VERIFIED, FORECAST = 'verified', 'forecast'
+WORDS = {MET: 'met', PREDICTED: 'predicted to meet, not verified', NOT_MET: 'not met',
+         NOT_PROVEN: 'not proven'}
+
+
+@dataclass
+class Evidence:
+    """
+    Held-out evidence: the realised error on poses the calibration did not use.
+
+    ``realised_mm`` and its one-sided 95 % bound ``upper_mm`` in the accuracy quantity
+    (:func:`rvcal_ros.estimation.verify.evidence`); ``setups`` where the poses were
+    captured; ``sees_all``: False when the poses cannot see what the calibration cannot
+    (a single ball-bar placement verified at that same placement: nothing along its
+    sphere), so that the evidence can refute the forecast but not prove it.
+    """
+
+    poses: int
+    realised_mm: float
+    upper_mm: float
+    setups: list = field(default_factory=list)
+    sees_all: bool = True
+
+    def where(self) -> str:
+        s = [x for x in self.setups if x]
+        return f' at setup {", ".join(s)}' if s else ''
+
+    def to_dict(self) -> dict:
+        return {'poses': int(self.poses), 'realised_mm': _r(self.realised_mm),
+                'upper_mm': _r(self.upper_mm), 'setups': [str(x) for x in self.setups]}
 
 
 @dataclass
 class Verdict:
-    ok: bool
+    ok: bool                            # status MET: verified to meet the target
     target_mm: float
     predicted_mm: float
-    line: str                           # one line for a person
+    line: str                           # one line for a person, led by WORDS[status]
     advice: dict | None = None          # what would help, as data
-    status: str = MET                   # MET | NOT_MET | NOT_PROVEN
-    upper_mm: float | None = None       # the bound judged (None: withheld)
+    status: str = MET                   # MET | PREDICTED | NOT_MET | NOT_PROVEN
+    upper_mm: float | None = None       # the forecast's bound (None: withheld)
+    evidence: Evidence | None = None    # the held-out evidence that decided (None: forecast)
+    blind: dict | None = None           # what a single ball-bar placement cannot see
+
+    @property
+    def claims(self) -> bool:
+        """Tell whether the verdict says the target is met or predicted to be."""
+        return self.status in (MET, PREDICTED)
 
     def to_dict(self) -> dict:
-        out = {'target_mm': _r(self.target_mm), 'met': bool(self.ok), 'status': self.status,
-               'upper_mm': None if self.upper_mm is None else _r(self.upper_mm),
-               'line': self.line}
+        ev = self.evidence
+        out = {'status': self.status, 'evidence': VERIFIED if ev is not None else FORECAST,
+               'target_mm': _r(self.target_mm), 'met': bool(self.ok)}
+        if ev is not None:
+            out.update(ev.to_dict())
+        else:
+            out['upper_mm'] = None if self.upper_mm is None else _r(self.upper_mm)
+        out['predicted_mm'] = _r(self.predicted_mm)
+        out['predicted_upper_mm'] = None if self.upper_mm is None else _r(self.upper_mm)
+        if self.blind:
+            out['blind'] = self.blind
+        out['line'] = self.line
         if self.advice:
             out['advice'] = self.advice
         return out
 
 
 def needs_advice(acc: Accuracy, target_mm: float) -> bool:
-    """Tell whether a verdict against the target would be anything but met."""
+    """Tell whether the forecast against the target would be anything but a claim to meet it."""
     return not (acc.reliable and acc.widening != 'withheld' and acc.upper_mm <= target_mm)
 
 
-def verdict(acc: Accuracy, target_mm: float = DEFAULT_TARGET_MM, advice=None) -> Verdict:
+def verdict(acc: Accuracy, target_mm: float = DEFAULT_TARGET_MM, advice=None,
+            evidence: Evidence | None = None, blind: dict | None = None) -> Verdict:
     """
-    Judge the predicted error against the target, and whether its own uncertainty allows it.
+    Judge a calibration against the target: held-out evidence first, else its forecast.
 
-    Met ("ok") only when the upper bound (:data:`VERDICT_CONFIDENCE`) meets the target;
-    not proven when only the prediction does (or when too few residual degrees of
-    freedom leave the scale unbounded); not met otherwise. When not met or not proven,
-    say what would help. ``advice``: a :class:`rvcal_ros.planning.placements.NextAdvice`
-    (another pose here against another placement), or None.
+    ``evidence`` (:class:`Evidence`, None: none): a realised error above the target is
+    ``not_met`` whatever the forecast says; its 95 % bound within the target is ``met``
+    (only evidence gives met); in between ``not_proven``. Without evidence (or with
+    evidence that cannot see what ``blind`` says a single ball-bar placement cannot),
+    the forecast: its upper bound (:data:`VERDICT_CONFIDENCE`, the unexplained part's
+    own bound included) within the target is ``predicted`` (to meet, not verified); only
+    the prediction within it ``not_proven``; else ``not_met``. When not met or not
+    proven, say what would help. ``advice``: a
+    :class:`rvcal_ros.planning.placements.NextAdvice`, or None.
     """
     if not target_mm > 0:
         raise ValueError('the target accuracy must be positive')
     pred = acc.rms_mm
-    bound = '' if acc.reliable else 'at least '
     what = acc.quantity
     conf = f'{100 * acc.confidence:.0f} %'
     upper = None if acc.widening == 'withheld' else acc.upper_mm
+    blind_note = ''
+    if blind:
+        blind_note = f'; {blind["line"]}'
+    if evidence is not None:
+        ev = evidence
+        said = (f'{ev.poses} held-out pose{"s" if ev.poses != 1 else ""}{ev.where()}: '
+                f'{ev.realised_mm:.3g} mm, {conf} bound {ev.upper_mm:.3g}')
+        if ev.realised_mm > target_mm:
+            return Verdict(False, target_mm, pred,
+                           f'not met (verified on {said}): the realised {what} error is '
+                           f'above the target {target_mm:g} mm whatever the forecast '
+                           f'({pred:.3g} mm predicted)' + blind_note, None, NOT_MET, upper,
+                           ev, blind)
+        if ev.sees_all and ev.upper_mm <= target_mm:
+            return Verdict(True, target_mm, pred,
+                           f'met (verified on {said}) against the target {target_mm:g} mm; '
+                           f'predicted {pred:.3g} mm', None, MET, upper, ev, blind)
+        if ev.sees_all:
+            return Verdict(False, target_mm, pred,
+                           f'not proven (verified on {said}): the realised {what} error is '
+                           f'within the target {target_mm:g} mm but its bound is not: more '
+                           'verify poses narrow it', None, NOT_PROVEN, upper, ev, blind)
+    seen = ''
+    if evidence is not None:         # it refutes nothing, and cannot prove
+        seen = (f'; verify on {evidence.poses} poses{evidence.where()} '
+                f'{evidence.realised_mm:.3g} mm, but they cannot see along the sphere')
+    bound = '' if acc.reliable else 'at least '
     if pred <= target_mm and acc.reliable and upper is not None and upper <= target_mm:
-        return Verdict(True, target_mm, pred,
-                       f'predicted {what} error {pred:.3g} mm RMS meets the target '
-                       f'{target_mm:g} mm ({conf} upper bound {upper:.3g} mm)',
-                       status=MET, upper_mm=upper)
+        return Verdict(False, target_mm, pred,
+                       f'predicted to meet, not verified: predicted {what} error {pred:.3g} '
+                       f'mm RMS meets the target {target_mm:g} mm ({conf} upper bound '
+                       f'{upper:.3g} mm){seen}'
+                       + (blind_note or '; verify captures (role verify) on poses kept out '
+                          'of the fit verify it'), status=PREDICTED, upper_mm=upper,
+                       blind=blind)
     how = 'first order' if acc.method == 'linear' else acc.method
     if pred <= target_mm and acc.reliable:
         status = NOT_PROVEN
         if upper is None:
-            line = (f'predicted {what} error {pred:.3g} mm RMS ({how}) is within the target '
-                    f'{target_mm:g} mm, but not proven: {acc.scale_dof:.1f} residual degrees '
+            line = (f'not proven: predicted {what} error {pred:.3g} mm RMS ({how}) is within '
+                    f'the target {target_mm:g} mm, but {acc.scale_dof:.1f} residual degrees '
                     f'of freedom are too few to bound it')
         else:
             why = (f'the scale is estimated from {acc.scale_dof:.0f} residual degrees of '
                    f'freedom' if acc.scale_dof is not None else
                    'the error of one calibration scatters about the prediction')
-            line = (f'predicted {what} error {pred:.3g} mm RMS ({how}) is within the target '
-                    f'{target_mm:g} mm, but not proven: its {conf} upper bound is '
+            line = (f'not proven: predicted {what} error {pred:.3g} mm RMS ({how}) is within '
+                    f'the target {target_mm:g} mm, but its {conf} upper bound is '
                     f'{upper:.3g} mm ({why})')
     else:
         status = NOT_MET
-        line = (f'predicted {what} error {bound}{pred:.3g} mm RMS ({how}) is worse than '
-                f'the target {target_mm:g} mm')
+        line = (f'not met: predicted {what} error {bound}{pred:.3g} mm RMS ({how}) is worse '
+                f'than the target {target_mm:g} mm')
     floor = acc.floor_mm
     data = None
     if floor >= target_mm:
@@ -647,7 +770,8 @@ def verdict(acc: Accuracy, target_mm: float = DEFAULT_TARGET_MM, advice=None) ->
                  f'exceeds the target; more poses cannot remove it: '
                  + (GROSS_CAUSE if floor >= GROSS_FLOOR_MM else
                     'look for its cause (backlash, compliance, heat) or model it'))
-        return Verdict(False, target_mm, pred, line, None, status, upper)
+        return Verdict(False, target_mm, pred, line + seen + blind_note, None, status, upper,
+                       None, blind)
     if advice is not None and advice.pivot is not None and advice.move:
         p = advice.pivot
         where = f'setup {advice.setup_name} ' if getattr(advice, 'setup_name', '') else ''
@@ -676,7 +800,60 @@ def verdict(acc: Accuracy, target_mm: float = DEFAULT_TARGET_MM, advice=None) ->
                  'poses cannot (rvcal plan --setups N)')
     else:
         line += ': more poses, spread over the range of every joint, help'
-    return Verdict(False, target_mm, pred, line, data, status, upper)
+    return Verdict(False, target_mm, pred, line + seen + blind_note, data, status, upper,
+                   None, blind)
+
+
+def blind_spots(res) -> dict | None:
+    """
+    Say what a single ball-bar placement cannot see; None for any other calibration.
+
+    The bar measures each pose along its own length only: an error of the ball centre
+    tangential to the sphere about the pivot moves no row (the compliance under
+    gravity seen by one placement: realised 0.15-0.22 mm where the residuals said 0.04).
+    The predicted error of the ball relative to the pivot, (G_i - G_pivot) C (..)^T,
+    split along the bar and across it; the directions (base frame, unit) of the mean
+    tangential part's two largest eigenvalues, and their RMS: where a verify placement's
+    bars must point to see it (:func:`rvcal_ros.planning.verify.verify_placement`).
+    """
+    from ..model.kinematics import forward
+    model = res.calibrated
+    kind = measurement_of(model)
+    used = np.asarray(res.used)
+    setups = set() if res.setup is None else set(np.asarray(res.setup)[used].tolist())
+    if kind.name != 'ballbar' or len(setups) > 1 or not len(used):
+        return None
+    names = list(res.ident.estimated)
+    idx = model.layout.indices(names)
+    q = res.poses[used][_spread_subset(len(used))]
+    kin = forward(model, q)
+    G = kin.jacobian(idx)[:, :, idx]
+    piv = model.layout.pivots[0]
+    for c in range(3):                      # relative to the pivot
+        hit = np.nonzero(np.asarray(idx) == piv[c])[0]
+        if len(hit):
+            G[:, c, hit[0]] -= 1.0
+    D = model.vector[piv]
+    u = kin.E - D
+    u = u / np.maximum(np.linalg.norm(u, axis=1), 1e-12)[:, None]
+    S = np.einsum('nap,pq,nbq->nab', G, covariance(res), G)
+    P = np.eye(3)[None] - np.einsum('na,nb->nab', u, u)
+    T = np.einsum('nab,nbc,ncd->nad', P, S, P).mean(axis=0)
+    radial = float(np.sqrt(max(np.mean(np.einsum('na,nab,nb->n', u, S, u)), 0.0)))
+    w, V = np.linalg.eigh(0.5 * (T + T.T))
+    order = np.argsort(w)[::-1][:2]
+    sign = np.sign(V[np.argmax(np.abs(V), axis=0), np.arange(3)])    # largest part > 0
+    dirs = [[_r(x, 4) for x in V[:, k] * sign[k]] for k in order]
+    tang = float(np.sqrt(max(np.trace(T), 0.0)))
+    return {'placements': 1, 'tangential_rms_mm': _r(tang), 'radial_rms_mm': _r(radial),
+            'directions': dirs,
+            'line': (f'one ball-bar placement cannot see along its sphere (predicted '
+                     f'{tang:.3g} mm across the bar, mostly along '
+                     + ' and '.join('(' + ', '.join(f'{x:.2f}' for x in d) + ')'
+                                    for d in dirs)
+                     + f', against {radial:.3g} mm along it; an unmodelled error there no '
+                       'row shows): at best predicted; verify at another placement (rvcal '
+                       'plan --verify)')}
 
 
 def _mm(x: float) -> str:

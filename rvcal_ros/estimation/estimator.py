@@ -32,6 +32,15 @@ than to be too optimistic, as the first makes every figure smaller):
 In the last two cases the figures rest on a scale estimated from dof degrees of
 freedom, which :mod:`.accuracy` widens (Student t) and bounds (chi^2).
 
+**The unexplained part's own uncertainty**, whatever the regime: an unexplained part too
+small to be significant is not zero. Its point estimate ``floor_point_mm`` (the f with
+chi^2 = dof as above, 0 when chi^2 <= dof; the floor itself when ``unexplained``) and
+the largest value the residuals allow, ``floor_upper_mm``: the f at which chi^2 falls
+to the lower 1 - :data:`FLOOR_CONFIDENCE` point of chi^2(dof) (one-sided 95 %). The
+predictions carry the first, their upper bounds the second (:mod:`.accuracy`); the
+fit's weights keep the floor of the ``unexplained`` regime only, so that the calibrated
+values do not move.
+
 **The outlier test's statistics** (:func:`t_to_z`, :func:`f_to_z`): a pose's externally
 studentised residual is Student-t distributed (one row) or F distributed (k rows); it is
 reported as the normal deviate of the same two-sided tail probability, so that one
@@ -56,6 +65,9 @@ GROSS_FLOOR_MM = 20.0
 GROSS_CAUSE = ('the fit and the data disagree grossly: check the units (m or mm, rad or '
                'deg), the columns and the instrument\'s frame, not backlash, compliance or '
                'heat')
+# the one-sided confidence of the unexplained part's upper bound (the largest floor the
+# residuals allow: chi^2 with it at the lower 5 % point of chi^2(dof))
+FLOOR_CONFIDENCE = 0.95
 MIN_SCALE = 1e-3             # a noise model is never scaled below this (weights stay finite)
 CONSISTENT, UNEXPLAINED, PESSIMISTIC = 'consistent', 'unexplained', 'pessimistic'
 
@@ -127,6 +139,10 @@ class NoiseFit:
     floor_mm: float = 0.0            # the unexplained 1-sigma per row (mm)
     lower: float = 0.0               # chi^2/dof of the 0.1 % point
     upper: float = math.inf          # chi^2/dof of the 99 % point
+    # the unexplained part whatever the regime (the predictions carry it): its point
+    # estimate (chi^2 = dof) and its one-sided FLOOR_CONFIDENCE upper bound
+    floor_point_mm: float = 0.0
+    floor_upper_mm: float = 0.0
 
     @property
     def chi2_dof(self) -> float:
@@ -148,7 +164,9 @@ class NoiseFit:
                 'unexplained_rms_mm': _r(self.floor_mm, 5),
                 'dof': _r(self.dof, 3), 'noise_model': self.regime,
                 'chi2_dof_99': _r(self.upper, 4) if math.isfinite(self.upper) else None,
-                'chi2_dof_0_1': _r(self.lower, 4), 'scale': _r(self.scale, 4)}
+                'chi2_dof_0_1': _r(self.lower, 4), 'scale': _r(self.scale, 4),
+                'unexplained_estimate_mm': _r(self.floor_point_mm, 5),
+                'unexplained_upper_mm': _r(self.floor_upper_mm, 5)}
 
     def summary_line(self, quantity: str = 'distance', k: int = 1) -> str | None:
         """Return the summary's line when the noise model does not explain the fit."""
@@ -220,13 +238,25 @@ def noise_fit(model, rows_mm: np.ndarray, dr_dq: np.ndarray, p_eff: float) -> No
     if not dof > 0:
         return out
     c = chi2 / dof
+    C = w.noise_variances()
     if c > upper:
         out.regime = UNEXPLAINED
-        out.floor_mm = solve_floor(rows_mm, w.noise_variances(), dof)
+        out.floor_mm = solve_floor(rows_mm, C, dof)
     elif c < lower:
         out.regime = PESSIMISTIC
         out.scale = max(math.sqrt(c), MIN_SCALE)
+        C = out.scale ** 2 * C
+    # an unexplained part too small to be significant is not zero: its point estimate
+    # and the largest value the residuals allow, whatever the regime
+    out.floor_point_mm = out.floor_mm or solve_floor(rows_mm, C, dof)
+    out.floor_upper_mm = max(solve_floor(rows_mm, C, _chi2_low(dof)), out.floor_point_mm)
     return out
+
+
+@lru_cache(maxsize=256)
+def _chi2_low(dof: float) -> float:
+    """Return chi^2(dof)'s lower 1 - FLOOR_CONFIDENCE point (the floor bound's chi^2)."""
+    return chi2_ppf(1.0 - FLOOR_CONFIDENCE, dof)
 
 
 def t_to_z(t: np.ndarray, nu: float) -> np.ndarray:

@@ -11,7 +11,8 @@ ball-bar's or distance's residual), ``rms_axis_mm`` (a point's RMS per axis of t
 sensor frame, else None), ``max_mm``, ``nominal_rms_mm`` (the same RMS for the nominal
 robot with only the instrument's own parameters fitted on the calibration's poses:
 :func:`rvcal_ros.estimation.calibrate.instrument_baseline`) and ``predicted_rms_mm``
-(the RMS of :func:`rvcal_ros.estimation.accuracy.predicted_residuals` at those poses).
+(the RMS of :func:`rvcal_ros.estimation.accuracy.predicted_residuals` at those poses)
+and ``noise_rms_mm`` (the noise model's part of it: what :func:`evidence` takes out).
 
 ROS-free. The offline ``rvcal verify`` (from a result file, :mod:`rvcal_ros.output.verify`)
 computes the same figures with :func:`figures`.
@@ -25,7 +26,8 @@ import numpy as np
 from .accuracy import predicted_residuals
 from .residual import rows
 
-KEYS = ('poses', 'rms_mm', 'rms_axis_mm', 'max_mm', 'nominal_rms_mm', 'predicted_rms_mm')
+KEYS = ('poses', 'rms_mm', 'rms_axis_mm', 'max_mm', 'nominal_rms_mm', 'predicted_rms_mm',
+        'noise_rms_mm')
 
 
 def _rms(x: np.ndarray) -> float:
@@ -105,10 +107,53 @@ def figures(calibrated, q: np.ndarray, setup=None, values=None, baseline=None,
            'predicted_rms_mm': None}
     if prediction is not None:
         out['predicted_rms_mm'] = _round(_rms(predicted_residuals(prediction, q, setup)))
+        out['noise_rms_mm'] = _round(noise_rms(prediction, q, setup, values))
     if baseline is not None:
         rb = rows(baseline, q, jacobians=False, setup=setup, values=values).r
         out['nominal_rms_mm'] = _round(_rms(np.linalg.norm(rb, axis=1)))
     return out
+
+
+def noise_rms(prediction, q: np.ndarray, setup=None, values=None) -> float:
+    """
+    Return the RMS over poses (mm) of the noise model's part of the rows at poses ``q``.
+
+    The instrument's and the encoders' noise at the calibration's scale (no parameter
+    uncertainty, no unexplained floor): what a measured-minus-model figure holds that is
+    no error of the calibrated arm.
+    """
+    from .residual import Weights
+    model = prediction.calibrated
+    fitq = getattr(prediction, 'fit', None)
+    scale = float(fitq.scale) if fitq is not None else max(float(prediction.sigma_scale),
+                                                           1e-3)
+    r = rows(model, q, columns=(), setup=setup, values=values)
+    w = Weights(model, r.dr_dq, scale=scale)
+    return float(math.sqrt(float(np.mean(np.trace(w.noise_variances(), axis1=1,
+                                                  axis2=2)))))
+
+
+def evidence(figs: dict, quantity: str, setups=(), sees_all: bool = True):
+    """
+    Return the held-out evidence of verify figures (an Evidence), None without poses.
+
+    Like with like: the noise model's part (``noise_rms_mm``) is taken out of the
+    measured-minus-model RMS, leaving the calibrated arm's own error; a distance
+    quantity (between two poses, each with its own error) is sqrt(2) times a pose's.
+    Its one-sided 95 % bound: the mean square over n poses against chi^2(n)'s lower 5 %
+    point (one degree of freedom per pose), the noise then taken out.
+    """
+    from .accuracy import VERDICT_CONFIDENCE, Evidence
+    from .stats import chi2_ppf
+    n = int(figs.get('poses') or 0)
+    if not n or figs.get('rms_mm') is None:
+        return None
+    ms, noise2 = float(figs['rms_mm']) ** 2, float(figs.get('noise_rms_mm') or 0.0) ** 2
+    c = math.sqrt(2.0) if quantity == 'distance' else 1.0
+    top = n * ms / chi2_ppf(1.0 - VERDICT_CONFIDENCE, n)
+    return Evidence(n, c * math.sqrt(max(ms - noise2, 0.0)),
+                    c * math.sqrt(max(top - noise2, 0.0)),
+                    sorted({str(x) for x in setups if x}), sees_all)
 
 
 def verify_line(figures: dict) -> str:

@@ -610,6 +610,12 @@ class Calibrator(Node):
         done = calibrate_live(self.model, poses.session, poses.size,
                               self._measured_part(poses, q, frames), target,
                               self.urdf_template, self._advice_failed)
+        self._publish_calibration(done, poses)
+        return live_answer(done.report, done.skipped, poses.session, self._write(done.text),
+                           done.urdf_note)
+
+    def _publish_calibration(self, done, poses: PoseList) -> None:
+        """Publish a sound calibration (result, URDF, parameters); remember its verdict."""
         if done.urdf_note:
             self.get_logger().warning(done.urdf_note[2:])
         if self._quit.is_set():
@@ -623,16 +629,17 @@ class Calibrator(Node):
             self.display = done.calibrated
             self._drawn += 1                    # redraw the markers with the calibration
         self._wake.set()
+
+    def _write(self, text: str) -> str:
+        """Write the result file; return the answer's '; result PATH' (or why not)."""
         try:
             # the wall clock, as the session folders: the node clock follows /clock
             # under use_sim_time (a result of 1970 after a simulation's 10 s)
-            path = write_result(self.log_dir, self.model.name, done.text, time.time())
-            where = f'; result {path}'
+            path = write_result(self.log_dir, self.model.name, text, time.time())
+            return f'; result {path}'
         except OSError as e:
-            where = f'; result NOT written: {e}'
             self.get_logger().error(f'cannot write the result file: {e}')
-        return live_answer(done.report, done.skipped, poses.session, where,
-                           done.urdf_note)
+            return f'; result NOT written: {e}'
 
     def _measured_part(self, poses: PoseList, q: np.ndarray, frames: list[str]) -> dict:
         """

@@ -236,8 +236,7 @@ def _accuracy_panel(ax, data: dict, target_mm: float | None) -> None:
     line = verdict.get('line')
     if line:
         import textwrap
-        mark = 'ok: ' if verdict.get('met') else 'NOT MET: '
-        title += '\n' + '\n'.join(textwrap.wrap(mark + line, 140))
+        title += '\n' + '\n'.join(textwrap.wrap(line, 140))     # led by its status
     ax.set_title(title, fontsize=8)
 
 

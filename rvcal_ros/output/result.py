@@ -443,14 +443,11 @@ def format_result(result: dict, truth: Model | None = None, verbose: bool = Fals
              + (f', leave-one-out {loo:.4f})' if loo is not None else ')')]
     if isinstance(result.get('accuracy'), dict):
         lines.append(accuracy_line(result['accuracy']))
+    if isinstance(result.get('verdict'), dict) and result['verdict'].get('line'):
+        lines.append(f'verdict: {result["verdict"]["line"]}')    # line 3: in words
     fit_line = _fit_line(result)
     if fit_line:
         lines.append(fit_line)
-    if isinstance(result.get('verdict'), dict) and result['verdict'].get('line'):
-        v = result['verdict']
-        mark = 'ok' if v.get('met') else (
-            'NOT PROVEN' if v.get('status') == 'not proven' else 'NOT MET')
-        lines.append(f'verdict ({mark}): {v["line"]}')
     sel = result.get('selection')
     if isinstance(sel, dict) and sel.get('method') == 'cross-validation':
         ch = sel.get('chosen', {})

@@ -87,21 +87,29 @@ def status_text(model: Model, values: dict, held: list[str],
     Say the live picture: ready or not, one line, and the key/value pairs.
 
     ``values``: :func:`status_values`. ``last``: the last calibration of this very pose
-    list ({'accuracy_mm', 'method', 'met', 'line'}; the verdict's line says what would
-    help): its verdict then decides ``ready``.
+    list ({'accuracy_mm', 'method', 'met', 'status', 'claims', 'verified', 'line'}; the
+    verdict's line says what would help): its verdict then decides ``ready`` (met, or
+    predicted to meet: the message then asks for verify captures; ``verified`` says
+    which).
     """
     n, ready = values['poses'], values['ready']
+    claims = None if last is None else bool(last.get('claims', last['met']))
     if last is not None:
-        ready = ready and bool(last['met'])
+        ready = ready and claims
     of = f' of session {poses.session}' if poses is not None and poses.session else ''
     acc = values.get('accuracy_mm')
-    if ready:
+    if ready and last is not None and last.get('status', 'met') == 'met':
+        message = f'ready, verified: {n} poses{of}; {last["line"]}'
+    elif ready and last is not None:
+        message = (f'ready, not verified: {n} poses{of}; {last["line"]}; capture verify '
+                   'poses: rvcal param set /rvcal/recorder role verify')
+    elif ready:
         message = f'ready: {n} poses{of}, every predicted std below its target' + (
             f', predicted distance error within {target_accuracy:g} mm'
             if target_accuracy is not None else '')
     elif n < values['min_poses']:
         message = f'collecting: {n} poses{of}, at least {values["min_poses"]} needed'
-    elif last is not None and not last['met']:
+    elif last is not None and not claims:
         message = f'calibrated, not ready: {n} poses{of}; {last["line"]}'
     elif target_accuracy is not None and acc is not None and acc > target_accuracy:
         message = (f'collecting: {n} poses{of}, predicted distance error {acc:.3g} mm '
@@ -118,7 +126,8 @@ def status_text(model: Model, values: dict, held: list[str],
                'order, nominal model)'))
     if last is not None:
         kv += [('calibrated_distance_mm', f'{last["accuracy_mm"]:.4g} ({last["method"]})'),
-               ('verdict', last['line'])]
+               ('verdict', last['line']), ('verdict_status', last.get('status', '')),
+               ('verified', 'true' if last.get('verified') else 'false')]
     if poses is not None:
         if poses.skipped:
             message += f'; {len(poses.skipped)} skipped'

@@ -70,6 +70,12 @@ class Verifier:
         digests = poses.get('digests')
         # None: a result written before poses were digested (nothing can be told)
         self.fitted = ({str(d) for d in digests} if isinstance(digests, list) else None)
+        # the forecast and the target the verdict judges the evidence against
+        self.accuracy = data.get('accuracy') if isinstance(data.get('accuracy'), dict) \
+            else None
+        said = data.get('verdict') if isinstance(data.get('verdict'), dict) else {}
+        self.target_mm = said.get('target_mm')
+        self.blind = said.get('blind')
         recs = [data.get('session')] + [p.get('recorder_session') for p in
                                         (data.get('sessions') or []) if isinstance(p, dict)]
         self.recordings = {str(r) for r in recs if isinstance(r, str) and r}
@@ -255,9 +261,37 @@ def verify_document(verifier: Verifier, sessions: list[tuple[str, np.ndarray, ob
     values = None if all(v is None for v in vals) else np.concatenate(vals)
     total = verifier.figures('all', q, setup, values, fitted)
     total.pop('name')
-    return {'rvcal_verify': 1, 'result': verifier.source,
-            'model': verifier.calibrated.name, 'measurement': verifier.kind.name,
-            'sessions': per, 'all': total}
+    out = {'rvcal_verify': 1, 'result': verifier.source,
+           'model': verifier.calibrated.name, 'measurement': verifier.kind.name,
+           'sessions': per, 'all': total}
+    names = verifier.calibrated.setup_names
+    judged = verify_verdict(verifier, total, [] if setup is None else sorted(
+        {names[int(k)] for k in np.unique(setup) if names[int(k)]}))
+    if judged is not None:
+        out['verdict'] = judged.to_dict()
+    return out
+
+
+def verify_verdict(verifier: Verifier, total: dict, setups: list, registered: bool = False):
+    """
+    Return the verdict on the result with these sessions' evidence (None: no forecast).
+
+    The one verdict function (:func:`rvcal_ros.estimation.accuracy.verdict`): the
+    held-out poses decide against the result's target; a single ball-bar placement
+    judged at that same placement (not ``registered`` elsewhere) can refute, not prove.
+    Fitted poses are no evidence.
+    """
+    from ..estimation.accuracy import DEFAULT_TARGET_MM, Accuracy, verdict
+    from ..estimation.verify import evidence
+    if verifier.accuracy is None or total.get('fitted'):
+        return None
+    try:
+        acc = Accuracy.from_dict(verifier.accuracy)
+    except (KeyError, TypeError, ValueError):
+        return None
+    target = float(verifier.target_mm or DEFAULT_TARGET_MM)
+    ev = evidence(total, acc.quantity, setups, sees_all=not verifier.blind or registered)
+    return verdict(acc, target, None, ev, verifier.blind)
 
 
 def format_verify(doc: dict) -> str:
@@ -293,4 +327,6 @@ def format_verify(doc: dict) -> str:
     lines.append(f'  rms: RMS over poses of the {what}; nominal: the robot as drawn with '
                  'the instrument fitted on the calibration\'s poses; predicted: what the '
                  'calibration predicts for these poses')
+    if isinstance(doc.get('verdict'), dict):
+        lines.append(f'verdict: {doc["verdict"]["line"]}')
     return '\n'.join(lines)

@@ -1,0 +1,124 @@
+"""
+Issue 20: evidence decides the verdict; the floor's own bound; a placement's blind spots.
+
+Only held-out evidence gives ``met``; a forecast within the target is ``predicted`` (to
+meet, not verified); a verify above the target is ``not met`` whatever the forecast; the
+unexplained part is carried (its point estimate and its 95 % bound) whatever chi^2 says;
+one ball-bar placement says what it cannot see.
+"""
+from __future__ import annotations
+
+import inspect
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from rvcal_ros.estimation import accuracy as AC
+from rvcal_ros.estimation.calibrate import calibrate
+from rvcal_ros.model import load_model
+from rvcal_ros.pipeline import CalibrationOptions, VerifyPoses, calibrate_session, judge
+from rvcal_ros.simulate import Unmodelled, perturb
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / 'bench'))
+PAPER = ROOT / 'config' / 'rv3aj_paper.yaml'
+
+
+def _point(n=40, seed=1, un=None):
+    from bench_honesty import Holds, instruments
+    model, _ = instruments()['point']
+    sim = Holds(model, n, seed, perturb(model, np.random.default_rng(seed)),
+                un or Unmodelled())
+    return model, sim
+
+
+def test_a_floor_too_small_to_be_significant_is_carried_with_its_bound():
+    """chi^2 under its 99 % point: the floor estimate in the prediction, its bound above."""
+    model, sim = _point(un=Unmodelled(compliance=0.0005), seed=0)
+    res = calibrate(model, sim.q, values=sim.values)
+    fit = res.fit
+    assert fit.regime == 'consistent' and fit.floor_mm == 0.0
+    assert 0.0 < fit.floor_point_mm < fit.floor_upper_mm
+    d = fit.to_dict()
+    assert d['unexplained_upper_mm'] > d['unexplained_estimate_mm'] > 0
+    acc = AC.predict_accuracy(res, method='linear')
+    el = np.sqrt(3.0)
+    assert acc.floor_mm == np.float64(el * fit.floor_point_mm) or \
+        abs(acc.floor_mm - el * fit.floor_point_mm) < 1e-12
+    assert abs(acc.rms_mm - np.hypot(acc.parameters_rms_mm, acc.floor_mm)) < 1e-9
+    assert acc.upper_mm >= np.hypot(acc.parameters_rms_mm, el * fit.floor_upper_mm)
+    assert acc.to_dict()['floor_upper_mm'] > 0
+
+
+def test_a_forecast_alone_is_at_best_predicted_and_evidence_decides():
+    acc = AC.Accuracy(0.03, 0.04, 40, 40, 'linear', 0.03, None, quantity='position',
+                      upper_mm=0.05)
+    v = AC.verdict(acc, 0.1)
+    assert v.status == 'predicted' and not v.ok and v.claims
+    assert v.line.startswith('predicted to meet, not verified')
+    assert v.to_dict()['evidence'] == 'forecast'
+    bad = AC.verdict(acc, 0.1, evidence=AC.Evidence(5, 0.13, 0.2, ['B']))
+    assert bad.status == 'not_met' and not bad.claims and bad.line.startswith('not met')
+    good = AC.verdict(acc, 0.1, evidence=AC.Evidence(30, 0.04, 0.06, ['B']))
+    assert good.status == 'met' and good.ok
+    assert good.line.startswith('met (verified on 30 held-out poses at setup B: 0.04 mm, '
+                                '95 % bound 0.06)')
+    d = good.to_dict()
+    assert d['evidence'] == 'verified' and d['poses'] == 30 and d['setups'] == ['B']
+    assert d['realised_mm'] == 0.04 and d['upper_mm'] == 0.06
+    wide = AC.verdict(acc, 0.1, evidence=AC.Evidence(3, 0.08, 0.3, []))
+    assert wide.status == 'not_proven' and wide.line.startswith('not proven')
+
+
+def test_verify_captures_above_the_target_say_not_met_whatever_the_forecast():
+    """The demo's point case: forecast ok, 5 verify poses realised 0.10 mm: not met."""
+    model, sim = _point(n=45, seed=3, un=Unmodelled(compliance=0.002))
+    from rvcal_ros.pipeline import CalibrationPoses, PoseListing
+    fit, ver = slice(0, 40), slice(40, 45)
+    poses = CalibrationPoses(sim.q[fit], None, sim.values[fit],
+                             PoseListing(list(range(40)), 45),
+                             VerifyPoses(sim.q[ver], [None] * 5, sim.values[ver],
+                                         list(range(40, 45))))
+    opts = CalibrationOptions(advice=False, target_accuracy=0.1)
+    report = calibrate_session(poses, model, opts)
+    v = report.verdict
+    figs = report.verify
+    assert figs['noise_rms_mm'] > 0 and v.evidence is not None
+    assert v.evidence.poses == 5
+    # like with like: the noise model's part taken out of measured-minus-model
+    assert v.evidence.realised_mm < figs['rms_mm']
+    if v.evidence.realised_mm > 0.1:
+        assert v.status == 'not_met'
+    d = report.result()['verdict']
+    assert d['evidence'] == 'verified' and d['poses'] == 5
+    # a target the verify far exceeds: not met, though the forecast alone meets a looser
+    loose = judge(report.fit, report.accuracy, v.evidence.realised_mm * 0.5, None, figs)
+    assert loose.status == 'not_met'
+
+
+def test_one_ball_bar_placement_says_what_it_cannot_see():
+    model = load_model(PAPER)
+    from bench_honesty import Holds
+    sim = Holds(model, 40, 0, perturb(model, np.random.default_rng(0)), Unmodelled())
+    res = calibrate(model, sim.q)
+    acc = AC.predict_accuracy(res, method='linear')
+    blind = AC.blind_spots(res)
+    assert blind is not None and len(blind['directions']) == 2
+    assert blind['tangential_rms_mm'] > 0 and 'cannot see along its sphere' in blind['line']
+    v = judge(res, acc, 10.0)
+    assert v.status == 'predicted' and v.to_dict()['blind'] == blind
+    # verify poses at the same placement can refute, never prove
+    figs = {'poses': 20, 'rms_mm': 0.001, 'noise_rms_mm': 0.0}
+    same = judge(res, acc, 10.0, None, figs)
+    assert same.status == 'predicted' and not same.ok
+    refuted = judge(res, acc, 1e-4, None, {'poses': 20, 'rms_mm': 0.05, 'noise_rms_mm': 0.0})
+    assert refuted.status == 'not_met'
+
+
+def test_the_cli_and_node_calibrate_paths_are_short():
+    from rvcal_ros.cli import cmd_calibrate
+    from rvcal_ros.nodes.calibrator import Calibrator
+    for f in (cmd_calibrate, Calibrator._calibrate):
+        lines = [ln for ln in inspect.getsource(f).splitlines() if ln.strip()]
+        assert len(lines) <= 30, (f.__name__, len(lines))
