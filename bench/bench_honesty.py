@@ -1,12 +1,14 @@
 """
 Judge the prediction against simulated truths, with and without unmodelled errors.
 
-Run by hand: .venv/bin/python bench/bench_honesty.py [--sessions 100] [--cells a,b]
+Run by hand: .venv/bin/python bench/bench_honesty.py [--sessions 20] [--instruments a,b]
 
-For every instrument (fixed ball-bar, distance with three stations that each measure
-every pose, point on the paper robot and on the 6-axis arm) and every kind of error the
-truth may have beyond its parameters (none; gear backlash 0.05 deg; joint compliance
-under gravity; a bent link of 0.05 deg: :class:`rvcal_ros.simulate.Unmodelled`),
+For every instrument (fixed ball-bar at one placement and at three, distance from one
+station and from three that each measure every pose, point on the paper robot; point6
+on the 6-axis arm when asked) and every kind of error the truth may have beyond its
+parameters (none; joint compliance under gravity, small (chi^2 looks clean) and large;
+gear backlash 0.01 and 0.05 deg; a bent link of 0.05 deg:
+:class:`rvcal_ros.simulate.Unmodelled`),
 ``--sessions`` sessions, each of a new true robot (new poses, noise and errors):
 calibrate, predict the accuracy (the product's ``auto`` method) and compare with the
 realised error of the same quantity against the truth, over the captured poses and over
@@ -14,8 +16,10 @@ realised error of the same quantity against the truth, over the captured poses a
 goodness of fit (how often the noise model was found not to explain the residuals, the
 median floor), realised / predicted (the root of the mean squared realised error over
 the mean squared prediction), how often the realised error stays below the verdict's
-upper bound, and the verdicts against the target (0.1 mm): how many say "ok" and how
-many of those realise more.
+upper bound, and the verdicts against the target (0.1 mm) by the product's verdict
+(:func:`rvcal_ros.pipeline.judge`, forecast only: no verify poses): how many claim the
+target (met, or predicted to meet) and how many of those realise more on the captured
+or the fresh poses (a false "ok").
 
 Then the few-pose cells: the paper robot with 15 poses, the cases of issue 12 (seeds
 0-9 and 100 sessions), clean and with each unmodelled error: no "ok" verdict whose
@@ -39,25 +43,31 @@ sys.path.insert(0, str(ROOT / 'bench'))
 
 from bench_measure import distance_model, point_model  # noqa: E402
 from rvcal_ros.errors import RvcalError  # noqa: E402
-from rvcal_ros.estimation.accuracy import predict_accuracy, realised_errors, verdict  # noqa: E402
+from rvcal_ros.estimation.accuracy import predict_accuracy, realised_errors  # noqa: E402
 from rvcal_ros.estimation.calibrate import calibrate  # noqa: E402
 from rvcal_ros.model import load_model  # noqa: E402
+from rvcal_ros.pipeline import judge  # noqa: E402
 from rvcal_ros.simulate import Unmodelled, hold_captures, perturb, simulate_session  # noqa: E402
 
 CONFIG = ROOT / 'config'
 TARGET_MM = 0.1
 ERRORS = {
     'none': Unmodelled(),
-    'backlash': Unmodelled(backlash_deg=0.05),
+    'compliance small': Unmodelled(compliance=0.0005),     # chi^2 looks clean
     'compliance': Unmodelled(compliance=0.002),
+    'backlash 0.01': Unmodelled(backlash_deg=0.01),
+    'backlash': Unmodelled(backlash_deg=0.05),
     'bent link': Unmodelled(bent_link_deg=0.05),
 }
+FRESH = 30                  # fresh poses of the same arm per session
 
 
 def instruments():
     paper = load_model(CONFIG / 'rv3aj_paper.yaml')
     return {
         'ballbar': (paper, 50),
+        'ballbar3': (load_model(CONFIG / 'rv3aj_paper_cells.yaml'), 20),
+        'distance1': (distance_model([('A', (417.0, 0.0, 30.0), 300.0)]), 40),
         'distance3': (distance_model([('A', (417.0, 0.0, 30.0), 300.0),
                                       ('B', (100.0, 350.0, 250.0), 300.0),
                                       ('C', (150.0, -300.0, -50.0), 300.0)]), 30),
@@ -77,9 +87,16 @@ class Holds:
 
     def __init__(self, model, n_poses: int, seed: int, truth, un: Unmodelled):
         from rvcal_ros.measurement import measurement_of
+        own = measurement_of(model).name == 'ballbar' and model.n_setups > 1
         sim = simulate_session(model, n_poses, seed=seed, truth=truth, rate_hz=50,
-                               hold_s=1.0, unmodelled=un, setups=[0])
+                               hold_s=1.0, unmodelled=un, setups=None if own else [0])
         self.truth = sim.truth
+        if own:             # a ball-bar at each placement: its own poses there
+            self.setup, self.q = sim.hold_setup, hold_captures(sim)
+            self.reported = self.poses = sim.reported_poses
+            self.true = self.true_poses = sim.true_poses
+            self.values = None
+            return
         k = model.n_setups
         # a distance instrument with several stations measures every pose from each
         # (multilateration): the holds repeated per station, each station's readings
@@ -110,13 +127,13 @@ def session(model, n_poses: int, seed: int, un: Unmodelled) -> dict | None:
     took = time.perf_counter() - t0
     u = np.asarray(res.used)
     real = _rms(realised_errors(res.calibrated, sim.truth, sim.reported[u], sim.true[u]))
-    fresh = simulate_session(model, 30, seed=seed + 100000, truth=truth, rate_hz=50,
+    fresh = simulate_session(model, FRESH, seed=seed + 100000, truth=truth, rate_hz=50,
                              hold_s=1.0, unmodelled=un, setups=[0])
     acc_f = predict_accuracy(res, q_eval=fresh.reported_poses, rng=np.random.default_rng(seed))
     real_f = _rms(realised_errors(res.calibrated, fresh.truth, fresh.reported_poses,
                                   fresh.true_poses))
-    v = verdict(acc, TARGET_MM)
-    return {'regime': res.fit.regime, 'floor': res.fit.floor_mm, 'pred': acc.rms_mm,
+    v = judge(res, acc, TARGET_MM)
+    return {'regime': res.fit.regime, 'floor': res.fit.floor_point_mm, 'pred': acc.rms_mm,
             'upper': acc.upper_mm, 'real': real, 'pred_f': acc_f.rms_mm,
             'upper_f': acc_f.upper_mm, 'real_f': real_f, 'status': v.status,
             'rejected': len(res.rejected), 'method': acc.method, 'time': took}
@@ -144,9 +161,11 @@ def cell(label: str, model, n_poses: int, un: Unmodelled, seeds) -> dict:
         'within_upper_fresh': float(np.mean(real_f <= col('upper_f'))),
         'real_mm': _rms(real), 'pred_mm': _rms(pred), 'real_fresh_mm': _rms(real_f),
         'pred_fresh_mm': _rms(pred_f),
-        'ok': sum(r['status'] == 'met' for r in ok),
-        'not_proven': sum(r['status'] == 'not proven' for r in ok),
-        'ok_but_worse': sum(r['status'] == 'met' and r['real'] > TARGET_MM for r in ok),
+        'ok': sum(r['status'] in ('met', 'predicted') for r in ok),
+        'not_proven': sum(r['status'] == 'not_proven' for r in ok),
+        # a false ok: met or predicted to meet while realised (captured or fresh) above
+        'ok_but_worse': sum(r['status'] in ('met', 'predicted') and max(
+            r['real'], r['real_f']) > TARGET_MM for r in ok),
         'rejected_poses': int(sum(r['rejected'] for r in ok)),
         'bootstrap': sum(r['method'] == 'bootstrap' for r in ok),
         'time_ms': 1e3 * float(np.median(col('time'))),
@@ -157,7 +176,8 @@ def cell(label: str, model, n_poses: int, un: Unmodelled, seeds) -> dict:
           f'{out["ratio_fresh"]:.3f} fresh (median {out["median_ratio"]:.3f}; realised '
           f'{out["real_mm"]:.4f}/{out["real_fresh_mm"]:.4f} mm); within the upper bound '
           f'{100 * out["within_upper"]:.0f} %/{100 * out["within_upper_fresh"]:.0f} %; '
-          f'verdicts ok {out["ok"]}, not proven {out["not_proven"]}, ok but realised > '
+          f'verdicts met/predicted {out["ok"]}, not proven {out["not_proven"]}, false ok '
+          f'(met/predicted, realised > '
           f'{TARGET_MM:g} mm: {out["ok_but_worse"]}; {out["rejected_poses"]} poses rejected, '
           f'bootstrap {out["bootstrap"]}; calibrate + predict {out["time_ms"]:.0f} ms',
           flush=True)
@@ -166,8 +186,9 @@ def cell(label: str, model, n_poses: int, un: Unmodelled, seeds) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    ap.add_argument('--sessions', type=int, default=100)
-    ap.add_argument('--instruments', default='ballbar,distance3,point,point6')
+    ap.add_argument('--sessions', type=int, default=20,
+                    help='sessions per cell (2-3 for a quick check)')
+    ap.add_argument('--instruments', default='ballbar,ballbar3,distance1,distance3,point')
     ap.add_argument('--errors', default=','.join(ERRORS))
     ap.add_argument('--no-few', action='store_true', help='skip the 15-pose cells')
     ap.add_argument('--only-few', action='store_true', help='only the 15-pose cells')
@@ -181,7 +202,8 @@ def main(argv=None) -> int:
         for name in args.instruments.split(','):
             model, n = inst[name]
             for e in errors:
-                cell(f'{name} x {n}{" x 3 stations" if model.n_setups > 1 else ""}, {e}',
+                many = (' x 3 placements' if name.startswith('ballbar') else ' x 3 stations')
+                cell(f'{name} x {n}{many if model.n_setups > 1 else ""}, {e}',
                      model, n, ERRORS[e], seeds)
     if not args.no_few:
         paper = load_model(CONFIG / 'rv3aj_paper.yaml')
