@@ -133,9 +133,16 @@ def session(model, n_poses: int, seed: int, un: Unmodelled) -> dict | None:
     real_f = _rms(realised_errors(res.calibrated, fresh.truth, fresh.reported_poses,
                                   fresh.true_poses))
     v = judge(res, acc, TARGET_MM)
+    # the fresh poses as verify captures (measured, kept out of the fit): evidence first
+    from rvcal_ros.estimation.verify import held_out
+    figs = held_out(res, hold_captures(fresh), values=fresh.values, setup=(
+        None if model.n_setups == 1 else np.zeros(len(fresh.holds), dtype=int)))
+    ev = judge(res, acc, TARGET_MM, None, figs, [model.setup_names[0]])
     return {'regime': res.fit.regime, 'floor': res.fit.floor_point_mm, 'pred': acc.rms_mm,
             'upper': acc.upper_mm, 'real': real, 'pred_f': acc_f.rms_mm,
             'upper_f': acc_f.upper_mm, 'real_f': real_f, 'status': v.status,
+            'verified': ev.status, 'ev_upper': (ev.evidence.upper_mm if ev.evidence
+                                                 else math.nan),
             'rejected': len(res.rejected), 'method': acc.method, 'time': took}
 
 
@@ -166,6 +173,11 @@ def cell(label: str, model, n_poses: int, un: Unmodelled, seeds) -> dict:
         # a false ok: met or predicted to meet while realised (captured or fresh) above
         'ok_but_worse': sum(r['status'] in ('met', 'predicted') and max(
             r['real'], r['real_f']) > TARGET_MM for r in ok),
+        # with the fresh poses as verify captures: met only on evidence
+        'met': sum(r['verified'] == 'met' for r in ok),
+        'met_but_worse': sum(r['verified'] == 'met' and r['real_f'] > TARGET_MM for r in ok),
+        'verify_not_met': sum(r['verified'] == 'not_met' for r in ok),
+        'within_verify_upper': float(np.mean(col('real_f') <= col('ev_upper'))),
         'rejected_poses': int(sum(r['rejected'] for r in ok)),
         'bootstrap': sum(r['method'] == 'bootstrap' for r in ok),
         'time_ms': 1e3 * float(np.median(col('time'))),
@@ -178,7 +190,10 @@ def cell(label: str, model, n_poses: int, un: Unmodelled, seeds) -> dict:
           f'{100 * out["within_upper"]:.0f} %/{100 * out["within_upper_fresh"]:.0f} %; '
           f'verdicts met/predicted {out["ok"]}, not proven {out["not_proven"]}, false ok '
           f'(met/predicted, realised > '
-          f'{TARGET_MM:g} mm: {out["ok_but_worse"]}; {out["rejected_poses"]} poses rejected, '
+          f'{TARGET_MM:g} mm): {out["ok_but_worse"]}; with {FRESH} verify poses: met '
+          f'{out["met"]}, met but realised above {out["met_but_worse"]}, not met '
+          f'{out["verify_not_met"]}, verify bound held {100 * out["within_verify_upper"]:.0f} '
+          f'%; {out["rejected_poses"]} poses rejected, '
           f'bootstrap {out["bootstrap"]}; calibrate + predict {out["time_ms"]:.0f} ms',
           flush=True)
     return out
