@@ -122,3 +122,32 @@ def test_the_cli_and_node_calibrate_paths_are_short():
     for f in (cmd_calibrate, Calibrator._calibrate):
         lines = [ln for ln in inspect.getsource(f).splitlines() if ln.strip()]
         assert len(lines) <= 30, (f.__name__, len(lines))
+
+
+def test_plan_verify_proposes_a_placement_that_sees_across_the_bar(tmp_path, capsys):
+    from rvcal_ros.cli import main as cli_main
+    from rvcal_ros.planning.verify import seen_share
+    from rvcal_ros.planning.posefiles import read_pose_set
+    from rvcal_ros.output.result import result_models
+    import yaml
+    s, r, v = tmp_path / 's', tmp_path / 'r.yaml', tmp_path / 'v.yaml'
+    assert cli_main(['simulate', '--model', str(PAPER), '--out', str(s), '--poses', '30',
+                     '--seed', '2']) == 0
+    assert cli_main(['calibrate', str(s), '--model', str(PAPER), '--out', str(r)]) == 0
+    data = yaml.safe_load(r.read_text())
+    assert data['verdict']['status'] in ('predicted', 'not_proven', 'not_met')
+    dirs = data['verdict']['blind']['directions']
+    capsys.readouterr()
+    assert cli_main(['plan', '--model', str(r), '--verify', '--out', str(v), '--poses',
+                     '8']) == 0
+    out = capsys.readouterr().out
+    assert out.startswith('verify placement: the pivot at (')
+    cal, _ = result_models(data)
+    q = read_pose_set(v, cal)
+    assert len(q) == 8
+    # the verify placement's bars measure along what one placement cannot see
+    import re
+    piv = [float(x) for x in re.search(r'pivot at \(([^)]*)\)', out).group(1).split(',')]
+    assert np.mean(seen_share(cal, q, piv, dirs)) > 0.6
+    # not a single ball-bar placement's result: refused in one line, exit 2
+    assert cli_main(['plan', '--model', str(PAPER), '--verify', '--out', str(v)]) == 2

@@ -232,6 +232,8 @@ def plan_handler(args) -> int:
                   figures=('--plot',))
     model = load_model(args.model)
     rng = np.random.default_rng(args.seed)
+    if args.verify:
+        return _plan_verify(args, model, rng)
     if args.setups is not None:
         if args.next:
             raise PlanInputError('--setups and --next are separate questions: give one')
@@ -303,6 +305,44 @@ def plan_handler(args) -> int:
 
 
 # ----- rvcal report -------------------------------------------------------------------------
+def _plan_verify(args, model, rng) -> int:
+    """Propose a verify placement and poses that see what one ball-bar placement cannot."""
+    from ..planning.verify import verify_placement
+    from ..yamlfile import load_yaml
+    if args.setups is not None or args.next:
+        raise PlanInputError('--verify is a question of its own: without --setups or --next')
+    if not args.out:
+        raise PlanInputError('--verify needs --out POSES.yaml (the verify poses)')
+    data = load_yaml(open(args.model).read())
+    verdict = data.get('verdict') if isinstance(data, dict) else None
+    blind = verdict.get('blind') if isinstance(verdict, dict) else None
+    if not isinstance(blind, dict) or not blind.get('directions'):
+        raise PlanInputError(f'{args.model}: not the result of a single ball-bar placement '
+                             '(its verdict names no directions it cannot see): any poses '
+                             'kept out of the fit verify it (recorder role verify)')
+    k = args.poses if args.poses is not None else 20
+    if k < 1:
+        raise PlanInputError('--poses must be at least 1')
+    pivots = load_holes(args.pivots_file) if args.pivots_file else (
+        parse_region(args.pivot_region) if args.pivot_region else None)
+    if isinstance(pivots, tuple):
+        from ..planning.grid import pivot_grid
+        pivots = pivot_grid(pivots)
+    try:
+        plan_ = verify_placement(model, blind['directions'], k, rng, pivots)
+    except ValueError as e:
+        raise PlanInputError(str(e)) from None
+    posefiles.write_pose_set(args.out, model, plan_.q)
+    p = plan_.pivot
+    print(f'verify placement: the pivot at ({p[0]:.0f}, {p[1]:.0f}, {p[2]:.0f}) mm, bar '
+          f'{plan_.bar:g} mm; {len(plan_.q)} poses written to {args.out}: their bars carry '
+          f'{100 * plan_.seen:.0f} % of the directions one placement cannot see '
+          + ', '.join('(' + ', '.join(f'{x:.2f}' for x in d) + ')' for d in blind['directions'])
+          + '; capture them as verify captures there (rvcal param set /rvcal/recorder role '
+          'verify), judged re-registered to that pivot')
+    return 0
+
+
 def _targets(text):
     if text is None:
         return None
@@ -389,6 +429,10 @@ def register(subparsers) -> None:
                    help='with --setups: each setup\'s poses, setup name -> list of '
                         '{joint: deg}')
     p.add_argument('--seed', type=int, default=0, help='random seed (default 0)')
+    p.add_argument('--verify', action='store_true',
+                   help='with --model RESULT.yaml of one ball-bar placement and --out '
+                   'POSES.yaml: a verify placement (pivot) and --poses N (default 20) poses '
+                   'whose bars see what that placement cannot (across its bar)')
     p.set_defaults(func=plan_handler)
 
     r = subparsers.add_parser('report', help='figure of a calibration result',

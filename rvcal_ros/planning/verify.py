@@ -1,0 +1,85 @@
+"""
+A verify placement for a single ball-bar placement: poses that see what it cannot.
+
+One placement's bar measures each pose along its own length only, so the calibrated
+ball centre's error across the bar (tangential to the sphere about the pivot) is seen by
+no row: :func:`rvcal_ros.estimation.accuracy.blind_spots` names the directions (base
+frame) where that error mostly lies. A verify placement sees them when its bars point
+along them: of the candidate pivots (the default grid about the calibration's pivot, or
+the caller's), with the calibration's bar, the one whose reachable poses' bar directions
+u carry the most of those directions (the mean of sum_d (u . d)^2), and its k poses that
+carry the most, spread (no two closer than a tenth of the sample's joint spread).
+
+``rvcal plan --verify RESULT.yaml`` writes them; their captures (recorder role
+``verify`` at that placement) are evidence the verdict takes only re-registered to the
+new pivot (the calibration's pivot is not that placement's).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model import Model
+from ..model.kinematics import forward
+
+
+@dataclass
+class VerifyPlan:
+    """The proposed verify placement and its poses."""
+
+    pivot: np.ndarray           # (3,) mm, base frame
+    bar: float                  # mm
+    q: np.ndarray               # (k, J) q units
+    seen: float                 # mean over the poses of sum_d (u . d)^2, in [0, 1]
+    here: float                 # the same for the calibration's own poses (what it saw)
+
+
+def seen_share(model: Model, q: np.ndarray, pivot: np.ndarray, directions) -> np.ndarray:
+    """Return per pose sum_d (u . d)^2: how much of ``directions`` its bar measures."""
+    D = np.atleast_2d(np.asarray(directions, dtype=float))
+    D = D / np.linalg.norm(D, axis=1, keepdims=True)
+    u = forward(model, q, jacobians=False).E - np.asarray(pivot, dtype=float)
+    u = u / np.maximum(np.linalg.norm(u, axis=1), 1e-12)[:, None]
+    return np.sum((u @ D.T) ** 2, axis=1)
+
+
+def verify_placement(model: Model, directions, k: int, rng: np.random.Generator,
+                     pivots: np.ndarray | None = None, samples: int = 300,
+                     q_fitted: np.ndarray | None = None) -> VerifyPlan:
+    """
+    Return the verify placement whose poses see ``directions`` most, and its ``k`` poses.
+
+    ``model`` a single-placement ball-bar model (the calibrated one); ``pivots`` (P, 3)
+    the candidates (default: :func:`~.placements.default_region`'s grid); ValueError
+    when no candidate reaches ``k`` poses.
+    """
+    from .placements import candidates, default_region
+    from .grid import pivot_grid
+    if pivots is None:
+        pivots = pivot_grid(default_region(model))
+    bar = float(model.bar_of(0))
+    cands = [c for c in candidates(model, pivots, {'': bar}, samples, rng, min_poses=k)
+             if len(c.q) >= k]
+    if not cands:
+        raise ValueError(f'no candidate placement reaches {k} poses with the bar {bar:g} mm')
+    scored = [(float(np.mean(seen_share(model, c.q, c.pivot, directions))), c)
+              for c in cands]
+    best, cand = max(scored, key=lambda t: t[0])
+    share = seen_share(model, cand.q, cand.pivot, directions)
+    spread = 0.1 * float(np.linalg.norm(np.ptp(cand.q, axis=0)))
+    chosen: list[int] = []
+    for i in np.argsort(share)[::-1]:
+        if all(np.linalg.norm(cand.q[i] - cand.q[j]) > spread for j in chosen):
+            chosen.append(int(i))
+        if len(chosen) == k:
+            break
+    for i in np.argsort(share)[::-1]:           # too few spread ones: the best of the rest
+        if len(chosen) == k:
+            break
+        if int(i) not in chosen:
+            chosen.append(int(i))
+    here = (float(np.mean(seen_share(model, q_fitted, model.pivot_of(0), directions)))
+            if q_fitted is not None and len(q_fitted) else float('nan'))
+    return VerifyPlan(np.asarray(cand.pivot, dtype=float), bar, cand.q[chosen],
+                      float(np.mean(share[chosen])), here)
