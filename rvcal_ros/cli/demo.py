@@ -509,6 +509,7 @@ def cmd_demo(args) -> int:
         if ver.get('poses') != verify:
             raise DemoFailure(f'the calibration reported {ver.get("poses")} verify poses, '
                               f'{verify} were captured')
+    _verify_proposal(result)
     urdf_ok = True
     if model.convention == 'urdf':
         urdf_ok = _urdf_check(model, result, session, out, truth)
@@ -522,6 +523,34 @@ def cmd_demo(args) -> int:
               file=sys.stderr)
         return 1
     return 1 if problems or not urdf_ok else 0
+
+
+def _verify_proposal(result: dict) -> None:
+    """
+    Say where to verify a single ball-bar placement (what ``rvcal plan --verify`` proposes).
+
+    Its verify captures at its own placement could refute its forecast, never prove it:
+    the verdict stays "predicted to meet, not verified" until poses at another placement
+    (re-registered to its pivot) or another instrument judge it.
+    """
+    blind = (result.get('verdict') or {}).get('blind')
+    if not isinstance(blind, dict) or not blind.get('directions'):
+        return
+    import numpy as np
+    from ..output.result import result_models
+    from ..planning.verify import verify_placement
+    cal, _ = result_models(result)
+    try:
+        plan = verify_placement(cal, blind['directions'], VERIFY_POSES * 4,
+                                np.random.default_rng(0))
+    except ValueError as e:
+        print(f'verify: {e}')
+        return
+    p = plan.pivot
+    print(f'verify: one ball-bar placement cannot see along its sphere; verify captures at '
+          f'the pivot ({p[0]:.0f}, {p[1]:.0f}, {p[2]:.0f}) mm see {100 * plan.seen:.0f} % of '
+          f'it (rvcal plan --model RESULT.yaml --verify --out POSES.yaml writes '
+          f'{len(plan.q)} poses there)')
 
 
 def _placements_check(model, session: Path, truth) -> None:
