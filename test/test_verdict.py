@@ -151,3 +151,27 @@ def test_plan_verify_proposes_a_placement_that_sees_across_the_bar(tmp_path, cap
     assert np.mean(seen_share(cal, q, piv, dirs)) > 0.6
     # not a single ball-bar placement's result: refused in one line, exit 2
     assert cli_main(['plan', '--model', str(PAPER), '--verify', '--out', str(v)]) == 2
+
+
+def test_rvcal_verify_uses_the_same_verdict(tmp_path):
+    """VERIFY.yaml's verdict: the sessions' evidence against the result's target."""
+    from instrument_helpers import instrument_model
+    from rvcal_ros.output.verify import Verifier, format_verify, verify_document
+    from rvcal_ros.pipeline import CalibrationPoses, PoseListing
+    from rvcal_ros.simulate import simulate_session
+    model = load_model(instrument_model(tmp_path, 'point', sigma_mm=0.02))
+    sim = simulate_session(model, 60, seed=5, rate_hz=20.0, hold_s=0.5)
+    q, V = sim.hold_means(), sim.values
+    poses = CalibrationPoses(q[:30], None, V[:30], PoseListing(list(range(30)), 30))
+    data = calibrate_session(poses, model, CalibrationOptions(advice=False)).result()
+    assert data['verdict']['evidence'] == 'forecast'
+    # a verify session that disagrees by 0.3 mm per axis (an instrument moved): not met
+    for shift, status in ((0.0, 'met'), (0.3, 'not_met')):
+        data['verdict']['target_mm'] = 0.2
+        doc = verify_document(Verifier(data, 'r.yaml'),
+                              [('s2', q[30:], None, V[30:] + shift)])
+        v = doc['verdict']
+        assert v['status'] == status and v['evidence'] == 'verified', v
+        assert v['poses'] == 30 and v['upper_mm'] > 0 and v['upper_mm'] >= v['realised_mm']
+        assert doc['all']['noise_rms_mm'] > 0
+        assert format_verify(doc).splitlines()[-1].startswith(f'verdict: {status[:3]}')
