@@ -362,6 +362,16 @@ def test_the_calibrator_fits_the_measured_captures_and_reports_the_verify_ones(r
     assert float(st['verify.rms_mm']) == pytest.approx(ver['rms_mm'])
     assert float(st['verify.predicted_rms_mm']) == pytest.approx(ver['predicted_rms_mm'])
     assert 'verify: 5 poses kept out of the fit' in st['message']
+    # issue 20: the verify captures decide the verdict, live as offline (the same function)
+    v = data['verdict']
+    assert v['evidence'] == 'verified' and v['poses'] == 5, v
+    from rvcal_ros.estimation.accuracy import predict_accuracy
+    from rvcal_ros.pipeline import judge
+    acc = predict_accuracy(res, rng=np.random.default_rng(0))
+    want = judge(res, acc, v['target_mm'], None, held_out(res, q[~fit], values=V[~fit]))
+    assert v['status'] == want.status and v['realised_mm'] == pytest.approx(
+        want.evidence.realised_mm, abs=1e-4)
+    assert st['verdict_status'] == v['status'] and st['verified'] == 'true'
 
 
 # ============================================================================ session log
