@@ -175,8 +175,8 @@ def result_to_dict(res: CalibrationResult, q: np.ndarray | None = None, poses=No
             acc['per_pose_mm'] = [_f(x, 5) for x in accuracy.per_pose_mm]
         out['accuracy'] = acc
         if verdict is None and target_accuracy is not None:
-            from ..estimation.accuracy import verdict as judge
-            verdict = judge(accuracy, target_accuracy)
+            from ..estimation.accuracy import blind_spots, verdict as judge
+            verdict = judge(accuracy, target_accuracy, blind=blind_spots(res))
     if verdict is not None:
         out['verdict'] = verdict.to_dict()
     return out
