@@ -198,16 +198,17 @@ def judge(res, acc: Accuracy, target_mm: float, advice=None, figures: dict | Non
     The one verdict of ``rvcal calibrate``, the live calibrator and ``rvcal verify``
     (:func:`rvcal_ros.estimation.accuracy.verdict`): ``figures`` the verify figures of
     poses kept out of the fit (None: none), ``recorded`` the setup each was captured at.
-    A single ball-bar placement says what it cannot see; verify poses at that same
-    placement can refute its forecast but not prove it (``sees_all``: None, so decided).
+    A single ball-bar placement says what it cannot see; ball-bar verify poses at one
+    placement can refute a forecast but not prove it (``sees_all``: None, so decided:
+    :func:`rvcal_ros.estimation.verify.proves`).
     """
     from .estimation.accuracy import blind_spots
-    from .estimation.verify import evidence
+    from .estimation.verify import evidence, proves
     blind = blind_spots(res)
     setups = sorted({r for r in (recorded or []) if r}) or (
         [res.nominal.setup_names[0]] if res.nominal.setup_names[0] else [])
     if sees_all is None:
-        sees_all = blind is None
+        sees_all = proves(res.calibrated, setups)
     ev = None if figures is None else evidence(figures, acc.quantity, setups, sees_all)
     return verdict(acc, target_mm, advice, ev, blind)
 

@@ -734,7 +734,8 @@ def verdict(acc: Accuracy, target_mm: float = DEFAULT_TARGET_MM, advice=None,
     seen = ''
     if evidence is not None:         # it refutes nothing, and cannot prove
         seen = (f'; verify on {evidence.poses} poses{evidence.where()} '
-                f'{evidence.realised_mm:.3g} mm, but they cannot see along the sphere')
+                f'{evidence.realised_mm:.3g} mm, but one ball-bar placement cannot see '
+                'across its bar')
     bound = '' if acc.reliable else 'at least '
     if pred <= target_mm and acc.reliable and upper is not None and upper <= target_mm:
         return Verdict(False, target_mm, pred,

@@ -133,6 +133,23 @@ def noise_rms(prediction, q: np.ndarray, setup=None, values=None) -> float:
                                                   axis2=2)))))
 
 
+def proves(model, setups, registered: bool = False) -> bool:
+    """
+    Tell whether verify poses at ``setups`` can prove the calibration, not only refute it.
+
+    A ball-bar's row sees a pose's error along the bar only: verify poses at one
+    placement leave the error across it unseen, whatever the calibration was fitted on
+    (measured: three placements fitted, verify at one of them, "met" while the distance
+    error realised 0.12-0.17 mm against 0.1). They prove only from two placements or
+    more, or re-registered at a placement of their own (``registered``). Any other
+    instrument measures what its accuracy quantity is made of.
+    """
+    from ..measurement import measurement_of
+    if measurement_of(model).name != 'ballbar':
+        return True
+    return registered or len({s for s in setups if s}) >= 2
+
+
 def evidence(figs: dict, quantity: str, setups=(), sees_all: bool = True):
     """
     Return the held-out evidence of verify figures (an Evidence), None without poses.

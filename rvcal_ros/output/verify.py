@@ -277,12 +277,12 @@ def verify_verdict(verifier: Verifier, total: dict, setups: list, registered: bo
     Return the verdict on the result with these sessions' evidence (None: no forecast).
 
     The one verdict function (:func:`rvcal_ros.estimation.accuracy.verdict`): the
-    held-out poses decide against the result's target; a single ball-bar placement
-    judged at that same placement (not ``registered`` elsewhere) can refute, not prove.
+    held-out poses decide against the result's target; ball-bar poses at one placement
+    (not ``registered`` at one of their own) can refute, not prove.
     Fitted poses are no evidence.
     """
     from ..estimation.accuracy import DEFAULT_TARGET_MM, Accuracy, verdict
-    from ..estimation.verify import evidence
+    from ..estimation.verify import evidence, proves
     if verifier.accuracy is None or total.get('fitted'):
         return None
     try:
@@ -290,7 +290,7 @@ def verify_verdict(verifier: Verifier, total: dict, setups: list, registered: bo
     except (KeyError, TypeError, ValueError):
         return None
     target = float(verifier.target_mm or DEFAULT_TARGET_MM)
-    ev = evidence(total, acc.quantity, setups, sees_all=not verifier.blind or registered)
+    ev = evidence(total, acc.quantity, setups, proves(verifier.calibrated, setups, registered))
     return verdict(acc, target, None, ev, verifier.blind)
 
 
