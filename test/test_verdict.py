@@ -175,3 +175,19 @@ def test_rvcal_verify_uses_the_same_verdict(tmp_path):
         assert v['poses'] == 30 and v['upper_mm'] > 0 and v['upper_mm'] >= v['realised_mm']
         assert doc['all']['noise_rms_mm'] > 0
         assert format_verify(doc).splitlines()[-1].startswith(f'verdict: {status[:3]}')
+
+
+def test_ball_bar_verify_poses_at_one_placement_never_prove():
+    """Three placements fitted, verify poses at one: the bar sees nothing across it."""
+    from bench_honesty import Holds
+    from rvcal_ros.estimation.verify import proves
+    model = load_model(ROOT / 'config' / 'rv3aj_paper_cells.yaml')
+    sim = Holds(model, 20, 0, perturb(model, np.random.default_rng(0)), Unmodelled())
+    res = calibrate(model, sim.q, setup=sim.setup)
+    acc = AC.predict_accuracy(res, method='linear')
+    assert AC.blind_spots(res) is None              # three placements
+    figs = {'poses': 30, 'rms_mm': 0.001, 'noise_rms_mm': 0.0}
+    assert judge(res, acc, 100.0, None, figs, ['A']).status == 'predicted'
+    assert judge(res, acc, 100.0, None, figs, ['A', 'B']).status == 'met'
+    assert not proves(model, ['A']) and proves(model, ['A'], registered=True)
+    assert proves(load_model(ROOT / 'config' / 'rv3aj_paper_point.yaml'), [])
