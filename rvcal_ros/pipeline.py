@@ -209,7 +209,10 @@ def judge(res, acc: Accuracy, target_mm: float, advice=None, figures: dict | Non
         [res.nominal.setup_names[0]] if res.nominal.setup_names[0] else [])
     if sees_all is None:
         sees_all = proves(res.calibrated, setups)
-    ev = None if figures is None else evidence(figures, acc.quantity, setups, sees_all)
+    fitq = getattr(res, 'fit', None)
+    ev = None if figures is None else evidence(
+        figures, acc.quantity, setups, sees_all,
+        None if fitq is None or fitq.regime != 'consistent' else (fitq.chi2_dof, fitq.dof))
     return verdict(acc, target_mm, advice, ev, blind)
 
 

@@ -150,15 +150,21 @@ def proves(model, setups, registered: bool = False) -> bool:
     return registered or len({s for s in setups if s}) >= 2
 
 
-def evidence(figs: dict, quantity: str, setups=(), sees_all: bool = True):
+def evidence(figs: dict, quantity: str, setups=(), sees_all: bool = True,
+             fit: tuple | None = None):
     """
     Return the held-out evidence of verify figures (an Evidence), None without poses.
 
     Like with like: the noise model's part (``noise_rms_mm``) is taken out of the
     measured-minus-model RMS, leaving the calibrated arm's own error; a distance
     quantity (between two poses, each with its own error) is sqrt(2) times a pose's.
-    Its one-sided 95 % bound: the mean square over n poses against chi^2(n)'s lower 5 %
-    point (one degree of freedom per pose), the noise then taken out.
+    The noise model is itself known only as well as the calibration's residuals tell
+    (``fit``: its chi^2/dof and dof; None: taken as it is): the realised figure takes
+    out the noise at the level they say (chi^2/dof, at most the model's), the bound
+    only the least noise they allow (chi^2 against its upper 95 % point), so that a
+    noise model a little too pessimistic cannot hide an error. The bound: the mean
+    square over n poses against chi^2(n)'s lower 5 % point (one degree of freedom per
+    pose), that noise then taken out.
     """
     from .accuracy import VERDICT_CONFIDENCE, Evidence
     from .stats import chi2_ppf
@@ -166,10 +172,15 @@ def evidence(figs: dict, quantity: str, setups=(), sees_all: bool = True):
     if not n or figs.get('rms_mm') is None:
         return None
     ms, noise2 = float(figs['rms_mm']) ** 2, float(figs.get('noise_rms_mm') or 0.0) ** 2
+    level, least = 1.0, 1.0
+    if fit is not None and fit[0] is not None and fit[1] and fit[1] > 0:
+        c2, dof = float(fit[0]), float(fit[1])
+        level = min(c2, 1.0)
+        least = min(c2 * dof / chi2_ppf(VERDICT_CONFIDENCE, dof), 1.0)
     c = math.sqrt(2.0) if quantity == 'distance' else 1.0
     top = n * ms / chi2_ppf(1.0 - VERDICT_CONFIDENCE, n)
-    return Evidence(n, c * math.sqrt(max(ms - noise2, 0.0)),
-                    c * math.sqrt(max(top - noise2, 0.0)),
+    return Evidence(n, c * math.sqrt(max(ms - level * noise2, 0.0)),
+                    c * math.sqrt(max(top - least * noise2, 0.0)),
                     sorted({str(x) for x in setups if x}), sees_all)
 
 

@@ -76,6 +76,9 @@ class Verifier:
         said = data.get('verdict') if isinstance(data.get('verdict'), dict) else {}
         self.target_mm = said.get('target_mm')
         self.blind = said.get('blind')
+        fit = data.get('fit') if isinstance(data.get('fit'), dict) else {}
+        self.noise_fit = ((fit.get('chi2_dof'), fit.get('dof')) if fit.get('noise_model')
+                          == 'consistent' else None)
         recs = [data.get('session')] + [p.get('recorder_session') for p in
                                         (data.get('sessions') or []) if isinstance(p, dict)]
         self.recordings = {str(r) for r in recs if isinstance(r, str) and r}
@@ -290,7 +293,8 @@ def verify_verdict(verifier: Verifier, total: dict, setups: list, registered: bo
     except (KeyError, TypeError, ValueError):
         return None
     target = float(verifier.target_mm or DEFAULT_TARGET_MM)
-    ev = evidence(total, acc.quantity, setups, proves(verifier.calibrated, setups, registered))
+    ev = evidence(total, acc.quantity, setups, proves(verifier.calibrated, setups, registered),
+                  verifier.noise_fit)
     return verdict(acc, target, None, ev, verifier.blind)
 
 
