@@ -191,3 +191,28 @@ def test_ball_bar_verify_poses_at_one_placement_never_prove():
     assert judge(res, acc, 100.0, None, figs, ['A', 'B']).status == 'met'
     assert not proves(model, ['A']) and proves(model, ['A'], registered=True)
     assert proves(load_model(ROOT / 'config' / 'rv3aj_paper_point.yaml'), [])
+
+
+def test_the_live_status_says_whether_the_session_is_verified():
+    from rvcal_ros.output.status import status_text, status_values
+    model = load_model(PAPER)
+    q = np.radians(np.random.default_rng(0).uniform(-60, 60, (30, model.n_joints)))
+    free = model.free
+    targets = {n: 1e3 for n in free}
+    values = status_values(model, q, free, targets, 5)
+    assert values['ready']
+    base = {'accuracy_mm': 0.04, 'method': 'linear', 'met': False}
+    said = status_text(model, values, [], targets, None, 0.1, dict(
+        base, status='predicted', claims=True, verified=False, line='predicted to meet, '
+        'not verified: ...'))
+    assert said.ready and said.message.startswith('ready, not verified: 30 poses')
+    assert 'role verify' in said.message
+    kv = dict(said.values)
+    assert kv['verdict_status'] == 'predicted' and kv['verified'] == 'false'
+    said = status_text(model, values, [], targets, None, 0.1, dict(
+        base, met=True, status='met', claims=True, verified=True, line='met (verified on '
+        '10 held-out poses: 0.03 mm, 95 % bound 0.05) ...'))
+    assert said.ready and said.message.startswith('ready, verified: 30 poses; met (verified')
+    said = status_text(model, values, [], targets, None, 0.1, dict(
+        base, status='not_met', claims=False, verified=True, line='not met (verified ...'))
+    assert not said.ready and said.message.startswith('calibrated, not ready')
