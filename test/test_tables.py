@@ -289,7 +289,9 @@ def test_verify_against_an_independent_computation(kind, models, sims, tmp_path,
     assert [s['name'] for s in doc['sessions']] == [str(val)]
     s = doc['sessions'][0]
     assert set(s) == {'name', 'poses', 'rms_mm', 'rms_axis_mm', 'max_mm', 'nominal_rms_mm',
-                      'predicted_rms_mm'}
+                      'predicted_rms_mm', 'noise_rms_mm'}
+    # the sessions' evidence decides (a ball-bar at one placement: refutes, never proves)
+    assert doc['verdict']['evidence'] == ('forecast' if kind == 'ballbar' else 'verified')
     res = yaml.safe_load(result.read_text())
     model = load_model(models[kind])
     table = read_table(val, model)
