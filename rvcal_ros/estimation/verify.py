@@ -11,7 +11,8 @@ ball-bar's or distance's residual), ``rms_axis_mm`` (a point's RMS per axis of t
 sensor frame, else None), ``max_mm``, ``nominal_rms_mm`` (the same RMS for the nominal
 robot with only the instrument's own parameters fitted on the calibration's poses:
 :func:`rvcal_ros.estimation.calibrate.instrument_baseline`) and ``predicted_rms_mm``
-(the RMS of :func:`rvcal_ros.estimation.accuracy.predicted_residuals` at those poses).
+(the RMS of :func:`rvcal_ros.estimation.accuracy.predicted_residuals` at those poses)
+and ``noise_rms_mm`` (the noise model's part of it: what :func:`evidence` takes out).
 
 ROS-free. The offline ``rvcal verify`` (from a result file, :mod:`rvcal_ros.output.verify`)
 computes the same figures with :func:`figures`.
@@ -25,7 +26,8 @@ import numpy as np
 from .accuracy import predicted_residuals
 from .residual import rows
 
-KEYS = ('poses', 'rms_mm', 'rms_axis_mm', 'max_mm', 'nominal_rms_mm', 'predicted_rms_mm')
+KEYS = ('poses', 'rms_mm', 'rms_axis_mm', 'max_mm', 'nominal_rms_mm', 'predicted_rms_mm',
+        'noise_rms_mm')
 
 
 def _rms(x: np.ndarray) -> float:
@@ -179,10 +181,81 @@ def figures(calibrated, q: np.ndarray, setup=None, values=None, baseline=None,
            'predicted_rms_mm': None}
     if prediction is not None:
         out['predicted_rms_mm'] = _round(_rms(predicted_residuals(prediction, q, setup)))
+        out['noise_rms_mm'] = _round(noise_rms(prediction, q, setup, values))
     if baseline is not None:
         rb = rows(baseline, q, jacobians=False, setup=setup, values=values).r
         out['nominal_rms_mm'] = _round(_rms(np.linalg.norm(rb, axis=1)))
     return out
+
+
+def noise_rms(prediction, q: np.ndarray, setup=None, values=None) -> float:
+    """
+    Return the RMS over poses (mm) of the noise model's part of the rows at poses ``q``.
+
+    The instrument's and the encoders' noise at the calibration's scale (no parameter
+    uncertainty, no unexplained floor): what a measured-minus-model figure holds that is
+    no error of the calibrated arm.
+    """
+    from .residual import Weights
+    model = prediction.calibrated
+    fitq = getattr(prediction, 'fit', None)
+    scale = float(fitq.scale) if fitq is not None else max(float(prediction.sigma_scale),
+                                                           1e-3)
+    r = rows(model, q, columns=(), setup=setup, values=values)
+    w = Weights(model, r.dr_dq, scale=scale)
+    return float(math.sqrt(float(np.mean(np.trace(w.noise_variances(), axis1=1,
+                                                  axis2=2)))))
+
+
+def proves(model, setups, registered: bool = False) -> bool:
+    """
+    Tell whether verify poses at ``setups`` can prove the calibration, not only refute it.
+
+    A ball-bar's row sees a pose's error along the bar only: verify poses at one
+    placement leave the error across it unseen, whatever the calibration was fitted on
+    (measured: three placements fitted, verify at one of them, "met" while the distance
+    error realised 0.12-0.17 mm against 0.1). They prove only from two placements or
+    more, or re-registered at a placement of their own (``registered``). Any other
+    instrument measures what its accuracy quantity is made of.
+    """
+    from ..measurement import measurement_of
+    if measurement_of(model).name != 'ballbar':
+        return True
+    return registered or len({s for s in setups if s}) >= 2
+
+
+def evidence(figs: dict, quantity: str, setups=(), sees_all: bool = True,
+             fit: tuple | None = None):
+    """
+    Return the held-out evidence of verify figures (an Evidence), None without poses.
+
+    Like with like: the noise model's part (``noise_rms_mm``) is taken out of the
+    measured-minus-model RMS, leaving the calibrated arm's own error; a distance
+    quantity (between two poses, each with its own error) is sqrt(2) times a pose's.
+    The noise model is itself known only as well as the calibration's residuals tell
+    (``fit``: its chi^2/dof and dof; None: taken as it is): the realised figure takes
+    out the noise at the level they say (chi^2/dof, at most the model's), the bound
+    only the least noise they allow (chi^2 against its upper 95 % point), so that a
+    noise model a little too pessimistic cannot hide an error. The bound: the mean
+    square over n poses against chi^2(n)'s lower 5 % point (one degree of freedom per
+    pose), that noise then taken out.
+    """
+    from .accuracy import VERDICT_CONFIDENCE, Evidence
+    from .stats import chi2_ppf
+    n = int(figs.get('poses') or 0)
+    if not n or figs.get('rms_mm') is None:
+        return None
+    ms, noise2 = float(figs['rms_mm']) ** 2, float(figs.get('noise_rms_mm') or 0.0) ** 2
+    level, least = 1.0, 1.0
+    if fit is not None and fit[0] is not None and fit[1] and fit[1] > 0:
+        c2, dof = float(fit[0]), float(fit[1])
+        level = min(c2, 1.0)
+        least = min(c2 * dof / chi2_ppf(VERDICT_CONFIDENCE, dof), 1.0)
+    c = math.sqrt(2.0) if quantity == 'distance' else 1.0
+    top = n * ms / chi2_ppf(1.0 - VERDICT_CONFIDENCE, n)
+    return Evidence(n, c * math.sqrt(max(ms - level * noise2, 0.0)),
+                    c * math.sqrt(max(top - least * noise2, 0.0)),
+                    sorted({str(x) for x in setups if x}), sees_all)
 
 
 def verify_line(figures: dict) -> str:
