@@ -213,6 +213,11 @@ def test_a_ballbar_session_at_another_pivot_registers_the_pivot(tmp_path, capsys
         assert reg[f'pivot.{k}'] == pytest.approx(c['pivot'][k], abs=1.0), reg
     assert s['rms_mm'] < 0.1 * s['nominal_rms_mm']
     assert 0.3 < s['rms_mm'] / s['predicted_rms_mm'] < 3.0
+    # registered at a placement of its own, the ball-bar's verify poses can prove: the
+    # verdict is decided by them (main's said 'not proven' whatever they showed)
+    verdict = _read(out)['verdict']
+    assert verdict['evidence'] == 'verified', verdict
+    assert verdict['status'] in ('met', 'not_met'), verdict
 
 
 def test_distance_stations_registered_per_station(tmp_path, capsys):

@@ -305,7 +305,8 @@ def verify_document(verifier: Verifier, sessions: list[tuple[str, np.ndarray, ob
            'sessions': per, 'all': total}
     names = verifier.calibrated.setup_names
     judged = verify_verdict(verifier, total, [] if setup is None else sorted(
-        {names[int(k)] for k in np.unique(setup) if names[int(k)]}))
+        {names[int(k)] for k in np.unique(setup) if names[int(k)]}),
+        registered=bool(total.get('registered')))
     if judged is not None:
         out['verdict'] = judged.to_dict()
     return out
@@ -464,7 +465,8 @@ class Registered:
         one = setup is None
         pred = verifier.prediction
         weights = pred.estimator.weights if pred is not None else None
-        r, rb, p, reg_rows, judged, n_reg = [], [], [], [], [], 0
+        from ..estimation.verify import noise_rms
+        r, rb, p, reg_rows, judged, n_reg, noise = [], [], [], [], [], 0, []
         self.groups = {}
         for key, ri, ji in groups:
             where = f' (session {name}' + (f', {per} {key}' if per else '') + ')'
@@ -495,11 +497,16 @@ class Registered:
                 rb.append(rows(base.model, q[ji], jacobians=False, setup=sj, values=vj).r)
             if pred is not None:
                 p.append(registered_prediction(pred, reg, q[ri], sr, q[ji], sj))
+                noise.append(noise_rms(pred, q[ji], sj, vj) ** 2 * len(ji))
         self.r = np.concatenate(r)
         self.rb = np.concatenate(rb) if rb else None
         self.pred = np.concatenate(p) if p else None
         self.reg_r = np.concatenate(reg_rows)
         self.judged = np.concatenate(judged)
+        # the noise model's part of the judged rows (sum over poses of its mean square):
+        # what the verdict's evidence takes out (the calibration's noise model; the
+        # re-fitted instrument changes the rows' directions a little, not their noise)
+        self.noise_ss = float(sum(noise)) if noise else None
         self.n_reg, self.per, self.name = n_reg, per, str(name)
         # a model that bends: the exported geometry-only calibration, registered alike
         self.geometry = (Registered(verifier.geometry, name, q, setup, values, groups, per,
@@ -543,6 +550,8 @@ def _registered_figures(parts: list[Registered]) -> dict:
             'predicted_rms_mm': (None if any(x is None for x in pred) else
                                  _round(float(math.sqrt(float(np.mean(np.square(
                                      np.concatenate(pred)))))))),
+            'noise_rms_mm': (None if any(p.noise_ss is None for p in parts) else
+                             _round(math.sqrt(sum(p.noise_ss for p in parts) / len(r)))),
             'registered': {'poses': int(sum(p.n_reg for p in parts)),
                            'per': parts[0].per,
                            'rms_mm': _round(_rms_norm(np.concatenate([p.reg_r
@@ -579,6 +588,11 @@ def registered_document(verifier: Verifier, parts: list[Registered],
     if fitted and sum(fitted):
         total['fitted'] = True
         total['fitted_poses'] = int(sum(fitted))
-    return {'rvcal_verify': 1, 'result': verifier.source,
-            'model': verifier.calibrated.name, 'measurement': verifier.kind.name,
-            'sessions': per, 'all': total}
+    out = {'rvcal_verify': 1, 'result': verifier.source,
+           'model': verifier.calibrated.name, 'measurement': verifier.kind.name,
+           'sessions': per, 'all': total}
+    # re-registered at a placement of their own, even a ball-bar's poses can prove
+    judged = verify_verdict(verifier, total, [], registered=True)
+    if judged is not None:
+        out['verdict'] = judged.to_dict()
+    return out
