@@ -12,8 +12,9 @@ simulated (``rvcal simulate``, seed 1) into a temporary folder; the baseline is
 reachable-sample cache cold: a fresh ``RVCAL_CACHE_DIR``, this tree with it warm: the
 cache of a previous run of the same model), so that a load on the machine hits all
 alike; the baseline runs with a fresh ``RVCAL_CACHE_DIR`` too (a baseline that has the
-cache would otherwise read the user's, warm). Printed: medians of wall clock and of CPU time (user + sys of the process), and
-whether the verdict line (the advice in it) is the same as the baseline's.
+cache would otherwise read the user's, warm). Printed: medians of wall clock and of CPU
+time (user + sys of the process), and whether the verdict line (the advice in it) is
+the same as the baseline's.
 """
 from __future__ import annotations
 

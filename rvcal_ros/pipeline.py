@@ -71,6 +71,8 @@ class VerifyPoses:
     recorded: list                      # the setup each recorded (None: not recorded)
     values: np.ndarray | None
     indices: list[int]                  # their pose-list positions
+    roles: list | None = None           # each one's role: verify, or register (the first
+    #                                     captures of a new station: registering it)
 
 
 @dataclass
@@ -182,11 +184,12 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
             if on_advice_error is None:
                 raise
             on_advice_error()
-    judged = verdict(acc, options.target_accuracy, advice)
     base = None
     if options.baseline or poses.verify is not None:
         base = instrument_baseline(model, poses.q, setup=setup, values=poses.values)
     verified = _verify(res, poses.verify, base)
+    judged = judge(res, acc, options.target_accuracy, advice, verified,
+                   None if poses.verify is None else poses.verify.recorded)
     geo, why = geometry_fit(model, res, poses.q, opts, setup=setup, values=poses.values)
     geometry = None
     if geo is not None or why:
@@ -196,6 +199,32 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
             verified=_verify(geo, poses.verify, base))
     return CalibrationReport(poses, res, acc, judged, base, verified, geo, why, geometry,
                              options, crossval=cv)
+
+
+def judge(res, acc: Accuracy, target_mm: float, advice=None, figures: dict | None = None,
+          recorded: list | None = None, sees_all: bool | None = None) -> Verdict:
+    """
+    Return the verdict on a calibration: its held-out evidence first, else its forecast.
+
+    The one verdict of ``rvcal calibrate``, the live calibrator and ``rvcal verify``
+    (:func:`rvcal_ros.estimation.accuracy.verdict`): ``figures`` the verify figures of
+    poses kept out of the fit (None: none), ``recorded`` the setup each was captured at.
+    A single ball-bar placement says what it cannot see; ball-bar verify poses at one
+    placement can refute a forecast but not prove it (``sees_all``: None, so decided:
+    :func:`rvcal_ros.estimation.verify.proves`).
+    """
+    from .estimation.accuracy import blind_spots
+    from .estimation.verify import evidence, proves
+    blind = blind_spots(res)
+    setups = sorted({r for r in (recorded or []) if r}) or (
+        [res.nominal.setup_names[0]] if res.nominal.setup_names[0] else [])
+    if sees_all is None:
+        sees_all = proves(res.calibrated, setups)
+    fitq = getattr(res, 'fit', None)
+    ev = None if figures is None else evidence(
+        figures, acc.quantity, setups, sees_all,
+        None if fitq is None or fitq.regime != 'consistent' else (fitq.chi2_dof, fitq.dof))
+    return verdict(acc, target_mm, advice, ev, blind)
 
 
 def _workspace(options: CalibrationOptions, model: Model):
@@ -216,7 +245,7 @@ def _verify(res, verify: VerifyPoses | None, baseline) -> dict | None:
         return None
     from .estimation.verify import verify_captures
     return verify_captures(res, verify.q, verify.recorded, verify.values, baseline[0],
-                           verify.indices)
+                           verify.indices, verify.roles)
 
 
 # ===================================================================== the live pose list
@@ -290,6 +319,9 @@ def live_setups_of(model: Model, session: str | None, q: np.ndarray, frames: lis
     return q, S, ''
 
 
+HELD_OUT = ('verify', 'register')     # roles kept out of the fit
+
+
 def live_parts(q: np.ndarray, frames: list[str], positions: list[int], skipped: list,
                stamps: list[int], roles: dict, values=None, twice=()) -> dict:
     """
@@ -306,7 +338,7 @@ def live_parts(q: np.ndarray, frames: list[str], positions: list[int], skipped: 
         keep[i] = False
         skipped.append((positions[i], f'two_measurements (for stamp {stamps[i]})'))
     skipped.sort()
-    verify = np.array([roles.get(int(s), 'calibrate') == 'verify' for s in stamps],
+    verify = np.array([roles.get(int(s), 'calibrate') in HELD_OUT for s in stamps],
                       dtype=bool).reshape(len(q))
     fit, ver = keep & ~verify, keep & verify
     pick = (lambda a, m: [x for x, k in zip(a, m) if k])
@@ -314,7 +346,8 @@ def live_parts(q: np.ndarray, frames: list[str], positions: list[int], skipped: 
             'values': None if values is None else values[fit], 'skipped': skipped,
             'verify': None if not ver.any() else VerifyPoses(
                 q[ver], pick(frames, ver), None if values is None else values[ver],
-                pick(positions, ver))}
+                pick(positions, ver),
+                pick([roles.get(int(s), 'calibrate') for s in stamps], ver))}
 
 
 def check_live_poses(poses, n_usable: int, wait_s: float, seen: Callable[[], str]) -> None:
@@ -353,7 +386,8 @@ def live_verdict(report: CalibrationReport) -> dict:
     acc, judged, figures, cv = report.accuracy, report.verdict, report.verify, \
         report.crossval
     return {'accuracy_mm': acc.distance_rms_mm, 'method': acc.method,
-            'met': judged.ok, 'line': judged.line,
+            'met': judged.ok, 'status': judged.status, 'claims': judged.claims,
+            'verified': judged.evidence is not None, 'line': judged.line,
             'verify': None if figures is None else {
                 k: v for k, v in figures.items() if k not in ('indices', 'skipped')},
             'cross_validation': None if cv is None else {
@@ -527,6 +561,7 @@ class SessionReading:
     topic_measure: str | None = None
     measurement_still: float | None = None
     columns: str | None = None          # a pose table's column names
+    any_role: bool = False              # a table's role words beyond calibrate and verify
 
 
 def load_session(path, model: Model, reading: SessionReading | None = None,
@@ -546,7 +581,7 @@ def load_session(path, model: Model, reading: SessionReading | None = None,
     if not Path(path).exists():
         raise RvcalError(f'session not found: {path}')
     if is_table(path):
-        poses, table = table_poses(path, model, parse_columns(r.columns))
+        poses, table = table_poses(path, model, parse_columns(r.columns), r.any_role)
         if table.ignored:
             say(f'{path}: columns not read: {", ".join(table.ignored)}')
         for line in poses.notes:
@@ -656,4 +691,5 @@ def _verify_poses(loaded: list, fitted_q: np.ndarray) -> VerifyPoses | None:
         q, [r for v in parts for r in (v['recorded'] or [None] * len(v['q']))],
         None if any(v['values'] is None for v in parts)
         else np.concatenate([v['values'] for v in parts]),
-        [i for v in parts for i in v['indices']])
+        [i for v in parts for i in v['indices']],
+        [r for v in parts for r in (v.get('roles') or ['verify'] * len(v['q']))])

@@ -11,7 +11,8 @@ ball-bar's or distance's residual), ``rms_axis_mm`` (a point's RMS per axis of t
 sensor frame, else None), ``max_mm``, ``nominal_rms_mm`` (the same RMS for the nominal
 robot with only the instrument's own parameters fitted on the calibration's poses:
 :func:`rvcal_ros.estimation.calibrate.instrument_baseline`) and ``predicted_rms_mm``
-(the RMS of :func:`rvcal_ros.estimation.accuracy.predicted_residuals` at those poses).
+(the RMS of :func:`rvcal_ros.estimation.accuracy.predicted_residuals` at those poses)
+and ``noise_rms_mm`` (the noise model's part of it: what :func:`evidence` takes out).
 
 ROS-free. The offline ``rvcal verify`` (from a result file, :mod:`rvcal_ros.output.verify`)
 computes the same figures with :func:`figures`.
@@ -25,7 +26,8 @@ import numpy as np
 from .accuracy import predicted_residuals
 from .residual import rows
 
-KEYS = ('poses', 'rms_mm', 'rms_axis_mm', 'max_mm', 'nominal_rms_mm', 'predicted_rms_mm')
+KEYS = ('poses', 'rms_mm', 'rms_axis_mm', 'max_mm', 'nominal_rms_mm', 'predicted_rms_mm',
+        'noise_rms_mm')
 
 
 def _rms(x: np.ndarray) -> float:
@@ -53,7 +55,7 @@ def held_out(res, q: np.ndarray, setup=None, values=None, baseline=None) -> dict
 
 
 def verify_captures(res, q: np.ndarray, recorded: list | None, values, baseline,
-                    indices: list) -> dict:
+                    indices: list, roles: list | None = None) -> dict:
     """
     Return the figures of ``role: verify`` captures, as the live and offline calibrations give.
 
@@ -62,7 +64,27 @@ def verify_captures(res, q: np.ndarray, recorded: list | None, values, baseline,
     setups: a model of one placement takes any; with several, a row of a setup the model
     lacks (or of none) is left out and listed under ``skipped``. ``indices`` each row's
     position in the pose list (``indices`` of the figures: those evaluated).
+
+    ``roles`` each row's role: a setup with ``register`` captures (a new station the
+    recorder named) is judged apart (:func:`station_figures`): its instrument re-fitted
+    on those, its verify captures judged after; its figures under ``stations``.
     """
+    roles = list(roles) if roles is not None else ['verify'] * len(q)
+    new = {r for r, role in zip(recorded or [None] * len(q), roles) if role == REGISTER}
+    if new:
+        rec = list(recorded)
+        mine = np.array([r in new for r in rec], dtype=bool)
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        out = verify_captures(res, q[~mine], [r for r, m in zip(rec, mine) if not m],
+                              None if values is None else np.asarray(values)[~mine],
+                              baseline, [i for i, m in zip(indices, mine) if not m])
+        out['stations'] = {
+            str(name): station_figures(
+                res, q[sel], None if values is None else np.asarray(values)[sel],
+                [roles[i] for i in np.flatnonzero(sel)], baseline)
+            for name in sorted(new)
+            for sel in [np.array([r == name for r in rec], dtype=bool)]}
+        return out
     names = res.nominal.setup_names
     setup_index = None
     if res.nominal.n_setups > 1:
@@ -81,6 +103,60 @@ def verify_captures(res, q: np.ndarray, recorded: list | None, values, baseline,
     if not keep.all():
         out['skipped'] = [i for i, k in zip(indices, keep) if not k]
     return out
+
+
+REGISTER = 'register'        # the role of a new station's first captures (the recorder's)
+
+
+def station_figures(res, q: np.ndarray, values, roles: list, baseline=None) -> dict:
+    """
+    Return a new station's figures: registered on its ``register`` rows, judged on the rest.
+
+    Only the instrument's own parameters re-fitted
+    (:func:`rvcal_ros.estimation.register.register`), in the model's first setup;
+    ``registered`` the registering captures, ``registration_rms_mm`` what their rows keep
+    after it (None: too few to register yet, ``why`` says what it needs), then the
+    verify figures of the judged ones (``poses``: how many), the prediction with the
+    registration's own uncertainty.
+    """
+    from .register import register, registered_prediction
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    reg = np.array([r == REGISTER for r in roles], dtype=bool)
+    one = res.calibrated.n_setups == 1
+    S = None if one else np.zeros(len(q), dtype=int)
+    sub = (lambda a, m: None if a is None else a[m])
+    out = {'registered': int(reg.sum()), 'registration_rms_mm': None,
+           **{'poses': int((~reg).sum()), **dict.fromkeys(KEYS[1:])}}
+    w = res.estimator.weights if getattr(res, 'estimator', None) is not None else None
+    try:
+        fit = register(res.calibrated, q[reg], sub(S, reg), sub(values, reg), w)
+        base = (register(baseline, q[reg], sub(S, reg), sub(values, reg), w)
+                if baseline is not None else None)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        out['why'] = str(exc)
+        return out
+    out['registration_rms_mm'] = _round(fit.rms_mm)
+    if (~reg).any():
+        got = figures(fit.model, q[~reg], sub(S, ~reg), sub(values, ~reg),
+                      None if base is None else base.model)
+        got['predicted_rms_mm'] = _round(_rms(registered_prediction(
+            res, fit, q[reg], sub(S, reg), q[~reg], sub(S, ~reg))))
+        out.update(got)
+    return out
+
+
+def station_line(name: str, f: dict) -> str:
+    """Return one new station's part of the verify line (the status, the reply)."""
+    n = f['registered']
+    if f.get('registration_rms_mm') is None:
+        return (f'station {name}: registering, {n} capture{"s" if n != 1 else ""} '
+                f'({f.get("why", "too few")})')
+    line = (f'station {name}: registered on {n} captures ({f["registration_rms_mm"]:.4f} mm '
+            'RMS left)')
+    if f['poses']:
+        line += (f', {f["poses"]} judged: realised {f["rms_mm"]:.4f} mm RMS, predicted '
+                 f'{f["predicted_rms_mm"]:.4f} mm')
+    return line
 
 
 def figures(calibrated, q: np.ndarray, setup=None, values=None, baseline=None,
@@ -105,20 +181,94 @@ def figures(calibrated, q: np.ndarray, setup=None, values=None, baseline=None,
            'predicted_rms_mm': None}
     if prediction is not None:
         out['predicted_rms_mm'] = _round(_rms(predicted_residuals(prediction, q, setup)))
+        out['noise_rms_mm'] = _round(noise_rms(prediction, q, setup, values))
     if baseline is not None:
         rb = rows(baseline, q, jacobians=False, setup=setup, values=values).r
         out['nominal_rms_mm'] = _round(_rms(np.linalg.norm(rb, axis=1)))
     return out
 
 
+def noise_rms(prediction, q: np.ndarray, setup=None, values=None) -> float:
+    """
+    Return the RMS over poses (mm) of the noise model's part of the rows at poses ``q``.
+
+    The instrument's and the encoders' noise at the calibration's scale (no parameter
+    uncertainty, no unexplained floor): what a measured-minus-model figure holds that is
+    no error of the calibrated arm.
+    """
+    from .residual import Weights
+    model = prediction.calibrated
+    fitq = getattr(prediction, 'fit', None)
+    scale = float(fitq.scale) if fitq is not None else max(float(prediction.sigma_scale),
+                                                           1e-3)
+    r = rows(model, q, columns=(), setup=setup, values=values)
+    w = Weights(model, r.dr_dq, scale=scale)
+    return float(math.sqrt(float(np.mean(np.trace(w.noise_variances(), axis1=1,
+                                                  axis2=2)))))
+
+
+def proves(model, setups, registered: bool = False) -> bool:
+    """
+    Tell whether verify poses at ``setups`` can prove the calibration, not only refute it.
+
+    A ball-bar's row sees a pose's error along the bar only: verify poses at one
+    placement leave the error across it unseen, whatever the calibration was fitted on
+    (measured: three placements fitted, verify at one of them, "met" while the distance
+    error realised 0.12-0.17 mm against 0.1). They prove only from two placements or
+    more, or re-registered at a placement of their own (``registered``). Any other
+    instrument measures what its accuracy quantity is made of.
+    """
+    from ..measurement import measurement_of
+    if measurement_of(model).name != 'ballbar':
+        return True
+    return registered or len({s for s in setups if s}) >= 2
+
+
+def evidence(figs: dict, quantity: str, setups=(), sees_all: bool = True,
+             fit: tuple | None = None):
+    """
+    Return the held-out evidence of verify figures (an Evidence), None without poses.
+
+    Like with like: the noise model's part (``noise_rms_mm``) is taken out of the
+    measured-minus-model RMS, leaving the calibrated arm's own error; a distance
+    quantity (between two poses, each with its own error) is sqrt(2) times a pose's.
+    The noise model is itself known only as well as the calibration's residuals tell
+    (``fit``: its chi^2/dof and dof; None: taken as it is): the realised figure takes
+    out the noise at the level they say (chi^2/dof, at most the model's), the bound
+    only the least noise they allow (chi^2 against its upper 95 % point), so that a
+    noise model a little too pessimistic cannot hide an error. The bound: the mean
+    square over n poses against chi^2(n)'s lower 5 % point (one degree of freedom per
+    pose), that noise then taken out.
+    """
+    from .accuracy import VERDICT_CONFIDENCE, Evidence
+    from .stats import chi2_ppf
+    n = int(figs.get('poses') or 0)
+    if not n or figs.get('rms_mm') is None:
+        return None
+    ms, noise2 = float(figs['rms_mm']) ** 2, float(figs.get('noise_rms_mm') or 0.0) ** 2
+    level, least = 1.0, 1.0
+    if fit is not None and fit[0] is not None and fit[1] and fit[1] > 0:
+        c2, dof = float(fit[0]), float(fit[1])
+        level = min(c2, 1.0)
+        least = min(c2 * dof / chi2_ppf(VERDICT_CONFIDENCE, dof), 1.0)
+    c = math.sqrt(2.0) if quantity == 'distance' else 1.0
+    top = n * ms / chi2_ppf(1.0 - VERDICT_CONFIDENCE, n)
+    return Evidence(n, c * math.sqrt(max(ms - level * noise2, 0.0)),
+                    c * math.sqrt(max(top - least * noise2, 0.0)),
+                    sorted({str(x) for x in setups if x}), sees_all)
+
+
 def verify_line(figures: dict) -> str:
     """Return the one-line summary of verify figures (the status, the service's reply)."""
+    stations = figures.get('stations') or {}
+    tail = ''.join(f'; {station_line(k, v)}' for k, v in stations.items())
     n = figures['poses']
     if not n:
-        return 'verify: no verify captures'
+        return ('verify: no verify captures' if not stations else
+                'verify: no verify captures at the calibrated placement') + tail
     line = (f'verify: {n} pose{"s" if n != 1 else ""} kept out of the fit, realised '
             f'{figures["rms_mm"]:.4f} mm RMS (max {figures["max_mm"]:.4f}), predicted '
             f'{figures["predicted_rms_mm"]:.4f} mm')
     if figures.get('nominal_rms_mm') is not None:
         line += f', nominal robot {figures["nominal_rms_mm"]:.4f} mm'
-    return line
+    return line + tail

@@ -45,6 +45,7 @@ from ..planning.reachable import sample_reachable
 from ..bag.book import PoseList
 from ..output.status import StatusText, calibrator_status, status_values
 from ..poses.live_book import LiveBook, snapshot_key
+from ..poses.setups import is_new_station
 from ..poses.live_params import (DEFAULT_TARGET_STD, MAX_MIN_POSES, MAX_TARGET_ACCURACY,
                                  MAX_TARGET_STD, check_min_poses, check_target_accuracy,
                                  check_target_names, check_urdf_inputs, resolve_targets)
@@ -543,6 +544,12 @@ class Calibrator(Node):
         if status is not None and status[0] == key:
             values, refusal = status[1]         # same poses: only the counts moved
         else:
+            # a new station's captures (the recorder's register and verify ones there)
+            # are not the fit's: its setup is no refusal
+            keep = [not is_new_station(self.model, f) for f in frames]
+            if not all(keep):
+                q, frames = q[np.array(keep, dtype=bool)], [f for f, k in zip(frames, keep)
+                                                            if k]
             q, S, refusal = live_setups_of(self.model, poses.session, q, frames)
             values = status_values(self.model, q, self.estimated, targets, min_poses,
                                    self.reachable, self.plan, self.candidates, S,
@@ -610,6 +617,12 @@ class Calibrator(Node):
         done = calibrate_live(self.model, poses.session, poses.size,
                               self._measured_part(poses, q, frames), target,
                               self.urdf_template, self._advice_failed)
+        self._publish_calibration(done, poses)
+        return live_answer(done.report, done.skipped, poses.session, self._write(done.text),
+                           done.urdf_note)
+
+    def _publish_calibration(self, done, poses: PoseList) -> None:
+        """Publish a sound calibration (result, URDF, parameters); remember its verdict."""
         if done.urdf_note:
             self.get_logger().warning(done.urdf_note[2:])
         if self._quit.is_set():
@@ -623,16 +636,17 @@ class Calibrator(Node):
             self.display = done.calibrated
             self._drawn += 1                    # redraw the markers with the calibration
         self._wake.set()
+
+    def _write(self, text: str) -> str:
+        """Write the result file; return the answer's '; result PATH' (or why not)."""
         try:
             # the wall clock, as the session folders: the node clock follows /clock
             # under use_sim_time (a result of 1970 after a simulation's 10 s)
-            path = write_result(self.log_dir, self.model.name, done.text, time.time())
-            where = f'; result {path}'
+            path = write_result(self.log_dir, self.model.name, text, time.time())
+            return f'; result {path}'
         except OSError as e:
-            where = f'; result NOT written: {e}'
             self.get_logger().error(f'cannot write the result file: {e}')
-        return live_answer(done.report, done.skipped, poses.session, where,
-                           done.urdf_note)
+            return f'; result NOT written: {e}'
 
     def _measured_part(self, poses: PoseList, q: np.ndarray, frames: list[str]) -> dict:
         """

@@ -87,23 +87,31 @@ def status_text(model: Model, values: dict, held: list[str],
     Say the live picture: ready or not, one line, and the key/value pairs.
 
     ``values``: :func:`status_values`. ``last``: the last calibration of this very pose
-    list ({'accuracy_mm', 'method', 'met', 'line'}; the verdict's line says what would
-    help; optionally 'cross_validation', the result's section of that name): its verdict
-    then decides ``ready``, and the cross-validated held-out error is said beside the
-    predicted accuracy, with whether it widened the prediction.
+    list ({'accuracy_mm', 'method', 'met', 'status', 'claims', 'verified', 'line'}; the
+    verdict's line says what would help; optionally 'cross_validation', the result's
+    section of that name): its verdict then decides ``ready`` (met, or predicted to meet:
+    the message then asks for verify captures; ``verified`` says which), and the
+    cross-validated held-out error is said beside the predicted accuracy, with whether it
+    widened the prediction.
     """
     n, ready = values['poses'], values['ready']
+    claims = None if last is None else bool(last.get('claims', last['met']))
     if last is not None:
-        ready = ready and bool(last['met'])
+        ready = ready and claims
     of = f' of session {poses.session}' if poses is not None and poses.session else ''
     acc = values.get('accuracy_mm')
-    if ready:
+    if ready and last is not None and last.get('status', 'met') == 'met':
+        message = f'ready, verified: {n} poses{of}; {last["line"]}'
+    elif ready and last is not None:
+        message = (f'ready, not verified: {n} poses{of}; {last["line"]}; capture verify '
+                   'poses: rvcal param set /rvcal/recorder role verify')
+    elif ready:
         message = f'ready: {n} poses{of}, every predicted std below its target' + (
             f', predicted distance error within {target_accuracy:g} mm'
             if target_accuracy is not None else '')
     elif n < values['min_poses']:
         message = f'collecting: {n} poses{of}, at least {values["min_poses"]} needed'
-    elif last is not None and not last['met']:
+    elif last is not None and not claims:
         message = f'calibrated, not ready: {n} poses{of}; {last["line"]}'
     elif target_accuracy is not None and acc is not None and acc > target_accuracy:
         message = (f'collecting: {n} poses{of}, predicted distance error {acc:.3g} mm '
@@ -127,7 +135,8 @@ def status_text(model: Model, values: dict, held: list[str],
                 f'{last["accuracy_mm"]:.4g} ({last["method"]}{widened})')]
         if cv is not None:
             kv += cross_validation_entries(cv)
-        kv.append(('verdict', last['line']))
+        kv += [('verdict', last['line']), ('verdict_status', last.get('status', '')),
+               ('verified', 'true' if last.get('verified') else 'false')]
     if poses is not None:
         if poses.skipped:
             message += f'; {len(poses.skipped)} skipped'
@@ -232,13 +241,15 @@ def recorder_status(*, poses: int, rate_hz: float, arm_rate_hz: float, received:
                     arm: int, age_s: float, last_refusal: str, log_path, session: str,
                     setup: str, log_up: bool, log_error: str, unlogged: int, rivals: str,
                     stamps: str, role: str, instrument: dict | None, wrong_type: str,
-                    malformed: dict, repeats: str) -> tuple[int, str, dict]:
+                    malformed: dict, repeats: str, station: str = ''
+                    ) -> tuple[int, str, dict]:
     """
     Return the recorder's status: (level, message, key/value texts).
 
     ``age_s`` of the last arm sample (unused without one); ``stamps`` '' or what the
     stamps did lately; ``instrument`` its status entries (None: a fixed bar);
-    ``wrong_type`` '' or the instrument topic's publisher of another type.
+    ``wrong_type`` '' or the instrument topic's publisher of another type; ``station``
+    '' or where the registration of a new station stands.
     """
     problems = []
     level = OK
@@ -263,13 +274,14 @@ def recorder_status(*, poses: int, rate_hz: float, arm_rate_hz: float, received:
               'log_path': str(log_path), 'session': session,
               'setup': setup, 'log': log_error or 'ok',
               'unlogged_messages': str(unlogged), 'other_recorders': rivals,
-              'stamps': stamps or 'ok', 'role': role,
+              'stamps': stamps or 'ok', 'role': role, 'station': station,
               **(instrument or {}),
               **{f'malformed.{k}': str(v) for k, v in malformed.items()}}
     values['repeated_poses'] = repeats
     message = (f'{poses} poses, {rate_hz:.0f} Hz'
                + (f', {n_bad} malformed' if n_bad else '')
                + (f', setup {setup}' if setup else '')
+               + (f'; {station}' if station else '')
                + (f'; warning: {repeats}' if repeats else '')
                + ''.join(f'; {p}' for p in problems))
     return level, message, values
@@ -295,7 +307,10 @@ def calibrator_status(model: Model, values: dict, held: list[str], targets: dict
     if last is not None and last.get('verify') is not None:
         figures = last['verify']
         message += f'; {verify_line(figures)}'
-        pairs += [(f'verify.{k}', str(v)) for k, v in figures.items()]
+        pairs += [(f'verify.{k}', str(v)) for k, v in figures.items() if k != 'stations']
+        pairs += [(f'verify.station.{name}.{k}', str(v))
+                  for name, f in (figures.get('stations') or {}).items()
+                  for k, v in f.items()]
     if measurements is not None:
         pairs.append(('measurement_messages', str(measurements)))
     return StatusText(said.ready, message, pairs)
