@@ -54,3 +54,32 @@ def test_a_damaged_cache_entry_is_recomputed(tmp_path, monkeypatch):
     out = cache.cached(name, rng, lambda: [rng.random(3)])
     want = np.random.default_rng(3).random(3)
     assert np.array_equal(out[0], want)
+
+
+def test_candidate_rows_build_one_placement_view_per_model(monkeypatch):
+    """The advice's tens of candidates share one placement view: the same rows, bit for bit."""
+    from rvcal_ros.estimation.residual import pose_sigma, residual
+    from rvcal_ros.planning import criteria
+    from rvcal_ros.planning.grid import pivot_grid
+    from rvcal_ros.planning.placements import default_region
+    m = load_model('config/rv3aj_paper_cells.yaml')
+    q = np.random.default_rng(0).uniform(m.q_limits[:, 0], m.q_limits[:, 1],
+                                         (30, m.n_joints))
+    built = []
+    real = criteria.placement_model
+
+    def counted(*a, **kw):
+        built.append(a[1])
+        return real(*a, **kw)
+    monkeypatch.setattr(criteria, 'placement_model', counted)
+    rn = criteria.robot_names(m)
+    for p in pivot_grid(default_region(m))[:6]:
+        for bar in (m.bar_of(0), 250.0):
+            got = criteria.candidate_rows(m, criteria.Candidate(p.copy(), bar, '', q))
+            own = real(m, p, bar)                   # the view of this placement alone
+            idx = own.layout.indices(rn + [f'pivot.{c}' for c in criteria.pivot_fields(m)])
+            res = residual(own, q, columns=idx)
+            J = res.dr_dp[:, idx] / pose_sigma(own, res.dr_dq)[:, None]
+            assert np.array_equal(got.R, J[:, :len(rn)])
+            assert np.array_equal(got.V, J[:, len(rn):])
+    assert len(built) <= 1

@@ -118,13 +118,40 @@ def placement_model(model: Model, pivot, bar: float) -> Model:
     return m
 
 
+_TEMPLATES: dict = {}              # the last few models' placement views (candidate_rows)
+
+
+def _placement_template(model: Model):
+    """
+    Return the single-placement view of `model` rows are computed on, built once per model.
+
+    (view, robot names, column indices of robot and pivot fields, pivot slots, bar slot):
+    a candidate placement is the view with its pivot and bar put in the parameter vector,
+    so that the advice's tens of candidates build no model each. Keyed by the model's
+    identity, parameter vector and free set (a model changed in place gets a new view).
+    """
+    key = (id(model), np.asarray(model.vector, dtype=float).tobytes(), tuple(model.free))
+    hit = _TEMPLATES.get(key)
+    if hit is not None and hit[0] is model:
+        return hit[1]
+    m = placement_model(model, model.pivot_of(0), model.bar_of(0))
+    rn = robot_names(model)
+    idx = m.layout.indices(rn + [f'pivot.{c}' for c in pivot_fields(model)])
+    s = m.layout.setups[0]
+    out = (m, rn, idx, np.asarray(s.pivot), s.bar)
+    if len(_TEMPLATES) >= 8:
+        _TEMPLATES.pop(next(iter(_TEMPLATES)))
+    _TEMPLATES[key] = (model, out)
+    return out
+
+
 def candidate_rows(model: Model, cand: Candidate) -> Candidate:
     """Weighted Jacobian rows (model noise) of the candidate's sample."""
-    m = placement_model(model, cand.pivot, cand.bar)
-    rn = robot_names(model)
-    pf = [f'pivot.{c}' for c in pivot_fields(model)]
-    idx = m.layout.indices(rn + pf)
-    res = residual(m, cand.q, columns=idx)
+    m, rn, idx, pivot_slots, bar_slot = _placement_template(model)
+    vec = np.array(m.vector, dtype=float)
+    vec[pivot_slots] = [float(v) for v in cand.pivot]
+    vec[bar_slot] = float(cand.bar)
+    res = residual(m, cand.q, vector=vec, columns=idx)
     J = res.dr_dp[:, idx] / pose_sigma(m, res.dr_dq)[:, None]
     cand.R, cand.V = J[:, :len(rn)], J[:, len(rn):]
     return cand
