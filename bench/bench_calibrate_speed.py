@@ -2,6 +2,8 @@
 The whole ``rvcal calibrate`` process, this tree against a baseline, side by side.
 
 Run by hand: .venv/bin/python bench/bench_calibrate_speed.py [--rounds 5] [--baseline-rev main]
+(with PYTHONDONTWRITEBYTECODE unset: otherwise the baseline, a fresh folder, compiles
+every module on every run, ~0.1 s, and this tree may not.)
 
 Issue 20's speed goal: with the cross-validation and the placement advice included, a
 UR5e calibration (40 poses, ``config/ur5e.yaml``) within 2 s and the paper's robot (50
