@@ -157,7 +157,7 @@ def _feasible(model: Model, q: np.ndarray, vec: np.ndarray, loop: Loop,
     kin = forward(model, q, jacobians=False, vector=vec)
     ok = np.abs(np.linalg.norm(kin.E - loop.D, axis=1) - loop.L) < tol_mm
     ok &= _within_limits(model, q)
-    for u in loop.usages(kin.E, kin.R_end).values():
+    for u in (loop.usages(kin.E, kin.R_end) if loop.cups else {}).values():
         ok &= u <= 1.0 + cup_slack
     return ok
 
@@ -186,7 +186,7 @@ def _constraint_values(model: Model, q: np.ndarray, vec: np.ndarray, loop: Loop,
     """
     kin = forward(model, q, jacobians=False, vector=vec)
     cols = [np.linalg.norm(kin.E - loop.D, axis=1) - loop.L]
-    for u in loop.usages(kin.E, kin.R_end).values():
+    for u in (loop.usages(kin.E, kin.R_end) if loop.cups else {}).values():
         cols.append(np.maximum(u - target, 0.0) * loop.L)
     return np.stack(cols, axis=1)
 
@@ -274,8 +274,8 @@ def _close(model: Model, q: np.ndarray, vec: np.ndarray, loop: Loop, iters: int 
             done |= np.abs(r) < TOL_MM
         if done.any():
             ok_d = _within_limits(model, q[rows[done]])
-            for u in lp.take(np.flatnonzero(done)).usages(kin.E[done],
-                                                          kin.R_end[done]).values():
+            for u in (lp.take(np.flatnonzero(done)).usages(kin.E[done], kin.R_end[done])
+                      if lp.cups else {}).values():      # R_end stacked only for cups
                 ok_d &= u <= 1.0
             ok[rows[done]] = ok_d
         if k == iters:
