@@ -178,7 +178,7 @@ def _bodies(model: Model) -> dict:
     if model.compliance is not None:
         c = model.compliance
         return {n: {'mass': float(m), 'com': [float(x) for x in com]}
-                for n, m, com in zip(model.joint_names, c.mass, c.com) if m > 0}
+                for n, m, com in zip(c.segments, c.mass, c.com) if m > 0}
     if model.convention == 'urdf' and model.urdf and model.urdf.get('source'):
         from pathlib import Path
         from .model.urdf import chain_bodies, chain_of, parse_urdf

@@ -118,14 +118,6 @@ def test_bad_bending_blocks_are_refused(change, words):
         model_from_dict(d, '<bad>')
 
 
-def test_bending_and_compliance_together_are_refused():
-    _, d = point_model(column_urdf(2))
-    d['column_bending'] = dict(BEND)
-    d['compliance'] = {'joints': 'auto', 'bodies': {'j1': {'mass': 1.0, 'com': [0, 0, 0]}}}
-    with pytest.raises(ModelError, match='column_bending and compliance'):
-        model_from_dict(d, '<bad>')
-
-
 def test_import_adds_the_block_and_refuses_a_bad_one(tmp_path, capsys):
     from urdf_helpers import run_cli
     urdf = tmp_path / 'column.urdf'

@@ -130,8 +130,9 @@ def test_compliance_model_file_round_trip_and_refusals():
     torso['joints'][1] = {**torso['joints'][1], 'type': 'prismatic', 'limits': [0, 300]}
     torso['joints'][1].pop('theta_offset', None)
     torso['joints'][1]['offset'] = 0.0
-    with pytest.raises(ModelError, match='prismatic'):
-        model_from_dict({**torso, 'compliance': {'joints': [torso['joints'][1]['name']]}})
+    # a prismatic joint's compliance is along its axis, mm/N (issue 21)
+    m = model_from_dict({**torso, 'compliance': {'joints': [torso['joints'][1]['name']]}})
+    assert m.unit(f"{torso['joints'][1]['name']}.compliance") == 'mm/N'
     with pytest.raises(ModelError, match='prior_scale'):
         model_from_dict({**d, 'prior_scale': -1})
 

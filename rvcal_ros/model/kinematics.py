@@ -209,16 +209,30 @@ def forward(model, q: np.ndarray, jacobians: bool = True,
     comp = getattr(model, 'compliance', None)
     if comp is None or not comp.joints:
         return _walk(model, q, jacobians, vec)[0]
+    qe, compliance, dq = _compliant(model, q, jacobians, vec)
+    kin = _walk(model, qe, jacobians, vec, compliance=compliance)[0]
+    kin.torques, kin.dtheta_dq = compliance[2], dq
+    return kin
+
+
+def _compliant(model, q: np.ndarray, jacobians: bool, vec: np.ndarray):
+    """
+    Return the effective joint values q + c F(q), the walk's ``compliance`` and d q_eff / dq.
+
+    ``compliance``: (column of each joint's compliance or -1, {joint: (N,) q_eff per file
+    unit of c}, the loads F (N, J)): c in deg/(N m) for a revolute joint, mm/N for a
+    prismatic one.
+    """
     tau, dtau = gravity_torques(model, q, derivatives=jacobians)
     slots = model.layout.compliance
     col = np.array([slots.get(j.name, -1) for j in model.moving], dtype=int)
-    c = np.where(col >= 0, vec[np.maximum(col, 0)], 0.0) * DEG       # rad/(N m)
-    mult = {j: tau[:, j] * DEG for j in np.flatnonzero(col >= 0)}
-    kin = _walk(model, q + tau * c, jacobians, vec, compliance=(col, mult))[0]
-    kin.torques = tau
+    unit = np.array([1e-3 if j.prismatic else DEG for j in model.moving])   # -> rad, m
+    c = np.where(col >= 0, vec[np.maximum(col, 0)], 0.0) * unit
+    mult = {j: tau[:, j] * unit[j] for j in np.flatnonzero(col >= 0)}
+    dq = None
     if jacobians:
-        kin.dtheta_dq = np.eye(nj)[None] + c[None, :, None] * dtau
-    return kin
+        dq = np.eye(q.shape[1])[None] + c[None, :, None] * dtau
+    return q + tau * c, (col, mult, tau), dq
 
 
 def _bent(model, q: np.ndarray, jacobians: bool, vec: np.ndarray) -> Kin:
@@ -231,7 +245,9 @@ def _bent(model, q: np.ndarray, jacobians: bool, vec: np.ndarray) -> Kin:
     alone and moves with the chain above it. The walk then turns and shifts the frame at
     the top by b times those. Jacobians: b's column is a rotation about g through the top
     plus the shift per b (exact); the joint columns gain d theta / dq x (E - top) + d shift
-    / dq (``bend_dq``; to first order in the tilt, a few milliradians).
+    / dq (``bend_dq``; to first order in the tilt, a few milliradians). With a
+    ``compliance:`` block too, the walk runs at the compliant joint values (the bend is of
+    the measured q, as the torques are).
     """
     spec = model.bending
     col = model.layout.index(spec.param)
@@ -254,7 +270,15 @@ def _bent(model, q: np.ndarray, jacobians: bool, vec: np.ndarray) -> Kin:
         return np.array([_dot(R[k], v) for k in range(3)])
 
     gl, sl = local(g), local(sh)
-    kin, links = _walk(model, q, jacobians, vec, bend=(spec.step, (col, beta, gl, sl)))
+    comp, qe, dqe = getattr(model, 'compliance', None), q, None
+    if comp is not None and comp.joints:          # the walk at the compliant joint values
+        qe, comp, dqe = _compliant(model, q, jacobians, vec)
+    else:
+        comp = None
+    kin, links = _walk(model, qe, jacobians, vec, compliance=comp,
+                       bend=(spec.step, (col, beta, gl, sl)))
+    if comp is not None:
+        kin.torques, kin.dtheta_dq = comp[2], dqe
     if not jacobians:
         return kin
     dE = ref.jacobians(columns=())[1]                           # (N, 3, J) mm
@@ -288,10 +312,12 @@ def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=Non
     """
     Walk the chain once at joint variables q: the Kin and, with ``frames``, the links.
 
-    ``compliance``: (column of each joint's compliance or -1, {joint: (N,) multiplier})
-    adds a record per compliant joint: its own motion's column, scaled by the torque.
-    ``frames``: also return, per moving joint, its motion's axis and origin and the
-    frame (origin, three columns) at the end of its steps, all (3, N) in the base frame.
+    ``compliance``: (column of each joint's compliance or -1, {joint: (N,) multiplier}, ...)
+    adds a record per step a compliant joint drives: its motion's column, scaled by the
+    load (and a mimic's multiplier). ``frames``: also return, per moving joint, its
+    motion's axis and origin and the frame (origin, three columns) at the end of its
+    steps, and the same per moving segment (``segments``: a mimic's step too, with its
+    joint column and its motion per SI unit of q), all (3, N) in the base frame.
     ``mark``: (step index, dict) keeps the frame there (``o``, ``cols``) and how many
     records precede it (``n``). ``bend``: (step index, (column, b in rad/m^2, tilt and
     shift per unit of b in the frame's own axes, (3, N))) turns and shifts the frame there
@@ -324,6 +350,10 @@ def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=Non
             axis = a[0] * cols[0] + a[1] * cols[1] + a[2] * cols[2]
         if frames and st.joint >= 0:
             links[st.joint] = {'axis': axis, 'origin': o, 'rotation': st.kind == ROTATION}
+            links.setdefault('segments', []).append(
+                {'axis': axis, 'origin': o, 'rotation': st.kind == ROTATION, 'joint': st.joint,
+                 'k': st.q_scale * (1.0 if st.kind == ROTATION else 1.0 / M_TO_MM),
+                 'mimic': st.src_param >= 0})
         if st.kind == ROTATION:
             if jacobians:
                 records.append((st.param, ROTATION, axis, o, st.joint, st.q_scale, None))
@@ -332,7 +362,7 @@ def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=Non
                                     st.src_scale * DEG))
                 if compliance is not None and st.joint >= 0 and compliance[0][st.joint] >= 0:
                     records.append((int(compliance[0][st.joint]), ROTATION, axis, o, -1,
-                                    1.0, compliance[1][st.joint]))
+                                    1.0, compliance[1][st.joint] * st.q_scale))
             if st.joint >= 0:
                 ang = st.sign * (qt[st.joint] * st.q_scale + val * DEG)
                 c, s = np.cos(ang), np.sin(ang)
@@ -340,7 +370,7 @@ def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=Non
                 c, s = math.cos(st.sign * val * DEG), math.sin(st.sign * val * DEG)
             else:
                 if frames and st.end_of >= 0:
-                    links.setdefault(st.end_of, {})['frame'] = (o, list(cols))
+                    _frame_end(links, st, o, cols)
                 continue
             if st.axis >= 0:
                 a, b = _PAIRS[st.axis]
@@ -368,15 +398,27 @@ def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=Non
                 records.append((st.param, 'T', axis, None, st.joint, st.q_scale, None))
                 if st.src_param >= 0:
                     records.append((st.src_param, 'T', axis, None, -1, 1.0, st.src_scale))
+                if compliance is not None and st.joint >= 0 and compliance[0][st.joint] >= 0:
+                    records.append((int(compliance[0][st.joint]), 'T', axis, None, -1, 1.0,
+                                    compliance[1][st.joint] * st.q_scale))
             if st.joint >= 0:
                 o = o + (qt[st.joint] * st.q_scale + val) * axis
             elif val != 0.0:
                 o = o + val * axis
-        if frames and st.end_of >= 0:
-            links.setdefault(st.end_of, {})['frame'] = (o, list(cols))
+        if frames and (st.end_of >= 0 or (st.joint >= 0 and st.src_param >= 0)):
+            _frame_end(links, st, o, cols)
     tool = model.layout.tool
     E = o + vec[tool[0]] * cols[0] + vec[tool[1]] * cols[1] + vec[tool[2]] * cols[2]
     return Kin(E.T, tuple(cols), records, len(vec), q.shape[1], tool), links
+
+
+def _frame_end(links: dict, st, o, cols) -> None:
+    """Keep the frame at the end of a joint's steps (a mimic's: after its motion)."""
+    if st.end_of >= 0:
+        links.setdefault(st.end_of, {})['frame'] = (o, list(cols))
+    seg = links.get('segments')
+    if seg and 'frame' not in seg[-1]:
+        seg[-1]['frame'] = (o, list(cols))
 
 
 def _bend_frame(o, cols, records, jacobians, col, beta, gl, sl):
@@ -405,50 +447,70 @@ def _bend_frame(o, cols, records, jacobians, col, beta, gl, sl):
 def gravity_torques(model, q: np.ndarray, derivatives: bool = True
                     ) -> tuple[np.ndarray, np.ndarray | None]:
     """
-    Return the gravity torque about every moving joint's axis, (N, J) N m, and d tau / dq.
+    Return the gravity load on every measured joint, (N, J), and d F / dq (N, J, J).
 
-    tau_j = a_j . (L_j x g), L_j = sum over the bodies b at or below joint j of
-    m_b (c_b - o_j) (kg m), a_j and o_j the joint's axis and a point on it, c_b a body's
-    centre of mass, g the gravity; from one walk of the chain at the compliance spec's
-    reference geometry, so tau depends on q alone. Prismatic joints carry no torque (0).
-    The derivative (N, J, J), per q unit: a revolute joint k above j turns a_j and L_j
-    together, (a_k x a_j) . (L_j x g) + a_j . ((a_k x L_j) x g); one at or below j turns
-    only the bodies below k, a_j . ((a_k x L_k) x g); a prismatic joint k at or below j
-    shifts them, a_j . ((M_k a_k) x g) per metre (M_k their mass); above j, nothing.
+    Per moving segment s of the chain (a mimic joint too): a revolute one carries the
+    torque F_s = a_s . (L_s x g) (N m), L_s = sum over the bodies b at or below s of
+    m_b (c_b - o_s) (kg m), a_s and o_s its axis and a point on it, c_b a body's centre
+    of mass, g the gravity; a prismatic one the force along its axis, F_s = M_s a_s . g
+    (N), M_s the mass at or below it. A measured joint carries the loads of the segments
+    it drives, each times its motion per unit of q (a mimic's multiplier): F_j = sum k_s
+    F_s (virtual work). From one walk of the chain at the compliance spec's reference
+    geometry, so F depends on q alone. The derivative, per q unit, through each segment
+    t's motion: a revolute t above s turns a_s and L_s together, (a_t x a_s) . (L_s x g)
+    + a_s . ((a_t x L_s) x g) (a prismatic s: M_s (a_t x a_s) . g); one at or below s turns
+    only the bodies below t, a_s . ((a_t x L_t) x g); a prismatic t at or below s shifts
+    them, a_s . ((M_t a_t) x g) per metre; otherwise nothing.
     """
     comp = model.compliance
     n, nj = q.shape
     kin, links = _walk(model, q, False, comp.ref, frames=True)
+    seg = links.get('segments', [])
+    ns = len(seg)
     g = np.asarray(comp.gravity, dtype=float)[:, None]                   # (3, 1)
-    m = np.asarray(comp.mass, dtype=float)
-    com = np.asarray(comp.com, dtype=float)
-    c = np.empty((nj, 3, n))
-    for j in range(nj):
-        org, fc = links[j]['frame']
-        c[j] = (org + com[j, 0] * fc[0] + com[j, 1] * fc[1] + com[j, 2] * fc[2]) * 1e-3
-    a = np.array([links[j]['axis'] for j in range(nj)])                  # (J, 3, N)
-    o = np.array([links[j]['origin'] for j in range(nj)]) * 1e-3         # (J, 3, N) m
-    rot = np.array([links[j]['rotation'] for j in range(nj)])
-    # suffix sums: M_j, S_j = sum_{b >= j} m_b c_b; L_j = S_j - M_j o_j
+    m = np.zeros(ns)
+    com = np.zeros((ns, 3))
+    m[:len(comp.mass)] = np.asarray(comp.mass, dtype=float)[:ns]
+    com[:len(comp.com)] = np.asarray(comp.com, dtype=float).reshape(-1, 3)[:ns]
+    c = np.empty((ns, 3, n))
+    for s_ in range(ns):
+        org, fc = seg[s_]['frame']
+        c[s_] = (org + com[s_, 0] * fc[0] + com[s_, 1] * fc[1] + com[s_, 2] * fc[2]) * 1e-3
+    a = np.array([sg['axis'] for sg in seg]).reshape(ns, 3, n)
+    o = np.array([sg['origin'] for sg in seg]).reshape(ns, 3, n) * 1e-3  # m
+    rot = np.array([sg['rotation'] for sg in seg], dtype=bool)
+    jt = np.array([sg['joint'] for sg in seg], dtype=int)
+    k = np.array([sg['k'] for sg in seg], dtype=float)
+    # suffix sums: M_s, S_s = sum_{b >= s} m_b c_b; L_s = S_s - M_s o_s
     mc = m[:, None, None] * c
     S = np.cumsum(mc[::-1], axis=0)[::-1]
     M = np.cumsum(m[::-1])[::-1]
-    L = S - M[:, None, None] * o                                         # (J, 3, N)
-    Lg = np.stack([_cross(L[j], g) for j in range(nj)])
-    tau = np.where(rot[:, None], _dot(a.transpose(1, 0, 2), Lg.transpose(1, 0, 2)), 0.0).T
+    L = S - M[:, None, None] * o                                         # (S, 3, N)
+    Lg = np.stack([_cross(L[s_], g) for s_ in range(ns)]) if ns else np.zeros((0, 3, n))
+    load = np.empty((ns, n))
+    for s_ in range(ns):
+        load[s_] = (_dot(a[s_], Lg[s_]) if rot[s_] else M[s_] * _dot(a[s_], g))
+    tau = np.zeros((n, nj))
+    for s_ in range(ns):
+        tau[:, jt[s_]] += k[s_] * load[s_]
     if not derivatives:
         return tau, None
     d = np.zeros((n, nj, nj))
-    for j in range(nj):
-        if not rot[j]:
-            continue
-        for k in range(nj):
-            if k < j:
-                if rot[k]:
-                    d[:, j, k] = (_dot(_cross(a[k], a[j]), Lg[j])
-                                  + _dot(a[j], _cross(_cross(a[k], L[j]), g)))
-            elif rot[k]:
-                d[:, j, k] = _dot(a[j], _cross(_cross(a[k], L[k]), g))
+    for s_ in range(ns):
+        for t in range(ns):
+            if rot[s_]:
+                if t < s_:
+                    if not rot[t]:
+                        continue
+                    v = (_dot(_cross(a[t], a[s_]), Lg[s_])
+                         + _dot(a[s_], _cross(_cross(a[t], L[s_]), g)))
+                elif rot[t]:
+                    v = _dot(a[s_], _cross(_cross(a[t], L[t]), g))
+                else:
+                    v = _dot(a[s_], _cross(M[t] * a[t], g))
+            elif t < s_ and rot[t]:
+                v = M[s_] * _dot(_cross(a[t], a[s_]), g)
             else:
-                d[:, j, k] = _dot(a[j], _cross(M[k] * a[k], g))
+                continue
+            d[:, jt[s_], jt[t]] += k[s_] * k[t] * v
     return tau, d

@@ -18,8 +18,8 @@ Names, as in model and result files:
 * ``pivot.x|y|z``, ``length0``                  a distance instrument's one station
 * ``<setup>.pivot.x|y|z``, ``<setup>.length0``  its stations (``setups``)
 * ``frame.x|y|z|roll|pitch|yaw``                a point instrument's sensor frame
-* ``<joint>.compliance``                        a revolute joint's compliance under gravity,
-                                                deg/(N m) (a model with ``compliance:``)
+* ``<joint>.compliance``                        a joint's compliance under gravity, deg/(N m)
+                                                (mm/N prismatic; a model with ``compliance:``)
 
 Which of the instrument's slots a model has (bars, stations, a frame) is decided by its
 measurement type (:mod:`rvcal_ros.measurement`); the layout only names and places them.
@@ -40,6 +40,7 @@ import numpy as np
 from ..errors import LayoutError
 
 ANGLE, LENGTH, COMPLIANCE = 'angle', 'length', 'compliance'
+COMPLIANCE_MM = 'compliance_mm'    # a prismatic joint's compliance: mm of travel per N
 BENDING = 'bending'         # a column's bending: deg of tilt per (m of length x m of reach)
 DEG = math.pi / 180.0
 
@@ -61,7 +62,10 @@ URDF_TOOL_MAP_PRIOR_MM = 50.0
 # default MAP prior of a joint's compliance under gravity (deg/(N m)): an arm joint's is
 # rarely above 0.1 rad/(N m); the TIAGo's wrist, whose free play it takes up, ~0.035
 COMPLIANCE_MAP_PRIOR = 5.0
-UNITS = {ANGLE: 'deg', LENGTH: 'mm', COMPLIANCE: 'deg/Nm', BENDING: 'deg/m2'}
+# ... and a prismatic joint's (mm/N): a lifting column's few tenths of a mm under 1 kN
+COMPLIANCE_MM_MAP_PRIOR = 0.01
+UNITS = {ANGLE: 'deg', LENGTH: 'mm', COMPLIANCE: 'deg/Nm', BENDING: 'deg/m2',
+         COMPLIANCE_MM: 'mm/N'}
 
 
 @dataclass(frozen=True)
@@ -111,7 +115,8 @@ class Layout:
         self.names = [p.name for p in self.params]
         self.is_angle = np.array([p.is_angle for p in self.params], dtype=bool)
         # file units -> rad, mm, rad/(N m)
-        self.unit_scale = np.where([p.kind != LENGTH for p in self.params], DEG, 1.0)
+        self.unit_scale = np.where([p.kind not in (LENGTH, COMPLIANCE_MM)
+                                    for p in self.params], DEG, 1.0)
         self.setups = tuple(setups)
         self.tool = np.array([self._index[f'tool.{c}'] for c in XYZ])
         self.pivots = np.array([s.pivot for s in self.setups], dtype=int).reshape(-1, 3)
@@ -122,7 +127,8 @@ class Layout:
                               if 'frame.x' in self._index else [], dtype=int)
         # compliance slots, by joint name
         self.compliance = {p.owner: i for i, p in enumerate(self.params)
-                           if p.group == 'compliance' and p.kind == COMPLIANCE}
+                           if p.group == 'compliance'
+                           and p.kind in (COMPLIANCE, COMPLIANCE_MM)}
 
     def __len__(self) -> int:
         return len(self.params)
@@ -186,9 +192,11 @@ def joint_params(joint: str, fields: Sequence[str], map_priors: dict | None = No
                   map_prior=mp.get(f)) for f in fields]
 
 
-def compliance_params(joints: Sequence[str]) -> list[Param]:
-    """Return the compliance parameters of revolute joints (deg/(N m), a weak MAP prior)."""
-    return [Param(f'{j}.compliance', COMPLIANCE, 'compliance', j, 'compliance',
+def compliance_params(joints: Sequence[str], prismatic=()) -> list[Param]:
+    """Return the joints' compliance parameters (deg/(N m); mm/N prismatic; weak MAP priors)."""
+    return [Param(f'{j}.compliance', COMPLIANCE_MM, 'compliance', j, 'compliance',
+                  map_prior=COMPLIANCE_MM_MAP_PRIOR) if j in prismatic else
+            Param(f'{j}.compliance', COMPLIANCE, 'compliance', j, 'compliance',
                   map_prior=COMPLIANCE_MAP_PRIOR) for j in joints]
 
 

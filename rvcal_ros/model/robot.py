@@ -29,8 +29,8 @@ import yaml
 from ..errors import ModelError
 from ..yamlfile import dump_yaml, load_yaml, read_yaml
 from .conventions import M_TO_MM, ChainJoint, Step, chain_fields, steps_for
-from .layout import (BENDING, DEG, DH_FIELDS, FRAME_FIELDS, LENGTH, URDF_MAP_PRIOR,
-                     URDF_ORIGIN_FIELDS, Param,
+from .layout import (BENDING, COMPLIANCE_MM, DEG, DH_FIELDS, FRAME_FIELDS, LENGTH,
+                     URDF_MAP_PRIOR, URDF_ORIGIN_FIELDS, Param,
                      URDF_TOOL_MAP_PRIOR_MM, XYZ, Layout, build_layout, compliance_params,
                      joint_params)
 
@@ -154,12 +154,17 @@ class ComplianceSpec:
     """
     Joint compliance under gravity: what the model's ``compliance:`` key says.
 
-    The effective angle of a revolute joint j is theta_j + c_j tau_j(q), c_j its
-    ``<joint>.compliance`` (deg/(N m), a layout slot) and tau_j the gravity torque about its
-    axis of every body below it. The bodies are lumped per moving joint: ``mass`` (J,) kg
-    and ``com`` (J, 3) mm, the centre of mass of what moves with that joint up to the
-    next moving joint (off-chain links such as a gripper included), in the frame at the
-    end of that joint's steps (a URDF joint's child link). ``gravity`` (3,) m/s^2 in the
+    The effective value of a measured joint j is q_j + c_j F_j(q), c_j its
+    ``<joint>.compliance`` (a layout slot: deg/(N m) for a revolute joint, mm/N for a
+    prismatic one) and F_j the gravity load on it of every body below it: the torque about
+    a revolute joint's axis, the force along a prismatic joint's axis. A joint that drives
+    mimic joints carries the load of every segment it drives, each times its multiplier
+    (virtual work: F_j = sum_s k_s F_s), and its compliance moves them all. The bodies are
+    lumped per moving segment of the chain (``segments``: the chain's moving joints, mimic
+    joints included, off-chain sources not): ``mass`` (S,) kg and ``com`` (S, 3) mm, the
+    centre of mass of what moves with that segment up to the next moving one (off-chain
+    links such as a gripper included), in the frame at the end of that segment's steps (a
+    URDF joint's child link). ``gravity`` (3,) m/s^2 in the
     base frame. ``ref``: the geometry (a layout vector) the torques are computed at, so
     that they depend on q alone: the vector the model was loaded with, kept by every
     model derived from it (a millimetre of geometry changes a torque by a fraction of a
@@ -168,14 +173,16 @@ class ComplianceSpec:
 
     joints: tuple                 # joints with a compliance parameter, chain order
     gravity: np.ndarray           # (3,) m/s^2
-    mass: np.ndarray              # (J,) kg
-    com: np.ndarray               # (J, 3) mm
+    mass: np.ndarray              # (S,) kg
+    com: np.ndarray               # (S, 3) mm
     ref: np.ndarray               # layout vector the torques are computed at
     auto: bool = False            # the file said `joints: auto`
+    segments: tuple = ()          # the bodies' joints (S,): the chain's moving segments
 
     def key(self) -> bytes:
         """Return bytes that identify the spec (for caches)."""
-        return (repr(self.joints).encode() + self.gravity.tobytes() + self.mass.tobytes()
+        return (repr((self.joints, self.segments)).encode() + self.gravity.tobytes()
+                + self.mass.tobytes()
                 + self.com.tobytes() + self.ref.tobytes())
 
 
@@ -335,7 +342,7 @@ class Model:
         return float(self.vector[self.index(name)])
 
     def is_angle(self, name: str) -> bool:
-        return self.layout.kind_of(name) != LENGTH
+        return self.layout.kind_of(name) not in (LENGTH, COMPLIANCE_MM)
 
     def unit(self, name: str) -> str:
         return self.layout.param(name).unit
@@ -554,7 +561,7 @@ def _compliance_dict(model: Model, v: dict) -> dict:
     """Return the model file's ``compliance`` mapping (values as calibrated)."""
     c = model.compliance
     bodies = {}
-    for name, m, com in zip(model.joint_names, c.mass, c.com):
+    for name, m, com in zip(c.segments, c.mass, c.com):
         if m > 0:
             bodies[name] = {'mass': _clean(m), 'com': [_clean(x) for x in com]}
     return {'joints': {j: v[f'{j}.compliance'] for j in c.joints},
@@ -917,10 +924,11 @@ def _compliance(rd: _Reader, data: dict, chain: list[ChainJoint]):
     """
     Read ``compliance:``: (joint names, their values, gravity, mass (J,), com (J, 3), auto).
 
-    ``joints``: auto (every revolute joint), a list of revolute joints, or a mapping joint:
-    compliance (deg/(N m)); ``gravity`` [x, y, z] m/s^2 in the base frame (default -z);
-    ``bodies``: moving joint: {mass (kg), com [x, y, z] (mm, in the frame at the end of
-    that joint)}.
+    ``joints``: auto (every measured revolute joint), a list of measured joints, or a
+    mapping joint: compliance (deg/(N m) revolute, mm/N prismatic); ``gravity`` [x, y, z]
+    m/s^2 in the base frame (default -z); ``bodies``: moving segment (a mimic joint too):
+    {mass (kg), com [x, y, z] (mm, in the frame at the end of that joint)}. Returns
+    (joints, values, gravity, mass (S,), com (S, 3), auto, segments).
     """
     c = data['compliance']
     if not isinstance(c, dict):
@@ -929,9 +937,10 @@ def _compliance(rd: _Reader, data: dict, chain: list[ChainJoint]):
     if bad:
         rd.fail(f'unknown key compliance.{sorted(bad)[0]} (compliance takes joints, gravity, '
                 f'bodies)')
-    moving = [cj for cj in chain if cj.moves]
-    names = [cj.name for cj in moving]
-    revolute = [cj.name for cj in moving if not cj.prismatic]
+    measured = [cj for cj in chain if cj.measured]
+    names = [cj.name for cj in measured]
+    revolute = [cj.name for cj in measured if not cj.prismatic]
+    segments = [cj.name for cj in chain if cj.moves and not cj.off_chain]
     js = c.get('joints', FREE_AUTO)
     auto = js == FREE_AUTO
     if auto:
@@ -945,35 +954,35 @@ def _compliance(rd: _Reader, data: dict, chain: list[ChainJoint]):
     elif isinstance(js, dict):
         values = {j: rd.num(x, f'compliance.joints.{j}') for j, x in js.items()}
     else:
-        rd.fail('compliance.joints must be auto, a list of revolute joints or a mapping '
-                'joint: compliance (deg/(N m))')
+        rd.fail('compliance.joints must be auto, a list of measured joints or a mapping '
+                'joint: compliance (deg/(N m) revolute, mm/N prismatic)')
     for j in values:
         if j not in names:
-            rd.fail(f'compliance.joints: {j!r} is not a moving joint of the chain')
-        if j not in revolute:
-            rd.fail(f'compliance.joints: {j} is prismatic; only the compliance of revolute '
-                    f'joints is modelled')
+            rd.fail(f'compliance.joints: {j!r} is a mimic joint (a mimic joint bends with '
+                    f'its source: name the source)' if j in segments else
+                    f'compliance.joints: {j!r} is not a moving joint of the chain')
     if len(set(values)) != len(values):
         rd.fail('compliance.joints lists a joint twice')
     grav = np.array(rd.triple(c.get('gravity', list(DEFAULT_GRAVITY)), 'compliance.gravity'))
-    mass = np.zeros(len(names))
-    com = np.zeros((len(names), 3))
+    mass = np.zeros(len(segments))
+    com = np.zeros((len(segments), 3))
     bodies = c.get('bodies', {}) or {}
     if not isinstance(bodies, dict):
         rd.fail('compliance.bodies must be a mapping moving joint: {mass (kg), com [x, y, z] '
                 '(mm)}')
     for j, b in bodies.items():
-        if j not in names:
-            rd.fail(f'compliance.bodies: {j!r} is not a moving joint of the chain')
+        if j not in segments:
+            rd.fail(f'compliance.bodies: {j!r} is not a moving joint of the chain'
+                    + (' (an off-chain joint carries no body)' if j in names else ''))
         if not isinstance(b, dict) or set(b) - {'mass', 'com'}:
             rd.fail(f'compliance.bodies.{j} takes mass (kg) and com [x, y, z] (mm)')
-        k = names.index(j)
+        k = segments.index(j)
         mass[k] = rd.num(b.get('mass', 0.0), f'compliance.bodies.{j}.mass')
         if mass[k] < 0:
             rd.fail(f'compliance.bodies.{j}.mass must not be negative')
         com[k] = rd.triple(b.get('com', [0.0, 0.0, 0.0]), f'compliance.bodies.{j}.com')
-    order = [j for j in revolute if j in values]
-    return order, values, grav, mass, com, auto
+    order = [j for j in names if j in values]
+    return order, values, grav, mass, com, auto, segments
 
 
 def _no_placements(rd: _Reader, data: dict) -> None:
@@ -1093,27 +1102,24 @@ def model_from_dict(data, source: str = '<model>') -> Model:
     for cj in chain:
         chain_params += joint_params(cj.name, chain_fields(conv, cj), urdf_priors)
     bend = _bending(rd, data, chain, conv) if 'column_bending' in data else None
-    if bend is not None and 'compliance' in data:
-        rd.fail('column_bending and compliance cannot be modelled together (yet): choose one')
     comp = None
     if 'compliance' in data:
-        if any(cj.mimic is not None for cj in chain):
-            rd.fail('compliance: is not supported on a chain with mimic joints')
         comp = _compliance(rd, data, chain)
         values.update({f'{j}.compliance': x for j, x in comp[1].items()})
+    prismatic = {cj.name for cj in chain if cj.prismatic}
     layout = build_layout(chain_params, [(n, b) for n, b, _, _ in placements], list(bars),
                           slots=mtype.slots,
                           tool_map_prior=URDF_TOOL_MAP_PRIOR_MM if conv == 'urdf' else None,
-                          compliance=(compliance_params(comp[0]) if comp else
-                                      [Param(f'{bend[0]}.bending', BENDING, 'compliance',
-                                             bend[0], 'bending')] if bend else ()))
+                          compliance=((compliance_params(comp[0], prismatic) if comp else [])
+                                      + ([Param(f'{bend[0]}.bending', BENDING, 'compliance',
+                                                bend[0], 'bending')] if bend else [])))
     if bend is not None:
         values[f'{bend[0]}.bending'] = bend[4]
     vector = np.array([values[n] for n in layout.names], dtype=float)
     compliance = None
     if comp is not None:
         compliance = ComplianceSpec(tuple(comp[0]), comp[2], comp[3], comp[4],
-                                    vector.copy(), comp[5])
+                                    vector.copy(), comp[5], tuple(comp[6]))
     free_auto = data.get('free', []) == FREE_AUTO
     # what the instrument frees by itself: a relative instrument's length0, an auto frame;
     # and a compliance model its compliances

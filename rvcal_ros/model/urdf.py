@@ -420,9 +420,6 @@ def model_dict_from_urdf(doc: UrdfDoc, base: str, tip: str, ball, pivot, bar: fl
     unknown = [n for n in massless if n not in doc.links]
     if unknown:
         raise UrdfError(f'--massless: {doc.source} has no link {unknown[0]!r}')
-    if compliance and any(j.mimic is not None for j in chain):
-        raise UrdfError(f'{doc.source}: --compliance is not supported on a chain with '
-                        f'mimic joints')
     if compliance:
         bodies_missing, _ = links_without_inertial(doc, chain)
         left = [n for n in bodies_missing if n not in massless]
