@@ -153,3 +153,67 @@ def test_a_mimic_joint_is_not_a_compliance_joint():
     d['compliance'] = {'joints': ['lift'], 'bodies': {'lift': {'mass': 1.0}}}
     with pytest.raises(ModelError, match='an off-chain joint carries no body'):
         model_from_dict(d, '<bad>')
+
+
+def backlash_model(values=None, robot='column2', **extra):
+    _, d = point_model(ROBOTS[robot][0]())
+    d['compliance'] = {'joints': [], 'gravity': [0.0, 0.0, -9.81],
+                       'bodies': BODIES if robot == 'column2' else PAL_BODIES}
+    d['backlash'] = dict({'joints': values or {'j1': 0.05, 'j2': 0.1, 'j3': 0.08},
+                          'width': 2.0}, **extra)
+    return model_from_dict(d, '<backlash>'), d
+
+
+def test_backlash_shifts_each_joint_by_half_its_play_toward_the_load():
+    model, _ = backlash_model()
+    tight = model.with_values({'j1.backlash': 0.0, 'j2.backlash': 0.0, 'j3.backlash': 0.0})
+    q = poses(model, 30, seed=2)
+    F, _ = gravity_torques(model, q, False)
+    big = np.abs(F[:, 2]) > 20.0                 # j2: the flank the load pushes it to
+    assert big.sum() > 5
+    for i in np.flatnonzero(big)[:5]:
+        qq = q[i:i + 1].copy()
+        qq[0, 2] += 0.5 * np.radians(0.1) * np.sign(F[i, 2])
+        for j, n in ((1, 'j1'), (3, 'j3')):
+            qq[0, j] += 0.5 * np.radians(model.get(f'{n}.backlash')) * np.tanh(F[i, j] / 2.0)
+        assert np.allclose(forward(model, q[i:i + 1], False).E, forward(tight, qq, False).E,
+                           atol=1e-6)
+    check_jacobians(model)
+    both, _ = compliant(bend=0.05)
+    d = both.to_dict()
+    d['backlash'] = {'joints': {'lift': 0.3, 'j2': 0.1}}
+    check_jacobians(model_from_dict(d, '<all>'), qtol=1e-4)
+
+
+def test_backlash_round_trips_is_dropped_by_geometry_only_and_calibrates_back():
+    model, d = backlash_model({'j2': 0.0, 'j3': 0.0})
+    again = model_from_yaml(model.with_values({'j2.backlash': 0.2}).to_yaml())
+    assert again.get('j2.backlash') == 0.2 and again.compliance.width == 2.0
+    assert again.unit('j2.backlash') == 'deg'
+    assert 'j2.backlash' in model.free                 # free by itself, as a compliance
+    assert 'j2.backlash' not in model.geometry_only().layout.names
+    truth = perturb(model, np.random.default_rng(3)).with_values(
+        {'j2.backlash': 0.15, 'j3.backlash': 0.1})
+    sim = simulate_session(model, n_poses=80, seed=5, truth=truth)
+    res = calibrate(model, sim.hold_means(), values=sim.values)
+    assert res.calibrated.get('j2.backlash') == pytest.approx(0.15, abs=0.03)
+    assert res.calibrated.get('j3.backlash') == pytest.approx(0.1, abs=0.03)
+
+
+@pytest.mark.parametrize('block, words', [
+    ({'joints': ['nope']}, 'not a measured joint'),
+    ({'joints': ['stage0_joint']}, 'not a measured joint'),
+    ({'joints': 'auto', 'width': 0}, 'width must be positive'),
+    ({'joints': 'auto', 'play': 1}, 'backlash must be a mapping'),
+    ({'joints': 3}, 'backlash.joints must be'),
+])
+def test_bad_backlash_blocks_are_refused(block, words):
+    _, d = point_model(column_urdf(2))
+    d['compliance'] = {'joints': [], 'bodies': BODIES}
+    d['backlash'] = block
+    with pytest.raises(ModelError, match=words):
+        model_from_dict(d, '<bad>')
+    d.pop('compliance')
+    d['backlash'] = {'joints': 'auto'}
+    with pytest.raises(ModelError, match='backlash needs a compliance block'):
+        model_from_dict(d, '<bad>')

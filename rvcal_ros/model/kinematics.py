@@ -25,7 +25,12 @@ revolute joint's angle becomes theta_j + c_j tau_j(q), tau_j the gravity torque 
 axis of every body below it (:func:`gravity_torques`, from one walk of the same chain at
 the spec's reference geometry). The walk then runs at those effective angles; the column
 of c_j is joint j's own column times tau_j, and the joint columns carry the chain rule
-through d(theta + c tau)/dq.
+through d(theta + c tau)/dq. A prismatic joint's load is the force along its axis (c in
+mm/N); a joint driving mimic segments carries their loads through the multipliers.
+
+**Backlash** (``backlash:``, with the compliance block's bodies): joint j adds
+b_j tanh(tau_j / w) / 2, the free play's half on the flank its gravity load pushes it to
+(w the spec's width): one more parameter column per joint, the same chain rule.
 """
 from __future__ import annotations
 
@@ -207,7 +212,7 @@ def forward(model, q: np.ndarray, jacobians: bool = True,
     if getattr(model, 'bending', None) is not None:
         return _bent(model, q, jacobians, vec)
     comp = getattr(model, 'compliance', None)
-    if comp is None or not comp.joints:
+    if comp is None or not (comp.joints or comp.backlash):
         return _walk(model, q, jacobians, vec)[0]
     qe, compliance, dq = _compliant(model, q, jacobians, vec)
     kin = _walk(model, qe, jacobians, vec, compliance=compliance)[0]
@@ -217,22 +222,38 @@ def forward(model, q: np.ndarray, jacobians: bool = True,
 
 def _compliant(model, q: np.ndarray, jacobians: bool, vec: np.ndarray):
     """
-    Return the effective joint values q + c F(q), the walk's ``compliance`` and d q_eff / dq.
+    Return the effective joint values q + c F + b tanh(F / w) / 2, the walk's ``compliance``
+    and d q_eff / dq.
 
-    ``compliance``: (column of each joint's compliance or -1, {joint: (N,) q_eff per file
-    unit of c}, the loads F (N, J)): c in deg/(N m) for a revolute joint, mm/N for a
-    prismatic one.
+    ``compliance``: ([per block: the column of each joint's parameter or -1], [per block:
+    {joint: (N,) q_eff per file unit of the parameter}], the loads F (N, J)); the blocks
+    are the compliances c (deg/(N m) revolute, mm/N prismatic) and the backlashes b (deg,
+    mm), F the gravity loads (:func:`gravity_torques`), w the spec's width.
     """
+    comp = model.compliance
     tau, dtau = gravity_torques(model, q, derivatives=jacobians)
     slots = model.layout.compliance
-    col = np.array([slots.get(j.name, -1) for j in model.moving], dtype=int)
+    names = [j.name for j in model.moving]
+    col = np.array([slots.get(n, -1) for n in names], dtype=int)
     unit = np.array([1e-3 if j.prismatic else DEG for j in model.moving])   # -> rad, m
     c = np.where(col >= 0, vec[np.maximum(col, 0)], 0.0) * unit
     mult = {j: tau[:, j] * unit[j] for j in np.flatnonzero(col >= 0)}
-    dq = None
-    if jacobians:
-        dq = np.eye(q.shape[1])[None] + c[None, :, None] * dtau
-    return q + tau * c, (col, mult, tau), dq
+    qe = q + tau * c
+    dqe = c[None, :, None] * dtau if jacobians else None
+    cols, mults = [col], [mult]
+    if comp.backlash:
+        bcol = np.array([model.layout.index(f'{n}.backlash') if n in comp.backlash else -1
+                         for n in names], dtype=int)
+        b = np.where(bcol >= 0, vec[np.maximum(bcol, 0)], 0.0) * unit
+        th = np.tanh(tau / comp.width)
+        qe = qe + 0.5 * b * th
+        cols.append(bcol)
+        mults.append({j: 0.5 * th[:, j] * unit[j] for j in np.flatnonzero(bcol >= 0)})
+        if jacobians:
+            dqe = dqe + (0.5 * b / comp.width)[None, :, None] * (1.0 - th ** 2)[:, :, None] \
+                * dtau
+    dq = np.eye(q.shape[1])[None] + dqe if jacobians else None
+    return qe, (cols, mults, tau), dq
 
 
 def _bent(model, q: np.ndarray, jacobians: bool, vec: np.ndarray) -> Kin:
@@ -271,7 +292,7 @@ def _bent(model, q: np.ndarray, jacobians: bool, vec: np.ndarray) -> Kin:
 
     gl, sl = local(g), local(sh)
     comp, qe, dqe = getattr(model, 'compliance', None), q, None
-    if comp is not None and comp.joints:          # the walk at the compliant joint values
+    if comp is not None and (comp.joints or comp.backlash):   # walk at the compliant values
         qe, comp, dqe = _compliant(model, q, jacobians, vec)
     else:
         comp = None
@@ -312,9 +333,9 @@ def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=Non
     """
     Walk the chain once at joint variables q: the Kin and, with ``frames``, the links.
 
-    ``compliance``: (column of each joint's compliance or -1, {joint: (N,) multiplier}, ...)
-    adds a record per step a compliant joint drives: its motion's column, scaled by the
-    load (and a mimic's multiplier). ``frames``: also return, per moving joint, its
+    ``compliance``: ([per block: column of each joint's parameter or -1], [per block:
+    {joint: (N,) multiplier}], ...) adds a record per block and step a compliant joint
+    drives: its motion's column, scaled by the load (and a mimic's multiplier). ``frames``: also return, per moving joint, its
     motion's axis and origin and the frame (origin, three columns) at the end of its
     steps, and the same per moving segment (``segments``: a mimic's step too, with its
     joint column and its motion per SI unit of q), all (3, N) in the base frame.
@@ -360,9 +381,11 @@ def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=Non
                 if st.src_param >= 0:
                     records.append((st.src_param, ROTATION, axis, o, -1, 1.0,
                                     st.src_scale * DEG))
-                if compliance is not None and st.joint >= 0 and compliance[0][st.joint] >= 0:
-                    records.append((int(compliance[0][st.joint]), ROTATION, axis, o, -1,
-                                    1.0, compliance[1][st.joint] * st.q_scale))
+                if compliance is not None and st.joint >= 0:
+                    for bc, bm in zip(compliance[0], compliance[1]):
+                        if bc[st.joint] >= 0:
+                            records.append((int(bc[st.joint]), ROTATION, axis, o, -1, 1.0,
+                                            bm[st.joint] * st.q_scale))
             if st.joint >= 0:
                 ang = st.sign * (qt[st.joint] * st.q_scale + val * DEG)
                 c, s = np.cos(ang), np.sin(ang)
@@ -398,9 +421,11 @@ def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=Non
                 records.append((st.param, 'T', axis, None, st.joint, st.q_scale, None))
                 if st.src_param >= 0:
                     records.append((st.src_param, 'T', axis, None, -1, 1.0, st.src_scale))
-                if compliance is not None and st.joint >= 0 and compliance[0][st.joint] >= 0:
-                    records.append((int(compliance[0][st.joint]), 'T', axis, None, -1, 1.0,
-                                    compliance[1][st.joint] * st.q_scale))
+                if compliance is not None and st.joint >= 0:
+                    for bc, bm in zip(compliance[0], compliance[1]):
+                        if bc[st.joint] >= 0:
+                            records.append((int(bc[st.joint]), 'T', axis, None, -1, 1.0,
+                                            bm[st.joint] * st.q_scale))
             if st.joint >= 0:
                 o = o + (qt[st.joint] * st.q_scale + val) * axis
             elif val != 0.0:

@@ -29,7 +29,7 @@ import yaml
 from ..errors import ModelError
 from ..yamlfile import dump_yaml, load_yaml, read_yaml
 from .conventions import M_TO_MM, ChainJoint, Step, chain_fields, steps_for
-from .layout import (BENDING, COMPLIANCE_MM, DEG, DH_FIELDS, FRAME_FIELDS, LENGTH,
+from .layout import (ANGLE, BENDING, COMPLIANCE_MM, DEG, DH_FIELDS, FRAME_FIELDS, LENGTH,
                      URDF_MAP_PRIOR, URDF_ORIGIN_FIELDS, Param,
                      URDF_TOOL_MAP_PRIOR_MM, XYZ, Layout, build_layout, compliance_params,
                      joint_params)
@@ -40,7 +40,12 @@ URDF_JOINT_TYPES = ('revolute', 'continuous', 'prismatic', 'fixed')
 _TOP_KEYS = {'rvcal_model', 'name', 'convention', 'joints', 'tool', 'pivot', 'bar_length',
              'free', 'uncertainty', 'noise_deg', 'noise_mm', 'cups', 'description', 'urdf',
              'setups', 'bars', 'measurement', 'length0', 'compliance', 'prior_scale',
-             'column_bending'}
+             'column_bending', 'backlash'}
+_BACKLASH_KEYS = {'joints', 'width'}
+# default MAP priors of a joint's backlash (deg; mm prismatic) and the load (N m; N) below
+# which its sign turns smoothly (tanh)
+BACKLASH_MAP_PRIOR = {'deg': 0.1, 'mm': 0.5}
+DEFAULT_BACKLASH_WIDTH = 1.0
 _BENDING_KEYS = {'joint', 'at', 'length0', 'gravity', 'value'}
 _DH_JOINT_KEYS = {'name', 'limits', *DH_FIELDS}
 _URDF_JOINT_KEYS = {'name', 'type', 'xyz', 'rpy', 'axis', 'theta_offset', 'offset', 'limits',
@@ -165,7 +170,11 @@ class ComplianceSpec:
     centre of mass of what moves with that segment up to the next moving one (off-chain
     links such as a gripper included), in the frame at the end of that segment's steps (a
     URDF joint's child link). ``gravity`` (3,) m/s^2 in the
-    base frame. ``ref``: the geometry (a layout vector) the torques are computed at, so
+    base frame. ``backlash`` (a model with ``backlash:``): each of those joints adds
+    ``<joint>.backlash`` b_j (deg; mm prismatic) times tanh(F_j / ``width``) / 2: the load
+    holds the gear against one flank, the free play's half on the side it pushes (a sign
+    smoothed over ``width`` N m, N prismatic, so that the fit has derivatives).
+    ``ref``: the geometry (a layout vector) the torques are computed at, so
     that they depend on q alone: the vector the model was loaded with, kept by every
     model derived from it (a millimetre of geometry changes a torque by a fraction of a
     percent, far below what a compliance is known to).
@@ -178,10 +187,14 @@ class ComplianceSpec:
     ref: np.ndarray               # layout vector the torques are computed at
     auto: bool = False            # the file said `joints: auto`
     segments: tuple = ()          # the bodies' joints (S,): the chain's moving segments
+    backlash: tuple = ()          # joints with a backlash parameter (``backlash:``)
+    width: float = DEFAULT_BACKLASH_WIDTH    # N m (N): the load where the flank turns
+    backlash_auto: bool = False   # the file said `backlash: {joints: auto}`
 
     def key(self) -> bytes:
         """Return bytes that identify the spec (for caches)."""
-        return (repr((self.joints, self.segments)).encode() + self.gravity.tobytes()
+        return (repr((self.joints, self.segments, self.backlash, self.width)).encode()
+                + self.gravity.tobytes()
                 + self.mass.tobytes()
                 + self.com.tobytes() + self.ref.tobytes())
 
@@ -381,6 +394,7 @@ class Model:
         d = self.to_dict()
         d.pop('compliance', None)
         d.pop('column_bending', None)
+        d.pop('backlash', None)
         drop = set(self.compliance_names)
         if isinstance(d.get('free'), list):
             d['free'] = [n for n in d['free'] if n not in drop]
@@ -528,6 +542,10 @@ class Model:
                 out['setups'].append(entry)
         if self.compliance is not None:
             out['compliance'] = _compliance_dict(self, v)
+            c = self.compliance
+            if c.backlash:
+                out['backlash'] = {'joints': {j: v[f'{j}.backlash'] for j in c.backlash},
+                                   'width': _clean(c.width)}
         if self.bending is not None:
             b = self.bending
             out['column_bending'] = {'joint': b.joint, 'at': b.at, 'length0': _clean(b.length0),
@@ -985,6 +1003,53 @@ def _compliance(rd: _Reader, data: dict, chain: list[ChainJoint]):
     return order, values, grav, mass, com, auto, segments
 
 
+def backlash_params(joints, prismatic) -> list[Param]:
+    """Return the joints' backlash parameters (deg; mm prismatic; weak MAP priors)."""
+    return [Param(f'{j}.backlash', LENGTH if j in prismatic else ANGLE, 'compliance', j,
+                  'backlash', map_prior=BACKLASH_MAP_PRIOR['mm' if j in prismatic else 'deg'])
+            for j in joints]
+
+
+def _backlash(rd: _Reader, data: dict, chain: list[ChainJoint]):
+    """
+    Read ``backlash:``: (joint names, their values, width, auto).
+
+    ``joints``: auto (every measured revolute joint), a list of measured joints or a
+    mapping joint: backlash (deg; mm prismatic); ``width`` (N m; N prismatic, default 1):
+    the load over which the flank turns. The loads are the ``compliance:`` block's (its
+    gravity and bodies), which must be given.
+    """
+    b = data['backlash']
+    if 'compliance' not in data:
+        rd.fail('backlash needs a compliance block (joints may be []): its gravity and '
+                'bodies give the load that decides which flank each joint rests on')
+    if not isinstance(b, dict) or set(b) - _BACKLASH_KEYS:
+        rd.fail('backlash must be a mapping with joints (auto, a list or joint: value) and '
+                'width (N m)')
+    measured = [cj for cj in chain if cj.measured]
+    names = [cj.name for cj in measured]
+    js = b.get('joints', FREE_AUTO)
+    auto = js == FREE_AUTO
+    if auto:
+        values = {cj.name: 0.0 for cj in measured if not cj.prismatic}
+    elif isinstance(js, list) and all(isinstance(j, str) for j in js):
+        values = {j: 0.0 for j in js}
+        if len(values) != len(js):
+            rd.fail('backlash.joints lists a joint twice')
+    elif isinstance(js, dict):
+        values = {j: rd.num(x, f'backlash.joints.{j}') for j, x in js.items()}
+    else:
+        rd.fail('backlash.joints must be auto, a list of measured joints or a mapping '
+                'joint: backlash (deg; mm prismatic)')
+    for j in values:
+        if j not in names:
+            rd.fail(f'backlash.joints: {j!r} is not a measured joint of the chain')
+    width = rd.num(b.get('width', DEFAULT_BACKLASH_WIDTH), 'backlash.width')
+    if not width > 0:
+        rd.fail('backlash.width must be positive (N m)')
+    return [j for j in names if j in values], values, width, auto
+
+
 def _no_placements(rd: _Reader, data: dict) -> None:
     """Refuse a pivot, bar, station or cups in a point model (it has a sensor frame)."""
     for k in ('pivot', 'bar_length', 'bars', 'setups', 'length0', 'cups'):
@@ -1106,20 +1171,26 @@ def model_from_dict(data, source: str = '<model>') -> Model:
     if 'compliance' in data:
         comp = _compliance(rd, data, chain)
         values.update({f'{j}.compliance': x for j, x in comp[1].items()})
+    play = _backlash(rd, data, chain) if 'backlash' in data else None
+    if play is not None:
+        values.update({f'{j}.backlash': x for j, x in play[1].items()})
     prismatic = {cj.name for cj in chain if cj.prismatic}
     layout = build_layout(chain_params, [(n, b) for n, b, _, _ in placements], list(bars),
                           slots=mtype.slots,
                           tool_map_prior=URDF_TOOL_MAP_PRIOR_MM if conv == 'urdf' else None,
                           compliance=((compliance_params(comp[0], prismatic) if comp else [])
                                       + ([Param(f'{bend[0]}.bending', BENDING, 'compliance',
-                                                bend[0], 'bending')] if bend else [])))
+                                                bend[0], 'bending')] if bend else [])
+                                      + (backlash_params(play[0], prismatic) if play
+                                         else [])))
     if bend is not None:
         values[f'{bend[0]}.bending'] = bend[4]
     vector = np.array([values[n] for n in layout.names], dtype=float)
     compliance = None
     if comp is not None:
         compliance = ComplianceSpec(tuple(comp[0]), comp[2], comp[3], comp[4],
-                                    vector.copy(), comp[5], tuple(comp[6]))
+                                    vector.copy(), comp[5], tuple(comp[6]),
+                                    *((tuple(play[0]), play[2], play[3]) if play else ()))
     free_auto = data.get('free', []) == FREE_AUTO
     # what the instrument frees by itself: a relative instrument's length0, an auto frame;
     # and a compliance model its compliances
