@@ -335,9 +335,10 @@ def _walk(model, q: np.ndarray, jacobians: bool, vec: np.ndarray, compliance=Non
 
     ``compliance``: ([per block: column of each joint's parameter or -1], [per block:
     {joint: (N,) multiplier}], ...) adds a record per block and step a compliant joint
-    drives: its motion's column, scaled by the load (and a mimic's multiplier). ``frames``: also return, per moving joint, its
-    motion's axis and origin and the frame (origin, three columns) at the end of its
-    steps, and the same per moving segment (``segments``: a mimic's step too, with its
+    drives: its motion's column, scaled by the load (and a mimic's multiplier).
+    ``frames``: also return, per moving joint, its motion's axis and origin and the
+    frame (origin, three columns) at the end of its steps, and the same per moving
+    segment (``segments``: a mimic's step too, with its
     joint column and its motion per SI unit of q), all (3, N) in the base frame.
     ``mark``: (step index, dict) keeps the frame there (``o``, ``cols``) and how many
     records precede it (``n``). ``bend``: (step index, (column, b in rad/m^2, tilt and
