@@ -222,8 +222,7 @@ def forward(model, q: np.ndarray, jacobians: bool = True,
 
 def _compliant(model, q: np.ndarray, jacobians: bool, vec: np.ndarray):
     """
-    Return the effective joint values q + c F + b tanh(F / w) / 2, the walk's ``compliance``
-    and d q_eff / dq.
+    Return q_eff = q + c F + b tanh(F / w) / 2, the walk's ``compliance``, d q_eff / dq.
 
     ``compliance``: ([per block: the column of each joint's parameter or -1], [per block:
     {joint: (N,) q_eff per file unit of the parameter}], the loads F (N, J)); the blocks
