@@ -67,6 +67,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import os
 import platform
 import sys
 import time
@@ -323,7 +324,34 @@ def hilti_cases(model) -> list[tuple]:
     return [('registration only', tool, 1.0, {}), ('+ joint offsets', tool + offsets, 1.0, {}),
             ('per-joint origins', 'auto', 1e6, {}), ('MAP 1 mm / 0.2 deg', 'auto', 1.0, unc),
             ('origins + bending', 'auto', 1e6, {}), ('MAP + bending', 'auto', 1.0, unc),
-            ('automatic choice', 'auto', 'auto', unc)]
+            ('automatic choice', 'auto', 'auto', unc),
+            ('origins + compliance', 'auto', 1e6, {}), ('origins + backlash', 'auto', 1e6, {}),
+            ('origins + bend+compl', 'auto', 1e6, {}), ('origins + bend+backl', 'auto', 1e6, {}),
+            ('origins + bend+com+bkl', 'auto', 1e6, {}),
+            ('auto: compliance', 'auto', 'auto', unc), ('auto: backlash', 'auto', 'auto', unc),
+            ('auto: bend+compl', 'auto', 'auto', unc), ('auto: bend+backl', 'auto', 'auto', unc),
+            ('auto: bend+com+bkl', 'auto', 'auto', unc)]
+
+
+def hilti_blocks(label: str, scale, bodies: dict, arm: list[str]) -> dict:
+    """
+    Return the floor's model blocks a row's label names (see the module's text).
+
+    ``bend``/``bending``: column_bending; ``compl``: a compliance of the arm's joints (the
+    column's own aliases its offset: a vertical column always carries the same weight);
+    ``backl``/``bkl``: a backlash of the arm's joints 1-4, on the flank its gravity load pushes
+    it to; the bodies from the URDF's inertials (the mimic column stages included).
+    """
+    out = {}
+    if 'bend' in label or (scale == 'auto' and ':' not in label):
+        out['column_bending'] = dict(HILTI_BENDING)
+    comp, play = 'compl' in label or 'com+' in label, 'backl' in label or 'bkl' in label
+    if comp or play:
+        out['compliance'] = {'joints': arm if comp else [], 'gravity': [0.0, 0.0, -9.81],
+                             'bodies': bodies}
+    if play:             # joint 5's load is a few N m: its flank turns with the noise
+        out['backlash'] = {'joints': arm[:4]}
+    return out
 
 
 def hilti_export_check(path: Path, cal, q: np.ndarray) -> float:
@@ -360,6 +388,7 @@ def hilti_export_check(path: Path, cal, q: np.ndarray) -> float:
 
 def hilti_rows(path: Path) -> list[dict]:
     """Fit and judge the column robot on the README's split (see the module's text)."""
+    from rvcal_ros.errors import CalibrationError
     from rvcal_ros.estimation.calibrate import Options
     d = hilti_dict(path)
     model = model_from_dict(d, 'trailblazer')
@@ -377,14 +406,25 @@ def hilti_rows(path: Path) -> list[dict]:
     print(f'{"model":<22} {"fit":<9} {"est":>4} {"train":>7} {"held":>7}  {"x y z (held)":<14}  '
           f'{"max":>6} {"pred":>7} {"p/r":>6} {"chi2/dof":>8} {"floor":>6} {"rej":>4} time')
     out = []
+    from rvcal_ros.model.urdf import chain_bodies, chain_of
+    doc = parse_urdf((path / HILTI_URDF).read_bytes(), str(path / HILTI_URDF))
+    bodies = chain_bodies(doc, chain_of(doc, HILTI_BASE, HILTI_TIP))
+    # the arm's joints 1-5: joint 6 carries the prism's holder along its own axis, no torque
+    arm = [j for j in model.joint_names if j.startswith('dsr_')][:5]
+    only = os.environ.get('BENCH_HILTI_ROWS')      # a comma-separated subset of labels
     for label, free, scale, unc in hilti_cases(model):
+        if only and label not in only.split(','):
+            continue
         dd = dict(d, free=free, prior_scale=scale, uncertainty=unc)
-        if 'bending' in label or scale == 'auto':
-            dd['column_bending'] = dict(HILTI_BENDING)
+        dd.update(hilti_blocks(label, scale, bodies, arm))
         m = model_from_dict(dd, 'trailblazer')
         for robust in (True, False):
             t0 = time.perf_counter()
-            res = calibrate(m, qt, Options(robust=robust), values=pt)
+            try:
+                res = calibrate(m, qt, Options(robust=robust), values=pt)
+            except CalibrationError as e:          # what rvcal calibrate refuses
+                print(f'{label:<22} {"robust" if robust else "no-robust":<9} refused: {e}')
+                continue
             took = time.perf_counter() - t0
             cal = res.calibrated
             kind = measurement_of(cal)
@@ -397,10 +437,12 @@ def hilti_rows(path: Path) -> list[dict]:
                    'max': float(np.max(np.linalg.norm(ev, axis=1))), 'pred': pred,
                    'chi2_dof': res.fit.chi2_dof, 'floor': res.fit.floor_mm,
                    'rejected': len(res.rejected), 'time': took}
-            row['export_mm'] = (hilti_export_check(path, cal, qv) if cal.bending is None
-                                else None)
+            plain = cal.bending is None and cal.compliance is None
+            row['export_mm'] = hilti_export_check(path, cal, qv) if plain else None
             row['urdf'] = exported(m, res, qt, pt, None, lambda mm: norm_rmse(
-                measurement_of(mm).predict(mm, qv) - pv)) if cal.bending is not None else None
+                measurement_of(mm).predict(mm, qv) - pv)) if not plain else None
+            row['blocks'] = {n: (cal.get(n), res.std.get(n)) for n in cal.compliance_names
+                             if not n.endswith('.bending')}
             row['bending'] = (cal.get(cal.bending.param), res.std.get(cal.bending.param)) \
                 if cal.bending is not None else None
             row['selection'] = res.selection
@@ -417,13 +459,23 @@ def hilti_rows(path: Path) -> list[dict]:
             print(f'  {r["label"]} ({"robust" if r["robust"] else "no-robust"}): column bending '
                   f'{v:.4g}' + (f' +- {sd:.2g}' if sd else '') + ' deg/m^2'
                   + (f'; chose {r["selection"]["chosen"]}' if r['selection'] and
+                     r['selection'].get('chosen') and not r.get('blocks') else ''))
+        if r.get('blocks'):
+            print(f'  {r["label"]} ({"robust" if r["robust"] else "no-robust"}): '
+                  + ', '.join(f'{n.replace("dsr_joint", "j")} {v:.3g}'
+                              + (f'+-{sd:.1g}' if sd else '')
+                              for n, (v, sd) in r['blocks'].items())
+                  + ' (compliance deg/(N m), backlash deg)'
+                  + (f'; chose {r["selection"]["chosen"]}' if r['selection'] and
                      r['selection'].get('chosen') else ''))
+        if r['bending'] is not None or r.get('blocks'):
             if r['urdf']:
                 print(f'    exported URDF (no bending: the geometry-only fit) held out '
                       f'{r["urdf"][1]:.2f} mm, the fit\'s geometry alone {r["urdf"][0]:.2f} mm')
     checked = [r['export_mm'] for r in out if r['export_mm'] is not None]
-    print(f'exported URDF (the template\'s text, mimic tags kept) read by pytransform3d, '
-          f'against the fitted model (rows without bending): max {max(checked):.1e} mm')
+    if checked:
+        print(f'exported URDF (the template\'s text, mimic tags kept) read by pytransform3d, '
+              f'against the fitted model (rows without bending): max {max(checked):.1e} mm')
     print('reference (README, independent numpy/scipy fit; estimated, train, held out mm): '
           + '; '.join(f'{k} {a} {b:.2f} / {c:.2f}' for k, (a, b, c) in HILTI_REFERENCE.items()))
     return out
