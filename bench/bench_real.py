@@ -337,7 +337,7 @@ def hilti_blocks(label: str, scale, bodies: dict, arm: list[str]) -> dict:
     """
     Return the floor's model blocks a row's label names (see the module's text).
 
-    ``bend``/``bending``: column_bending; ``compl``: a compliance of the arm's joints (the
+    ``bend``/``bending``: column_bending; ``compl``: a compliance of the arm's joints 1-4 (the
     column's own aliases its offset: a vertical column always carries the same weight);
     ``backl``/``bkl``: a backlash of the arm's joints 1-4, on the flank its gravity load pushes
     it to; the bodies from the URDF's inertials (the mimic column stages included).
@@ -349,8 +349,8 @@ def hilti_blocks(label: str, scale, bodies: dict, arm: list[str]) -> dict:
     if comp or play:
         out['compliance'] = {'joints': arm if comp else [], 'gravity': [0.0, 0.0, -9.81],
                              'bodies': bodies}
-    if play:             # joint 5's load is a few N m: its flank turns with the noise
-        out['backlash'] = {'joints': arm[:4]}
+    if play:
+        out['backlash'] = {'joints': arm}
     return out
 
 
@@ -409,8 +409,10 @@ def hilti_rows(path: Path) -> list[dict]:
     from rvcal_ros.model.urdf import chain_bodies, chain_of
     doc = parse_urdf((path / HILTI_URDF).read_bytes(), str(path / HILTI_URDF))
     bodies = chain_bodies(doc, chain_of(doc, HILTI_BASE, HILTI_TIP))
-    # the arm's joints 1-5: joint 6 carries the prism's holder along its own axis, no torque
-    arm = [j for j in model.joint_names if j.startswith('dsr_')][:5]
+    # the arm's joints 1-4: joint 6 carries the prism's holder along its own axis, no
+    # torque; joint 5's is a few N m and nearly constant (its compliance took its offset's
+    # place: 10-18 +- 6 deg/(N m), tens of degrees)
+    arm = [j for j in model.joint_names if j.startswith('dsr_')][:4]
     only = os.environ.get('BENCH_HILTI_ROWS')      # a comma-separated subset of labels
     for label, free, scale, unc in hilti_cases(model):
         if only and label not in only.split(','):
@@ -468,10 +470,26 @@ def hilti_rows(path: Path) -> list[dict]:
                   + ' (compliance deg/(N m), backlash deg)'
                   + (f'; chose {r["selection"]["chosen"]}' if r['selection'] and
                      r['selection'].get('chosen') else ''))
+            cands = (r['selection'] or {}).get('candidates') or []
+            for flag in (False, True):
+                cv = [c['cv_rms_mm'] for c in cands if c['compliance'] is flag]
+                if cv:
+                    print(f'    10-fold CV RMS, best {"with" if flag else "without"} the '
+                          f'blocks: {min(cv):.2f} mm')
         if r['bending'] is not None or r.get('blocks'):
             if r['urdf']:
                 print(f'    exported URDF (no bending: the geometry-only fit) held out '
                       f'{r["urdf"][1]:.2f} mm, the fit\'s geometry alone {r["urdf"][0]:.2f} mm')
+    for robust in (True, False):      # the block sets, chosen by the same CV's RMS
+        cv = [(round(min(c['cv_rms_mm'] for c in r['selection']['candidates']), 2),
+               r['estimated'], r) for r in out if r['robust'] is robust and r['selection']
+              and r['selection'].get('candidates')]
+        if cv:
+            best = min(cv, key=lambda x: x[:2])
+            print(f'CV choice among the block sets ({"robust" if robust else "no-robust"}): '
+                  f'{best[2]["label"]} (10-fold CV RMS {best[0]:.2f} mm; held out '
+                  f'{best[2]["valid"]:.2f} mm); others ' + ', '.join(
+                      f'{r["label"]} {c:.2f}' for c, _, r in cv if r is not best[2]))
     checked = [r['export_mm'] for r in out if r['export_mm'] is not None]
     if checked:
         print(f'exported URDF (the template\'s text, mimic tags kept) read by pytransform3d, '
