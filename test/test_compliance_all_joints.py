@@ -217,3 +217,24 @@ def test_bad_backlash_blocks_are_refused(block, words):
     d['backlash'] = {'joints': 'auto'}
     with pytest.raises(ModelError, match='backlash needs a compliance block'):
         model_from_dict(d, '<bad>')
+
+
+def test_import_compliance_on_a_mimic_chain_writes_bodies_per_segment(tmp_path, capsys):
+    from urdf_helpers import run_cli
+    text = column_urdf(2)
+    for link, mass in (('stage0', 30.0), ('stage1', 20.0), ('l1', 8.0), ('l2', 6.0),
+                       ('tool', 4.0)):
+        text = text.replace(f'<link name="{link}"/>', f'<link name="{link}"><inertial>'
+                            f'<origin xyz="0.1 0 0.2"/><mass value="{mass}"/></inertial>'
+                            f'</link>')
+    urdf = tmp_path / 'column.urdf'
+    urdf.write_text(text)
+    rc, _, err = run_cli(['import', str(urdf), '--base', 'base', '--tip', 'tool', '--measure',
+                          'point', '--ball', '10,-20,80', '--sigma-mm', '0.1', '--compliance',
+                          '--out', str(tmp_path / 'm.yaml')], capsys)
+    assert rc == 0, err
+    model = model_from_yaml((tmp_path / 'm.yaml').read_text())
+    c = model.compliance
+    assert c.joints == ('j1', 'j2', 'j3')          # auto: the measured revolute joints
+    assert c.segments == ('stage0_joint', 'stage1_joint', 'j1', 'j2', 'j3')
+    assert list(c.mass) == [30.0, 20.0, 8.0, 6.0, 4.0]
