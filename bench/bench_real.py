@@ -18,8 +18,13 @@ origins (``free: auto`` without priors: the identifiable set), MAP (every joint 
 (``column_bending:``, one parameter), and the automatic choice (``prior_scale: auto``:
 the prior scale and whether to estimate the bending, by 10-fold cross-validation on the
 training poses); each with the default robust fit and with ``robust`` off
-(``--no-robust``). Under each fit with bending: the held-out figure of what ``rvcal
-export`` writes (a URDF carries no bending: the geometry-only fit).
+(``--no-robust``). Then the floor's other blocks (:func:`hilti_blocks`): the arm's
+compliance under gravity (joints 1-4), its backlash on the flank the load holds
+(joints 1-4), and their combinations with the bending, each without priors and with
+``prior_scale: auto`` (the CV RMS with and without the blocks printed), and the CV's
+choice among the block sets (the lowest 10-fold CV RMS, fewer parameters on a tie).
+Under each fit with a block: the held-out figure of what ``rvcal export`` writes (a URDF
+carries none: the geometry-only fit). ``BENCH_HILTI_ROWS=label,label`` runs only those.
 
 **TIAGo**: fitted on one day, judged on another.
 
