@@ -472,23 +472,18 @@ def hold_captures(sim: SimSession) -> np.ndarray:
     return np.array(out)
 
 
-# the instrument's stream when the model names no measurement.topic
-DEFAULT_INSTRUMENT_TOPICS = {'distance': '/instrument/range', 'point': '/instrument/point'}
-
-
 def instrument_stream(sim: SimSession, model: Model):
     """
     Return what a distance or point instrument publishes along a simulated session, or None.
 
-    (topic, message type, encoder, values (S, k) in m per JointState sample, frame_id per
+    (topic, the measurement type, values (S, width) in model units per JointState sample,
+    frame_id per
     sample). At a hold every sample is the hold's measured value (``sim.values``: the
     truth's at the true pose plus the instrument's noise) plus the instrument noise
     ``sigma_mm`` again, per sample; between holds the truth's value along the true path
     (without the unmodelled errors, which matter only where the arm is still) plus that
     noise. A sample's frame_id is its setup (the hold it is in, or the next one).
     """
-    from .bag.cdr import encode_point_stamped, encode_range
-    from .bag.measurements import MESSAGE_TYPES
     from .measurement import measurement_of
     kind = measurement_of(model)
     if not kind.value_names or sim.values is None:
@@ -503,16 +498,10 @@ def instrument_stream(sim: SimSession, model: Model):
     for h, (a, b) in enumerate(holds):
         mm[a:b] = sim.values[h]
     rng = np.random.default_rng([n, len(holds), 7])
-    mm = mm + rng.normal(0.0, kind.sigma_mm(sim.truth), mm.shape)
+    mm = kind.sample_noise(sim.truth, mm, rng, kind.sigma_mm(sim.truth))
     frames = [model.setup_names[int(k)] for k in setup]
-    topic = model.measurement.topic or DEFAULT_INSTRUMENT_TOPICS[kind.name]
-    if kind.name == 'distance':
-        def encode(stamp, v, frame):
-            return encode_range(stamp, float(v[0]), frame)
-    else:
-        def encode(stamp, v, frame):
-            return encode_point_stamped(stamp, v, frame)
-    return topic, MESSAGE_TYPES[kind.name], encode, mm / 1000.0, frames
+    topic = model.measurement.topic or kind.default_topic
+    return topic, kind, mm, frames
 
 
 def write_session(sim: SimSession, model: Model, out, topic: str = '/joint_states',
@@ -545,10 +534,12 @@ def write_session(sim: SimSession, model: Model, out, topic: str = '/joint_state
         ends = {int(b) - 1: h for h, (_, b) in enumerate(sim.holds)}
         instrument = instrument_stream(sim, model)
         if instrument is not None:
-            m_topic, m_type, encode, stream, frames = instrument
-            w.add_topic(m_topic, m_type, qos='reliable_volatile')
+            m_topic, kind, stream, frames = instrument
+            encode = kind.encode
+            w.add_topic(m_topic, kind.message_type, qos='reliable_volatile')
             if captures:
-                w.add_topic(MEASUREMENTS_TOPIC, m_type, qos='reliable_transient_local')
+                w.add_topic(MEASUREMENTS_TOPIC, kind.message_type,
+                            qos='reliable_transient_local')
         for i in range(len(sim.t)):
             stamp = START_NS + int(round(sim.t[i] * 1e9))
             w.write(topic, encode_joint_state(stamp, names, sim.q[i]), stamp, stamp)
@@ -559,8 +550,8 @@ def write_session(sim: SimSession, model: Model, out, topic: str = '/joint_state
                 sname = model.setup_names[int(sim.hold_setup[h])]
                 if instrument is not None:      # what the recorder averaged and logged
                     a, b = sim.holds[h]
-                    w.write(MEASUREMENTS_TOPIC, encode(stamp, stream[(a + b) // 2:b].mean(
-                        axis=0), sname), stamp, stamp)
+                    w.write(MEASUREMENTS_TOPIC, encode(stamp, kind.mean(
+                        stream[(a + b) // 2:b]), sname), stamp, stamp)
                 w.write(POSES_TOPIC, encode_joint_state(stamp, names, means[h],
                                                         frame_id=sname), stamp, stamp)
                 a, b = sim.holds[h]

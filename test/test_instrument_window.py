@@ -4,8 +4,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from rvcal_ros.measurement import TYPES, Measurement
 from rvcal_ros.poses.instrument import (InstrumentRefusal, frames_problem, judge_instrument,
-                                        motion, pair_by_stamp, wrong_type_problem)
+                                        pair_by_stamp, wrong_type_problem)
+
+motion = Measurement().motion
 
 MS = 1_000_000
 W = 500 * MS
@@ -161,13 +164,13 @@ def test_spread_and_drift_of_a_step_and_of_a_shake():
 
 
 def test_wrong_type_named():
-    assert wrong_type_problem(TOPIC, ['geometry_msgs/msg/PointStamped'], 'point') == ''
+    assert wrong_type_problem(TOPIC, ['geometry_msgs/msg/PointStamped'], TYPES['point']) == ''
     msg = wrong_type_problem(TOPIC, ['geometry_msgs/msg/Vector3',
-                                     'geometry_msgs/msg/PointStamped'], 'point')
+                                     'geometry_msgs/msg/PointStamped'], TYPES['point'])
     assert msg == (f'measurement topic {TOPIC} carries geometry_msgs/msg/Vector3; a point '
                    'instrument publishes geometry_msgs/msg/PointStamped')
     assert 'sensor_msgs/msg/Range' in wrong_type_problem('/d', ['std_msgs/msg/Float64'],
-                                                         'distance')
+                                                         TYPES['distance'])
 
 
 def test_pairing_by_stamp():

@@ -155,7 +155,7 @@ def test_the_model_file_keys_are_the_measurement_types():
     from rvcal_ros.model import INSTRUMENT_KEYS
     assert list(TYPES) == list(INSTRUMENT_KEYS)
     for name, t in TYPES.items():
-        assert (t.model_keys, t.slots, t.needs_sigma) == tuple(INSTRUMENT_KEYS[name])
+        assert t.keys == INSTRUMENT_KEYS[name]
 
 
 def test_every_bad_input_class_is_in_the_errors_module():

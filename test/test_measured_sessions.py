@@ -18,9 +18,9 @@ import yaml
 
 from rvcal_ros.bag import SessionWriter, iter_messages, open_session, session_topics
 from rvcal_ros.bag import msgdefs
-from rvcal_ros.bag.cdr import (CdrError, decode_point_stamped, decode_range,
-                               encode_point_stamped, encode_range)
-from rvcal_ros.bag.measurements import MEASUREMENTS_TOPIC, POINT_STAMPED, RANGE
+from rvcal_ros.bag.cdr import CdrError, encode_stamped
+from rvcal_ros.bag.measurements import MEASUREMENTS_TOPIC
+from rvcal_ros.measurement import TYPES
 from rvcal_ros.cli import main
 from rvcal_ros.model import load_model
 from rvcal_ros.poses.measured import average_over
@@ -30,6 +30,27 @@ from instrument_helpers import paper_variant
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / 'config' / 'rv3aj_paper.yaml'
+POINT, DISTANCE = TYPES['point'], TYPES['distance']
+POINT_STAMPED, RANGE = POINT.message_type, DISTANCE.message_type
+
+
+def encode_range(stamp_ns, range_m, frame_id=''):
+    """Return a Range as a driver sends it (infrared, max_range 100 m): the bag layer CDR."""
+    return encode_stamped(stamp_ns, frame_id, [('<B', 1, (1,)),
+                                               ('<5f', 4, (0.0, 0.0, 100.0, range_m, 0.0))])
+
+
+def encode_point_stamped(stamp_ns, point, frame_id=''):
+    return encode_stamped(stamp_ns, frame_id, [('<3d', 8, tuple(float(v) for v in point))])
+
+
+def decode_range(data):
+    m = DISTANCE.read(data)
+    return (m.stamp_ns, m.frame_id, (m.value[4],))
+
+
+def decode_point_stamped(data):
+    return POINT.read(data)
 
 
 # ----- CDR and schemas ---------------------------------------------------------------------

@@ -1,9 +1,9 @@
 """
-Exact little-endian CDR for JointState, String, Range and PointStamped.
+Exact little-endian CDR for JointState, String and the instruments' stamped messages.
 
-sensor_msgs/msg/JointState, std_msgs/msg/String, and the instruments' messages
-sensor_msgs/msg/Range (a distance instrument) and geometry_msgs/msg/PointStamped (a point
-instrument).
+sensor_msgs/msg/JointState, std_msgs/msg/String, and any message of a ``std_msgs/Header``
+followed by fixed-size fields (:func:`encode_stamped`, :func:`decode_stamped`): each
+measurement type (:mod:`rvcal_ros.measurement`) lays out its own message with them.
 
 ROS-free (numpy and stdlib only). The bytes are what rclpy/rmw publish on the wire
 (XCDR1, encapsulation ``00 01 00 00``), with zero padding and no trailing junk, so the
@@ -30,7 +30,7 @@ _STAMP = struct.Struct('<iI')
 class MeasurementMsg(NamedTuple):
     stamp_ns: int
     frame_id: str
-    value: tuple                # Range: (range,); PointStamped: (x, y, z); metres
+    value: tuple                # every field after the header, in order (as sent)
 
 
 class JointStateMsg(NamedTuple):
@@ -107,24 +107,19 @@ def _header(out: '_Out', stamp_ns: int, frame_id: str) -> None:
     out.string(frame_id)
 
 
-def encode_range(stamp_ns: int, range_m: float, frame_id: str = '', radiation_type: int = 1,
-                 field_of_view: float = 0.0, min_range: float = 0.0,
-                 max_range: float = 100.0, variance: float = 0.0) -> bytes:
-    """CDR bytes of a sensor_msgs/msg/Range (float32 fields: ``range`` is rounded to them)."""
+def encode_stamped(stamp_ns: int, frame_id: str, parts) -> bytes:
+    """
+    CDR bytes of a message of a ``std_msgs/Header`` and fixed-size fields.
+
+    ``parts``: ``(struct format, alignment, values)`` in order, e.g. a
+    geometry_msgs/msg/PointStamped is ``[('<3d', 8, (x, y, z))]``. What an instrument's
+    messages are made of (each measurement type lays out its own).
+    """
     out = _Out()
     _header(out, stamp_ns, frame_id)
-    out.buf += struct.pack('<B', int(radiation_type))
-    out.align(4)
-    out.buf += struct.pack('<5f', field_of_view, min_range, max_range, range_m, variance)
-    return bytes(out.buf)
-
-
-def encode_point_stamped(stamp_ns: int, point, frame_id: str = '') -> bytes:
-    """CDR bytes of a geometry_msgs/msg/PointStamped (``point`` x, y, z in metres)."""
-    out = _Out()
-    _header(out, stamp_ns, frame_id)
-    out.align(8)
-    out.buf += struct.pack('<3d', *(float(v) for v in point))
+    for fmt, align, values in parts:
+        out.align(align)
+        out.buf += struct.pack(fmt, *values)
     return bytes(out.buf)
 
 
@@ -224,23 +219,20 @@ def _read_header(r: '_In') -> tuple[int, str]:
     return sec * 1_000_000_000 + nsec, r.string()
 
 
-def decode_range(data) -> MeasurementMsg:
-    """Decode CDR bytes of a sensor_msgs/msg/Range: its stamp, frame_id and (range,)."""
-    r = _In(data, 'Range')
-    stamp, frame = _read_header(r)
-    r.need(1)
-    r.pos += 1
-    r.align(4)
-    r.need(20)
-    fields = struct.unpack_from('<5f', r.data, r.pos)
-    return MeasurementMsg(stamp, frame, (float(fields[3]),))
+def decode_stamped(data, what: str, parts) -> MeasurementMsg:
+    """
+    Decode a message of a ``std_msgs/Header`` and fixed-size fields (:func:`encode_stamped`).
 
-
-def decode_point_stamped(data) -> MeasurementMsg:
-    """Decode CDR bytes of a geometry_msgs/msg/PointStamped: stamp, frame_id, (x, y, z)."""
-    r = _In(data, 'PointStamped')
+    ``parts``: ``(struct format, alignment)`` in order; ``value`` is every field of every
+    part, in order (floats as floats). CdrError on short or malformed bytes.
+    """
+    r = _In(data, what)
     stamp, frame = _read_header(r)
-    r.align(8)
-    r.need(24)
-    return MeasurementMsg(stamp, frame, tuple(float(v) for v in
-                                              struct.unpack_from('<3d', r.data, r.pos)))
+    value = []
+    for fmt, align in parts:
+        r.align(align)
+        size = struct.calcsize(fmt)
+        r.need(size)
+        value += struct.unpack_from(fmt, r.data, r.pos)
+        r.pos += size
+    return MeasurementMsg(stamp, frame, tuple(value))

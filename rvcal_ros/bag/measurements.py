@@ -1,16 +1,20 @@
 """
 An instrument's messages in a session log: its stream and the captured measurements.
 
-A ``distance`` instrument publishes sensor_msgs/msg/Range (``range``, m), a ``point``
-instrument geometry_msgs/msg/PointStamped (m, in the sensor's frame), on the model's
-``measurement.topic``. A recorder's captures are on ``/rvcal/measurements`` (the same type
-as the input, ``header.stamp`` equal to the pose's, ``frame_id`` the setup). Both are
-read here into stamps (ns, ``header.stamp``, or the log time when the stamp is 0) and
-values in mm (the model's units: converted at this boundary).
+An instrument that measures publishes its type's live message (``kind.message_type``:
+sensor_msgs/msg/Range for a distance instrument, geometry_msgs/msg/PointStamped for a
+point, ...) on the model's ``measurement.topic``. A recorder's captures are on
+``/rvcal/measurements`` (the same type as the input, ``header.stamp`` equal to the
+pose's, ``frame_id`` the setup). Both are read here into stamps (ns, ``header.stamp``, or
+the log time when the stamp is 0) and values in the model's units.
+
+``kind`` is the measurement type (:mod:`rvcal_ros.measurement`, the layer above): it
+decodes its own message (``kind.decode``) and says what a reading is (``kind.width``,
+``kind.problem``); this module only finds the topic and reads the log.
 
 Refused in one line: a measurement topic of another type than the instrument's, a
 model without a topic when the session has no single stream of the instrument's type.
-Undecodable messages and non-finite values are skipped and counted.
+Undecodable and malformed messages (non-finite values, ...) are skipped and counted.
 """
 from __future__ import annotations
 
@@ -18,17 +22,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cdr import decode_point_stamped, decode_range
 from ..errors import CdrError, SessionError
 from .sessions import iter_messages, session_topics
 
 MEASUREMENTS_TOPIC = '/rvcal/measurements'
-RANGE = 'sensor_msgs/msg/Range'
-POINT_STAMPED = 'geometry_msgs/msg/PointStamped'
-# the live message of each instrument that measures (a fixed ball-bar measures nothing)
-MESSAGE_TYPES = {'distance': RANGE, 'point': POINT_STAMPED}
-_DECODE = {RANGE: decode_range, POINT_STAMPED: decode_point_stamped}
-M_TO_MM = 1000.0
 
 
 @dataclass
@@ -37,7 +34,7 @@ class MeasurementStream:
 
     topic: str
     stamps: np.ndarray                 # (M,) ns
-    values: np.ndarray                 # (M, k) mm
+    values: np.ndarray                 # (M, width) model units
     frames: list = field(default_factory=list)     # header.frame_id of each
     skipped: dict = field(default_factory=dict)    # reason -> count
 
@@ -45,12 +42,7 @@ class MeasurementStream:
         return len(self.stamps)
 
 
-def message_type(kind: str) -> str:
-    """Return the message type an instrument publishes (``kind``: distance or point)."""
-    return MESSAGE_TYPES[kind]
-
-
-def stream_topic(session, kind: str, topic: str | None) -> str:
+def stream_topic(session, kind, topic: str | None) -> str:
     """
     Return the topic of the instrument's stream in a session.
 
@@ -58,46 +50,45 @@ def stream_topic(session, kind: str, topic: str | None) -> str:
     topic of the instrument's type other than /rvcal/measurements. Refused in one line:
     the topic absent, of another type, or no single candidate.
     """
-    want = message_type(kind)
+    want = kind.message_type
     topics = session_topics(session)
     if topic:
         if topic not in topics:
-            raise SessionError(f'{session}: no {topic} (the {kind} instrument\'s '
+            raise SessionError(f'{session}: no {topic} (the {kind.name} instrument\'s '
                                f'measurement.topic) in the session (topics: '
                                f'{", ".join(sorted(topics))})')
         check_type(topic, topics[topic][0], kind)
         return topic
     found = [t for t, (ty, _) in topics.items() if ty == want and t != MEASUREMENTS_TOPIC]
     if not found:
-        raise SessionError(f'{session}: no {want} topic: no measured values for the {kind} '
-                           'instrument in the session')
+        raise SessionError(f'{session}: no {want} topic: no measured values for the '
+                           f'{kind.name} instrument in the session')
     if len(found) > 1:
         raise SessionError(f'{session}: {len(found)} {want} topics ({", ".join(sorted(found))})'
-                           f' for the {kind} instrument: set measurement.topic in the model '
-                           '(or --topic-measure)')
+                           f' for the {kind.name} instrument: set measurement.topic in the '
+                           'model (or --topic-measure)')
     return found[0]
 
 
-def check_type(topic: str, type_name: str, kind: str) -> None:
+def check_type(topic: str, type_name: str, kind) -> None:
     """Refuse a measurement topic of another type than the instrument publishes."""
-    want = message_type(kind)
+    want = kind.message_type
     if type_name != want:
-        raise SessionError(f'measurement topic {topic} is {type_name}; a {kind} instrument '
-                           f'publishes {want}')
+        raise SessionError(f'measurement topic {topic} is {type_name}; a {kind.name} '
+                           f'instrument publishes {want}')
 
 
-def read_measurements(session, topic: str, kind: str) -> MeasurementStream:
-    """Return every message of ``topic`` (the instrument's type, checked) as mm values."""
+def read_measurements(session, topic: str, kind) -> MeasurementStream:
+    """Return every message of ``topic`` (the instrument's type, checked) in model units."""
     topics = session_topics(session)
-    k = 3 if kind == 'point' else 1
+    k = kind.width
     if topic not in topics:
         return MeasurementStream(topic, np.zeros(0, dtype=np.int64), np.zeros((0, k)))
     check_type(topic, topics[topic][0], kind)
-    decode = _DECODE[message_type(kind)]
     stamps, values, frames, skipped = [], [], [], {}
     for _, _, log, _, data in iter_messages(session, [topic]):
         try:
-            msg = decode(data)
+            msg = kind.decode(data)
         except CdrError:
             skipped['undecodable'] = skipped.get('undecodable', 0) + 1
             continue
@@ -105,8 +96,11 @@ def read_measurements(session, topic: str, kind: str) -> MeasurementStream:
         if not np.all(np.isfinite(v)):
             skipped['nan_or_inf'] = skipped.get('nan_or_inf', 0) + 1
             continue
+        if kind.problem(v):
+            skipped['malformed'] = skipped.get('malformed', 0) + 1
+            continue
         stamps.append(msg.stamp_ns if msg.stamp_ns != 0 else log)
-        values.append(v * M_TO_MM)
+        values.append(v)
         frames.append(msg.frame_id)
     return MeasurementStream(topic, np.array(stamps, dtype=np.int64),
                              np.array(values, dtype=float).reshape(-1, k), frames, skipped)

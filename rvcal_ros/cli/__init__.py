@@ -433,12 +433,13 @@ def _info_table(args) -> int:
 
 def _measurement_lines(model, info: dict) -> list[str]:
     """Return what a session holds of the model's instrument: its topics and counts."""
-    from ..bag.measurements import MEASUREMENTS_TOPIC, message_type
+    from ..bag.measurements import MEASUREMENTS_TOPIC
+    from ..measurement import measurement_of
     from ..poses.measured import measures
     if not measures(model):
         return []
     kind = model.measurement.type
-    want = message_type(kind)
+    want = measurement_of(model).message_type
     topics = info.get('topics') or {}
     found = {t: v for t, v in topics.items() if v.get('type') == want}
     named = model.measurement.topic

@@ -28,6 +28,8 @@ from pathlib import Path
 
 from ..bag.cdr import decode_joint_state_names
 from ..errors import UsageError
+from ..measurement import TYPES
+from ..model import DEFAULT_INSTRUMENT
 from ..yamlfile import load_yaml
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]
@@ -45,8 +47,7 @@ HOLD_TIMEOUT_S = 30.0
 SAME_TOLERANCE = 1e-5       # live vs offline, file units (the result file keeps 6 digits)
 GUIDANCE_EVERY = 10         # print the calibrator's live guidance every N poses
 VERIFY_POSES = 5            # --measure: captures made with role verify at the end
-INSTRUMENT_SIGMA_MM = 0.05  # --measure: the simulated instrument's noise
-INSTRUMENT_TOPICS = {'point': '/tracker/point', 'distance': '/tracer/range'}
+INSTRUMENT_SIGMA_MM = 0.05  # --measure: the simulated instrument's noise (and sigma_*)
 
 
 class DemoFailure(RuntimeError):
@@ -72,10 +73,11 @@ def register(subparsers) -> None:
                         f'{CELLS_MODEL}): the recorder\'s setup parameter is changed '
                         f'between them; ends with the predicted accuracy of one placement '
                         f'against all N, and the realised one against the simulated truth')
-    p.add_argument('--measure', choices=('ballbar', 'point', 'distance'), default='ballbar',
-                   help='the instrument: ballbar (a fixed bar, default), point (a laser '
-                        'tracker) or distance (a laser tracer); with point or distance the '
-                        f'demo ends with {VERIFY_POSES} verify captures (role verify)')
+    p.add_argument('--measure', choices=tuple(TYPES), default=DEFAULT_INSTRUMENT,
+                   help='the instrument: ' + '; '.join(
+                       f'{t.name}: {t.summary}' for t in TYPES.values())
+                   + f'; with one that measures the demo ends with {VERIFY_POSES} verify '
+                   'captures (role verify)')
     p.add_argument('--out', default='demo_out', help='output folder (default: %(default)s)')
     p.add_argument('--seed', type=int, default=1, help='seed of the true robot and path')
     p.add_argument('--domain-id', type=int, default=None,
@@ -252,11 +254,12 @@ class _Client:
 # ===================================================================== the demo
 def instrument_variant(model, kind: str):
     """
-    Return ``model`` measured by a ``point`` or ``distance`` instrument instead of a bar.
+    Return ``model`` measured by an instrument of type ``kind`` instead of a bar.
 
-    The robot (joints, tool) as it is, its free robot parameters kept; ``point``: no
-    pivot or bar, the sensor frame estimated (``frame: auto``); ``distance``: the pivot
-    as the one station (free as before), an absolute reading (length0 0, held). For the
+    The robot (joints, tool) as it is, its free robot parameters kept, the type's default
+    topic; a type with a sensor frame (``point``, ``pose``): no pivot or bar, the frame
+    estimated (``frame: auto``); with stations (``distance``): the pivot as the one
+    station (free as before), an absolute reading (length0 0, held). For the
     paper's robot these are config/rv3aj_paper_point.yaml and rv3aj_paper_distance.yaml.
     """
     from ..model.robot import model_from_dict
@@ -267,9 +270,12 @@ def instrument_variant(model, kind: str):
                         if k in model.layout and model.layout.param(k).group in own}
     for key in ('bar_length', 'bars', 'setups', 'cups'):
         d.pop(key, None)
+    t = TYPES[kind]
     d['measurement'] = {'type': kind, 'sigma_mm': INSTRUMENT_SIGMA_MM,
-                        'topic': INSTRUMENT_TOPICS[kind]}
-    if kind == 'point':
+                        'topic': t.default_topic}
+    d['measurement'].update({key: INSTRUMENT_SIGMA_MM for _, key, _ in t.import_options
+                             if key.startswith('sigma_')})
+    if t.slots == 'frame':
         d.pop('pivot', None)
         d['measurement']['frame'] = 'auto'
         station = []
@@ -418,8 +424,9 @@ def cmd_demo(args) -> int:
     default = CELLS_MODEL if setups else ROBOTS[getattr(args, 'robot', 'paper')]
     model_path = _find_model(Path(args.model or default))
     model = load_model(model_path)
-    measure = getattr(args, 'measure', 'ballbar') or 'ballbar'
-    if measure != 'ballbar':
+    measure = getattr(args, 'measure', DEFAULT_INSTRUMENT) or DEFAULT_INSTRUMENT
+    measures = bool(TYPES[measure].value_names)
+    if measures:
         if setups or model.n_setups > 1:
             raise UsageError(f'--measure {measure} takes a model of one placement (not '
                              '--setups)')
@@ -452,7 +459,7 @@ def cmd_demo(args) -> int:
     print(f'demo: {model.name}, {poses} poses'
           + (f' at each of {setups} placements' if setups else '')
           + f', domain {domain}, output {out}', flush=True)
-    verify = VERIFY_POSES if measure != 'ballbar' else 0
+    verify = VERIFY_POSES if measures else 0
     per_setup = poses + verify + max(3, poses // 10)
     rec = {'setup': model.setup_names[0]} if setups else {}
     procs = [
@@ -501,7 +508,7 @@ def cmd_demo(args) -> int:
     diff = _offline_check(session, model, result)
     print(f'offline calibration of the session log: max difference {diff:.2e} '
           f'from the live result')
-    if measure != 'ballbar':
+    if measures:
         ver = result.get('verify') or {}
         print(f'verify captures: {ver.get("poses", 0)} poses, realised '
               f'{ver.get("rms_mm")} mm RMS, predicted {ver.get("predicted_rms_mm")} mm, '

@@ -19,6 +19,8 @@ import tempfile
 from pathlib import Path
 
 from ..errors import UsageError
+from ..measurement import TYPES
+from ..model import DEFAULT_INSTRUMENT
 
 TOPIC_TIMEOUT_S = 10.0
 
@@ -43,21 +45,23 @@ def register(subparsers) -> None:
                         'the station); not for point')
     p.add_argument('--bar', metavar='L', help='bar length, centre to centre, mm (ballbar only)')
     m = p.add_argument_group('the instrument (measurement: in the model file)')
-    m.add_argument('--measure', choices=('ballbar', 'distance', 'point'), default='ballbar',
-                   help='ballbar: a fixed bar (default); distance: a telescoping ball-bar or '
-                        'laser tracer (a reading per pose); point: a laser tracker or '
-                        'motion capture (a point per pose, the sensor frame estimated)')
+    m.add_argument('--measure', choices=tuple(TYPES), default=DEFAULT_INSTRUMENT,
+                   help='; '.join(f'{t.name}: {t.summary}' for t in TYPES.values()))
     m.add_argument('--sigma-mm', type=float, metavar='MM',
-                   help=f'distance / point: 1-sigma of one averaged measurement (default '
-                        f'{DEFAULT_SIGMA_MM} mm: set your instrument\'s)')
+                   help=f'an instrument that measures: 1-sigma of one averaged measurement '
+                        f'(default {DEFAULT_SIGMA_MM} mm: set your instrument\'s)')
     m.add_argument('--topic-measure', metavar='NAME',
-                   help='distance / point: the live measurement topic (measurement.topic: '
-                        'sensor_msgs/Range or geometry_msgs/PointStamped)')
+                   help='an instrument that measures: the live measurement topic '
+                        '(measurement.topic: ' + ', '.join(
+                            t.message_type for t in TYPES.values() if t.message_type) + ')')
     m.add_argument('--length0', type=float, metavar='MM',
                    help='distance: the length at zero reading (default 0)')
     m.add_argument('--relative', action='store_true',
                    help='distance: a relative instrument (a telescoping bar): length0 is '
                         'calibrated')
+    for t in TYPES.values():                 # each type's numbers of its own
+        for flag, _, text in t.import_options:
+            m.add_argument(flag, type=float, metavar='X', help=f'{t.name}: {text}')
     p.add_argument('--name', help='model name (default: the robot name of the URDF)')
     p.add_argument('--noise-deg', type=float, help='1-sigma joint noise of a captured pose')
     p.add_argument('--compliance', action='store_true',
@@ -192,14 +196,10 @@ DEFAULT_SIGMA_MM = 0.1       # import --measure distance|point without --sigma-m
 def _check_measure_args(args) -> None:
     """Refuse, in one line, the import flags the chosen instrument does not take."""
     kind = args.measure
-    need = {'ballbar': ('--pivot', '--bar'), 'distance': ('--pivot',), 'point': ()}[kind]
-    given = {'--pivot': args.pivot, '--bar': args.bar, '--sigma-mm': args.sigma_mm,
-             '--topic-measure': args.topic_measure, '--length0': args.length0,
-             '--relative': args.relative or None}
-    takes = {'ballbar': ('--pivot', '--bar'),
-             'distance': ('--pivot', '--sigma-mm', '--topic-measure', '--length0',
-                          '--relative'),
-             'point': ('--sigma-mm', '--topic-measure')}[kind]
+    t = TYPES[kind]
+    need = t.import_needs
+    given = _given(args)
+    takes = t.import_flags + tuple(flag for flag, _, _ in t.import_options)
     for flag in need:
         if given[flag] is None:
             raise UsageError(f'--measure {kind} needs {flag}')
@@ -210,6 +210,17 @@ def _check_measure_args(args) -> None:
         raise UsageError(f'--sigma-mm must be a positive number (mm), got {args.sigma_mm}')
     if args.length0 is not None and not math.isfinite(args.length0):
         raise UsageError('--length0 must be a finite number (mm)')
+
+
+def _given(args) -> dict:
+    """Return the instrument flags of ``rvcal import`` and their values (None: not given)."""
+    out = {'--pivot': args.pivot, '--bar': args.bar, '--sigma-mm': args.sigma_mm,
+           '--topic-measure': args.topic_measure, '--length0': args.length0,
+           '--relative': args.relative or None}
+    for t in TYPES.values():
+        for flag, _, _ in t.import_options:
+            out[flag] = getattr(args, flag.lstrip('-').replace('-', '_'))
+    return out
 
 
 def _massless_note(doc, base: str, tip: str, massless: list[str]) -> str:
@@ -248,29 +259,15 @@ def cmd_import(args) -> int:
                              args.bar if args.bar is not None else 1.0,
                              name=args.name, source=source, noise_deg=args.noise_deg,
                              compliance=args.compliance, massless=massless)
-    if kind != 'ballbar':
-        d.pop('bar_length')
-        d.pop('uncertainty')
-        if kind == 'point':
-            d.pop('pivot')
-        spec = {'type': kind, 'sigma_mm': float(args.sigma_mm if args.sigma_mm is not None
-                                                else DEFAULT_SIGMA_MM)}
-        if args.topic_measure:
-            spec['topic'] = args.topic_measure
-        if kind == 'point':
-            spec['frame'] = 'auto'
-        else:
-            spec['relative'] = bool(args.relative)
-            if args.length0 is not None:
-                d['length0'] = float(args.length0)
-        d['measurement'] = spec
+    TYPES[kind].import_model(d, _given(args), args.sigma_mm if args.sigma_mm is not None
+                             else DEFAULT_SIGMA_MM)
     model = model_from_dict(d, where)        # validates what the file will say
     out = Path(args.out)
     if args.save_urdf:
         write_atomic(args.save_urdf, data)
     write_atomic(out, model.to_yaml())
     n_fixed = sum(not j.moves for j in model.chain)
-    if kind != 'ballbar' and args.sigma_mm is None:
+    if TYPES[kind].needs_sigma and args.sigma_mm is None:
         print(f'{out}: measurement.sigma_mm is {DEFAULT_SIGMA_MM} mm, the default: set your '
               'instrument\'s (--sigma-mm, or edit the file)', file=sys.stderr)
     print(f'{out}: {model.name}, chain {args.base} -> {args.tip}: {model.n_joints} moving '

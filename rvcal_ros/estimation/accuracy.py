@@ -398,7 +398,7 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
         boot_dof = math.inf
     fitq = getattr(res, 'fit', None)
     f = float(fitq.floor_mm) if fitq is not None else 0.0
-    d = 1 if kind.pairs else kind.k
+    d = kind.accuracy_dims
     floor_el = math.sqrt(2.0 * d if kind.pairs else d) * f
     base = np.sqrt(per_pair ** 2 + floor_el ** 2)
     par_rms, base_rms = _rms(per_pair), _rms(base)

@@ -480,7 +480,7 @@ def instrument_names(model: Model) -> list[str]:
     instrument also the measured point on the tool (``tool.*``: a marker or reflector,
     whose place on the tool is often known to nobody).
     """
-    groups = INSTRUMENT_GROUPS + (('tool',) if model.measurement.type != 'ballbar' else ())
+    groups = INSTRUMENT_GROUPS + (('tool',) if measurement_of(model).value_names else ())
     return [p.name for p in model.layout if p.group in groups]
 
 

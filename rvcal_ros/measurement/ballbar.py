@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model import INSTRUMENT_KEYS
+from ..model import InstrumentKeys
 from ..model.kinematics import forward
 from .base import Measurement, Rows, setup_index
 from .markers import MM, PIVOT_MM, SPHERE, TEXT_VIEW_FACING, color, marker
@@ -72,7 +72,10 @@ class BallBar(Measurement):
     name = 'ballbar'
     k = 1
     value_names = ()
-    model_keys, slots, needs_sigma = INSTRUMENT_KEYS['ballbar']   # what its model file takes
+    keys = InstrumentKeys(frozenset({'type', 'sigma_mm'}), 'bars', False)
+    import_needs = ('--pivot', '--bar')
+    import_flags = ('--pivot', '--bar')
+    summary = 'a fixed bar (the default)'
     closed_loop = True
 
     def rows(self, model, q, setup, values, vector, jacobians=True, columns=None) -> Rows:

@@ -23,18 +23,32 @@ ball-bar):
 * the **quantity** its predicted accuracy is stated in, gauge-free
   (:meth:`Measurement.accuracy_rows`, :meth:`Measurement.accuracy_values`);
 * the **labels** of its null directions (:meth:`Measurement.label`);
-* how it is drawn as **markers** (:meth:`Measurement.markers`).
+* how it is drawn as **markers** (:meth:`Measurement.markers`);
+* its **wire side**: the live message (``message_type``, ``parts``: its CDR layout after
+  the header), its bytes both ways (:meth:`Measurement.decode`,
+  :meth:`Measurement.encode`, in model units), the default topic, what a still window
+  averages to and how far it moved (:meth:`Measurement.mean`, :meth:`Measurement.motion`),
+  the table columns (``value_names``), the ``measurement:`` mapping it takes (``keys``,
+  registered into :data:`rvcal_ros.model.INSTRUMENT_KEYS`) and the flags of
+  ``rvcal import`` (``import_flags``).
 
-Types are stateless: one instance each, asked with the model.
+Types are stateless: one instance each, asked with the model. The package's
+``__init__`` finds every module's type (:data:`rvcal_ros.measurement.TYPES`); callers ask
+it, and nothing else names a type.
 """
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..bag.cdr import MeasurementMsg, decode_stamped, encode_stamped
 from ..errors import MeasurementError
+from ..model import InstrumentKeys
 from ..model.kinematics import forward
+
+M_TO_MM = 1000.0            # ROS messages are in metres, the model in mm
 
 
 @dataclass
@@ -88,13 +102,51 @@ class Measurement:
     name = ''
     k = 1                              # rows per pose
     value_names: tuple = ()            # columns of the measured values; (): none
-    model_keys = frozenset({'type'})   # keys its `measurement:` mapping takes
-    slots = 'bars'                     # its own layout slots: bars | stations | frame
-    needs_sigma = False                # its model must give measurement.sigma_mm > 0
     quantity = 'distance'              # predicted accuracy: 'distance' | 'position'
     pairs = True                       # the quantity is per pair of poses (else per pose)
     closed_loop = False                # poses must close a loop (the reachable set)
     min_poses = 1                      # fewer poses than this are refused
+    # the model file: its `measurement:` keys, layout slots, whether sigma_mm is needed
+    keys = InstrumentKeys(frozenset({'type'}), 'bars', False)
+    # the wire: the live message ('' measures nothing), its fields after the header
+    # ((struct format, alignment) parts), the default topic, a simulated frame_id
+    message_type = ''
+    parts: tuple = ()
+    default_topic = ''
+    sim_frame = 'station'
+    # rvcal import: its flags, required and taken (beyond --measure); the numbers of its own
+    # (flag, measurement key, help), added to the command by the type
+    import_flags: tuple = ()
+    import_needs: tuple = ()
+    import_options: tuple = ()
+    summary = ''                       # what it is, in a few words (the command's help)
+
+    @property
+    def model_keys(self):
+        return self.keys.model_keys
+
+    @property
+    def slots(self):
+        return self.keys.slots
+
+    @property
+    def needs_sigma(self):
+        return self.keys.needs_sigma
+
+    @property
+    def accuracy_dims(self) -> int:
+        """Return the components of one element of the accuracy quantity (a pair, a pose)."""
+        return 1 if self.pairs else self.k
+
+    @property
+    def table_scale(self) -> np.ndarray:
+        """Return model units per table unit of each value column (m in tables: mm)."""
+        return np.full(self.width, M_TO_MM)
+
+    @property
+    def width(self) -> int:
+        """Return how many measured values a pose has (the table's value columns)."""
+        return len(self.value_names)
 
     # ----- rows ------------------------------------------------------------------------
     def rows(self, model, q: np.ndarray, setup, values: np.ndarray | None,
@@ -124,10 +176,10 @@ class Measurement:
             raise MeasurementError(f'a {self.name} measurement needs its measured values '
                                    f'({what} per pose); none were given')
         v = np.asarray(values, dtype=float)
-        if v.ndim == 1 and self.k == 1:
+        if v.ndim == 1 and self.width == 1:
             v = v[:, None]
-        if v.shape != (n, self.k):
-            raise MeasurementError(f'measured values must be an ({n}, {self.k}) array '
+        if v.shape != (n, self.width):
+            raise MeasurementError(f'measured values must be an ({n}, {self.width}) array '
                                    f'({what} per pose), got shape {v.shape}')
         if not np.all(np.isfinite(v)):
             i = int(np.flatnonzero(~np.all(np.isfinite(v), axis=1))[0])
@@ -216,3 +268,85 @@ class Measurement:
                 values: np.ndarray | None = None) -> list[dict]:
         """Draw the instrument: visualization_msgs/Marker-shaped dicts."""
         return []
+
+    # ----- wire side -------------------------------------------------------------------
+    def values_of(self, fields: tuple) -> np.ndarray:
+        """Return the values (width,) in model units of a message's fields (default: m)."""
+        return np.asarray(fields, dtype=float) * M_TO_MM
+
+    def fields_of(self, v: np.ndarray, like: tuple | None = None) -> tuple:
+        """Return a message's fields of values ``v`` (model units); ``like``: a sample's."""
+        return tuple(float(x) / M_TO_MM for x in v)
+
+    def read(self, data) -> MeasurementMsg:
+        """Decode the CDR bytes of the live message: stamp, frame_id, its fields as sent."""
+        return decode_stamped(data, self.message_type, self.parts)
+
+    def decode(self, data) -> MeasurementMsg:
+        """Decode the CDR bytes of the live message: stamp, frame_id, values in model units."""
+        msg = self.read(data)
+        return MeasurementMsg(msg.stamp_ns, msg.frame_id, self.values_of(msg.value))
+
+    def encode(self, stamp_ns: int, v, frame_id: str = '', like: tuple | None = None) -> bytes:
+        """Return the CDR bytes of the live message of values ``v`` (model units)."""
+        flat = list(self.fields_of(np.asarray(v, dtype=float), like))
+        parts = []
+        for fmt, align in self.parts:
+            n = len(struct.unpack(fmt, bytes(struct.calcsize(fmt))))
+            parts.append((fmt, align, flat[:n]))
+            flat = flat[n:]
+        return encode_stamped(stamp_ns, frame_id, parts)
+
+    def problem(self, v: np.ndarray) -> str:
+        """Say why one decoded reading is malformed ('' when it is fine)."""
+        return '' if np.all(np.isfinite(v)) else 'a non-finite value'
+
+    def mean(self, v: np.ndarray) -> np.ndarray:
+        """Return what a still window of readings (n, width) averages to."""
+        return np.asarray(v, dtype=float).mean(axis=0)
+
+    def motion(self, v: np.ndarray) -> tuple[float, float]:
+        """
+        Return (spread, drift) of readings ``v`` (n, width), in mm.
+
+        Spread: the RMS distance of the readings from their mean (jitter); drift: the
+        distance between the means of the first and second halves (a step, a drift).
+        """
+        v = np.asarray(v, dtype=float).reshape(len(v), -1)
+        spread = float(np.sqrt(np.mean(np.sum((v - v.mean(axis=0)) ** 2, axis=1))))
+        m = len(v) // 2
+        drift = float(np.linalg.norm(v[:m].mean(axis=0) - v[m:].mean(axis=0))) if m else 0.0
+        return spread, drift
+
+    def sample_noise(self, model, v: np.ndarray, rng: np.random.Generator, sigma_mm: float,
+                     uniform: bool = False) -> np.ndarray:
+        """
+        Return readings ``v`` (n, width) with one sample's instrument noise added.
+
+        N(0, sigma_mm) per component; ``uniform``: a uniform draw of up to sigma_mm instead
+        (a simulated jitter).
+        """
+        shape = np.shape(v)
+        if uniform:
+            return v + rng.uniform(-sigma_mm, sigma_mm, shape)
+        return v + rng.normal(0.0, sigma_mm, shape)
+
+    def import_model(self, d: dict, given: dict, sigma_mm: float) -> None:
+        """
+        Make a URDF import's model dict (``d``, a fixed ball-bar's) this type's.
+
+        ``given``: the import flags' values (None: not given), by flag; ``sigma_mm`` the
+        instrument's 1-sigma (the flag's or the default). Default: an instrument that
+        measures (no bar, a ``measurement:`` mapping with its sigma, topic and options).
+        """
+        if not self.value_names:
+            return
+        d.pop('bar_length')
+        d.pop('uncertainty')
+        spec = {'type': self.name, 'sigma_mm': float(sigma_mm)}
+        if given.get('--topic-measure'):
+            spec['topic'] = given['--topic-measure']
+        for flag, key, _ in self.import_options:
+            if given.get(flag) is not None:
+                spec[key] = float(given[flag])
+        d['measurement'] = spec

@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..model import INSTRUMENT_KEYS
+from ..model import InstrumentKeys
 from ..model.kinematics import forward
 from .ballbar import pivot_markers, sphere_rows
-from .base import Measurement, Rows, setup_index
+from .base import M_TO_MM, Measurement, Rows, setup_index
 from .markers import LINE_LIST, MM, color, marker, point_m
 
 
@@ -29,7 +29,31 @@ class Distance(Measurement):
     name = 'distance'
     k = 1
     value_names = ('distance',)
-    model_keys, slots, needs_sigma = INSTRUMENT_KEYS['distance']   # what its model file takes
+    keys = InstrumentKeys(frozenset({'type', 'topic', 'sigma_mm', 'relative'}), 'stations',
+                          True)
+    # sensor_msgs/msg/Range: radiation_type (uint8), field_of_view, min_range, max_range,
+    # range (m), variance (float32)
+    message_type = 'sensor_msgs/msg/Range'
+    parts = (('<B', 1), ('<5f', 4))
+    default_topic = '/instrument/range'
+    import_needs = ('--pivot',)
+    import_flags = ('--pivot', '--sigma-mm', '--topic-measure', '--length0', '--relative')
+    summary = 'a telescoping ball-bar or laser tracer (a reading per pose)'
+
+    def import_model(self, d, given, sigma_mm):
+        super().import_model(d, given, sigma_mm)
+        d['measurement']['relative'] = bool(given.get('--relative'))
+        if given.get('--length0') is not None:
+            d['length0'] = float(given['--length0'])
+
+    def values_of(self, fields):
+        return np.array([fields[4]], dtype=float) * M_TO_MM
+
+    def fields_of(self, v, like=None):
+        """Return a Range's fields: ``like``'s (a sample's) or an infrared one's, the range v."""
+        rt, fov, lo, hi, _, var = like if like is not None else (1, 0.0, 0.0, float('inf'),
+                                                                 0.0, 0.0)
+        return (int(rt), fov, lo, hi, float(v[0]) / M_TO_MM, var)
 
     def rows(self, model, q, setup, values, vector, jacobians=True, columns=None) -> Rows:
         out = sphere_rows(model, q, setup, vector, model.layout.length0s, values, jacobians,

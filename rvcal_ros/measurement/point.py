@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry import matrix_to_rpy_deg, rpy_deg_to_matrix
-from ..model import INSTRUMENT_KEYS
+from ..model import InstrumentKeys
 from ..model.kinematics import DEG, forward
 from ..model.layout import FRAME_FIELDS
 from .base import Measurement, Rows
@@ -31,7 +31,7 @@ MIN_SPREAD_MM = 1e-3          # the poses' points must span a plane by at least 
 TOOL = ('tool.x', 'tool.y', 'tool.z')      # the measured point in the tip frame
 
 
-def _frame(vec: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
+def sensor_frame(vec: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
     """Return R, t and the three rotation axes (roll, pitch, yaw) in the sensor frame."""
     x, y, z, roll, pitch, yaw = vec[idx]
     R = rpy_deg_to_matrix(roll, pitch, yaw)
@@ -47,19 +47,34 @@ class Point(Measurement):
     name = 'point'
     k = 3
     value_names = ('x', 'y', 'z')
-    model_keys, slots, needs_sigma = INSTRUMENT_KEYS['point']   # what its model file takes
+    keys = InstrumentKeys(frozenset({'type', 'topic', 'sigma_mm', 'frame'}), 'frame', True)
+    message_type = 'geometry_msgs/msg/PointStamped'      # x, y, z (m), the sensor's frame
+    parts = (('<3d', 8),)
+    default_topic = '/instrument/point'
+    sim_frame = 'tracker'
+    import_flags = ('--sigma-mm', '--topic-measure')
+    summary = 'a laser tracker or motion capture (a point per pose, the sensor frame estimated)'
+
+    def import_model(self, d, given, sigma_mm):
+        super().import_model(d, given, sigma_mm)
+        d.pop('pivot')
+        d['measurement']['frame'] = 'auto'
     quantity = 'position'
     pairs = False
     min_poses = 3
 
     def rows(self, model, q, setup, values, vector, jacobians=True, columns=None) -> Rows:
+        return self.point_rows(model, q, values, vector, jacobians, columns)[0]
+
+    def point_rows(self, model, q, values, vector, jacobians=True, columns=None):
+        """Return the point's rows (values (N, 3) or None), the chain walk and the frame R."""
         kin = forward(model, q, jacobians=jacobians, vector=vector)
         fi = model.layout.frame
-        R, t, axes = _frame(vector, fi)
+        R, t, axes = sensor_frame(vector, fi)
         P = kin.E @ R.T + t
         r = np.zeros_like(P) if values is None else P - np.asarray(values, dtype=float)
         if not jacobians:
-            return Rows(r, None, None, kin.E)
+            return Rows(r, None, None, kin.E), kin, R
         dE_dp, dE_dq = kin.jacobians(columns)             # base frame
         dp = np.einsum('ij,njp->nip', R, dE_dp)            # the sensor's frame
         dq = np.einsum('ij,njp->nip', R, dE_dq)
@@ -75,11 +90,11 @@ class Point(Measurement):
                 dp[:, c, col] = 1.0
             else:
                 dp[:, :, col] = np.cross(axes[c - 3], RE) * DEG
-        return Rows(r, dp, dq, kin.E)
+        return Rows(r, dp, dq, kin.E), kin, R
 
     def predict(self, model, q, setup=None, vector=None):
         vec = model.vector if vector is None else vector
-        R, t, _ = _frame(vec, model.layout.frame)
+        R, t, _ = sensor_frame(vec, model.layout.frame)
         return forward(model, q, jacobians=False, vector=vec).E @ R.T + t
 
     def check_values(self, model, n, values):
@@ -155,7 +170,7 @@ class Point(Measurement):
         """Return the measured points (in the base frame) and a line to each predicted one."""
         if q is None or values is None or not len(q):
             return []
-        R, t, _ = _frame(model.vector, model.layout.frame)
+        R, t, _ = sensor_frame(model.vector, model.layout.frame)
         measured = (np.asarray(values, dtype=float) - t) @ R      # R^T (p - t), row-wise
         E = forward(model, q, jacobians=False).E
         lines = []

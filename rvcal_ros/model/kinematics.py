@@ -150,6 +150,19 @@ class Kin:
                              lambda axis: axis, lambda c: c)
         return dp.transpose(2, 1, 0), dq.transpose(2, 1, 0)
 
+    def angular(self, columns=None) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Return the last frame's angular velocity dw/dp (N, 3, P) per file unit and dw/dq.
+
+        dw/dq (N, 3, J) per unit of q; w in the base frame, rad. What an instrument that
+        sees the tool's orientation needs: a rotation's column is its axis, a
+        translation's (and tool.x, y, z's) zero. ``columns`` as :meth:`project`.
+        """
+        zero = np.zeros((3, len(self.E)))
+        dp, dq = self._sweep(columns, (3,), lambda org: None, lambda axis, _: axis,
+                             lambda axis: zero, lambda c: zero)
+        return dp.transpose(2, 1, 0), dq.transpose(2, 1, 0)
+
     def jacobian(self, columns=None) -> np.ndarray:
         """dE/dp (N, 3, P) per file unit (columns not wanted are zero)."""
         n = len(self.E)

@@ -47,6 +47,7 @@ DH_FIELDS = ('theta_offset', 'd', 'a', 'alpha', 'beta')
 URDF_ORIGIN_FIELDS = ('x', 'y', 'z', 'roll', 'pitch', 'yaw')
 ANGLE_FIELDS = frozenset({'theta_offset', 'alpha', 'beta', 'roll', 'pitch', 'yaw'})
 XYZ = ('x', 'y', 'z')
+ANGLE_XYZ = ('roll', 'pitch', 'yaw')      # an orientation (deg, URDF: Rz(yaw) Ry(pitch) Rx(roll))
 FRAME_FIELDS = URDF_ORIGIN_FIELDS       # a sensor frame: x, y, z (mm), roll, pitch, yaw (deg)
 # default prior 1-sigma of a parameter the model's `uncertainty` does not mention: a bar
 # is a measured length, the scale reference of the whole calibration; the rest unknown
@@ -113,6 +114,9 @@ class Layout:
         self.unit_scale = np.where([p.kind != LENGTH for p in self.params], DEG, 1.0)
         self.setups = tuple(setups)
         self.tool = np.array([self._index[f'tool.{c}'] for c in XYZ])
+        # the tool's orientation on the tip (3,) roll, pitch, yaw; () for a tool point
+        self.tool_rpy = np.array([self._index[f'tool.{c}'] for c in ANGLE_XYZ]
+                                 if 'tool.roll' in self._index else [], dtype=int)
         self.pivots = np.array([s.pivot for s in self.setups], dtype=int).reshape(-1, 3)
         self.bars = np.array([s.bar for s in self.setups], dtype=int)        # (S,)
         self.length0s = np.array([s.length0 for s in self.setups], dtype=int)  # (S,)
@@ -244,12 +248,14 @@ def frame_params() -> list[Param]:
 def build_layout(chain_params: list[Param], setups: Sequence[tuple[str, str]],
                  bar_names: Sequence[str], slots: str = 'bars',
                  tool_map_prior: float | None = None,
-                 compliance: Sequence[Param] = ()) -> Layout:
+                 compliance: Sequence[Param] = (), tool_rpy: bool = False) -> Layout:
     """
     Lay out chain parameters, then tool, then the instrument's (the order files are written in).
 
     ``compliance``: the joints' compliance parameters, laid out after the chain's;
-    ``tool_map_prior``: the tool point's default MAP prior (mm), or None.
+    ``tool_map_prior``: the tool point's default MAP prior (mm), or None; ``tool_rpy``:
+    the tool has an orientation too (``tool.roll|pitch|yaw``, deg: an instrument that
+    measures the tool's orientation).
 
     ``slots``: what the instrument has. 'bars': a pivot per setup and the bars
     (``setups`` as (setup name, bar name) pairs); 'stations': a pivot and a length0 per
@@ -258,6 +264,8 @@ def build_layout(chain_params: list[Param], setups: Sequence[tuple[str, str]],
     """
     tool = [Param(f'tool.{c}', LENGTH, 'tool', 'tool', c, map_prior=tool_map_prior)
             for c in XYZ]
+    if tool_rpy:
+        tool += [Param(f'tool.{c}', ANGLE, 'tool', 'tool', c) for c in ANGLE_XYZ]
     if slots == 'bars':
         placement, where = placement_params(setups, bar_names)
     elif slots == 'stations':

@@ -29,9 +29,9 @@ import yaml
 from ..errors import ModelError
 from ..yamlfile import dump_yaml, load_yaml, read_yaml
 from .conventions import M_TO_MM, ChainJoint, Step, chain_fields, steps_for
-from .layout import (DEG, DH_FIELDS, FRAME_FIELDS, LENGTH, URDF_MAP_PRIOR, URDF_ORIGIN_FIELDS,
-                     URDF_TOOL_MAP_PRIOR_MM, XYZ, Layout, build_layout, compliance_params,
-                     joint_params)
+from .layout import (ANGLE_XYZ, DEG, DH_FIELDS, FRAME_FIELDS, LENGTH, URDF_MAP_PRIOR,
+                     URDF_ORIGIN_FIELDS, URDF_TOOL_MAP_PRIOR_MM, XYZ, Layout, build_layout,
+                     compliance_params, joint_params)
 
 JOINT_FIELDS = DH_FIELDS          # dh / mdh joint fields (kept for callers)
 CONVENTIONS = ('dh', 'mdh', 'urdf')
@@ -99,12 +99,15 @@ class MeasurementSpec:
     """
     What the model's ``measurement:`` key says: the instrument and its own settings.
 
-    ``type`` names a module of :mod:`rvcal_ros.measurement`; ``sigma_mm`` is the 1-sigma
-    of one averaged measurement (a fixed ball-bar measures nothing: 0, encoder noise
-    only); ``topic`` what a live recorder averages; ``relative`` (distance) frees each
-    station's length at zero reading; ``frame_auto`` (point) starts the sensor frame from
-    a closed-form registration of the poses. ``explicit``: the file gave the key (it is
-    then written back; a model without it is a fixed ball-bar and stays without it).
+    ``type`` names a registered measurement type (:data:`INSTRUMENT_KEYS`, filled by
+    :mod:`rvcal_ros.measurement`); ``sigma_mm`` is the 1-sigma of one averaged
+    measurement (a fixed ball-bar measures nothing: 0, encoder noise only); ``topic``
+    what a live recorder averages; ``relative`` (a type taking it) frees each station's
+    length at zero reading; ``frame_auto`` (a type with a sensor frame) starts the frame
+    from a closed-form registration of the poses; ``options`` the type's own numbers
+    (``(key, value)`` pairs, e.g. a pose's ``sigma_deg``). ``explicit``: the file gave
+    the key (it is then written back; a model without it is the default type and stays
+    without it).
     """
 
     type: str = 'ballbar'
@@ -113,16 +116,23 @@ class MeasurementSpec:
     relative: bool = False
     frame_auto: bool = False
     explicit: bool = False
+    options: tuple = ()
+
+    def option(self, key: str, default: float = 0.0) -> float:
+        """Return one of the type's own numbers (``options``)."""
+        return dict(self.options).get(key, default)
 
     def to_dict(self, frame: dict | None = None) -> dict:
+        keys = INSTRUMENT_KEYS[self.type]
         out: dict = {'type': self.type}
         if self.topic:
             out['topic'] = self.topic
-        if self.sigma_mm or self.type != 'ballbar':
+        if self.sigma_mm or keys.needs_sigma:
             out['sigma_mm'] = _clean(self.sigma_mm)
+        out.update((k, _clean(v)) for k, v in self.options)
         if self.relative:
             out['relative'] = True
-        if self.type == 'point':
+        if 'frame' in keys.model_keys:
             out['frame'] = FREE_AUTO if self.frame_auto or frame is None else frame
         return out
 
@@ -130,18 +140,25 @@ class MeasurementSpec:
 class InstrumentKeys(NamedTuple):
     """What the ``measurement:`` mapping of one instrument type takes in a model file."""
 
-    model_keys: frozenset      # keys its mapping takes
+    model_keys: frozenset      # keys its mapping takes (beyond the common ones: its options)
     slots: str                 # its own layout slots: bars | stations | frame
-    needs_sigma: bool          # the file must give measurement.sigma_mm > 0
+    needs_sigma: bool          # the file must give measurement.sigma_mm (and sigma_*) > 0
+    tool_rpy: bool = False     # tool.* has roll, pitch, yaw too (an instrument seeing it)
 
 
-# one entry per module of rvcal_ros.measurement (its type takes these from here)
+# the keys every measurement mapping may take; any other key of a type is a number of its
+# own (an option, e.g. sigma_deg)
+COMMON_KEYS = frozenset({'type', 'topic', 'sigma_mm', 'relative', 'frame'})
+DEFAULT_INSTRUMENT = 'ballbar'     # a model file without ``measurement:``: a fixed ball-bar
+# one entry per measurement type, registered by rvcal_ros.measurement (the package above
+# this one): the default's keys are known here so that a model without the key reads alone
 INSTRUMENT_KEYS: dict[str, InstrumentKeys] = {
-    'ballbar': InstrumentKeys(frozenset({'type', 'sigma_mm'}), 'bars', False),
-    'distance': InstrumentKeys(frozenset({'type', 'topic', 'sigma_mm', 'relative'}),
-                               'stations', True),
-    'point': InstrumentKeys(frozenset({'type', 'topic', 'sigma_mm', 'frame'}), 'frame', True),
-}
+    DEFAULT_INSTRUMENT: InstrumentKeys(frozenset({'type', 'sigma_mm'}), 'bars', False)}
+
+
+def register_instrument(name: str, keys: InstrumentKeys) -> None:
+    """Register what a measurement type's ``measurement:`` mapping takes (its module's)."""
+    INSTRUMENT_KEYS[name] = keys
 
 
 @dataclass(frozen=True, eq=False)
@@ -440,9 +457,9 @@ class Model:
         if self.urdf:
             out['urdf'] = dict(self.urdf)
         out['joints'] = joints
-        out['tool'] = {c: v[f'tool.{c}'] for c in XYZ}
+        out['tool'] = {p.field: v[p.name] for p in self.layout if p.group == 'tool'}
         spec = self.measurement
-        if spec.explicit or spec.type != 'ballbar':
+        if spec.explicit or spec.type != DEFAULT_INSTRUMENT:
             frame = ({f: v[f'frame.{f}'] for f in FRAME_FIELDS} if len(self.layout.frame)
                      else None)
             out['measurement'] = spec.to_dict(frame)
@@ -696,10 +713,10 @@ def _measurement(rd: _Reader, data: dict):
     """
     m = data.get('measurement')
     if m is None:
-        return MeasurementSpec(), INSTRUMENT_KEYS['ballbar'], None
+        return MeasurementSpec(), INSTRUMENT_KEYS[DEFAULT_INSTRUMENT], None
     if not isinstance(m, dict):
         rd.fail('measurement must be a mapping (type: ' + ' | '.join(INSTRUMENT_KEYS) + ', ...)')
-    kind = m.get('type', 'ballbar')
+    kind = m.get('type', DEFAULT_INSTRUMENT)
     if kind not in INSTRUMENT_KEYS:
         rd.fail(f'measurement.type must be one of {", ".join(INSTRUMENT_KEYS)}, got {kind!r}')
     mtype = INSTRUMENT_KEYS[kind]
@@ -738,7 +755,17 @@ def _measurement(rd: _Reader, data: dict):
         else:
             rd.fail('measurement.frame must be auto or a mapping x, y, z (mm), roll, '
                     'pitch, yaw (deg)')
-    spec = MeasurementSpec(kind, sigma, topic.strip(), relative, auto, True)
+    options = []
+    for key in sorted(set(mtype.model_keys) - COMMON_KEYS):
+        if key not in m:
+            if mtype.needs_sigma and key.startswith('sigma_'):
+                rd.fail(f'measurement.{key} is required for a {kind} measurement')
+            continue
+        x = rd.num(m[key], f'measurement.{key}')
+        if x <= 0:
+            rd.fail(f'measurement.{key} must be positive, got {m[key]!r}')
+        options.append((key, x))
+    spec = MeasurementSpec(kind, sigma, topic.strip(), relative, auto, True, tuple(options))
     return spec, mtype, frame
 
 
@@ -945,9 +972,16 @@ def model_from_dict(data, source: str = '<model>') -> Model:
         if not isinstance(urdf, dict) or set(urdf) - _URDF_KEYS:
             rd.fail('urdf must be a mapping with source, base and tip')
         urdf = {k: str(v) for k, v in urdf.items()}
-    tool = rd.xyz(data.get('tool', {}), 'tool')
     spec, mtype, frame = _measurement(rd, data)
+    tool_in = data.get('tool', {})
+    rpy = {}
+    if mtype.tool_rpy and isinstance(tool_in, dict):
+        rpy = {c: rd.num(tool_in[c], f'tool.{c}') for c in ANGLE_XYZ if c in tool_in}
+        tool_in = {c: x for c, x in tool_in.items() if c not in ANGLE_XYZ}
+    tool = rd.xyz(tool_in, 'tool')
     values.update(zip(('tool.x', 'tool.y', 'tool.z'), tool))
+    if mtype.tool_rpy:
+        values.update({f'tool.{c}': rpy.get(c, 0.0) for c in ANGLE_XYZ})
     if mtype.slots == 'bars':
         placements, bars = _placements(rd, data)
         for b, length in bars.items():
@@ -975,7 +1009,7 @@ def model_from_dict(data, source: str = '<model>') -> Model:
         comp = _compliance(rd, data, chain)
         values.update({f'{j}.compliance': x for j, x in comp[1].items()})
     layout = build_layout(chain_params, [(n, b) for n, b, _, _ in placements], list(bars),
-                          slots=mtype.slots,
+                          slots=mtype.slots, tool_rpy=mtype.tool_rpy,
                           tool_map_prior=URDF_TOOL_MAP_PRIOR_MM if conv == 'urdf' else None,
                           compliance=compliance_params(comp[0]) if comp else ())
     vector = np.array([values[n] for n in layout.names], dtype=float)

@@ -170,6 +170,13 @@ def model_file_problem(value: Any) -> str:
             'absolute path)')
 
 
+def message_class(type_name: str) -> type:
+    """Return the rclpy message class of a type name ('geometry_msgs/msg/PoseStamped')."""
+    import importlib
+    pkg, _, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{pkg}.msg'), name)
+
+
 def declare_spec(node: Node, spec: Spec) -> Any:
     """
     Declare ``spec`` on ``node`` with its descriptor; return its validated value.

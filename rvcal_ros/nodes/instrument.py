@@ -1,11 +1,11 @@
 """
 The recorder's instrument input: the model's ``measurement.topic``, logged and averaged.
 
-For a model whose instrument measures (``measurement: {type: point | distance}``) the
+For a model whose instrument measures (its measurement type has a ``message_type``) the
 recorder (:mod:`rvcal_ros.nodes.recorder`) makes one :class:`InstrumentInput`. It
 
-- subscribes the model's ``measurement.topic`` (geometry_msgs/msg/PointStamped, m, for a
-  ``point``; sensor_msgs/msg/Range, ``range`` m, for a ``distance``) with the sensor-data
+- subscribes the model's ``measurement.topic`` (the type's live message, decoded by the
+  type itself: :meth:`rvcal_ros.measurement.Measurement.decode`) with the sensor-data
   QoS (best effort: it matches reliable and best-effort publishers alike, as trackers'
   drivers differ), raw, on the recorder's stream helper node: the callback only queues
   the bytes with their receive times;
@@ -37,17 +37,13 @@ import time
 from collections import deque
 
 import numpy as np
-from geometry_msgs.msg import PointStamped
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message, serialize_message
-from sensor_msgs.msg import Range
 
 from ..measurement import measurement_of
-from ..poses.instrument import (DEFAULT_STILL_MM, MEASUREMENTS_TOPIC, M_TO_MM,
-                                InstrumentSamples, InstrumentWindow,
-                                message_type, pair_by_stamp, wrong_type_problem)
-from ..errors import InstrumentRefusal
-from .common import QOS_LATCHED, Spec
+from ..poses.instrument import (DEFAULT_STILL_MM, MEASUREMENTS_TOPIC, InstrumentSamples,
+                                InstrumentWindow, pair_by_stamp, wrong_type_problem)
+from ..errors import CdrError, InstrumentRefusal
+from .common import QOS_LATCHED, Spec, message_class
 
 # the instrument's stream: best effort matches reliable and best-effort publishers
 QOS_INSTRUMENT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
@@ -77,15 +73,15 @@ class InstrumentInput:
 
     def __init__(self, node, stream_node, model, still_mm: float, log):
         self.node = node
-        self.kind = measurement_of(model).name
-        self.k = measurement_of(model).k
-        self.type_name = message_type(self.kind)
-        self.cls = PointStamped if self.kind == 'point' else Range
+        self.kind = measurement_of(model)
+        self.k = self.kind.width
+        self.type_name = self.kind.message_type
+        self.cls = message_class(self.type_name)
         self.still_mm = still_mm           # a function: the parameter's current value
         self._log = log                    # log(topic, bytes, log time, publish time)
         self._pending: deque = deque()
         self._lock = threading.Lock()
-        self.samples = InstrumentSamples(self.k)   # the ring (poses/instrument.py)
+        self.samples = InstrumentSamples(self.k, kind=self.kind)   # poses/instrument.py
         self.received = 0
         self.wrong_type = 0
         self._wrong_seen: set = set()
@@ -118,26 +114,22 @@ class InstrumentInput:
                 data, now, mono = self._pending.popleft()
                 self.received += 1
                 try:
-                    msg = deserialize_message(data, self.cls)
-                except Exception:  # noqa: BLE001 - rclpy raises several kinds
+                    msg = self.kind.read(bytes(data))
+                except CdrError:
                     self._bad('undecodable', mono, 'undecodable bytes')
                     self._log(self.topic, data, now, now)
                     continue
-                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                stamp = msg.stamp_ns
                 zero = stamp == 0
                 if zero:                    # unstamped: its receive time stands in
                     stamp = now
                 self._log(self.topic, data, now, stamp if stamp >= 0 else now)
-                v = self._value(msg)
-                if not np.all(np.isfinite(v)):
-                    self._bad('nan', mono, 'a non-finite value')
+                v = self.kind.values_of(msg.value)
+                why = self.kind.problem(v)
+                if why:
+                    self._bad('nan', mono, why)
                     continue
-                self.samples.push(stamp, mono, zero, v * M_TO_MM, msg.header.frame_id, msg)
-
-    def _value(self, msg) -> np.ndarray:
-        if self.kind == 'point':
-            return np.array([msg.point.x, msg.point.y, msg.point.z], dtype=float)
-        return np.array([msg.range], dtype=float)
+                self.samples.push(stamp, mono, zero, v, msg.frame_id, msg.value)
 
     def _bad(self, kind: str, mono: int, why: str) -> None:
         if self.samples.count_bad(kind, mono):
@@ -191,20 +183,10 @@ class InstrumentInput:
 
     def message(self, w: InstrumentWindow, stamp_ns: int, setup: str) -> bytes:
         """Return the serialized ``/rvcal/measurements`` message of a capture."""
-        m = w.mean / M_TO_MM
-        if self.kind == 'point':
-            msg = PointStamped()
-            msg.point.x, msg.point.y, msg.point.z = (float(x) for x in m)
-        else:
-            with self._lock:
-                msgs = self.samples.messages
-                last = msgs[-1] if msgs else Range()
-            msg = Range(radiation_type=last.radiation_type, field_of_view=last.field_of_view,
-                        min_range=last.min_range, max_range=last.max_range,
-                        range=float(m[0]))
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
-        msg.header.frame_id = setup
-        return serialize_message(msg)
+        with self._lock:
+            msgs = self.samples.messages
+            last = msgs[-1] if msgs else None      # its other fields go with the mean
+        return self.kind.encode(stamp_ns, w.mean, setup, like=last)
 
     def publish(self, data: bytes) -> None:
         """Publish a capture's measurement (after it is on disk)."""
@@ -240,25 +222,28 @@ class MeasurementInbox:
     """
 
     def __init__(self, owner, inputs, model, changed):
-        self.kind = measurement_of(model).name
-        self.k = measurement_of(model).k
-        self.cls = PointStamped if self.kind == 'point' else Range
+        self.kind = measurement_of(model)
+        self.k = self.kind.width
+        self.cls = message_class(self.kind.message_type)
         self._lock = threading.Lock()
         self.stamps: list[int] = []
         self.values: list[np.ndarray] = []
         self.bad = 0
         self.topic = owner.resolve_topic_name(MEASUREMENTS_TOPIC)
         self._changed = changed             # the owner's wake-up
-        inputs.create_subscription(self.cls, self.topic, self._on_message, QOS_LATCHED)
+        inputs.create_subscription(self.cls, self.topic, self._on_message, QOS_LATCHED,
+                                   raw=True)
 
-    def _on_message(self, msg) -> None:
-        v = (np.array([msg.point.x, msg.point.y, msg.point.z]) if self.kind == 'point'
-             else np.array([msg.range], dtype=float)) * M_TO_MM
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+    def _on_message(self, data: bytes) -> None:
+        try:
+            msg = self.kind.decode(bytes(data))
+        except CdrError:
+            msg = None
         with self._lock:
-            if not np.all(np.isfinite(v)):
+            if msg is None or self.kind.problem(msg.value):
                 self.bad += 1
                 return
+            stamp, v = msg.stamp_ns, msg.value
             self.stamps.append(stamp)
             self.values.append(v)
         self._changed()

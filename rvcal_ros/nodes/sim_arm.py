@@ -23,20 +23,20 @@ is held forever. ``backlash_deg``, ``compliance``, ``bent_link_deg`` and ``bent_
 (:class:`rvcal_ros.simulate.Unmodelled`: gear backlash, compliance under gravity, a bent
 link), as ``rvcal simulate``'s flags of those names.
 
-An instrument that measures (a model's ``measurement: {type: point | distance}``) is
+An instrument that measures (a model's measurement type with a live message) is
 simulated too, on ``measurement_topic`` (default the model's ``measurement.topic``, else
-``instrument``) at ``measurement_rate_hz``, from the same publishing thread: a ``point``
-instrument publishes geometry_msgs/PointStamped (m) in the sensor frame of the truth
-(``frame_id`` ``measurement_frame``), a ``distance`` one sensor_msgs/Range (``range``, m,
-from the station of the current setup), each the truth's value at the true pose of that
-sample plus N(0, ``measurement_noise_mm``) per component (default the model's
-``sigma_mm``); at a hold the value is the hold's measured one (the truth's plus the
-model's ``sigma_mm`` once per hold, as ``rvcal simulate`` writes it), so that a capture,
-which averages the samples of its window, carries the noise the model says. Samples are
-stamped by the node clock like the joint states. For the tests three of its parameters
-are settable at run time: ``measurement_publish`` (false: the instrument stops
-publishing), ``measurement_jitter_mm`` (> 0: every sample is off by a uniform draw of up
-to that much per component, a shaking target) and ``measurement_frame`` (the
+``instrument``) at ``measurement_rate_hz``, from the same publishing thread: its type's
+message, encoded by the type (a ``point`` instrument's geometry_msgs/PointStamped in the
+sensor frame of the truth, ``frame_id`` ``measurement_frame``; a ``distance`` one's
+sensor_msgs/Range from the station of the current setup; ...), each the truth's value at
+the true pose of that sample plus N(0, ``measurement_noise_mm``) per component (default
+the model's ``sigma_mm``); at a hold the value is the hold's measured one (the truth's
+plus the model's ``sigma_mm`` once per hold, as ``rvcal simulate`` writes it), so that a
+capture, which averages the samples of its window, carries the noise the model says.
+Samples are stamped by the node clock like the joint states. For the tests three of its
+parameters are settable at run time: ``measurement_publish`` (false: the instrument
+stops publishing), ``measurement_jitter_mm`` (> 0: every sample is off by a uniform draw
+of up to that much per component, a shaking target) and ``measurement_frame`` (the
 ``frame_id`` it stamps: a tracker re-referenced mid-session). The instrument's QoS is
 reliable, volatile (the joint states'); a subscriber may be best effort.
 Every other parameter is read-only: the session is planned at start.
@@ -48,11 +48,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from geometry_msgs.msg import PointStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState, Range
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Int32, String
 
 from ..bag.cdr import encode_joint_state
@@ -61,7 +60,7 @@ from ..model import load_model
 from ..simulate import Unmodelled, parse_bent_link, simulate_session
 from ..errors import ParameterError, SimulationError
 from .common import (NAMESPACE, QOS_STREAM, RCLError, Spec, declare, declare_spec,
-                     model_file_problem, run, validate_parameters)
+                     message_class, model_file_problem, run, validate_parameters)
 
 QOS_STATE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -187,7 +186,8 @@ class SimArm(Node):
     def _instrument(self, model, sim, seed: int) -> None:
         """Plan the instrument's stream (none for a fixed ball-bar)."""
         kind = measurement_of(model)
-        self.kind = kind.name
+        self.kind = kind
+        self.truth = sim.truth
         self.meas_pub = None
         self.measure_on = False
         self.jitter_mm = 0.0
@@ -200,7 +200,7 @@ class SimArm(Node):
             Spec('measurement_jitter_mm', 0.0, 'make the instrument jitter: each sample off '
                  'by a uniform draw of up to this much per component (mm)', low=0.0,
                  high=1000.0),
-            Spec('measurement_frame', 'tracker' if kind.name == 'point' else 'station',
+            Spec('measurement_frame', kind.sim_frame,
                  "the instrument's frame_id (settable: a tracker re-referenced)"))}
         self._specs = specs
         self.measure_on = declare_spec(self, specs['measurement_publish'])
@@ -237,8 +237,8 @@ class SimArm(Node):
             self.meas_values[a:b] = sim.values[h]
         self.meas_noise = float(noise)
         self._meas_rng = np.random.default_rng(seed + 104729)
-        self.meas_pub = self.create_publisher(
-            PointStamped if kind.name == 'point' else Range, topic, QOS_STREAM)
+        self.meas_pub = self.create_publisher(message_class(kind.message_type), topic,
+                                              QOS_STREAM)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -252,20 +252,12 @@ class SimArm(Node):
 
     def _publish_measurement(self, i: int, stamp: int) -> None:
         """Publish the instrument's reading at sample ``i`` (noise and jitter added)."""
-        k = self.meas_values.shape[1]
-        v = self.meas_values[i] + self._meas_rng.normal(0.0, self.meas_noise, k)
+        rng = self._meas_rng
+        v = self.kind.sample_noise(self.truth, self.meas_values[i][None], rng,
+                                   self.meas_noise)[0]
         if self.jitter_mm > 0:
-            v = v + self._meas_rng.uniform(-self.jitter_mm, self.jitter_mm, len(v))
-        v = v / 1000.0
-        if self.kind == 'point':
-            msg = PointStamped()
-            msg.point.x, msg.point.y, msg.point.z = (float(x) for x in v)
-        else:
-            msg = Range(radiation_type=Range.INFRARED, field_of_view=0.0, min_range=0.0,
-                        max_range=float('inf'), range=float(v[0]))
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp), 1_000_000_000)
-        msg.header.frame_id = self.meas_frame
-        self.meas_pub.publish(msg)
+            v = self.kind.sample_noise(self.truth, v[None], rng, self.jitter_mm, uniform=True)[0]
+        self.meas_pub.publish(self.kind.encode(int(stamp), v, self.meas_frame))
         self.measured += 1
 
     def close(self) -> None:

@@ -8,7 +8,7 @@ import re
 import numpy as np
 
 from ..estimation.calibrate import CalibrationResult
-from ..model import ANGLE_FIELDS, Model, model_from_dict
+from ..model import ANGLE_FIELDS, INSTRUMENT_KEYS, Model, model_from_dict
 from ..errors import ModelError, UrdfError
 from ..model.urdf import DEFAULT_BALL_FRAME, export_urdf, template_path
 from ..planning.plan import coverage
@@ -298,7 +298,7 @@ def _fit_sections(res: CalibrationResult) -> dict:
 def _instrument_noise(res: CalibrationResult) -> dict:
     """Return the instrument's own noise for the result's ``noise`` (none for a plain bar)."""
     spec = res.nominal.measurement
-    if spec.type == 'ballbar' and not spec.sigma_mm:
+    if not INSTRUMENT_KEYS[spec.type].needs_sigma and not spec.sigma_mm:
         return {}
     return {'sigma_mm': _f(spec.sigma_mm, 6)}
 

@@ -38,7 +38,7 @@ import numpy as np
 from ..errors import VerifyError
 from ..estimation.estimator import NoiseFit
 from ..estimation.verify import figures
-from ..measurement import measurement_of
+from ..measurement import TYPES, measurement_of
 from ..model import Model
 from .result import result_models
 
@@ -128,15 +128,15 @@ class Verifier:
 
     def check(self, name: str, poses) -> None:
         """Refuse a session of another instrument than the result's."""
-        table_cols = {'x', 'y', 'z', 'distance'}
         ignored = set(getattr(poses, 'ignored', []) or [])
         own = self.kind.name
-        if own == 'ballbar' and ignored & table_cols or \
-                own == 'distance' and {'x', 'y', 'z'} <= ignored or \
-                own == 'point' and 'distance' in ignored:
-            other = 'point' if {'x', 'y', 'z'} <= ignored else 'distance'
-            raise VerifyError(f'session {name} holds {other} measurements, the result is '
-                              f'of a {own} instrument ({self.source})')
+        # another type's value columns in the table, which ours does not read
+        theirs = [(len(cols), t.name) for t in TYPES.values()
+                  for cols in [set(t.value_names) - set(self.kind.value_names)]
+                  if t is not self.kind and cols and cols <= ignored]
+        if theirs:
+            raise VerifyError(f'session {name} holds {max(theirs)[1]} measurements, the '
+                              f'result is of a {own} instrument ({self.source})')
         if self.kind.value_names and getattr(poses, 'values', None) is None:
             raise VerifyError(f'session {name} has no measured values of the result\'s '
                               f'{own} instrument ({self.source})')
@@ -288,8 +288,9 @@ def format_verify(doc: dict) -> str:
             lines.append(f'  {s["name"]:<{width}} {s["poses"]:>5} {num(g.get("rms_mm"))} '
                          f'{num(g.get("max_mm"))} {num(s["nominal_rms_mm"])} '
                          f'{num(g.get("predicted_rms_mm"))}')
-    what = ('distance between the predicted and the measured point' if
-            doc['measurement'] == 'point' else 'residual of the instrument (distance)')
+    position = TYPES[doc['measurement']].quantity == 'position'
+    what = ('distance between the predicted and the measured point' if position else
+            'residual of the instrument (distance)')
     lines.append(f'  rms: RMS over poses of the {what}; nominal: the robot as drawn with '
                  'the instrument fitted on the calibration\'s poses; predicted: what the '
                  'calibration predicts for these poses')

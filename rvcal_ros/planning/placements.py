@@ -440,7 +440,7 @@ def advise_next(model: Model, q: np.ndarray, setup: np.ndarray | None = None, k:
     rng = np.random.default_rng(0) if rng is None else rng
     q = np.atleast_2d(np.asarray(q, dtype=float))
     setup = np.zeros(len(q), dtype=int) if setup is None else np.asarray(setup, dtype=int)
-    if measurement_of(model).name != 'ballbar':
+    if not measurement_of(model).closed_loop:
         return _advise_here(model, q, setup, k, workspace, rng, sigma_scale, n_candidate)
     blocks, used, _ = captured_blocks(model, q, setup, sigma_scale)
     if not blocks:
@@ -546,7 +546,7 @@ def advice_for(res, workspace: np.ndarray | None = None) -> NextAdvice | None:
 
 
 def _ballbar_only(model: Model, what: str) -> None:
-    if measurement_of(model).name != 'ballbar':
+    if not measurement_of(model).closed_loop:
         raise ModelError(f'{what} is for a fixed ball-bar; model {model.name!r} measures '
                          f'with a {model.measurement.type} instrument')
 
@@ -678,7 +678,7 @@ def plan_poses(model: Model, k: int, rng: np.random.Generator, n_candidate: int 
     is the instrument's accuracy quantity (:func:`_plan_poses_any`).
     """
     check_pose_count(model, k)
-    if measurement_of(model).name != 'ballbar':
+    if not measurement_of(model).closed_loop:
         return _plan_poses_any(model, k, rng, n_candidate, workspace)
     piv = np.array([model.pivot_of(s) for s in range(model.n_setups)])
     bars = np.array([model.bar_of(s) for s in range(model.n_setups)])

@@ -216,7 +216,7 @@ def search_placements(model: Model, bars=None, pivots=None, n_candidates: int = 
     n_candidates: size of each placement's reachable sample used for T (nearest shared
     samples to its sphere). Placements with no reachable pose get T = 0.
     """
-    if measurement_of(model).name != 'ballbar':
+    if not measurement_of(model).closed_loop:
         raise ModelError(f'the placement search is for a fixed ball-bar (bar length and '
                          f'pivot); model {model.name!r} measures with a '
                          f'{model.measurement.type} instrument')

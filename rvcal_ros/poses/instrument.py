@@ -1,9 +1,9 @@
 """
 An instrument's still window and the pairing of captured poses with their measurements.
 
-A ``distance`` instrument publishes sensor_msgs/msg/Range (``range``, m), a ``point``
-instrument geometry_msgs/msg/PointStamped (x, y, z in m, in the sensor's frame), on the
-model's ``measurement.topic``. At a capture the recorder averages the instrument's
+An instrument publishes its measurement type's live message (``kind.message_type``:
+sensor_msgs/msg/Range, geometry_msgs/msg/PointStamped, ...) on the model's
+``measurement.topic``. At a capture the recorder averages the instrument's
 samples over the same still window as the joints (:mod:`rvcal_ros.poses.window`): the
 samples whose header stamps fall in ``[stamp - window, stamp]``, ``stamp`` the newest
 joint sample's (the pose's ``header.stamp``), so both are timed on the stamps' one
@@ -49,14 +49,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InstrumentRefusal
+from ..measurement import Measurement
 from .window import GAP_FRACTION, MIN_SAMPLES, duration, inconsistent_steps
 
-RANGE = 'sensor_msgs/msg/Range'
-POINT_STAMPED = 'geometry_msgs/msg/PointStamped'
-# the live message of each instrument that measures (a fixed ball-bar measures nothing)
-MESSAGE_TYPES = {'distance': RANGE, 'point': POINT_STAMPED}
 MEASUREMENTS_TOPIC = 'measurements'     # relative: /rvcal/measurements by default
-M_TO_MM = 1000.0
 DEFAULT_STILL_MM = 0.5          # measurement_still_mm, as the offline reader's default
 ROLES = ('calibrate', 'verify')
 
@@ -74,38 +70,24 @@ class InstrumentWindow:
     frame_id: str = ''         # the samples' header.frame_id: the instrument's frame
 
 
-def message_type(kind: str) -> str:
-    """Return the message type a ``distance`` or ``point`` instrument publishes."""
-    return MESSAGE_TYPES[kind]
-
-
-def wrong_type_problem(topic: str, types, kind: str) -> str:
+def wrong_type_problem(topic: str, types, kind) -> str:
     """
     Say why the types seen on a measurement topic are wrong ('' when they are fine).
 
     ``types``: the type names the graph reports for ``topic`` (any of them not the
-    instrument's is a publisher the recorder cannot read).
+    instrument's is a publisher the recorder cannot read); ``kind`` the measurement type.
     """
-    want = message_type(kind)
+    want = kind.message_type
     other = sorted(t for t in types if t != want)
     if not other:
         return ''
-    return (f'measurement topic {topic} carries {", ".join(other)}; a {kind} instrument '
-            f'publishes {want}')
-
-
-def motion(v: np.ndarray) -> tuple[float, float]:
-    """Return (spread, drift) of samples ``v`` (n, k) mm (see the module text)."""
-    v = np.asarray(v, dtype=float).reshape(len(v), -1)
-    spread = float(np.sqrt(np.mean(np.sum((v - v.mean(axis=0)) ** 2, axis=1))))
-    m = len(v) // 2
-    drift = float(np.linalg.norm(v[:m].mean(axis=0) - v[m:].mean(axis=0))) if m else 0.0
-    return spread, drift
+    return (f'measurement topic {topic} carries {", ".join(other)}; a {kind.name} '
+            f'instrument publishes {want}')
 
 
 def judge_instrument(t, r, zero, v, stamp_ns: int, window_ns: int, still_mm: float,
                      now_r_ns: int, stale_ns: int, topic: str, frames=None,
-                     expect_frame: str | None = None) -> InstrumentWindow:
+                     expect_frame: str | None = None, kind=None) -> InstrumentWindow:
     """
     Return the instrument's mean over the window ending at ``stamp_ns``.
 
@@ -113,8 +95,9 @@ def judge_instrument(t, r, zero, v, stamp_ns: int, window_ns: int, still_mm: flo
     carried no stamp (its stamp then is its receive time on the stamps' base), ``v``
     (n, k) values in mm, ``frames`` (None: not judged) each one's ``header.frame_id``,
     all in arrival order. ``now_r_ns``: the receive clock now (for staleness);
-    ``expect_frame``: the frame of the session's captures so far (None: the first).
-    InstrumentRefusal when there is no usable window (module text).
+    ``expect_frame``: the frame of the session's captures so far (None: the first);
+    ``kind``: the measurement type, whose ``mean`` and ``motion`` average and judge its
+    readings (None: plain values). InstrumentRefusal when there is no usable window (module text).
     """
     t = np.asarray(t, dtype=np.int64)
     r = np.asarray(r, dtype=np.int64)
@@ -194,8 +177,9 @@ def judge_instrument(t, r, zero, v, stamp_ns: int, window_ns: int, still_mm: flo
                 'instrument re-referenced, or another one on the topic): values in another '
                 'frame cannot be fitted with them; nothing captured (start a new session, '
                 'rvcal reset, to capture in the new frame)', reason='frame')
+    kind = kind or Measurement()
     vw = v[cut + lo:cut + hi]
-    spread, drift = motion(vw)
+    spread, drift = kind.motion(vw)
     if spread > still_mm or drift > still_mm:
         what = (f'spread {spread:.3f} mm RMS about its mean' if spread > still_mm else
                 f'drifted {drift:.3f} mm between the halves of the window')
@@ -203,7 +187,7 @@ def judge_instrument(t, r, zero, v, stamp_ns: int, window_ns: int, still_mm: flo
             f'instrument not still: the measurement on {topic} {what} over the last '
             f'{window_s:g} s (measurement_still_mm {still_mm:g})', wait=True,
             reason='moved')
-    return InstrumentWindow(vw.mean(axis=0), k, spread, drift, int(tr[lo]), int(tr[hi - 1]),
+    return InstrumentWindow(kind.mean(vw), k, spread, drift, int(tr[lo]), int(tr[hi - 1]),
                             frame)
 
 
@@ -296,8 +280,9 @@ class InstrumentSamples:
     recorder's instrument input holds its lock around every call.
     """
 
-    def __init__(self, k: int, maxlen: int = MAX_SAMPLES):
+    def __init__(self, k: int, maxlen: int = MAX_SAMPLES, kind=None):
         self.k = k
+        self.kind = kind
         self._t, self._r, self._z, self._v, self._f, self.messages = (
             deque(maxlen=maxlen) for _ in range(6))
         self.bad = dict.fromkeys(BAD_KINDS, 0)
@@ -354,4 +339,5 @@ class InstrumentSamples:
         z = np.array(tail(self._z), dtype=bool)
         v = np.array(tail(self._v), dtype=float).reshape(len(t), self.k)
         return judge_instrument(t, r, z, v, stamp_ns, window_ns, still_mm, mono, stale_ns,
-                                topic, frames=tail(self._f), expect_frame=expect_frame)
+                                topic, frames=tail(self._f), expect_frame=expect_frame,
+                                kind=self.kind)

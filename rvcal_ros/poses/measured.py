@@ -29,7 +29,7 @@ import numpy as np
 
 from ..errors import SessionError
 from ..bag.measurements import MEASUREMENTS_TOPIC, read_measurements, stream_topic
-from ..measurement import measurement_of
+from ..measurement import Measurement, measurement_of
 from ..model import Model
 from .instrument import frames_problem
 
@@ -55,7 +55,7 @@ def with_measurements(session, poses, model: Model, still_mm: float | None = Non
     """
     if not measures(model) or poses.source == 'table':
         return poses
-    kind = measurement_of(model).name
+    kind = measurement_of(model)
     if poses.source == 'captured':
         return _captured(session, poses, kind, topic or model.measurement.topic)
     still = DEFAULT_MEASUREMENT_STILL_MM if still_mm is None else float(still_mm)
@@ -65,10 +65,10 @@ def with_measurements(session, poses, model: Model, still_mm: float | None = Non
     return _extracted(session, poses, kind, name, still)
 
 
-def _captured(session, poses, kind: str, topic: str | None = None):
+def _captured(session, poses, kind, topic: str | None = None):
     from ..bag import session_topics
     if MEASUREMENTS_TOPIC not in session_topics(session):
-        raise SessionError(f'{session}: captured poses of a {kind} instrument but no '
+        raise SessionError(f'{session}: captured poses of a {kind.name} instrument but no '
                            f'{MEASUREMENTS_TOPIC}: its captures have no measured values')
     stream = read_measurements(session, MEASUREMENTS_TOPIC, kind)
     by_stamp: dict[int, list[int]] = {}
@@ -99,7 +99,7 @@ def _captured(session, poses, kind: str, topic: str | None = None):
                    measurement_topic=MEASUREMENTS_TOPIC)
 
 
-def _check_capture_frames(session, poses, keep, stamps, kind: str, topic) -> None:
+def _check_capture_frames(session, poses, keep, stamps, kind, topic) -> None:
     """Refuse captures whose instrument frames differ (module text)."""
     recorded = list(poses.instrument_frames or [None] * len(poses.q))
     frames = [recorded[i] for i in keep]
@@ -126,15 +126,17 @@ def _check_capture_frames(session, poses, keep, stamps, kind: str, topic) -> Non
                        'captures of one frame only (a new session after re-referencing)')
 
 
-def average_over(t_s: np.ndarray, values: np.ndarray, spans: np.ndarray, still_mm: float
-                 ) -> tuple[np.ndarray, list[str]]:
+def average_over(t_s: np.ndarray, values: np.ndarray, spans: np.ndarray, still_mm: float,
+                 kind=None) -> tuple[np.ndarray, list[str]]:
     """
     Return the mean value (H, k) over each span and why a span is not a pose ('' if it is).
 
     ``t_s`` (M,) seconds, sorted; ``values`` (M, k) mm; ``spans`` (H, 2) seconds. A span
     without a sample: 'instrument missing'; one whose halves' means differ by more than
-    ``still_mm``: 'instrument moved'.
+    ``still_mm``: 'instrument moved'. ``kind``: the measurement type, whose
+    ``mean`` and ``motion`` average and judge its readings (None: plain values).
     """
+    kind = kind or Measurement()
     spans = np.asarray(spans, dtype=float).reshape(-1, 2)
     k = values.shape[1] if values.ndim == 2 else 1
     out = np.full((len(spans), k), np.nan)
@@ -147,24 +149,22 @@ def average_over(t_s: np.ndarray, values: np.ndarray, spans: np.ndarray, still_m
             continue
         v = values[a:b]
         if b - a >= 2:
-            m = (b - a) // 2
-            drift = float(np.linalg.norm(v[:m].mean(axis=0) - v[m:].mean(axis=0)))
-            if drift > still_mm:
+            if kind.motion(v)[1] > still_mm:
                 why.append(f'instrument moved more than {still_mm:g} mm over the still '
                            'window')
                 continue
-        out[h] = v.mean(axis=0)
+        out[h] = kind.mean(v)
         why.append('')
     return out, why
 
 
-def _extracted(session, poses, kind: str, topic: str, still_mm: float):
+def _extracted(session, poses, kind, topic: str, still_mm: float):
     stream = read_measurements(session, topic, kind)
     order = np.argsort(stream.stamps, kind='stable')
     t_s = stream.stamps[order] / 1e9
     vals = stream.values[order]
     spans = poses.spans if poses.spans is not None else np.zeros((0, 2))
-    mean, why = average_over(t_s, vals, spans, still_mm)
+    mean, why = average_over(t_s, vals, spans, still_mm, kind)
     keep = np.array([i for i, w in enumerate(why) if not w], dtype=int)
     if stream.frames and len(spans):          # the frames of the samples the poses average
         frames = [stream.frames[k] for k in order]

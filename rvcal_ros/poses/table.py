@@ -40,12 +40,9 @@ from ..model import Model
 # a joint value further outside the model's limits than this share of the joint's range
 # is refused (a unit mix-up), a nearer one used and counted
 LIMIT_SLACK = 0.10
-M_TO_MM = 1000.0
 SETUP_COLUMN = 'setup'
 ROLE_COLUMN = 'role'
 ROLES = ('calibrate', 'verify')
-# the table's column names of each instrument's values, in the order of kind.value_names
-VALUE_COLUMNS = {'ballbar': (), 'distance': ('distance',), 'point': ('x', 'y', 'z')}
 
 
 def is_table(path) -> bool:
@@ -54,8 +51,8 @@ def is_table(path) -> bool:
 
 
 def value_columns(model: Model) -> tuple[str, ...]:
-    """Return the table's column names of the model's measured values (none for a bar)."""
-    return VALUE_COLUMNS[measurement_of(model).name]
+    """Return the table's column names of the model's measured values (its type's)."""
+    return tuple(measurement_of(model).value_names)
 
 
 def parse_columns(text: str | None) -> dict[str, str]:
@@ -153,7 +150,7 @@ def parse_table(text: str, model: Model, columns: dict[str, str] | None = None,
     q = data[:, :J]
     beyond = _check_limits(model, q, [columns.get(n, n) for n in model.joint_names], source,
                            lines)
-    values = data[:, J:] * M_TO_MM if vcols else None
+    values = data[:, J:] * measurement_of(model).table_scale if vcols else None
     if setups is not None and not any(setups):
         setups = None
     return Table(source, q, values, setups, roles, ignored, beyond)
@@ -305,6 +302,7 @@ def table_text(model: Model, q: np.ndarray, values: np.ndarray | None = None,
         raise TableError(f'a {measurement_of(model).name} table needs the measured values '
                          f'({", ".join(vcols)}); the session has none')
     header = list(model.joint_names) + list(vcols)
+    scale = measurement_of(model).table_scale
     with_setup = setups is not None and any(setups)
     if with_setup:
         header.append(SETUP_COLUMN)
@@ -317,7 +315,7 @@ def table_text(model: Model, q: np.ndarray, values: np.ndarray | None = None,
     for i in range(len(q)):
         row = [repr(float(x)) for x in q[i]]
         if vcols:
-            row += [repr(float(x) / M_TO_MM) for x in values[i]]
+            row += [repr(float(x)) for x in np.asarray(values[i]) / scale]
         if with_setup:
             row.append(setups[i])
         if with_role:
