@@ -121,3 +121,62 @@ def test_nothing_outside_a_types_module_names_a_type():
             if isinstance(node, ast.Constant) and node.value in TYPES:
                 found.add((f.relative_to(root).as_posix(), node.value))
     assert found - OTHER_MEANINGS == set()
+
+
+@pytest.mark.live
+@pytest.mark.parametrize('name', list(TYPES))
+def test_every_type_captures_live_through_the_sim_arm_and_the_recorder(tmp_path, name):
+    """Two captures: the recorder's /rvcal/measurements, its log and a table of it agree."""
+    from rvcal_ros.nodes.common import QOS_LATCHED, QOS_RESULT, QOS_STREAM, message_class
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Int32
+
+    from ros_helpers import RosClient, node_log, start_node, stop
+    kind = TYPES[name]
+    model = type_model(tmp_path, name)
+    sim = start_node('rvcal_ros.nodes.sim_arm',
+                     {'model_file': str(model), 'rate_hz': 100.0, 'n_poses': 6,
+                      'hold_s': 1.5, 'seed': 3, 'speed_deg_s': 120.0}, tmp_path)
+    rec = start_node('rvcal_ros.nodes.recorder',
+                     {'model_file': str(model), 'log_dir': str(tmp_path / 'rec'),
+                      'still_window_s': 0.3, 'still_tolerance_deg': 0.1}, tmp_path,
+                     name='rec')
+    captured = []
+    try:
+        with RosClient() as c:
+            hold = c.collect(Int32, '/rvcal/hold_index', QOS_RESULT)
+            states = c.collect(JointState, '/joint_states', QOS_STREAM, raw=True)
+            meas = (c.collect(message_class(kind.message_type), '/rvcal/measurements',
+                              QOS_LATCHED, raw=True) if kind.message_type else [])
+            assert c.wait_for_service('/rvcal/capture', timeout=30.0), node_log(rec)
+            for _ in range(5):                       # holds: two captures wanted
+                if len(captured) == 2:
+                    break
+                assert c.spin_until(lambda: hold and hold[-1].data >= 0, 30.0), \
+                    node_log(sim)[-2000:]
+                h = hold[-1].data
+                # 0.7 s of the hold's joint states (at 100 Hz) received: a still window
+                n = len(states) + 70
+                assert c.spin_until(lambda: len(states) >= n, 30.0)
+                r = c.call_trigger('/rvcal/capture', timeout=20.0)
+                if r.success:
+                    captured.append(r.message)
+                assert c.spin_until(lambda: hold[-1].data != h, 30.0)
+            assert len(captured) == 2, node_log(rec)[-3000:]
+            if kind.message_type:
+                assert c.spin_until(lambda: len(meas) >= 2, 10.0)
+    finally:
+        assert stop(rec) == 0, node_log(rec)[-3000:]
+        assert stop(sim) == 0, node_log(sim)[-3000:]
+    (session,) = (tmp_path / 'rec').iterdir()
+    table = tmp_path / 'captures.csv'
+    assert main(['table', str(session), '--model', str(model), '--out', str(table)]) == 0
+    with open(table, newline='') as f:
+        rows = list(csv.reader(f))
+    m = load_model(model)
+    assert rows[0] == list(m.joint_names) + list(kind.value_names) and len(rows) == 3
+    if kind.message_type:
+        live = np.array([kind.decode(bytes(d)).value for d in meas[:2]])
+        logged = np.array([[float(x) for x in row[m.n_joints:]] for row in rows[1:]])
+        assert np.allclose(logged * kind.table_scale, live, rtol=0, atol=1e-9)
+        assert all(kind.problem(v) == '' for v in live)

@@ -208,7 +208,7 @@ def test_a_hold_reads_the_measured_value_of_the_offline_simulation(tmp_path):
                       tmp_path)
     try:
         with RosClient() as c:
-            got = c.collect(PointStamped, '/tracker/point', QOS_STREAM)
+            got = c.collect(PointStamped, '/instrument/point', QOS_STREAM)
 
             def seen(h):
                 return any(np.allclose([m.point.x, m.point.y, m.point.z], want[h],
