@@ -36,12 +36,12 @@ POINT_STAMPED, RANGE = POINT.message_type, DISTANCE.message_type
 
 def encode_range(stamp_ns, range_m, frame_id=''):
     """Return a Range as a driver sends it (infrared, max_range 100 m): the bag layer CDR."""
-    return encode_stamped(stamp_ns, frame_id, [('<B', 1, (1,)),
-                                               ('<5f', 4, (0.0, 0.0, 100.0, range_m, 0.0))])
+    return encode_stamped(stamp_ns, frame_id, [('<B', 1), ('<5f', 4)],
+                          (1, 0.0, 0.0, 100.0, range_m, 0.0))
 
 
 def encode_point_stamped(stamp_ns, point, frame_id=''):
-    return encode_stamped(stamp_ns, frame_id, [('<3d', 8, tuple(float(v) for v in point))])
+    return encode_stamped(stamp_ns, frame_id, [('<3d', 8)], [float(v) for v in point])
 
 
 def decode_range(data):

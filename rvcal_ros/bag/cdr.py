@@ -107,19 +107,22 @@ def _header(out: '_Out', stamp_ns: int, frame_id: str) -> None:
     out.string(frame_id)
 
 
-def encode_stamped(stamp_ns: int, frame_id: str, parts) -> bytes:
+def encode_stamped(stamp_ns: int, frame_id: str, parts, values) -> bytes:
     """
     CDR bytes of a message of a ``std_msgs/Header`` and fixed-size fields.
 
-    ``parts``: ``(struct format, alignment, values)`` in order, e.g. a
-    geometry_msgs/msg/PointStamped is ``[('<3d', 8, (x, y, z))]``. What an instrument's
-    messages are made of (each measurement type lays out its own).
+    ``parts``: ``(struct format, alignment)`` in order, ``values`` every field of every
+    part; e.g. a geometry_msgs/msg/PointStamped is ``[('<3d', 8)]``, ``(x, y, z)``. What
+    an instrument's messages are made of (each measurement type lays out its own).
     """
     out = _Out()
     _header(out, stamp_ns, frame_id)
-    for fmt, align, values in parts:
+    values = list(values)
+    for fmt, align in parts:
+        n = len(struct.unpack(fmt, bytes(struct.calcsize(fmt))))
         out.align(align)
-        out.buf += struct.pack(fmt, *values)
+        out.buf += struct.pack(fmt, *values[:n])
+        values = values[n:]
     return bytes(out.buf)
 
 

@@ -275,7 +275,7 @@ def instrument_variant(model, kind: str):
                         'topic': t.default_topic}
     d['measurement'].update({key: INSTRUMENT_SIGMA_MM for _, key, _ in t.import_options
                              if key.startswith('sigma_')})
-    if t.slots == 'frame':
+    if t.keys.slots == 'frame':
         d.pop('pivot', None)
         d['measurement']['frame'] = 'auto'
         station = []

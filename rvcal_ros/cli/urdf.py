@@ -267,7 +267,7 @@ def cmd_import(args) -> int:
         write_atomic(args.save_urdf, data)
     write_atomic(out, model.to_yaml())
     n_fixed = sum(not j.moves for j in model.chain)
-    if TYPES[kind].needs_sigma and args.sigma_mm is None:
+    if TYPES[kind].keys.needs_sigma and args.sigma_mm is None:
         print(f'{out}: measurement.sigma_mm is {DEFAULT_SIGMA_MM} mm, the default: set your '
               'instrument\'s (--sigma-mm, or edit the file)', file=sys.stderr)
     print(f'{out}: {model.name}, chain {args.base} -> {args.tip}: {model.n_joints} moving '

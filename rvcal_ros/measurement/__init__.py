@@ -47,10 +47,5 @@ def measurement_of(model) -> Measurement:
     return TYPES[model.measurement.type]
 
 
-def of_name(name: str) -> Measurement:
-    """Return a measurement type by its name (``measurement.type``)."""
-    return TYPES[name]
-
-
 __all__ = ['BallBar', 'Measurement', 'MeasurementError', 'Rows', 'TYPES', 'measurement_of',
-           'of_name', 'project_to_loop', 'register', 'setup_index']
+           'project_to_loop', 'register', 'setup_index']

@@ -38,7 +38,6 @@ it, and nothing else names a type.
 """
 from __future__ import annotations
 
-import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -120,18 +119,6 @@ class Measurement:
     import_needs: tuple = ()
     import_options: tuple = ()
     summary = ''                       # what it is, in a few words (the command's help)
-
-    @property
-    def model_keys(self):
-        return self.keys.model_keys
-
-    @property
-    def slots(self):
-        return self.keys.slots
-
-    @property
-    def needs_sigma(self):
-        return self.keys.needs_sigma
 
     @property
     def accuracy_dims(self) -> int:
@@ -289,13 +276,8 @@ class Measurement:
 
     def encode(self, stamp_ns: int, v, frame_id: str = '', like: tuple | None = None) -> bytes:
         """Return the CDR bytes of the live message of values ``v`` (model units)."""
-        flat = list(self.fields_of(np.asarray(v, dtype=float), like))
-        parts = []
-        for fmt, align in self.parts:
-            n = len(struct.unpack(fmt, bytes(struct.calcsize(fmt))))
-            parts.append((fmt, align, flat[:n]))
-            flat = flat[n:]
-        return encode_stamped(stamp_ns, frame_id, parts)
+        return encode_stamped(stamp_ns, frame_id, self.parts,
+                              self.fields_of(np.asarray(v, dtype=float), like))
 
     def problem(self, v: np.ndarray) -> str:
         """Say why one decoded reading is malformed ('' when it is fine)."""
