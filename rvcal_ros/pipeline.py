@@ -22,6 +22,7 @@ from .estimation.accuracy import DEFAULT_TARGET_MM, Accuracy, Verdict, needs_adv
     predict_accuracy, verdict
 from .estimation.calibrate import DEFAULT_OUTLIER_Z, CalibrationResult, Options, calibrate, \
     geometry_fit, instrument_baseline
+from .estimation.crossval import CrossValidation, cross_validate, widen
 from .estimation.verify import verify_line
 from .model import Model
 from .yamlfile import dump_yaml
@@ -70,6 +71,8 @@ class VerifyPoses:
     recorded: list                      # the setup each recorded (None: not recorded)
     values: np.ndarray | None
     indices: list[int]                  # their pose-list positions
+    roles: list | None = None           # each one's role: verify, or register (the first
+    #                                     captures of a new station: registering it)
 
 
 @dataclass
@@ -103,6 +106,7 @@ class CalibrationReport:
     geometry_refused: str = ''          # why the geometry-only fit was refused
     geometry: dict | None = None        # the result's geometry_only section
     options: CalibrationOptions = field(default_factory=CalibrationOptions)
+    crossval: CrossValidation | None = None     # the k-fold held-out error (None: too few)
 
     def result(self) -> dict:
         """Return the result file's content, keys in file order."""
@@ -111,6 +115,8 @@ class CalibrationReport:
         out = result_to_dict(self.fit, p.q, poses=p.listing, accuracy=self.accuracy,
                              verdict=self.verdict, sessions=p.sessions,
                              baseline=self.baseline if self.options.baseline else None)
+        if self.crossval is not None:
+            out['cross_validation'] = self.crossval.to_dict()
         if self.verify is not None:
             out['verify'] = self.verify
         if p.session is not None:
@@ -127,6 +133,8 @@ class CalibrationReport:
         from .output.result import format_table, geometry_line, result_to_dict
         lines = [format_table(self.fit, truth, self.poses.listing, accuracy=self.accuracy,
                               verdict=self.verdict, verbose=verbose)]
+        if self.crossval is not None:
+            lines.append(self.crossval.line())
         if self.verify is not None:
             lines.append(verify_line(self.verify))
         if self.geometry is not None:
@@ -164,6 +172,9 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
     res = calibrate(model, poses.q, opts, setup=setup, values=poses.values)
     workspace = _workspace(options, model)
     acc = _accuracy(res, workspace, options)
+    # the held-out evidence of the folds; beyond the forecast's spread it widens it
+    cv = cross_validate(res)
+    acc = widen(acc, cv, res.calibrated)
     advice = None
     if options.advice and needs_advice(acc, options.target_accuracy):
         from .planning.placements import advice_for
@@ -186,7 +197,7 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
             geo, accuracy=_accuracy(geo, workspace, options),
             verified=_verify(geo, poses.verify, base))
     return CalibrationReport(poses, res, acc, judged, base, verified, geo, why, geometry,
-                             options)
+                             options, crossval=cv)
 
 
 def _workspace(options: CalibrationOptions, model: Model):
@@ -207,7 +218,7 @@ def _verify(res, verify: VerifyPoses | None, baseline) -> dict | None:
         return None
     from .estimation.verify import verify_captures
     return verify_captures(res, verify.q, verify.recorded, verify.values, baseline[0],
-                           verify.indices)
+                           verify.indices, verify.roles)
 
 
 # ===================================================================== the live pose list
@@ -281,6 +292,9 @@ def live_setups_of(model: Model, session: str | None, q: np.ndarray, frames: lis
     return q, S, ''
 
 
+HELD_OUT = ('verify', 'register')     # roles kept out of the fit
+
+
 def live_parts(q: np.ndarray, frames: list[str], positions: list[int], skipped: list,
                stamps: list[int], roles: dict, values=None, twice=()) -> dict:
     """
@@ -297,7 +311,7 @@ def live_parts(q: np.ndarray, frames: list[str], positions: list[int], skipped: 
         keep[i] = False
         skipped.append((positions[i], f'two_measurements (for stamp {stamps[i]})'))
     skipped.sort()
-    verify = np.array([roles.get(int(s), 'calibrate') == 'verify' for s in stamps],
+    verify = np.array([roles.get(int(s), 'calibrate') in HELD_OUT for s in stamps],
                       dtype=bool).reshape(len(q))
     fit, ver = keep & ~verify, keep & verify
     pick = (lambda a, m: [x for x, k in zip(a, m) if k])
@@ -305,7 +319,8 @@ def live_parts(q: np.ndarray, frames: list[str], positions: list[int], skipped: 
             'values': None if values is None else values[fit], 'skipped': skipped,
             'verify': None if not ver.any() else VerifyPoses(
                 q[ver], pick(frames, ver), None if values is None else values[ver],
-                pick(positions, ver))}
+                pick(positions, ver),
+                pick([roles.get(int(s), 'calibrate') for s in stamps], ver))}
 
 
 def check_live_poses(poses, n_usable: int, wait_s: float, seen: Callable[[], str]) -> None:
@@ -513,6 +528,7 @@ class SessionReading:
     topic_measure: str | None = None
     measurement_still: float | None = None
     columns: str | None = None          # a pose table's column names
+    any_role: bool = False              # a table's role words beyond calibrate and verify
 
 
 def load_session(path, model: Model, reading: SessionReading | None = None,
@@ -532,7 +548,7 @@ def load_session(path, model: Model, reading: SessionReading | None = None,
     if not Path(path).exists():
         raise RvcalError(f'session not found: {path}')
     if is_table(path):
-        poses, table = table_poses(path, model, parse_columns(r.columns))
+        poses, table = table_poses(path, model, parse_columns(r.columns), r.any_role)
         if table.ignored:
             say(f'{path}: columns not read: {", ".join(table.ignored)}')
         for line in poses.notes:
@@ -642,4 +658,5 @@ def _verify_poses(loaded: list, fitted_q: np.ndarray) -> VerifyPoses | None:
         q, [r for v in parts for r in (v['recorded'] or [None] * len(v['q']))],
         None if any(v['values'] is None for v in parts)
         else np.concatenate([v['values'] for v in parts]),
-        [i for v in parts for i in v['indices']])
+        [i for v in parts for i in v['indices']],
+        [r for v in parts for r in (v.get('roles') or ['verify'] * len(v['q']))])

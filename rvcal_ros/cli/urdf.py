@@ -11,6 +11,7 @@ output file is created, and the file is written whole (a temporary file renamed)
 """
 from __future__ import annotations
 
+import argparse
 import errno
 import math
 import os
@@ -18,7 +19,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from ..errors import UsageError
+from ..errors import UrdfError, UsageError
 from ..measurement import TYPES
 from ..model import DEFAULT_INSTRUMENT
 
@@ -64,11 +65,23 @@ def register(subparsers) -> None:
             m.add_argument(flag, type=float, metavar='X', help=f'{t.name}: {text}')
     p.add_argument('--name', help='model name (default: the robot name of the URDF)')
     p.add_argument('--noise-deg', type=float, help='1-sigma joint noise of a captured pose')
-    p.add_argument('--compliance', action='store_true',
-                   help='also model each revolute joint\'s compliance under gravity (a '
+    p.add_argument('--compliance', action=argparse.BooleanOptionalAction, default=None,
+                   help='model each revolute joint\'s compliance under gravity (a '
                         'compliance block: <joint>.compliance in deg/(N m), gravity -z of '
                         'the base link, the bodies below each joint lumped from the URDF\'s '
-                        'inertials, off-chain links such as a gripper included)')
+                        'inertials, off-chain links such as a gripper included). Default: '
+                        'modelled when the URDF\'s inertials allow it, and whether to '
+                        'estimate it chosen by cross-validation (prior_scale: auto); '
+                        '--no-compliance: a geometry-only model')
+    p.add_argument('--prior-scale', metavar='S|auto',
+                   help='the model\'s prior_scale (default auto: the MAP priors\' scale, and '
+                        'whether to estimate the compliance, chosen by 10-fold '
+                        'cross-validation on the poses)')
+    p.add_argument('--column-bending', metavar='JOINT,AT',
+                   help='also model the bending of a lifting column under the arm it '
+                        'carries (a column_bending block: <JOINT>.bending in deg/m^2; JOINT '
+                        'the column\'s measured prismatic joint, AT the chain joint at its '
+                        'top: the tilt grows with the column\'s length and the arm\'s reach)')
     p.add_argument('--massless', metavar='LINK,...',
                    help='--compliance: links with a shape but no <inertial> that weigh '
                         'nothing indeed (otherwise such a link is refused: its mass would '
@@ -235,6 +248,19 @@ def _massless_note(doc, base: str, tip: str, massless: list[str]) -> str:
     return out
 
 
+def _import_prior_scale(text) -> float | str:
+    """Return an imported model's prior_scale: 'auto' (the default) or a positive number."""
+    if text is None or str(text).strip().lower() == 'auto':
+        return 'auto'
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise UsageError(f'--prior-scale must be a positive number or auto, got {text!r}')
+    return v
+
+
 def cmd_import(args) -> int:
     from ..model import model_from_dict
     from ..model.urdf import model_dict_from_urdf, parse_urdf
@@ -254,13 +280,34 @@ def cmd_import(args) -> int:
     massless = [n.strip() for n in (args.massless or '').split(',') if n.strip()]
     if args.massless is not None and not massless:
         raise UsageError('--massless needs link names (LINK,LINK,...)')
-    d = model_dict_from_urdf(doc, args.base, args.tip, args.ball,
-                             args.pivot if args.pivot is not None else '0,0,0',
-                             args.bar if args.bar is not None else 1.0,
-                             name=args.name, source=source, noise_deg=args.noise_deg,
-                             compliance=args.compliance, massless=massless)
+
+    def chain_dict(compliance: bool) -> dict:
+        return model_dict_from_urdf(doc, args.base, args.tip, args.ball,
+                                    args.pivot if args.pivot is not None else '0,0,0',
+                                    args.bar if args.bar is not None else 1.0,
+                                    name=args.name, source=source, noise_deg=args.noise_deg,
+                                    compliance=compliance, massless=massless)
+    no_compliance = ''
+    if args.compliance is None:     # the default: modelled when the inertials allow it
+        try:
+            d = chain_dict(True)
+        except UrdfError as e:
+            d = chain_dict(False)
+            no_compliance = str(e).replace('--compliance: ', '').replace(
+                '--compliance needs', 'compliance needs')
+    else:
+        d = chain_dict(bool(args.compliance))
+    # the default model is chosen on held-out evidence: the prior scale, and whether the
+    # compliance is estimated, by cross-validation (docs/real-robots.md)
+    d['prior_scale'] = _import_prior_scale(args.prior_scale)
     TYPES[kind].import_model(d, _given(args), args.sigma_mm if args.sigma_mm is not None
                              else DEFAULT_SIGMA_MM)
+    if args.column_bending is not None:
+        parts = [x.strip() for x in args.column_bending.split(',')]
+        if len(parts) != 2 or not all(parts):
+            raise UsageError('--column-bending takes JOINT,AT: the column\'s prismatic joint '
+                             'and the chain joint at its top')
+        d['column_bending'] = {'joint': parts[0], 'at': parts[1], 'value': 0.0}
     model = model_from_dict(d, where)        # validates what the file will say
     out = Path(args.out)
     if args.save_urdf:
@@ -270,13 +317,19 @@ def cmd_import(args) -> int:
     if TYPES[kind].keys.needs_sigma and args.sigma_mm is None:
         print(f'{out}: measurement.sigma_mm is {DEFAULT_SIGMA_MM} mm, the default: set your '
               'instrument\'s (--sigma-mm, or edit the file)', file=sys.stderr)
+    mimics = [j for j in model.chain if j.mimic is not None]
     print(f'{out}: {model.name}, chain {args.base} -> {args.tip}: {model.n_joints} moving '
           f'joints' + (f' and {n_fixed} fixed' if n_fixed else '')
+          + (f' ({len(mimics)} mimic joint{"s" if len(mimics) > 1 else ""} driven by '
+             f'{", ".join(dict.fromkeys(j.mimic[0] for j in mimics))})' if mimics else '')
           + f', {len(model.free)} free parameters (free: auto)'
           + (f'; compliance of {len(model.compliance.joints)} revolute joints under gravity, '
              f'{sum(model.compliance.mass > 0)} bodies from the URDF\'s inertials'
              + _massless_note(doc, args.base, args.tip, massless)
              if model.compliance is not None else ''), file=sys.stderr)
+    if no_compliance:
+        print(f'note: no compliance block (a geometry-only model): {no_compliance}',
+              file=sys.stderr)
     if source.startswith('topic:') or source == '<stdin>':
         print(f'note: the URDF came from {where}; rvcal export will need --template '
               f'(or import with --save-urdf FILE)', file=sys.stderr)

@@ -139,6 +139,12 @@ class Point(Measurement):
         out.measurement = dataclasses.replace(truth.measurement, frame_auto=False)
         return out
 
+    def frame_moved(self, v, x_mm: float, yaw_deg: float):
+        """Return a reading ``v`` as the sensor sees it moved: p' = Rz(yaw) p + (x, 0, 0)."""
+        out = np.array(v, dtype=float)
+        out[:3] = rpy_deg_to_matrix(0.0, 0.0, yaw_deg) @ out[:3] + [x_mm, 0.0, 0.0]
+        return out
+
     def accuracy_rows(self, model, q, names, setup=None, vector=None):
         vec = model.vector if vector is None else vector
         idx = model.layout.indices(names)

@@ -228,6 +228,12 @@ class Pose(Point):
         quat = (Rotation.from_quat(unit_quaternions(v)) * turn).as_quat()
         return np.concatenate([v[:, :3] + draw[:, :3] * sigma_mm, quat], axis=1)
 
+    def frame_moved(self, v, x_mm, yaw_deg):
+        out = super().frame_moved(v, x_mm, yaw_deg)
+        turn = Rotation.from_euler('z', yaw_deg, degrees=True)
+        out[3:7] = (turn * Rotation.from_quat(unit_quaternions(out[None])[0])).as_quat()
+        return out
+
     def import_model(self, d, given, sigma_mm):
         super().import_model(d, given, sigma_mm)
         d['measurement'].setdefault('sigma_deg', 0.1)

@@ -29,18 +29,22 @@ import yaml
 from ..errors import ModelError
 from ..yamlfile import dump_yaml, load_yaml, read_yaml
 from .conventions import M_TO_MM, ChainJoint, Step, chain_fields, steps_for
-from .layout import (ANGLE_XYZ, DEG, DH_FIELDS, FRAME_FIELDS, LENGTH, URDF_MAP_PRIOR,
-                     URDF_ORIGIN_FIELDS, URDF_TOOL_MAP_PRIOR_MM, XYZ, Layout, build_layout,
-                     compliance_params, joint_params)
+from .layout import (ANGLE_XYZ, BENDING, DEG, DH_FIELDS, FRAME_FIELDS, LENGTH, URDF_MAP_PRIOR,
+                     URDF_ORIGIN_FIELDS, URDF_TOOL_MAP_PRIOR_MM, XYZ, Layout, Param,
+                     build_layout, compliance_params, joint_params)
 
 JOINT_FIELDS = DH_FIELDS          # dh / mdh joint fields (kept for callers)
 CONVENTIONS = ('dh', 'mdh', 'urdf')
 URDF_JOINT_TYPES = ('revolute', 'continuous', 'prismatic', 'fixed')
 _TOP_KEYS = {'rvcal_model', 'name', 'convention', 'joints', 'tool', 'pivot', 'bar_length',
              'free', 'uncertainty', 'noise_deg', 'noise_mm', 'cups', 'description', 'urdf',
-             'setups', 'bars', 'measurement', 'length0', 'compliance', 'prior_scale'}
+             'setups', 'bars', 'measurement', 'length0', 'compliance', 'prior_scale',
+             'column_bending'}
+_BENDING_KEYS = {'joint', 'at', 'length0', 'gravity', 'value'}
 _DH_JOINT_KEYS = {'name', 'limits', *DH_FIELDS}
-_URDF_JOINT_KEYS = {'name', 'type', 'xyz', 'rpy', 'axis', 'theta_offset', 'offset', 'limits'}
+_URDF_JOINT_KEYS = {'name', 'type', 'xyz', 'rpy', 'axis', 'theta_offset', 'offset', 'limits',
+                    'mimic', 'off_chain'}
+_MIMIC_KEYS = {'joint', 'multiplier', 'offset'}
 _SETUP_KEYS = {'name', 'pivot', 'bar', 'cups'}
 _STATION_KEYS = {'name', 'pivot', 'length0'}
 _CUP_KEYS = {'axis', 'tilt_deg', 'limits_deg', 'ref'}
@@ -191,6 +195,38 @@ class ComplianceSpec:
                 + self.com.tobytes() + self.ref.tobytes())
 
 
+@dataclass(frozen=True, eq=False)
+class BendingSpec:
+    """
+    Bending of a prismatic column under the moment of what it carries: ``column_bending:``.
+
+    The column (the measured prismatic ``joint``, vertical: along -``gravity``) is a
+    cantilever of length L = q + ``length0`` (m) loaded at its top, the frame at the start
+    of chain joint ``at``, by the weight of what it carries at a horizontal reach r (m,
+    the measured point's lever from the top, at the ``ref`` geometry so that the bend
+    depends on q alone). The top tilts by theta = b L (r x g^) (rad; b the parameter
+    ``<joint>.bending`` in deg/m^2, the weight over the flexural rigidity) and shifts by
+    (L / 2) theta x a, a the column's axis: a beam's end under an end moment. Everything
+    above the top turns with it.
+    """
+
+    joint: str                    # the column's measured prismatic joint
+    at: str                       # the chain joint at the column's top
+    length0: float                # mm: the column's length at q = 0
+    gravity: np.ndarray           # (3,) m/s^2 in the base frame
+    ref: np.ndarray               # layout vector the lever is computed at
+    step: int                     # index of the first step of `at` (where the bend acts)
+
+    @property
+    def param(self) -> str:
+        return f'{self.joint}.bending'
+
+    def key(self) -> bytes:
+        """Return bytes that identify the spec (for caches)."""
+        return (f'{self.joint}|{self.at}|{self.length0!r}'.encode() + self.gravity.tobytes()
+                + self.ref.tobytes())
+
+
 @dataclass
 class Setup:
     """One placement: its name ('' alone), its bar's name ('' alone), its cups."""
@@ -221,19 +257,21 @@ class Model:
     measurement: MeasurementSpec = field(default_factory=MeasurementSpec)
     compliance: ComplianceSpec | None = None    # joint compliance under gravity, or None
     prior_scale: float | str = 1.0          # MAP priors' scale, or 'auto' (cross-validated)
+    bending: BendingSpec | None = None      # a column's bending under its load, or None
 
     # ----- the moving joints (what a JointState carries) --------------------------------
     @property
     def moving(self) -> list[ChainJoint]:
-        return [j for j in self.chain if j.moves]
+        """Return the measured joints (mimic joints follow them; off-chain sources too)."""
+        return [j for j in self.chain if j.measured]
 
     @property
     def joint_names(self) -> list[str]:
-        return [j.name for j in self.chain if j.moves]
+        return [j.name for j in self.chain if j.measured]
 
     @property
     def n_joints(self) -> int:
-        return sum(j.moves for j in self.chain)
+        return sum(j.measured for j in self.chain)
 
     @property
     def prismatic(self) -> np.ndarray:
@@ -347,10 +385,11 @@ class Model:
         The same geometry, instrument, free list (less the compliances) and priors; a
         model without a compliance block is returned as it is.
         """
-        if self.compliance is None:
+        if self.compliance is None and self.bending is None:
             return self
         d = self.to_dict()
-        d.pop('compliance')
+        d.pop('compliance', None)
+        d.pop('column_bending', None)
         drop = set(self.compliance_names)
         if isinstance(d.get('free'), list):
             d['free'] = [n for n in d['free'] if n not in drop]
@@ -438,19 +477,27 @@ class Model:
         limits = iter(self.limits)
         for cj in self.chain:
             entry: dict = {'name': cj.name}
-            if self.convention == 'urdf':
+            if self.convention == 'urdf' and cj.off_chain:
+                entry['type'] = cj.type
+                entry['off_chain'] = True
+                entry[cj.offset_field] = v[f'{cj.name}.{cj.offset_field}']
+            elif self.convention == 'urdf':
                 entry['type'] = cj.type
                 entry['xyz'] = [v[f'{cj.name}.{c}'] for c in XYZ]
                 entry['rpy'] = [v[f'{cj.name}.{c}'] for c in ('roll', 'pitch', 'yaw')]
                 if cj.moves:
                     entry['axis'] = [_clean(x) for x in cj.axis]
                     entry[cj.offset_field] = v[f'{cj.name}.{cj.offset_field}']
+                if cj.mimic is not None:
+                    # nominal and exact: the relation as the URDF draws it
+                    entry['mimic'] = {'joint': cj.mimic[0], 'multiplier': float(cj.mimic[1]),
+                                      'offset': float(cj.mimic[2])}
             else:
                 for f in DH_FIELDS:
                     if f == 'beta' and v[f'{cj.name}.beta'] == 0.0:
                         continue
                     entry[f] = v[f'{cj.name}.{f}']
-            if cj.moves:
+            if cj.measured:
                 entry['limits'] = [_clean(x) for x in next(limits)]
             joints.append(entry)
         out = {'rvcal_model': 1, 'name': self.name, 'convention': self.convention}
@@ -490,6 +537,11 @@ class Model:
                 out['setups'].append(entry)
         if self.compliance is not None:
             out['compliance'] = _compliance_dict(self, v)
+        if self.bending is not None:
+            b = self.bending
+            out['column_bending'] = {'joint': b.joint, 'at': b.at, 'length0': _clean(b.length0),
+                                     'gravity': [_clean(x) for x in b.gravity],
+                                     'value': v[b.param]}
         out['free'] = FREE_AUTO if self.free_auto else list(self.free)
         if self.prior_scale != 1.0:
             out['prior_scale'] = (self.prior_scale if isinstance(self.prior_scale, str)
@@ -680,7 +732,16 @@ def _urdf_joint(rd: _Reader, i: int, j: dict) -> tuple[ChainJoint, dict, list | 
     kind = j.get('type', 'revolute')
     if kind not in URDF_JOINT_TYPES:
         rd.fail(f'{jn}.type must be one of {", ".join(URDF_JOINT_TYPES)}, got {kind!r} '
-                f'(floating, planar and mimic joints are not supported on the chain)')
+                f'(floating and planar joints are not supported on the chain)')
+    if j.get('off_chain', False) is not False:
+        return _off_chain_joint(rd, jn, kind, j)
+    mimic = None
+    if 'mimic' in j:
+        if kind == 'fixed':
+            rd.fail(f'{jn} is a fixed joint: it takes no mimic')
+        mimic = _mimic(rd, jn, j['mimic'])
+        if 'limits' in j:
+            rd.fail(f'{jn} mimics {mimic[0]!r}: its limits are its source\'s, it takes none')
     xyz = rd.triple(j.get('xyz', [0, 0, 0]), f'{jn}.xyz')
     rpy = rd.triple(j.get('rpy', [0, 0, 0]), f'{jn}.rpy')
     values = dict(zip(URDF_ORIGIN_FIELDS, xyz + rpy))
@@ -693,15 +754,73 @@ def _urdf_joint(rd: _Reader, i: int, j: dict) -> tuple[ChainJoint, dict, list | 
     if not np.linalg.norm(axis) > 1e-12:
         rd.fail(f'{jn}.axis must not be zero')
     axis = axis / np.linalg.norm(axis)
-    cj = ChainJoint(jn, kind, tuple(float(x) for x in axis))
+    cj = ChainJoint(jn, kind, tuple(float(x) for x in axis), mimic)
     wrong = 'theta_offset' if cj.prismatic else 'offset'
     if wrong in j:
         rd.fail(f'{jn} is {kind}: its encoder zero is {cj.offset_field}, not {wrong}')
     values[cj.offset_field] = rd.num(j.get(cj.offset_field, 0.0), f'{jn}.{cj.offset_field}')
+    if mimic is not None:
+        return cj, values, None
     default = [-360.0, 360.0] if kind == 'continuous' else [-180.0, 180.0]
     if cj.prismatic and j.get('limits') is None:
         rd.fail(f'{jn}.limits is required for a prismatic joint ([min, max] in mm)')
     return cj, values, rd.limits(j.get('limits'), f'{jn}.limits', default)
+
+
+def _mimic(rd: _Reader, jn: str, m) -> tuple:
+    """Read a joint's ``mimic: {joint, multiplier, offset}`` (offset in its file unit)."""
+    if not isinstance(m, dict) or set(m) - _MIMIC_KEYS or 'joint' not in m:
+        rd.fail(f'{jn}.mimic must be a mapping joint: SOURCE, multiplier: M, offset: O '
+                f'(O in mm or deg, this joint\'s unit)')
+    src = rd.name(m['joint'], f'{jn}.mimic.joint')
+    mult = rd.num(m.get('multiplier', 1.0), f'{jn}.mimic.multiplier')
+    if mult == 0.0:
+        rd.fail(f'{jn}.mimic.multiplier must not be zero (the joint would not move)')
+    return src, mult, rd.num(m.get('offset', 0.0), f'{jn}.mimic.offset')
+
+
+def _off_chain_joint(rd: _Reader, jn: str, kind: str, j: dict):
+    """Read a measured joint off the chain that drives mimic joints on it."""
+    if j['off_chain'] is not True:
+        rd.fail(f'{jn}.off_chain must be true or left out')
+    if kind == 'fixed':
+        rd.fail(f'{jn} is off the chain and fixed: only a moving joint drives mimic joints')
+    bad = set(j) & {'xyz', 'rpy', 'mimic'}
+    if bad:
+        rd.fail(f'{jn} is off the chain: it takes no {sorted(bad)[0]} (its origin is not '
+                f'on the chain; the mimic joints it drives carry the geometry)')
+    cj = ChainJoint(jn, kind, (1.0, 0.0, 0.0), None, True)
+    wrong = 'theta_offset' if cj.prismatic else 'offset'
+    if wrong in j:
+        rd.fail(f'{jn} is {kind}: its encoder zero is {cj.offset_field}, not {wrong}')
+    values = {cj.offset_field: rd.num(j.get(cj.offset_field, 0.0), f'{jn}.{cj.offset_field}')}
+    if cj.prismatic and j.get('limits') is None:
+        rd.fail(f'{jn}.limits is required for a prismatic joint ([min, max] in mm)')
+    default = [-360.0, 360.0] if kind == 'continuous' else [-180.0, 180.0]
+    return cj, values, rd.limits(j.get('limits'), f'{jn}.limits', default)
+
+
+def _check_mimics(rd: _Reader, chain: list[ChainJoint]) -> None:
+    """Refuse a mimic whose source is not a measured joint, an unused off-chain joint."""
+    by_name = {cj.name: cj for cj in chain}
+    used = set()
+    for cj in chain:
+        if cj.mimic is None:
+            continue
+        src = by_name.get(cj.mimic[0])
+        if src is None:
+            rd.fail(f'{cj.name} mimics {cj.mimic[0]!r}, which is not in joints (a source '
+                    f'off the chain is listed with off_chain: true)')
+        if not src.measured:
+            rd.fail(f'{cj.name} mimics {src.name!r}, which is '
+                    + ('fixed' if not src.moves else 'a mimic itself')
+                    + ': the source must be a measured joint')
+        used.add(src.name)
+    for cj in chain:
+        if cj.off_chain and cj.name not in used:
+            rd.fail(f'{cj.name} is off the chain but no joint mimics it')
+    if all(cj.off_chain or not cj.moves for cj in chain):
+        rd.fail('the chain has no moving joint')
 
 
 def _measurement(rd: _Reader, data: dict):
@@ -965,6 +1084,8 @@ def model_from_dict(data, source: str = '<model>') -> Model:
             limits.append(lim)
     if not limits:
         rd.fail('the chain has no moving joint')
+    if conv == 'urdf':
+        _check_mimics(rd, chain)
     urdf = data.get('urdf')
     if urdf is not None:
         if conv != 'urdf':
@@ -1004,14 +1125,23 @@ def model_from_dict(data, source: str = '<model>') -> Model:
     urdf_priors = URDF_MAP_PRIOR if conv == 'urdf' else None
     for cj in chain:
         chain_params += joint_params(cj.name, chain_fields(conv, cj), urdf_priors)
+    bend = _bending(rd, data, chain, conv) if 'column_bending' in data else None
+    if bend is not None and 'compliance' in data:
+        rd.fail('column_bending and compliance cannot be modelled together (yet): choose one')
     comp = None
     if 'compliance' in data:
+        if any(cj.mimic is not None for cj in chain):
+            rd.fail('compliance: is not supported on a chain with mimic joints')
         comp = _compliance(rd, data, chain)
         values.update({f'{j}.compliance': x for j, x in comp[1].items()})
     layout = build_layout(chain_params, [(n, b) for n, b, _, _ in placements], list(bars),
                           slots=mtype.slots, tool_rpy=mtype.tool_rpy,
                           tool_map_prior=URDF_TOOL_MAP_PRIOR_MM if conv == 'urdf' else None,
-                          compliance=compliance_params(comp[0]) if comp else ())
+                          compliance=(compliance_params(comp[0]) if comp else
+                                      [Param(f'{bend[0]}.bending', BENDING, 'compliance',
+                                             bend[0], 'bending')] if bend else ()))
+    if bend is not None:
+        values[f'{bend[0]}.bending'] = bend[4]
     vector = np.array([values[n] for n in layout.names], dtype=float)
     compliance = None
     if comp is not None:
@@ -1060,6 +1190,10 @@ def model_from_dict(data, source: str = '<model>') -> Model:
             rd.fail('prior_scale must be a positive number (it multiplies every MAP prior '
                     '1-sigma) or auto (chosen by cross-validation)')
     steps = steps_for(conv, layout, chain)
+    bending = None
+    if bend is not None:
+        bending = BendingSpec(bend[0], bend[1], bend[2], bend[3], vector.copy(),
+                              _first_step(chain, bend[1]))
     return Model(name=name, convention=conv, chain=chain, layout=layout, steps=steps,
                  vector=vector, limits=np.array(limits, dtype=float), free=list(free),
                  uncertainty=uncertainty, noise_deg=noise, noise_mm=noise_mm,
@@ -1067,4 +1201,47 @@ def model_from_dict(data, source: str = '<model>') -> Model:
                  setups=[Setup(n, b, c) for n, b, _, c in placements],
                  description=str(data.get('description', '')), urdf=urdf,
                  free_auto=free_auto, measurement=spec, compliance=compliance,
-                 prior_scale=prior_scale)
+                 prior_scale=prior_scale, bending=bending)
+
+
+def _first_step(chain: list[ChainJoint], at: str) -> int:
+    """Return the index of the first step of urdf chain joint ``at`` (its origin's)."""
+    k = 0
+    for cj in chain:
+        if cj.name == at:
+            return k
+        if not cj.off_chain:
+            k += 6 + cj.moves
+    raise ValueError(at)
+
+
+def _bending(rd: _Reader, data: dict, chain: list[ChainJoint], conv: str):
+    """Read ``column_bending:``: (joint, at, length0 mm, gravity, value deg/m^2)."""
+    b = data['column_bending']
+    if conv != 'urdf':
+        rd.fail('column_bending belongs to a convention: urdf model')
+    if not isinstance(b, dict) or set(b) - _BENDING_KEYS:
+        rd.fail('column_bending must be a mapping joint: COLUMN (its measured prismatic '
+                'joint), at: JOINT (the chain joint at its top), length0 (mm), gravity '
+                '[x, y, z], value (deg/m^2)')
+    by = {cj.name: cj for cj in chain}
+    j = by.get(b.get('joint'))
+    if j is None or not j.measured or not j.prismatic:
+        rd.fail(f'column_bending.joint must be a measured prismatic joint of the chain, got '
+                f'{b.get("joint")!r}')
+    at = by.get(b.get('at'))
+    if at is None or at.off_chain:
+        rd.fail(f'column_bending.at must be a joint on the chain (the column\'s top is its '
+                f'parent link), got {b.get("at")!r}')
+    later = [cj.name for cj in chain[chain.index(at):]]
+    drives = [cj.name for cj in chain if cj.name == j.name and not cj.off_chain] + [
+        cj.name for cj in chain if cj.mimic is not None and cj.mimic[0] == j.name]
+    if any(n in later for n in drives):
+        rd.fail(f'column_bending.at {at.name!r} must come after the column '
+                f'{j.name!r} (and every stage it drives) on the chain')
+    grav = np.array(rd.triple(b.get('gravity', list(DEFAULT_GRAVITY)),
+                              'column_bending.gravity'))
+    if not np.linalg.norm(grav) > 1e-9:
+        rd.fail('column_bending.gravity must not be zero')
+    return (j.name, at.name, rd.num(b.get('length0', 0.0), 'column_bending.length0'), grav,
+            rd.num(b.get('value', 0.0), 'column_bending.value'))

@@ -201,7 +201,12 @@ class SimArm(Node):
                  'by a uniform draw of up to this much per component (mm)', low=0.0,
                  high=1000.0),
             Spec('measurement_frame', kind.sim_frame,
-                 "the instrument's frame_id (settable: a tracker re-referenced)"))}
+                 "the instrument's frame_id (settable: a tracker re-referenced)"),
+            *((Spec('tracker_moved_x_mm', 0.0, 'move the simulated tracker: its readings '
+                    'shifted by this much along its x (mm)', low=-1e5, high=1e5),
+               Spec('tracker_moved_yaw_deg', 0.0, 'move the simulated tracker: its readings '
+                    'turned by this much about its z (deg)', low=-180.0, high=180.0))
+              if kind.keys.slots == 'frame' else ()))}
         self._specs = specs
         self.measure_on = declare_spec(self, specs['measurement_publish'])
         self.jitter_mm = declare_spec(self, specs['measurement_jitter_mm'])
@@ -210,6 +215,9 @@ class SimArm(Node):
                         "the instrument's topic (default the model's measurement.topic)",
                         lambda v: bool(v), 'a topic name', **ro)
         self.meas_frame = declare_spec(self, specs['measurement_frame'])
+        self.moved = ([declare_spec(self, specs['tracker_moved_x_mm']),
+                       declare_spec(self, specs['tracker_moved_yaw_deg'])]
+                      if kind.keys.slots == 'frame' else [0.0, 0.0])
         noise = declare(self, 'measurement_noise_mm', float(model.measurement.sigma_mm),
                         'instrument noise of one sample, 1-sigma per component (mm)',
                         low=0.0, high=1000.0, **ro)
@@ -248,6 +256,8 @@ class SimArm(Node):
         self.measure_on = values.get('measurement_publish', self.measure_on)
         self.jitter_mm = values.get('measurement_jitter_mm', self.jitter_mm)
         self.meas_frame = values.get('measurement_frame', self.meas_frame)
+        self.moved = [values.get('tracker_moved_x_mm', self.moved[0]),
+                      values.get('tracker_moved_yaw_deg', self.moved[1])]
         return SetParametersResult(successful=True)
 
     def _publish_measurement(self, i: int, stamp: int) -> None:
@@ -257,6 +267,8 @@ class SimArm(Node):
                                    self.meas_noise)[0]
         if self.jitter_mm > 0:
             v = self.kind.sample_noise(self.truth, v[None], rng, self.jitter_mm, uniform=True)[0]
+        if self.moved[0] or self.moved[1]:           # the tracker moved: p' = Rz p + x
+            v = self.kind.frame_moved(v, *self.moved)
         self.meas_pub.publish(self.kind.encode(int(stamp), v, self.meas_frame))
         self.measured += 1
 

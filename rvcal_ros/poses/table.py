@@ -16,7 +16,8 @@ the URDF's limits: a few TIAGo torso heights exceed 0.35 m); beyond
 the table is refused, naming the line and the column. Refused too, in one line: no
 header, a header naming a column twice, one column mapped to two names (``--columns
 y=x``: the table's ``x`` read as both x and y), a model joint or a measurement column
-missing (named), a role other than calibrate or verify (line and cell), a row with
+missing (named), a role other than calibrate, verify or register (the first captures
+of a new station, kept out of the fit too) (line and cell), a row with
 another number of cells than the header, a cell that is not a finite number (line and
 column), no pose.
 
@@ -42,7 +43,7 @@ from ..model import Model
 LIMIT_SLACK = 0.10
 SETUP_COLUMN = 'setup'
 ROLE_COLUMN = 'role'
-ROLES = ('calibrate', 'verify')
+ROLES = ('calibrate', 'verify', 'register')
 
 
 def is_table(path) -> bool:
@@ -104,19 +105,25 @@ class Table:
                 f'limits, used: {", ".join(parts)}')
 
 
-def read_table(path, model: Model, columns: dict[str, str] | None = None) -> Table:
-    """Read a pose table for ``model`` (see the module's text)."""
+def read_table(path, model: Model, columns: dict[str, str] | None = None,
+               any_role: bool = False) -> Table:
+    """Read a pose table for ``model`` (see the module's text; ``any_role``: as parse_table)."""
     path = Path(path)
     try:
         text = path.read_text(encoding='utf-8-sig')
     except UnicodeDecodeError:
         raise TableError(f'{path}: not a text (UTF-8) CSV file') from None
-    return parse_table(text, model, columns, str(path))
+    return parse_table(text, model, columns, str(path), any_role)
 
 
 def parse_table(text: str, model: Model, columns: dict[str, str] | None = None,
-                source: str = '<table>') -> Table:
-    """Read a pose table's text for ``model`` (see the module's text)."""
+                source: str = '<table>', any_role: bool = False) -> Table:
+    """
+    Read a pose table's text for ``model`` (see the module's text).
+
+    ``any_role``: a role word other than calibrate or verify is kept (``rvcal verify
+    --register role=stationing`` names rows by it) instead of refused.
+    """
     columns = dict(columns or {})
     vcols = value_columns(model)
     wanted = list(model.joint_names) + list(vcols)
@@ -144,7 +151,8 @@ def parse_table(text: str, model: Model, columns: dict[str, str] | None = None,
                         option=None if columns else '--columns')
     data, lines = cols.data, cols.lines
     setups = cols.optional[0]
-    roles = _roles(cols.optional[1], columns.get(ROLE_COLUMN, ROLE_COLUMN), source, lines)
+    roles = _roles(cols.optional[1], columns.get(ROLE_COLUMN, ROLE_COLUMN), source, lines,
+                   any_role)
     ignored = cols.ignored
     J = model.n_joints
     q = data[:, :J]
@@ -156,16 +164,17 @@ def parse_table(text: str, model: Model, columns: dict[str, str] | None = None,
     return Table(source, q, values, setups, roles, ignored, beyond)
 
 
-def _roles(cells, column: str, source: str, lines: list[int]) -> list[str] | None:
+def _roles(cells, column: str, source: str, lines: list[int],
+           any_role: bool = False) -> list[str] | None:
     """Return each pose's role (an empty cell: calibrate); refuse another word."""
     if cells is None:
         return None
     out = []
     for i, cell in enumerate(cells):
         role = cell or 'calibrate'
-        if role not in ROLES:
+        if role not in ROLES and not any_role:
             raise TableError(f'{source}: line {lines[i + 1]} (pose {i}), column {column!r}: '
-                             f'{cell!r} is not a role (calibrate or verify)')
+                             f'{cell!r} is not a role (calibrate, verify or register)')
         out.append(role)
     return out
 
@@ -306,7 +315,7 @@ def table_text(model: Model, q: np.ndarray, values: np.ndarray | None = None,
     with_setup = setups is not None and any(setups)
     if with_setup:
         header.append(SETUP_COLUMN)
-    with_role = roles is not None and 'verify' in roles
+    with_role = roles is not None and bool({'verify', 'register'} & set(roles))
     if with_role:
         header.append(ROLE_COLUMN)
     buf = io.StringIO()
@@ -331,7 +340,8 @@ def write_table(path, model: Model, q: np.ndarray, values: np.ndarray | None = N
     Path(path).write_text(text)
 
 
-def table_poses(path, model: Model, columns: dict[str, str] | None = None):
+def table_poses(path, model: Model, columns: dict[str, str] | None = None,
+                any_role: bool = False):
     """
     Return a table's poses as a session's (:class:`~rvcal_ros.poses.session.SessionPoses`).
 
@@ -343,8 +353,14 @@ def table_poses(path, model: Model, columns: dict[str, str] | None = None):
     from .session import SessionPoses
     if not Path(path).is_file():
         raise TableError(f'pose table not found: {path}')
-    table = read_table(path, model, columns)
+    table = read_table(path, model, columns, any_role)
     line = table.limits_line(model)
     return SessionPoses(table.q, 'table', str(path), {}, setups=table.setups,
                         values=table.values, notes=[line] if line else [],
                         ignored=list(table.ignored), roles=table.roles), table
+
+
+def column_cells(path, column: str) -> list[str] | None:
+    """Return the text cells of a table's column, one per pose (None: no such column)."""
+    text = Path(path).read_text(encoding='utf-8-sig')
+    return read_columns(text, str(path), [], [], [], optional=(column,)).optional[0]
