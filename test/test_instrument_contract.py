@@ -180,3 +180,16 @@ def test_every_type_captures_live_through_the_sim_arm_and_the_recorder(tmp_path,
         logged = np.array([[float(x) for x in row[m.n_joints:]] for row in rows[1:]])
         assert np.allclose(logged * kind.table_scale, live, rtol=0, atol=1e-9)
         assert all(kind.problem(v) == '' for v in live)
+
+
+def test_a_model_file_of_any_type_reads_through_the_model_package_alone(tmp_path):
+    """The types register with the model reader however the package is first imported."""
+    import subprocess
+    import sys
+    for name in TYPES:
+        path = type_model(tmp_path, name)
+        out = subprocess.run([sys.executable, '-c', 'import sys\n'
+                              'from rvcal_ros.model import load_model\n'
+                              'print(load_model(sys.argv[1]).measurement.type)', str(path)],
+                             capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0 and out.stdout.strip() == name, out.stderr[-2000:]
