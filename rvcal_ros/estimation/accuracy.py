@@ -424,7 +424,7 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
     f = float(getattr(fitq, 'floor_point_mm', 0.0) or fitq.floor_mm) if fitq is not None \
         else 0.0
     f_up = max(float(getattr(fitq, 'floor_upper_mm', 0.0)), f) if fitq is not None else 0.0
-    d = 1 if kind.pairs else kind.k
+    d = kind.accuracy_dims
     per_el = math.sqrt(2.0 * d if kind.pairs else d)
     floor_el = per_el * f
     base = np.sqrt(per_pair ** 2 + floor_el ** 2)
@@ -822,7 +822,7 @@ def blind_spots(res) -> dict | None:
     kind = measurement_of(model)
     used = np.asarray(res.used)
     setups = set() if res.setup is None else set(np.asarray(res.setup)[used].tolist())
-    if kind.name != 'ballbar' or len(setups) > 1 or not len(used):
+    if not kind.blind_across or len(setups) > 1 or not len(used):
         return None
     names = list(res.ident.estimated)
     idx = model.layout.indices(names)

@@ -54,14 +54,14 @@ def instrument_names(model, setup=None) -> list[str]:
     """Return the parameters a registration re-fits for poses of setups ``setup`` (N,)."""
     kind = measurement_of(model)
     lay = model.layout
-    if kind.name == 'point':
+    if kind.keys.slots == 'frame':
         return [lay.names[i] for i in lay.frame]
     used = sorted(set(np.zeros(1, dtype=int) if setup is None else
                       np.asarray(setup, dtype=int).reshape(-1).tolist()))
     out = []
     for s in used:
         out += [lay.names[i] for i in lay.pivots[s]]
-        if kind.name == 'distance':
+        if kind.keys.slots == 'stations':
             k = lay.names[lay.length0s[s]]
             if k in model.free:
                 out.append(k)
@@ -80,9 +80,9 @@ def _starts(model, q, setup, values, names) -> list[np.ndarray]:
     vec = np.array(model.vector, dtype=float)
     out = [vec]
     E = forward(model, q, jacobians=False).E
-    if kind.name == 'point':
+    if kind.keys.slots == 'frame':
         from ..measurement.point import register
-        R, t = register(E, np.asarray(values, dtype=float))    # refuses a line of points
+        R, t = register(E, np.asarray(values, dtype=float)[:, :3])   # refuses a line of points
         v = vec.copy()
         v[model.layout.frame] = list(t) + list(matrix_to_rpy_deg(R))
         return [v]
@@ -94,7 +94,7 @@ def _starts(model, q, setup, values, names) -> list[np.ndarray]:
         if m.sum() < 4:
             continue
         # |E - D|^2 = rho^2, linear in D and |D|^2 - rho^2 with rho known per pose
-        rho = vec[lay.bars[k]] if kind.name == 'ballbar' else (
+        rho = vec[lay.bars[k]] if kind.keys.slots == 'bars' else (
             vec[lay.length0s[k]] + np.asarray(values, dtype=float).reshape(-1)[m])
         rho = np.broadcast_to(rho, (int(m.sum()),))
         A = np.column_stack([2.0 * E[m], -np.ones(int(m.sum()))])
@@ -121,7 +121,7 @@ def register(model, q: np.ndarray, setup=None, values=None, weights=None,
     kind = measurement_of(model)
     names = instrument_names(model, setup)
     idx = model.layout.indices(names)
-    what = _what(kind.name)
+    what = _what(kind)
     n_rows = len(q) * kind.k
     if n_rows < len(names) or len(q) < 3:
         raise ValueError(f'{len(q)} registering pose{"s" if len(q) != 1 else ""} cannot '
@@ -166,7 +166,7 @@ def register(model, q: np.ndarray, setup=None, values=None, weights=None,
     cov = np.linalg.inv(Jw.T @ Jw)
     fitted = model.with_values(dict(zip(names, (float(x) for x in sol.x))),
                                name=model.name)
-    if kind.name == 'point' and getattr(fitted.measurement, 'frame_auto', False):
+    if kind.keys.slots == 'frame' and getattr(fitted.measurement, 'frame_auto', False):
         import dataclasses
         fitted.measurement = dataclasses.replace(fitted.measurement, frame_auto=False)
     r = rows(fitted, q, jacobians=False, setup=setup, values=values).r
@@ -174,9 +174,9 @@ def register(model, q: np.ndarray, setup=None, values=None, weights=None,
     return Registration(fitted, names, cov, int(len(q)), rms)
 
 
-def _what(kind: str) -> str:
-    return {'point': 'the sensor frame', 'ballbar': 'the pivot',
-            'distance': 'the station'}.get(kind, 'the instrument')
+def _what(kind) -> str:
+    return {'frame': 'the sensor frame', 'bars': 'the pivot',
+            'stations': 'the station'}.get(kind.keys.slots, 'the instrument')
 
 
 def registered_prediction(prediction, reg: Registration, q_reg: np.ndarray, setup_reg,

@@ -219,7 +219,7 @@ def proves(model, setups, registered: bool = False) -> bool:
     instrument measures what its accuracy quantity is made of.
     """
     from ..measurement import measurement_of
-    if measurement_of(model).name != 'ballbar':
+    if not measurement_of(model).blind_across:
         return True
     return registered or len({s for s in setups if s}) >= 2
 
