@@ -382,8 +382,8 @@ def test_model_files_refuse_bad_measurements_in_one_line():
             model_from_dict(d)
         assert '\n' not in str(e.value)
 
-    bad({'measurement': {'type': 'laser'}}, "measurement.type must be one of ballbar, "
-        "distance, point, got 'laser'")
+    bad({'measurement': {'type': 'laser'}}, "measurement.type must be one of "
+        f"{', '.join(TYPES)}, got 'laser'")
     bad({'measurement': {'type': 'point', 'sigma_mm': -1}}, 'sigma_mm must be positive')
     bad({'measurement': {'type': 'point'}}, 'sigma_mm is required')
     bad({'measurement': {'type': 'distance', 'sigma_mm': 0.1, 'frame': 'auto'}},
@@ -483,7 +483,7 @@ def test_markers_ask_the_instrument():
 
 
 def test_registry_names_every_type():
-    assert set(TYPES) == {'ballbar', 'distance', 'point'}
+    assert {'ballbar', 'distance', 'point'} <= set(TYPES)      # and any module added
     for name, kind in TYPES.items():
         assert kind.name == name and kind.k >= 1
 

@@ -212,7 +212,7 @@ def cross_validate(res, folds: int = DEFAULT_FOLDS) -> CrossValidation | None:
     if not np.all(np.isfinite(per)):
         return None
     kind = measurement_of(model)
-    quantity = 'bar length' if kind.name == 'ballbar' else kind.quantity
+    quantity = 'bar length' if kind.closed_loop else kind.quantity
     return CrossValidation(K, len(used), quantity, cv, math.sqrt(m), math.sqrt(bound2),
                            per, used)
 

@@ -18,8 +18,8 @@ Names, as in model and result files:
 * ``pivot.x|y|z``, ``length0``                  a distance instrument's one station
 * ``<setup>.pivot.x|y|z``, ``<setup>.length0``  its stations (``setups``)
 * ``frame.x|y|z|roll|pitch|yaw``                a point instrument's sensor frame
-* ``<joint>.compliance``                        a revolute joint's compliance under gravity,
-                                                deg/(N m) (a model with ``compliance:``)
+* ``<joint>.compliance``                        a joint's compliance under gravity, deg/(N m)
+                                                (mm/N prismatic; a model with ``compliance:``)
 
 Which of the instrument's slots a model has (bars, stations, a frame) is decided by its
 measurement type (:mod:`rvcal_ros.measurement`); the layout only names and places them.
@@ -40,6 +40,7 @@ import numpy as np
 from ..errors import LayoutError
 
 ANGLE, LENGTH, COMPLIANCE = 'angle', 'length', 'compliance'
+COMPLIANCE_MM = 'compliance_mm'    # a prismatic joint's compliance: mm of travel per N
 BENDING = 'bending'         # a column's bending: deg of tilt per (m of length x m of reach)
 DEG = math.pi / 180.0
 
@@ -48,6 +49,7 @@ DH_FIELDS = ('theta_offset', 'd', 'a', 'alpha', 'beta')
 URDF_ORIGIN_FIELDS = ('x', 'y', 'z', 'roll', 'pitch', 'yaw')
 ANGLE_FIELDS = frozenset({'theta_offset', 'alpha', 'beta', 'roll', 'pitch', 'yaw'})
 XYZ = ('x', 'y', 'z')
+ANGLE_XYZ = ('roll', 'pitch', 'yaw')      # an orientation (deg, URDF: Rz(yaw) Ry(pitch) Rx(roll))
 FRAME_FIELDS = URDF_ORIGIN_FIELDS       # a sensor frame: x, y, z (mm), roll, pitch, yaw (deg)
 # default prior 1-sigma of a parameter the model's `uncertainty` does not mention: a bar
 # is a measured length, the scale reference of the whole calibration; the rest unknown
@@ -61,7 +63,10 @@ URDF_TOOL_MAP_PRIOR_MM = 50.0
 # default MAP prior of a joint's compliance under gravity (deg/(N m)): an arm joint's is
 # rarely above 0.1 rad/(N m); the TIAGo's wrist, whose free play it takes up, ~0.035
 COMPLIANCE_MAP_PRIOR = 5.0
-UNITS = {ANGLE: 'deg', LENGTH: 'mm', COMPLIANCE: 'deg/Nm', BENDING: 'deg/m2'}
+# ... and a prismatic joint's (mm/N): a lifting column's few tenths of a mm under 1 kN
+COMPLIANCE_MM_MAP_PRIOR = 0.01
+UNITS = {ANGLE: 'deg', LENGTH: 'mm', COMPLIANCE: 'deg/Nm', BENDING: 'deg/m2',
+         COMPLIANCE_MM: 'mm/N'}
 
 
 @dataclass(frozen=True)
@@ -111,9 +116,13 @@ class Layout:
         self.names = [p.name for p in self.params]
         self.is_angle = np.array([p.is_angle for p in self.params], dtype=bool)
         # file units -> rad, mm, rad/(N m)
-        self.unit_scale = np.where([p.kind != LENGTH for p in self.params], DEG, 1.0)
+        self.unit_scale = np.where([p.kind not in (LENGTH, COMPLIANCE_MM)
+                                    for p in self.params], DEG, 1.0)
         self.setups = tuple(setups)
         self.tool = np.array([self._index[f'tool.{c}'] for c in XYZ])
+        # the tool's orientation on the tip (3,) roll, pitch, yaw; () for a tool point
+        self.tool_rpy = np.array([self._index[f'tool.{c}'] for c in ANGLE_XYZ]
+                                 if 'tool.roll' in self._index else [], dtype=int)
         self.pivots = np.array([s.pivot for s in self.setups], dtype=int).reshape(-1, 3)
         self.bars = np.array([s.bar for s in self.setups], dtype=int)        # (S,)
         self.length0s = np.array([s.length0 for s in self.setups], dtype=int)  # (S,)
@@ -122,7 +131,8 @@ class Layout:
                               if 'frame.x' in self._index else [], dtype=int)
         # compliance slots, by joint name
         self.compliance = {p.owner: i for i, p in enumerate(self.params)
-                           if p.group == 'compliance' and p.kind == COMPLIANCE}
+                           if p.group == 'compliance'
+                           and p.kind in (COMPLIANCE, COMPLIANCE_MM)}
 
     def __len__(self) -> int:
         return len(self.params)
@@ -186,9 +196,11 @@ def joint_params(joint: str, fields: Sequence[str], map_priors: dict | None = No
                   map_prior=mp.get(f)) for f in fields]
 
 
-def compliance_params(joints: Sequence[str]) -> list[Param]:
-    """Return the compliance parameters of revolute joints (deg/(N m), a weak MAP prior)."""
-    return [Param(f'{j}.compliance', COMPLIANCE, 'compliance', j, 'compliance',
+def compliance_params(joints: Sequence[str], prismatic=()) -> list[Param]:
+    """Return the joints' compliance parameters (deg/(N m); mm/N prismatic; weak MAP priors)."""
+    return [Param(f'{j}.compliance', COMPLIANCE_MM, 'compliance', j, 'compliance',
+                  map_prior=COMPLIANCE_MM_MAP_PRIOR) if j in prismatic else
+            Param(f'{j}.compliance', COMPLIANCE, 'compliance', j, 'compliance',
                   map_prior=COMPLIANCE_MAP_PRIOR) for j in joints]
 
 
@@ -245,12 +257,14 @@ def frame_params() -> list[Param]:
 def build_layout(chain_params: list[Param], setups: Sequence[tuple[str, str]],
                  bar_names: Sequence[str], slots: str = 'bars',
                  tool_map_prior: float | None = None,
-                 compliance: Sequence[Param] = ()) -> Layout:
+                 compliance: Sequence[Param] = (), tool_rpy: bool = False) -> Layout:
     """
     Lay out chain parameters, then tool, then the instrument's (the order files are written in).
 
     ``compliance``: the joints' compliance parameters, laid out after the chain's;
-    ``tool_map_prior``: the tool point's default MAP prior (mm), or None.
+    ``tool_map_prior``: the tool point's default MAP prior (mm), or None; ``tool_rpy``:
+    the tool has an orientation too (``tool.roll|pitch|yaw``, deg: an instrument that
+    measures the tool's orientation).
 
     ``slots``: what the instrument has. 'bars': a pivot per setup and the bars
     (``setups`` as (setup name, bar name) pairs); 'stations': a pivot and a length0 per
@@ -259,6 +273,8 @@ def build_layout(chain_params: list[Param], setups: Sequence[tuple[str, str]],
     """
     tool = [Param(f'tool.{c}', LENGTH, 'tool', 'tool', c, map_prior=tool_map_prior)
             for c in XYZ]
+    if tool_rpy:
+        tool += [Param(f'tool.{c}', ANGLE, 'tool', 'tool', c) for c in ANGLE_XYZ]
     if slots == 'bars':
         placement, where = placement_params(setups, bar_names)
     elif slots == 'stations':

@@ -29,10 +29,9 @@ import yaml
 from ..errors import ModelError
 from ..yamlfile import dump_yaml, load_yaml, read_yaml
 from .conventions import M_TO_MM, ChainJoint, Step, chain_fields, steps_for
-from .layout import (BENDING, DEG, DH_FIELDS, FRAME_FIELDS, LENGTH, URDF_MAP_PRIOR,
-                     URDF_ORIGIN_FIELDS, Param,
-                     URDF_TOOL_MAP_PRIOR_MM, XYZ, Layout, build_layout, compliance_params,
-                     joint_params)
+from .layout import (ANGLE, ANGLE_XYZ, BENDING, COMPLIANCE_MM, DEG, DH_FIELDS, FRAME_FIELDS,
+                     LENGTH, URDF_MAP_PRIOR, URDF_ORIGIN_FIELDS, URDF_TOOL_MAP_PRIOR_MM, XYZ,
+                     Layout, Param, build_layout, compliance_params, joint_params)
 
 JOINT_FIELDS = DH_FIELDS          # dh / mdh joint fields (kept for callers)
 CONVENTIONS = ('dh', 'mdh', 'urdf')
@@ -40,7 +39,12 @@ URDF_JOINT_TYPES = ('revolute', 'continuous', 'prismatic', 'fixed')
 _TOP_KEYS = {'rvcal_model', 'name', 'convention', 'joints', 'tool', 'pivot', 'bar_length',
              'free', 'uncertainty', 'noise_deg', 'noise_mm', 'cups', 'description', 'urdf',
              'setups', 'bars', 'measurement', 'length0', 'compliance', 'prior_scale',
-             'column_bending'}
+             'column_bending', 'backlash'}
+_BACKLASH_KEYS = {'joints', 'width'}
+# default MAP priors of a joint's backlash (deg; mm prismatic) and the load (N m; N) below
+# which its sign turns smoothly (tanh)
+BACKLASH_MAP_PRIOR = {'deg': 0.1, 'mm': 0.5}
+DEFAULT_BACKLASH_WIDTH = 1.0
 _BENDING_KEYS = {'joint', 'at', 'length0', 'gravity', 'value'}
 _DH_JOINT_KEYS = {'name', 'limits', *DH_FIELDS}
 _URDF_JOINT_KEYS = {'name', 'type', 'xyz', 'rpy', 'axis', 'theta_offset', 'offset', 'limits',
@@ -104,12 +108,15 @@ class MeasurementSpec:
     """
     What the model's ``measurement:`` key says: the instrument and its own settings.
 
-    ``type`` names a module of :mod:`rvcal_ros.measurement`; ``sigma_mm`` is the 1-sigma
-    of one averaged measurement (a fixed ball-bar measures nothing: 0, encoder noise
-    only); ``topic`` what a live recorder averages; ``relative`` (distance) frees each
-    station's length at zero reading; ``frame_auto`` (point) starts the sensor frame from
-    a closed-form registration of the poses. ``explicit``: the file gave the key (it is
-    then written back; a model without it is a fixed ball-bar and stays without it).
+    ``type`` names a registered measurement type (:data:`INSTRUMENT_KEYS`, filled by
+    :mod:`rvcal_ros.measurement`); ``sigma_mm`` is the 1-sigma of one averaged
+    measurement (a fixed ball-bar measures nothing: 0, encoder noise only); ``topic``
+    what a live recorder averages; ``relative`` (a type taking it) frees each station's
+    length at zero reading; ``frame_auto`` (a type with a sensor frame) starts the frame
+    from a closed-form registration of the poses; ``options`` the type's own numbers
+    (``(key, value)`` pairs, e.g. a pose's ``sigma_deg``). ``explicit``: the file gave
+    the key (it is then written back; a model without it is the default type and stays
+    without it).
     """
 
     type: str = 'ballbar'
@@ -118,16 +125,23 @@ class MeasurementSpec:
     relative: bool = False
     frame_auto: bool = False
     explicit: bool = False
+    options: tuple = ()
+
+    def option(self, key: str, default: float = 0.0) -> float:
+        """Return one of the type's own numbers (``options``)."""
+        return dict(self.options).get(key, default)
 
     def to_dict(self, frame: dict | None = None) -> dict:
+        keys = INSTRUMENT_KEYS[self.type]
         out: dict = {'type': self.type}
         if self.topic:
             out['topic'] = self.topic
-        if self.sigma_mm or self.type != 'ballbar':
+        if self.sigma_mm or keys.needs_sigma:
             out['sigma_mm'] = _clean(self.sigma_mm)
+        out.update((k, _clean(v)) for k, v in self.options)
         if self.relative:
             out['relative'] = True
-        if self.type == 'point':
+        if 'frame' in keys.model_keys:
             out['frame'] = FREE_AUTO if self.frame_auto or frame is None else frame
         return out
 
@@ -135,18 +149,25 @@ class MeasurementSpec:
 class InstrumentKeys(NamedTuple):
     """What the ``measurement:`` mapping of one instrument type takes in a model file."""
 
-    model_keys: frozenset      # keys its mapping takes
+    model_keys: frozenset      # keys its mapping takes (beyond the common ones: its options)
     slots: str                 # its own layout slots: bars | stations | frame
-    needs_sigma: bool          # the file must give measurement.sigma_mm > 0
+    needs_sigma: bool          # the file must give measurement.sigma_mm (and sigma_*) > 0
+    tool_rpy: bool = False     # tool.* has roll, pitch, yaw too (an instrument seeing it)
 
 
-# one entry per module of rvcal_ros.measurement (its type takes these from here)
+# the keys every measurement mapping may take; any other key of a type is a number of its
+# own (an option, e.g. sigma_deg)
+COMMON_KEYS = frozenset({'type', 'topic', 'sigma_mm', 'relative', 'frame'})
+DEFAULT_INSTRUMENT = 'ballbar'     # a model file without ``measurement:``: a fixed ball-bar
+# one entry per measurement type, registered by rvcal_ros.measurement (the package above
+# this one): the default's keys are known here so that a model without the key reads alone
 INSTRUMENT_KEYS: dict[str, InstrumentKeys] = {
-    'ballbar': InstrumentKeys(frozenset({'type', 'sigma_mm'}), 'bars', False),
-    'distance': InstrumentKeys(frozenset({'type', 'topic', 'sigma_mm', 'relative'}),
-                               'stations', True),
-    'point': InstrumentKeys(frozenset({'type', 'topic', 'sigma_mm', 'frame'}), 'frame', True),
-}
+    DEFAULT_INSTRUMENT: InstrumentKeys(frozenset({'type', 'sigma_mm'}), 'bars', False)}
+
+
+def register_instrument(name: str, keys: InstrumentKeys) -> None:
+    """Register what a measurement type's ``measurement:`` mapping takes (its module's)."""
+    INSTRUMENT_KEYS[name] = keys
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,13 +175,22 @@ class ComplianceSpec:
     """
     Joint compliance under gravity: what the model's ``compliance:`` key says.
 
-    The effective angle of a revolute joint j is theta_j + c_j tau_j(q), c_j its
-    ``<joint>.compliance`` (deg/(N m), a layout slot) and tau_j the gravity torque about its
-    axis of every body below it. The bodies are lumped per moving joint: ``mass`` (J,) kg
-    and ``com`` (J, 3) mm, the centre of mass of what moves with that joint up to the
-    next moving joint (off-chain links such as a gripper included), in the frame at the
-    end of that joint's steps (a URDF joint's child link). ``gravity`` (3,) m/s^2 in the
-    base frame. ``ref``: the geometry (a layout vector) the torques are computed at, so
+    The effective value of a measured joint j is q_j + c_j F_j(q), c_j its
+    ``<joint>.compliance`` (a layout slot: deg/(N m) for a revolute joint, mm/N for a
+    prismatic one) and F_j the gravity load on it of every body below it: the torque about
+    a revolute joint's axis, the force along a prismatic joint's axis. A joint that drives
+    mimic joints carries the load of every segment it drives, each times its multiplier
+    (virtual work: F_j = sum_s k_s F_s), and its compliance moves them all. The bodies are
+    lumped per moving segment of the chain (``segments``: the chain's moving joints, mimic
+    joints included, off-chain sources not): ``mass`` (S,) kg and ``com`` (S, 3) mm, the
+    centre of mass of what moves with that segment up to the next moving one (off-chain
+    links such as a gripper included), in the frame at the end of that segment's steps (a
+    URDF joint's child link). ``gravity`` (3,) m/s^2 in the
+    base frame. ``backlash`` (a model with ``backlash:``): each of those joints adds
+    ``<joint>.backlash`` b_j (deg; mm prismatic) times tanh(F_j / ``width``) / 2: the load
+    holds the gear against one flank, the free play's half on the side it pushes (a sign
+    smoothed over ``width`` N m, N prismatic, so that the fit has derivatives).
+    ``ref``: the geometry (a layout vector) the torques are computed at, so
     that they depend on q alone: the vector the model was loaded with, kept by every
     model derived from it (a millimetre of geometry changes a torque by a fraction of a
     percent, far below what a compliance is known to).
@@ -168,14 +198,20 @@ class ComplianceSpec:
 
     joints: tuple                 # joints with a compliance parameter, chain order
     gravity: np.ndarray           # (3,) m/s^2
-    mass: np.ndarray              # (J,) kg
-    com: np.ndarray               # (J, 3) mm
+    mass: np.ndarray              # (S,) kg
+    com: np.ndarray               # (S, 3) mm
     ref: np.ndarray               # layout vector the torques are computed at
     auto: bool = False            # the file said `joints: auto`
+    segments: tuple = ()          # the bodies' joints (S,): the chain's moving segments
+    backlash: tuple = ()          # joints with a backlash parameter (``backlash:``)
+    width: float = DEFAULT_BACKLASH_WIDTH    # N m (N): the load where the flank turns
+    backlash_auto: bool = False   # the file said `backlash: {joints: auto}`
 
     def key(self) -> bytes:
         """Return bytes that identify the spec (for caches)."""
-        return (repr(self.joints).encode() + self.gravity.tobytes() + self.mass.tobytes()
+        return (repr((self.joints, self.segments, self.backlash, self.width)).encode()
+                + self.gravity.tobytes()
+                + self.mass.tobytes()
                 + self.com.tobytes() + self.ref.tobytes())
 
 
@@ -335,7 +371,7 @@ class Model:
         return float(self.vector[self.index(name)])
 
     def is_angle(self, name: str) -> bool:
-        return self.layout.kind_of(name) != LENGTH
+        return self.layout.kind_of(name) not in (LENGTH, COMPLIANCE_MM)
 
     def unit(self, name: str) -> str:
         return self.layout.param(name).unit
@@ -374,6 +410,7 @@ class Model:
         d = self.to_dict()
         d.pop('compliance', None)
         d.pop('column_bending', None)
+        d.pop('backlash', None)
         drop = set(self.compliance_names)
         if isinstance(d.get('free'), list):
             d['free'] = [n for n in d['free'] if n not in drop]
@@ -488,9 +525,9 @@ class Model:
         if self.urdf:
             out['urdf'] = dict(self.urdf)
         out['joints'] = joints
-        out['tool'] = {c: v[f'tool.{c}'] for c in XYZ}
+        out['tool'] = {p.field: v[p.name] for p in self.layout if p.group == 'tool'}
         spec = self.measurement
-        if spec.explicit or spec.type != 'ballbar':
+        if spec.explicit or spec.type != DEFAULT_INSTRUMENT:
             frame = ({f: v[f'frame.{f}'] for f in FRAME_FIELDS} if len(self.layout.frame)
                      else None)
             out['measurement'] = spec.to_dict(frame)
@@ -521,6 +558,10 @@ class Model:
                 out['setups'].append(entry)
         if self.compliance is not None:
             out['compliance'] = _compliance_dict(self, v)
+            c = self.compliance
+            if c.backlash:
+                out['backlash'] = {'joints': {j: v[f'{j}.backlash'] for j in c.backlash},
+                                   'width': _clean(c.width)}
         if self.bending is not None:
             b = self.bending
             out['column_bending'] = {'joint': b.joint, 'at': b.at, 'length0': _clean(b.length0),
@@ -554,7 +595,7 @@ def _compliance_dict(model: Model, v: dict) -> dict:
     """Return the model file's ``compliance`` mapping (values as calibrated)."""
     c = model.compliance
     bodies = {}
-    for name, m, com in zip(model.joint_names, c.mass, c.com):
+    for name, m, com in zip(c.segments, c.mass, c.com):
         if m > 0:
             bodies[name] = {'mass': _clean(m), 'com': [_clean(x) for x in com]}
     return {'joints': {j: v[f'{j}.compliance'] for j in c.joints},
@@ -816,10 +857,10 @@ def _measurement(rd: _Reader, data: dict):
     """
     m = data.get('measurement')
     if m is None:
-        return MeasurementSpec(), INSTRUMENT_KEYS['ballbar'], None
+        return MeasurementSpec(), INSTRUMENT_KEYS[DEFAULT_INSTRUMENT], None
     if not isinstance(m, dict):
         rd.fail('measurement must be a mapping (type: ' + ' | '.join(INSTRUMENT_KEYS) + ', ...)')
-    kind = m.get('type', 'ballbar')
+    kind = m.get('type', DEFAULT_INSTRUMENT)
     if kind not in INSTRUMENT_KEYS:
         rd.fail(f'measurement.type must be one of {", ".join(INSTRUMENT_KEYS)}, got {kind!r}')
     mtype = INSTRUMENT_KEYS[kind]
@@ -858,7 +899,17 @@ def _measurement(rd: _Reader, data: dict):
         else:
             rd.fail('measurement.frame must be auto or a mapping x, y, z (mm), roll, '
                     'pitch, yaw (deg)')
-    spec = MeasurementSpec(kind, sigma, topic.strip(), relative, auto, True)
+    options = []
+    for key in sorted(set(mtype.model_keys) - COMMON_KEYS):
+        if key not in m:
+            if mtype.needs_sigma and key.startswith('sigma_'):
+                rd.fail(f'measurement.{key} is required for a {kind} measurement')
+            continue
+        x = rd.num(m[key], f'measurement.{key}')
+        if x <= 0:
+            rd.fail(f'measurement.{key} must be positive, got {m[key]!r}')
+        options.append((key, x))
+    spec = MeasurementSpec(kind, sigma, topic.strip(), relative, auto, True, tuple(options))
     return spec, mtype, frame
 
 
@@ -917,10 +968,11 @@ def _compliance(rd: _Reader, data: dict, chain: list[ChainJoint]):
     """
     Read ``compliance:``: (joint names, their values, gravity, mass (J,), com (J, 3), auto).
 
-    ``joints``: auto (every revolute joint), a list of revolute joints, or a mapping joint:
-    compliance (deg/(N m)); ``gravity`` [x, y, z] m/s^2 in the base frame (default -z);
-    ``bodies``: moving joint: {mass (kg), com [x, y, z] (mm, in the frame at the end of
-    that joint)}.
+    ``joints``: auto (every measured revolute joint), a list of measured joints, or a
+    mapping joint: compliance (deg/(N m) revolute, mm/N prismatic); ``gravity`` [x, y, z]
+    m/s^2 in the base frame (default -z); ``bodies``: moving segment (a mimic joint too):
+    {mass (kg), com [x, y, z] (mm, in the frame at the end of that joint)}. Returns
+    (joints, values, gravity, mass (S,), com (S, 3), auto, segments).
     """
     c = data['compliance']
     if not isinstance(c, dict):
@@ -929,9 +981,10 @@ def _compliance(rd: _Reader, data: dict, chain: list[ChainJoint]):
     if bad:
         rd.fail(f'unknown key compliance.{sorted(bad)[0]} (compliance takes joints, gravity, '
                 f'bodies)')
-    moving = [cj for cj in chain if cj.moves]
-    names = [cj.name for cj in moving]
-    revolute = [cj.name for cj in moving if not cj.prismatic]
+    measured = [cj for cj in chain if cj.measured]
+    names = [cj.name for cj in measured]
+    revolute = [cj.name for cj in measured if not cj.prismatic]
+    segments = [cj.name for cj in chain if cj.moves and not cj.off_chain]
     js = c.get('joints', FREE_AUTO)
     auto = js == FREE_AUTO
     if auto:
@@ -945,35 +998,82 @@ def _compliance(rd: _Reader, data: dict, chain: list[ChainJoint]):
     elif isinstance(js, dict):
         values = {j: rd.num(x, f'compliance.joints.{j}') for j, x in js.items()}
     else:
-        rd.fail('compliance.joints must be auto, a list of revolute joints or a mapping '
-                'joint: compliance (deg/(N m))')
+        rd.fail('compliance.joints must be auto, a list of measured joints or a mapping '
+                'joint: compliance (deg/(N m) revolute, mm/N prismatic)')
     for j in values:
         if j not in names:
-            rd.fail(f'compliance.joints: {j!r} is not a moving joint of the chain')
-        if j not in revolute:
-            rd.fail(f'compliance.joints: {j} is prismatic; only the compliance of revolute '
-                    f'joints is modelled')
+            rd.fail(f'compliance.joints: {j!r} is a mimic joint (a mimic joint bends with '
+                    f'its source: name the source)' if j in segments else
+                    f'compliance.joints: {j!r} is not a moving joint of the chain')
     if len(set(values)) != len(values):
         rd.fail('compliance.joints lists a joint twice')
     grav = np.array(rd.triple(c.get('gravity', list(DEFAULT_GRAVITY)), 'compliance.gravity'))
-    mass = np.zeros(len(names))
-    com = np.zeros((len(names), 3))
+    mass = np.zeros(len(segments))
+    com = np.zeros((len(segments), 3))
     bodies = c.get('bodies', {}) or {}
     if not isinstance(bodies, dict):
         rd.fail('compliance.bodies must be a mapping moving joint: {mass (kg), com [x, y, z] '
                 '(mm)}')
     for j, b in bodies.items():
-        if j not in names:
-            rd.fail(f'compliance.bodies: {j!r} is not a moving joint of the chain')
+        if j not in segments:
+            rd.fail(f'compliance.bodies: {j!r} is not a moving joint of the chain'
+                    + (' (an off-chain joint carries no body)' if j in names else ''))
         if not isinstance(b, dict) or set(b) - {'mass', 'com'}:
             rd.fail(f'compliance.bodies.{j} takes mass (kg) and com [x, y, z] (mm)')
-        k = names.index(j)
+        k = segments.index(j)
         mass[k] = rd.num(b.get('mass', 0.0), f'compliance.bodies.{j}.mass')
         if mass[k] < 0:
             rd.fail(f'compliance.bodies.{j}.mass must not be negative')
         com[k] = rd.triple(b.get('com', [0.0, 0.0, 0.0]), f'compliance.bodies.{j}.com')
-    order = [j for j in revolute if j in values]
-    return order, values, grav, mass, com, auto
+    order = [j for j in names if j in values]
+    return order, values, grav, mass, com, auto, segments
+
+
+def backlash_params(joints, prismatic) -> list[Param]:
+    """Return the joints' backlash parameters (deg; mm prismatic; weak MAP priors)."""
+    return [Param(f'{j}.backlash', LENGTH if j in prismatic else ANGLE, 'compliance', j,
+                  'backlash', map_prior=BACKLASH_MAP_PRIOR['mm' if j in prismatic else 'deg'])
+            for j in joints]
+
+
+def _backlash(rd: _Reader, data: dict, chain: list[ChainJoint]):
+    """
+    Read ``backlash:``: (joint names, their values, width, auto).
+
+    ``joints``: auto (every measured revolute joint), a list of measured joints or a
+    mapping joint: backlash (deg; mm prismatic); ``width`` (N m; N prismatic, default 1):
+    the load over which the flank turns. The loads are the ``compliance:`` block's (its
+    gravity and bodies), which must be given.
+    """
+    b = data['backlash']
+    if 'compliance' not in data:
+        rd.fail('backlash needs a compliance block (joints may be []): its gravity and '
+                'bodies give the load that decides which flank each joint rests on')
+    if not isinstance(b, dict) or set(b) - _BACKLASH_KEYS:
+        rd.fail('backlash must be a mapping with joints (auto, a list or joint: value) and '
+                'width (N m)')
+    measured = [cj for cj in chain if cj.measured]
+    names = [cj.name for cj in measured]
+    js = b.get('joints', FREE_AUTO)
+    auto = js == FREE_AUTO
+    if auto:
+        values = {cj.name: 0.0 for cj in measured if not cj.prismatic}
+    elif isinstance(js, list) and all(isinstance(j, str) for j in js):
+        values = {j: 0.0 for j in js}
+        if len(values) != len(js):
+            rd.fail('backlash.joints lists a joint twice')
+    elif isinstance(js, dict):
+        values = {j: rd.num(x, f'backlash.joints.{j}') for j, x in js.items()}
+    else:
+        rd.fail('backlash.joints must be auto, a list of measured joints or a mapping '
+                'joint: backlash (deg; mm prismatic)')
+    for j in values:
+        if j not in names:
+            rd.fail(f'backlash.joints: {j!r} is not a measured joint of the chain')
+    width = rd.num(b.get('width', DEFAULT_BACKLASH_WIDTH), 'backlash.width')
+    if not width > 0:
+        rd.fail('backlash.width must be positive (N m)')
+    return [j for j in names if j in values], values, width, auto
 
 
 def _no_placements(rd: _Reader, data: dict) -> None:
@@ -1067,9 +1167,16 @@ def model_from_dict(data, source: str = '<model>') -> Model:
         if not isinstance(urdf, dict) or set(urdf) - _URDF_KEYS:
             rd.fail('urdf must be a mapping with source, base and tip')
         urdf = {k: str(v) for k, v in urdf.items()}
-    tool = rd.xyz(data.get('tool', {}), 'tool')
     spec, mtype, frame = _measurement(rd, data)
+    tool_in = data.get('tool', {})
+    rpy = {}
+    if mtype.tool_rpy and isinstance(tool_in, dict):
+        rpy = {c: rd.num(tool_in[c], f'tool.{c}') for c in ANGLE_XYZ if c in tool_in}
+        tool_in = {c: x for c, x in tool_in.items() if c not in ANGLE_XYZ}
+    tool = rd.xyz(tool_in, 'tool')
     values.update(zip(('tool.x', 'tool.y', 'tool.z'), tool))
+    if mtype.tool_rpy:
+        values.update({f'tool.{c}': rpy.get(c, 0.0) for c in ANGLE_XYZ})
     if mtype.slots == 'bars':
         placements, bars = _placements(rd, data)
         for b, length in bars.items():
@@ -1093,27 +1200,30 @@ def model_from_dict(data, source: str = '<model>') -> Model:
     for cj in chain:
         chain_params += joint_params(cj.name, chain_fields(conv, cj), urdf_priors)
     bend = _bending(rd, data, chain, conv) if 'column_bending' in data else None
-    if bend is not None and 'compliance' in data:
-        rd.fail('column_bending and compliance cannot be modelled together (yet): choose one')
     comp = None
     if 'compliance' in data:
-        if any(cj.mimic is not None for cj in chain):
-            rd.fail('compliance: is not supported on a chain with mimic joints')
         comp = _compliance(rd, data, chain)
         values.update({f'{j}.compliance': x for j, x in comp[1].items()})
+    play = _backlash(rd, data, chain) if 'backlash' in data else None
+    if play is not None:
+        values.update({f'{j}.backlash': x for j, x in play[1].items()})
+    prismatic = {cj.name for cj in chain if cj.prismatic}
     layout = build_layout(chain_params, [(n, b) for n, b, _, _ in placements], list(bars),
-                          slots=mtype.slots,
+                          slots=mtype.slots, tool_rpy=mtype.tool_rpy,
                           tool_map_prior=URDF_TOOL_MAP_PRIOR_MM if conv == 'urdf' else None,
-                          compliance=(compliance_params(comp[0]) if comp else
-                                      [Param(f'{bend[0]}.bending', BENDING, 'compliance',
-                                             bend[0], 'bending')] if bend else ()))
+                          compliance=((compliance_params(comp[0], prismatic) if comp else [])
+                                      + ([Param(f'{bend[0]}.bending', BENDING, 'compliance',
+                                                bend[0], 'bending')] if bend else [])
+                                      + (backlash_params(play[0], prismatic) if play
+                                         else [])))
     if bend is not None:
         values[f'{bend[0]}.bending'] = bend[4]
     vector = np.array([values[n] for n in layout.names], dtype=float)
     compliance = None
     if comp is not None:
         compliance = ComplianceSpec(tuple(comp[0]), comp[2], comp[3], comp[4],
-                                    vector.copy(), comp[5])
+                                    vector.copy(), comp[5], tuple(comp[6]),
+                                    *((tuple(play[0]), play[2], play[3]) if play else ()))
     free_auto = data.get('free', []) == FREE_AUTO
     # what the instrument frees by itself: a relative instrument's length0, an auto frame;
     # and a compliance model its compliances
