@@ -29,7 +29,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..errors import MeasurementError
 from ..geometry import matrix_to_rpy_deg, rpy_deg_to_matrix
@@ -38,6 +37,17 @@ from ..model.kinematics import DEG, forward
 from .base import M_TO_MM
 from .markers import LINE_LIST, MM, color, marker, point_m
 from .point import Point, sensor_frame
+
+
+class _Rotation:
+    """scipy's Rotation, imported when first used (scipy.spatial: 0.25 s a process)."""
+
+    def __getattr__(self, name):
+        from scipy.spatial.transform import Rotation as R
+        return getattr(R, name)
+
+
+Rotation = _Rotation()
 
 QUAT_TOL = 1e-3                 # |q| of a measured orientation must be within this of 1
 TOOL_RPY = ('tool.roll', 'tool.pitch', 'tool.yaw')
