@@ -159,6 +159,20 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
                       on_advice_error: Callable[[], None] | None = None
                       ) -> CalibrationReport:
     """
+    Calibrate, judge and report as :func:`_calibrate_session`, with one BLAS thread.
+
+    Its products are small: split among threads on busy cores they wait for each other
+    (:mod:`rvcal_ros.estimation.blas`); the figures are the same.
+    """
+    from .estimation.blas import one_thread
+    with one_thread():
+        return _calibrate_session(poses, model, options, on_advice_error)
+
+
+def _calibrate_session(poses: CalibrationPoses, model: Model, options: CalibrationOptions,
+                       on_advice_error: Callable[[], None] | None = None
+                       ) -> CalibrationReport:
+    """
     Calibrate ``model`` (the setups with poses) from ``poses``, judge it, and report.
 
     The fit, its predicted accuracy and verdict (with the planner's advice when it

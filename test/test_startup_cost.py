@@ -17,3 +17,26 @@ def test_the_package_does_not_import_scipy_spatial_until_a_pose_type_turns_somet
                          check=True).stdout.split('\n')
     assert out[0] == 'False'
     assert out[1] == 'True [0.0, 0.0, 0.0, 1.0]'
+
+
+def test_a_calibration_runs_with_one_blas_thread_and_gives_the_count_back(monkeypatch):
+    """Small products split among threads wait for busy cores: one thread, then as before."""
+    import numpy as np
+    import pytest
+    from rvcal_ros import pipeline
+    from rvcal_ros.estimation import blas
+    api = blas._openblas()
+    if api is None:
+        pytest.skip('numpy has no OpenBLAS here')
+    get, put = api
+    put(2)
+    seen = []
+    monkeypatch.setattr(pipeline, '_calibrate_session', lambda *a: seen.append(int(get())))
+    pipeline.calibrate_session(None, None, None)
+    assert seen == [1] and int(get()) == 2
+    with blas.one_thread():
+        assert int(get()) == 1
+        a = np.random.default_rng(0).standard_normal((120, 69))
+        one = a @ a.T
+    assert int(get()) == 2
+    assert np.array_equal(one, a @ a.T)         # the same products

@@ -536,11 +536,13 @@ def advice_for(res, workspace: np.ndarray | None = None) -> NextAdvice | None:
     used = np.asarray(res.used)
     setup = (np.zeros(len(used), dtype=int) if res.setup is None
              else np.asarray(res.setup, dtype=int)[used])
+    from ..estimation.blas import one_thread
     try:
-        return advise_next(res.nominal, res.poses[used], setup,
-                           k=max(10, len(used) // max(len(set(setup.tolist())), 1)),
-                           workspace=workspace, rng=np.random.default_rng(0),
-                           sigma_scale=res.sigma_scale)
+        with one_thread():             # small products: one BLAS thread (estimation.blas)
+            return advise_next(res.nominal, res.poses[used], setup,
+                               k=max(10, len(used) // max(len(set(setup.tolist())), 1)),
+                               workspace=workspace, rng=np.random.default_rng(0),
+                               sigma_scale=res.sigma_scale)
     except RvcalError:
         return None          # no other placement reachable: the verdict says what helps
 
