@@ -40,3 +40,31 @@ def test_a_calibration_runs_with_one_blas_thread_and_gives_the_count_back(monkey
         one = a @ a.T
     assert int(get()) == 2
     assert np.array_equal(one, a @ a.T)         # the same products
+
+
+def test_nested_and_concurrent_blocks_give_the_count_back():
+    import threading
+
+    import pytest
+    from rvcal_ros.estimation import blas
+    api = blas._openblas()
+    if api is None:
+        pytest.skip('numpy has no OpenBLAS here')
+    get, put = api
+    put(2)
+    inside, leave = threading.Event(), threading.Event()
+
+    def other():
+        with blas.one_thread():
+            inside.set()
+            leave.wait(10)
+    t = threading.Thread(target=other)
+    with blas.one_thread():
+        t.start()
+        assert inside.wait(10)
+        with blas.one_thread():
+            assert int(get()) == 1
+    assert int(get()) == 1                      # the other block is still inside
+    leave.set()
+    t.join(10)
+    assert int(get()) == 2

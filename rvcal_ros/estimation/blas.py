@@ -16,6 +16,7 @@ import contextlib
 import ctypes
 import glob
 import os
+import threading
 
 _NAMES = (('scipy_openblas_get_num_threads64_', 'scipy_openblas_set_num_threads64_'),
           ('scipy_openblas_get_num_threads', 'scipy_openblas_set_num_threads'),
@@ -47,17 +48,32 @@ def _openblas():
     return found
 
 
+_lock = threading.Lock()
+_held = [0, 0]                    # blocks inside one_thread, the count before the first
+
+
 @contextlib.contextmanager
 def one_thread():
-    """Run the block with one OpenBLAS thread (nothing when numpy's BLAS is another)."""
+    """
+    Run the block with one OpenBLAS thread (nothing when numpy's BLAS is another).
+
+    Nested and concurrent blocks (a node's status thread beside a calibration) share the
+    setting; the last to leave gives the count back.
+    """
     api = _openblas()
     if api is None:
         yield
         return
     get, put = api
-    before = int(get())
-    put(1)
+    with _lock:
+        if _held[0] == 0:
+            _held[1] = int(get())
+            put(1)
+        _held[0] += 1
     try:
         yield
     finally:
-        put(before)
+        with _lock:
+            _held[0] -= 1
+            if _held[0] == 0:
+                put(_held[1])
