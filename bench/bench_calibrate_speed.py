@@ -2,6 +2,8 @@
 The whole ``rvcal calibrate`` process, this tree against a baseline, side by side.
 
 Run by hand: .venv/bin/python bench/bench_calibrate_speed.py [--rounds 5] [--baseline-rev main]
+(with PYTHONDONTWRITEBYTECODE unset: otherwise the baseline, a fresh folder, compiles
+every module on every run, ~0.1 s, and this tree may not.)
 
 Issue 20's speed goal: with the cross-validation and the placement advice included, a
 UR5e calibration (40 poses, ``config/ur5e.yaml``) within 2 s and the paper's robot (50
@@ -11,8 +13,10 @@ simulated (``rvcal simulate``, seed 1) into a temporary folder; the baseline is
 ``git archive``d from ``--baseline-rev``. Runs alternate (baseline, this tree with its
 reachable-sample cache cold: a fresh ``RVCAL_CACHE_DIR``, this tree with it warm: the
 cache of a previous run of the same model), so that a load on the machine hits all
-alike. Printed: medians of wall clock and of CPU time (user + sys of the process), and
-whether the verdict line (the advice in it) is the same as the baseline's.
+alike; the baseline runs with a fresh ``RVCAL_CACHE_DIR`` too (a baseline that has the
+cache would otherwise read the user's, warm). Printed: medians of wall clock and of CPU
+time (user + sys of the process), and whether the verdict line (the advice in it) is
+the same as the baseline's.
 """
 from __future__ import annotations
 
@@ -87,8 +91,8 @@ def main() -> None:
         for r in range(a.rounds):
             for side in ('old', 'cold', 'warm'):
                 tree = old if side == 'old' else ROOT
-                cache = {'old': None, 'cold': str(tmp / f'cold_{cfg}_{n}_{r}'),
-                         'warm': warm}[side]
+                cache = {'old': str(tmp / f'old_{cfg}_{n}_{r}'),     # cold too
+                         'cold': str(tmp / f'cold_{cfg}_{n}_{r}'), 'warm': warm}[side]
                 w, c, line = run(tree, session, model, tmp / f'{side}.yaml', cache)
                 got[side].append((w, c))
                 lines[side].add(line)

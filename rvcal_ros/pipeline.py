@@ -159,6 +159,20 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
                       on_advice_error: Callable[[], None] | None = None
                       ) -> CalibrationReport:
     """
+    Calibrate, judge and report as :func:`_calibrate_session`, with one BLAS thread.
+
+    Its products are small: split among threads on busy cores they wait for each other
+    (:mod:`rvcal_ros.estimation.blas`); the figures are the same.
+    """
+    from .estimation.blas import one_thread
+    with one_thread():
+        return _calibrate_session(poses, model, options, on_advice_error)
+
+
+def _calibrate_session(poses: CalibrationPoses, model: Model, options: CalibrationOptions,
+                       on_advice_error: Callable[[], None] | None = None
+                       ) -> CalibrationReport:
+    """
     Calibrate ``model`` (the setups with poses) from ``poses``, judge it, and report.
 
     The fit, its predicted accuracy and verdict (with the planner's advice when it
@@ -383,12 +397,17 @@ def check_live_poses(poses, n_usable: int, wait_s: float, seen: Callable[[], str
 
 def live_verdict(report: CalibrationReport) -> dict:
     """Return the last calibration as the live status says it (status_text's ``last``)."""
-    acc, judged, figures = report.accuracy, report.verdict, report.verify
+    acc, judged, figures, cv = report.accuracy, report.verdict, report.verify, \
+        report.crossval
     return {'accuracy_mm': acc.distance_rms_mm, 'method': acc.method,
             'met': judged.ok, 'status': judged.status, 'claims': judged.claims,
             'verified': judged.evidence is not None, 'line': judged.line,
             'verify': None if figures is None else {
-                k: v for k, v in figures.items() if k not in ('indices', 'skipped')}}
+                k: v for k, v in figures.items() if k not in ('indices', 'skipped')},
+            'cross_validation': None if cv is None else {
+                k: v for k, v in cv.to_dict().items()
+                if k in ('folds', 'poses', 'quantity', 'rms_mm', 'predicted_mm',
+                         'bound_mm', 'ratio', 'widened', 'why')}}
 
 
 def live_answer(report: CalibrationReport, skipped: list, session: str | None,

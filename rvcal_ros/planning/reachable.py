@@ -36,6 +36,8 @@ joint limits, sampled uniformly.
 """
 from __future__ import annotations
 
+import ctypes
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,6 +53,32 @@ SEED_MARGIN = 0.08         # seeds aim this far (fraction of the limit) inside e
 WALK_STEPS = 40            # random-walk steps per chain
 STEP0 = 0.05               # initial step, fraction of each joint's range
 GN_ITERS = 5               # Gauss-Newton iterations back onto the sphere per step
+KEEP_FREED_BYTES = 256 << 20   # freed heap the sampler's process keeps for reuse
+_kept = False
+
+
+def keep_freed_memory() -> None:
+    """
+    Let the C heap keep freed memory for reuse (glibc only; elsewhere nothing).
+
+    Every chain walk allocates some tens of (3, N) arrays, kept until the walk ends, and
+    frees them together; glibc's default gives the heap's top back to the system as soon
+    as 128 kB of it are free, so the next walk faults every page in again: on a UR5e's
+    candidate placements that was a quarter of the sampling's time (system time, more
+    under load). Raising the trim threshold (and holding arrays up to 32 MB on the heap)
+    keeps the pages; what is computed is the same, bit for bit. Once per process.
+    """
+    global _kept
+    if _kept or not sys.platform.startswith('linux'):
+        return
+    _kept = True
+    try:
+        libc = ctypes.CDLL(None)
+        if hasattr(libc, 'mallopt'):
+            libc.mallopt(-1, KEEP_FREED_BYTES)      # M_TRIM_THRESHOLD
+            libc.mallopt(-3, 32 << 20)              # M_MMAP_THRESHOLD
+    except (OSError, AttributeError):               # not glibc: its default stays
+        pass
 
 
 # ----- cup geometry ---------------------------------------------------------------------------
@@ -129,7 +157,7 @@ def _feasible(model: Model, q: np.ndarray, vec: np.ndarray, loop: Loop,
     kin = forward(model, q, jacobians=False, vector=vec)
     ok = np.abs(np.linalg.norm(kin.E - loop.D, axis=1) - loop.L) < tol_mm
     ok &= _within_limits(model, q)
-    for u in loop.usages(kin.E, kin.R_end).values():
+    for u in (loop.usages(kin.E, kin.R_end) if loop.cups else {}).values():
         ok &= u <= 1.0 + cup_slack
     return ok
 
@@ -158,7 +186,7 @@ def _constraint_values(model: Model, q: np.ndarray, vec: np.ndarray, loop: Loop,
     """
     kin = forward(model, q, jacobians=False, vector=vec)
     cols = [np.linalg.norm(kin.E - loop.D, axis=1) - loop.L]
-    for u in loop.usages(kin.E, kin.R_end).values():
+    for u in (loop.usages(kin.E, kin.R_end) if loop.cups else {}).values():
         cols.append(np.maximum(u - target, 0.0) * loop.L)
     return np.stack(cols, axis=1)
 
@@ -246,8 +274,8 @@ def _close(model: Model, q: np.ndarray, vec: np.ndarray, loop: Loop, iters: int 
             done |= np.abs(r) < TOL_MM
         if done.any():
             ok_d = _within_limits(model, q[rows[done]])
-            for u in lp.take(np.flatnonzero(done)).usages(kin.E[done],
-                                                          kin.R_end[done]).values():
+            for u in (lp.take(np.flatnonzero(done)).usages(kin.E[done], kin.R_end[done])
+                      if lp.cups else {}).values():      # R_end stacked only for cups
                 ok_d &= u <= 1.0
             ok[rows[done]] = ok_d
         if k == iters:
@@ -324,6 +352,7 @@ def sample_reachable(model: Model, n: int, rng: np.random.Generator,
     lim = model.q_limits
     if not measurement_of(model).closed_loop:      # any configuration is measured
         return rng.uniform(lim[:, 0], lim[:, 1], size=(n, model.n_joints))
+    keep_freed_memory()
     vec = model.vector if vector is None else vector
     loop = Loop.of(model, setup, vec)
     found: list[np.ndarray] = []
@@ -389,6 +418,7 @@ def _sample_placements(model: Model, pivots: np.ndarray, bars: np.ndarray, n: in
                        rng: np.random.Generator, draws: int, steps: int,
                        vec: np.ndarray) -> list[np.ndarray]:
     """Sample the placements (:func:`sample_placements` without its cache)."""
+    keep_freed_memory()
     cups = Loop.of(model, 0, vec).cups
     P, nj = len(pivots), model.n_joints
     lim = model.q_limits
