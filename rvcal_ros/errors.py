@@ -1,36 +1,7 @@
 """
 The error classes for bad input, all of them.
 
-Every problem with what a user hands rvcal (a file, a session, a request, a parameter)
-raises a subclass of :class:`RvcalError` with a one-line message that names the
-problem. The CLI turns it into ``error: ...`` and exit 2, the nodes into a refused
-request. Anything else that escapes is a bug: the CLI prints the traceback and exits 1,
-a node logs the traceback and keeps serving. A subclass exists where a caller catches
-it on its own (or reads an attribute of it); the module that raises it imports it from
-here. Private signals between two functions of one module (not bad input) stay there.
-
-    RvcalError
-    +-- ModelError          a model file, a model dict, a result's model
-    |   +-- UrdfError           a URDF, a chain, an export request
-    |   +-- UrKinematicsError   a result that is not of ur_description's chain
-    |   +-- PlanInputError      plan / report arguments
-    +-- LayoutError         a parameter name the layout does not have
-    +-- TextError           a URDF template's text and its XML disagree
-    +-- SessionError        a session path that cannot be read
-    +-- CdrError            bytes that are not the CDR message expected
-    +-- TableError          a pose table
-    +-- SetupError          poses and setups that do not fit the model
-    +-- UnsortedStream      samples out of time order
-    +-- WindowRefusal       no still window (``wait``: waiting may help)
-    +-- InstrumentRefusal   no instrument window (``wait``, ``reason``)
-    +-- CaptureRefusal      a capture the recorder cannot make (``wait``)
-    +-- MeasurementError    measured values that do not fit the instrument
-    +-- CalibrationError    poses that cannot be calibrated
-    +-- CompensationError   targets or trajectories that cannot be compensated
-    +-- VerifyError         a result or session that cannot be verified
-    +-- SimulationError     an unmodelled error this model cannot simulate
-    +-- UsageError          command-line arguments (rvcal, demo, live, urdf, replay)
-    +-- ParameterError      a node parameter
+More in docs/modules.md, ``rvcal_ros/errors.py``.
 """
 from __future__ import annotations
 

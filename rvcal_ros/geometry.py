@@ -4,12 +4,7 @@ Rotations, one module: roll-pitch-yaw, axis-angle, rotation vectors; the unit in
 rpy is URDF's: fixed axes X, then Y, then Z, R = Rz(yaw) Ry(pitch) Rx(roll). A model
 file gives angles in degrees (a point instrument's sensor frame), a URDF in radians.
 
-The rpy of a matrix (:func:`matrix_to_rpy_rad`) and the rotation vectors
-(:func:`matrix_to_rotvec`) are computed here rather than by scipy's ``Rotation``: the
-URDF export needs the angles to 1e-15 also at pitch +-90 deg (scipy's Euler angles lose
-digits there and warn of gimbal lock), and the compensation's orientation error is a
-batch of small rotations. :func:`matrix_to_rpy_deg` (a fitted sensor frame, written to
-a model file) uses scipy's ``as_euler``, as it always has: its figures stay as they were.
+More in docs/modules.md, ``rvcal_ros/geometry.py``.
 """
 from __future__ import annotations
 

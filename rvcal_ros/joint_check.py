@@ -6,15 +6,7 @@ stream in :mod:`rvcal_ros.bag.joint_states`), the recorder and the calibrator al
 a JointState here, so that a message is refused for the same reason, in the same words,
 live and offline. ROS-free: names and positions in, a :class:`JointCheck` out.
 
-The reasons (:data:`REASONS`), in the order they are judged:
-
-* ``undecodable``: the bytes are not a JointState (said by the decoder, not here);
-* ``length_mismatch``: not one position per name;
-* ``duplicate_joint``: a name given more than once (which value is the joint's?);
-* ``unknown_names_only``: no model joint at all (e.g. a gripper's own JointState);
-* ``missing_joint``: some model joints, not all;
-* ``nan_or_inf``: a model joint's position is not a finite number (a NaN in a joint the
-  model does not use is not a fault).
+More in docs/modules.md, ``rvcal_ros/joint_check.py``.
 """
 from __future__ import annotations
 

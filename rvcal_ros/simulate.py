@@ -1,48 +1,7 @@
 """
 A simulated hand-guided session of a robot whose geometry differs from its model.
 
-The true robot closes the loop at every sample: holds are closed-loop poses drawn from
-the reachable set of the truth, moves are minimum-jerk joint paths between them, each
-sample moved back onto the truth's sphere and, where the model gives cups, into them
-(no sample of the true path leaves a cup). What the encoders report is the truth plus,
-per hold, a constant error (what a captured pose carries even after averaging) and,
-per sample, white noise. A few holds can carry a gross error (the bar slipped in its
-cup): the reported angles are shifted so that the loop is off by 2-4 mm.
-
-Several placements: a session of one setup (``setups=[k]``), or a combined one holding
-every setup in turn (the bar is taken off and the pivot moved between them: that move is
-free, off any loop; so is a move between two holds of one setup that the reachable set
-does not join by straight pieces: the bar is taken off for it). :func:`write_session`
-can also write the captures as the recorder does (``/rvcal/poses`` with the setup in
-``header.frame_id``, ``/rvcal/events`` with ``session_start`` and ``capture`` events
-carrying ``"setup"``).
-
-Other instruments (:mod:`rvcal_ros.measurement`): a distance or point instrument needs
-no closed loop, so holds are drawn over the joint limits and moves are plain joint
-paths; at each hold the instrument measures the truth's value at the true pose plus its
-own noise (``measurement.sigma_mm``), in :attr:`SimSession.values`. A point
-instrument's sensor frame is part of the truth (placed where the model, ``frame:
-auto``, does not know it).
-
-**Errors the estimator does not model** (:class:`Unmodelled`), so that the goodness of
-fit, its floor and the prediction are tested against a known truth:
-
-* gear backlash: each revolute joint's link lags its encoder by b/2 in the direction
-  the joint last moved (the reported angle is the link's + s b/2, s the sign of the
-  joint's last motion into the hold; the first hold's at random);
-* joint compliance under gravity: the truth gets a ``compliance`` block (every revolute
-  joint c deg/(N m)) and its effective angles are theta + c tau(q), tau from the model's
-  own bodies when it has a compliance block, else the URDF's inertials (a urdf model
-  whose source is readable), else a 2 kg point mass at each moving joint's frame and
-  one at the tool point;
-* a bent link: a fixed extra rotation in one link that the free set has no parameter
-  for (dh/mdh: the beta twist of the middle joint, when it is not free), or any named
-  parameter that is not free.
-
-The true poses are the links' configuration (on the truth's loop); what the encoders
-report at a hold, noise aside, is :attr:`SimSession.reported_poses`; a calibration's
-realised error is judged between the calibrated model at the reported poses and the
-truth at the true ones (:func:`rvcal_ros.estimation.accuracy.realised_errors`).
+More in docs/modules.md, ``rvcal_ros/simulate.py``.
 """
 from __future__ import annotations
 

@@ -1,15 +1,7 @@
 """
 Session log: rosbag2-compatible MCAP (Jazzy layout), written and read without ROS.
 
-Writing goes through ``mcap.writer.Writer`` (:mod:`.writer`); reading parses the MCAP
-record stream itself (:mod:`.scan`: struct over the file and the decompressed chunks),
-which is fast and reads an unfinished file (writer killed: no summary, no footer) up to
-its last complete record. :mod:`.sessions` knows bag folders and single files,
-:mod:`.joint_states` and :mod:`.captured` turn messages into arrays (and
-:mod:`.measurements` an instrument's Range / PointStamped messages), :mod:`.book` is
-the pose list from pose messages and capture/discard/reset events (the live
-calibrator's rule too), :mod:`.repair` completes a killed session. :mod:`.session_log` is the
-recorder's log from a session's start to its close, a full disk included.
+More in docs/modules.md, ``rvcal_ros/bag/__init__.py``.
 """
 from .captured import CapturedPoses, read_captured_poses
 from .common import EVENTS_TOPIC, JOINT_STATE, POSES_TOPIC, STRING

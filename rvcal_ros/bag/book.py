@@ -4,42 +4,7 @@ The session's pose list from pose messages and capture/discard/reset events.
 One rule for the live calibrator (messages on two topics, in whatever order DDS
 delivers them) and for a recorded session (messages in log order).
 
-Events with a ``"session"`` (the recorder's protocol, docs/ros-interface.md):
-
-* every session keeps its own list: ``capture`` appends a slot, ``discard`` with
-  ``"index": i`` removes position i of that session's list (no index: the last one),
-  ``reset`` closes the session. Live (the calibrator, ``PoseBook()``) a closed
-  session's list is empty: nothing is left to calibrate until the next session starts.
-  A recorded session (``PoseBook(recorded=True)``, one file per session, "start or
-  reset to stop") ends with the reset that closed it: its list is what it held then
-  (the recorder writes its reset event into the session it finishes);
-* a capture's pose is the pose message whose header stamp equals the event's
-  ``stamp_ns``, whichever of the two arrives first; when several carry the same stamp
-  (a clock that went back, e.g. a simulation restarted), the n-th capture event with
-  that stamp takes the n-th pose message with it (each topic keeps its order). A pose
-  message added without a stamp (a reader that does not pass one) is taken by position
-  instead: the n-th capture event takes the n-th pose message;
-* the current list is the newest session's, by its ``session_start`` ``wall_ns`` (the
-  wall clock: ``time_ns`` follows the node clock, which a simulation can set back),
-  else its ``time_ns``; the earliest of its events' when its start was not seen. The
-  poses still listed in older sessions are not used, only counted (``dropped``).
-
-Events without a session (old logs, and only while no event carries one):
-
-* with capture events, the list is replayed from the event stream, the n-th capture
-  taking the n-th pose message; poses whose capture event has not arrived yet are
-  appended;
-* without any capture event, poses and discard/reset events apply in arrival order;
-* discard and reset as above, on the one list; in a recorded session a reset after
-  its last pose, capture and discard is the end of the file's session, not a reset of
-  it (the recorders of old logs wrote one too).
-
-Pose indices everywhere (capture replies, result files) are positions in this list; a
-pose message that could not be used (``add_pose(None, reason=...)``) keeps its position
-and is reported as skipped.
-
-Adding a message is O(1) (a discard O(list length)); :meth:`PoseBook.snapshot` is
-O(length of the current list) for session events, O(messages) for session-less ones.
+More in docs/modules.md, ``rvcal_ros/bag/book.py``.
 """
 from __future__ import annotations
 

@@ -7,14 +7,7 @@ joint twice, arrays of different lengths, NaN/inf) keeps its slot in the list, s
 pose keeps the index the recorder gave it ("pose 5 captured"); it is skipped and
 reported with its reason.
 
-Events of the recorder carry ``"session"`` (one recorder session per file: events of
-several are refused, not mixed) and capture events ``"stamp_ns"``, the header stamp of
-their pose message: a capture whose pose has another stamp means a pose message is
-missing or out of order, and the list is refused. Old logs without either are read as
-before.
-
-A damaged chunk that may have held pose or event records could shift the pose list: the
-session is refused unless the file proves the list complete (see :func:`_proof`).
+More in docs/modules.md, ``rvcal_ros/bag/captured.py``.
 """
 from __future__ import annotations
 

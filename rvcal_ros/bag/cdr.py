@@ -5,13 +5,7 @@ sensor_msgs/msg/JointState, std_msgs/msg/String, and any message of a ``std_msgs
 followed by fixed-size fields (:func:`encode_stamped`, :func:`decode_stamped`): each
 measurement type (:mod:`rvcal_ros.measurement`) lays out its own message with them.
 
-ROS-free (numpy and stdlib only). The bytes are what rclpy/rmw publish on the wire
-(XCDR1, encapsulation ``00 01 00 00``), with zero padding and no trailing junk, so the
-``rosbags`` library accepts them (rclpy's ``serialize_message`` appends junk).
-
-Layout rules: alignment is relative to the byte after the 4-byte encapsulation header;
-uint32/int32 (lengths, counts) align to 4, float64 array data to 8 (no alignment when
-the array is empty); strings are a uint32 length that counts the terminating NUL.
+More in docs/modules.md, ``rvcal_ros/bag/cdr.py``.
 """
 from __future__ import annotations
 

@@ -1,20 +1,7 @@
 """
 An instrument's messages in a session log: its stream and the captured measurements.
 
-An instrument that measures publishes its type's live message (``kind.message_type``:
-sensor_msgs/msg/Range for a distance instrument, geometry_msgs/msg/PointStamped for a
-point, ...) on the model's ``measurement.topic``. A recorder's captures are on
-``/rvcal/measurements`` (the same type as the input, ``header.stamp`` equal to the
-pose's, ``frame_id`` the setup). Both are read here into stamps (ns, ``header.stamp``, or
-the log time when the stamp is 0) and values in the model's units.
-
-``kind`` is the measurement type (:mod:`rvcal_ros.measurement`, the layer above): it
-decodes its own message (``kind.decode``) and says what a reading is (``kind.width``,
-``kind.problem``); this module only finds the topic and reads the log.
-
-Refused in one line: a measurement topic of another type than the instrument's, a
-model without a topic when the session has no single stream of the instrument's type.
-Undecodable and malformed messages (non-finite values, ...) are skipped and counted.
+More in docs/modules.md, ``rvcal_ros/bag/measurements.py``.
 """
 from __future__ import annotations
 

@@ -1,15 +1,7 @@
 r"""
 Embedded ros2msg definitions and RIHS01 type hashes (ROS 2 Jazzy, common_interfaces 5.3).
 
-The texts are byte-exact copies of ``share/<pkg>/msg/<Type>.msg`` and the hashes come from
-the matching ``.json`` files (key ``type_hashes``), so bags can be written without ROS.
-Other types (visualization_msgs/MarkerArray, which the recorder logs) are read from the
-installed package's ``share/<pkg>/msg`` (found through ``AMENT_PREFIX_PATH``, or the
-Python prefix where the ros-jazzy wheels put them), the same files.
-``schema_text`` builds the MCAP schema data the way rosbag2's
-LocalMessageDefinitionSource does: the root text, then for each dependency (as named in
-the .msg text, package-qualified when bare), depth first, sorted, each once:
-``"\n" + "=" * 80 + "\nMSG: std_msgs/Header\n" + text``.
+More in docs/modules.md, ``rvcal_ros/bag/msgdefs.py``.
 """
 from __future__ import annotations
 

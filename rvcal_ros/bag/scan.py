@@ -7,26 +7,7 @@ by seeking), then every read streams the chunks from disk one at a time: memory 
 decompressed chunk, whatever the file's size. It reads an unfinished file (writer
 killed: no summary, no footer) up to its last complete record.
 
-A chunk whose CRC does not match (the writer's CRC of the uncompressed records; 0 means
-none), that does not decompress to its stated size, or whose records do not tile it, is
-damaged: it is skipped, and named (byte offset, reason) in :attr:`McapScan.bad`; the
-rest of the file is read. Chunks may be zstd (one or several frames) or lz4; message
-payloads may be compressed one by one (rosbag2 ``compression_mode: message``); a whole
-file may be one zstd stream (rosbag2 ``compression_mode: file``, ``.mcap.zstd``), read
-streaming as well.
-
-Why not ``mcap.reader`` (measured against it on the same files in one run,
-bench/bench_mcap_reader.py, figures in bench/RESULTS.md): reading the JointStates of a
-session as arrays, :func:`~rvcal_ros.bag.read_joint_states` was 22-61 times faster than
-the library's seeking or non-seeking reader with a CDR decoder on each message, and
-5-17 times faster than the library's iteration alone without any decoding (it walks
-records one by one in Python; here runs of equal record headers are walked with numpy,
-:func:`walk`). And the library does not do what a session log needs: by default it
-checks no CRC and returns a damaged chunk's altered bytes as messages; with
-``validate_crcs`` it raises at the first damaged chunk and gives nothing after it, where
-this reader skips that chunk, names it, and reads on; a file cut short (a recorder
-killed, a disk full) makes its seeking reader raise and its non-seeking one stop with
-EndOfFile, where this reader reads every complete record.
+More in docs/modules.md, ``rvcal_ros/bag/scan.py``.
 """
 from __future__ import annotations
 

@@ -5,26 +5,7 @@ ROS-free (stdlib, the package's bag modules): the recorder node
 (:mod:`rvcal_ros.nodes.recorder`) keeps the subscriptions, services and publishing, and
 asks a :class:`SessionLog` for everything that touches the disk.
 
-Lifecycle. :meth:`SessionLog.open` names a new folder ``log_dir/<YYYYmmdd-HHMMSS>_<robot>``
-(``_2``, ``_3``... when it exists: a session is never overwritten), writes the metadata
-records (the model) and registers the topics, flushed to disk; a session that cannot
-start leaves no folder. :meth:`~SessionLog.write` logs one message (the stream),
-:meth:`~SessionLog.commit` logs the records of a capture and returns once they are on
-the disk (fsync), :meth:`~SessionLog.flush` hands what is written to the OS (a killed
-recorder keeps it). :meth:`~SessionLog.end` finishes the session (its last record, the
-footer, ``metadata.yaml``) before :meth:`~SessionLog.open` starts the next one (a
-reset); :meth:`~SessionLog.close` finishes it for good (idempotent).
-
-Failure. An OSError on any write (a full disk: ENOSPC, EDQUOT) or a session file that
-is no longer on the disk (its folder removed) brings the log down: the file is cut back
-to its last complete flush, so that it reads as a killed session does (``rvcal repair``
-finishes it), nothing more reaches it, and :attr:`~SessionLog.error` holds the one line
-that says why (:func:`log_error_text`). Every later record is refused with that line
-(:exc:`SessionLogDown`; :meth:`~SessionLog.write` returns False) until :meth:`open`
-starts a new session.
-
-Thread-safe: one lock, held briefly; the fsync of a capture runs outside it (through a
-descriptor of its own), so that the stream is never kept waiting by the disk.
+More in docs/modules.md, ``rvcal_ros/bag/session_log.py``.
 """
 from __future__ import annotations
 

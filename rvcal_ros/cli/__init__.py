@@ -5,17 +5,7 @@ Bad input (a missing or malformed file, a session without joint states, too few 
 an :class:`~rvcal_ros.errors.RvcalError`) gives one line on stderr and exit 2, never a
 traceback (``--debug`` shows it). Anything else is a bug: Python's traceback, exit 1.
 
-Output. A command writes its files before it prints its summary, and a reader that
-closes the pipe early (``rvcal calibrate ... --out R.yaml | head -2``) is not an error:
-what is left to print is dropped, the command goes on, writes every file and exits as
-it would have (:class:`QuietPipe`).
-
-Threads. The linear algebra is small and dense (hundreds of rows, tens of columns): a
-BLAS thread pool gains nothing there and, on a machine that is busy, loses a lot (a
-UR5e calibration with its advice, 1.3-1.6 s on one thread against 4.8-5.4 s on the
-default pool beside other jobs). So the command runs the BLAS on one thread unless the
-environment says otherwise (``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS``,
-``MKL_NUM_THREADS`` set before ``rvcal`` starts are kept).
+More in docs/modules.md, ``rvcal_ros/cli/__init__.py``.
 """
 from __future__ import annotations
 

@@ -1,20 +1,7 @@
 """
 ``rvcal demo``: the live pipeline end to end, with a simulated arm.
 
-Three node processes, as on a robot (sim arm, recorder, calibrator), in an isolated DDS
-domain on loopback. The demo captures a pose through ``/rvcal/capture`` at each hold of
-the simulated arm, calls ``/rvcal/calibrate``, prints the calibrator's status, the
-paper's Table 3 layout from the published ``/rvcal/calibration`` YAML with the sim arm's
-true values beside, the session log's path, and checks that an offline calibration of
-that log (what ``rvcal calibrate`` does) gives the same numbers.
-
-``--measure point|distance``: the same robot measured by a simulated laser tracker
-(PointStamped on ``/tracker/point``) or laser tracer (Range on ``/tracer/range``, from
-the model's pivot as its station) instead of a fixed ball-bar; the demo ends with
-``VERIFY_POSES`` captures made with the recorder's ``role`` set to ``verify``, which the
-calibration keeps out of its fit and reports (realised next to predicted error). The
-offline check reads the session's measurements and keeps its verify captures out, as
-``rvcal calibrate`` does.
+More in docs/modules.md, ``rvcal_ros/cli/demo.py``.
 """
 from __future__ import annotations
 

@@ -1,23 +1,7 @@
 """
 The live clients: capture, discard, reset, calibrate without a session, param, status.
 
-Thin clients of the live nodes, for a venv that has no ``ros2`` command: ``capture``...
-call one std_srvs/Trigger service of a running recorder or calibrator (``/rvcal/capture``,
-``/rvcal/discard_last``, ``/rvcal/reset``, ``/rvcal/calibrate``; ``--service`` for another
-name) as ``ros2 service call /rvcal/capture std_srvs/srv/Trigger`` would; ``param get|set
-NODE NAME [VALUE]`` reads or sets a node's parameter through its rcl_interfaces services
-as ``ros2 param get|set`` would; ``status`` prints the nodes' ``/rvcal/status``
-(``--follow``: as it comes) as ``ros2 topic echo`` would. Each prints the node's reply.
-
-The client node is ``/rvcal/rvcal_cli_<pid>`` in the domain of ``ROS_DOMAIN_ID``, and its
-names are relative, so ``--ros-args`` remap them as they remap the nodes: ``rvcal capture
---ros-args -r __ns:=/cell2`` calls ``/cell2/capture``, ``rvcal param get recorder role
---ros-args -r __ns:=/cell2`` reads ``/cell2/recorder``'s.
-
-Exit codes: 0 the node did it (its message on stdout); 3 the node refused (its reason on
-stderr: the arm moved, too few poses, a parameter value out of range ...); 4 no node
-answered within ``--timeout`` (not running, another ROS_DOMAIN_ID, another namespace); 2
-bad arguments.
+More in docs/modules.md, ``rvcal_ros/cli/live.py``.
 """
 from __future__ import annotations
 

@@ -1,26 +1,7 @@
 """
 Joint targets planned with the nominal model, corrected for the calibrated arm.
 
-A controller that runs its own nominal kinematics (its IK, a program taught or generated
-offline) sends joints q_t for a tool pose that the nominal model puts at
-X_t = FK_nominal(q_t); the real arm, described by the calibration, puts the tool
-elsewhere. The compensated joints q_c solve FK_calibrated(q_c) = X_t:
-
-* the position of the tool point (the ball centre by default, or a TCP given in the tip
-  frame) and the tip frame's orientation: with six or more joints both are met; an arm
-  of fewer joints meets the position and the orientation as far as its joints allow
-  (fits of falling orientation weight, then position-only steps: FEW_JOINT_WEIGHTS);
-* damped least squares (Levenberg-Marquardt, a step kept only when it lowers the error,
-  the damping adapted per target; the correction is a fraction of a degree, so it
-  converges in a few Gauss-Newton steps away from singularities), batched over targets;
-* within the joint limits: a joint at its limit is held there and the others solved;
-  a target whose error stays above tolerance is named, never silently passed.
-
-The corrected Cartesian target, for a controller that does its own IK, is the nominal
-forward kinematics of the corrected joints: its IK then gives q_c back.
-
-Everything goes through the one forward kinematics (:func:`rvcal_ros.model.kinematics.
-forward`) with its analytic joint Jacobians; ROS-free.
+More in docs/modules.md, ``rvcal_ros/compensation/solve.py``.
 """
 from __future__ import annotations
 

@@ -1,23 +1,7 @@
 """
 Target files for ``rvcal compensate``: joint targets in, corrected targets out.
 
-In (the units of the file kinds rvcal already reads):
-
-* YAML: a list of ``{joint: degrees}`` maps (mm for a prismatic joint), as ``rvcal plan
-  --poses-out`` and ``--workspace`` files, optionally with a ``name`` each, or a mapping
-  with that list under ``targets`` (or ``poses``);
-* CSV: a header row and one row per target, the model's joints as columns in
-  JointState units (rad; m for prismatic), as rvcal's pose tables; an optional ``name``
-  column; other columns are ignored and named.
-
-Out, by the extension of ``--out``:
-
-* YAML (mm, deg): per target the planned joints, the ``corrected`` joints (for a
-  controller that takes joint targets), the ``cartesian`` target (the nominal forward
-  kinematics of the corrected joints: x, y, z mm and roll, pitch, yaw deg in URDF's
-  fixed-axis convention, for a controller that does its own IK), and the errors;
-* CSV (rad, m): the same columns as the input with the corrected values, then x, y, z
-  (m), roll, pitch, yaw (rad) of the cartesian target and the errors (mm).
+More in docs/modules.md, ``rvcal_ros/compensation/targets.py``.
 """
 from __future__ import annotations
 

@@ -1,37 +1,7 @@
 """
 The calibration engine: poses (and what the instrument measured) in, calibrated model out.
 
-    1. judge identifiability at the nominal model (consistent point) and hold what the
-       data cannot see;
-    2. whiten each pose's rows by their first-order covariance C_i = G_i Sigma_q G_i^T
-       + sigma_m^2 I (G_i = dr_i/dq; for a fixed ball-bar 1 / (|dr/dq| sigma_q)): the
-       first-order maximum-likelihood estimator for encoder and instrument noise;
-    3. fit from the nominal (LM), MAP where the model gives priors (:mod:`.estimator`),
-       then with a robust loss, reject gross errors pose by pose (a pose's k rows
-       together: its externally studentised residual, t or F distributed, or for several
-       rows its Mahalanobis statistic with the leverage of the pose's block of the hat
-       matrix), refit the inliers with the plain loss. With few residual degrees of
-       freedom the scale is too poorly known to call any residual gross: no pose is
-       rejected below :data:`OUTLIER_MIN_DOF`, and rejections never take the residual
-       degrees of freedom below it;
-    4. goodness of fit: chi^2/dof against the noise model; an unexplained part (a floor
-       on every row) when it is above its 99 % point, the rows then weighed with it and
-       refitted (:func:`.estimator.noise_fit`). The outliers stay those judged with the
-       noise model's weights: judged again with the floor's, more of the poses that a
-       systematic error (compliance, a bent link) moves most were rejected, and the floor
-       then came out too small (bench/bench_honesty.py: 69 against 11 poses in 100
-       sessions of a point instrument with compliance, fresh-pose error 1.33 against
-       1.21 times the prediction);
-    5. with ``prior_scale: auto``, the prior scale (and, for a model with compliance,
-       whether to estimate it) chosen by k-fold cross-validation on the poses
-       (:mod:`.selection`);
-    6. standard deviations from the covariance of that estimator (the noise model's, or
-       with its floor or scale), correlations, condition number, residuals before /
-       after, and leave-one-out (PRESS) residuals per pose as a held-out check.
-
-What the poses are and what they give is the model's measurement type's
-(:mod:`rvcal_ros.measurement`): rows per pose, their Jacobians, its noise, its start.
-The CLI and the calibrator node both call :func:`calibrate`.
+More in docs/modules.md, ``rvcal_ros/estimation/calibrate.py``.
 """
 from __future__ import annotations
 

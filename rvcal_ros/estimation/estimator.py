@@ -1,50 +1,7 @@
 """
 What a fit assumes of its poses and parameters, and how well the noise model explains it.
 
-**The estimator** (:class:`Estimator`): the weights of every pose's rows (the noise model,
-times a ``scale``, plus an unexplained part ``floor_mm`` on every row) and the Gaussian
-priors on the estimated parameters (MAP: a URDF origin is rarely off by more than a
-millimetre or a few tenths of a degree). The prior 1-sigma of a parameter is the model's
-``uncertainty``, else the layout's default MAP prior (:meth:`~rvcal_ros.model.Model.map_prior`),
-times the calibration's prior scale; a parameter with neither has no prior. The priors are
-rows of the least-squares problem, (x - nominal) / sigma, beside the whitened data rows.
-
-**Goodness of fit** (:func:`noise_fit`): chi^2 = the sum of the squared residuals whitened
-by the noise model alone, over dof = rows - the effective number of parameters (the trace
-of the data's hat matrix: fewer than the parameters when priors hold some back). Against
-the chi^2(dof) distribution, at its upper :data:`FIT_TAIL` (1 %) and lower
-:data:`LOW_TAIL` (0.1 %: a noise model is trusted less readily to be too pessimistic
-than to be too optimistic, as the first makes every figure smaller):
-
-* chi^2/dof within its 0.1 % and 99 % points: the noise model explains the residuals
-  (``consistent``); the scale is the noise model's, known, and every figure uses it;
-* above the 99 % point: an unexplained part (``unexplained``), backlash, compliance or
-  heat, that no parameter absorbs: an extra variance f^2 on every row, the f that solves
-  sum_i e_i^T (C_i + f^2 I)^-1 e_i = dof (e_i a pose's rows in mm, C_i their noise
-  covariance); the rows are then weighed by C_i + f^2 I and f is added to every
-  prediction (:mod:`.accuracy`). An unexplained part of :data:`GROSS_FLOOR_MM` or more
-  is no arm's backlash or heat: the fit and the data disagree grossly (``gross``), and
-  the summary says to check the units, the columns and the instrument's frame;
-* below the 0.1 % point: the residuals are smaller than the noise model says
-  (``pessimistic``: ``noise_deg`` or ``sigma_mm`` set too high); the noise model is
-  scaled by sqrt(chi^2/dof).
-
-In the last two cases the figures rest on a scale estimated from dof degrees of
-freedom, which :mod:`.accuracy` widens (Student t) and bounds (chi^2).
-
-**The unexplained part's own uncertainty**, whatever the regime: an unexplained part too
-small to be significant is not zero. Its point estimate ``floor_point_mm`` (the f with
-chi^2 = dof as above, 0 when chi^2 <= dof; the floor itself when ``unexplained``) and
-the largest value the residuals allow, ``floor_upper_mm``: the f at which chi^2 falls
-to the lower 1 - :data:`FLOOR_CONFIDENCE` point of chi^2(dof) (one-sided 95 %). The
-predictions carry the first, their upper bounds the second (:mod:`.accuracy`); the
-fit's weights keep the floor of the ``unexplained`` regime only, so that the calibrated
-values do not move.
-
-**The outlier test's statistics** (:func:`t_to_z`, :func:`f_to_z`): a pose's externally
-studentised residual is Student-t distributed (one row) or F distributed (k rows); it is
-reported as the normal deviate of the same two-sided tail probability, so that one
-threshold serves every pose count.
+More in docs/modules.md, ``rvcal_ros/estimation/estimator.py``.
 """
 from __future__ import annotations
 

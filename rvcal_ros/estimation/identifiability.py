@@ -1,40 +1,7 @@
 """
 Which free parameters the poses can determine, and what to hold so the rest can be.
 
-Judged on the weighted, column-scaled Jacobian at a *consistent* point: for a fixed
-ball-bar the poses are first moved onto the model's sphere (see :func:`project_to_loop`);
-for an instrument that measures, the poses are kept and the model's own prediction
-replaces what was measured (the measurement type's ``consistent``). At an inconsistent
-iterate a true null direction (for instance the uniform scale of every length, bar
-included) shows a small non-zero singular value equal to the residuals themselves, and
-the solver can follow it to a shrunken robot.
-
-Each null direction is reported as a parameter combination in file units (deg, mm),
-scaled so that its largest coefficient is 1. Held parameters are chosen so that they
-remove the null space: first those with the smallest prior 1-sigma (the model's
-``uncertainty``, else the layout's default prior: a bar length is measured, so it is the
-scale reference and held before anything else), then those that column-pivoted QR puts
-last (most dependent). A URDF chain frees far more than a distance can see (a 6-axis
-arm: ~48 free, ~21-24 identifiable), and there which of several exactly equivalent
-parameters is held decides what the calibrated URDF changes. Its frames are the user's
-own (meshes, ``tool0``, ``base_link``), so without a stated uncertainty the held set is
-taken, before QR's order, from the parameters least worth changing (:func:`hold_order`):
-fixed joints' origins, then moving joints' origins, then encoder offsets, then the tool
-(the ball holder), and the pivot last (a tape-measured point, the usual unknown). So an
-offset is estimated rather than the origin rotation about its own axis, the arm's azimuth
-and height in ``base_link`` stay nominal and the pivot takes the difference, and a ball
-holder's length or angle goes into the ball frame, not into the flange. An instrument's
-own unknown placement (a point sensor's frame, a relative distance instrument's length
-at zero reading) is held last, whatever the convention: the sensor frame takes the base
-pose a point cannot see. Among candidates
-of one class those whose null-space share is large are held first (a threshold that is
-lowered only when needed), so that the estimated set stays well conditioned.
-
-:func:`generic_rank` is the rank a model's free set reaches from a sound pose set
-(random configurations over the joint ranges, on the loop for a ball-bar, measured by
-the model itself for other instruments): a session whose poses reach less is degenerate
-(too alike), whatever its pose count. Null directions are named by the measurement type
-where they involve its own parameters, otherwise here.
+More in docs/modules.md, ``rvcal_ros/estimation/identifiability.py``.
 """
 from __future__ import annotations
 

@@ -1,30 +1,7 @@
 """
 Misfit is not an outlier: what the outlier test flags, judged before anything is rejected.
 
-The outlier test (:func:`.calibrate._reject_outliers`) flags the poses whose studentised
-residual is gross. A gross error (a bar that slipped, a marker hidden) strikes one pose
-here and there; a *group* of flagged poses, consecutive captures or nearby
-configurations, is the model failing somewhere in its joint space (a link that bends
-more at the top of a column, a compliance the model lacks): rejecting it hides the
-misfit, makes the summary's fit look better than the arm is and the arm worse where the
-group was (a column robot: 11 poses at the three highest column runs rejected at +11 to
-+16 mm, the held-out error rose from 2.92 to 3.22 mm). So:
-
-1. the flagged poses are grouped: two are linked when they are captures at most
-   :data:`GAP` apart in one setup, or when their configurations (each joint scaled by its
-   range) are nearer than :data:`NEAR` times the median nearest-neighbour distance of all
-   poses; a group of at least :data:`MIN_GROUP` (or, several rows per pose, a linked pair
-   whose rows point the same way) is **systematic misfit**: kept in the fit and named
-   (its poses, its residuals, the region of joint space it sits in);
-2. the isolated rest is rejected only when the **held-out error of the folds improves**:
-   the k-fold cross-validated RMS (:mod:`.crossval`, pose index mod folds) over the
-   poses no test doubts, once with the isolated poses in the fit and once without (the
-   misfit groups in neither: where the model does not fit, the question whether a pose
-   harms the fit drowns in the misfit); a tie keeps them;
-3. both figures are reported (the outlier test's ``cross_validation``), and, beside
-   them, the same two for rejecting every flagged pose (what the test alone did before),
-   scored on the unflagged poses and on every pose (a rejected pose is predicted by the
-   fit without it: held out already).
+More in docs/modules.md, ``rvcal_ros/estimation/misfit.py``.
 """
 from __future__ import annotations
 

@@ -1,28 +1,7 @@
 """
 Re-registration of a moved instrument: its own parameters re-fitted, the robot kept.
 
-A calibration made with the instrument at one place is judged with the instrument (or the
-robot) somewhere else: a laser tracker re-stationed, a ball-bar's pivot moved, a distance
-instrument's station set up anew. Only the instrument's own parameters are re-fitted, on
-the poses named for it (the registering poses), every robot parameter kept at its
-calibrated value:
-
-* ``point``: the sensor frame ``frame.x|y|z|roll|pitch|yaw`` (started from a closed-form
-  rigid registration of the model's points onto the measured ones);
-* ``ballbar``: the pivot ``pivot.x|y|z`` (``<setup>.pivot.*``) of the setups the
-  registering poses are of (the bar length kept: it is the bar's, not the placement's);
-* ``distance``: each such station's pivot, and its ``length0`` when the calibration
-  freed it (a relative instrument re-mounted).
-
-The fit is the weighted least squares of the calibration's noise model (its scale and
-unexplained floor) on the registering poses; its covariance is the registration's own
-uncertainty. :func:`registered_prediction` carries it, first order, into the prediction
-for the judged poses together with the calibration's robot parameters' uncertainty (the
-registration depends on them: a robot parameter's error moves the re-fitted instrument
-too). Refused (ValueError, one line): fewer registering rows than parameters, or poses
-that do not determine them (points on one line for a frame, a rank-deficient fit).
-
-ROS-free.
+More in docs/modules.md, ``rvcal_ros/estimation/register.py``.
 """
 from __future__ import annotations
 

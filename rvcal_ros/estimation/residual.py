@@ -1,21 +1,7 @@
 """
 The rows of every pose under the model's measurement, their Jacobians and their weights.
 
-What a pose gives depends on the instrument (:mod:`rvcal_ros.measurement`): a fixed
-ball-bar one closed-loop residual r_i(p) = |E(q_i; p) - D_s| - L_s, a distance
-instrument one residual with its reading, a point instrument three. :func:`rows` asks
-the model's measurement type; :func:`residual` is the one-row-per-pose view of it that
-ball-bar callers use. Columns of ``dr_dp`` follow the model's layout (every parameter,
-file units); callers slice the free columns. ``dr_dq`` is per unit of joint value
-(radian; metre for a prismatic joint).
-
-**Weights** (:class:`Weights`): the first-order maximum-likelihood weighting of each
-pose's rows. Their covariance is C_i = G_i Sigma_q G_i^T + sigma_m^2 I_k (G_i = dr_i/dq,
-Sigma_q the encoder noise, sigma_m the instrument's own); each pose is whitened by the
-inverse of C_i's Cholesky factor. With one row and no instrument noise (a fixed
-ball-bar) that is dividing by sigma_r = |dr/dq * sigma_q|. A calibration whose residuals
-the noise model does not explain adds an unexplained part f (mm, per row) to every row,
-C_i -> scale^2 C_i + f^2 I (:mod:`.calibrate`'s goodness of fit).
+More in docs/modules.md, ``rvcal_ros/estimation/residual.py``.
 """
 from __future__ import annotations
 

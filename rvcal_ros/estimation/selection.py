@@ -1,18 +1,7 @@
 """
 Model selection that generalises: what to estimate, chosen by k-fold cross-validation.
 
-With tens of poses and tens of parameters, a parameter the data barely see fits noise
-and makes the arm worse elsewhere (on the TIAGo data one extra tilt of the last axis:
-0.05 mm better in training, 1.1 mm worse held out). So the strength of the MAP priors,
-and for a model with a compliance block whether to estimate the compliances, are chosen
-by the error on poses the fit did not see: the calibration's own poses in ``folds``
-folds, pose i in fold i mod folds (fixed: the same data give the same choice on every
-machine). Each candidate is fitted on all folds but one and predicts the rows of the one
-left out; the score is the RMS over the poses of the norm of their predicted rows (mm).
-The candidate with the smallest score is taken; a tie (within 1e-6) goes to the simpler
-one, which comes first: without compliance before with it, and stronger priors (a
-smaller prior scale) before weaker ones. The estimated set, the held set and each
-candidate's score are reported (the result's ``selection``).
+More in docs/modules.md, ``rvcal_ros/estimation/selection.py``.
 """
 from __future__ import annotations
 

@@ -1,15 +1,7 @@
 """
 The few distribution functions the goodness of fit, the outlier test and the verdict need.
 
-chi^2, Student t and F tails and quantiles, and the normal's inverse tail, from the
-regularised incomplete gamma and beta functions (continued fractions by Lentz's method,
-Numerical Recipes 6.2 and 6.4). Written here rather than taken from ``scipy.special``,
-which has them all: importing it costs 0.3-0.45 s, as much as a whole ball-bar
-calibration of 50 poses (``rvcal calibrate`` went from 0.70 s to 1.26 s). Checked
-against scipy.special in the tests (relative 1e-9 and better).
-
-Scalars for the quantiles (a handful per calibration, pure Python); arrays for the tails
-of every pose's statistic (numpy, vectorised over the elements).
+More in docs/modules.md, ``rvcal_ros/estimation/stats.py``.
 """
 from __future__ import annotations
 

@@ -1,21 +1,7 @@
 """
 A calibration judged on poses it did not use: realised error next to the predicted one.
 
-The live calibrator keeps the captures a recorder made with ``role: verify`` out of the
-fit and evaluates the calibration on them with :func:`held_out`: nothing re-estimated,
-the calibrated model's rows against what the instrument measured at those poses. The
-figures and their keys are those of ``rvcal verify`` (docs/measurements.md, "Verification on
-held-out poses"): ``poses``, ``rms_mm`` (RMS over poses of the norm of each
-pose's rows: a point's distance between the predicted and the measured point, a
-ball-bar's or distance's residual), ``rms_axis_mm`` (a point's RMS per axis of the
-sensor frame, else None), ``max_mm``, ``nominal_rms_mm`` (the same RMS for the nominal
-robot with only the instrument's own parameters fitted on the calibration's poses:
-:func:`rvcal_ros.estimation.calibrate.instrument_baseline`) and ``predicted_rms_mm``
-(the RMS of :func:`rvcal_ros.estimation.accuracy.predicted_residuals` at those poses)
-and ``noise_rms_mm`` (the noise model's part of it: what :func:`evidence` takes out).
-
-ROS-free. The offline ``rvcal verify`` (from a result file, :mod:`rvcal_ros.output.verify`)
-computes the same figures with :func:`figures`.
+More in docs/modules.md, ``rvcal_ros/estimation/verify.py``.
 """
 from __future__ import annotations
 

@@ -1,20 +1,7 @@
 """
 Measurement types: what an instrument gives per pose, one module each.
 
-    base.py      the interface every type implements (:class:`Measurement`) and the
-                 rows it gives (:class:`Rows`)
-    ballbar.py   a fixed ball-bar: |E - D| = L, nothing measured (the default)
-    distance.py  a telescoping ball-bar, laser tracer: |E - D_s| = L0_s + m
-    point.py     a laser tracker, motion capture: R E + t = p (3 rows), sensor frame fitted
-    ...          every other module of the package that defines a type (docs/measurements.md)
-    markers.py   the Marker-shaped dicts each type draws itself with
-
-A new instrument is a new module of this package with a :class:`Measurement` subclass
-that sets a ``name``: it is found here (:data:`TYPES`, the modules in name order) and its
-``keys`` registered with the model reader (:func:`rvcal_ros.model.register_instrument`,
-the package below this one), so a model file selects it with
-``measurement: {type: <name>}``. Callers ask :data:`TYPES` / :func:`measurement_of`;
-nothing outside the type's module names it.
+More in docs/modules.md, ``rvcal_ros/measurement/__init__.py``.
 """
 import importlib
 import pkgutil

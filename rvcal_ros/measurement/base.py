@@ -1,40 +1,7 @@
 """
 The interface every measurement type implements: what the engine asks of an instrument.
 
-A measurement type is one module of this package (``ballbar.py``, ``distance.py``,
-``point.py``) holding one :class:`Measurement` subclass, registered by its ``name`` in
-:data:`rvcal_ros.measurement.TYPES`; a model's ``measurement: {type: ...}`` picks it. It
-answers, for poses q (N, J) of setups (N,) with measured values (N, k) (none for a fixed
-ball-bar):
-
-* its **rows**: k residuals per pose (ballbar 1, distance 1, point 3), their Jacobian
-  with respect to the parameters (layout columns, per file unit; optionally only some
-  columns) and to the joint values (per q unit): :meth:`Measurement.rows`;
-* its **noise**: the instrument's own 1-sigma (``measurement.sigma_mm``); the engine
-  whitens each pose by C_i = G_i Sigma_q G_i^T + sigma_m^2 I_k, G_i = dr_i/dq
-  (:class:`rvcal_ros.estimation.residual.Weights`);
-* its own **parameters**, as slots of the layout (``slots``: 'bars', 'stations' or
-  'frame', see :func:`rvcal_ros.model.layout.build_layout`), and which of them are held
-  last when the data cannot see them (:meth:`Measurement.held_last`);
-* a **consistent point**: poses (and values) for which every residual is zero
-  (:meth:`Measurement.consistent`), where identifiability is judged;
-* a **start** for its own parameters (:meth:`Measurement.start`);
-* how a simulated instrument **measures** (:meth:`Measurement.simulate_values`);
-* the **quantity** its predicted accuracy is stated in, gauge-free
-  (:meth:`Measurement.accuracy_rows`, :meth:`Measurement.accuracy_values`);
-* the **labels** of its null directions (:meth:`Measurement.label`);
-* how it is drawn as **markers** (:meth:`Measurement.markers`);
-* its **wire side**: the live message (``message_type``, ``parts``: its CDR layout after
-  the header), its bytes both ways (:meth:`Measurement.decode`,
-  :meth:`Measurement.encode`, in model units), the default topic, what a still window
-  averages to and how far it moved (:meth:`Measurement.mean`, :meth:`Measurement.motion`),
-  the table columns (``value_names``), the ``measurement:`` mapping it takes (``keys``,
-  registered into :data:`rvcal_ros.model.INSTRUMENT_KEYS`) and the flags of
-  ``rvcal import`` (``import_flags``).
-
-Types are stateless: one instance each, asked with the model. The package's
-``__init__`` finds every module's type (:data:`rvcal_ros.measurement.TYPES`); callers ask
-it, and nothing else names a type.
+More in docs/modules.md, ``rvcal_ros/measurement/base.py``.
 """
 from __future__ import annotations
 

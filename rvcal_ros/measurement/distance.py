@@ -1,16 +1,7 @@
 """
 A distance instrument: a telescoping ball-bar, a laser tracer, a wire encoder.
 
-One row per pose with its reading m (mm): r = |E - D_s| - (L0_s + m), D_s the station
-(pivot) of the pose's setup and L0_s its length at zero reading. Several stations
-(multilateration) are several setups. Noise: the instrument's ``sigma_mm`` on top of the
-encoder noise. Own parameters: each station's pivot (``pivot.x|y|z`` or
-``<setup>.pivot.*``, as a ball-bar's) and ``length0`` / ``<setup>.length0``: held at
-the model's value (0 by default: an absolute instrument) unless the measurement is
-``relative: true`` (a telescoping bar, an interferometer), which frees them. Any
-configuration can be measured (no closed loop): a consistent point keeps the poses and
-takes the model's own readings. Accuracy: as a ball-bar's, the distance between two
-poses' points. Markers: the stations and the measured ranges.
+More in docs/modules.md, ``rvcal_ros/measurement/distance.py``.
 """
 from __future__ import annotations
 

@@ -1,19 +1,7 @@
 """
 A point instrument: a laser tracker, motion capture, a CMM.
 
-Three rows per pose with the measured point p (mm, the sensor's frame):
-r = R E + t - p, where (R, t) is where the robot base sits in the sensor's frame,
-``frame.x|y|z|roll|pitch|yaw`` (mm, deg; URDF convention, R = Rz(yaw) Ry(pitch)
-Rx(roll)), and E the measured point (a reflector, a marker) in the tip frame
-(``tool.*``). Noise: the instrument's ``sigma_mm`` per axis on top of the encoder noise
-(the engine whitens the 3 x 3 covariance of each pose). ``frame: auto`` starts the frame
-from a closed-form registration (Kabsch / Umeyama without scale) of the model's points
-E(q) onto the measured ones. The sensor frame absorbs the base pose: joint 1's offset,
-the base origin and height are not separately seen, so they are held and the frame takes
-the difference. Any configuration can be measured: a consistent point keeps the poses
-and takes the model's own points. Accuracy: the position error of the measured point
-(gauge-free: what no point can see moves no predicted point). Markers: the measured
-points against the predicted ones.
+More in docs/modules.md, ``rvcal_ros/measurement/point.py``.
 """
 from __future__ import annotations
 

@@ -1,28 +1,7 @@
 """
 A pose instrument: a 6-DoF tracker probe, a motion-capture rigid body.
 
-Six rows per pose with the measured pose (p, R_m) of the tool in the sensor's frame
-(geometry_msgs/msg/PoseStamped: position in m, orientation a unit quaternion): the
-position r_p = R E + t - p (3 rows, mm: a point instrument's, :mod:`.point`) and the
-orientation r_o = log(R_m^T R R_end(q) R_tool) (3 rows: the rotation vector of
-measured^-1 predicted, deg), where (R, t) is the sensor frame (``frame.*``, as a point
-instrument's), R_end the tip frame's rotation at q and R_tool = Rz(yaw) Ry(pitch)
-Rx(roll) the probe's orientation on the tip (``tool.roll|pitch|yaw``, deg, URDF
-convention: the type gives ``tool.*`` an orientation). Each part is weighted by its own
-sigma: ``measurement.sigma_mm`` for the position, ``measurement.sigma_deg`` for the
-orientation. The engine whitens every row with one instrument sigma (sigma_mm), so the
-orientation rows are carried scaled by sigma_mm / sigma_deg (mm per deg): a row of
-sigma_deg then weighs what a position row of sigma_mm does, and the residuals of the
-orientation read in deg after dividing by that scale.
-
-``frame: auto`` starts the sensor frame from the registration of the positions (as a
-point instrument's) and the probe's orientation from the chordal mean of
-(R R_end)^T R_m over the poses. Bad input refused in one line: a pose whose
-orientation is not a unit quaternion (|q| off 1 by more than ``QUAT_TOL``) or NaN. A
-still window averages the positions, and the quaternions sign-aligned to the first
-(normalised); its motion is judged on the positions (mm). Accuracy: the position error
-of the tool point, as a point instrument's. Markers: the measured points against the
-predicted ones, and the measured tool axis.
+More in docs/modules.md, ``rvcal_ros/measurement/pose.py``.
 """
 from __future__ import annotations
 

@@ -5,15 +5,7 @@ A :class:`Step` is one rotation or translation along an axis of the current fram
 a parameter's value plus (for a joint's own motion) the joint variable. The forward
 kinematics (:mod:`.kinematics`) walks the steps; no convention is written there.
 
-    dh   : Rz(theta) Tz(d) Tx(a) Rx(alpha) Ry(beta)           theta = q + theta_offset
-    mdh  : Rx(alpha) Ry(beta) Tx(a) Rz(theta) Tz(d)
-    urdf : Tx(x) Ty(y) Tz(z) Rz(yaw) Ry(pitch) Rx(roll)  then the joint's motion along
-           its axis: a rotation by q + theta_offset (revolute, continuous), a translation
-           by q + offset (prismatic), nothing (fixed)
-
-The urdf origin is URDF's ``<origin xyz rpy>`` exactly: rpy are fixed-axis X, Y, Z
-rotations, R = Rz(yaw) Ry(pitch) Rx(roll), which in moving-frame order is yaw about z,
-then pitch about the new y, then roll about the newer x.
+More in docs/modules.md, ``rvcal_ros/model/conventions.py``.
 """
 from __future__ import annotations
 

@@ -1,36 +1,7 @@
 """
 Forward kinematics of the ball centre E, vectorised over poses, with analytic Jacobians.
 
-One implementation for every convention: the model's chain is a list of elementary
-motions (:mod:`.conventions`), each a rotation or a translation along an axis of the
-current frame by a parameter plus, for a joint's own motion, the joint variable.
-Walking the chain once gives, for every motion, its axis u and origin o in the base
-frame; then for the ball centre E
-
-    rotation about u through o :  dE/dx = u x (E - o)
-    translation along u        :  dE/dx = u
-
-which is the whole Jacobian (columns for every chain parameter and the tool point, and
-for the joint variables q). Angles inside are radians, lengths millimetres; parameter
-Jacobian columns are per file unit (per degree for angles, per millimetre for lengths),
-joint columns per unit of q (radian, or metre for a prismatic joint).
-
-**Mimic joints** (URDF ``<mimic>``): a mimic's motion is a step driven by its source's
-column of q times the multiplier, plus its nominal offset; its source's encoder offset
-adds through the multiplier too, so that offset's column sums over every segment it
-drives (and the joint column of q sums its own motion, if on the chain, and theirs).
-
-**Compliance under gravity** (a model with ``compliance:``): before the chain walk each
-revolute joint's angle becomes theta_j + c_j tau_j(q), tau_j the gravity torque about its
-axis of every body below it (:func:`gravity_torques`, from one walk of the same chain at
-the spec's reference geometry). The walk then runs at those effective angles; the column
-of c_j is joint j's own column times tau_j, and the joint columns carry the chain rule
-through d(theta + c tau)/dq. A prismatic joint's load is the force along its axis (c in
-mm/N); a joint driving mimic segments carries their loads through the multipliers.
-
-**Backlash** (``backlash:``, with the compliance block's bodies): joint j adds
-b_j tanh(tau_j / w) / 2, the free play's half on the flank its gravity load pushes it to
-(w the spec's width): one more parameter column per joint, the same chain rule.
+More in docs/modules.md, ``rvcal_ros/model/kinematics.py``.
 """
 from __future__ import annotations
 

@@ -7,27 +7,7 @@ it lives (which joint, the tool, which setup's pivot, which bar) and its default
 Conventions (dh, mdh, urdf) and placements (one pivot, or several setups) are data in
 the layout, not index arithmetic in the modules that use it.
 
-Names, as in model and result files:
-
-* ``<joint>.theta_offset|d|a|alpha|beta``       dh / mdh joints
-* ``<joint>.x|y|z|roll|pitch|yaw``              urdf joint origins (mm, deg)
-* ``<joint>.theta_offset`` / ``<joint>.offset`` urdf revolute / prismatic encoder zero
-* ``tool.x|y|z``                                ball centre E in the last frame
-* ``pivot.x|y|z``, ``bar_length``               one placement
-* ``<setup>.pivot.x|y|z``, ``bar.<name>``       several placements (``setups``, ``bars``)
-* ``pivot.x|y|z``, ``length0``                  a distance instrument's one station
-* ``<setup>.pivot.x|y|z``, ``<setup>.length0``  its stations (``setups``)
-* ``frame.x|y|z|roll|pitch|yaw``                a point instrument's sensor frame
-* ``<joint>.compliance``                        a joint's compliance under gravity, deg/(N m)
-                                                (mm/N prismatic; a model with ``compliance:``)
-
-Which of the instrument's slots a model has (bars, stations, a frame) is decided by its
-measurement type (:mod:`rvcal_ros.measurement`); the layout only names and places them.
-
-Each parameter carries two priors: ``prior``, the 1-sigma that decides what is held when
-the data cannot see everything (a measured bar first), and ``map_prior``, the 1-sigma of
-the Gaussian prior a MAP estimate puts on it (a URDF origin is rarely off by more than a
-millimetre or a few tenths of a degree); the model's ``uncertainty`` overrides both.
+More in docs/modules.md, ``rvcal_ros/model/layout.py``.
 """
 from __future__ import annotations
 

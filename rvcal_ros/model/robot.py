@@ -1,19 +1,7 @@
 """
 Robot model files: load, validate, save; the model as a named parameter vector.
 
-A model is the kinematic chain (standard DH, modified DH with optional Hayati beta, or
-a URDF chain of origins and axes), the tool point E (ball centre in the last frame), and
-its placements: one pivot D (fixed ball centre in the base frame) with its bar length,
-or several ``setups`` (a pivot each) sharing ``bars``. The ``measurement:`` key says
-which instrument (:mod:`rvcal_ros.measurement`; default a fixed ball-bar): a ``distance``
-instrument has stations (a pivot and a length at zero reading, ``length0``, each) instead
-of bars, a ``point`` instrument a sensor frame instead of pivots. Units are those of the file:
-millimetres and degrees. Joint values from ROS (radians; metres for prismatic joints)
-are converted at the boundary only.
-
-Every parameter has a name (see :mod:`.layout`); :class:`Model` keeps them in one
-vector in the order of its :class:`~.layout.Layout`; calibration works on a subset
-(``free``).
+More in docs/modules.md, ``rvcal_ros/model/robot.py``.
 """
 from __future__ import annotations
 

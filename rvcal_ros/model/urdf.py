@@ -1,36 +1,7 @@
 """
 URDF in, calibrated URDF out.
 
-Import: the chain of a URDF from a base link to a tip link becomes a ``convention: urdf``
-model (every joint on the chain, fixed ones included, in order; joints off the chain are
-ignored). Export: a calibrated model goes back into its URDF, the template, with nothing
-changed but the ``<origin>`` of the chain's joints (encoder offsets folded in, so the
-file takes the driver's raw readings), plus a fixed joint to a ball frame. A dh/mdh model
-without a template becomes a kinematic URDF (one link per joint frame) with the same
-forward kinematics.
-
-Libraries, and why:
-
-* Parsing: ``urdfdom-py`` (ROS's own ``urdf_parser_py``, BSD, a 50 KB pure-Python wheel
-  on top of lxml and PyYAML). It reads every joint field the URDF spec defines (origin,
-  axis, limit, mimic, calibration, dynamics) with ROS's own defaults, which is what a
-  chain needs. It drops tags it does not know (gazebo, ros2_control) when it writes, so
-  it is used for reading only. yourdfpy would pull in trimesh[easy] (shapely, rtree,
-  embreex, manifold3d: tens of MB) for meshes rvcal never looks at; pytransform3d reads
-  URDF too, but is the independent forward kinematics the tests check ours against.
-* Export: the template's own text, patched (:mod:`.urdf_text`): only the values of the
-  chain joints' ``<origin>`` attributes change, an ``<origin>`` is added where a joint had
-  none, and one link and joint are inserted for the ball frame, in the template's line
-  ending and indentation. lxml (like every XML library) would re-serialise what it
-  parsed -- CDATA as escaped text, ``&#x263A;`` as a literal character, its own quotes,
-  LF lines in a CRLF file -- so it parses and validates, and the text is edited.
-* Namespaces: xacro goes by the ``xacro:`` prefix, and its namespace has been spelled
-  several ways (www.ros.org/wiki/xacro, ros.org/wiki/xacro, wiki.ros.org/xacro): a file
-  with any xacro element is refused ("run xacro first"). URDF itself has no namespace; a
-  ``<robot xmlns="...">`` is read with its namespace taken as none.
-
-Units: URDF files are metres and radians, model files millimetres and degrees. Numbers
-written back keep 1e-12 m / 1e-12 rad, far below the 1e-9 m the calibration resolves.
+More in docs/modules.md, ``rvcal_ros/model/urdf.py``.
 """
 from __future__ import annotations
 

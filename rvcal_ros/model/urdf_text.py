@@ -1,20 +1,7 @@
 """
 A URDF template's text, patched in place: every byte that rvcal does not change stays.
 
-An XML library re-serialises what it parsed: CDATA sections become escaped text,
-character references (``&#x263A;``) literal characters, attribute quotes and the spaces
-around ``=`` its own, and a CRLF file comes back with the lines lxml wrote in LF. So the
-calibrated URDF is not written through lxml: the template's text is scanned here (start
-tags with the spans of their attribute values, end tags; comments, CDATA sections,
-processing instructions and the DOCTYPE with its internal subset are skipped as opaque),
-and only what the export changes is replaced in the text -- the values of the ``xyz`` and
-``rpy`` attributes of the chain joints' ``<origin>``, an ``<origin>`` element where a
-joint had none, and the ball frame before the root's end tag, in the template's own line
-ending and indentation.
-
-lxml still parses the template (it is the validating parser, and urdf_parser_py reads its
-tree); its elements in document order are the start tags found here in the same order,
-which is how an element is located in the text (:func:`locate` checks the names agree).
+More in docs/modules.md, ``rvcal_ros/model/urdf_text.py``.
 """
 from __future__ import annotations
 

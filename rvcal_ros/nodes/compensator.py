@@ -1,38 +1,7 @@
 """
 Compensator node /rvcal/compensator: trajectories planned with the nominal model, corrected.
 
-For a controller that keeps its own nominal kinematics: a trajectory planned with the
-nominal model (MoveIt, a program generated offline) comes in on ``~/trajectory_in``
-(trajectory_msgs/JointTrajectory) and goes out on ``~/trajectory_out`` with every
-point's positions corrected so that the calibrated arm's tool is where the nominal model
-says it is, the velocities and accelerations mapped with them, and everything else
-(header, joint order, other joints such as a gripper's, effort, time_from_start) as it
-came. A thin adapter of :func:`rvcal_ros.compensation.solve.compensate_path`.
-
-The calibration is the latest result on ``calibration`` (std_msgs/String, the result
-file's YAML, reliable + transient_local: ``/rvcal/calibration`` as the calibrator
-latches it). Nothing is published, and ``/diagnostics`` says why (level ERROR, the node's
-name), for a trajectory that arrives without a calibration, or after one that cannot be
-used (the newest is the one that counts: an older one is never used in its place), or
-with a point that cannot be compensated within tolerance (named, with the reason), or
-that is malformed (a model joint missing, a joint named twice, positions of another
-length, a value that is not finite). An empty trajectory (for joint_trajectory_controller:
-stop) has nothing to correct and is passed on as it came, with or without a calibration.
-
-QoS: ``calibration`` as the calibrator publishes it; the trajectories reliable and
-volatile (depth 10), as joint_trajectory_controller's ``~/joint_trajectory`` topic is: a
-controller that starts late must not execute an old trajectory. The status is
-republished every second.
-
-Parameters (read-only, set at start): ``tcp`` ('' for the calibration's ball centre, or
-[x, y, z] mm in the tip frame), ``position_only``, ``tolerance_mm``, ``tolerance_deg``,
-``max_correction_deg``, ``max_rate_gain``.
-
-Run: ``rvcal_compensator --ros-args -r '~/trajectory_out:=/scaled_joint_trajectory_
-controller/joint_trajectory' -p 'tcp:=[0.0,0.0,150.0]'`` (the namespace is ``rvcal`` by
-default). Quoted: a shell makes an unquoted ``~/`` the home folder; a rule of the
-trajectories' names so expanded is taken back as ``~/...`` (:data:`PRIVATE_NAMES`, in
-:func:`rvcal_ros.nodes.common.run`), and any rule that renames nothing is warned about.
+More in docs/modules.md, ``rvcal_ros/nodes/compensator.py``.
 """
 from __future__ import annotations
 

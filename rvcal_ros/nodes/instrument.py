@@ -1,33 +1,7 @@
 """
 The recorder's instrument input: the model's ``measurement.topic``, logged and averaged.
 
-For a model whose instrument measures (its measurement type has a ``message_type``) the
-recorder (:mod:`rvcal_ros.nodes.recorder`) makes one :class:`InstrumentInput`. It
-
-- subscribes the model's ``measurement.topic`` (the type's live message, decoded by the
-  type itself: :meth:`rvcal_ros.measurement.Measurement.decode`) with the sensor-data
-  QoS (best effort: it matches reliable and best-effort publishers alike, as trackers'
-  drivers differ), raw, on the recorder's stream helper node: the callback only queues
-  the bytes with their receive times;
-- logs every message received, its bytes unchanged, on that topic in the session (what a
-  replay and the offline reader take as the instrument's stream), and keeps the last
-  ``ring_s`` of samples (stamp, receive time, unstamped flag, value in mm) in memory;
-- at a capture, judges the samples over the pose's still window
-  (:func:`rvcal_ros.poses.instrument.judge_instrument`: refused when missing, stale,
-  inconsistent stamps, a gap, too few samples, the frame changed: two ``frame_id`` in
-  the window, or another than the session's captures so far; not still over
-  ``measurement_still_mm``), and makes the capture's ``/rvcal/measurements`` message:
-  the same type as the input, ``header.stamp`` the pose's, ``frame_id`` the setup, the
-  mean in metres (a Range keeps the other fields of the newest sample averaged); the
-  capture event keeps the instrument's own ``frame_id``;
-- watches the graph for a publisher of another type on the topic (a Vector3 where a
-  PointStamped belongs): one line in the log when one appears, counted
-  (``measurement.wrong_type`` in the status), and captures are refused while one is
-  there (the recorder cannot read it and the instrument's stream may be another node's);
-  undecodable and non-finite messages are counted and refuse captures while fresh.
-
-ROS-aware but small: the samples kept and the window are ROS-free
-(:class:`rvcal_ros.poses.instrument.InstrumentSamples`, tested without DDS).
+More in docs/modules.md, ``rvcal_ros/nodes/instrument.py``.
 """
 from __future__ import annotations
 

@@ -1,17 +1,7 @@
 """
 ``rvcal replay SESSION``: republish a recorded session onto the ROS graph.
 
-Messages go out as their recorded CDR bytes (``Publisher.publish(bytes)``), under their
-recorded topic names, at their recorded log-time spacing divided by ``--rate``. Each
-topic is republished with the QoS its publishers offered when it was recorded (the
-channel's ``offered_qos_profiles``, :func:`~rvcal_ros.bag.qos.replay_profile`): a topic
-recorded transient_local (the recorder's poses and events, the calibrator's result,
-markers and calibrated URDF) is latched with its recorded depth, so a late RViz or
-Foxglove still gets it; the rest volatile, reliable unless recorded best effort. A topic
-recorded without QoS metadata (another tool's file) falls back to: the recorder's session
-topics latched, the rest reliable + volatile. The replaying node is ``/rvcal/replay``.
-SIGINT and SIGTERM stop it at once, even in a long gap of the log, and let subscribers
-acknowledge what was sent.
+More in docs/modules.md, ``rvcal_ros/nodes/replay.py``.
 """
 from __future__ import annotations
 

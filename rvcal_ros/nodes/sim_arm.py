@@ -1,45 +1,7 @@
 """
 Simulated arm: a stand-in robot for the demo and the tests.
 
-Node ``/rvcal/sim_arm`` (``Node('sim_arm', namespace='rvcal')``) plays a hand-guided
-session (ball-bar, or another instrument) of a true robot that differs from the model
-(``simulate_session``):
-minimum-jerk moves between closed-loop poses and still holds. It publishes
-
-- ``/joint_states`` (sensor_msgs/JointState, rad, absolute like a robot driver; remap with
-  ``-r /joint_states:=...``) at ``rate_hz`` on wall-clock time from a publishing thread
-  (sample k at t0 + k / rate_hz; a late thread skips samples rather than slowing the
-  motion), stamped by the node clock (``use_sim_time`` puts the stamps on /clock's time base);
-- ``holding`` (std_msgs/Bool, latched) whenever the holding state changes,
-  ``hold_index`` (std_msgs/Int32, latched; -1 while moving) and ``hold_setup``
-  (std_msgs/String, latched: the setup -- placement of the pivot -- of the current hold,
-  or of the next one while moving; '' for a single-placement model). A model with
-  ``setups`` is played setup after setup, ``n_poses`` holds each.
-
-``truth_out`` writes the true model YAML (what a calibration should find). With
-``loop`` the arm moves back to the first hold and starts over; otherwise the last hold
-is held forever. ``backlash_deg``, ``compliance``, ``bent_link_deg`` and ``bent_link``
-(NAME=VALUE) give the true arm errors the model does not have
-(:class:`rvcal_ros.simulate.Unmodelled`: gear backlash, compliance under gravity, a bent
-link), as ``rvcal simulate``'s flags of those names.
-
-An instrument that measures (a model's measurement type with a live message) is
-simulated too, on ``measurement_topic`` (default the model's ``measurement.topic``, else
-``instrument``) at ``measurement_rate_hz``, from the same publishing thread: its type's
-message, encoded by the type (a ``point`` instrument's geometry_msgs/PointStamped in the
-sensor frame of the truth, ``frame_id`` ``measurement_frame``; a ``distance`` one's
-sensor_msgs/Range from the station of the current setup; ...), each the truth's value at
-the true pose of that sample plus N(0, ``measurement_noise_mm``) per component (default
-the model's ``sigma_mm``); at a hold the value is the hold's measured one (the truth's
-plus the model's ``sigma_mm`` once per hold, as ``rvcal simulate`` writes it), so that a
-capture, which averages the samples of its window, carries the noise the model says.
-Samples are stamped by the node clock like the joint states. For the tests three of its
-parameters are settable at run time: ``measurement_publish`` (false: the instrument
-stops publishing), ``measurement_jitter_mm`` (> 0: every sample is off by a uniform draw
-of up to that much per component, a shaking target) and ``measurement_frame`` (the
-``frame_id`` it stamps: a tracker re-referenced mid-session). The instrument's QoS is
-reliable, volatile (the joint states'); a subscriber may be best effort.
-Every other parameter is read-only: the session is planned at start.
+More in docs/modules.md, ``rvcal_ros/nodes/sim_arm.py``.
 """
 from __future__ import annotations
 

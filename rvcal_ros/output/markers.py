@@ -1,23 +1,7 @@
 """
 The live picture of a calibration as plain data: what /rvcal/markers shows.
 
-:func:`markers` returns a list of dicts laid out as visualization_msgs/msg/Marker
-(``header.frame_id``, ``ns``, ``id``, ``type``, ``action``, ``pose``, ``scale``,
-``color``, ``points``, ``colors``, ``text``), in metres (REP 103) in the model's base
-frame, so that a node turns it into a MarkerArray field by field and a session log can
-store it as JSON. The instrument draws itself (its measurement type's ``markers``,
-:mod:`rvcal_ros.measurement`, with the primitives of :mod:`rvcal_ros.measurement.markers`);
-namespaces:
-
-* ``pivots``: a ball-bar's sphere per setup's pivot D (and a text label with the setup's
-  name); ``bar_sphere``: the sphere |E - D| = L of each setup, translucent;
-* ``stations``: a distance instrument's stations; ``ranges``: each pose's measured range
-  from its station;
-* ``measured``: a point instrument's measured points, and a line from each predicted one;
-* ``balls``: the captured ball centres (measured points) E, one SPHERE_LIST per setup,
-  each coloured by its residual (green at 0, yellow at ``residual_scale_mm``, red at
-  twice that and above; a point's residual is the norm of its three rows);
-* ``next``: the suggested next ball position, when there is one.
+More in docs/modules.md, ``rvcal_ros/output/markers.py``.
 """
 from __future__ import annotations
 

@@ -1,42 +1,7 @@
 """
 ur_description's calibration file from a calibrated UR-class URDF chain.
 
-Universal Robots' description package (ur_description, ROS 2 Jazzy) builds the arm from
-four YAML files; ``kinematics_params`` (``default_kinematics.yaml``, or the file the UR
-driver's calibration tool extracts from a controller) holds, per moving joint, the six
-numbers of its ``<origin>`` and a ``hash``::
-
-    kinematics:
-      shoulder:  {x, y, z, roll, pitch, yaw}     # shoulder_pan_joint, metres and radians
-      upper_arm: {...}                           # shoulder_lift_joint
-      forearm:   {...}                           # elbow_joint
-      wrist_1:   {...}
-      wrist_2:   {...}
-      wrist_3:   {...}
-      hash: calib_...
-
-``urdf/ur_macro.xacro`` puts them, unchanged, into the ``<origin xyz rpy>`` of the six
-revolute joints (axis z each) and hard-codes the fixed joints around them:
-``base_link-base_link_inertia`` (rpy 0 0 pi) before the shoulder, and after wrist_3
-``wrist_3-flange`` (rpy 0 -pi/2 -pi/2), ``flange-tool0`` (rpy pi/2 0 pi/2) and the
-branch ``wrist_3_link-ft_frame`` (rpy pi 0 0).
-
-So a calibration of that chain goes into the file like this (all exact, 4x4 algebra):
-
-* the encoder offsets are folded into the origins (origin . Rz(theta_offset)): the
-  description takes the driver's raw joint readings;
-* what the calibration changed before the shoulder (base_link-base_link_inertia, and any
-  mounting joints above base_link, such as world_joint, whose nominal values stay in the
-  user's own description) goes into the shoulder's origin;
-* what it changed after wrist_3 (flange, tool0 and a user's tool joints) goes into
-  wrist_3's origin when it is a turn about and a shift along wrist_3's axis (it then
-  commutes with the joint's motion); otherwise the ball centre is given in the tip frame
-  of the exported description, which then reproduces the ball centre exactly but not the
-  tip frame's orientation (by the angle the file's header states).
-
-The ``hash`` names the calibration; ur_robot_driver compares it with the controller's
-own calibration checksum and logs an error when they differ, which they then do on
-purpose (the file is not the controller's factory calibration). ``--hash`` keeps another.
+More in docs/modules.md, ``rvcal_ros/output/ur_kinematics.py``.
 """
 from __future__ import annotations
 

@@ -1,38 +1,7 @@
 """
 Verification on poses not used to calibrate: the calibrated model against fresh sessions.
 
-Nothing is re-estimated. For each session (and for all together) the result's calibrated
-model gives every pose's rows against what the instrument measured:
-
-* ``rms_mm``: the RMS over poses of the error's norm: a ``point`` instrument's distance
-  between the predicted and the measured point; a ``ballbar``'s or ``distance``'s
-  residual of the instrument (|E - D| - L, the length the bar or the reading disagrees
-  with the model by);
-* ``rms_axis_mm``: a ``point``'s RMS per axis (x, y, z of the sensor frame; null for the
-  others); ``max_mm``: the largest norm;
-* ``nominal_rms_mm``: the same RMS for the nominal robot (joints as drawn, only the
-  instrument's own parameters, the result's ``baseline``, fitted on the calibration's
-  poses): what calibration is judged against. Null for a result written without it;
-* ``predicted_rms_mm``: what the calibration predicts for these poses: the RMS of
-  :func:`rvcal_ros.estimation.accuracy.predicted_residuals` (the parameters' uncertainty
-  carried to the rows, the noise model with the calibration's scale, the unexplained
-  floor), evaluated at these poses from the result file's standard deviations,
-  correlation matrix and goodness of fit.
-
-Refused in one line: a result file without its model, a session of another robot (a
-model joint missing, or a session log whose recorded model has other joints) or
-instrument (another measurement type's values or recorded model, none of its own); a
-session recorded at another placement or sensor frame (its recorded model's pivot, bar,
-station, length0 or stated frame not the result's) unless the instrument is re-registered;
-poses the calibration was fitted to (a pose whose digest the result's
-``poses.digests`` lists, or every pose of a recording the result names), unless the
-caller allows them (``rvcal verify --allow-fitted``: counted as ``fitted_poses``).
-
-Re-registration (``rvcal verify --register``, :class:`Registered`): only the instrument's
-own parameters re-fitted on some poses of a session
-(:func:`rvcal_ros.estimation.register.register`), the others judged with that model and
-a prediction that carries the registration's uncertainty; ``registered: {poses, per,
-rms_mm}`` says how many poses registered (``poses`` of the figures: how many were judged).
+More in docs/modules.md, ``rvcal_ros/output/verify.py``.
 """
 from __future__ import annotations
 

@@ -3,35 +3,7 @@ Several placements: where to put the pivot (and which bar), and which poses at e
 
 Both are judged by the predicted distance accuracy over a workspace.
 
-A ball-bar sees one distance per pose, so one placement leaves errors of E tangential to
-its sphere unseen; other placements (pivots at other positions and heights) see them.
-The criterion is the one a user needs (see :mod:`rvcal_ros.estimation.accuracy`): the
-predicted 1-sigma error of the distance between the ball centres of two poses, RMS over
-the pairs of a workspace,
-
-    rms^2 = mean_ij a_ij^T C a_ij = trace(C M),   M = mean_ij a_ij a_ij^T
-
-with C the Cramér-Rao covariance of the design (the model's encoder noise) and a_ij the
-gradient of the pair's distance. M depends on the workspace only, so it is formed once;
-a design is then one small matrix inverse. The distance is gauge-free (what no distance
-can see, such as every pivot rotated with the joint-1 offset, leaves every distance as
-it is), so C may be any generalised inverse of the information: its pseudo-inverse is
-used, and a design whose null space reaches a distance (a_ij . n != 0) is worth inf.
-The bars are measured: held, as the calibration holds them.
-
-* :func:`search_setups`: N placements from a grid (pivot positions on a plate region and
-  heights, bar choice), greedily then by exchange, on the average information of each
-  placement's reachable sample (what K random poses there give); then K poses at each by
-  I-optimal exchange (minimising trace(C M) over the reachable samples).
-* :func:`advise_next`: for a session in progress, another pose here against K poses at
-  the best new placement.
-* :func:`with_setups`: a loadable model with the chosen setups and bars.
-
-The placement and station searches are a fixed ball-bar's. For another instrument
-(:mod:`rvcal_ros.measurement`) :func:`advise_next` says only what k more poses would
-give (I-optimal poses over the joint limits, each pose's rows as one block, the
-instrument's own accuracy quantity as the criterion); moving a distance instrument's
-station is not searched.
+More in docs/modules.md, ``rvcal_ros/planning/placements.py``.
 """
 from __future__ import annotations
 

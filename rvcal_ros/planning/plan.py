@@ -1,32 +1,7 @@
 """
 Fixture planning and pose guidance (paper section 5, eq. 13).
 
-* :func:`coverage` / :func:`sweep_objective`: how much of each joint's range a sample of
-  the closed-loop reachable set sweeps, and the paper's objective
-  ``T = (sum_i (dtheta_i / dtheta_nom_i)^(1/n))^n``.
-
-  **Sweep estimate.** dtheta_i is the span of the sample (max - min) *minus every gap
-  between consecutive sorted sample values wider than* ``gap_fraction`` (10 %) of the
-  joint's range. Every sample is a reachable pose, so the extremes are true reachable
-  angles (no outlier trimming needed); subtracting wide gaps keeps a reachable set that
-  falls into two separate intervals from being counted as one. Finite samples slightly
-  under-estimate the span; every candidate of a search uses samples of the same size, so
-  the bias is common to all of them.
-* :func:`search_placements`: bar length x pivot position grid, ranked by T (ties, to
-  1e-3, broken by predicted max std). One large uniform joint-space sample and its
-  forward kinematics are computed once and shared by every candidate: a candidate's
-  reachable sample is the set of shared samples nearest to its sphere |E - D| = L that
-  pass the cup limits (no per-candidate kinematics for coverage); only the ``n_poses``
-  used for the predicted std are projected exactly onto the loop.
-* :func:`d_optimal`, :func:`next_targets`, :func:`uncovered_ranges`,
-  :func:`optimal_pose_set`: D-optimal pose choice (greedy, then Fedorov exchange) on the
-  weighted, column-scaled information matrix of the identifiable free parameters. A
-  pose brings its measurement's rows together (a point instrument: three, whitened by
-  the pose's covariance), so poses are chosen as blocks: the gain of a pose is
-  det(I + A_i M^-1 A_i^T).
-
-The placement search is a fixed ball-bar's (its bar and pivot); the pose choice serves
-every instrument (:mod:`rvcal_ros.measurement`).
+More in docs/modules.md, ``rvcal_ros/planning/plan.py``.
 """
 from __future__ import annotations
 

@@ -1,18 +1,7 @@
 """
 A verify placement for a single ball-bar placement: poses that see what it cannot.
 
-One placement's bar measures each pose along its own length only, so the calibrated
-ball centre's error across the bar (tangential to the sphere about the pivot) is seen by
-no row: :func:`rvcal_ros.estimation.accuracy.blind_spots` names the directions (base
-frame) where that error mostly lies. A verify placement sees them when its bars point
-along them: of the candidate pivots (the default grid about the calibration's pivot, or
-the caller's), with the calibration's bar, the one whose reachable poses' bar directions
-u carry the most of those directions (the mean of sum_d (u . d)^2), and its k poses that
-carry the most, spread (no two closer than a tenth of the sample's joint spread).
-
-``rvcal plan --verify RESULT.yaml`` writes them; their captures (recorder role
-``verify`` at that placement) are evidence the verdict takes only re-registered to the
-new pivot (the calibration's pivot is not that placement's).
+More in docs/modules.md, ``rvcal_ros/planning/verify.py``.
 """
 from __future__ import annotations
 

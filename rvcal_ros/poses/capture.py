@@ -1,25 +1,7 @@
 """
 The live capture, ROS-free: the JointState intake, its ring, the pose list, the replies.
 
-What the recorder node (:mod:`rvcal_ros.nodes.recorder`) wires to ROS, tested without
-DDS:
-
-- :class:`Ring`: a fixed-size ring of samples (stamp, receive time, unstamped flag,
-  model joint positions); memory does not grow with session length;
-- :class:`JointIntake`: the JointState bytes queued by the stream callback, taken in
-  batches: each message's name block matched with the layouts already seen
-  (:func:`rvcal_ros.bag.joint_states.match_layout`, the one layout decoder), its
-  positions read at their known offset into the ring, its record handed to the log;
-  malformed kinds counted (:mod:`rvcal_ros.joint_check`), and the arm data judged for a
-  capture (:meth:`JointIntake.window`: no data, malformed, stale, then the still window
-  of :mod:`rvcal_ros.poses.window`);
-- :class:`CaptureBook`: the session's captured poses, their setups, the repeats (the
-  same hold captured twice), the instrument frame of the session;
-- :func:`rivals_text`: what else on the graph answers the captures or publishes the
-  recorder's topics (another recorder), from the graph's answers;
-- :func:`capture_reply`, :func:`measurement_fields`: a capture's reply and event fields;
-- :class:`LiveSession`: what capture, discard_last and reset do to the session log and
-  the pose list (the log itself is :class:`rvcal_ros.bag.session_log.SessionLog`).
+More in docs/modules.md, ``rvcal_ros/poses/capture.py``.
 """
 from __future__ import annotations
 

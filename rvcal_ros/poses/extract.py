@@ -1,24 +1,7 @@
 """
 Poses from the still stretches of a joint-angle stream.
 
-A sample is still when, over the window of ``window_s`` ending at it, every joint
-stayed within ``tolerance_deg`` peak to peak (``tolerance_mm`` for a prismatic joint,
-whose q is in metres). A stretch is a run of samples vouched for by
-still windows that overlap one another: two neighbouring samples belong to one stretch
-only when a still window holds both, so two holds whose motion between them was lost
-(a dropout of a best-effort topic, a stalled recorder) do not join. A gap in the stream
-(no sample for more than ``max_gap_s``) ends a stretch, no stillness window reaches across
-it, and the gaps are reported. A stretch lasting at least ``min_hold_s`` is a hold;
-``trim_s`` is cut from both ends (the hand is settling or starting to move) and the rest
-is averaged into one pose, which must be still over its whole span as well (every joint
-within the tolerance peak to peak over all of it). When it is not (a slow creep that every
-window passes, or a long hold whose encoder noise reaches past the tolerance once), its
-longest part that is, found on segments of ``SEGMENT`` samples, is the pose
-(``shortened``) if it lasts as long as a hold's averaged part must; else the stretch is
-not a pose and is counted in ``moving``.
-
-The recorder node applies the same window test (:func:`window_motion`) when a capture is
-asked for, so a live capture and an offline extraction agree on what 'still' means.
+More in docs/modules.md, ``rvcal_ros/poses/extract.py``.
 """
 from __future__ import annotations
 

@@ -1,44 +1,7 @@
 """
 An instrument's still window and the pairing of captured poses with their measurements.
 
-An instrument publishes its measurement type's live message (``kind.message_type``:
-sensor_msgs/msg/Range, geometry_msgs/msg/PointStamped, ...) on the model's
-``measurement.topic``. At a capture the recorder averages the instrument's
-samples over the same still window as the joints (:mod:`rvcal_ros.poses.window`): the
-samples whose header stamps fall in ``[stamp - window, stamp]``, ``stamp`` the newest
-joint sample's (the pose's ``header.stamp``), so both are timed on the stamps' one
-time base. The same stamp rules hold as for the joints: samples in arrival order with
-their stamp, receive time and whether they carried no stamp (zero: the receive time
-stands in); a step back, a clock step ahead of the receive time, stamped and unstamped
-messages mixed are *inconsistent* (:func:`rvcal_ros.poses.window.inconsistent_steps`),
-and a window is judged only over the run after the newest inconsistency.
-
-The capture is refused (:class:`InstrumentRefusal`, one line naming which) when
-
-- *missing*: no message received on the topic yet;
-- *stale*: the newest one arrived more than ``stale_s`` ago (receive time);
-- *inconsistent stamps*: the run after the newest inconsistency does not reach back
-  over the whole window (the stamps go back, jump, or mix stamped and unstamped);
-- *not covered*: the run's samples leave a gap of more than ``GAP_FRACTION`` of the
-  window inside it, or between its last sample and the pose's stamp (the instrument
-  stopped, or lags the joints);
-- *too few samples*: fewer than ``MIN_SAMPLES`` in the window;
-- *frame changed*: the samples in the window carry two ``header.frame_id`` (the
-  instrument re-referenced during it: waiting may help), or one other than the frame of
-  the session's captures so far (``expect_frame``: the instrument re-referenced, or
-  another instrument on the topic; its values are in another frame and cannot be fitted
-  with the others: start a new session);
-- *not still*: the samples move more than ``measurement_still_mm``, by either test:
-  the RMS distance of the samples from their mean (jitter, a target that shakes), or
-  the distance between the means of the window's first and second halves (a drift, a
-  step: white noise averages out of it, the test the offline reader applies to the
-  still stretches of a session, :func:`rvcal_ros.poses.measured.average_over`).
-
-Values are in mm here (the model's units); the ROS boundary (the recorder) converts
-metres. ROS-free and tested without rclpy. :func:`pair_by_stamp` is the calibrator's
-side: each pose with the one measurement carrying its stamp. :class:`InstrumentSamples`
-is the recorder's: the last samples of the live stream and its malformed messages, judged
-over a capture's window.
+More in docs/modules.md, ``rvcal_ros/poses/instrument.py``.
 """
 from __future__ import annotations
 

@@ -3,23 +3,7 @@ The measured values of a recorded session's poses, for an instrument that measur
 
 A ``distance`` or ``point`` model needs, per pose, what the instrument read there.
 
-* Captured poses (``/rvcal/poses``): their measurements are on ``/rvcal/measurements``,
-  paired by stamp (a measurement's ``header.stamp`` is its pose's). A capture without its
-  measurement, or with two for one stamp, is skipped with a reason (its pose-list index
-  kept), as other unusable captures are. A captured session without that topic at all is
-  refused: its captures cannot be used.
-* Extracted poses (still stretches of the joint states): the instrument's stream
-  (``measurement.topic``) averaged over the same span as the joints. A stretch where the
-  instrument has no message, or where it moved (the means of the span's first and second
-  halves more than ``still_mm`` apart: white noise averages out of that test, a drift or
-  a step does not), is not a pose: counted with its reason.
-
-Refused in one line: measurements in more than one instrument ``frame_id`` (the frame is
-kept with each measurement: a captured pose's is its capture event's, or, for older
-logs, the stream's at its stamp; an extracted pose's that of the stream's samples it
-averages): two frames interleaved on one topic (two instruments) or a change part-way
-(the instrument re-referenced), named with their counts; values in different frames
-cannot be fitted together.
+More in docs/modules.md, ``rvcal_ros/poses/measured.py``.
 """
 from __future__ import annotations
 

@@ -7,18 +7,7 @@ topic (``/joint_states`` or the one named), streaming: memory does not grow with
 session's length. Joints are mapped by name; joints the model does not name are
 ignored; a model joint missing from the session is an error.
 
-Captured poses that cannot be used (NaN, arrays of different lengths, a model joint
-missing) are skipped and listed with their pose-list index; the others keep theirs.
-Damaged chunks are skipped and named; see :mod:`rvcal_ros.bag.captured` for when they
-refuse a captured session. A session file without its footer (the recorder was killed,
-or the file was cut) is read up to its last complete record and says so: its pose list
-may be shorter than what the recorder captured. Extraction names the gaps it found in
-the stream, and when it finds no pose says how still the stream was and what would take
-its holds (:class:`~rvcal_ros.poses.extract.StillnessProbe`).
-
-A distance or point instrument's values are attached by :mod:`.measured` (captured poses
-carry their header ``stamps``, extracted ones the ``spans`` they were averaged over); a
-pose table's by :mod:`.table` (``source`` ``'table'``).
+More in docs/modules.md, ``rvcal_ros/poses/session.py``.
 """
 from __future__ import annotations
 

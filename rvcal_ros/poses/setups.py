@@ -1,21 +1,7 @@
 """
 Several sessions, several placements: which setup each captured pose belongs to.
 
-A recorder records the setup of every capture (in the capture event's ``"setup"`` and in
-the pose message's ``header.frame_id``; '' for a single-placement model). A calibration
-of several sessions (``rvcal calibrate S1 S2 ... --setups A,B,...``) takes one setup
-name per session from the command line, or the setups each session recorded; the poses
-are then put in the model's setup order (stable within a setup), so that the order the
-sessions are given in does not change the result.
-
-Refusals (one line each): a setup name a capture used that the model lacks, a session
-whose recorded setup disagrees with ``--setups``, a count of ``--setups`` names other
-than the count of sessions, a multi-setup session without any recorded setup and no
-``--setups``, a model setup without poses or with too few to tell anything about the
-robot (unless asked to calibrate the rest: it is then left out, its poses listed as
-skipped), the same session given twice (the same file by two paths, or two copies of one
-recording: the same recorder session id, or the same poses), which would count every one
-of its poses twice.
+More in docs/modules.md, ``rvcal_ros/poses/setups.py``.
 """
 from __future__ import annotations
 

@@ -1,27 +1,7 @@
 """
 Pose tables: a session as a CSV file, one row per pose.
 
-A header row, then one row per pose. Columns named by the model's joints hold the joint
-values in JointState units (rad; m for a prismatic joint); a ``point`` instrument's
-measured point is ``x, y, z`` (m, in the sensor's frame), a ``distance`` instrument's
-reading ``distance`` (m); ``setup`` (optional) names each pose's setup, ``role``
-(optional: ``calibrate``, or ``verify`` for a capture the recorder made with role verify,
-kept out of the fit as in the session; empty: calibrate). Other columns are ignored (and
-named once). ``columns`` maps the table's own names: ``{'x': 'x1'}`` reads
-the model's ``x`` from the table's ``x1`` (the command line's ``--columns x=x1``).
-
-Joint values somewhat outside the model's limits are used and counted (real encoders pass
-the URDF's limits: a few TIAGo torso heights exceed 0.35 m); beyond
-:data:`LIMIT_SLACK` of a joint's range (a unit mix-up such as degrees in a radian column)
-the table is refused, naming the line and the column. Refused too, in one line: no
-header, a header naming a column twice, one column mapped to two names (``--columns
-y=x``: the table's ``x`` read as both x and y), a model joint or a measurement column
-missing (named), a role other than calibrate, verify or register (the first captures
-of a new station, kept out of the fit too) (line and cell), a row with
-another number of cells than the header, a cell that is not a finite number (line and
-column), no pose.
-
-Measured values are converted to the model's units (mm) here, at the boundary.
+More in docs/modules.md, ``rvcal_ros/poses/table.py``.
 """
 from __future__ import annotations
 

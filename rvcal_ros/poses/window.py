@@ -1,36 +1,7 @@
 """
 The recorder's still window: which samples a live capture is judged and averaged over.
 
-The window is timed by the JointStates' own header stamps (immune to delivery jitter:
-a loaded machine may take a burst of messages late), so the stamps must be fit to time
-it. Samples are kept in arrival order with their stamp, their receive time and whether
-the message carried no stamp at all (zero: its receive time stands in). Between two
-consecutive samples the stamps are *inconsistent* when
-
-- the later one is stamped before the earlier one (the stamps went back: a restarted
-  driver or clock, two publishers with different clocks, a clock that runs backwards);
-- the later one is stamped ahead of its receive time by more than any message before
-  it (since the last step back), plus ``JUMP_SLACK_NS``: a clock step. The lag (receive
-  time minus stamp) is compared with its floor, the least lag seen before, not with the
-  lag of the message just before: a machine that stalls between stamping a message and
-  receiving it (a loaded test runner, a paused process) delivers that one late and the
-  next on time, so the lag falls by the stall from one message to the next, but never
-  below the floor; a clock step moves the floor itself. The stall is a gap in the
-  stamps, judged as a gap;
-- one carried a stamp and the other none (two publishers, one not stamping).
-
-A window is judged only over the samples after the newest inconsistency (the *run*). It
-must lie inside the run over its whole length: the run must reach back ``window`` from
-its newest stamp, no two consecutive samples from just before the window's start to its
-end may be further apart than ``GAP_FRACTION`` of the window (lost messages, a stalled
-driver: nothing vouches for the arm over a gap), and it must hold ``MIN_SAMPLES``
-samples. Otherwise the capture is refused and the reply says which of these it was;
-when the stamps are inconsistent it says how (run backwards, jump back and forth, went
-back once, jumped ahead, zero and non-zero mixed). It is never judged by receive time
-instead: a pose carries its stamp (``header.stamp`` of ``/rvcal/poses``, ``stamp_ns`` of
-its event), and a stamp from an inconsistent stream would say nothing true.
-
-ROS-free; the recorder node calls :func:`judge_window` at every capture.
+More in docs/modules.md, ``rvcal_ros/poses/window.py``.
 """
 from __future__ import annotations
 
