@@ -98,11 +98,8 @@ def read_captured_poses(path, joints=None) -> CapturedPoses | None:
             poses.append(pose)
             book.add_pose(pose)            # never None: an unusable pose keeps its slot
             continue
-        try:
-            event = json.loads(decode_string(data))
-        except (CdrError, ValueError):
-            continue
-        if isinstance(event, dict):
+        event = decode_event(data)
+        if event is not None:
             book.add_event(event)
             event_logs.append(log)
     joints = list(joints or [])
@@ -268,11 +265,24 @@ def recorded_session(path) -> str | None:
     session = open_session(path)
     if EVENTS_TOPIC not in topic_types(session):
         return None
-    for _, _, _, _, data in iter_messages(session, [EVENTS_TOPIC]):
-        try:
-            event = json.loads(decode_string(data))
-        except (CdrError, ValueError):
-            continue
-        if isinstance(event, dict) and isinstance(event.get('session'), str):
+    for event in session_events(session):
+        if isinstance(event.get('session'), str):
             return event['session']
     return None
+
+
+def decode_event(data) -> dict | None:
+    """Return an /rvcal/events message's JSON object, or None when it holds none."""
+    try:
+        event = json.loads(decode_string(data))
+    except (CdrError, ValueError):
+        return None
+    return event if isinstance(event, dict) else None
+
+
+def session_events(session):
+    """Yield the JSON objects of a session's /rvcal/events messages, in order."""
+    for *_, data in iter_messages(session, [EVENTS_TOPIC]):
+        event = decode_event(data)
+        if event is not None:
+            yield event

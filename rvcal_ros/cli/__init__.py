@@ -513,23 +513,14 @@ def info_lines(info: dict) -> list[str]:
 
 def _recorder_lines(session) -> list[str]:
     """Return the recorder session a log holds and how it ended (reset, or not said)."""
-    import json
-    from ..bag.sessions import iter_messages, topic_types
-    from ..bag.cdr import decode_string
-    from ..errors import CdrError
+    from ..bag.captured import session_events
+    from ..bag.sessions import topic_types
     from ..bag.common import EVENTS_TOPIC
     from ..errors import SessionError
     try:
         if EVENTS_TOPIC not in topic_types(session):
             return []
-        events = []
-        for *_, data in iter_messages(session, [EVENTS_TOPIC]):
-            try:
-                e = json.loads(decode_string(data))
-            except (CdrError, ValueError):
-                continue
-            if isinstance(e, dict):
-                events.append(e)
+        events = list(session_events(session))
     except SessionError:
         return []                   # the lines above and the pose reader say what is wrong
     names = list(dict.fromkeys(e['session'] for e in events

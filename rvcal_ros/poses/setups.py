@@ -5,7 +5,6 @@ More in docs/modules.md, ``rvcal_ros/poses/setups.py``.
 """
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass, field
 
@@ -23,21 +22,13 @@ def recorded_setups(session, poses) -> list[str] | None:
     a session_start that names a setup). ``session``: an OpenedSession; ``poses``: its
     :class:`~rvcal_ros.poses.session.SessionPoses` (captured ones carry their setups).
     """
-    from ..bag import EVENTS_TOPIC, iter_messages
-    from ..bag.cdr import decode_string
-    from ..errors import CdrError
+    from ..bag.captured import session_events
     n_poses = len(poses.q)
     if poses.source == 'captured':
         names = list(poses.setups or [])
         return names if len(names) == n_poses and any(names) else None
-    starts = []
-    for topic, _, _, _, data in iter_messages(session, [EVENTS_TOPIC]):
-        try:
-            event = json.loads(decode_string(data))
-        except (CdrError, ValueError):
-            continue
-        if isinstance(event, dict) and event.get('event') == 'session_start':
-            starts.append(str(event.get('setup') or ''))
+    starts = [str(event.get('setup') or '') for event in session_events(session)
+              if event.get('event') == 'session_start']
     if starts and len(set(starts)) == 1 and starts[0]:
         return [starts[0]] * n_poses
     return None
