@@ -34,36 +34,31 @@ def _rcl_error() -> type:
 
 RCLError = _rcl_error()
 
+
+def _qos(depth: int, reliability=ReliabilityPolicy.RELIABLE,
+         durability=DurabilityPolicy.VOLATILE) -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=reliability, durability=durability)
+
+
 # Captures, events and results: reliable + transient_local, deep enough for a session,
 # so a node started late still gets every pose and the last result.
 LATCHED_DEPTH = 10000
-QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LATCHED_DEPTH,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-QOS_RESULT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+QOS_LATCHED = _qos(LATCHED_DEPTH, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+QOS_RESULT = _qos(1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Joint states: the sensor stream. Reliable (as robot_state_publisher and most drivers
 # publish), volatile, a deep queue so that a 1 kHz stream is not dropped by a busy node.
-QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
+QOS_STREAM = _qos(1000)
 # ... subscribed reliable, and best effort (as robot_state_publisher takes them,
 # SensorDataQoS) once a publisher offers only best effort, which a reliable subscription
 # never matches; a driver publishing sensor-data QoS is common (MatchedSubscription).
 # Not best effort always: under load a best-effort reader drops a reliable driver's
 # samples (11 of 192 in a test on a loaded machine); the same deep queue
-QOS_STREAM_IN = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                           reliability=ReliabilityPolicy.BEST_EFFORT,
-                           durability=DurabilityPolicy.VOLATILE)
+QOS_STREAM_IN = _qos(1000, reliability=ReliabilityPolicy.BEST_EFFORT)
 # Services that take bursts: the default request queue (depth 10) drops the requests of a
 # burst beyond ten while the node works on one (captures waiting, a calibration running)
-QOS_SERVICE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
-QOS_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
+QOS_SERVICE = _qos(1000)
+QOS_STATUS = _qos(10)
 # /diagnostics as diagnostic_updater publishes it (reliable, volatile): what the
 # diagnostic aggregator and rqt_robot_monitor subscribe to.
 QOS_DIAGNOSTICS = QOS_STATUS
