@@ -240,7 +240,7 @@ class Verifier:
         if self.geometry is not None:
             g = self.geometry.figures(name, q, setup, values)
             out['geometry_only'] = {k: g[k] for k in ('rms_mm', 'max_mm', 'predicted_rms_mm')}
-        if fitted:                  # INTERFACES.md: marked fitted, counted
+        if fitted:                  # docs/measurements.md: marked fitted, counted
             out['fitted'] = True
             out['fitted_poses'] = int(fitted)
         return {'name': str(name), **out}
