@@ -1,10 +1,15 @@
 """Measures of a plan the tests judge the planner by (the planner needs none of them)."""
+from pathlib import Path
+
 import numpy as np
 
 from rvcal_ros.estimation.residual import Weights, project_to_loop, rows
 from rvcal_ros.measurement import measurement_of
 from rvcal_ros.model.kinematics import forward
+from rvcal_ros.planning.plan import (coverage, d_optimal, objective_from_fractions,
+                                     prepare_candidates)
 from rvcal_ros.planning.reachable import Loop, feasible
+from rvcal_ros.yamlfile import load_yaml
 
 
 def log_det(model, q, names, scale) -> float:
@@ -40,3 +45,26 @@ def reachable_fraction(model, rng, n: int = 2000, setup: int = 0, vector=None) -
     q = rng.uniform(lim[:, 0], lim[:, 1], size=(n, model.n_joints))
     q = project_to_loop(model, q, vector, iters=12, setup=np.full(n, setup))
     return float(np.mean(feasible(model, q, vector, setup=setup)))
+
+
+def read_pose_set(path, model) -> np.ndarray:
+    """Read a pose set ``rvcal plan`` wrote (a YAML list of {joint: deg}) back to q (rad)."""
+    rows_ = load_yaml(Path(path).read_text())
+    return model.q_from_file([[float(r[j]) for j in model.joint_names] for r in rows_])
+
+
+def read_setup_poses(path, model) -> dict:
+    """Read ``rvcal plan --poses-out`` back: {setup name: (K, J) rad}."""
+    return {str(k): model.q_from_file([[float(r[j]) for j in model.joint_names] for r in v])
+            for k, v in load_yaml(Path(path).read_text()).items()}
+
+
+def sweep_objective(model, q, n: float = 2) -> float:
+    """Eq. 13 for a (large) reachable sample q (rad) of one placement."""
+    return objective_from_fractions(coverage(model, q).fraction, n)
+
+
+def optimal_pose_set(model, n: int, rng, n_candidates: int = 5000) -> np.ndarray:
+    """(n, J) D-optimal closed-loop poses (rad) chosen from n_candidates reachable ones."""
+    cand = prepare_candidates(model, n=max(n_candidates, n), rng=rng)
+    return project_to_loop(model, cand.q[d_optimal(model, cand, n)], iters=10, tol=1e-12)

@@ -12,12 +12,12 @@ import pytest
 from rvcal_ros.cli import main as cli_main
 from rvcal_ros.estimation.residual import residual
 from rvcal_ros.model import Cup, ModelError, load_model, model_from_dict
-from rvcal_ros.planning import plan, posefiles
+from rvcal_ros.planning import plan
 from rvcal_ros.planning.reachable import (cup_tilt_components, cup_usage, feasible,
                                           sample_reachable)
 from rvcal_ros.simulate import simulate_session
 
-from plan_helpers import cup_usages, reachable_fraction
+from plan_helpers import cup_usages, optimal_pose_set, reachable_fraction, read_setup_poses
 
 # starts node processes: one worker, one at a time (docs/testing.md)
 pytestmark = pytest.mark.live
@@ -179,7 +179,7 @@ def test_simulate_never_leaves_a_cup(cups):
 
 def test_plan_never_proposes_a_pose_outside_a_cup(cups, tmp_path):
     rng = np.random.default_rng(8)
-    q = plan.optimal_pose_set(cups, 12, rng, n_candidates=600)
+    q = optimal_pose_set(cups, 12, rng, n_candidates=600)
     assert feasible(cups, q, tol_mm=1e-5).all()
     cand = plan.prepare_candidates(cups, n=500, rng=rng)
     nxt = plan.next_targets(cups, q[:6], 4, candidates=cand)
@@ -189,7 +189,7 @@ def test_plan_never_proposes_a_pose_outside_a_cup(cups, tmp_path):
                      '--pivot-region', '150:350:3,0,-200:-100:2', '--out', str(out),
                      '--poses-out', str(poses)]) == 0
     planned = load_model(out)
-    for name, qs in posefiles.read_setup_poses(poses, planned).items():
+    for name, qs in read_setup_poses(poses, planned).items():
         k = planned.setup_index(name)
         assert len(qs) == 8 and feasible(planned, qs, tol_mm=1e-5, setup=k).all()
 

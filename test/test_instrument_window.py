@@ -182,8 +182,6 @@ def test_pairing_by_stamp():
     assert p.duplicate == [2] and p.waiting == [3] and p.missing == [] and p.orphans == [4]
     p = pair_by_stamp(poses, got, meas, now=12.0, wait_s=2.0)
     assert p.missing == [3] and p.waiting == []
-    assert p.refusals() == {2: 'two or more measurements with its stamp',
-                            3: 'no measurement with its stamp'}
     # a late measurement pairs when it comes
     p = pair_by_stamp(poses, got, meas + [400], now=12.0, wait_s=2.0)
     assert (3, 5) in p.pairs and not p.missing

@@ -13,7 +13,7 @@ from rvcal_ros.model import ModelError, load_model
 from rvcal_ros.planning.reachable import sample_reachable
 from rvcal_ros.estimation.residual import residual
 
-from plan_helpers import log_det
+from plan_helpers import log_det, optimal_pose_set, read_pose_set, sweep_objective
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / 'config' / 'rv3aj_paper.yaml'
@@ -65,8 +65,8 @@ def test_coverage_extremes_and_gaps(paper):
     assert cov.fraction[1] == pytest.approx(0.5)
     assert cov.fraction[0] == 0.0
     full = sample_reachable(paper, 3000, np.random.default_rng(0))
-    t_full = plan.sweep_objective(paper, full)
-    assert t_full > plan.sweep_objective(paper, full[:30])
+    t_full = sweep_objective(paper, full)
+    assert t_full > sweep_objective(paper, full[:30])
     assert t_full <= paper.n_joints ** 2 + 1e-9
 
 
@@ -118,13 +118,13 @@ def test_uncovered_ranges(paper, paper_cands):
 
 
 def test_optimal_pose_set_closes_loop(paper, tmp_path):
-    q = plan.optimal_pose_set(paper, 20, np.random.default_rng(3), n_candidates=2000)
+    q = optimal_pose_set(paper, 20, np.random.default_rng(3), n_candidates=2000)
     assert q.shape == (20, paper.n_joints)
     assert np.max(np.abs(residual(paper, q, jacobians=False).r)) < 1e-6
     lim = paper.limits_deg * DEG
     assert np.all((q >= lim[:, 0]) & (q <= lim[:, 1]))
     posefiles.write_pose_set(tmp_path / 'p.yaml', paper, q)
-    back = posefiles.read_pose_set(tmp_path / 'p.yaml', paper)
+    back = read_pose_set(tmp_path / 'p.yaml', paper)
     assert np.max(np.abs(residual(paper, back, jacobians=False).r)) < 1e-6
 
 
@@ -190,7 +190,7 @@ def test_plan_cli_poses(path, tmp_path):
     assert cli_main(['plan', '--model', str(path), '--poses', '16', '--candidates', '1500',
                      '--out', str(out)]) == 0
     m = load_model(path)
-    q = posefiles.read_pose_set(out, m)
+    q = read_pose_set(out, m)
     assert q.shape == (16, m.n_joints)
     assert np.max(np.abs(residual(m, q, jacobians=False).r)) < 1e-6
 
@@ -213,7 +213,7 @@ def test_plan_poses_refuses_too_few_poses_to_leave_a_residual(tmp_path, capsys):
     assert 'at least 11' in err and 'inf' not in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
     assert cli_main(['plan', '--model', str(PAPER), '--poses', '11', '--out', str(out)]) == 0
-    assert posefiles.read_pose_set(out, m).shape == (11, m.n_joints)
+    assert read_pose_set(out, m).shape == (11, m.n_joints)
 
 
 def test_plan_setups_refuses_too_few_poses_per_setup(tmp_path, capsys):

@@ -17,6 +17,7 @@ from rvcal_ros.planning import plan, posefiles
 from rvcal_ros.poses.extract import StillExtractor, StillnessProbe, StillParams, extract_poses
 from rvcal_ros.poses.window import WindowRefusal, judge_window
 
+from plan_helpers import read_pose_set, read_setup_poses
 from test_urdf_kinematics import urdf_model
 
 SLIDE = 2            # the prismatic joint's column
@@ -76,11 +77,11 @@ def test_pose_files_carry_mm_for_a_prismatic_joint(toy, tmp_path):
     rows = yaml.safe_load(path.read_text())
     assert [r['slide'] for r in rows] == pytest.approx([0.0, 100.0, 200.0])
     assert rows[0]['base_yaw'] == pytest.approx(10.0)
-    assert posefiles.read_pose_set(path, toy) == pytest.approx(q)
+    assert read_pose_set(path, toy) == pytest.approx(q)
     posefiles.write_setup_poses(tmp_path / 'setups.yaml', toy, {'A': q})
     assert yaml.safe_load((tmp_path / 'setups.yaml').read_text())['A'][2]['slide'] == \
         pytest.approx(200.0)
-    assert posefiles.read_setup_poses(tmp_path / 'setups.yaml', toy)['A'] == pytest.approx(q)
+    assert read_setup_poses(tmp_path / 'setups.yaml', toy)['A'] == pytest.approx(q)
 
 
 def test_a_workspace_is_checked_against_the_limits_in_mm(toy, tmp_path):

@@ -127,7 +127,7 @@ def test_the_cli_and_node_calibrate_paths_are_short():
 def test_plan_verify_proposes_a_placement_that_sees_across_the_bar(tmp_path, capsys):
     from rvcal_ros.cli import main as cli_main
     from rvcal_ros.planning.verify import seen_share
-    from rvcal_ros.planning.posefiles import read_pose_set
+    from plan_helpers import read_pose_set
     from rvcal_ros.output.result import result_models
     import yaml
     s, r, v = tmp_path / 's', tmp_path / 'r.yaml', tmp_path / 'v.yaml'

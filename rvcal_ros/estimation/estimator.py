@@ -59,12 +59,6 @@ class Estimator:
         """Return the whitened data Jacobian with the prior rows below it."""
         return np.vstack([J, self.prior_jacobian()]) if self.has_priors else J
 
-    def restricted(self, names: list[str]) -> 'Estimator':
-        """Return this estimator over a subset of its names."""
-        idx = [self.names.index(n) for n in names]
-        return replace(self, names=list(names), prior_sigma=self.prior_sigma[idx],
-                       centre=self.centre[idx])
-
     def with_noise(self, scale: float, floor_mm: float) -> 'Estimator':
         return replace(self, scale=float(scale), floor_mm=float(floor_mm))
 

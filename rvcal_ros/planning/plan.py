@@ -78,11 +78,6 @@ def objective_from_fractions(fractions: Sequence[float], n: float = 2) -> float:
     return float(np.sum(f ** (1.0 / n)) ** n)
 
 
-def sweep_objective(model: Model, q: np.ndarray, n: float = 2) -> float:
-    """Eq. 13 for a (large) reachable sample q (rad) of one placement."""
-    return objective_from_fractions(coverage(model, q).fraction, n)
-
-
 # ----- placement search ---------------------------------------------------------------------
 @dataclass
 class Placement:
@@ -487,13 +482,3 @@ def uncovered_ranges(model: Model, captured_q: np.ndarray, reachable_q: np.ndarr
                 b += 1
         out.append(intervals)
     return out
-
-
-def optimal_pose_set(model: Model, n: int, rng: np.random.Generator | None = None,
-                     n_candidates: int = 5000) -> np.ndarray:
-    """(n, J) D-optimal closed-loop poses (rad) chosen from n_candidates reachable ones."""
-    rng = np.random.default_rng() if rng is None else rng
-    cand = prepare_candidates(model, n=max(n_candidates, n), rng=rng)
-    q = cand.q[d_optimal(model, cand, n)]
-    q = project_to_loop(model, q, iters=10, tol=1e-12)
-    return q

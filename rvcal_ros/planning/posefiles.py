@@ -14,7 +14,7 @@ import numpy as np
 
 from ..model import Model
 from ..errors import ModelError
-from ..yamlfile import dump_yaml, load_yaml
+from ..yamlfile import dump_yaml
 
 
 def pose_set_to_yaml(model: Model, q: np.ndarray) -> str:
@@ -28,32 +28,12 @@ def write_pose_set(path: str | Path, model: Model, q: np.ndarray) -> None:
     Path(path).write_text(pose_set_to_yaml(model, q))
 
 
-def read_pose_set(path: str | Path, model: Model) -> np.ndarray:
-    """Read a pose set written by :func:`write_pose_set` back to (N, J) q units (rad; m)."""
-    data = load_yaml(Path(path).read_text())
-    if not isinstance(data, list) or not all(isinstance(r, dict) for r in data):
-        raise ModelError(f'{path}: a pose set must be a YAML list of joint: degrees maps '
-                         f'(mm for a prismatic joint)')
-    try:
-        return model.q_from_file([[float(r[j]) for j in model.joint_names] for r in data])
-    except KeyError as e:
-        raise ModelError(f'{path}: a pose lacks joint {e.args[0]!r}') from None
-
-
 def write_setup_poses(path: str | Path, model: Model, poses: dict) -> None:
     """Write {setup name: [{joint: deg (mm: prismatic)}, ...]} for a plan of several setups."""
     data = {name: [{jn: float(x) for jn, x in zip(model.joint_names, qi)}
                    for qi in model.q_file(np.atleast_2d(q))] for name, q in poses.items()}
     Path(path).write_text(dump_yaml(data, sort_keys=False, default_flow_style=None,
                                     width=200))
-
-
-def read_setup_poses(path: str | Path, model: Model) -> dict[str, np.ndarray]:
-    """Read :func:`write_setup_poses` back: {setup name: (K, J) rad}."""
-    data = load_yaml(Path(path).read_text())
-    if not isinstance(data, dict):
-        raise ModelError(f'{path}: expected a mapping setup name -> list of poses')
-    return {str(k): _poses_from(v, model, f'{path}: setup {k}') for k, v in data.items()}
 
 
 def _poses_from(rows, model: Model, where: str, check_limits: bool = False) -> np.ndarray:

@@ -187,12 +187,6 @@ class Pairing:
     duplicate: list = field(default_factory=list)  # pose indices with two or more
     orphans: list = field(default_factory=list)    # measurement indices of no pose
 
-    def refusals(self) -> dict[int, str]:
-        """Return pose index -> why it has no measured value (missing or duplicate)."""
-        out = {i: 'no measurement with its stamp' for i in self.missing}
-        out.update({i: 'two or more measurements with its stamp' for i in self.duplicate})
-        return out
-
 
 def pair_by_stamp(pose_stamps, pose_received, meas_stamps, now: float,
                   wait_s: float) -> Pairing:
