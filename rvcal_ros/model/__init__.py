@@ -6,15 +6,11 @@ The robot model: parameter layout, conventions, model files, ball-centre kinemat
     robot.py        Model, model files (load, validate, save)
     kinematics.py   E(q; p) and its analytic Jacobians, vectorised over poses
 """
-from .layout import ANGLE, ANGLE_FIELDS, LENGTH, Layout, Param
-from .robot import (CONVENTIONS, DEFAULT_CUP_TILT_DEG, DEFAULT_INSTRUMENT, DEFAULT_NOISE_DEG,
-                    INSTRUMENT_KEYS, JOINT_FIELDS, Cup, InstrumentKeys, Model, Setup,
-                    all_param_names, load_model, model_from_dict, model_from_yaml,
-                    register_instrument)
+from .layout import ANGLE_FIELDS
+from .robot import (DEFAULT_INSTRUMENT, INSTRUMENT_KEYS, Cup, InstrumentKeys, Model,
+                    load_model, model_from_dict, model_from_yaml, register_instrument)
 from ..errors import ModelError
 
-__all__ = ['ANGLE', 'ANGLE_FIELDS', 'CONVENTIONS', 'Cup', 'DEFAULT_CUP_TILT_DEG',
-           'DEFAULT_INSTRUMENT', 'DEFAULT_NOISE_DEG', 'INSTRUMENT_KEYS', 'InstrumentKeys',
-           'JOINT_FIELDS', 'LENGTH', 'Layout', 'Model', 'ModelError', 'Param', 'Setup',
-           'all_param_names', 'load_model', 'model_from_dict', 'model_from_yaml',
+__all__ = ['ANGLE_FIELDS', 'Cup', 'DEFAULT_INSTRUMENT', 'INSTRUMENT_KEYS', 'InstrumentKeys',
+           'Model', 'ModelError', 'load_model', 'model_from_dict', 'model_from_yaml',
            'register_instrument']

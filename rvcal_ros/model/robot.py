@@ -21,7 +21,6 @@ from .layout import (ANGLE, ANGLE_XYZ, BENDING, COMPLIANCE_MM, DEG, DH_FIELDS, F
                      LENGTH, URDF_MAP_PRIOR, URDF_ORIGIN_FIELDS, URDF_TOOL_MAP_PRIOR_MM, XYZ,
                      Layout, Param, build_layout, compliance_params, joint_params)
 
-JOINT_FIELDS = DH_FIELDS          # dh / mdh joint fields (kept for callers)
 CONVENTIONS = ('dh', 'mdh', 'urdf')
 URDF_JOINT_TYPES = ('revolute', 'continuous', 'prismatic', 'fixed')
 _TOP_KEYS = {'rvcal_model', 'name', 'convention', 'joints', 'tool', 'pivot', 'bar_length',
