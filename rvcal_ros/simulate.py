@@ -133,7 +133,7 @@ def point_mass_bodies(model: Model) -> dict:
 
 
 def _bodies(model: Model) -> dict:
-    """Return the bodies a simulated compliance uses (see the module's text)."""
+    """Return the bodies a simulated compliance uses (see docs/modules.md)."""
     if model.compliance is not None:
         c = model.compliance
         return {n: {'mass': float(m), 'com': [float(x) for x in com]}
@@ -321,7 +321,7 @@ def simulate_session(model: Model, n_poses: int = 50, seed: int = 0, *,
 
     ``setups``: setup indices of the model; default: every setup in turn. The poses are
     drawn from the truth's reachable set of each. ``unmodelled``: errors the truth has
-    beyond its parameters (see the module's text); the session's ``truth`` carries its
+    beyond its parameters (see docs/modules.md); the session's ``truth`` carries its
     compliance and bent link.
     """
     rng = np.random.default_rng(seed)

@@ -89,7 +89,7 @@ def _starts(model, q, setup, values, names) -> list[np.ndarray]:
 def register(model, q: np.ndarray, setup=None, values=None, weights=None,
              start=None) -> Registration:
     """
-    Re-fit the instrument's own parameters of ``model`` on poses ``q`` (see the module).
+    Re-fit the instrument's own parameters of ``model`` on poses ``q`` (see docs/modules.md).
 
     ``weights(model, dr_dq)`` the calibration's whitening (None: the model's noise
     model); ``start`` a model whose instrument values are tried as a start too (a

@@ -186,7 +186,7 @@ def forward(model, q: np.ndarray, jacobians: bool = True,
     solver evaluates trial points without building models. The frame is kept as three
     column arrays: a rotation about a local axis mixes two of them, a translation adds
     one to the origin, so no batched 3x3 products are needed. A model with compliance
-    walks the chain at the effective angles (see the module's text).
+    walks the chain at the effective angles (see docs/modules.md).
     """
     q = np.atleast_2d(np.asarray(q, dtype=float))
     n, nj = q.shape

@@ -43,7 +43,7 @@ def role_spec() -> Spec:
 
 
 class InstrumentInput:
-    """The instrument stream of one recorder (see the module text)."""
+    """The instrument stream of one recorder (see docs/modules.md)."""
 
     def __init__(self, node, stream_node, model, still_mm: float, log):
         self.node = node

@@ -228,7 +228,7 @@ class Verifier:
 
     def figures(self, name: str, q: np.ndarray, setup=None, values=None,
                 fitted: int = 0) -> dict:
-        """Return the figures of one session (see the module's text)."""
+        """Return the figures of one session (see docs/modules.md)."""
         q = np.asarray(q, dtype=float)
         if not len(q):
             raise VerifyError(f'session {name} has no pose to verify')

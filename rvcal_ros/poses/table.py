@@ -87,7 +87,7 @@ class Table:
 
 def read_table(path, model: Model, columns: dict[str, str] | None = None,
                any_role: bool = False) -> Table:
-    """Read a pose table for ``model`` (see the module's text; ``any_role``: as parse_table)."""
+    """Read a pose table for ``model`` (see docs/modules.md; ``any_role``: as parse_table)."""
     path = Path(path)
     try:
         text = path.read_text(encoding='utf-8-sig')
@@ -99,7 +99,7 @@ def read_table(path, model: Model, columns: dict[str, str] | None = None,
 def parse_table(text: str, model: Model, columns: dict[str, str] | None = None,
                 source: str = '<table>', any_role: bool = False) -> Table:
     """
-    Read a pose table's text for ``model`` (see the module's text).
+    Read a pose table's text for ``model`` (see docs/modules.md).
 
     ``any_role``: a role word other than calibrate or verify is kept (``rvcal verify
     --register role=stationing`` names rows by it) instead of refused.
