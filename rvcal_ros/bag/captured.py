@@ -7,14 +7,7 @@ joint twice, arrays of different lengths, NaN/inf) keeps its slot in the list, s
 pose keeps the index the recorder gave it ("pose 5 captured"); it is skipped and
 reported with its reason.
 
-Events of the recorder carry ``"session"`` (one recorder session per file: events of
-several are refused, not mixed) and capture events ``"stamp_ns"``, the header stamp of
-their pose message: a capture whose pose has another stamp means a pose message is
-missing or out of order, and the list is refused. Old logs without either are read as
-before.
-
-A damaged chunk that may have held pose or event records could shift the pose list: the
-session is refused unless the file proves the list complete (see :func:`_proof`).
+More in docs/modules.md, ``rvcal_ros/bag/captured.py``.
 """
 from __future__ import annotations
 
@@ -105,11 +98,8 @@ def read_captured_poses(path, joints=None) -> CapturedPoses | None:
             poses.append(pose)
             book.add_pose(pose)            # never None: an unusable pose keeps its slot
             continue
-        try:
-            event = json.loads(decode_string(data))
-        except (CdrError, ValueError):
-            continue
-        if isinstance(event, dict):
+        event = decode_event(data)
+        if event is not None:
             book.add_event(event)
             event_logs.append(log)
     joints = list(joints or [])
@@ -275,11 +265,24 @@ def recorded_session(path) -> str | None:
     session = open_session(path)
     if EVENTS_TOPIC not in topic_types(session):
         return None
-    for _, _, _, _, data in iter_messages(session, [EVENTS_TOPIC]):
-        try:
-            event = json.loads(decode_string(data))
-        except (CdrError, ValueError):
-            continue
-        if isinstance(event, dict) and isinstance(event.get('session'), str):
+    for event in session_events(session):
+        if isinstance(event.get('session'), str):
             return event['session']
     return None
+
+
+def decode_event(data) -> dict | None:
+    """Return an /rvcal/events message's JSON object, or None when it holds none."""
+    try:
+        event = json.loads(decode_string(data))
+    except (CdrError, ValueError):
+        return None
+    return event if isinstance(event, dict) else None
+
+
+def session_events(session):
+    """Yield the JSON objects of a session's /rvcal/events messages, in order."""
+    for *_, data in iter_messages(session, [EVENTS_TOPIC]):
+        event = decode_event(data)
+        if event is not None:
+            yield event

@@ -1,32 +1,7 @@
 """
 Fixture planning and pose guidance (paper section 5, eq. 13).
 
-* :func:`coverage` / :func:`sweep_objective`: how much of each joint's range a sample of
-  the closed-loop reachable set sweeps, and the paper's objective
-  ``T = (sum_i (dtheta_i / dtheta_nom_i)^(1/n))^n``.
-
-  **Sweep estimate.** dtheta_i is the span of the sample (max - min) *minus every gap
-  between consecutive sorted sample values wider than* ``gap_fraction`` (10 %) of the
-  joint's range. Every sample is a reachable pose, so the extremes are true reachable
-  angles (no outlier trimming needed); subtracting wide gaps keeps a reachable set that
-  falls into two separate intervals from being counted as one. Finite samples slightly
-  under-estimate the span; every candidate of a search uses samples of the same size, so
-  the bias is common to all of them.
-* :func:`search_placements`: bar length x pivot position grid, ranked by T (ties, to
-  1e-3, broken by predicted max std). One large uniform joint-space sample and its
-  forward kinematics are computed once and shared by every candidate: a candidate's
-  reachable sample is the set of shared samples nearest to its sphere |E - D| = L that
-  pass the cup limits (no per-candidate kinematics for coverage); only the ``n_poses``
-  used for the predicted std are projected exactly onto the loop.
-* :func:`d_optimal`, :func:`next_targets`, :func:`uncovered_ranges`,
-  :func:`optimal_pose_set`: D-optimal pose choice (greedy, then Fedorov exchange) on the
-  weighted, column-scaled information matrix of the identifiable free parameters. A
-  pose brings its measurement's rows together (a point instrument: three, whitened by
-  the pose's covariance), so poses are chosen as blocks: the gain of a pose is
-  det(I + A_i M^-1 A_i^T).
-
-The placement search is a fixed ball-bar's (its bar and pivot); the pose choice serves
-every instrument (:mod:`rvcal_ros.measurement`).
+More in docs/modules.md, ``rvcal_ros/planning/plan.py``.
 """
 from __future__ import annotations
 
@@ -101,11 +76,6 @@ def objective_from_fractions(fractions: Sequence[float], n: float = 2) -> float:
         raise ValueError('the sweep exponent n must be positive')
     f = np.clip(np.asarray(fractions, dtype=float), 0.0, None)
     return float(np.sum(f ** (1.0 / n)) ** n)
-
-
-def sweep_objective(model: Model, q: np.ndarray, n: float = 2) -> float:
-    """Eq. 13 for a (large) reachable sample q (rad) of one placement."""
-    return objective_from_fractions(coverage(model, q).fraction, n)
 
 
 # ----- placement search ---------------------------------------------------------------------
@@ -512,13 +482,3 @@ def uncovered_ranges(model: Model, captured_q: np.ndarray, reachable_q: np.ndarr
                 b += 1
         out.append(intervals)
     return out
-
-
-def optimal_pose_set(model: Model, n: int, rng: np.random.Generator | None = None,
-                     n_candidates: int = 5000) -> np.ndarray:
-    """(n, J) D-optimal closed-loop poses (rad) chosen from n_candidates reachable ones."""
-    rng = np.random.default_rng() if rng is None else rng
-    cand = prepare_candidates(model, n=max(n_candidates, n), rng=rng)
-    q = cand.q[d_optimal(model, cand, n)]
-    q = project_to_loop(model, q, iters=10, tol=1e-12)
-    return q

@@ -1,25 +1,10 @@
 """
 Several sessions, several placements: which setup each captured pose belongs to.
 
-A recorder records the setup of every capture (in the capture event's ``"setup"`` and in
-the pose message's ``header.frame_id``; '' for a single-placement model). A calibration
-of several sessions (``rvcal calibrate S1 S2 ... --setups A,B,...``) takes one setup
-name per session from the command line, or the setups each session recorded; the poses
-are then put in the model's setup order (stable within a setup), so that the order the
-sessions are given in does not change the result.
-
-Refusals (one line each): a setup name a capture used that the model lacks, a session
-whose recorded setup disagrees with ``--setups``, a count of ``--setups`` names other
-than the count of sessions, a multi-setup session without any recorded setup and no
-``--setups``, a model setup without poses or with too few to tell anything about the
-robot (unless asked to calibrate the rest: it is then left out, its poses listed as
-skipped), the same session given twice (the same file by two paths, or two copies of one
-recording: the same recorder session id, or the same poses), which would count every one
-of its poses twice.
+More in docs/modules.md, ``rvcal_ros/poses/setups.py``.
 """
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass, field
 
@@ -37,21 +22,13 @@ def recorded_setups(session, poses) -> list[str] | None:
     a session_start that names a setup). ``session``: an OpenedSession; ``poses``: its
     :class:`~rvcal_ros.poses.session.SessionPoses` (captured ones carry their setups).
     """
-    from ..bag import EVENTS_TOPIC, iter_messages
-    from ..bag.cdr import decode_string
-    from ..errors import CdrError
+    from ..bag.captured import session_events
     n_poses = len(poses.q)
     if poses.source == 'captured':
         names = list(poses.setups or [])
         return names if len(names) == n_poses and any(names) else None
-    starts = []
-    for topic, _, _, _, data in iter_messages(session, [EVENTS_TOPIC]):
-        try:
-            event = json.loads(decode_string(data))
-        except (CdrError, ValueError):
-            continue
-        if isinstance(event, dict) and event.get('event') == 'session_start':
-            starts.append(str(event.get('setup') or ''))
+    starts = [str(event.get('setup') or '') for event in session_events(session)
+              if event.get('event') == 'session_start']
     if starts and len(set(starts)) == 1 and starts[0]:
         return [starts[0]] * n_poses
     return None
