@@ -32,7 +32,10 @@ def _pair_distances(E):
 
 def test_import_calibrate_export_a_simulated_ur_session(tmp_path, capsys):
     model_file = tmp_path / 'ur5.yaml'
-    rc, _, err = run(['import', str(UR5E), *IMPORT, '--out', str(model_file)], capsys)
+    # the geometry alone (the default would add the joints' compliance under gravity,
+    # the URDF carrying inertials: 6 more, chosen by the cross-validation)
+    rc, _, err = run(['import', str(UR5E), *IMPORT, '--no-compliance', '--out',
+                      str(model_file)], capsys)
     assert rc == 0, err
     assert '66 free parameters' in err
     session, truth_file = tmp_path / 'session', tmp_path / 'truth.yaml'
