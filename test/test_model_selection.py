@@ -122,7 +122,9 @@ def test_compliance_model_file_round_trip_and_refusals():
     bad = [({'joints': ['nope']}, 'not a moving joint'),
            ({'joints': 'auto', 'bodies': {'j1': {'mass': -1}}}, 'must not be negative'),
            ({'joints': 'auto', 'extra': 1}, 'unknown key compliance.extra'),
-           ({'joints': 3}, 'compliance.joints must be')]
+           ({'joints': 3}, 'compliance.joints must be'),
+           # backlash refused a repeated joint; compliance took it silently (a dict's check)
+           ({'joints': ['j1', 'j1']}, "lists 'j1' twice")]
     for block, why in bad:
         with pytest.raises(ModelError, match=why):
             model_from_dict({**d, 'compliance': block})

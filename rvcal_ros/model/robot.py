@@ -981,6 +981,8 @@ def _compliance(rd: _Reader, data: dict, chain: list[ChainJoint]):
         for j in js:
             if not isinstance(j, str):
                 rd.fail(f'compliance.joints must name joints, got {j!r}')
+            if j in values:
+                rd.fail(f'compliance.joints lists {j!r} twice')
             values[j] = 0.0
     elif isinstance(js, dict):
         values = {j: rd.num(x, f'compliance.joints.{j}') for j, x in js.items()}
@@ -992,8 +994,6 @@ def _compliance(rd: _Reader, data: dict, chain: list[ChainJoint]):
             rd.fail(f'compliance.joints: {j!r} is a mimic joint (a mimic joint bends with '
                     f'its source: name the source)' if j in segments else
                     f'compliance.joints: {j!r} is not a moving joint of the chain')
-    if len(set(values)) != len(values):
-        rd.fail('compliance.joints lists a joint twice')
     grav = np.array(rd.triple(c.get('gravity', list(DEFAULT_GRAVITY)), 'compliance.gravity'))
     mass = np.zeros(len(segments))
     com = np.zeros((len(segments), 3))
