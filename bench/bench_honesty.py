@@ -43,10 +43,10 @@ sys.path.insert(0, str(ROOT / 'bench'))
 
 from bench_measure import distance_model, point_model  # noqa: E402
 from rvcal_ros.errors import RvcalError  # noqa: E402
-from rvcal_ros.estimation.accuracy import predict_accuracy, realised_errors  # noqa: E402
+from rvcal_ros.estimation.accuracy import realised_errors  # noqa: E402
 from rvcal_ros.estimation.calibrate import calibrate  # noqa: E402
 from rvcal_ros.model import load_model  # noqa: E402
-from rvcal_ros.pipeline import judge  # noqa: E402
+from rvcal_ros.pipeline import forecast, judge  # noqa: E402
 from rvcal_ros.simulate import Unmodelled, hold_captures, perturb, simulate_session  # noqa: E402
 
 CONFIG = ROOT / 'config'
@@ -60,6 +60,8 @@ ERRORS = {
     'bent link': Unmodelled(bent_link_deg=0.05),
 }
 FRESH = 30                  # fresh poses of the same arm per session
+DETAIL = False              # --detail: every session's figures
+TABLE: list = []            # every cell's figures, for the closing table
 
 
 def instruments():
@@ -123,13 +125,13 @@ def session(model, n_poses: int, seed: int, un: Unmodelled) -> dict | None:
         res = calibrate(model, sim.q, setup=sim.setup, values=sim.values)
     except RvcalError as exc:
         return {'refused': str(exc)}
-    acc = predict_accuracy(res, rng=np.random.default_rng(seed))
+    acc, cv = forecast(res, rng=np.random.default_rng(seed))     # the product's, CV laid on
     took = time.perf_counter() - t0
     u = np.asarray(res.used)
     real = _rms(realised_errors(res.calibrated, sim.truth, sim.reported[u], sim.true[u]))
     fresh = simulate_session(model, FRESH, seed=seed + 100000, truth=truth, rate_hz=50,
                              hold_s=1.0, unmodelled=un, setups=[0])
-    acc_f = predict_accuracy(res, q_eval=fresh.reported_poses, rng=np.random.default_rng(seed))
+    acc_f, _ = forecast(res, fresh.reported_poses, cv=cv, rng=np.random.default_rng(seed))
     real_f = _rms(realised_errors(res.calibrated, fresh.truth, fresh.reported_poses,
                                   fresh.true_poses))
     v = judge(res, acc, TARGET_MM)
@@ -143,11 +145,21 @@ def session(model, n_poses: int, seed: int, un: Unmodelled) -> dict | None:
             'upper_f': acc_f.upper_mm, 'real_f': real_f, 'status': v.status,
             'verified': ev.status, 'ev_upper': (ev.evidence.upper_mm if ev.evidence
                                                  else math.nan),
-            'rejected': len(res.rejected), 'method': acc.method, 'time': took}
+            'rejected': len(res.rejected), 'method': acc.method, 'time': took,
+            'cv_ratio': cv.ratio if cv is not None else math.nan,
+            'cv_widened': bool(cv is not None and cv.widened)}
 
 
 def cell(label: str, model, n_poses: int, un: Unmodelled, seeds) -> dict:
     rows = [session(model, n_poses, s, un) for s in seeds]
+    if DETAIL:
+        for s, r in zip(seeds, rows):
+            if r and 'refused' not in r:
+                print(f'  seed {s}: realised {r["real"]:.4f}/{r["real_f"]:.4f} predicted '
+                      f'{r["pred"]:.4f}/{r["pred_f"]:.4f} upper {r["upper"]:.4f}/'
+                      f'{r["upper_f"]:.4f} floor {r["floor"]:.4f} cv ratio '
+                      f'{r["cv_ratio"]:.2f}{" widened" if r["cv_widened"] else ""} '
+                      f'{r["status"]}')
     ok = [r for r in rows if r is not None and 'refused' not in r]
     refused = len(rows) - len(ok)
     if not ok:
@@ -181,6 +193,7 @@ def cell(label: str, model, n_poses: int, un: Unmodelled, seeds) -> dict:
         'rejected_poses': int(sum(r['rejected'] for r in ok)),
         'bootstrap': sum(r['method'] == 'bootstrap' for r in ok),
         'time_ms': 1e3 * float(np.median(col('time'))),
+        'cv_widened': sum(r['cv_widened'] for r in ok),
     }
     print(f'{label}: {len(ok)} calibrated ({refused} refused), noise model not explaining '
           f'{out["unexplained"]} (scaled down {out["pessimistic"]}), floor median '
@@ -194,8 +207,9 @@ def cell(label: str, model, n_poses: int, un: Unmodelled, seeds) -> dict:
           f'{out["met"]}, met but realised above {out["met_but_worse"]}, not met '
           f'{out["verify_not_met"]}, verify bound held {100 * out["within_verify_upper"]:.0f} '
           f'%; {out["rejected_poses"]} poses rejected, '
-          f'bootstrap {out["bootstrap"]}; calibrate + predict {out["time_ms"]:.0f} ms',
-          flush=True)
+          f'bootstrap {out["bootstrap"]}; widened by the cross-validation '
+          f'{out["cv_widened"]}; calibrate + predict {out["time_ms"]:.0f} ms', flush=True)
+    TABLE.append(out)
     return out
 
 
@@ -207,7 +221,10 @@ def main(argv=None) -> int:
     ap.add_argument('--errors', default=','.join(ERRORS))
     ap.add_argument('--no-few', action='store_true', help='skip the 15-pose cells')
     ap.add_argument('--only-few', action='store_true', help='only the 15-pose cells')
+    ap.add_argument('--detail', action='store_true', help="every session's figures")
     args = ap.parse_args(argv)
+    global DETAIL
+    DETAIL = args.detail
     print(f'{platform.machine()}, {datetime.date.today()}, {args.sessions} sessions per cell, '
           f'target {TARGET_MM:g} mm')
     errors = [e.strip() for e in args.errors.split(',') if e.strip()]
@@ -226,6 +243,13 @@ def main(argv=None) -> int:
              range(10))
         for e in errors:
             cell(f'paper robot, 15 poses, {e}', paper, 15, ERRORS[e], seeds)
+    print('\ncell | sessions | realised/predicted captured, fresh | bound held captured, '
+          'fresh | met or predicted | false ok')
+    for o in TABLE:
+        if o.get('calibrated'):
+            print(f'{o["label"]} | {o["calibrated"]} | {o["ratio"]:.2f}, '
+                  f'{o["ratio_fresh"]:.2f} | {100 * o["within_upper"]:.0f} %, '
+                  f'{100 * o["within_upper_fresh"]:.0f} % | {o["ok"]} | {o["ok_but_worse"]}')
     return 0
 
 

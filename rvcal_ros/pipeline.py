@@ -171,10 +171,7 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
     opts = options.fit()
     res = calibrate(model, poses.q, opts, setup=setup, values=poses.values)
     workspace = _workspace(options, model)
-    acc = _accuracy(res, workspace, options)
-    # the held-out evidence of the folds; beyond the forecast's spread it widens it
-    cv = cross_validate(res)
-    acc = widen(acc, cv, res.calibrated)
+    acc, cv = forecast(res, workspace, options.accuracy_method)
     advice = None
     if options.advice and needs_advice(acc, options.target_accuracy):
         from .planning.placements import advice_for
@@ -199,6 +196,24 @@ def calibrate_session(poses: CalibrationPoses, model: Model, options: Calibratio
             verified=_verify(geo, poses.verify, base))
     return CalibrationReport(poses, res, acc, judged, base, verified, geo, why, geometry,
                              options, crossval=cv)
+
+
+def forecast(res, q_eval=None, method: str = 'auto', cv: CrossValidation | None = None,
+             rng: np.random.Generator | None = None
+             ) -> tuple[Accuracy, CrossValidation | None]:
+    """
+    Return the predicted accuracy of a calibration with its cross-validation, and that.
+
+    The first-order (or bootstrap) prediction over ``q_eval`` (None: the captured
+    poses), then the held-out evidence of the folds (:func:`cross_validate`, or ``cv``
+    when already made) laid on it (:func:`widen`). What the verdict judges without
+    verify poses: the same for ``rvcal calibrate``, the live calibrator and the benches.
+    """
+    acc = predict_accuracy(res, q_eval=q_eval, method=method,
+                           rng=np.random.default_rng(0) if rng is None else rng)
+    if cv is None:
+        cv = cross_validate(res)
+    return widen(acc, cv, res.calibrated), cv
 
 
 def judge(res, acc: Accuracy, target_mm: float, advice=None, figures: dict | None = None,
