@@ -82,3 +82,52 @@ def test_held_out_error_beyond_the_forecast_widens_the_prediction():
     assert plain.result()['accuracy']['position_rms_mm'] == pytest.approx(
         plain.accuracy.rms_mm, abs=1e-5)
     assert any('prediction widened' in line for line in plain.summary())
+
+
+def test_a_model_error_too_small_to_be_significant_is_carried_in_the_bound():
+    """
+    Held out within the 99 % point is not no model error: its 95 % bound is in the bound.
+
+    bench_honesty's point cell with compliance 0.0005, seed 1: the folds show 0.99 of the
+    forecast, chi^2 looks clean, the forecast said "predicted" (bound 0.090 mm) while the
+    realised error is 0.126 mm. The model error the folds allow (up to ~0.1 mm per pose
+    at this noise and 40 poses) goes into the upper bound: no claim.
+    """
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'bench'))
+    from bench_honesty import Holds, instruments
+    from rvcal_ros.pipeline import _accuracy
+    from rvcal_ros.simulate import perturb
+    model, n = instruments()['point']
+    sim = Holds(model, n, 1, perturb(model, np.random.default_rng(1)),
+                Unmodelled(compliance=0.0005))
+    rep = _report(model, sim.q, sim.values)
+    cv = rep.crossval
+    assert not cv.exceeds and not cv.widened and 0.9 < cv.ratio < 1.1
+    assert cv.excess_upper_mm > cv.excess_mm >= 0.0 and cv.carried
+    first = _accuracy(rep.fit, None, CalibrationOptions())
+    el_up = np.sqrt(3.0) * cv.excess_upper_mm               # per row -> a position
+    assert rep.accuracy.upper_mm >= np.hypot(first.upper_mm, el_up) - 1e-12
+    assert rep.accuracy.upper_mm > 0.1 > first.upper_mm
+    assert rep.verdict.status == 'not_proven' and not rep.verdict.claims
+    d = rep.result()['cross_validation']
+    assert d['widened'] is False and d['excess_upper_mm'] > 0
+    assert any('model error the held-out poses allow' in line for line in rep.summary())
+
+
+def test_the_point_estimate_is_soft_thresholded_and_the_bound_always_carried():
+    """A clean session's folds: nothing (or little) in the prediction, a bound above."""
+    m, q, values = _session(POINT, seed=0)
+    rep = _report(m, q, values)
+    cv = rep.crossval
+    first = _accuracy_of(rep)
+    if cv.ratio <= 1.0:
+        assert cv.excess_mm == 0.0
+        assert rep.accuracy.rms_mm == first.rms_mm
+    assert rep.accuracy.upper_mm > first.upper_mm
+
+
+def _accuracy_of(rep):
+    from rvcal_ros.pipeline import _accuracy
+    return _accuracy(rep.fit, None, CalibrationOptions())

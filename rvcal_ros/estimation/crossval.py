@@ -36,11 +36,18 @@ norm with variance 2 p_i^4 / k). The cross-validated figure *exceeds* the
 prediction when its mean square is above the one-sided 99 % point of that (the
 goodness of fit's floor test is at 99 % too).
 
-When it exceeds, the predicted accuracy is widened (:func:`widen`, a separate step after
-the prediction): the excess mean square per pose (cross-validated minus predicted) is
-an error the model does not explain and that held-out poses show; it is added on every
-row, as the goodness of fit's floor is (per row excess / k, carried to the quantity as
-the floor is: sqrt(2 d) for a quantity over pairs, sqrt(d) per pose).
+The excess mean square per pose (cross-validated minus predicted) is an error the model
+does not explain and that held-out poses show: a model error, the same in every session
+of that arm. Like the goodness of fit's floor, it is carried whether or not it is
+significant (:func:`widen`, a separate step after the prediction): its point estimate
+on every row of the prediction (the part beyond :data:`THRESHOLD_SD` standard deviations
+of the held-out mean square: a soft threshold, as the spread alone would add a positive
+part to a clean arm's; 0 when the folds show no more than that), and the
+largest value the folds allow (its one-sided 95 % bound: the cross-validated mean square
+at its chi^2(nu) lower 5 % point, less the prediction) in the upper bound the verdict
+judges (per row excess / k, carried to the quantity as the floor is: sqrt(2 d) for a
+quantity over pairs, sqrt(d) per pose). The prediction is said to be *widened* when the
+held-out error exceeds its 99 % point; below it the term is carried and said so.
 """
 from __future__ import annotations
 
@@ -58,6 +65,11 @@ from .stats import MIN_WIDEN_DOF, chi2_ppf
 DEFAULT_FOLDS = 10
 FULL_COVARIANCE_ROWS = 900      # up to this many rows the spread from the full covariance
 CONFIDENCE = 0.99
+BOUND_CONFIDENCE = 0.95         # the model error's own bound (the verdict's confidence)
+# the model error's point estimate is the held-out mean square's excess beyond this many
+# of its standard deviations: 1 sd still lowered clean cells' realised/predicted to
+# 0.63-0.67 (bench_honesty: one station, one placement), 1.5 leaves ~0.03 sd on average
+THRESHOLD_SD = 1.5
 
 
 @dataclass
@@ -75,6 +87,8 @@ class CrossValidation:
     widened: bool = False               # the predicted accuracy was widened by it
     excess_mm: float = 0.0              # per row, the unexplained part the folds show
     why: str = ''
+    excess_upper_mm: float = 0.0        # per row, the largest the folds allow (95 %)
+    carried: bool = False               # the excess (or its bound) laid on the accuracy
 
     @property
     def ratio(self) -> float:
@@ -96,7 +110,7 @@ class CrossValidation:
                 'bound_mm': _r(self.bound_mm), 'confidence': CONFIDENCE,
                 'ratio': _r(self.ratio, 4), 'exceeds': bool(self.exceeds),
                 'widened': bool(self.widened), 'excess_mm': _r(self.excess_mm),
-                'why': self.why}
+                'excess_upper_mm': _r(self.excess_upper_mm), 'why': self.why}
 
     def line(self) -> str:
         """Return the summary's one line."""
@@ -106,6 +120,8 @@ class CrossValidation:
                f'ratio {self.ratio:.2f})')
         if self.widened:
             out += f'; prediction widened: {self.why}'
+        elif self.carried:
+            out += f'; {self.why}'
         return out
 
 
@@ -213,38 +229,57 @@ def cross_validate(res, folds: int = DEFAULT_FOLDS) -> CrossValidation | None:
         return None
     kind = measurement_of(model)
     quantity = 'bar length' if kind.closed_loop else kind.quantity
+    # the model error the folds show (per row, mm^2), and the largest they allow: the
+    # held-out mean square at its lower 5 % point (chi^2(nu) / nu), less the prediction
+    low = chi2_ppf(1.0 - BOUND_CONFIDENCE, nu) / nu if math.isfinite(nu) else 1.0
+    # the point estimate: beyond THRESHOLD_SD standard deviations of the held-out mean
+    # square (a soft threshold: sampling spread alone adds a positive part on a clean arm)
+    sd = m * math.sqrt(2.0 / nu) if math.isfinite(nu) and nu > 0 else 0.0
+    excess2 = max(cv * cv - m - THRESHOLD_SD * sd, 0.0) / k
+    upper2 = max(cv * cv / max(low, 1e-12) - m, excess2 * k) / k
     return CrossValidation(K, len(used), quantity, cv, math.sqrt(m), math.sqrt(bound2),
-                           per, used)
+                           per, used, excess_mm=math.sqrt(excess2),
+                           excess_upper_mm=math.sqrt(upper2))
 
 
 def widen(acc, cv: CrossValidation | None, model=None):
     """
-    Return the predicted accuracy widened by the cross-validated excess, and ``cv`` noted.
+    Return the predicted accuracy with the cross-validated model error laid on, ``cv`` noted.
 
-    Unchanged (the same object) when there is no cross-validation or it does not exceed
-    the prediction beyond its spread. Otherwise a copy of ``acc`` whose every element
-    carries the excess in quadrature (see the module's text); ``cv.widened``, ``why`` and
-    ``excess_mm`` say what was done.
+    Unchanged (the same object) when there is no cross-validation or the folds allow
+    no model error at all. Otherwise a copy of ``acc`` whose every element carries the
+    excess's point estimate in quadrature and whose upper bound carries its 95 % bound
+    (see the module's text); ``cv.widened`` (beyond the 99 % point), ``carried``,
+    ``why`` and ``excess_mm`` say what was done.
     """
-    if cv is None or not cv.exceeds or acc is None:
+    if cv is None or acc is None or not (cv.excess_upper_mm > 0 or cv.excess_mm > 0):
         return acc
-    k = 1
     pairs, d = True, 1
     if model is not None:
         kind = measurement_of(model)
-        k, pairs = kind.k, kind.pairs
+        pairs = kind.pairs
         d = 1 if pairs else kind.k
-    excess2 = max(cv.rms_mm ** 2 - cv.predicted_mm ** 2, 0.0) / k       # per row, mm^2
-    el = math.sqrt((2.0 * d if pairs else d) * excess2)
+    to_el = math.sqrt(2.0 * d if pairs else d)          # per row -> per element
+    el, el_up = to_el * cv.excess_mm, to_el * cv.excess_upper_mm
     per = np.sqrt(np.asarray(acc.per_pose_mm, dtype=float) ** 2 + el ** 2)
     rms = math.sqrt(acc.rms_mm ** 2 + el ** 2)
     p95 = math.sqrt(acc.p95_mm ** 2 + el ** 2)
     grow = rms / acc.rms_mm if acc.rms_mm > 0 else 1.0
-    cv.widened = True
-    cv.excess_mm = math.sqrt(excess2)
-    cv.why = (f'held out, the residuals are {cv.ratio:.2f} times the first-order '
-              f'prediction (above its 99 % point {cv.bound_mm:.3g} mm): '
-              f'{cv.excess_mm:.3g} mm per row that the model does not explain is added '
-              f'to every element ({acc.rms_mm:.3g} -> {rms:.3g} mm RMS)')
+    # the bound: the forecast's own, grown with the point estimate, or with the model
+    # error at the largest the folds allow added to it, whichever is larger
+    upper = max(acc.upper_mm * grow, math.hypot(acc.upper_mm, el_up))
+    cv.carried = True
+    if cv.exceeds:
+        cv.widened = True
+        cv.why = (f'held out, the residuals are {cv.ratio:.2f} times the first-order '
+                  f'prediction (above its 99 % point {cv.bound_mm:.3g} mm): '
+                  f'{cv.excess_mm:.3g} mm per row that the model does not explain is added '
+                  f'to every element ({acc.rms_mm:.3g} -> {rms:.3g} mm RMS; up to '
+                  f'{cv.excess_upper_mm:.3g} mm in the {100 * BOUND_CONFIDENCE:.0f} % bound)')
+    else:
+        cv.why = (f'model error the held-out poses allow: {cv.excess_mm:.3g} mm per row '
+                  f'in the prediction ({acc.rms_mm:.3g} -> {rms:.3g} mm RMS), up to '
+                  f'{cv.excess_upper_mm:.3g} mm in the {100 * BOUND_CONFIDENCE:.0f} % bound '
+                  f'({acc.upper_mm:.3g} -> {upper:.3g} mm)')
     return dataclasses.replace(acc, rms_mm=rms, p95_mm=p95, per_pose_mm=per,
-                               upper_mm=acc.upper_mm * grow)
+                               upper_mm=upper)
