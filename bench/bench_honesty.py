@@ -10,7 +10,8 @@ parameters (none; joint compliance under gravity, small (chi^2 looks clean) and 
 gear backlash 0.01 and 0.05 deg; a bent link of 0.05 deg:
 :class:`rvcal_ros.simulate.Unmodelled`),
 ``--sessions`` sessions, each of a new true robot (new poses, noise and errors):
-calibrate, predict the accuracy (the product's ``auto`` method) and compare with the
+calibrate, predict the accuracy (the product's forecast, :func:`rvcal_ros.pipeline.forecast`:
+the ``auto`` method with the cross-validation's model error laid on) and compare with the
 realised error of the same quantity against the truth, over the captured poses and over
 30 fresh poses of the same arm (the poses a user then works at). Reported per cell: the
 goodness of fit (how often the noise model was found not to explain the residuals, the
