@@ -73,6 +73,8 @@ def test_held_out_error_beyond_the_forecast_widens_the_prediction():
         list(range(len(q))), len(q))), m, CalibrationOptions(advice=False))
     cv = plain.crossval
     assert cv.exceeds and cv.widened and cv.ratio > 1.1
+    # significant: all of the excess (no soft threshold), per row
+    assert cv.excess_mm == pytest.approx(np.sqrt((cv.rms_mm ** 2 - cv.predicted_mm ** 2) / 3))
     from rvcal_ros.pipeline import _accuracy
     first = _accuracy(plain.fit, None, CalibrationOptions())
     assert plain.accuracy.rms_mm > first.rms_mm * 1.05

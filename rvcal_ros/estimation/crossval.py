@@ -42,7 +42,8 @@ of that arm. Like the goodness of fit's floor, it is carried whether or not it i
 significant (:func:`widen`, a separate step after the prediction): its point estimate
 on every row of the prediction (the part beyond :data:`THRESHOLD_SD` standard deviations
 of the held-out mean square: a soft threshold, as the spread alone would add a positive
-part to a clean arm's; 0 when the folds show no more than that), and the
+part to a clean arm's; 0 when the folds show no more than that; all of it beyond the
+99 % point), and the
 largest value the folds allow (its one-sided 95 % bound: the cross-validated mean square
 at its chi^2(nu) lower 5 % point, less the prediction) in the upper bound the verdict
 judges (per row excess / k, carried to the quantity as the floor is: sqrt(2 d) for a
@@ -233,9 +234,11 @@ def cross_validate(res, folds: int = DEFAULT_FOLDS) -> CrossValidation | None:
     # held-out mean square at its lower 5 % point (chi^2(nu) / nu), less the prediction
     low = chi2_ppf(1.0 - BOUND_CONFIDENCE, nu) / nu if math.isfinite(nu) else 1.0
     # the point estimate: beyond THRESHOLD_SD standard deviations of the held-out mean
-    # square (a soft threshold: sampling spread alone adds a positive part on a clean arm)
+    # square (a soft threshold: sampling spread alone adds a positive part on a clean arm);
+    # beyond the 99 % point the excess is significant: all of it, as the widening was
     sd = m * math.sqrt(2.0 / nu) if math.isfinite(nu) and nu > 0 else 0.0
-    excess2 = max(cv * cv - m - THRESHOLD_SD * sd, 0.0) / k
+    shrink = 0.0 if cv * cv > bound2 else THRESHOLD_SD * sd
+    excess2 = max(cv * cv - m - shrink, 0.0) / k
     upper2 = max(cv * cv / max(low, 1e-12) - m, excess2 * k) / k
     return CrossValidation(K, len(used), quantity, cv, math.sqrt(m), math.sqrt(bound2),
                            per, used, excess_mm=math.sqrt(excess2),
