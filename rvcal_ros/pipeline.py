@@ -315,8 +315,15 @@ def live_setups_of(model: Model, session: str | None, q: np.ndarray, frames: lis
     Return (poses, their setup indices, '') as a calibration groups them.
 
     In list order; or, when the calibration would refuse them (a setup the model
-    lacks, a pose without one), the poses of known setups and why it refuses.
+    lacks, a pose without one), the poses of known setups and why it refuses. A new
+    station's captures (the recorder's register and verify ones there) are not the
+    fit's: they are left out, and their setup is no refusal.
     """
+    from .poses.setups import is_new_station
+    keep = [not is_new_station(model, f) for f in frames]
+    if not all(keep):
+        q = q[np.array(keep, dtype=bool)]
+        frames = [f for f, k in zip(frames, keep) if k]
     if not len(q):
         return q, np.zeros(0, dtype=int), ''
     try:

@@ -208,3 +208,14 @@ def test_one_rpy_in_two_units():
         assert np.allclose(np.degrees(G.matrix_to_rpy_rad(R)), rpy_deg, atol=1e-9)
         v = G.matrix_to_rotvec(R[None])[0]
         assert math.isclose(np.linalg.norm(v), math.acos((np.trace(R) - 1) / 2), abs_tol=1e-7)
+
+
+def test_no_node_class_over_300_lines():
+    """The nodes wire ROS to ROS-free objects (issue 19): no class there grows past 300."""
+    import ast
+    long = {}
+    for f in sorted((ROOT / 'nodes').glob('*.py')):
+        for node in ast.parse(f.read_text(encoding='utf-8')).body:
+            if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > 300:
+                long[f'{f.name}:{node.name}'] = node.end_lineno - node.lineno + 1
+    assert long == {}

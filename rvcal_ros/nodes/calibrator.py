@@ -45,7 +45,6 @@ from ..planning.reachable import sample_reachable
 from ..bag.book import PoseList
 from ..output.status import StatusText, calibrator_status, status_values
 from ..poses.live_book import LiveBook, snapshot_key
-from ..poses.setups import is_new_station
 from ..poses.live_params import (DEFAULT_TARGET_STD, MAX_MIN_POSES, MAX_TARGET_ACCURACY,
                                  MAX_TARGET_STD, check_min_poses, check_target_accuracy,
                                  check_target_names, check_urdf_inputs, resolve_targets)
@@ -395,26 +394,21 @@ class Calibrator(Node):
             return SetParametersResult(successful=False, reason=(
                 'calibrated.* are outputs: read-only, set by the calibrator after each '
                 'calibration'))
-        if 'target_accuracy' in changes:
-            try:
-                v = check_target_accuracy(changes['target_accuracy'])
-            except ParameterError as e:
-                return SetParametersResult(successful=False, reason=str(e))
-            with self.lock:
-                self.target_accuracy = v
-            self._wake.set()
-        if not any(k == 'min_poses' or k == 'target_std' or k.startswith('target_std.')
-                   for k in changes):
-            return SetParametersResult(successful=True)
-        try:
-            targets = targets_of(self, changes)
-            min_poses = min_poses_of(self, changes)
+        retarget = any(k == 'min_poses' or k == 'target_std' or k.startswith('target_std.')
+                       for k in changes)
+        try:                                    # all of them or none
+            accuracy = (check_target_accuracy(changes['target_accuracy'])
+                        if 'target_accuracy' in changes else None)
+            targets, min_poses = ((targets_of(self, changes), min_poses_of(self, changes))
+                                  if retarget else (None, None))
         except ParameterError as e:
             return SetParametersResult(successful=False, reason=str(e))
         with self.lock:
-            self.targets = targets
-            self.min_poses_param = min_poses
-            self.min_poses = min_poses or len(self.estimated) + 1
+            if accuracy is not None:
+                self.target_accuracy = accuracy
+            if retarget:
+                self.targets, self.min_poses_param = targets, min_poses
+                self.min_poses = min_poses or len(self.estimated) + 1
         self._wake.set()
         return SetParametersResult(successful=True)
 
@@ -544,30 +538,20 @@ class Calibrator(Node):
         if status is not None and status[0] == key:
             values, refusal = status[1]         # same poses: only the counts moved
         else:
-            # a new station's captures (the recorder's register and verify ones there)
-            # are not the fit's: its setup is no refusal
-            keep = [not is_new_station(self.model, f) for f in frames]
-            if not all(keep):
-                q, frames = q[np.array(keep, dtype=bool)], [f for f, k in zip(frames, keep)
-                                                            if k]
             q, S, refusal = live_setups_of(self.model, poses.session, q, frames)
             values = status_values(self.model, q, self.estimated, targets, min_poses,
                                    self.reachable, self.plan, self.candidates, S,
                                    target_acc)
             if refusal:
                 values['ready'] = False
-            self._publish_markers(display, q, S, values)
+            # the live picture (latched) in base_frame: markers_array
+            self.pub_markers.publish(markers_array(display, q, S, values, self.base_frame,
+                                                   self.get_clock().now().to_msg()))
         last = last[1] if last is not None and last[0] == tuple(poses.ordinals) else None
         said = calibrator_status(self.model, values, self.held, targets, poses, target_acc,
                                  last, refusal, counts,
                                  None if self.inbox is None else self.inbox.count())
         self.status = (key, (values, refusal), status_message(self.model, said))
-
-    def _publish_markers(self, model: Model, q: np.ndarray, S: np.ndarray,
-                         values: dict) -> None:
-        """Publish the live picture (latched) in ``base_frame``: :func:`markers_array`."""
-        self.pub_markers.publish(markers_array(model, q, S, values, self.base_frame,
-                                               self.get_clock().now().to_msg()))
 
     def _publish_status(self) -> None:
         status = self.status

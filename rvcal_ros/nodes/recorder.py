@@ -189,6 +189,27 @@ def register_spec() -> Spec:
                 high=100)
 
 
+def model_specs(model) -> list[tuple[str, Spec]]:
+    """Return the parameters the model decides, (attribute, spec); refuse a topic-less one."""
+    specs = [('setup', setup_spec(model)), ('role', role_spec()),
+             ('n_register', register_spec())]
+    if not measurement_of(model).value_names:
+        return specs
+    if not model.measurement.topic:
+        raise ParameterError(f'model {model.name!r}: a {model.measurement.type} instrument '
+                             'needs measurement.topic (the topic it publishes on) for a '
+                             'live capture')
+    return specs + [('meas_still_mm', measurement_still_spec())]
+
+
+def window_problem(window_s: float, ring_s: float) -> str:
+    """Return why a still window cannot be judged from the ring ('' when it can)."""
+    if window_s < ring_s:
+        return ''
+    return (f'parameter still_window_s={window_s:g} is invalid: must be less than ring_s '
+            f'({ring_s:g})')
+
+
 def start_line(node) -> str:
     """Return the recorder's first line in the log: what it records, how it judges."""
     return (f'recording {node.topics["joint_states"]} for {node.model.name} '
@@ -219,15 +240,9 @@ class Recorder(Node):
         self.model = load_model(model_file)
         self.model_yaml = Path(model_file).read_text(encoding='utf-8')
         self.names = list(self.model.joint_names)
-        self.setup = self._declare(setup_spec(self.model))
-        self.role = self._declare(role_spec())
-        self.n_register = self._declare(register_spec())
-        self.meas_still_mm = (self._declare(measurement_still_spec())
-                              if measurement_of(self.model).value_names else None)
-        if self.meas_still_mm is not None and not self.model.measurement.topic:
-            raise ParameterError(f'model {self.model.name!r}: a {self.model.measurement.type} '
-                                 'instrument needs measurement.topic (the topic it publishes '
-                                 'on) for a live capture')
+        self.meas_still_mm = None
+        for attr, spec in model_specs(self.model):
+            setattr(self, attr, self._declare(spec))
         self.last_refusal = ''
         self._rivals, self._rivals_at = '', -math.inf
 
@@ -301,14 +316,8 @@ class Recorder(Node):
     def _on_set_parameters(self, params) -> SetParametersResult:
         """Validate a run-time set (read-only ones rclpy refuses before this)."""
         values, why = validate_parameters(self.specs, params)
-        if why:
-            return SetParametersResult(successful=False, reason=why)
-        window = values.get('still_window_s', self.window_s)
-        if window >= self.ring_s:
-            return SetParametersResult(successful=False, reason=(
-                f'parameter still_window_s={window:g} is invalid: must be less than ring_s '
-                f'({self.ring_s:g})'))
-        return SetParametersResult(successful=True)
+        why = why or window_problem(values.get('still_window_s', self.window_s), self.ring_s)
+        return SetParametersResult(successful=not why, reason=why)
 
     def _after_set_parameters(self, params) -> None:
         for p in params:
