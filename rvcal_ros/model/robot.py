@@ -974,21 +974,8 @@ def _compliance(rd: _Reader, data: dict, chain: list[ChainJoint]):
     segments = [cj.name for cj in chain if cj.moves and not cj.off_chain]
     js = c.get('joints', FREE_AUTO)
     auto = js == FREE_AUTO
-    if auto:
-        values = {j: 0.0 for j in revolute}
-    elif isinstance(js, list):
-        values = {}
-        for j in js:
-            if not isinstance(j, str):
-                rd.fail(f'compliance.joints must name joints, got {j!r}')
-            if j in values:
-                rd.fail(f'compliance.joints lists {j!r} twice')
-            values[j] = 0.0
-    elif isinstance(js, dict):
-        values = {j: rd.num(x, f'compliance.joints.{j}') for j, x in js.items()}
-    else:
-        rd.fail('compliance.joints must be auto, a list of measured joints or a mapping '
-                'joint: compliance (deg/(N m) revolute, mm/N prismatic)')
+    values = ({j: 0.0 for j in revolute} if auto else _joint_values(
+        rd, js, 'compliance', 'compliance (deg/(N m) revolute, mm/N prismatic)'))
     for j in values:
         if j not in names:
             rd.fail(f'compliance.joints: {j!r} is a mimic joint (a mimic joint bends with '
@@ -1043,17 +1030,8 @@ def _backlash(rd: _Reader, data: dict, chain: list[ChainJoint]):
     names = [cj.name for cj in measured]
     js = b.get('joints', FREE_AUTO)
     auto = js == FREE_AUTO
-    if auto:
-        values = {cj.name: 0.0 for cj in measured if not cj.prismatic}
-    elif isinstance(js, list) and all(isinstance(j, str) for j in js):
-        values = {j: 0.0 for j in js}
-        if len(values) != len(js):
-            rd.fail('backlash.joints lists a joint twice')
-    elif isinstance(js, dict):
-        values = {j: rd.num(x, f'backlash.joints.{j}') for j, x in js.items()}
-    else:
-        rd.fail('backlash.joints must be auto, a list of measured joints or a mapping '
-                'joint: backlash (deg; mm prismatic)')
+    values = ({cj.name: 0.0 for cj in measured if not cj.prismatic} if auto else
+              _joint_values(rd, js, 'backlash', 'backlash (deg; mm prismatic)'))
     for j in values:
         if j not in names:
             rd.fail(f'backlash.joints: {j!r} is not a measured joint of the chain')
@@ -1061,6 +1039,23 @@ def _backlash(rd: _Reader, data: dict, chain: list[ChainJoint]):
     if not width > 0:
         rd.fail('backlash.width must be positive (N m)')
     return [j for j in names if j in values], values, width, auto
+
+
+def _joint_values(rd: _Reader, js, block: str, what: str) -> dict:
+    """Read ``<block>.joints`` given as a list of joints or a mapping joint: value."""
+    if isinstance(js, list):
+        values = {}
+        for j in js:
+            if not isinstance(j, str):
+                rd.fail(f'{block}.joints must name joints, got {j!r}')
+            if j in values:
+                rd.fail(f'{block}.joints lists {j!r} twice')
+            values[j] = 0.0
+        return values
+    if isinstance(js, dict):
+        return {j: rd.num(x, f'{block}.joints.{j}') for j, x in js.items()}
+    rd.fail(f'{block}.joints must be auto, a list of measured joints or a mapping '
+            f'joint: {what}')
 
 
 def _no_placements(rd: _Reader, data: dict) -> None:
