@@ -98,8 +98,15 @@ def unmarked_live(items) -> list:
     return sorted(set(bad))
 
 
+@pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
-    """Put the ``live`` tests in one xdist group (one worker); refuse unmarked live tests."""
+    """
+    Put the ``live`` tests in one xdist group (one worker); refuse unmarked live tests.
+
+    First: xdist's own hook reads the group marks into the node ids, and when this file
+    is registered before xdist's worker plugin (as the initial conftest of ``testpaths``)
+    it would run after it, and the live tests went to both workers at once.
+    """
     bad = unmarked_live(items)
     if bad:
         raise pytest.UsageError(
