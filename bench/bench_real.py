@@ -154,6 +154,14 @@ def marker_start(model, q: np.ndarray, p: np.ndarray):
     return t, R, T
 
 
+def _point_errors(res, qt, pt, qv, pv):
+    """Return a point fit's errors (mm) at its training and judged poses, and the prediction."""
+    cal = res.calibrated
+    kind = measurement_of(cal)
+    pred = float(np.sqrt(np.mean(predicted_residuals(res, qv) ** 2)))
+    return kind.predict(cal, qt) - pt, kind.predict(cal, qv) - pv, pred
+
+
 def norm_rmse(e: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
 
@@ -206,10 +214,7 @@ def point_rows(d: dict, comp: dict, joints: list[str], train, valid) -> list[dic
         res = calibrate(model, qt, values=pt)
         took = time.perf_counter() - t0
         cal = res.calibrated
-        kind = measurement_of(cal)
-        et = kind.predict(cal, qt) - pt
-        ev = kind.predict(cal, qv) - pv
-        pred = float(np.sqrt(np.mean(predicted_residuals(res, qv) ** 2)))
+        et, ev, pred = _point_errors(res, qt, pt, qv, pv)
         cv, pred_cv = _crossval(res, pred)
         row = {'label': label, 'cv': cv.rms_mm, 'pred_cv': pred_cv,
                'estimated': len(res.ident.estimated),
@@ -462,10 +467,7 @@ def hilti_rows(path: Path) -> list[dict]:
                 continue
             took = time.perf_counter() - t0
             cal = res.calibrated
-            kind = measurement_of(cal)
-            et = kind.predict(cal, qt) - pt
-            ev = kind.predict(cal, qv) - pv
-            pred = float(np.sqrt(np.mean(predicted_residuals(res, qv) ** 2)))
+            et, ev, pred = _point_errors(res, qt, pt, qv, pv)
             row = {'label': label, 'robust': robust, 'estimated': len(res.ident.estimated),
                    'train': norm_rmse(et[res.used]), 'valid': norm_rmse(ev),
                    'axis': np.sqrt(np.mean(ev ** 2, axis=0)),

@@ -126,3 +126,15 @@ def instrument_errors(model: dict, q: np.ndarray, values, get=None) -> np.ndarra
     if kind == 'distance':
         return (L - (get('length0') + np.asarray(values)[:, 0]))[:, None]
     return (L - get('bar_length'))[:, None]
+
+
+def joint_fd(model, q: np.ndarray, h: float = 1e-7) -> np.ndarray:
+    """Return dE/dq (N, 3, J) of the product's tool point by central differences."""
+    from rvcal_ros.model.kinematics import forward
+    out = np.empty((len(q), 3, model.n_joints))
+    for j in range(model.n_joints):
+        qp, qm = q.copy(), q.copy()
+        qp[:, j] += h
+        qm[:, j] -= h
+        out[:, :, j] = (forward(model, qp, False).E - forward(model, qm, False).E) / (2 * h)
+    return out

@@ -18,6 +18,7 @@ from rvcal_ros.model import model_from_dict
 from rvcal_ros.model.kinematics import forward
 from rvcal_ros.model.robot import model_from_yaml
 from rvcal_ros.simulate import perturb, simulate_session
+from fk_helpers import joint_fd
 from test_urdf_mimic import column_urdf, point_model, poses
 
 BEND = {'joint': 'lift', 'at': 'top'}       # the column's top: the parent link of 'top'
@@ -63,11 +64,7 @@ def test_bending_jacobians_match_finite_differences():
         v[i] -= 2e-5
         fd = (ep - forward(model, q, False, vector=v).E) / 2e-5
         assert np.abs(fd - dp[:, :, i]).max() < 1e-5, model.layout.names[i]
-    for j in range(model.n_joints):
-        qp, qm = q.copy(), q.copy()
-        qp[:, j] += 1e-7
-        qm[:, j] -= 1e-7
-        fd = (forward(model, qp, False).E - forward(model, qm, False).E) / 2e-7
+    for j, fd in enumerate(np.moveaxis(joint_fd(model, q), 2, 0)):
         # first order in the tilt (milliradians): 1e-4 of the column
         assert np.abs(fd - dq[:, :, j]).max() < 1e-4 * np.abs(fd).max()
     u = rng.normal(size=(len(q), 3))

@@ -21,6 +21,7 @@ from rvcal_ros.model.kinematics import forward
 from rvcal_ros.model.robot import model_from_yaml
 from rvcal_ros.model.urdf import export_urdf, model_dict_from_urdf, parse_urdf
 from rvcal_ros.simulate import perturb, simulate_session
+from fk_helpers import joint_fd
 from urdf_helpers import joint_xml, library_fk_many, robot_xml
 
 BALL = (10.0, -20.0, 80.0)          # mm in the tip link
@@ -147,11 +148,7 @@ def test_mimic_jacobians_match_finite_differences(robot):
         v[i] -= 2 * h
         fd = (ep - forward(model, q, False, vector=v).E) / (2 * h)
         assert np.abs(fd - dp[:, :, i]).max() < 1e-5, model.layout.names[i]
-    for j in range(model.n_joints):
-        qp, qm = q.copy(), q.copy()
-        qp[:, j] += 1e-7
-        qm[:, j] -= 1e-7
-        fd = (forward(model, qp, False).E - forward(model, qm, False).E) / 2e-7
+    for j, fd in enumerate(np.moveaxis(joint_fd(model, q), 2, 0)):
         assert np.abs(fd - dq[:, :, j]).max() < 1e-4 * max(1.0, np.abs(fd).max())
 
 
