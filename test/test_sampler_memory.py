@@ -35,7 +35,7 @@ def test_a_second_sampling_faults_no_page_in_and_samples_the_same():
     faults, digest = _run('kept')
     faults_default, digest_default = _run('default')
     assert digest == digest_default             # the same samples, bit for bit
-    # some thousands of pages faulted in again per sampling with the heap trimmed
-    # (about 10 000 here); kept: the pages are reused
-    assert faults_default > 2000
+    # pages faulted in again per sampling with the heap trimmed (1,700 to 10,000 seen,
+    # with the machine's memory state); kept: the pages are reused
     assert faults < 500
+    assert faults_default > 3 * faults + 1000, (faults, faults_default)
