@@ -304,9 +304,6 @@ def covariance(res) -> np.ndarray:
     return res.correlation * np.outer(std, std)
 
 
-_covariance = covariance
-
-
 def prior_sigma(model: Model, names: list[str]) -> np.ndarray:
     """1-sigma of the regularised centre's prior for each name (file units)."""
     out = []
@@ -614,11 +611,9 @@ def realised_errors(calibrated: Model, truth: Model, q: np.ndarray,
 
 
 # ----- the verdict ------------------------------------------------------------------------
-# statuses (INTERFACES.md, fourth round): only verified evidence gives MET
+# statuses (docs/result-file.md, `verdict`): only verified evidence gives MET
 MET, PREDICTED, NOT_MET, NOT_PROVEN = 'met', 'predicted', 'not_met', 'not_proven'
 VERIFIED, FORECAST = 'verified', 'forecast'
-WORDS = {MET: 'met', PREDICTED: 'predicted to meet, not verified', NOT_MET: 'not met',
-         NOT_PROVEN: 'not proven'}
 
 
 @dataclass
@@ -653,7 +648,7 @@ class Verdict:
     ok: bool                            # status MET: verified to meet the target
     target_mm: float
     predicted_mm: float
-    line: str                           # one line for a person, led by WORDS[status]
+    line: str                           # one line for a person, led by the status in words
     advice: dict | None = None          # what would help, as data
     status: str = MET                   # MET | PREDICTED | NOT_MET | NOT_PROVEN
     upper_mm: float | None = None       # the forecast's bound (None: withheld)
