@@ -4,7 +4,8 @@ Judge the prediction against simulated truths, with and without unmodelled error
 Run by hand: .venv/bin/python bench/bench_honesty.py [--sessions 20] [--instruments a,b]
 
 For every instrument (fixed ball-bar at one placement and at three, distance from one
-station and from three that each measure every pose, point on the paper robot; point6
+station and from three that each measure every pose, each capture its own hold and
+joint reading as a re-stationed tracer's, point on the paper robot; point6
 on the 6-axis arm when asked) and every kind of error the truth may have beyond its
 parameters (none; joint compliance under gravity, small (chi^2 looks clean) and large;
 gear backlash 0.01 and 0.05 deg; a bent link of 0.05 deg:
@@ -102,10 +103,19 @@ class Holds:
             return
         k = model.n_setups
         # a distance instrument with several stations measures every pose from each
-        # (multilateration): the holds repeated per station, each station's readings
+        # (multilateration) as a real cell does: one tracer re-stationed, the arm running
+        # the same poses again (and the live recorder: one setup per capture), so each
+        # station's capture is a hold of its own with its own joint reading (the noise
+        # a hold capture has, noise_deg per joint); the poses, approach directions (their
+        # play) and true positions the same. Not the first station's reading repeated:
+        # rows sharing one reading share its encoder noise, which the noise model treats
+        # as independent rows (realised/predicted 0.66 when every station reused it)
         rng = np.random.default_rng(seed + 31)
         self.setup = np.repeat(np.arange(k), len(sim.holds))
-        self.q = np.tile(hold_captures(sim), (k, 1))
+        own = hold_captures(sim)
+        self.q = np.concatenate([own] + [
+            sim.reported_poses + rng.normal(0.0, 1.0, own.shape) * model.q_sigma
+            for _ in range(k - 1)])
         self.reported = np.tile(sim.reported_poses, (k, 1))
         self.true = np.tile(sim.true_poses, (k, 1))
         if k > 1:

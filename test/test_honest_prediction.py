@@ -336,3 +336,37 @@ def test_the_distribution_functions_agree_with_scipy(a, b, x, p, t):
     assert S.t_sf(np.array([t]), b)[0] == pytest.approx(want, rel=1e-8, abs=1e-280)
     q = 0.5 * p
     assert S.normal_isf(np.array([q]))[0] == pytest.approx(-sp.ndtri(q), rel=1e-12)
+
+
+def test_three_stations_read_each_pose_with_their_own_joint_reading():
+    """
+    bench_honesty's multilateration: each station's capture a hold of its own (its reading).
+
+    A real three-station cell re-stations one tracer and runs the poses again (the live
+    recorder: one setup per capture); the bench had reused the first station's joint
+    reading for all three, noise the noise model treats as independent, and the clean
+    cell's forecast came out pessimistic (realised/predicted 0.66 over 20 sessions).
+    """
+    import sys
+    sys.path.insert(0, str(ROOT / 'bench'))
+    from bench_honesty import Holds, instruments
+    from rvcal_ros.estimation.accuracy import realised_errors
+    from rvcal_ros.pipeline import forecast
+    model, n = instruments()['distance3']
+    real, pred = [], []
+    for seed in range(12):
+        truth = perturb(model, np.random.default_rng(seed))
+        sim = Holds(model, n, seed, truth, Unmodelled())
+        q = sim.q.reshape(3, n, -1)
+        # the same poses, each station's reading off the others' by the capture noise
+        d = (q[1:] - q[0]) / model.q_sigma
+        assert np.all(np.abs(d).max(axis=(0, 2)) > 0)
+        assert 0.8 < float(np.std(d)) / np.sqrt(2.0) < 1.25
+        res = calibrate(model, sim.q, setup=sim.setup, values=sim.values)
+        acc, _ = forecast(res, rng=np.random.default_rng(seed))
+        u = np.asarray(res.used)
+        real.append(float(np.sqrt(np.mean(realised_errors(
+            res.calibrated, sim.truth, sim.reported[u], sim.true[u]) ** 2))))
+        pred.append(acc.rms_mm)
+    ratio = float(np.sqrt(np.mean(np.square(real)) / np.mean(np.square(pred))))
+    assert 0.8 <= ratio <= 1.25, ratio
