@@ -179,3 +179,58 @@ def test_markers_are_plain_data_in_metres():
     assert first['g'] == 1.0 and first['r'] == 0.0          # 0 mm: green
     assert last['r'] == 1.0 and last['g'] == 0.0            # 3 x the scale: red
     assert yaml.safe_load(yaml.safe_dump(ms)) == ms         # plain data (also JSON-able)
+
+
+def _misfit_session(seed=3):
+    """Return a point session whose last 6 captures, near one configuration, are 2.2 mm off."""
+    import sys
+    sys.path.insert(0, str(ROOT / 'bench'))
+    from bench_honesty import Holds, instruments
+    from rvcal_ros.measurement import measurement_of
+    from rvcal_ros.simulate import Unmodelled
+    model, _ = instruments()['point']
+    kind = measurement_of(model)
+    truth = perturb(model, np.random.default_rng(seed))
+    sim = Holds(model, 50, seed, truth, Unmodelled())
+    rng = np.random.default_rng(9)
+    qt = sim.true_poses[0] + rng.normal(0.0, 0.01, (6, model.n_joints))
+    v = kind.simulate_values(sim.truth, qt, np.zeros(6, dtype=int), rng) + [2.0, 1.0, 0.0]
+    q = np.concatenate([sim.q, qt + rng.normal(0.0, 1.0, qt.shape) * model.q_sigma])
+    res = calibrate(model, q, values=np.concatenate([sim.values, v]))
+    fresh = simulate_session(model, 30, seed=seed + 1000, truth=truth, rate_hz=50,
+                             hold_s=1.0, setups=[0])
+    return model, kind, res, fresh
+
+
+def test_named_misfit_is_carried_where_it_sits_not_at_every_pose():
+    """
+    A group of poses the model cannot fit, named and kept, is not a floor of every pose.
+
+    The goodness of fit's floor had carried the group's 2.2 mm to every prediction:
+    held out on fresh poses away from it the predicted residual was 1.73 times the
+    realised one (the column robot's 1.39). Split, the others' floor everywhere and the
+    group's own where it sits: the fresh poses' prediction holds, the captured group's
+    poses keep theirs (their elements carry it), and the verify path predicts the same.
+    """
+    from rvcal_ros.estimation.misfit import misfit_poses, pose_floors
+    from rvcal_ros.simulate import hold_captures
+    model, kind, res, fresh = _misfit_session()
+    assert list(misfit_poses(res)) == [50, 51, 52, 53, 54, 55]
+    assert res.fit.regime == 'unexplained' and len(res.used) == 56
+    qf = hold_captures(fresh)
+    e = kind.predict(res.calibrated, qf) - fresh.values
+    real = float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+    pred = float(np.sqrt(np.mean(AC.predicted_residuals(res, qf) ** 2)))
+    assert 0.8 <= pred / real <= 1.25, pred / real
+    # the captured poses: the group's own floor on its poses, the others' on the rest
+    fp, fu = pose_floors(res)
+    assert np.all(fp[50:] == fp[50]) and np.all(fp[:50] == fp[0]) and fp[50] > 2 * fp[0]
+    assert np.all(fu >= fp) and fp[0] <= res.fit.floor_point_mm
+    cap = AC.predict_accuracy(res)
+    per = np.asarray(cap.per_pose_mm)
+    assert per[50:].min() > 2 * float(np.median(per[:50]))
+    work = AC.predict_accuracy(res, q_eval=qf)
+    assert work.rms_mm < 0.75 * cap.rms_mm and work.upper_mm >= work.rms_mm
+    # a fresh pose at the group's configuration carries the group's floor
+    near = AC.predicted_residuals(res, res.poses[50:51])[0]
+    assert near > 2 * float(np.median(AC.predicted_residuals(res, qf)))

@@ -57,6 +57,9 @@ point. Whatever chi^2 says: the prediction carries f's point estimate (0 only wh
 <= dof), the upper bound the largest f the residuals allow (its one-sided 95 % bound,
 ``floor_upper_mm``): the bound is the larger of the one below with the point estimate
 and the one with that f (chi^2 of the realised error, the scale then taken as bounded).
+Systematic misfit the fit named (a group of poses it cannot fit, kept) is carried where
+it sits: the others' floor at every pose, the group's own at its poses and near them
+(:func:`.misfit.pose_floors`).
 
 **A prediction's own uncertainty.** When the scale of the noise is estimated from the
 residuals (a floor, or a noise model scaled down) it rests on dof residual degrees of
@@ -82,6 +85,7 @@ import numpy as np
 from ..measurement import measurement_of
 from ..measurement.base import pair_distance_rows
 from ..model import Model
+from .misfit import pose_floors
 from .residual import Weights, project_to_loop, rows
 from .stats import MIN_WIDEN_DOF
 
@@ -423,7 +427,15 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
     f_up = max(float(getattr(fitq, 'floor_upper_mm', 0.0)), f) if fitq is not None else 0.0
     d = kind.accuracy_dims
     per_el = math.sqrt(2.0 * d if kind.pairs else d)
-    floor_el = per_el * f
+    floor_el, up_el = per_el * f, per_el * f_up
+    # named misfit: its part where it sits, the others' floor everywhere else
+    split = None if fitq is None else pose_floors(res, None if q_eval is None else q, f,
+                                                  f_up)
+    if split is not None:
+        fp, fu = (a if q_eval is not None else a[sub] for a in split)
+        if ij is not None:          # a pair's distance: both poses' floors
+            fp, fu = (np.sqrt(0.5 * (a[ij[0]] ** 2 + a[ij[1]] ** 2)) for a in (fp, fu))
+        floor_el, up_el = per_el * fp, per_el * fu
     base = np.sqrt(per_pair ** 2 + floor_el ** 2)
     par_rms, base_rms = _rms(per_pair), _rms(base)
     nu_r = _realised_dof(par_rms, base_rms, nu, len(q))
@@ -439,7 +451,8 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
     upper = base_rms * _f_bound(nu_r, den, VERDICT_CONFIDENCE)
     # the floor at the largest value the residuals allow (its own 95 % bound): the bound
     # on one calibration's error with it, never below the bound with its point estimate
-    top_rms = math.hypot(par_rms, per_el * f_up)
+    floor_rms, up_rms = (float(a) if np.ndim(a) == 0 else _rms(a) for a in (floor_el, up_el))
+    top_rms = math.hypot(par_rms, up_rms)
     upper = max(upper, top_rms * _f_bound(_realised_dof(par_rms, top_rms, nu, len(q)),
                                           boot_dof, VERDICT_CONFIDENCE))
     out_el = base * factor
@@ -447,10 +460,10 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
     return Accuracy(_rms(out_el), float(np.percentile(out_el, 95)) if len(out_el)
                     else 0.0, len(q), len(out_el), chosen, lin_rms, nl, source,
                     per_pose, made, failures, reliable, cond if well else None,
-                    kind.quantity, par_rms, floor_el, widening, factor,
+                    kind.quantity, par_rms, floor_rms, widening, factor,
                     scale_dof if math.isfinite(scale_dof) else None, nu_r,
                     upper if math.isfinite(upper) else base_rms * 1e6, VERDICT_CONFIDENCE,
-                    per_el * f_up)
+                    up_rms)
 
 
 def _realised_dof(par_rms: float, total_rms: float, nu: float, poses: int) -> float:
@@ -587,6 +600,10 @@ def predicted_residuals(res, q: np.ndarray, setup=None) -> np.ndarray:
     w = (est.weights(model, r.dr_dq) if est is not None else
          Weights(model, r.dr_dq).scaled(max(float(res.sigma_scale), 1e-3)))
     noise = np.trace(w.noise_variances(), axis1=1, axis2=2)
+    f = float(getattr(est, 'floor_mm', 0.0) or 0.0)
+    split = pose_floors(res, q, f, f) if f > 0 else None
+    if split is not None:       # named misfit: its part where it sits (pose_floors)
+        noise = noise + r.dr_dq.shape[1] * (split[0] ** 2 - f * f)
     out = np.sqrt(np.maximum(par + noise, 0.0))
     fitq = res.fit
     if fitq is not None and fitq.estimated and fitq.dof > MIN_WIDEN_DOF:

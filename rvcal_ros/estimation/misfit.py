@@ -251,3 +251,78 @@ def decision_line(test: dict) -> str:
                 f'{cv["every_pose_keeping_mm"]:.4g} mm, rejected '
                 f'{cv["every_pose_rejecting_mm"]:.4g} mm')
     return out
+
+
+def misfit_poses(res) -> np.ndarray:
+    """Return the used poses a calibration named as systematic misfit (kept), sorted."""
+    test = getattr(res, 'outliers', None)
+    groups_ = test.get('misfit') if isinstance(test, dict) else None
+    if not groups_:
+        return np.zeros(0, dtype=int)
+    named = {int(i) for g in groups_ for i in g.get('poses', [])}
+    used = getattr(res, 'used', None)
+    if used is None:
+        return np.zeros(0, dtype=int)
+    return np.array(sorted(named & {int(i) for i in np.asarray(used)}), dtype=int)
+
+
+def pose_floors(res, q: np.ndarray | None = None, point: float | None = None,
+                upper: float | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """
+    Return each pose's unexplained 1-sigma per row (mm): its point estimate and 95 % bound.
+
+    The floor of the goodness of fit is one figure for every pose; when the fit named
+    systematic misfit (a group of poses the model cannot fit, kept), that group's part
+    is where the group sits, not at every pose. So the floor is split: the poses not
+    named give the floor of every pose (chi^2 of their rows = their share of the residual
+    degrees of freedom), the misfit its own (never below), carried to the poses of the
+    misfit region: the named poses themselves (``q`` None: the used poses), or a pose
+    within the misfit test's own reach of a named one (:data:`NEAR` times the median
+    nearest-neighbour distance of the used poses, in joint space over the limits).
+    ``point``/``upper``: the fit's floor (default its point estimate and bound); None
+    when nothing was named (the one floor holds).
+    """
+    from .estimator import FLOOR_CONFIDENCE, solve_floor
+    from .residual import Weights, rows
+    from .stats import chi2_ppf
+    fitq = getattr(res, 'fit', None)
+    mis = misfit_poses(res)
+    used = np.asarray(res.used, dtype=int)
+    if fitq is None or getattr(res, 'poses', None) is None or not len(mis) or \
+            len(mis) >= len(used) or not fitq.dof > 0:
+        return None
+    point = float(fitq.floor_point_mm) if point is None else float(point)
+    upper = max(float(fitq.floor_upper_mm), point) if upper is None else float(upper)
+    if not point > 0 and not upper > 0:
+        return None
+    model = res.calibrated
+    S = None if res.setup is None else np.asarray(res.setup)[used]
+    V = None if res.values is None else np.asarray(res.values)[used]
+    r = rows(model, res.poses[used], columns=(), setup=S, values=V)
+    C = Weights(model, r.dr_dq).noise_variances() * float(fitq.scale) ** 2
+    named = np.isin(used, mis)
+
+    def floors(sel):
+        dof = float(fitq.dof) * np.count_nonzero(sel) / len(used)     # its share
+        if not dof > 0:
+            return point, upper
+        f = solve_floor(r.r[sel], C[sel], dof)
+        return f, max(solve_floor(r.r[sel], C[sel], chi2_ppf(1.0 - FLOOR_CONFIDENCE, dof)),
+                      f)
+    f_o, u_o = floors(~named)
+    f_m, u_m = floors(named)
+    # the split never below the fit's floor where the fit's floor is all there is: the
+    # others' floor at most the fit's, the misfit's at least the others'
+    f_o, u_o = min(f_o, point), min(u_o, upper)
+    f_m, u_m = max(f_m, f_o), max(u_m, u_o)
+    if q is None:
+        inside = named
+    else:
+        lim = np.asarray(model.q_limits, dtype=float)
+        w = np.maximum(lim[:, 1] - lim[:, 0], 1e-9)
+        X = res.poses[used] / w
+        reach = NEAR * float(np.sqrt(np.median(_nearest2(X)))) if len(X) > 1 else 0.0
+        Y = np.atleast_2d(np.asarray(q, dtype=float)) / w
+        d2 = np.min(np.sum((Y[:, None, :] - X[named][None, :, :]) ** 2, axis=2), axis=1)
+        inside = d2 <= reach * reach
+    return np.where(inside, f_m, f_o), np.where(inside, u_m, u_o)

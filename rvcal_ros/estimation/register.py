@@ -195,6 +195,11 @@ def registered_prediction(prediction, reg: Registration, q_reg: np.ndarray, setu
            + np.einsum('nkp,pq,nkq->n', Ap, reg.covariance, Ap))
     w = _weights(model, r.dr_dq, wfun)
     noise = np.trace(w.noise_variances(), axis1=1, axis2=2)
+    from .misfit import pose_floors
+    f = float(getattr(est, 'floor_mm', 0.0) or 0.0)
+    split = pose_floors(prediction, q, f, f) if f > 0 else None
+    if split is not None:       # named misfit: its part where it sits (pose_floors)
+        noise = noise + r.dr_dq.shape[1] * (split[0] ** 2 - f * f)
     out = np.sqrt(np.maximum(par + noise, 0.0))
     fitq = getattr(prediction, 'fit', None)
     if fitq is not None and fitq.estimated and fitq.dof > MIN_WIDEN_DOF:
