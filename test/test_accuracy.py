@@ -212,16 +212,17 @@ def test_named_misfit_is_carried_where_it_sits_not_at_every_pose():
     group's own where it sits: the fresh poses' prediction holds, the captured group's
     poses keep theirs (their elements carry it), and the verify path predicts the same.
     """
-    from rvcal_ros.estimation.misfit import misfit_poses, pose_floors
     from rvcal_ros.simulate import hold_captures
     model, kind, res, fresh = _misfit_session()
-    assert list(misfit_poses(res)) == [50, 51, 52, 53, 54, 55]
+    assert [g['poses'] for g in res.outliers['misfit']] == [[50, 51, 52, 53, 54, 55]]
     assert res.fit.regime == 'unexplained' and len(res.used) == 56
     qf = hold_captures(fresh)
     e = kind.predict(res.calibrated, qf) - fresh.values
     real = float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
     pred = float(np.sqrt(np.mean(AC.predicted_residuals(res, qf) ** 2)))
     assert 0.8 <= pred / real <= 1.25, pred / real
+    from rvcal_ros.estimation.misfit import misfit_poses, pose_floors
+    assert list(misfit_poses(res)) == [50, 51, 52, 53, 54, 55]
     # the captured poses: the group's own floor on its poses, the others' on the rest
     fp, fu = pose_floors(res)
     assert np.all(fp[50:] == fp[50]) and np.all(fp[:50] == fp[0]) and fp[50] > 2 * fp[0]
