@@ -541,11 +541,361 @@ def hilti_rows(path: Path) -> list[dict]:
     return out
 
 
+# ----- the column robot moved: a calibration judged at other placements (issue 21) -------
+# the publication's stationing points (doosan_cmd, m): a square, and the dataset example's
+# default, a cross; the solution spaces it uses (4: the arm upside down, left out)
+PLACEMENT_PATTERNS = {
+    'square': ((0.1, 0.15, 0.48), (0.1, -0.15, 0.48), (0.4, 0.15, 0.48), (0.4, -0.15, 0.48)),
+    'cross': ((0.25, 0.15, 0.48), (0.25, -0.15, 0.48), (0.4, 0.0, 0.48), (0.1, 0.0, 0.48))}
+PLACEMENT_SPACES = (0, 7)
+PLACEMENT_REFERENCE_MM = 5.26      # the README's reference over the six other placements
+# the model rows judged at other placements (labels of hilti_cases), and the gravity modes
+PLACEMENT_ROWS = ('per-joint origins', 'MAP 1 mm / 0.2 deg', 'origins + bending',
+                  'origins + compliance', 'origins + bend+compl', 'MAP + bending')
+GRAVITY_MODES = ('fixed', 'frame', 'accel')
+
+
+def placement_files(path: Path, extra: list[Path]) -> list[Path]:
+    """Return the placement files: every other ``*.yaml`` of the folder, then ``extra``."""
+    out = sorted(f for f in path.glob('*.yaml') if f.name != HILTI_DATA)
+    for p in extra:
+        out += sorted(p.glob('*.yaml')) if p.is_dir() else [p]
+    return out
+
+
+def placement_read(file: Path, joint_names: list[str]) -> list[dict]:
+    """
+    Return a placement file's stations (flat.yaml's schema).
+
+    One per column height and solution space of PLACEMENT_SPACES, each {height, space, the
+    stationing and the evaluation points: q (N, J), prism (N, 3) mm, cmd (N, 3) m, accel
+    (N, 3) m/s^2}.
+    """
+    import yaml
+    loader = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+    data = yaml.load(file.read_text(), Loader=loader)
+    names = list(data['joint_names'])
+    if sorted(names) != sorted(joint_names):
+        raise SystemExit(f'bench_real: {file} joints {names} are not the model\'s '
+                         f'{joint_names}')
+    order = [names.index(n) for n in joint_names]
+    out = []
+    for h, col in data['column_heights'].items():
+        for s, space in col['solution_spaces'].items():
+            if int(s) not in PLACEMENT_SPACES:
+                continue
+            st = {'height': round(float(h), 2), 'space': int(s)}
+            for role, key in (('stationing_measurements', 'st'),
+                              ('evaluation_measurements', 'ev')):
+                rs = space.get(role) or []
+                st[key] = {
+                    'q': np.array([np.asarray(r['joint_states'], float)[order] for r in rs]),
+                    'prism': np.array([r['prism_position'] for r in rs], float) * 1000.0,
+                    'cmd': np.array([r['doosan_cmd'] for r in rs], float),
+                    'accel': np.array([r.get('tilt_sensor_base_accel') or [np.nan] * 3
+                                       for r in rs], float)}
+            out.append(st)
+    return out
+
+
+def pattern_index(cmd: np.ndarray, pattern: str) -> np.ndarray | None:
+    """Return the stationing points whose doosan_cmd are the pattern's, or None if not 4."""
+    want = np.array(PLACEMENT_PATTERNS[pattern])
+    if not len(cmd):
+        return None
+    idx = [int(np.argmin(np.linalg.norm(cmd - w, axis=1))) for w in want]
+    ok = all(np.linalg.norm(cmd[i] - w) < 1e-6 for i, w in zip(idx, want))
+    return np.array(idx) if ok and len(set(idx)) == 4 else None
+
+
+def accel_mount(cal, accel: np.ndarray) -> np.ndarray:
+    """
+    Return the rotation (base <- accelerometer) of the base accelerometer.
+
+    The least rotation that turns the mean reading's down onto the calibration's gravity
+    (the turn about gravity is not seen).
+    """
+    from rvcal_ros.estimation.register import model_gravity
+    a = -np.nanmean(accel, axis=0)
+    a = a / np.linalg.norm(a)
+    g = model_gravity(cal)
+    g = np.array([0.0, 0.0, -1.0]) if g is None else g / np.linalg.norm(g)
+    v, c = np.cross(a, g), float(np.dot(a, g))
+    K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + K + K @ K / (1.0 + c)
+
+
+def placement_judge(cal, stations: list[dict], pattern: str, gravity: str,
+                    mount=None) -> dict | None:
+    """
+    Judge one placement, the frame re-registered per station.
+
+    Per station the frame re-registered on the pattern's four
+    stationing points (:func:`rvcal_ros.estimation.register.register`, what ``rvcal verify
+    --register role=stationing --register-per station`` runs), the evaluation points
+    predicted and compared in the total station's frame. ``gravity``: fixed (the model's),
+    frame (following the registered frame: the total station is levelled) or accel (the
+    base accelerometer's mean on the stationing points, through ``mount``).
+    Return {errors (N, 3) mm, stations used, skipped, tilt deg per station} or None.
+    """
+    from rvcal_ros.estimation.register import register
+    errs, tilts, skipped = [], [], 0
+    kind = measurement_of(cal)
+    for st in stations:
+        idx = pattern_index(st['st']['cmd'], pattern)
+        if idx is None or not len(st['ev']['q']):
+            skipped += 1
+            continue
+        g = None
+        if gravity == 'frame':
+            g = 'frame'
+        elif gravity == 'accel':
+            a = st['st']['accel'][idx]
+            if mount is None or not np.all(np.isfinite(a)):
+                return None
+            down = mount @ (-np.mean(a, axis=0))
+            g = down / np.linalg.norm(down) * 9.81
+        reg = register(cal, st['st']['q'][idx], values=st['st']['prism'][idx], gravity=g)
+        e = kind.predict(reg.model, st['ev']['q']) - st['ev']['prism']
+        errs.append(e)
+        from rvcal_ros.measurement.point import sensor_frame
+        R, _, _ = sensor_frame(reg.model.vector, reg.model.layout.frame)
+        tilts.append(float(np.degrees(np.arccos(np.clip(R[2, 2], -1, 1)))))
+    if not errs:
+        return None
+    return {'errors': np.concatenate(errs), 'stations': len(errs), 'skipped': skipped,
+            'tilt': tilts}
+
+
+def placement_line(label: str, pattern: str, name: str, modes: dict) -> str:
+    """Return one printed line: a placement's figures per gravity mode."""
+    r0 = next(iter(modes.values()))
+    text = (f'{label:<22} {pattern:<6} {name:<18} {r0["stations"]:>2} st {len(r0["errors"]):>4} '
+            f'pts tilt {np.mean(r0["tilt"]):4.2f} deg')
+    for mode in GRAVITY_MODES:
+        if mode in modes:
+            f = placement_figures(modes[mode]['errors'])
+            text += f' | {mode} {f[0]:5.2f} {f[1]:5.2f} {f[2]:5.2f}'
+    return text
+
+
+def placement_figures(e: np.ndarray) -> tuple[float, float, float]:
+    """Return (norm RMSE, r95 horizontal, r95 |z|) mm of errors (N, 3) in a levelled frame."""
+    return (norm_rmse(e), float(np.percentile(np.linalg.norm(e[:, :2], axis=1), 95)),
+            float(np.percentile(np.abs(e[:, 2]), 95)))
+
+
+def gravity_calibrate(m, q, p, Options):
+    """
+    Calibrate with the gravity following the fitted frame (a levelled total station).
+
+    Fitted, the load blocks put under the gravity the frame says, fitted again until it
+    settles (at most 4 fits). A model without load blocks: one fit.
+    """
+    from rvcal_ros.estimation.register import frame_gravity, model_gravity, with_gravity
+    res = calibrate(m, q, Options(), values=p)
+    if model_gravity(m) is None:
+        return res
+    for _ in range(3):
+        g0 = model_gravity(res.calibrated)
+        g = frame_gravity(res.calibrated)
+        if np.degrees(np.arccos(np.clip(np.dot(g, g0) / np.linalg.norm(g) /
+                                        np.linalg.norm(g0), -1, 1))) < 1e-4:
+            break
+        res = calibrate(with_gravity(m, g), q, Options(), values=p)
+    return res
+
+
+def placement_rows(path: Path, extra: list[Path]) -> list[dict]:
+    """
+    Judge the calibration made on flat.yaml at the other placements (see the module's text).
+
+    Calibrated on every flat.yaml station (as the reference: one calibration per
+    placement, judged at the others); flat itself is judged as a placement too, both with
+    that calibration (its own poses: not held out) and with the README's training split
+    judged on the held-out heights' stations.
+    """
+    from rvcal_ros.estimation.calibrate import Options
+    from rvcal_ros.model.urdf import chain_bodies, chain_of
+    d = hilti_dict(path)
+    model = model_from_dict(d, 'trailblazer')
+    sets = hilti_read(path, model.joint_names)
+    q = np.concatenate([sets[h][0] for h in sets])
+    p = np.concatenate([sets[h][1] for h in sets])
+    qt = np.concatenate([sets[h][0] for h in HILTI_TRAIN])
+    pt = np.concatenate([sets[h][1] for h in HILTI_TRAIN])
+    files = placement_files(path, extra)
+    flat = placement_read(path / HILTI_DATA, model.joint_names)
+    placed = [(f.stem, placement_read(f, model.joint_names)) for f in files]
+    flat_accel = np.concatenate([st[k]['accel'] for st in flat for k in ('st', 'ev')])
+    print(f'\ncolumn robot moved ({HILTI_ATTRIBUTION}): calibrated on all {len(q)} poses of '
+          f'{HILTI_DATA}; per station (column height x solution space '
+          f'{"/".join(map(str, PLACEMENT_SPACES))}) the frame re-registered on 4 stationing '
+          f'points (square; cross), the evaluation points judged; placements: '
+          + (', '.join(n for n, _ in placed) or 'none besides flat'))
+    print('norm RMSE / r95 xy / r95 z mm (levelled frame); gravity: fixed (the model\'s, '
+          'base -z), frame (from each registered frame), accel (the base accelerometer)')
+    doc = parse_urdf((path / HILTI_URDF).read_bytes(), str(path / HILTI_URDF))
+    bodies = chain_bodies(doc, chain_of(doc, HILTI_BASE, HILTI_TIP))
+    arm = [j for j in model.joint_names if j.startswith('dsr_')][:4]
+    cases = {c[0]: c for c in hilti_cases(model)}
+    only = os.environ.get('BENCH_PLACEMENT_ROWS')
+    labels = ['uncalibrated URDF'] + [r for r in PLACEMENT_ROWS
+                                      if not only or r in only.split(',')]
+    out = []
+    for label in labels:
+        t0 = time.perf_counter()
+        if label == 'uncalibrated URDF':
+            cals = {'fixed': model, 'frame': model}
+            train = {'fixed': model, 'frame': model}
+        else:
+            _, free, scale, unc = cases[label]
+            dd = dict(d, free=free, prior_scale=scale, uncertainty=unc)
+            dd.update(hilti_blocks(label, scale, bodies, arm))
+            m = model_from_dict(dd, 'trailblazer')
+            cals = {'fixed': calibrate(m, q, Options(), values=p).calibrated}
+            train = {'fixed': calibrate(m, qt, Options(), values=pt).calibrated}
+            blocks = m.compliance is not None or m.bending is not None
+            cals['frame'] = (gravity_calibrate(m, q, p, Options).calibrated if blocks
+                             else cals['fixed'])
+            train['frame'] = (gravity_calibrate(m, qt, pt, Options).calibrated if blocks
+                              else train['fixed'])
+        took = time.perf_counter() - t0
+        mount = accel_mount(cals['frame'], flat_accel) if np.all(np.isfinite(
+            flat_accel)) else None
+        for pattern in PLACEMENT_PATTERNS:
+            judged = [('flat (own poses)', flat, cals), ('flat held out', [
+                st for st in flat if st['height'] in HILTI_JUDGE], train)] + [
+                (n, s, cals) for n, s in placed]
+            for name, stations, cc in judged:
+                cell = {'label': label, 'pattern': pattern, 'file': name, 'modes': {}}
+                for mode in GRAVITY_MODES:
+                    cal = cc['fixed' if mode == 'fixed' else 'frame']
+                    if mode != 'fixed' and cal.compliance is None and cal.bending is None:
+                        continue
+                    r = placement_judge(cal, stations, pattern, mode,
+                                        mount if mode == 'accel' else None)
+                    if r is not None:
+                        cell['modes'][mode] = r
+                if cell['modes']:
+                    out.append(cell)
+                    print(placement_line(label, pattern, name, cell['modes']))
+            pooled = {}
+            for c in out:
+                if c['label'] == label and c['pattern'] == pattern and \
+                        not c['file'].startswith('flat'):
+                    for mode, r in c['modes'].items():
+                        pooled.setdefault(mode, []).append(r)
+            if pooled:
+                print(placement_line(label, pattern, 'other placements', {
+                    mode: {'errors': np.concatenate([r['errors'] for r in rs]),
+                           'stations': sum(r['stations'] for r in rs), 'tilt': sum(
+                               (r['tilt'] for r in rs), [])} for mode, rs in pooled.items()}))
+        print(f'{label:<22} calibrations {took:.1f} s', flush=True)
+    return out
+
+
+# synthetic placements (--synthetic-placements DIR): the base's tilt (roll, pitch deg) in a
+# levelled frame, one per file, named after what the README says of the real ones
+SYNTHETIC_TILTS = {'synthetic_backward': (0.0, 3.0), 'synthetic_backward_right': (2.0, 2.0),
+                   'synthetic_strongly_backward': (0.0, 6.0),
+                   'synthetic_backward_left': (-2.5, 2.5)}
+SYNTHETIC_TRUTH = 'origins + bend+compl'
+
+
+def synthetic_placements(path: Path, out_dir: Path, seed: int = 0,
+                         noise_mm: float = HILTI_SIGMA_MM) -> list[Path]:
+    """
+    Write synthetic placement files (flat.yaml's schema) to ``out_dir``, never the project.
+
+    flat.yaml's joint states; the prism re-simulated from the SYNTHETIC_TRUTH row
+    calibrated on flat (its gravity following its frame) with the base tilted as
+    SYNTHETIC_TILTS says (the gravity in the base turned with it) and the total station
+    re-stationed per station (a new yaw and place), plus ``noise_mm`` per axis (the
+    datasheet's 0.75 mm);
+    the base accelerometer reads the tilted gravity through flat's mount (0.003 m/s^2).
+    """
+    import yaml
+    from rvcal_ros.estimation.calibrate import Options
+    from rvcal_ros.estimation.register import with_gravity
+    from rvcal_ros.geometry import matrix_to_rpy_deg, rpy_deg_to_matrix
+    from rvcal_ros.model.urdf import chain_bodies, chain_of
+    if ROOT in out_dir.resolve().parents or out_dir.resolve() == ROOT:
+        raise SystemExit(f'bench_real: {out_dir} is inside the project: synthetic placements '
+                         'derive from the column data and are never written there')
+    d = hilti_dict(path)
+    model = model_from_dict(d, 'trailblazer')
+    sets = hilti_read(path, model.joint_names)
+    q = np.concatenate([sets[h][0] for h in sets])
+    p = np.concatenate([sets[h][1] for h in sets])
+    doc = parse_urdf((path / HILTI_URDF).read_bytes(), str(path / HILTI_URDF))
+    bodies = chain_bodies(doc, chain_of(doc, HILTI_BASE, HILTI_TIP))
+    arm = [j for j in model.joint_names if j.startswith('dsr_')][:4]
+    _, free, scale, unc = {c[0]: c for c in hilti_cases(model)}[SYNTHETIC_TRUTH]
+    dd = dict(d, free=free, prior_scale=scale, uncertainty=unc)
+    dd.update(hilti_blocks(SYNTHETIC_TRUTH, scale, bodies, arm))
+    truth = gravity_calibrate(model_from_dict(dd, 'trailblazer'), q, p, Options).calibrated
+    loader = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+    data = yaml.load((path / HILTI_DATA).read_text(), Loader=loader)
+    names = list(data['joint_names'])
+    order = [names.index(n) for n in truth.joint_names]
+    flat = placement_read(path / HILTI_DATA, truth.joint_names)
+    mount = accel_mount(truth, np.concatenate([st[k]['accel'] for st in flat
+                                               for k in ('st', 'ev')]))
+    kind = measurement_of(truth)
+    rng = np.random.default_rng(seed)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, (roll, pitch) in SYNTHETIC_TILTS.items():
+        new = {'joint_names': names, 'column_heights': {}}
+        for h, col in data['column_heights'].items():
+            spaces = {}
+            for s, space in col['solution_spaces'].items():
+                R = rpy_deg_to_matrix(0.0, 0.0, rng.uniform(-180, 180)) @ \
+                    rpy_deg_to_matrix(roll, pitch, 0.0)
+                t = rng.uniform(-5000, 5000, 3) * np.array([1, 1, 0.2])
+                g = R.T @ np.array([0.0, 0.0, -9.81])
+                frame = dict(zip(('frame.x', 'frame.y', 'frame.z', 'frame.roll',
+                                  'frame.pitch', 'frame.yaw'),
+                                 list(t) + list(matrix_to_rpy_deg(R))))
+                tm = with_gravity(truth.with_values(frame), g)
+                acc = mount.T @ (-g)
+                sp = {}
+                for role in ('stationing_measurements', 'evaluation_measurements'):
+                    rs = []
+                    for r in space.get(role) or []:
+                        qq = np.asarray(r['joint_states'], float)[order][None]
+                        y = kind.predict(tm, qq)[0] + rng.normal(0, noise_mm, 3)
+                        rs.append(dict(r, prism_position=[float(x) for x in y / 1000.0],
+                                       tilt_sensor_base_accel=[
+                                           float(x) for x in acc + rng.normal(0, 0.003, 3)]))
+                    sp[role] = rs
+                spaces[s] = sp
+            new['column_heights'][h] = {'solution_spaces': spaces}
+        f = out_dir / f'{name}.yaml'
+        f.write_text(yaml.safe_dump(new, sort_keys=False))
+        written.append(f)
+        print(f'bench_real: wrote {f} (base tilted roll {roll}, pitch {pitch} deg; truth: '
+              f'{SYNTHETIC_TRUTH} calibrated on {HILTI_DATA})', file=sys.stderr)
+    return written
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     ap.add_argument('path', type=Path, nargs='+',
                     help='the tiago_mocap folder (posture files, URDF) and/or the '
                          'hilti_column folder (flat.yaml, trailblazer.urdf)')
+    ap.add_argument('--placements', type=Path, nargs='*', default=[], metavar='FILE|DIR',
+                    help='more placement files of flat.yaml\'s schema (or folders of them) to '
+                         'judge the column robot\'s flat.yaml calibration at')
+    ap.add_argument('--synthetic-placements', type=Path, metavar='DIR',
+                    help='write synthetic tilted placements to DIR (outside the project) '
+                         'and judge them too')
+    ap.add_argument('--synthetic-noise', type=float, default=HILTI_SIGMA_MM, metavar='MM',
+                    help='the synthetic placements\' noise per axis (default the datasheet\'s '
+                         '0.75 mm; 0: the gravity\'s own effect alone)')
+    ap.add_argument('--placements-only', action='store_true',
+                    help='the column robot: only the placement judgement, not its model rows')
     args = ap.parse_args(argv)
     for path in args.path:
         if (path / HILTI_DATA).is_file() or (path / HILTI_URDF).is_file():
@@ -560,7 +910,13 @@ def main(argv=None) -> int:
                     return 2
     for path in args.path:
         if (path / HILTI_DATA).is_file():
-            hilti_rows(path)
+            if not args.placements_only:
+                hilti_rows(path)
+            extra = list(args.placements)
+            if args.synthetic_placements is not None:
+                extra += synthetic_placements(path, args.synthetic_placements,
+                                              noise_mm=args.synthetic_noise)
+            placement_rows(path, extra)
         else:
             tiago(path)
     return 0

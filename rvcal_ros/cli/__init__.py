@@ -673,6 +673,9 @@ def _register_spec(args):
         if per:
             raise UsageError('--register-per COLUMN needs --register N|COLUMN=VALUE (the '
                              'poses each registration is made on)')
+        if getattr(args, 'gravity_from_frame', False):
+            raise UsageError('--gravity-from-frame needs --register N|COLUMN=VALUE (the '
+                             'gravity follows the frame registered there)')
         return None
     if getattr(args, 'verify_captures', False):
         raise UsageError('--register judges the poses it does not name: --verify-captures '
@@ -706,12 +709,24 @@ def _registered_session(verifier, path, args, spec, recorded, given):
         raise UsageError(f'session {path} is a recorded session: its poses are named by '
                          f'setup or role, not {column!r} (a pose table names any column)')
     groups = register_groups(str(path), n, spec, cells, args.register_per)
+    model = verifier.calibrated
+    if getattr(args, 'gravity_from_frame', False):
+        from ..measurement import measurement_of
+        if measurement_of(model).keys.slots != 'frame':
+            raise UsageError('--gravity-from-frame needs a point instrument (its levelled '
+                             f'frame says where gravity is); this calibration\'s is '
+                             f'{model.measurement.type}')
+        if model.compliance is None and model.bending is None:
+            print(f'{path}: --gravity-from-frame: the calibration has no compliance or '
+                  'column bending, the gravity changes no prediction (the tilt is '
+                  'reported)', file=sys.stderr)
     S = _session_setups(verifier.calibrated, path, n, rec, given)
     judged = np.concatenate([g[2] for g in groups])
     fitted = verifier.fitted_poses(str(path), poses.q[np.sort(judged)], poses.session_id,
                                    False, args.allow_fitted)
     part = Registered(verifier, str(path), poses.q, S, poses.values, groups,
-                      args.register_per, recorded)
+                      args.register_per, recorded,
+                      gravity='frame' if getattr(args, 'gravity_from_frame', False) else None)
     print(f'{path}: the instrument registered on {part.n_reg} poses'
           + (f' ({len(groups)} {args.register_per} values)' if args.register_per else '')
           + f', {len(part.judged)} judged', file=sys.stderr)
@@ -894,6 +909,11 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument('--register-per', metavar='COLUMN',
                    help='with --register: one registration per value of COLUMN (e.g. '
                         'station), each judging its own poses')
+    v.add_argument('--gravity-from-frame', action='store_true',
+                   help='with --register of a point instrument whose frame is levelled '
+                        '(z up: a total station, a levelled tracker): the robot may stand '
+                        'tilted, the model\'s compliance and column bending are put under the '
+                        'gravity each registered frame says (iterated with the fit)')
     v.add_argument('--allow-fitted', action='store_true',
                    help='evaluate poses the calibration was fitted to (its own session) '
                         'instead of refusing: counted as fitted_poses, not a verification')

@@ -18,6 +18,12 @@ from .residual import Weights, rows
 RANK_TOL = 1e-7
 
 
+# a gravity-following registration: at most this many re-fits, until the base's gravity
+# turns by less than GRAVITY_TOL rad between two of them (1e-7 rad: 1e-4 mm a metre away)
+GRAVITY_ITERATIONS = 20
+GRAVITY_TOL = 1e-7
+
+
 @dataclass
 class Registration:
     """The instrument re-fitted on registering poses."""
@@ -27,6 +33,63 @@ class Registration:
     covariance: np.ndarray     # (m, m) file units: the registration's own uncertainty
     poses: int                 # registering poses
     rms_mm: float              # RMS over them of each pose's rows' norm after the fit
+    gravity: np.ndarray | None = None   # (3,) m/s^2 in the base frame, if it was set
+    iterations: int = 1        # fits made (a gravity-following registration: several)
+
+
+def model_gravity(model) -> np.ndarray | None:
+    """Return the gravity (3,) m/s^2 in the base frame the model's load blocks use, or None."""
+    if model.compliance is not None:
+        return np.asarray(model.compliance.gravity, dtype=float)
+    b = model.bending
+    if b is not None:
+        return np.asarray(b.gravity if b.load is None else b.load, dtype=float)
+    return None
+
+
+def with_gravity(model, gravity):
+    """
+    Return ``model`` with its load blocks under ``gravity`` (3,) m/s^2 in the base frame.
+
+    The ``compliance:`` block's gravity (its loads, backlash flanks included) and
+    ``column_bending:``'s ``load_gravity`` (the column's axis stays where its ``gravity``
+    put it: fixed to the base). A model without either is returned as it is.
+    """
+    import dataclasses
+    g = np.asarray(gravity, dtype=float).reshape(3)
+    if not (np.all(np.isfinite(g)) and np.linalg.norm(g) > 1e-9):
+        raise ValueError(f'the gravity {g.tolist()} is not a direction')
+    if model.compliance is None and model.bending is None:
+        return model
+    out = dataclasses.replace(model)
+    if model.compliance is not None:
+        out.compliance = dataclasses.replace(model.compliance, gravity=g.copy())
+    if model.bending is not None:
+        col = np.asarray(model.bending.gravity, dtype=float)
+        level = float(np.dot(g, col)) / (np.linalg.norm(g) * np.linalg.norm(col))
+        out.bending = dataclasses.replace(model.bending,
+                                          load=None if level >= 1.0 - 1e-15 else g.copy())
+    return out
+
+
+def frame_gravity(model, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """
+    Return the gravity in the base frame that a gravity-aligned sensor frame says (3,).
+
+    The point instrument's frame R (sensor <- base): g_base = -|g| R^T u, u the sensor's
+    up (a levelled total station or tracker: +z), |g| the model's own (9.81 without a
+    load block).
+    """
+    from ..measurement.point import sensor_frame
+    if measurement_of(model).keys.slots != 'frame':
+        raise ValueError('the gravity from the frame needs a point instrument (a sensor '
+                         f'frame); this model\'s measurement is {model.measurement.type}')
+    R, _, _ = sensor_frame(np.asarray(model.vector, dtype=float), model.layout.frame)
+    u = np.asarray(up, dtype=float)
+    u = u / np.linalg.norm(u)
+    g0 = model_gravity(model)
+    mag = float(np.linalg.norm(g0)) if g0 is not None else 9.81
+    return -mag * (R.T @ u)
 
 
 def instrument_names(model, setup=None) -> list[str]:
@@ -87,14 +150,55 @@ def _starts(model, q, setup, values, names) -> list[np.ndarray]:
 
 
 def register(model, q: np.ndarray, setup=None, values=None, weights=None,
-             start=None) -> Registration:
+             start=None, gravity=None) -> Registration:
     """
     Re-fit the instrument's own parameters of ``model`` on poses ``q`` (see docs/modules.md).
 
     ``weights(model, dr_dq)`` the calibration's whitening (None: the model's noise
     model); ``start`` a model whose instrument values are tried as a start too (a
     session's recorded placement). ValueError when the poses do not determine them.
+    ``gravity``: None keeps the model's gravity (fixed in the base frame); ``'frame'``
+    follows the registered frame (a gravity-aligned point instrument, its z up: the robot
+    may stand tilted): the frame fitted, the load blocks put under the gravity it says
+    (:func:`frame_gravity`), fitted again, until the gravity turns by less than
+    GRAVITY_TOL; a (3,) vector (m/s^2, base frame: an accelerometer on the base) sets it
+    before the fit. The returned model carries that gravity.
     """
+    if gravity is None:
+        return _register(model, q, setup, values, weights, start)
+    if isinstance(gravity, str):
+        if gravity != 'frame':
+            raise ValueError(f'gravity {gravity!r}: give None, \'frame\' or a vector')
+        frame_gravity(model)                          # refuses an instrument without one
+        if model.compliance is None and model.bending is None:
+            reg = _register(model, q, setup, values, weights, start)
+            reg.gravity = frame_gravity(reg.model)
+            return reg
+        g, reg = model_gravity(model), None
+        for it in range(1, GRAVITY_ITERATIONS + 1):
+            m = with_gravity(model, g)
+            reg = _register(m, q, setup, values, weights,
+                            start if reg is None else reg.model)
+            new = frame_gravity(reg.model)
+            c = np.dot(new, g) / (np.linalg.norm(new) * np.linalg.norm(g))
+            turn = float(np.arccos(np.clip(c, -1.0, 1.0)))
+            g = new
+            if turn < GRAVITY_TOL:
+                break
+        else:
+            raise ValueError(f'the gravity from the frame did not settle in '
+                             f'{GRAVITY_ITERATIONS} fits (last turn {turn:.2g} rad)')
+        reg.model = with_gravity(reg.model, g)
+        reg.gravity, reg.iterations = g, it
+        return reg
+    m = with_gravity(model, gravity)
+    reg = _register(m, q, setup, values, weights, start)
+    reg.gravity = np.asarray(gravity, dtype=float).reshape(3).copy()
+    return reg
+
+
+def _register(model, q, setup=None, values=None, weights=None, start=None) -> Registration:
+    """Fit the instrument's parameters once, the model's gravity kept (see :func:`register`)."""
     from scipy.optimize import least_squares
     q = np.atleast_2d(np.asarray(q, dtype=float))
     kind = measurement_of(model)

@@ -261,14 +261,23 @@ def _bent(model, q: np.ndarray, jacobians: bool, vec: np.ndarray) -> Kin:
     ref, _ = _walk(model, q, jacobians, spec.ref, mark=(spec.step, mark))
     top, R = mark['o'], mark['cols']
     r = (ref.E.T - top) * 1e-3                                  # (3, N) m
-    down = np.asarray(spec.gravity, dtype=float) / np.linalg.norm(spec.gravity)
+    up = -np.asarray(spec.gravity, dtype=float) / np.linalg.norm(spec.gravity)
+    a = np.broadcast_to(up[:, None], r.shape)                   # the column's axis
+    load = spec.gravity if spec.load is None else spec.load
+    down = np.asarray(load, dtype=float) / np.linalg.norm(load)
     g3 = np.broadcast_to(down[:, None], r.shape)
-    a = -g3                                                     # the column's axis
     L = q[:, jc] + spec.length0 * 1e-3                          # (N,) m
     rg = _cross(r, g3)
-    g = L * rg                                                  # tilt per unit of b
+    gm = L * rg                                                 # the moment's tilt per b
     half = 0.5 * L * M_TO_MM
-    sh = half * _cross(g, a)                                    # shift per unit, mm
+    sh = half * _cross(gm, a)                                   # shift per unit, mm
+    g = gm
+    tilted = spec.load is not None
+    if tilted:              # a tilted robot: the weight's part across the column bends it
+        ag = _cross(a, g3)
+        perp = g3 - _dot(g3, a) * a
+        g = gm + 0.5 * L ** 2 * ag
+        sh = sh + (L ** 3 / 3.0) * M_TO_MM * perp
 
     def local(v):
         return np.array([_dot(R[k], v) for k in range(3)])
@@ -299,7 +308,10 @@ def _bent(model, q: np.ndarray, jacobians: bool, vec: np.ndarray) -> Kin:
         ds = half * _cross(dg, a)
         if j == jc:
             dg = dg + rg
-            ds = ds + half * _cross(rg, a) + 0.5 * M_TO_MM * _cross(g, a)
+            ds = ds + half * _cross(rg, a) + 0.5 * M_TO_MM * _cross(gm, a)
+            if tilted:
+                dg = dg + L * ag
+                ds = ds + L ** 2 * M_TO_MM * perp
         w = wtop[:, :, j].T                                     # the top frame's turn
         dgl = local(dg - _cross(w, g))
         dsl = local(ds - _cross(w, sh))

@@ -32,7 +32,7 @@ _BACKLASH_KEYS = {'joints', 'width'}
 # which its sign turns smoothly (tanh)
 BACKLASH_MAP_PRIOR = {'deg': 0.1, 'mm': 0.5}
 DEFAULT_BACKLASH_WIDTH = 1.0
-_BENDING_KEYS = {'joint', 'at', 'length0', 'gravity', 'value'}
+_BENDING_KEYS = {'joint', 'at', 'length0', 'gravity', 'value', 'load_gravity'}
 _DH_JOINT_KEYS = {'name', 'limits', *DH_FIELDS}
 _URDF_JOINT_KEYS = {'name', 'type', 'xyz', 'rpy', 'axis', 'theta_offset', 'offset', 'limits',
                     'mimic', 'off_chain'}
@@ -214,7 +214,13 @@ class BendingSpec:
     depends on q alone). The top tilts by theta = b L (r x g^) (rad; b the parameter
     ``<joint>.bending`` in deg/m^2, the weight over the flexural rigidity) and shifts by
     (L / 2) theta x a, a the column's axis: a beam's end under an end moment. Everything
-    above the top turns with it.
+    above the top turns with it. ``load`` (``load_gravity:``, None: ``gravity``): the
+    gravity the load is under when the robot stands tilted (a registration's gravity
+    from a levelled instrument, :func:`rvcal_ros.estimation.register.with_gravity`), the
+    column still along -``gravity``: the weight's moment is then r x g^ of the tilted g^,
+    and its part across the column, g_perp = g^ - (g^ . a) a, bends the column too, a
+    cantilever under an end force: the top tilts by a further b (L^2 / 2) a x g^ and
+    shifts by b (L^3 / 3) g_perp (nothing on a level robot).
     """
 
     joint: str                    # the column's measured prismatic joint
@@ -223,6 +229,7 @@ class BendingSpec:
     gravity: np.ndarray           # (3,) m/s^2 in the base frame
     ref: np.ndarray               # layout vector the lever is computed at
     step: int                     # index of the first step of `at` (where the bend acts)
+    load: np.ndarray | None = None  # (3,) m/s^2: the load's gravity if not ``gravity``
 
     @property
     def param(self) -> str:
@@ -231,7 +238,8 @@ class BendingSpec:
     def key(self) -> bytes:
         """Return bytes that identify the spec (for caches)."""
         return (f'{self.joint}|{self.at}|{self.length0!r}'.encode() + self.gravity.tobytes()
-                + self.ref.tobytes())
+                + self.ref.tobytes()
+                + (b'' if self.load is None else b'load' + self.load.tobytes()))
 
 
 @dataclass
@@ -554,6 +562,8 @@ class Model:
             out['column_bending'] = {'joint': b.joint, 'at': b.at, 'length0': _clean(b.length0),
                                      'gravity': [_clean(x) for x in b.gravity],
                                      'value': v[b.param]}
+            if b.load is not None:
+                out['column_bending']['load_gravity'] = [_clean(x) for x in b.load]
         out['free'] = FREE_AUTO if self.free_auto else list(self.free)
         if self.prior_scale != 1.0:
             out['prior_scale'] = (self.prior_scale if isinstance(self.prior_scale, str)
@@ -1252,7 +1262,7 @@ def model_from_dict(data, source: str = '<model>') -> Model:
     bending = None
     if bend is not None:
         bending = BendingSpec(bend[0], bend[1], bend[2], bend[3], vector.copy(),
-                              _first_step(chain, bend[1]))
+                              _first_step(chain, bend[1]), bend[5])
     return Model(name=name, convention=conv, chain=chain, layout=layout, steps=steps,
                  vector=vector, limits=np.array(limits, dtype=float), free=list(free),
                  uncertainty=uncertainty, noise_deg=noise, noise_mm=noise_mm,
@@ -1275,7 +1285,7 @@ def _first_step(chain: list[ChainJoint], at: str) -> int:
 
 
 def _bending(rd: _Reader, data: dict, chain: list[ChainJoint], conv: str):
-    """Read ``column_bending:``: (joint, at, length0 mm, gravity, value deg/m^2)."""
+    """Read ``column_bending:``: (joint, at, length0 mm, gravity, value deg/m^2, load)."""
     b = data['column_bending']
     if conv != 'urdf':
         rd.fail('column_bending belongs to a convention: urdf model')
@@ -1302,5 +1312,10 @@ def _bending(rd: _Reader, data: dict, chain: list[ChainJoint], conv: str):
                               'column_bending.gravity'))
     if not np.linalg.norm(grav) > 1e-9:
         rd.fail('column_bending.gravity must not be zero')
+    load = None
+    if b.get('load_gravity') is not None:
+        load = np.array(rd.triple(b['load_gravity'], 'column_bending.load_gravity'))
+        if not np.linalg.norm(load) > 1e-9:
+            rd.fail('column_bending.load_gravity must not be zero')
     return (j.name, at.name, rd.num(b.get('length0', 0.0), 'column_bending.length0'), grav,
-            rd.num(b.get('value', 0.0), 'column_bending.value'))
+            rd.num(b.get('value', 0.0), 'column_bending.value'), load)

@@ -427,7 +427,7 @@ class Registered:
     """A session judged after re-registering the instrument: per-pose rows and figures."""
 
     def __init__(self, verifier: Verifier, name: str, q, setup, values, groups,
-                 per: str | None = None, start: Model | None = None):
+                 per: str | None = None, start: Model | None = None, gravity=None):
         from ..estimation.register import register, registered_prediction
         from ..estimation.residual import rows
         q = np.atleast_2d(np.asarray(q, dtype=float))
@@ -444,10 +444,12 @@ class Registered:
             vr = None if values is None else values[ri]
             vj = None if values is None else values[ji]
             try:
-                reg = register(verifier.calibrated, q[ri], sr, vr, weights, start)
+                reg = register(verifier.calibrated, q[ri], sr, vr, weights, start,
+                               gravity=gravity)
                 if not one and not set(S[ji].tolist()) <= set(S[ri].tolist()):
                     raise ValueError('a judged pose is of a setup no registering pose is of')
-                base = (register(verifier.baseline, q[ri], sr, vr, weights, start)
+                base = (register(verifier.baseline, q[ri], sr, vr, weights, start,
+                                 gravity=gravity)
                         if verifier.baseline is not None else None)
             except (ValueError, np.linalg.LinAlgError) as exc:
                 raise VerifyError(f'cannot register {len(ri)} poses{where}: {exc}') from None
@@ -459,6 +461,10 @@ class Registered:
                                 'rms_mm': _round(reg.rms_mm),
                                 'parameters': {n: _round(reg.model.get(n))
                                                for n in reg.names}}
+            if reg.gravity is not None:       # --gravity-from-frame: what the frame said
+                self.groups[key]['gravity'] = [_round(x) for x in reg.gravity]
+                self.groups[key]['tilt_deg'] = _round(_tilt_deg(verifier.calibrated,
+                                                                reg.gravity))
             if not len(ji):
                 continue
             judged.append(ji)
@@ -480,7 +486,8 @@ class Registered:
         self.n_reg, self.per, self.name = n_reg, per, str(name)
         # a model that bends: the exported geometry-only calibration, registered alike
         self.geometry = (Registered(verifier.geometry, name, q, setup, values, groups, per,
-                                    start) if verifier.geometry is not None else None)
+                                    start, gravity) if verifier.geometry is not None
+                         else None)
 
     def registered(self) -> dict:
         """Return VERIFY.yaml's ``registered`` of this session."""
@@ -489,8 +496,21 @@ class Registered:
         if self.per:
             out['groups'] = {str(k): v for k, v in self.groups.items()}
         else:
-            out['parameters'] = next(iter(self.groups.values()))['parameters']
+            only = next(iter(self.groups.values()))
+            out['parameters'] = only['parameters']
+            for k in ('gravity', 'tilt_deg'):
+                if k in only:
+                    out[k] = only[k]
         return out
+
+
+def _tilt_deg(model, gravity) -> float:
+    """Return the angle (deg) between ``gravity`` and the calibration's own, base frame."""
+    from ..estimation.register import model_gravity
+    g0 = model_gravity(model)
+    g0 = np.array([0.0, 0.0, -1.0]) if g0 is None else g0
+    c = float(np.dot(g0, gravity)) / (np.linalg.norm(g0) * np.linalg.norm(gravity))
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
 
 def _rms_norm(r: np.ndarray) -> float:
