@@ -26,6 +26,24 @@ choice among the block sets (the lowest 10-fold CV RMS, fewer parameters on a ti
 Under each fit with a block: the held-out figure of what ``rvcal export`` writes (a URDF
 carries none: the geometry-only fit). ``BENCH_HILTI_ROWS=label,label`` runs only those.
 
+**The column robot moved** (:func:`placement_rows`): the calibration made on all of
+flat.yaml (one calibration per placement, as the README's reference) judged at every other
+``*.yaml`` of the folder (the dataset's six other placements, flat.yaml's schema; none in
+the shared folder) and at ``--placements FILE|DIR``: per station (a column height and a
+solution space, 0 and 7 as the publication) the frame re-registered on the four
+stationing points whose ``doosan_cmd`` form the publication's square (and the dataset
+example's cross) with :func:`rvcal_ros.estimation.register.register` (what ``rvcal verify
+--register role=stationing --register-per station`` runs), the evaluation points judged:
+norm RMSE, r95 horizontal and r95 |z| (mm, the total station's levelled frame), per file
+and over the other placements; the gravity fixed (the model's), following each
+registered frame (``gravity='frame'``; the calibration's gravity from its own frame too:
+:func:`gravity_calibrate`) or the base accelerometer's (its mount from flat.yaml). Flat
+itself is judged as a placement: with that calibration (its own poses) and with the
+training split's judged on the held-out heights' stations. ``--synthetic-placements DIR``
+writes tilted placements (:func:`synthetic_placements`, outside the project) and judges
+them; ``--placements-only`` skips the model rows above; ``BENCH_PLACEMENT_ROWS=label,..``
+runs only those rows.
+
 **TIAGo**: fitted on one day, judged on another.
 
 The data and the URDF are read from PATH at run time and never copied: the posture files

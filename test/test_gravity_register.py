@@ -78,7 +78,12 @@ def test_the_registration_follows_the_gravity_of_a_levelled_frame():
 
 
 def test_a_gravity_that_is_no_direction_is_refused():
-    model, _ = compliant(bend=0.05)
+    from rvcal_ros.errors import ModelError
+    from rvcal_ros.model import model_from_dict
+    model, d = compliant(bend=0.05)
+    d['column_bending']['load_gravity'] = [0.0, 0.0, 0.0]
+    with pytest.raises(ModelError, match='load_gravity must not be zero'):
+        model_from_dict(d, '<zero>')
     with pytest.raises(ValueError, match='not a direction'):
         with_gravity(model, [0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match="give None, 'frame' or a vector"):
