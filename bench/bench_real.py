@@ -42,7 +42,7 @@ itself is judged as a placement: with that calibration (its own poses) and with 
 training split's judged on the held-out heights' stations. ``--synthetic-placements DIR``
 writes tilted placements (:func:`synthetic_placements`, outside the project) and judges
 them; ``--placements-only`` skips the model rows above; ``BENCH_PLACEMENT_ROWS=label,..``
-runs only those rows.
+runs those rows (any of the model rows' labels; default PLACEMENT_ROWS).
 
 **TIAGo**: fitted on one day, judged on another.
 
@@ -673,7 +673,12 @@ def placement_judge(cal, stations: list[dict], pattern: str, gravity: str,
                 return None
             down = mount @ (-np.mean(a, axis=0))
             g = down / np.linalg.norm(down) * 9.81
-        reg = register(cal, st['st']['q'][idx], values=st['st']['prism'][idx], gravity=g)
+        try:
+            reg = register(cal, st['st']['q'][idx], values=st['st']['prism'][idx], gravity=g)
+        except ValueError as e:                   # what rvcal verify refuses: said, skipped
+            print(f'    station {st["height"]} m / {st["space"]}: {e}', file=sys.stderr)
+            skipped += 1
+            continue
         e = kind.predict(reg.model, st['ev']['q']) - st['ev']['prism']
         errs.append(e)
         from rvcal_ros.measurement.point import sensor_frame
@@ -707,21 +712,11 @@ def gravity_calibrate(m, q, p, Options):
     """
     Calibrate with the gravity following the fitted frame (a levelled total station).
 
-    Fitted, the load blocks put under the gravity the frame says, fitted again until it
-    settles (at most 4 fits). A model without load blocks: one fit.
+    :func:`rvcal_ros.estimation.register.levelled` (what ``rvcal calibrate
+    --gravity-from-frame`` runs), then the fit of the levelled model.
     """
-    from rvcal_ros.estimation.register import frame_gravity, model_gravity, with_gravity
-    res = calibrate(m, q, Options(), values=p)
-    if model_gravity(m) is None:
-        return res
-    for _ in range(3):
-        g0 = model_gravity(res.calibrated)
-        g = frame_gravity(res.calibrated)
-        if np.degrees(np.arccos(np.clip(np.dot(g, g0) / np.linalg.norm(g) /
-                                        np.linalg.norm(g0), -1, 1))) < 1e-4:
-            break
-        res = calibrate(with_gravity(m, g), q, Options(), values=p)
-    return res
+    from rvcal_ros.estimation.register import levelled
+    return calibrate(levelled(m, q, Options(), values=p)[0], q, Options(), values=p)
 
 
 def placement_rows(path: Path, extra: list[Path]) -> list[dict]:
@@ -758,8 +753,8 @@ def placement_rows(path: Path, extra: list[Path]) -> list[dict]:
     arm = [j for j in model.joint_names if j.startswith('dsr_')][:4]
     cases = {c[0]: c for c in hilti_cases(model)}
     only = os.environ.get('BENCH_PLACEMENT_ROWS')
-    labels = ['uncalibrated URDF'] + [r for r in PLACEMENT_ROWS
-                                      if not only or r in only.split(',')]
+    labels = ['uncalibrated URDF'] + ([r for r in cases if r in only.split(',')] if only
+                                      else list(PLACEMENT_ROWS))
     out = []
     for label in labels:
         t0 = time.perf_counter()

@@ -107,11 +107,13 @@ def test_verify_per_station_with_the_gravity_from_the_frame(tmp_path, capsys):
         truth, _ = levelled(cal, roll, pitch, yaw)
         q = poses(model, 16, seed=int(rng.integers(100)))
         y = measurement_of(truth).predict(truth, q)
+        acc = -truth.compliance.gravity + rng.normal(0.0, 0.002, (len(q), 3))
         rows += [list(qq) + list(yy / 1000.0) + [station, 'stationing' if i < 4 else 'check']
-                 for i, (qq, yy) in enumerate(zip(q, y))]
+                 + list(aa) for i, (qq, yy, aa) in enumerate(zip(q, y, acc))]
     table = tmp_path / 'tilted.csv'
     with open(table, 'w', newline='') as f:
-        csv.writer(f).writerows([names + ['x', 'y', 'z', 'station', 'role']] + rows)
+        csv.writer(f).writerows([names + ['x', 'y', 'z', 'station', 'role', 'ax', 'ay', 'az']]
+                                + rows)
     # a calibration result of the level robot: simulate, calibrate, then judge the table
     mfile = tmp_path / 'model.yaml'
     mfile.write_text(cal.to_yaml())
@@ -134,7 +136,79 @@ def test_verify_per_station_with_the_gravity_from_the_frame(tmp_path, capsys):
     assert groups['B']['tilt_deg'] == pytest.approx(4.0, abs=0.2)
     assert 'gravity' not in yaml.safe_load(open(fixed))['sessions'][0]['registered'][
         'groups']['A']
+    # the base accelerometer's columns instead: the same figure within its noise
+    accel = tmp_path / 'accel.yaml'
+    assert main(base + ['--gravity-columns', 'ax,ay,az', '--out', str(accel)]) == 0
+    c = yaml.safe_load(open(accel))
+    assert c['all']['rms_mm'] < 0.1
+    assert c['sessions'][0]['registered']['groups']['B']['tilt_deg'] == pytest.approx(
+        4.0, abs=0.05)
+    for args, why in ((['--gravity-from-frame'], '--gravity-from-frame needs --register'),
+                      (['--gravity-columns', 'ax,ay,az'], '--gravity-columns needs'),
+                      (base[3:] + ['--gravity-columns', 'ax,ay'], 'give three columns'),
+                      (base[3:] + ['--gravity-columns', 'ax,ay,aw'], "no column 'aw'"),
+                      (base[3:] + ['--gravity-columns', 'ax,ay,x'], 'not an accelerometer'),
+                      (base[3:] + ['--gravity-columns', 'ax,ay,az', '--gravity-from-frame'],
+                       'give one')):
+        capsys.readouterr()
+        assert main(['verify', str(result), str(table)] + args) == 2, args
+        err = capsys.readouterr().err.strip().splitlines()
+        assert why in err[-1] and 'Traceback' not in '\n'.join(err), (args, err)
+
+
+def _tilted_session(n=60, seed=3, roll=2.0, pitch=-5.5):
+    """Return (the nominal model, the truth levelled and tilted, its R, q, prism)."""
+    model, d = compliant(bend=0.05)
+    truth, R = levelled(model.with_values({n: 0.0 for n in FRAME}), roll, pitch)
+    nominal = model.with_values({n: 0.0 for n in model.compliance_names})
+    q = poses(model, n, seed=seed)
+    y = measurement_of(truth).predict(truth, q)
+    y = y + np.random.default_rng(seed).normal(0.0, 0.01, y.shape)
+    return nominal, truth, R, q, y
+
+
+def test_a_calibration_of_a_tilted_robot_takes_the_gravity_from_its_frame():
+    """A robot calibrated standing tilted 6 deg: with the fitted frame's gravity it fits."""
+    from rvcal_ros.estimation.calibrate import calibrate
+    from rvcal_ros.estimation.register import levelled as level
+    nominal, truth, R, q, y = _tilted_session()
+    fixed = calibrate(nominal, q, values=y)
+    model, g = level(nominal, q, values=y)
+    assert g == pytest.approx(R.T @ np.array([0.0, 0.0, -9.81]), abs=1e-3)   # 1e-4 rad
+    assert model.compliance.gravity == pytest.approx(g) and model.bending.load is not None
+    res = calibrate(model, q, values=y)
+    rms = [float(np.sqrt(np.mean(np.sum(r.residual_after.reshape(len(q), -1) ** 2,
+                                        axis=1)))) for r in (fixed, res)]
+    assert rms[1] < 0.04 < 0.2 < rms[0], rms          # 0.021 and 0.34 mm when written
+    for n in ('j2.compliance', 'j3.compliance', 'lift.bending'):
+        assert res.calibrated.get(n) == pytest.approx(truth.get(n), rel=0.05), n
+
+
+def test_rvcal_calibrate_gravity_from_frame_keeps_the_gravity_in_the_result(tmp_path, capsys):
+    """``rvcal calibrate --gravity-from-frame``: the result's model is under that gravity."""
+    from rvcal_ros.output.verify import Verifier
+    nominal, truth, R, q, y = _tilted_session()
+    mfile, table = tmp_path / 'model.yaml', tmp_path / 'tilted.csv'
+    mfile.write_text(nominal.to_yaml())
+    with open(table, 'w', newline='') as f:
+        csv.writer(f).writerows([list(nominal.joint_names) + ['x', 'y', 'z']]
+                                + [list(a) + list(b / 1000.0) for a, b in zip(q, y)])
+    out = {}
+    for flag in ([], ['--gravity-from-frame']):
+        result = tmp_path / f'r{len(flag)}.yaml'
+        capsys.readouterr()
+        assert main(['calibrate', str(table), '--model', str(mfile), '--out', str(result),
+                     '--no-advice'] + flag) == 0
+        err = capsys.readouterr().err
+        out[bool(flag)] = Verifier(yaml.safe_load(open(result)), str(result)).calibrated
+        assert ('gravity from the fitted frame' in err) is bool(flag)
+    g = R.T @ np.array([0.0, 0.0, -9.81])
+    assert out[True].compliance.gravity == pytest.approx(g, abs=1e-3)
+    assert out[True].bending.load == pytest.approx(g, abs=1e-3)
+    assert out[False].compliance.gravity == pytest.approx([0.0, 0.0, -9.81])
+    assert out[True].get('j3.compliance') == pytest.approx(truth.get('j3.compliance'),
+                                                           rel=0.05)
     capsys.readouterr()
-    assert main(['verify', str(result), str(table), '--gravity-from-frame']) == 2
+    assert main(['calibrate', '--gravity-from-frame', '--model', str(mfile)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and '--gravity-from-frame needs --register' in err[0]
+    assert len(err) == 1 and 'offline calibrate' in err[0], err

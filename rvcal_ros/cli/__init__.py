@@ -223,7 +223,7 @@ def _say(line: str) -> None:
 
 
 def cmd_calibrate(args) -> int:
-    from ..pipeline import calibrate_session, load_sessions
+    from ..pipeline import load_sessions
     if not args.session:
         from .live import run_client
         _offline_args(args, live=True)
@@ -233,7 +233,7 @@ def cmd_calibrate(args) -> int:
     poses, model = load_sessions(args.session, model, _reading(args), setups,
                                  args.allow_missing_setups, say=_say)
     try:
-        report = calibrate_session(poses, model, _calibration_options(args))
+        report = _calibrate_report(poses, model, args)
     except CalibrationError as exc:        # one line: the problem and where the poses came from
         raise CalibrationError(f'{exc} ({poses.described})') from None
     _say_poses(poses)
@@ -254,9 +254,45 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
+def _calibrate_report(poses, model, args):
+    """Calibrate the sessions' poses (``--gravity-from-frame``: the model levelled first)."""
+    from ..pipeline import calibrate_session
+    options = _calibration_options(args)
+    if getattr(args, 'gravity_from_frame', False):
+        model = _levelled(model, poses, options)
+    return calibrate_session(poses, model, options)
+
+
+def _levelled(model, poses, options):
+    """Return ``model`` under the gravity its fitted levelled frame says (stderr: the tilt)."""
+    from ..estimation.register import levelled, model_gravity
+    from ..measurement import measurement_of
+    if measurement_of(model).keys.slots != 'frame':
+        raise UsageError('--gravity-from-frame needs a point instrument (its levelled frame '
+                         f'says where gravity is); this model\'s is {model.measurement.type}')
+    g0 = model_gravity(model)
+    if g0 is None:
+        print('--gravity-from-frame: the model has no compliance or column bending, the '
+              'gravity changes nothing', file=sys.stderr)
+        return model
+    setup = poses.setup if model.n_setups > 1 else None
+    try:
+        out, g = levelled(model, poses.q, options.fit(), setup=setup, values=poses.values)
+    except ValueError as exc:
+        raise CalibrationError(f'--gravity-from-frame: {exc}') from None
+    tilt = float(np.degrees(np.arccos(np.clip(np.dot(g, g0) / (
+        np.linalg.norm(g) * np.linalg.norm(g0)), -1.0, 1.0))))
+    print(f'gravity from the fitted frame: ({g[0]:.4f}, {g[1]:.4f}, {g[2]:.4f}) m/s^2 in the '
+          f'base frame, {tilt:.3f} deg from the model\'s', file=sys.stderr)
+    return out
+
+
 def _offline_args(args, live: bool = False):
     """Refuse what ``rvcal calibrate``'s arguments cannot mean; offline: the model."""
     if live:
+        if getattr(args, 'gravity_from_frame', False):
+            raise UsageError('--gravity-from-frame is for the offline calibrate (give the '
+                             'SESSION files)')
         if args.model:
             raise UsageError('no SESSION given: give the sessions to calibrate offline, or '
                              'leave out --model to ask the running calibrator')
@@ -676,7 +712,13 @@ def _register_spec(args):
         if getattr(args, 'gravity_from_frame', False):
             raise UsageError('--gravity-from-frame needs --register N|COLUMN=VALUE (the '
                              'gravity follows the frame registered there)')
+        if getattr(args, 'gravity_columns', None):
+            raise UsageError('--gravity-columns needs --register N|COLUMN=VALUE (the '
+                             'accelerometer is read on the registering poses)')
         return None
+    if getattr(args, 'gravity_from_frame', False) and getattr(args, 'gravity_columns', None):
+        raise UsageError('--gravity-from-frame and --gravity-columns are two sources of the '
+                         'gravity: give one')
     if getattr(args, 'verify_captures', False):
         raise UsageError('--register judges the poses it does not name: --verify-captures '
                          'is not taken with it (name the registering poses instead)')
@@ -725,12 +767,54 @@ def _registered_session(verifier, path, args, spec, recorded, given):
     fitted = verifier.fitted_poses(str(path), poses.q[np.sort(judged)], poses.session_id,
                                    False, args.allow_fitted)
     part = Registered(verifier, str(path), poses.q, S, poses.values, groups,
-                      args.register_per, recorded,
-                      gravity='frame' if getattr(args, 'gravity_from_frame', False) else None)
+                      args.register_per, recorded, gravity=_registered_gravity(
+                          args, path, groups, cells if table else None))
     print(f'{path}: the instrument registered on {part.n_reg} poses'
           + (f' ({len(groups)} {args.register_per} values)' if args.register_per else '')
           + f', {len(part.judged)} judged', file=sys.stderr)
     return part, fitted
+
+
+def _registered_gravity(args, path, groups, cells):
+    """
+    Return ``Registered``'s gravity: None, 'frame', or {group: (3,) m/s^2} from columns.
+
+    ``--gravity-columns AX,AY,AZ``: the mean reading over each group's registering poses,
+    negated (an accelerometer at rest reads +g up). Refused: not a table, a column
+    missing, a cell not a number, a mean not of a sensor at rest (8-11.5 m/s^2).
+    """
+    if getattr(args, 'gravity_from_frame', False):
+        return 'frame'
+    spec = getattr(args, 'gravity_columns', None)
+    if not spec:
+        return None
+    names = [c.strip() for c in spec.split(',')]
+    if len(names) != 3 or not all(names):
+        raise UsageError(f'--gravity-columns {spec!r}: give three columns AX,AY,AZ')
+    if cells is None:
+        raise UsageError(f'--gravity-columns: session {path} is not a pose table (the '
+                         'accelerometer is read from a table\'s columns)')
+    cols = []
+    for c in names:
+        got = cells(c)
+        if got is None:
+            raise UsageError(f'--gravity-columns: session {path} has no column {c!r}')
+        cols.append(got)
+    out = {}
+    for key, reg, _ in groups:
+        try:
+            a = np.array([[float(col[i]) for col in cols] for i in reg], dtype=float)
+        except ValueError:
+            raise UsageError(f'--gravity-columns: session {path}: a cell of '
+                             f'{", ".join(names)} is not a number') from None
+        g = -np.mean(a, axis=0)
+        size = float(np.linalg.norm(g)) if np.all(np.isfinite(g)) else 0.0
+        if not 8.0 <= size <= 11.5:
+            where = f' ({args.register_per} {key})' if args.register_per else ''
+            raise UsageError(f'--gravity-columns: session {path}{where}: the mean reading '
+                             f'is {size:.3g} m/s^2, not an accelerometer at rest (m/s^2)')
+        out[key] = g
+    return out
 
 
 def cmd_table(args) -> int:
@@ -821,6 +905,11 @@ def build_parser() -> argparse.ArgumentParser:
                                         'checked by a short bootstrap; default)')
     c.add_argument('--no-advice', action='store_true',
                    help='do not search for a placement to suggest when the target is missed')
+    c.add_argument('--gravity-from-frame', action='store_true',
+                   help='a point instrument whose frame is levelled (z up: a total station, '
+                        'a levelled tracker) and a robot that may stand tilted: the '
+                        'compliance and column bending are put under the gravity the fitted '
+                        'frame says (fitted again until it settles), the result keeps it')
     _still_args(c)
     _table_args(c)
     from .live import add_client_args
@@ -914,6 +1003,11 @@ def build_parser() -> argparse.ArgumentParser:
                         '(z up: a total station, a levelled tracker): the robot may stand '
                         'tilted, the model\'s compliance and column bending are put under the '
                         'gravity each registered frame says (iterated with the fit)')
+    v.add_argument('--gravity-columns', metavar='AX,AY,AZ',
+                   help='with --register on a pose table: columns of an accelerometer on '
+                        'the robot\'s base (m/s^2, base frame, its reading at rest: +9.8 up) '
+                        'whose mean over each registration\'s poses gives the gravity the '
+                        'compliance and column bending are put under (a tilted robot)')
     v.add_argument('--allow-fitted', action='store_true',
                    help='evaluate poses the calibration was fitted to (its own session) '
                         'instead of refusing: counted as fitted_poses, not a verification')

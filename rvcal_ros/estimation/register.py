@@ -149,6 +149,43 @@ def _starts(model, q, setup, values, names) -> list[np.ndarray]:
     return out
 
 
+def _turn(a, b) -> float:
+    """Return the angle (rad) between two vectors."""
+    c = float(np.dot(a, b)) / (np.linalg.norm(a) * np.linalg.norm(b))
+    return math.acos(max(-1.0, min(1.0, c)))
+
+
+def levelled(model, q: np.ndarray, options=None, setup=None, values=None,
+             fits: int = 5, tol: float = 1e-6):
+    """
+    Return (``model`` under the gravity its fitted frame says, that gravity) for a calibration.
+
+    A levelled point instrument (its z up) and a robot that may stand tilted: calibrated
+    (:func:`rvcal_ros.estimation.calibrate.calibrate`, ``options``), the load blocks put
+    under the gravity the fitted frame says (:func:`frame_gravity`), calibrated again,
+    until the gravity turns by less than ``tol`` rad (at most ``fits`` fits, else
+    ValueError); the model's values are its own (the caller calibrates it once more). A
+    model without load blocks: returned as it is, gravity None. ValueError: not a point
+    instrument; CalibrationError: a fit refused.
+    """
+    from .calibrate import calibrate
+    frame_gravity(model)                              # refuses an instrument without one
+    g = model_gravity(model)
+    if g is None:
+        return model, None
+    m = model
+    for _ in range(fits):
+        res = calibrate(m, q, options, setup=setup, values=values)
+        new = frame_gravity(res.calibrated)
+        turn = _turn(new, g)
+        g = new
+        m = with_gravity(model, g)
+        if turn < tol:
+            return m, g
+    raise ValueError(f'the gravity from the fitted frame did not settle in {fits} fits '
+                     f'(last turn {turn:.2g} rad)')
+
+
 def register(model, q: np.ndarray, setup=None, values=None, weights=None,
              start=None, gravity=None) -> Registration:
     """
@@ -180,8 +217,7 @@ def register(model, q: np.ndarray, setup=None, values=None, weights=None,
             reg = _register(m, q, setup, values, weights,
                             start if reg is None else reg.model)
             new = frame_gravity(reg.model)
-            c = np.dot(new, g) / (np.linalg.norm(new) * np.linalg.norm(g))
-            turn = float(np.arccos(np.clip(c, -1.0, 1.0)))
+            turn = _turn(new, g)
             g = new
             if turn < GRAVITY_TOL:
                 break

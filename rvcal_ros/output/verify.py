@@ -424,7 +424,13 @@ def register_groups(name: str, n: int, spec: tuple, cells, per: str | None = Non
 
 
 class Registered:
-    """A session judged after re-registering the instrument: per-pose rows and figures."""
+    """
+    A session judged after re-registering the instrument: per-pose rows and figures.
+
+    ``gravity``: None (the calibration's), 'frame' (following each registered levelled
+    frame) or {group: (3,) m/s^2 in the base frame} (an accelerometer's), as
+    :func:`rvcal_ros.estimation.register.register` takes it.
+    """
 
     def __init__(self, verifier: Verifier, name: str, q, setup, values, groups,
                  per: str | None = None, start: Model | None = None, gravity=None):
@@ -443,13 +449,14 @@ class Registered:
             sr, sj = (None, None) if one else (S[ri], S[ji])
             vr = None if values is None else values[ri]
             vj = None if values is None else values[ji]
+            gk = gravity.get(key) if isinstance(gravity, dict) else gravity
             try:
                 reg = register(verifier.calibrated, q[ri], sr, vr, weights, start,
-                               gravity=gravity)
+                               gravity=gk)
                 if not one and not set(S[ji].tolist()) <= set(S[ri].tolist()):
                     raise ValueError('a judged pose is of a setup no registering pose is of')
                 base = (register(verifier.baseline, q[ri], sr, vr, weights, start,
-                                 gravity=gravity)
+                                 gravity=gk)
                         if verifier.baseline is not None else None)
             except (ValueError, np.linalg.LinAlgError) as exc:
                 raise VerifyError(f'cannot register {len(ri)} poses{where}: {exc}') from None
