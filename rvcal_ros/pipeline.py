@@ -239,16 +239,21 @@ def judge(res, acc: Accuracy, target_mm: float, advice=None, figures: dict | Non
     (:func:`rvcal_ros.estimation.accuracy.verdict`): ``figures`` the verify figures of
     poses kept out of the fit (None: none), ``recorded`` the setup each was captured at.
     A single ball-bar placement says what it cannot see; ball-bar verify poses at one
-    placement can refute a forecast but not prove it (``sees_all``: None, so decided:
-    :func:`rvcal_ros.estimation.verify.proves`).
+    placement can refute a forecast but not prove it, those at a new pivot registered
+    on its first captures can (``sees_all``: None, so decided:
+    :func:`rvcal_ros.estimation.verify.proves`); the judged poses of new stations count
+    with the others (:func:`rvcal_ros.estimation.verify.pooled`).
     """
     from .estimation.accuracy import blind_spots
-    from .estimation.verify import evidence, proves
+    from .estimation.verify import evidence, pooled, proves
     blind = blind_spots(res)
     setups = sorted({r for r in (recorded or []) if r}) or (
         [res.nominal.setup_names[0]] if res.nominal.setup_names[0] else [])
+    registered = False
+    if figures is not None:         # new stations' judged poses, each registered there
+        figures, _, registered = pooled(figures)
     if sees_all is None:
-        sees_all = proves(res.calibrated, setups)
+        sees_all = proves(res.calibrated, setups, registered)
     fitq = getattr(res, 'fit', None)
     ev = None if figures is None else evidence(
         figures, acc.quantity, setups, sees_all,
@@ -324,18 +329,21 @@ def setup_of(frame_id: str, setup_names: list[str]) -> tuple[int | None, str]:
     return None, (f'unknown_setup {frame_id!r}' if frame_id else 'no_setup')
 
 
-def live_setups_of(model: Model, session: str | None, q: np.ndarray, frames: list[str]
-                   ) -> tuple[np.ndarray, np.ndarray, str]:
+def live_setups_of(model: Model, session: str | None, q: np.ndarray, frames: list[str],
+                   held: list[bool] | None = None) -> tuple[np.ndarray, np.ndarray, str]:
     """
     Return (poses, their setup indices, '') as a calibration groups them.
 
     In list order; or, when the calibration would refuse them (a setup the model
     lacks, a pose without one), the poses of known setups and why it refuses. A new
     station's captures (the recorder's register and verify ones there) are not the
-    fit's: they are left out, and their setup is no refusal.
+    fit's: they are left out, and their setup is no refusal; for a ball-bar's new pivot
+    only those ``held`` out of the fit (per pose: role verify or register; None: none).
     """
     from .poses.setups import is_new_station
-    keep = [not is_new_station(model, f) for f in frames]
+    held = [False] * len(frames) if held is None else list(held)
+    keep = [not is_new_station(model, f, 'verify' if h else 'calibrate')
+            for f, h in zip(frames, held)]
     if not all(keep):
         q = q[np.array(keep, dtype=bool)]
         frames = [f for f, k in zip(frames, keep) if k]
@@ -417,8 +425,12 @@ def check_live_poses(poses, n_usable: int, wait_s: float, seen: Callable[[], str
                                f'{note})')
 
 
-def live_verdict(report: CalibrationReport) -> dict:
-    """Return the last calibration as the live status says it (status_text's ``last``)."""
+def live_verdict(report: CalibrationReport, verify_plan: dict | None = None) -> dict:
+    """
+    Return the last calibration as the live status says it (status_text's ``last``).
+
+    ``verify_plan``: where its verify captures go (:func:`verify_guidance`; None: none).
+    """
     acc, judged, figures, cv = report.accuracy, report.verdict, report.verify, \
         report.crossval
     return {'accuracy_mm': acc.distance_rms_mm, 'method': acc.method,
@@ -429,7 +441,23 @@ def live_verdict(report: CalibrationReport) -> dict:
             'cross_validation': None if cv is None else {
                 k: v for k, v in cv.to_dict().items()
                 if k in ('folds', 'poses', 'quantity', 'rms_mm', 'predicted_mm',
-                         'bound_mm', 'ratio', 'widened', 'why')}}
+                         'bound_mm', 'ratio', 'widened', 'why')},
+            'verify_plan': verify_plan}
+
+
+def verify_guidance(report: CalibrationReport) -> dict | None:
+    """
+    Return where a single ball-bar placement's verify captures go (None: nowhere needed).
+
+    Proposed while no held-out evidence decides its verdict (none, or verify captures at
+    its own placement: blind across the bar):
+    :func:`rvcal_ros.planning.verify.verify_guidance` on the calibrated model.
+    """
+    judged = report.verdict
+    if not judged.blind or judged.evidence is not None:
+        return None
+    from .planning.verify import verify_guidance as guide
+    return guide(report.fit.calibrated, judged.blind, report.poses.q)
 
 
 def live_answer(report: CalibrationReport, skipped: list, session: str | None,
@@ -455,6 +483,7 @@ class LiveCalibration:
     urdf_note: str                      # '' or '; calibrated URDF not published: why'
     calibrated: Model                   # the whole model with what was calibrated
     skipped: list                       # the pose list's (position, why)
+    verify_plan: dict | None = None     # where its verify captures go (verify_guidance)
 
 
 def calibrate_live(model: Model, session: str | None, size: int, part: dict, target: float,
@@ -491,7 +520,8 @@ def calibrate_live(model: Model, session: str | None, size: int, part: dict, tar
         urdf, urdf_note = None, f'; calibrated URDF not published: {e}'
     # the whole model with what was calibrated (a setup without poses keeps its nominal)
     full = model.with_values({n: res.calibrated.get(n) for n in fitted.layout.names})
-    return LiveCalibration(report, text, urdf, urdf_note, full, skipped)
+    return LiveCalibration(report, text, urdf, urdf_note, full, skipped,
+                           verify_guidance(report))
 
 
 def result_path(log_dir: Path, robot: str, now_s: float | None = None) -> Path:

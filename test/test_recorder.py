@@ -949,7 +949,8 @@ def test_setup_parameter_is_recorded_and_validated_at_run_time(tmp_path):
                 assert (f"setup {bad!r} is not in model 'rv3aj_paper_cells' (setups: A, B_2, "
                         "C)") in res.reason, res.reason
             d = _describe(c, client, ['setup'])['setup']
-            assert d.additional_constraints == "one of the model's setups: A, B_2, C"
+            assert d.additional_constraints == ("one of the model's setups: A, B_2, C, or a "
+                                                "new pivot with role verify")
             (value,) = done(c, client.get_parameters(['setup'])).values
             assert value.string_value == 'B_2'
             assert c.spin_until(lambda: len(poses) == 2 and len(evs) == 3)
@@ -987,7 +988,8 @@ def test_a_setup_the_one_placement_model_lacks_is_refused(tmp_path):
             assert ("setup 'B' is not in model 'rv3aj_paper' (it has one unnamed placement)"
                     in res.reason), res.reason
             d = _describe(c, client, ['setup'])['setup']
-            assert d.additional_constraints == "'' only: the model has one unnamed placement"
+            assert d.additional_constraints == ("'' only: the model has one unnamed "
+                                                "placement, or a new pivot with role verify")
             r = capture_until(c, f'{ns}/capture', lambda r: r.success, 10.0)
             assert r.success and not r.message.endswith('setup B'), r.message
             assert c.spin_until(lambda: len(poses) == 1)

@@ -338,8 +338,9 @@ def _plan_verify(args, model, rng) -> int:
           f'{plan_.bar:g} mm; {len(plan_.q)} poses written to {args.out}: their bars carry '
           f'{100 * plan_.seen:.0f} % of the directions one placement cannot see '
           + ', '.join('(' + ', '.join(f'{x:.2f}' for x in d) + ')' for d in blind['directions'])
-          + '; capture them as verify captures there (rvcal param set /rvcal/recorder role '
-          'verify), judged re-registered to that pivot')
+          + '; capture them there as verify captures at a new pivot (rvcal param set '
+          '/rvcal/recorder role verify, then setup verify: its first register_captures '
+          'captures register the pivot, the next are judged)')
     return 0
 
 

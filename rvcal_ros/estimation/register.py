@@ -102,11 +102,15 @@ def register(model, q: np.ndarray, setup=None, values=None, weights=None,
     idx = model.layout.indices(names)
     what = _what(kind)
     n_rows = len(q) * kind.k
-    if n_rows < len(names) or len(q) < 3:
+    # a pivot: 3 bars of one length meet at two points (mirror images across the plane
+    # of their ball centres); a fourth pose tells which
+    least = max(3, -(-len(names) // kind.k)) + (kind.keys.slots == 'bars')
+    if n_rows < len(names) or len(q) < least:
         raise ValueError(f'{len(q)} registering pose{"s" if len(q) != 1 else ""} cannot '
                          f'determine {what} ({len(names)} parameters: '
-                         f'{", ".join(names)}; at least {max(3, -(-len(names) // kind.k))} '
-                         'poses)')
+                         f'{", ".join(names)}; at least {least} poses'
+                         + ('; 3 bars meet at two mirror points' if least == 4 and
+                            kind.keys.slots == 'bars' else '') + ')')
     starts = _starts(model, q, setup, values, names)
     if start is not None:
         v = np.array(model.vector, dtype=float)
@@ -159,7 +163,8 @@ def _what(kind) -> str:
 
 
 def registered_prediction(prediction, reg: Registration, q_reg: np.ndarray, setup_reg,
-                          q: np.ndarray, setup=None, robot_names=None) -> np.ndarray:
+                          q: np.ndarray, setup=None, robot_names=None,
+                          own_part: bool = False) -> np.ndarray:
     """
     Return the predicted 1-sigma (mm) of each judged pose's rows after a registration.
 
@@ -169,6 +174,8 @@ def registered_prediction(prediction, reg: Registration, q_reg: np.ndarray, setu
     through the registration they shift (dphi/dtheta = -(Jphi' W Jphi)^-1 Jphi' W
     Jtheta), and with the registration's own noise (its covariance); plus the noise model
     and the unexplained floor, widened as the calibration's prediction is.
+    ``own_part``: only the registration's own noise (its covariance), not widened: what a
+    verdict takes out of the judged rows with the instrument's noise (no arm error).
     """
     from .accuracy import covariance
     from .stats import MIN_WIDEN_DOF
@@ -191,8 +198,10 @@ def registered_prediction(prediction, reg: Registration, q_reg: np.ndarray, setu
     r = rows(model, q, columns=cols, setup=setup)
     At, Ap = r.dr_dp[:, :, ti], r.dr_dp[:, :, pi]
     g = At + np.einsum('nkm,mt->nkt', Ap, K)
-    par = (np.einsum('nkp,pq,nkq->n', g, C, g)
-           + np.einsum('nkp,pq,nkq->n', Ap, reg.covariance, Ap))
+    own = np.einsum('nkp,pq,nkq->n', Ap, reg.covariance, Ap)
+    if own_part:
+        return np.sqrt(np.maximum(own, 0.0))
+    par = np.einsum('nkp,pq,nkq->n', g, C, g) + own
     w = _weights(model, r.dr_dq, wfun)
     noise = np.trace(w.noise_variances(), axis1=1, axis2=2)
     out = np.sqrt(np.maximum(par + noise, 0.0))

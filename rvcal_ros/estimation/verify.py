@@ -111,7 +111,10 @@ def station_figures(res, q: np.ndarray, values, roles: list, baseline=None) -> d
     one = res.calibrated.n_setups == 1
     S = None if one else np.zeros(len(q), dtype=int)
     sub = (lambda a, m: None if a is None else a[m])
-    out = {'registered': int(reg.sum()), 'registration_rms_mm': None,
+    from ..measurement import measurement_of
+    word = 'station' if measurement_of(res.calibrated).value_names else 'pivot'
+    out = {'placement': word, 'registered': int(reg.sum()),
+           'registration_rms_mm': None,
            **{'poses': int((~reg).sum()), **dict.fromkeys(KEYS[1:])}}
     w = res.estimator.weights if getattr(res, 'estimator', None) is not None else None
     try:
@@ -127,17 +130,64 @@ def station_figures(res, q: np.ndarray, values, roles: list, baseline=None) -> d
                       None if base is None else base.model)
         got['predicted_rms_mm'] = _round(_rms(registered_prediction(
             res, fit, q[reg], sub(S, reg), q[~reg], sub(S, ~reg))))
+        noise, own = registered_noise(res, fit, q[reg], sub(S, reg), q[~reg], sub(S, ~reg),
+                                      sub(values, ~reg))
+        got['noise_rms_mm'], got['registration_noise_rms_mm'] = _round(noise), _round(own)
         out.update(got)
     return out
 
 
+def registered_noise(prediction, fit, q_reg, setup_reg, q, setup=None, values=None
+                     ) -> tuple[float, float]:
+    """
+    Return the RMS (mm) of what is no arm error in judged rows after a registration.
+
+    (the noise model's part on the registered instrument: a new pivot turns the bars,
+    and the joints' noise with them; the registration's own noise: its covariance
+    through the judged rows). The verdict's realised figure takes both out, its bound
+    only the first (:func:`evidence`).
+    """
+    from .register import registered_prediction
+    own = registered_prediction(prediction, fit, q_reg, setup_reg, q, setup, own_part=True)
+    return (noise_rms(prediction, q, setup, values, fit.model),
+            math.sqrt(float(np.mean(own ** 2))))
+
+
+def pooled(figs: dict) -> tuple[dict, list, bool]:
+    """
+    Return what the verdict judges of verify figures: (figures, setups, registered).
+
+    The poses judged at the calibrated placement(s) and those judged at new stations
+    (each registered on its own first captures) together: their count, RMS and noise
+    RMS pooled; ``setups`` the new stations that gave judged poses; ``registered`` True
+    when one did (a ball-bar's poses at a pivot of their own can prove).
+    """
+    parts = [figs] + [f for f in (figs.get('stations') or {}).values()
+                      if f.get('poses') and f.get('rms_mm') is not None]
+    at = sorted(str(k) for k, f in (figs.get('stations') or {}).items()
+                if f.get('poses') and f.get('rms_mm') is not None)
+    parts = [f for f in parts if f.get('poses') and f.get('rms_mm') is not None]
+    if len(parts) == 1:
+        return parts[0], at, bool(at)
+    n = sum(int(f['poses']) for f in parts)
+    if not n:
+        return {'poses': 0, 'rms_mm': None}, at, False
+
+    def ms(key):
+        return sum(int(f['poses']) * float(f.get(key) or 0.0) ** 2 for f in parts) / n
+    return ({'poses': n, 'rms_mm': math.sqrt(ms('rms_mm')),
+             'noise_rms_mm': math.sqrt(ms('noise_rms_mm')),
+             'registration_noise_rms_mm': math.sqrt(ms('registration_noise_rms_mm'))},
+            at, bool(at))
+
+
 def station_line(name: str, f: dict) -> str:
     """Return one new station's part of the verify line (the status, the reply)."""
-    n = f['registered']
+    n, word = f['registered'], f.get('placement', 'station')
     if f.get('registration_rms_mm') is None:
-        return (f'station {name}: registering, {n} capture{"s" if n != 1 else ""} '
+        return (f'{word} {name}: registering, {n} capture{"s" if n != 1 else ""} '
                 f'({f.get("why", "too few")})')
-    line = (f'station {name}: registered on {n} captures ({f["registration_rms_mm"]:.4f} mm '
+    line = (f'{word} {name}: registered on {n} captures ({f["registration_rms_mm"]:.4f} mm '
             'RMS left)')
     if f['poses']:
         line += (f', {f["poses"]} judged: realised {f["rms_mm"]:.4f} mm RMS, predicted '
@@ -174,16 +224,17 @@ def figures(calibrated, q: np.ndarray, setup=None, values=None, baseline=None,
     return out
 
 
-def noise_rms(prediction, q: np.ndarray, setup=None, values=None) -> float:
+def noise_rms(prediction, q: np.ndarray, setup=None, values=None, model=None) -> float:
     """
     Return the RMS over poses (mm) of the noise model's part of the rows at poses ``q``.
 
     The instrument's and the encoders' noise at the calibration's scale (no parameter
     uncertainty, no unexplained floor): what a measured-minus-model figure holds that is
-    no error of the calibrated arm.
+    no error of the calibrated arm. ``model``: the calibrated one with its instrument
+    re-registered (None: the calibration's).
     """
     from .residual import Weights
-    model = prediction.calibrated
+    model = prediction.calibrated if model is None else model
     fitq = getattr(prediction, 'fit', None)
     scale = float(fitq.scale) if fitq is not None else max(float(prediction.sigma_scale),
                                                            1e-3)
@@ -224,7 +275,10 @@ def evidence(figs: dict, quantity: str, setups=(), sees_all: bool = True,
     only the least noise they allow (chi^2 against its upper 95 % point), so that a
     noise model a little too pessimistic cannot hide an error. The bound: the mean
     square over n poses against chi^2(n)'s lower 5 % point (one degree of freedom per
-    pose), that noise then taken out.
+    pose), that noise then taken out. After a registration (a new station or pivot) the
+    realised figure also takes out the registration's own noise
+    (``registration_noise_rms_mm``), the bound does not: that error is one draw shared
+    by every judged pose, which more poses do not average down.
     """
     from .accuracy import VERDICT_CONFIDENCE, Evidence
     from .stats import chi2_ppf
@@ -232,6 +286,7 @@ def evidence(figs: dict, quantity: str, setups=(), sees_all: bool = True,
     if not n or figs.get('rms_mm') is None:
         return None
     ms, noise2 = float(figs['rms_mm']) ** 2, float(figs.get('noise_rms_mm') or 0.0) ** 2
+    own2 = float(figs.get('registration_noise_rms_mm') or 0.0) ** 2
     level, least = 1.0, 1.0
     if fit is not None and fit[0] is not None and fit[1] and fit[1] > 0:
         c2, dof = float(fit[0]), float(fit[1])
@@ -239,7 +294,7 @@ def evidence(figs: dict, quantity: str, setups=(), sees_all: bool = True,
         least = min(c2 * dof / chi2_ppf(VERDICT_CONFIDENCE, dof), 1.0)
     c = math.sqrt(2.0) if quantity == 'distance' else 1.0
     top = n * ms / chi2_ppf(1.0 - VERDICT_CONFIDENCE, n)
-    return Evidence(n, c * math.sqrt(max(ms - level * noise2, 0.0)),
+    return Evidence(n, c * math.sqrt(max(ms - level * noise2 - own2, 0.0)),
                     c * math.sqrt(max(top - least * noise2, 0.0)),
                     sorted({str(x) for x in setups if x}), sees_all)
 

@@ -526,19 +526,20 @@ class Calibrator(Node):
     def _compute_status(self) -> None:
         """Compute the status message from one consistent snapshot of the book."""
         poses, q, frames, counts = self.live.current_counted()
+        held = self.live.held_out(poses)    # a ball-bar's new pivot: its verify captures
         with self.lock:
             targets, min_poses = dict(self.targets), self.min_poses
             target_acc, last, display = self.target_accuracy, self.last, self.display
             drawn = self._drawn
         # the session too: the events that name it may come after the poses, and the
         # setup problem's words name it
-        key = (poses.session, tuple(poses.ordinals), tuple(frames),
+        key = (poses.session, tuple(poses.ordinals), tuple(frames), tuple(held),
                tuple(sorted(targets.items())), min_poses, target_acc, drawn)
         status = self.status                    # read once: replaced whole, never None'd
         if status is not None and status[0] == key:
             values, refusal = status[1]         # same poses: only the counts moved
         else:
-            q, S, refusal = live_setups_of(self.model, poses.session, q, frames)
+            q, S, refusal = live_setups_of(self.model, poses.session, q, frames, held)
             values = status_values(self.model, q, self.estimated, targets, min_poses,
                                    self.reachable, self.plan, self.candidates, S,
                                    target_acc)
@@ -616,7 +617,7 @@ class Calibrator(Node):
             self.pub_urdf.publish(String(data=done.urdf))
         self._set_calibrated(done.calibrated)
         with self.lock:
-            self.last = (tuple(poses.ordinals), live_verdict(done.report))
+            self.last = (tuple(poses.ordinals), live_verdict(done.report, done.verify_plan))
             self.display = done.calibrated
             self._drawn += 1                    # redraw the markers with the calibration
         self._wake.set()

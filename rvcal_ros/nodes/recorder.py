@@ -33,7 +33,8 @@ from ..measurement import measurement_of
 from ..model import load_model
 from ..output.status import recorder_status
 from ..poses.capture import MAX_RATE_HZ, JointIntake, LiveSession, rivals_text
-from ..poses.setups import (DEFAULT_REGISTER_CAPTURES, setup_constraints, station_problem,
+from ..poses.setups import (DEFAULT_REGISTER_CAPTURES, min_register, placement_word,
+                            register_problem, setup_constraints, station_problem,
                             station_role, station_text)
 from ..poses.window import describe_stamps
 from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE,
@@ -168,31 +169,40 @@ def log_topics(t: dict, instrument) -> list[tuple[str, str, str, int]]:
             *(instrument.topics() if instrument is not None else ())]
 
 
-def setup_spec(model) -> Spec:
+def setup_spec(model, role=lambda: 'calibrate') -> Spec:
     """Return the recorder's ``setup`` parameter: one of the model's placements (or a station)."""
-    new = bool(measurement_of(model).value_names)
+    word = placement_word(model)
+    new = (' (moved since calibration)' if word == 'station' else
+           ', with role verify (the verify placement: the bar and the robot kept)')
     return Spec('setup', '', "placement of the pivot and bar for the next captures ('' for a "
-                'single placement); recorded with each capture (event, pose frame_id)'
-                + ('; a name the model does not list is a new station of the instrument '
-                   '(moved since calibration): its first register_captures captures '
-                   're-register it (role register), the next are judged (role verify)'
-                   if new else ''),
-                lambda v: not station_problem(model, v), lambda v: station_problem(model, v),
-                constraints=setup_constraints(model) + (', or a new station' if new else ''))
+                'single placement); recorded with each capture (event, pose frame_id); a '
+                f'name the model does not list is a new {word} of the instrument{new}: its '
+                'first register_captures captures re-register it (role register), the next '
+                'are judged (role verify)',
+                lambda v: not station_problem(model, v, role()),
+                lambda v: station_problem(model, v, role()),
+                constraints=setup_constraints(model) + (
+                    ', or a new station' if word == 'station' else
+                    ', or a new pivot with role verify'))
 
 
-def register_spec() -> Spec:
+def register_spec(model) -> Spec:
     """Return the recorder's ``register_captures`` parameter."""
     return Spec('register_captures', DEFAULT_REGISTER_CAPTURES,
-                'captures at a new station (a setup the model does not list) that '
-                're-register the instrument there before the next are judged', low=3,
-                high=100)
+                f'captures at a new {placement_word(model)} (a setup the model does not '
+                'list) that re-register the instrument there before the next are judged',
+                lambda v: not register_problem(model, v),
+                lambda v: register_problem(model, v), low=min_register(model), high=100)
 
 
-def model_specs(model) -> list[tuple[str, Spec]]:
-    """Return the parameters the model decides, (attribute, spec); refuse a topic-less one."""
-    specs = [('setup', setup_spec(model)), ('role', role_spec()),
-             ('n_register', register_spec())]
+def model_specs(model, role=lambda: 'calibrate') -> list[tuple[str, Spec]]:
+    """
+    Return the parameters the model decides, (attribute, spec); refuse a topic-less one.
+
+    ``role()`` the recorder's role now: a ball-bar's new pivot needs role verify.
+    """
+    specs = [('role', role_spec()), ('setup', setup_spec(model, role)),
+             ('n_register', register_spec(model))]
     if not measurement_of(model).value_names:
         return specs
     if not model.measurement.topic:
@@ -241,7 +251,7 @@ class Recorder(Node):
         self.model_yaml = Path(model_file).read_text(encoding='utf-8')
         self.names = list(self.model.joint_names)
         self.meas_still_mm = None
-        for attr, spec in model_specs(self.model):
+        for attr, spec in model_specs(self.model, lambda: self.role):
             setattr(self, attr, self._declare(spec))
         self.last_refusal = ''
         self._rivals, self._rivals_at = '', -math.inf

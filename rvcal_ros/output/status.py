@@ -19,6 +19,8 @@ from ..estimation.identifiability import analyse
 from ..estimation.verify import verify_line
 from ..model import Model
 from ..bag.book import PoseList
+from ..planning.verify import guidance_text
+from ..poses.setups import DEFAULT_REGISTER_CAPTURES
 
 LISTED_SKIPPED = 10                # skipped poses named in the status
 
@@ -96,12 +98,15 @@ def status_text(model: Model, values: dict, held: list[str],
     """
     n, ready = values['poses'], values['ready']
     claims = None if last is None else bool(last.get('claims', last['met']))
+    plan = None if last is None else last.get('verify_plan')
     if last is not None:
         ready = ready and claims
     of = f' of session {poses.session}' if poses is not None and poses.session else ''
     acc = values.get('accuracy_mm')
     if ready and last is not None and last.get('status', 'met') == 'met':
         message = f'ready, verified: {n} poses{of}; {last["line"]}'
+    elif ready and last is not None and plan is not None:
+        message = f'ready, not verified: {n} poses{of}; {last["line"]}'
     elif ready and last is not None:
         message = (f'ready, not verified: {n} poses{of}; {last["line"]}; capture verify '
                    'poses: rvcal param set /rvcal/recorder role verify')
@@ -121,6 +126,8 @@ def status_text(model: Model, values: dict, held: list[str],
     cv = None if last is None else last.get('cross_validation')
     if cv is not None:
         message += '; ' + cross_validation_phrase(cv)
+    if plan is not None:            # a single ball-bar placement ends at a new pivot
+        message += '; ' + guidance_text(plan, DEFAULT_REGISTER_CAPTURES)
     kv = [('poses', str(n)), ('min_poses', str(values['min_poses'])),
           ('ready', 'true' if ready else 'false')]
     if model.n_setups > 1:
@@ -137,6 +144,8 @@ def status_text(model: Model, values: dict, held: list[str],
             kv += cross_validation_entries(cv)
         kv += [('verdict', last['line']), ('verdict_status', last.get('status', '')),
                ('verified', 'true' if last.get('verified') else 'false')]
+        if plan is not None:
+            kv += verify_plan_entries(model, plan)
     if poses is not None:
         if poses.skipped:
             message += f'; {len(poses.skipped)} skipped'
@@ -175,6 +184,19 @@ def status_text(model: Model, values: dict, held: list[str],
         for j, ranges in _as_dict(model, values['uncovered']).items():
             kv.append((f'uncovered_{joint_unit.get(j, "deg")}.{j}', _ranges_text(ranges)))
     return StatusText(bool(ready), message, kv)
+
+
+def verify_plan_entries(model: Model, plan: dict) -> list[tuple[str, str]]:
+    """Return the status key/value pairs of the verify placement the guidance proposes."""
+    p = plan['pivot']
+    out = [('verify_setup', plan['setup']),
+           ('verify_pivot_mm', f'{p[0]:.1f} {p[1]:.1f} {p[2]:.1f}'),
+           ('verify_bar_mm', f'{plan["bar"]:g}'),
+           ('verify_seen', f'{100 * plan["seen"]:.0f} % of what this placement cannot see')]
+    for i, target in enumerate(plan['poses'], 1):
+        key, text = next_target_entry(model, target)
+        out.append((key.replace('next_target', 'verify_target') + f'.{i}', text))
+    return out
 
 
 def _mm(x) -> str:

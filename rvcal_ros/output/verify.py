@@ -435,7 +435,7 @@ class Registered:
         one = setup is None
         pred = verifier.prediction
         weights = pred.estimator.weights if pred is not None else None
-        from ..estimation.verify import noise_rms
+        from ..estimation.verify import registered_noise
         r, rb, p, reg_rows, judged, n_reg, noise = [], [], [], [], [], 0, []
         self.groups = {}
         for key, ri, ji in groups:
@@ -467,16 +467,18 @@ class Registered:
                 rb.append(rows(base.model, q[ji], jacobians=False, setup=sj, values=vj).r)
             if pred is not None:
                 p.append(registered_prediction(pred, reg, q[ri], sr, q[ji], sj))
-                noise.append(noise_rms(pred, q[ji], sj, vj) ** 2 * len(ji))
+                noise.append(np.square(registered_noise(pred, reg, q[ri], sr, q[ji], sj,
+                                                        vj)) * len(ji))
         self.r = np.concatenate(r)
         self.rb = np.concatenate(rb) if rb else None
         self.pred = np.concatenate(p) if p else None
         self.reg_r = np.concatenate(reg_rows)
         self.judged = np.concatenate(judged)
-        # the noise model's part of the judged rows (sum over poses of its mean square):
-        # what the verdict's evidence takes out (the calibration's noise model; the
-        # re-fitted instrument changes the rows' directions a little, not their noise)
-        self.noise_ss = float(sum(noise)) if noise else None
+        # what is no arm error in the judged rows (sums over poses of their mean squares):
+        # the noise model on the re-fitted instrument and the registration's own noise
+        # (registered_noise), which the verdict's evidence takes out
+        self.noise_ss = (float(sum(x[0] for x in noise)), float(sum(x[1] for x in noise))) \
+            if noise else None
         self.n_reg, self.per, self.name = n_reg, per, str(name)
         # a model that bends: the exported geometry-only calibration, registered alike
         self.geometry = (Registered(verifier.geometry, name, q, setup, values, groups, per,
@@ -521,7 +523,10 @@ def _registered_figures(parts: list[Registered]) -> dict:
                                  _round(float(math.sqrt(float(np.mean(np.square(
                                      np.concatenate(pred)))))))),
             'noise_rms_mm': (None if any(p.noise_ss is None for p in parts) else
-                             _round(math.sqrt(sum(p.noise_ss for p in parts) / len(r)))),
+                             _round(math.sqrt(sum(p.noise_ss[0] for p in parts) / len(r)))),
+            'registration_noise_rms_mm': (
+                None if any(p.noise_ss is None for p in parts) else
+                _round(math.sqrt(sum(p.noise_ss[1] for p in parts) / len(r)))),
             'registered': {'poses': int(sum(p.n_reg for p in parts)),
                            'per': parts[0].per,
                            'rms_mm': _round(_rms_norm(np.concatenate([p.reg_r

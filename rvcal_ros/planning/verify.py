@@ -72,3 +72,43 @@ def verify_placement(model: Model, directions, k: int, rng: np.random.Generator,
             if q_fitted is not None and len(q_fitted) else float('nan'))
     return VerifyPlan(np.asarray(cand.pivot, dtype=float), bar, cand.q[chosen],
                       float(np.mean(share[chosen])), here)
+
+
+# the live guidance: the verify captures a single ball-bar placement ends with
+GUIDE_POSES = 12            # the recorder registers the new pivot on the first of them
+GUIDE_SETUP = 'verify'      # the setup name the guidance proposes for the new pivot
+
+
+def verify_guidance(model: Model, blind: dict | None, q_fitted=None, k: int = GUIDE_POSES,
+                    setup: str = GUIDE_SETUP) -> dict | None:
+    """
+    Return where a single ball-bar placement's verify captures go, for the live status.
+
+    ``model`` the calibrated model, ``blind`` its verdict's directions it cannot see
+    (:func:`rvcal_ros.estimation.accuracy.blind_spots`; None: nothing to propose).
+    ``{'setup', 'pivot' (mm), 'bar' (mm), 'poses' (k, J) file units, 'seen'}``: the
+    recorder's ``setup`` to name it with (role verify: a new pivot, registered on the
+    first captures), the pivot and bar of :func:`verify_placement`, its poses; None when
+    no placement reaches ``k`` poses.
+    """
+    if not isinstance(blind, dict) or not blind.get('directions'):
+        return None
+    try:
+        plan = verify_placement(model, blind['directions'], k, np.random.default_rng(0),
+                                q_fitted=q_fitted)
+    except ValueError:
+        return None
+    return {'setup': setup, 'pivot': [round(float(x), 1) for x in plan.pivot],
+            'bar': round(float(plan.bar), 3),
+            'poses': [[round(float(x), 2) for x in row] for row in model.q_file(plan.q)],
+            'seen': round(float(plan.seen), 3)}
+
+
+def guidance_text(plan: dict, register: int) -> str:
+    """Say the verify placement the live status proposes (``register``: its first captures)."""
+    p = plan['pivot']
+    return (f'verify at a new pivot: move the pivot to ({p[0]:.0f}, {p[1]:.0f}, {p[2]:.0f}) '
+            f'mm (bar {plan["bar"]:g} mm), then rvcal param set /rvcal/recorder role verify '
+            f'and rvcal param set /rvcal/recorder setup {plan["setup"]}: its first '
+            f'{register} captures register the pivot, the next are judged; the poses: '
+            'verify_target_*')

@@ -89,6 +89,11 @@ class LiveBook:
                      and isinstance(e.get('stamp_ns'), int)}
         return stamps, got, roles
 
+    def held_out(self, poses: PoseList, held=('verify', 'register')) -> list[bool]:
+        """Return per pose of a pose list whether its capture's role keeps it out of the fit."""
+        stamps, _, roles = self.received(poses)
+        return [roles.get(int(s), 'calibrate') in held for s in stamps]
+
 
 def snapshot_key(poses: PoseList, frames: list[str], target) -> tuple:
     """Return what a calibration of a pose list depends on: equal keys, equal answers."""

@@ -333,25 +333,67 @@ def setup_constraints(model) -> str:
 
 # ----- a new station: the instrument moved after calibration, registered live ------------
 DEFAULT_REGISTER_CAPTURES = 4       # a tracker re-stationed on four points
+# a ball-bar's new pivot: 3 bars meet at two points (mirror images across the plane of
+# their ball centres), a fourth tells which
+MIN_PIVOT_CAPTURES = 4
+HELD_ROLES = ('verify', 'register')  # captures kept out of the fit
 
 
-def is_new_station(model, name) -> bool:
+def _measures(model) -> bool:
+    from ..measurement import measurement_of
+    return bool(measurement_of(model).value_names)
+
+
+def _unlisted(model, name) -> bool:
+    return (isinstance(name, str) and bool(name) and SETUP_NAME.fullmatch(name) is not None
+            and name not in model_setup_names(model))
+
+
+def placement_word(model) -> str:
+    """Return what a new station of the model's instrument is called: station or pivot."""
+    return 'station' if _measures(model) else 'pivot'
+
+
+def is_new_station(model, name, role: str | None = 'calibrate') -> bool:
     """
     Tell whether setup ``name`` is a new station of the model's instrument.
 
     A name the model does not list, for an instrument that measures (a ``point``
-    tracker, a ``distance`` station: its readings register it there); a fixed ball-bar's
-    other placement is a setup of a model with setups.
+    tracker, a ``distance`` station: its readings register it there), or for a fixed
+    ball-bar a new pivot whose captures verify (``role`` verify or register: a
+    calibrating capture at a setup the model lacks is refused, never a new pivot).
     """
-    from ..measurement import measurement_of
-    return (isinstance(name, str) and bool(name) and SETUP_NAME.fullmatch(name) is not None
-            and name not in model_setup_names(model)
-            and bool(measurement_of(model).value_names))
+    if not _unlisted(model, name):
+        return False
+    return _measures(model) or role in HELD_ROLES
 
 
-def station_problem(model, name) -> str:
+def station_problem(model, name, role: str = 'calibrate') -> str:
     """Say why ``name`` is neither a setup of the model nor a new station ('' when it is)."""
-    return '' if is_new_station(model, name) else setup_problem(model, name)
+    if is_new_station(model, name, role):
+        return ''
+    why = setup_problem(model, name)
+    if why and _unlisted(model, name):
+        why += ('; with role verify it names a new pivot (verify captures at another '
+                'placement, the pivot registered on the first): set role verify first')
+    return why
+
+
+def min_register(model) -> int:
+    """Return the fewest register captures that determine a new station of the model."""
+    return 3 if _measures(model) else MIN_PIVOT_CAPTURES
+
+
+def register_problem(model, n) -> str:
+    """Say why ``n`` register captures cannot register a new station ('' when they can)."""
+    low = min_register(model)
+    if n >= low:
+        return ''
+    if not _measures(model):
+        return (f'a new pivot needs at least {low} register captures ({n} given): 3 bars '
+                'of one length meet at two points, mirror images across the plane of '
+                'their ball centres; a fourth tells which')
+    return f'at least {low} register captures ({n} given)'
 
 
 def station_role(model, taken: list[str], setup: str, role: str, n_register: int) -> str:
@@ -359,20 +401,28 @@ def station_role(model, taken: list[str], setup: str, role: str, n_register: int
     Return the role of the next capture at ``setup`` (``taken``: the setup of each kept).
 
     At a new station its first ``n_register`` captures register the instrument there
-    (role ``register``), the next are judged (``verify``); elsewhere ``role``.
+    (role ``register``), the next are judged (``verify``); elsewhere ``role``. A ball-bar
+    capture at a setup the model lacks with role calibrate is refused (CaptureRefusal).
     """
-    if not is_new_station(model, setup):
+    if not is_new_station(model, setup, role):
+        if _unlisted(model, setup):
+            from ..errors import CaptureRefusal
+            raise CaptureRefusal(station_problem(model, setup, role) + ': nothing captured')
         return role
     return 'register' if taken.count(setup) < n_register else 'verify'
 
 
-def station_text(model, taken: list[str], setup: str, n_register: int) -> str:
+def station_text(model, taken: list[str], setup: str, n_register: int,
+                 role: str = 'verify') -> str:
     """Say where the registration of a new station stands ('' at a setup of the model)."""
-    if not is_new_station(model, setup):
+    if not is_new_station(model, setup, role):
         return ''
     k = min(taken.count(setup), n_register)
+    word = placement_word(model)
+    what = ('the instrument is' if word == 'station' else
+            'the pivot alone is (the bar and the robot kept)')
     if k < n_register:
-        return (f'new station {setup}: registering, {k} of {n_register} captures (the '
-                'instrument is re-fitted on them)')
-    return (f'new station {setup}: registered on its first {n_register} captures; the next '
+        return (f'new {word} {setup}: registering, {k} of {n_register} captures ({what} '
+                're-fitted on them)')
+    return (f'new {word} {setup}: registered on its first {n_register} captures; the next '
             'are judged (role verify)')
