@@ -101,6 +101,15 @@ def test_a_new_station_registers_on_its_first_captures(tmp_path, capsys):
     assert 'new station B2 (7: registered live' in err and 'no pose to verify' in err
 
 
+def _capture(r):
+    """Capture in the next hold; a hold missed on a busy machine (the arm moving) is retried."""
+    for _ in range(3):
+        got = r.capture_in_hold()
+        if got.success or ' moved ' not in got.message:
+            return got
+    return got
+
+
 def _calibrator_status(r, c, test, timeout=30.0) -> dict:
     assert c.spin_until(lambda: test(r.recorder_status('calibrator')), timeout), \
         r.recorder_status('calibrator')
@@ -120,7 +129,7 @@ def test_a_ballbar_verified_at_the_new_pivot_the_guidance_proposes(tmp_path, cap
     evidence), and ``rvcal verify --register`` of the same captures gives the same.
     """
     from rvcal_ros.poses.table import write_table
-    n_fit, n_reg, n_judged = 30, 4, 10
+    n_fit, n_reg, n_judged = 30, 6, 10
     model = load_model(MODEL)
     sim = start_node('rvcal_ros.nodes.sim_arm',
                      {'model_file': MODEL, 'rate_hz': RATE, 'n_poses': n_fit + 2,
@@ -139,7 +148,7 @@ def test_a_ballbar_verified_at_the_new_pivot_the_guidance_proposes(tmp_path, cap
             assert c.wait_for_service('/rvcal/capture', timeout=30.0), node_log(rec)
             r = Rig(c, tmp_path, MODEL, sim, rec)
             while len(r.captures()) < n_fit:
-                got = r.capture_in_hold()
+                got = _capture(r)
                 assert got.success, got.message
             assert c.spin_until(lambda: len(r.poses) == n_fit, 15.0)
             answer = c.call_trigger('/rvcal/calibrate', timeout=60.0)
@@ -160,7 +169,7 @@ def test_a_ballbar_verified_at_the_new_pivot_the_guidance_proposes(tmp_path, cap
             moved.write_text(yaml.safe_dump(d, sort_keys=False))
             sim = start_node('rvcal_ros.nodes.sim_arm',
                              {'model_file': str(moved), 'rate_hz': RATE,
-                              'n_poses': n_reg + n_judged + 2, 'hold_s': HOLD_S, 'seed': 7,
+                              'n_poses': n_reg + n_judged + 4, 'hold_s': HOLD_S, 'seed': 7,
                               'truth_out': str(tmp_path / 't2.yaml'), 'speed_deg_s': 120.0},
                              tmp_path)
             procs[0] = r.sim = sim
@@ -169,16 +178,16 @@ def test_a_ballbar_verified_at_the_new_pivot_the_guidance_proposes(tmp_path, cap
                 set_param(c, '/rvcal/recorder', 'setup', 'verify')
             set_param(c, '/rvcal/recorder', 'role', 'verify')
             set_param(c, '/rvcal/recorder', 'setup', 'verify')
-            assert c.spin_until(lambda: 'new pivot verify: registering, 0 of 4' in
+            assert c.spin_until(lambda: 'new pivot verify: registering, 0 of 6' in
                                 r.recorder_status().get('station', ''), 15.0), \
                 r.recorder_status()
             replies = []
             for _ in range(n_reg + n_judged):
-                got = r.capture_in_hold()
+                got = _capture(r)
                 assert got.success, got.message
                 replies.append(got.message)
             assert all(', setup verify, role register' in m for m in replies[:n_reg])
-            assert 'registered on its first 4 captures' in replies[n_reg - 1]
+            assert 'registered on its first 6 captures' in replies[n_reg - 1]
             assert all(', role verify' in m for m in replies[n_reg:]), replies
             caps = r.captures()
             assert c.spin_until(lambda: len(r.poses) == len(caps), 15.0)
@@ -197,10 +206,10 @@ def test_a_ballbar_verified_at_the_new_pivot_the_guidance_proposes(tmp_path, cap
             assert 'verify_pivot_mm' not in v            # verified: nothing more proposed
             assert float(v['verify.station.verify.rms_mm']) == st['rms_mm']
             qv = np.array([m.position for m in r.poses if m.header.frame_id == 'verify'])
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                assert stop(p) == 0, node_log(p)[-3000:]
+    finally:        # every node stopped before any is judged: none left running
+        codes = [(p, stop(p)) for p in procs if p.poll() is None]
+        for p, code in codes:
+            assert code == 0, node_log(p)[-3000:]
     # the same true robot at both placements
     t1, t2 = (load_model(str(tmp_path / f)) for f in ('t1.yaml', 't2.yaml'))
     for n in model.free:

@@ -16,14 +16,15 @@ from rvcal_ros.errors import CaptureRefusal
 from rvcal_ros.model import load_model
 from rvcal_ros.pipeline import (CalibrationOptions, CalibrationPoses, PoseListing,
                                 VerifyPoses, calibrate_session, verify_guidance)
-from rvcal_ros.poses.setups import (min_register, register_problem, station_problem,
-                                    station_role, station_text)
+from rvcal_ros.poses.setups import (default_register, min_register, register_problem,
+                                    station_problem, station_role, station_text)
 from rvcal_ros.poses.table import write_table
 from rvcal_ros.simulate import simulate_session
 
+from instrument_helpers import paper_variant
 from ros_helpers import MODEL
 
-N_FIT, N_REG, N_JUDGED = 40, 4, 12
+N_FIT, N_REG, N_JUDGED = 40, 6, 12
 
 
 def test_the_recorder_names_a_new_pivot_with_role_verify_only():
@@ -39,11 +40,12 @@ def test_the_recorder_names_a_new_pivot_with_role_verify_only():
     with pytest.raises(CaptureRefusal, match='set role verify first'):
         station_role(model, ['V'], 'V', 'calibrate', 4)        # the role set back
     assert station_text(model, ['V'], 'V', 4).startswith(
-        'new pivot V: registering, 1 of 4 captures (the pivot alone is (the bar and the '
-        'robot kept)')
+        'new pivot V: registering, 1 of 4 captures (the pivot alone is re-fitted on them, '
+        'the bar and the robot kept)')
     assert 'registered on its first 4' in station_text(model, ['V'] * 4, 'V', 4)
     # 3 bars meet at two mirror points: at least 4 register captures
     assert min_register(model) == 4 and register_problem(model, 4) == ''
+    assert default_register(model) == 6 and default_register(paper_variant('point')) == 4
     assert 'mirror images' in register_problem(model, 3)
 
 
@@ -65,7 +67,7 @@ def _poses(q, verify=None, total=None):
 def test_a_verify_pivot_registered_on_its_first_captures_proves_the_calibration(
         tmp_path, capsys):
     """
-    The guidance's pivot, the truth's bar there: registered on 4, judged on 12.
+    The guidance's pivot, the truth's bar there: registered on 6, judged on 12.
 
     Without them the verdict is the forecast (blind across the bar) and the guidance
     proposes the pivot; with them the evidence is 'verified', the pivot alone re-fitted

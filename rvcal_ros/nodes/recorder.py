@@ -33,7 +33,7 @@ from ..measurement import measurement_of
 from ..model import load_model
 from ..output.status import recorder_status
 from ..poses.capture import MAX_RATE_HZ, JointIntake, LiveSession, rivals_text
-from ..poses.setups import (DEFAULT_REGISTER_CAPTURES, min_register, placement_word,
+from ..poses.setups import (default_register, min_register, placement_word,
                             register_problem, setup_constraints, station_problem,
                             station_role, station_text)
 from ..poses.window import describe_stamps
@@ -188,7 +188,7 @@ def setup_spec(model, role=lambda: 'calibrate') -> Spec:
 
 def register_spec(model) -> Spec:
     """Return the recorder's ``register_captures`` parameter."""
-    return Spec('register_captures', DEFAULT_REGISTER_CAPTURES,
+    return Spec('register_captures', default_register(model),
                 f'captures at a new {placement_word(model)} (a setup the model does not '
                 'list) that re-register the instrument there before the next are judged',
                 lambda v: not register_problem(model, v),

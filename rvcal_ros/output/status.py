@@ -20,7 +20,7 @@ from ..estimation.verify import verify_line
 from ..model import Model
 from ..bag.book import PoseList
 from ..planning.verify import guidance_text
-from ..poses.setups import DEFAULT_REGISTER_CAPTURES
+from ..poses.setups import default_register
 
 LISTED_SKIPPED = 10                # skipped poses named in the status
 
@@ -127,7 +127,7 @@ def status_text(model: Model, values: dict, held: list[str],
     if cv is not None:
         message += '; ' + cross_validation_phrase(cv)
     if plan is not None:            # a single ball-bar placement ends at a new pivot
-        message += '; ' + guidance_text(plan, DEFAULT_REGISTER_CAPTURES)
+        message += '; ' + guidance_text(plan, default_register(model))
     kv = [('poses', str(n)), ('min_poses', str(values['min_poses'])),
           ('ready', 'true' if ready else 'false')]
     if model.n_setups > 1:

@@ -336,6 +336,9 @@ DEFAULT_REGISTER_CAPTURES = 4       # a tracker re-stationed on four points
 # a ball-bar's new pivot: 3 bars meet at two points (mirror images across the plane of
 # their ball centres), a fourth tells which
 MIN_PIVOT_CAPTURES = 4
+# and by default 6: 4 random captures left one registration in 10 simulated sessions
+# 4.3 mm off (4.8 sigma: ball centres near one line), 6 none beyond 0.2 mm
+DEFAULT_PIVOT_CAPTURES = 6
 HELD_ROLES = ('verify', 'register')  # captures kept out of the fit
 
 
@@ -379,6 +382,11 @@ def station_problem(model, name, role: str = 'calibrate') -> str:
     return why
 
 
+def default_register(model) -> int:
+    """Return the register captures a new station of the model takes by default."""
+    return DEFAULT_REGISTER_CAPTURES if _measures(model) else DEFAULT_PIVOT_CAPTURES
+
+
 def min_register(model) -> int:
     """Return the fewest register captures that determine a new station of the model."""
     return 3 if _measures(model) else MIN_PIVOT_CAPTURES
@@ -419,10 +427,9 @@ def station_text(model, taken: list[str], setup: str, n_register: int,
         return ''
     k = min(taken.count(setup), n_register)
     word = placement_word(model)
-    what = ('the instrument is' if word == 'station' else
-            'the pivot alone is (the bar and the robot kept)')
+    what = ('the instrument is re-fitted on them' if word == 'station' else
+            'the pivot alone is re-fitted on them, the bar and the robot kept')
     if k < n_register:
-        return (f'new {word} {setup}: registering, {k} of {n_register} captures ({what} '
-                're-fitted on them)')
+        return f'new {word} {setup}: registering, {k} of {n_register} captures ({what})'
     return (f'new {word} {setup}: registered on its first {n_register} captures; the next '
             'are judged (role verify)')
