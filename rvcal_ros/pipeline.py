@@ -628,6 +628,7 @@ class SessionReading:
     measurement_still: float | None = None
     columns: str | None = None          # a pose table's column names
     any_role: bool = False              # a table's role words beyond calibrate and verify
+    read_elsewhere: tuple = ()          # a table's columns the caller reads itself
 
 
 def load_session(path, model: Model, reading: SessionReading | None = None,
@@ -648,8 +649,9 @@ def load_session(path, model: Model, reading: SessionReading | None = None,
         raise RvcalError(f'session not found: {path}')
     if is_table(path):
         poses, table = table_poses(path, model, parse_columns(r.columns), r.any_role)
-        if table.ignored:
-            say(f'{path}: columns not read: {", ".join(table.ignored)}')
+        ignored = [c for c in table.ignored if c not in r.read_elsewhere]
+        if ignored:
+            say(f'{path}: columns not read: {", ".join(ignored)}')
         for line in poses.notes:
             say(line)
         st = Path(path).stat()

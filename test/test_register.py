@@ -139,6 +139,8 @@ def test_registered_per_station_on_the_stationing_rows(point, capsys):
     capsys.readouterr()
     assert main(['verify', result, table, '--register', 'role=stationing',
                  '--register-per', 'station', '--out', str(out)]) == 0
+    # the registration reads its columns itself: none is said to be left unread
+    assert 'columns not read' not in capsys.readouterr().err
     s = _read(out)['sessions'][0]
     assert s['poses'] == 20 and s['registered']['poses'] == 10
     assert s['registered']['per'] == 'station'
@@ -150,7 +152,9 @@ def test_registered_per_station_on_the_stationing_rows(point, capsys):
     assert s['rms_mm'] < 1.0 and 0.4 < s['rms_mm'] / s['predicted_rms_mm'] < 2.5
     # one frame for both stations cannot fit them
     assert main(['verify', result, table, '--register', 'role=stationing']) == 0
-    assert 'registered on 10 poses' in capsys.readouterr().out
+    said = capsys.readouterr()
+    assert 'registered on 10 poses' in said.out
+    assert 'columns not read: station' in said.err      # read by nothing this time
     one = tmp / 'one.yaml'
     assert main(['verify', result, table, '--register', 'role=stationing', '--out',
                  str(one)]) == 0

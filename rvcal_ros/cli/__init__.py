@@ -732,6 +732,10 @@ def _registered_session(verifier, path, args, spec, recorded, given):
     from ..poses.table import column_cells, is_table
     reading = _reading(args)
     reading.any_role = True              # role=stationing names the registering rows
+    reading.read_elsewhere = tuple(c for c in (
+        spec[1], args.register_per,
+        *(c.strip() for c in (getattr(args, 'gravity_columns', None) or '').split(',')))
+        if c)                            # the registration's own columns, read below
     s = load_session(path, verifier.calibrated, reading, False, say=_say)
     poses, rec = s.poses, s.recorded
     verifier.check(str(path), poses)
