@@ -223,13 +223,16 @@ def main(argv=None) -> int:
     ap.add_argument('--no-few', action='store_true', help='skip the 15-pose cells')
     ap.add_argument('--only-few', action='store_true', help='only the 15-pose cells')
     ap.add_argument('--detail', action='store_true', help="every session's figures")
+    ap.add_argument('--seed0', type=int, default=0,
+                    help='first seed of the sessions (another range: a check that a change '
+                         'is not tuned to the default seeds)')
     args = ap.parse_args(argv)
     global DETAIL
     DETAIL = args.detail
-    print(f'{platform.machine()}, {datetime.date.today()}, {args.sessions} sessions per cell, '
-          f'target {TARGET_MM:g} mm')
+    print(f'{platform.machine()}, {datetime.date.today()}, {args.sessions} sessions per cell '
+          f'(seeds from {args.seed0}), target {TARGET_MM:g} mm')
     errors = [e.strip() for e in args.errors.split(',') if e.strip()]
-    seeds = range(args.sessions)
+    seeds = range(args.seed0, args.seed0 + args.sessions)
     if not args.only_few:
         inst = instruments()
         for name in args.instruments.split(','):

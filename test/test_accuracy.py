@@ -179,3 +179,54 @@ def test_markers_are_plain_data_in_metres():
     assert first['g'] == 1.0 and first['r'] == 0.0          # 0 mm: green
     assert last['r'] == 1.0 and last['g'] == 0.0            # 3 x the scale: red
     assert yaml.safe_load(yaml.safe_dump(ms)) == ms         # plain data (also JSON-able)
+
+
+def _bench_cell(name: str, seed: int, un):
+    """One session of bench_honesty's cell: the calibration, its truth and poses."""
+    import sys
+    sys.path.insert(0, str(ROOT / 'bench'))
+    from bench_honesty import Holds, instruments
+    model, n = instruments()[name]
+    sim = Holds(model, n, seed, perturb(model, np.random.default_rng(seed)), un)
+    res = calibrate(model, sim.q, setup=sim.setup, values=sim.values)
+    u = np.asarray(res.used)
+    real = AC.realised_errors(res.calibrated, sim.truth, sim.reported[u], sim.true[u])
+    return res, float(np.sqrt(np.mean(real ** 2)))
+
+
+def test_one_component_rows_bound_the_floor_as_a_joint_error(monkeypatch):
+    """
+    A distance from one station sees one component of the point; a joint error moves it.
+
+    bench_honesty's cell distance x 1 station, compliance 0.002 deg/(N m), seed 19: the
+    realised distance error 0.445 mm was above the 95 % bound (0.395 mm) when the floor's
+    largest value went to a distance as a row's (sqrt(2) f). Read as a joint error (the
+    encoders' shape) the same residuals allow 1.37 times that on the distances: the bound
+    holds. The prediction itself (the point estimate) is the row's, unchanged.
+    """
+    from rvcal_ros.pipeline import forecast
+    from rvcal_ros.simulate import Unmodelled
+    res, real = _bench_cell('distance1', 19, Unmodelled(compliance=0.002))
+    acc, _ = forecast(res, rng=np.random.default_rng(19))
+    assert acc.upper_mm >= real > 1.5 * acc.rms_mm
+    assert acc.joint_factor > 1.2
+    assert acc.floor_upper_mm == pytest.approx(
+        np.sqrt(2.0) * acc.joint_factor * res.fit.floor_upper_mm)
+    # the floor's bound read as a row's (the old conversion): the bound fails
+    monkeypatch.setattr(AC, 'joint_factor', lambda *a, **k: 1.0)
+    row, _ = forecast(res, rng=np.random.default_rng(19))
+    assert row.rms_mm == acc.rms_mm and row.joint_factor == 1.0
+    assert row.upper_mm < real
+
+
+def test_the_joint_reading_is_one_where_the_rows_see_the_whole_point():
+    """A point instrument measures every component: nothing to convert; and no floor, none."""
+    from rvcal_ros.simulate import Unmodelled
+    res, _ = _bench_cell('point', 3, Unmodelled(compliance=0.002))
+    assert res.fit.floor_upper_mm > 0
+    assert AC.predict_accuracy(res, method='linear').joint_factor == 1.0
+    res, _ = _bench_cell('ballbar', 3, Unmodelled())
+    f = AC.joint_factor(res.calibrated, res.poses[res.used], res.poses[res.used], res.fit)
+    assert f >= 1.0
+    clean = AC.predict_accuracy(res, method='linear')
+    assert clean.joint_factor == (f if res.fit.floor_upper_mm > 0 else 1.0)

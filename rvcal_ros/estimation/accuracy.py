@@ -57,6 +57,10 @@ point. Whatever chi^2 says: the prediction carries f's point estimate (0 only wh
 <= dof), the upper bound the largest f the residuals allow (its one-sided 95 % bound,
 ``floor_upper_mm``): the bound is the larger of the one below with the point estimate
 and the one with that f (chi^2 of the realised error, the scale then taken as bounded).
+An instrument whose row sees one component of the point (a ball-bar, a distance) cannot
+see the rest: in the bound the same residuals are also read as a joint error (the
+encoders' noise shape), which moves the point mostly across the row, and the larger of
+the two on the elements is carried (:func:`joint_factor`; the prediction keeps the row's).
 
 **A prediction's own uncertainty.** When the scale of the noise is estimated from the
 residuals (a floor, or a noise model scaled down) it rests on dof residual degrees of
@@ -127,6 +131,7 @@ class Accuracy:
     upper_mm: float = 0.0           # one-sided upper bound at `confidence`
     confidence: float = VERDICT_CONFIDENCE
     floor_upper_mm: float = 0.0     # the floor's own 95 % bound per element (in `upper_mm`)
+    joint_factor: float = 1.0       # the bound's floor read as a joint error, over a row's
 
     @property
     def distance_rms_mm(self) -> float:
@@ -155,6 +160,7 @@ class Accuracy:
         out['parameters_rms_mm'] = _r(self.parameters_rms_mm)
         out['floor_mm'] = _r(self.floor_mm)
         out['floor_upper_mm'] = _r(self.floor_upper_mm)
+        out['floor_joint_factor'] = _r(self.joint_factor, 4)
         out['widening'] = self.widening
         out['widen_factor'] = _r(self.widen_factor, 4)
         out['scale_dof'] = None if self.scale_dof is None else _r(self.scale_dof, 3)
@@ -423,6 +429,13 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
     f_up = max(float(getattr(fitq, 'floor_upper_mm', 0.0)), f) if fitq is not None else 0.0
     d = kind.accuracy_dims
     per_el = math.sqrt(2.0 * d if kind.pairs else d)
+    # in the bound, the floor at its largest read as a joint error where that reaches
+    # the elements more than a row's (an instrument that sees one component of the point)
+    jf = joint_factor(model, res.poses[used], q, fitq,
+                      None if res.setup is None else np.asarray(res.setup)[used],
+                      None if res.values is None else np.asarray(res.values)[used]) \
+        if f_up > 0 else 1.0
+    per_up = per_el * jf
     floor_el = per_el * f
     base = np.sqrt(per_pair ** 2 + floor_el ** 2)
     par_rms, base_rms = _rms(per_pair), _rms(base)
@@ -439,7 +452,7 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
     upper = base_rms * _f_bound(nu_r, den, VERDICT_CONFIDENCE)
     # the floor at the largest value the residuals allow (its own 95 % bound): the bound
     # on one calibration's error with it, never below the bound with its point estimate
-    top_rms = math.hypot(par_rms, per_el * f_up)
+    top_rms = math.hypot(par_rms, per_up * f_up)
     upper = max(upper, top_rms * _f_bound(_realised_dof(par_rms, top_rms, nu, len(q)),
                                           boot_dof, VERDICT_CONFIDENCE))
     out_el = base * factor
@@ -450,7 +463,84 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
                     kind.quantity, par_rms, floor_el, widening, factor,
                     scale_dof if math.isfinite(scale_dof) else None, nu_r,
                     upper if math.isfinite(upper) else base_rms * 1e6, VERDICT_CONFIDENCE,
-                    per_el * f_up)
+                    per_up * f_up, jf)
+
+
+def joint_factor(model: Model, q_rows: np.ndarray, q_el: np.ndarray, fitq, setup=None,
+                 values=None) -> float:
+    """
+    Return how much more the bound's unexplained part gives the elements as a joint error.
+
+    For an instrument whose rows measure fewer components than the point has (a ball-bar,
+    a distance): the residuals' unexplained part read as a joint error dq_j ~ N(0, t^2
+    sigma_j^2) (the encoders' noise model's shape) instead of one per row, t solved from
+    the same chi^2 equation as the row floor f (:func:`~.estimator.solve_floor`: with
+    C_i + t^2 S_i, S_i the row's response to it). Such an error moves the point mostly
+    where the row does not look, and an element (the distance between two poses'
+    points) sees what the row misses. Returned: the ratio of that error's element RMS to
+    the row floor's (sqrt(2 d) f a pair, sqrt(d) f a pose), both at the floor's bound
+    (chi^2 at its lower 5 % point), at least 1; 1 for an instrument that sees the whole
+    point or when nothing is unexplained. ``q_rows``: the poses (and ``setup``,
+    ``values``) of the rows, ``q_el`` those of the elements; ``fitq`` the fit's
+    :class:`~.estimator.NoiseFit`.
+    """
+    from ..model.kinematics import forward
+    from .estimator import PESSIMISTIC, _chi2_low, solve_floor
+    kind = measurement_of(model)
+    sq = np.asarray(model.q_sigma, dtype=float)
+    if (kind.k >= 3 or fitq is None or not fitq.dof > 0 or not len(q_rows)
+            or len(q_el) < 2 or not np.any(sq > 0)):
+        return 1.0
+    res = rows(model, q_rows, None, columns=(), setup=setup, values=values)
+    C = Weights(model, res.dr_dq).noise_variances()
+    if fitq.regime == PESSIMISTIC:
+        C = fitq.scale ** 2 * C
+    D = res.dr_dq * sq                                          # (N, k, J) per 1-sigma
+    S = np.einsum('nkj,nlj->nkl', D, D)
+    kin = forward(model, q_el)
+    G = kin.jacobians(columns=())[1] * sq                       # (N, 3, J) per 1-sigma
+    d = kind.accuracy_dims
+    if kind.pairs:
+        i, j = _pairs(len(q_el))
+        diff = kin.E[i] - kin.E[j]
+        u = diff / np.maximum(np.linalg.norm(diff, axis=1), 1e-12)[:, None]
+        el2 = float(np.mean(np.sum(np.einsum('nk,nkj->nj', u, G[i]) ** 2, axis=1)
+                            + np.sum(np.einsum('nk,nkj->nj', u, G[j]) ** 2, axis=1)))
+        iso = 2.0 * d
+    else:
+        el2 = float(np.mean(np.sum(G ** 2, axis=(1, 2))))
+        iso = float(d)
+    dof = _chi2_low(fitq.dof)
+    f = solve_floor(res.r, C, dof)
+    t = _solve_joint_floor(res.r, C, S, dof)
+    if not (f > 0 and math.isfinite(t) and math.isfinite(el2)):
+        return 1.0
+    return max(1.0, math.sqrt(t * t * el2 / (iso * f * f)))
+
+
+def _solve_joint_floor(e: np.ndarray, C: np.ndarray, S: np.ndarray, dof: float) -> float:
+    """
+    Return t >= 0 with sum_i e_i^T (C_i + t^2 S_i)^-1 e_i = dof (0 when the left side is <= dof).
+
+    Bisection on t^2 (the left side falls monotonically in it).
+    """
+    def side(t2: float) -> float:
+        M = C + t2 * S
+        return float(np.einsum('ni,nij,nj->', e, np.linalg.pinv(M), e))
+
+    if not dof > 0 or side(0.0) <= dof:
+        return 0.0
+    lo, hi = 0.0, 1.0
+    while side(hi) > dof:
+        hi *= 4.0
+        if hi > 1e12:
+            return math.inf
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if side(mid) > dof else (lo, mid)
+        if hi - lo <= 1e-9 * hi:
+            break
+    return math.sqrt(hi)
 
 
 def _realised_dof(par_rms: float, total_rms: float, nu: float, poses: int) -> float:

@@ -47,8 +47,10 @@ part to a clean arm's; 0 when the folds show no more than that; all of it beyond
 largest value the folds allow (its one-sided 95 % bound: the cross-validated mean square
 at its chi^2(nu) lower 5 % point, less the prediction) in the upper bound the verdict
 judges (per row excess / k, carried to the quantity as the floor is: sqrt(2 d) for a
-quantity over pairs, sqrt(d) per pose). The prediction is said to be *widened* when the
-held-out error exceeds its 99 % point; below it the term is carried and said so.
+quantity over pairs, sqrt(d) per pose; the bound, for a row that sees one component of
+the point, also as the floor's bound is: times :attr:`~.accuracy.Accuracy.joint_factor`).
+The prediction is said to be *widened* when the held-out error exceeds its 99 % point;
+below it the term is carried and said so.
 """
 from __future__ import annotations
 
@@ -263,7 +265,8 @@ def widen(acc, cv: CrossValidation | None, model=None):
         pairs = kind.pairs
         d = 1 if pairs else kind.k
     to_el = math.sqrt(2.0 * d if pairs else d)          # per row -> per element
-    el, el_up = to_el * cv.excess_mm, to_el * cv.excess_upper_mm
+    el = to_el * cv.excess_mm
+    el_up = to_el * float(getattr(acc, 'joint_factor', 1.0)) * cv.excess_upper_mm
     per = np.sqrt(np.asarray(acc.per_pose_mm, dtype=float) ** 2 + el ** 2)
     rms = math.sqrt(acc.rms_mm ** 2 + el ** 2)
     p95 = math.sqrt(acc.p95_mm ** 2 + el ** 2)
