@@ -230,3 +230,31 @@ def test_the_joint_reading_is_one_where_the_rows_see_the_whole_point():
     assert f >= 1.0
     clean = AC.predict_accuracy(res, method='linear')
     assert clean.joint_factor == (f if res.fit.floor_upper_mm > 0 else 1.0)
+
+
+def test_the_joint_floor_solves_its_equation_with_a_pose_shared_by_stations():
+    """One joint error per pose: the rows of a pose seen from two stations share it."""
+    from rvcal_ros.estimation.estimator import solve_floor
+    rng = np.random.default_rng(5)
+    n, k, J = 30, 1, 3
+    q = rng.normal(size=(n, J))
+    q = np.vstack([q, q])                                   # every pose from two stations
+    r = rng.normal(size=(2 * n, k)) * 2.0
+    C = np.full((2 * n, k, k), 1.0)
+    D = rng.normal(size=(2 * n, k, J))
+    e, Cb, Sb = AC._shared_pose_blocks(q, r, C, D)
+    assert [x.shape for x in e] == [(n, 2)]
+    # the groups in the order of their poses (sorted): compare as sets
+    assert np.allclose(np.sort(Sb[0][:, 0, 1]),
+                       np.sort(np.einsum('nj,nj->n', D[:n, 0], D[n:, 0])))
+    assert np.allclose(Cb[0][:, 0, 1], 0.0) and np.allclose(Cb[0][:, 1, 1], 1.0)
+    dof = 40.0
+    t = AC._solve_joint_floor(e, Cb, Sb, dof)
+    M = Cb[0] + t * t * Sb[0]
+    assert np.einsum('ni,ni->', e[0], np.linalg.solve(M, e[0][..., None])[..., 0]) == \
+        pytest.approx(dof, rel=1e-6)
+    # independent rows and the row's own shape (S = I): the row floor's equation
+    one = AC._shared_pose_blocks(np.arange(2 * n)[:, None], r, C,
+                                 np.ones((2 * n, k, 1)))
+    assert AC._solve_joint_floor(*one, dof) == pytest.approx(solve_floor(r, C, dof),
+                                                             rel=1e-6)

@@ -480,7 +480,9 @@ def joint_factor(model: Model, q_rows: np.ndarray, q_el: np.ndarray, fitq, setup
     points) sees what the row misses. Returned: the ratio of that error's element RMS to
     the row floor's (sqrt(2 d) f a pair, sqrt(d) f a pose), both at the floor's bound
     (chi^2 at its lower 5 % point), at least 1; 1 for an instrument that sees the whole
-    point or when nothing is unexplained. ``q_rows``: the poses (and ``setup``,
+    point or when nothing is unexplained. A pose measured from several setups (stations)
+    has one joint error for all its rows (:func:`_shared_pose_blocks`): together they may
+    see the whole point, and then little is left unseen. ``q_rows``: the poses (and ``setup``,
     ``values``) of the rows, ``q_el`` those of the elements; ``fitq`` the fit's
     :class:`~.estimator.NoiseFit`.
     """
@@ -496,7 +498,10 @@ def joint_factor(model: Model, q_rows: np.ndarray, q_el: np.ndarray, fitq, setup
     if fitq.regime == PESSIMISTIC:
         C = fitq.scale ** 2 * C
     D = res.dr_dq * sq                                          # (N, k, J) per 1-sigma
-    S = np.einsum('nkj,nlj->nkl', D, D)
+    blocks = _shared_pose_blocks(q_rows, res.r, C, D)
+    q_el = np.unique(np.asarray(q_el, dtype=float), axis=0)     # each pose once
+    if len(q_el) < 2:
+        return 1.0
     kin = forward(model, q_el)
     G = kin.jacobians(columns=())[1] * sq                       # (N, 3, J) per 1-sigma
     d = kind.accuracy_dims
@@ -512,21 +517,49 @@ def joint_factor(model: Model, q_rows: np.ndarray, q_el: np.ndarray, fitq, setup
         iso = float(d)
     dof = _chi2_low(fitq.dof)
     f = solve_floor(res.r, C, dof)
-    t = _solve_joint_floor(res.r, C, S, dof)
+    t = _solve_joint_floor(*blocks, dof)
     if not (f > 0 and math.isfinite(t) and math.isfinite(el2)):
         return 1.0
     return max(1.0, math.sqrt(t * t * el2 / (iso * f * f)))
 
 
-def _solve_joint_floor(e: np.ndarray, C: np.ndarray, S: np.ndarray, dof: float) -> float:
+def _shared_pose_blocks(q: np.ndarray, r: np.ndarray, C: np.ndarray, D: np.ndarray):
     """
-    Return t >= 0 with sum_i e_i^T (C_i + t^2 S_i)^-1 e_i = dof (0 when the left side is <= dof).
+    Return the rows by distinct pose: per group size, (rows, noise, joint error's) blocks.
 
-    Bisection on t^2 (the left side falls monotonically in it).
+    A pose measured from several setups (a distance instrument's stations) has one joint
+    error for all its rows: its rows' blocks are stacked, the noise block-diagonal, the
+    joint error's D D^T across them. Lists, one entry per group size.
+    """
+    _, inv = np.unique(np.asarray(q, dtype=float), axis=0, return_inverse=True)
+    inv = np.asarray(inv).reshape(-1)
+    order = np.argsort(inv, kind='stable')
+    starts = np.flatnonzero(np.r_[True, np.diff(inv[order]) != 0])
+    groups = np.split(order, starts[1:])
+    k = r.shape[1]
+    es, Cs, Ss = [], [], []
+    for size in sorted({len(g) for g in groups}):
+        idx = np.array([g for g in groups if len(g) == size])          # (G, size)
+        es.append(r[idx].reshape(len(idx), size * k))
+        Dg = D[idx].reshape(len(idx), size * k, D.shape[2])
+        Ss.append(np.einsum('gaj,gbj->gab', Dg, Dg))
+        Cg = np.zeros((len(idx), size * k, size * k))
+        for m in range(size):
+            Cg[:, m * k:(m + 1) * k, m * k:(m + 1) * k] = C[idx[:, m]]
+        Cs.append(Cg)
+    return es, Cs, Ss
+
+
+def _solve_joint_floor(e: list, C: list, S: list, dof: float) -> float:
+    """
+    Return t >= 0 with sum_g e_g^T (C_g + t^2 S_g)^-1 e_g = dof (0 when the left side is <= dof).
+
+    The blocks of :func:`_shared_pose_blocks`; bisection on t^2 (the left side falls
+    monotonically in it); inf when no t reaches it (rows the joint error cannot move).
     """
     def side(t2: float) -> float:
-        M = C + t2 * S
-        return float(np.einsum('ni,nij,nj->', e, np.linalg.pinv(M), e))
+        return float(sum(np.einsum('ni,ni->', eg, np.linalg.solve(
+            Cg + t2 * Sg, eg[..., None])[..., 0]) for eg, Cg, Sg in zip(e, C, S)))
 
     if not dof > 0 or side(0.0) <= dof:
         return 0.0
