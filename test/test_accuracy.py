@@ -235,3 +235,80 @@ def test_named_misfit_is_carried_where_it_sits_not_at_every_pose():
     # a fresh pose at the group's configuration carries the group's floor
     near = AC.predicted_residuals(res, res.poses[50:51])[0]
     assert near > 2 * float(np.median(AC.predicted_residuals(res, qf)))
+def _bench_cell(name: str, seed: int, un):
+    """One session of bench_honesty's cell: the calibration, its truth and poses."""
+    import sys
+    sys.path.insert(0, str(ROOT / 'bench'))
+    from bench_honesty import Holds, instruments
+    model, n = instruments()[name]
+    sim = Holds(model, n, seed, perturb(model, np.random.default_rng(seed)), un)
+    res = calibrate(model, sim.q, setup=sim.setup, values=sim.values)
+    u = np.asarray(res.used)
+    real = AC.realised_errors(res.calibrated, sim.truth, sim.reported[u], sim.true[u])
+    return res, float(np.sqrt(np.mean(real ** 2)))
+
+
+def test_one_component_rows_bound_the_floor_as_a_joint_error(monkeypatch):
+    """
+    A distance from one station sees one component of the point; a joint error moves it.
+
+    bench_honesty's cell distance x 1 station, compliance 0.002 deg/(N m), seed 19: the
+    realised distance error 0.445 mm was above the 95 % bound (0.395 mm) when the floor's
+    largest value went to a distance as a row's (sqrt(2) f). Read as a joint error (the
+    encoders' shape) the same residuals allow 1.37 times that on the distances: the bound
+    holds. The prediction itself (the point estimate) is the row's, unchanged.
+    """
+    from rvcal_ros.pipeline import forecast
+    from rvcal_ros.simulate import Unmodelled
+    res, real = _bench_cell('distance1', 19, Unmodelled(compliance=0.002))
+    acc, _ = forecast(res, rng=np.random.default_rng(19))
+    assert acc.upper_mm >= real > 1.5 * acc.rms_mm
+    assert acc.joint_factor > 1.2
+    assert acc.floor_upper_mm == pytest.approx(
+        np.sqrt(2.0) * acc.joint_factor * res.fit.floor_upper_mm)
+    # the floor's bound read as a row's (the old conversion): the bound fails
+    monkeypatch.setattr(AC, 'joint_factor', lambda *a, **k: 1.0)
+    row, _ = forecast(res, rng=np.random.default_rng(19))
+    assert row.rms_mm == acc.rms_mm and row.joint_factor == 1.0
+    assert row.upper_mm < real
+
+
+def test_the_joint_reading_is_one_where_the_rows_see_the_whole_point():
+    """A point instrument measures every component: nothing to convert; and no floor, none."""
+    from rvcal_ros.simulate import Unmodelled
+    res, _ = _bench_cell('point', 3, Unmodelled(compliance=0.002))
+    assert res.fit.floor_upper_mm > 0
+    assert AC.predict_accuracy(res, method='linear').joint_factor == 1.0
+    res, _ = _bench_cell('ballbar', 3, Unmodelled())
+    f = AC.joint_factor(res.calibrated, res.poses[res.used], res.poses[res.used], res.fit)
+    assert f >= 1.0
+    clean = AC.predict_accuracy(res, method='linear')
+    assert clean.joint_factor == (f if res.fit.floor_upper_mm > 0 else 1.0)
+
+
+def test_the_joint_floor_solves_its_equation_with_a_pose_shared_by_stations():
+    """One joint error per pose: the rows of a pose seen from two stations share it."""
+    from rvcal_ros.estimation.estimator import solve_floor
+    rng = np.random.default_rng(5)
+    n, k, J = 30, 1, 3
+    q = rng.normal(size=(n, J))
+    q = np.vstack([q, q])                                   # every pose from two stations
+    r = rng.normal(size=(2 * n, k)) * 2.0
+    C = np.full((2 * n, k, k), 1.0)
+    D = rng.normal(size=(2 * n, k, J))
+    e, Cb, Sb = AC._shared_pose_blocks(q, r, C, D)
+    assert [x.shape for x in e] == [(n, 2)]
+    # the groups in the order of their poses (sorted): compare as sets
+    assert np.allclose(np.sort(Sb[0][:, 0, 1]),
+                       np.sort(np.einsum('nj,nj->n', D[:n, 0], D[n:, 0])))
+    assert np.allclose(Cb[0][:, 0, 1], 0.0) and np.allclose(Cb[0][:, 1, 1], 1.0)
+    dof = 40.0
+    t = AC._solve_joint_floor(e, Cb, Sb, dof)
+    M = Cb[0] + t * t * Sb[0]
+    assert np.einsum('ni,ni->', e[0], np.linalg.solve(M, e[0][..., None])[..., 0]) == \
+        pytest.approx(dof, rel=1e-6)
+    # independent rows and the row's own shape (S = I): the row floor's equation
+    one = AC._shared_pose_blocks(np.arange(2 * n)[:, None], r, C,
+                                 np.ones((2 * n, k, 1)))
+    assert AC._solve_joint_floor(*one, dof) == pytest.approx(solve_floor(r, C, dof),
+                                                             rel=1e-6)

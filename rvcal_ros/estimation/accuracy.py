@@ -60,6 +60,10 @@ and the one with that f (chi^2 of the realised error, the scale then taken as bo
 Systematic misfit the fit named (a group of poses it cannot fit, kept) is carried where
 it sits: the others' floor at every pose, the group's own at its poses and near them
 (:func:`.misfit.pose_floors`).
+An instrument whose row sees one component of the point (a ball-bar, a distance) cannot
+see the rest: in the bound the same residuals are also read as a joint error (the
+encoders' noise shape), which moves the point mostly across the row, and the larger of
+the two on the elements is carried (:func:`joint_factor`; the prediction keeps the row's).
 
 **A prediction's own uncertainty.** When the scale of the noise is estimated from the
 residuals (a floor, or a noise model scaled down) it rests on dof residual degrees of
@@ -131,6 +135,7 @@ class Accuracy:
     upper_mm: float = 0.0           # one-sided upper bound at `confidence`
     confidence: float = VERDICT_CONFIDENCE
     floor_upper_mm: float = 0.0     # the floor's own 95 % bound per element (in `upper_mm`)
+    joint_factor: float = 1.0       # the bound's floor read as a joint error, over a row's
 
     @property
     def distance_rms_mm(self) -> float:
@@ -159,6 +164,7 @@ class Accuracy:
         out['parameters_rms_mm'] = _r(self.parameters_rms_mm)
         out['floor_mm'] = _r(self.floor_mm)
         out['floor_upper_mm'] = _r(self.floor_upper_mm)
+        out['floor_joint_factor'] = _r(self.joint_factor, 4)
         out['widening'] = self.widening
         out['widen_factor'] = _r(self.widen_factor, 4)
         out['scale_dof'] = None if self.scale_dof is None else _r(self.scale_dof, 3)
@@ -436,6 +442,13 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
         if ij is not None:          # a pair's distance: both poses' floors
             fp, fu = (np.sqrt(0.5 * (a[ij[0]] ** 2 + a[ij[1]] ** 2)) for a in (fp, fu))
         floor_el, up_el = per_el * fp, per_el * fu
+    # in the bound, the floor at its largest read as a joint error where that reaches
+    # the elements more than a row's (an instrument that sees one component of the point)
+    jf = joint_factor(model, res.poses[used], q, fitq,
+                      None if res.setup is None else np.asarray(res.setup)[used],
+                      None if res.values is None else np.asarray(res.values)[used]) \
+        if f_up > 0 else 1.0
+    up_el = up_el * jf
     base = np.sqrt(per_pair ** 2 + floor_el ** 2)
     par_rms, base_rms = _rms(per_pair), _rms(base)
     nu_r = _realised_dof(par_rms, base_rms, nu, len(q))
@@ -463,7 +476,117 @@ def predict_accuracy(res, q_eval: np.ndarray | None = None, method: str = 'auto'
                     kind.quantity, par_rms, floor_rms, widening, factor,
                     scale_dof if math.isfinite(scale_dof) else None, nu_r,
                     upper if math.isfinite(upper) else base_rms * 1e6, VERDICT_CONFIDENCE,
-                    up_rms)
+                    up_rms, jf)
+
+
+def joint_factor(model: Model, q_rows: np.ndarray, q_el: np.ndarray, fitq, setup=None,
+                 values=None) -> float:
+    """
+    Return how much more the bound's unexplained part gives the elements as a joint error.
+
+    For an instrument whose rows measure fewer components than the point has (a ball-bar,
+    a distance): the residuals' unexplained part read as a joint error dq_j ~ N(0, t^2
+    sigma_j^2) (the encoders' noise model's shape) instead of one per row, t solved from
+    the same chi^2 equation as the row floor f (:func:`~.estimator.solve_floor`: with
+    C_i + t^2 S_i, S_i the row's response to it). Such an error moves the point mostly
+    where the row does not look, and an element (the distance between two poses'
+    points) sees what the row misses. Returned: the ratio of that error's element RMS to
+    the row floor's (sqrt(2 d) f a pair, sqrt(d) f a pose), both at the floor's bound
+    (chi^2 at its lower 5 % point), at least 1; 1 for an instrument that sees the whole
+    point or when nothing is unexplained. A pose measured from several setups (stations)
+    has one joint error for all its rows (:func:`_shared_pose_blocks`): together they may
+    see the whole point, and then little is left unseen. ``q_rows``: the poses (and ``setup``,
+    ``values``) of the rows, ``q_el`` those of the elements; ``fitq`` the fit's
+    :class:`~.estimator.NoiseFit`.
+    """
+    from ..model.kinematics import forward
+    from .estimator import PESSIMISTIC, _chi2_low, solve_floor
+    kind = measurement_of(model)
+    sq = np.asarray(model.q_sigma, dtype=float)
+    if (kind.k >= 3 or fitq is None or not fitq.dof > 0 or not len(q_rows)
+            or len(q_el) < 2 or not np.any(sq > 0)):
+        return 1.0
+    res = rows(model, q_rows, None, columns=(), setup=setup, values=values)
+    C = Weights(model, res.dr_dq).noise_variances()
+    if fitq.regime == PESSIMISTIC:
+        C = fitq.scale ** 2 * C
+    D = res.dr_dq * sq                                          # (N, k, J) per 1-sigma
+    blocks = _shared_pose_blocks(q_rows, res.r, C, D)
+    q_el = np.unique(np.asarray(q_el, dtype=float), axis=0)     # each pose once
+    if len(q_el) < 2:
+        return 1.0
+    kin = forward(model, q_el)
+    G = kin.jacobians(columns=())[1] * sq                       # (N, 3, J) per 1-sigma
+    d = kind.accuracy_dims
+    if kind.pairs:
+        i, j = _pairs(len(q_el))
+        diff = kin.E[i] - kin.E[j]
+        u = diff / np.maximum(np.linalg.norm(diff, axis=1), 1e-12)[:, None]
+        el2 = float(np.mean(np.sum(np.einsum('nk,nkj->nj', u, G[i]) ** 2, axis=1)
+                            + np.sum(np.einsum('nk,nkj->nj', u, G[j]) ** 2, axis=1)))
+        iso = 2.0 * d
+    else:
+        el2 = float(np.mean(np.sum(G ** 2, axis=(1, 2))))
+        iso = float(d)
+    dof = _chi2_low(fitq.dof)
+    f = solve_floor(res.r, C, dof)
+    t = _solve_joint_floor(*blocks, dof)
+    if not (f > 0 and math.isfinite(t) and math.isfinite(el2)):
+        return 1.0
+    return max(1.0, math.sqrt(t * t * el2 / (iso * f * f)))
+
+
+def _shared_pose_blocks(q: np.ndarray, r: np.ndarray, C: np.ndarray, D: np.ndarray):
+    """
+    Return the rows by distinct pose: per group size, (rows, noise, joint error's) blocks.
+
+    A pose measured from several setups (a distance instrument's stations) has one joint
+    error for all its rows: its rows' blocks are stacked, the noise block-diagonal, the
+    joint error's D D^T across them. Lists, one entry per group size.
+    """
+    _, inv = np.unique(np.asarray(q, dtype=float), axis=0, return_inverse=True)
+    inv = np.asarray(inv).reshape(-1)
+    order = np.argsort(inv, kind='stable')
+    starts = np.flatnonzero(np.r_[True, np.diff(inv[order]) != 0])
+    groups = np.split(order, starts[1:])
+    k = r.shape[1]
+    es, Cs, Ss = [], [], []
+    for size in sorted({len(g) for g in groups}):
+        idx = np.array([g for g in groups if len(g) == size])          # (G, size)
+        es.append(r[idx].reshape(len(idx), size * k))
+        Dg = D[idx].reshape(len(idx), size * k, D.shape[2])
+        Ss.append(np.einsum('gaj,gbj->gab', Dg, Dg))
+        Cg = np.zeros((len(idx), size * k, size * k))
+        for m in range(size):
+            Cg[:, m * k:(m + 1) * k, m * k:(m + 1) * k] = C[idx[:, m]]
+        Cs.append(Cg)
+    return es, Cs, Ss
+
+
+def _solve_joint_floor(e: list, C: list, S: list, dof: float) -> float:
+    """
+    Return t >= 0 with sum_g e_g^T (C_g + t^2 S_g)^-1 e_g = dof (0 when the left side is <= dof).
+
+    The blocks of :func:`_shared_pose_blocks`; bisection on t^2 (the left side falls
+    monotonically in it); inf when no t reaches it (rows the joint error cannot move).
+    """
+    def side(t2: float) -> float:
+        return float(sum(np.einsum('ni,ni->', eg, np.linalg.solve(
+            Cg + t2 * Sg, eg[..., None])[..., 0]) for eg, Cg, Sg in zip(e, C, S)))
+
+    if not dof > 0 or side(0.0) <= dof:
+        return 0.0
+    lo, hi = 0.0, 1.0
+    while side(hi) > dof:
+        hi *= 4.0
+        if hi > 1e12:
+            return math.inf
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if side(mid) > dof else (lo, mid)
+        if hi - lo <= 1e-9 * hi:
+            break
+    return math.sqrt(hi)
 
 
 def _realised_dof(par_rms: float, total_rms: float, nu: float, poses: int) -> float:
