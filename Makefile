@@ -21,7 +21,8 @@ demo: $(STAMP)
 
 # The tests run in TEST_WORKERS pytest-xdist processes, each in its own DDS domain
 # (test/conftest.py): the live ROS tests, which mostly wait on discovery and the simulated
-# arm, in one of them one at a time (--dist loadgroup), the ROS-free tests beside them.
+# arm, in two groups of whole modules, each on one worker one at a time (--dist
+# loadgroup), the ROS-free tests after them.
 # TEST_WORKERS=0: one process, as before.
 TEST_WORKERS ?= 2
 

@@ -49,10 +49,34 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 # Tests that run ROS node processes and judge their streams in real time (rates, still
 # windows, stamps, the demos) carry the ``live`` marker (pytest.ini): ``pytestmark =
 # pytest.mark.live`` in their module, or on the test. With pytest-xdist and --dist
-# loadgroup (as `make test` runs) they all go to one worker and run one at a time, as
-# without -n, while the other worker takes the ROS-free tests: two of them at once on 2
-# cores starved the 250 Hz simulated arm (152 msg/s seen) and a calibrator's burst of
-# captures. A test that starts nodes without the marker fails at collection.
+# loadgroup (as `make test` runs) a module's live tests all go to one xdist group, and a
+# group runs on one worker, one test at a time, in collection order: a module's tests
+# share its node processes (module fixtures) and some judge against its earlier
+# captures, so they must never run on two rigs at once. The live modules are split
+# between two groups (LIVE_GROUPS), each on its own worker in its own DDS domain, so
+# that the ROS-free tests and the two halves of the live ones end at about the same
+# time on 2 cores; the demos, which drive the simulated arm in real time, are all in
+# one group, so that two of them never run at once (two at once on 2 cores starved the
+# 250 Hz simulated arm: 152 msg/s seen). A live module not listed goes to 'ros'.
+# A test that starts nodes without the marker fails at collection.
+LIVE_GROUPS = {
+    'ros': ('test_demo', 'test_docs', 'test_live_pairing', 'test_instrument_contract',
+            'test_replay', 'test_cups', 'test_launch', 'test_compensator',
+            'test_urdf_cli', 'test_sim_arm'),
+    'ros-b': ('test_recorder', 'test_live_instruments', 'test_calibrator',
+              'test_live_register', 'test_live_parity', 'test_live_cli', 'test_remaps'),
+}
+DEFAULT_LIVE_GROUP = 'ros'
+
+
+def live_group(path: Path) -> str:
+    """Return the xdist group of a module's live tests (its name in LIVE_GROUPS)."""
+    for group, modules in LIVE_GROUPS.items():
+        if path.stem in modules:
+            return group
+    return DEFAULT_LIVE_GROUP
+
+
 STARTS_NODES = re.compile(
     r"\bstart_node\(|\bRosClient\(|\brclpy\.init\(|^\s*import rclpy\s*$"
     r"|^\s*from rclpy\.(node|context|executors) import"
@@ -101,7 +125,7 @@ def unmarked_live(items) -> list:
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config, items):
     """
-    Put the ``live`` tests in one xdist group (one worker); refuse unmarked live tests.
+    Put each module's ``live`` tests in its xdist group (one worker); refuse unmarked ones.
 
     First: xdist's own hook reads the group marks into the node ids, and when this file
     is registered before xdist's worker plugin (as the initial conftest of ``testpaths``)
@@ -114,7 +138,7 @@ def pytest_collection_modifyitems(config, items):
             'pytest.mark.live` to the module, see docs/testing.md): ' + ', '.join(bad))
     for item in items:
         if item.get_closest_marker('live') is not None:
-            item.add_marker(pytest.mark.xdist_group('ros'))
+            item.add_marker(pytest.mark.xdist_group(live_group(item.path)))
 
 
 @pytest.fixture(scope='session')

@@ -1,4 +1,4 @@
-"""The ``live`` marker: what starts nodes carries it, and it alone puts a test in group 'ros'."""
+"""The ``live`` marker: what starts nodes carries it, and it alone puts a test in a live group."""
 import os
 import subprocess
 import sys
@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, starts_nodes
+from conftest import LIVE_GROUPS, ROOT, live_group, starts_nodes
 
 # (spelt so that this module's own source does not read as starting nodes)
 START, NODE = 'start_' + 'node', "'rvcal_ros." + "nodes.sim_arm'"
@@ -67,9 +67,21 @@ def test_what_counts_as_starting_nodes():
     assert not starts_nodes('from rclpy.serialization import serialize_message')
 
 
-def test_live_items_go_to_the_ros_group(request):
-    """Every collected live test is in xdist group 'ros', and only they are."""
+def test_live_items_go_to_their_module_s_live_group(request):
+    """Every live test is in its module's live group, and only they are in one."""
     for item in request.session.items:
         live = item.get_closest_marker('live') is not None
         groups = [m.args[0] for m in item.iter_markers('xdist_group')]
-        assert (groups == ['ros']) == live, item.nodeid
+        assert groups == ([live_group(item.path)] if live else []), item.nodeid
+
+
+def test_every_module_a_live_group_names_holds_live_tests_and_is_in_one_group(request):
+    """A module renamed or listed twice would silently leave its group (or run twice)."""
+    listed = [m for modules in LIVE_GROUPS.values() for m in modules]
+    assert len(listed) == len(set(listed)), listed
+    items = request.session.items
+    collected = {item.path.stem for item in items}
+    live = {item.path.stem for item in items if item.get_closest_marker('live') is not None}
+    for module in listed:
+        assert (ROOT / 'test' / f'{module}.py').exists(), module
+        assert module in live or module not in collected, module   # (a run of some files)
