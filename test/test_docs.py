@@ -113,8 +113,29 @@ def test_blocks_are_found_joined_and_skipped_only_with_a_reason():
 
 @pytest.fixture(scope='module')
 def examples(tmp_path_factory):
-    """Make a folder with config/ and the example files the pages name (with rvcal)."""
-    home = tmp_path_factory.mktemp('doc_examples')
+    """
+    Make a folder with config/ and the example files the pages name (with rvcal).
+
+    Once per run: under pytest-xdist the workers share it (the run's temporary root,
+    the parent of each worker's own, under a lock), as the pages live and not live
+    run on both workers; each page copies it into a folder of its own.
+    """
+    if not os.environ.get('PYTEST_XDIST_WORKER'):
+        return _make_examples(tmp_path_factory.mktemp('doc_examples'))
+    import fcntl
+    root = tmp_path_factory.getbasetemp().parent           # .../pytest-N, this run's
+    home = root / 'doc_examples'
+    with open(root / 'doc_examples.lock', 'w') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (root / 'doc_examples.done').exists():
+            shutil.rmtree(home, ignore_errors=True)         # a worker that failed midway
+            home.mkdir()
+            _make_examples(home)
+            (root / 'doc_examples.done').touch()
+    return home
+
+
+def _make_examples(home: Path) -> Path:
     shutil.copytree(REPO / 'config', home / 'config')
     env = _env(home.parent)
     shutil.copy(home / 'config' / 'ur5e.urdf', home / 'robot.urdf')
