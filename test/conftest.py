@@ -57,7 +57,7 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 # that the ROS-free tests and the two halves of the live ones end at about the same
 # time on 2 cores; the demos, which drive the simulated arm in real time, are all in
 # one group, so that two of them never run at once (two at once on 2 cores starved the
-# 250 Hz simulated arm: 152 msg/s seen). A live module not listed goes to 'ros'.
+# 250 Hz simulated arm: 152 msg/s seen). A live module not listed goes to 'ros-b'.
 # A test that starts nodes without the marker fails at collection.
 LIVE_GROUPS = {
     'ros': ('test_demo', 'test_docs', 'test_live_pairing', 'test_instrument_contract',
@@ -66,7 +66,7 @@ LIVE_GROUPS = {
     'ros-b': ('test_recorder', 'test_live_instruments', 'test_calibrator',
               'test_live_register', 'test_live_parity', 'test_live_cli', 'test_remaps'),
 }
-DEFAULT_LIVE_GROUP = 'ros'
+DEFAULT_LIVE_GROUP = 'ros-b'                # the lighter one
 
 
 def live_group(path: Path) -> str:
