@@ -96,6 +96,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import math
 import os
 import platform
 import sys
@@ -644,7 +645,7 @@ def accel_mount(cal, accel: np.ndarray) -> np.ndarray:
 
 
 def placement_judge(cal, stations: list[dict], pattern: str, gravity: str,
-                    mount=None) -> dict | None:
+                    mount=None, res=None) -> dict | None:
     """
     Judge one placement, the frame re-registered per station.
 
@@ -653,11 +654,17 @@ def placement_judge(cal, stations: list[dict], pattern: str, gravity: str,
     --register role=stationing --register-per station`` runs), the evaluation points
     predicted and compared in the total station's frame. ``gravity``: fixed (the model's),
     frame (following the registered frame: the total station is levelled) or accel (the
-    base accelerometer's mean on the stationing points, through ``mount``).
-    Return {errors (N, 3) mm, stations used, skipped, tilt deg per station} or None.
+    base accelerometer's mean on the stationing points, through ``mount``). ``res``: the
+    calibration's result (``cal`` its calibrated model): each station registered as ``rvcal
+    verify`` does too (the calibration's weights) and its registered prediction
+    (:func:`rvcal_ros.estimation.register.registered_parts`) against what that
+    registration realises.
+    Return {errors (N, 3) mm, stations used, skipped, tilt deg per station, and with
+    ``res`` verify: {errors, parts {name: (N,) mm^2}}} or None.
     """
-    from rvcal_ros.estimation.register import register
+    from rvcal_ros.estimation.register import PARTS, register, registered_parts
     errs, tilts, skipped = [], [], 0
+    verr, vparts = [], {k: [] for k in PARTS}
     kind = measurement_of(cal)
     for st in stations:
         idx = pattern_index(st['st']['cmd'], pattern)
@@ -681,13 +688,24 @@ def placement_judge(cal, stations: list[dict], pattern: str, gravity: str,
             continue
         e = kind.predict(reg.model, st['ev']['q']) - st['ev']['prism']
         errs.append(e)
+        if res is not None:
+            w = register(cal, st['st']['q'][idx], values=st['st']['prism'][idx],
+                         weights=res.estimator.weights, gravity=g)
+            verr.append(kind.predict(w.model, st['ev']['q']) - st['ev']['prism'])
+            got = registered_parts(res, w, st['st']['q'][idx], None, st['ev']['q'])
+            for k in PARTS:
+                vparts[k].append(got[k])
         from rvcal_ros.measurement.point import sensor_frame
         R, _, _ = sensor_frame(reg.model.vector, reg.model.layout.frame)
         tilts.append(float(np.degrees(np.arccos(np.clip(R[2, 2], -1, 1)))))
     if not errs:
         return None
-    return {'errors': np.concatenate(errs), 'stations': len(errs), 'skipped': skipped,
-            'tilt': tilts}
+    out = {'errors': np.concatenate(errs), 'stations': len(errs), 'skipped': skipped,
+           'tilt': tilts}
+    if verr:
+        out['verify'] = {'errors': np.concatenate(verr),
+                         'parts': {k: np.concatenate(v) for k, v in vparts.items()}}
+    return out
 
 
 def placement_line(label: str, pattern: str, name: str, modes: dict) -> str:
@@ -699,7 +717,33 @@ def placement_line(label: str, pattern: str, name: str, modes: dict) -> str:
         if mode in modes:
             f = placement_figures(modes[mode]['errors'])
             text += f' | {mode} {f[0]:5.2f} {f[1]:5.2f} {f[2]:5.2f}'
+            v = modes[mode].get('verify')
+            if v is not None:
+                text += ' ' + placement_prediction(v)
     return text
+
+
+def pool_verify(judged: list[dict]) -> dict | None:
+    """Return the registered verifies of several placements together (or None)."""
+    vs = [r.get('verify') for r in judged]
+    if not vs or any(v is None for v in vs):
+        return None
+    return {'errors': np.concatenate([v['errors'] for v in vs]),
+            'parts': {k: np.concatenate([v['parts'][k] for v in vs]) for k in vs[0]['parts']}}
+
+
+def placement_prediction(v: dict) -> str:
+    """
+    Return ``pred P real R (cal/reg/rows A/B/C)``: a registered verify's prediction.
+
+    RMS mm over the judged points: predicted, realised (registered with the
+    calibration's weights, as ``rvcal verify``), and the prediction's parts.
+    """
+    from rvcal_ros.estimation.register import PARTS
+    p = {k: math.sqrt(float(np.mean(v['parts'][k]))) for k in PARTS}
+    pred = math.sqrt(sum(x * x for x in p.values()))
+    return (f'pred {pred:5.2f} real {norm_rmse(v["errors"]):5.2f} (cal/reg/rows '
+            + '/'.join(f'{p[k]:.2f}' for k in PARTS) + ')')
 
 
 def placement_figures(e: np.ndarray) -> tuple[float, float, float]:
@@ -766,16 +810,17 @@ def placement_rows(path: Path, extra: list[Path]) -> list[dict]:
             dd = dict(d, free=free, prior_scale=scale, uncertainty=unc)
             dd.update(hilti_blocks(label, scale, bodies, arm))
             m = model_from_dict(dd, 'trailblazer')
-            cals = {'fixed': calibrate(m, q, Options(), values=p).calibrated}
-            train = {'fixed': calibrate(m, qt, Options(), values=pt).calibrated}
+            # the results (a registered verify's prediction needs them), or the model
+            cals = {'fixed': calibrate(m, q, Options(), values=p)}
+            train = {'fixed': calibrate(m, qt, Options(), values=pt)}
             blocks = m.compliance is not None or m.bending is not None
-            cals['frame'] = (gravity_calibrate(m, q, p, Options).calibrated if blocks
+            cals['frame'] = (gravity_calibrate(m, q, p, Options) if blocks
                              else cals['fixed'])
-            train['frame'] = (gravity_calibrate(m, qt, pt, Options).calibrated if blocks
+            train['frame'] = (gravity_calibrate(m, qt, pt, Options) if blocks
                               else train['fixed'])
         took = time.perf_counter() - t0
-        mount = accel_mount(cals['frame'], flat_accel) if np.all(np.isfinite(
-            flat_accel)) else None
+        mount = accel_mount(getattr(cals['frame'], 'calibrated', cals['frame']),
+                            flat_accel) if np.all(np.isfinite(flat_accel)) else None
         for pattern in PLACEMENT_PATTERNS:
             judged = [('flat (own poses)', flat, cals), ('flat held out', [
                 st for st in flat if st['height'] in HILTI_JUDGE], train)] + [
@@ -783,11 +828,13 @@ def placement_rows(path: Path, extra: list[Path]) -> list[dict]:
             for name, stations, cc in judged:
                 cell = {'label': label, 'pattern': pattern, 'file': name, 'modes': {}}
                 for mode in GRAVITY_MODES:
-                    cal = cc['fixed' if mode == 'fixed' else 'frame']
+                    fit = cc['fixed' if mode == 'fixed' else 'frame']
+                    cal = getattr(fit, 'calibrated', fit)
                     if mode != 'fixed' and cal.compliance is None and cal.bending is None:
                         continue
                     r = placement_judge(cal, stations, pattern, mode,
-                                        mount if mode == 'accel' else None)
+                                        mount if mode == 'accel' else None,
+                                        fit if fit is not cal else None)
                     if r is not None:
                         cell['modes'][mode] = r
                 if cell['modes']:
@@ -803,7 +850,8 @@ def placement_rows(path: Path, extra: list[Path]) -> list[dict]:
                 print(placement_line(label, pattern, 'other placements', {
                     mode: {'errors': np.concatenate([r['errors'] for r in rs]),
                            'stations': sum(r['stations'] for r in rs), 'tilt': sum(
-                               (r['tilt'] for r in rs), [])} for mode, rs in pooled.items()}))
+                               (r['tilt'] for r in rs), []), 'verify': pool_verify(rs)}
+                    for mode, rs in pooled.items()}))
         print(f'{label:<22} calibrations {took:.1f} s', flush=True)
     return out
 

@@ -148,6 +148,13 @@ def test_registered_per_station_on_the_stationing_rows(point, capsys):
     stated = _read(model)['measurement']['frame']
     assert groups['B']['parameters']['frame.y'] - stated['y'] == pytest.approx(-300, abs=2)
     assert s['rms_mm'] < 1.0 and 0.4 < s['rms_mm'] / s['predicted_rms_mm'] < 2.5
+    # what the prediction is made of: its parts' squares sum to it, here and over all
+    for f in (s, _read(out)['all']):
+        parts = f['predicted_parts_mm']
+        assert sorted(parts) == ['calibration', 'registration', 'rows']
+        assert np.hypot.reduce(list(parts.values())) == pytest.approx(
+            f['predicted_rms_mm'], rel=1e-3)
+        assert parts['registration'] > 0.0 and parts['rows'] > 0.0
     # one frame for both stations cannot fit them
     assert main(['verify', result, table, '--register', 'role=stationing']) == 0
     assert 'registered on 10 poses' in capsys.readouterr().out
@@ -291,6 +298,39 @@ def test_the_registered_prediction_is_the_size_realised():
     ratio = np.sqrt(np.mean(real) / np.mean(pred))
     assert 0.75 < ratio < 1.33, ratio
     assert np.sqrt(np.mean(real) / np.mean(plain)) > 1.2 * ratio
+
+
+def test_the_registered_prediction_parts():
+    """
+    The registered prediction's parts: the calibration's, the registration's, the rows'.
+
+    Their sum is the prediction squared, pose by pose; the registration's part is its
+    covariance carried to the judged rows; fewer registering poses, a larger part.
+    """
+    from rvcal_ros.estimation.calibrate import calibrate
+    from rvcal_ros.estimation.register import (PARTS, register, registered_parts,
+                                               registered_prediction)
+    from rvcal_ros.estimation.residual import rows
+    from rvcal_ros.simulate import simulate_session
+    from instrument_helpers import paper_variant
+    model = paper_variant('point')
+    sim = simulate_session(model, 40, seed=1, rate_hz=20.0, hold_s=0.5)
+    res = calibrate(model, sim.hold_means(), values=sim.values)
+    s = simulate_session(model, 16, seed=7, truth=sim.truth, rate_hz=20.0, hold_s=0.5)
+    q, V = s.hold_means(), s.values
+    own = []
+    for n in (4, 8):
+        reg = register(res.calibrated, q[:n], None, V[:n], res.estimator.weights)
+        parts = registered_parts(res, reg, q[:n], None, q[8:])
+        assert tuple(parts) == PARTS and all(np.all(v >= 0.0) for v in parts.values())
+        assert np.allclose(np.sqrt(sum(parts.values())),
+                           registered_prediction(res, reg, q[:n], None, q[8:]))
+        Ap = rows(reg.model, q[8:], columns=reg.model.layout.indices(reg.names)).dr_dp
+        Ap = Ap[:, :, reg.model.layout.indices(reg.names)]
+        carried = np.einsum('nkp,pq,nkq->n', Ap, reg.covariance, Ap)
+        assert np.allclose(parts['registration'], carried, rtol=1e-2)
+        own.append(float(np.mean(parts['registration'])))
+    assert own[0] > own[1]
 
 
 def test_a_new_station_of_the_recorder_and_its_figures():

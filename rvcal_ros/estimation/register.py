@@ -308,7 +308,27 @@ def registered_prediction(prediction, reg: Registration, q_reg: np.ndarray, setu
     (``robot_names``: the estimated ones that are not the instrument's) both directly and
     through the registration they shift (dphi/dtheta = -(Jphi' W Jphi)^-1 Jphi' W
     Jtheta), and with the registration's own noise (its covariance); plus the noise model
-    and the unexplained floor, widened as the calibration's prediction is.
+    and the unexplained floor, widened as the calibration's prediction is. The root of
+    the sum of :func:`registered_parts`.
+    """
+    parts = registered_parts(prediction, reg, q_reg, setup_reg, q, setup, robot_names)
+    return np.sqrt(np.maximum(sum(parts.values()), 0.0))
+
+
+# the parts of a registered prediction (registered_parts), in the order they are summed
+PARTS = ('calibration', 'registration', 'rows')
+
+
+def registered_parts(prediction, reg: Registration, q_reg: np.ndarray, setup_reg,
+                     q: np.ndarray, setup=None, robot_names=None) -> dict:
+    """
+    Return the parts of :func:`registered_prediction`, each judged pose's variance (N,) mm^2.
+
+    ``calibration``: the calibration's robot parameters' uncertainty, directly and through
+    the registration they shift; ``registration``: the registration's own (its
+    covariance, from the noise model and the floor at the registering poses);
+    ``rows``: the noise model and the unexplained floor of the judged rows themselves.
+    Each widened as the calibration's prediction is; their sum is the prediction squared.
     """
     from .accuracy import covariance
     from .stats import MIN_WIDEN_DOF
@@ -331,8 +351,8 @@ def registered_prediction(prediction, reg: Registration, q_reg: np.ndarray, setu
     r = rows(model, q, columns=cols, setup=setup)
     At, Ap = r.dr_dp[:, :, ti], r.dr_dp[:, :, pi]
     g = At + np.einsum('nkm,mt->nkt', Ap, K)
-    par = (np.einsum('nkp,pq,nkq->n', g, C, g)
-           + np.einsum('nkp,pq,nkq->n', Ap, reg.covariance, Ap))
+    cal = np.einsum('nkp,pq,nkq->n', g, C, g)
+    own = np.einsum('nkp,pq,nkq->n', Ap, reg.covariance, Ap)
     w = _weights(model, r.dr_dq, wfun)
     noise = np.trace(w.noise_variances(), axis1=1, axis2=2)
     from .misfit import pose_floors
@@ -340,8 +360,8 @@ def registered_prediction(prediction, reg: Registration, q_reg: np.ndarray, setu
     split = pose_floors(prediction, q, f, f) if f > 0 else None
     if split is not None:       # named misfit: its part where it sits (pose_floors)
         noise = noise + r.dr_dq.shape[1] * (split[0] ** 2 - f * f)
-    out = np.sqrt(np.maximum(par + noise, 0.0))
+    widen = 1.0
     fitq = getattr(prediction, 'fit', None)
     if fitq is not None and fitq.estimated and fitq.dof > MIN_WIDEN_DOF:
-        out = out * math.sqrt(fitq.dof / (fitq.dof - 2.0))
-    return out
+        widen = fitq.dof / (fitq.dof - 2.0)
+    return dict(zip(PARTS, (widen * cal, widen * own, widen * noise)))

@@ -434,7 +434,7 @@ class Registered:
 
     def __init__(self, verifier: Verifier, name: str, q, setup, values, groups,
                  per: str | None = None, start: Model | None = None, gravity=None):
-        from ..estimation.register import register, registered_prediction
+        from ..estimation.register import PARTS, register, registered_parts
         from ..estimation.residual import rows
         q = np.atleast_2d(np.asarray(q, dtype=float))
         S = np.zeros(len(q), dtype=int) if setup is None else np.asarray(setup, dtype=int)
@@ -443,6 +443,7 @@ class Registered:
         weights = pred.estimator.weights if pred is not None else None
         from ..estimation.verify import noise_rms
         r, rb, p, reg_rows, judged, n_reg, noise = [], [], [], [], [], 0, []
+        split = {k: [] for k in PARTS}
         self.groups = {}
         for key, ri, ji in groups:
             where = f' (session {name}' + (f', {per} {key}' if per else '') + ')'
@@ -479,11 +480,16 @@ class Registered:
             if base is not None:
                 rb.append(rows(base.model, q[ji], jacobians=False, setup=sj, values=vj).r)
             if pred is not None:
-                p.append(registered_prediction(pred, reg, q[ri], sr, q[ji], sj))
+                got = registered_parts(pred, reg, q[ri], sr, q[ji], sj)
+                p.append(np.sqrt(np.maximum(sum(got.values()), 0.0)))
+                for k in PARTS:
+                    split[k].append(got[k])
                 noise.append(noise_rms(pred, q[ji], sj, vj) ** 2 * len(ji))
         self.r = np.concatenate(r)
         self.rb = np.concatenate(rb) if rb else None
         self.pred = np.concatenate(p) if p else None
+        # the prediction's parts (estimation/register.py registered_parts), mm^2 per pose
+        self.parts = {k: np.concatenate(v) for k, v in split.items()} if p else None
         self.reg_r = np.concatenate(reg_rows)
         self.judged = np.concatenate(judged)
         # the noise model's part of the judged rows (sum over poses of its mean square):
@@ -549,10 +555,26 @@ def _registered_figures(parts: list[Registered]) -> dict:
                                      np.concatenate(pred)))))))),
             'noise_rms_mm': (None if any(p.noise_ss is None for p in parts) else
                              _round(math.sqrt(sum(p.noise_ss for p in parts) / len(r)))),
+            'predicted_parts_mm': _parts(parts),
             'registered': {'poses': int(sum(p.n_reg for p in parts)),
                            'per': parts[0].per,
                            'rms_mm': _round(_rms_norm(np.concatenate([p.reg_r
                                                                       for p in parts])))}}
+
+
+def _parts(parts: list[Registered]) -> dict | None:
+    """
+    Return the registered prediction's parts over the judged poses, RMS mm (or None).
+
+    ``calibration`` (the robot parameters' uncertainty), ``registration`` (the
+    registration's own), ``rows`` (the noise model and the floor of the judged rows):
+    their squares sum to ``predicted_rms_mm`` squared.
+    """
+    if any(p.parts is None for p in parts):
+        return None
+    from ..estimation.register import PARTS
+    return {k: _round(math.sqrt(float(np.mean(np.concatenate([p.parts[k] for p in parts])))))
+            for k in PARTS}
 
 
 def registered_document(verifier: Verifier, parts: list[Registered],
@@ -561,6 +583,7 @@ def registered_document(verifier: Verifier, parts: list[Registered],
     Return VERIFY.yaml's content for sessions judged after a re-registration.
 
     Per session (and ``all``) the figures of the judged poses (``poses`` counts them) and
+    ``predicted_parts_mm`` what the prediction is made of (:func:`_parts`);
     ``registered: {poses, per, rms_mm}``: the registering poses, the ``--register-per``
     column (null: one registration per session) and the RMS their rows kept after it;
     ``parameters`` (or per group under ``groups``) the re-fitted instrument's values.
