@@ -39,7 +39,10 @@ and over the other placements; the gravity fixed (the model's), following each
 registered frame (``gravity='frame'``; the calibration's gravity from its own frame too:
 :func:`gravity_calibrate`) or the base accelerometer's (its mount from flat.yaml). Flat
 itself is judged as a placement: with that calibration (its own poses) and with the
-training split's judged on the held-out heights' stations. ``--synthetic-placements DIR``
+training split's judged on the held-out heights' stations. A calibrated row also prints,
+per gravity mode, ``pred P real R (cal/reg/rows A/B/C)``: the registered prediction of
+``rvcal verify`` (each station registered with the calibration's weights), the RMS it
+realises, and the prediction's parts (:func:`placement_prediction`). ``--synthetic-placements DIR``
 writes tilted placements (:func:`synthetic_placements`, outside the project) and judges
 them; ``--placements-only`` skips the model rows above; ``BENCH_PLACEMENT_ROWS=label,..``
 runs those rows (any of the model rows' labels; default PLACEMENT_ROWS).
