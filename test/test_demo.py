@@ -18,7 +18,7 @@ def _run_demo(out: Path) -> subprocess.CompletedProcess:
     args = ['demo', '--poses', str(N_POSES), '--out', str(out), '--domain-id', str(DOMAIN_ID)]
     cmd = [sys.executable, '-m', 'rvcal_ros.cli', *args]
     return subprocess.run(cmd, cwd=str(REPO), env=ros_env(out), capture_output=True,
-                          text=True, timeout=150)
+                          text=True, timeout=300)
 
 
 def test_a_capture_line_numbers_poses_from_one_all_through():
@@ -36,10 +36,20 @@ def test_demo_end_to_end(tmp_path):
     text = p.stdout
     assert f'pose {N_POSES}/{N_POSES} captured: ' in text
     # numbered from 1 all through the line ("pose 1/12: pose 0 captured" mixed the two)
-    lines = [ln for ln in text.splitlines() if re.match(r'pose \d+/\d+ ', ln)]
+    lines = [ln for ln in text.splitlines() if re.match(rf'pose \d+/{N_POSES} ', ln)]
     assert len(lines) == N_POSES and lines[0].startswith(f'pose 1/{N_POSES} captured: J1='), \
         lines[:2]
     assert not any(re.search(r'pose 0\b', ln) for ln in lines), lines
+    # one placement cannot see along its sphere: the demo ends verifying live at the
+    # pivot the calibrator proposes, registered there on its first captures
+    assert 'verify at a new pivot: the calibrator proposes (' in text, text[-3000:]
+    m = re.search(r'(\d+) captures register the pivot, (\d+) are judged', text)
+    n_reg, n_judged = int(m.group(1)), int(m.group(2))
+    more = [ln for ln in text.splitlines() if re.match(
+        rf'pose \d+/{N_POSES + n_reg + n_judged} captured: .*, setup verify, role ', ln)]
+    assert len(more) == n_reg + n_judged, more[:3]
+    assert f'pivot verify: registered on {n_reg} captures' in text
+    assert f'(verified on {n_judged} held-out poses at setup verify' in text
     # the paper's Table 3 layout with the truth beside
     assert re.search(r'parameter\s+nominal\s+calibrated\s+change\s+std\s+true\s+error', text)
     assert re.search(r'J2\.a \[mm\]\s+115\.000\s+\d', text)
@@ -64,8 +74,10 @@ def test_demo_end_to_end(tmp_path):
     from rvcal_ros.poses.session import load_poses
     poses = load_poses(session, load_model(REPO / 'config' / 'rv3aj_paper.yaml'))
     assert poses.source == 'captured' and len(poses.q) == N_POSES
-    results = list(out.glob('*_rv3aj_paper_result.yaml'))
-    assert len(results) == 1
+    results = sorted(out.glob('*_rv3aj_paper_result.yaml'))
+    assert len(results) == 2                 # before and after the verify at the new pivot
+    from rvcal_ros.yamlfile import read_yaml
+    assert read_yaml(results[-1], 'result')['verdict']['evidence'] == 'verified'
     assert (out / 'truth.yaml').exists()
 
 
@@ -73,7 +85,7 @@ def test_demo_ur5e_writes_and_checks_the_calibrated_urdf(tmp_path):
     out = tmp_path / 'demo'
     n = 40                                   # rank 22: room for the outlier check
     cmd = [sys.executable, '-m', 'rvcal_ros.cli', 'demo', '--robot', 'ur5e', '--poses',
-           str(n), '--out', str(out), '--domain-id', str(DOMAIN_ID)]
+           str(n), '--out', str(out), '--domain-id', str(DOMAIN_ID), '--no-verify-pivot']
     p = subprocess.run(cmd, cwd=str(REPO), env=ros_env(out), capture_output=True,
                        text=True, timeout=400)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]

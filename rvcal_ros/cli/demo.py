@@ -17,7 +17,7 @@ from ..bag.cdr import decode_joint_state_names
 from ..errors import UsageError
 from ..measurement import TYPES
 from ..model import DEFAULT_INSTRUMENT
-from ..yamlfile import load_yaml
+from ..yamlfile import dump_yaml, load_yaml
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_MODEL = 'config/rv3aj_paper.yaml'
@@ -65,6 +65,9 @@ def register(subparsers) -> None:
                        f'{t.name}: {t.summary}' for t in TYPES.values())
                    + f'; with one that measures the demo ends with {VERIFY_POSES} verify '
                    'captures (role verify)')
+    p.add_argument('--no-verify-pivot', dest='verify_pivot', action='store_false',
+                   help='one ball-bar placement: end without the live verify at the pivot '
+                        'the calibrator proposes (registered there, then judged)')
     p.add_argument('--out', default='demo_out', help='output folder (default: %(default)s)')
     p.add_argument('--seed', type=int, default=1, help='seed of the true robot and path')
     p.add_argument('--domain-id', type=int, default=None,
@@ -345,9 +348,11 @@ def capture_line(message: str, n: int, total: int) -> str:
 
 
 def _status_poses(status) -> int:
+    """Return the captures the calibrator's status counts: all of the session's (verify too)."""
     if status is None:
         return -1
-    return next((int(v.value) for v in status.values if v.key == 'poses'), -1)
+    kv = {v.key: v.value for v in status.values}
+    return int(kv.get('session_size') or kv.get('poses') or -1)
 
 
 def _guidance(status) -> str:
@@ -475,6 +480,10 @@ def cmd_demo(args) -> int:
         client.spin_until(lambda: client.result is not None, 10.0, '/rvcal/calibration')
         client.spin_until(lambda: client.status is not None, 5.0, '/rvcal/status')
         status, text = client.status, client.result
+        if not measures and not setups and getattr(args, 'verify_pivot', True):
+            moved = _verify_at_new_pivot(client, procs, model, out, env, args, truth_file)
+            if moved is not None:
+                r, status, text = moved
     finally:
         if client is not None:
             client.close()
@@ -519,6 +528,67 @@ def cmd_demo(args) -> int:
     return 1 if problems or not urdf_ok else 0
 
 
+def _verify_at_new_pivot(c: _Client, procs: list, model, out: Path, env: dict, args,
+                         truth_file: Path):     # noqa: CFQ002 (the demo's run state)
+    """
+    Verify a single ball-bar placement live at the pivot the calibrator's status proposes.
+
+    One placement cannot see along its sphere: the calibrator's status then proposes a
+    verify pivot (``verify_pivot_mm``, setup ``verify_setup``). The bar moves there (the
+    sim arm restarted with the same seed: the same true robot, its pivot where proposed);
+    with the recorder's role verify its setup names the new pivot, the first
+    ``register_captures`` captures register the pivot alone, the next are judged; the
+    calibrator's answer, result and status once more. None when nothing was proposed.
+    """
+    from ..poses.setups import default_register
+    verdict = (load_yaml(c.result) or {}).get('verdict') or {}
+    if not verdict.get('blind') or verdict.get('evidence') == 'verified' or (
+            'pivot' not in model.to_dict()):
+        return None
+
+    def keys():
+        return {v.key: v.value for v in c.status.values}
+    c.spin_until(lambda: 'verify_pivot_mm' in keys(), 30.0,
+                 'the calibrator status proposing a verify pivot')
+    kv = keys()
+    pivot = [float(x) for x in kv['verify_pivot_mm'].split()]
+    name = kv.get('verify_setup') or 'verify'
+    n_reg = default_register(model)
+    n_judged = VERIFY_POSES * 4
+    print(f'\nverify at a new pivot: the calibrator proposes ({pivot[0]:.0f}, '
+          f'{pivot[1]:.0f}, {pivot[2]:.0f}) mm; the bar moves there (the sim arm restarted, '
+          f'the same true robot); the recorder\'s role := verify, setup := {name}: '
+          f'{n_reg} captures register the pivot, {n_judged} are judged', flush=True)
+    problems = _stop([procs[0]])
+    if problems:
+        raise DemoFailure(problems[0])
+    d = model.to_dict()
+    d['pivot'] = dict(zip('xyz', pivot))
+    moved = out / 'model_at_verify_pivot.yaml'
+    moved.write_text(dump_yaml(d, sort_keys=False), encoding='utf-8')
+    c.hold = (-1, 0.0)
+    procs[0] = _start('sim_arm', {'model_file': str(moved), 'rate_hz': RATE_HZ,
+                                  'seed': args.seed, 'n_poses': n_reg + n_judged + 4,
+                                  'hold_s': HOLD_S, 'speed_deg_s': SPEED_DEG_S_URDF
+                                  if model.convention == 'urdf' else SPEED_DEG_S,
+                                  'truth_out': str(truth_file.with_name(
+                                      'truth_at_verify_pivot.yaml'))}, out, env)
+    c.set_recorder_setup('verify', 'role')
+    c.set_recorder_setup(name)
+    first = c.captured
+    _capture_holds(c, n_reg + n_judged, first=first)
+    c.wait_for_calibrator(30.0)
+    c.result = None
+    r = c.call(c.calibrate, '/rvcal/calibrate', 120.0)
+    if not r.success:
+        raise DemoFailure(f'/rvcal/calibrate refused: {r.message}')
+    c.spin_until(lambda: c.result is not None, 10.0, '/rvcal/calibration')
+    c.spin_until(lambda: any(v.key == 'verified' and v.value == 'true'
+                             for v in c.status.values) or 'verify_pivot_mm' not in
+                 {v.key for v in c.status.values}, 10.0, 'the status after the verify')
+    return r, c.status, c.result
+
+
 def _verify_proposal(result: dict) -> None:
     """
     Say where to verify a single ball-bar placement (what ``rvcal plan --verify`` proposes).
@@ -527,8 +597,10 @@ def _verify_proposal(result: dict) -> None:
     the verdict stays "predicted to meet, not verified" until poses at another placement
     (re-registered to its pivot) or another instrument judge it.
     """
-    blind = (result.get('verdict') or {}).get('blind')
-    if not isinstance(blind, dict) or not blind.get('directions'):
+    verdict = result.get('verdict') or {}
+    blind = verdict.get('blind')
+    if not isinstance(blind, dict) or not blind.get('directions') or (
+            verdict.get('evidence') == 'verified'):       # verified at a placement of its own
         return
     import numpy as np
     from ..output.result import result_models
