@@ -235,6 +235,8 @@ def test_named_misfit_is_carried_where_it_sits_not_at_every_pose():
     # a fresh pose at the group's configuration carries the group's floor
     near = AC.predicted_residuals(res, res.poses[50:51])[0]
     assert near > 2 * float(np.median(AC.predicted_residuals(res, qf)))
+
+
 def _bench_cell(name: str, seed: int, un):
     """One session of bench_honesty's cell: the calibration, its truth and poses."""
     import sys
