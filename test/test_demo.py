@@ -73,7 +73,8 @@ def test_demo_end_to_end(tmp_path):
     from rvcal_ros.model import load_model
     from rvcal_ros.poses.session import load_poses
     poses = load_poses(session, load_model(REPO / 'config' / 'rv3aj_paper.yaml'))
-    assert poses.source == 'captured' and len(poses.q) == N_POSES
+    assert poses.source == 'captured' and len(poses.q) == N_POSES + n_reg + n_judged
+    assert poses.roles[N_POSES:] == ['register'] * n_reg + ['verify'] * n_judged
     results = sorted(out.glob('*_rv3aj_paper_result.yaml'))
     assert len(results) == 2                 # before and after the verify at the new pivot
     from rvcal_ros.yamlfile import read_yaml
