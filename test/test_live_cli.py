@@ -122,11 +122,16 @@ def test_param_status_and_ros_args_of_the_live_clients(tmp_path):
         assert _one_line(p.stdout) == '/cell2/recorder: role = verify'
         p = rvcal(tmp_path, 'param', 'get', '/cell2/recorder', 'role')
         assert _one_line(p.stdout) == 'verify'
-        # refused by the node: its own reason, one line, exit 3
+        # refused by the node: its own reason, one line, exit 3 (with role calibrate: with
+        # role verify an unlisted setup names a new pivot)
+        p = rvcal(tmp_path, 'param', 'set', 'recorder', 'role', 'calibrate', *into)
+        assert p.returncode == 0, p.stderr
         p = rvcal(tmp_path, 'param', 'set', '/cell2/recorder', 'setup', 'B')
         assert p.returncode == 3, (p.stdout, p.stderr)
         assert _one_line(p.stderr).startswith("rvcal param set: refused: parameter "
                                               "setup='B' is invalid"), p.stderr
+        p = rvcal(tmp_path, 'param', 'set', 'recorder', 'role', 'verify', *into)
+        assert p.returncode == 0, p.stderr
         p = rvcal(tmp_path, 'param', 'set', '/cell2/recorder', 'model_file', 'x.yaml')
         assert p.returncode == 3 and 'read-only' in _one_line(p.stderr), p.stderr
         p = rvcal(tmp_path, 'param', 'set', '/cell2/calibrator', 'target_accuracy', '-1')

@@ -102,10 +102,15 @@ def test_a_new_station_registers_on_its_first_captures(tmp_path, capsys):
 
 
 def _capture(r):
-    """Capture in the next hold; a hold missed on a busy machine (the arm moving) is retried."""
+    """
+    Capture in the next hold; a hold missed on a busy machine is retried.
+
+    Missed: the arm moving, or the hold's still window not yet full of samples (a sim arm
+    just started, its stream late).
+    """
     for _ in range(3):
         got = r.capture_in_hold()
-        if got.success or ' moved ' not in got.message:
+        if got.success or not (' moved ' in got.message or 's of data, need' in got.message):
             return got
     return got
 
