@@ -14,6 +14,7 @@ from .estimation.identifiability import analyse
 from .measurement import measurement_of
 from .model.kinematics import DEG
 from .model import Model
+from .model.robot import with_approach
 from .planning.reachable import feasible, sample_reachable, seed_feasible
 from .estimation.residual import project_to_loop, residual, rows
 
@@ -420,6 +421,10 @@ def simulate_session(model: Model, n_poses: int = 50, seed: int = 0, *,
         loops.append(np.full(len(rep), loop))
     q = np.concatenate(chunks)
     t = np.arange(len(q)) * dt
+    comp = truth.compliance
+    if comp is not None and comp.backlash and comp.sign == 'approach':
+        # a modelled approach backlash: each hold's flank from the order of the holds
+        truth = with_approach(truth, poses)
     values = kind.simulate_values(truth, poses, hold_setup, rng)
     return SimSession(truth, t, q, np.array(holds), poses, gross, hold_setup,
                       np.concatenate(true_chunks), np.concatenate(loops), values,

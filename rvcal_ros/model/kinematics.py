@@ -208,6 +208,9 @@ def _compliant(model, q: np.ndarray, jacobians: bool, vec: np.ndarray):
     """
     Return q_eff = q + c F + b tanh(F / w) / 2, the walk's ``compliance``, d q_eff / dq.
 
+    A backlash of sign 'approach' adds - b s / 2 instead, s each pose's approach
+    direction (the spec's table; constant in q, so nothing in d q_eff / dq).
+
     ``compliance``: ([per block: the column of each joint's parameter or -1], [per block:
     {joint: (N,) q_eff per file unit of the parameter}], the loads F (N, J)); the blocks
     are the compliances c (deg/(N m) revolute, mm/N prismatic) and the backlashes b (deg,
@@ -228,11 +231,15 @@ def _compliant(model, q: np.ndarray, jacobians: bool, vec: np.ndarray):
         bcol = np.array([model.layout.index(f'{n}.backlash') if n in comp.backlash else -1
                          for n in names], dtype=int)
         b = np.where(bcol >= 0, vec[np.maximum(bcol, 0)], 0.0) * unit
-        th = np.tanh(tau / comp.width)
+        approach = comp.sign == 'approach'
+        if approach:        # the link lags its encoder against the last motion: -s b / 2
+            th = -(comp.approach.signs(q) if comp.approach is not None else np.zeros(q.shape))
+        else:
+            th = np.tanh(tau / comp.width)
         qe = qe + 0.5 * b * th
         cols.append(bcol)
         mults.append({j: 0.5 * th[:, j] * unit[j] for j in np.flatnonzero(bcol >= 0)})
-        if jacobians:
+        if jacobians and not approach:
             dqe = dqe + (0.5 * b / comp.width)[None, :, None] * (1.0 - th ** 2)[:, :, None] \
                 * dtau
     dq = np.eye(q.shape[1])[None] + dqe if jacobians else None

@@ -27,7 +27,10 @@ _TOP_KEYS = {'rvcal_model', 'name', 'convention', 'joints', 'tool', 'pivot', 'ba
              'free', 'uncertainty', 'noise_deg', 'noise_mm', 'cups', 'description', 'urdf',
              'setups', 'bars', 'measurement', 'length0', 'compliance', 'prior_scale',
              'column_bending', 'backlash'}
-_BACKLASH_KEYS = {'joints', 'width'}
+_BACKLASH_KEYS = {'joints', 'width', 'sign'}
+BACKLASH_SIGNS = ('load', 'approach')
+# two poses this close (rad; m, max over the joints) are one pose of an approach table
+APPROACH_TOL = 1e-5
 # default MAP priors of a joint's backlash (deg; mm prismatic) and the load (N m; N) below
 # which its sign turns smoothly (tanh)
 BACKLASH_MAP_PRIOR = {'deg': 0.1, 'mm': 0.5}
@@ -177,6 +180,11 @@ class ComplianceSpec:
     ``<joint>.backlash`` b_j (deg; mm prismatic) times tanh(F_j / ``width``) / 2: the load
     holds the gear against one flank, the free play's half on the side it pushes (a sign
     smoothed over ``width`` N m, N prismatic, so that the fit has derivatives).
+    ``sign`` 'approach' (``backlash: {sign: approach}``): the flank is instead the one the
+    joint approached the pose from: the link lags its encoder, q_j - b_j s_j / 2, s_j the
+    sign of the joint's last motion into the pose (+1, -1; 0: not known, no shift), read
+    from ``approach`` (:class:`ApproachTable`, per pose: :func:`with_approach`); a pose
+    the table does not hold has s = 0.
     ``ref``: the geometry (a layout vector) the torques are computed at, so
     that they depend on q alone: the vector the model was loaded with, kept by every
     model derived from it (a millimetre of geometry changes a torque by a fraction of a
@@ -193,13 +201,103 @@ class ComplianceSpec:
     backlash: tuple = ()          # joints with a backlash parameter (``backlash:``)
     width: float = DEFAULT_BACKLASH_WIDTH    # N m (N): the load where the flank turns
     backlash_auto: bool = False   # the file said `backlash: {joints: auto}`
+    sign: str = 'load'            # the flank: 'load' (gravity's) | 'approach' (motion's)
+    approach: 'ApproachTable | None' = None   # sign 'approach': each pose's direction
 
     def key(self) -> bytes:
         """Return bytes that identify the spec (for caches)."""
-        return (repr((self.joints, self.segments, self.backlash, self.width)).encode()
+        return (repr((self.joints, self.segments, self.backlash, self.width,
+                      self.sign)).encode()
+                + (self.approach.key() if self.approach is not None else b'')
                 + self.gravity.tobytes()
                 + self.mass.tobytes()
                 + self.com.tobytes() + self.ref.tobytes())
+
+
+class ApproachTable:
+    """
+    The direction each pose was approached from, per joint: +1, -1 or 0 (not known).
+
+    Per-pose data, not a parameter: held by the model's ``compliance`` spec (built by
+    :func:`with_approach`) so that every subset of the poses (a fold, the used poses) finds
+    its own signs by its joint values; a pose within ``APPROACH_TOL`` of a row (rad; m)
+    takes that row's signs, any other pose 0 (no shift). Never written to the model file.
+    """
+
+    def __init__(self, q: np.ndarray, signs: np.ndarray):
+        self.q = np.array(q, dtype=float)
+        self.s = np.array(signs, dtype=float)
+        self._rows = {r.tobytes(): i for i, r in enumerate(self.q)}
+
+    def key(self) -> bytes:
+        """Return bytes that identify the table (for caches)."""
+        return b'approach' + self.q.tobytes() + self.s.tobytes()
+
+    def signs(self, q: np.ndarray) -> np.ndarray:
+        """Return the signs (N, J) of poses q (N, J): a table row's, or 0."""
+        out = np.zeros(q.shape)
+        for n, r in enumerate(q):
+            i = self._rows.get(r.tobytes())
+            if i is None:
+                d = np.max(np.abs(self.q - r), axis=1) if len(self.q) else np.zeros(0)
+                i = int(np.argmin(d)) if len(d) and d.min() <= APPROACH_TOL else None
+            if i is not None:
+                out[n] = self.s[i]
+        return out
+
+
+def approach_signs(q: np.ndarray) -> np.ndarray:
+    """
+    Return each pose's approach direction (N, J) from the poses in the order visited.
+
+    sign(q_i - q_{i-1}) per joint; a joint that did not move keeps its last direction (it
+    rests on the same flank); the first pose, and a joint not yet moved, 0 (not known).
+    """
+    q = np.asarray(q, dtype=float)
+    s = np.zeros(q.shape)
+    for i in range(1, len(q)):
+        d = np.sign(q[i] - q[i - 1])
+        s[i] = np.where(d == 0, s[i - 1], d)
+    return s
+
+
+def with_approach(model: 'Model', q: np.ndarray, signs: np.ndarray | None = None) -> 'Model':
+    """
+    Return the model with the approach directions of poses q (``backlash: {sign: approach}``).
+
+    ``signs`` (N, J) +1/-1/0 per pose and measured joint (a table's ``approach.<joint>``
+    columns); None: from the order of q (:func:`approach_signs`). Refuses (ModelError) a
+    model without an approach backlash, signs of the wrong shape or other values, and two
+    poses at the same joint values with different directions (a table keyed by joint
+    values cannot tell them apart).
+    """
+    comp = model.compliance
+    if comp is None or not comp.backlash or comp.sign != 'approach':
+        raise ModelError(f'{model.name}: approach directions need a backlash block with '
+                         'sign: approach')
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    if q.shape[1] != model.n_joints:
+        raise ModelError(f'approach: {q.shape[1]} joint values per pose, the model has '
+                         f'{model.n_joints}')
+    s = approach_signs(q) if signs is None else np.asarray(signs, dtype=float)
+    if s.shape != q.shape:
+        raise ModelError(f'approach: {s.shape[0]} x {s.shape[1] if s.ndim > 1 else 1} '
+                         f'signs for {q.shape[0]} poses of {q.shape[1]} joints')
+    bad = ~np.isin(s, (-1.0, 0.0, 1.0))
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        raise ModelError(f'approach.{model.joint_names[j]} of pose {i} is {s[i, j]:g}: a '
+                         'direction is +1, -1 or 0')
+    seen: dict = {}
+    for i, r in enumerate(q):
+        k = r.tobytes()
+        if k in seen and not np.array_equal(s[seen[k]], s[i]):
+            raise ModelError(f'approach: poses {seen[k]} and {i} are at the same joint '
+                             'values with different directions')
+        seen.setdefault(k, i)
+    spec = dataclasses.replace(comp, approach=ApproachTable(q, s))
+    return dataclasses.replace(model, compliance=spec, free=list(model.free),
+                               uncertainty=dict(model.uncertainty))
 
 
 @dataclass(frozen=True, eq=False)
@@ -557,6 +655,8 @@ class Model:
             if c.backlash:
                 out['backlash'] = {'joints': {j: v[f'{j}.backlash'] for j in c.backlash},
                                    'width': _clean(c.width)}
+                if c.sign != 'load':
+                    out['backlash']['sign'] = c.sign
         if self.bending is not None:
             b = self.bending
             out['column_bending'] = {'joint': b.joint, 'at': b.at, 'length0': _clean(b.length0),
@@ -1022,20 +1122,21 @@ def backlash_params(joints, prismatic) -> list[Param]:
 
 def _backlash(rd: _Reader, data: dict, chain: list[ChainJoint]):
     """
-    Read ``backlash:``: (joint names, their values, width, auto).
+    Read ``backlash:``: (joint names, their values, width, auto, sign).
 
     ``joints``: auto (every measured revolute joint), a list of measured joints or a
     mapping joint: backlash (deg; mm prismatic); ``width`` (N m; N prismatic, default 1):
     the load over which the flank turns. The loads are the ``compliance:`` block's (its
-    gravity and bodies), which must be given.
+    gravity and bodies), which must be given. ``sign``: load (default: the flank the
+    gravity load pushes to) or approach (the flank of the last motion, per pose).
     """
     b = data['backlash']
     if 'compliance' not in data:
         rd.fail('backlash needs a compliance block (joints may be []): its gravity and '
                 'bodies give the load that decides which flank each joint rests on')
     if not isinstance(b, dict) or set(b) - _BACKLASH_KEYS:
-        rd.fail('backlash must be a mapping with joints (auto, a list or joint: value) and '
-                'width (N m)')
+        rd.fail('backlash must be a mapping with joints (auto, a list or joint: value), '
+                'width (N m) and sign (load or approach)')
     measured = [cj for cj in chain if cj.measured]
     names = [cj.name for cj in measured]
     js = b.get('joints', FREE_AUTO)
@@ -1048,7 +1149,10 @@ def _backlash(rd: _Reader, data: dict, chain: list[ChainJoint]):
     width = rd.num(b.get('width', DEFAULT_BACKLASH_WIDTH), 'backlash.width')
     if not width > 0:
         rd.fail('backlash.width must be positive (N m)')
-    return [j for j in names if j in values], values, width, auto
+    sign = b.get('sign', 'load')
+    if sign not in BACKLASH_SIGNS:
+        rd.fail(f'backlash.sign must be load or approach, got {sign!r}')
+    return [j for j in names if j in values], values, width, auto, sign
 
 
 def _joint_values(rd: _Reader, js, block: str, what: str) -> dict:
@@ -1215,7 +1319,7 @@ def model_from_dict(data, source: str = '<model>') -> Model:
     if comp is not None:
         compliance = ComplianceSpec(tuple(comp[0]), comp[2], comp[3], comp[4],
                                     vector.copy(), comp[5], tuple(comp[6]),
-                                    *((tuple(play[0]), play[2], play[3]) if play else ()))
+                                    *((tuple(play[0]), play[2], play[3], play[4]) if play else ()))
     free_auto = data.get('free', []) == FREE_AUTO
     # what the instrument frees by itself: a relative instrument's length0, an auto frame;
     # and a compliance model its compliances
