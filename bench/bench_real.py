@@ -23,6 +23,8 @@ compliance under gravity (joints 1-4), its backlash on the flank the load holds
 (joints 1-4), and their combinations with the bending, each without priors and with
 ``prior_scale: auto`` (the CV RMS with and without the blocks printed), and the CV's
 choice among the block sets (the lowest 10-fold CV RMS, fewer parameters on a tie).
+The rows ``... +app``: the backlash on the flank of each joint's last motion instead
+(``sign: approach``, the directions from the recorded order, :func:`hilti_approach`).
 Under each fit with a block: the held-out figure of what ``rvcal export`` writes (a URDF
 carries none: the geometry-only fit). ``BENCH_HILTI_ROWS=label,label`` runs only those.
 
@@ -120,6 +122,7 @@ from rvcal_ros.measurement import measurement_of  # noqa: E402
 from rvcal_ros.measurement.point import register  # noqa: E402
 from rvcal_ros.model import model_from_dict  # noqa: E402
 from rvcal_ros.model.kinematics import forward  # noqa: E402
+from rvcal_ros.model.robot import with_approach  # noqa: E402
 from rvcal_ros.model.urdf import model_dict_from_urdf, parse_urdf  # noqa: E402
 from rvcal_ros.poses.table import read_table  # noqa: E402
 
@@ -362,6 +365,33 @@ def hilti_read(path: Path, joint_names: list[str]):
     return out
 
 
+def hilti_approach(path: Path, joint_names: list[str]) -> dict:
+    """
+    Return {column height: approach signs (N, J)} in :func:`hilti_read`'s pose order.
+
+    The direction each joint last moved into each pose, from the recorded order (the
+    entries' ``time``) within one column height; the first pose of a height 0 (not known).
+    """
+    import yaml
+    from rvcal_ros.model.robot import approach_signs
+    loader = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+    data = yaml.load((path / HILTI_DATA).read_text(), Loader=loader)
+    order = [list(data['joint_names']).index(n) for n in joint_names]
+    out = {}
+    for h, col in data['column_heights'].items():
+        q, t = [], []
+        for space in col['solution_spaces'].values():
+            for role in ('stationing_measurements', 'evaluation_measurements'):
+                for r in space.get(role) or ():
+                    q.append(np.asarray(r['joint_states'], dtype=float)[order])
+                    t.append(float(r['time']))
+        q, seq = np.array(q), np.argsort(t, kind='stable')
+        s = np.empty_like(q)
+        s[seq] = approach_signs(q[seq])
+        out[round(float(h), 2)] = s
+    return out
+
+
 def hilti_dict(path: Path) -> dict:
     """Return the column robot's point model, its URDF imported as drawn."""
     src = path / HILTI_URDF
@@ -390,7 +420,8 @@ def hilti_cases(model) -> list[tuple]:
             ('origins + bend+com+bkl', 'auto', 1e6, {}),
             ('auto: compliance', 'auto', 'auto', unc), ('auto: backlash', 'auto', 'auto', unc),
             ('auto: bend+compl', 'auto', 'auto', unc), ('auto: bend+backl', 'auto', 'auto', unc),
-            ('auto: bend+com+bkl', 'auto', 'auto', unc)]
+            ('auto: bend+com+bkl', 'auto', 'auto', unc),
+            ('origins + bend+com+app', 'auto', 1e6, {}), ('auto: bend+com+app', 'auto', 'auto', unc)]
 
 
 def hilti_blocks(label: str, scale, bodies: dict, arm: list[str]) -> dict:
@@ -400,17 +431,21 @@ def hilti_blocks(label: str, scale, bodies: dict, arm: list[str]) -> dict:
     ``bend``/``bending``: column_bending; ``compl``: a compliance of the arm's joints 1-4 (the
     column's own aliases its offset: a vertical column always carries the same weight);
     ``backl``/``bkl``: a backlash of the arm's joints 1-4, on the flank its gravity load pushes
-    it to; the bodies from the URDF's inertials (the mimic column stages included).
+    it to; ``app``: that backlash on the flank of each joint's last motion (``sign:
+    approach``, the recorded order: :func:`hilti_approach`); the bodies from the URDF's
+    inertials (the mimic column stages included).
     """
     out = {}
     if 'bend' in label or (scale == 'auto' and ':' not in label):
         out['column_bending'] = dict(HILTI_BENDING)
-    comp, play = 'compl' in label or 'com+' in label, 'backl' in label or 'bkl' in label
+    approach = label.endswith('+app')
+    comp = 'compl' in label or 'com+' in label
+    play = 'backl' in label or 'bkl' in label or approach
     if comp or play:
         out['compliance'] = {'joints': arm if comp else [], 'gravity': [0.0, 0.0, -9.81],
                              'bodies': bodies}
     if play:
-        out['backlash'] = {'joints': arm}
+        out['backlash'] = {'joints': arm, **({'sign': 'approach'} if approach else {})}
     return out
 
 
@@ -457,6 +492,9 @@ def hilti_rows(path: Path) -> list[dict]:
     pt = np.concatenate([sets[h][1] for h in HILTI_TRAIN])
     qv = np.concatenate([sets[h][0] for h in HILTI_JUDGE])
     pv = np.concatenate([sets[h][1] for h in HILTI_JUDGE])
+    signs = hilti_approach(path, model.joint_names)
+    q_all = np.concatenate([qt, qv])
+    s_all = np.concatenate([signs[h] for h in HILTI_TRAIN + HILTI_JUDGE])
     n_mimic = sum(cj.mimic is not None for cj in model.chain)
     print(f'\ncolumn robot ({HILTI_ATTRIBUTION}; read from {path})')
     print(f'{HILTI_URDF} as drawn: {model.n_joints} measured joints, {n_mimic} mimic, '
@@ -480,6 +518,8 @@ def hilti_rows(path: Path) -> list[dict]:
         dd = dict(d, free=free, prior_scale=scale, uncertainty=unc)
         dd.update(hilti_blocks(label, scale, bodies, arm))
         m = model_from_dict(dd, 'trailblazer')
+        if m.compliance is not None and m.compliance.sign == 'approach':
+            m = with_approach(m, q_all, s_all)     # known for the judged poses too: the motion
         for robust in (True, False):
             t0 = time.perf_counter()
             try:
