@@ -616,6 +616,8 @@ class LoadedSession:
     poses: object                       # rvcal_ros.poses.session.SessionPoses
     recorded: list[str] | None          # the setup each pose recorded
     files: list                         # (st_dev, st_ino) of each of its files
+    approach: tuple | None = None       # (q, signs) of every pose in the session's order
+    #                                     (a model whose backlash has sign: approach)
 
 
 @dataclass
@@ -655,8 +657,9 @@ def load_session(path, model: Model, reading: SessionReading | None = None,
         for line in poses.notes:
             say(line)
         st = Path(path).stat()
+        way = _approach(model, poses)
         rec = poses.split_verify(table.setups) if split_verify else table.setups
-        return LoadedSession(poses, rec, [(st.st_dev, st.st_ino)])
+        return LoadedSession(poses, rec, [(st.st_dev, st.st_ino)], way)
     from .bag import open_session
     from .poses.measured import with_measurements
     from .poses.session import load_poses
@@ -665,10 +668,39 @@ def load_session(path, model: Model, reading: SessionReading | None = None,
     poses = load_poses(opened, model, topic=r.topic, still=r.still)
     poses = with_measurements(opened, poses, model, r.measurement_still, r.topic_measure)
     rec = recorded_setups(opened, poses)
+    way = _approach(model, poses)
     if split_verify:
         rec = poses.split_verify(rec)
     return LoadedSession(poses, rec,
-                         [(st.st_dev, st.st_ino) for st in (s.path.stat() for s in opened)])
+                         [(st.st_dev, st.st_ino) for st in (s.path.stat() for s in opened)],
+                         way)
+
+
+def _approach(model: Model, poses) -> tuple | None:
+    """
+    Return (q, approach signs) of a session's poses, or None (the model needs none).
+
+    For a backlash of sign approach: a table's ``approach.<joint>`` columns, else the
+    direction from the poses' order (every capture, verify ones included, as recorded;
+    the first 0: not known).
+    """
+    from .model.robot import approach_signs
+    comp = model.compliance
+    if comp is None or not comp.backlash or comp.sign != 'approach':
+        return None
+    q = np.array(poses.q, dtype=float)
+    s = poses.approach if poses.approach is not None else approach_signs(q)
+    return q, np.asarray(s, dtype=float)
+
+
+def with_approaches(model: Model, loaded: list) -> Model:
+    """Return the model with every loaded session's approach directions (if it needs them)."""
+    from .model.robot import with_approach
+    ways = [s.approach for s in loaded if s.approach is not None]
+    if not ways:
+        return model
+    return with_approach(model, np.concatenate([q for q, _ in ways]),
+                         np.concatenate([s for _, s in ways]))
 
 
 def load_sessions(paths: list, model: Model, reading: SessionReading | None = None,
@@ -698,7 +730,8 @@ def load_sessions(paths: list, model: Model, reading: SessionReading | None = No
         q=combined.q, setup=combined.setup, values=_values(described, combined, paths),
         listing=_listing(described, combined), verify=verify, sessions=combined.parts,
         missing=list(combined.missing), left_out=list(combined.left_out),
-        described='; '.join(p.describe() for p in described)), combined.model
+        described='; '.join(p.describe() for p in described)), with_approaches(
+            combined.model, loaded)
 
 
 def _values(loaded: list, combined, names: list):

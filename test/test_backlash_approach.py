@@ -122,3 +122,59 @@ def test_bad_approach_columns_are_refused():
     plain, _ = backlash_model(PLAY)
     with pytest.raises(ModelError, match='need a backlash block with sign: approach'):
         with_approach(plain, q)
+
+
+def _tables(tmp_path, model, sim, name, signs=None):
+    from rvcal_ros.poses.table import table_text
+    text = table_text(model, sim.hold_means(), sim.values)
+    if signs is not None:            # the directions as columns, the rows shuffled
+        lines = text.splitlines()
+        cols = [f'approach.{n}' for n in model.joint_names]
+        lines = [lines[0] + ',' + ','.join(cols)] + [
+            line + ',' + ','.join(str(int(x)) for x in s) for line, s in zip(lines[1:], signs)]
+        order = [0] + [1 + i for i in np.random.default_rng(2).permutation(len(lines) - 1)]
+        text = '\n'.join(lines[i] for i in order) + '\n'
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize('columns', [False, True], ids=['pose order', 'approach columns'])
+def test_rvcal_calibrate_and_verify_take_the_directions(tmp_path, capsys, columns):
+    """A table in recorded order, or shuffled with approach.<joint> columns: the same fit."""
+    import yaml
+    from urdf_helpers import run_cli
+    model, _ = approach_model({'j2': 0.0, 'j3': 0.0})
+    truth = perturb(model, np.random.default_rng(3)).with_values(
+        {'j2.backlash': 0.3, 'j3.backlash': 0.2})
+    sim = simulate_session(model, n_poses=80, seed=5, truth=truth)
+    fresh = simulate_session(model, n_poses=40, seed=11, truth=sim.truth)
+    (tmp_path / 'm.yaml').write_text(model.to_yaml())
+    signs = [approach_signs(s.hold_means()) if columns else None for s in (sim, fresh)]
+    t1 = _tables(tmp_path, model, sim, 'train.csv', signs[0])
+    t2 = _tables(tmp_path, model, fresh, 'fresh.csv', signs[1])
+    rc, out, err = run_cli(['calibrate', t1, '--model', str(tmp_path / 'm.yaml'),
+                            '--out', str(tmp_path / 'r.yaml')], capsys)
+    assert rc == 0, err
+    cal = yaml.safe_load((tmp_path / 'r.yaml').read_text())['model']
+    assert cal['backlash']['sign'] == 'approach'
+    assert cal['backlash']['joints']['j2'] == pytest.approx(0.3, abs=0.05)
+    assert cal['backlash']['joints']['j3'] == pytest.approx(0.2, abs=0.05)
+    rc, out, err = run_cli(['verify', str(tmp_path / 'r.yaml'), t2,
+                            '--out', str(tmp_path / 'v.yaml')], capsys)
+    assert rc == 0, err
+    held = yaml.safe_load((tmp_path / 'v.yaml').read_text())['all']
+    assert held['rms_mm'] < 1.2 * held['noise_rms_mm']       # each pose's flank known
+
+
+def test_a_bad_approach_cell_is_refused_in_one_line(tmp_path, capsys):
+    from urdf_helpers import run_cli
+    model, _ = approach_model()
+    sim = simulate_session(model, n_poses=12, seed=5)
+    signs = approach_signs(sim.hold_means())
+    signs[3, 2] = 2.0          # written 2
+    t = _tables(tmp_path, model, sim, 'bad.csv', signs)
+    (tmp_path / 'm.yaml').write_text(model.to_yaml())
+    rc, out, err = run_cli(['calibrate', t, '--model', str(tmp_path / 'm.yaml')], capsys)
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert "column 'approach.j2': '2' is not a direction (+1, -1 or 0)" in err

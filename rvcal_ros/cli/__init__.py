@@ -621,6 +621,7 @@ def _recorded_model(path):
 def cmd_verify(args) -> int:
     from ..output.verify import Verifier, format_verify, verify_document
     from ..errors import VerifyError
+    from ..pipeline import load_session, with_approaches
     from ..poses.table import is_table
     from ..yamlfile import dump_yaml, read_yaml
     check_outputs([('--out', args.out)], [args.result, *args.session])
@@ -631,7 +632,7 @@ def cmd_verify(args) -> int:
         raise UsageError(f'--setups gives {len(given)} names for {len(args.session)} '
                          'sessions (one setup per session, in order)')
     register = _register_spec(args)
-    sessions = []
+    sessions, ways = [], []
     for k, path in enumerate(args.session):
         recorded = None
         if Path(path).exists() and not is_table(path):
@@ -642,7 +643,9 @@ def cmd_verify(args) -> int:
             sessions.append(_registered_session(verifier, path, args, register, recorded,
                                                 given[k] if given else None))
             continue
-        poses, rec, _ = load_one(path, model, args, split_verify=only)
+        loaded = load_session(path, model, _reading(args), only, say=_say)
+        ways.append(loaded)                 # a backlash by approach: the session's order
+        poses, rec = loaded.poses, loaded.recorded
         verifier.check(str(path), poses)
         print(poses.describe(), file=sys.stderr)
         q, values = poses.q, poses.values
@@ -663,6 +666,7 @@ def cmd_verify(args) -> int:
             print(f'{path}: {fitted} of {n} poses are the calibration\'s own (fitted), '
                   'evaluated as --allow-fitted asks: not a verification', file=sys.stderr)
         sessions.append((str(path), q, S, values, fitted))
+    verifier.calibrated = with_approaches(verifier.calibrated, ways)
     if verifier.fitted is None:
         print(f'{args.result} records no pose digests (written before they were): whether '
               'these poses were fitted cannot be told', file=sys.stderr)

@@ -59,6 +59,8 @@ class SessionPoses:
     #                                   capture event recorded per row (None: not recorded)
     verify: dict | None = None       # the role: verify captures split off (q, values,
     #                                   recorded setups, pose-list indices): not fitted
+    approach: np.ndarray | None = None  # a table's approach.<joint> columns per row of q,
+    #                                   before the verify rows are split off (None: none)
 
     def __post_init__(self):
         if self.indices is None:

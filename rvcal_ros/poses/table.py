@@ -24,6 +24,10 @@ LIMIT_SLACK = 0.10
 SETUP_COLUMN = 'setup'
 ROLE_COLUMN = 'role'
 ROLES = ('calibrate', 'verify', 'register')
+# a backlash by approach direction (``backlash: {sign: approach}``): the direction each
+# joint last moved into the pose, column approach.<joint>
+APPROACH_PREFIX = 'approach.'
+APPROACH_WORDS = {'+1': 1.0, '1': 1.0, '-1': -1.0, '0': 0.0, '': 0.0}
 
 
 def is_table(path) -> bool:
@@ -68,6 +72,8 @@ class Table:
     #                                      column)
     ignored: list[str] = field(default_factory=list)    # columns not read
     beyond: dict = field(default_factory=dict)   # joint -> (count, furthest value, q units)
+    approach: np.ndarray | None = None   # (N, J) +1/-1/0: ``approach.<joint>`` columns (a
+    #                                      model whose backlash has sign: approach), or None
 
     def limits_line(self, model: Model) -> str | None:
         """Return the one line on joint values outside the model's limits, or None."""
@@ -125,9 +131,12 @@ def parse_table(text: str, model: Model, columns: dict[str, str] | None = None,
               f'{measurement_of(model).name} measurement column ') + repr(n) for n in wanted]
     units = [('m' if model.prismatic[model.joint_names.index(n)] else 'rad')
              if n in model.joint_names else 'm' for n in wanted]
+    comp = model.compliance
+    ways = [f'{APPROACH_PREFIX}{n}' for n in model.joint_names] if (
+        comp is not None and comp.backlash and comp.sign == 'approach') else []
     cols = read_columns(text, source, [columns.get(n, n) for n in wanted], kinds, units,
                         optional=(columns.get(SETUP_COLUMN, SETUP_COLUMN),
-                                  columns.get(ROLE_COLUMN, ROLE_COLUMN)),
+                                  columns.get(ROLE_COLUMN, ROLE_COLUMN), *ways),
                         option=None if columns else '--columns')
     data, lines = cols.data, cols.lines
     setups = cols.optional[0]
@@ -141,7 +150,29 @@ def parse_table(text: str, model: Model, columns: dict[str, str] | None = None,
     values = data[:, J:] * measurement_of(model).table_scale if vcols else None
     if setups is not None and not any(setups):
         setups = None
-    return Table(source, q, values, setups, roles, ignored, beyond)
+    approach = _approach(cols.optional[2:], ways, source, cols.lines, len(q))
+    return Table(source, q, values, setups, roles, ignored, beyond, approach)
+
+
+def _approach(cells: list, names: list[str], source: str, lines: list[int],
+              n: int) -> np.ndarray | None:
+    """
+    Return the ``approach.<joint>`` columns (n, J) as +1/-1/0, or None (none given).
+
+    A joint without its column: 0 (not known, no shift). A cell other than +1, 1, -1,
+    0 or empty (0) is refused.
+    """
+    if not any(c is not None for c in cells):
+        return None
+    out = np.zeros((n, len(names)))
+    for j, (col, name) in enumerate(zip(cells, names)):
+        for i, cell in enumerate(col or ()):
+            word = cell.strip()
+            if word not in APPROACH_WORDS:
+                raise TableError(f'{source}: line {lines[i + 1]} (pose {i}), column {name!r}: '
+                                 f'{cell!r} is not a direction (+1, -1 or 0)')
+            out[i, j] = APPROACH_WORDS[word]
+    return out
 
 
 def _roles(cells, column: str, source: str, lines: list[int],
@@ -337,7 +368,8 @@ def table_poses(path, model: Model, columns: dict[str, str] | None = None,
     line = table.limits_line(model)
     return SessionPoses(table.q, 'table', str(path), {}, setups=table.setups,
                         values=table.values, notes=[line] if line else [],
-                        ignored=list(table.ignored), roles=table.roles), table
+                        ignored=list(table.ignored), roles=table.roles,
+                        approach=table.approach), table
 
 
 def column_cells(path, column: str) -> list[str] | None:
