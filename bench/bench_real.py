@@ -421,7 +421,8 @@ def hilti_cases(model) -> list[tuple]:
             ('auto: compliance', 'auto', 'auto', unc), ('auto: backlash', 'auto', 'auto', unc),
             ('auto: bend+compl', 'auto', 'auto', unc), ('auto: bend+backl', 'auto', 'auto', unc),
             ('auto: bend+com+bkl', 'auto', 'auto', unc),
-            ('origins + bend+com+app', 'auto', 1e6, {}), ('auto: bend+com+app', 'auto', 'auto', unc)]
+            ('origins + bend+com+app', 'auto', 1e6, {}),
+            ('auto: bend+com+app', 'auto', 'auto', unc)]
 
 
 def hilti_blocks(label: str, scale, bodies: dict, arm: list[str]) -> dict:

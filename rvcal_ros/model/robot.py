@@ -234,7 +234,7 @@ class ApproachTable:
         return b'approach' + self.q.tobytes() + self.s.tobytes()
 
     def signs(self, q: np.ndarray) -> np.ndarray:
-        """Return the signs (N, J) of poses q (N, J): a table row's, or 0."""
+        """Return the directions (N, J) of poses q (N, J): a table row's, or 0."""
         out = np.zeros(q.shape)
         for n, r in enumerate(q):
             i = self._rows.get(r.tobytes())
