@@ -178,3 +178,25 @@ def test_a_bad_approach_cell_is_refused_in_one_line(tmp_path, capsys):
     rc, out, err = run_cli(['calibrate', t, '--model', str(tmp_path / 'm.yaml')], capsys)
     assert rc == 2 and len(err.strip().splitlines()) == 1, err
     assert "column 'approach.j2': '2' is not a direction (+1, -1 or 0)" in err
+
+
+def test_a_ball_bar_keeps_the_directions_of_its_poses_moved_onto_the_loop():
+    """The identifiability is judged at poses moved onto the sphere: same flanks there."""
+    from conftest import PAPER
+    from rvcal_ros.model import load_model
+    geometric = load_model(PAPER)
+    d = geometric.to_dict()
+    d['compliance'] = {'joints': [], 'bodies': {n: {'mass': 2.0, 'com': [0, 0, 0]}
+                                                for n in geometric.joint_names}}
+    d['backlash'] = {'joints': 'auto', 'sign': 'approach'}
+    model = model_from_dict(d, '<paper, approach>')
+    sim = simulate_session(geometric, n_poses=120, seed=5,
+                           unmodelled=Unmodelled(backlash_deg=0.2))
+    q = sim.hold_means()
+    res = calibrate(with_approach(model, q), q)
+    for j in ('J1', 'J2', 'J3', 'J4'):
+        assert f'{j}.backlash' in res.ident.estimated
+        assert res.calibrated.get(f'{j}.backlash') == pytest.approx(0.2, abs=0.03), j
+    plain = calibrate(geometric, q)
+    assert np.sqrt(np.mean(res.residual_after ** 2)) < 0.5 * np.sqrt(
+        np.mean(plain.residual_after ** 2))

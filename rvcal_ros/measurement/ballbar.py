@@ -121,11 +121,19 @@ def project_to_loop(model, q: np.ndarray, vector: np.ndarray | None = None,
     q = np.array(q, dtype=float, copy=True)
     vec = model.vector if vector is None else np.asarray(vector, dtype=float)
     kind = BallBar()
+    comp = getattr(model, 'compliance', None)
+    table = comp.approach if comp is not None else None    # a backlash by approach
     for _ in range(iters):
         res = kind.rows(model, q, setup, None, vec, columns=())
         r = res.r[:, 0]
         if np.max(np.abs(r), initial=0.0) < tol:
             break
         g = res.dr_dq[:, 0, :]
-        q -= (r / np.maximum(np.einsum('nk,nk->n', g, g), 1e-12))[:, None] * g
+        step = (r / np.maximum(np.einsum('nk,nk->n', g, g), 1e-12))[:, None] * g
+        if table is not None:           # the moved pose keeps its approach direction
+            before = q.copy()
+            q -= step
+            table.follow(before, q)
+        else:
+            q -= step
     return q

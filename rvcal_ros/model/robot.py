@@ -233,6 +233,24 @@ class ApproachTable:
         """Return bytes that identify the table (for caches)."""
         return b'approach' + self.q.tobytes() + self.s.tobytes()
 
+    def follow(self, q_from: np.ndarray, q_to: np.ndarray) -> None:
+        """
+        Give poses q_to the directions of q_from, row by row (a pose moved onto its loop).
+
+        The same pose, moved a little to close a ball-bar's loop (a consistent point, a
+        simulated hold), was approached the same way; rows without a direction are left
+        out. The table grows in place: whoever holds the model finds the moved poses.
+        """
+        s = self.signs(np.asarray(q_from, dtype=float))
+        q_to = np.asarray(q_to, dtype=float)
+        new = [i for i, r in enumerate(q_to) if s[i].any() and r.tobytes() not in self._rows]
+        if not new:
+            return
+        for i in new:
+            self._rows[q_to[i].tobytes()] = len(self.q) + new.index(i)
+        self.q = np.vstack([self.q, q_to[new]])
+        self.s = np.vstack([self.s, s[new]])
+
     def signs(self, q: np.ndarray) -> np.ndarray:
         """Return the directions (N, J) of poses q (N, J): a table row's, or 0."""
         out = np.zeros(q.shape)
