@@ -386,7 +386,8 @@ def live_parts(q: np.ndarray, frames: list[str], positions: list[int], skipped: 
                       dtype=bool).reshape(len(q))
     fit, ver = keep & ~verify, keep & verify
     pick = (lambda a, m: [x for x, k in zip(a, m) if k])
-    return {'q': q[fit], 'frames': pick(frames, fit), 'positions': pick(positions, fit),
+    return {'order': q[keep],            # every usable capture, in order (their flanks)
+            'q': q[fit], 'frames': pick(frames, fit), 'positions': pick(positions, fit),
             'values': None if values is None else values[fit], 'skipped': skipped,
             'verify': None if not ver.any() else VerifyPoses(
                 q[ver], pick(frames, ver), None if values is None else values[ver],
@@ -501,6 +502,11 @@ def calibrate_live(model: Model, session: str | None, size: int, part: dict, tar
     if not len(q):
         raise CalibrationError(f'no poses to calibrate from: all {len(part["verify"].q)} '
                                'usable captures are verify captures (role verify)')
+    if part.get('order') is not None and _approach(model, part['order']) is not None:
+        # a backlash of sign approach: each pose's flank from the capture order, verify
+        # captures included, as rvcal calibrate reads the session's log (_approach)
+        from .model.robot import approach_signs, with_approach
+        model = with_approach(model, part['order'], approach_signs(part['order']))
     # result indices: positions in the session's pose list, as the session reader gives
     live, fitted = live_poses(model, session, q, frames, positions, size, skipped, V,
                               part['verify'])
@@ -678,7 +684,7 @@ def load_session(path, model: Model, reading: SessionReading | None = None,
 
 def _approach(model: Model, poses) -> tuple | None:
     """
-    Return (q, approach signs) of a session's poses, or None (the model needs none).
+    Return (q, approach signs) of a session's poses (or of poses q), or None (none needed).
 
     For a backlash of sign approach: a table's ``approach.<joint>`` columns, else the
     direction from the poses' order (every capture, verify ones included, as recorded;
@@ -688,8 +694,9 @@ def _approach(model: Model, poses) -> tuple | None:
     comp = model.compliance
     if comp is None or not comp.backlash or comp.sign != 'approach':
         return None
-    q = np.array(poses.q, dtype=float)
-    s = poses.approach if poses.approach is not None else approach_signs(q)
+    q = np.array(getattr(poses, 'q', poses), dtype=float)
+    given = getattr(poses, 'approach', None)
+    s = given if given is not None else approach_signs(q)
     return q, np.asarray(s, dtype=float)
 
 

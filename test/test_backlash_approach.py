@@ -200,3 +200,22 @@ def test_a_ball_bar_keeps_the_directions_of_its_poses_moved_onto_the_loop():
     plain = calibrate(geometric, q)
     assert np.sqrt(np.mean(res.residual_after ** 2)) < 0.5 * np.sqrt(
         np.mean(plain.residual_after ** 2))
+
+
+def test_the_live_calibrator_reads_the_flanks_from_the_capture_order():
+    """The live path (live_parts, calibrate_live) gives each pose its flank as offline does."""
+    import yaml
+    from rvcal_ros.pipeline import calibrate_live, live_parts
+    model, _ = approach_model({'j2': 0.0, 'j3': 0.0})
+    truth = perturb(model, np.random.default_rng(3)).with_values(
+        {'j2.backlash': 0.3, 'j3.backlash': 0.2})
+    sim = simulate_session(model, n_poses=60, seed=5, truth=truth)
+    q = sim.hold_means()
+    n = len(q)
+    part = live_parts(q, [''] * n, list(range(n)), [], list(range(n)), {}, sim.values)
+    live = calibrate_live(model, None, n, part, 0.1)
+    cal = yaml.safe_load(live.text)['model']['backlash']['joints']
+    offline = calibrate(with_approach(model, q), q, values=sim.values).calibrated
+    for j in ('j2', 'j3'):
+        assert cal[j] == pytest.approx(offline.get(f'{j}.backlash'), abs=1e-6), j
+        assert cal[j] == pytest.approx(truth.get(f'{j}.backlash'), abs=0.05), j
