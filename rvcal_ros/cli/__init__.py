@@ -265,7 +265,7 @@ def _calibrate_report(poses, model, args):
 
 def _levelled(model, poses, options):
     """Return ``model`` under the gravity its fitted levelled frame says (stderr: the tilt)."""
-    from ..estimation.register import levelled, model_gravity
+    from ..estimation.register import levelled, model_gravity, tilt_deg
     from ..measurement import measurement_of
     if measurement_of(model).keys.slots != 'frame':
         raise UsageError('--gravity-from-frame needs a point instrument (its levelled frame '
@@ -280,8 +280,7 @@ def _levelled(model, poses, options):
         out, g = levelled(model, poses.q, options.fit(), setup=setup, values=poses.values)
     except ValueError as exc:
         raise CalibrationError(f'--gravity-from-frame: {exc}') from None
-    tilt = float(np.degrees(np.arccos(np.clip(np.dot(g, g0) / (
-        np.linalg.norm(g) * np.linalg.norm(g0)), -1.0, 1.0))))
+    tilt = tilt_deg(g, g0)
     print(f'gravity from the fitted frame: ({g[0]:.4f}, {g[1]:.4f}, {g[2]:.4f}) m/s^2 in the '
           f'base frame, {tilt:.3f} deg from the model\'s', file=sys.stderr)
     return out

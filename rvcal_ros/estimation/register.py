@@ -155,6 +155,32 @@ def _turn(a, b) -> float:
     return math.acos(max(-1.0, min(1.0, c)))
 
 
+def tilt_deg(a, b) -> float:
+    """Return the angle (deg) between two gravity vectors (the tilt of one from the other)."""
+    return math.degrees(_turn(a, b))
+
+
+def _follow_gravity(model, fit, fits: int, tol: float):
+    """
+    Fit ``model`` with its load blocks under the gravity its fitted frame says, until settled.
+
+    ``fit(model, previous)`` -> (its output, the fitted model), ``previous`` the last
+    output (None first); each time the load blocks are put under the gravity the fitted
+    frame says (:func:`frame_gravity`), until it turns by less than ``tol`` rad. Returns
+    (the last output, that gravity, fits made); ValueError when it does not settle in
+    ``fits``.
+    """
+    g, out = model_gravity(model), None
+    for it in range(1, fits + 1):
+        out, fitted = fit(with_gravity(model, g), out)
+        new = frame_gravity(fitted)
+        turn, g = _turn(new, g), new
+        if turn < tol:
+            return out, g, it
+    raise ValueError(f'the gravity from the fitted frame did not settle in {fits} fits '
+                     f'(last turn {turn:.2g} rad)')
+
+
 def levelled(model, q: np.ndarray, options=None, setup=None, values=None,
              fits: int = 5, tol: float = 1e-6):
     """
@@ -170,20 +196,14 @@ def levelled(model, q: np.ndarray, options=None, setup=None, values=None,
     """
     from .calibrate import calibrate
     frame_gravity(model)                              # refuses an instrument without one
-    g = model_gravity(model)
-    if g is None:
+    if model_gravity(model) is None:
         return model, None
-    m = model
-    for _ in range(fits):
+
+    def fit(m, previous):
         res = calibrate(m, q, options, setup=setup, values=values)
-        new = frame_gravity(res.calibrated)
-        turn = _turn(new, g)
-        g = new
-        m = with_gravity(model, g)
-        if turn < tol:
-            return m, g
-    raise ValueError(f'the gravity from the fitted frame did not settle in {fits} fits '
-                     f'(last turn {turn:.2g} rad)')
+        return res, res.calibrated
+    _, g, _ = _follow_gravity(model, fit, fits, tol)
+    return with_gravity(model, g), g
 
 
 def register(model, q: np.ndarray, setup=None, values=None, weights=None,
@@ -211,19 +231,12 @@ def register(model, q: np.ndarray, setup=None, values=None, weights=None,
             reg = _register(model, q, setup, values, weights, start)
             reg.gravity = frame_gravity(reg.model)
             return reg
-        g, reg = model_gravity(model), None
-        for it in range(1, GRAVITY_ITERATIONS + 1):
-            m = with_gravity(model, g)
-            reg = _register(m, q, setup, values, weights,
-                            start if reg is None else reg.model)
-            new = frame_gravity(reg.model)
-            turn = _turn(new, g)
-            g = new
-            if turn < GRAVITY_TOL:
-                break
-        else:
-            raise ValueError(f'the gravity from the frame did not settle in '
-                             f'{GRAVITY_ITERATIONS} fits (last turn {turn:.2g} rad)')
+
+        def fit(m, previous):
+            r = _register(m, q, setup, values, weights,
+                          start if previous is None else previous.model)
+            return r, r.model
+        reg, g, it = _follow_gravity(model, fit, GRAVITY_ITERATIONS, GRAVITY_TOL)
         reg.model = with_gravity(reg.model, g)
         reg.gravity, reg.iterations = g, it
         return reg

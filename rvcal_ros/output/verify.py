@@ -521,11 +521,9 @@ class Registered:
 
 def _tilt_deg(model, gravity) -> float:
     """Return the angle (deg) between ``gravity`` and the calibration's own, base frame."""
-    from ..estimation.register import model_gravity
+    from ..estimation.register import model_gravity, tilt_deg
     g0 = model_gravity(model)
-    g0 = np.array([0.0, 0.0, -1.0]) if g0 is None else g0
-    c = float(np.dot(g0, gravity)) / (np.linalg.norm(g0) * np.linalg.norm(gravity))
-    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+    return tilt_deg(gravity, np.array([0.0, 0.0, -1.0]) if g0 is None else g0)
 
 
 def _rms_norm(r: np.ndarray) -> float:
