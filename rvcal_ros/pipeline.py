@@ -502,11 +502,12 @@ def calibrate_live(model: Model, session: str | None, size: int, part: dict, tar
     if not len(q):
         raise CalibrationError(f'no poses to calibrate from: all {len(part["verify"].q)} '
                                'usable captures are verify captures (role verify)')
-    if part.get('order') is not None and _approach(model, part['order']) is not None:
+    way = None if part.get('order') is None else _approach(model, part['order'])
+    if way is not None:
         # a backlash of sign approach: each pose's flank from the capture order, verify
         # captures included, as rvcal calibrate reads the session's log (_approach)
-        from .model.robot import approach_signs, with_approach
-        model = with_approach(model, part['order'], approach_signs(part['order']))
+        from .model.robot import with_approach
+        model = with_approach(model, *way)
     # result indices: positions in the session's pose list, as the session reader gives
     live, fitted = live_poses(model, session, q, frames, positions, size, skipped, V,
                               part['verify'])

@@ -162,11 +162,11 @@ def pooled(figs: dict) -> tuple[dict, list, bool]:
     RMS pooled; ``setups`` the new stations that gave judged poses; ``registered`` True
     when one did (a ball-bar's poses at a pivot of their own can prove).
     """
-    parts = [figs] + [f for f in (figs.get('stations') or {}).values()
-                      if f.get('poses') and f.get('rms_mm') is not None]
-    at = sorted(str(k) for k, f in (figs.get('stations') or {}).items()
-                if f.get('poses') and f.get('rms_mm') is not None)
-    parts = [f for f in parts if f.get('poses') and f.get('rms_mm') is not None]
+    def judged(f):
+        return bool(f.get('poses')) and f.get('rms_mm') is not None
+    stations = {str(k): f for k, f in (figs.get('stations') or {}).items() if judged(f)}
+    at = sorted(stations)
+    parts = [f for f in (figs, *stations.values()) if judged(f)]
     if len(parts) == 1:
         return parts[0], at, bool(at)
     n = sum(int(f['poses']) for f in parts)
