@@ -133,3 +133,15 @@ def test_a_verify_pivot_registered_on_its_first_captures_proves_the_calibration(
           f"{st['predicted_rms_mm']:.4f} mm; verdict {judged['status']} "
           f"({judged['realised_mm']:.4f}, bound {judged['upper_mm']:.4f})")
     assert np.isfinite(v['realised_mm'])
+
+
+@pytest.mark.parametrize('kind, word', [('ballbar', 'pivot'), ('point', 'station')])
+def test_verify_captures_name_a_new_pivot_a_pivot(kind, word, capsys):
+    """`rvcal verify --verify-captures` leaves out a new placement's captures by its name."""
+    from rvcal_ros.cli import _without_new_stations
+    model = load_model(MODEL) if kind == 'ballbar' else paper_variant(kind)
+    q = np.zeros((3, model.n_joints))
+    got, _, rec = _without_new_stations('s', q, None, ['verify'] * 3,
+                                        ['register', 'verify', 'verify'], model)
+    assert len(got) == 0 and rec == []
+    assert f'the captures of new {word} verify (3: registered live' in capsys.readouterr().err

@@ -654,7 +654,7 @@ def cmd_verify(args) -> int:
                                   'leave out --verify-captures to verify on all its poses')
             q, values, rec = poses.verify['q'], poses.verify['values'], poses.verify['recorded']
             q, values, rec = _without_new_stations(path, q, values, rec,
-                                                   poses.verify.get('roles'))
+                                                   poses.verify.get('roles'), model)
         n = len(q)
         S = _session_setups(model, path, n, rec, given[k] if given else None)
         if not n:
@@ -684,18 +684,20 @@ def cmd_verify(args) -> int:
     return 0
 
 
-def _without_new_stations(path, q, values, rec, roles):
+def _without_new_stations(path, q, values, rec, roles, model):
     """
-    Return a session's verify captures but those of a new station (said on stderr).
+    Return a session's verify captures but those of a new station or pivot (said on stderr).
 
     A station the recorder registered live (its role register captures) is judged on
     its own registration: ``rvcal calibrate`` of the session gives its figures.
     """
     if not roles or 'register' not in roles or rec is None:
         return q, values, rec
+    from ..measurement import placement_word
     new = {r for r, role in zip(rec, roles) if role == 'register'}
     keep = np.array([r not in new for r in rec], dtype=bool)
-    print(f'{path}: the captures of new station{"s" if len(new) > 1 else ""} '
+    word = placement_word(model)
+    print(f'{path}: the captures of new {word}{"s" if len(new) > 1 else ""} '
           f'{", ".join(sorted(new))} ({int((~keep).sum())}: registered live on their role '
           'register ones) are left out: rvcal calibrate of the session judges them as the '
           'calibrator did', file=sys.stderr)

@@ -111,9 +111,8 @@ def station_figures(res, q: np.ndarray, values, roles: list, baseline=None) -> d
     one = res.calibrated.n_setups == 1
     S = None if one else np.zeros(len(q), dtype=int)
     sub = (lambda a, m: None if a is None else a[m])
-    from ..measurement import measurement_of
-    word = 'station' if measurement_of(res.calibrated).value_names else 'pivot'
-    out = {'placement': word, 'registered': int(reg.sum()),
+    from ..measurement import placement_word
+    out = {'placement': placement_word(res.calibrated), 'registered': int(reg.sum()),
            'registration_rms_mm': None,
            **{'poses': int((~reg).sum()), **dict.fromkeys(KEYS[1:])}}
     w = res.estimator.weights if getattr(res, 'estimator', None) is not None else None

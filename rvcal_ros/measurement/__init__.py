@@ -34,5 +34,15 @@ def measurement_of(model) -> Measurement:
     return TYPES[model.measurement.type]
 
 
+def placement_word(model) -> str:
+    """
+    Return what the model's instrument calls a placement it was moved to: station or pivot.
+
+    An instrument that measures (a tracker, a distance station) is re-stationed; a fixed
+    ball-bar's bar is hung from a new pivot.
+    """
+    return 'station' if measurement_of(model).value_names else 'pivot'
+
+
 __all__ = ['BallBar', 'Measurement', 'MeasurementError', 'Rows', 'TYPES', 'measurement_of',
-           'project_to_loop', 'register', 'setup_index']
+           'placement_word', 'project_to_loop', 'register', 'setup_index']

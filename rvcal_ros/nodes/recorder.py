@@ -29,13 +29,12 @@ from ..bag import JOINT_STATE, STRING
 from ..bag.session_log import SessionLog
 from ..errors import CaptureRefusal as Refusal
 from ..errors import InstrumentRefusal, ParameterError
-from ..measurement import measurement_of
+from ..measurement import measurement_of, placement_word
 from ..model import load_model
 from ..output.status import recorder_status
 from ..poses.capture import MAX_RATE_HZ, JointIntake, LiveSession, rivals_text
-from ..poses.setups import (default_register, min_register, placement_word,
-                            register_problem, setup_constraints, station_problem,
-                            station_role, station_text)
+from ..poses.setups import (default_register, min_register, register_problem,
+                            setup_constraints, station_problem, station_role, station_text)
 from ..poses.window import describe_stamps
 from .common import (LATCHED_DEPTH, NAMESPACE, QOS_LATCHED, QOS_RESULT, QOS_SERVICE,
                      QOS_STREAM, QOS_STREAM_IN, Diagnostics, MatchedSubscription, Spec,

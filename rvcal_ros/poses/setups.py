@@ -352,11 +352,6 @@ def _unlisted(model, name) -> bool:
             and name not in model_setup_names(model))
 
 
-def placement_word(model) -> str:
-    """Return what a new station of the model's instrument is called: station or pivot."""
-    return 'station' if _measures(model) else 'pivot'
-
-
 def is_new_station(model, name, role: str | None = 'calibrate') -> bool:
     """
     Tell whether setup ``name`` is a new station of the model's instrument.
@@ -426,6 +421,7 @@ def station_text(model, taken: list[str], setup: str, n_register: int,
     if not is_new_station(model, setup, role):
         return ''
     k = min(taken.count(setup), n_register)
+    from ..measurement import placement_word
     word = placement_word(model)
     what = ('the instrument is re-fitted on them' if word == 'station' else
             'the pivot alone is re-fitted on them, the bar and the robot kept')
